@@ -1,0 +1,23 @@
+"""Errors every stage raises for bad input: one line that names the file and what is wrong."""
+
+from __future__ import annotations
+
+
+class HcvizError(Exception):
+    """Base class: a clear, one-line, user-facing error."""
+
+
+class RecordingError(HcvizError):
+    """A recording cannot be read (corrupt, truncated, missing topics, unknown encoding...)."""
+
+
+class WorldFileError(HcvizError):
+    """A world file does not validate; the message names the field."""
+
+
+class StoreError(HcvizError):
+    """A memory store cannot be opened or written (not a store, newer schema, corrupt)."""
+
+
+class GeoJSONError(HcvizError):
+    """A GeoJSON file is not a FeatureCollection of polygons."""
