@@ -43,6 +43,14 @@ class PerceptionParams:
     detector_score_threshold: float = 0.4
     depth_stride: int = 2
     """Pixel stride when fusing depth into the cloud."""
+    min_piece_points: int = 40
+    """Connected plane pieces with fewer (voxel) points than this are not stored as candidates."""
+    slab_half_width: float = 0.08
+    """Half height of the slab around a height-histogram peak that plane RANSAC searches (m)."""
+    lift_min_points: int = 30
+    """A detection box needs at least this many usable depth pixels to be lifted to 3D."""
+    detector_batch: int = 17
+    """Frames per detector forward pass."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,259 @@
+"""The one hcviz entry point: `hcviz <command> --help` documents each command."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from hcviz.errors import HcvizError
+
+Positional = tyro.conf.Positional
+
+DEMO_RECORDING = Path("recordings/demo.mcap")
+DEMO_DAYS = 2
+DEMO_PATTERN = "complete"
+
+
+def _params(path: Path | None):
+    from hcviz.params import Params
+
+    return Params() if path is None else Params.from_json(path)
+
+
+def simulate(
+    world: str = "replica",
+    days: int = 30,
+    out: Path = Path("recordings/replica.mcap"),
+    seed: int = 0,
+    pattern: Literal["complete", "medium"] = "complete",
+    width: int = 640,
+    height: int = 480,
+    sweeps_per_day: int | None = None,
+    max_sweeps: int | None = None,
+    workers: int = 2,
+) -> None:
+    """Simulate an office and write PATH.mcap (ROS 2 messages) and PATH.truth.json.
+
+    Args:
+        world: `replica` (the paper's office), `random:SEED` (a generated office floor), or a world file.
+        days: Days of patrol to simulate.
+        out: The recording to write (.mcap); the ground truth goes beside it as .truth.json.
+        seed: Seed of every random draw (same seed, same truth, same pixels).
+        pattern: Pan-tilt pattern: `complete` (51 frames) or `medium` (17 frames).
+        width: Image width (the Xtion gives 640).
+        height: Image height (the Xtion gives 480).
+        sweeps_per_day: Sweeps a day (default: the world's patrol, 24 for the replica).
+        max_sweeps: Stop after this many sweeps (for quick looks).
+        workers: Rendering processes.
+    """
+    from hcviz.sim.simulate import simulate as run
+
+    summary = run(world, days, Path(out), seed=seed, pattern=pattern, width=width, height=height,
+                  sweeps_per_day=sweeps_per_day, workers=workers, progress=True, max_sweeps=max_sweeps)
+    print(json.dumps(summary, indent=2, default=str))
+
+
+def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[int]:
+    from hcviz.pipeline import select_sweeps
+    from hcviz.recording.reader import RecordingReader
+
+    index = RecordingReader(recording).sweep_index()
+    ids = select_sweeps(index, window=window, sweeps=sweeps)
+    if not ids:
+        raise HcvizError(f"{recording}: the selection holds no sweep")
+    return ids
+
+
+def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool):
+    from hcviz.pipeline import analyse, process_recording, store_for
+
+    params = _params(params_file)
+    ids = _selection(recording, window, sweeps)
+    report = process_recording(recording, params, sweep_ids=ids, progress=not quiet)
+    if report.error:
+        print(f"warning: {report.error}", file=sys.stderr)
+    store = store_for(recording, readonly=True)
+    return params, ids, report, store, analyse
+
+
+def process(
+    recording: Positional[Path],
+    out: Path,
+    params: Path | None = None,
+    window: str | None = None,
+    sweeps: int | None = None,
+) -> None:
+    """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson and DIR/summary.json.
+
+    Args:
+        recording: The recording (.mcap).
+        out: Output folder.
+        params: A parameter file (JSON, as saved by the app); default: the paper's parameters.
+        window: T0,T1 — ISO 8601 times or seconds from the recording's start.
+        sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
+    """
+    from hcviz.analysis import write_geojson
+    from hcviz.io_util import atomic_write_text
+    from hcviz.reasoning import regions_to_geojson
+
+    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False)
+    try:
+        analysis = analyse(store, p, sweep_ids=ids)
+    finally:
+        store.close()
+    out.mkdir(parents=True, exist_ok=True)
+    write_geojson(out / "regions.geojson", regions_to_geojson(analysis.reasoning))
+    summary = {
+        "recording": str(recording),
+        "selected_sweeps": ids,
+        "processed": report.processed,
+        "cached": report.skipped,
+        "error": report.error,
+        **analysis.summary,
+        "params": p.to_dict(),
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
+          f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}")
+
+
+def evaluate(
+    recording: Positional[Path],
+    params: Path | None = None,
+    window: str | None = None,
+    sweeps: int | None = None,
+    reference: Path | None = None,
+    truth: Path | None = None,
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+) -> None:
+    """Run what `process` runs (cached), then score perception, regions and density.
+
+    Args:
+        recording: The recording (.mcap).
+        params: A parameter file (JSON).
+        window: T0,T1 — ISO 8601 times or seconds from the recording's start.
+        sweeps: N sweeps chosen the paper's way.
+        reference: Reference regions (GeoJSON); default: those of the truth file.
+        truth: Ground truth (default: PATH.truth.json beside the recording).
+        json_: Print one JSON object.
+    """
+    from hcviz.evaluation import evaluate_recording
+
+    result = evaluate_recording(recording, _params(params), window=window, sweeps=sweeps,
+                                reference=reference, truth=truth, progress=not json_)
+    if json_:
+        print(json.dumps(result, indent=2))
+    else:
+        from hcviz.evaluation import format_evaluation
+
+        print(format_evaluation(result))
+
+
+def experiment(
+    name: Positional[Literal["paper"]],
+    out: Path = Path("out/paper"),
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    days: int = 30,
+    recording: Path | None = None,
+) -> None:
+    """Reproduce the paper's Section V on the replica office; writes DIR/report.md with figures.
+
+    Args:
+        name: The experiment (`paper`).
+        out: Output folder of the report.
+        json_: Print the report's numbers as one JSON object.
+        days: Days of the replica month (simulated if the recording is missing).
+        recording: Use this replica recording instead of recordings/replica.mcap.
+    """
+    from hcviz.experiment import paper_experiment
+
+    result = paper_experiment(out, days=days, recording=recording, progress=not json_)
+    if json_:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"report: {out / 'report.md'}")
+
+
+def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None) -> None:
+    """Open the app on a recording (perception runs live in the background).
+
+    Args:
+        recording: The recording (.mcap).
+        host: Interface to bind (loopback unless told otherwise).
+        port: Port.
+        params: A parameter file to start from.
+    """
+    from hcviz.app.server import serve
+
+    serve(Path(recording), host=host, port=port, params=_params(params), block=True)
+
+
+def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
+    """Simulate the replica demo recording into recordings/ if missing, then view it.
+
+    Args:
+        host: Interface to bind.
+        port: Port.
+    """
+    if not DEMO_RECORDING.exists():
+        from hcviz.sim.simulate import simulate as run
+
+        print(f"simulating {DEMO_RECORDING} ({DEMO_DAYS} days, {DEMO_PATTERN} pattern)…")
+        run("replica", DEMO_DAYS, DEMO_RECORDING, seed=0, pattern=DEMO_PATTERN, progress=True)
+    view(DEMO_RECORDING, host=host, port=port)
+
+
+def train_detector(
+    out: Path = Path("assets/detector"),
+    minutes: float = 45.0,
+    seed: int = 0,
+    workers: int = 2,
+    steps: int | None = None,
+) -> None:
+    """Train the built-in chair/person detector on simulated frames of random offices.
+
+    Args:
+        out: Folder for weights.pt and metrics.json.
+        minutes: Training time budget.
+        seed: Seed (deterministic for a seed).
+        workers: Rendering processes.
+        steps: Stop after this many optimiser steps (smoke tests).
+    """
+    from hcviz.perception.detector.train import train_detector as run
+
+    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps)
+    print(json.dumps(metrics, indent=2, default=str))
+
+
+COMMANDS = {
+    "simulate": simulate,
+    "process": process,
+    "evaluate": evaluate,
+    "experiment": experiment,
+    "view": view,
+    "demo": demo,
+    "train-detector": train_detector,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `hcviz` console script."""
+    try:
+        tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="hcviz")
+    except HcvizError as exc:
+        print(f"hcviz: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"hcviz: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

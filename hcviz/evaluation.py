@@ -1,0 +1,233 @@
+"""`hcviz evaluate`: perception, regions and density scored against the simulator's ground truth.
+
+The truth file is read here only; perception never sees it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from shapely.geometry import Polygon
+
+from hcviz.errors import HcvizError
+from hcviz.params import Params
+
+MATCH_DISTANCE = 0.5
+"""A detection matches a true chair or person within this distance (m), as the issue asks."""
+VISIBLE_FRACTION = 0.001
+"""A truth object is 'visible' in a sweep when it covers at least this fraction of one frame's pixels."""
+
+
+def load_truth(path: Path) -> dict[str, Any]:
+    """Read a *.truth.json file with a clear error."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise HcvizError(f"{path}: no ground-truth file (give --truth)") from exc
+    except json.JSONDecodeError as exc:
+        raise HcvizError(f"{path}: not a JSON truth file ({exc})") from exc
+
+
+def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
+    value = truth.get(key) or {}
+    if isinstance(value, dict):
+        return {int(k): v for k, v in value.items()}
+    sweeps = truth.get("sweeps", [])
+    return {int(s["sweep_id"]): v for s, v in zip(sweeps, value)}
+
+
+def truth_reference_polygons(truth: dict[str, Any]) -> list[Polygon]:
+    return [Polygon(r["polygon"]) for r in truth.get("reference_regions", [])]
+
+
+def match_points(a: np.ndarray, b: np.ndarray, max_distance: float) -> list[tuple[int, int, float]]:
+    """One-to-one matches of (N,2) ``a`` to (M,2) ``b`` no farther than ``max_distance``."""
+    if len(a) == 0 or len(b) == 0:
+        return []
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
+    cost = np.where(d <= max_distance, d, 1e6)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), int(c), float(d[r, c])) for r, c in zip(rows, cols) if d[r, c] <= max_distance]
+
+
+def _table_matches(tracked: Sequence[Polygon], truth_polys: Sequence[Polygon]) -> list[tuple[int, int]]:
+    """Tracked tables matched one-to-one to true polygons (IoU, or a centroid inside the other)."""
+    if not tracked or not truth_polys:
+        return []
+    score = np.zeros((len(tracked), len(truth_polys)))
+    for i, g in enumerate(tracked):
+        for j, t in enumerate(truth_polys):
+            if not g.intersects(t):
+                continue
+            iou = g.intersection(t).area / max(g.union(t).area, 1e-12)
+            inside = t.contains(g.centroid) or g.contains(t.centroid)
+            score[i, j] = max(iou, 0.25 if inside else 0.0)
+    rows, cols = linear_sum_assignment(-score)
+    return [(int(r), int(c)) for r, c in zip(rows, cols) if score[r, c] > 0.1]
+
+
+def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_ids: Sequence[int],
+                      params: Params) -> dict[str, Any]:
+    """The perception part of `hcviz evaluate`."""
+    from hcviz.reasoning import dedupe_chairs
+
+    reasoning = analysis.reasoning
+    tables = truth.get("tables", [])
+    surfaces = truth.get("surfaces", [])
+    true_polys = [Polygon(t["polygon"]) for t in tables]
+    surf_polys = [Polygon(s["polygon"]) for s in surfaces]
+    tracked = [t.polygon for t in reasoning.tables]
+    matches = _table_matches(tracked, true_polys + surf_polys)
+    matched_tables = sum(1 for _, j in matches if j < len(true_polys))
+    matched_surfaces = sum(1 for _, j in matches if j >= len(true_polys))
+
+    chairs_per_sweep = _per_sweep(truth, "chairs_per_sweep")
+    people_per_sweep = _per_sweep(truth, "people_per_sweep")
+    visibility = _per_sweep(truth, "visibility")
+    image = truth.get("camera", {})
+    min_pixels = VISIBLE_FRACTION * image.get("width", 640) * image.get("height", 480)
+
+    # Chair clusters against the true chairs (any true pose in the window counts).
+    true_chair_ids = sorted({c["id"] for s in sweep_ids for c in chairs_per_sweep.get(int(s), [])})
+    clusters = np.array([c.centroid for c in reasoning.clusters], dtype=float).reshape(-1, 2)
+    if len(clusters) and true_chair_ids:
+        pos: dict[str, list[tuple[float, float]]] = {cid: [] for cid in true_chair_ids}
+        for s in sweep_ids:
+            for c in chairs_per_sweep.get(int(s), []):
+                pos[c["id"]].append((c["x"], c["y"]))
+        d = np.full((len(clusters), len(true_chair_ids)), 1e6)
+        for j, cid in enumerate(true_chair_ids):
+            p = np.asarray(pos[cid])
+            d[:, j] = np.min(np.linalg.norm(clusters[:, None, :] - p[None], axis=-1), axis=1)
+        rows, cols = linear_sum_assignment(np.where(d <= params.reasoning.dbscan_eps, d, 1e6))
+        matched_chairs = int(sum(d[r, c] <= params.reasoning.dbscan_eps for r, c in zip(rows, cols)))
+    else:
+        matched_chairs = 0
+
+    batch = store.query(["chair", "person"], sweep_ids=list(sweep_ids))
+    chairs = dedupe_chairs(batch.select(batch.kind == "chair"), params.reasoning.tau_d)
+    persons = batch.select(batch.kind == "person")
+    pr: dict[str, dict[str, list[float]]] = {"chair": {"p": [], "r": []}, "person": {"p": [], "r": []}}
+    for s in sweep_ids:
+        vis = visibility.get(int(s), {})
+        for kind, det, truth_list, vis_key in (
+            ("chair", chairs, chairs_per_sweep.get(int(s), []), "chairs"),
+            ("person", persons, people_per_sweep.get(int(s), []), "people"),
+        ):
+            seen = vis.get(vis_key, {})
+            visible = [o for o in truth_list if seen.get(o["id"], 0) >= min_pixels
+                       and not (kind == "chair" and o.get("occupied_by"))]
+            mask = det.sweep_id == int(s)
+            found = det.xyz[mask][:, :2]
+            tv = np.array([[o["x"], o["y"]] for o in visible], dtype=float).reshape(-1, 2)
+            m = len(match_points(found, tv, MATCH_DISTANCE))
+            if len(found):
+                pr[kind]["p"].append(m / len(found))
+            if len(tv):
+                pr[kind]["r"].append(m / len(tv))
+
+    def mean(v: list[float]) -> float | None:
+        return float(np.mean(v)) if v else None
+
+    return {
+        "tables": {
+            "true": len(tables),
+            "used": sum(1 for t in tables if t.get("used", True)),
+            "detected": len(tracked),
+            "matched": matched_tables,
+            "surfaces_detected": matched_surfaces,
+            "false": len(tracked) - matched_tables - matched_surfaces,
+        },
+        "chairs": {
+            "true": len(true_chair_ids),
+            "detections": int(reasoning.counts.get("chair_detections", len(chairs))),
+            "clusters": len(reasoning.clusters),
+            "matched": matched_chairs,
+            "per_sweep_precision": mean(pr["chair"]["p"]),
+            "per_sweep_recall": mean(pr["chair"]["r"]),
+        },
+        "people": {
+            "detections": len(persons),
+            "per_sweep_precision": mean(pr["person"]["p"]),
+            "per_sweep_recall": mean(pr["person"]["r"]),
+        },
+    }
+
+
+def evaluate_recording(
+    recording: Path,
+    params: Params,
+    *,
+    window: str | None = None,
+    sweeps: int | None = None,
+    reference: Path | None = None,
+    truth: Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Everything `hcviz evaluate --json` prints (DESIGN §4 keys and more)."""
+    from hcviz.analysis import read_regions_geojson
+    from hcviz.pipeline import analyse, process_recording, select_sweeps, store_for
+    from hcviz.recording.reader import RecordingReader
+
+    recording = Path(recording)
+    truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
+    truth_data = load_truth(truth_path)
+    index = RecordingReader(recording).sweep_index()
+    ids = select_sweeps(index, window=window, sweeps=sweeps)
+    if not ids:
+        raise HcvizError(f"{recording}: the selection holds no sweep")
+    report = process_recording(recording, params, sweep_ids=ids, progress=progress)
+    if reference is not None:
+        ref_polys = [p for _, p in read_regions_geojson(reference)]
+    else:
+        ref_polys = truth_reference_polygons(truth_data)
+    store = store_for(recording, readonly=True)
+    try:
+        analysis = analyse(store, params, sweep_ids=ids, reference=ref_polys)
+        perception = perception_scores(analysis, store, truth_data, ids, params)
+    finally:
+        store.close()
+    s = analysis.summary
+    return {
+        "recording": str(recording),
+        "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped},
+        "error": report.error,
+        "perception": perception,
+        "reasoning": s["counts"],
+        "regions": {
+            "generated": s["regions"]["generated"],
+            "expanded": s["regions"]["expanded"],
+            "reference": s["regions"].get("reference", len(ref_polys)),
+            "reference_covered": s["regions"].get("reference_covered", 0),
+            "extra": s["regions"].get("extra", s["regions"]["generated"]),
+            "mean_iou": s["regions"].get("mean_iou", 0.0),
+            "area_precision": s["regions"].get("area_precision"),
+            "area_recall": s["regions"].get("area_recall"),
+        },
+        "density": s["density"],
+    }
+
+
+def format_evaluation(result: dict[str, Any]) -> str:
+    """A short human-readable rendering of an evaluation."""
+    p, r, d = result["perception"], result["regions"], result["density"]
+    lines = [
+        f"sweeps: {result['sweeps']['selected']}",
+        f"tables: {p['tables']['detected']} detected, {p['tables']['matched']} of {p['tables']['true']} true matched"
+        f" (+{p['tables']['surfaces_detected']} flat surfaces, {p['tables']['false']} false)",
+        f"chairs: {p['chairs']['detections']} detections → {p['chairs']['clusters']} clusters,"
+        f" {p['chairs']['matched']} of {p['chairs']['true']} true chairs",
+        f"regions: {r['generated']} ({r['expanded']} expanded) vs {r['reference']} reference:"
+        f" {r['reference_covered']} covered, {r['extra']} extra, mean IoU {r['mean_iou']:.2f}",
+        f"density: {d['person_detections']} person detections, {d['peaks']} peaks:"
+        f" {d['within']} within, {d['near']} near, {d['outside']} outside",
+    ]
+    if result.get("error"):
+        lines.append(f"warning: {result['error']}")
+    return "\n".join(lines)
+

@@ -1,0 +1,312 @@
+"""The one-way data flow, wired: recording → perception → memory → reasoning → analysis.
+
+The CLI (`process`, `evaluate`, `experiment`), the benchmarks and the app all call these functions;
+nothing here imports viser.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from hcviz.errors import HcvizError, RecordingError
+from hcviz.params import Params, perception_hash
+
+
+@dataclass
+class ProcessReport:
+    """What one `process_recording` call did."""
+
+    total: int
+    processed: int
+    skipped: int
+    sweep_ids: list[int]
+    warnings: list[str] = field(default_factory=list)
+    error: str | None = None
+    seconds: float = 0.0
+
+
+def store_for(recording: Path, **kwargs: Any):
+    """The memory store beside a recording (PATH.mcap → PATH.hcdb)."""
+    from hcviz.memory import SQLiteStore
+
+    return SQLiteStore.beside(Path(recording), **kwargs)
+
+
+def process_recording(
+    recording: Path,
+    params: Params,
+    *,
+    sweep_ids: Sequence[int] | None = None,
+    progress: bool = True,
+    on_sweep: Callable[[Any, int, int], None] | None = None,
+    stop_event: threading.Event | None = None,
+    detector: Any = None,
+) -> ProcessReport:
+    """Run perception over the sweeps of a recording into its memory store, resuming.
+
+    Sweeps already stored with the same perception parameters are skipped (a second run is
+    instant); rows made with other perception parameters are invalidated. A truncated recording
+    is processed up to the break and the error is reported in ``ProcessReport.error``.
+    """
+    from hcviz.memory import SweepRecord
+    from hcviz.perception.pipeline import SweepPerception
+    from hcviz.recording.reader import RecordingReader
+
+    started = time.perf_counter()
+    recording = Path(recording)
+    reader = RecordingReader(recording)
+    index = reader.sweep_index()
+    wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
+    phash = perception_hash(params.perception)
+    store = store_for(recording)
+    try:
+        store.invalidate(keep_params_hash=phash)
+        done = store.done_sweep_ids(phash) & wanted
+        todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
+        report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
+        if not todo:
+            report.seconds = time.perf_counter() - started
+            return report
+        if detector is None:
+            from hcviz.perception.detector import load_default_detector
+
+            detector = load_default_detector()
+        perception = SweepPerception(params.perception, detector)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc=f"perception {recording.name}", unit="sweep")
+        try:
+            for sweep in reader.sweeps(sweep_ids=todo):
+                if stop_event is not None and stop_event.is_set():
+                    break
+                result = perception.process(sweep)
+                record = SweepRecord(
+                    sweep_id=sweep.sweep_id, waypoint=sweep.waypoint, start_t=sweep.start_ns * 1e-9,
+                    end_t=sweep.end_ns * 1e-9, params_hash=phash, status="done",
+                )
+                store.write_sweep(record, result.observations, result.coverage_cells)
+                report.processed += 1
+                report.warnings.extend(f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings])
+                if bar is not None:
+                    bar.update(1)
+                if on_sweep is not None:
+                    on_sweep(record, report.processed + report.skipped, report.total)
+        except RecordingError as exc:
+            report.error = str(exc)
+        finally:
+            if bar is not None:
+                bar.close()
+        report.seconds = time.perf_counter() - started
+        return report
+    finally:
+        store.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Choosing sweeps and windows
+
+
+def paper_subset(index: Sequence[Any], n: int = 16) -> list[int]:
+    """``n`` sweep ids chosen the paper's way: spread over the recording so that every waypoint
+    is visited, each at different times of day.
+
+    Waypoints take turns (round robin, in order of first appearance); each pick is the sweep of
+    that waypoint whose time of day is farthest (circularly) from the waypoint's earlier picks,
+    ties broken by the day farthest from every earlier pick. Deterministic.
+    """
+    if n <= 0 or not index:
+        return []
+    by_wp: dict[str, list[Any]] = {}
+    for s in index:
+        by_wp.setdefault(s.waypoint, []).append(s)
+    waypoints = list(by_wp)
+    chosen: list[Any] = []
+    chosen_tod: dict[str, list[float]] = {w: [] for w in waypoints}
+    day_s = 86400.0
+    t_start = min(s.start_ns for s in index) * 1e-9
+    turn = 0
+    while len(chosen) < min(n, len(index)):
+        wp = waypoints[turn % len(waypoints)]
+        turn += 1
+        candidates = [s for s in by_wp[wp] if s not in chosen]
+        if not candidates:
+            if all(not [s for s in by_wp[w] if s not in chosen] for w in waypoints):
+                break
+            continue
+
+        def key(s: Any, wp: str = wp) -> tuple[float, float, int]:
+            t = s.start_ns * 1e-9
+            tod = (t % day_s) / 3600.0
+            gaps = [min(abs(tod - u), 24 - abs(tod - u)) for u in chosen_tod[wp]]
+            tod_gap = min(gaps) if gaps else 12.0 - abs(tod - 12.0)  # first pick: near midday
+            days = [abs(t - c.start_ns * 1e-9) / day_s for c in chosen]
+            day_gap = min(days) if days else (t - t_start) / day_s
+            return (round(tod_gap, 1), day_gap, -s.sweep_id)
+
+        best = max(candidates, key=key)
+        chosen.append(best)
+        chosen_tod[wp].append(((best.start_ns * 1e-9) % day_s) / 3600.0)
+    return sorted(s.sweep_id for s in chosen)
+
+
+def parse_time(value: str, recording_start: float) -> float:
+    """A time given as ISO 8601 or as seconds from the recording's start → epoch seconds."""
+    value = value.strip()
+    try:
+        return recording_start + float(value)
+    except ValueError:
+        pass
+    try:
+        dt = datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError as exc:
+        raise HcvizError(f"window: {value!r} is neither seconds from the start nor an ISO 8601 time") from exc
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=UTC)
+    return dt.timestamp()
+
+
+def parse_window(spec: str, recording_start: float) -> tuple[float, float]:
+    """'T0,T1' → (t0, t1) epoch seconds."""
+    parts = spec.split(",")
+    if len(parts) != 2:
+        raise HcvizError(f"window: expected T0,T1, got {spec!r}")
+    t0, t1 = (parse_time(p, recording_start) for p in parts)
+    if t1 < t0:
+        raise HcvizError(f"window: end {parts[1]!r} is before start {parts[0]!r}")
+    return t0, t1
+
+
+def select_sweeps(index: Sequence[Any], *, window: str | None = None, sweeps: int | None = None) -> list[int]:
+    """The sweep ids a `--window` or `--sweeps N` option selects (all when neither is given)."""
+    if window is not None and sweeps is not None:
+        raise HcvizError("give either --window or --sweeps, not both")
+    if not index:
+        return []
+    if sweeps is not None:
+        return paper_subset(index, sweeps)
+    if window is not None:
+        start = min(s.start_ns for s in index) * 1e-9
+        t0, t1 = parse_window(window, start)
+        return [s.sweep_id for s in index if t0 <= s.start_ns * 1e-9 <= t1]
+    return [s.sweep_id for s in index]
+
+
+# --------------------------------------------------------------------------------------------
+# Analysis
+
+
+@dataclass
+class Analysis:
+    """Reasoning and analysis of one window of stored observations."""
+
+    reasoning: Any
+    density: Any
+    peaks: np.ndarray
+    peak_classes: Any
+    score: Any
+    person_detections: int
+    sweep_ids: list[int]
+    summary: dict[str, Any]
+
+
+def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: tuple | None = None):
+    """A density grid covering the observed floor cells (or ``bounds``) with a 1 m margin."""
+    from hcviz.analysis import Grid
+
+    if bounds is None:
+        if len(cells) == 0:
+            bounds = (0.0, 0.0, 1.0, 1.0)
+        else:
+            lo = cells.min(axis=0) * cell_res
+            hi = (cells.max(axis=0) + 1) * cell_res
+            bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    x0, y0, x1, y1 = bounds
+    x0, y0, x1, y1 = x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0
+    shape = (int(np.ceil((y1 - y0) / resolution)), int(np.ceil((x1 - x0) / resolution)))
+    return Grid(origin=(x0, y0), resolution=resolution, shape=shape)
+
+
+def analyse(
+    store: Any,
+    params: Params,
+    *,
+    sweep_ids: Sequence[int] | None = None,
+    reference: Sequence[Polygon] | None = None,
+) -> Analysis:
+    """Algorithm 1 + density + scoring over the stored observations of ``sweep_ids``."""
+    from hcviz.analysis import (
+        classify_peaks,
+        density_map,
+        find_peaks,
+        observed_mask_from_cells,
+        score_regions,
+    )
+    from hcviz.reasoning import run_reasoning
+
+    ids = None if sweep_ids is None else list(sweep_ids)
+    batch = store.query(None, sweep_ids=ids)
+    reasoning = run_reasoning(batch, params)
+    persons = batch.select(batch.kind == "person")
+    cells, cell_res = store.coverage(sweep_ids=ids)
+    grid = density_grid(cells, cell_res, params.density.resolution)
+    observed = observed_mask_from_cells(cells, cell_res, grid)
+    dmap = density_map(persons.xyz[:, :2], grid, observed, params.density)
+    peaks = find_peaks(dmap, params.density)
+    polys = [r.polygon for r in reasoning.regions]
+    classes = classify_peaks(peaks, polys, params.density.near_tolerance)
+    score = score_regions(polys, list(reference)) if reference is not None else None
+    used = sorted(int(s) for s in np.unique(batch.sweep_id)) if ids is None else sorted(ids)
+    summary = {
+        "sweeps": len(used),
+        "counts": dict(reasoning.counts),
+        "regions": {
+            "generated": len(polys),
+            "expanded": int(sum(1 for r in reasoning.regions if r.expanded)),
+        },
+        "density": {
+            "person_detections": len(persons),
+            "peaks": int(len(peaks)),
+            "within": int(classes.within),
+            "near": int(classes.near),
+            "outside": int(classes.outside),
+            "coverage": _fraction(classes.within + classes.near, len(peaks)),
+        },
+    }
+    if score is not None:
+        summary["regions"].update(
+            reference=score.reference, reference_covered=score.reference_covered, extra=score.extra,
+            mean_iou=score.mean_iou, area_precision=score.area_precision, area_recall=score.area_recall,
+        )
+    return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
+
+
+def _fraction(num: float, den: float) -> float:
+    return float(num) / float(den) if den else 0.0
+
+
+def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
+    """Map-frame points and their RGB colours of a sweep, every ``stride``-th pixel (for display)."""
+    from hcviz.geometry import transform_points
+
+    pts, cols = [], []
+    for frame in sweep.frames:
+        d = frame.depth[::stride, ::stride]
+        rays = frame.intrinsics.ray_directions(stride)
+        valid = np.isfinite(d) & (d > 0) & (d < max_range)
+        p = rays[valid] * d[valid][:, None]
+        pts.append(transform_points(frame.T_map_camera, p))
+        cols.append(frame.color[::stride, ::stride][valid])
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+    return np.concatenate(pts).astype(np.float32), np.concatenate(cols).astype(np.uint8)
