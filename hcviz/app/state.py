@@ -1,0 +1,1036 @@
+"""The app's state: pure Python, no viser.
+
+One :class:`AppState` is shared by every browser connected to the app. It holds the parameters,
+the time window, the current sweep, the reference regions the user draws and the last analysis;
+the GUI callbacks only call its methods (cheap: they change state and return). The heavy work
+runs in background threads:
+
+* the *perception* thread runs ``hcviz.pipeline.process_recording`` over the recording and
+  reports each committed sweep;
+* the *recompute* worker runs reasoning + density + scoring on the latest state. Requests
+  coalesce: a burst of slider changes costs one recompute with the newest values, never a queue.
+
+Listeners (the viser layers and panels) subscribe with :meth:`AppState.on` and are called from
+whichever thread changed the state; they must be thread-safe (viser's handles are).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import logging
+import math
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+from hcviz.errors import GeoJSONError, HcvizError
+from hcviz.io_util import atomic_write_text
+from hcviz.observations import ObservationBatch
+from hcviz.params import Params, perception_hash
+
+log = logging.getLogger("hcviz.app")
+
+DAY = 86400.0
+
+# ----------------------------------------------------------------------------------------------
+# Parameters the GUI exposes
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One tunable parameter: where it lives in :class:`Params` and how a slider shows it."""
+
+    section: str
+    name: str
+    label: str
+    min: float
+    max: float
+    step: float
+    hint: str = ""
+    choices: tuple[str, ...] = ()
+    """Non-empty for a choice (dropdown) parameter."""
+
+    @property
+    def key(self) -> str:
+        return f"{self.section}.{self.name}"
+
+    @property
+    def is_int(self) -> bool:
+        return not self.choices and float(self.step).is_integer() and float(self.min).is_integer()
+
+
+PARAM_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("reasoning", "tau_e", "τe (expand)", 0.0, 1.0, 0.01, "Footprint expansion of initial regions"),
+    ParamSpec("reasoning", "tau_e_mode", "τe reading", 0, 0, 0,
+              "scale: footprint scaled by 1+τe about its centroid; buffer: grown by τe metres",
+              choices=("scale", "buffer")),
+    ParamSpec("reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"),
+    ParamSpec("reasoning", "dbscan_eps", "DBSCAN ε (m)", 0.05, 2.0, 0.05, "Chair clustering radius"),
+    ParamSpec("reasoning", "dbscan_min_samples", "DBSCAN min", 1, 10, 1, "Chair clustering min samples"),
+    ParamSpec("reasoning", "tau_d", "τd (m)", 0.0, 2.0, 0.05, "Chairs of one sweep closer than this are one"),
+    ParamSpec("table_rules", "max_normal_angle_deg", "Table tilt (°)", 0.0, 45.0, 1.0, "Max normal angle from vertical"),
+    ParamSpec("table_rules", "min_height", "Table min h (m)", 0.0, 2.0, 0.05, "Minimum tabletop height"),
+    ParamSpec("table_rules", "max_height", "Table max h (m)", 0.0, 2.5, 0.05, "Maximum tabletop height"),
+    ParamSpec("table_rules", "min_area", "Table min area", 0.0, 4.0, 0.05, "Minimum tabletop area (m²)"),
+    ParamSpec("density", "sigma2", "Density σ² (m²)", 0.05, 4.0, 0.05, "Variance of each person's Gaussian"),
+    ParamSpec("density", "near_tolerance", "Near tol. (m)", 0.0, 3.0, 0.05, "A peak this close to a region is 'near'"),
+)
+SPEC_BY_KEY: dict[str, ParamSpec] = {s.key: s for s in PARAM_SPECS}
+
+
+def get_param(params: Params, key: str) -> Any:
+    section, name = key.split(".")
+    return getattr(getattr(params, section), name)
+
+
+def with_param(params: Params, key: str, value: Any) -> Params:
+    """A copy of ``params`` with one ``section.name`` changed (type kept)."""
+    section, name = key.split(".")
+    sub = getattr(params, section)
+    current = getattr(sub, name)
+    if isinstance(current, bool):
+        value = bool(value)
+    elif isinstance(current, int):
+        value = int(round(float(value)))
+    elif isinstance(current, float):
+        value = float(value)
+    elif isinstance(current, str):
+        value = str(value)
+    return dataclasses.replace(params, **{section: dataclasses.replace(sub, **{name: value})})
+
+
+# ----------------------------------------------------------------------------------------------
+# Layers (names shared by the scene and the panels)
+
+LAYERS: tuple[tuple[str, str, bool], ...] = (
+    ("map", "Map", True),
+    ("cloud", "Cloud: current sweep", True),
+    ("cloud_all", "Cloud: all sweeps", False),
+    ("frusta", "Camera frusta", False),
+    ("waypoints", "Waypoints", True),
+    ("chairs", "Chair detections", False),
+    ("clusters", "Chair clusters", True),
+    ("tabletops", "Tabletops", True),
+    ("initial", "Initial regions", False),
+    ("regions", "Final regions", True),
+    ("reference", "Reference regions", True),
+    ("people", "People", False),
+    ("heatmap", "Density heatmap", False),
+    ("peaks", "Density peaks", False),
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reference regions (what the user draws), persisted beside the recording
+
+
+@dataclass
+class RefRegion:
+    """A manual reference region."""
+
+    id: str
+    label: str
+    coords: list[tuple[float, float]]
+
+    def polygon(self) -> Polygon:
+        return Polygon(self.coords)
+
+    @property
+    def area(self) -> float:
+        return float(self.polygon().area) if len(self.coords) >= 3 else 0.0
+
+
+def reference_path(recording: Path) -> Path:
+    """PATH.mcap → PATH.reference.geojson (beside the recording)."""
+    recording = Path(recording)
+    return recording.with_name(recording.stem + ".reference.geojson")
+
+
+def regions_from_geojson(data: Any, source: str = "GeoJSON") -> list[RefRegion]:
+    """Parse a FeatureCollection of Polygons into reference regions; GeoJSONError when it is not one."""
+    if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
+        raise GeoJSONError(f"{source}: not a GeoJSON FeatureCollection")
+    feats = data.get("features")
+    if not isinstance(feats, list):
+        raise GeoJSONError(f"{source}: 'features' is not a list")
+    out: list[RefRegion] = []
+    seen: set[str] = set()
+    for i, feat in enumerate(feats):
+        geom = (feat or {}).get("geometry") if isinstance(feat, dict) else None
+        if not isinstance(geom, dict) or geom.get("type") != "Polygon":
+            kind = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
+            raise GeoJSONError(f"{source}: feature {i} is not a Polygon (got {kind})")
+        rings = geom.get("coordinates")
+        try:
+            ring = [(float(p[0]), float(p[1])) for p in rings[0]]
+        except (TypeError, IndexError, ValueError) as exc:
+            raise GeoJSONError(f"{source}: feature {i} has malformed coordinates") from exc
+        if len(ring) >= 2 and ring[0] == ring[-1]:
+            ring = ring[:-1]
+        if len(ring) < 3 or not all(math.isfinite(c) for p in ring for c in p):
+            raise GeoJSONError(f"{source}: feature {i} needs at least 3 finite vertices")
+        props = feat.get("properties") or {}
+        rid = str(props.get("id", "")) or f"ref-{i + 1}"
+        while rid in seen:
+            rid = f"{rid}-{i + 1}"
+        seen.add(rid)
+        label = str(props.get("label", props.get("name", rid)))
+        out.append(RefRegion(rid, label, ring))
+    return out
+
+
+def regions_to_geojson(regions: Iterable[RefRegion]) -> dict[str, Any]:
+    """The FeatureCollection (map frame, metres) of reference regions."""
+    feats = []
+    for r in regions:
+        ring = [[float(x), float(y)] for x, y in r.coords]
+        if ring:
+            ring.append(ring[0])
+        feats.append({
+            "type": "Feature",
+            "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
+            "geometry": {"type": "Polygon", "coordinates": [ring]},
+        })
+    return {"type": "FeatureCollection", "features": feats}
+
+
+class ReferenceBook:
+    """The reference regions of one recording; every edit is written at once, atomically.
+
+    A file that does not parse is never overwritten: it is renamed to ``*.broken-<time>`` and
+    reported through :attr:`problems` (the app shows a notification and logs it).
+    """
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = None if path is None else Path(path)
+        self.regions: list[RefRegion] = []
+        self.problems: list[str] = []
+        self._lock = threading.RLock()
+        if self.path is not None and self.path.exists():
+            self._load()
+
+    def _load(self) -> None:
+        assert self.path is not None
+        try:
+            data = json.loads(self.path.read_text())
+            self.regions = regions_from_geojson(data, str(self.path))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, GeoJSONError) as exc:
+            stamp = datetime.now().strftime("%Y%m%dT%H%M%S")
+            aside = self.path.with_name(f"{self.path.name}.broken-{stamp}")
+            n = 1
+            while aside.exists():
+                aside = self.path.with_name(f"{self.path.name}.broken-{stamp}-{n}")
+                n += 1
+            self.path.rename(aside)
+            reason = str(exc) if isinstance(exc, GeoJSONError) else f"{self.path}: does not parse ({exc})"
+            msg = f"{reason}; kept aside as {aside.name}, starting with no reference regions"
+            log.warning(msg)
+            self.problems.append(msg)
+            self.regions = []
+
+    def save(self) -> None:
+        if self.path is None:
+            return
+        with self._lock:
+            atomic_write_text(self.path, json.dumps(regions_to_geojson(self.regions), indent=1))
+
+    def get(self, rid: str) -> RefRegion:
+        for r in self.regions:
+            if r.id == rid:
+                return r
+        raise KeyError(rid)
+
+    def _new_id(self) -> str:
+        used = {r.id for r in self.regions}
+        n = len(self.regions) + 1
+        while f"ref-{n}" in used:
+            n += 1
+        return f"ref-{n}"
+
+    def add(self, coords: Sequence[tuple[float, float]], label: str = "") -> RefRegion:
+        if len(coords) < 3:
+            raise HcvizError("a reference region needs at least 3 points")
+        with self._lock:
+            rid = self._new_id()
+            region = RefRegion(rid, label.strip() or rid, [(float(x), float(y)) for x, y in coords])
+            self.regions.append(region)
+            self.save()
+            return region
+
+    def rename(self, rid: str, label: str) -> None:
+        with self._lock:
+            self.get(rid).label = label.strip() or rid
+            self.save()
+
+    def delete(self, rid: str) -> None:
+        with self._lock:
+            self.regions = [r for r in self.regions if r.id != rid]
+            self.save()
+
+    def move_vertex(self, rid: str, index: int, xy: tuple[float, float]) -> None:
+        with self._lock:
+            r = self.get(rid)
+            r.coords[index] = (float(xy[0]), float(xy[1]))
+            self.save()
+
+    def replace(self, regions: list[RefRegion]) -> None:
+        with self._lock:
+            self.regions = list(regions)
+            self.save()
+
+    def polygons(self) -> list[Polygon]:
+        with self._lock:
+            return [r.polygon() for r in self.regions if len(r.coords) >= 3]
+
+    def snapshot(self) -> list[RefRegion]:
+        with self._lock:
+            return copy.deepcopy(self.regions)
+
+
+# ----------------------------------------------------------------------------------------------
+# Where the data comes from
+
+
+class DataSource(Protocol):
+    """What the app reads: a recording with its memory store (or a stand-in in tests)."""
+
+    recording: Path | None
+
+    def sweep_index(self) -> list[Any]:
+        """SweepInfo-like records (sweep_id, waypoint, start_ns, end_ns), in time order."""
+        ...
+
+    def read_sweep(self, sweep_id: int) -> Any:
+        """The Sweep (frames with colour, depth, poses)."""
+        ...
+
+    def read_map(self) -> Any:
+        """The OccupancyMap, or None."""
+        ...
+
+    def open_store(self) -> Any:
+        """A new connection to the memory store (one per thread)."""
+        ...
+
+    def process(self, params: Params, on_sweep: Callable[[Any, int, int], None],
+                stop_event: threading.Event) -> Any:
+        """Run perception over every sweep into the store, calling ``on_sweep`` after each."""
+        ...
+
+
+class RecordingSource:
+    """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
+
+    def __init__(self, recording: Path) -> None:
+        from hcviz.recording.reader import RecordingReader
+
+        self.recording = Path(recording)
+        self._reader_cls = RecordingReader
+        self._index = RecordingReader(self.recording).sweep_index()
+        self._local = threading.local()
+
+    def _reader(self) -> Any:
+        reader = getattr(self._local, "reader", None)
+        if reader is None:
+            reader = self._local.reader = self._reader_cls(self.recording)
+        return reader
+
+    def sweep_index(self) -> list[Any]:
+        return list(self._index)
+
+    def read_sweep(self, sweep_id: int) -> Any:
+        return self._reader().read_sweep(sweep_id)
+
+    def read_map(self) -> Any:
+        return self._reader().read_map()
+
+    def open_store(self) -> Any:
+        from hcviz.pipeline import store_for
+
+        return store_for(self.recording)
+
+    def process(self, params: Params, on_sweep: Callable[[Any, int, int], None],
+                stop_event: threading.Event) -> Any:
+        from hcviz.pipeline import process_recording
+
+        return process_recording(self.recording, params, progress=True, on_sweep=on_sweep,
+                                 stop_event=stop_event)
+
+
+# ----------------------------------------------------------------------------------------------
+# Analysis of the current selection
+
+
+@dataclass
+class AppAnalysis:
+    """What the scene and the metrics show, from one recompute."""
+
+    version: int
+    params: Params
+    sweep_ids: list[int]
+    analysis: Any
+    """``hcviz.pipeline.Analysis`` (reasoning, density, peaks, peak_classes, score, summary)."""
+    batch: ObservationBatch
+    seconds: float
+    stats: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def reasoning(self) -> Any:
+        return self.analysis.reasoning
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        return self.analysis.summary
+
+    @property
+    def n_regions(self) -> int:
+        return len(self.analysis.reasoning.regions)
+
+    @property
+    def n_expanded(self) -> int:
+        return int(sum(1 for r in self.analysis.reasoning.regions if getattr(r, "expanded", False)))
+
+
+@dataclass
+class Progress:
+    """Perception progress over the recording."""
+
+    done: int = 0
+    total: int = 0
+    running: bool = False
+    finished: bool = False
+    error: str | None = None
+    started: float = 0.0
+
+    @property
+    def fraction(self) -> float:
+        return self.done / self.total if self.total else 1.0
+
+
+Listener = Callable[..., None]
+
+
+class AppState:
+    """Shared state of the app (one per server, all clients)."""
+
+    EVENTS = ("params", "window", "sweep", "progress", "analysis", "reference", "draft",
+              "selection", "layers", "message", "play")
+
+    def __init__(self, source: DataSource, params: Params | None = None, *,
+                 reference_file: Path | None = None, paper_n: int = 16) -> None:
+        self.source = source
+        self.defaults = Params()
+        self.params = params or Params()
+        self.index = sorted(source.sweep_index(), key=lambda s: (s.start_ns, s.sweep_id))
+        self._by_id = {int(s.sweep_id): s for s in self.index}
+        if self.index:
+            self.t_start = self.index[0].start_ns * 1e-9
+            self.t_end = max(s.end_ns for s in self.index) * 1e-9
+        else:
+            self.t_start = self.t_end = 0.0
+        self.paper_n = paper_n
+        self._paper_ids: list[int] | None = None
+        self.window: tuple[float, float] = (self.t_start, self.t_end)
+        self.preset = "everything"
+        self.current_sweep: int | None = int(self.index[0].sweep_id) if self.index else None
+        self.layers = {name: default for name, _, default in LAYERS}
+        self.processed: set[int] = set()
+        self.progress = Progress(total=len(self.index))
+        if reference_file is None and source.recording is not None:
+            reference_file = reference_path(source.recording)
+        self.book = ReferenceBook(reference_file)
+        self.draft: list[tuple[float, float]] = []
+        self.draft_label = ""
+        self.selected: str | None = None
+        self.messages: list[tuple[str, str]] = [("warning", p) for p in self.book.problems]
+        self.analysis: AppAnalysis | None = None
+        self.playing = False
+        self.play_step_days = 1.0
+        self.play_interval_s = 0.75
+
+        self._lock = threading.RLock()
+        self._listeners: dict[str, list[Listener]] = {e: [] for e in self.EVENTS}
+        self._cond = threading.Condition()
+        self._dirty = False
+        self._busy = False
+        self._version = 0
+        self._store_version = 0
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._perception: threading.Thread | None = None
+        self._player: threading.Thread | None = None
+        self._store: Any = None
+        self._store_thread: int | None = None
+        self._batch_cache: tuple[Any, ObservationBatch] | None = None
+        self._density_cache: tuple[Any, Any] | None = None
+        self.recompute_errors: list[str] = []
+
+    # -- events ---------------------------------------------------------------------------------
+
+    def on(self, event: str, fn: Listener) -> Listener:
+        """Call ``fn(*args)`` whenever ``event`` happens (see :attr:`EVENTS`)."""
+        if event not in self._listeners:
+            raise ValueError(f"unknown event {event!r}")
+        self._listeners[event].append(fn)
+        return fn
+
+    def _emit(self, event: str, *args: Any) -> None:
+        for fn in list(self._listeners[event]):
+            try:
+                fn(*args)
+            except Exception:  # a broken listener must not break the state
+                log.exception("listener for %s failed", event)
+
+    def notify(self, level: str, text: str) -> None:
+        """Record a user-facing message (shown as a notification in every browser)."""
+        (log.warning if level in ("warning", "error") else log.info)(text)
+        with self._lock:
+            self.messages.append((level, text))
+        self._emit("message", level, text)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def start(self, *, process: bool = True) -> None:
+        """Start the recompute worker and (optionally) perception in the background."""
+        self._load_processed()
+        if self._worker is None:
+            self._worker = threading.Thread(target=self._work_loop, name="hcviz-recompute", daemon=True)
+            self._worker.start()
+        self.request_recompute()
+        if process:
+            self.start_processing()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.playing = False
+        with self._cond:
+            self._cond.notify_all()
+        for t in (self._worker, self._perception, self._player):
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=10)
+
+    def _load_processed(self) -> None:
+        """The sweeps already in the store with the current perception parameters."""
+        store = self.source.open_store()
+        try:
+            done = store.done_sweep_ids(perception_hash(self.params.perception))
+        finally:
+            store.close()
+        with self._lock:
+            self.processed = {int(s) for s in done if int(s) in self._by_id}
+            self.progress.done = len(self.processed)
+            self.progress.finished = self.progress.done >= self.progress.total
+            self._store_version += 1
+        self._emit("progress", self.progress)
+
+    def start_processing(self) -> None:
+        """Run perception over the recording in a background thread (resumes; instant when done)."""
+        with self._lock:
+            if self._perception is not None and self._perception.is_alive():
+                return
+            if self.progress.done >= self.progress.total:
+                self.progress.finished = True
+                self._emit("progress", self.progress)
+                return
+            self.progress.running = True
+            self.progress.started = time.time()
+        self._perception = threading.Thread(target=self._process, name="hcviz-perception", daemon=True)
+        self._perception.start()
+        self._emit("progress", self.progress)
+
+    def _process(self) -> None:
+        def on_sweep(record: Any, n_done: int, n_total: int) -> None:
+            with self._lock:
+                self.processed.add(int(record.sweep_id))
+                self.progress.done = len(self.processed)
+                self.progress.total = max(n_total, len(self.index))
+                self._store_version += 1
+            self._emit("progress", self.progress)
+            self.request_recompute()
+
+        error = None
+        try:
+            report = self.source.process(self.params, on_sweep, self._stop)
+            error = getattr(report, "error", None)
+        except Exception as exc:  # reported to the user; the app keeps running
+            error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
+            log.error("perception failed: %s\n%s", error, traceback.format_exc())
+        with self._lock:
+            self.progress.running = False
+            self.progress.finished = not self._stop.is_set()
+            self.progress.error = error
+            self._store_version += 1
+        if error:
+            self.notify("error", f"perception stopped: {error}")
+        self._emit("progress", self.progress)
+        self.request_recompute()
+
+    def wait_until_processed(self, timeout: float | None = None) -> bool:
+        """Block until perception finished and the analysis covers it; False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            with self._lock:
+                done = not self.progress.running and (self._perception is None or not self._perception.is_alive())
+            if done:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                return self.wait_idle(left)
+            if deadline is not None and time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+
+    # -- selection of sweeps --------------------------------------------------------------------
+
+    def paper_ids(self) -> list[int]:
+        if self._paper_ids is None:
+            from hcviz.pipeline import paper_subset
+
+            self._paper_ids = list(paper_subset(self.index, self.paper_n))
+        return self._paper_ids
+
+    def window_sweep_ids(self) -> list[int]:
+        """Every sweep of the recording the current selection takes (processed or not)."""
+        with self._lock:
+            if self.preset == "paper":
+                return sorted(self.paper_ids())
+            t0, t1 = self.window
+            return [int(s.sweep_id) for s in self.index if t0 - 1e-6 <= s.start_ns * 1e-9 <= t1 + 1e-6]
+
+    def selected_sweep_ids(self) -> list[int]:
+        """The processed sweeps the reasoning uses."""
+        with self._lock:
+            return [i for i in self.window_sweep_ids() if i in self.processed]
+
+    def days(self) -> float:
+        """Length of the recording in days."""
+        return (self.t_end - self.t_start) / DAY
+
+    def set_window_days(self, d0: float, d1: float) -> None:
+        """Set the window in days from the recording's start (the time range slider)."""
+        self.set_window(self.t_start + min(d0, d1) * DAY, self.t_start + max(d0, d1) * DAY, preset="custom")
+
+    def set_window(self, t0: float, t1: float, *, preset: str = "custom") -> None:
+        t0, t1 = max(self.t_start, min(t0, t1)), min(self.t_end, max(t0, t1))
+        with self._lock:
+            if (t0, t1) == self.window and preset == self.preset:
+                return
+            self.window = (t0, t1)
+            self.preset = preset
+        self._emit("window", self.window, self.preset)
+        self.request_recompute()
+
+    def apply_preset(self, preset: str, days: float | None = None) -> None:
+        """'everything', 'paper' (the paper's 16-sweep subset) or 'first' (the first ``days`` days)."""
+        if preset == "everything":
+            self.set_window(self.t_start, self.t_end, preset="everything")
+        elif preset == "paper":
+            with self._lock:
+                self.preset = "paper"
+                self.window = (self.t_start, self.t_end)
+            self._emit("window", self.window, self.preset)
+            self.request_recompute()
+        elif preset == "first":
+            d = 1.0 if days is None else float(days)
+            self.set_window(self.t_start, self.t_start + d * DAY, preset="first")
+        else:
+            raise ValueError(f"unknown preset {preset!r}")
+
+    def set_current_sweep(self, sweep_id: int) -> None:
+        sweep_id = int(sweep_id)
+        if sweep_id not in self._by_id:
+            raise KeyError(f"no sweep {sweep_id} in the recording")
+        with self._lock:
+            if sweep_id == self.current_sweep:
+                return
+            self.current_sweep = sweep_id
+        self._emit("sweep", sweep_id)
+
+    def sweep_info(self, sweep_id: int) -> Any:
+        return self._by_id[int(sweep_id)]
+
+    # -- play -----------------------------------------------------------------------------------
+
+    def play(self) -> None:
+        """Grow the window day by day through the recording (from its start, or from where it is)."""
+        with self._lock:
+            if self.playing:
+                return
+            self.playing = True
+            t0, t1 = self.window
+            if self.preset == "paper" or t1 >= self.t_end - 1:
+                t0, t1 = self.t_start, self.t_start
+            self.window, self.preset = (t0, t1), "custom"
+        self._emit("window", self.window, self.preset)
+        self._emit("play", True)
+        self._player = threading.Thread(target=self._play_loop, name="hcviz-play", daemon=True)
+        self._player.start()
+
+    def pause(self) -> None:
+        with self._lock:
+            was = self.playing
+            self.playing = False
+        if was:
+            self._emit("play", False)
+
+    def _play_loop(self) -> None:
+        while self.playing and not self._stop.is_set():
+            t0, t1 = self.window
+            t1 = min(self.t_end, t1 + self.play_step_days * DAY)
+            self.set_window(t0, t1, preset="custom")
+            ids = self.window_sweep_ids()
+            if ids:
+                self.set_current_sweep(ids[-1])
+            if t1 >= self.t_end:
+                break
+            self._stop.wait(self.play_interval_s)
+        self.pause()
+
+    # -- parameters -----------------------------------------------------------------------------
+
+    def set_param(self, key: str, value: Any) -> None:
+        """Change one parameter (``section.name``); redraws the regions, no reload."""
+        if key not in SPEC_BY_KEY:
+            raise KeyError(f"not a tunable parameter: {key}")
+        with self._lock:
+            new = with_param(self.params, key, value)
+            if new == self.params:
+                return
+            self.params = new
+        self._emit("params", self.params)
+        self.request_recompute()
+
+    def set_params(self, params: Params) -> None:
+        """Replace every tunable parameter (perception parameters stay: they need a re-run)."""
+        with self._lock:
+            merged = dataclasses.replace(params, perception=self.params.perception)
+            if merged == self.params:
+                return
+            self.params = merged
+        self._emit("params", self.params)
+        self.request_recompute()
+
+    def reset_params(self) -> None:
+        self.set_params(self.defaults)
+
+    def save_params(self, path: Path) -> Path:
+        path = Path(path)
+        self.params.to_json(path)
+        self.notify("info", f"parameters saved to {path}")
+        return path
+
+    def load_params(self, path: Path) -> None:
+        try:
+            params = Params.from_json(path)
+        except ValueError as exc:
+            self.notify("error", str(exc))
+            raise HcvizError(str(exc)) from exc
+        self.set_params(params)
+        self.notify("info", f"parameters loaded from {path}")
+
+    def params_path(self) -> Path:
+        rec = self.source.recording
+        return Path("params.json") if rec is None else rec.with_name(rec.stem + ".params.json")
+
+    # -- layers ---------------------------------------------------------------------------------
+
+    def set_layer(self, name: str, visible: bool) -> None:
+        if name not in self.layers:
+            raise KeyError(f"unknown layer {name!r}")
+        with self._lock:
+            if self.layers[name] == bool(visible):
+                return
+            self.layers[name] = bool(visible)
+        self._emit("layers", name, bool(visible))
+
+    # -- annotation -----------------------------------------------------------------------------
+
+    def add_draft_point(self, x: float, y: float) -> None:
+        with self._lock:
+            self.draft.append((float(x), float(y)))
+        self._emit("draft", list(self.draft))
+
+    def undo_draft_point(self) -> None:
+        with self._lock:
+            if self.draft:
+                self.draft.pop()
+        self._emit("draft", list(self.draft))
+
+    def cancel_draft(self) -> None:
+        with self._lock:
+            self.draft = []
+        self._emit("draft", [])
+
+    def finish_draft(self, label: str | None = None) -> RefRegion | None:
+        """Close the polygon being drawn into a reference region (saved at once)."""
+        with self._lock:
+            pts = list(self.draft)
+            if len(pts) < 3:
+                self.notify("warning", "a reference region needs at least 3 points")
+                return None
+            poly = Polygon(pts)
+            if not poly.is_valid:
+                fixed = poly.buffer(0)
+                if fixed.geom_type != "Polygon" or fixed.is_empty:
+                    self.notify("warning", "the drawn outline crosses itself; undo a point and try again")
+                    return None
+                pts = list(fixed.exterior.coords)[:-1]
+            region = self.book.add(pts, label if label is not None else self.draft_label)
+            self.draft = []
+            self.selected = region.id
+        self._emit("draft", [])
+        self._reference_changed()
+        self._emit("selection", self.selected)
+        return region
+
+    def select_reference(self, rid: str | None) -> None:
+        with self._lock:
+            if rid is not None:
+                self.book.get(rid)
+            if rid == self.selected:
+                return
+            self.selected = rid
+        self._emit("selection", rid)
+
+    def select_at(self, x: float, y: float) -> str | None:
+        """Select the reference region under a floor point (the smallest one), or none."""
+        hits = [(r.area, r.id) for r in self.book.snapshot()
+                if len(r.coords) >= 3 and r.polygon().buffer(0.05).contains(Point(x, y))]
+        rid = min(hits)[1] if hits else None
+        self.select_reference(rid)
+        return rid
+
+    def rename_reference(self, rid: str, label: str) -> None:
+        self.book.rename(rid, label)
+        self._reference_changed()
+
+    def delete_reference(self, rid: str) -> None:
+        self.book.delete(rid)
+        with self._lock:
+            if self.selected == rid:
+                self.selected = None
+        self._reference_changed()
+        self._emit("selection", self.selected)
+
+    def move_vertex(self, rid: str, index: int, x: float, y: float) -> None:
+        self.book.move_vertex(rid, index, (x, y))
+        self._reference_changed()
+
+    def import_reference(self, data: bytes | str | dict, *, replace: bool = False, source: str = "upload") -> int:
+        """Add (or replace with) the regions of a GeoJSON; returns how many were imported."""
+        try:
+            obj = data if isinstance(data, dict) else json.loads(data)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            self.notify("error", f"{source}: not JSON ({exc})")
+            raise GeoJSONError(f"{source}: not JSON ({exc})") from exc
+        try:
+            regions = regions_from_geojson(obj, source)
+        except GeoJSONError as exc:
+            self.notify("error", str(exc))
+            raise
+        with self._lock:
+            current = [] if replace else self.book.snapshot()
+            used = {r.id for r in current}
+            for r in regions:
+                if r.id in used:
+                    r.id = f"{r.id}-imp{uuid.uuid4().hex[:4]}"
+                used.add(r.id)
+            self.book.replace(current + regions)
+        self._reference_changed()
+        self.notify("info", f"imported {len(regions)} reference region(s) from {source}")
+        return len(regions)
+
+    def export_reference(self) -> dict[str, Any]:
+        return regions_to_geojson(self.book.snapshot())
+
+    def _reference_changed(self) -> None:
+        self._emit("reference", self.book.snapshot())
+        self.request_recompute()
+
+    # -- recompute ------------------------------------------------------------------------------
+
+    def request_recompute(self) -> None:
+        """Ask the worker for a new analysis of the current state (coalesces with pending ones)."""
+        with self._cond:
+            self._dirty = True
+            self._cond.notify_all()
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until no recompute is pending or running; False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while self._dirty or self._busy:
+                if self._worker is None or not self._worker.is_alive():
+                    break
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(timeout=0.1 if left is None else min(left, 0.1))
+        if self._worker is None or not self._worker.is_alive():
+            if self._dirty:
+                self.recompute_now()
+        return True
+
+    def _work_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                while not self._dirty and not self._stop.is_set():
+                    self._cond.wait(timeout=0.5)
+                if self._stop.is_set():
+                    return
+                self._dirty = False
+                self._busy = True
+            try:
+                self.recompute_now()
+            except Exception as exc:
+                msg = f"recompute failed: {type(exc).__name__}: {exc}"
+                log.error("%s\n%s", msg, traceback.format_exc())
+                self.recompute_errors.append(msg)
+                self.notify("error", msg)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+        if self._store is not None:
+            self._store.close()
+
+    def _worker_store(self) -> Any:
+        ident = threading.get_ident()
+        if self._store is None or self._store_thread != ident:
+            self._store = self.source.open_store()
+            self._store_thread = ident
+        return self._store
+
+    def recompute_now(self) -> AppAnalysis:
+        """Reasoning + density + scoring of the current selection (runs in the caller's thread)."""
+        from hcviz.analysis import (
+            classify_peaks,
+            density_map,
+            find_peaks,
+            observed_mask_from_cells,
+            score_regions,
+        )
+        from hcviz.pipeline import Analysis, density_grid
+        from hcviz.reasoning import run_reasoning
+
+        started = time.perf_counter()
+        with self._lock:
+            params = self.params
+            ids = self.selected_sweep_ids()
+            store_version = self._store_version
+            reference = self.book.polygons()
+        store = self._worker_store()
+        key = (tuple(ids), store_version)
+        stats: dict[str, float] = {}
+        t = time.perf_counter()
+        if self._batch_cache is not None and self._batch_cache[0] == key:
+            batch = self._batch_cache[1]
+        else:
+            batch = store.query(None, sweep_ids=ids) if ids else ObservationBatch.empty()
+            self._batch_cache = (key, batch)
+        stats["query_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        reasoning = run_reasoning(batch, params)
+        stats["reasoning_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        dparams = dataclasses.replace(params.density, near_tolerance=0.0)
+        dkey = (key, dparams)
+        persons = batch.select(batch.kind == "person")
+        if self._density_cache is not None and self._density_cache[0] == dkey:
+            dmap, peaks = self._density_cache[1]
+        else:
+            cells, cell_res = store.coverage(sweep_ids=ids) if ids else (np.zeros((0, 2), np.int32), 0.1)
+            grid = density_grid(cells, cell_res, params.density.resolution)
+            observed = observed_mask_from_cells(cells, cell_res, grid)
+            dmap = density_map(persons.xyz[:, :2], grid, observed, params.density)
+            peaks = find_peaks(dmap, params.density)
+            self._density_cache = (dkey, (dmap, peaks))
+        stats["density_s"] = time.perf_counter() - t
+        polys = [r.polygon for r in reasoning.regions]
+        classes = classify_peaks(peaks, polys, params.density.near_tolerance)
+        score = score_regions(polys, reference) if reference else None
+        summary = _summary(reasoning, persons, peaks, classes, score, ids)
+        analysis = Analysis(reasoning, dmap, peaks, classes, score, len(persons), list(ids), summary)
+        with self._lock:
+            self._version += 1
+            result = AppAnalysis(self._version, params, list(ids), analysis, batch,
+                                 time.perf_counter() - started, stats)
+            self.analysis = result
+        self._emit("analysis", result)
+        return result
+
+    # -- export ---------------------------------------------------------------------------------
+
+    def export_dir(self) -> Path:
+        rec = self.source.recording
+        return Path("exports") if rec is None else rec.with_name(rec.stem + ".exports")
+
+    def regions_geojson(self) -> dict[str, Any]:
+        """The final regions of the last analysis as GeoJSON (a planner's input)."""
+        from hcviz.reasoning import regions_to_geojson as to_geojson
+
+        a = self.analysis or self.recompute_now()
+        return to_geojson(a.reasoning)
+
+    def summary(self) -> dict[str, Any]:
+        """The summary JSON (the DESIGN §4 evaluate keys, plus the parameters and the window)."""
+        a = self.analysis or self.recompute_now()
+        out = copy.deepcopy(a.summary)
+        out["parameters"] = self.params.to_dict()
+        out["window"] = {"preset": self.preset, "t0": self.window[0], "t1": self.window[1],
+                         "sweep_ids": list(a.sweep_ids)}
+        out["recording"] = None if self.source.recording is None else str(self.source.recording)
+        return out
+
+    def export_files(self) -> dict[str, Path]:
+        """Write regions.geojson and summary.json into the export folder beside the recording."""
+        out = self.export_dir()
+        paths = {"regions": out / "regions.geojson", "summary": out / "summary.json"}
+        atomic_write_text(paths["regions"], json.dumps(self.regions_geojson(), indent=1))
+        atomic_write_text(paths["summary"], json.dumps(self.summary(), indent=2, default=_json_default))
+        return paths
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _summary(reasoning: Any, persons: ObservationBatch, peaks: np.ndarray, classes: Any, score: Any,
+             ids: Sequence[int]) -> dict[str, Any]:
+    """The same keys as ``hcviz.pipeline.analyse``'s summary."""
+    regions = reasoning.regions
+    summary: dict[str, Any] = {
+        "sweeps": len(ids),
+        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
+        "regions": {"generated": len(regions),
+                    "expanded": int(sum(1 for r in regions if getattr(r, "expanded", False)))},
+        "density": {
+            "person_detections": len(persons),
+            "peaks": int(len(peaks)),
+            "within": int(classes.within),
+            "near": int(classes.near),
+            "outside": int(classes.outside),
+            "coverage": (classes.within + classes.near) / len(peaks) if len(peaks) else 0.0,
+        },
+    }
+    if score is not None:
+        summary["regions"].update(
+            reference=int(score.reference), reference_covered=int(score.reference_covered),
+            extra=int(score.extra), mean_iou=float(score.mean_iou),
+            area_precision=float(getattr(score, "area_precision", float("nan"))),
+            area_recall=float(getattr(score, "area_recall", float("nan"))),
+        )
+    return summary
