@@ -3,11 +3,14 @@
 A world is plain data; ``hcviz.sim.worldfile`` reads and validates its JSON form
 (docs/world-format.md). Dynamics (chairs moving, people's schedules) live in
 ``hcviz.sim.dynamics``; rendering in ``hcviz.sim.render``.
-Coordinates: map frame, metres, z up, floor at z = 0.
+Coordinates: map frame, metres, z up, floor at z = 0. Angles (yaw) in radians, counter-clockwise
+from +x. A chair's yaw is the direction a person sitting on it faces (towards its table); a person's
+yaw is the direction they face. Hours of the day are UTC hours (0–24).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -15,7 +18,24 @@ RoomKind = Literal["office", "meeting", "kitchen", "storage", "corridor"]
 TableKind = Literal["desk", "meeting", "counter", "kitchen_table", "storage"]
 SurfaceKind = Literal["safebox", "cabinet", "coffee_table", "shelf"]
 
+ROOM_KINDS: tuple[str, ...] = ("office", "meeting", "kitchen", "storage", "corridor")
+TABLE_KINDS: tuple[str, ...] = ("desk", "meeting", "counter", "kitchen_table", "storage")
+SURFACE_KINDS: tuple[str, ...] = ("safebox", "cabinet", "coffee_table", "shelf")
+
 Point2 = tuple[float, float]
+
+# Physical sizes shared by dynamics, the renderer and the truth (metres).
+CHAIR_SIZE = 0.5
+"""A chair's footprint is a CHAIR_SIZE x CHAIR_SIZE square centred on (x, y), turned by yaw."""
+CHAIR_SEAT_HEIGHT = 0.45
+CHAIR_BACK_HEIGHT = 0.9
+CHAIR_RADIUS = CHAIR_SIZE / math.sqrt(2.0)
+"""Circumradius of the chair footprint: a chair centre this far from a table never touches it."""
+PERSON_RADIUS = 0.25
+PERSON_HEIGHT = 1.75
+ROBOT_RADIUS = 0.3
+WAYPOINT_CLEARANCE = 0.8
+"""Waypoints keep at least this distance from tables and surfaces."""
 
 
 @dataclass(frozen=True)
@@ -36,6 +56,15 @@ class Wall:
     y1: float
     height: float = 2.5
     thickness: float = 0.1
+
+
+@dataclass(frozen=True)
+class Door:
+    """A gap of ``width`` metres in the walls, centred on (x, y) (on a room boundary)."""
+
+    x: float
+    y: float
+    width: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +111,24 @@ class Person:
     chair: str | None = None
     arrive_hour: float = 8.5
     leave_hour: float = 17.0
+    breaks: list[tuple[float, float]] = field(default_factory=lambda: [(10.25, 0.25), (12.0, 0.5), (15.0, 0.2)])
+    """Kitchen breaks as (start hour, duration in hours)."""
+    workdays: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    """Days of the week this person works (0 = Monday)."""
+    absence_rate: float = 0.08
+    """Probability of missing a workday (holiday, sick, travel)."""
+
+
+@dataclass(frozen=True)
+class Meeting:
+    """A recurring meeting at a (meeting) table."""
+
+    id: str
+    table: str
+    weekdays: list[int]
+    start_hour: float
+    duration_h: float
+    attendees: list[str]
 
 
 @dataclass(frozen=True)
@@ -103,6 +150,10 @@ class World:
     people: list[Person] = field(default_factory=list)
     waypoints: list[Waypoint] = field(default_factory=list)
     seed: int = 0
+    doors: list[Door] = field(default_factory=list)
+    meetings: list[Meeting] = field(default_factory=list)
+    patrol_sweeps_per_day: int | None = None
+    """Default sweeps a day for ``patrol_schedule`` (None: 4 x number of waypoints)."""
 
     def bounds(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) of all rooms."""
@@ -115,3 +166,47 @@ class World:
             if t.id == table_id:
                 return t
         raise KeyError(table_id)
+
+    def room(self, name: str) -> Room:
+        for r in self.rooms:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    def chair(self, chair_id: str) -> Chair:
+        for c in self.chairs:
+            if c.id == chair_id:
+                return c
+        raise KeyError(chair_id)
+
+    def person(self, person_id: str) -> Person:
+        for p in self.people:
+            if p.id == person_id:
+                return p
+        raise KeyError(person_id)
+
+    def waypoint(self, waypoint_id: str) -> Waypoint:
+        for w in self.waypoints:
+            if w.id == waypoint_id:
+                return w
+        raise KeyError(waypoint_id)
+
+    def used_tables(self) -> list[Table]:
+        """The tables people use (those that get a reference region)."""
+        return [t for t in self.tables if t.used]
+
+    def chairs_of(self, table_id: str) -> list[Chair]:
+        """The chairs whose home is ``table_id``."""
+        return [c for c in self.chairs if c.table == table_id]
+
+
+def chair_footprint(x: float, y: float, yaw: float, size: float = CHAIR_SIZE) -> list[Point2]:
+    """The chair's square footprint (counter-clockwise corners) at pose (x, y, yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    h = size / 2.0
+    return [(x + c * dx - s * dy, y + s * dx + c * dy) for dx, dy in ((-h, -h), (h, -h), (h, h), (-h, h))]
+
+
+def rect(x0: float, y0: float, x1: float, y1: float) -> list[Point2]:
+    """Counter-clockwise axis-aligned rectangle."""
+    return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
