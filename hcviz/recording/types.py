@@ -68,3 +68,19 @@ class OccupancyMap:
     """(rows, cols) int8, row 0 at origin y."""
     resolution: float
     origin_xy: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class SweepInfo:
+    """One entry of a recording's sweep index (from the ``/hcviz/sweep`` marker topic)."""
+
+    sweep_id: int
+    waypoint: str
+    start_ns: int
+    end_ns: int
+    pattern: str = "complete"
+
+    @property
+    def t(self) -> float:
+        """Sweep time, seconds since the epoch (its start)."""
+        return self.start_ns * 1e-9

@@ -1,0 +1,665 @@
+"""Read hcviz (and compatible ROS 2) MCAP recordings as a stream of sweeps.
+
+Streaming: :meth:`RecordingReader.sweeps` walks the file once, record by record (mcap's
+non-seeking ``StreamReader``), keeps only the undecoded messages of the sweep in progress, and
+decodes images only for the sweeps asked for. A file without a summary (a recording cut short)
+still reads up to the break. With a summary, :meth:`read_sweep` and ``sweeps(ids)`` seek to a
+sweep's time range through the MCAP chunk index. See docs/recording-format.md.
+"""
+
+from __future__ import annotations
+
+import bisect
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import SeekingReader
+from mcap.records import Channel, DataEnd, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+
+from hcviz.errors import RecordingError
+from hcviz.geometry import CameraIntrinsics, quat_xyzw_to_matrix
+from hcviz.recording import images
+from hcviz.recording.tf import TFBuffer
+from hcviz.recording.types import MAP_FRAME, Frame, OccupancyMap, Sweep, SweepInfo
+from hcviz.recording.writer import (
+    CAMERA_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_TOPIC,
+    MAP_TOPIC,
+    SWEEP_STATUS_NAME,
+    SWEEP_TOPIC,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+_IMAGE = "sensor_msgs/Image"
+_COMPRESSED = "sensor_msgs/CompressedImage"
+_CAMERA_INFO = "sensor_msgs/CameraInfo"
+_TF = "tf2_msgs/TFMessage"
+_GRID = "nav_msgs/OccupancyGrid"
+_DIAG = "diagnostic_msgs/DiagnosticArray"
+
+
+def _norm(schema_name: str) -> str:
+    return schema_name.replace("/msg/", "/")
+
+
+@dataclass(frozen=True)
+class RecordingTopics:
+    """Topic names a reader looks for. ``color``/``depth`` match the raw topic or its
+    ``/compressed`` sibling (sensor_msgs/Image or CompressedImage)."""
+
+    color: str = COLOR_TOPIC
+    depth: str = DEPTH_TOPIC
+    camera_info: str = CAMERA_INFO_TOPIC
+    tf: str = TF_TOPIC
+    tf_static: str = TF_STATIC_TOPIC
+    sweep: str = SWEEP_TOPIC
+    map: str = MAP_TOPIC
+
+
+class _Broken(Exception):
+    def __init__(self, offset: int, reason: str) -> None:
+        super().__init__(reason)
+        self.offset = offset
+        self.reason = reason
+
+
+def _header(data: bytes) -> tuple[int, str]:
+    """(stamp_ns, frame_id) of a CDR message that starts with a std_msgs/Header."""
+    fmt = "<" if data[1] & 1 else ">"
+    sec, nsec, n = struct.unpack_from(fmt + "iII", data, 4)
+    frame_id = bytes(data[16 : 16 + max(n - 1, 0)]).decode("utf-8", "replace")
+    return sec * 1_000_000_000 + nsec, frame_id
+
+
+def _stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def parse_occupancy_grid(data: bytes) -> OccupancyMap:
+    """Decode a CDR nav_msgs/OccupancyGrid quickly (the int8[] payload as one numpy view)."""
+    fmt = "<" if data[1] & 1 else ">"
+    body = memoryview(data)[4:]
+    off = 0
+
+    def align(n: int) -> None:
+        nonlocal off
+        off = (off + n - 1) // n * n
+
+    def take(code: str, size: int, n: int = 1) -> tuple[Any, ...]:
+        nonlocal off
+        align(size)
+        v = struct.unpack_from(fmt + code * n, body, off)
+        off += size * n
+        return v
+
+    take("i", 4)
+    take("I", 4)
+    (slen,) = take("I", 4)
+    off += slen
+    take("i", 4)
+    take("I", 4)
+    (res,) = take("f", 4)
+    (width,) = take("I", 4)
+    (height,) = take("I", 4)
+    px, py, _pz, _qx, _qy, _qz, _qw = take("d", 8, 7)
+    (n,) = take("I", 4)
+    if n != width * height or off + n > len(body):
+        raise ValueError(f"occupancy grid of {width}x{height} has {n} cells")
+    grid = np.frombuffer(body[off : off + n], dtype=np.int8).reshape(height, width).copy()
+    return OccupancyMap(grid, float(res), (float(px), float(py)))
+
+
+def _intrinsics(info: Any) -> CameraIntrinsics:
+    k = list(info.k)
+    return CameraIntrinsics(int(info.width), int(info.height), float(k[0]), float(k[4]), float(k[2]), float(k[5]))
+
+
+def _marker_info(msg: Any) -> SweepInfo | None:
+    for st in getattr(msg, "status", []) or []:
+        vals = {kv.key: kv.value for kv in (st.values or [])}
+        if st.name == SWEEP_STATUS_NAME or "sweep_id" in vals:
+            return SweepInfo(
+                int(vals["sweep_id"]),
+                str(vals.get("waypoint", "")),
+                int(vals["start_ns"]),
+                int(vals["end_ns"]),
+                str(vals.get("pattern", "unknown")),
+            )
+    return None
+
+
+def _pattern_of(n: int) -> str:
+    return {51: "complete", 17: "medium"}.get(n, "unknown")
+
+
+class RecordingReader:
+    """Reads sweeps of RGB-D frames with poses from an MCAP recording.
+
+    ``tf_tolerance_s``: how far from a frame stamp the nearest TF sample may be when it cannot be
+    interpolated. ``pair_tolerance_s``: colour, depth and camera_info of one frame are paired by
+    header stamp (exactly, else nearest within this). ``sweep_gap_s``: without a sweep marker
+    topic, frames separated by more than this start a new sweep.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        topics: RecordingTopics = RecordingTopics(),
+        map_frame: str = MAP_FRAME,
+        tf_tolerance_s: float = 0.5,
+        tf_max_interp_gap_s: float = 2.0,
+        pair_tolerance_s: float = 0.02,
+        sweep_gap_s: float = 8.0,
+    ) -> None:
+        self.path = Path(path)
+        self.topics_config = topics
+        self.map_frame = map_frame
+        self.tf_tolerance_ns = int(tf_tolerance_s * 1e9)
+        self.tf_max_interp_gap_ns = int(tf_max_interp_gap_s * 1e9)
+        self.pair_tolerance_ns = int(pair_tolerance_s * 1e9)
+        self.sweep_gap_ns = int(sweep_gap_s * 1e9)
+        self._margin_ns = max(self.tf_tolerance_ns, self.tf_max_interp_gap_ns) + 1_000_000_000
+        self._decoders = DecoderFactory()
+        self._index: list[SweepInfo] | None = None
+        self._static: list[tuple[str, str, np.ndarray]] | None = None
+        self.truncation: str | None = None
+        """Set when a scan met the end of a truncated/corrupt file (a one-line description)."""
+        if not self.path.is_file():
+            raise RecordingError(f"{self.path}: no such recording file")
+        with open(self.path, "rb") as fh:
+            magic = fh.read(8)
+        if magic != MCAP_MAGIC:
+            raise RecordingError(f"{self.path}: not an MCAP file (starts with {magic!r})")
+        self._summary = self._read_summary()
+        if self._summary is not None:
+            chans = {
+                c.id: (c.topic, self._summary.schemas[c.schema_id].name if c.schema_id else "")
+                for c in self._summary.channels.values()
+            }
+        else:
+            chans = self._scan_channels()
+        self.topics: dict[str, str] = {t: s for t, s in chans.values()}
+        """Every topic in the recording → its schema name."""
+        self._role_topic = self._resolve_roles(self.topics)
+        self._check_required()
+
+    # -- opening -----------------------------------------------------------------------------
+
+    @property
+    def has_index(self) -> bool:
+        """Whether the file has an MCAP summary (chunk index) for random access."""
+        return self._summary is not None
+
+    def _read_summary(self) -> Any:
+        try:
+            with open(self.path, "rb") as fh:
+                s = SeekingReader(fh).get_summary()
+            if s is None or not s.chunk_indexes:
+                return None
+            return s
+        except Exception:  # noqa: BLE001 - any failure means: no usable summary
+            return None
+
+    def _color_candidates(self, base: str) -> list[str]:
+        if base.endswith("/compressed"):
+            return [base, base[: -len("/compressed")]]
+        return [base, base + "/compressed"]
+
+    def _resolve_roles(self, topics: dict[str, str]) -> dict[str, str]:
+        cfg = self.topics_config
+        roles: dict[str, str] = {}
+        for role, base in (("color", cfg.color), ("depth", cfg.depth)):
+            for cand in self._color_candidates(base):
+                if cand in topics and _norm(topics[cand]) in (_IMAGE, _COMPRESSED):
+                    roles[role] = cand
+                    break
+        for role, name, typ in (
+            ("camera_info", cfg.camera_info, _CAMERA_INFO),
+            ("tf", cfg.tf, _TF),
+            ("tf_static", cfg.tf_static, _TF),
+            ("sweep", cfg.sweep, _DIAG),
+            ("map", cfg.map, _GRID),
+        ):
+            if name in topics and _norm(topics[name]) == typ:
+                roles[role] = name
+        return roles
+
+    def _missing(self, roles: dict[str, str]) -> list[str]:
+        cfg = self.topics_config
+        out = []
+        if "color" not in roles:
+            out.append(f"colour ({' or '.join(self._color_candidates(cfg.color))}, sensor_msgs Image/CompressedImage)")
+        if "depth" not in roles:
+            out.append(f"depth ({' or '.join(self._color_candidates(cfg.depth))}, sensor_msgs Image/CompressedImage)")
+        if "camera_info" not in roles:
+            out.append(f"camera_info ({cfg.camera_info}, sensor_msgs/CameraInfo)")
+        if "tf" not in roles and "tf_static" not in roles:
+            out.append(f"transforms ({cfg.tf} or {cfg.tf_static}, tf2_msgs/TFMessage)")
+        return out
+
+    def _check_required(self) -> None:
+        missing = self._missing(self._role_topic)
+        if missing:
+            found = ", ".join(f"{t} [{s}]" for t, s in sorted(self.topics.items())) or "none"
+            raise RecordingError(f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}")
+
+    def _scan_channels(self) -> dict[int, tuple[str, str]]:
+        """Without a summary: read channel records from the start until the required topics
+        are all seen (or the file ends)."""
+        schemas: dict[int, str] = {}
+        chans: dict[int, tuple[str, str]] = {}
+        try:
+            with open(self.path, "rb") as fh:
+                for rec in StreamReader(fh).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+                    elif isinstance(rec, Channel):
+                        chans[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                        topics = {t: s for t, s in chans.values()}
+                        roles = self._resolve_roles(topics)
+                        if not self._missing(roles) and "sweep" in roles:
+                            break
+                    elif isinstance(rec, DataEnd):
+                        break
+        except Exception:  # noqa: BLE001 - a broken file: keep what was seen
+            pass
+        return chans
+
+    # -- low-level message access ---------------------------------------------------------
+
+    def _role_of(self, channel: Channel, schema: Schema | None) -> str | None:
+        for role, topic in self._role_topic.items():
+            if channel.topic == topic:
+                return role
+        # Topics first seen in a stream after the open-time scan (files without summary).
+        if schema is not None:
+            roles = self._resolve_roles({channel.topic: schema.name})
+            for role, topic in roles.items():
+                if role not in self._role_topic and topic == channel.topic:
+                    self._role_topic[role] = topic
+                    return role
+        return None
+
+    def _stream_messages(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """Every message in file order, without seeking; raises _Broken at a truncation."""
+        schemas: dict[int, Schema] = {}
+        chans: dict[int, Channel] = {}
+        with open(self.path, "rb") as fh:
+            it = iter(StreamReader(fh).records)
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    return
+                except Exception as e:  # noqa: BLE001 - any parse failure is a break in the file
+                    raise _Broken(fh.tell(), f"{type(e).__name__}: {e}".strip()) from None
+                if isinstance(rec, Message):
+                    ch = chans.get(rec.channel_id)
+                    if ch is not None:
+                        yield schemas.get(ch.schema_id), ch, rec
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    chans[rec.id] = rec
+                elif isinstance(rec, DataEnd):
+                    return
+
+    def _seek_messages(
+        self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        with open(self.path, "rb") as fh:
+            r = SeekingReader(fh)
+            try:
+                yield from r.iter_messages(
+                    topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True
+                )
+            except Exception as e:  # noqa: BLE001
+                raise RecordingError(f"{self.path}: corrupt chunk ({type(e).__name__}: {e})") from None
+
+    def _decode(self, schema: Schema | None, data: bytes, topic: str) -> Any:
+        dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
+        if dec is None:
+            raise RecordingError(f"{self.path}: topic {topic} has no ros2msg schema to decode it")
+        try:
+            return dec(data)
+        except Exception as e:  # noqa: BLE001
+            raise RecordingError(f"{self.path}: cannot decode a {schema.name} message on {topic}: {e}") from None
+
+    # -- sweep index ------------------------------------------------------------------------
+
+    def sweep_index(self) -> list[SweepInfo]:
+        """Every sweep of the recording, in file order, from the marker topic (fast: with a
+        summary only the marker chunks are read). Without a marker topic, frames are grouped by
+        time gaps longer than ``sweep_gap_s`` (sweep ids 0.., waypoint ``""``)."""
+        if self._index is not None:
+            return list(self._index)
+        if "sweep" in self._role_topic or self._summary is None:
+            index = self._marker_index()
+        else:
+            index = []
+        if not index and "sweep" not in self._role_topic:
+            index = self._gap_index()
+        self._index = index
+        return list(index)
+
+    def _marker_index(self) -> list[SweepInfo]:
+        out: list[SweepInfo] = []
+        if self._summary is not None:
+            msgs: Iterable[tuple[Schema | None, Channel, Message]] = self._seek_messages([self._role_topic["sweep"]])
+        else:
+            msgs = self._stream_messages()
+        try:
+            for schema, ch, msg in msgs:
+                if self._role_of(ch, schema) == "sweep":
+                    info = _marker_info(self._decode(schema, msg.data, ch.topic))
+                    if info is not None:
+                        out.append(info)
+        except _Broken as b:
+            self.truncation = f"{self.path}: truncated at byte {b.offset} after {len(out)} complete sweeps ({b.reason})"
+        seen: set[int] = set()
+        return [s for s in out if not (s.sweep_id in seen or seen.add(s.sweep_id))]
+
+    def _gap_index(self) -> list[SweepInfo]:
+        stamps: list[int] = []
+        color = self._role_topic["color"]
+        msgs = self._seek_messages([color]) if self._summary is not None else self._stream_messages()
+        try:
+            for _schema, ch, msg in msgs:
+                if ch.topic == color:
+                    stamps.append(_header(msg.data)[0])
+        except _Broken as b:
+            self.truncation = f"{self.path}: truncated at byte {b.offset} ({b.reason})"
+        stamps.sort()
+        out: list[SweepInfo] = []
+        group: list[int] = []
+        for s in stamps:
+            if group and s - group[-1] > self.sweep_gap_ns:
+                out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
+                group = []
+            group.append(s)
+        if group:
+            out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
+        return out
+
+    # -- sweeps -----------------------------------------------------------------------------
+
+    def sweeps(self, sweep_ids: set[int] | None = None) -> Iterator[Sweep]:
+        """Yield the sweeps (all, or those in ``sweep_ids``) one at a time, in file order.
+
+        Sweeps not asked for are skipped without decoding their images. On a truncated or
+        corrupt file every complete sweep before the break is yielded, then RecordingError.
+        """
+        wanted = None if sweep_ids is None else {int(i) for i in sweep_ids}
+        if wanted is not None and self._summary is not None:
+            for info in self.sweep_index():
+                if info.sweep_id in wanted:
+                    yield self._read_range(info)
+            return
+        yield from self._stream_sweeps(wanted)
+
+    def _stream_sweeps(self, wanted: set[int] | None) -> Iterator[Sweep]:
+        asm = _Assembler(self)
+        marker_mode = "sweep" in self._role_topic or self._summary is None
+        pending: list[SweepInfo] = [] if marker_mode else self.sweep_index()
+        done = 0
+        try:
+            for schema, ch, msg in self._stream_messages():
+                while pending and msg.log_time > pending[0].end_ns + self._margin_ns:
+                    info = pending.pop(0)
+                    done += 1
+                    sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+                    if sweep is not None:
+                        yield sweep
+                role = self._role_of(ch, schema)
+                if role == "sweep":
+                    marker_mode = True
+                    info = _marker_info(self._decode(schema, msg.data, ch.topic))
+                    if info is None:
+                        continue
+                    done += 1
+                    sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+                    if sweep is not None:
+                        yield sweep
+                elif role is not None:
+                    asm.feed(role, schema, ch.topic, msg)
+        except _Broken as b:
+            self.truncation = f"{self.path}: truncated at byte {b.offset} after {done} complete sweeps ({b.reason})"
+            raise RecordingError(self.truncation) from None
+        for info in pending:
+            sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+            if sweep is not None:
+                yield sweep
+
+    def read_sweep(self, sweep_id: int) -> Sweep:
+        """One sweep by id: seeks to its time range when the file has a summary, else scans."""
+        if self._summary is not None:
+            for info in self.sweep_index():
+                if info.sweep_id == int(sweep_id):
+                    return self._read_range(info)
+            ids = [s.sweep_id for s in self.sweep_index()]
+            raise RecordingError(f"{self.path}: no sweep {sweep_id} (the recording has {len(ids)} sweeps)")
+        try:
+            for sweep in self._stream_sweeps({int(sweep_id)}):
+                return sweep
+        except RecordingError as e:
+            raise RecordingError(f"{e} (sweep {sweep_id} not found before the break)") from None
+        raise RecordingError(f"{self.path}: no sweep {sweep_id}")
+
+    def static_transforms(self) -> list[tuple[str, str, np.ndarray]]:
+        """Every (parent, child, T_parent_child) on the static TF topic."""
+        if self._static is None:
+            out: list[tuple[str, str, np.ndarray]] = []
+            topic = self._role_topic.get("tf_static")
+            if topic is not None:
+                msgs = self._seek_messages([topic]) if self._summary is not None else self._stream_messages()
+                tmp = _Assembler(self)
+                try:
+                    for schema, ch, msg in msgs:
+                        if ch.topic == topic:
+                            tmp.feed("tf_static", schema, ch.topic, msg)
+                except _Broken:
+                    pass
+                out = tmp.static
+            self._static = out
+        return list(self._static)
+
+    def _read_range(self, info: SweepInfo) -> Sweep:
+        asm = _Assembler(self)
+        asm.static = self.static_transforms()
+        topics = [self._role_topic[r] for r in ("color", "depth", "camera_info", "tf") if r in self._role_topic]
+        for schema, ch, msg in self._seek_messages(
+            topics, info.start_ns - self._margin_ns, info.end_ns + self._margin_ns + 1
+        ):
+            role = self._role_of(ch, schema)
+            if role is not None:
+                asm.feed(role, schema, ch.topic, msg)
+        sweep = asm.complete(info, True)
+        assert sweep is not None
+        return sweep
+
+    def read_map(self) -> OccupancyMap | None:
+        """The last occupancy grid on the map topic, or None when there is none."""
+        topic = self._role_topic.get("map")
+        if topic is None and self._summary is not None:
+            return None
+        last: bytes | None = None
+        msgs = self._seek_messages([topic]) if (self._summary is not None and topic) else self._stream_messages()
+        try:
+            for schema, ch, msg in msgs:
+                if self._role_of(ch, schema) == "map":
+                    last = msg.data
+        except _Broken:
+            pass
+        if last is None:
+            return None
+        try:
+            return parse_occupancy_grid(last)
+        except Exception as e:  # noqa: BLE001
+            raise RecordingError(f"{self.path}: bad occupancy grid on {self.topics_config.map}: {e}") from None
+
+    def __enter__(self) -> RecordingReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+class _Assembler:
+    """Holds the undecoded messages of the sweep in progress and turns them into a Sweep."""
+
+    MAX_PENDING = 4000
+
+    def __init__(self, reader: RecordingReader) -> None:
+        self.r = reader
+        self.colors: dict[int, tuple[str, Schema | None, str, bytes]] = {}
+        self.depths: dict[int, tuple[Schema | None, str, bytes]] = {}
+        self.infos: dict[int, tuple[Schema | None, str, bytes]] = {}
+        self.last_info: tuple[Schema | None, str, bytes] | None = None
+        self.tf_raw: list[tuple[int, Schema | None, str, bytes]] = []
+        self.static: list[tuple[str, str, np.ndarray]] = []
+
+    def feed(self, role: str, schema: Schema | None, topic: str, msg: Message) -> None:
+        data = msg.data
+        if role == "color":
+            stamp, frame_id = _header(data)
+            self.colors[stamp] = (frame_id, schema, topic, data)
+            if len(self.colors) > self.MAX_PENDING:
+                del self.colors[min(self.colors)]
+        elif role == "depth":
+            self.depths[_header(data)[0]] = (schema, topic, data)
+            if len(self.depths) > self.MAX_PENDING:
+                del self.depths[min(self.depths)]
+        elif role == "camera_info":
+            entry = (schema, topic, data)
+            self.infos[_header(data)[0]] = entry
+            self.last_info = entry
+            if len(self.infos) > self.MAX_PENDING:
+                del self.infos[min(self.infos)]
+        elif role == "tf":
+            self.tf_raw.append((msg.log_time, schema, topic, data))
+            if len(self.tf_raw) % 2048 == 0:
+                oldest = min(self.colors) if self.colors else msg.log_time
+                self._prune_tf(oldest - self.r._margin_ns)
+        elif role == "tf_static":
+            m = self.r._decode(schema, data, topic)
+            for t in m.transforms:
+                self.static.append((t.header.frame_id, t.child_frame_id, _matrix(t.transform)))
+
+    def _prune_tf(self, before_ns: int) -> None:
+        times = [t for t, *_ in self.tf_raw]
+        i = bisect.bisect_left(times, before_ns) if times == sorted(times) else 0
+        if i > 0:
+            del self.tf_raw[:i]
+
+    def _nearest(self, table: dict[int, Any], stamp: int) -> Any:
+        hit = table.get(stamp)
+        if hit is not None:
+            return hit
+        best, best_d = None, self.r.pair_tolerance_ns + 1
+        for s, v in table.items():
+            d = abs(s - stamp)
+            if d < best_d:
+                best, best_d = v, d
+        return best
+
+    def _tf_buffer(self, info: SweepInfo) -> TFBuffer:
+        buf = TFBuffer(self.r.tf_tolerance_ns, self.r.tf_max_interp_gap_ns)
+        for parent, child, m in self.static:
+            buf.set_static(parent, child, m)
+        lo, hi = info.start_ns - self.r._margin_ns, info.end_ns + self.r._margin_ns
+        for log_time, schema, topic, data in self.tf_raw:
+            if not lo <= log_time <= hi:
+                continue
+            m = self.r._decode(schema, data, topic)
+            for t in m.transforms:
+                tr, q = t.transform.translation, t.transform.rotation
+                buf.add(
+                    t.header.frame_id, t.child_frame_id, _stamp_ns(t.header.stamp),
+                    np.array([tr.x, tr.y, tr.z]), np.array([q.x, q.y, q.z, q.w]),
+                )
+        return buf
+
+    def complete(self, info: SweepInfo, decode: bool) -> Sweep | None:
+        """Finish sweep ``info``: build it (``decode``) or drop it; forget what it consumed."""
+        stamps = sorted(s for s in self.colors if info.start_ns <= s <= info.end_ns)
+        sweep = None
+        if decode:
+            sweep = Sweep(info.sweep_id, info.waypoint, info.start_ns, info.end_ns, pattern=info.pattern)
+            tf = self._tf_buffer(info)
+            for idx, stamp in enumerate(stamps):
+                frame = self._frame(stamp, idx, tf, sweep.warnings)
+                if frame is not None:
+                    sweep.frames.append(frame)
+        for table in (self.colors, self.depths, self.infos):
+            for s in [s for s in table if s <= info.end_ns]:
+                del table[s]
+        self._prune_tf(info.end_ns - self.r._margin_ns)
+        return sweep
+
+    def _frame(self, stamp: int, idx: int, tf: TFBuffer, warnings: list[str]) -> Frame | None:
+        r = self.r
+        frame_id, cschema, ctopic, cdata = self.colors[stamp]
+        t_s = f"frame {idx} (t={stamp / 1e9:.3f})"
+        dep = self._nearest(self.depths, stamp)
+        if dep is None:
+            warnings.append(f"{t_s}: no depth image within {r.pair_tolerance_ns / 1e6:.0f} ms, skipped")
+            return None
+        inf = self._nearest(self.infos, stamp) or self.last_info
+        if inf is None:
+            warnings.append(f"{t_s}: no camera_info, skipped")
+            return None
+        pose = tf.lookup(r.map_frame, frame_id, stamp)
+        if pose is None:
+            warnings.append(f"{t_s}: {tf.why_missing(r.map_frame, frame_id, stamp)}, skipped")
+            return None
+        k = _intrinsics(r._decode(inf[0], inf[2], inf[1]))
+        try:
+            color = self._color(cschema, ctopic, cdata)
+            depth = self._depth(*dep)
+        except images.ImageDecodeError as e:
+            warnings.append(f"{t_s}: {e}, skipped")
+            return None
+        if color.shape[:2] != depth.shape or (k.width, k.height) != (color.shape[1], color.shape[0]):
+            warnings.append(
+                f"{t_s}: sizes differ (colour {color.shape[1]}x{color.shape[0]}, depth "
+                f"{depth.shape[1]}x{depth.shape[0]}, camera_info {k.width}x{k.height}), skipped"
+            )
+            return None
+        return Frame(stamp, color, depth, k, pose, index=idx, camera_frame=frame_id)
+
+    def _color(self, schema: Schema | None, topic: str, data: bytes) -> np.ndarray:
+        m = self.r._decode(schema, data, topic)
+        try:
+            if schema is not None and _norm(schema.name) == _COMPRESSED:
+                return images.color_from_compressed(m.format, m.data)
+            return images.color_from_image(m.encoding, m.height, m.width, m.step, m.data)
+        except images.UnknownEncodingError as e:
+            raise RecordingError(f"{self.r.path}: {e} on topic {topic}") from None
+
+    def _depth(self, schema: Schema | None, topic: str, data: bytes) -> np.ndarray:
+        m = self.r._decode(schema, data, topic)
+        try:
+            if schema is not None and _norm(schema.name) == _COMPRESSED:
+                return images.depth_from_compressed(m.format, m.data)
+            return images.depth_from_image(m.encoding, m.height, m.width, m.step, m.is_bigendian, m.data)
+        except images.UnknownEncodingError as e:
+            raise RecordingError(f"{self.r.path}: {e} on topic {topic}") from None
+
+
+def _matrix(transform: Any) -> np.ndarray:
+    tr, q = transform.translation, transform.rotation
+    m = np.eye(4)
+    m[:3, :3] = quat_xyzw_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+    m[:3, 3] = [tr.x, tr.y, tr.z]
+    return m
