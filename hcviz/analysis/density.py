@@ -1,0 +1,261 @@
+"""People density: a sum of isotropic Gaussians over the observed floor, and its peaks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy import ndimage
+from shapely.geometry import Polygon
+
+from hcviz.params import DensityParams
+
+TRUNCATE = 5.0
+"""The fast map's Gaussian kernel is cut at this many σ (the tail beyond is < 4e-6 of the peak)."""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular floor grid in map coordinates. Rows run along y, columns along x.
+
+    ``origin`` is the (x, y) of the outer corner of cell (0, 0); cell (row r, col c) spans
+    ``[x0 + c·res, x0 + (c+1)·res) × [y0 + r·res, y0 + (r+1)·res)``, its centre half a cell in.
+    """
+
+    origin: tuple[float, float]
+    resolution: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def from_bounds(cls, xmin: float, ymin: float, xmax: float, ymax: float, resolution: float) -> Grid:
+        """The grid of ``resolution`` covering the box (at least one cell each way)."""
+        if resolution <= 0:
+            raise ValueError(f"grid resolution must be > 0, got {resolution}")
+        rows = max(1, int(np.ceil((ymax - ymin) / resolution - 1e-9)))
+        cols = max(1, int(np.ceil((xmax - xmin) / resolution - 1e-9)))
+        return cls(origin=(float(xmin), float(ymin)), resolution=float(resolution), shape=(rows, cols))
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax)."""
+        x0, y0 = self.origin
+        return (x0, y0, x0 + self.shape[1] * self.resolution, y0 + self.shape[0] * self.resolution)
+
+    def centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates: (xs (cols,), ys (rows,))."""
+        x0, y0 = self.origin
+        r = self.resolution
+        return x0 + (np.arange(self.shape[1]) + 0.5) * r, y0 + (np.arange(self.shape[0]) + 0.5) * r
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        """(N, 2) int (row, col) of points (may lie outside the grid)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        c = np.floor((xy[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        r = np.floor((xy[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        return np.column_stack([r, c])
+
+    def xy_of(self, rc: np.ndarray) -> np.ndarray:
+        """(N, 2) xy centres of (row, col) cells."""
+        rc = np.asarray(rc).reshape(-1, 2)
+        return np.column_stack([self.origin[0] + (rc[:, 1] + 0.5) * self.resolution,
+                                self.origin[1] + (rc[:, 0] + 0.5) * self.resolution])
+
+
+@dataclass
+class DensityMap:
+    """Person density (detections per m²) on a grid. ``values`` is NaN where ``observed`` is False."""
+
+    grid: Grid
+    values: np.ndarray
+    observed: np.ndarray
+
+    @property
+    def max(self) -> float:
+        v = self.values[self.observed]
+        return float(np.nanmax(v)) if v.size and np.isfinite(v).any() else 0.0
+
+
+def _observed_or_all(grid: Grid, observed: np.ndarray | None) -> np.ndarray:
+    if observed is None:
+        return np.ones(grid.shape, bool)
+    observed = np.asarray(observed, dtype=bool)
+    if observed.shape != grid.shape:
+        raise ValueError(f"observed mask has shape {observed.shape}, the grid {grid.shape}")
+    return observed
+
+
+def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
+    """Bilinear splat of unit masses onto cell centres (mass is kept, position to second order)."""
+    fx = (xy[:, 0] - x0) / res - 0.5
+    fy = (xy[:, 1] - y0) / res - 0.5
+    ix, iy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ax, ay = fx - ix, fy - iy
+    rows, cols = shape
+    out = np.zeros(rows * cols)
+    for dy, wy in ((0, 1.0 - ay), (1, ay)):
+        for dx, wx in ((0, 1.0 - ax), (1, ax)):
+            r, c = iy + dy, ix + dx
+            ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+            out += np.bincount(r[ok] * cols + c[ok], weights=(wy * wx)[ok], minlength=rows * cols)
+    return out.reshape(shape)
+
+
+def density_map(person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None = None,
+                params: DensityParams | None = None) -> DensityMap:
+    """Sum over detections of the normalised 2D Gaussian pdf with variance ``params.sigma2`` (m²).
+
+    A single detection integrates to one; at distance r its density is
+    ``exp(-r²/2σ²) / (2πσ²)``. Computed fast: the detections are splatted bilinearly onto a grid
+    padded by 5σ (so detections just outside still contribute), filtered by a separable Gaussian
+    (``scipy.ndimage.gaussian_filter``, σ in cells, cut at 5σ) and divided by the cell area.
+    Against the exact per-detection sum (:func:`density_map_naive`) the error is the bilinear
+    splat's, O((res/σ)²) relative. Cells not in ``observed`` are NaN.
+    """
+    params = params or DensityParams()
+    if params.sigma2 <= 0:
+        raise ValueError(f"sigma2 must be > 0, got {params.sigma2}")
+    obs = _observed_or_all(grid, observed)
+    xy = np.asarray(person_xy, dtype=np.float64).reshape(-1, 2)
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    res = grid.resolution
+    sigma_cells = np.sqrt(params.sigma2) / res
+    pad = int(np.ceil(TRUNCATE * sigma_cells)) + 1
+    rows, cols = grid.shape
+    shape = (rows + 2 * pad, cols + 2 * pad)
+    x0, y0 = grid.origin[0] - pad * res, grid.origin[1] - pad * res
+    if len(xy):
+        hist = _splat(xy, x0, y0, res, shape)
+        dens = ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=TRUNCATE)
+        dens = dens[pad:pad + rows, pad:pad + cols] / (res * res)
+    else:
+        dens = np.zeros(grid.shape)
+    dens = np.maximum(dens, 0.0)  # filter round-off
+    dens[~obs] = np.nan
+    return DensityMap(grid=grid, values=dens, observed=obs)
+
+
+def density_map_naive(person_xy: np.ndarray, grid: Grid, params: DensityParams | None = None,
+                      observed: np.ndarray | None = None) -> np.ndarray:
+    """The exact per-detection sum of Gaussian pdfs at every cell centre (the baseline)."""
+    params = params or DensityParams()
+    xs, ys = grid.centers()
+    xy = np.asarray(person_xy, dtype=np.float64).reshape(-1, 2)
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    out = np.zeros(grid.shape)
+    norm = 1.0 / (2 * np.pi * params.sigma2)
+    for px, py in xy:
+        gx = np.exp(-((xs - px) ** 2) / (2 * params.sigma2))
+        gy = np.exp(-((ys - py) ** 2) / (2 * params.sigma2))
+        out += np.outer(gy, gx)
+    out *= norm
+    if observed is not None:
+        out[~_observed_or_all(grid, observed)] = np.nan
+    return out
+
+
+def observed_mask_from_cells(cells: np.ndarray, cell_res: float, grid: Grid) -> np.ndarray:
+    """Rasterise observed floor cells of a global lattice onto ``grid``.
+
+    The memory stores observed cells as integer lattice indices ``(ix, iy) = floor((x, y) /
+    cell_res)``. A grid cell is observed when its centre falls in an observed lattice cell, or an
+    observed lattice cell's centre falls in it (so neither a finer nor a coarser lattice loses cells).
+    """
+    if cell_res <= 0:
+        raise ValueError(f"cell_res must be > 0, got {cell_res}")
+    mask = np.zeros(grid.shape, bool)
+    cells = np.asarray(cells).reshape(-1, 2).astype(np.int64)
+    if len(cells) == 0:
+        return mask
+    lo = cells.min(axis=0)
+    hi = cells.max(axis=0)
+    lattice = np.zeros((hi[1] - lo[1] + 1, hi[0] - lo[0] + 1), bool)  # rows = iy
+    lattice[cells[:, 1] - lo[1], cells[:, 0] - lo[0]] = True
+    xs, ys = grid.centers()
+    ix = np.floor(xs / cell_res).astype(np.int64) - lo[0]
+    iy = np.floor(ys / cell_res).astype(np.int64) - lo[1]
+    okx = (ix >= 0) & (ix < lattice.shape[1])
+    oky = (iy >= 0) & (iy < lattice.shape[0])
+    sub = lattice[np.ix_(iy[oky], ix[okx])]
+    mask[np.ix_(oky, okx)] = sub
+    centres = (cells + 0.5) * cell_res
+    rc = grid.cell_of(centres)
+    ok = (rc[:, 0] >= 0) & (rc[:, 0] < grid.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < grid.shape[1])
+    mask[rc[ok, 0], rc[ok, 1]] = True
+    return mask
+
+
+def find_peaks(dm: DensityMap, params: DensityParams | None = None) -> np.ndarray:
+    """Local density peaks, (P, 2) xy, strongest first.
+
+    A candidate is an observed cell that is the maximum of its 3×3 neighbourhood (unobserved
+    neighbours count as -inf) and reaches ``peak_min_fraction`` × the map's maximum (so the tails
+    and flat noise of a sparse map yield no peaks; with no detection there is no peak). Candidates
+    are then kept greedily by value; one closer than ``peak_min_distance`` to a kept peak is
+    suppressed (non-maximum suppression), so kept peaks are at least that far apart.
+    """
+    params = params or DensityParams()
+    v = np.where(dm.observed & np.isfinite(dm.values), dm.values, -np.inf)
+    vmax = float(v.max()) if v.size else -np.inf
+    if not np.isfinite(vmax) or vmax <= 0:
+        return np.zeros((0, 2))
+    local = ndimage.maximum_filter(v, size=3, mode="constant", cval=-np.inf)
+    cand = (v >= local) & (v >= params.peak_min_fraction * vmax) & (v > 0)
+    rc = np.argwhere(cand)
+    order = np.argsort(-v[cand], kind="stable")
+    rc = rc[order]
+    xy = dm.grid.xy_of(rc)
+    kept: list[int] = []
+    d2 = params.peak_min_distance ** 2
+    for i in range(len(xy)):
+        if kept:
+            k = xy[kept]
+            if (((k - xy[i]) ** 2).sum(axis=1) < d2).any():
+                continue
+        kept.append(i)
+    return xy[kept]
+
+
+@dataclass(frozen=True)
+class PeakClasses:
+    """Peaks against the regions: inside one, near one (within the tolerance), or outside all."""
+
+    within: int
+    near: int
+    outside: int
+    labels: list[str]
+
+    @property
+    def fraction_within_or_near(self) -> float:
+        n = self.within + self.near + self.outside
+        return (self.within + self.near) / n if n else 0.0
+
+
+def classify_peaks(peaks_xy: np.ndarray, regions: list[Polygon], near_tolerance: float) -> PeakClasses:
+    """Label each peak ``within`` (inside or on a region), ``near`` (distance ≤ ``near_tolerance``
+    to the nearest region) or ``outside``."""
+    pts = np.asarray(peaks_xy, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        return PeakClasses(0, 0, 0, [])
+    if not regions:
+        return PeakClasses(0, 0, len(pts), ["outside"] * len(pts))
+    geoms = np.array(regions, dtype=object)
+    points = shapely.points(pts)
+    d = shapely.distance(points[:, None], geoms[None, :]).min(axis=1)
+    inside = shapely.intersects(points[:, None], geoms[None, :]).any(axis=1)
+    labels = np.where(inside, "within", np.where(d <= near_tolerance, "near", "outside")).tolist()
+    return PeakClasses(within=labels.count("within"), near=labels.count("near"),
+                       outside=labels.count("outside"), labels=labels)
+
+
+def density_coverage(dm: DensityMap, regions: list[Polygon]) -> float:
+    """Fraction of the observed density mass that lies inside the regions (cell centres)."""
+    v = np.where(dm.observed & np.isfinite(dm.values), dm.values, 0.0)
+    total = v.sum()
+    if total <= 0 or not regions:
+        return 0.0
+    xs, ys = dm.grid.centers()
+    gx, gy = np.meshgrid(xs, ys)
+    union = shapely.union_all(np.array(regions, dtype=object))
+    inside = shapely.intersects_xy(union, gx.ravel(), gy.ravel()).reshape(dm.grid.shape)
+    return float(v[inside].sum() / total)

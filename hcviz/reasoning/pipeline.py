@@ -1,0 +1,113 @@
+"""The whole of Algorithm 1 from a mixed observation batch, and its GeoJSON export."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from hcviz.analysis.geojson import polygon_coordinates
+from hcviz.observations import ObservationBatch
+from hcviz.params import Params
+from hcviz.reasoning._geom import kind_mask, take
+from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
+from hcviz.reasoning.regions import Association, Region, _regions
+from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
+
+
+@dataclass(frozen=True)
+class ReasoningResult:
+    """Everything Algorithm 1 produced for one time window.
+
+    ``counts`` keys: ``chair_detections`` (after per-sweep de-duplication by tau_d, the paper's
+    figure), ``chair_detections_raw``, ``chair_clusters``, ``tabletop_candidates`` (all stored
+    horizontal planes in the window), ``tabletop_observations`` (those passing the table rules),
+    ``tabletops`` (tracked tables), ``initial_regions`` (table + chair initial regions),
+    ``expanded_regions`` (table regions that a chair region expanded), ``regions``.
+    """
+
+    tables: list[TrackedTable]
+    clusters: list[ChairCluster]
+    table_regions_initial: list[Polygon]
+    chair_regions_initial: list[Polygon]
+    regions: list[Region]
+    chair_detections: int
+    counts: dict[str, int]
+    warnings: tuple[str, ...] = ()
+    chairs: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
+    """The de-duplicated chair detections (``ChairCluster.members`` index these rows)."""
+    tabletops: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
+    """The tabletop observations that passed the rules (``TrackedTable.members`` index these rows)."""
+
+
+def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = None, t1: float | None = None,
+                  association: Association = "all") -> ReasoningResult:
+    """Algorithm 1 on a mixed batch (tabletop candidates, chairs, people are ignored).
+
+    Restricts to ``t0 <= t <= t1`` when given, filters the tabletop candidates by the table rules,
+    de-duplicates chairs per sweep by ``tau_d``, clusters them (DBSCAN), tracks the tables and
+    builds the regions (:func:`~hcviz.reasoning.regions.compute_regions`). An empty window, chairs
+    without tables or tables without chairs give an empty or partial result, never an error.
+    """
+    warnings: list[str] = []
+    if len(obs) and (t0 is not None or t1 is not None):
+        w = np.ones(len(obs), bool)
+        if t0 is not None:
+            w &= obs.t >= t0
+        if t1 is not None:
+            w &= obs.t <= t1
+        obs = take(obs, w)
+    if len(obs) == 0:
+        obs = ObservationBatch.empty()
+    is_top = kind_mask(obs, "tabletop")
+    is_chair = kind_mask(obs, "chair")
+    n_candidates = int(is_top.sum())
+    raw_chairs = take(obs, is_chair)
+    tops = filter_tabletops(take(obs, is_top), params.table_rules)
+    chairs = dedupe_chairs(raw_chairs, params.reasoning.tau_d)
+    clusters = cluster_chairs(chairs, params.reasoning, warnings=warnings)
+    tables = track_tables(tops, warnings=warnings)
+    t_init, c_init, regions = _regions(tables, clusters, params.reasoning, association)
+    if not tables and clusters:
+        warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
+    counts = {
+        "chair_detections": len(chairs),
+        "chair_detections_raw": len(raw_chairs),
+        "chair_clusters": len(clusters),
+        "tabletop_candidates": n_candidates,
+        "tabletop_observations": len(tops),
+        "tabletops": len(tables),
+        "initial_regions": len(t_init) + len(c_init),
+        "expanded_regions": sum(r.expanded for r in regions),
+        "regions": len(regions),
+    }
+    return ReasoningResult(
+        tables=tables, clusters=clusters, table_regions_initial=list(t_init),
+        chair_regions_initial=list(c_init), regions=regions, chair_detections=len(chairs), counts=counts,
+        warnings=tuple(warnings), chairs=chairs, tabletops=tops,
+    )
+
+
+def regions_to_geojson(result: ReasoningResult) -> dict[str, Any]:
+    """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
+
+    One Polygon per region; properties ``id``, ``source_table``, ``chair_clusters``, ``area``
+    (m²), ``expanded`` and ``height`` (the source table's mean height, m).
+    """
+    heights = {t.id: t.height for t in result.tables}
+    features = []
+    for r in result.regions:
+        features.append({
+            "type": "Feature",
+            "id": r.id,
+            "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(r.polygon)},
+            "properties": {
+                "id": r.id, "source_table": r.source_table, "chair_clusters": list(r.chair_clusters),
+                "area": round(r.area, 6), "expanded": r.expanded,
+                "height": round(float(heights.get(r.source_table, float("nan"))), 6),
+            },
+        })
+    return {"type": "FeatureCollection", "features": features,
+            "hcviz": {"frame": "map", "units": "m", "kind": "regions"}}
