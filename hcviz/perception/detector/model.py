@@ -1,0 +1,127 @@
+"""A compact CenterNet-style detector (torch only, no torchvision).
+
+Input: RGB 320 × 240 (a 640 × 480 frame is resized first), normalised to [-1, 1].
+Backbone: a small residual CNN down to stride 32; a feature-pyramid decoder back up to stride 4
+(80 × 60). Heads at stride 4: one heatmap per class (sigmoid; object centres are Gaussian peaks),
+the box size (log width and height in output cells) and the sub-cell centre offset.
+About 1.2 M parameters, ~0.6 GMAC per 320 × 240 image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812 - the usual name
+from torch import nn
+
+INPUT_W, INPUT_H = 320, 240
+STRIDE = 4
+CLASSES: tuple[str, ...] = ("chair", "person")
+
+
+def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class _Res(nn.Module):
+    """Basic residual block (two 3 × 3 convolutions)."""
+
+    def __init__(self, c: int) -> None:
+        super().__init__()
+        self.c1 = _cbr(c, c)
+        self.c2 = nn.Sequential(nn.Conv2d(c, c, 3, 1, 1, bias=False), nn.BatchNorm2d(c))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.c2(self.c1(x)), inplace=True)
+
+
+class CenterNetSmall(nn.Module):
+    """Heatmaps (n_classes), size (2: log w, log h in output cells) and offset (2) at stride 4."""
+
+    def __init__(self, n_classes: int = len(CLASSES), widths: tuple[int, ...] = (24, 32, 64, 112, 160),
+                 head: int = 48, in_channels: int = 3) -> None:
+        super().__init__()
+        w0, w1, w2, w3, w4 = widths
+        self.n_classes = n_classes
+        self.stem = _cbr(in_channels, w0, 2)                    # /2
+        self.s1 = nn.Sequential(_cbr(w0, w1, 2), _Res(w1))      # /4
+        self.s2 = nn.Sequential(_cbr(w1, w2, 2), _Res(w2))      # /8
+        self.s3 = nn.Sequential(_cbr(w2, w3, 2), _Res(w3))      # /16
+        self.s4 = nn.Sequential(_cbr(w3, w4, 2), _Res(w4))      # /32
+        self.l4 = _cbr(w4, head, k=1)
+        self.l3 = _cbr(w3, head, k=1)
+        self.l2 = _cbr(w2, head, k=1)
+        self.l1 = _cbr(w1, head, k=1)
+        self.m3, self.m2, self.m1 = _cbr(head, head), _cbr(head, head), _cbr(head, head)
+        self.hm = nn.Sequential(_cbr(head, head), nn.Conv2d(head, n_classes, 1))
+        self.reg = nn.Sequential(_cbr(head, head), nn.Conv2d(head, 4, 1))
+        nn.init.constant_(self.hm[-1].bias, -math.log((1 - 0.01) / 0.01))
+
+    @staticmethod
+    def _up(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        return F.interpolate(x, size=like.shape[-2:], mode="nearest")
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(heatmap logits (B, C, H/4, W/4), regression (B, 4, H/4, W/4): log w, log h, dx, dy)."""
+        c1 = self.s1(self.stem(x))
+        c2 = self.s2(c1)
+        c3 = self.s3(c2)
+        c4 = self.s4(c3)
+        p = self.l4(c4)
+        p = self.m3(self.l3(c3) + self._up(p, c3))
+        p = self.m2(self.l2(c2) + self._up(p, c2))
+        p = self.m1(self.l1(c1) + self._up(p, c1))
+        return self.hm(p), self.reg(p)
+
+
+def n_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def preprocess(images: list[np.ndarray]) -> torch.Tensor:
+    """(B, 3, 240, 320) float tensor in [-1, 1] of RGB uint8 images of any size (resized, area)."""
+    import cv2
+
+    out = np.empty((len(images), INPUT_H, INPUT_W, 3), np.uint8)
+    for i, im in enumerate(images):
+        im = np.asarray(im)
+        if im.ndim != 3 or im.shape[2] != 3:
+            raise ValueError(f"detector input must be (H, W, 3) RGB, got shape {im.shape}")
+        out[i] = im if im.shape[:2] == (INPUT_H, INPUT_W) else cv2.resize(
+            im, (INPUT_W, INPUT_H), interpolation=cv2.INTER_AREA)
+    t = torch.from_numpy(out).permute(0, 3, 1, 2).float()
+    return t.mul_(1.0 / 127.5).sub_(1.0)
+
+
+def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, top_k: int = 50,
+           scale_xy: tuple[float, float] = (1.0, 1.0)) -> list[list[tuple[int, float, tuple[float, ...]]]]:
+    """Peaks of the heatmaps → per image a list of (class index, score, (u0, v0, u1, v1)).
+
+    Boxes are in model-input pixels times ``scale_xy`` (to map back to the original image).
+    """
+    hm = torch.sigmoid(hm_logits)
+    peak = F.max_pool2d(hm, 3, 1, 1)
+    hm = hm * (peak == hm)
+    b, c, h, w = hm.shape
+    scores, idx = hm.view(b, -1).topk(min(top_k, c * h * w))
+    out: list[list[tuple[int, float, tuple[float, ...]]]] = []
+    sx, sy = scale_xy
+    for i in range(b):
+        keep = scores[i] >= score_threshold
+        dets = []
+        for s, k in zip(scores[i][keep].tolist(), idx[i][keep].tolist()):
+            cls, pix = divmod(k, h * w)
+            yy, xx = divmod(pix, w)
+            lw, lh, dx, dy = reg[i, :, yy, xx].tolist()
+            cx, cy = (xx + dx) * STRIDE, (yy + dy) * STRIDE
+            bw, bh = math.exp(min(lw, 6.0)) * STRIDE, math.exp(min(lh, 6.0)) * STRIDE
+            u0 = max(0.0, cx - bw / 2) * sx
+            v0 = max(0.0, cy - bh / 2) * sy
+            u1 = min(float(INPUT_W), cx + bw / 2) * sx
+            v1 = min(float(INPUT_H), cy + bh / 2) * sy
+            dets.append((cls, float(s), (u0, v0, u1, v1)))
+        out.append(dets)
+    return out

@@ -1,0 +1,131 @@
+"""Lifting a 2D detection box to a 3D object in the map frame (centroid + floor footprint).
+
+Robust to the background inside the box: only the central part of the box is used, depth beyond
+``max_range`` is ignored, floor points (z < 0.05 m) are dropped, and only the points of the
+*nearest dense depth mode* (a depth histogram; the object is in front of its background) are kept.
+The camera sees the object's front surface, so the centroid is pushed back along the viewing ray
+by half a typical object depth. The footprint is the convex hull of the kept points' xy together
+with a nominal square around the centroid (the front surface alone is a sliver).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from hcviz.geometry import CameraIntrinsics
+from hcviz.params import PerceptionParams
+
+FLOOR_Z = 0.05
+CENTRAL_FRACTION = {"chair": 0.7, "person": 0.6}
+"""Fraction of the box (width and height, centred) whose depth is used."""
+HALF_DEPTH = {"chair": 0.2, "person": 0.12}
+"""Half the typical depth of the object: the push-back from the seen surface to the centre (m)."""
+EXTENT = {"chair": 0.45, "person": 0.35}
+"""Points farther than this from the depth mode (along the ray) are background (m)."""
+NOMINAL_SIZE = {"chair": 0.5, "person": 0.5}
+"""Side of the nominal footprint square (m)."""
+BORDER_MARGIN = 2.0
+"""A box within this many pixels of the image border is a truncated object (pixels)."""
+
+
+@dataclass(frozen=True)
+class LiftedObject:
+    """A detection lifted to the map frame."""
+
+    kind: str
+    centroid: np.ndarray
+    """(3,) map-frame centre (m)."""
+    footprint: np.ndarray
+    """(N, 2) convex floor footprint, counter-clockwise (m)."""
+    n_points: int
+    """Depth pixels that support it."""
+    range_m: float
+    """Distance from the camera to the seen surface (m)."""
+
+
+def _hull_ccw(xy: np.ndarray) -> np.ndarray:
+    try:
+        h = ConvexHull(xy)
+    except (QhullError, ValueError):
+        return xy[:0]
+    return xy[h.vertices]
+
+
+def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
+                     T_map_camera: np.ndarray, kind: str,  # noqa: N803 - the project's pose naming
+                     params: PerceptionParams) -> tuple[LiftedObject | None, str]:
+    """Like :func:`lift_box`, and the reason when the result is None ("" otherwise)."""
+    h, w = depth.shape[:2]
+    u0, v0, u1, v1 = (float(c) for c in box)
+    if not all(np.isfinite([u0, v0, u1, v1])) or u1 - u0 < 2 or v1 - v0 < 2:
+        return None, f"degenerate box {box}"
+    if u0 <= BORDER_MARGIN or v0 <= BORDER_MARGIN or u1 >= w - 1 - BORDER_MARGIN or v1 >= h - 1 - BORDER_MARGIN:
+        return None, "box at the image border (object truncated)"
+    frac = CENTRAL_FRACTION.get(kind, 0.6)
+    cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+    hw, hh = 0.5 * frac * (u1 - u0), 0.5 * frac * (v1 - v0)
+    a0, a1 = int(max(0, np.floor(cu - hw))), int(min(w, np.ceil(cu + hw)))
+    b0, b1 = int(max(0, np.floor(cv - hh))), int(min(h, np.ceil(cv + hh)))
+    patch = np.asarray(depth[b0:b1, a0:a1], dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(patch) & (patch > 0) & (patch <= params.max_range)
+    if ok.sum() < params.lift_min_points:
+        return None, f"no usable depth in the box ({int(ok.sum())} pixels: depth hole or beyond {params.max_range} m)"
+    vv, uu = np.nonzero(ok)
+    d = patch[vv, uu]
+    rays = np.stack([(uu + a0 - intrinsics.cx) / intrinsics.fx, (vv + b0 - intrinsics.cy) / intrinsics.fy,
+                     np.ones_like(d)], axis=1)
+    cam = rays * d[:, None]
+    t = np.asarray(T_map_camera, dtype=np.float64)
+    pts = cam @ t[:3, :3].T + t[:3, 3]
+    above = pts[:, 2] >= FLOOR_Z
+    pts, d = pts[above], d[above]
+    if len(d) < params.lift_min_points:
+        return None, "only floor inside the box"
+    # nearest dense depth mode
+    bin_w = 0.1
+    edges = np.arange(d.min(), d.max() + bin_w, bin_w)
+    if len(edges) < 2:
+        edges = np.array([d.min(), d.min() + bin_w])
+    hist, edges = np.histogram(d, bins=edges)
+    dense = np.flatnonzero(hist >= max(params.lift_min_points * 0.5, 0.25 * hist.max()))
+    first = int(dense[0])
+    lo, hi = edges[max(0, first - 1)], edges[min(len(edges) - 1, first + 2)]
+    mode = float(np.median(d[(d >= lo) & (d <= hi)]))
+    ext = EXTENT.get(kind, 0.4)
+    keep = (d >= mode - 0.5 * ext) & (d <= mode + ext)
+    pts = pts[keep]
+    if len(pts) < params.lift_min_points:
+        return None, "no dense depth mode in the box"
+    centre = pts.mean(axis=0)
+    ray_xy = centre[:2] - t[:2, 3]
+    n = np.linalg.norm(ray_xy)
+    if n > 1e-6:
+        centre[:2] += ray_xy / n * HALF_DEPTH.get(kind, 0.15)
+    s = 0.5 * NOMINAL_SIZE.get(kind, 0.5)
+    square = centre[:2] + np.array([[-s, -s], [s, -s], [s, s], [-s, s]])
+    step = max(1, len(pts) // 500)
+    footprint = _hull_ccw(np.concatenate([pts[::step, :2], square]))
+    if len(footprint) < 3:
+        footprint = square
+    return LiftedObject(kind=kind, centroid=centre, footprint=footprint, n_points=int(len(pts)),
+                        range_m=mode), ""
+
+
+def lift_box(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
+             T_map_camera: np.ndarray, kind: str, params: PerceptionParams,  # noqa: N803
+             reasons: list[str] | None = None) -> LiftedObject | None:
+    """The map-frame centroid and floor footprint of the object in ``box`` (u0, v0, u1, v1 pixels).
+
+    None when the box has no usable depth (depth hole, beyond ``max_range``, only floor) or touches
+    the image border (a truncated object would be placed wrongly); the reason is appended to
+    ``reasons`` when given. ``depth`` is (H, W) metres, NaN/0 where missing, in the camera of
+    ``intrinsics`` whose optical-frame pose is ``T_map_camera``.
+    """
+    obj, why = lift_box_explain(box, depth, intrinsics, T_map_camera, kind, params)
+    if obj is None and reasons is not None:
+        reasons.append(why)
+    return obj
