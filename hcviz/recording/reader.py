@@ -252,15 +252,18 @@ class RecordingReader:
         missing = self._missing(self._role_topic)
         if missing:
             found = ", ".join(f"{t} [{s}]" for t, s in sorted(self.topics.items())) or "none"
-            raise RecordingError(f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}")
+            why = ""
+            if self.truncation:
+                why = f" (the file is {self.truncation.split(': ', 1)[1]})"
+            raise RecordingError(f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}{why}")
 
     def _scan_channels(self) -> dict[int, tuple[str, str]]:
         """Without a summary: read channel records from the start until the required topics
         are all seen (or the file ends)."""
         schemas: dict[int, str] = {}
         chans: dict[int, tuple[str, str]] = {}
-        try:
-            with open(self.path, "rb") as fh:
+        with open(self.path, "rb") as fh:
+            try:
                 for rec in StreamReader(fh).records:
                     if isinstance(rec, Schema):
                         schemas[rec.id] = rec.name
@@ -272,8 +275,8 @@ class RecordingReader:
                             break
                     elif isinstance(rec, DataEnd):
                         break
-        except Exception:  # noqa: BLE001 - a broken file: keep what was seen
-            pass
+            except Exception as e:  # noqa: BLE001 - a broken file: keep what was seen
+                self.truncation = f"{self.path}: truncated at byte {fh.tell()} ({type(e).__name__}: {e})"
         return chans
 
     # -- low-level message access ---------------------------------------------------------
@@ -322,7 +325,7 @@ class RecordingReader:
             r = SeekingReader(fh)
             try:
                 yield from r.iter_messages(
-                    topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True
+                    topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
                 )
             except Exception as e:  # noqa: BLE001
                 raise RecordingError(f"{self.path}: corrupt chunk ({type(e).__name__}: {e})") from None

@@ -85,7 +85,7 @@ def synthetic_images(
     blocks = ((bx * 7 + by * 13 + int(phase * 10)) % 5 == 0)[..., None] * np.array([60.0, -40.0, 30.0])
     color = np.clip(base + blocks + rng.normal(0, 4.0, base.shape), 0, 255).astype(np.uint8)
     depth = 1.2 + 2.5 * (v / max(h - 1, 1)) + 0.6 * (u / max(w - 1, 1)) + 0.2 * np.sin(phase)
-    depth = depth + rng.normal(0, 0.004, depth.shape) * depth**2
+    depth = depth + rng.normal(0, 0.0015, depth.shape) * depth**2
     depth = structured_light_quantise(depth.astype(np.float32))
     depth[rng.random(depth.shape) < holes] = np.nan
     depth[: max(h // 10, 1), : max(w // 6, 1)] = np.nan  # a missing patch (too near / glossy)

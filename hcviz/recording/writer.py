@@ -301,6 +301,13 @@ class RecordingWriter:
         self._end_chunk()
         self.sweeps_written += 1
 
+    def write_message(self, topic: str, schema_name: str, msg: dict[str, Any], log_time_ns: int) -> None:
+        """Publish any message of a type in :data:`hcviz.recording.msgdefs.MSGDEFS` (a dict in
+        the ROS 2 field layout) — for adapters and tests that need other encodings or topics."""
+        if schema_name not in msgdefs.MSGDEFS:
+            raise ValueError(f"no message definition for {schema_name} (known: {', '.join(msgdefs.MSGDEFS)})")
+        self._write(topic, schema_name, msg, log_time_ns)
+
     def close(self) -> None:
         """Finish the MCAP (summary, indexes, footer) and close the file."""
         if self._closed:
