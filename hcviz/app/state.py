@@ -412,6 +412,8 @@ class Progress:
     finished: bool = False
     error: str | None = None
     started: float = 0.0
+    seq: int = 0
+    """Increases with every change (listeners drop snapshots older than one they showed)."""
 
     @property
     def fraction(self) -> float:
@@ -492,6 +494,12 @@ class AppState:
             except Exception:  # a broken listener must not break the state
                 log.exception("listener for %s failed", event)
 
+    def _emit_progress(self) -> None:
+        with self._lock:
+            self.progress.seq += 1
+            snap = dataclasses.replace(self.progress)
+        self._emit("progress", snap)
+
     def notify(self, level: str, text: str) -> None:
         """Record a user-facing message (shown as a notification in every browser)."""
         (log.warning if level in ("warning", "error") else log.info)(text)
@@ -532,7 +540,7 @@ class AppState:
             self.progress.done = len(self.processed)
             self.progress.finished = self.progress.done >= self.progress.total
             self._store_version += 1
-        self._emit("progress", self.progress)
+        self._emit_progress()
 
     def start_processing(self) -> None:
         """Run perception over the recording in a background thread (resumes; instant when done)."""
@@ -541,13 +549,13 @@ class AppState:
                 return
             if self.progress.done >= self.progress.total:
                 self.progress.finished = True
-                self._emit("progress", self.progress)
+                self._emit_progress()
                 return
             self.progress.running = True
             self.progress.started = time.time()
         self._perception = threading.Thread(target=self._process, name="hcviz-perception", daemon=True)
         self._perception.start()
-        self._emit("progress", self.progress)
+        self._emit_progress()
 
     def _process(self) -> None:
         def on_sweep(record: Any, n_done: int, n_total: int) -> None:
@@ -556,7 +564,7 @@ class AppState:
                 self.progress.done = len(self.processed)
                 self.progress.total = max(n_total, len(self.index))
                 self._store_version += 1
-            self._emit("progress", self.progress)
+            self._emit_progress()
             self.request_recompute()
 
         error = None
@@ -573,7 +581,7 @@ class AppState:
             self._store_version += 1
         if error:
             self.notify("error", f"perception stopped: {error}")
-        self._emit("progress", self.progress)
+        self._emit_progress()
         self.request_recompute()
 
     def wait_until_processed(self, timeout: float | None = None) -> bool:

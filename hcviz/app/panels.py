@@ -1,0 +1,484 @@
+"""The GUI panels: one typed handle per element; callbacks only call :class:`AppState` methods.
+
+State → GUI updates (another browser moved a slider, a preset changed the window, a recompute
+finished) are applied under a per-thread guard, so setting a handle's value from the state does
+not echo back into the state.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hcviz.app.state import DAY, LAYERS, PARAM_SPECS, AppAnalysis, AppState, Progress, get_param
+from hcviz.errors import HcvizError
+
+log = logging.getLogger("hcviz.app")
+
+MODES = ("navigate", "draw", "select")
+NO_REGION = "(none)"
+
+
+def _fmt_time(t: float) -> str:
+    return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M")
+
+
+class Panels:
+    """Every GUI element of the app, built on ``server.gui`` (shared by all browsers)."""
+
+    def __init__(self, server: Any, state: AppState, layers: Any) -> None:
+        self.server = server
+        self.gui = server.gui
+        self.state = state
+        self.layers = layers
+        self._local = threading.local()
+        self._click_registered = False
+        self._last_progress_ui = 0.0
+        self._progress_lock = threading.Lock()
+        self._progress_seq = -1
+        gui = self.gui
+        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
+        name = state.source.recording.name if state.source.recording else "(no recording)"
+
+        # -- metrics (first, always in view) --------------------------------------------------
+        with gui.add_folder("Metrics", order=0):
+            self.md_regions = gui.add_markdown("regions: 0")
+            self.md_expanded = gui.add_markdown("expanded regions: 0")
+            self.md_counts = gui.add_markdown("")
+            self.md_score = gui.add_markdown("")
+            self.md_peaks = gui.add_markdown("")
+
+        # -- recording ----------------------------------------------------------------------------
+        with gui.add_folder("Recording", order=1):
+            self.md_status = gui.add_markdown(f"**{name}**")
+            self.progress = gui.add_progress_bar(0.0, animated=True)
+            self.md_progress = gui.add_markdown("")
+
+        # -- time ---------------------------------------------------------------------------------
+        days = max(state.days(), 0.01)
+        n = max(len(state.index), 1)
+        with gui.add_folder("Time", order=2):
+            self.window = gui.add_multi_slider("Window (days)", min=0.0, max=round(days + 0.005, 2), step=0.01,
+                                               initial_value=(0.0, round(days + 0.005, 2)),
+                                               hint="The time range the reasoning uses")
+            self.md_window = gui.add_markdown("")
+            self.sweep = gui.add_slider("Sweep", min=0, max=max(n - 1, 1), step=1, initial_value=0,
+                                        hint="Current sweep (its cloud and camera frusta)")
+            self.md_sweep = gui.add_markdown("")
+            self.play = gui.add_button("Play", icon=None, hint="Grow the window through the recording")
+            self.preset_paper = gui.add_button(f"Paper subset ({state.paper_n} sweeps)")
+            self.first_days = gui.add_number("First N days", initial_value=min(7.0, round(days, 2)), min=0.1,
+                                             max=max(round(days, 2), 0.1), step=0.1)
+            self.preset_first = gui.add_button("First N days")
+            self.preset_all = gui.add_button("Everything")
+
+        # -- layers -------------------------------------------------------------------------------
+        self.layer_boxes: dict[str, Any] = {}
+        with gui.add_folder("Layers", order=3):
+            for lname, label, _default in LAYERS:
+                self.layer_boxes[lname] = gui.add_checkbox(label, initial_value=state.layers[lname])
+            self.reset_view = gui.add_button("Reset camera")
+
+        # -- parameters ---------------------------------------------------------------------------
+        self.param_handles: dict[str, Any] = {}
+        with gui.add_folder("Parameters", order=4):
+            for spec in PARAM_SPECS:
+                value = get_param(state.params, spec.key)
+                if spec.choices:
+                    h = gui.add_dropdown(spec.label, spec.choices, initial_value=str(value), hint=spec.hint)
+                elif spec.is_int:
+                    h = gui.add_slider(spec.label, min=int(spec.min), max=int(spec.max), step=int(spec.step),
+                                       initial_value=int(value), hint=spec.hint)
+                else:
+                    h = gui.add_slider(spec.label, min=spec.min, max=spec.max, step=spec.step,
+                                       initial_value=float(value), hint=spec.hint)
+                self.param_handles[spec.key] = h
+            self.reset_params = gui.add_button("Reset to paper defaults")
+            self.params_file = gui.add_text("Parameter file", str(state.params_path()))
+            self.save_params = gui.add_button("Save parameters")
+            self.load_params = gui.add_button("Load parameters")
+            self.upload_params = gui.add_upload_button("Upload parameter file", mime_type="application/json")
+
+        # -- annotation ---------------------------------------------------------------------------
+        with gui.add_folder("Annotation", order=5):
+            self.mode = gui.add_dropdown("Mode", MODES, initial_value="navigate",
+                                         hint="draw: click the floor to add points; select: click a region")
+            self.label = gui.add_text("Label", "", hint="Label of the region being drawn")
+            self.finish = gui.add_button("Finish polygon")
+            self.undo = gui.add_button("Undo last point")
+            self.cancel = gui.add_button("Cancel polygon")
+            self.md_draft = gui.add_markdown("")
+            self.selected = gui.add_dropdown("Reference region", (NO_REGION,), initial_value=NO_REGION)
+            self.rename_to = gui.add_text("Rename to", "")
+            self.rename = gui.add_button("Rename")
+            self.delete = gui.add_button("Delete region", color="red")
+            self.vertex = gui.add_slider("Vertex", min=0, max=3, step=1, initial_value=0)
+            self.move_vertex = gui.add_checkbox("Move vertex (drag the gizmo)", initial_value=False)
+            self.import_ref = gui.add_upload_button("Import GeoJSON", mime_type="application/geo+json")
+            self.export_ref = gui.add_button("Export reference GeoJSON")
+            ref = state.book.path
+            self.md_ref = gui.add_markdown(f"saved to `{ref.name}`" if ref else "")
+
+        # -- export -------------------------------------------------------------------------------
+        with gui.add_folder("Export", order=6):
+            self.export_regions = gui.add_button("Regions GeoJSON")
+            self.export_summary = gui.add_button("Summary JSON")
+            self.export_png = gui.add_button("PNG of the view")
+            self.md_export = gui.add_markdown("")
+
+        self._wire()
+        state.on("analysis", self.show_analysis)
+        state.on("progress", self.show_progress)
+        state.on("window", lambda _w, _p: self.show_window())
+        state.on("sweep", lambda _s: self.show_sweep())
+        state.on("params", lambda _p: self.show_params())
+        state.on("reference", lambda _r: self.show_reference())
+        state.on("selection", lambda _r: self.show_reference())
+        state.on("draft", self.show_draft)
+        state.on("layers", self._layer_changed)
+        state.on("play", lambda playing: setattr(self.play, "label", "Pause" if playing else "Play"))
+        self.show_window()
+        self.show_sweep()
+        self.show_progress(state.progress)
+        self.show_reference()
+        if state.analysis is not None:
+            self.show_analysis(state.analysis)
+
+    # -- guard ------------------------------------------------------------------------------------
+
+    @contextmanager
+    def _syncing(self):
+        prev = getattr(self._local, "syncing", False)
+        self._local.syncing = True
+        try:
+            yield
+        finally:
+            self._local.syncing = prev
+
+    def _user(self) -> bool:
+        """True when a callback comes from a user (not from the state being shown)."""
+        return not getattr(self._local, "syncing", False)
+
+    # -- wiring: every callback only changes state ------------------------------------------------
+
+    def _wire(self) -> None:
+        st = self.state
+
+        @self.window.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                d0, d1 = self.window.value
+                st.set_window_days(float(d0), float(d1))
+
+        @self.sweep.on_update
+        def _(_e: Any) -> None:
+            if self._user() and st.index:
+                i = int(np.clip(self.sweep.value, 0, len(st.index) - 1))
+                st.set_current_sweep(int(st.index[i].sweep_id))
+
+        @self.play.on_click
+        def _(_e: Any) -> None:
+            if st.playing:
+                st.pause()
+            else:
+                st.play()
+
+        self.preset_paper.on_click(lambda _e: st.apply_preset("paper"))
+        self.preset_first.on_click(lambda _e: st.apply_preset("first", float(self.first_days.value)))
+        self.preset_all.on_click(lambda _e: st.apply_preset("everything"))
+
+        for lname, box in self.layer_boxes.items():
+            def make(lname: str = lname, box: Any = box):
+                @box.on_update
+                def _(_e: Any) -> None:
+                    if self._user():
+                        st.set_layer(lname, bool(box.value))
+            make()
+
+        @self.reset_view.on_click
+        def _(e: Any) -> None:
+            clients = [e.client] if e.client is not None else list(self.server.get_clients().values())
+            for c in clients:
+                self.layers.reset_camera(c)
+
+        for key, handle in self.param_handles.items():
+            def bind(key: str = key, handle: Any = handle):
+                @handle.on_update
+                def _(_e: Any) -> None:
+                    if self._user():
+                        st.set_param(key, handle.value)
+            bind()
+
+        self.reset_params.on_click(lambda _e: st.reset_params())
+
+        @self.save_params.on_click
+        def _(_e: Any) -> None:
+            st.save_params(Path(self.params_file.value))
+
+        @self.load_params.on_click
+        def _(_e: Any) -> None:
+            try:
+                st.load_params(Path(self.params_file.value))
+            except HcvizError:
+                pass  # already reported as a notification
+
+        @self.upload_params.on_upload
+        def _(_e: Any) -> None:
+            up = self.upload_params.value
+            path = st.params_path().with_name(f".{Path(up.name).name}.uploaded")
+            path.write_bytes(up.content)
+            try:
+                st.load_params(path)
+            except HcvizError:
+                pass
+            finally:
+                path.unlink(missing_ok=True)
+
+        @self.mode.on_update
+        def _(_e: Any) -> None:
+            self._set_click_mode(self.mode.value)
+
+        self.finish.on_click(lambda _e: st.finish_draft(self.label.value))
+        self.undo.on_click(lambda _e: st.undo_draft_point())
+        self.cancel.on_click(lambda _e: st.cancel_draft())
+
+        @self.label.on_update
+        def _(_e: Any) -> None:
+            st.draft_label = self.label.value
+
+        @self.selected.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                v = self.selected.value
+                st.select_reference(None if v == NO_REGION else v)
+
+        @self.rename.on_click
+        def _(_e: Any) -> None:
+            if st.selected is not None and self.rename_to.value.strip():
+                st.rename_reference(st.selected, self.rename_to.value)
+
+        @self.delete.on_click
+        def _(_e: Any) -> None:
+            if st.selected is not None:
+                st.delete_reference(st.selected)
+
+        @self.vertex.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                self._update_gizmo()
+
+        @self.move_vertex.on_update
+        def _(_e: Any) -> None:
+            self._update_gizmo()
+
+        @self.import_ref.on_upload
+        def _(_e: Any) -> None:
+            up = self.import_ref.value
+            try:
+                st.import_reference(up.content, source=up.name)
+            except HcvizError:
+                pass
+
+        @self.export_ref.on_click
+        def _(e: Any) -> None:
+            self._download(e, "reference.geojson", json.dumps(st.export_reference(), indent=1).encode())
+
+        @self.export_regions.on_click
+        def _(e: Any) -> None:
+            paths = st.export_files()
+            self.md_export.content = f"wrote `{paths['regions']}`"
+            self._download(e, "regions.geojson", paths["regions"].read_bytes())
+
+        @self.export_summary.on_click
+        def _(e: Any) -> None:
+            paths = st.export_files()
+            self.md_export.content = f"wrote `{paths['summary']}`"
+            self._download(e, "summary.json", paths["summary"].read_bytes())
+
+        @self.export_png.on_click
+        def _(e: Any) -> None:
+            self.export_view_png(e.client)
+
+    def _download(self, event: Any, filename: str, content: bytes) -> None:
+        client = getattr(event, "client", None)
+        if client is not None:
+            client.send_file_download(filename, content)
+
+    def export_view_png(self, client: Any | None) -> Path | None:
+        """Render the client's view to a PNG (saved in the export folder and sent to the browser)."""
+        from io import BytesIO
+
+        from PIL import Image
+
+        if client is None:
+            clients = list(self.server.get_clients().values())
+            if not clients:
+                return None
+            client = clients[0]
+        img = client.get_render(height=720, width=1280, transport_format="png", timeout=20.0)
+        buf = BytesIO()
+        Image.fromarray(np.asarray(img)).save(buf, format="PNG")
+        out = self.state.export_dir() / "view.png"
+        from hcviz.io_util import atomic_write_bytes
+
+        atomic_write_bytes(out, buf.getvalue())
+        self.md_export.content = f"wrote `{out}`"
+        client.send_file_download("view.png", buf.getvalue())
+        return out
+
+    # -- clicks on the floor -----------------------------------------------------------------------
+
+    def _set_click_mode(self, mode: str) -> None:
+        if mode == "navigate":
+            if self._click_registered:
+                self.server.scene.remove_click_callback(self._on_click)
+                self._click_registered = False
+            return
+        if not self._click_registered:
+            self.server.scene.on_click()(self._on_click)
+            self._click_registered = True
+
+    def _on_click(self, event: Any) -> None:
+        xy = floor_point(event.ray_origin, event.ray_direction)
+        if xy is None:
+            return
+        self.handle_floor_click(*xy)
+
+    def handle_floor_click(self, x: float, y: float) -> None:
+        """What a click on the floor at (x, y) does in the current mode."""
+        mode = self.mode.value
+        if mode == "draw":
+            self.state.add_draft_point(x, y)
+        elif mode == "select":
+            self.state.select_at(x, y)
+
+    def _update_gizmo(self) -> None:
+        st = self.state
+        if self.move_vertex.value and st.selected is not None:
+            self.layers.show_vertex_gizmo(st.selected, int(self.vertex.value))
+        else:
+            self.layers.show_vertex_gizmo(None, None)
+
+    # -- state → GUI -------------------------------------------------------------------------------
+
+    def _layer_changed(self, name: str, visible: bool) -> None:
+        with self._syncing():
+            self.layer_boxes[name].value = visible
+
+    def show_analysis(self, a: AppAnalysis) -> None:
+        c = a.reasoning.counts
+        s = a.summary
+        with self._syncing():
+            self.md_regions.content = f"regions: {a.n_regions}"
+            self.md_expanded.content = f"expanded regions: {a.n_expanded}"
+            self.md_counts.content = (
+                "| | |\n|---|---|\n"
+                f"| sweeps used | {len(a.sweep_ids)} |\n"
+                f"| chair detections | {c.get('chair_detections', 0)} |\n"
+                f"| chair clusters | {c.get('chair_clusters', 0)} |\n"
+                f"| tabletops | {c.get('tabletops', 0)} |\n"
+                f"| initial regions | {c.get('initial_regions', 0)} |\n"
+                f"| person detections | {s['density']['person_detections']} |\n"
+                f"| recompute | {a.seconds * 1000:.0f} ms |"
+            )
+            r = s["regions"]
+            if "reference" in r:
+                self.md_score.content = (
+                    f"reference covered: {r['reference_covered']} / {r['reference']}  \n"
+                    f"extra regions: {r['extra']}  \nmean IoU: {r['mean_iou']:.2f}"
+                )
+            else:
+                self.md_score.content = "reference covered: – (draw or import reference regions)"
+            d = s["density"]
+            self.md_peaks.content = (
+                f"density peaks: {d['peaks']} — within {d['within']}, near {d['near']}, outside {d['outside']}"
+            )
+
+    def show_progress(self, p: Progress) -> None:
+        with self._progress_lock:
+            now = time.monotonic()
+            if p.seq < self._progress_seq or (p.running and now - self._last_progress_ui < 0.2 and p.done < p.total):
+                return
+            self._progress_seq = p.seq
+            self._last_progress_ui = now
+            self._show_progress(p)
+
+    def _show_progress(self, p: Progress) -> None:
+        self.progress.value = 100.0 * p.fraction
+        self.progress.animated = p.running
+        if p.error:
+            text = f"perception stopped: {p.error}"
+        elif p.running:
+            text = f"processing sweeps: {p.done} / {p.total}"
+        else:
+            text = f"processed: {p.done} / {p.total} sweeps"
+        self.md_progress.content = text
+
+    def show_window(self) -> None:
+        st = self.state
+        t0, t1 = st.window
+        ids = st.window_sweep_ids()
+        with self._syncing():
+            self.window.value = (round((t0 - st.t_start) / DAY, 2), round((t1 - st.t_start) / DAY, 2))
+        what = {"paper": f"the paper's {st.paper_n}-sweep subset", "everything": "everything",
+                "first": "first days", "custom": "custom window"}.get(st.preset, st.preset)
+        self.md_window.content = (f"{what}: {len(ids)} sweeps  \n"
+                                  f"{_fmt_time(t0)} → {_fmt_time(t1)}" if st.index else "no sweeps")
+
+    def show_sweep(self) -> None:
+        st = self.state
+        if st.current_sweep is None:
+            return
+        pos = next((i for i, s in enumerate(st.index) if int(s.sweep_id) == st.current_sweep), 0)
+        info = st.index[pos]
+        with self._syncing():
+            self.sweep.value = pos
+        self.md_sweep.content = f"sweep {info.sweep_id} at `{info.waypoint}`, {_fmt_time(info.start_ns * 1e-9)}"
+
+    def show_params(self) -> None:
+        with self._syncing():
+            for key, handle in self.param_handles.items():
+                v = get_param(self.state.params, key)
+                handle.value = v if isinstance(v, str) else (int(v) if isinstance(v, int) else float(v))
+
+    def show_reference(self) -> None:
+        st = self.state
+        regions = st.book.snapshot()
+        options = (NO_REGION, *[r.id for r in regions])
+        with self._syncing():
+            self.selected.options = options
+            self.selected.value = st.selected if st.selected in options else NO_REGION
+            sel = next((r for r in regions if r.id == st.selected), None)
+            if sel is not None:
+                self.vertex.max = max(len(sel.coords) - 1, 1)
+                self.rename_to.value = sel.label
+        lines = [f"- `{r.id}` {r.label} ({r.area:.1f} m²)" for r in regions]
+        path = st.book.path
+        self.md_ref.content = (f"{len(regions)} reference region(s), saved to `{path.name}`" if path else "") + (
+            "\n\n" + "\n".join(lines) if lines else "")
+        if self.move_vertex.value:
+            self._update_gizmo()
+
+    def show_draft(self, pts: list[tuple[float, float]]) -> None:
+        self.md_draft.content = f"drawing: {len(pts)} point(s)" if pts else ""
+
+
+def floor_point(origin: Any, direction: Any, z: float = 0.0) -> tuple[float, float] | None:
+    """Where a click ray meets the floor plane z = ``z`` (None if it points away)."""
+    o = np.asarray(origin, float)
+    d = np.asarray(direction, float)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = (z - o[2]) / d[2]
+    if t <= 0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])

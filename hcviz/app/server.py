@@ -1,0 +1,167 @@
+"""``serve()``: the hcviz viser app on one recording (``hcviz view`` / ``hcviz demo``).
+
+Several browsers may connect at once: they share one :class:`~hcviz.app.state.AppState` (and so
+the GUI, the regions, the annotations), each with its own camera.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from hcviz.app.layers import Layers
+from hcviz.app.panels import Panels
+from hcviz.app.state import AppState, DataSource, Progress, RecordingSource
+from hcviz.errors import HcvizError
+from hcviz.params import Params
+
+log = logging.getLogger("hcviz.app")
+
+_COLORS = {"info": "blue", "warning": "yellow", "error": "red"}
+
+
+@dataclass
+class AppHandle:
+    """A running app: its viser server, its shared state, the scene layers and the GUI panels."""
+
+    server: Any
+    state: AppState
+    layers: Layers
+    panels: Panels
+    url: str
+    _notes: dict[int, Any] = field(default_factory=dict)
+    _stopped: bool = False
+
+    def stop(self) -> None:
+        """Stop perception, the workers and the server."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self.state.stop()
+        self.layers.stop()
+        self.server.stop()
+
+    def wait_until_processed(self, timeout: float | None = None) -> bool:
+        """Block until perception has finished and the regions shown cover it (False on timeout)."""
+        return self.state.wait_until_processed(timeout)
+
+
+def build_app(source: DataSource, server: Any, params: Params | None = None, *,
+              process: bool = True) -> AppHandle:
+    """Wire state, layers and panels onto a viser server (tests pass their own source)."""
+    state = AppState(source, params)
+    layers = Layers(server, state)
+    panels = Panels(server, state, layers)
+    handle = AppHandle(server=server, state=state, layers=layers, panels=panels,
+                       url=f"http://{server.get_host()}:{server.get_port()}")
+    _wire_notifications(handle)
+    state.start(process=process)
+    return handle
+
+
+def _progress_text(p: Progress) -> str:
+    return f"{p.done} / {p.total} sweeps through perception; the regions refine as they come"
+
+
+def _wire_notifications(app: AppHandle) -> None:
+    server, state = app.server, app.state
+    lock = threading.Lock()
+    last = {"t": 0.0}
+
+    def loading_note(client: Any) -> None:
+        p = state.progress
+        if not p.running:
+            return
+        with lock:
+            if client.client_id in app._notes:
+                return
+            app._notes[client.client_id] = client.add_notification(
+                "Processing the recording", _progress_text(p), loading=True, with_close_button=False)
+
+    @server.on_client_connect
+    def _(client: Any) -> None:
+        layers = app.layers
+        if layers.bounds is not None:
+            layers.reset_camera(client)
+        loading_note(client)
+        for level, text in list(state.messages):
+            if level in ("warning", "error"):
+                client.add_notification(level.capitalize(), text, color=_COLORS[level], auto_close_seconds=30.0)
+
+    @server.on_client_disconnect
+    def _(client: Any) -> None:
+        with lock:
+            app._notes.pop(client.client_id, None)
+
+    def on_progress(p: Progress) -> None:
+        now = time.monotonic()
+        if p.running:
+            for client in server.get_clients().values():
+                if client.client_id not in app._notes:
+                    loading_note(client)
+            if now - last["t"] < 0.5:
+                return
+            last["t"] = now
+            with lock:
+                for note in app._notes.values():
+                    note.body = _progress_text(p)
+            return
+        with lock:
+            notes = list(app._notes.values())
+            app._notes.clear()
+        for note in notes:
+            try:
+                if p.error:
+                    note.title, note.body, note.color = "Perception stopped", p.error, "red"
+                else:
+                    note.title, note.body = "Recording processed", f"{p.done} / {p.total} sweeps"
+                note.loading = False
+                note.with_close_button = True
+                note.auto_close_seconds = 4.0
+            except Exception:  # a client that left meanwhile
+                pass
+
+    def on_message(level: str, text: str) -> None:
+        for client in server.get_clients().values():
+            client.add_notification(level.capitalize() if level != "info" else "hcviz", text,
+                                    color=_COLORS.get(level, "blue"),
+                                    auto_close_seconds=6.0 if level == "info" else 20.0)
+
+    state.on("progress", on_progress)
+    state.on("message", on_message)
+
+
+def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Params | None = None,
+          block: bool = True) -> AppHandle:
+    """Open the app on a recording: perception runs in the background, the browser shows it live.
+
+    Binds to ``host`` (loopback by default). With ``block`` it serves until Ctrl-C and then stops;
+    otherwise it returns the running :class:`AppHandle`.
+    """
+    recording = Path(recording)
+    if not recording.exists():
+        raise HcvizError(f"{recording}: no such recording")
+    source = RecordingSource(recording)
+    server = viser.ViserServer(host=host, port=port, label="hcviz", verbose=False)
+    try:
+        app = build_app(source, server, params)
+    except BaseException:
+        server.stop()
+        raise
+    print(f"hcviz: {recording.name} at {app.url} (Ctrl-C stops)", flush=True)
+    if not block:
+        return app
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print("hcviz: stopping", flush=True)
+    finally:
+        app.stop()
+    return app
