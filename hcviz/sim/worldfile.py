@@ -264,9 +264,9 @@ class _Reader:
         if len(pts) < 3:
             self.fail(fp, f"must have at least 3 points, got {len(pts)}")
         poly = Polygon(pts)
-        if poly.area < 1e-6:
+        if poly.convex_hull.area < 1e-6:
             self.fail(fp, "has zero area")
-        if not poly.is_valid:
+        if not poly.is_valid or poly.area < 1e-6:
             self.fail(fp, "crosses itself (not a simple polygon)")
         if convex and poly.convex_hull.area - poly.area > 1e-6 * max(1.0, poly.area):
             self.fail(fp, "must be convex")
