@@ -58,11 +58,13 @@ def parse_regions(data: Any, path: str = "<geojson>") -> list[tuple[str, Polygon
         shell = _ring(path, i, coords[0], "exterior")
         holes = [_ring(path, i, h, "interior") for h in coords[1:]]
         poly = Polygon(shell, holes)
-        if poly.area < MIN_AREA:
+        if poly.convex_hull.area < MIN_AREA:
             raise GeoJSONError(f"{path}: feature {i}: polygon is degenerate (area {poly.area:.3g} m²)")
         if not poly.is_valid:
             reason = shapely.is_valid_reason(poly)
             raise GeoJSONError(f"{path}: feature {i}: polygon is not valid ({reason})")
+        if poly.area < MIN_AREA:
+            raise GeoJSONError(f"{path}: feature {i}: polygon is degenerate (area {poly.area:.3g} m²)")
         props = feat.get("properties") if isinstance(feat.get("properties"), dict) else {}
         ident = feat.get("id", props.get("id", props.get("label", props.get("name", i))))
         ident = str(ident)
