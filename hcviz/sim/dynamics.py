@@ -146,10 +146,10 @@ class _Ctx:
             if home is None:
                 self.drift_targets[c.id] = []
                 continue
-            near = [t for t in used if t.id != home.id and t.kind != "counter"
-                    and self.table_poly[t.id].distance(self.table_poly[home.id]) < 4.0]
-            same = [t.id for t in near if t.room == home.room]
-            self.drift_targets[c.id] = same or [t.id for t in near]
+            # another used table of the same room, within 4 m (chairs are not carried through walls)
+            self.drift_targets[c.id] = [
+                t.id for t in used if t.id != home.id and t.kind != "counter" and t.room == home.room
+                and self.table_poly[t.id].distance(self.table_poly[home.id]) < 4.0]
         self.works_weekends = any(d >= 5 for p in world.people for d in p.workdays)
         corridors = [r.name for r in world.rooms if r.kind == "corridor"]
         self.corridors = corridors
@@ -255,7 +255,8 @@ def chair_layout(world: World, day: int, seed: int) -> dict[str, tuple[float, fl
             continue
         r = _rng(seed, day, _key(c.id), 2)
         others = [(p[0], p[1]) for p in placed.values()]
-        reserved = [xy for cid, xy in nominal_xy.items() if cid != c.id and cid not in placed]
+        reserved = [xy for cid, xy in nominal_xy.items()
+                    if cid != c.id and (cid not in placed or cid in ctx.person_chairs)]
         pose = (c.x, c.y, c.yaw, c.table)
         for _ in range(25):
             radius = CHAIR_JITTER * math.sqrt(r.random()) * (0.3 if r.random() < 0.25 else 1.0)
@@ -270,7 +271,8 @@ def chair_layout(world: World, day: int, seed: int) -> dict[str, tuple[float, fl
     for c, target in drifting:
         r = _rng(seed, day, _key(c.id), 3)
         others = [(p[0], p[1]) for p in placed.values()]
-        reserved = [xy for cid, xy in nominal_xy.items() if cid != c.id and cid not in placed]
+        reserved = [xy for cid, xy in nominal_xy.items()
+                    if cid != c.id and (cid not in placed or cid in ctx.person_chairs)]
         ring = ctx.table_poly[target].buffer(0.5).exterior
         pose = (c.x, c.y, c.yaw, c.table)
         for _ in range(30):
