@@ -331,3 +331,40 @@ def test_compressed_depth_transport_formats() -> None:
     np.testing.assert_allclose(d[0, 1:], [1.0, 0.5], rtol=1e-6)
     with pytest.raises(images.UnknownEncodingError, match="rvl"):
         images.depth_from_compressed("16UC1; compressedDepth rvl", b"123456789012345")
+
+
+def test_without_markers_sweeps_come_from_time_gaps(tmp_path: Path) -> None:
+    path = tmp_path / "nomarker.mcap"
+    truth = write_synthetic_recording(path, SyntheticSpec(n_sweeps=3, frames_per_sweep=2, width=32, height=24),
+                                      with_markers=False)
+    r = RecordingReader(path)
+    assert "/hcviz/sweep" not in r.topics
+    index = r.sweep_index()
+    assert [(i.sweep_id, i.start_ns, i.end_ns) for i in index] == [(s.sweep_id, s.start_ns, s.end_ns) for s in truth.sweeps]
+    assert {i.waypoint for i in index} == {""}
+    sweeps = list(r.sweeps())
+    assert [len(s.frames) for s in sweeps] == [2, 2, 2]
+    np.testing.assert_allclose(sweeps[2].frames[1].T_map_camera, truth.poses[2][1], atol=1e-9)
+    assert [len(s.frames) for s in r.sweeps({1})] == [2]
+    assert [f.stamp_ns for f in r.read_sweep(2).frames] == truth.stamps[2]
+
+
+def test_empty_sweep_has_a_warning(tmp_path: Path) -> None:
+    path = tmp_path / "empty_sweep.mcap"
+    with RecordingWriter(path) as w:
+        k = CameraIntrinsics.xtion(16, 12)
+        w.write_static_transforms([StampedTransform("map", CAMERA_OPTICAL_FRAME, np.eye(4), 5)])
+        w.write_frame(10, np.zeros((12, 16, 3), np.uint8), np.ones((12, 16), np.float32), k)
+        w.write_sweep_marker(0, "WayPoint1", 10, 10, "custom")
+        w.write_sweep_marker(1, "WayPoint2", 20, 30, "custom")
+    sweeps = list(RecordingReader(path).sweeps())
+    assert [len(s.frames) for s in sweeps] == [1, 0]
+    assert "no colour frames" in sweeps[1].warnings[0]
+
+
+def test_package_exports() -> None:
+    import hcviz.recording as rec
+
+    assert rec.RecordingReader is RecordingReader and rec.RecordingWriter is RecordingWriter
+    with pytest.raises(AttributeError):
+        rec.Nope  # noqa: B018

@@ -347,12 +347,7 @@ class RecordingReader:
         time gaps longer than ``sweep_gap_s`` (sweep ids 0.., waypoint ``""``)."""
         if self._index is not None:
             return list(self._index)
-        if "sweep" in self._role_topic or self._summary is None:
-            index = self._marker_index()
-        else:
-            index = []
-        if not index and "sweep" not in self._role_topic:
-            index = self._gap_index()
+        index = self._marker_index() if "sweep" in self._role_topic else self._gap_index()
         self._index = index
         return list(index)
 
@@ -413,8 +408,9 @@ class RecordingReader:
 
     def _stream_sweeps(self, wanted: set[int] | None) -> Iterator[Sweep]:
         asm = _Assembler(self)
-        marker_mode = "sweep" in self._role_topic or self._summary is None
-        pending: list[SweepInfo] = [] if marker_mode else self.sweep_index()
+        # Without a marker topic the sweeps come from the time-gap index, and a sweep is complete
+        # once the stream has passed its end.
+        pending: list[SweepInfo] = [] if "sweep" in self._role_topic else self.sweep_index()
         done = 0
         try:
             for schema, ch, msg in self._stream_messages():
@@ -426,7 +422,6 @@ class RecordingReader:
                         yield sweep
                 role = self._role_of(ch, schema)
                 if role == "sweep":
-                    marker_mode = True
                     info = _marker_info(self._decode(schema, msg.data, ch.topic))
                     if info is None:
                         continue
@@ -604,6 +599,11 @@ class _Assembler:
                 frame = self._frame(stamp, idx, tf, sweep.warnings)
                 if frame is not None:
                     sweep.frames.append(frame)
+            if not stamps:
+                sweep.warnings.append(
+                    f"sweep {info.sweep_id}: no colour frames between t={info.start_ns / 1e9:.3f} "
+                    f"and t={info.end_ns / 1e9:.3f}"
+                )
         for table in (self.colors, self.depths, self.infos):
             for s in [s for s in table if s <= info.end_ns]:
                 del table[s]

@@ -132,12 +132,14 @@ def write_synthetic_recording(
     *,
     drop_tf_for: set[tuple[int, int]] = frozenset(),
     with_map: bool = True,
+    with_markers: bool = True,
     **writer_kwargs: Any,
 ) -> SyntheticTruth:
     """Write ``spec.n_sweeps`` sweeps of ``spec.frames_per_sweep`` frames; return what was written.
 
     ``drop_tf_for``: (sweep, frame) pairs whose dynamic transforms are left out (to test a
-    missing transform). ``writer_kwargs`` go to :class:`RecordingWriter` (encodings).
+    missing transform). ``with_markers=False`` leaves out the sweep markers (as in a recording
+    from a real robot without hcviz's marker). ``writer_kwargs`` go to :class:`RecordingWriter` (encodings).
     """
     rng = np.random.default_rng(spec.seed)
     k = CameraIntrinsics.xtion(spec.width, spec.height)
@@ -171,7 +173,8 @@ def write_synthetic_recording(
                 poses.append(compose(statics + dyn, MAP_FRAME, CAMERA_OPTICAL_FRAME))
                 t += spec.frame_dt_ns
             info = SweepInfo(s, f"WayPoint{s + 1}", stamps[0], stamps[-1], "complete" if n == 51 else "custom")
-            w.write_sweep_marker(info.sweep_id, info.waypoint, info.start_ns, info.end_ns, info.pattern)
+            if with_markers:
+                w.write_sweep_marker(info.sweep_id, info.waypoint, info.start_ns, info.end_ns, info.pattern)
             truth.sweeps.append(info)
             truth.stamps.append(stamps)
             truth.colors.append(cols)
