@@ -432,13 +432,19 @@ class Layers:
             path, scale=0.6, active_axes=(True, True, False), disable_rotations=True, depth_test=False,
             position=(x, y, Z["reference"] + 0.02))
 
-        @self.gizmo.on_drag_end
-        def _(_event: Any) -> None:
+        @self.gizmo.on_update
+        def _(event: Any) -> None:
             if self._gizmo_target is None or self.gizmo is None:
                 return
             rid_, idx_ = self._gizmo_target
-            px, py, _pz = self.gizmo.position
-            self.state.move_vertex(rid_, idx_, float(px), float(py))
+            px, py, _pz = event.target.position
+            if event.phase == "end":  # saved on release
+                self.state.move_vertex(rid_, idx_, float(px), float(py))
+            else:  # live preview of the outline while dragging
+                ring = np.asarray(self.state.book.get(rid_).coords, float)
+                ring[idx_] = (px, py)
+                self._lines("reference", "selected", polygon_segments([ring], Z["reference"] + 0.01),
+                            C_SELECTED, 0.07)
 
     # -- sweeps: clouds, frusta, waypoints -------------------------------------------------------
 
