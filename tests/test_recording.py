@@ -368,3 +368,27 @@ def test_package_exports() -> None:
     assert rec.RecordingReader is RecordingReader and rec.RecordingWriter is RecordingWriter
     with pytest.raises(AttributeError):
         rec.Nope  # noqa: B018
+
+
+def test_corrupt_chunk(tmp_path: Path, default_rec) -> None:
+    src, truth = default_rec
+    data = bytearray(src.read_bytes())
+    with open(src, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    info = truth.sweeps[1]
+    (c,) = [c for c in summary.chunk_indexes if c.message_start_time >= info.start_ns
+            and c.message_end_time <= info.end_ns and c.compressed_size > 1000]
+    mid = c.chunk_start_offset + c.chunk_length // 2
+    data[mid : mid + 64] = bytes(64)
+    bad = tmp_path / "corrupt.mcap"
+    bad.write_bytes(bytes(data))
+    r = RecordingReader(bad)
+    assert r.has_index  # the summary is intact
+    got = []
+    with pytest.raises(RecordingError, match="after 1 complete sweeps"):
+        for sw in r.sweeps():
+            got.append(sw.sweep_id)
+    assert got == [0]
+    _check_against_truth([r.read_sweep(2)], truth)  # seeks past the damage
+    with pytest.raises(RecordingError, match=r"corrupt chunk at byte \d+"):
+        r.read_sweep(1)

@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
-from mcap.records import Channel, DataEnd, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, DataEnd, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 
 from hcviz.errors import RecordingError
@@ -299,7 +300,7 @@ class RecordingReader:
         schemas: dict[int, Schema] = {}
         chans: dict[int, Channel] = {}
         with open(self.path, "rb") as fh:
-            it = iter(StreamReader(fh).records)
+            it = iter(StreamReader(fh, validate_crcs=True).records)
             while True:
                 try:
                     rec = next(it)
@@ -321,14 +322,36 @@ class RecordingReader:
     def _seek_messages(
         self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """Messages of ``topics`` with log time in [start_ns, end_ns), in file order, reading only
+        the chunks the summary's chunk index says may hold them (the summary is parsed once)."""
+        summary = self._summary
+        chan_ids = {cid for cid, c in summary.channels.items() if c.topic in topics}
+        chunks = [
+            ci
+            for ci in summary.chunk_indexes
+            if (start_ns is None or ci.message_end_time >= start_ns)
+            and (end_ns is None or ci.message_start_time < end_ns)
+            and (not ci.message_index_offsets or chan_ids & ci.message_index_offsets.keys())
+        ]
+        chunks.sort(key=lambda c: c.chunk_start_offset)
         with open(self.path, "rb") as fh:
-            r = SeekingReader(fh)
-            try:
-                yield from r.iter_messages(
-                    topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
-                )
-            except Exception as e:  # noqa: BLE001
-                raise RecordingError(f"{self.path}: corrupt chunk ({type(e).__name__}: {e})") from None
+            for ci in chunks:
+                try:
+                    fh.seek(ci.chunk_start_offset + 1 + 8)
+                    records = breakup_chunk(Chunk.read(ReadDataStream(fh)), validate_crc=True)
+                except Exception as e:  # noqa: BLE001
+                    raise RecordingError(
+                        f"{self.path}: corrupt chunk at byte {ci.chunk_start_offset} ({type(e).__name__}: {e})"
+                    ) from None
+                for rec in records:
+                    if not isinstance(rec, Message) or rec.channel_id not in chan_ids:
+                        continue
+                    if (start_ns is not None and rec.log_time < start_ns) or (
+                        end_ns is not None and rec.log_time >= end_ns
+                    ):
+                        continue
+                    ch = summary.channels[rec.channel_id]
+                    yield (summary.schemas.get(ch.schema_id) if ch.schema_id else None), ch, rec
 
     def _decode(self, schema: Schema | None, data: bytes, topic: str) -> Any:
         dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
