@@ -73,7 +73,7 @@ def test_chairs_move_between_days_and_sometimes_drift(replica):
     layouts = [chair_layout(replica, day_index(MONDAY) + d, 0) for d in range(40)]
     moved = drift = 0
     for lay in layouts:
-        for cid, (x, y, yaw, table) in lay.items():
+        for cid, (x, y, _yaw, table) in lay.items():
             c = home[cid]
             if table == c.table:
                 assert math.hypot(x - c.x, y - c.y) <= 0.4 + 1e-9
