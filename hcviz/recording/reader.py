@@ -296,28 +296,31 @@ class RecordingReader:
         return None
 
     def _stream_messages(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
-        """Every message in file order, without seeking; raises _Broken at a truncation."""
+        """Every message in file order, without seeking; raises _Broken at a truncation or a
+        corrupt record (chunk CRCs are checked)."""
         schemas: dict[int, Schema] = {}
         chans: dict[int, Channel] = {}
         with open(self.path, "rb") as fh:
-            it = iter(StreamReader(fh, validate_crcs=True).records)
+            it = iter(StreamReader(fh, emit_chunks=True).records)
             while True:
                 try:
                     rec = next(it)
+                    recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else (rec,)
                 except StopIteration:
                     return
                 except Exception as e:  # noqa: BLE001 - any parse failure is a break in the file
                     raise _Broken(fh.tell(), f"{type(e).__name__}: {e}".strip()) from None
-                if isinstance(rec, Message):
-                    ch = chans.get(rec.channel_id)
-                    if ch is not None:
-                        yield schemas.get(ch.schema_id), ch, rec
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    chans[rec.id] = rec
-                elif isinstance(rec, DataEnd):
-                    return
+                for item in recs:
+                    if isinstance(item, Message):
+                        ch = chans.get(item.channel_id)
+                        if ch is not None:
+                            yield schemas.get(ch.schema_id), ch, item
+                    elif isinstance(item, Schema):
+                        schemas[item.id] = item
+                    elif isinstance(item, Channel):
+                        chans[item.id] = item
+                    elif isinstance(item, DataEnd):
+                        return
 
     def _seek_messages(
         self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
