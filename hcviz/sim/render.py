@@ -333,7 +333,14 @@ class OfficeRenderer:
         vv = np.concatenate([2 * ei, 2 * ei + 1, 2 * ei + 1])
         uu = np.concatenate([2 * ej + 1, 2 * ej, 2 * ej + 1])
         keep = (vv < H) & (uu < W)
-        vv, uu = vv[keep], uu[keep]
+        vv, uu = [vv[keep]], [uu[keep]]
+        if W % 2 == 0:  # the last column lies beyond the last sample column: cast it
+            vv.append(np.arange(H))
+            uu.append(np.full(H, W - 1))
+        if H % 2 == 0:
+            vv.append(np.full(W, H - 1))
+            uu.append(np.arange(W))
+        vv, uu = np.concatenate(vv), np.concatenate(uu)
         t2 = time.perf_counter()
         if len(vv):
             rays_e = self._rays(T, self._rays_opt.reshape(H, W, 3)[vv, uu])
