@@ -46,6 +46,7 @@ class CenterNetSmall(nn.Module):
         super().__init__()
         w0, w1, w2, w3, w4 = widths
         self.n_classes = n_classes
+        self.config = {"n_classes": n_classes, "widths": tuple(widths), "head": head, "in_channels": in_channels}
         self.stem = _cbr(in_channels, w0, 2)                    # /2
         self.s1 = nn.Sequential(_cbr(w0, w1, 2), _Res(w1))      # /4
         self.s2 = nn.Sequential(_cbr(w1, w2, 2), _Res(w2))      # /8
@@ -106,7 +107,7 @@ def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, t
     peak = F.max_pool2d(hm, 3, 1, 1)
     hm = hm * (peak == hm)
     b, c, h, w = hm.shape
-    scores, idx = hm.view(b, -1).topk(min(top_k, c * h * w))
+    scores, idx = hm.reshape(b, -1).topk(min(top_k, c * h * w))
     out: list[list[tuple[int, float, tuple[float, ...]]]] = []
     sx, sy = scale_xy
     for i in range(b):

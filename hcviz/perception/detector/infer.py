@@ -1,0 +1,121 @@
+"""Inference with the built-in detector: batching, BN folding, loading the shipped weights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from hcviz.errors import HcvizError
+from hcviz.perception.detector.base import Detection
+from hcviz.perception.detector.model import CLASSES, INPUT_H, INPUT_W, CenterNetSmall, decode, preprocess
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "assets" / "detector" / "weights.pt"
+WEIGHTS_FORMAT = "hcviz-centernet-small"
+
+
+class DetectorError(HcvizError):
+    """Detector weights missing or unreadable."""
+
+
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """Fold every Conv2d → BatchNorm2d pair of ``nn.Sequential`` blocks into the convolution (eval only)."""
+    for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
+        mods = list(seq)
+        for i in range(len(mods) - 1):
+            conv, bn = mods[i], mods[i + 1]
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps)
+                w = conv.weight.detach() * scale[:, None, None, None]
+                b = conv.bias.detach() if conv.bias is not None else torch.zeros_like(bn.running_mean)
+                b = (b - bn.running_mean) * scale + bn.bias.detach()
+                new = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                                conv.padding, conv.dilation, conv.groups, bias=True)
+                new.weight.data.copy_(w)
+                new.bias.data.copy_(b)
+                seq[i] = new
+                seq[i + 1] = nn.Identity()
+    return model
+
+
+class CenterNetDetector:
+    """The built-in chair / person detector behind the :class:`~hcviz.perception.detector.base.Detector` protocol.
+
+    RGB only (``depth`` is accepted and ignored). Images of any size are resized to 320 × 240;
+    boxes come back in the input image's pixels.
+    """
+
+    def __init__(self, model: CenterNetSmall, classes: tuple[str, ...] = CLASSES, score_threshold: float = 0.05,
+                 batch_size: int = 17, threads: int | None = None, fold_bn: bool = True) -> None:
+        self.classes = tuple(classes)
+        self.score_threshold = float(score_threshold)
+        self.batch_size = int(batch_size)
+        self.threads = threads
+        model = model.eval()
+        self.model = fold_batchnorm(model) if fold_bn else model
+
+    def detect(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> list[Detection]:
+        """Detections (score ≥ ``score_threshold``) in one RGB image."""
+        return self.detect_batch([rgb])[0]
+
+    @torch.inference_mode()
+    def detect_batch(self, images: list[np.ndarray]) -> list[list[Detection]]:
+        """Detections of many images, ``batch_size`` at a time through the network."""
+        if self.threads:
+            torch.set_num_threads(self.threads)
+        out: list[list[Detection]] = []
+        for k in range(0, len(images), self.batch_size):
+            chunk = images[k:k + self.batch_size]
+            x = preprocess(chunk)
+            hm, reg = self.model(x)
+            # boxes per image size (all images of a sweep share one)
+            for j, im in enumerate(chunk):
+                h, w = np.asarray(im).shape[:2]
+                dets = decode(hm[j:j + 1], reg[j:j + 1], self.score_threshold,
+                              scale_xy=(w / INPUT_W, h / INPUT_H))[0]
+                out.append([Detection(self.classes[c], s, tuple(float(v) for v in b)) for c, s, b in dets])
+        return out
+
+
+def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None) -> None:
+    """Write the model (float16 tensors, a few MB) with its configuration, atomically."""
+    import io
+
+    from hcviz.io_util import atomic_write_bytes
+
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    buf = io.BytesIO()
+    torch.save({"format": WEIGHTS_FORMAT, "version": 1, "classes": list(CLASSES),
+                "config": model.config, "state_dict": state, "meta": meta or {}}, buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_model(path: Path) -> CenterNetSmall:
+    """The network stored at ``path`` (clear error if missing or not ours); ``model.classes`` is set."""
+    path = Path(path)
+    if not path.is_file():
+        raise DetectorError(f"{path}: detector weights not found (train them with `hcviz train-detector`)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise DetectorError(f"{path}: not a detector weights file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
+        raise DetectorError(f"{path}: not an hcviz detector weights file (format {blob.get('format')!r})"
+                            if isinstance(blob, dict) else f"{path}: not an hcviz detector weights file")
+    model = CenterNetSmall(**blob["config"])
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in blob["state_dict"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        raise DetectorError(f"{path}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    model.classes = tuple(blob.get("classes", CLASSES))
+    return model
+
+
+def load_default_detector(path: Path | None = None, **kwargs) -> CenterNetDetector:
+    """The shipped detector (assets/detector/weights.pt); DetectorError if the file is missing."""
+    p = Path(path) if path is not None else DEFAULT_WEIGHTS
+    model = load_model(p)
+    return CenterNetDetector(model, classes=model.classes, **kwargs)

@@ -1,0 +1,135 @@
+"""Per-sweep perception: tabletop candidates, chair and person detections lifted to the map frame.
+
+All chair detections of a sweep are stored (no τd de-duplication here: reasoning de-duplicates at
+query time with ``hcviz.reasoning.dedupe_chairs``, so a τd slider works without re-running
+perception). Bad frames (no depth, non-finite pose, wrong image size) and boxes that cannot be
+lifted (image border, depth hole) give warnings; the rest of the sweep is processed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hcviz.observations import Observation
+from hcviz.params import PerceptionParams
+from hcviz.perception.detector.base import Detection, Detector, detect_batch
+from hcviz.perception.lifting import lift_box_explain
+from hcviz.perception.tabletops import extract_tabletop_candidates
+from hcviz.recording.types import Frame, Sweep
+
+DETECTED_KINDS = ("chair", "person")
+
+
+@dataclass
+class SweepResult:
+    """What perception made of one sweep."""
+
+    observations: list[Observation]
+    coverage_cells: np.ndarray
+    """(K, 2) int32 observed-floor cells (0.2 m) of the sweep, for the density map's mask."""
+    warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class NullDetector:
+    """A detector that finds nothing (tabletops-only perception)."""
+
+    classes: tuple[str, ...] = ()
+
+    def detect(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> list[Detection]:
+        return []
+
+
+def _polygon_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)))
+
+
+class SweepPerception:
+    """Runs perception on sweeps. ``detector=None`` loads the shipped detector at first use."""
+
+    def __init__(self, params: PerceptionParams | None = None, detector: Detector | None = None) -> None:
+        self.params = params if params is not None else PerceptionParams()
+        self.detector = detector
+
+    def _detector(self) -> Detector:
+        if self.detector is None:
+            from hcviz.perception.detector.infer import load_default_detector
+
+            self.detector = load_default_detector(batch_size=self.params.detector_batch)
+        return self.detector
+
+    def _check_frame(self, f: Frame) -> str | None:
+        if not np.all(np.isfinite(f.T_map_camera)):
+            return f"frame {f.index}: camera pose is not finite; frame skipped"
+        if f.depth is None or f.depth.ndim != 2 or f.depth.shape != (f.intrinsics.height, f.intrinsics.width):
+            shape = None if f.depth is None else f.depth.shape
+            return f"frame {f.index}: depth {shape} does not match the camera; frame skipped"
+        if f.color is None or f.color.ndim != 3 or f.color.shape[2] != 3:
+            return f"frame {f.index}: colour image is not (H, W, 3); frame skipped"
+        with np.errstate(invalid="ignore"):
+            if not np.any(np.isfinite(f.depth) & (f.depth > 0)):
+                return f"frame {f.index}: all depth missing; frame skipped"
+        return None
+
+    def process(self, sweep: Sweep) -> SweepResult:
+        """Tabletop candidates, lifted chair and person detections and the observed floor of a sweep."""
+        p = self.params
+        t_all = time.perf_counter()
+        warnings: list[str] = list(sweep.warnings)
+        frames: list[Frame] = []
+        for f in sweep.frames:
+            why = self._check_frame(f)
+            if why:
+                warnings.append(f"sweep {sweep.sweep_id}: {why}")
+            else:
+                frames.append(f)
+        if not frames:
+            warnings.append(f"sweep {sweep.sweep_id}: no usable frames")
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        sub = Sweep(sweep.sweep_id, sweep.waypoint, sweep.start_ns, sweep.end_ns, frames, sweep.pattern)
+        obs, cells = extract_tabletop_candidates(sub, p, tm)
+        t1 = time.perf_counter()
+
+        detector = self._detector() if frames else None
+        dets: list[list[Detection]] = []
+        if detector is not None and frames:
+            try:
+                dets = detect_batch(detector, [f.color for f in frames], [f.depth for f in frames])
+            except Exception as exc:  # noqa: BLE001 - a plug-in detector must not stop the pipeline
+                warnings.append(f"sweep {sweep.sweep_id}: detector failed ({type(exc).__name__}: {exc})")
+                dets = [[] for _ in frames]
+        t2 = time.perf_counter()
+
+        dropped: dict[str, list[int]] = defaultdict(list)
+        n_det = 0
+        for f, fd in zip(frames, dets):
+            for d in fd:
+                if d.kind not in DETECTED_KINDS or d.score < p.detector_score_threshold:
+                    continue
+                n_det += 1
+                lifted, why = lift_box_explain(d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind, p)
+                if lifted is None:
+                    dropped[f"{d.kind} box not lifted: {why}"].append(f.index)
+                    continue
+                c = lifted.centroid
+                obs.append(Observation(
+                    kind=d.kind, sweep_id=sweep.sweep_id, waypoint=sweep.waypoint, t=f.stamp_ns * 1e-9,
+                    x=float(c[0]), y=float(c[1]), z=float(c[2]), score=float(d.score),
+                    polygon=np.asarray(lifted.footprint, np.float64), area=_polygon_area(lifted.footprint),
+                    n_points=lifted.n_points,
+                    meta={"frame": f.index, "box": [round(float(v), 1) for v in d.box],
+                          "range_m": round(lifted.range_m, 3)},
+                ))
+        for why, idx in dropped.items():
+            warnings.append(f"sweep {sweep.sweep_id}: {len(idx)} {why} (frames {sorted(set(idx))})")
+        t3 = time.perf_counter()
+        timings = {"tabletops": t1 - t0, "detector": t2 - t1, "lifting": t3 - t2,
+                   "total": time.perf_counter() - t_all, "frames": float(len(frames)),
+                   "detections": float(n_det), **{f"tabletops_{k}": v for k, v in tm.items()}}
+        return SweepResult(observations=obs, coverage_cells=cells, warnings=warnings, timings=timings)
