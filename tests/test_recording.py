@@ -392,3 +392,28 @@ def test_corrupt_chunk(tmp_path: Path, default_rec) -> None:
     _check_against_truth([r.read_sweep(2)], truth)  # seeks past the damage
     with pytest.raises(RecordingError, match=r"corrupt chunk at byte \d+"):
         r.read_sweep(1)
+
+
+def test_truncated_file_index_is_recovered_for_random_access(tmp_path: Path, default_rec,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    src, truth = default_rec
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(_cut_in_sweep(src, 2, truth))
+    r = RecordingReader(cut)
+    assert r.sweep_index() == truth.sweeps[:2]  # one scan, which also rebuilds a chunk index
+
+    def no_stream(*a, **k):
+        raise AssertionError("should seek, not stream")
+
+    monkeypatch.setattr(r, "_stream_messages", no_stream)
+    _check_against_truth([r.read_sweep(0)], truth)
+    got = []
+    with pytest.raises(RecordingError, match="after 2 complete sweeps"):
+        for sw in r.sweeps({1, 2}):
+            got.append(sw)
+    assert [s.sweep_id for s in got] == [1]
+    _check_against_truth(got, truth)
+    with pytest.raises(RecordingError, match="no sweep 2.*truncated"):
+        r.read_sweep(2)
+    occ = r.read_map()
+    assert occ is not None and occ.data.shape == truth.occupancy.data.shape

@@ -67,6 +67,26 @@ class RecordingTopics:
     map: str = MAP_TOPIC
 
 
+@dataclass
+class _ChunkRef:
+    """What :meth:`RecordingReader._seek_messages` needs of a chunk index entry."""
+
+    chunk_start_offset: int
+    message_start_time: int
+    message_end_time: int
+    message_index_offsets: dict[int, int]
+
+
+@dataclass
+class _RecoveredIndex:
+    """A chunk index rebuilt by one scan of a file without a summary (up to its break)."""
+
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    chunk_indexes: list[_ChunkRef]
+    usable: bool = True
+
+
 class _Broken(Exception):
     def __init__(self, offset: int, reason: str) -> None:
         super().__init__(reason)
@@ -183,6 +203,8 @@ class RecordingReader:
         if magic != MCAP_MAGIC:
             raise RecordingError(f"{self.path}: not an MCAP file (starts with {magic!r})")
         self._summary = self._read_summary()
+        self._seek_index: Any = self._summary
+        """The MCAP summary, or a chunk index recovered by a full scan of a file without one."""
         if self._summary is not None:
             chans = {
                 c.id: (c.topic, self._summary.schemas[c.schema_id].name if c.schema_id else "")
@@ -295,14 +317,17 @@ class RecordingReader:
                     return role
         return None
 
-    def _stream_messages(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def _stream_messages(
+        self, collect: _RecoveredIndex | None = None
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """Every message in file order, without seeking; raises _Broken at a truncation or a
-        corrupt record (chunk CRCs are checked)."""
-        schemas: dict[int, Schema] = {}
-        chans: dict[int, Channel] = {}
+        corrupt record (chunk CRCs are checked). ``collect`` gathers a chunk index on the way."""
+        schemas: dict[int, Schema] = collect.schemas if collect is not None else {}
+        chans: dict[int, Channel] = collect.channels if collect is not None else {}
         with open(self.path, "rb") as fh:
             it = iter(StreamReader(fh, emit_chunks=True).records)
             while True:
+                offset = fh.tell()
                 try:
                     rec = next(it)
                     recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else (rec,)
@@ -310,6 +335,15 @@ class RecordingReader:
                     return
                 except Exception as e:  # noqa: BLE001 - any parse failure is a break in the file
                     raise _Broken(fh.tell(), f"{type(e).__name__}: {e}".strip()) from None
+                if collect is not None:
+                    if isinstance(rec, Chunk):
+                        ids = {r.channel_id: 0 for r in recs if isinstance(r, Message)}
+                        if ids:
+                            collect.chunk_indexes.append(
+                                _ChunkRef(offset, rec.message_start_time, rec.message_end_time, ids)
+                            )
+                    elif isinstance(rec, Message):
+                        collect.usable = False  # an unchunked file: nothing to seek to
                 for item in recs:
                     if isinstance(item, Message):
                         ch = chans.get(item.channel_id)
@@ -327,7 +361,7 @@ class RecordingReader:
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """Messages of ``topics`` with log time in [start_ns, end_ns), in file order, reading only
         the chunks the summary's chunk index says may hold them (the summary is parsed once)."""
-        summary = self._summary
+        summary = self._seek_index
         chan_ids = {cid for cid, c in summary.channels.items() if c.topic in topics}
         chunks = [
             ci
@@ -379,10 +413,12 @@ class RecordingReader:
 
     def _marker_index(self) -> list[SweepInfo]:
         out: list[SweepInfo] = []
-        if self._summary is not None:
+        recovered = None
+        if self._seek_index is not None:
             msgs: Iterable[tuple[Schema | None, Channel, Message]] = self._seek_messages([self._role_topic["sweep"]])
         else:
-            msgs = self._stream_messages()
+            recovered = _RecoveredIndex({}, {}, [])
+            msgs = self._stream_messages(recovered)
         try:
             for schema, ch, msg in msgs:
                 if self._role_of(ch, schema) == "sweep":
@@ -391,19 +427,28 @@ class RecordingReader:
                         out.append(info)
         except _Broken as b:
             self.truncation = f"{self.path}: truncated at byte {b.offset} after {len(out)} complete sweeps ({b.reason})"
+        if recovered is not None and recovered.usable:
+            self._seek_index = recovered
         seen: set[int] = set()
         return [s for s in out if not (s.sweep_id in seen or seen.add(s.sweep_id))]
 
     def _gap_index(self) -> list[SweepInfo]:
         stamps: list[int] = []
         color = self._role_topic["color"]
-        msgs = self._seek_messages([color]) if self._summary is not None else self._stream_messages()
+        recovered = None
+        if self._seek_index is not None:
+            msgs: Iterable[tuple[Schema | None, Channel, Message]] = self._seek_messages([color])
+        else:
+            recovered = _RecoveredIndex({}, {}, [])
+            msgs = self._stream_messages(recovered)
         try:
             for _schema, ch, msg in msgs:
                 if ch.topic == color:
                     stamps.append(_header(msg.data)[0])
         except _Broken as b:
             self.truncation = f"{self.path}: truncated at byte {b.offset} ({b.reason})"
+        if recovered is not None and recovered.usable:
+            self._seek_index = recovered
         stamps.sort()
         out: list[SweepInfo] = []
         group: list[int] = []
@@ -425,10 +470,12 @@ class RecordingReader:
         corrupt file every complete sweep before the break is yielded, then RecordingError.
         """
         wanted = None if sweep_ids is None else {int(i) for i in sweep_ids}
-        if wanted is not None and self._summary is not None:
+        if wanted is not None and self._seek_index is not None:
             for info in self.sweep_index():
                 if info.sweep_id in wanted:
                     yield self._read_range(info)
+            if self.truncation is not None:
+                raise RecordingError(self.truncation)
             return
         yield from self._stream_sweeps(wanted)
 
@@ -467,12 +514,13 @@ class RecordingReader:
 
     def read_sweep(self, sweep_id: int) -> Sweep:
         """One sweep by id: seeks to its time range when the file has a summary, else scans."""
-        if self._summary is not None:
+        if self._seek_index is not None:
             for info in self.sweep_index():
                 if info.sweep_id == int(sweep_id):
                     return self._read_range(info)
-            ids = [s.sweep_id for s in self.sweep_index()]
-            raise RecordingError(f"{self.path}: no sweep {sweep_id} (the recording has {len(ids)} sweeps)")
+            n = len(self.sweep_index())
+            why = f"; {self.truncation}" if self.truncation else ""
+            raise RecordingError(f"{self.path}: no sweep {sweep_id} (the recording has {n} sweeps{why})")
         try:
             for sweep in self._stream_sweeps({int(sweep_id)}):
                 return sweep
@@ -486,7 +534,7 @@ class RecordingReader:
             out: list[tuple[str, str, np.ndarray]] = []
             topic = self._role_topic.get("tf_static")
             if topic is not None:
-                msgs = self._seek_messages([topic]) if self._summary is not None else self._stream_messages()
+                msgs = self._seek_messages([topic]) if self._seek_index is not None else self._stream_messages()
                 tmp = _Assembler(self)
                 try:
                     for schema, ch, msg in msgs:
@@ -515,10 +563,10 @@ class RecordingReader:
     def read_map(self) -> OccupancyMap | None:
         """The last occupancy grid on the map topic, or None when there is none."""
         topic = self._role_topic.get("map")
-        if topic is None and self._summary is not None:
+        if topic is None and self._seek_index is not None:
             return None
         last: bytes | None = None
-        msgs = self._seek_messages([topic]) if (self._summary is not None and topic) else self._stream_messages()
+        msgs = self._seek_messages([topic]) if (self._seek_index is not None and topic) else self._stream_messages()
         try:
             for schema, ch, msg in msgs:
                 if self._role_of(ch, schema) == "map":
