@@ -30,6 +30,7 @@ import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from itertools import repeat
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ import numpy as np
 import shapely
 
 from hcviz.errors import GeoJSONError, StoreError
-from hcviz.memory.store import STATUS_DONE, SpatialMode, SweepRecord, unique_cells
+from hcviz.memory.store import STATUS_DONE, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
 SCHEMA_VERSION = 2
@@ -87,9 +88,9 @@ _MIGRATIONS: dict[int, tuple[str, ...]] = {
 }
 assert max(_MIGRATIONS) == SCHEMA_VERSION
 
-DEFAULT_INDEX_TILE = 2.0
+DEFAULT_INDEX_TILE = 8.0
 """Side (m) of the tiles that split a sweep's observations of one kind into R*Tree entries."""
-_GROUP_MAX = 32
+_GROUP_MAX = 64
 _T_SCALE = 1.0 / 3600.0
 """R*Tree time unit: hours since meta.t_ref (keeps float32 precision and balances space and time)."""
 _K_SCALE = 1000.0
@@ -124,6 +125,7 @@ class SQLiteStore:
         self.readonly = readonly
         self._lock = threading.RLock()
         self._kind_ids: dict[str, int] = {}
+        self._wp_ids: dict[str, int] = {}
         self._kind_names: np.ndarray = np.zeros(0, dtype=object)
         self._wp_names: np.ndarray = np.zeros(0, dtype=object)
         self._t_ref: float | None = None
@@ -200,6 +202,7 @@ class SQLiteStore:
         conn.execute("PRAGMA cache_size=-65536")
         conn.execute("PRAGMA mmap_size=268435456")
         conn.execute("PRAGMA temp_store=MEMORY")
+        conn.execute("PRAGMA automatic_index=OFF")  # never build a throw-away index per query
         if not self.readonly:
             conn.execute("PRAGMA synchronous=NORMAL")
         return conn
@@ -215,8 +218,10 @@ class SQLiteStore:
                 if rows != [("ok",)]:
                     raise StoreError(f"{self.path}: corrupt memory store (quick_check: {rows[0][0]}); "
                                      "left untouched")
-            fmt = self._conn.execute("SELECT value FROM meta WHERE key='format'").fetchone()
-            if fmt is None or fmt[0] != FORMAT:
+            has_meta = self._conn.execute(
+                "SELECT 1 FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
+            fmt = has_meta and self._conn.execute("SELECT value FROM meta WHERE key='format'").fetchone()
+            if not fmt or fmt[0] != FORMAT:
                 raise StoreError(f"{self.path}: not an hcviz memory store (no hcviz meta); left untouched")
             if version < SCHEMA_VERSION:
                 if self.readonly:
@@ -279,6 +284,7 @@ class SQLiteStore:
         kinds = c.execute("SELECT kind_id, name FROM kinds").fetchall()
         wps = c.execute("SELECT waypoint_id, name FROM waypoints").fetchall()
         self._kind_ids = {name: kid for kid, name in kinds}
+        self._wp_ids = {name: wid for wid, name in wps}
         self._kind_names = _lookup(kinds)
         self._wp_names = _lookup(wps)
 
@@ -330,21 +336,24 @@ class SQLiteStore:
             if cells.size and (cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer)):
                 raise ValueError(f"{self.path}: coverage cells of sweep {sweep.sweep_id} must be (K, 2) integers, "
                                  f"got {cells.dtype} {cells.shape}")
-            cells = unique_cells(cells)
-            cov = (int(sweep.sweep_id), len(cells), cells.astype("<i4").tobytes())
+            cov = (int(sweep.sweep_id), *_encode_cells(self.path, sweep.sweep_id, cells))
         sid = int(sweep.sweep_id)
         with self._write() as c:
-            wp = self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
-            kid_of = np.array([self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds], np.int64)
+            # kinds and waypoints are never deleted, so their ids are cached once committed
+            wp = self._wp_ids.get(sweep.waypoint)
+            if wp is None:
+                wp = self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
+            kid_of = np.array([self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k)
+                               for k in rows.kinds], np.int64)
             next_id = int(c.execute("SELECT value FROM meta WHERE key='next_id'").fetchone()[0])
-            t_ref = c.execute("SELECT value FROM meta WHERE key='t_ref'").fetchone()
-            if t_ref is None:
+            t_ref_v = self._ensure_t_ref()
+            if t_ref_v is None:
                 t_first = float(rows.t.min()) if rows.n else float(sweep.start_t)
                 t_ref_v = float(np.floor(t_first / 86400.0) * 86400.0)
-                c.execute("INSERT INTO meta VALUES ('t_ref', ?)", (repr(t_ref_v),))
-            else:
-                t_ref_v = float(t_ref[0])
-            self._delete_sweeps(c, [sid])
+                c.execute("INSERT OR IGNORE INTO meta VALUES ('t_ref', ?)", (repr(t_ref_v),))
+                t_ref_v = float(c.execute("SELECT value FROM meta WHERE key='t_ref'").fetchone()[0])
+            if c.execute("SELECT 1 FROM sweeps WHERE sweep_id=?", (sid,)).fetchone() is not None:
+                self._delete_sweeps(c, [sid])
             c.execute("INSERT INTO sweeps VALUES (?,?,?,?,?,?,?,?,?,?)",
                       (sid, wp, float(sweep.start_t), float(sweep.end_t), sweep.params_hash, sweep.status,
                        rows.n, next_id, next_id + rows.n - 1, time.time()))
@@ -372,7 +381,7 @@ class SQLiteStore:
             if cov is not None:
                 c.execute("INSERT INTO coverage VALUES (?,?,?)", cov)
         self._t_ref = t_ref_v
-        if any(k not in self._kind_ids for k in rows.kinds) or wp >= len(self._wp_names) or self._wp_names[wp] is None:
+        if any(k not in self._kind_ids for k in rows.kinds) or sweep.waypoint not in self._wp_ids:
             self._reload_names()
 
     @staticmethod
@@ -481,15 +490,19 @@ class SQLiteStore:
             if not (xmin <= xmax and ymin <= ymax):
                 raise ValueError(f"bbox must be (xmin, ymin, xmax, ymax), got {tuple(bbox)}")
             region = (xmin, ymin, xmax, ymax)
+        box = region
         if polygon is not None:
             qgeom = _as_geometry(polygon)
             if qgeom.is_empty:
                 return ObservationBatch.empty()
             b = qgeom.bounds
-            region = b if region is None else (max(region[0], b[0]), max(region[1], b[1]),
-                                               min(region[2], b[2]), min(region[3], b[3]))
-            if region[0] > region[2] or region[1] > region[3]:
-                return ObservationBatch.empty()
+            if region is None:
+                region = b
+            else:  # pre-select with the overlap of both boxes (Helly: a footprint box meeting both
+                # boxes meets their overlap); when they are disjoint, with the bbox alone
+                both = (max(region[0], b[0]), max(region[1], b[1]), min(region[2], b[2]), min(region[3], b[3]))
+                if both[0] <= both[2] and both[1] <= both[3]:
+                    region = both
         if t0 is not None and t1 is not None and t0 > t1:
             return ObservationBatch.empty()
         conds: list[str] = []
@@ -558,7 +571,7 @@ class SQLiteStore:
             if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(self._wp_names):
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
-        keep = cols.spatial_mask(region if bbox is not None else None, qgeom, where)
+        keep = cols.spatial_mask(box, qgeom, where)
         return cols.batch(keep, kind_names, wp_names)
 
     def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
@@ -601,8 +614,7 @@ class SQLiteStore:
             sql += " WHERE " + " AND ".join(conds)
         with self._lock:
             blobs = [r[0] for r in self._c().execute(sql, args).fetchall()]
-        cells = np.frombuffer(b"".join(blobs), dtype="<i4").reshape(-1, 2)
-        return unique_cells(cells), self._coverage_res
+        return _union_cells(blobs), self._coverage_res
 
     # ------------------------------------------------------------------ reference regions
 
@@ -633,6 +645,45 @@ class SQLiteStore:
         return [(int(v), float(t), str(n)) for v, t, n in rows]
 
 
+# ---------------------------------------------------------------------- coverage blobs
+# A sweep's cells as a bitmap over their bounding box: int32 header (ix0, iy0, w, h), then
+# np.packbits of the (w, h) boolean array (ix major). ~50x smaller than the cell list.
+
+_MAX_BITMAP = 1 << 28
+
+
+def _encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, bytes]:
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(cells) == 0:
+        return 0, np.zeros(4, "<i4").tobytes()
+    lo = cells.min(axis=0)
+    w, h = (cells.max(axis=0) - lo + 1).tolist()
+    if w * h > _MAX_BITMAP:
+        raise ValueError(f"{path}: coverage cells of sweep {sweep_id} span {w} x {h} cells; not a floor patch")
+    bm = np.zeros((w, h), bool)
+    bm[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
+    head = np.array([lo[0], lo[1], w, h], "<i4").tobytes()
+    return int(bm.sum()), head + np.packbits(bm.ravel()).tobytes()
+
+
+def _union_cells(blobs: list[bytes]) -> np.ndarray:
+    """Unique cells (K, 2) int32, sorted by (ix, iy), of the union of encoded bitmaps."""
+    heads = np.array([np.frombuffer(b, "<i4", 4) for b in blobs], np.int64).reshape(-1, 4)
+    heads = heads[(heads[:, 2] > 0) & (heads[:, 3] > 0)] if len(heads) else heads
+    if len(heads) == 0:
+        return np.zeros((0, 2), np.int32)
+    lo = heads[:, :2].min(axis=0)
+    hi = (heads[:, :2] + heads[:, 2:]).max(axis=0)
+    out = np.zeros((hi - lo).tolist(), bool)
+    for b in blobs:  # one loop per sweep, not per cell
+        ix0, iy0, w, h = np.frombuffer(b, "<i4", 4).tolist()
+        if w and h:
+            bm = np.unpackbits(np.frombuffer(b, np.uint8, offset=16), count=w * h).reshape(w, h).astype(bool)
+            out[ix0 - lo[0]:ix0 - lo[0] + w, iy0 - lo[1]:iy0 - lo[1] + h] |= bm
+    ix, iy = np.nonzero(out)
+    return np.stack([ix + lo[0], iy + lo[1]], axis=1).astype(np.int32)
+
+
 # ---------------------------------------------------------------------- row preparation
 
 
@@ -644,16 +695,15 @@ def _lookup(pairs: list[tuple[int, str]]) -> np.ndarray:
 
 
 class _Groups:
-    """Index groups of a sweep: rows start..end-1 (in write order) and their bounds."""
+    """Index groups of a sweep: rows start[i]..end[i]-1 (in write order) and their bounds."""
 
-    def __init__(self, start: np.ndarray, end: np.ndarray, bbox: tuple[np.ndarray, ...], t: np.ndarray) -> None:
-        self.start, self.end = start, end
-        self.minx = np.minimum.reduceat(bbox[0], start)
-        self.maxx = np.maximum.reduceat(bbox[1], start)
-        self.miny = np.minimum.reduceat(bbox[2], start)
-        self.maxy = np.maximum.reduceat(bbox[3], start)
-        self.mint = np.minimum.reduceat(t, start)
-        self.maxt = np.maximum.reduceat(t, start)
+    def __init__(self, start: np.ndarray, n: int, lo: np.ndarray, hi: np.ndarray, t: np.ndarray) -> None:
+        self.start = start
+        self.end = np.append(start[1:], n)
+        mins = np.minimum.reduceat(np.column_stack([lo, t]), start, axis=0)
+        maxs = np.maximum.reduceat(np.column_stack([hi, t]), start, axis=0)
+        self.minx, self.miny, self.mint = mins.T
+        self.maxx, self.maxy, self.maxt = maxs.T
 
 
 class _Rows:
@@ -673,60 +723,89 @@ class _Rows:
         self.groups: _Groups
 
 
+_FIELDS = attrgetter("t", "x", "y", "z", "score", "area", "angle_deg", "n_points", "sweep_id")
+
+
+def _polygons(obs: list[Observation]) -> tuple[np.ndarray, np.ndarray]:
+    """All polygons concatenated (M, 2) float64 and their lengths — one numpy call when they
+    are already (N, 2) float arrays (perception's output), else one conversion per polygon."""
+    raw = [o.polygon for o in obs]
+    try:
+        lengths = np.fromiter(map(len, raw), np.int64, len(raw))
+        coords = np.concatenate(raw, axis=0, dtype=np.float64) if lengths.sum() else np.zeros((0, 2))
+        if coords.ndim == 2 and coords.shape == (int(lengths.sum()), 2):
+            return coords, lengths
+    except (TypeError, ValueError):
+        pass
+    polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in raw]
+    lengths = np.fromiter(map(len, polys), np.int64, len(polys))
+    return (np.concatenate(polys) if lengths.sum() else np.zeros((0, 2))), lengths
+
+
 def _prepare(path: Path, sweep: SweepRecord, observations: Sequence[Observation], tile: float) -> _Rows:
     """Validate a sweep's observations and lay them out: sorted by (kind, tile, t), grouped."""
-    obs = list(observations)
-    rows = _Rows(len(obs))
-    if not obs:
+    obs = observations if isinstance(observations, list) else list(observations)
+    n = len(obs)
+    rows = _Rows(n)
+    if not n:
         return rows
     sid = int(sweep.sweep_id)
-    bad = [i for i, o in enumerate(obs) if o.sweep_id != sid or (o.waypoint and o.waypoint != sweep.waypoint)]
-    if bad:
-        o = obs[bad[0]]
-        raise ValueError(f"{path}: observation {bad[0]} of sweep {sid} says sweep {o.sweep_id} at "
-                         f"waypoint {o.waypoint!r} (sweep is at {sweep.waypoint!r})")
-    num = np.array([(o.t, o.x, o.y, o.z, o.score, o.area, o.angle_deg) for o in obs], dtype=np.float64)
-    polys = [np.asarray(o.polygon, dtype="<f8").reshape(-1, 2) for o in obs]
-    finite = np.isfinite(num).all(axis=1)
-    if not finite.all() or not all(np.isfinite(p).all() for p in polys):
-        finite &= np.array([bool(np.isfinite(p).all()) for p in polys])
-        raise ValueError(f"{path}: observation {int(np.flatnonzero(~finite)[0])} of sweep {sid} has a "
+    allnum = np.array(list(map(_FIELDS, obs)), dtype=np.float64)
+    wps = {o.waypoint for o in obs} - {"", sweep.waypoint}
+    if wps or (allnum[:, 8] != sid).any():
+        i = int(np.flatnonzero((allnum[:, 8] != sid) | np.array([o.waypoint in wps for o in obs]))[0])
+        raise ValueError(f"{path}: observation {i} of sweep {sid} says sweep {obs[i].sweep_id} at "
+                         f"waypoint {obs[i].waypoint!r} (sweep is at {sweep.waypoint!r})")
+    coords0, npts0 = _polygons(obs)
+    num = allnum[:, :7]
+    if not np.isfinite(num).all() or not np.isfinite(coords0).all():
+        ok = np.isfinite(num).all(axis=1)
+        if len(coords0):
+            bad_pt = ~np.isfinite(coords0).all(axis=1)
+            ok &= np.add.reduceat(np.append(bad_pt, False), np.cumsum(npts0) - npts0)[: n] * (npts0 > 0) == 0
+        raise ValueError(f"{path}: observation {int(np.flatnonzero(~ok)[0])} of sweep {sid} has a "
                          "non-finite value (NaN or inf)")
-    kinds, kind_idx = np.unique(np.array([str(o.kind) for o in obs]), return_inverse=True)
-    rows.kinds = [str(k) for k in kinds]
-    x, y = num[:, 1], num[:, 2]
-    order = np.lexsort((num[:, 0], np.floor(y / tile), np.floor(x / tile), kind_idx))
-    num = num[order]
+    kmap: dict[str, int] = {}
+    kind_idx = np.fromiter((kmap.setdefault(o.kind, len(kmap)) for o in obs), np.int64, n)
+    rows.kinds = list(kmap)
+    tx, ty = np.floor(num[:, 1] / tile), np.floor(num[:, 2] / tile)
+    order = np.lexsort((num[:, 0], ty, tx, kind_idx))
+    num, tx, ty = num[order], tx[order], ty[order]
     rows.num, rows.t, rows.kind_idx = num, num[:, 0], kind_idx[order]
-    ol = order.tolist()
-    polys = [polys[i] for i in ol]
-    rows.blobs = [p.tobytes() for p in polys]
-    npts = np.fromiter(map(len, polys), np.int64, len(polys))
+    rows.n_points = allnum[order, 7].astype(np.int64).tolist()
+    off0 = np.zeros(n + 1, np.int64)
+    np.cumsum(npts0, out=off0[1:])
+    gather, off = _ragged_take(off0, order)
+    coords = coords0[gather]
+    npts = npts0[order]
     rows.npts = npts.tolist()
-    rows.n_points = [int(obs[i].n_points) for i in ol]
+    buf = coords.astype("<f8", copy=False).tobytes()
+    b16 = (off * 16).tolist()
+    rows.blobs = [buf[a:b] for a, b in zip(b16[:-1], b16[1:])]
     if any(o.meta for o in obs):
+        ol = order.tolist()
         rows.meta_json = json.dumps([obs[i].meta or None for i in ol], default=_json_default)
-    x, y = num[:, 1], num[:, 2]
-    minx, maxx, miny, maxy = x.copy(), x.copy(), y.copy(), y.copy()
+    xy = num[:, 1:3]
+    lo, hi = xy.copy(), xy.copy()
     has = npts > 0
-    if has.any():
-        coords = np.concatenate(polys)
-        starts = (np.cumsum(npts) - npts)[has]
-        minx[has] = np.minimum(minx[has], np.minimum.reduceat(coords[:, 0], starts))
-        maxx[has] = np.maximum(maxx[has], np.maximum.reduceat(coords[:, 0], starts))
-        miny[has] = np.minimum(miny[has], np.minimum.reduceat(coords[:, 1], starts))
-        maxy[has] = np.maximum(maxy[has], np.maximum.reduceat(coords[:, 1], starts))
-    rows.bbox = (minx, miny, maxx, maxy)
+    if has.all():
+        np.minimum(lo, np.minimum.reduceat(coords, off[:-1], axis=0), out=lo)
+        np.maximum(hi, np.maximum.reduceat(coords, off[:-1], axis=0), out=hi)
+    elif has.any():
+        starts = off[:-1][has]
+        lo[has] = np.minimum(lo[has], np.minimum.reduceat(coords, starts, axis=0))
+        hi[has] = np.maximum(hi[has], np.maximum.reduceat(coords, starts, axis=0))
+    rows.bbox = (lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])
     # groups: a new one where kind or tile changes, and at most _GROUP_MAX rows each
-    key = np.stack([rows.kind_idx, np.floor(x / tile), np.floor(y / tile)], axis=1)
-    new = np.ones(len(obs), bool)
-    new[1:] = (key[1:] != key[:-1]).any(axis=1)
-    run = np.cumsum(new) - 1
-    pos = np.arange(len(obs)) - np.flatnonzero(new)[run]
-    new |= pos % _GROUP_MAX == 0
+    new = np.empty(n, bool)
+    new[0] = True
+    new[1:] = (rows.kind_idx[1:] != rows.kind_idx[:-1]) | (tx[1:] != tx[:-1]) | (ty[1:] != ty[:-1])
+    if n > _GROUP_MAX:
+        heads = np.flatnonzero(new)
+        pos = np.arange(n) - heads[np.cumsum(new) - 1]
+        new |= pos % _GROUP_MAX == 0
     start = np.flatnonzero(new)
-    end = np.append(start[1:], len(obs))
-    rows.groups = _Groups(start, end, (minx, maxx, miny, maxy), rows.t)
+    rows.groups = _Groups(start, n, lo, hi, rows.t)
     return rows
 
 
