@@ -143,6 +143,22 @@ def voxel_downsample(points: np.ndarray, colors: np.ndarray, voxel: float) -> tu
     return points[first], colors[first]
 
 
+def _digest(polys: Sequence[Any]) -> bytes:
+    """A short fingerprint of a list of shapely geometries (what a layer drew)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    for wkb in shapely.to_wkb(np.asarray(list(polys), dtype=object)) if len(polys) else []:
+        h.update(wkb)
+    return h.digest() + len(polys).to_bytes(4, "little")
+
+
+def _same_key(a: tuple[Any, ...] | None, b: tuple[Any, ...]) -> bool:
+    if a is None or len(a) != len(b):
+        return False
+    return all(x is y or (isinstance(x, (bytes, str, int, float, tuple)) and x == y) for x, y in zip(a, b))
+
+
 def _wxyz(rotation: np.ndarray) -> np.ndarray:
     return xyzw_to_wxyz(matrix_to_quat_xyzw(rotation))
 
@@ -172,6 +188,10 @@ class Layers:
         self.redraws: list[tuple[int, float]] = []
         """(analysis version, seconds to push it to the scene), for the bench."""
         self.gizmo: Any = None
+        self._last: AppAnalysis | None = None
+        self._drawn: dict[str, tuple[Any, ...]] = {}
+        self._analysis_layers = ("regions", "initial", "tabletops", "clusters", "chairs", "people", "heatmap",
+                                 "peaks")
         self._gizmo_target: tuple[str, int] | None = None
 
         self.scene.set_up_direction("+z")
@@ -179,7 +199,6 @@ class Layers:
             self.roots[name] = self.scene.add_frame(f"{ROOT}/{name}", show_axes=False,
                                                     visible=state.layers.get(name, default))
         self.draw_map()
-        state.on("analysis", self.draw_analysis)
         state.on("layers", self._on_layer)
         state.on("reference", lambda regions: self.draw_reference(regions))
         state.on("selection", lambda _rid: self.draw_reference())
@@ -200,6 +219,9 @@ class Layers:
     # -- visibility -----------------------------------------------------------------------------
 
     def _on_layer(self, name: str, visible: bool) -> None:
+        if visible and name in self._analysis_layers and self._last is not None:
+            with self._lock, self.server.atomic():
+                self._draw_if_needed(name, self._last)
         self.roots[name].visible = visible
 
     def _node(self, layer: str, name: str) -> str:
@@ -288,24 +310,69 @@ class Layers:
     # -- analysis layers ------------------------------------------------------------------------
 
     def draw_analysis(self, a: AppAnalysis) -> None:
-        """Every layer that depends on the reasoning/density result, in one atomic update."""
+        """Every layer that depends on the reasoning/density result, in one atomic update.
+
+        A layer is redrawn only when it is visible and its input changed (hidden layers are drawn
+        when they are switched on), so a slider change sends only what it changed.
+        """
         started = time.perf_counter()
-        r = a.reasoning
-        with self.server.atomic():
-            self.draw_regions(r)
-            self.draw_initial(r)
-            self.draw_tabletops(r)
-            self.draw_clusters(r)
-            self.draw_chairs(r)
-            self.draw_people(a.batch)
-            self.draw_heatmap(a.analysis.density)
-            self.draw_peaks(a.analysis.peaks, a.analysis.peak_classes)
+        with self._lock:
+            self._last = a
+            with self.server.atomic():
+                for layer in self._analysis_layers:
+                    self._draw_if_needed(layer, a)
         self.server.flush()
         with self._lock:
             self.redraws.append((a.version, time.perf_counter() - started))
             del self.redraws[:-200]
         if self.bounds is None:
             self._bounds_from_analysis(a)
+
+    def _draw_if_needed(self, layer: str, a: AppAnalysis) -> None:
+        if not self.state.layers.get(layer, False):
+            return
+        key = self._layer_key(layer, a)
+        if _same_key(self._drawn.get(layer), key):
+            return
+        r = a.reasoning
+        if layer == "regions":
+            self.draw_regions(r)
+        elif layer == "initial":
+            self.draw_initial(r)
+        elif layer == "tabletops":
+            self.draw_tabletops(r)
+        elif layer == "clusters":
+            self.draw_clusters(r)
+        elif layer == "chairs":
+            self.draw_chairs(r)
+        elif layer == "people":
+            self.draw_people(a.batch)
+        elif layer == "heatmap":
+            self.draw_heatmap(a.analysis.density)
+        elif layer == "peaks":
+            self.draw_peaks(a.analysis.peaks, a.analysis.peak_classes)
+        self._drawn[layer] = key
+
+    @staticmethod
+    def _layer_key(layer: str, a: AppAnalysis) -> tuple[Any, ...]:
+        r = a.reasoning
+        if layer == "regions":
+            return (_digest([g.polygon for g in r.regions]),)
+        if layer == "initial":
+            return (_digest(list(r.table_regions_initial) + list(r.chair_regions_initial)),
+                    len(r.table_regions_initial))
+        if layer == "tabletops":
+            return (r.tables,)
+        if layer in ("clusters", "chairs"):
+            return (r.clusters, r.chairs)
+        if layer == "people":
+            return (a.batch,)
+        if layer == "heatmap":
+            return (a.analysis.density,)
+        if layer == "peaks":
+            labels = tuple(getattr(a.analysis.peak_classes, "labels", ()) or ())
+            return (np.asarray(a.analysis.peaks).tobytes(), labels)
+        return (a,)
 
     def _bounds_from_analysis(self, a: AppAnalysis) -> None:
         xy = [a.batch.xyz[:, :2]] if len(a.batch) else []

@@ -135,7 +135,6 @@ class Panels:
             self.md_export = gui.add_markdown("")
 
         self._wire()
-        state.on("analysis", self.show_analysis)
         state.on("progress", self.show_progress)
         state.on("window", lambda _w, _p: self.show_window())
         state.on("sweep", lambda _s: self.show_sweep())

@@ -61,6 +61,15 @@ def build_app(source: DataSource, server: Any, params: Params | None = None, *,
     handle = AppHandle(server=server, state=state, layers=layers, panels=panels,
                        url=f"http://{server.get_host()}:{server.get_port()}")
     _wire_notifications(handle)
+
+    def on_analysis(a: Any) -> None:
+        # The regions and the metrics that describe them reach the browsers together.
+        with server.atomic():
+            layers.draw_analysis(a)
+            panels.show_analysis(a)
+        server.flush()
+
+    state.on("analysis", on_analysis)
     state.start(process=process)
     return handle
 

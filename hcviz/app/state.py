@@ -372,6 +372,73 @@ class RecordingSource:
 # Analysis of the current selection
 
 
+class CachedReasoner:
+    """Algorithm 1 like ``hcviz.reasoning.run_reasoning``, keeping the intermediate results.
+
+    A slider change only recomputes the stages it touches: τe/τp only the regions; a table rule
+    the table filtering and tracking; τd/DBSCAN the chair de-duplication and clustering. The
+    result equals ``run_reasoning(batch, params)`` (tested).
+    """
+
+    def __init__(self) -> None:
+        self._batch_key: Any = None
+        self._split: tuple[ObservationBatch, ObservationBatch] | None = None
+        self._tables: tuple[Any, Any] | None = None
+        self._chairs: tuple[Any, Any] | None = None
+
+    def run(self, batch: ObservationBatch, batch_key: Any, params: Params) -> Any:
+        from hcviz.reasoning import (
+            ReasoningResult,
+            cluster_chairs,
+            compute_regions,
+            dedupe_chairs,
+            filter_tabletops,
+            initial_regions,
+            track_tables,
+        )
+
+        if batch_key != self._batch_key or self._split is None:
+            kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
+            self._split = (batch.select(kinds == "tabletop"), batch.select(kinds == "chair"))
+            self._batch_key, self._tables, self._chairs = batch_key, None, None
+        candidates, raw_chairs = self._split
+        rp = params.reasoning
+        tkey = params.table_rules
+        if self._tables is None or self._tables[0] != tkey:
+            warn: list[str] = []
+            tops = filter_tabletops(candidates, params.table_rules)
+            self._tables = (tkey, (tops, track_tables(tops, warnings=warn), warn))
+        tops, tables, t_warn = self._tables[1]
+        ckey = (rp.tau_d, rp.dbscan_eps, rp.dbscan_min_samples)
+        if self._chairs is None or self._chairs[0] != ckey:
+            warn = []
+            chairs = dedupe_chairs(raw_chairs, rp.tau_d)
+            self._chairs = (ckey, (chairs, cluster_chairs(chairs, rp, warnings=warn), warn))
+        chairs, clusters, c_warn = self._chairs[1]
+        t_init = initial_regions(np.array([t.polygon for t in tables], dtype=object), rp.tau_e, rp.tau_e_mode)
+        c_init = initial_regions(np.array([c.footprint for c in clusters], dtype=object), rp.tau_e, rp.tau_e_mode)
+        regions = compute_regions(tables, clusters, rp)
+        warnings = [*c_warn, *t_warn]
+        if not tables and clusters:
+            warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
+        counts = {
+            "chair_detections": len(chairs),
+            "chair_detections_raw": len(raw_chairs),
+            "chair_clusters": len(clusters),
+            "tabletop_candidates": len(candidates),
+            "tabletop_observations": len(tops),
+            "tabletops": len(tables),
+            "initial_regions": len(t_init) + len(c_init),
+            "expanded_regions": sum(r.expanded for r in regions),
+            "regions": len(regions),
+        }
+        return ReasoningResult(
+            tables=tables, clusters=clusters, table_regions_initial=list(t_init),
+            chair_regions_initial=list(c_init), regions=regions, chair_detections=len(chairs), counts=counts,
+            warnings=tuple(warnings), chairs=chairs, tabletops=tops,
+        )
+
+
 @dataclass
 class AppAnalysis:
     """What the scene and the metrics show, from one recompute."""
@@ -476,6 +543,8 @@ class AppState:
         self._store_thread: int | None = None
         self._batch_cache: tuple[Any, ObservationBatch] | None = None
         self._density_cache: tuple[Any, Any] | None = None
+        self._persons_cache: tuple[Any, ObservationBatch] | None = None
+        self.reasoner = CachedReasoner()
         self.recompute_errors: list[str] = []
 
     # -- events ---------------------------------------------------------------------------------
@@ -928,7 +997,6 @@ class AppState:
             score_regions,
         )
         from hcviz.pipeline import Analysis, density_grid
-        from hcviz.reasoning import run_reasoning
 
         started = time.perf_counter()
         with self._lock:
@@ -947,12 +1015,16 @@ class AppState:
             self._batch_cache = (key, batch)
         stats["query_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        reasoning = run_reasoning(batch, params)
+        reasoning = self.reasoner.run(batch, key, params)
         stats["reasoning_s"] = time.perf_counter() - t
         t = time.perf_counter()
         dparams = dataclasses.replace(params.density, near_tolerance=0.0)
         dkey = (key, dparams)
-        persons = batch.select(batch.kind == "person")
+        if self._persons_cache is not None and self._persons_cache[0] == key:
+            persons = self._persons_cache[1]
+        else:
+            persons = batch.select(batch.kind == "person") if len(batch) else ObservationBatch.empty()
+            self._persons_cache = (key, persons)
         if self._density_cache is not None and self._density_cache[0] == dkey:
             dmap, peaks = self._density_cache[1]
         else:
