@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -76,6 +77,64 @@ def expected_count(sweep_id: int, per_sweep: int) -> int:
     return per_sweep + sweep_id % 7
 
 
+def write_worker(path: str, first: int, n_sweeps: int, per_sweep: int, errors: Any) -> None:
+    """Process target: write sweeps one per transaction (the concurrency test's writer)."""
+    from hcviz.memory.sqlite import SQLiteStore
+
+    try:
+        with SQLiteStore(path) as store:
+            for sid in range(first, first + n_sweeps):
+                rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per_sweep), with_meta=sid % 2 == 0)
+                store.write_sweep(rec, obs, cells)
+    except BaseException as exc:  # reported to the parent test
+        errors.put(f"writer: {type(exc).__name__}: {exc}")
+
+
+def read_worker(path: str, per_sweep: int, stop: Any, errors: Any, stats: Any) -> None:
+    """Process target: query while the writer appends; every sweep seen must be complete."""
+    from hcviz.memory.sqlite import SQLiteStore
+
+    n_queries, last = 0, -1
+    try:
+        with SQLiteStore(path, readonly=True) as store:
+            while True:
+                done = stop.is_set()
+                b = store.query(None, t0=T0, t1=T0 + 40 * DAY)
+                if len(b) < last:
+                    raise AssertionError(f"rows went from {last} to {len(b)}")
+                last = len(b)
+                sids, counts = np.unique(b.sweep_id, return_counts=True)
+                for sid, n in zip(sids.tolist(), counts.tolist()):
+                    if n != expected_count(sid, per_sweep):
+                        raise AssertionError(f"sweep {sid} seen with {n} rows (half-written?)")
+                store.query("chair", bbox=(0.0, 0.0, 20.0, 20.0), t0=T0, t1=T0 + 5 * DAY)
+                store.coverage()
+                store.sweeps()
+                n_queries += 1
+                if done:
+                    break
+    except BaseException as exc:
+        errors.put(f"reader: {type(exc).__name__}: {exc}")
+    stats.put((n_queries, last))
+
+
+class _SlowConnection:
+    """Wraps a connection so that each bulk insert first sleeps: a writer then spends nearly all
+    its time inside transactions, where a SIGKILL has the most to break."""
+
+    def __init__(self, conn: Any, delay_s: float) -> None:
+        self._conn, self._delay = conn, delay_s
+
+    def executemany(self, sql: str, rows: Any) -> Any:
+        import time
+
+        time.sleep(self._delay)
+        return self._conn.executemany(sql, rows)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._conn, name)
+
+
 def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hcviz.memory.testing")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -84,10 +143,13 @@ def _main(argv: list[str] | None = None) -> int:
     w.add_argument("--sweeps", type=int, default=100)
     w.add_argument("--per-sweep", type=int, default=50)
     w.add_argument("--first", type=int, default=0)
+    w.add_argument("--slow", type=float, default=0.0, help="sleep this long (s) before each bulk insert")
     args = ap.parse_args(argv)
     from hcviz.memory.sqlite import SQLiteStore
 
     store = SQLiteStore(args.store)
+    if args.slow > 0:
+        store._conn = _SlowConnection(store._conn, args.slow)  # type: ignore[assignment]
     for sid in range(args.first, args.first + args.sweeps):
         rec, obs, cells = synthetic_sweep(sid, expected_count(sid, args.per_sweep), with_meta=False)
         store.write_sweep(rec, obs, cells)
