@@ -5,7 +5,7 @@ Writes one 51-frame 640x480 "complete" sweep (pan -160..160 deg in 20 deg steps 
 office when it is available, else synthetic frames (textured colour, quantised noisy depth ramp).
 Targets: <= ~270 KB per frame (720 sweeps <= 10 GB); read+decode >= 100 frames/s.
 
-    .venv/bin/python bench/bench_recording.py [--frames 51] [--sweeps-for-index 20]
+    .venv/bin/python bench/bench_recording.py [--frames 51] [--sweeps-for-index 20] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -97,6 +97,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=51)
     ap.add_argument("--sweeps-for-index", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=3, help="reads per encoding; the best is reported")
     args = ap.parse_args()
     try:
         import cv2
@@ -125,13 +126,15 @@ def main() -> None:
             p = Path(tmp) / "one.mcap"
             enc_s = write(p, frames, dyns, **cfg)
             size = p.stat().st_size
-            r = RecordingReader(p)
-            t0 = time.perf_counter()
-            (sw,) = list(r.sweeps())
-            read_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            r.read_sweep(0)
-            seek_s = time.perf_counter() - t0
+            read_s = seek_s = float("inf")
+            for _ in range(args.repeat):  # best of N: the machine is shared
+                r = RecordingReader(p)
+                t0 = time.perf_counter()
+                (sw,) = list(r.sweeps())
+                read_s = min(read_s, time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                r.read_sweep(0)
+                seek_s = min(seek_s, time.perf_counter() - t0)
             psnr, derr = fidelity(p, frames)
             n = len(sw.frames)
             print(f"{name:34s} {size / n / 1e3:9.1f} {size / 1e6:9.2f} {size * MONTH_SWEEPS * 51 / n / 1e9:9.2f} "
