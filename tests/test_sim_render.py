@@ -192,11 +192,12 @@ def test_no_depth_beyond_max_range() -> None:
     assert np.isfinite(res.true_depth[K.height // 2, K.width // 2])
 
 
-def test_full_resolution_matches_exact_raycast() -> None:
-    """The 2x2 plane-fill is exact: compare against a brute-force full-resolution cast."""
+@pytest.mark.parametrize("stride", [2, 3])
+def test_full_resolution_matches_exact_raycast(stride: int) -> None:
+    """The cell plane-fill is exact: compare against a brute-force full-resolution cast."""
     import open3d as o3d
 
-    r = OfficeRenderer(room_world(), K, seed=1, clutter=True)
+    r = OfficeRenderer(room_world(), K, seed=1, clutter=True, stride=stride)
     r.set_state(state([ChairState("c1", 0.3, 1.1, 2.0, "desk1", None)],
                       [PersonState("p1", -0.5, 0.8, 0.0, "standing", None, "desk")]))
     T = cam(0.1, -0.4, 1.7, 85.0, -25.0)

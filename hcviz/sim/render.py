@@ -159,13 +159,16 @@ class OfficeRenderer:
     """Renders RGB-D frames of a world in a given dynamic state (chairs and people)."""
 
     def __init__(self, world: World, intrinsics: CameraIntrinsics, *, seed: int = 0, clutter: bool = True,
-                 depth_model: DepthModel | None = None, nthreads: int = 1) -> None:
+                 depth_model: DepthModel | None = None, nthreads: int = 1, stride: int = 2) -> None:
         self.world = world
         self.intrinsics = intrinsics
         self.seed = int(seed)
         self.clutter = clutter
         self.depth_model = depth_model or DepthModel()
         self.nthreads = int(nthreads)
+        if stride not in (1, 2, 3, 4):
+            raise ValueError(f"stride must be 1..4, got {stride}")
+        self.stride = int(stride)
         self._static = _Merged(static_meshes(world, seed, clutter), 0)
         self._n_static_inst = len(self._static.meshes)
         self._static_labels = {i: (m.kind, m.obj_id) for i, m in enumerate(self._static.meshes)}
@@ -174,9 +177,18 @@ class OfficeRenderer:
         self._rays_opt = grid.reshape(-1, 3)
         yy, xx = np.ogrid[-1:1:complex(0, intrinsics.height), -1:1:complex(0, intrinsics.width)]
         self._vignette = (1.0 - 0.18 * (xx * xx + yy * yy)).astype(np.float32)
-        self._half = np.array([[0.5, 0.0, 0.0], [0.0, 0.5, 0.0]])
-        self._lo_shape = ((intrinsics.height + 1) // 2, (intrinsics.width + 1) // 2)
-        self._rays_lo = np.ascontiguousarray(grid[::2, ::2].reshape(-1, 3))
+        st = self.stride
+        self._half = np.array([[1.0 / st, 0.0, 0.0], [0.0, 1.0 / st, 0.0]])
+        self._lo_shape = (-(-intrinsics.height // st), -(-intrinsics.width // st))
+        self._rays_lo = np.ascontiguousarray(grid[::st, ::st].reshape(-1, 3))
+        # offsets of the non-sample pixels of a cell, and the border strips beyond the last samples
+        dv, du = np.meshgrid(np.arange(st), np.arange(st), indexing="ij")
+        nz = (dv + du).ravel() > 0
+        self._cell_dv, self._cell_du = dv.ravel()[nz], du.ravel()[nz]
+        H, W = intrinsics.height, intrinsics.width
+        last_v, last_u = st * (self._lo_shape[0] - 1), st * (self._lo_shape[1] - 1)
+        bv, bu = np.nonzero((np.arange(H)[:, None] > last_v) | (np.arange(W)[None, :] > last_u))
+        self._border_v, self._border_u = bv, bu
         rng = stable_rng("texture", seed)
         self._tex_w = (rng.normal(size=(4, 3)) * np.array([[5.0], [5.0], [40.0], [40.0]])).astype(np.float32)
         self._phase = rng.uniform(0, 2 * np.pi, 4096).astype(np.float32)
@@ -283,9 +295,10 @@ class OfficeRenderer:
 
     def _up_nearest(self, a: np.ndarray) -> np.ndarray:
         H, W = self.intrinsics.height, self.intrinsics.width
-        if a.shape[0] * 2 == H and a.shape[1] * 2 == W:
+        st = self.stride
+        if a.shape[0] * st == H and a.shape[1] * st == W:
             return cv2.resize(a, (W, H), interpolation=cv2.INTER_NEAREST)
-        return a.repeat(2, axis=0).repeat(2, axis=1)[:H, :W]
+        return a.repeat(st, axis=0).repeat(st, axis=1)[:H, :W]
 
     def _up_linear(self, a: np.ndarray) -> np.ndarray:
         """Bilinear upsampling with the samples on the even full-resolution pixels."""
@@ -297,10 +310,11 @@ class OfficeRenderer:
                noise: bool = True) -> RenderResult:
         """Render colour, depth and instances from the camera optical-frame pose ``T_map_camera``.
 
-        Rays are cast on every second pixel (both directions). A 2×2 cell whose four corner
+        Rays are cast on every ``stride``-th pixel (both directions). A cell whose four corner
         samples lie on one plane of one instance is filled by bilinear interpolation of colour and
         *inverse* depth (exact for a plane: 1/z is affine in the pixel coordinates); every pixel of
-        the other cells (edges, ~2–6 % of the image) is cast at full resolution.
+        the other cells (edges, ~2–6 % of the image) is cast at full resolution. Objects thinner
+        than ``stride`` pixels can fall between the samples (a 3.6 cm chair leg is 3.8 px at 5 m).
         ``rng`` draws the sensor noise (default: seeded from the renderer's seed);
         ``noise=False`` returns the ideal depth and an un-noised image.
         """
@@ -325,40 +339,37 @@ class OfficeRenderer:
             same &= np.einsum("ijk,ijk->ij", nb[:, :, :3], c0[:, :, :3]) > 0.9995
             edge |= ~same
         gain = np.float32(self.lighting.exposure * self._auto_gain(lo["lin"]))
-        up = self._up_linear(np.concatenate([lo["lin"] * gain, lo["invz"][:, None]], 1).reshape(H2, W2, 4))
-        cos_inc = self._up_linear(lo["cos"].reshape(H2, W2))
+        lin = self._up_linear((lo["lin"] * gain).reshape(H2, W2, 3))
+        zc = self._up_linear(np.stack([lo["invz"], lo["cos"]], axis=1).reshape(H2, W2, 2))
         inst = self._up_nearest(lo["inst"].reshape(H2, W2))
         dark = self._up_nearest(lo["dark"].reshape(H2, W2).view(np.uint8))
         ei, ej = np.nonzero(edge)
-        vv = np.concatenate([2 * ei, 2 * ei + 1, 2 * ei + 1])
-        uu = np.concatenate([2 * ej + 1, 2 * ej, 2 * ej + 1])
+        st = self.stride
+        vv = (st * ei[:, None] + self._cell_dv[None, :]).ravel()
+        uu = (st * ej[:, None] + self._cell_du[None, :]).ravel()
         keep = (vv < H) & (uu < W)
-        vv, uu = [vv[keep]], [uu[keep]]
-        if W % 2 == 0:  # the last column lies beyond the last sample column: cast it
-            vv.append(np.arange(H))
-            uu.append(np.full(H, W - 1))
-        if H % 2 == 0:
-            vv.append(np.full(W, H - 1))
-            uu.append(np.arange(W))
-        vv, uu = np.concatenate(vv), np.concatenate(uu)
+        # pixels beyond the last sample row / column are always cast
+        vv = np.concatenate([vv[keep], self._border_v])
+        uu = np.concatenate([uu[keep], self._border_u])
         t2 = time.perf_counter()
         if len(vv):
             rays_e = self._rays(T, self._rays_opt.reshape(H, W, 3)[vv, uu])
             th, gid, pid, nrm = self._cast(rays_e)
             t3 = time.perf_counter()
             e = self._features(th, gid, pid, nrm, rays_e)
-            up[vv, uu, :3] = e["lin"] * gain
-            up[vv, uu, 3] = e["invz"]
-            cos_inc[vv, uu] = e["cos"]
+            lin[vv, uu] = e["lin"] * gain
+            zc[vv, uu, 0] = e["invz"]
+            zc[vv, uu, 1] = e["cos"]
             inst[vv, uu] = e["inst"]
             dark[vv, uu] = e["dark"]
         else:
             t3 = time.perf_counter()
-        invz = up[:, :, 3]
+        invz = zc[:, :, 0]
+        cos_inc = zc[:, :, 1]
         valid = inst >= 0
         with np.errstate(divide="ignore"):
-            z = np.where(valid & (invz > 0), 1.0 / invz, np.inf).astype(np.float32)
-        lin = up[:, :, :3]
+            z = 1.0 / invz
+        z[~valid] = np.inf
         t4 = time.perf_counter()
         if noise:
             color = self._color_noise(lin, rng)
@@ -391,14 +402,16 @@ class OfficeRenderer:
         """Linear image → noisy 8-bit sRGB-ish image: illumination blotches, vignetting, gamma,
         per-pixel sensor noise (uniform, σ 1.5–4 DN), a slight Gaussian blur."""
         H, W, _ = lin.shape
-        blot = (1.0 + 0.08 * self._lowfreq(rng, (H, W), 6)) * self._vignette
-        img = lin * blot[:, :, None]
-        np.clip(img, 0.0, 1.0, out=img)
-        out = np.sqrt(img)
-        sigma_dn = np.float32(rng.uniform(1.5, 4.0) * np.sqrt(12.0) / 255.0)
-        out += (rng.random((H, W, 3), dtype=np.float32) - np.float32(0.5)) * sigma_dn
+        # gain field in the sqrt ("gamma") domain: sqrt(lin * g) = sqrt(lin) * sqrt(g)
+        g = np.sqrt((1.0 + 0.08 * self._lowfreq(rng, (H, W), 6)) * self._vignette)
+        out = cv2.sqrt(lin)  # lin >= 0 (positive colours and light)
+        out *= g[:, :, None]
+        sigma = float(rng.uniform(1.5, 4.0) * np.sqrt(12.0) / 255.0)
+        out = cv2.scaleAdd(rng.random((H, W, 3), dtype=np.float32), sigma, out)
         out = cv2.GaussianBlur(out, (0, 0), float(rng.uniform(0.5, 0.9)))
-        return cv2.convertScaleAbs(out, alpha=255.0, beta=0.5)
+        # uniform noise has mean 1/2: take it off; convertScaleAbs saturates to 0..255 (and reflects
+        # the few values a noise draw pushes below 0 - at most 4 DN - instead of clipping them)
+        return cv2.convertScaleAbs(out, alpha=255.0, beta=0.5 - 127.5 * sigma)
 
     def _depth_noise(self, z: np.ndarray, cos_inc: np.ndarray, dark: np.ndarray, valid: np.ndarray,
                      rng: np.random.Generator) -> np.ndarray:

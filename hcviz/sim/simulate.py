@@ -115,6 +115,12 @@ def _init_worker(world_spec: str, world: World | None, width: int, height: int, 
     from hcviz.sim.worldfile import load_world
 
     cv2.setNumThreads(1)
+    try:  # one core per worker: no BLAS / OpenMP helper threads spinning beside the raycaster
+        from threadpoolctl import threadpool_limits
+
+        _W["limits"] = threadpool_limits(1)
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        pass
     w = world if world is not None else load_world(world_spec)
     _W["world"] = w
     _W["seed"] = seed

@@ -1,0 +1,141 @@
+"""Benchmark of the office simulator: per-frame render split, sweeps per second, month projection.
+
+    .venv/bin/python bench/bench_sim.py [--sweeps 4] [--workers 2] [--demo-days 2 --demo-pattern complete]
+
+Prints: per-frame time of raycast / shading / noise / encoding (one core, 640x480, a complete
+sweep at each of a few replica waypoints), the cost of set_state (rebuilding the scene) against
+keeping two scenes, simulate() throughput with the worker pool, bytes per sweep, the projected
+time and size of the 720-sweep month, and the time to make the demo recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from hcviz.geometry import CameraIntrinsics
+from hcviz.recording.writer import depth_to_mm
+from hcviz.sim.dynamics import scene_at
+from hcviz.sim.patrol import patrol_schedule
+from hcviz.sim.render import OfficeRenderer
+from hcviz.sim.simulate import RobotModel, robot_poses, simulate
+from hcviz.sim.worldfile import load_world
+
+MONTH_SWEEPS = 720
+
+
+def render_split(width: int, height: int, n_sweeps: int) -> dict[str, float]:
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
+    world = load_world("replica")
+    intr = CameraIntrinsics.xtion(width, height)
+    t0 = time.perf_counter()
+    r = OfficeRenderer(world, intr, seed=0)
+    t_init = time.perf_counter() - t0
+    robot = RobotModel()
+    sweeps = patrol_schedule(world, 1, 0, pattern="complete")[:n_sweeps]
+    acc = {"raycast": 0.0, "shading": 0.0, "noise": 0.0, "jpeg": 0.0, "png": 0.0, "frame_total": 0.0}
+    set_state = []
+    n = 0
+    edge_rays = 0.0
+    cpu0 = time.process_time()
+    for sw in sweeps:
+        st = scene_at(world, sw.start_t, 0)
+        t0 = time.perf_counter()
+        r.set_state(st)
+        set_state.append(time.perf_counter() - t0)
+        true, _, _ = robot_poses(robot, 0, sw.sweep_id, sw.waypoint.x, sw.waypoint.y, 0)
+        from hcviz.geometry import make_pose, rot_z
+
+        T_mb = make_pose(rot_z(true[2]), [true[0], true[1], 0.0])
+        for i, (pan, tilt) in enumerate(sw.frames):
+            t0 = time.perf_counter()
+            res = r.render(T_mb @ robot.T_base_camera(pan, tilt), rng=np.random.default_rng(i))
+            t1 = time.perf_counter()
+            cv2.imencode(".jpg", cv2.cvtColor(res.color, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+            t2 = time.perf_counter()
+            cv2.imencode(".png", depth_to_mm(res.depth), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            t3 = time.perf_counter()
+            for k in ("raycast", "shading", "noise"):
+                acc[k] += res.timings[k]
+            edge_rays += res.timings["edge_rays"]
+            acc["jpeg"] += t2 - t1
+            acc["png"] += t3 - t2
+            acc["frame_total"] += t3 - t0
+            n += 1
+    cpu = time.process_time() - cpu0
+    out = {k: v / n * 1000 for k, v in acc.items()}
+    out["cpu_per_frame"] = cpu / n * 1000
+    out["set_state"] = float(np.mean(set_state)) * 1000
+    out["init"] = t_init * 1000
+    out["edge_ray_fraction"] = edge_rays / n / (width * height)
+    # two scenes (static once + dynamic) would cast every frame twice: measure the second cast
+    sc = o3d.t.geometry.RaycastingScene(nthreads=1)
+    if len(r._dynamic):
+        sc.add_triangles(o3d.core.Tensor(r._dynamic.vertices), o3d.core.Tensor(r._dynamic.triangles))
+    rays = o3d.core.Tensor(r._rays(np.eye(4), r._rays_lo))
+    sc.cast_rays(rays, nthreads=1)
+    t0 = time.perf_counter()
+    for _ in range(5):
+        sc.cast_rays(rays, nthreads=1)
+    out["second_scene_cast"] = (time.perf_counter() - t0) / 5 * 1000
+    out["frames"] = n
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweeps", type=int, default=4, help="sweeps of the replica for the throughput run")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--split-sweeps", type=int, default=2, help="sweeps for the per-frame split (one core)")
+    ap.add_argument("--demo-days", type=int, default=0, help="also time the demo recording (0: skip)")
+    ap.add_argument("--demo-pattern", default="complete")
+    args = ap.parse_args()
+
+    s = render_split(args.width, args.height, args.split_sweeps)
+    print(f"== render split, {args.width}x{args.height}, one core, {s['frames']} frames (complete pattern)")
+    print(f"  raycast   {s['raycast']:6.1f} ms   (edge rays: {100 * s['edge_ray_fraction']:.1f} % of the pixels)")
+    print(f"  shading   {s['shading']:6.1f} ms")
+    print(f"  noise     {s['noise']:6.1f} ms")
+    print(f"  render    {s['raycast'] + s['shading'] + s['noise']:6.1f} ms  (colour + depth)")
+    print(f"  jpeg      {s['jpeg']:6.1f} ms")
+    print(f"  png       {s['png']:6.1f} ms")
+    print(f"  total     {s['frame_total']:6.1f} ms wall, {s['cpu_per_frame']:.1f} ms CPU per frame")
+    print(f"  set_state {s['set_state']:6.1f} ms per sweep (rebuild); a second scene would add "
+          f"{s['second_scene_cast']:.1f} ms per frame; renderer init {s['init']:.0f} ms")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "bench.mcap"
+        summ = simulate("replica", 1, out, seed=0, pattern="complete", width=args.width, height=args.height,
+                        workers=args.workers, progress=False, max_sweeps=args.sweeps)
+    sps = summ["sweeps"] / summ["seconds"]
+    bps = summ["bytes"] / summ["sweeps"]
+    print(f"== simulate(): {summ['sweeps']} complete sweeps, {args.workers} workers: {summ['seconds']:.1f} s "
+          f"({sps:.3f} sweeps/s, {summ['seconds'] / summ['frames'] * 1000:.0f} ms per frame), "
+          f"{bps / 1e6:.2f} MB per sweep; timings {summ['timings_s']}")
+    print(f"  projected month ({MONTH_SWEEPS} sweeps): {MONTH_SWEEPS / sps / 60:.1f} min, "
+          f"{MONTH_SWEEPS * bps / 1e9:.2f} GB")
+
+    if args.demo_days > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "demo.mcap"
+            t0 = time.perf_counter()
+            summ = simulate("replica", args.demo_days, out, seed=0, pattern=args.demo_pattern,
+                            workers=args.workers, progress=False)
+            dt = time.perf_counter() - t0
+        print(f"== demo: replica, {args.demo_days} days, {args.demo_pattern}: {summ['sweeps']} sweeps, "
+              f"{summ['frames']} frames, {dt:.0f} s, {summ['bytes'] / 1e6:.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
