@@ -116,6 +116,31 @@ def ragged_area_centroid(coords: np.ndarray, offsets: np.ndarray) -> tuple[np.nd
     return area2 / 2.0, cen
 
 
+def points_in_rings(px: float, py: float, coords: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Whether the point (px, py) lies inside each ragged ring (even-odd rule), vectorised.
+
+    ``coords`` are the rings' vertices concatenated, ``lengths`` their counts; open or closed rings.
+    A point exactly on an edge may go either way.
+    """
+    n = len(lengths)
+    if n == 0:
+        return np.zeros(0, bool)
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    idx = np.arange(len(coords))
+    nxt = idx + 1
+    nonempty = lengths > 0
+    nxt[offsets[1:][nonempty] - 1] = offsets[:-1][nonempty]
+    x1, y1 = coords[:, 0], coords[:, 1]
+    x2, y2 = x1[nxt], y1[nxt]
+    straddle = (y1 > py) != (y2 > py)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xcross = x1 + (py - y1) * (x2 - x1) / (y2 - y1)
+    crossing = straddle & (px < xcross)
+    counts = np.bincount(row_of_vertex(offsets), crossing, minlength=n)
+    return (counts.astype(np.int64) % 2) == 1
+
+
 def batch_polygons(batch: ObservationBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each row's polygon (shapely array), a mask of the usable ones and their area centroids.
 

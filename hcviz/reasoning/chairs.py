@@ -22,13 +22,14 @@ def dedupe_chairs(chairs: ObservationBatch, tau_d: float) -> ObservationBatch:
     detection of the same sweep lies closer than ``tau_d``. Rows of other kinds are dropped.
     The kept rows stay in their input order.
     """
-    chairs = take(chairs, kind_mask(chairs, "chair")) if len(chairs) else chairs
-    n = len(chairs)
+    rows = np.flatnonzero(kind_mask(chairs, "chair"))
+    n = len(rows)
     if n < 2 or tau_d <= 0:
-        return chairs
-    xy = chairs.xyz[:, :2]
+        return chairs if n == len(chairs) else take(chairs, rows)
+    xy = chairs.xyz[rows, :2]
+    score = chairs.score[rows]
     # sweeps never pair: shift every sweep far apart along a third axis
-    sweep_rank = np.unique(chairs.sweep_id, return_inverse=True)[1].astype(np.float64)
+    sweep_rank = np.unique(chairs.sweep_id[rows], return_inverse=True)[1].astype(np.float64)
     span = float(np.ptp(xy, axis=0).max()) + 10.0 * tau_d + 1.0
     pts = np.column_stack([xy, sweep_rank * span])
     pairs = cKDTree(pts).query_pairs(tau_d, output_type="ndarray")
@@ -36,8 +37,8 @@ def dedupe_chairs(chairs: ObservationBatch, tau_d: float) -> ObservationBatch:
         d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
         pairs = pairs[d < tau_d]  # strictly closer than tau_d
     if len(pairs) == 0:
-        return chairs
-    order = np.lexsort((np.arange(n), -chairs.score))  # score desc, then row
+        return chairs if n == len(chairs) else take(chairs, rows)
+    order = np.lexsort((np.arange(n), -score))  # score desc, then row
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n)
     # orient each pair from the better (lower rank) to the worse detection
@@ -53,7 +54,7 @@ def dedupe_chairs(chairs: ObservationBatch, tau_d: float) -> ObservationBatch:
         if keep[i]:
             for w in nbrs.get(i, ()):
                 keep[w] = False
-    return take(chairs, keep)
+    return take(chairs, rows[keep])
 
 
 @dataclass(frozen=True)

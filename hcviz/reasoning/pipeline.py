@@ -64,9 +64,10 @@ def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = N
     is_top = kind_mask(obs, "tabletop")
     is_chair = kind_mask(obs, "chair")
     n_candidates = int(is_top.sum())
-    raw_chairs = take(obs, is_chair)
-    tops = filter_tabletops(take(obs, is_top), params.table_rules)
-    chairs = dedupe_chairs(raw_chairs, params.reasoning.tau_d)
+    n_raw_chairs = int(is_chair.sum())
+    # one gather per kind: rules as a mask over the whole batch
+    tops = filter_tabletops(obs, params.table_rules)
+    chairs = dedupe_chairs(obs, params.reasoning.tau_d)
     clusters = cluster_chairs(chairs, params.reasoning, warnings=warnings)
     tables = track_tables(tops, warnings=warnings)
     t_init, c_init, regions = _regions(tables, clusters, params.reasoning, association)
@@ -74,7 +75,7 @@ def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = N
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
     counts = {
         "chair_detections": len(chairs),
-        "chair_detections_raw": len(raw_chairs),
+        "chair_detections_raw": n_raw_chairs,
         "chair_clusters": len(clusters),
         "tabletop_candidates": n_candidates,
         "tabletop_observations": len(tops),

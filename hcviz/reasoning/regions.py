@@ -67,15 +67,20 @@ def associate(table_regions: np.ndarray, chair_regions: np.ndarray, tau_p: float
     nt, nc = len(table_regions), len(chair_regions)
     if nt == 0 or nc == 0:
         return np.zeros((nt, nc), bool)
-    d = shapely.distance(np.asarray(table_regions, object)[:, None], np.asarray(chair_regions, object)[None, :])
-    near = d <= tau_p
-    if association == "nearest":
-        best = np.argmin(d, axis=0)
-        only = np.zeros_like(near)
-        only[best, np.arange(nc)] = True
-        near &= only
-    elif association != "all":
+    tree = shapely.STRtree(np.asarray(chair_regions, object))
+    ti, cj = tree.query(np.asarray(table_regions, object), predicate="dwithin", distance=tau_p)
+    d = shapely.distance(np.asarray(table_regions, object)[ti], np.asarray(chair_regions, object)[cj])
+    ok = d <= tau_p
+    ti, cj, d = ti[ok], cj[ok], d[ok]
+    if association == "nearest" and len(ti):
+        o = np.lexsort((ti, d, cj))  # per chair region: the nearest table region first
+        first = np.ones(len(o), bool)
+        first[1:] = cj[o][1:] != cj[o][:-1]
+        ti, cj = ti[o][first], cj[o][first]
+    elif association not in ("all", "nearest"):
         raise ValueError(f"unknown association {association!r} (use 'all' or 'nearest')")
+    near = np.zeros((nt, nc), bool)
+    near[ti, cj] = True
     return near
 
 

@@ -134,3 +134,23 @@ def synthetic_month(*, sweeps: int = 720, tiles: int = 1, seed: int = 0, people_
                 b.add("person", sweep, t0 + rng.uniform(0, 60), [q[0], q[1], 1.0], rng.uniform(0.5, 1.0),
                       _rect(q[0], q[1], 0.4, 0.4, 0), 0.16)
     return b.batch()
+
+
+def tile_batch(batch: ObservationBatch, copies: int, spacing: tuple[float, float] = (SIZE[0] + 3.0, SIZE[1] + 3.0),
+               per_row: int = 10) -> ObservationBatch:
+    """``copies`` copies of a batch side by side (new ids and sweep ids), vectorised."""
+    n, v = len(batch), len(batch.poly_coords)
+    k = np.arange(copies)
+    shift = np.column_stack([(k % per_row) * spacing[0], (k // per_row) * spacing[1]])
+    xyz = np.concatenate([batch.xyz + np.append(s, 0.0) for s in shift])
+    coords = np.concatenate([batch.poly_coords + s for s in shift])
+    offsets = np.concatenate([batch.poly_offsets[:-1] + i * v for i in k] + [[copies * v]]).astype(np.int64)
+    nsweep = int(batch.sweep_id.max()) + 1 if n else 0
+    return ObservationBatch(
+        id=np.arange(n * copies, dtype=np.int64), kind=np.tile(batch.kind, copies),
+        sweep_id=np.concatenate([batch.sweep_id + i * nsweep for i in k]), t=np.tile(batch.t, copies),
+        xyz=xyz, score=np.tile(batch.score, copies), area=np.tile(batch.area, copies),
+        angle_deg=np.tile(batch.angle_deg, copies), n_points=np.tile(batch.n_points, copies),
+        poly_coords=coords, poly_offsets=offsets,
+        waypoint=None if batch.waypoint is None else np.tile(batch.waypoint, copies),
+    )

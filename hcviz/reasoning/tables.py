@@ -6,16 +6,18 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from hcviz.observations import ObservationBatch
 from hcviz.params import TableRules
 from hcviz.reasoning._geom import (
-    batch_polygons,
+    MIN_AREA,
     hull_of_points,
     kind_mask,
+    points_in_rings,
+    ragged_area_centroid,
     ragged_bounds,
-    row_of_vertex,
     take,
 )
 
@@ -66,23 +68,10 @@ def _hull(points: np.ndarray) -> Polygon:
     return h
 
 
-def _rule(hull_a: Polygon, cen_a: np.ndarray, polys_b: np.ndarray, cen_b: np.ndarray,
-          bbox_b: np.ndarray | None = None) -> np.ndarray:
-    """The merge rule between one polygon and many: either centroid inside (or on) the other polygon.
-
-    ``bbox_b`` (N, 4: xmin, ymin, xmax, ymax), when given, skips the exact tests for polygons whose
-    box misses ``hull_a``'s box (both halves of the rule need the boxes to meet).
-    """
-    out = np.zeros(len(polys_b), bool)
-    if bbox_b is None:
-        cand = np.arange(len(polys_b))
-    else:
-        x0, y0, x1, y1 = shapely.bounds(hull_a)
-        cand = np.flatnonzero((bbox_b[:, 0] <= x1) & (bbox_b[:, 2] >= x0) & (bbox_b[:, 1] <= y1) & (bbox_b[:, 3] >= y0))
-    if len(cand):
-        cb = cen_b[cand]
-        out[cand] = shapely.intersects_xy(hull_a, cb[:, 0], cb[:, 1]) | shapely.intersects_xy(polys_b[cand], cen_a[0], cen_a[1])
-    return out
+def _rule(hull_a: Polygon, cen_a: np.ndarray, polys_b: np.ndarray, cen_b: np.ndarray) -> np.ndarray:
+    """The merge rule between one track and other tracks: either centroid inside (or on) the other's polygon."""
+    return (shapely.intersects_xy(hull_a, cen_b[:, 0], cen_b[:, 1])
+            | shapely.intersects_xy(polys_b, cen_a[0], cen_a[1]))
 
 
 def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = None) -> list[TrackedTable]:
@@ -111,7 +100,9 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
     n = len(tabletops)
     if n == 0:
         return []
-    polys, ok, cen_all = batch_polygons(tabletops)
+    lengths = np.diff(tabletops.poly_offsets)
+    area, cen_all = ragged_area_centroid(tabletops.poly_coords, tabletops.poly_offsets)
+    ok = (lengths >= 3) & (np.abs(area) > MIN_AREA)
     if not ok.all() and warnings is not None:
         warnings.append(f"{int((~ok).sum())} tabletop observation(s) with a degenerate polygon skipped")
     valid = np.flatnonzero(ok)
@@ -119,105 +110,141 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
         return []
     order = valid[np.argsort(tabletops.t[valid], kind="stable")]
     m = len(order)
-    p = polys[order]
     cen = cen_all[order]
-    bbox = ragged_bounds(tabletops.poly_coords, tabletops.poly_offsets)[order]
-    # vertices of each observation, by position in 'order'
-    pos_of_row = np.full(n, -1, np.int64)
-    pos_of_row[order] = np.arange(m)
-    vpos = pos_of_row[row_of_vertex(tabletops.poly_offsets)]
-    keep = vpos >= 0
-    vpos, vcoords = vpos[keep], tabletops.poly_coords[keep]
+    box = ragged_bounds(tabletops.poly_coords, tabletops.poly_offsets)[order]
+    box_c = (box[:, :2] + box[:, 2:]) / 2
+    box_r = float(np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).max()) / 2
+    kd = cKDTree(box_c)
+    # vertices of the observations, grouped by position in 'order'
+    vstart = tabletops.poly_offsets[order]
+    vlen = lengths[order]
 
-    owner = np.full(m, -1, np.int64)  # track key per observation (resolved through 'parent')
-    parent: list[int] = []
-    hull: dict[int, Polygon] = {}
-    tcen: dict[int, np.ndarray] = {}
+    def vertices(pos: np.ndarray) -> np.ndarray:
+        lens = vlen[pos]
+        csum = np.cumsum(lens)
+        idx = np.repeat(vstart[pos] - (csum - lens), lens) + np.arange(int(csum[-1]))
+        return tabletops.poly_coords[idx]
+
+    def joining(k: int) -> np.ndarray:
+        """Unassigned observations that satisfy the rule with track k."""
+        x0, y0, x1, y1 = tbox[k]
+        cand = np.asarray(kd.query_ball_point(((x0 + x1) / 2, (y0 + y1) / 2),
+                                              np.hypot(x1 - x0, y1 - y0) / 2 + box_r + 1e-9), dtype=np.int64)
+        if len(cand) == 0:
+            return cand
+        b = box[cand]
+        cand = cand[(owner[cand] < 0) & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)]
+        if len(cand) == 0:
+            return cand
+        tx, ty = tcen[k]
+        hit = shapely.intersects_xy(hulls[k], cen[cand, 0], cen[cand, 1])
+        hit |= points_in_rings(tx, ty, vertices(cand), vlen[cand])
+        return cand[hit]
+
+    owner = np.full(m, -1, np.int64)  # track per observation (resolve through 'parent')
+    parent = np.arange(m, dtype=np.int64)
+    alive = np.zeros(m, bool)
+    hulls = np.empty(m, dtype=object)
+    tcen = np.zeros((m, 2))
+    tbox = np.zeros((m, 4))
+    n_tracks = 0
 
     def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+        root = a
+        while parent[root] != root:
+            root = int(parent[root])
+        while parent[a] != root:
+            parent[a], a = root, int(parent[a])
+        return root
 
-    def set_hull(k: int, h: Polygon) -> bool:
-        """Store a track's hull; True when it changed."""
-        old = hull.get(k)
-        hull[k] = h
+    def set_hull(k: int, pts: np.ndarray) -> None:
+        h = _hull(pts)
+        hulls[k] = h
         c = h.centroid
-        tcen[k] = np.array([c.x, c.y])
-        return old is None or not h.equals_exact(old, 0.0)
+        tcen[k] = (c.x, c.y)
+        tbox[k] = h.bounds
 
     def merge(keys: list[int]) -> int:
-        """Merge tracks; returns the surviving key."""
         root = min(keys)
-        pts = [shapely.get_coordinates(hull[k]) for k in keys]
+        pts = np.concatenate([shapely.get_coordinates(hulls[k]) for k in keys])
         for k in keys:
             if k != root:
                 parent[k] = root
-                del hull[k], tcen[k]
-        set_hull(root, _hull(np.concatenate(pts)))
+                alive[k] = False
+        set_hull(root, pts)
         return root
 
     nxt = 0
-    isnew = np.zeros(m, bool)
     while True:
         while nxt < m and owner[nxt] >= 0:
             nxt += 1
         if nxt >= m:
             break
-        seed = len(parent)
-        parent.append(seed)
+        seed = n_tracks
+        n_tracks += 1
+        alive[seed] = True
         owner[nxt] = seed
-        set_hull(seed, _hull(vcoords[vpos == nxt]))
-        frontier = {seed}
+        set_hull(seed, vertices(np.array([nxt])))
+        frontier = [seed]
         while frontier:
-            un = np.flatnonzero(owner < 0)
             grown: set[int] = set()
-            if len(un):
-                keys = sorted(frontier)
-                pu, cu, bu = p[un], cen[un], bbox[un]
-                hits = np.stack([_rule(hull[k], tcen[k], pu, cu, bu) for k in keys])
-                nhit = hits.sum(axis=0)
-                for j in np.flatnonzero(nhit > 1):  # an observation bridging tracks merges them
-                    ks = sorted({find(keys[i]) for i in np.flatnonzero(hits[:, j])})
+            # 1. unassigned observations that satisfy the rule with a track that changed
+            found: list[tuple[int, np.ndarray]] = []
+            for k in frontier:
+                sel = joining(k)
+                if len(sel):
+                    found.append((k, sel))
+            if len(found) > 1:  # an observation satisfying the rule with several tracks joins them
+                allsel = np.concatenate([s for _, s in found])
+                labels = np.concatenate([np.full(len(s), k) for k, s in found])
+                uniq, counts = np.unique(allsel, return_counts=True)
+                for j in uniq[counts > 1]:
+                    ks = sorted({find(int(k)) for k in labels[allsel == j]})
                     if len(ks) > 1:
                         grown.add(merge(ks))
-                for i, k in enumerate(keys):
-                    sel = un[hits[i]]
-                    if len(sel) == 0:
-                        continue
-                    r = find(k)
+            for k, sel in found:
+                r = find(k)
+                sel = sel[owner[sel] < 0]
+                if len(sel):
                     owner[sel] = r
-                    isnew[:] = False
-                    isnew[sel] = True
-                    pts = np.concatenate([shapely.get_coordinates(hull[r]), vcoords[isnew[vpos]]])
-                    if set_hull(r, _hull(pts)):
-                        grown.add(r)
-            # re-check the grown tracks against all tracks
-            todo = sorted(grown)
+                    set_hull(r, np.concatenate([shapely.get_coordinates(hulls[r]), vertices(sel)]))
+                    grown.add(r)
+            # 2. re-check the grown tracks against every other track, merging until none applies
+            todo = sorted({find(g) for g in grown})
             while todo:
-                k = todo.pop()
-                if k not in hull or len(hull) < 2:
+                k = find(todo.pop())
+                x0, y0, x1, y1 = tbox[k]
+                tb = tbox[:n_tracks]
+                cand = np.flatnonzero(alive[:n_tracks] & (tb[:, 0] <= x1) & (tb[:, 2] >= x0)
+                                      & (tb[:, 1] <= y1) & (tb[:, 3] >= y0))
+                cand = cand[cand != k]
+                if len(cand) == 0:
                     continue
-                others = [o for o in hull if o != k]
-                hit = _rule(hull[k], tcen[k], np.array([hull[o] for o in others], dtype=object),
-                            np.array([tcen[o] for o in others]))
-                if hit.any():
-                    r = merge([k, *(others[i] for i in np.flatnonzero(hit))])
-                    grown = {find(g) for g in grown} | {r}
-                    todo = sorted({find(g) for g in todo} | {r})
-            frontier = {find(g) for g in grown}
+                hit = cand[_rule(hulls[k], tcen[k], hulls[cand], tcen[cand])]
+                if len(hit):
+                    r = merge([k, *hit.tolist()])
+                    grown.add(r)
+                    todo.append(r)
+            frontier = sorted({find(g) for g in grown})
 
-    keys, inv = np.unique(owner, return_inverse=True)
-    roots = np.array([find(int(k)) for k in keys], dtype=np.int64)[inv]
+    # resolve every observation's track to its root
+    roots_of = parent[:n_tracks].copy()
+    while True:
+        nxt_roots = roots_of[roots_of]
+        if np.array_equal(nxt_roots, roots_of):
+            break
+        roots_of = nxt_roots
+    roots = roots_of[owner]
     z, t = tabletops.xyz[order, 2], tabletops.t[order]
-    first_pos = {r: int(np.argmax(roots == r)) for r in hull}
+    by_root = np.argsort(roots, kind="stable")
+    bounds = np.searchsorted(roots[by_root], np.arange(n_tracks + 1))
+    live = np.flatnonzero(alive[:n_tracks])
+    first_pos = by_root[bounds[live]]  # the earliest member (positions are in time order)
     tables: list[TrackedTable] = []
-    for new_id, r in enumerate(sorted(hull, key=first_pos.__getitem__)):
-        pos = np.flatnonzero(roots == r)
+    for new_id, r in enumerate(live[np.argsort(first_pos, kind="stable")].tolist()):
+        pos = by_root[bounds[r]:bounds[r + 1]]
         tables.append(TrackedTable(
-            id=new_id, polygon=hull[r], height=float(z[pos].mean()), n_obs=int(len(pos)),
+            id=new_id, polygon=hulls[r], height=float(z[pos].mean()), n_obs=int(len(pos)),
             first_seen=float(t[pos].min()), last_seen=float(t[pos].max()),
             members=tuple(order[pos].tolist()),
         ))
