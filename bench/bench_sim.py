@@ -11,6 +11,8 @@ time and size of the 720-sweep month, and the time to make the demo recording.
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -28,6 +30,12 @@ from hcviz.sim.simulate import RobotModel, robot_poses, simulate
 from hcviz.sim.worldfile import load_world
 
 MONTH_SWEEPS = 720
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its waited-for children (the pool's workers)."""
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def render_split(width: int, height: int, n_sweeps: int) -> dict[str, float]:
@@ -116,25 +124,34 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
+        cpu0 = _cpu()
         summ = simulate("replica", 1, out, seed=0, pattern="complete", width=args.width, height=args.height,
                         workers=args.workers, progress=False, max_sweeps=args.sweeps)
+        cpu = _cpu() - cpu0
     sps = summ["sweeps"] / summ["seconds"]
     bps = summ["bytes"] / summ["sweeps"]
+    cpu_sweep = cpu / summ["sweeps"]
     print(f"== simulate(): {summ['sweeps']} complete sweeps, {args.workers} workers: {summ['seconds']:.1f} s "
           f"({sps:.3f} sweeps/s, {summ['seconds'] / summ['frames'] * 1000:.0f} ms per frame), "
-          f"{bps / 1e6:.2f} MB per sweep; timings {summ['timings_s']}")
-    print(f"  projected month ({MONTH_SWEEPS} sweeps): {MONTH_SWEEPS / sps / 60:.1f} min, "
+          f"{bps / 1e6:.2f} MB per sweep; CPU {cpu_sweep:.1f} s per sweep (all processes); "
+          f"timings {summ['timings_s']}")
+    print(f"  projected month ({MONTH_SWEEPS} sweeps): {MONTH_SWEEPS / sps / 60:.1f} min at the measured rate, "
+          f"{MONTH_SWEEPS * cpu_sweep / args.workers / 60:.1f} min from CPU time on {args.workers} free cores; "
           f"{MONTH_SWEEPS * bps / 1e9:.2f} GB")
+    print(f"  (machine load average now: {os.getloadavg()[0]:.1f}; wall-clock figures assume the cores are free)")
 
     if args.demo_days > 0:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "demo.mcap"
             t0 = time.perf_counter()
+            cpu0 = _cpu()
             summ = simulate("replica", args.demo_days, out, seed=0, pattern=args.demo_pattern,
                             workers=args.workers, progress=False)
             dt = time.perf_counter() - t0
+            cpu = _cpu() - cpu0
         print(f"== demo: replica, {args.demo_days} days, {args.demo_pattern}: {summ['sweeps']} sweeps, "
-              f"{summ['frames']} frames, {dt:.0f} s, {summ['bytes'] / 1e6:.0f} MB")
+              f"{summ['frames']} frames, {dt:.0f} s wall ({cpu / args.workers:.0f} s from CPU time on "
+              f"{args.workers} free cores), {summ['bytes'] / 1e6:.0f} MB")
 
 
 if __name__ == "__main__":
