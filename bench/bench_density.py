@@ -9,6 +9,7 @@ between the two methods on that subset. Target: fast <= 100 ms.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -32,12 +33,14 @@ def main() -> None:
     observed[:40, :60] = False
 
     density_map(pts, grid, observed, params)
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         dm = density_map(pts, grid, observed, params)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     fast_ms = float(np.median(times) * 1e3)
+    fast_cpu = float(np.median(cpu) * 1e3)
     t = time.perf_counter()
     peaks = find_peaks(dm, params)
     peaks_ms = (time.perf_counter() - t) * 1e3
@@ -49,12 +52,12 @@ def main() -> None:
     fast_sub = density_map(sub, grid, None, params).values
     diff = float(np.abs(fast_sub - naive).max())
     print(f"grid {grid.shape[1]}x{grid.shape[0]} cells at {grid.resolution} m, {args.n} detections, sigma2 {params.sigma2}")
-    print(f"fast density map: {fast_ms:.1f} ms (median of {args.repeats}); find_peaks {peaks_ms:.1f} ms, {len(peaks)} peaks")
+    print(f"fast density map: {fast_ms:.1f} ms wall, {fast_cpu:.1f} ms cpu (median of {args.repeats}); find_peaks {peaks_ms:.1f} ms, {len(peaks)} peaks")
     print(f"naive per-detection sum: {naive_s * 1e3:.0f} ms for {len(sub)} -> {naive_s * args.n / len(sub):.1f} s "
           f"extrapolated to {args.n} ({naive_s * args.n / len(sub) * 1e3 / fast_ms:.0f}x slower)")
     print(f"max abs difference on the subset: {diff:.3g} per m2 (naive max {naive.max():.3g}, "
           f"relative {diff / naive.max():.2e})")
-    print("target: fast <= 100 ms (DESIGN.md section 6)")
+    print(f"target: fast <= 100 ms (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

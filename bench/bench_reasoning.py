@@ -9,6 +9,7 @@ side (a bigger building over the same month, same density). Target: <= 30 ms at 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -18,14 +19,16 @@ from hcviz.reasoning import run_reasoning
 from hcviz.reasoning.synthetic import synthetic_month, tile_batch
 
 
-def median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int) -> tuple[float, float]:
+    """Median wall and CPU (process) milliseconds; CPU time is the steadier figure on a busy machine."""
     fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times) * 1e3)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3)
 
 
 def main() -> None:
@@ -35,16 +38,17 @@ def main() -> None:
     params = Params()
     base = synthetic_month()
     print(f"{'size':>5} {'observations':>12} {'candidates':>10} {'accepted':>9} {'chairs':>7} "
-          f"{'tables':>6} {'clusters':>8} {'regions':>7} {'median ms':>10}")
+          f"{'tables':>6} {'clusters':>8} {'regions':>7} {'wall ms':>8} {'cpu ms':>7}")
     for scale in (1, 10, 100):
         b = base if scale == 1 else tile_batch(base, scale)
         r = run_reasoning(b, params)
         c = r.counts
         reps = args.repeats if scale < 100 else max(3, args.repeats // 5)
-        ms = median_ms(lambda b=b: run_reasoning(b, params), reps)
+        wall, cpu = median_ms(lambda b=b: run_reasoning(b, params), reps)
         print(f"{scale:>4}x {len(b):>12} {c['tabletop_candidates']:>10} {c['tabletop_observations']:>9} "
-              f"{c['chair_detections_raw']:>7} {c['tabletops']:>6} {c['chair_clusters']:>8} {c['regions']:>7} {ms:>10.1f}")
-    print("target: <= 30 ms at 1x (DESIGN.md section 6)")
+              f"{c['chair_detections_raw']:>7} {c['tabletops']:>6} {c['chair_clusters']:>8} {c['regions']:>7} {wall:>8.1f} {cpu:>7.1f}")
+    print(f"target: <= 30 ms at 1x (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

@@ -367,3 +367,12 @@ def test_run_reasoning_synthetic_month_finds_the_tables() -> None:
     assert 15 <= r.counts["chair_clusters"] <= 20
     assert r.counts["expanded_regions"] >= 12
     assert all(isinstance(reg.polygon, Polygon) and reg.polygon.is_valid for reg in r.regions)
+
+
+def test_chairs_without_finite_position_are_ignored() -> None:
+    obs = [chair(1, 1, sweep=0), chair(1.1, 1, sweep=1), chair(float("nan"), 1, sweep=2)]
+    d = dedupe_chairs(batch(obs), 0.5)
+    assert d.id.tolist() == [0, 1]
+    warnings: list[str] = []
+    cl = cluster_chairs(batch(obs), ReasoningParams(), warnings=warnings)
+    assert len(cl) == 1 and cl[0].n == 2 and warnings

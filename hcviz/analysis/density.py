@@ -86,19 +86,22 @@ def _observed_or_all(grid: Grid, observed: np.ndarray | None) -> np.ndarray:
 
 
 def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
-    """Bilinear splat of unit masses onto cell centres (mass is kept, position to second order)."""
+    """Bilinear splat of unit masses onto cell centres (mass is kept, position to second order).
+
+    Points whose four neighbouring centres are not all inside ``shape`` are dropped (the caller
+    pads the grid, so those lie beyond the kernel's reach).
+    """
+    rows, cols = shape
     fx = (xy[:, 0] - x0) / res - 0.5
     fy = (xy[:, 1] - y0) / res - 0.5
-    ix, iy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
-    ax, ay = fx - ix, fy - iy
-    rows, cols = shape
-    out = np.zeros(rows * cols)
-    for dy, wy in ((0, 1.0 - ay), (1, ay)):
-        for dx, wx in ((0, 1.0 - ax), (1, ax)):
-            r, c = iy + dy, ix + dx
-            ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-            out += np.bincount(r[ok] * cols + c[ok], weights=(wy * wx)[ok], minlength=rows * cols)
-    return out.reshape(shape)
+    ix, iy = np.floor(fx), np.floor(fy)
+    ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
+    ax, ay = (fx - ix)[ok], (fy - iy)[ok]
+    i = iy[ok].astype(np.int64) * cols + ix[ok].astype(np.int64)
+    bx, by = 1.0 - ax, 1.0 - ay
+    idx = np.concatenate([i, i + 1, i + cols, i + cols + 1])
+    w = np.concatenate([by * bx, by * ax, ay * bx, ay * ax])
+    return np.bincount(idx, weights=w, minlength=rows * cols).reshape(shape)
 
 
 def density_map(person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None = None,

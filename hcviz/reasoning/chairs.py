@@ -19,10 +19,11 @@ def dedupe_chairs(chairs: ObservationBatch, tau_d: float) -> ObservationBatch:
 
     Within each sweep, detections whose xy centroids are closer than ``tau_d`` are one chair:
     greedily by descending score (ties: earlier row first), a detection is kept unless a kept
-    detection of the same sweep lies closer than ``tau_d``. Rows of other kinds are dropped.
+    detection of the same sweep lies closer than ``tau_d``. Rows of other kinds and rows without a
+    finite position are dropped.
     The kept rows stay in their input order.
     """
-    rows = np.flatnonzero(kind_mask(chairs, "chair"))
+    rows = np.flatnonzero(kind_mask(chairs, "chair") & np.isfinite(chairs.xyz[:, :2]).all(axis=1))
     n = len(rows)
     if n < 2 or tau_d <= 0:
         return chairs if n == len(chairs) else take(chairs, rows)
@@ -79,6 +80,12 @@ def cluster_chairs(chairs: ObservationBatch, params: ReasoningParams,
     contributes its centroid to the aggregate footprint; a cluster whose hull is degenerate (a
     point or a line) is buffered by a few centimetres, with a message in ``warnings``.
     """
+    finite = np.isfinite(chairs.xyz[:, :2]).all(axis=1)
+    if not finite.all():
+        if warnings is not None:
+            warnings.append(f"{int((~finite).sum())} chair detection(s) without a finite position ignored")
+        chairs = take(chairs, finite)
+        # members index the finite rows only; callers pass de-duplicated (finite) chairs
     n = len(chairs)
     if n == 0:
         return []
