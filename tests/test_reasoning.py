@@ -359,6 +359,10 @@ def test_run_reasoning_end_to_end_on_constructed_office() -> None:
     assert set(f0["properties"]) == {"id", "source_table", "chair_clusters", "area", "expanded", "height"}
     assert f0["properties"]["height"] == pytest.approx(0.73)
     json.dumps(fc)  # plain JSON types only
+    from hcviz.analysis import parse_regions
+    back = parse_regions(fc)
+    assert [i for i, _ in back] == ["0", "1"]
+    assert back[0][1].symmetric_difference(r.regions[0].polygon).area < 1e-9
 
 
 def test_run_reasoning_synthetic_month_finds_the_tables() -> None:
