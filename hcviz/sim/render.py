@@ -23,6 +23,7 @@ which is cheaper than keeping two scenes and casting every frame twice (see benc
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -44,6 +45,21 @@ from hcviz.sim.meshes import (
 from hcviz.sim.world import World
 
 _INVALID = np.uint32(0xFFFFFFFF)
+_CONTROLLER = None
+
+
+def _single_blas():
+    """A context limiting BLAS to one thread: the renderer's small (N, 3) @ (3, 3) products must
+    not wake OpenBLAS helper threads that spin on the other core (measured: 2-3x slower frames)."""
+    global _CONTROLLER
+    try:
+        if _CONTROLLER is None:
+            from threadpoolctl import ThreadpoolController
+
+            _CONTROLLER = ThreadpoolController()
+        return _CONTROLLER.limit(limits=1, user_api="blas")
+    except Exception:  # pragma: no cover - threadpoolctl missing or unusable
+        return contextlib.nullcontext()
 DYNAMIC_KINDS = ("chair", "person")
 
 
@@ -318,6 +334,10 @@ class OfficeRenderer:
         ``rng`` draws the sensor noise (default: seeded from the renderer's seed);
         ``noise=False`` returns the ideal depth and an un-noised image.
         """
+        with _single_blas():
+            return self._render(T_map_camera, rng, noise)
+
+    def _render(self, T_map_camera: np.ndarray, rng: np.random.Generator | None, noise: bool) -> RenderResult:
         if rng is None:
             rng = np.random.default_rng(self.seed)
         K = self.intrinsics
