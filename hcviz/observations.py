@@ -72,14 +72,13 @@ class ObservationBatch:
 
     def select(self, mask: np.ndarray) -> ObservationBatch:
         """The rows where ``mask`` (bool or index array) holds."""
-        idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask, dtype=np.int64)
-        starts, ends = self.poly_offsets[idx], self.poly_offsets[idx + 1]
-        lengths = ends - starts
-        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-        if len(idx):
-            gather = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends)]) if lengths.sum() else np.zeros(0, np.int64)
-        else:
-            gather = np.zeros(0, np.int64)
+        idx = np.asarray(mask)
+        idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64, copy=False)
+        starts = self.poly_offsets[idx]
+        lengths = self.poly_offsets[idx + 1] - starts
+        offsets = np.zeros(len(idx) + 1, np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        gather = np.repeat(starts - offsets[:-1], lengths) + np.arange(int(offsets[-1]), dtype=np.int64)
         return ObservationBatch(
             id=self.id[idx], kind=self.kind[idx], sweep_id=self.sweep_id[idx], t=self.t[idx],
             xyz=self.xyz[idx], score=self.score[idx], area=self.area[idx], angle_deg=self.angle_deg[idx],

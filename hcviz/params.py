@@ -66,6 +66,9 @@ class ReasoningParams:
     """'scale': footprint scaled by 1 + tau_e about its centroid; 'buffer': buffered by tau_e metres."""
     tau_p: float = 1.0
     """A chair region within this distance of a table region expands it (m)."""
+    association: Literal["all", "nearest"] = "all"
+    """'all': a chair region expands every table region within tau_p (the paper's reading);
+    'nearest': only the nearest one."""
 
 
 @dataclass(frozen=True)

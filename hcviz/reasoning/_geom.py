@@ -15,23 +15,8 @@ DEGENERATE_PAD = 0.05
 
 
 def take(batch: ObservationBatch, idx: np.ndarray | slice) -> ObservationBatch:
-    """Rows ``idx`` (int array or bool mask) of ``batch``: like ``batch.select`` but fully vectorised."""
-    idx = np.asarray(idx)
-    if idx.dtype == bool:
-        idx = np.flatnonzero(idx)
-    idx = idx.astype(np.int64, copy=False)
-    starts = batch.poly_offsets[idx]
-    lengths = batch.poly_offsets[idx + 1] - starts
-    offsets = np.zeros(len(idx) + 1, np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    total = int(offsets[-1])
-    gather = np.repeat(starts - offsets[:-1], lengths) + np.arange(total, dtype=np.int64)
-    return ObservationBatch(
-        id=batch.id[idx], kind=batch.kind[idx], sweep_id=batch.sweep_id[idx], t=batch.t[idx],
-        xyz=batch.xyz[idx], score=batch.score[idx], area=batch.area[idx], angle_deg=batch.angle_deg[idx],
-        n_points=batch.n_points[idx], poly_coords=batch.poly_coords[gather].reshape(-1, 2),
-        poly_offsets=offsets, waypoint=None if batch.waypoint is None else batch.waypoint[idx],
-    )
+    """Rows ``idx`` (int array or bool mask) of ``batch``."""
+    return batch.select(idx)
 
 
 def kind_mask(batch: ObservationBatch, kind: str) -> np.ndarray:

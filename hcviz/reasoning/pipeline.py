@@ -43,7 +43,7 @@ class ReasoningResult:
 
 
 def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = None, t1: float | None = None,
-                  association: Association = "all") -> ReasoningResult:
+                  association: Association | None = None) -> ReasoningResult:
     """Algorithm 1 on a mixed batch (tabletop candidates, chairs, people are ignored).
 
     Restricts to ``t0 <= t <= t1`` when given, filters the tabletop candidates by the table rules,
@@ -70,6 +70,7 @@ def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = N
     chairs = dedupe_chairs(obs, params.reasoning.tau_d)
     clusters = cluster_chairs(chairs, params.reasoning, warnings=warnings)
     tables = track_tables(tops, warnings=warnings)
+    association = params.reasoning.association if association is None else association
     t_init, c_init, regions = _regions(tables, clusters, params.reasoning, association)
     if not tables and clusters:
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
