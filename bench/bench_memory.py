@@ -118,8 +118,8 @@ def main(argv: list[str] | None = None) -> int:
 
     conn = store._c()
     kid = store._kind_ids["chair"]
-    sql = ("SELECT o.id, o.kind_id, o.sweep_id, o.waypoint_id, o.t, o.x, o.y, o.z, o.score, o.area, o.angle_deg, "
-           "o.n_points, o.npts, o.poly FROM observations o NOT INDEXED WHERE o.kind_id = ? AND o.maxx >= ? "
+    # the same query (same output columns, same exact conditions) with the R*Tree bypassed
+    sql = ("SELECT o.rec, o.poly FROM observations o NOT INDEXED WHERE o.kind_id = ? AND o.maxx >= ? "
            "AND o.minx <= ? AND o.maxy >= ? AND o.miny <= ? AND o.t >= ? AND o.t <= ?")
 
     def q_scan(box, t0, t1):

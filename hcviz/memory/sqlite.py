@@ -65,13 +65,12 @@ _MIGRATIONS: dict[int, tuple[str, ...]] = {
             PRIMARY KEY (sweep_id, kind_id)) WITHOUT ROWID""",
         # meta of a sweep's observations: one JSON list in id order (null when a row has none)
         "CREATE TABLE sweep_meta(sweep_id INTEGER PRIMARY KEY, meta TEXT NOT NULL)",
-        # minx..maxy: bbox of the footprint polygon and the centroid (x, y)
+        # minx..maxy: bbox of the footprint polygon and the centroid (x, y). ``rec``: the record as
+        # 13 little-endian float64 (_REC_FIELDS); ``poly``: the polygon, float64 (N, 2) xy.
         """CREATE TABLE observations(
             id INTEGER PRIMARY KEY, kind_id INTEGER NOT NULL, sweep_id INTEGER NOT NULL,
-            waypoint_id INTEGER NOT NULL, t REAL NOT NULL, x REAL NOT NULL, y REAL NOT NULL,
-            z REAL NOT NULL, score REAL NOT NULL, area REAL NOT NULL, angle_deg REAL NOT NULL,
-            n_points INTEGER NOT NULL, minx REAL NOT NULL, miny REAL NOT NULL, maxx REAL NOT NULL,
-            maxy REAL NOT NULL, npts INTEGER NOT NULL, poly BLOB NOT NULL)""",
+            waypoint_id INTEGER NOT NULL, t REAL NOT NULL, minx REAL NOT NULL, miny REAL NOT NULL,
+            maxx REAL NOT NULL, maxy REAL NOT NULL, rec BLOB NOT NULL, poly BLOB NOT NULL)""",
         # One entry per index group: observations id..last_id of one sweep, one kind, one tile.
         """CREATE VIRTUAL TABLE obs_rtree USING rtree(
             id, minx, maxx, miny, maxy, mint, maxt, mink, maxk, +last_id)""",
@@ -96,8 +95,15 @@ _T_SCALE = 1.0 / 3600.0
 _K_SCALE = 1000.0
 """R*Tree kind coordinate: kind_id * this, so that the tree separates kinds first."""
 
-_COLUMNS = ("o.id, o.kind_id, o.sweep_id, o.waypoint_id, o.t, o.x, o.y, o.z, o.score, o.area, "
-            "o.angle_deg, o.n_points, o.npts, o.poly")
+_REC_FIELDS = ("id", "kind_id", "sweep_id", "waypoint_id", "t", "x", "y", "z", "score", "area", "angle_deg",
+               "n_points", "npts")
+"""The float64 fields of ``observations.rec`` (ints are exact in float64)."""
+_REC = len(_REC_FIELDS)
+# One aggregate row per query: every record and polygon concatenated in C (group_concat keeps a
+# blob's bytes; both aggregates see the rows in the same order), split with numpy.
+_COLUMNS = ("count(*), sum(length(o.poly)), CAST(group_concat(o.rec, '') AS BLOB), "
+            "CAST(group_concat(o.poly, '') AS BLOB)")
+_COLUMNS_ROWS = "o.rec, o.poly"
 
 
 def _json_default(value: Any) -> Any:
@@ -360,11 +366,17 @@ class SQLiteStore:
             if rows.n:
                 kid = kid_of[rows.kind_idx]
                 ids = range(next_id, next_id + rows.n)
-                num = rows.num
+                rec = rows.rec
+                rec[:, 0] = ids
+                rec[:, 1] = kid
+                rec[:, 2] = sid
+                rec[:, 3] = wp
+                rb = rec.astype("<f8", copy=False).tobytes()
+                w = 8 * _REC
                 c.executemany(
-                    "INSERT INTO observations VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                    zip(ids, kid.tolist(), repeat(sid), repeat(wp), *(num[:, j].tolist() for j in range(7)),
-                        rows.n_points, *(b.tolist() for b in rows.bbox), rows.npts, rows.blobs))
+                    "INSERT INTO observations VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                    zip(ids, kid.tolist(), repeat(sid), repeat(wp), rows.t.tolist(),
+                        *(b.tolist() for b in rows.bbox), [rb[i:i + w] for i in range(0, len(rb), w)], rows.blobs))
                 g = rows.groups
                 gk = (kid[g.start] * _K_SCALE).tolist()
                 c.executemany("INSERT INTO obs_rtree VALUES (?,?,?,?,?,?,?,?,?,?)",
@@ -564,15 +576,26 @@ class SQLiteStore:
                 args.append(float(t1))
             if conds:
                 sql += " WHERE " + " AND ".join(conds)
-            rows = c.execute(sql, args).fetchall()
-            if not rows:
+            cols = self._fetch(c, sql, args)
+            if cols is None:
                 return ObservationBatch.empty()
-            cols = _Columns(rows)
             if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(self._wp_names):
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
         keep = cols.spatial_mask(box, qgeom, where)
         return cols.batch(keep, kind_names, wp_names)
+
+    @staticmethod
+    def _fetch(c: sqlite3.Connection, sql: str, args: list[Any]) -> _Columns | None:
+        """Run a query built on ``_COLUMNS``: the matching records, concatenated by SQLite."""
+        n, poly_len, rec, poly = c.execute(sql, args).fetchone()
+        if not n:
+            return None
+        rec, poly = rec or b"", poly or b""
+        if len(rec) != n * 8 * _REC or len(poly) != (poly_len or 0):  # cannot happen; but never guess
+            rows = c.execute(sql.replace(_COLUMNS, _COLUMNS_ROWS, 1), args).fetchall()
+            rec, poly = b"".join([r[0] for r in rows]), b"".join([r[1] for r in rows])
+        return _Columns(rec, poly)
 
     def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
         """The ``meta`` dicts of observations (same order as ``ids``; {} when none or unknown)."""
@@ -653,17 +676,18 @@ _MAX_BITMAP = 1 << 28
 
 
 def _encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, bytes]:
-    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    cells = np.asarray(cells).reshape(-1, 2)
     if len(cells) == 0:
         return 0, np.zeros(4, "<i4").tobytes()
-    lo = cells.min(axis=0)
-    w, h = (cells.max(axis=0) - lo + 1).tolist()
-    if w * h > _MAX_BITMAP:
+    cx, cy = cells[:, 0].astype(np.int64), cells[:, 1].astype(np.int64)
+    x0, y0 = int(cx.min()), int(cy.min())
+    w, h = int(cx.max()) - x0 + 1, int(cy.max()) - y0 + 1
+    if w * h > _MAX_BITMAP or max(abs(x0), abs(y0), abs(x0 + w), abs(y0 + h)) >= 2**31:
         raise ValueError(f"{path}: coverage cells of sweep {sweep_id} span {w} x {h} cells; not a floor patch")
-    bm = np.zeros((w, h), bool)
-    bm[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
-    head = np.array([lo[0], lo[1], w, h], "<i4").tobytes()
-    return int(bm.sum()), head + np.packbits(bm.ravel()).tobytes()
+    bm = np.zeros(w * h, bool)
+    bm[(cx - x0) * h + (cy - y0)] = True
+    head = np.array([x0, y0, w, h], "<i4").tobytes()
+    return int(np.count_nonzero(bm)), head + np.packbits(bm).tobytes()
 
 
 def _union_cells(blobs: list[bytes]) -> np.ndarray:
@@ -713,10 +737,8 @@ class _Rows:
         self.n = n
         self.kinds: list[str] = []
         self.kind_idx = np.zeros(0, np.int64)
-        self.num = np.zeros((0, 7))
+        self.rec = np.zeros((0, _REC))
         self.t = np.zeros(0)
-        self.n_points: list[int] = []
-        self.npts: list[int] = []
         self.blobs: list[bytes] = []
         self.meta_json: str | None = None
         self.bbox: tuple[np.ndarray, ...] = ()
@@ -765,20 +787,23 @@ def _prepare(path: Path, sweep: SweepRecord, observations: Sequence[Observation]
             ok &= np.add.reduceat(np.append(bad_pt, False), np.cumsum(npts0) - npts0)[: n] * (npts0 > 0) == 0
         raise ValueError(f"{path}: observation {int(np.flatnonzero(~ok)[0])} of sweep {sid} has a "
                          "non-finite value (NaN or inf)")
-    kmap: dict[str, int] = {}
-    kind_idx = np.fromiter((kmap.setdefault(o.kind, len(kmap)) for o in obs), np.int64, n)
-    rows.kinds = list(kmap)
+    kind_list = [o.kind for o in obs]
+    rows.kinds = sorted(set(kind_list))
+    kmap = {k: i for i, k in enumerate(rows.kinds)}
+    kind_idx = np.array([kmap[k] for k in kind_list], np.int64)
     tx, ty = np.floor(num[:, 1] / tile), np.floor(num[:, 2] / tile)
     order = np.lexsort((num[:, 0], ty, tx, kind_idx))
     num, tx, ty = num[order], tx[order], ty[order]
-    rows.num, rows.t, rows.kind_idx = num, num[:, 0], kind_idx[order]
-    rows.n_points = allnum[order, 7].astype(np.int64).tolist()
+    rows.t, rows.kind_idx = num[:, 0], kind_idx[order]
+    rows.rec = np.empty((n, _REC), np.float64)
+    rows.rec[:, 4:11] = num
+    rows.rec[:, 11] = allnum[order, 7]
     off0 = np.zeros(n + 1, np.int64)
     np.cumsum(npts0, out=off0[1:])
     gather, off = _ragged_take(off0, order)
     coords = coords0[gather]
     npts = npts0[order]
-    rows.npts = npts.tolist()
+    rows.rec[:, 12] = npts
     buf = coords.astype("<f8", copy=False).tobytes()
     b16 = (off * 16).tolist()
     rows.blobs = [buf[a:b] for a, b in zip(b16[:-1], b16[1:])]
@@ -835,25 +860,26 @@ def _ragged_take(offsets: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 class _Columns:
-    """Fetched rows as numpy columns (no Python loop over rows: zip + fromiter + one blob join)."""
+    """Fetched records as numpy columns, split from the concatenated blobs (no loop over rows)."""
 
-    def __init__(self, rows: list[tuple[Any, ...]]) -> None:
-        n = len(rows)
-        c = list(zip(*rows))
-        self.id = np.fromiter(c[0], np.int64, n)
-        self.kind_id = np.fromiter(c[1], np.int64, n)
-        self.sweep_id = np.fromiter(c[2], np.int64, n)
-        self.wp_id = np.fromiter(c[3], np.int64, n)
-        self.t = np.fromiter(c[4], np.float64, n)
-        self.xyz = np.stack([np.fromiter(c[i], np.float64, n) for i in (5, 6, 7)], axis=1)
-        self.score = np.fromiter(c[8], np.float64, n)
-        self.area = np.fromiter(c[9], np.float64, n)
-        self.angle = np.fromiter(c[10], np.float64, n)
-        self.n_points = np.fromiter(c[11], np.int64, n)
-        npts = np.fromiter(c[12], np.int64, n)
+    def __init__(self, rec: bytes, poly: bytes) -> None:
+        r = np.frombuffer(rec, dtype="<f8").reshape(-1, _REC)
+        n = len(r)
+        self.id = r[:, 0].astype(np.int64)
+        self.kind_id = r[:, 1].astype(np.int64)
+        self.sweep_id = r[:, 2].astype(np.int64)
+        self.wp_id = r[:, 3].astype(np.int64)
+        self.t = r[:, 4].copy()
+        self.xyz = r[:, 5:8].copy()
+        self.score = r[:, 8].copy()
+        self.area = r[:, 9].copy()
+        self.angle = r[:, 10].copy()
+        self.n_points = r[:, 11].astype(np.int64)
         self.offsets = np.zeros(n + 1, np.int64)
-        np.cumsum(npts, out=self.offsets[1:])
-        self.coords = np.frombuffer(b"".join(c[13]), dtype="<f8").reshape(-1, 2)
+        np.cumsum(r[:, 12].astype(np.int64), out=self.offsets[1:])
+        self.coords = np.frombuffer(poly, dtype="<f8").reshape(-1, 2)
+        if len(self.coords) != self.offsets[-1]:
+            raise StoreError(f"memory store: polygon data of {n} rows is inconsistent")
 
     def geometries(self, idx: np.ndarray) -> np.ndarray:
         """Shapely geometries of rows ``idx``: the polygon (>= 3 points), else the point (x, y)."""
