@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -29,20 +30,29 @@ from hcviz.memory import SQLiteStore  # noqa: E402
 from hcviz.memory.testing import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
 
 
-def _insert(store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk: int = 200) -> tuple[float, int]:
-    """Write n observations in sweeps of per_sweep; returns (seconds spent in write_sweep, rows)."""
+def _insert(store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk: int = 200) -> dict[str, float]:
+    """Write n observations in sweeps of per_sweep; time only the write_sweep calls.
+
+    Returns rates (obs/s): overall wall clock, overall CPU time of this process, and the best
+    chunk's wall clock (what an unloaded machine gives when other processes share the CPU).
+    """
     n_sweeps = max(1, n // per_sweep)
-    spent = 0.0
+    wall = cpu = 0.0
     rows = 0
+    best = 0.0
     for c0 in range(0, n_sweeps, chunk):  # generate a chunk, then time its writes only
         batch = [synthetic_sweep(first_id + i, per_sweep, n_sweeps=n_sweeps, days=30.0, seed=1)
                  for i in range(c0, min(n_sweeps, c0 + chunk))]
-        t = time.perf_counter()
+        k = sum(len(b[1]) for b in batch)
+        t, c = time.perf_counter(), time.process_time()
         for rec, obs, cells in batch:
             store.write_sweep(rec, obs, cells)
-        spent += time.perf_counter() - t
-        rows += sum(len(b[1]) for b in batch)
-    return spent, rows
+        dt = time.perf_counter() - t
+        wall += dt
+        cpu += time.process_time() - c
+        rows += k
+        best = max(best, k / dt)
+    return {"wall": rows / wall, "cpu": rows / cpu, "best_chunk": best}
 
 
 def _queries(n_q: int, seed: int = 7) -> list[tuple[tuple[float, float, float, float], float, float]]:
@@ -56,15 +66,18 @@ def _queries(n_q: int, seed: int = 7) -> list[tuple[tuple[float, float, float, f
     return out
 
 
-def _timeit(fn, reps: list) -> tuple[float, float, list[int]]:
-    times, sizes = [], []
+def _timeit(fn, reps: list) -> tuple[float, float, float, list[int]]:
+    """Median and p95 wall clock (ms), median CPU time (ms), result sizes."""
+    times, cpus, sizes = [], [], []
     for args in reps:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = fn(*args)
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         sizes.append(r)
     times.sort()
-    return statistics.median(times) * 1e3, times[int(0.95 * (len(times) - 1))] * 1e3, sizes
+    return (statistics.median(times) * 1e3, times[int(0.95 * (len(times) - 1))] * 1e3,
+            statistics.median(cpus) * 1e3, sizes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     for suffix in ("", "-wal", "-shm"):
         Path(f"{p_big}{suffix}").unlink(missing_ok=True)
     with SQLiteStore(p_big, **kw) as s:
-        spent, rows = _insert(s, args.big_n, args.big, chunk=5)
-    res["insert_big_obs_per_s"] = rows / spent
+        r = _insert(s, args.big_n, args.big, chunk=5)
+    res.update({f"insert_big_{k}_obs_per_s": v for k, v in r.items()})
     res["insert_big_per_sweep"] = args.big
 
     # --- per-sweep batches, building the query store
@@ -98,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     for suffix in ("", "-wal", "-shm"):
         Path(f"{p}{suffix}").unlink(missing_ok=True)
     with SQLiteStore(p, **kw) as s:
-        spent, rows = _insert(s, args.n, args.per_sweep)
-    res["insert_sweep_obs_per_s"] = rows / spent
+        r = _insert(s, args.n, args.per_sweep)
+    res.update({f"insert_sweep_{k}_obs_per_s": v for k, v in r.items()})
     res["insert_per_sweep"] = args.per_sweep
     res["file_mb"] = p.stat().st_size / 1e6
 
@@ -113,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     def q_index(box, t0, t1):
         return len(store.query("chair", bbox=box, t0=t0, t1=t1))
 
-    med, p95, sizes = _timeit(q_index, qs)
-    res.update(query_median_ms=med, query_p95_ms=p95, query_mean_rows=float(np.mean(sizes)))
+    med, p95, cpu, sizes = _timeit(q_index, qs)
+    res.update(query_median_ms=med, query_p95_ms=p95, query_median_cpu_ms=cpu, query_mean_rows=float(np.mean(sizes)))
 
     conn = store._c()
     kid = store._kind_ids["chair"]
@@ -125,8 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     def q_scan(box, t0, t1):
         return len(conn.execute(sql, (kid, box[0], box[2], box[1], box[3], t0, t1)).fetchall())
 
-    med_s, _, sizes_s = _timeit(q_scan, qs[: max(5, args.queries // 20)])
+    med_s, _, cpu_s, sizes_s = _timeit(q_scan, qs[: max(5, args.queries // 20)])
     res["baseline_sql_scan_median_ms"] = med_s
+    res["baseline_sql_scan_median_cpu_ms"] = cpu_s
 
     cols = conn.execute("SELECT kind_id, t, minx, miny, maxx, maxy FROM observations").fetchall()
     k, tt, x0, y0, x1, y1 = (np.array(c) for c in zip(*cols))
@@ -136,12 +150,14 @@ def main(argv: list[str] | None = None) -> int:
         m = (k == kid) & (tt >= t0) & (tt <= t1) & (x1 >= box[0]) & (x0 <= box[2]) & (y1 >= box[1]) & (y0 <= box[3])
         return int(np.count_nonzero(m))
 
-    med_n, _, sizes_n = _timeit(q_numpy, qs)
+    med_n, _, cpu_n, sizes_n = _timeit(q_numpy, qs)
     res["baseline_numpy_scan_median_ms"] = med_n
+    res["baseline_numpy_scan_median_cpu_ms"] = cpu_n
     res["speedup_vs_sql_scan"] = med_s / med
     res["speedup_vs_numpy_scan"] = med_n / med
     # the index candidates hold the bbox matches; the exact footprint test may drop a few
     assert all(a <= b for a, b in zip(sizes, sizes_n)), "indexed query returned rows the scan did not"
+    assert sizes_s == sizes_n[: len(sizes_s)], "the two baselines disagree"
     t = time.perf_counter()
     store.count("chair")
     res["count_ms"] = (time.perf_counter() - t) * 1e3
@@ -154,18 +170,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"bulk insert, {res['insert_per_sweep']} obs per sweep-transaction: "
-              f"{res['insert_sweep_obs_per_s']:,.0f} obs/s")
-        print(f"bulk insert, {res['insert_big_per_sweep']} obs per sweep-transaction: "
-              f"{res['insert_big_obs_per_s']:,.0f} obs/s")
+        for key, label in (("sweep", f"{args.per_sweep} obs per sweep-transaction"),
+                           ("big", f"{args.big} obs per sweep-transaction")):
+            print(f"bulk insert, {label}: {res[f'insert_{key}_wall_obs_per_s']:,.0f} obs/s wall "
+                  f"({res[f'insert_{key}_cpu_obs_per_s']:,.0f} obs/s of CPU time; "
+                  f"best chunk {res[f'insert_{key}_best_chunk_obs_per_s']:,.0f} obs/s)")
         print(f"store: {args.n:,} observations, {res['file_mb']:.0f} MB, opened (quick_check) in {res['open_ms']:.0f} ms")
-        print(f"query chair + 6x6 m box + 3 days: median {med:.2f} ms, p95 {p95:.2f} ms, "
+        print(f"query chair + 6x6 m box + 3 days: median {med:.2f} ms (p95 {p95:.2f} ms, CPU median {cpu:.2f} ms), "
               f"{res['query_mean_rows']:.0f} rows on average")
-        print(f"baseline SQL scan (NOT INDEXED): median {med_s:.1f} ms  -> index is {res['speedup_vs_sql_scan']:.0f}x faster")
-        print(f"baseline numpy scan (in memory, no fetch): median {med_n:.2f} ms -> "
-              f"index is {res['speedup_vs_numpy_scan']:.1f}x faster")
+        print(f"baseline SQL scan (NOT INDEXED, same output): median {med_s:.1f} ms (CPU {cpu_s:.1f}) -> "
+              f"index is {res['speedup_vs_sql_scan']:.0f}x faster")
+        print(f"baseline numpy scan (columns already in memory, bbox count only, no fetch): median {med_n:.2f} ms "
+              f"(CPU {cpu_n:.2f}) -> index is {res['speedup_vs_numpy_scan']:.1f}x faster")
         print(f"count(chair) {res['count_ms']:.1f} ms; coverage of all sweeps {res['coverage_all_ms']:.0f} ms "
               f"({len(cells)} cells)")
+        print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 

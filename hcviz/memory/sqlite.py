@@ -1,15 +1,27 @@
 """The embedded memory store: one SQLite file (``PATH.hcdb`` beside ``PATH.mcap``).
 
-Layout (schema version :data:`SCHEMA_VERSION`, ``PRAGMA user_version``; the file is marked as an
-hcviz store by ``PRAGMA application_id`` = :data:`APPLICATION_ID` and ``meta.format``):
+Layout (schema version :data:`SCHEMA_VERSION` in ``PRAGMA user_version``; the file is marked as an
+hcviz store by ``PRAGMA application_id`` = :data:`APPLICATION_ID` and ``meta.format``; older
+versions are migrated in one transaction by ``_MIGRATIONS``):
 
-* ``sweeps``: one row per processed sweep (waypoint, start, end, perception-parameter hash, status).
-* ``observations``: kind, sweep, waypoint, time, centroid, score, area, angle, inlier count, the
-  polygon as a little-endian float64 blob of (N, 2) xy, and an optional JSON ``meta``.
-* ``obs_rtree``: R*Tree over (x, y, t, kind) — the bbox of polygon and centroid in x, y; the time
-  (relative to ``meta.t_ref``, so that its 32-bit floats keep sub-second precision) and the kind as
-  degenerate intervals. The R*Tree rounds outwards, so it only pre-selects; exact tests follow.
-* ``coverage``: per sweep, the observed floor cells (int32 blob) on the store's lattice.
+* ``sweeps``: one row per processed sweep — waypoint, start, end, the hash of the perception
+  parameters that produced its rows, status — and the contiguous id range of its observations.
+* ``observations``: kind, sweep, waypoint, time and footprint bbox as columns (what SQL filters
+  on); the record (id, kind, sweep, waypoint, t, x, y, z, score, area, angle, inliers, number of
+  polygon points) as a float64 blob ``rec`` and the polygon as a float64 (N, 2) blob ``poly``.
+  A query returns all matching ``rec`` and ``poly`` concatenated by SQLite (``group_concat``),
+  which numpy splits with ``frombuffer`` — no Python work per row.
+* ``obs_rtree``: R*Tree over (x, y, t, kind). An entry covers a run of up to 64 observations of one
+  sweep, one kind and one ``index_tile`` (8 m) square: their footprint bbox (polygon and centroid)
+  in x, y, their time span in t (nearly degenerate: one sweep lasts a minute) in hours since
+  ``meta.t_ref`` (32-bit floats keep sub-second precision), the kind as a degenerate interval far
+  apart from the others. Entries, not single rows, because SQLite's R*Tree costs ~10 µs per insert:
+  per-row entries alone would cap writing at ~80 k rows/s; a query visits ~3x the rows it returns.
+  The R*Tree rounds outwards and groups are coarse, so it only pre-selects: time, kind and bbox are
+  then tested exactly in SQL on the float64 columns, footprints against polygons with shapely.
+* ``sweep_kinds`` (rows per sweep and kind: ``count``), ``sweep_meta`` (the observations' ``meta``
+  dicts, one JSON list per sweep), ``coverage`` (the observed floor cells of each sweep as a bitmap
+  over their bbox on the store's lattice of ``meta.coverage_res`` metres).
 * ``reference_regions``: every saved version of the manual reference regions (latest = current).
 
 Concurrency: WAL mode, ``busy_timeout``, one short ``BEGIN IMMEDIATE`` transaction per sweep; a
