@@ -478,3 +478,40 @@ def test_reader_sees_writer_commits(tmp_path: Path) -> None:
     r.close()
     with pytest.raises(StoreError, match="closed"):
         r.count()
+
+
+def test_fetch_falls_back_to_rows_when_the_concatenation_is_off(store: SQLiteStore, monkeypatch) -> None:
+    for sid in range(3):
+        rec, obs, cells = synthetic_sweep(sid, 40)
+        store.write_sweep(rec, obs, cells)
+    want = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
+    monkeypatch.setattr(sq, "_COLUMNS", "count(*), sum(length(o.poly)), x'00', CAST(group_concat(o.poly, '') AS BLOB)")
+    got = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
+    assert len(want) > 10 and np.array_equal(got.id, want.id) and np.array_equal(got.poly_coords, want.poly_coords)
+
+
+def test_threads_share_one_store(store: SQLiteStore) -> None:
+    """The app queries from viser's callback threads while one thread writes."""
+    import threading
+
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def reader() -> None:
+        try:
+            while not stop.is_set():
+                b = store.query(None, t0=0)
+                assert len(b) % 30 == 0  # whole sweeps only
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=reader) for _ in range(3)]
+    for th in threads:
+        th.start()
+    for sid in range(20):
+        rec, obs, cells = synthetic_sweep(sid, 30)
+        store.write_sweep(rec, obs, cells)
+    stop.set()
+    for th in threads:
+        th.join()
+    assert errors == [] and store.count() == 600

@@ -15,8 +15,9 @@ versions are migrated in one transaction by ``_MIGRATIONS``):
   sweep, one kind and one ``index_tile`` (8 m) square: their footprint bbox (polygon and centroid)
   in x, y, their time span in t (nearly degenerate: one sweep lasts a minute) in hours since
   ``meta.t_ref`` (32-bit floats keep sub-second precision), the kind as a degenerate interval far
-  apart from the others. Entries, not single rows, because SQLite's R*Tree costs ~10 µs per insert:
-  per-row entries alone would cap writing at ~80 k rows/s; a query visits ~3x the rows it returns.
+  apart from the others. Entries, not single rows, because an insert into SQLite's R*Tree costs
+  ~10 µs, the whole budget of writing 100 k rows/s; with 80-row sweeps there are ~11 entries per
+  sweep, and a room-sized query reads ~3x the rows it returns (inside SQLite, before any fetch).
   The R*Tree rounds outwards and groups are coarse, so it only pre-selects: time, kind and bbox are
   then tested exactly in SQL on the float64 columns, footprints against polygons with shapely.
 * ``sweep_kinds`` (rows per sweep and kind: ``count``), ``sweep_meta`` (the observations' ``meta``
