@@ -515,3 +515,15 @@ def test_threads_share_one_store(store: SQLiteStore) -> None:
     for th in threads:
         th.join()
     assert errors == [] and store.count() == 600
+
+
+def test_unusable_paths_give_one_line_errors(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(StoreError, match=r"cannot create the memory store"):
+        SQLiteStore(blocker / "x.hcdb")
+    with pytest.raises(StoreError, match=r"cannot read the memory store"):
+        SQLiteStore(tmp_path)
+    with pytest.raises(StoreError, match="must be > 0"):
+        SQLiteStore(tmp_path / "r.hcdb", coverage_res=0.0)
+    assert not (tmp_path / "r.hcdb").exists()

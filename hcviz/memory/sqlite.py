@@ -171,10 +171,17 @@ class SQLiteStore:
         return cls(Path(recording_path).with_suffix(".hcdb"), **kw)
 
     def _create(self, coverage_res: float, index_tile: float) -> None:
-        if not (coverage_res > 0 and np.isfinite(coverage_res)):
-            raise StoreError(f"{self.path}: coverage resolution must be > 0, got {coverage_res}")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not (coverage_res > 0 and np.isfinite(coverage_res)) or not index_tile > 0:
+            raise StoreError(f"{self.path}: coverage resolution and index tile must be > 0, "
+                             f"got {coverage_res}, {index_tile}")
         tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:12]}.tmp")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._create_at(tmp, coverage_res, index_tile)
+        except (OSError, sqlite3.Error) as exc:
+            raise StoreError(f"{self.path}: cannot create the memory store ({exc})") from exc
+
+    def _create_at(self, tmp: Path, coverage_res: float, index_tile: float) -> None:
         try:
             conn = sqlite3.connect(tmp, isolation_level=None)
             try:
@@ -247,8 +254,10 @@ class SQLiteStore:
                     raise StoreError(f"{self.path}: schema version {version} must be migrated to "
                                      f"{SCHEMA_VERSION}; open it once writable")
                 self._migrate(self._conn, version, self.path)
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{self.path}: corrupt or unreadable memory store ({exc}); left untouched") from exc
+        except sqlite3.OperationalError as exc:  # cannot open, locked, ...
+            raise StoreError(f"{self.path}: cannot open the memory store ({exc})") from exc
+        except sqlite3.DatabaseError as exc:  # corrupt, not a database
+            raise StoreError(f"{self.path}: corrupt memory store ({exc}); left untouched") from exc
 
     @staticmethod
     def _migrate(conn: sqlite3.Connection, from_version: int, path: Path) -> None:
