@@ -283,21 +283,29 @@ def eval_sweeps(world_seed: int, n_sweeps: int = 3, pattern: str = "complete"):
 def patrol_eval_frames(world_seed: int, rank: int, n_sweeps: int = 3, frame_step: int = 1,
                        pattern: str = "complete"):
     """Yield the :class:`EvalFrame` of evaluation sweep ``rank`` of world ``random:world_seed``:
-    every ``frame_step``-th frame of its pan-tilt pattern from the waypoint at head height 1.7 m."""
+    every ``frame_step``-th frame of its pan-tilt pattern, from the robot's pose at the waypoint
+    (``hcviz.sim.simulate.RobotModel``: camera 1.70 m above the floor at tilt 0)."""
     from hcviz.sim.render import OfficeRenderer
 
     world, chosen = eval_sweeps(world_seed, n_sweeps, pattern)
     if rank >= len(chosen):
         return
     ps, st = chosen[rank]
+    from hcviz.sim.dynamics import day_index
+    from hcviz.sim.simulate import RobotModel, _pose2, robot_poses
+
+    robot = RobotModel()
+    true, pub, _ = robot_poses(robot, world_seed, ps.sweep_id, ps.waypoint.x, ps.waypoint.y, day_index(ps.start_t))
     renderer = OfficeRenderer(world, CameraIntrinsics.xtion(), seed=world_seed, clutter=True)
     renderer.set_state(st)
     chairs = {c.id: (c.x, c.y) for c in st.chairs}
     for i, (pan, tilt) in enumerate(ps.frames):
         if i % frame_step:
             continue
-        t = camera_pose(ps.waypoint.x, ps.waypoint.y, HEAD_HEIGHT, np.radians(pan), np.radians(-tilt))
-        res = renderer.render(t, rng=np.random.default_rng([world_seed, ps.sweep_id, i]))
+        t_true = _pose2(*true) @ robot.T_base_camera(pan, tilt)
+        res = renderer.render(t_true, rng=np.random.default_rng([world_seed, ps.sweep_id, i]))
         lab = labels_from_render(renderer, res, scale=1.0)
         vis_chairs = {cid: chairs[cid] for cid, k in zip(lab.ids, lab.classes) if k == 0 and cid in chairs}
-        yield EvalFrame(res.color, res.depth, lab, t, (world_seed, ps.sweep_id), vis_chairs)
+        # lifting uses the published (AMCL-like, slightly wrong) pose, as perception would
+        t_pub = _pose2(*pub) @ robot.T_base_camera(pan, tilt)
+        yield EvalFrame(res.color, res.depth, lab, t_pub, (world_seed, ps.sweep_id), vis_chairs)

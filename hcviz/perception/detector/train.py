@@ -145,8 +145,8 @@ def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
 
 
 def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | None, minutes: float,
-                seed: int = 0, batch_size: int = 16, lr: float = 3e-3, log=print,
-                checkpoint=None, crop: tuple[int, int] = (256, 192)) -> tuple[CenterNetSmall, dict]:
+                seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
+                checkpoint=None, crop: tuple[int, int] = (224, 160)) -> tuple[CenterNetSmall, dict]:
     """Train a fresh model; ``steps=None`` fits the step count to ``minutes`` (after 20 steps)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 7])
@@ -186,13 +186,13 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
-        hist.append(float(loss))
+        hist.append(float(loss.detach()))
         step += 1
         if step % 50 == 0 or step == total:
             el = time.perf_counter() - t0
             log(f"step {step}/{total if total < 10**9 else '?'} loss {np.mean(hist[-50:]):.3f} "
                 f"({parts['focal']:.2f}/{parts['size']:.2f}/{parts['offset']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
-        if checkpoint is not None and step % 500 == 0 and step < total:
+        if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
     model.eval()
     info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "train_seconds": time.perf_counter() - t0,
@@ -227,8 +227,8 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45,
     t_data = time.perf_counter() - t_start
     npos = np.array([[(~lab.ignore & (lab.classes == c)).sum() for c in range(len(CLASSES))] for lab in labels]).sum(0)
     log(f"{len(images)} frames, positives {dict(zip(CLASSES, npos.tolist()))}, {t_data / 60:.1f} min")
-    remaining = max(1.0, minutes - t_data / 60)
-    train_min = remaining * (0.8 if not smoke else 1.0)
+    remaining = max(1.0, minutes - (time.perf_counter() - t_start) / 60)
+    train_min = remaining * (0.85 if not smoke else 1.0)
 
     def checkpoint(model, step):
         save_weights(model, out_dir / "weights.pt", meta={"step": step, "partial": True})

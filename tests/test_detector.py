@@ -1,0 +1,129 @@
+"""The built-in detector: shipped weights find objects in an unseen world; training smoke test;
+target encoding, BN folding, AP computation and weight-file errors."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from hcviz.perception.detector.base import Detection, Detector
+from hcviz.perception.detector.data import TEST_SEED, FrameLabels, patrol_eval_frames
+from hcviz.perception.detector.evaluate import average_precision, iou_matrix
+from hcviz.perception.detector.infer import (
+    DEFAULT_WEIGHTS,
+    CenterNetDetector,
+    DetectorError,
+    fold_batchnorm,
+    load_default_detector,
+    save_weights,
+)
+from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters
+from hcviz.perception.detector.train import encode_targets, train_detector
+
+torch.set_num_threads(2)
+
+
+def test_model_size_and_output_shape():
+    m = CenterNetSmall().eval()
+    assert 0.6e6 < n_parameters(m) < 1.6e6
+    with torch.no_grad():
+        hm, reg = m(torch.zeros(1, 3, 240, 320))
+    assert hm.shape == (1, 2, 60, 80) and reg.shape == (1, 4, 60, 80)
+
+
+def test_encode_decode_round_trip():
+    lab = FrameLabels(np.array([[40, 30, 120, 200], [200, 100, 262, 150], [10, 10, 30, 30]], np.float32),
+                      np.array([0, 1, 0]), np.array([False, False, True]), np.zeros(3, np.float32),
+                      np.zeros(3, np.int64), [])
+    hm, wt, ind, reg, msk = encode_targets([lab])
+    assert msk.sum() == 2  # the ignored box is not a positive ...
+    assert wt[0, 0, 3:7, 3:7].max() == 0  # ... and its area carries no loss
+    logits = torch.logit(hm.clamp(1e-4, 1 - 1e-4))
+    r = torch.zeros(1, 4, 60, 80)
+    for k in range(2):
+        i = int(ind[0, k])
+        r[0, :, i // 80, i % 80] = reg[0, k]
+    dets = sorted(decode(logits, r, 0.5)[0])
+    assert [d[0] for d in dets] == [0, 1]
+    np.testing.assert_allclose(dets[0][2], (40, 30, 120, 200), atol=0.01)
+    np.testing.assert_allclose(dets[1][2], (200, 100, 262, 150), atol=0.01)
+
+
+def test_fold_batchnorm_is_exact():
+    m = CenterNetSmall().eval()
+    g = torch.Generator().manual_seed(0)
+    for mod in m.modules():
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.normal_(generator=g)
+            mod.running_var.uniform_(0.5, 2.0, generator=g)
+            mod.weight.data.normal_(generator=g)
+    x = torch.randn(1, 3, 240, 320, generator=g)
+    with torch.no_grad():
+        a = m(x)
+        b = fold_batchnorm(copy.deepcopy(m))(x)
+    for p, q in zip(a, b):
+        assert torch.allclose(p, q, atol=1e-3, rtol=1e-4)
+
+
+def test_average_precision_toy():
+    gt = {"boxes": np.array([[0, 0, 10, 10], [20, 20, 40, 40], [50, 50, 60, 60.0]]), "classes": np.array([0, 0, 0]),
+          "ignore": np.array([False, False, True]), "occluded": np.array([0.0, 0.0, 0.0])}
+    perfect = [{"dets": [(0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
+    assert average_precision(perfect, 0, (-1, 0.6))[0] == pytest.approx(1.0)
+    # a detection of the ignored object is not a false positive
+    ign = [{"dets": [(0, 0.95, (50, 50, 60, 60)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
+    assert average_precision(ign, 0, (-1, 0.6))[0] == pytest.approx(1.0)
+    # a high-scoring false positive halves the precision at the first recall step
+    fp = [{"dets": [(0, 0.95, (100, 100, 120, 120)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
+    ap, n = average_precision(fp, 0, (-1, 0.6))
+    assert n == 2 and ap == pytest.approx(2 / 3)
+    assert iou_matrix(np.array([[0, 0, 10, 10.0]]), np.array([[5, 0, 15, 10.0]]))[0, 0] == pytest.approx(1 / 3)
+
+
+def test_weights_errors(tmp_path):
+    with pytest.raises(DetectorError, match="not found"):
+        load_default_detector(tmp_path / "missing.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(DetectorError, match="bad.pt"):
+        load_default_detector(bad)
+    good = tmp_path / "good.pt"
+    save_weights(CenterNetSmall(), good)
+    det = load_default_detector(good)
+    assert isinstance(det, Detector) and det.classes == ("chair", "person")
+    assert good.stat().st_size < 4e6  # float16: a few MB
+    out = det.detect(np.zeros((480, 640, 3), np.uint8))
+    assert isinstance(out, list) and all(isinstance(d, Detection) for d in out)
+
+
+def test_shipped_detector_finds_objects_in_an_unseen_world():
+    """Seed 777 is never used for training (>= 1000) nor evaluation (500-504)."""
+    det = load_default_detector(DEFAULT_WEIGHTS)
+    frames = list(patrol_eval_frames(TEST_SEED, 0, n_sweeps=1, frame_step=3))
+    found = total = 0
+    for ef in frames:
+        lab = ef.labels
+        big = (~lab.ignore) & (lab.occluded <= 0.15) & (lab.visible >= 3000)
+        if not big.any():
+            continue
+        dets = det.detect(ef.color)
+        for box, cls in zip(lab.boxes[big], lab.classes[big]):
+            kind = det.classes[cls]
+            cand = np.array([d.box for d in dets if d.kind == kind and d.score >= 0.3]).reshape(-1, 4)
+            total += 1
+            found += int(len(cand) > 0 and iou_matrix(box[None].astype(float), cand).max() >= 0.5)
+    assert total >= 3, "the test sweep must show a few large unoccluded objects"
+    assert found / total >= 0.7, f"found {found} of {total} large unoccluded objects"
+
+
+def test_train_detector_smoke(tmp_path):
+    m = train_detector(out_dir=tmp_path / "det", steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache",
+                       log=lambda *_: None)
+    assert (tmp_path / "det" / "weights.pt").is_file() and (tmp_path / "det" / "metrics.json").is_file()
+    assert m["training"]["steps"] == 3 and m["training"]["n_frames"] == 4
+    assert set(m["evaluation"]["ap50"]) == {"chair", "person"}
+    det = load_default_detector(tmp_path / "det" / "weights.pt")
+    assert isinstance(det, CenterNetDetector)
