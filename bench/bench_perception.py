@@ -132,8 +132,8 @@ def main() -> None:
     pairs = match(ours, base)
     mo = {i for i, _, _ in pairs}
     mb = {j for _, j, _ in pairs}
-    print(f"tables (rules applied): ours {len(ours)}, baseline {len(base)}, matched {len(mo)} / {len(mb)}"
-          f"{', mean IoU %.2f' % np.mean([p[2] for p in pairs]) if pairs else ''}")
+    iou = f", mean IoU {np.mean([p[2] for p in pairs]):.2f}" if pairs else ""
+    print(f"tables (rules applied): ours {len(ours)}, baseline {len(base)}, matched {len(mo)} / {len(mb)}{iou}")
     for i, o in enumerate(ours):
         print(f"  ours  {'=' if i in mo else '+'} ({o.x:6.2f}, {o.y:6.2f}) z={o.z:.2f} area={o.area:.2f}")
     for j, o in enumerate(base):
