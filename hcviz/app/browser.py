@@ -27,13 +27,14 @@ _JS_MARK_INPUT = """(label) => {
 
 # Set a marked number input to ``value`` as a user's typing does (React's value setter + input
 # event), then resolve with the milliseconds until the "regions: N" line differs from ``before``.
-_JS_SET_AND_TIME = """async ({label, value, before, timeoutMs}) => {
+_JS_SET_AND_TIME = """async ({label, value, before, timeoutMs, which}) => {
   const inp = document.querySelector(`[data-hc="${label}"]`);
   if (!inp) throw new Error('no input for ' + label);
+  const re = new RegExp('^' + which + ': \\\\d+$');
   const line = () => {
     for (const p of document.querySelectorAll('p')) {
       const t = p.textContent.trim();
-      if (/^regions: \\d+$/.test(t)) return t;
+      if (re.test(t)) return t;
     }
     return null;
   };
@@ -50,10 +51,11 @@ _JS_SET_AND_TIME = """async ({label, value, before, timeoutMs}) => {
   });
 }"""
 
-_JS_REGIONS_LINE = """() => {
+_JS_REGIONS_LINE = """(which) => {
+  const re = new RegExp('^' + which + ': \\\\d+$');
   for (const p of document.querySelectorAll('p')) {
     const t = p.textContent.trim();
-    if (/^regions: \\d+$/.test(t)) return t;
+    if (re.test(t)) return t;
   }
   return null;
 }"""
@@ -89,8 +91,9 @@ def open_page(browser: Any, url: str, *, width: int = 1400, height: int = 900, t
     return page
 
 
-def regions_line(page: Any) -> str | None:
-    return page.evaluate(_JS_REGIONS_LINE)
+def regions_line(page: Any, which: str = "regions") -> str | None:
+    """The page's 'regions: N' line (or 'expanded regions: N' with ``which``)."""
+    return page.evaluate(_JS_REGIONS_LINE, which)
 
 
 def mark_slider_input(page: Any, label: str) -> Any:
@@ -100,12 +103,14 @@ def mark_slider_input(page: Any, label: str) -> Any:
     return page.locator(f'[data-hc="{label}"]')
 
 
-def set_slider_and_time(page: Any, label: str, value: float, timeout_s: float = 20.0) -> tuple[float, str]:
-    """Type ``value`` into a slider's number box; ms until the 'regions: N' line changed, and the line."""
+def set_slider_and_time(page: Any, label: str, value: float, timeout_s: float = 20.0,
+                        which: str = "regions") -> tuple[float, str]:
+    """Type ``value`` into a slider's number box; ms until the page's '<which>: N' line changed
+    (``which`` is 'regions' or 'expanded regions'), and the new line."""
     mark_slider_input(page, label)
-    before = regions_line(page)
+    before = regions_line(page, which)
     ms, line = page.evaluate(_JS_SET_AND_TIME, {"label": label, "value": value, "before": before,
-                                                "timeoutMs": int(timeout_s * 1000)})
+                                                "timeoutMs": int(timeout_s * 1000), "which": which})
     return float(ms), str(line)
 
 

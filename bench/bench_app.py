@@ -1,0 +1,249 @@
+"""Benchmark of the viser app in headless Chromium (prints its figures; not a test).
+
+1. slider → regions redrawn: from the slider input event in the page to the new ``regions: N``
+   text in the page (the scene's regions and that text arrive in one atomic update), on a month
+   of replica data (target ≤ 250 ms);
+2. the page stays responsive while perception runs: the same latency and the page's longest
+   event-loop stall while sweeps are being processed;
+3. 10 browser clients at once: all see the change, own cameras, no page or server errors.
+
+    .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
+
+A month: the processed replica recording when its memory store holds every sweep, otherwise the
+synthetic replica-like month (720 sweeps, ``hcviz.reasoning.synthetic``) in memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import viser  # noqa: E402
+
+from hcviz.app.browser import (  # noqa: E402
+    chromium,
+    close_notifications,
+    install_lag_probe,
+    open_page,
+    read_lag_ms,
+    regions_line,
+    set_slider_and_time,
+)
+from hcviz.app.server import build_app  # noqa: E402
+from hcviz.app.state import RecordingSource  # noqa: E402
+from hcviz.app.testing import FakeSource  # noqa: E402
+from hcviz.params import Params, perception_hash  # noqa: E402
+
+SETTLE_S = 6.0
+
+
+def _stats(ms: list[float]) -> str:
+    a = np.asarray(ms)
+    return (f"median {statistics.median(ms):.0f} ms, p90 {np.percentile(a, 90):.0f} ms, max {a.max():.0f} ms "
+            f"(n={len(ms)})")
+
+
+def month_source(recording: Path | None) -> tuple[Any, str]:
+    if recording is not None and recording.exists():
+        src = RecordingSource(recording)
+        store = src.open_store()
+        try:
+            done = store.done_sweep_ids(perception_hash(Params().perception))
+        finally:
+            store.close()
+        if len(done) >= len(src.sweep_index()) > 0:
+            return src, f"{recording} ({len(done)} processed sweeps)"
+        print(f"note: {recording} is not fully processed ({len(done)} / {len(src.sweep_index())}); "
+              "using the synthetic month")
+    return FakeSource(sweeps=720, done=range(720)), "synthetic replica-like month (720 sweeps, hcviz.reasoning.synthetic)"
+
+
+def slider_series(page: Any, label: str, values: list[float], which: str = "regions") -> list[float]:
+    out = []
+    for v in values:
+        ms, _line = set_slider_and_time(page, label, v, which=which)
+        out.append(ms)
+        time.sleep(0.3)
+    return out
+
+
+def bench_month(browser: Any, recording: Path | None, changes: int) -> None:
+    src, what = month_source(recording)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = build_app(src, server, process=False)
+    try:
+        assert app.state.wait_idle(60)
+        page = open_page(browser, app.url)
+        time.sleep(SETTLE_S)
+        close_notifications(page)
+        area = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
+        tau = slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
+        server_ms = [1000 * s for _v, s in app.layers.redraws[-changes:]]
+        print(f"[1] data: {what}")
+        print(f"    regions: {app.state.analysis.n_regions}, sweeps used: {len(app.state.analysis.sweep_ids)}")
+        print(f"    table min-area slider → 'regions: N' in the page: {_stats(area)}")
+        print(f"    τp slider → 'expanded regions: N' in the page:    {_stats(tau)}   (target ≤ 250 ms)")
+        rec = [1000 * app.state.analysis.seconds]
+        print(f"    server side: last recompute {rec[0]:.0f} ms; scene push {_stats(server_ms)}")
+        if page.hc_errors:
+            print(f"    page errors: {page.hc_errors[:3]}")
+        page.context.close()
+    finally:
+        app.stop()
+
+
+class _BusySource(FakeSource):
+    """Stand-in perception that keeps a CPU core busy ~``seconds`` per sweep (numpy work)."""
+
+    def __init__(self, seconds: float, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.seconds = seconds
+
+    def process(self, params, on_sweep, stop_event):  # type: ignore[override]
+        orig = self.process_delay
+        self.process_delay = 0.0
+        todo = [s for s in self.sweep_ids if s not in self.done]
+        rng = np.random.default_rng(0)
+        for s in todo:
+            if stop_event.is_set():
+                break
+            end = time.perf_counter() + self.seconds
+            while time.perf_counter() < end:
+                a = rng.random((200, 200))
+                a @ a
+            with self.lock:
+                self.done.add(s)
+            info = self.index[s]
+            from hcviz.app.testing import _Record
+
+            on_sweep(_Record(s, info.waypoint, info.start_ns * 1e-9, info.end_ns * 1e-9), len(self.done),
+                     len(self.sweep_ids))
+        self.process_delay = orig
+
+
+def bench_while_processing(browser: Any, small: Path | None) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-"))
+    src: Any
+    what = ""
+    if small is not None and small.exists():
+        copy = tmp / small.name
+        shutil.copy(small, copy)
+        try:
+            src = RecordingSource(copy)
+            what = f"real perception on a copy of {small}"
+        except Exception as exc:  # pragma: no cover - depends on the recording
+            print(f"note: {small}: {exc}")
+            src = None
+    else:
+        src = None
+    if src is None:
+        src = _BusySource(1.0, sweeps=720, done=range(0, 700))
+        what = "stand-in perception (1 s of CPU per sweep), 20 sweeps to go"
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = build_app(src, server)
+    try:
+        page = open_page(browser, app.url)
+        time.sleep(SETTLE_S)
+        close_notifications(page)
+        install_lag_probe(page)
+        lat: list[float] = []
+        t0 = time.perf_counter()
+        i = 0
+        while app.state.progress.running and time.perf_counter() - t0 < 120 and len(lat) < 12:
+            before = regions_line(page)
+            try:
+                ms, _line = set_slider_and_time(page, "Table min area", [1.5, 0.3][i % 2], timeout_s=30)
+                if before is not None:
+                    lat.append(ms)
+            except Exception as exc:
+                print(f"    slider change failed: {exc}")
+            i += 1
+            time.sleep(0.5)
+        lag = read_lag_ms(page)
+        p = app.state.progress
+        print(f"[2] while perception runs ({what}): {p.done}/{p.total} sweeps done so far")
+        if lat:
+            print(f"    slider → 'regions: N': {_stats(lat)}")
+        print(f"    longest event-loop stall in the page: {lag:.0f} ms; perception still running: {p.running}")
+        errs = [e for e in page.hc_errors if "WebGL" not in e]
+        print(f"    page errors: {len(errs)}")
+        page.context.close()
+    finally:
+        app.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_clients(browser: Any, n: int) -> None:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = build_app(FakeSource(sweeps=240), server, process=True)
+    errors: list[str] = []
+    try:
+        assert app.wait_until_processed(60)
+        t = time.perf_counter()
+        pages = []
+        for _ in range(n):  # start every page loading at once, then wait for all
+            ctx = browser.new_context(viewport={"width": 640, "height": 480})
+            pg = ctx.new_page()
+            pg.hc_errors = []
+            pg.on("pageerror", lambda exc, pg=pg: pg.hc_errors.append(f"pageerror: {exc}"))
+            pg.on("console", lambda m, pg=pg: pg.hc_errors.append(f"console: {m.text}") if m.type == "error" else None)
+            pg.goto(app.url, wait_until="commit")
+            pages.append(pg)
+        for pg in pages:
+            pg.get_by_text("regions:", exact=False).first.wait_for(timeout=600_000)
+        t_open = time.perf_counter() - t
+        time.sleep(3)
+        clients = app.server.get_clients()
+        first = regions_line(pages[0])
+        ms, line = set_slider_and_time(pages[0], "Table min area", 1.5)
+        t = time.perf_counter()
+        seen = 0
+        for pg in pages:
+            pg.get_by_text(line, exact=True).wait_for(timeout=30000)
+            seen += 1
+        t_all = time.perf_counter() - t
+        # Own cameras: move one client's camera, the others keep theirs.
+        cl = list(clients.values())
+        before = [np.asarray(c.camera.position).copy() for c in cl]
+        cl[0].camera.position = (before[0][0] + 3.0, before[0][1], before[0][2])
+        time.sleep(1.0)
+        moved = [not np.allclose(np.asarray(c.camera.position), b) for c, b in zip(cl, before)]
+        for pg in pages:
+            errors += [e for e in pg.hc_errors if "WebGL" not in e]
+        errors += app.state.recompute_errors
+        print(f"[3] {n} clients: opened in {t_open:.1f} s; {len(clients)} connected; "
+              f"'{first}' → '{line}' on client 1 in {ms:.0f} ms, on all {seen} within +{t_all * 1000:.0f} ms")
+        print(f"    cameras moved by moving client 1's: {sum(moved)} (own cameras: {moved[0] and sum(moved) == 1})")
+        print(f"    errors: {len(errors)} {errors[:3]}")
+        for pg in pages:
+            pg.context.close()
+    finally:
+        app.stop()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--recording", type=Path, default=Path("recordings/replica.mcap"))
+    ap.add_argument("--small", type=Path, default=None, help="a small recording for the while-processing part")
+    ap.add_argument("--clients", type=int, default=10)
+    ap.add_argument("--changes", type=int, default=10)
+    args = ap.parse_args()
+    threading.current_thread().name = "bench"
+    with chromium() as browser:
+        bench_month(browser, args.recording, args.changes)
+        bench_while_processing(browser, args.small)
+        bench_clients(browser, args.clients)
+
+
+if __name__ == "__main__":
+    main()
