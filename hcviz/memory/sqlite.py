@@ -231,6 +231,9 @@ class SQLiteStore:
         conn.execute("PRAGMA automatic_index=OFF")  # never build a throw-away index per query
         if not self.readonly:
             conn.execute("PRAGMA synchronous=NORMAL")
+            # checkpoint every ~40 MB of WAL rather than 4 MB: 10x fewer fsyncs while writing
+            conn.execute("PRAGMA wal_autocheckpoint=10000")
+            conn.execute("PRAGMA journal_size_limit=67108864")
         return conn
 
     def _validate(self, check: bool) -> None:
