@@ -77,7 +77,7 @@ def process_recording(
             report.seconds = time.perf_counter() - started
             return report
         if detector is None:
-            from hcviz.perception.detector import load_default_detector
+            from hcviz.perception.detector.infer import load_default_detector
 
             detector = load_default_detector()
         perception = SweepPerception(params.perception, detector)
