@@ -56,7 +56,7 @@ def test_all_chair_detections_stored_and_lifted(sweep_and_detector):
     chairs = [o for o in res.observations if o.kind == "chair"]
     # one per frame whose box is inside the image (low-score duplicates are dropped by the threshold);
     # border boxes are dropped with a warning
-    dropped = sum(int(m.group(1)) for w in res.warnings for m in [re.search(r": (\d+) chair box not lifted", w)] if m)
+    dropped = sum(int(m.group(1)) for w in res.warnings for m in [re.match(r"(\d+) chair box not lifted", w)] if m)
     assert len(chairs) >= 2
     assert len(chairs) + dropped == len(det.script)
     truth = np.array([0.425, -1.675])
@@ -98,7 +98,7 @@ def test_bad_frames_warn_and_the_rest_is_processed(sweep_and_detector):
     text = "\n".join(res.warnings)
     assert "all depth missing" in text
     assert "pose is not finite" in text
-    assert "no transform" in text
+    assert "no transform" not in text  # the reader's warnings stay in sweep.warnings (not repeated)
     assert "depth" in text and "border" in text
     assert any(o.kind == "tabletop" for o in res.observations)
     assert res.timings["frames"] == len(sw.frames) - 2

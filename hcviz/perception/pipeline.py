@@ -32,6 +32,7 @@ class SweepResult:
     coverage_cells: np.ndarray
     """(K, 2) int32 observed-floor cells (0.2 m) of the sweep, for the density map's mask."""
     warnings: list[str] = field(default_factory=list)
+    """Perception's own warnings (bad frames, boxes not lifted); the reader's stay in ``Sweep.warnings``."""
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -80,16 +81,16 @@ class SweepPerception:
         """Tabletop candidates, lifted chair and person detections and the observed floor of a sweep."""
         p = self.params
         t_all = time.perf_counter()
-        warnings: list[str] = list(sweep.warnings)
+        warnings: list[str] = []
         frames: list[Frame] = []
         for f in sweep.frames:
             why = self._check_frame(f)
             if why:
-                warnings.append(f"sweep {sweep.sweep_id}: {why}")
+                warnings.append(why)
             else:
                 frames.append(f)
         if not frames:
-            warnings.append(f"sweep {sweep.sweep_id}: no usable frames")
+            warnings.append("no usable frames")
         tm: dict[str, float] = {}
         t0 = time.perf_counter()
         sub = Sweep(sweep.sweep_id, sweep.waypoint, sweep.start_ns, sweep.end_ns, frames, sweep.pattern)
@@ -102,7 +103,7 @@ class SweepPerception:
             try:
                 dets = detect_batch(detector, [f.color for f in frames], [f.depth for f in frames])
             except Exception as exc:  # noqa: BLE001 - a plug-in detector must not stop the pipeline
-                warnings.append(f"sweep {sweep.sweep_id}: detector failed ({type(exc).__name__}: {exc})")
+                warnings.append(f"detector failed ({type(exc).__name__}: {exc})")
                 dets = [[] for _ in frames]
         t2 = time.perf_counter()
 
@@ -127,7 +128,7 @@ class SweepPerception:
                           "range_m": round(lifted.range_m, 3)},
                 ))
         for why, idx in dropped.items():
-            warnings.append(f"sweep {sweep.sweep_id}: {len(idx)} {why} (frames {sorted(set(idx))})")
+            warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
         t3 = time.perf_counter()
         timings = {"tabletops": t1 - t0, "detector": t2 - t1, "lifting": t3 - t2,
                    "total": time.perf_counter() - t_all, "frames": float(len(frames)),

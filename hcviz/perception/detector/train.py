@@ -164,11 +164,12 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     step = 0
     model.train()
     while step < total:
-        if steps is None and step == 20:
-            per = (time.perf_counter() - t0) / 20
-            total = max(40, int(minutes * 60 / per))
-            warm = min(150, total // 10)
-            log(f"calibrated: {per:.2f} s/step -> {total} steps in {minutes:.1f} min")
+        if steps is None and step in (20, 60, 150, 300, 500, 800, 1200, 1800, 2500):
+            # fit the step count to the time left (re-checked: the machine's load changes)
+            per = (time.perf_counter() - t0) / step
+            total = max(step + 10, int(minutes * 60 / per))
+            warm = min(150, max(20, total // 10)) if step == 20 else warm
+            log(f"calibrated at step {step}: {per:.2f} s/step -> {total} steps in {minutes:.1f} min")
         if pos + batch_size > n:
             order, pos = rng.permutation(n), 0
         idx = order[pos:pos + batch_size]
