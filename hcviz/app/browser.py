@@ -114,6 +114,25 @@ def set_slider_and_time(page: Any, label: str, value: float, timeout_s: float = 
     return float(ms), str(line)
 
 
+def input_by_label(page: Any, label: str) -> Any:
+    """The GUI text/number input in the row labelled exactly ``label`` (a locator)."""
+    found = page.evaluate("""(label) => {
+      for (const l of document.querySelectorAll('label')) {
+        if (l.textContent.trim() !== label) continue;
+        let row = l;
+        for (let i = 0; i < 8 && row; i++) {
+          row = row.parentElement;
+          const inp = row && row.querySelector('input:not([type=hidden]), textarea');
+          if (inp) { inp.setAttribute('data-hc-input', label); return true; }
+        }
+      }
+      return false;
+    }""", label)
+    if not found:
+        raise LookupError(f"no input labelled {label!r} in the page")
+    return page.locator(f'[data-hc-input="{label}"]')
+
+
 def install_lag_probe(page: Any) -> None:
     page.evaluate(_JS_LAG_INSTALL)
 
