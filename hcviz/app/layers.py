@@ -269,7 +269,7 @@ class Layers:
         res = float(occ.resolution)
         w, h = cols * res, rows * res
         cx, cy = occ.origin_xy[0] + w / 2, occ.origin_xy[1] + h / 2
-        img = np.flipud(occupancy_rgb(occ.data))
+        img = occupancy_rgb(occ.data)  # viser shows image row 0 at the node's -y edge: no flip
         self.scene.add_image(self._node("map", "grid"), img, w, h, format="png", position=(cx, cy, Z["map"]),
                              cast_shadow=False, receive_shadow=False)
         known = np.argwhere(occ.data != -1)
@@ -398,7 +398,7 @@ class Layers:
         """Tracked tables at their height."""
         polys = [t.polygon for t in r.tables]
         heights = [float(t.height) for t in r.tables]
-        self._mesh("tabletops", "fill", polys, heights, C_TOP, 0.8)
+        self._mesh("tabletops", "fill", polys, heights, C_TOP, 0.55)
         self._lines("tabletops", "outline", polygon_segments(polys, [h + 0.005 for h in heights]), C_TABLE, 0.02)
 
     def draw_clusters(self, r: Any) -> None:
@@ -430,7 +430,7 @@ class Layers:
         res = float(grid.resolution)
         w, h = cols * res, rows * res
         cx, cy = grid.origin[0] + w / 2, grid.origin[1] + h / 2
-        img = np.flipud(density_rgba(values, getattr(dmap, "observed", None)))
+        img = density_rgba(values, getattr(dmap, "observed", None))  # row 0 at the grid's y0 (-y edge)
         self.scene.add_image(path, np.ascontiguousarray(img), w, h, format="png",
                              position=(cx, cy, Z["heatmap"]), cast_shadow=False, receive_shadow=False)
 
