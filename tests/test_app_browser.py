@@ -45,11 +45,16 @@ def app(recording: Path):
 
 
 @pytest.fixture(scope="module")
-def page(app: AppHandle):
-    with chromium() as browser:
-        pg = open_page(browser, app.url, width=1400, height=900, timeout_s=120)
-        yield pg
-        pg.context.close()
+def browser():
+    with chromium() as b:
+        yield b
+
+
+@pytest.fixture(scope="module")
+def page(app: AppHandle, browser):
+    pg = open_page(browser, app.url, width=1400, height=900, timeout_s=120)
+    yield pg
+    pg.context.close()
 
 
 def _expected(app: AppHandle, params: Params) -> dict[str, int]:
@@ -153,6 +158,30 @@ def test_toggle_the_heatmap(app: AppHandle, page) -> None:
     _wait(lambda: not app.state.layers["heatmap"] and not app.layers.roots["heatmap"].visible)
 
 
+def test_a_second_browser_shares_the_state_with_its_own_camera(app: AppHandle, page, browser) -> None:
+    other = open_page(browser, app.url, width=900, height=700, timeout_s=120)
+    try:
+        assert regions_line(other) == regions_line(page) == f"regions: {app.state.analysis.n_regions}"
+        clients = list(app.server.get_clients().values())
+        assert len(clients) >= 2
+        # A change made in the first browser shows in the second.
+        want = _expected(app, dataclass_replace(app.state.params, "table_rules", min_area=0.3))["regions"]
+        set_slider_and_time(page, "Table min area", 0.3)
+        other.get_by_text(f"regions: {want}", exact=True).wait_for(timeout=20_000)
+        # Own cameras: moving one client's camera leaves the other's where it was.
+        a, b = clients[0], clients[1]
+        _wait(lambda: a.camera.position is not None and b.camera.position is not None)
+        before = np.asarray(b.camera.position).copy()
+        pos = np.asarray(a.camera.position)
+        a.camera.position = (pos[0] + 2.0, pos[1], pos[2])
+        _wait(lambda: np.allclose(np.asarray(a.camera.position), (pos[0] + 2.0, pos[1], pos[2]), atol=1e-3))
+        time.sleep(0.5)
+        assert np.allclose(np.asarray(b.camera.position), before)
+        assert [e for e in other.hc_errors if "WebGL" not in e] == []
+    finally:
+        other.context.close()
+
+
 def test_screenshot_for_the_readme(app: AppHandle, page) -> None:
     page.get_by_role("button", name="Reset to paper defaults").click()
     _wait(lambda: app.state.params == Params())
@@ -173,6 +202,10 @@ def test_screenshot_for_the_readme(app: AppHandle, page) -> None:
     cyan = (scene[..., 0] < 120) & (scene[..., 1] > 150) & (scene[..., 2] > 150)
     assert cyan.mean() > 0.001, "the final regions (cyan) are visible in the screenshot"
     assert page.hc_errors == [] or all("WebGL" in e for e in page.hc_errors), page.hc_errors
+    # Export: a PNG of the view rendered by the browser, saved beside the recording.
+    png = app.panels.export_view_png(None)
+    view = np.asarray(Image.open(png).convert("RGB")).astype(float)
+    assert png.parent == app.state.export_dir() and view.shape[0] > 100 and view.std() > 5
 
 
 # ----------------------------------------------------------------------------------------------

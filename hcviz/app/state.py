@@ -525,7 +525,8 @@ class AppState:
         self.messages: list[tuple[str, str]] = [("warning", p) for p in self.book.problems]
         self.analysis: AppAnalysis | None = None
         self.playing = False
-        self.play_step_days = 1.0
+        self.play_step_days = max(self.days() / 30.0, 1.0 / 24.0)
+        """Play grows the window by this much per tick (a month: a day per tick)."""
         self.play_interval_s = 0.75
 
         self._lock = threading.RLock()
