@@ -89,4 +89,6 @@ def test_bad_input(tmp_path) -> None:
         simulate("replica", 1, tmp_path / "x.mcap", width=8, height=6, progress=False)
     with pytest.raises(ValueError, match="pattern"):
         simulate("replica", 1, tmp_path / "x.mcap", pattern="spiral", progress=False)
+    with pytest.raises(ValueError, match="no sweep"):
+        simulate("replica", 0, tmp_path / "x.mcap", progress=False)
     assert not (tmp_path / "x.mcap").exists()

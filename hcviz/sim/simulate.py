@@ -208,6 +208,8 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
                              start_date=start_date)
     if max_sweeps is not None:
         sweeps = sweeps[: max(0, int(max_sweeps))]
+    if not sweeps:
+        raise ValueError(f"{out}: nothing to simulate ({days} days, max_sweeps={max_sweeps}): no sweep")
     intr = CameraIntrinsics.xtion(width, height)
     robot = RobotModel()
     workers = max(1, min(int(workers), len(sweeps) or 1, os.cpu_count() or 1))
