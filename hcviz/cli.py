@@ -35,6 +35,8 @@ def simulate(
     sweeps_per_day: int | None = None,
     max_sweeps: int | None = None,
     workers: int = 2,
+    depth_encoding: Literal["raw16", "png", "raw32"] = "raw16",
+    color_encoding: Literal["jpeg", "raw"] = "jpeg",
 ) -> None:
     """Simulate an office and write PATH.mcap (ROS 2 messages) and PATH.truth.json.
 
@@ -49,11 +51,15 @@ def simulate(
         sweeps_per_day: Sweeps a day (default: the world's patrol, 24 for the replica).
         max_sweeps: Stop after this many sweeps (for quick looks).
         workers: Rendering processes.
+        depth_encoding: `raw16` (Image 16UC1, mm; the MCAP chunks are compressed), `png`
+            (CompressedImage, 16-bit PNG, mm) or `raw32` (Image 32FC1, m).
+        color_encoding: `jpeg` (CompressedImage, quality 90) or `raw` (Image rgb8).
     """
     from hcviz.sim.simulate import simulate as run
 
     summary = run(world, days, Path(out), seed=seed, pattern=pattern, width=width, height=height,
-                  sweeps_per_day=sweeps_per_day, workers=workers, progress=True, max_sweeps=max_sweeps)
+                  sweeps_per_day=sweeps_per_day, workers=workers, progress=True, max_sweeps=max_sweeps,
+                  depth_encoding=depth_encoding, color_encoding=color_encoding)
     print(json.dumps(summary, indent=2, default=str))
 
 

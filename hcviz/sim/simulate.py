@@ -188,7 +188,7 @@ def _render_sweep(sweep) -> dict[str, Any]:
 def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: str = "complete",
              width: int = 640, height: int = 480, sweeps_per_day: int | None = None, workers: int = 2,
              progress: bool = True, max_sweeps: int | None = None, start_date: str = "2026-03-02",
-             color_encoding: str = "jpeg", depth_encoding: str = "png", jpeg_quality: int = 90
+             color_encoding: str = "jpeg", depth_encoding: str = "raw16", jpeg_quality: int = 90
              ) -> dict[str, Any]:
     """Simulate ``days`` days of patrol in a world and write ``out`` (MCAP) and
     ``out.with_suffix('.truth.json')``. Returns a summary (sweeps, frames, bytes, seconds...)."""
