@@ -160,24 +160,32 @@ def evaluate(
 
 
 def experiment(
-    name: Positional[Literal["paper"]],
-    out: Path = Path("out/paper"),
+    name: Positional[Literal["paper", "random"]],
+    out: Path | None = None,
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
-    days: int = 30,
+    days: int | None = None,
     recording: Path | None = None,
+    seeds: str = "1,2,3,4,5",
 ) -> None:
-    """Reproduce the paper's Section V on the replica office; writes DIR/report.md with figures.
+    """Reproduce the paper's Section V on the replica office (`paper`), or check its properties on
+    random offices (`random`); writes DIR/report.md (with figures for `paper`).
 
     Args:
-        name: The experiment (`paper`).
-        out: Output folder of the report.
+        name: `paper` or `random`.
+        out: Output folder of the report (default out/paper or out/random).
         json_: Print the report's numbers as one JSON object.
-        days: Days of the replica month (simulated if the recording is missing).
-        recording: Use this replica recording instead of recordings/replica.mcap.
+        days: Days simulated when a recording is missing (paper: 30, random: 1).
+        recording: `paper` only: use this replica recording instead of recordings/replica.mcap.
+        seeds: `random` only: comma-separated world seeds.
     """
-    from hcviz.experiment import paper_experiment
+    from hcviz.experiment import paper_experiment, random_offices_experiment
 
-    result = paper_experiment(out, days=days, recording=recording, progress=not json_)
+    out = out or Path(f"out/{name}")
+    if name == "random":
+        result = random_offices_experiment(out, seeds=[int(s) for s in seeds.split(",")],
+                                           days=days or 1, progress=not json_)
+    else:
+        result = paper_experiment(out, days=days or 30, recording=recording, progress=not json_)
     if json_:
         print(json.dumps(result, indent=2))
     else:

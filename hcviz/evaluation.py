@@ -19,8 +19,9 @@ from hcviz.params import Params
 
 MATCH_DISTANCE = 0.5
 """A detection matches a true chair or person within this distance (m), as the issue asks."""
-VISIBLE_FRACTION = 0.001
-"""A truth object is 'visible' in a sweep when it covers at least this fraction of one frame's pixels."""
+VISIBLE_FRACTION = 0.005
+"""A truth object is 'visible' in a sweep when its pixels, summed over the sweep's frames, reach this
+fraction of one frame, and it stands within the perception's maximum range of the robot."""
 
 
 def load_truth(path: Path) -> dict[str, Any]:
@@ -89,8 +90,9 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
     chairs_per_sweep = _per_sweep(truth, "chairs_per_sweep")
     people_per_sweep = _per_sweep(truth, "people_per_sweep")
     visibility = _per_sweep(truth, "visibility")
-    image = truth.get("camera", {})
-    min_pixels = VISIBLE_FRACTION * image.get("width", 640) * image.get("height", 480)
+    min_pixels = VISIBLE_FRACTION * truth.get("width", 640) * truth.get("height", 480)
+    robot = {int(s["sweep_id"]): s.get("robot_true_pose") for s in truth.get("sweeps", [])}
+    max_range = params.perception.max_range
 
     # Chair clusters against the true chairs (any true pose in the window counts).
     true_chair_ids = sorted({c["id"] for s in sweep_ids for c in chairs_per_sweep.get(int(s), [])})
@@ -120,8 +122,10 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
             ("person", persons, people_per_sweep.get(int(s), []), "people"),
         ):
             seen = vis.get(vis_key, {})
+            pose = robot.get(int(s))
             visible = [o for o in truth_list if seen.get(o["id"], 0) >= min_pixels
-                       and not (kind == "chair" and o.get("occupied_by"))]
+                       and not (kind == "chair" and o.get("occupied_by"))
+                       and (pose is None or np.hypot(o["x"] - pose[0], o["y"] - pose[1]) <= max_range)]
             mask = det.sweep_id == int(s)
             found = det.xyz[mask][:, :2]
             tv = np.array([[o["x"], o["y"]] for o in visible], dtype=float).reshape(-1, 2)
@@ -193,6 +197,7 @@ def evaluate_recording(
     finally:
         store.close()
     s = analysis.summary
+    extras = _explain_extras(analysis, truth_data)
     return {
         "recording": str(recording),
         "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped},
@@ -208,9 +213,29 @@ def evaluate_recording(
             "mean_iou": s["regions"].get("mean_iou", 0.0),
             "area_precision": s["regions"].get("area_precision"),
             "area_recall": s["regions"].get("area_recall"),
+            **extras,
         },
         "density": s["density"],
     }
+
+
+def _explain_extras(analysis: Any, truth: dict[str, Any]) -> dict[str, Any]:
+    """Where the extra regions are: at an unused table or a table-height flat surface (explained:
+    the method cannot know nobody uses them) or elsewhere (unexplained)."""
+    if analysis.score is None:
+        return {}
+    explain = [(t["id"], Polygon(t["polygon"])) for t in truth.get("tables", []) if not t.get("used", True)]
+    explain += [(x["id"], Polygon(x["polygon"])) for x in truth.get("surfaces", [])]
+    at: list[str] = []
+    unexplained = 0
+    for i in analysis.score.extra_ids:
+        region = analysis.reasoning.regions[i].polygon
+        hits = [name for name, poly in explain if region.intersects(poly)]
+        if hits:
+            at.extend(hits)
+        else:
+            unexplained += 1
+    return {"extra_at": sorted(set(at)), "extra_unexplained": unexplained}
 
 
 def format_evaluation(result: dict[str, Any]) -> str:

@@ -210,3 +210,62 @@ def _markdown(numbers: list[tuple[str, Any, Any]], figures: dict[str, list[str]]
         lines += ["", "```json", json.dumps({k: runs[name][k] for k in ("perception", "regions", "density")},
                                              indent=2), "```", ""]
     return "\n".join(lines)
+
+
+def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, subset_size: int = 16,
+                              pattern: str = "complete", progress: bool = True,
+                              params: Params | None = None) -> dict[str, Any]:
+    """The paper's three properties on random offices: every reference region covered, extra
+    regions only at unused tables or table-height surfaces, density peaks within or near a region.
+
+    Simulates ``recordings/random-SEED.mcap`` (if missing) for each seed, evaluates the
+    ``subset_size`` sweeps chosen the paper's way and writes ``out/report.md`` and ``report.json``.
+    """
+    from hcviz.evaluation import evaluate_recording
+
+    params = params or Params()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for seed in seeds:
+        rec = Path("recordings") / f"random-{seed}.mcap"
+        if not rec.exists():
+            from hcviz.sim.simulate import simulate
+
+            simulate(f"random:{seed}", days, rec, seed=seed, pattern=pattern, progress=progress)
+        result = evaluate_recording(rec, params, sweeps=subset_size, progress=progress)
+        r, d, p = result["regions"], result["density"], result["perception"]
+        rows.append({
+            "seed": seed,
+            "sweeps": result["sweeps"]["selected"],
+            "tables_true": p["tables"]["true"], "tables_matched": p["tables"]["matched"],
+            "tables_false": p["tables"]["false"],
+            "chair_detections": p["chairs"]["detections"], "chair_clusters": p["chairs"]["clusters"],
+            "chairs_true": p["chairs"]["true"], "chairs_matched": p["chairs"]["matched"],
+            "chair_recall_per_sweep": p["chairs"]["per_sweep_recall"],
+            "reference": r["reference"], "reference_covered": r["reference_covered"],
+            "generated": r["generated"], "extra": r["extra"], "extra_at": r.get("extra_at", []),
+            "extra_unexplained": r.get("extra_unexplained", 0), "mean_iou": r["mean_iou"],
+            "person_detections": d["person_detections"], "peaks": d["peaks"],
+            "within": d["within"], "near": d["near"], "outside": d["outside"], "coverage": d["coverage"],
+        })
+    lines = [
+        "# hcviz on random offices",
+        "",
+        f"`hcviz experiment random --seeds {','.join(map(str, seeds))}`: each office simulated for {days} day(s)"
+        f" ({pattern} pattern), {subset_size} sweeps chosen the paper's way.",
+        "",
+        "| seed | reference covered | extra (unexplained) | extra at | mean IoU | tables matched / true (false) |"
+        " chair clusters (matched / true chairs) | peaks within + near / all |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for x in rows:
+        lines.append(
+            f"| {x['seed']} | {x['reference_covered']} / {x['reference']} | {x['extra']} ({x['extra_unexplained']})"
+            f" | {', '.join(x['extra_at']) or '—'} | {x['mean_iou']:.2f}"
+            f" | {x['tables_matched']} / {x['tables_true']} ({x['tables_false']})"
+            f" | {x['chair_clusters']} ({x['chairs_matched']} / {x['chairs_true']})"
+            f" | {x['within'] + x['near']} / {x['peaks']} |")
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "report.json", json.dumps(rows, indent=2))
+    return {"seeds": rows}
