@@ -9,8 +9,11 @@
 
     .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
 
-A month: the processed replica recording when its memory store holds every sweep, otherwise the
-synthetic replica-like month (720 sweeps, ``hcviz.reasoning.synthetic``) in memory.
+A month: the processed replica recording when its memory store holds every sweep, otherwise a
+real recording of the synthetic replica-like month (720 sweeps, ``hcviz.reasoning.synthetic``)
+with its real memory store pre-filled (``hcviz.app.testing``), in a temporary folder. While
+processing: real perception (the shipped detector) on a copy of ``--small``, otherwise on the last
+20 sweeps of such a month (17 frames of 320×240 each; the other 700 pre-filled).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from hcviz.app.browser import (  # noqa: E402
 )
 from hcviz.app.server import build_app  # noqa: E402
 from hcviz.app.state import RecordingSource  # noqa: E402
-from hcviz.app.testing import FakeSource  # noqa: E402
+from hcviz.app.testing import synthetic_recording_with_store  # noqa: E402
 from hcviz.params import Params, perception_hash  # noqa: E402
 
 SETTLE_S = 6.0
@@ -53,7 +56,7 @@ def _stats(ms: list[float]) -> str:
             f"(n={len(ms)})")
 
 
-def month_source(recording: Path | None) -> tuple[Any, str]:
+def month_source(recording: Path | None, tmp: Path) -> tuple[Any, str]:
     if recording is not None and recording.exists():
         src = RecordingSource(recording)
         store = src.open_store()
@@ -65,7 +68,8 @@ def month_source(recording: Path | None) -> tuple[Any, str]:
             return src, f"{recording} ({len(done)} processed sweeps)"
         print(f"note: {recording} is not fully processed ({len(done)} / {len(src.sweep_index())}); "
               "using the synthetic month")
-    return FakeSource(sweeps=720, done=range(720)), "synthetic replica-like month (720 sweeps, hcviz.reasoning.synthetic)"
+    rec = synthetic_recording_with_store(tmp / "month.mcap", 720, seed=0)
+    return RecordingSource(rec), "synthetic replica-like month (720 sweeps, hcviz.reasoning.synthetic, real MCAP + store)"
 
 
 def slider_series(page: Any, label: str, values: list[float], which: str = "regions") -> list[float]:
@@ -77,8 +81,8 @@ def slider_series(page: Any, label: str, values: list[float], which: str = "regi
     return out
 
 
-def bench_month(browser: Any, recording: Path | None, changes: int) -> None:
-    src, what = month_source(recording)
+def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -> None:
+    src, what = month_source(recording, tmp)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(src, server, process=False)
     try:
@@ -102,37 +106,7 @@ def bench_month(browser: Any, recording: Path | None, changes: int) -> None:
         app.stop()
 
 
-class _BusySource(FakeSource):
-    """Stand-in perception that keeps a CPU core busy ~``seconds`` per sweep (numpy work)."""
-
-    def __init__(self, seconds: float, **kw: Any) -> None:
-        super().__init__(**kw)
-        self.seconds = seconds
-
-    def process(self, params, on_sweep, stop_event):  # type: ignore[override]
-        orig = self.process_delay
-        self.process_delay = 0.0
-        todo = [s for s in self.sweep_ids if s not in self.done]
-        rng = np.random.default_rng(0)
-        for s in todo:
-            if stop_event.is_set():
-                break
-            end = time.perf_counter() + self.seconds
-            while time.perf_counter() < end:
-                a = rng.random((200, 200))
-                a @ a
-            with self.lock:
-                self.done.add(s)
-            info = self.index[s]
-            from hcviz.app.testing import _Record
-
-            on_sweep(_Record(s, info.waypoint, info.start_ns * 1e-9, info.end_ns * 1e-9), len(self.done),
-                     len(self.sweep_ids))
-        self.process_delay = orig
-
-
-def bench_while_processing(browser: Any, small: Path | None) -> None:
-    tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-"))
+def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
     src: Any
     what = ""
     if small is not None and small.exists():
@@ -147,8 +121,11 @@ def bench_while_processing(browser: Any, small: Path | None) -> None:
     else:
         src = None
     if src is None:
-        src = _BusySource(1.0, sweeps=720, done=range(0, 700))
-        what = "stand-in perception (1 s of CPU per sweep), 20 sweeps to go"
+        todo = range(700, 720)
+        rec = synthetic_recording_with_store(tmp / "processing.mcap", 720, seed=0, processed=range(700),
+                                             large=todo)
+        src = RecordingSource(rec)
+        what = "real perception on a synthetic month, 20 sweeps of 17 frames 320×240 to go"
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(src, server)
     try:
@@ -180,12 +157,12 @@ def bench_while_processing(browser: Any, small: Path | None) -> None:
         page.context.close()
     finally:
         app.stop()
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_clients(browser: Any, n: int) -> None:
+def bench_clients(browser: Any, n: int, tmp: Path) -> None:
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    app = build_app(FakeSource(sweeps=240), server, process=True)
+    rec = synthetic_recording_with_store(tmp / "clients.mcap", 240, seed=0)
+    app = build_app(RecordingSource(rec), server, process=True)
     errors: list[str] = []
     try:
         assert app.wait_until_processed(60)
@@ -239,10 +216,14 @@ def main() -> None:
     ap.add_argument("--changes", type=int, default=10)
     args = ap.parse_args()
     threading.current_thread().name = "bench"
-    with chromium() as browser:
-        bench_month(browser, args.recording, args.changes)
-        bench_while_processing(browser, args.small)
-        bench_clients(browser, args.clients)
+    tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-"))
+    try:
+        with chromium() as browser:
+            bench_month(browser, args.recording, args.changes, tmp)
+            bench_while_processing(browser, args.small, tmp)
+            bench_clients(browser, args.clients, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from hcviz.app.layers import ROOT, polygon_segments, polygon_triangles
 from hcviz.app.panels import NO_REGION, floor_point
 from hcviz.app.server import AppHandle, build_app
 from hcviz.app.state import LAYERS
-from hcviz.app.testing import FakeSource
+from hcviz.app.testing import ObservedSource, synthetic_recording_with_store
 from hcviz.params import Params
 
 
@@ -23,7 +23,8 @@ from hcviz.params import Params
 def app(tmp_path_factory: pytest.TempPathFactory):
     tmp = tmp_path_factory.mktemp("gui")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    handle = build_app(FakeSource(sweeps=240, recording=tmp / "rec.mcap"), server)
+    # A real recording of 240 synthetic sweeps with its real store (every sweep already processed).
+    handle = build_app(ObservedSource(synthetic_recording_with_store(tmp / "rec.mcap", 240, seed=0)), server)
     assert handle.wait_until_processed(60)
     yield handle
     handle.stop()

@@ -13,16 +13,29 @@ from pathlib import Path
 
 import pytest
 
-from hcviz.app.state import DAY, AppState, ReferenceBook, reference_path, regions_from_geojson
-from hcviz.app.testing import FakeSource
+from hcviz.app.state import (
+    DAY,
+    AppState,
+    RecordingSource,
+    ReferenceBook,
+    reference_path,
+    regions_from_geojson,
+)
+from hcviz.app.testing import ObservedSource, copy_recording, synthetic_recording_with_store
 from hcviz.errors import GeoJSONError
-from hcviz.params import Params
+from hcviz.memory import SQLiteStore
+from hcviz.params import Params, perception_hash
+
+
+@pytest.fixture(scope="module")
+def month(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real recording of 240 synthetic sweeps, its real store holding every sweep's observations."""
+    return synthetic_recording_with_store(tmp_path_factory.mktemp("month") / "rec.mcap", 240, seed=0)
 
 
 @pytest.fixture
-def state(tmp_path: Path):
-    src = FakeSource(sweeps=240, recording=tmp_path / "rec.mcap")
-    st = AppState(src)
+def state(tmp_path: Path, month: Path):
+    st = AppState(RecordingSource(copy_recording(month, tmp_path)))
     st.start()
     assert st.wait_until_processed(60)
     yield st
@@ -30,13 +43,22 @@ def state(tmp_path: Path):
 
 
 def test_processing_reports_every_sweep_and_second_open_is_instant(tmp_path: Path) -> None:
-    src = FakeSource(sweeps=60, recording=tmp_path / "rec.mcap", process_delay=0.002)
+    # 58 sweeps already in the store; real perception (the shipped detector) runs on the last two.
+    rec = synthetic_recording_with_store(tmp_path / "rec.mcap", 60, seed=0, processed=range(58))
+    src = ObservedSource(rec)
     seen = []
     st = AppState(src)
     st.on("progress", lambda p: seen.append((p.done, p.running)))
     st.start()
-    assert st.wait_until_processed(30)
+    assert st.wait_until_processed(120)
+    assert st.progress.error is None, st.progress.error
+    assert src.processed_sweeps == [58, 59]
     assert st.processed == set(range(60))
+    store = SQLiteStore.beside(rec, readonly=True)
+    try:
+        assert store.done_sweep_ids(perception_hash(Params().perception)) == set(range(60))
+    finally:
+        store.close()
     assert st.progress.finished and not st.progress.running
     assert max(d for d, _ in seen) == 60 and any(r for _, r in seen)
     assert st.analysis is not None and st.analysis.sweep_ids == list(range(60))
@@ -174,7 +196,7 @@ def test_broken_reference_file_is_kept_aside(tmp_path: Path) -> None:
     aside = list(tmp_path.glob("rec.reference.geojson.broken-*"))
     assert len(aside) == 1 and aside[0].read_text().startswith('{"type"')
     assert not ref.exists()
-    src = FakeSource(sweeps=10, recording=tmp_path / "rec.mcap")
+    src = RecordingSource(synthetic_recording_with_store(tmp_path / "rec.mcap", 10, seed=0))
     ref.write_text('{"type": "Feature"}')
     st = AppState(src)
     assert st.messages and st.messages[0][0] == "warning"
@@ -208,11 +230,11 @@ def test_play_grows_the_window(state: AppState) -> None:
 
 
 def test_killed_while_drawing_keeps_every_finished_edit(tmp_path: Path) -> None:
+    rec = synthetic_recording_with_store(tmp_path / "rec.mcap", 5, seed=0)
     script = textwrap.dedent(f"""
         import sys, time
-        from hcviz.app.state import AppState
-        from hcviz.app.testing import FakeSource
-        st = AppState(FakeSource(sweeps=5, recording={str(tmp_path / 'rec.mcap')!r}))
+        from hcviz.app.state import AppState, RecordingSource
+        st = AppState(RecordingSource({str(rec)!r}))
         for k in range(3):
             for x, y in [(k, 0), (k + 1, 0), (k + 1, 1)]:
                 st.add_draft_point(x, y)
@@ -234,13 +256,18 @@ def test_killed_while_drawing_keeps_every_finished_edit(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".rec.reference.geojson.*.tmp"))
 
 
-def test_cached_reasoner_equals_run_reasoning() -> None:
+def test_cached_reasoner_equals_run_reasoning(month: Path) -> None:
     import dataclasses
 
     from hcviz.app.state import CachedReasoner, with_param
     from hcviz.reasoning import run_reasoning
 
-    batch = FakeSource(sweeps=120).batch
+    store = SQLiteStore.beside(month, readonly=True)
+    try:
+        batch = store.query(None, sweep_ids=range(120))  # what the app reads: the store's rows
+    finally:
+        store.close()
+    assert len(batch) > 1000
     cached = CachedReasoner()
     params = Params()
     steps = [("reasoning.tau_p", 0.2), ("table_rules.min_area", 1.0), ("reasoning.dbscan_eps", 0.9),
