@@ -83,6 +83,10 @@ def test_border_box_gives_none_with_reason():
     assert obj is None and "border" in why
     obj, why = lift_box_explain((500.0, 300.0, 640.0, 480.0), depth, INTR, t, "chair", PARAMS)
     assert obj is None and "border" in why
+    # the bottom border is fine (chairs near the robot in the downward frames)
+    box = _bbox(ids, 2)
+    obj, why = lift_box_explain((box[0], box[1], box[2], 479.0), depth, INTR, t, "chair", PARAMS)
+    assert obj is not None, why
 
 
 def test_only_far_depth_gives_none():

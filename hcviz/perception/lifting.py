@@ -3,8 +3,8 @@
 Robust to the background inside the box: only the central part of the box is used, depth beyond
 ``max_range`` is ignored, floor points (z < 0.05 m) are dropped, and only the points of the
 *nearest dense depth mode* (a depth histogram; the object is in front of its background) are kept.
-The camera sees the object's front surface, so the centroid is pushed back along the viewing ray
-by half a typical object depth. The footprint is the convex hull of the kept points' xy together
+The camera sees the object's near surface, so the centre is placed half a typical object depth
+behind the nearest seen surface along the viewing direction. The footprint is the convex hull of the kept points' xy together
 with a nominal square around the centroid (the front surface alone is a sliver).
 """
 
@@ -28,7 +28,12 @@ EXTENT = {"chair": 0.45, "person": 0.35}
 NOMINAL_SIZE = {"chair": 0.5, "person": 0.5}
 """Side of the nominal footprint square (m)."""
 BORDER_MARGIN = 2.0
-"""A box within this many pixels of the image border is a truncated object (pixels)."""
+"""A box within this many pixels of the left or right image border is a truncated object (pixels).
+
+Only the left and right borders count: the pan steps of a sweep overlap a lot (20° steps, 58°
+field of view), so a neighbouring frame sees the object whole, while the tilt steps barely overlap
+and chairs near the robot always touch the bottom border of the downward frames: a box at the
+top or bottom border is lifted unless it is a flat sliver (height < 0.6 width)."""
 
 
 @dataclass(frozen=True)
@@ -62,8 +67,10 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     u0, v0, u1, v1 = (float(c) for c in box)
     if not all(np.isfinite([u0, v0, u1, v1])) or u1 - u0 < 2 or v1 - v0 < 2:
         return None, f"degenerate box {box}"
-    if u0 <= BORDER_MARGIN or v0 <= BORDER_MARGIN or u1 >= w - 1 - BORDER_MARGIN or v1 >= h - 1 - BORDER_MARGIN:
-        return None, "box at the image border (object truncated)"
+    if u0 <= BORDER_MARGIN or u1 >= w - 1 - BORDER_MARGIN:
+        return None, "box at the left/right image border (object truncated; a neighbouring frame sees it)"
+    if (v0 <= BORDER_MARGIN or v1 >= h - 1 - BORDER_MARGIN) and (v1 - v0) < 0.6 * (u1 - u0):
+        return None, "box at the top/bottom image border (object mostly outside the frame)"
     frac = CENTRAL_FRACTION.get(kind, 0.6)
     cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
     hw, hh = 0.5 * frac * (u1 - u0), 0.5 * frac * (v1 - v0)
@@ -104,7 +111,11 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     ray_xy = centre[:2] - t[:2, 3]
     n = np.linalg.norm(ray_xy)
     if n > 1e-6:
-        centre[:2] += ray_xy / n * HALF_DEPTH.get(kind, 0.15)
+        # the centre lies half an object depth behind the nearest seen surface (robust 5th
+        # percentile of the horizontal distance), whether only the front or also the top is seen
+        radial = np.linalg.norm(pts[:, :2] - t[:2, 3], axis=1)
+        r_front = float(np.percentile(radial, 5))
+        centre[:2] = t[:2, 3] + ray_xy / n * (r_front + HALF_DEPTH.get(kind, 0.15))
     s = 0.5 * NOMINAL_SIZE.get(kind, 0.5)
     square = centre[:2] + np.array([[-s, -s], [s, -s], [s, s], [-s, s]])
     step = max(1, len(pts) // 500)
@@ -121,7 +132,8 @@ def lift_box(box: tuple[float, float, float, float], depth: np.ndarray, intrinsi
     """The map-frame centroid and floor footprint of the object in ``box`` (u0, v0, u1, v1 pixels).
 
     None when the box has no usable depth (depth hole, beyond ``max_range``, only floor) or touches
-    the image border (a truncated object would be placed wrongly); the reason is appended to
+    the left or right image border (a truncated object would be placed wrongly; see
+    :data:`BORDER_MARGIN`); the reason is appended to
     ``reasons`` when given. ``depth`` is (H, W) metres, NaN/0 where missing, in the camera of
     ``intrinsics`` whose optical-frame pose is ``T_map_camera``.
     """

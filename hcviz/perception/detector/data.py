@@ -21,6 +21,7 @@ No torch in this module (it runs in worker processes).
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -221,7 +222,7 @@ def build_training_set(cache_dir: Path, n_frames: int, seed: int = 0, workers: i
             if progress:
                 progress(k + 1, len(tasks))
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             for k, p in enumerate(pool.map(_chunk_task, tasks)):
                 paths.append(p)
                 if progress:
@@ -253,8 +254,8 @@ class EvalFrame:
 def eval_sweeps(world_seed: int, n_sweeps: int = 3, pattern: str = "complete"):
     """The evaluation sweeps of world ``random:world_seed``: (world, [(PlannedSweep, SceneState)]).
 
-    Among the patrol sweeps of the first three days, the ``n_sweeps`` with the most people present,
-    at distinct waypoints where possible.
+    Among the patrol sweeps of the first three days, the ``n_sweeps`` with the most chairs and
+    people (people count twice) within 4 m of the waypoint, at distinct waypoints where possible.
     """
     from hcviz.sim.dynamics import scene_at
     from hcviz.sim.patrol import patrol_schedule
@@ -262,7 +263,14 @@ def eval_sweeps(world_seed: int, n_sweeps: int = 3, pattern: str = "complete"):
 
     world = load_world(f"random:{world_seed}")
     sched = patrol_schedule(world, 3, world_seed, pattern=pattern)
-    scored = sorted(((-len(st.people), ps.sweep_id, ps, st)
+
+    def near(ps, st) -> int:
+        wx, wy = ps.waypoint.x, ps.waypoint.y
+        n_c = sum(1 for c in st.chairs if (c.x - wx) ** 2 + (c.y - wy) ** 2 <= 16.0)
+        n_p = sum(1 for p in st.people if (p.x - wx) ** 2 + (p.y - wy) ** 2 <= 16.0)
+        return n_c + 2 * n_p
+
+    scored = sorted(((-near(ps, st), ps.sweep_id, ps, st)
                      for ps in sched for st in [scene_at(world, ps.start_t, world_seed)]),
                     key=lambda s: (s[0], s[1]))
     chosen, seen = [], set()

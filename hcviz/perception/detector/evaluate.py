@@ -17,6 +17,7 @@ in some frame of a sweep counts as found when a lifted chair detection of that s
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -167,7 +168,7 @@ def evaluate_detector(detector_or_weights, seeds: tuple[int, ...] = EVAL_SEEDS, 
     if isinstance(detector_or_weights, (str, Path)):
         args = [(str(detector_or_weights), s, r, n_sweeps, frame_step, params) for s, r in tasks]
         if workers > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 results = list(pool.map(_task, args))
         else:
             results = [_task(a) for a in args]

@@ -146,11 +146,12 @@ def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
 
 def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | None, minutes: float,
                 seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
-                checkpoint=None, crop: tuple[int, int] = (224, 160)) -> tuple[CenterNetSmall, dict]:
-    """Train a fresh model; ``steps=None`` fits the step count to ``minutes`` (after 20 steps)."""
+                checkpoint=None, crop: tuple[int, int] = (224, 160),
+                init: CenterNetSmall | None = None) -> tuple[CenterNetSmall, dict]:
+    """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``."""
     torch.manual_seed(seed)
-    rng = np.random.default_rng([seed, 7])
-    model = CenterNetSmall()
+    rng = np.random.default_rng([seed, 7, 0 if init is None else 1])
+    model = CenterNetSmall() if init is None else init
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     n = len(images)
     if n == 0:
@@ -203,16 +204,18 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
 
 def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
-                   eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, log=print) -> dict:
+                   eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
+                   init_weights: Path | None = None, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: about 25 % renders frames (``workers`` processes), about 60 %
     trains (2 threads), the rest evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
     a smoke test; then ``n_frames`` defaults to 8 and evaluation to one sweep of one world).
-    Returns the metrics dict.
+    ``init_weights`` continues training from a weights file (a second phase, e.g. with a lower
+    ``lr``); its training record is kept in the metrics. Returns the metrics dict.
     """
     from hcviz.perception.detector.evaluate import evaluate_detector
-    from hcviz.perception.detector.infer import CenterNetDetector, save_weights
+    from hcviz.perception.detector.infer import save_weights
 
     torch.set_num_threads(2)
     out_dir = Path(out_dir)
@@ -235,17 +238,24 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45,
         save_weights(model, out_dir / "weights.pt", meta={"step": step, "partial": True})
         log(f"  checkpoint at step {step}")
 
-    model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log,
-                              checkpoint=None if smoke else checkpoint)
+    init, previous = None, None
+    if init_weights is not None:
+        from hcviz.perception.detector.infer import load_model
+
+        init = load_model(Path(init_weights))
+        previous = torch.load(Path(init_weights), map_location="cpu", weights_only=True).get("meta")
+        init.train()
+    model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
+                              checkpoint=None if smoke else checkpoint, init=init)
     del images
     meta = {"seed": seed, "n_frames": len(labels), **info}
+    if previous is not None:
+        meta["previous_phase"] = previous
     save_weights(model, out_dir / "weights.pt", meta=meta)
-    det = CenterNetDetector(model)
     seeds = eval_seeds if eval_seeds is not None else ((500,) if smoke else (500, 501, 502, 503, 504))
     log(f"evaluating on held-out worlds {seeds}")
     ev = evaluate_detector(out_dir / "weights.pt", seeds=seeds, n_sweeps=1 if smoke else eval_sweeps,
                            frame_step=17 if smoke else 1, workers=workers, log=log)
-    del det
     metrics = {
         "model": "CenterNetSmall", "parameters": n_parameters(model), "input": [INPUT_W, INPUT_H],
         "classes": list(CLASSES), "training": {**meta, "data_seconds": t_data,
