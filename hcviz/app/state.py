@@ -387,15 +387,8 @@ class CachedReasoner:
         self._chairs: tuple[Any, Any] | None = None
 
     def run(self, batch: ObservationBatch, batch_key: Any, params: Params) -> Any:
-        from hcviz.reasoning import (
-            ReasoningResult,
-            cluster_chairs,
-            compute_regions,
-            dedupe_chairs,
-            filter_tabletops,
-            initial_regions,
-            track_tables,
-        )
+        from hcviz.reasoning import cluster_chairs, dedupe_chairs, filter_tabletops, track_tables
+        from hcviz.reasoning.pipeline import assemble_result
 
         if batch_key != self._batch_key or self._split is None:
             kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
@@ -415,28 +408,8 @@ class CachedReasoner:
             chairs = dedupe_chairs(raw_chairs, rp.tau_d)
             self._chairs = (ckey, (chairs, cluster_chairs(chairs, rp, warnings=warn), warn))
         chairs, clusters, c_warn = self._chairs[1]
-        t_init = initial_regions(np.array([t.polygon for t in tables], dtype=object), rp.tau_e, rp.tau_e_mode)
-        c_init = initial_regions(np.array([c.footprint for c in clusters], dtype=object), rp.tau_e, rp.tau_e_mode)
-        regions = compute_regions(tables, clusters, rp)
-        warnings = [*c_warn, *t_warn]
-        if not tables and clusters:
-            warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
-        counts = {
-            "chair_detections": len(chairs),
-            "chair_detections_raw": len(raw_chairs),
-            "chair_clusters": len(clusters),
-            "tabletop_candidates": len(candidates),
-            "tabletop_observations": len(tops),
-            "tabletops": len(tables),
-            "initial_regions": len(t_init) + len(c_init),
-            "expanded_regions": sum(r.expanded for r in regions),
-            "regions": len(regions),
-        }
-        return ReasoningResult(
-            tables=tables, clusters=clusters, table_regions_initial=list(t_init),
-            chair_regions_initial=list(c_init), regions=regions, chair_detections=len(chairs), counts=counts,
-            warnings=tuple(warnings), chairs=chairs, tabletops=tops,
-        )
+        return assemble_result(tables, clusters, chairs, tops, rp, n_raw_chairs=len(raw_chairs),
+                               n_candidates=len(candidates), warnings=[*c_warn, *t_warn])
 
 
 @dataclass

@@ -10,7 +10,7 @@ from shapely.geometry import Polygon
 
 from hcviz.analysis.geojson import polygon_coordinates
 from hcviz.observations import ObservationBatch
-from hcviz.params import Params
+from hcviz.params import Params, ReasoningParams
 from hcviz.reasoning._geom import kind_mask, take
 from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
 from hcviz.reasoning.regions import Association, Region, _regions
@@ -70,8 +70,17 @@ def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = N
     chairs = dedupe_chairs(obs, params.reasoning.tau_d)
     clusters = cluster_chairs(chairs, params.reasoning, warnings=warnings)
     tables = track_tables(tops, warnings=warnings)
-    association = params.reasoning.association if association is None else association
-    t_init, c_init, regions = _regions(tables, clusters, params.reasoning, association)
+    return assemble_result(tables, clusters, chairs, tops, params.reasoning, n_raw_chairs=n_raw_chairs,
+                           n_candidates=n_candidates, warnings=warnings, association=association)
+
+
+def assemble_result(tables: list, clusters: list, chairs: ObservationBatch, tops: ObservationBatch,
+                    params: ReasoningParams, *, n_raw_chairs: int, n_candidates: int,
+                    warnings: list[str], association: Association | None = None) -> ReasoningResult:
+    """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts."""
+    association = params.association if association is None else association
+    t_init, c_init, regions = _regions(tables, clusters, params, association)
+    warnings = list(warnings)
     if not tables and clusters:
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")
     counts = {
