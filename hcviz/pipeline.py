@@ -267,15 +267,20 @@ def analyse(
     classes = classify_peaks(peaks, polys, params.density.near_tolerance)
     score = score_regions(polys, list(reference)) if reference is not None else None
     used = sorted(int(s) for s in np.unique(batch.sweep_id)) if ids is None else sorted(ids)
-    summary = {
-        "sweeps": len(used),
-        "counts": dict(reasoning.counts),
-        "regions": {
-            "generated": len(polys),
-            "expanded": int(sum(1 for r in reasoning.regions if r.expanded)),
-        },
+    summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
+    return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
+
+
+def analysis_summary(reasoning: Any, person_detections: int, peaks: np.ndarray, classes: Any, score: Any,
+                     sweep_ids: Sequence[int]) -> dict[str, Any]:
+    """The summary of one analysis (the `process` summary.json keys; the app shows the same)."""
+    regions = reasoning.regions
+    summary: dict[str, Any] = {
+        "sweeps": len(sweep_ids),
+        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
+        "regions": {"generated": len(regions), "expanded": int(sum(1 for r in regions if r.expanded))},
         "density": {
-            "person_detections": len(persons),
+            "person_detections": int(person_detections),
             "peaks": int(len(peaks)),
             "within": int(classes.within),
             "near": int(classes.near),
@@ -285,10 +290,11 @@ def analyse(
     }
     if score is not None:
         summary["regions"].update(
-            reference=score.reference, reference_covered=score.reference_covered, extra=score.extra,
-            mean_iou=score.mean_iou, area_precision=score.area_precision, area_recall=score.area_recall,
+            reference=int(score.reference), reference_covered=int(score.reference_covered),
+            extra=int(score.extra), mean_iou=float(score.mean_iou),
+            area_precision=float(score.area_precision), area_recall=float(score.area_recall),
         )
-    return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
+    return summary
 
 
 def _fraction(num: float, den: float) -> float:

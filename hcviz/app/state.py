@@ -1012,7 +1012,9 @@ class AppState:
         polys = [r.polygon for r in reasoning.regions]
         classes = classify_peaks(peaks, polys, params.density.near_tolerance)
         score = score_regions(polys, reference) if reference else None
-        summary = _summary(reasoning, persons, peaks, classes, score, ids)
+        from hcviz.pipeline import analysis_summary
+
+        summary = analysis_summary(reasoning, len(persons), peaks, classes, score, ids)
         analysis = Analysis(reasoning, dmap, peaks, classes, score, len(persons), list(ids), summary)
         with self._lock:
             self._version += 1
@@ -1062,29 +1064,3 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
-def _summary(reasoning: Any, persons: ObservationBatch, peaks: np.ndarray, classes: Any, score: Any,
-             ids: Sequence[int]) -> dict[str, Any]:
-    """The same keys as ``hcviz.pipeline.analyse``'s summary."""
-    regions = reasoning.regions
-    summary: dict[str, Any] = {
-        "sweeps": len(ids),
-        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
-        "regions": {"generated": len(regions),
-                    "expanded": int(sum(1 for r in regions if getattr(r, "expanded", False)))},
-        "density": {
-            "person_detections": len(persons),
-            "peaks": int(len(peaks)),
-            "within": int(classes.within),
-            "near": int(classes.near),
-            "outside": int(classes.outside),
-            "coverage": (classes.within + classes.near) / len(peaks) if len(peaks) else 0.0,
-        },
-    }
-    if score is not None:
-        summary["regions"].update(
-            reference=int(score.reference), reference_covered=int(score.reference_covered),
-            extra=int(score.extra), mean_iou=float(score.mean_iou),
-            area_precision=float(getattr(score, "area_precision", float("nan"))),
-            area_recall=float(getattr(score, "area_recall", float("nan"))),
-        )
-    return summary
