@@ -48,8 +48,12 @@ class CenterNetDetector:
     """
 
     def __init__(self, model: CenterNetSmall, classes: tuple[str, ...] = CLASSES, score_threshold: float = 0.05,
-                 batch_size: int = 17, threads: int | None = None, fold_bn: bool = True) -> None:
+                 batch_size: int = 17, threads: int | None = None, fold_bn: bool = True,
+                 score_power: dict[str, float] | None = None) -> None:
         self.classes = tuple(classes)
+        self.score_power = dict(score_power or {})
+        """Score calibration per class: score ** power (monotonic: AP unchanged), fitted on training
+        frames so that the pipeline's threshold (0.4) sits at the best-F1 operating point."""
         self.score_threshold = float(score_threshold)
         self.batch_size = int(batch_size)
         self.threads = threads
@@ -73,13 +77,16 @@ class CenterNetDetector:
             # boxes per image size (all images of a sweep share one)
             for j, im in enumerate(chunk):
                 h, w = np.asarray(im).shape[:2]
-                dets = decode(hm[j:j + 1], reg[j:j + 1], self.score_threshold,
+                dets = decode(hm[j:j + 1], reg[j:j + 1], min(self.score_threshold, 0.02),
                               scale_xy=(w / INPUT_W, h / INPUT_H))[0]
-                out.append([Detection(self.classes[c], s, tuple(float(v) for v in b)) for c, s, b in dets])
+                cal = [(c, s ** self.score_power.get(self.classes[c], 1.0), b) for c, s, b in dets]
+                out.append([Detection(self.classes[c], s, tuple(float(v) for v in b))
+                            for c, s, b in cal if s >= self.score_threshold])
         return out
 
 
-def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None) -> None:
+def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None,
+                 score_power: dict[str, float] | None = None) -> None:
     """Write the model (float16 tensors, a few MB) with its configuration, atomically."""
     import io
 
@@ -88,7 +95,8 @@ def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None) ->
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     buf = io.BytesIO()
     torch.save({"format": WEIGHTS_FORMAT, "version": 1, "classes": list(CLASSES),
-                "config": model.config, "state_dict": state, "meta": meta or {}}, buf)
+                "config": model.config, "state_dict": state, "meta": meta or {},
+                "score_power": score_power or {}}, buf)
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
@@ -111,6 +119,7 @@ def load_model(path: Path) -> CenterNetSmall:
     except RuntimeError as exc:
         raise DetectorError(f"{path}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
     model.classes = tuple(blob.get("classes", CLASSES))
+    model.score_power = dict(blob.get("score_power") or {})
     return model
 
 
@@ -118,4 +127,5 @@ def load_default_detector(path: Path | None = None, **kwargs) -> CenterNetDetect
     """The shipped detector (assets/detector/weights.pt); DetectorError if the file is missing."""
     p = Path(path) if path is not None else DEFAULT_WEIGHTS
     model = load_model(p)
+    kwargs.setdefault("score_power", model.score_power)
     return CenterNetDetector(model, classes=model.classes, **kwargs)
