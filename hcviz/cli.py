@@ -166,6 +166,7 @@ def experiment(
     days: int | None = None,
     recording: Path | None = None,
     seeds: str = "1,2,3,4,5",
+    pattern: Literal["complete", "medium"] = "complete",
 ) -> None:
     """Reproduce the paper's Section V on the replica office (`paper`), or check its properties on
     random offices (`random`); writes DIR/report.md (with figures for `paper`).
@@ -177,15 +178,17 @@ def experiment(
         days: Days simulated when a recording is missing (paper: 30, random: 1).
         recording: `paper` only: use this replica recording instead of recordings/replica.mcap.
         seeds: `random` only: comma-separated world seeds.
+        pattern: Pan-tilt pattern of recordings simulated here.
     """
     from hcviz.experiment import paper_experiment, random_offices_experiment
 
     out = out or Path(f"out/{name}")
     if name == "random":
         result = random_offices_experiment(out, seeds=[int(s) for s in seeds.split(",")],
-                                           days=days or 1, progress=not json_)
+                                           days=days or 1, progress=not json_, pattern=pattern)
     else:
-        result = paper_experiment(out, days=days or 30, recording=recording, progress=not json_)
+        result = paper_experiment(out, days=days or 30, recording=recording, progress=not json_,
+                                  pattern=pattern)
     if json_:
         print(json.dumps(result, indent=2))
     else:

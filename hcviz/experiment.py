@@ -131,7 +131,8 @@ def _figures(out: Path, name: str, analysis: Any, truth: dict[str, Any]) -> list
 
 
 def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None, progress: bool = True,
-                     subset_size: int = 16, params: Params | None = None) -> dict[str, Any]:
+                     subset_size: int = 16, params: Params | None = None,
+                     pattern: str = "complete") -> dict[str, Any]:
     """Run the paper's experiment and write ``out/report.md`` with figures; returns the numbers."""
     from hcviz.evaluation import evaluate_recording, load_truth
     from hcviz.pipeline import analyse, store_for
@@ -141,7 +142,7 @@ def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None
     if not rec.exists():
         from hcviz.sim.simulate import simulate
 
-        simulate("replica", days, rec, seed=0, pattern="complete", progress=progress)
+        simulate("replica", days, rec, seed=0, pattern=pattern, progress=progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     truth = load_truth(rec.with_suffix(".truth.json"))
