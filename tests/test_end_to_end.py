@@ -116,3 +116,22 @@ def test_bad_inputs_give_one_clear_line(recording, tmp_path, capsys):
     rc, _, err = _run(capsys, "process", str(recording), "--window", "5,1", "--out", str(tmp_path / "z"))
     assert rc == 2 and "before start" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_paper_experiment_report(recording, tmp_path):
+    from hcviz.experiment import PAPER, paper_experiment
+
+    out = tmp_path / "paper"
+    result = paper_experiment(out, recording=recording, subset_size=3, progress=False)
+    report = (out / "report.md").read_text()
+    numbers = {q: (p, o) for q, p, o in result["numbers"]}
+    # The paper's column holds the paper's numbers; ours is what evaluate measured.
+    assert numbers["chair detections (subset)"][0] == PAPER["chair_detections"]
+    assert numbers["sweeps used (subset)"][1] == 3
+    month = result["runs"]["month"]
+    assert numbers["tabletops (month)"][1] == month["perception"]["tables"]["detected"]
+    assert f"| tabletops (month) | {PAPER['month_tabletops']} | {month['perception']['tables']['detected']} |" in report
+    for name in ("subset_rooms.png", "subset_density.png", "month_rooms.png", "month_density.png"):
+        assert (out / name).stat().st_size > 10_000
+        assert f"]({name})" in report
+    assert 0.0 <= result["subset_month_iou"] <= 1.0
