@@ -7,6 +7,7 @@ The CLI, the app's sliders and the saved runs all read these. ``Params.to_json``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -131,7 +132,25 @@ class Params:
             raise ValueError(f"{path}: {exc}") from exc
 
 
+DEFAULT_DETECTOR_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "weights.pt"
+
+
+@functools.lru_cache(maxsize=4)
+def _weights_digest(path: Path, mtime_ns: int, size: int) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
+    """A short digest of the shipped detector weights ("none" when missing)."""
+    try:
+        st = path.stat()
+    except OSError:
+        return "none"
+    return _weights_digest(path, st.st_mtime_ns, st.st_size)
+
+
 def perception_hash(p: PerceptionParams) -> str:
-    """Stable short hash of the perception parameters (stored with each sweep's rows)."""
-    blob = json.dumps(dataclasses.asdict(p), sort_keys=True).encode()
+    """Stable short hash of the perception parameters and the shipped detector's weights (stored
+    with each sweep's rows): new weights or a changed parameter invalidate the cached rows."""
+    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity()}, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -162,3 +162,18 @@ def test_select_sweeps_window_and_count():
     assert len(select_sweeps(index, sweeps=16)) == 16
     with pytest.raises(HcvizError, match="either"):
         select_sweeps(index, window="0,1", sweeps=3)
+
+
+def test_perception_hash_follows_the_detector_weights(tmp_path, monkeypatch):
+    import hcviz.params as params_module
+
+    weights = tmp_path / "weights.pt"
+    assert params_module.detector_identity(weights) == "none"
+    weights.write_bytes(b"one")
+    first = params_module.detector_identity(weights)
+    weights.write_bytes(b"two!")
+    assert params_module.detector_identity(weights) != first
+    monkeypatch.setattr(params_module, "detector_identity", lambda: "a")
+    hash_a = perception_hash(Params().perception)
+    monkeypatch.setattr(params_module, "detector_identity", lambda: "b")
+    assert perception_hash(Params().perception) != hash_a
