@@ -233,7 +233,8 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
             else:
                 import multiprocessing as mp
 
-                ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+                # Never fork: a caller that already runs threads (torch, the app) would deadlock the workers.
+                ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
                 pool = ctx.Pool(workers, initializer=_init_worker, initargs=(world_spec, world, width, height, seed))
                 results = _bounded_imap(pool, _render_sweep, sweeps, 2 * workers)
             for sw, res in zip(sweeps, results):
