@@ -226,7 +226,7 @@ def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
 
 def train_detector(
     out: Path = Path("assets/detector"),
-    minutes: float = 45.0,
+    minutes: float = 58.0,
     seed: int = 0,
     workers: int = 2,
     steps: int | None = None,

@@ -21,7 +21,7 @@ from hcviz.perception.detector.infer import (
     save_weights,
 )
 from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters
-from hcviz.perception.detector.train import encode_targets, train_detector
+from hcviz.perception.detector.train import augment, detection_loss, encode_targets, train_detector
 
 torch.set_num_threads(2)
 
@@ -34,24 +34,50 @@ def test_model_size_and_output_shape():
     assert hm.shape == (1, 2, 60, 80) and reg.shape == (1, 4, 60, 80)
 
 
+def _perfect_regression(box_t: torch.Tensor, box_w: torch.Tensor) -> torch.Tensor:
+    """Regression outputs that code exactly the target box at every cell that has one."""
+    _, _, h, w = box_t.shape
+    cy = (torch.arange(h)[:, None] + 0.5) * 4
+    cx = (torch.arange(w)[None, :] + 0.5) * 4
+    d = torch.stack([cx - box_t[:, 0], cy - box_t[:, 1], box_t[:, 2] - cx, box_t[:, 3] - cy], 1) / 4
+    return torch.where(box_w[:, None] > 0, torch.log(d.clamp(min=1e-3)), torch.zeros_like(d))
+
+
 def test_encode_decode_round_trip():
     lab = FrameLabels(np.array([[40, 30, 120, 200], [200, 100, 262, 150], [10, 10, 30, 30]], np.float32),
                       np.array([0, 1, 0]), np.array([False, False, True]), np.zeros(3, np.float32),
                       np.zeros(3, np.int64), [])
-    hm, wt, ind, reg, msk = encode_targets([lab])
-    assert msk.sum() == 2  # the ignored box is not a positive ...
+    hm, wt, box_t, box_w = encode_targets([lab])
+    assert int(hm.eq(1).sum()) == 2  # the ignored box is not a positive ...
     assert wt[0, 0, 3:7, 3:7].max() == 0  # ... and its area carries no loss
+    # each positive's box-loss weights sum to one, over cells inside its box only
+    assert float(box_w.sum()) == pytest.approx(2.0, abs=1e-4)
+    assert box_w[0, :7, :].sum() == 0 and box_w[0, 50:, :].sum() == 0
+    r = _perfect_regression(box_t, box_w)
     logits = torch.logit(hm.clamp(1e-4, 1 - 1e-4))
-    r = torch.zeros(1, 4, 60, 80)
-    for k in range(2):
-        i = int(ind[0, k])
-        r[0, :, i // 80, i % 80] = reg[0, k]
     dets = sorted(decode(logits, r, 0.5)[0])
     assert [d[0] for d in dets] == [0, 1]
     np.testing.assert_allclose(dets[0][2], (40, 30, 120, 200), atol=0.01)
     np.testing.assert_allclose(dets[1][2], (200, 100, 262, 150), atol=0.01)
+    # the loss: GIoU part vanishes for the exact boxes and grows when they are wrong
+    _, parts = detection_loss(logits, r, (hm, wt, box_t, box_w))
+    _, worse = detection_loss(logits, r + 0.3, (hm, wt, box_t, box_w))
+    assert parts["giou"] < 1e-4 < 0.05 < worse["giou"]
 
 
+def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
+    """An object cut by the crop stays a positive while its visible pixels reach the evaluation's bar."""
+    img = np.zeros((240, 320, 3), np.uint8)
+    lab = FrameLabels(np.array([[0, 50, 100, 150], [250, 50, 320, 150]], np.float32), np.array([0, 1]),
+                      np.array([False, False]), np.zeros(2, np.float32), np.array([40000, 28000]), [])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        _, out = augment(img, lab, rng, (224, 160))
+        for box, ign in zip(out.boxes, out.ignore):
+            full_area = 100 * 100  # both boxes: 100 px tall; visible = 4 × area at 640 × 480
+            frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
+            if frac > 0.3:
+                assert not ign
 def test_fold_batchnorm_is_exact():
     m = CenterNetSmall().eval()
     g = torch.Generator().manual_seed(0)

@@ -9,9 +9,10 @@ Worlds (documented in docs/detector.md):
 * tests: :data:`TEST_SEED` (777), neither trained nor evaluated on.
 
 Domain randomisation per training scene: the renderer's seed (materials of walls, floors, tables,
-chairs, people, clutter), clutter on/off, the time of day (lighting, who is there, chair layout),
-camera height 1.2–1.9 m, tilt −40…+20° (negative looks down), pan all round; camera positions at
-waypoints (jittered) and at random free floor points. Labels come from the renderer's instance
+chairs, people, clutter), clutter on/off, the time of day (lighting, who is there, chair layout);
+cameras at waypoints (jittered), mostly on the robot's own head at its pattern's tilts so that
+objects are cut by the image border as in a sweep, and free cameras (height 1.2–1.9 m, tilt
+−40…+20°, negative looks down) at random floor points (see :func:`_training_pose`). Labels come from the renderer's instance
 masks: an object with ``MIN_VISIBLE`` visible pixels and at most ``MAX_OCCLUDED`` occlusion is a
 positive; smaller or more occluded visible objects are *ignored* (no loss either way).
 
@@ -46,7 +47,9 @@ MIN_IGNORE = 40
 MAX_OCCLUDED = 0.6
 """Objects more occluded than this are ignored."""
 OUT_W, OUT_H = 320, 240
-DATASET_VERSION = 3
+DATASET_VERSION = 4
+CALIBRATION_OFFSET = 50000
+"""World-seed offset of the frames the score calibration uses (never trained on)."""
 
 
 @dataclass
@@ -108,8 +111,45 @@ def _scene_time(rng: np.random.Generator) -> float:
     from hcviz.sim.patrol import start_epoch
 
     day = int(rng.integers(0, 28))
-    hour = float(rng.uniform(7.5, 19.0)) if rng.random() < 0.85 else float(rng.uniform(0, 24))
+    hour = float(rng.uniform(8.5, 17.5)) if rng.random() < 0.85 else float(rng.uniform(0, 24))
     return start_epoch("2026-03-02") + day * 86400.0 + hour * 3600.0
+
+
+ROBOT_TILTS_DEG = (-30.0, 0.0, 30.0)
+ROBOT_TILT_P = (0.45, 0.4, 0.15)
+
+
+def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, chairs: list,
+                   robot_like: bool) -> np.ndarray:
+    """A camera pose (map → optical) for a training frame at (x, y).
+
+    ``robot_like``: the robot's own head (``hcviz.sim.simulate.RobotModel``, pan axis height
+    jittered ±0.1 m) at the tilts of its pan-tilt patterns (−30, 0, +30° ± 5°), panned anywhere
+    or roughly towards an object (so objects are often cut by the image border, as in a sweep).
+    Otherwise a free camera: height 1.2–1.9 m, tilt −40…+20°, aimed at a person (60 %), a chair
+    (25 %) or anywhere.
+    """
+    u = rng.random()
+    pool = people if (people and u < 0.6) else chairs if (chairs and u < 0.85) else []
+    if robot_like:
+        from hcviz.sim.simulate import RobotModel, _pose2
+
+        robot = RobotModel(pan_height=float(1.65 + rng.uniform(-0.1, 0.1)))
+        tilt = float(rng.choice(ROBOT_TILTS_DEG, p=ROBOT_TILT_P) + rng.normal(0, 5.0))
+        if pool and rng.random() < 0.6:
+            tx, ty = pool[int(rng.integers(0, len(pool)))]
+            pan = float(np.degrees(np.arctan2(ty - y, tx - x)) + rng.normal(0, 25.0))
+        else:
+            pan = float(rng.uniform(-180.0, 180.0))
+        return _pose2(x, y, 0.0) @ robot.T_base_camera(pan, tilt)
+    if pool:
+        tx, ty = pool[int(rng.integers(0, len(pool)))]
+        pan = float(np.arctan2(ty - y, tx - x) + rng.normal(0, np.radians(15)))
+    else:
+        pan = float(rng.uniform(-np.pi, np.pi))
+    tilt_deg = float(rng.uniform(-40.0, 20.0))
+    height = float(rng.uniform(1.2, 1.9))
+    return camera_pose(x, y, height, pan, np.radians(-tilt_deg))
 
 
 def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
@@ -134,29 +174,21 @@ def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
     while len(images) < n_frames and attempts < n_frames * 8:
         mat_seed = int(rng.integers(0, 2**31))
         renderer = OfficeRenderer(world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8))
-        state = scene_at(world, _scene_time(rng), world_seed)
+        # people are the rarer class: most scenes take the busiest of three random times
+        states = [scene_at(world, _scene_time(rng), world_seed) for _ in range(3)]
+        state = max(states, key=lambda st: len(st.people)) if rng.random() < 0.7 else states[0]
         renderer.set_state(state)
         n_wp = frames_per_scene // 2
         spots = [(w.x + rng.normal(0, 0.25), w.y + rng.normal(0, 0.25))
                  for w in (world.waypoints[int(i)] for i in rng.integers(0, len(world.waypoints), n_wp))]
         spots += _free_points(world, rng, frames_per_scene - n_wp, state)
-        # look at people and chairs more often than at blank walls: aim the pan at one of them half the time
         chairs = [(c.x, c.y) for c in state.chairs]
         people = [(p.x, p.y) for p in state.people]
-        for x, y in spots:
+        for k, (x, y) in enumerate(spots):
             if len(images) >= n_frames:
                 break
             attempts += 1
-            u = rng.random()
-            pool = people if (people and u < 0.45) else chairs if (chairs and u < 0.8) else []
-            if pool:
-                tx, ty = pool[int(rng.integers(0, len(pool)))]
-                pan = float(np.arctan2(ty - y, tx - x) + rng.normal(0, np.radians(15)))
-            else:
-                pan = float(rng.uniform(-np.pi, np.pi))
-            tilt_deg = float(rng.uniform(-40.0, 20.0))
-            height = float(rng.uniform(1.2, 1.9))
-            t = camera_pose(x, y, height, pan, np.radians(-tilt_deg))
+            t = _training_pose(rng, x, y, people, chairs, robot_like=k < n_wp and rng.random() < 0.75)
             res = renderer.render(t, rng=np.random.default_rng(rng.integers(0, 2**31)))
             lab = labels_from_render(renderer, res)
             if len(lab.boxes) == 0 and rng.random() > 0.25:
@@ -200,10 +232,12 @@ def load_chunk(path: Path) -> tuple[np.ndarray, list[FrameLabels]]:
 
 
 def build_training_set(cache_dir: Path, n_frames: int, seed: int = 0, workers: int = 2,
-                       chunk_frames: int = 48, progress=None) -> tuple[np.ndarray, list[FrameLabels]]:
+                       chunk_frames: int = 48, progress=None, world_offset: int = 0
+                       ) -> tuple[np.ndarray, list[FrameLabels]]:
     """Render (or load from ``cache_dir``) ``n_frames`` training frames, ``chunk_frames`` per world.
 
-    Chunk ``i`` comes from world ``random:(1000 + seed * 100000 + i)``; chunks are cached by name,
+    Chunk ``i`` comes from world ``random:(1000 + seed * 100000 + world_offset + i)`` (the score
+    calibration uses ``world_offset`` = CALIBRATION_OFFSET); chunks are cached by name,
     so an interrupted build resumes. Deterministic in (n_frames, seed, chunk_frames).
     """
     cache_dir = Path(cache_dir)
@@ -211,7 +245,7 @@ def build_training_set(cache_dir: Path, n_frames: int, seed: int = 0, workers: i
     n_chunks = -(-n_frames // chunk_frames)
     tasks = []
     for i in range(n_chunks):
-        ws = TRAIN_SEED_BASE + seed * 100000 + i
+        ws = TRAIN_SEED_BASE + seed * 100000 + world_offset + i
         n = min(chunk_frames, n_frames - i * chunk_frames)
         tag = hashlib.sha1(f"{DATASET_VERSION}-{ws}-{n}".encode()).hexdigest()[:8]
         tasks.append((ws, 0, n, str(cache_dir / f"chunk_{ws}_{n}_{tag}.npz")))

@@ -10,7 +10,15 @@ from torch import nn
 
 from hcviz.errors import HcvizError
 from hcviz.perception.detector.base import Detection
-from hcviz.perception.detector.model import CLASSES, INPUT_H, INPUT_W, CenterNetSmall, decode, preprocess
+from hcviz.perception.detector.model import (
+    BOX_CODING,
+    CLASSES,
+    INPUT_H,
+    INPUT_W,
+    CenterNetSmall,
+    decode,
+    preprocess,
+)
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "assets" / "detector" / "weights.pt"
 WEIGHTS_FORMAT = "hcviz-centernet-small"
@@ -94,7 +102,7 @@ def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None,
 
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     buf = io.BytesIO()
-    torch.save({"format": WEIGHTS_FORMAT, "version": 1, "classes": list(CLASSES),
+    torch.save({"format": WEIGHTS_FORMAT, "version": 2, "box_coding": BOX_CODING, "classes": list(CLASSES),
                 "config": model.config, "state_dict": state, "meta": meta or {},
                 "score_power": score_power or {}}, buf)
     atomic_write_bytes(Path(path), buf.getvalue())
@@ -112,6 +120,10 @@ def load_model(path: Path) -> CenterNetSmall:
     if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
         raise DetectorError(f"{path}: not an hcviz detector weights file (format {blob.get('format')!r})"
                             if isinstance(blob, dict) else f"{path}: not an hcviz detector weights file")
+    if blob.get("box_coding") != BOX_CODING:
+        raise DetectorError(f"{path}: weights of an older detector version (box coding "
+                            f"{blob.get('box_coding', 'size-offset')!r}, this hcviz reads {BOX_CODING!r}); "
+                            "retrain with `hcviz train-detector`")
     model = CenterNetSmall(**blob["config"])
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in blob["state_dict"].items()}
     try:

@@ -2,8 +2,9 @@
 
 Input: RGB 320 × 240 (a 640 × 480 frame is resized first), normalised to [-1, 1].
 Backbone: a small residual CNN down to stride 32; a feature-pyramid decoder back up to stride 4
-(80 × 60). Heads at stride 4: one heatmap per class (sigmoid; object centres are Gaussian peaks),
-the box size (log width and height in output cells) and the sub-cell centre offset.
+(80 × 60). Heads at stride 4: one heatmap per class (sigmoid; object centres are Gaussian peaks) and, at
+every cell, the box as log distances from the cell centre to its four sides (left, top, right,
+bottom, in output cells; TTFNet-style, trained with GIoU over the centre area of each box).
 About 1.2 M parameters, ~0.6 GMAC per 320 × 240 image.
 """
 
@@ -19,6 +20,18 @@ from torch import nn
 INPUT_W, INPUT_H = 320, 240
 STRIDE = 4
 CLASSES: tuple[str, ...] = ("chair", "person")
+BOX_CODING = "ltrb-log"
+"""How the 4 regression channels code a box (stored in the weights; older codings are refused)."""
+MAX_LOG_SIDE = 6.0
+
+
+def cell_boxes(reg: torch.Tensor) -> torch.Tensor:
+    """Boxes (…, 4: u0, v0, u1, v1 in input pixels) coded by ``reg`` (B, 4, H, W) at every cell → (B, 4, H, W)."""
+    _, _, h, w = reg.shape
+    cy = (torch.arange(h, dtype=reg.dtype, device=reg.device)[:, None] + 0.5) * STRIDE
+    cx = (torch.arange(w, dtype=reg.dtype, device=reg.device)[None, :] + 0.5) * STRIDE
+    d = torch.exp(reg.clamp(-4.0, MAX_LOG_SIDE)) * STRIDE
+    return torch.stack([cx - d[:, 0], cy - d[:, 1], cx + d[:, 2], cy + d[:, 3]], dim=1)
 
 
 def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
@@ -39,7 +52,7 @@ class _Res(nn.Module):
 
 
 class CenterNetSmall(nn.Module):
-    """Heatmaps (n_classes), size (2: log w, log h in output cells) and offset (2) at stride 4."""
+    """Heatmaps (n_classes) and box sides (4: log distances l, t, r, b in output cells) at stride 4."""
 
     def __init__(self, n_classes: int = len(CLASSES), widths: tuple[int, ...] = (24, 32, 64, 112, 160),
                  head: int = 48, in_channels: int = 3) -> None:
@@ -47,6 +60,7 @@ class CenterNetSmall(nn.Module):
         w0, w1, w2, w3, w4 = widths
         self.n_classes = n_classes
         self.config = {"n_classes": n_classes, "widths": tuple(widths), "head": head, "in_channels": in_channels}
+        self.box_coding = BOX_CODING
         self.stem = _cbr(in_channels, w0, 2)                    # /2
         self.s1 = nn.Sequential(_cbr(w0, w1, 2), _Res(w1))      # /4
         self.s2 = nn.Sequential(_cbr(w1, w2, 2), _Res(w2))      # /8
@@ -60,13 +74,14 @@ class CenterNetSmall(nn.Module):
         self.hm = nn.Sequential(_cbr(head, head), nn.Conv2d(head, n_classes, 1))
         self.reg = nn.Sequential(_cbr(head, head), nn.Conv2d(head, 4, 1))
         nn.init.constant_(self.hm[-1].bias, -math.log((1 - 0.01) / 0.01))
+        nn.init.constant_(self.reg[-1].bias, math.log(2.0))
 
     @staticmethod
     def _up(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         return F.interpolate(x, size=like.shape[-2:], mode="nearest")
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(heatmap logits (B, C, H/4, W/4), regression (B, 4, H/4, W/4): log w, log h, dx, dy)."""
+        """(heatmap logits (B, C, H/4, W/4), box sides (B, 4, H/4, W/4): log l, t, r, b in cells)."""
         c1 = self.s1(self.stem(x))
         c2 = self.s2(c1)
         c3 = self.s3(c2)
@@ -110,19 +125,14 @@ def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, t
     scores, idx = hm.reshape(b, -1).topk(min(top_k, c * h * w))
     out: list[list[tuple[int, float, tuple[float, ...]]]] = []
     sx, sy = scale_xy
+    boxes = cell_boxes(reg).reshape(b, 4, h * w)
     for i in range(b):
         keep = scores[i] >= score_threshold
         dets = []
         for s, k in zip(scores[i][keep].tolist(), idx[i][keep].tolist()):
             cls, pix = divmod(k, h * w)
-            yy, xx = divmod(pix, w)
-            lw, lh, dx, dy = reg[i, :, yy, xx].tolist()
-            cx, cy = (xx + dx) * STRIDE, (yy + dy) * STRIDE
-            bw, bh = math.exp(min(lw, 6.0)) * STRIDE, math.exp(min(lh, 6.0)) * STRIDE
-            u0 = max(0.0, cx - bw / 2) * sx
-            v0 = max(0.0, cy - bh / 2) * sy
-            u1 = min(float(INPUT_W), cx + bw / 2) * sx
-            v1 = min(float(INPUT_H), cy + bh / 2) * sy
-            dets.append((cls, float(s), (u0, v0, u1, v1)))
+            u0, v0, u1, v1 = boxes[i, :, pix].tolist()
+            dets.append((cls, float(s), (max(0.0, u0) * sx, max(0.0, v0) * sy,
+                                         min(float(INPUT_W), u1) * sx, min(float(INPUT_H), v1) * sy)))
         out.append(dets)
     return out

@@ -19,11 +19,24 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812
 
 from hcviz.io_util import atomic_write_text
-from hcviz.perception.detector.data import CLASSES, FrameLabels, build_training_set
-from hcviz.perception.detector.model import INPUT_H, INPUT_W, STRIDE, CenterNetSmall, n_parameters
+from hcviz.perception.detector.data import (
+    CALIBRATION_OFFSET,
+    CLASSES,
+    MIN_VISIBLE,
+    FrameLabels,
+    build_training_set,
+)
+from hcviz.perception.detector.model import (
+    INPUT_H,
+    INPUT_W,
+    STRIDE,
+    CenterNetSmall,
+    cell_boxes,
+    decode,
+    n_parameters,
+)
 
 OUT_H, OUT_W = INPUT_H // STRIDE, INPUT_W // STRIDE
 ALPHA = 0.54
@@ -33,46 +46,69 @@ ALPHA = 0.54
 # ------------------------------------------------------------------------------------- targets
 
 
-def encode_targets(labels: list[FrameLabels], n_classes: int = len(CLASSES), max_obj: int = 32,
-                   size: tuple[int, int] = (INPUT_W, INPUT_H)):
-    """Heatmap, heatmap weight, and per-object regression targets of a batch (boxes in input pixels)."""
-    OUT_W, OUT_H = size[0] // STRIDE, size[1] // STRIDE  # noqa: N806
+REG_RADIUS = 0.5
+"""Cells within this fraction of a box's half size around its centre regress the box (TTFNet β)."""
+BOX_LOSS_WEIGHT = 5.0
+
+
+def encode_targets(labels: list[FrameLabels], n_classes: int = len(CLASSES), size: tuple[int, int] = (INPUT_W, INPUT_H)):
+    """Targets of a batch (boxes in input pixels): heatmap, heatmap weight, box per cell, box-loss weight.
+
+    Heatmap: an elliptical Gaussian per positive object at its centre cell (TTFNet radius ALPHA),
+    weight 0 inside *ignored* boxes. Boxes: the cells of the central ``REG_RADIUS`` part of each
+    box regress that box, weighted by the Gaussian so that each object's weights sum to 1 (smaller
+    boxes win where two overlap).
+    """
+    out_w, out_h = size[0] // STRIDE, size[1] // STRIDE
     b = len(labels)
-    hm = np.zeros((b, n_classes, OUT_H, OUT_W), np.float32)
-    wt = np.ones((b, n_classes, OUT_H, OUT_W), np.float32)
-    ind = np.zeros((b, max_obj), np.int64)
-    reg = np.zeros((b, max_obj, 4), np.float32)
-    msk = np.zeros((b, max_obj), np.float32)
-    ys, xs = np.arange(OUT_H, dtype=np.float32)[:, None], np.arange(OUT_W, dtype=np.float32)[None, :]
+    hm = np.zeros((b, n_classes, out_h, out_w), np.float32)
+    wt = np.ones((b, n_classes, out_h, out_w), np.float32)
+    box_t = np.zeros((b, 4, out_h, out_w), np.float32)
+    box_w = np.zeros((b, out_h, out_w), np.float32)
+    ys = np.arange(out_h, dtype=np.float32)[:, None]
+    xs = np.arange(out_w, dtype=np.float32)[None, :]
     for i, lab in enumerate(labels):
-        k = 0
         for box, c in zip(lab.boxes[lab.ignore], lab.classes[lab.ignore]):
             x0, y0 = int(np.floor(box[0] / STRIDE)), int(np.floor(box[1] / STRIDE))
             x1, y1 = int(np.ceil(box[2] / STRIDE)), int(np.ceil(box[3] / STRIDE))
             wt[i, c, max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = 0.0
-        keep = ~lab.ignore
-        for box, c in zip(lab.boxes[keep], lab.classes[keep]):
+        keep = np.flatnonzero(~lab.ignore)
+        areas = (lab.boxes[keep, 2] - lab.boxes[keep, 0]) * (lab.boxes[keep, 3] - lab.boxes[keep, 1])
+        for j in keep[np.argsort(-areas, kind="stable")]:  # large first: smaller boxes overwrite
+            box, c = lab.boxes[j], int(lab.classes[j])
             u0, v0, u1, v1 = (float(v) / STRIDE for v in box)
             w, h = max(u1 - u0, 0.5), max(v1 - v0, 0.5)
-            cx, cy = min(max((u0 + u1) / 2, 0.0), OUT_W - 1e-3), min(max((v0 + v1) / 2, 0.0), OUT_H - 1e-3)
+            cx = min(max((u0 + u1) / 2, 0.0), out_w - 1e-3)
+            cy = min(max((v0 + v1) / 2, 0.0), out_h - 1e-3)
             ix, iy = int(cx), int(cy)
             sx, sy = max(ALPHA * w / 6, 0.6), max(ALPHA * h / 6, 0.6)
             g = np.exp(-((xs - ix) ** 2) / (2 * sx * sx) - ((ys - iy) ** 2) / (2 * sy * sy))
             np.maximum(hm[i, c], g, out=hm[i, c])
             wt[i, c][g > 0.05] = 1.0
             hm[i, c, iy, ix] = 1.0
-            if k < max_obj:
-                ind[i, k] = iy * OUT_W + ix
-                reg[i, k] = (math.log(w), math.log(h), cx - ix, cy - iy)
-                msk[i, k] = 1.0
-                k += 1
-    return (torch.from_numpy(hm), torch.from_numpy(wt), torch.from_numpy(ind), torch.from_numpy(reg),
-            torch.from_numpy(msk))
+            area = (np.abs(xs + 0.5 - cx) <= max(REG_RADIUS * w / 2, 0.5)) & (np.abs(ys + 0.5 - cy) <= max(REG_RADIUS * h / 2, 0.5))
+            area[iy, ix] = True
+            gw = np.where(area, g, 0.0)
+            box_t[i, :, area] = box
+            box_w[i][area] = (gw / gw.sum())[area]
+    return torch.from_numpy(hm), torch.from_numpy(wt), torch.from_numpy(box_t), torch.from_numpy(box_w)
+
+
+def giou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Generalised IoU of matching boxes (N, 4) u0 v0 u1 v1."""
+    iw = (torch.minimum(a[:, 2], b[:, 2]) - torch.maximum(a[:, 0], b[:, 0])).clamp(min=0)
+    ih = (torch.minimum(a[:, 3], b[:, 3]) - torch.maximum(a[:, 1], b[:, 1])).clamp(min=0)
+    inter = iw * ih
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    hull = ((torch.maximum(a[:, 2], b[:, 2]) - torch.minimum(a[:, 0], b[:, 0]))
+            * (torch.maximum(a[:, 3], b[:, 3]) - torch.minimum(a[:, 1], b[:, 1])))
+    iou = inter / union.clamp(min=1e-6)
+    return iou - (hull - union) / hull.clamp(min=1e-6)
 
 
 def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> tuple[torch.Tensor, dict]:
-    """CenterNet focal loss (with ignore weights) + L1 on log size and offset at the centres."""
-    hm_t, wt, ind, reg_t, msk = targets
+    """CenterNet focal loss (with ignore weights) + BOX_LOSS_WEIGHT × GIoU loss over the box areas."""
+    hm_t, wt, box_t, box_w = targets
     p = torch.sigmoid(hm_logits).clamp(1e-4, 1 - 1e-4)
     pos = hm_t.eq(1).float()
     neg = (1 - pos) * wt
@@ -80,13 +116,15 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
     neg_loss = -(torch.log(1 - p) * p ** 2 * (1 - hm_t) ** 4 * neg).sum()
     n_pos = pos.sum().clamp(min=1.0)
     focal = (pos_loss + neg_loss) / n_pos
-    b = reg_out.shape[0]
-    pred = reg_out.reshape(b, 4, -1).gather(2, ind[:, None, :].expand(b, 4, ind.shape[1])).permute(0, 2, 1)
-    m = msk[:, :, None]
-    l1 = (F.l1_loss(pred * m, reg_t * m, reduction="none")).sum(dim=(0, 1)) / msk.sum().clamp(min=1.0)
-    size, off = l1[:2].sum(), l1[2:].sum()
-    loss = focal + size + off
-    return loss, {"focal": float(focal.detach()), "size": float(size.detach()), "offset": float(off.detach())}
+    m = box_w > 0
+    if m.any():
+        pred = cell_boxes(reg_out).permute(0, 2, 3, 1)[m]
+        tgt = box_t.permute(0, 2, 3, 1)[m]
+        box = ((1 - giou(pred, tgt)) * box_w[m]).sum() / n_pos
+    else:
+        box = reg_out.sum() * 0.0
+    loss = focal + BOX_LOSS_WEIGHT * box
+    return loss, {"focal": float(focal.detach()), "giou": float(box.detach())}
 
 
 # ------------------------------------------------------------------------------- augmentation
@@ -110,7 +148,10 @@ def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
         boxes = np.clip(boxes, [0, 0, 0, 0], [w, h, w, h])
         area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
         keep = area > 4.0
-        ignore = lab.ignore | (area / old_area < 0.35)  # mostly cropped away: ignore
+        # what is left of an object after the crop stays a positive while its visible pixels (at this
+        # zoom) still reach the evaluation's bar, as for objects cut by the camera's own image border
+        left = lab.visible * (area / old_area) * (INPUT_W / 640.0) ** 2 / (s * s)
+        ignore = lab.ignore | (left < MIN_VISIBLE * (INPUT_W / 640.0) ** 2)
         lab = FrameLabels(boxes[keep].astype(np.float32), lab.classes[keep], ignore[keep], lab.occluded[keep],
                           lab.visible[keep], [])
     else:
@@ -193,7 +234,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
         if step % 50 == 0 or step == total:
             el = time.perf_counter() - t0
             log(f"step {step}/{total if total < 10**9 else '?'} loss {np.mean(hist[-50:]):.3f} "
-                f"({parts['focal']:.2f}/{parts['size']:.2f}/{parts['offset']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
+                f"(focal {parts['focal']:.2f}, giou {parts['giou']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
         if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
     model.eval()
@@ -202,14 +243,56 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     return model, info
 
 
-def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45, seed: int = 0, workers: int = 2,
+def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels]) -> dict[str, float]:
+    """Per class, the raw score threshold of the best F1 (IoU ≥ 0.5, ignored objects neither way)."""
+    from hcviz.perception.detector.evaluate import iou_matrix
+
+    model.eval()
+    scored: dict[int, list[tuple[float, bool]]] = {c: [] for c in range(len(CLASSES))}
+    n_gt = dict.fromkeys(range(len(CLASSES)), 0)
+    with torch.inference_mode():
+        for k in range(0, len(images), 32):
+            hm, reg = model(to_tensor(list(images[k:k + 32])))
+            for dets, lab in zip(decode(hm, reg, 0.02), labels[k:k + 32]):
+                for c in range(len(CLASSES)):
+                    care = (lab.classes == c) & ~lab.ignore
+                    n_gt[c] += int(care.sum())
+                    used = np.zeros(len(lab.boxes), bool)
+                    for _, s, box in sorted((d for d in dets if d[0] == c), key=lambda d: -d[1]):
+                        ious = iou_matrix(np.asarray([box], np.float64), lab.boxes.astype(np.float64))[0]
+                        cand = np.flatnonzero(care & ~used & (ious >= 0.5))
+                        if len(cand):
+                            used[cand[np.argmax(ious[cand])]] = True
+                            scored[c].append((s, True))
+                        elif not np.any((lab.classes == c) & ~care & (ious >= 0.5)):
+                            scored[c].append((s, False))
+    out: dict[str, float] = {}
+    for c, name in enumerate(CLASSES):
+        if not scored[c] or n_gt[c] == 0:
+            continue
+        s_tp = sorted(scored[c], key=lambda t: -t[0])
+        tp = np.cumsum([t[1] for t in s_tp])
+        f1 = 2 * tp / (np.arange(1, len(s_tp) + 1) + n_gt[c])
+        out[name] = float(s_tp[int(np.argmax(f1))][0])
+    return out
+
+
+def score_powers(thresholds: dict[str, float], target: float) -> dict[str, float]:
+    """Per class the power p with threshold ** p == target (scores are mapped s → s ** p, AP unchanged)."""
+    return {k: float(np.clip(math.log(target) / math.log(min(max(t, 0.03), 0.97)), 0.25, 4.0))
+            for k, t in thresholds.items()}
+
+
+def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
                    init_weights: Path | None = None, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
-    ``minutes`` is the whole budget: about 25 % renders frames (``workers`` processes), about 60 %
-    trains (2 threads), the rest evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
+    ``minutes`` is the whole budget: rendering (``workers`` processes, about 100 frames per budget
+    minute, at most 6000), then about 85 % of what is left trains (2 threads); the rest calibrates
+    the scores (best-F1 threshold per class on frames of other training-range worlds, mapped to
+    the pipeline's ``detector_score_threshold``) and evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
     a smoke test; then ``n_frames`` defaults to 8 and evaluation to one sweep of one world).
     ``init_weights`` continues training from a weights file (a second phase, e.g. with a lower
     ``lr``); its training record is kept in the metrics. Returns the metrics dict.
@@ -223,7 +306,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45,
     t_start = time.perf_counter()
     smoke = steps is not None and steps < 50
     if n_frames is None:
-        n_frames = 8 if smoke else int(max(200, min(5000, minutes * 95)))
+        n_frames = 8 if smoke else int(max(200, min(6000, minutes * 100)))
     cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
     log(f"rendering {n_frames} training frames into {cache} with {workers} workers")
     images, labels = build_training_set(cache, n_frames, seed=seed, workers=workers, chunk_frames=8 if smoke else 48,
@@ -248,10 +331,22 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 45,
     model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
                               checkpoint=None if smoke else checkpoint, init=init)
     del images
-    meta = {"seed": seed, "n_frames": len(labels), **info}
+    from hcviz.params import PerceptionParams
+
+    n_cal = 8 if smoke else 384
+    cal_images, cal_labels = build_training_set(cache, n_cal, seed=seed, workers=workers,
+                                                chunk_frames=8 if smoke else 48, world_offset=CALIBRATION_OFFSET)
+    thresholds = best_f1_thresholds(model, cal_images, cal_labels)
+    target = PerceptionParams().detector_score_threshold
+    powers = score_powers(thresholds, target)
+    log(f"score calibration: best-F1 thresholds {thresholds} -> powers {powers}")
+    meta = {"seed": seed, "n_frames": len(labels), **info,
+            "score_calibration": {"frames": len(cal_images), "world_seeds":
+                                  f"random:{1000 + seed * 100000 + CALIBRATION_OFFSET}..",
+                                  "best_f1_threshold": thresholds, "mapped_to": target, "power": powers}}
     if previous is not None:
         meta["previous_phase"] = previous
-    save_weights(model, out_dir / "weights.pt", meta=meta)
+    save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
     seeds = eval_seeds if eval_seeds is not None else ((500,) if smoke else (500, 501, 502, 503, 504))
     log(f"evaluating on held-out worlds {seeds}")
     ev = evaluate_detector(out_dir / "weights.pt", seeds=seeds, n_sweeps=1 if smoke else eval_sweeps,
