@@ -140,6 +140,12 @@ def _weights_digest(path: Path, mtime_ns: int, size: int) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+DETECTOR_NMS_IOU = 0.5
+"""Per-class non-maximum suppression IoU of the built-in detector's decoding (the common default)."""
+DETECTOR_DECODING = f"peaks3x3-top50-nms{DETECTOR_NMS_IOU}"
+"""Identifies the built-in detector's decoding: part of the perception cache key."""
+
+
 def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
     """A short digest of the shipped detector weights ("none" when missing)."""
     try:
@@ -152,5 +158,6 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 def perception_hash(p: PerceptionParams) -> str:
     """Stable short hash of the perception parameters and the shipped detector's weights (stored
     with each sweep's rows): new weights or a changed parameter invalidate the cached rows."""
-    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity()}, sort_keys=True).encode()
+    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity(), "decoding": DETECTOR_DECODING},
+                      sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

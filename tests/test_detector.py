@@ -20,7 +20,7 @@ from hcviz.perception.detector.infer import (
     load_default_detector,
     save_weights,
 )
-from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters
+from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters, non_maximum_suppression
 from hcviz.perception.detector.train import augment, detection_loss, encode_targets, train_detector
 
 torch.set_num_threads(2)
@@ -78,6 +78,14 @@ def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
             frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
             if frac > 0.3:
                 assert not ign
+def test_non_maximum_suppression_per_class():
+    dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
+    kept = non_maximum_suppression(dets, 0.5)
+    # the weaker duplicate chair goes; the person on the same box and the far chair stay
+    assert sorted(kept) == sorted([(0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))])
+    assert len(non_maximum_suppression(dets, 0.95)) == 4
+
+
 def test_fold_batchnorm_is_exact():
     m = CenterNetSmall().eval()
     g = torch.Generator().manual_seed(0)
@@ -142,8 +150,9 @@ def test_shipped_detector_finds_objects_in_an_unseen_world():
             total += 1
             found += int(len(cand) > 0 and iou_matrix(box[None].astype(float), cand).max() >= 0.5)
     assert total >= 3, "the test sweep must show a few large unoccluded objects"
-    # honest bar for the shipped (short-trained) model: see docs/detector.md for its AP50
-    assert found / total >= 0.3, f"found {found} of {total} large unoccluded objects"
+    # large (>= 3000 px), unoccluded objects: the shipped model finds 9 of 9 in this sweep; its AP50
+    # over all unoccluded objects of held-out worlds is lower (docs/detector.md)
+    assert found / total >= 0.75, f"found {found} of {total} large unoccluded objects"
 
 
 def test_train_detector_smoke(tmp_path):

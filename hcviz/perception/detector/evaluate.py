@@ -6,7 +6,9 @@ AP50 per class (VOC all-point interpolation) on three subsets of the ground-trut
 * ``unoccluded``: occluded fraction ≤ 0.15 (other objects and truncation by the image border do
   not count as occlusion: the renderer's occlusion is measured inside the frame);
 * ``partly_occluded``: 0.15 < occluded ≤ 0.6;
-* ``all``: both.
+* ``all``: both;
+* ``unoccluded_inside``: unoccluded objects whose box does not touch the image border (an
+  extra, easier split for comparison: KITTI-style difficulty counts truncation, ours does not).
 
 Ground truth outside the subset being scored (and every object too small or too occluded) is
 *ignored*: a detection matching it is neither a true nor a false positive.
@@ -29,7 +31,9 @@ from hcviz.perception.detector.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MI
 
 UNOCCLUDED_MAX = 0.15
 SUBSETS = {"unoccluded": (-1.0, UNOCCLUDED_MAX), "partly_occluded": (UNOCCLUDED_MAX, MAX_OCCLUDED),
-           "all": (-1.0, MAX_OCCLUDED)}
+           "all": (-1.0, MAX_OCCLUDED), "unoccluded_inside": (-1.0, UNOCCLUDED_MAX, True)}
+BORDER_PX = 1.0
+"""A box within this many pixels of the image border is cut by it (``unoccluded_inside`` excludes it)."""
 RECALL_DISTANCE = 0.5
 
 _DET_CACHE: dict[str, object] = {}
@@ -49,8 +53,12 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(aa[:, None] + ab[None, :] - inter, 1e-9)
 
 
-def average_precision(frames: list[dict], cls: int, subset: tuple[float, float], iou_thr: float = 0.5) -> tuple[float, int]:
-    """VOC all-point AP of class ``cls`` over frames {dets: [(cls, score, box)], gt: {...}}; (AP, n_gt)."""
+def average_precision(frames: list[dict], cls: int, subset: tuple, iou_thr: float = 0.5) -> tuple[float, int]:
+    """VOC all-point AP of class ``cls`` over frames {dets: [(cls, score, box)], gt: {...}}; (AP, n_gt).
+
+    ``subset``: (occluded above, occluded at most[, inside the frame only]); the last needs
+    ``gt["inside"]`` (boxes not touching the image border).
+    """
     scored: list[tuple[float, int, int]] = []  # (score, frame, det index)
     n_gt = 0
     care_of = []
@@ -58,6 +66,8 @@ def average_precision(frames: list[dict], cls: int, subset: tuple[float, float],
         gt = fr["gt"]
         is_c = gt["classes"] == cls
         care = is_c & ~gt["ignore"] & (gt["occluded"] > subset[0]) & (gt["occluded"] <= subset[1])
+        if len(subset) > 2 and subset[2]:
+            care &= gt["inside"]
         care_of.append(care)
         n_gt += int(care.sum())
         for di, (c, s, _) in enumerate(fr["dets"]):
@@ -117,10 +127,14 @@ def evaluate_sweep(detector, world_seed: int, rank: int, n_sweeps: int, frame_st
     for ef in patrol_eval_frames(world_seed, rank, n_sweeps, frame_step):
         dets = detector.detect_batch([ef.color])[0] if hasattr(detector, "detect_batch") else detector.detect(ef.color)
         lab = ef.labels
+        h, w = ef.color.shape[:2]
+        b = lab.boxes
+        inside = ((b[:, 0] > BORDER_PX) & (b[:, 1] > BORDER_PX) & (b[:, 2] < w - BORDER_PX)
+                  & (b[:, 3] < h - BORDER_PX))
         frames.append({"dets": [(detector.classes.index(d.kind), d.score, d.box) for d in dets
                                 if d.kind in detector.classes],
                        "gt": {"boxes": lab.boxes.astype(np.float64), "classes": lab.classes, "ignore": lab.ignore,
-                              "occluded": lab.occluded}})
+                              "occluded": lab.occluded, "inside": inside}})
         for cid, k, ign in zip(lab.ids, lab.classes, lab.ignore):
             if k == chair_cls and not ign and cid in ef.chair_positions:
                 visible.add(cid)

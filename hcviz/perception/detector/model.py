@@ -17,6 +17,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 from torch import nn
 
+from hcviz.params import DETECTOR_NMS_IOU as NMS_IOU
+
 INPUT_W, INPUT_H = 320, 240
 STRIDE = 4
 CLASSES: tuple[str, ...] = ("chair", "person")
@@ -113,8 +115,9 @@ def preprocess(images: list[np.ndarray]) -> torch.Tensor:
 
 
 def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, top_k: int = 50,
-           scale_xy: tuple[float, float] = (1.0, 1.0)) -> list[list[tuple[int, float, tuple[float, ...]]]]:
-    """Peaks of the heatmaps → per image a list of (class index, score, (u0, v0, u1, v1)).
+           scale_xy: tuple[float, float] = (1.0, 1.0), nms_iou: float | None = NMS_IOU
+           ) -> list[list[tuple[int, float, tuple[float, ...]]]]:
+    """Peaks of the heatmaps → per image a list of (class index, score, (u0, v0, u1, v1)), after NMS.
 
     Boxes are in model-input pixels times ``scale_xy`` (to map back to the original image).
     """
@@ -134,5 +137,27 @@ def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, t
             u0, v0, u1, v1 = boxes[i, :, pix].tolist()
             dets.append((cls, float(s), (max(0.0, u0) * sx, max(0.0, v0) * sy,
                                          min(float(INPUT_W), u1) * sx, min(float(INPUT_H), v1) * sy)))
-        out.append(dets)
+        out.append(non_maximum_suppression(dets, nms_iou) if nms_iou is not None else dets)
     return out
+
+
+def non_maximum_suppression(dets: list[tuple[int, float, tuple[float, ...]]], iou: float
+                            ) -> list[tuple[int, float, tuple[float, ...]]]:
+    """Greedy per-class NMS of (class, score, box) detections sorted by falling score."""
+    if len(dets) < 2:
+        return dets
+    boxes = np.asarray([d[2] for d in dets], np.float64)
+    cls = np.asarray([d[0] for d in dets])
+    x0 = np.maximum(boxes[:, None, 0], boxes[None, :, 0])
+    y0 = np.maximum(boxes[:, None, 1], boxes[None, :, 1])
+    x1 = np.minimum(boxes[:, None, 2], boxes[None, :, 2])
+    y1 = np.minimum(boxes[:, None, 3], boxes[None, :, 3])
+    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    over = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9) > iou
+    order = sorted(range(len(dets)), key=lambda i: -dets[i][1])
+    kept: list[int] = []
+    for i in order:
+        if not any(cls[j] == cls[i] and over[i, j] for j in kept):
+            kept.append(i)
+    return [dets[i] for i in kept]
