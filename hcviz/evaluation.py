@@ -56,6 +56,28 @@ def match_points(a: np.ndarray, b: np.ndarray, max_distance: float) -> list[tupl
     return [(int(r), int(c), float(d[r, c])) for r, c in zip(rows, cols) if d[r, c] <= max_distance]
 
 
+def sweep_precision_recall(found: np.ndarray, truth: np.ndarray, one_to_one: bool = True
+                           ) -> tuple[float | None, float | None]:
+    """(precision, recall) of one sweep's detections (N, 2) against its visible truth objects (M, 2).
+
+    Recall: truth objects matched one-to-one within MATCH_DISTANCE. Precision: with ``one_to_one``
+    (chairs, which perception de-duplicates by τd) the same matches over the detections; without it
+    (people, each detection of whom feeds the density map) the detections within MATCH_DISTANCE of
+    any visible truth object, so that a person seen in several frames is not counted as false.
+    None where there is nothing to divide by.
+    """
+    m = len(match_points(found, truth, MATCH_DISTANCE))
+    recall = m / len(truth) if len(truth) else None
+    if not len(found):
+        return None, recall
+    if one_to_one:
+        return m / len(found), recall
+    if not len(truth):
+        return 0.0, recall
+    near = np.linalg.norm(found[:, None, :] - truth[None, :, :], axis=2).min(axis=1) <= MATCH_DISTANCE
+    return float(near.sum()) / len(found), recall
+
+
 def _table_matches(tracked: Sequence[Polygon], truth_polys: Sequence[Polygon]) -> list[tuple[int, int]]:
     """Tracked tables matched one-to-one to true polygons (IoU, or a centroid inside the other)."""
     if not tracked or not truth_polys:
@@ -129,11 +151,11 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
             mask = det.sweep_id == int(s)
             found = det.xyz[mask][:, :2]
             tv = np.array([[o["x"], o["y"]] for o in visible], dtype=float).reshape(-1, 2)
-            m = len(match_points(found, tv, MATCH_DISTANCE))
-            if len(found):
-                pr[kind]["p"].append(m / len(found))
-            if len(tv):
-                pr[kind]["r"].append(m / len(tv))
+            precision, recall = sweep_precision_recall(found, tv, one_to_one=kind == "chair")
+            if precision is not None:
+                pr[kind]["p"].append(precision)
+            if recall is not None:
+                pr[kind]["r"].append(recall)
 
     def mean(v: list[float]) -> float | None:
         return float(np.mean(v)) if v else None

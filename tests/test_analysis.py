@@ -275,3 +275,18 @@ def test_missing_geojson_file(tmp_path: Path) -> None:
 def test_writer_rejects_non_polygons() -> None:
     with pytest.raises(GeoJSONError, match="not a Polygon"):
         regions_geojson_from_polygons([("x", box(0, 0, 1, 1).boundary, {})])  # type: ignore[list-item]
+
+
+def test_sweep_precision_recall_counts_repeated_person_detections_as_correct():
+    from hcviz.evaluation import sweep_precision_recall
+
+    truth = np.array([[0.0, 0.0], [3.0, 0.0]])
+    # the first person seen in three frames, plus one detection far from anybody
+    found = np.array([[0.1, 0.0], [0.0, 0.2], [-0.1, 0.1], [6.0, 6.0]])
+    p_people, r_people = sweep_precision_recall(found, truth, one_to_one=False)
+    assert p_people == pytest.approx(3 / 4) and r_people == pytest.approx(1 / 2)
+    # chairs are matched one-to-one: a duplicate left after τd is a false detection
+    p_chairs, r_chairs = sweep_precision_recall(found, truth, one_to_one=True)
+    assert p_chairs == pytest.approx(1 / 4) and r_chairs == pytest.approx(1 / 2)
+    assert sweep_precision_recall(np.zeros((0, 2)), truth) == (None, 0.0)
+    assert sweep_precision_recall(found, np.zeros((0, 2)), one_to_one=False) == (0.0, None)
