@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from hcviz.params import PerceptionParams
+from hcviz.perception.detector.base import iou_matrix
 from hcviz.perception.detector.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MIN_VISIBLE, patrol_eval_frames
 
 UNOCCLUDED_MAX = 0.15
@@ -37,20 +38,6 @@ BORDER_PX = 1.0
 RECALL_DISTANCE = 0.5
 
 _DET_CACHE: dict[str, object] = {}
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of every box in ``a`` (N, 4) with every box in ``b`` (M, 4)."""
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)))
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    aa = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    ab = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(aa[:, None] + ab[None, :] - inter, 1e-9)
 
 
 def average_precision(frames: list[dict], cls: int, subset: tuple, iou_thr: float = 0.5) -> tuple[float, int]:

@@ -18,6 +18,7 @@ import torch.nn.functional as F  # noqa: N812 - the usual name
 from torch import nn
 
 from hcviz.params import DETECTOR_NMS_IOU as NMS_IOU
+from hcviz.perception.detector.base import iou_matrix
 
 INPUT_W, INPUT_H = 320, 240
 STRIDE = 4
@@ -148,13 +149,7 @@ def non_maximum_suppression(dets: list[tuple[int, float, tuple[float, ...]]], io
         return dets
     boxes = np.asarray([d[2] for d in dets], np.float64)
     cls = np.asarray([d[0] for d in dets])
-    x0 = np.maximum(boxes[:, None, 0], boxes[None, :, 0])
-    y0 = np.maximum(boxes[:, None, 1], boxes[None, :, 1])
-    x1 = np.minimum(boxes[:, None, 2], boxes[None, :, 2])
-    y1 = np.minimum(boxes[:, None, 3], boxes[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    over = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9) > iou
+    over = iou_matrix(boxes, boxes) > iou
     order = sorted(range(len(dets)), key=lambda i: -dets[i][1])
     kept: list[int] = []
     for i in order:

@@ -245,7 +245,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
 
 def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels]) -> dict[str, float]:
     """Per class, the raw score threshold of the best F1 (IoU ≥ 0.5, ignored objects neither way)."""
-    from hcviz.perception.detector.evaluate import iou_matrix
+    from hcviz.perception.detector.base import iou_matrix
 
     model.eval()
     scored: dict[int, list[tuple[float, bool]]] = {c: [] for c in range(len(CLASSES))}
