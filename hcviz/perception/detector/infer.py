@@ -100,7 +100,7 @@ def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None,
 
     from hcviz.io_util import atomic_write_bytes
 
-    state = {k: (v.contiguous().half() if v.is_floating_point() else v.contiguous()) for k, v in model.state_dict().items()}
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     buf = io.BytesIO()
     torch.save({"format": WEIGHTS_FORMAT, "version": 2, "box_coding": BOX_CODING, "classes": list(CLASSES),
                 "config": model.config, "state_dict": state, "meta": meta or {},

@@ -193,7 +193,6 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 7, 0 if init is None else 1])
     model = CenterNetSmall() if init is None else init
-    model = model.to(memory_format=torch.channels_last)  # faster convolutions on the CPU
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     n = len(images)
     if n == 0:
@@ -218,7 +217,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
         idx = order[pos:pos + batch_size]
         pos += batch_size
         batch = [augment(images[i], labels[i], rng, crop) for i in idx]
-        x = to_tensor([b[0] for b in batch]).contiguous(memory_format=torch.channels_last)
+        x = to_tensor([b[0] for b in batch])
         tg = encode_targets([b[1] for b in batch], size=crop)
         frac = step / max(1, total)
         cur = lr * min(1.0, (step + 1) / max(1, warm)) * (0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) * 0.97 + 0.03)
@@ -290,8 +289,8 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
                    init_weights: Path | None = None, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
-    ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
-    minute, at most 8000), then about 85 % of what is left trains (2 threads); the rest calibrates
+    ``minutes`` is the whole budget: rendering (``workers`` processes, about 100 frames per budget
+    minute, at most 6000), then about 85 % of what is left trains (2 threads); the rest calibrates
     the scores (best-F1 threshold per class on frames of other training-range worlds, mapped to
     the pipeline's ``detector_score_threshold``) and evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
     a smoke test; then ``n_frames`` defaults to 8 and evaluation to one sweep of one world).
@@ -307,7 +306,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
     t_start = time.perf_counter()
     smoke = steps is not None and steps < 50
     if n_frames is None:
-        n_frames = 8 if smoke else int(max(200, min(8000, minutes * 140)))
+        n_frames = 8 if smoke else int(max(200, min(6000, minutes * 100)))
     cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
     log(f"rendering {n_frames} training frames into {cache} with {workers} workers")
     images, labels = build_training_set(cache, n_frames, seed=seed, workers=workers, chunk_frames=8 if smoke else 48,
