@@ -144,6 +144,9 @@ DETECTOR_NMS_IOU = 0.5
 """Per-class non-maximum suppression IoU of the built-in detector's decoding (the common default)."""
 DETECTOR_DECODING = f"peaks3x3-top50-nms{DETECTOR_NMS_IOU}"
 """Identifies the built-in detector's decoding: part of the perception cache key."""
+LIFTING_VERSION = 2
+"""Bumped when the lifting of boxes to 3D changes (2: table tops in front of an object are passed
+over): part of the perception cache key."""
 
 
 def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
@@ -158,6 +161,7 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 def perception_hash(p: PerceptionParams) -> str:
     """Stable short hash of the perception parameters and the shipped detector's weights (stored
     with each sweep's rows): new weights or a changed parameter invalidate the cached rows."""
-    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity(), "decoding": DETECTOR_DECODING},
+    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity(), "decoding": DETECTOR_DECODING,
+                       "lifting": LIFTING_VERSION},
                       sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -102,3 +102,23 @@ def test_degenerate_box():
     assert obj is None and "degenerate" in why
     obj, why = lift_box_explain((float("nan"), 0.0, 1.0, 1.0), depth, INTR, t, "chair", PARAMS)
     assert obj is None
+
+
+@pytest.mark.parametrize("tilt", [25.0, 30.0])
+def test_table_top_in_front_of_a_chair_is_passed_over(tilt):
+    """A chair tucked behind a desk: the nearest dense depth in its box is the desk's top, a flat
+    layer; the lifted centre must be the chair's, not the desk's front edge."""
+    kind = "chair"
+    t = camera_pose(0.0, 0.0, 1.7, 0.0, np.radians(tilt))
+    desk = (1.5, -0.6, 0.70, 2.2, 0.9, 0.74)  # a desk top 0.74 m high, 0.1 m in front of the chair
+    depth, ids = render_depth([*BACKGROUND, BLOCKS[kind], desk], INTR, t)
+    vv, uu = np.nonzero((ids == 2) | (ids == 3))
+    obj_v = np.nonzero(ids == 2)[0]
+    box = (float(np.nonzero(ids == 2)[1].min()), float(obj_v.min()), float(np.nonzero(ids == 2)[1].max()),
+           float(vv.max()))  # the object's columns, down over the desk in front of it
+    near = depth[ids == 3]
+    assert near.size > 0 and np.nanmedian(near) < np.nanmedian(depth[ids == 2])  # the desk is nearer
+    obj = lift_box(box, depth, INTR, t, kind, PARAMS)
+    assert obj is not None
+    truth = _truth_centre(kind)
+    assert np.linalg.norm(obj.centroid[:2] - truth[:2]) < 0.12, (obj.centroid, truth)

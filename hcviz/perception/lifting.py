@@ -2,8 +2,9 @@
 
 Robust to the background inside the box: only the central part of the box is used, depth beyond
 ``max_range`` is ignored, floor points (z < 0.05 m) are dropped, and only the points of the
-*nearest dense depth mode* (a depth histogram; the object is in front of its background) are kept.
-The camera sees the object's near surface, so the centre is placed half a typical object depth
+*nearest dense depth mode* (a depth histogram; the object is in front of its background) are kept,
+unless that mode is a flat horizontal layer — a table top in front of a chair or a seated person —
+which is passed over for the next mode behind it. The camera sees the object's near surface, so the centre is placed half a typical object depth
 behind the nearest seen surface along the viewing direction. The footprint is the convex hull of the kept points' xy together
 with a nominal square around the centroid (the front surface alone is a sliver).
 """
@@ -25,6 +26,9 @@ HALF_DEPTH = {"chair": 0.2, "person": 0.12}
 """Half the typical depth of the object: the push-back from the seen surface to the centre (m)."""
 EXTENT = {"chair": 0.45, "person": 0.35}
 """Points farther than this from the depth mode (along the ray) are background (m)."""
+FLAT_LAYER_Z = 0.08
+"""Points of a depth mode whose heights (5th–95th percentile) lie within this are a horizontal
+surface seen in front of the object (a table top), not the object (m)."""
 NOMINAL_SIZE = {"chair": 0.5, "person": 0.5}
 """Side of the nominal footprint square (m)."""
 BORDER_MARGIN = 2.0
@@ -57,6 +61,43 @@ def _hull_ccw(xy: np.ndarray) -> np.ndarray:
     except (QhullError, ValueError):
         return xy[:0]
     return xy[h.vertices]
+
+
+def _object_depth_mode(d: np.ndarray, z: np.ndarray, extent: float, min_points: int) -> tuple[float, np.ndarray]:
+    """The object's depth (m) among the box's depths ``d`` and the mask of its points.
+
+    The nearest dense mode of a 0.1 m depth histogram, its points within −extent/2 … +extent of it.
+    A mode whose points form a flat horizontal layer (heights ``z`` within FLAT_LAYER_Z: a table
+    top in front of a chair or of a seated person) is not the object: the points of that layer
+    are dropped from the whole box and the next dense mode behind it is taken. When every mode is
+    flat, the nearest one.
+    """
+    bin_w = 0.1
+    edges = np.arange(d.min(), d.max() + bin_w, bin_w)
+    if len(edges) < 2:
+        edges = np.array([d.min(), d.min() + bin_w])
+    hist, edges = np.histogram(d, bins=edges)
+    dense = np.flatnonzero(hist >= max(min_points * 0.5, 0.25 * hist.max()))
+    layer = np.zeros(len(d), bool)
+    nearest: tuple[float, np.ndarray] | None = None
+    for first in dense:
+        lo, hi = edges[max(0, first - 1)], edges[min(len(edges) - 1, first + 2)]
+        sel = (d >= lo) & (d <= hi) & ~layer
+        if sel.sum() < max(1, min_points // 2):
+            continue  # this bin was the layer passed over
+        mode = float(np.median(d[sel]))
+        keep = (d >= mode - 0.5 * extent) & (d <= mode + extent) & ~layer
+        if nearest is None:
+            nearest = (mode, keep)
+        if keep.sum() < min_points:
+            continue
+        zk = z[keep]
+        if np.percentile(zk, 95) - np.percentile(zk, 5) >= FLAT_LAYER_Z:
+            return mode, keep
+        layer |= np.abs(z - float(np.median(zk))) <= 0.5 * FLAT_LAYER_Z
+    if nearest is None:  # unreachable: the fullest bin is dense and nothing was dropped before it
+        return float(np.median(d)), np.ones(len(d), bool)
+    return nearest
 
 
 def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
@@ -92,18 +133,7 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     pts, d = pts[above], d[above]
     if len(d) < params.lift_min_points:
         return None, "only floor inside the box"
-    # nearest dense depth mode
-    bin_w = 0.1
-    edges = np.arange(d.min(), d.max() + bin_w, bin_w)
-    if len(edges) < 2:
-        edges = np.array([d.min(), d.min() + bin_w])
-    hist, edges = np.histogram(d, bins=edges)
-    dense = np.flatnonzero(hist >= max(params.lift_min_points * 0.5, 0.25 * hist.max()))
-    first = int(dense[0])
-    lo, hi = edges[max(0, first - 1)], edges[min(len(edges) - 1, first + 2)]
-    mode = float(np.median(d[(d >= lo) & (d <= hi)]))
-    ext = EXTENT.get(kind, 0.4)
-    keep = (d >= mode - 0.5 * ext) & (d <= mode + ext)
+    mode, keep = _object_depth_mode(d, pts[:, 2], EXTENT.get(kind, 0.4), params.lift_min_points)
     pts = pts[keep]
     if len(pts) < params.lift_min_points:
         return None, "no dense depth mode in the box"
