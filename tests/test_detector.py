@@ -10,13 +10,7 @@ import pytest
 import torch
 
 from hcviz.perception.detector.base import Detection, Detector
-from hcviz.perception.detector.data import (
-    ROBOT_TILTS_DEG,
-    TEST_SEED,
-    FrameLabels,
-    patrol_eval_frames,
-    training_pose,
-)
+from hcviz.perception.detector.data import TEST_SEED, FrameLabels, patrol_eval_frames
 from hcviz.perception.detector.evaluate import average_precision, iou_matrix
 from hcviz.perception.detector.infer import (
     DEFAULT_WEIGHTS,
@@ -84,26 +78,6 @@ def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
             frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
             if frac > 0.3:
                 assert not ign
-def testtraining_poses_aim_at_their_pool_and_robot_poses_use_the_pattern_tilts():
-    rng = np.random.default_rng(0)
-    target = [(4.0, 0.0)]
-    bearings, tilts, heights = [], [], []
-    for _ in range(400):
-        t = training_pose(rng, 0.0, 0.0, [], [], robot_like=True, clutter=target)
-        axis = t[:3, 2]  # optical z: the viewing direction
-        bearings.append(np.degrees(np.arctan2(axis[1], axis[0])))
-        tilts.append(np.degrees(np.arcsin(np.clip(axis[2], -1, 1))))
-        heights.append(t[2, 3])
-    bearings, tilts = np.asarray(bearings), np.asarray(tilts)
-    # with no person or chair, 95 % of the poses take the clutter pool and 60 % of those pan at it
-    # (± 25° σ): about 0.45 of the views look within 25° of it; never aimed, 50/360 = 0.14
-    share = np.mean(np.abs(bearings) < 25.0)
-    assert 0.35 < share < 0.53, share
-    nearest = np.min(np.abs(tilts[:, None] - np.asarray(ROBOT_TILTS_DEG)[None]), axis=1)
-    assert np.mean(nearest < 15.0) > 0.97 and np.mean(np.abs(tilts) < 15.0) > 0.3
-    assert 1.45 < min(heights) and max(heights) < 1.95
-
-
 def test_non_maximum_suppression_per_class():
     dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
     kept = non_maximum_suppression(dets, 0.5)

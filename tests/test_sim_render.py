@@ -10,7 +10,6 @@ from hcviz.sim.dynamics import ChairState, PersonState, SceneState
 from hcviz.sim.meshes import chair_mesh, chair_style, person_look, person_mesh, static_meshes
 from hcviz.sim.render import OfficeRenderer
 from hcviz.sim.world import Room, Surface, Table, Wall, World, rect
-from hcviz.sim.worldfile import load_world
 
 K = CameraIntrinsics.xtion(160, 120)
 T_NOON = 1772452800.0  # 2026-03-02 12:00 UTC
@@ -179,20 +178,6 @@ def test_static_meshes_kinds_and_clutter() -> None:
     assert abs(safe.vertices[:, 2].max() - 0.8) < 1e-5
     legacy = table.to_legacy()
     assert len(legacy.triangles) == table.n_triangles
-
-
-def test_clutter_density_scales_floor_clutter_and_positions_are_in_rooms() -> None:
-    from shapely.geometry import Point, Polygon
-
-    w = load_world("random:3")
-    sparse = OfficeRenderer(w, K, seed=5, clutter=True)
-    dense = OfficeRenderer(w, K, seed=5, clutter=True, clutter_density=3.0)
-    none = OfficeRenderer(w, K, seed=5, clutter=False)
-    n1, n3 = len(sparse.floor_clutter_positions()), len(dense.floor_clutter_positions())
-    assert n3 >= 2 * n1 > 0 and none.floor_clutter_positions() == []
-    rooms = [Polygon(r.polygon) for r in w.rooms]
-    for x, y in dense.floor_clutter_positions():
-        assert any(r.contains(Point(x, y)) for r in rooms)
 
 
 def test_no_depth_beyond_max_range() -> None:

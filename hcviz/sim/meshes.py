@@ -346,12 +346,9 @@ def surface_mesh(surface: Surface, rng: np.random.Generator) -> Mesh:
 
 
 def clutter_meshes(world: World, rng: np.random.Generator, n_floor: int | None = None,
-                   on_tables: bool = True, density: float = 1.0) -> list[Mesh]:
+                   on_tables: bool = True) -> list[Mesh]:
     """Random clutter for domain randomisation: boxes, bins and plants on free floor near walls,
-    and monitors / laptops / papers on some tables (never covering most of a top).
-
-    Without ``n_floor``, about one floor object per 12 m² of room times ``density`` (+ 2).
-    """
+    and monitors / laptops / papers on some tables (never covering most of a top)."""
     out: list[Mesh] = []
     blocked = [Polygon(t.polygon).buffer(0.35) for t in world.tables]
     blocked += [Polygon(s.polygon).buffer(0.25) for s in world.surfaces]
@@ -362,7 +359,7 @@ def clutter_meshes(world: World, rng: np.random.Generator, n_floor: int | None =
     walls_u = shapely.union_all(walls) if walls else None
     rooms = [Polygon(r.polygon) for r in world.rooms if Polygon(r.polygon).is_valid]
     if n_floor is None:
-        n_floor = int(sum(r.area for r in rooms) / 12.0 * density) + 2
+        n_floor = int(sum(r.area for r in rooms) / 12.0) + 2
     placed: list[Polygon] = []
     k = 0
     for _ in range(n_floor * 30):
@@ -444,9 +441,8 @@ def _table_object(x: float, y: float, z: float, rng: np.random.Generator, obj_id
     return b.build("clutter", obj_id, clutter="table_object")
 
 
-def static_meshes(world: World, seed: int = 0, clutter: bool = True, clutter_density: float = 1.0) -> list[Mesh]:
-    """Every static mesh of a world: walls, floor, ceiling, tables, surfaces and (optionally) clutter
-    (``clutter_density`` scales the number of floor objects)."""
+def static_meshes(world: World, seed: int = 0, clutter: bool = True) -> list[Mesh]:
+    """Every static mesh of a world: walls, floor, ceiling, tables, surfaces and (optionally) clutter."""
     rng = stable_rng("static", seed, world.name)
     meshes: list[Mesh] = []
     for i, w in enumerate(world.walls):
@@ -457,7 +453,7 @@ def static_meshes(world: World, seed: int = 0, clutter: bool = True, clutter_den
     for s in world.surfaces:
         meshes.append(surface_mesh(s, stable_rng("surface", seed, s.id)))
     if clutter:
-        meshes += clutter_meshes(world, stable_rng("clutter", seed, world.name), density=clutter_density)
+        meshes += clutter_meshes(world, stable_rng("clutter", seed, world.name))
     return meshes
 
 

@@ -175,8 +175,7 @@ class OfficeRenderer:
     """Renders RGB-D frames of a world in a given dynamic state (chairs and people)."""
 
     def __init__(self, world: World, intrinsics: CameraIntrinsics, *, seed: int = 0, clutter: bool = True,
-                 depth_model: DepthModel | None = None, nthreads: int = 1, stride: int = 2,
-                 clutter_density: float = 1.0) -> None:
+                 depth_model: DepthModel | None = None, nthreads: int = 1, stride: int = 2) -> None:
         self.world = world
         self.intrinsics = intrinsics
         self.seed = int(seed)
@@ -186,7 +185,7 @@ class OfficeRenderer:
         if stride not in (1, 2, 3, 4):
             raise ValueError(f"stride must be 1..4, got {stride}")
         self.stride = int(stride)
-        self._static = _Merged(static_meshes(world, seed, clutter, clutter_density), 0)
+        self._static = _Merged(static_meshes(world, seed, clutter), 0)
         self._n_static_inst = len(self._static.meshes)
         self._static_labels = {i: (m.kind, m.obj_id) for i, m in enumerate(self._static.meshes)}
         # per-instance texture phase, sized lazily
@@ -261,11 +260,6 @@ class OfficeRenderer:
             self.labels[self._n_static_inst + i] = (m.kind, m.obj_id)
         self.lighting = make_lighting(self.seed, float(state.t))
         self._build_scene()
-
-    def floor_clutter_positions(self) -> list[tuple[float, float]]:
-        """(x, y) centres of the clutter objects standing on the floor (boxes, bins, plants)."""
-        return [(float(m.vertices[:, 0].mean()), float(m.vertices[:, 1].mean())) for m in self._static.meshes
-                if m.kind == "clutter" and m.meta.get("clutter") != "table_object" and len(m.vertices)]
 
     def mesh_of(self, instance: int) -> Mesh:
         """The mesh of an instance of the current scene."""

@@ -9,11 +9,10 @@ Worlds (documented in docs/detector.md):
 * tests: :data:`TEST_SEED` (777), neither trained nor evaluated on.
 
 Domain randomisation per training scene: the renderer's seed (materials of walls, floors, tables,
-chairs, people, clutter), clutter off or at 1–3× its usual density (plants, bins and boxes are the
-hard negatives: some cameras aim at them), the time of day (lighting, who is there, chair layout);
+chairs, people, clutter), clutter on/off, the time of day (lighting, who is there, chair layout);
 cameras at waypoints (jittered), mostly on the robot's own head at its pattern's tilts so that
 objects are cut by the image border as in a sweep, and free cameras (height 1.2–1.9 m, tilt
-−40…+20°, negative looks down) at random floor points (see :func:`training_pose`). Labels come from the renderer's instance
+−40…+20°, negative looks down) at random floor points (see :func:`_training_pose`). Labels come from the renderer's instance
 masks: an object with ``MIN_VISIBLE`` visible pixels and at most ``MAX_OCCLUDED`` occlusion is a
 positive; smaller or more occluded visible objects are *ignored* (no loss either way).
 
@@ -48,7 +47,7 @@ MIN_IGNORE = 40
 MAX_OCCLUDED = 0.6
 """Objects more occluded than this are ignored."""
 OUT_W, OUT_H = 320, 240
-DATASET_VERSION = 6
+DATASET_VERSION = 4
 CALIBRATION_OFFSET = 50000
 """World-seed offset of the frames the score calibration uses (never trained on)."""
 
@@ -118,23 +117,20 @@ def _scene_time(rng: np.random.Generator) -> float:
 
 ROBOT_TILTS_DEG = (-30.0, 0.0, 30.0)
 ROBOT_TILT_P = (0.45, 0.4, 0.15)
-CLUTTER_DENSITIES = (1.0, 2.0, 3.0)
 
 
-def training_pose(rng: np.random.Generator, x: float, y: float, people: list, chairs: list,
-                  robot_like: bool, clutter: list | None = None) -> np.ndarray:
+def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, chairs: list,
+                   robot_like: bool) -> np.ndarray:
     """A camera pose (map → optical) for a training frame at (x, y).
 
     ``robot_like``: the robot's own head (``hcviz.sim.simulate.RobotModel``, pan axis height
     jittered ±0.1 m) at the tilts of its pan-tilt patterns (−30, 0, +30° ± 5°), panned anywhere
     or roughly towards an object (so objects are often cut by the image border, as in a sweep).
-    Otherwise a free camera: height 1.2–1.9 m, tilt −40…+20°. Either kind aims at a person (60 %),
-    a chair (25 %), a floor clutter object (10 %: plants and bins are the hard negatives) or
-    anywhere.
+    Otherwise a free camera: height 1.2–1.9 m, tilt −40…+20°, aimed at a person (60 %), a chair
+    (25 %) or anywhere.
     """
     u = rng.random()
-    pool = (people if (people and u < 0.6) else chairs if (chairs and u < 0.85)
-            else clutter if (clutter and u < 0.95) else [])
+    pool = people if (people and u < 0.6) else chairs if (chairs and u < 0.85) else []
     if robot_like:
         from hcviz.sim.simulate import RobotModel, _pose2
 
@@ -177,8 +173,7 @@ def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
     attempts = 0
     while len(images) < n_frames and attempts < n_frames * 8:
         mat_seed = int(rng.integers(0, 2**31))
-        renderer = OfficeRenderer(world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8),
-                                  clutter_density=float(rng.choice(CLUTTER_DENSITIES)))
+        renderer = OfficeRenderer(world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8))
         # people are the rarer class: most scenes take the busiest of three random times
         states = [scene_at(world, _scene_time(rng), world_seed) for _ in range(3)]
         state = max(states, key=lambda st: len(st.people)) if rng.random() < 0.7 else states[0]
@@ -189,13 +184,11 @@ def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
         spots += _free_points(world, rng, frames_per_scene - n_wp, state)
         chairs = [(c.x, c.y) for c in state.chairs]
         people = [(p.x, p.y) for p in state.people]
-        clutter = renderer.floor_clutter_positions()
         for k, (x, y) in enumerate(spots):
             if len(images) >= n_frames:
                 break
             attempts += 1
-            t = training_pose(rng, x, y, people, chairs, robot_like=k < n_wp and rng.random() < 0.75,
-                              clutter=clutter)
+            t = _training_pose(rng, x, y, people, chairs, robot_like=k < n_wp and rng.random() < 0.75)
             res = renderer.render(t, rng=np.random.default_rng(rng.integers(0, 2**31)))
             lab = labels_from_render(renderer, res)
             if len(lab.boxes) == 0 and rng.random() > 0.25:
