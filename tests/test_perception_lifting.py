@@ -108,17 +108,15 @@ def test_degenerate_box():
 def test_table_top_in_front_of_a_chair_is_passed_over(tilt):
     """A chair tucked behind a desk: the nearest dense depth in its box is the desk's top, a flat
     layer; the lifted centre must be the chair's, not the desk's front edge."""
-    kind = "chair"
     t = camera_pose(0.0, 0.0, 1.7, 0.0, np.radians(tilt))
     desk = (1.5, -0.6, 0.70, 2.2, 0.9, 0.74)  # a desk top 0.74 m high, 0.1 m in front of the chair
-    depth, ids = render_depth([*BACKGROUND, BLOCKS[kind], desk], INTR, t)
-    vv, uu = np.nonzero((ids == 2) | (ids == 3))
-    obj_v = np.nonzero(ids == 2)[0]
-    box = (float(np.nonzero(ids == 2)[1].min()), float(obj_v.min()), float(np.nonzero(ids == 2)[1].max()),
-           float(vv.max()))  # the object's columns, down over the desk in front of it
-    near = depth[ids == 3]
-    assert near.size > 0 and np.nanmedian(near) < np.nanmedian(depth[ids == 2])  # the desk is nearer
-    obj = lift_box(box, depth, INTR, t, kind, PARAMS)
+    depth, ids = render_depth([*BACKGROUND, BLOCKS["chair"], desk], INTR, t)
+    chair_v, chair_u = np.nonzero(ids == 2)
+    both_v = np.nonzero((ids == 2) | (ids == 3))[0]
+    # the chair's columns, from its top down over the desk in front of it
+    box = (float(chair_u.min()), float(chair_v.min()), float(chair_u.max()), float(both_v.max()))
+    assert np.nanmedian(depth[ids == 3]) < np.nanmedian(depth[ids == 2])  # the desk is nearer
+    obj = lift_box(box, depth, INTR, t, "chair", PARAMS)
     assert obj is not None
-    truth = _truth_centre(kind)
+    truth = _truth_centre("chair")
     assert np.linalg.norm(obj.centroid[:2] - truth[:2]) < 0.12, (obj.centroid, truth)

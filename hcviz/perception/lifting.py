@@ -4,9 +4,10 @@ Robust to the background inside the box: only the central part of the box is use
 ``max_range`` is ignored, floor points (z < 0.05 m) are dropped, and only the points of the
 *nearest dense depth mode* (a depth histogram; the object is in front of its background) are kept,
 unless that mode is a flat horizontal layer — a table top in front of a chair or a seated person —
-which is passed over for the next mode behind it. The camera sees the object's near surface, so the centre is placed half a typical object depth
-behind the nearest seen surface along the viewing direction. The footprint is the convex hull of the kept points' xy together
-with a nominal square around the centroid (the front surface alone is a sliver).
+which is passed over for the next mode behind it. The camera sees the object's near surface, so
+the centre is placed half a typical object depth behind the nearest seen surface along the
+viewing direction. The footprint is the convex hull of the kept points' xy together with a
+nominal square around the centroid (the front surface alone is a sliver).
 """
 
 from __future__ import annotations
