@@ -130,9 +130,33 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
 # ------------------------------------------------------------------------------- augmentation
 
 
+NOISE_BANK_SHAPE = (2, 256, 336, 3)
+"""Standard-normal pixel noise drawn once per training run; each image adds a random window of it."""
+
+
+def noise_bank(rng: np.random.Generator) -> np.ndarray:
+    """The run's pixel-noise bank (float32, unit variance), drawn from the training generator."""
+    return rng.standard_normal(NOISE_BANK_SHAPE, dtype=np.float32)
+
+
+def colour_lut(mean: float, contrast: float, gain: np.ndarray, gamma: float | None) -> np.ndarray:
+    """(1, 256, 3) uint8 table: contrast about ``mean``, per-channel ``gain``, then an optional gamma."""
+    v = np.arange(256, dtype=np.float32)[:, None]
+    f = np.clip(((v - mean) * contrast + mean) * gain[None, :].astype(np.float32), 0, 255)
+    if gamma is not None:
+        f = 255.0 * (f / 255.0) ** gamma
+    return np.clip(np.rint(f), 0, 255).astype(np.uint8)[None]
+
+
 def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
-            crop: tuple[int, int] = (INPUT_W, INPUT_H)) -> tuple[np.ndarray, FrameLabels]:
-    """Random zoom, crop to ``crop`` (w, h), flip, colour jitter, noise and blur (boxes follow)."""
+            crop: tuple[int, int] = (INPUT_W, INPUT_H), noise: np.ndarray | None = None
+            ) -> tuple[np.ndarray, FrameLabels]:
+    """Random zoom, crop to ``crop`` (w, h), flip, colour jitter, noise and blur (boxes follow).
+
+    The colour jitter (grey, contrast, per-channel gain, gamma) is one lookup table per channel
+    and the pixel noise a window of ``noise`` (:func:`noise_bank`; drawn here when None), so an
+    image costs well under a millisecond beyond the warp.
+    """
     boxes = lab.boxes.copy()
     h0, w0 = img.shape[:2]
     w, h = crop
@@ -162,19 +186,24 @@ def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
             b = lab.boxes.copy()
             b[:, [0, 2]] = w - lab.boxes[:, [2, 0]]
             lab = FrameLabels(b, lab.classes, lab.ignore, lab.occluded, lab.visible, [])
-    f = img.astype(np.float32)
+    img = np.ascontiguousarray(img)
     if rng.random() < 0.1:
-        f = np.repeat(f.mean(axis=2, keepdims=True), 3, axis=2)
+        img = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
     gain = rng.uniform(0.6, 1.4) * rng.uniform(0.85, 1.15, size=3)
-    mean = f.mean()
-    f = (f - mean) * rng.uniform(0.7, 1.3) + mean
-    f = f * gain
-    if rng.random() < 0.5:
-        f = 255.0 * (np.clip(f, 0, 255) / 255.0) ** rng.uniform(0.7, 1.4)
+    contrast = rng.uniform(0.7, 1.3)
+    gamma = rng.uniform(0.7, 1.4) if rng.random() < 0.5 else None
+    img = cv2.LUT(img, colour_lut(float(img.mean()), contrast, gain, gamma))
     if rng.random() < 0.2:
-        f = cv2.GaussianBlur(f, (0, 0), rng.uniform(0.5, 1.2))
-    f += rng.normal(0, rng.uniform(0, 6), f.shape).astype(np.float32)
-    return np.clip(f, 0, 255).astype(np.uint8), lab
+        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
+    sigma = rng.uniform(0, 6)
+    if noise is None or noise.shape[1] < h or noise.shape[2] < w:
+        win = rng.standard_normal((h, w, 3), dtype=np.float32)
+    else:
+        k = int(rng.integers(0, noise.shape[0]))
+        ny, nx = int(rng.integers(0, noise.shape[1] - h + 1)), int(rng.integers(0, noise.shape[2] - w + 1))
+        win = noise[k, ny:ny + h, nx:nx + w]
+    out = cv2.scaleAdd(win, sigma, img.astype(np.float32))
+    return np.clip(out, 0, 255).astype(np.uint8), lab
 
 
 def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
@@ -185,24 +214,54 @@ def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
 # ------------------------------------------------------------------------------------ training
 
 
+def bf16_available() -> bool:
+    """Whether this CPU runs bfloat16 convolutions natively (AVX512-BF16 / AMX), where they are fast."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | None, minutes: float,
                 seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
                 checkpoint=None, crop: tuple[int, int] = (224, 160),
-                init: CenterNetSmall | None = None) -> tuple[CenterNetSmall, dict]:
-    """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``."""
+                init: CenterNetSmall | None = None, precision: str = "auto") -> tuple[CenterNetSmall, dict]:
+    """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
+
+    ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
+    loss stay float32; about 2.5× faster on CPUs with AMX), ``"fp32"`` plain float32, ``"auto"``
+    bf16 where the CPU supports it. The model trains channels-last with a fused AdamW. (Augmenting
+    the next batch in a background thread was measured slower on two cores: it competes with
+    torch's own threads.)
+    """
+    if precision == "auto":
+        precision = "bf16" if bf16_available() else "fp32"
+    if precision not in ("bf16", "fp32"):
+        raise ValueError(f"precision must be 'bf16', 'fp32' or 'auto', got {precision!r}")
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 7, 0 if init is None else 1])
     model = CenterNetSmall() if init is None else init
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4, fused=True)
     n = len(images)
     if n == 0:
         raise ValueError("no training frames")
+    noise = noise_bank(rng)
     total = steps if steps is not None else 10**9
     warm = 20 if steps is None else min(100, max(1, steps // 10))
+    order = [rng.permutation(n), 0]
+
+    def make_batch():
+        if order[1] + batch_size > n:
+            order[0], order[1] = rng.permutation(n), 0
+        idx = order[0][order[1]:order[1] + batch_size]
+        order[1] += batch_size
+        batch = [augment(images[i], labels[i], rng, crop, noise) for i in idx]
+        x = to_tensor([b[0] for b in batch]).contiguous(memory_format=torch.channels_last)
+        return x, encode_targets([b[1] for b in batch], size=crop)
+
     t0 = time.perf_counter()
     hist: list[float] = []
-    order = rng.permutation(n)
-    pos = 0
     step = 0
     model.train()
     while step < total:
@@ -211,20 +270,15 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
             per = (time.perf_counter() - t0) / step
             total = max(step + 10, int(minutes * 60 / per))
             warm = min(150, max(20, total // 10)) if step == 20 else warm
-            log(f"calibrated at step {step}: {per:.2f} s/step -> {total} steps in {minutes:.1f} min")
-        if pos + batch_size > n:
-            order, pos = rng.permutation(n), 0
-        idx = order[pos:pos + batch_size]
-        pos += batch_size
-        batch = [augment(images[i], labels[i], rng, crop) for i in idx]
-        x = to_tensor([b[0] for b in batch])
-        tg = encode_targets([b[1] for b in batch], size=crop)
+            log(f"calibrated at step {step}: {per:.3f} s/step -> {total} steps in {minutes:.1f} min")
+        x, tg = make_batch()
         frac = step / max(1, total)
         cur = lr * min(1.0, (step + 1) / max(1, warm)) * (0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) * 0.97 + 0.03)
         for g in opt.param_groups:
             g["lr"] = cur
-        hm, reg = model(x)
-        loss, parts = detection_loss(hm, reg, tg)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            hm, reg = model(x)
+        loss, parts = detection_loss(hm.float(), reg.float(), tg)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -237,8 +291,10 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
                 f"(focal {parts['focal']:.2f}, giou {parts['giou']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
         if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
+    model = model.to(memory_format=torch.contiguous_format)
     model.eval()
-    info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "train_seconds": time.perf_counter() - t0,
+    info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "precision": precision,
+            "train_seconds": time.perf_counter() - t0,
             "final_loss": float(np.mean(hist[-50:])) if hist else None}
     return model, info
 
@@ -286,16 +342,18 @@ def score_powers(thresholds: dict[str, float], target: float) -> dict[str, float
 def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
-                   init_weights: Path | None = None, log=print) -> dict:
+                   init_weights: Path | None = None, precision: str = "auto", log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
-    ``minutes`` is the whole budget: rendering (``workers`` processes, about 100 frames per budget
-    minute, at most 6000), then about 85 % of what is left trains (2 threads); the rest calibrates
+    ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
+    minute, at most 8000), then about 85 % of what is left trains (2 threads); the rest calibrates
     the scores (best-F1 threshold per class on frames of other training-range worlds, mapped to
     the pipeline's ``detector_score_threshold``) and evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
     a smoke test; then ``n_frames`` defaults to 8 and evaluation to one sweep of one world).
     ``init_weights`` continues training from a weights file (a second phase, e.g. with a lower
-    ``lr``); its training record is kept in the metrics. Returns the metrics dict.
+    ``lr``); its training record is kept in the metrics. ``precision`` as in :func:`train_model`
+    (bf16 autocast where the CPU supports it; the trained weights are float32 either way).
+    Returns the metrics dict.
     """
     from hcviz.perception.detector.evaluate import evaluate_detector
     from hcviz.perception.detector.infer import save_weights
@@ -306,7 +364,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
     t_start = time.perf_counter()
     smoke = steps is not None and steps < 50
     if n_frames is None:
-        n_frames = 8 if smoke else int(max(200, min(6000, minutes * 100)))
+        n_frames = 8 if smoke else int(max(200, min(8000, minutes * 140)))
     cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
     log(f"rendering {n_frames} training frames into {cache} with {workers} workers")
     images, labels = build_training_set(cache, n_frames, seed=seed, workers=workers, chunk_frames=8 if smoke else 48,
@@ -329,7 +387,8 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
         previous = torch.load(Path(init_weights), map_location="cpu", weights_only=True).get("meta")
         init.train()
     model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
-                              checkpoint=None if smoke else checkpoint, init=init)
+                              checkpoint=None if smoke else checkpoint, init=init,
+                              precision=precision)
     del images
     from hcviz.params import PerceptionParams
 
