@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -21,7 +22,15 @@ from hcviz.perception.detector.infer import (
     save_weights,
 )
 from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters, non_maximum_suppression
-from hcviz.perception.detector.train import augment, detection_loss, encode_targets, train_detector
+from hcviz.perception.detector.train import (
+    augment,
+    colour_lut,
+    detection_loss,
+    encode_targets,
+    noise_bank,
+    train_detector,
+    train_model,
+)
 
 torch.set_num_threads(2)
 
@@ -78,6 +87,46 @@ def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
             frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
             if frac > 0.3:
                 assert not ign
+def test_colour_lut_matches_the_float_jitter():
+    img = np.random.default_rng(3).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    assert np.array_equal(colour_lut(100.0, 1.0, np.ones(3), None)[0], np.repeat(np.arange(256)[:, None], 3, 1))
+    mean, contrast, gain, gamma = float(img.mean()), 1.2, np.array([0.8, 1.0, 1.3]), 0.8
+    ref = np.clip(((img.astype(np.float64) - mean) * contrast + mean) * gain, 0, 255)
+    ref = 255.0 * (ref / 255.0) ** gamma
+    out = cv2.LUT(img, colour_lut(mean, contrast, gain, gamma))
+    assert np.abs(out.astype(np.float64) - ref).max() <= 0.51
+    # a brighter gain saturates at 255 instead of wrapping round
+    assert colour_lut(128.0, 1.0, np.full(3, 2.0), None)[0, 255].tolist() == [255, 255, 255]
+
+
+def test_augment_noise_comes_from_the_bank_and_is_reproducible():
+    img = np.full((240, 320, 3), 128, np.uint8)
+    lab = FrameLabels(np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, bool),
+                      np.zeros(0, np.float32), np.zeros(0, np.int64), [])
+    bank = noise_bank(np.random.default_rng(0))
+    assert bank.dtype == np.float32 and abs(float(bank.std()) - 1.0) < 0.01
+    a, _ = augment(img, lab, np.random.default_rng(5), (224, 160), bank)
+    b, _ = augment(img, lab, np.random.default_rng(5), (224, 160), bank)
+    assert a.shape == (160, 224, 3) and a.dtype == np.uint8 and np.array_equal(a, b)
+    stds = [float(augment(img, lab, np.random.default_rng(k), (224, 160), bank)[0].std()) for k in range(12)]
+    assert max(stds) > 1.0  # some images carry visible pixel noise
+    # a crop larger than the bank draws its own noise
+    big, _ = augment(np.full((400, 500, 3), 128, np.uint8), lab, np.random.default_rng(1), (400, 300), bank)
+    assert big.shape == (300, 400, 3)
+
+
+def test_train_model_rejects_an_unknown_precision():
+    img = np.zeros((2, 240, 320, 3), np.uint8)
+    lab = [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
+                       np.zeros(1, np.float32), np.array([4000]), [])] * 2
+    with pytest.raises(ValueError, match="precision"):
+        train_model(img, lab, steps=1, minutes=1, precision="fp16", log=lambda *_: None)
+    for precision in ("fp32", "bf16"):
+        m, info = train_model(img, lab, steps=2, minutes=1, precision=precision, log=lambda *_: None)
+        assert info["precision"] == precision and info["steps"] == 2
+        assert all(p.dtype == torch.float32 and p.is_contiguous() for p in m.parameters())
+
+
 def test_non_maximum_suppression_per_class():
     dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
     kept = non_maximum_suppression(dets, 0.5)
