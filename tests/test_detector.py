@@ -21,13 +21,21 @@ from hcviz.perception.detector.infer import (
     load_default_detector,
     save_weights,
 )
-from hcviz.perception.detector.model import CenterNetSmall, decode, n_parameters, non_maximum_suppression
+from hcviz.perception.detector.model import (
+    CenterNetSmall,
+    cell_boxes,
+    decode,
+    flip_averaged,
+    n_parameters,
+    non_maximum_suppression,
+)
 from hcviz.perception.detector.train import (
     augment,
     colour_lut,
     detection_loss,
     encode_targets,
     noise_bank,
+    recalibrate_detector,
     train_detector,
     train_model,
 )
@@ -127,6 +135,23 @@ def test_train_model_rejects_an_unknown_precision():
         assert all(p.dtype == torch.float32 and p.is_contiguous() for p in m.parameters())
 
 
+def test_flip_averaging_is_mirror_symmetric():
+    """Mirroring the input mirrors the flip-averaged heatmaps and boxes exactly (left and right swap)."""
+    torch.manual_seed(0)
+    m = CenterNetSmall().eval()
+    x = torch.randn(2, 3, 96, 128)
+    with torch.inference_mode():
+        hm, reg = flip_averaged(m, x)
+        hm_m, reg_m = flip_averaged(m, x.flip(-1))
+        plain_hm, _ = m(x)
+    assert torch.allclose(hm_m, hm.flip(-1), atol=1e-4)
+    boxes, boxes_m = cell_boxes(reg), cell_boxes(reg_m)
+    width = 128.0
+    mirrored = torch.stack([width - boxes[:, 2], boxes[:, 1], width - boxes[:, 0], boxes[:, 3]], 1).flip(-1)
+    assert torch.allclose(boxes_m, mirrored, atol=1e-3)
+    assert not torch.allclose(hm, plain_hm, atol=1e-3)  # it is not the plain output
+
+
 def test_non_maximum_suppression_per_class():
     dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
     kept = non_maximum_suppression(dets, 0.5)
@@ -212,3 +237,17 @@ def test_train_detector_smoke(tmp_path):
     assert set(m["evaluation"]["ap50"]) == {"chair", "person"}
     det = load_default_detector(tmp_path / "det" / "weights.pt")
     assert isinstance(det, CenterNetDetector)
+
+
+def test_recalibration_reproduces_the_training_calibration(tmp_path):
+    import json
+
+    out = tmp_path / "det"
+    m = train_detector(out_dir=out, steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache", log=lambda *_: None)
+    broken = {**m, "evaluation": {}}
+    (out / "metrics.json").write_text(json.dumps(broken))
+    again = recalibrate_detector(out, workers=1, cache_dir=tmp_path / "cache", smoke=True, log=lambda *_: None)
+    assert again["training"]["score_calibration"]["power"] == m["training"]["score_calibration"]["power"]
+    assert again["evaluation"]["ap50"] == m["evaluation"]["ap50"]
+    assert json.loads((out / "metrics.json").read_text())["evaluation"]["frames"] == m["evaluation"]["frames"]
+    assert load_default_detector(out / "weights.pt").score_power == m["training"]["score_calibration"]["power"]

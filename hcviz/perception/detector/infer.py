@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from hcviz.errors import HcvizError
+from hcviz.params import DETECTOR_FLIP_TTA
 from hcviz.perception.detector.base import Detection
 from hcviz.perception.detector.model import (
     BOX_CODING,
@@ -17,6 +18,7 @@ from hcviz.perception.detector.model import (
     INPUT_W,
     CenterNetSmall,
     decode,
+    flip_averaged,
     preprocess,
 )
 
@@ -52,12 +54,15 @@ class CenterNetDetector:
     """The built-in chair / person detector behind the :class:`~hcviz.perception.detector.base.Detector` protocol.
 
     RGB only (``depth`` is accepted and ignored). Images of any size are resized to 320 × 240;
-    boxes come back in the input image's pixels.
+    boxes come back in the input image's pixels. ``flip``: average the network's outputs over each
+    image and its mirror image (:func:`~hcviz.perception.detector.model.flip_averaged`; twice the
+    network time; off by default, see ``hcviz.params.DETECTOR_FLIP_TTA``).
     """
 
     def __init__(self, model: CenterNetSmall, classes: tuple[str, ...] = CLASSES, score_threshold: float = 0.05,
                  batch_size: int = 17, threads: int | None = None, fold_bn: bool = True,
-                 score_power: dict[str, float] | None = None) -> None:
+                 score_power: dict[str, float] | None = None, flip: bool = DETECTOR_FLIP_TTA) -> None:
+        self.flip = bool(flip)
         self.classes = tuple(classes)
         self.score_power = dict(score_power or {})
         """Score calibration per class: score ** power (monotonic: AP unchanged), fitted on training
@@ -81,7 +86,7 @@ class CenterNetDetector:
         for k in range(0, len(images), self.batch_size):
             chunk = images[k:k + self.batch_size]
             x = preprocess(chunk)
-            hm, reg = self.model(x)
+            hm, reg = flip_averaged(self.model, x) if self.flip else self.model(x)
             # boxes per image size (all images of a sweep share one)
             for j, im in enumerate(chunk):
                 h, w = np.asarray(im).shape[:2]

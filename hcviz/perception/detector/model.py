@@ -115,6 +115,19 @@ def preprocess(images: list[np.ndarray]) -> torch.Tensor:
     return t.mul_(1.0 / 127.5).sub_(1.0)
 
 
+def flip_averaged(model: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs of ``model`` averaged over ``x`` and its mirror image (test-time flip augmentation).
+
+    Heatmap probabilities are averaged (returned as logits); the mirror image's box sides are
+    flipped back (left ↔ right) and averaged in log space. One batch of twice the size.
+    """
+    hm, reg = model(torch.cat([x, x.flip(-1)]))
+    n = len(x)
+    prob = (torch.sigmoid(hm[:n]) + torch.sigmoid(hm[n:].flip(-1))) / 2
+    reg_m = reg[n:].flip(-1)[:, [2, 1, 0, 3]]
+    return torch.logit(prob, eps=1e-6), (reg[:n] + reg_m) / 2
+
+
 def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, top_k: int = 50,
            scale_xy: tuple[float, float] = (1.0, 1.0), nms_iou: float | None = NMS_IOU
            ) -> list[list[tuple[int, float, tuple[float, ...]]]]:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from hcviz.io_util import atomic_write_text
+from hcviz.params import DETECTOR_FLIP_TTA
 from hcviz.perception.detector.data import (
     CALIBRATION_OFFSET,
     CLASSES,
@@ -35,6 +36,7 @@ from hcviz.perception.detector.model import (
     CenterNetSmall,
     cell_boxes,
     decode,
+    flip_averaged,
     n_parameters,
 )
 
@@ -299,8 +301,10 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     return model, info
 
 
-def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels]) -> dict[str, float]:
-    """Per class, the raw score threshold of the best F1 (IoU ≥ 0.5, ignored objects neither way)."""
+def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels],
+                       flip: bool = DETECTOR_FLIP_TTA) -> dict[str, float]:
+    """Per class, the raw score threshold of the best F1 (IoU ≥ 0.5, ignored objects neither way),
+    with the same decoding (``flip``: test-time flip averaging) as the shipped detector."""
     from hcviz.perception.detector.base import iou_matrix
 
     model.eval()
@@ -308,7 +312,8 @@ def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[F
     n_gt = dict.fromkeys(range(len(CLASSES)), 0)
     with torch.inference_mode():
         for k in range(0, len(images), 32):
-            hm, reg = model(to_tensor(list(images[k:k + 32])))
+            x = to_tensor(list(images[k:k + 32]))
+            hm, reg = flip_averaged(model, x) if flip else model(x)
             for dets, lab in zip(decode(hm, reg, 0.02), labels[k:k + 32]):
                 for c in range(len(CLASSES)):
                     care = (lab.classes == c) & ~lab.ignore
@@ -337,6 +342,53 @@ def score_powers(thresholds: dict[str, float], target: float) -> dict[str, float
     """Per class the power p with threshold ** p == target (scores are mapped s → s ** p, AP unchanged)."""
     return {k: float(np.clip(math.log(target) / math.log(min(max(t, 0.03), 0.97)), 0.25, 4.0))
             for k, t in thresholds.items()}
+
+
+def calibrate_scores(model: CenterNetSmall, cache: Path, seed: int = 0, workers: int = 2, smoke: bool = False,
+                     log=print) -> tuple[dict, dict[str, float]]:
+    """Score calibration of a trained model: (record for the metrics, power per class).
+
+    The best-F1 threshold per class on 384 frames of other training-range worlds (never trained
+    on; 8 for a smoke run), with the shipped decoding, mapped to the pipeline's
+    ``detector_score_threshold`` by a power per class.
+    """
+    from hcviz.params import PerceptionParams
+
+    n_cal = 8 if smoke else 384
+    cal_images, cal_labels = build_training_set(cache, n_cal, seed=seed, workers=workers,
+                                                chunk_frames=8 if smoke else 48, world_offset=CALIBRATION_OFFSET)
+    thresholds = best_f1_thresholds(model, cal_images, cal_labels)
+    target = PerceptionParams().detector_score_threshold
+    powers = score_powers(thresholds, target)
+    log(f"score calibration: best-F1 thresholds {thresholds} -> powers {powers}")
+    return {"frames": len(cal_images), "world_seeds": f"random:{1000 + seed * 100000 + CALIBRATION_OFFSET}..",
+            "best_f1_threshold": thresholds, "mapped_to": target, "power": powers,
+            "flip": DETECTOR_FLIP_TTA}, powers
+
+
+def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int = 2, cache_dir: Path | None = None,
+                         smoke: bool = False, log=print) -> dict:
+    """Re-run the score calibration and the evaluation of trained weights in ``out_dir`` (after a
+    change to the decoding: the network is untouched), rewriting ``weights.pt`` and ``metrics.json``
+    exactly as ``train_detector`` writes them after training (``smoke``: as after a smoke run).
+    Returns the metrics dict."""
+    from hcviz.perception.detector.evaluate import evaluate_detector
+    from hcviz.perception.detector.infer import load_model, save_weights
+
+    torch.set_num_threads(2)
+    out_dir = Path(out_dir)
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    meta = torch.load(out_dir / "weights.pt", map_location="cpu", weights_only=True).get("meta") or {}
+    model = load_model(out_dir / "weights.pt").eval()
+    cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
+    calibration, powers = calibrate_scores(model, cache, int(meta.get("seed", 0)), workers, smoke, log)
+    meta["score_calibration"] = calibration
+    save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
+    metrics["training"]["score_calibration"] = calibration
+    metrics["evaluation"] = evaluate_detector(out_dir / "weights.pt", workers=workers, log=log,
+                                              **({"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}))
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    return metrics
 
 
 def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
@@ -390,19 +442,9 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
                               checkpoint=None if smoke else checkpoint, init=init,
                               precision=precision)
     del images
-    from hcviz.params import PerceptionParams
 
-    n_cal = 8 if smoke else 384
-    cal_images, cal_labels = build_training_set(cache, n_cal, seed=seed, workers=workers,
-                                                chunk_frames=8 if smoke else 48, world_offset=CALIBRATION_OFFSET)
-    thresholds = best_f1_thresholds(model, cal_images, cal_labels)
-    target = PerceptionParams().detector_score_threshold
-    powers = score_powers(thresholds, target)
-    log(f"score calibration: best-F1 thresholds {thresholds} -> powers {powers}")
-    meta = {"seed": seed, "n_frames": len(labels), **info,
-            "score_calibration": {"frames": len(cal_images), "world_seeds":
-                                  f"random:{1000 + seed * 100000 + CALIBRATION_OFFSET}..",
-                                  "best_f1_threshold": thresholds, "mapped_to": target, "power": powers}}
+    calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
+    meta = {"seed": seed, "n_frames": len(labels), **info, "score_calibration": calibration}
     if previous is not None:
         meta["previous_phase"] = previous
     save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
