@@ -152,6 +152,21 @@ def test_flip_averaging_is_mirror_symmetric():
     assert not torch.allclose(hm, plain_hm, atol=1e-3)  # it is not the plain output
 
 
+def test_ema_of_the_weights():
+    img = np.random.default_rng(0).integers(0, 256, (4, 240, 320, 3), dtype=np.uint8)
+    lab = [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
+                       np.zeros(1, np.float32), np.array([4000]), [])] * 4
+    kw = {"steps": 4, "minutes": 1, "batch_size": 2, "precision": "fp32", "log": lambda *_: None}
+    last, _ = train_model(img, lab, **kw)
+    same, info = train_model(img, lab, ema_decay=0.0, **kw)  # an average that forgets at once
+    slow, _ = train_model(img, lab, ema_decay=0.9, **kw)
+    assert info["ema_decay"] == 0.0
+    for a, b in zip(last.state_dict().values(), same.state_dict().values()):
+        assert torch.allclose(a.float(), b.float(), atol=1e-6)
+    assert any(not torch.allclose(a.float(), c.float(), atol=1e-4)
+               for a, c in zip(last.state_dict().values(), slow.state_dict().values()))
+
+
 def test_non_maximum_suppression_per_class():
     dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
     kept = non_maximum_suppression(dets, 0.5)

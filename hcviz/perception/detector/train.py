@@ -227,15 +227,19 @@ def bf16_available() -> bool:
 def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | None, minutes: float,
                 seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
                 checkpoint=None, crop: tuple[int, int] = (224, 160),
-                init: CenterNetSmall | None = None, precision: str = "auto") -> tuple[CenterNetSmall, dict]:
+                init: CenterNetSmall | None = None, precision: str = "auto",
+                ema_decay: float | None = None) -> tuple[CenterNetSmall, dict]:
     """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
 
     ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
     loss stay float32; about 2.5× faster on CPUs with AMX), ``"fp32"`` plain float32, ``"auto"``
     bf16 where the CPU supports it. The model trains channels-last with a fused AdamW. (Augmenting
     the next batch in a background thread was measured slower on two cores: it competes with
-    torch's own threads.)
+    torch's own threads.) ``ema_decay``: return the exponential moving average of the weights and
+    batch-norm statistics (``torch.optim.swa_utils``) instead of the last weights.
     """
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
     if precision == "auto":
         precision = "bf16" if bf16_available() else "fp32"
     if precision not in ("bf16", "fp32"):
@@ -249,6 +253,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     if n == 0:
         raise ValueError("no training frames")
     noise = noise_bank(rng)
+    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True) if ema_decay is not None else None
     total = steps if steps is not None else 10**9
     warm = 20 if steps is None else min(100, max(1, steps // 10))
     order = [rng.permutation(n), 0]
@@ -285,6 +290,8 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
         hist.append(float(loss.detach()))
         step += 1
         if step % 50 == 0 or step == total:
@@ -293,9 +300,12 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
                 f"(focal {parts['focal']:.2f}, giou {parts['giou']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
         if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
+    if ema is not None:
+        model = ema.module
     model = model.to(memory_format=torch.contiguous_format)
     model.eval()
     info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "precision": precision,
+            **({"ema_decay": ema_decay} if ema_decay is not None else {}),
             "train_seconds": time.perf_counter() - t0,
             "final_loss": float(np.mean(hist[-50:])) if hist else None}
     return model, info
@@ -394,7 +404,8 @@ def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int =
 def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
-                   init_weights: Path | None = None, precision: str = "auto", log=print) -> dict:
+                   init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
+                   log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
@@ -440,7 +451,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
         init.train()
     model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
                               checkpoint=None if smoke else checkpoint, init=init,
-                              precision=precision)
+                              precision=precision, ema_decay=ema_decay)
     del images
 
     calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
