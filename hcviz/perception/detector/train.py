@@ -232,7 +232,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
 
     ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
-    loss stay float32; about 2.5× faster on CPUs with AMX), ``"fp32"`` plain float32, ``"auto"``
+    loss stay float32; 1.8× faster per step on this AMX machine), ``"fp32"`` plain float32, ``"auto"``
     bf16 where the CPU supports it. The model trains channels-last with a fused AdamW. (Augmenting
     the next batch in a background thread was measured slower on two cores: it competes with
     torch's own threads.) ``ema_decay``: return the exponential moving average of the weights and
