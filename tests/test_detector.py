@@ -123,10 +123,15 @@ def test_augment_noise_comes_from_the_bank_and_is_reproducible():
     assert big.shape == (300, 400, 3)
 
 
+def _one_chair_each(n: int) -> list[FrameLabels]:
+    """Labels of ``n`` frames with one unoccluded chair each (for short training runs)."""
+    return [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
+                        np.zeros(1, np.float32), np.array([4000]), [])] * n
+
+
 def test_train_model_rejects_an_unknown_precision():
     img = np.zeros((2, 240, 320, 3), np.uint8)
-    lab = [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
-                       np.zeros(1, np.float32), np.array([4000]), [])] * 2
+    lab = _one_chair_each(2)
     with pytest.raises(ValueError, match="precision"):
         train_model(img, lab, steps=1, minutes=1, precision="fp16", log=lambda *_: None)
     for precision in ("fp32", "bf16"):
@@ -154,8 +159,7 @@ def test_flip_averaging_is_mirror_symmetric():
 
 def test_ema_of_the_weights():
     img = np.random.default_rng(0).integers(0, 256, (4, 240, 320, 3), dtype=np.uint8)
-    lab = [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
-                       np.zeros(1, np.float32), np.array([4000]), [])] * 4
+    lab = _one_chair_each(4)
     kw = {"steps": 4, "minutes": 1, "batch_size": 2, "precision": "fp32", "log": lambda *_: None}
     last, _ = train_model(img, lab, **kw)
     same, info = train_model(img, lab, ema_decay=0.0, **kw)  # an average that forgets at once
