@@ -31,6 +31,7 @@ from hcviz.perception.detector.model import (
 )
 from hcviz.perception.detector.train import (
     augment,
+    bottom_cut_origin,
     colour_lut,
     detection_loss,
     encode_targets,
@@ -95,6 +96,31 @@ def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
             frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
             if frac > 0.3:
                 assert not ign
+def test_bottom_cut_crops_cut_an_object_at_the_crop_bottom():
+    """With bottom_cut, the crop's bottom edge passes through a positive object, as a level robot
+    view cuts chairs at the image border; uniform crops do so far less often."""
+    lab = FrameLabels(np.array([[100, 120, 160, 200], [10, 10, 30, 40]], np.float32), np.array([0, 1]),
+                      np.array([False, True]), np.zeros(2, np.float32), np.array([20000, 2400]), [])
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x0, y0 = bottom_cut_origin(lab, rng, (320, 240), (224, 160))
+        assert 0 <= x0 <= 96 and 0 <= y0 <= 80
+        assert 120 < y0 + 160 <= 120 + 0.9 * 80 + 1e-3  # through the positive, never the ignored box
+        assert x0 <= 130 <= x0 + 224  # the object's centre column is inside the crop
+    empty = FrameLabels(lab.boxes, lab.classes, np.array([True, True]), lab.occluded, lab.visible, [])
+    assert bottom_cut_origin(empty, rng, (320, 240), (224, 160)) is None
+
+    img = np.zeros((240, 320, 3), np.uint8)
+
+    def cut_at_bottom(p: float) -> float:
+        r = np.random.default_rng(0)
+        outs = [augment(img, lab, r, (224, 160), bottom_cut=p)[1] for _ in range(300)]
+        return float(np.mean([any(b[3] >= 159.5 and b[1] > 0.5 and not ig for b, ig in zip(o.boxes, o.ignore))
+                              for o in outs]))
+
+    assert cut_at_bottom(1.0) > 0.9 and cut_at_bottom(0.0) < 0.7
+
+
 def test_colour_lut_matches_the_float_jitter():
     img = np.random.default_rng(3).integers(0, 256, (40, 50, 3), dtype=np.uint8)
     assert np.array_equal(colour_lut(100.0, 1.0, np.ones(3), None)[0], np.repeat(np.arange(256)[:, None], 3, 1))

@@ -150,21 +150,43 @@ def colour_lut(mean: float, contrast: float, gain: np.ndarray, gamma: float | No
     return np.clip(np.rint(f), 0, 255).astype(np.uint8)[None]
 
 
+def bottom_cut_origin(lab: FrameLabels, rng: np.random.Generator, frame: tuple[int, int],
+                      window: tuple[float, float]) -> tuple[float, float] | None:
+    """Top-left corner of a ``window`` (w, h) crop of a ``frame`` (w, h) image whose bottom edge cuts
+    a random positive object at 35–90 % of its height (its centre column inside the crop), as
+    the robot's level views cut chairs and people at the image's bottom border; None when the frame
+    has no positive object."""
+    pos = np.flatnonzero(~lab.ignore)
+    if len(pos) == 0:
+        return None
+    u0, v0, u1, v1 = (float(v) for v in lab.boxes[pos[int(rng.integers(len(pos)))]])
+    (w0, h0), (cw, ch) = frame, window
+    bottom = v0 + rng.uniform(0.35, 0.9) * (v1 - v0)
+    centre = (u0 + u1) / 2
+    x0 = rng.uniform(centre - cw * 0.9, centre - cw * 0.1)
+    return float(np.clip(x0, 0, w0 - cw)), float(np.clip(bottom - ch, 0, h0 - ch))
+
+
 def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
-            crop: tuple[int, int] = (INPUT_W, INPUT_H), noise: np.ndarray | None = None
-            ) -> tuple[np.ndarray, FrameLabels]:
+            crop: tuple[int, int] = (INPUT_W, INPUT_H), noise: np.ndarray | None = None,
+            bottom_cut: float = 0.0) -> tuple[np.ndarray, FrameLabels]:
     """Random zoom, crop to ``crop`` (w, h), flip, colour jitter, noise and blur (boxes follow).
 
-    The colour jitter (grey, contrast, per-channel gain, gamma) is one lookup table per channel
-    and the pixel noise a window of ``noise`` (:func:`noise_bank`; drawn here when None), so an
-    image costs well under a millisecond beyond the warp.
+    ``bottom_cut``: the probability that the crop is placed so that its bottom edge cuts an object
+    (:func:`bottom_cut_origin`) instead of uniformly. The colour jitter (grey, contrast,
+    per-channel gain, gamma) is one lookup table per channel and the pixel noise a window of
+    ``noise`` (:func:`noise_bank`; drawn here when None), so an image costs well under a
+    millisecond beyond the warp.
     """
     boxes = lab.boxes.copy()
     h0, w0 = img.shape[:2]
     w, h = crop
     s = rng.uniform(0.65, 1.0) if rng.random() < 0.5 else 1.0
     cw, ch = w * s, h * s
-    x0, y0 = rng.uniform(0, w0 - cw), rng.uniform(0, h0 - ch)
+    origin = None
+    if bottom_cut > 0 and rng.random() < bottom_cut:
+        origin = bottom_cut_origin(lab, rng, (w0, h0), (cw, ch))
+    x0, y0 = origin if origin is not None else (rng.uniform(0, w0 - cw), rng.uniform(0, h0 - ch))
     if s != 1.0 or (w, h) != (w0, h0):
         m = np.array([[1 / s, 0, -x0 / s], [0, 1 / s, -y0 / s]], np.float32)
         img = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
@@ -228,7 +250,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
                 seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
                 checkpoint=None, crop: tuple[int, int] = (224, 160),
                 init: CenterNetSmall | None = None, precision: str = "auto",
-                ema_decay: float | None = None) -> tuple[CenterNetSmall, dict]:
+                ema_decay: float | None = None, bottom_cut: float = 0.0) -> tuple[CenterNetSmall, dict]:
     """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
 
     ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
@@ -263,7 +285,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
             order[0], order[1] = rng.permutation(n), 0
         idx = order[0][order[1]:order[1] + batch_size]
         order[1] += batch_size
-        batch = [augment(images[i], labels[i], rng, crop, noise) for i in idx]
+        batch = [augment(images[i], labels[i], rng, crop, noise, bottom_cut) for i in idx]
         x = to_tensor([b[0] for b in batch]).contiguous(memory_format=torch.channels_last)
         return x, encode_targets([b[1] for b in batch], size=crop)
 
@@ -306,6 +328,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     model.eval()
     info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "precision": precision,
             **({"ema_decay": ema_decay} if ema_decay is not None else {}),
+            **({"bottom_cut": bottom_cut} if bottom_cut else {}),
             "train_seconds": time.perf_counter() - t0,
             "final_loss": float(np.mean(hist[-50:])) if hist else None}
     return model, info
