@@ -132,6 +132,12 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
 # ------------------------------------------------------------------------------- augmentation
 
 
+BOTTOM_CUT = 0.3
+"""Share of training crops placed so that their bottom edge cuts an object (``train_detector``)."""
+TRAIN_SHARE = 0.92
+"""Share of the budget left after rendering that trains; the rest calibrates and evaluates."""
+
+
 NOISE_BANK_SHAPE = (2, 256, 336, 3)
 """Standard-normal pixel noise drawn once per training run; each image adds a random window of it."""
 
@@ -428,11 +434,11 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
                    init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
-                   log=print) -> dict:
+                   bottom_cut: float = BOTTOM_CUT, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
-    minute, at most 8000), then about 85 % of what is left trains (2 threads); the rest calibrates
+    minute, at most 8000), then ``TRAIN_SHARE`` (92 %) of what is left trains (2 threads); the rest calibrates
     the scores (best-F1 threshold per class on frames of other training-range worlds, mapped to
     the pipeline's ``detector_score_threshold``) and evaluates. ``steps`` fixes the training length (e.g. ``steps=3`` for
     a smoke test; then ``n_frames`` defaults to 8 and evaluation to one sweep of one world).
@@ -459,7 +465,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
     npos = np.array([[(~lab.ignore & (lab.classes == c)).sum() for c in range(len(CLASSES))] for lab in labels]).sum(0)
     log(f"{len(images)} frames, positives {dict(zip(CLASSES, npos.tolist()))}, {t_data / 60:.1f} min")
     remaining = max(1.0, minutes - (time.perf_counter() - t_start) / 60)
-    train_min = remaining * (0.85 if not smoke else 1.0)
+    train_min = remaining * (TRAIN_SHARE if not smoke else 1.0)
 
     def checkpoint(model, step):
         save_weights(model, out_dir / "weights.pt", meta={"step": step, "partial": True})
@@ -474,7 +480,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
         init.train()
     model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
                               checkpoint=None if smoke else checkpoint, init=init,
-                              precision=precision, ema_decay=ema_decay)
+                              precision=precision, ema_decay=ema_decay, bottom_cut=bottom_cut)
     del images
 
     calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
