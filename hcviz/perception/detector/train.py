@@ -445,7 +445,8 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
     ``init_weights`` continues training from a weights file (a second phase, e.g. with a lower
     ``lr``); its training record is kept in the metrics. ``precision`` as in :func:`train_model`
     (bf16 autocast where the CPU supports it; the trained weights are float32 either way).
-    Returns the metrics dict.
+    ``bottom_cut``: the share of bottom-cut crops (:func:`augment`; 0 gives the uniform crops of
+    the weights before 2026-12-16). Returns the metrics dict.
     """
     from hcviz.perception.detector.evaluate import evaluate_detector
     from hcviz.perception.detector.infer import save_weights
