@@ -230,6 +230,7 @@ def train_detector(
     seed: int = 0,
     workers: int = 2,
     steps: int | None = None,
+    batch_size: int = 12,
 ) -> None:
     """Train the built-in chair/person detector on simulated frames of random offices.
 
@@ -239,10 +240,11 @@ def train_detector(
         seed: Seed (deterministic for a seed).
         workers: Rendering processes.
         steps: Stop after this many optimiser steps (smoke tests).
+        batch_size: Training crops per optimiser step (the learning rate scales with its square root).
     """
     from hcviz.perception.detector.train import train_detector as run
 
-    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps)
+    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, batch_size=batch_size)
     print(json.dumps(metrics, indent=2, default=str))
 
 

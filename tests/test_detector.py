@@ -276,9 +276,10 @@ def test_shipped_detector_finds_objects_in_an_unseen_world():
 
 def test_train_detector_smoke(tmp_path):
     m = train_detector(out_dir=tmp_path / "det", steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache",
-                       log=lambda *_: None)
+                       batch_size=3, log=lambda *_: None)
     assert (tmp_path / "det" / "weights.pt").is_file() and (tmp_path / "det" / "metrics.json").is_file()
     assert m["training"]["steps"] == 3 and m["training"]["n_frames"] == 4
+    assert m["training"]["batch_size"] == 3 and m["training"]["lr"] == pytest.approx(3e-3 * 0.5)
     assert set(m["evaluation"]["ap50"]) == {"chair", "person"}
     det = load_default_detector(tmp_path / "det" / "weights.pt")
     assert isinstance(det, CenterNetDetector)

@@ -432,9 +432,9 @@ def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int =
 
 def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
-                   eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float = 3e-3,
+                   eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float | None = None,
                    init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
-                   bottom_cut: float = BOTTOM_CUT, log=print) -> dict:
+                   bottom_cut: float = BOTTOM_CUT, batch_size: int = 12, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
@@ -446,12 +446,15 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
     ``lr``); its training record is kept in the metrics. ``precision`` as in :func:`train_model`
     (bf16 autocast where the CPU supports it; the trained weights are float32 either way).
     ``bottom_cut``: the share of bottom-cut crops (:func:`augment`; 0 gives the uniform crops of
-    the weights before 2026-12-16). Returns the metrics dict.
+    the weights before 2026-12-16). ``batch_size``: crops per step; ``lr`` defaults to
+    3e-3 scaled by the square root of ``batch_size / 12``. Returns the metrics dict.
     """
     from hcviz.perception.detector.evaluate import evaluate_detector
     from hcviz.perception.detector.infer import save_weights
 
     torch.set_num_threads(2)
+    if lr is None:
+        lr = 3e-3 * math.sqrt(batch_size / 12)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -481,7 +484,8 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
         init.train()
     model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
                               checkpoint=None if smoke else checkpoint, init=init,
-                              precision=precision, ema_decay=ema_decay, bottom_cut=bottom_cut)
+                              precision=precision, ema_decay=ema_decay, bottom_cut=bottom_cut,
+                              batch_size=batch_size)
     del images
 
     calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
