@@ -230,7 +230,7 @@ def train_detector(
     seed: int = 0,
     workers: int = 2,
     steps: int | None = None,
-    batch_size: int = 12,
+    batch_size: int | None = None,
 ) -> None:
     """Train the built-in chair/person detector on simulated frames of random offices.
 
@@ -240,11 +240,13 @@ def train_detector(
         seed: Seed (deterministic for a seed).
         workers: Rendering processes.
         steps: Stop after this many optimiser steps (smoke tests).
-        batch_size: Training crops per optimiser step (the learning rate scales with its square root).
+        batch_size: Training crops per optimiser step (the learning rate scales with its square root);
+            None: that of the shipped weights (24).
     """
     from hcviz.perception.detector.train import train_detector as run
 
-    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, batch_size=batch_size)
+    extra = {} if batch_size is None else {"batch_size": batch_size}
+    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, **extra)
     print(json.dumps(metrics, indent=2, default=str))
 
 

@@ -134,6 +134,8 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
 
 BOTTOM_CUT = 0.3
 """Share of training crops placed so that their bottom edge cuts an object (``train_detector``)."""
+BATCH_SIZE = 24
+"""Training crops per optimiser step of ``train_detector`` (1.28x the images per second of 12 here)."""
 TRAIN_SHARE = 0.92
 """Share of the budget left after rendering that trains; the rest calibrates and evaluates."""
 
@@ -434,7 +436,7 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float | None = None,
                    init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
-                   bottom_cut: float = BOTTOM_CUT, batch_size: int = 12, log=print) -> dict:
+                   bottom_cut: float = BOTTOM_CUT, batch_size: int = BATCH_SIZE, log=print) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
