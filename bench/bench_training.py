@@ -1,7 +1,8 @@
-"""Detector-training benchmark: augmentation ms per image and seconds per 12-image training step,
-float32 and (where the CPU supports it) bfloat16 autocast, on real training frames.
+"""Detector-training benchmark: augmentation ms per image and seconds per training step (at the
+batch sizes given; the default is that of ``train-detector``), float32 and (where the CPU supports
+it) bfloat16 autocast, on real training frames.
 
-    .venv/bin/python bench/bench_training.py [--steps 60] [--frames 48]
+    .venv/bin/python bench/bench_training.py [--steps 60] [--frames 48] [--batch-sizes 12,24]
 
 The frames are the first training chunk (world ``random:1000``), rendered into the detector's
 frame cache when missing. Prints its figures.
@@ -22,10 +23,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=60, help="timed training steps per precision")
     ap.add_argument("--frames", type=int, default=48, help="training frames to load or render")
+    ap.add_argument("--batch-sizes", default=None, help="comma-separated crops per step (default: train-detector's)")
     args = ap.parse_args()
 
     from hcviz.perception.detector.data import build_training_set
-    from hcviz.perception.detector.train import augment, bf16_available, noise_bank, train_model
+    from hcviz.perception.detector.train import BATCH_SIZE, augment, bf16_available, noise_bank, train_model
+
+    batch_sizes = [int(b) for b in args.batch_sizes.split(",")] if args.batch_sizes else [BATCH_SIZE]
 
     torch.set_num_threads(2)
     cache = Path(tempfile.gettempdir()) / "hcviz-detector-cache"
@@ -47,12 +51,13 @@ def main() -> None:
         print("bf16: not supported natively on this CPU (skipped)")
     warm = 10
     for precision in precisions:
-        _, short = train_model(images, labels, steps=warm, minutes=1, precision=precision, log=lambda *_: None)
-        _, full = train_model(images, labels, steps=warm + args.steps, minutes=1, precision=precision,
-                              log=lambda *_: None)
-        per = (full["train_seconds"] - short["train_seconds"]) / args.steps
-        print(f"training step ({precision}, batch 12, 224x160 crops, 2 threads): {per:.3f} s "
-              f"-> {int(3600 / per)} steps per hour")
+        for batch in batch_sizes:
+            common = {"minutes": 1, "precision": precision, "batch_size": batch, "log": lambda *_: None}
+            _, short = train_model(images, labels, steps=warm, **common)
+            _, full = train_model(images, labels, steps=warm + args.steps, **common)
+            per = (full["train_seconds"] - short["train_seconds"]) / args.steps
+            print(f"training step ({precision}, batch {batch}, 224x160 crops, 2 threads): {per:.3f} s "
+                  f"-> {int(3600 / per)} steps per hour, {batch / per:.0f} crops per second")
 
 
 if __name__ == "__main__":
