@@ -135,7 +135,7 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
 BOTTOM_CUT = 0.5
 """Share of training crops placed so that their bottom edge cuts an object (``train_detector``)."""
 BATCH_SIZE = 24
-"""Training crops per optimiser step of ``train_detector`` (1.28x the images per second of 12 here)."""
+"""Training crops per optimiser step of ``train_detector`` (1.06-1.28x the crops per second of 12 here)."""
 TRAIN_SHARE = 0.92
 """Share of the budget left after rendering that trains; the rest calibrates and evaluates."""
 
