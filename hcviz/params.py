@@ -144,8 +144,9 @@ DETECTOR_NMS_IOU = 0.5
 """Per-class non-maximum suppression IoU of the built-in detector's decoding (the common default)."""
 DETECTOR_FLIP_TTA = False
 """Whether the built-in detector averages its outputs over the image and its mirror image (test-time
-flip). Off: on held-out frames (with the previous weights) it gave person AP50 +0.025, chair ±0 and one chair fewer found
-within 0.5 m, for twice the network time (docs/detector.md)."""
+flip). Off: it doubles the network time. On held-out frames, with earlier weights, it gave person
+AP50 +0.025, chair ±0 and one chair fewer found within 0.5 m; with the present weights, on
+validation frames only, chair +0.02 and person +0.03 (docs/detector.md)."""
 DETECTOR_DECODING = f"peaks3x3-top50-nms{DETECTOR_NMS_IOU}" + ("-flip" if DETECTOR_FLIP_TTA else "")
 """Identifies the built-in detector's decoding: part of the perception cache key."""
 LIFTING_VERSION = 2
