@@ -241,7 +241,7 @@ def train_detector(
         workers: Rendering processes.
         steps: Stop after this many optimiser steps (smoke tests).
         batch_size: Training crops per optimiser step (the learning rate scales with its square root);
-            None: the default of the shipped weights (``train.BATCH_SIZE``).
+            None: the default of the shipped weights (train.BATCH_SIZE).
     """
     from hcviz.perception.detector.train import train_detector as run
 
