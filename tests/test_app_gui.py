@@ -179,12 +179,13 @@ def test_export_buttons_write_files(app: AppHandle) -> None:
     assert json.loads((out / "summary.json").read_text())["regions"]["generated"] == app.state.analysis.n_regions
 
 
-def test_save_and_load_parameter_buttons(app: AppHandle, tmp_path: Path) -> None:
+def test_save_and_load_parameter_buttons(app: AppHandle) -> None:
     p = app.panels
-    p.params_file.value = str(tmp_path / "params.json")
+    p.params_file.value = "gui-test"
     p.param_handles["reasoning.tau_e"].value = 0.25
     p.save_params.value = True
-    assert json.loads((tmp_path / "params.json").read_text())["reasoning"]["tau_e"] == 0.25
+    saved = app.state.source.recording.parent / "gui-test.params.json"
+    assert json.loads(saved.read_text())["reasoning"]["tau_e"] == 0.25
     p.reset_params.value = True
     assert app.state.params.reasoning.tau_e == 0.1
     p.load_params.value = True

@@ -129,19 +129,20 @@ def test_unknown_parameter_and_int_rounding(state: AppState) -> None:
     assert state.params.reasoning.dbscan_min_samples == 3 and isinstance(state.params.reasoning.dbscan_min_samples, int)
 
 
-def test_params_save_and_load(state: AppState, tmp_path: Path) -> None:
+def test_params_save_and_load(state: AppState) -> None:
     state.set_param("reasoning.tau_e", 0.3)
-    path = state.save_params(tmp_path / "p.json")
+    path = state.save_params("p")
+    assert path == state.source.recording.parent / "p.params.json" and path.is_file()
     state.reset_params()
     assert state.params.reasoning.tau_e == 0.1
-    state.load_params(path)
+    state.load_params("p")
     assert state.params.reasoning.tau_e == 0.3
-    bad = tmp_path / "bad.json"
+    bad = state.param_folder.folder / "bad.params.json"
     bad.write_text("{nope")
-    with pytest.raises(Exception, match="bad.json"):
-        state.load_params(bad)
+    with pytest.raises(Exception, match="bad.params.json"):
+        state.load_params("bad")
     assert state.params.reasoning.tau_e == 0.3
-    assert any("bad.json" in text for _, text in state.messages)
+    assert any("bad.params.json" in text for _, text in state.messages)
 
 
 def test_drawing_a_reference_region_saves_it_at_once(state: AppState) -> None:

@@ -18,12 +18,16 @@ from typing import Any
 
 import numpy as np
 
+from hcviz.app.paramfiles import MAX_PARAMS_BYTES
+from hcviz.app.security import UploadRefused, check_upload, limit_uploads
 from hcviz.app.state import DAY, LAYERS, PARAM_SPECS, AppAnalysis, AppState, Progress, get_param
 from hcviz.errors import HcvizError
 
 log = logging.getLogger("hcviz.app")
 
 MODES = ("navigate", "draw", "select")
+MAX_GEOJSON_BYTES = 5_000_000
+"""An imported reference GeoJSON larger than this is refused (thousands of regions fit in 1 MB)."""
 NO_REGION = "(none)"
 
 
@@ -75,8 +79,9 @@ class Panels:
             self.md_sweep = gui.add_markdown("")
             self.play = gui.add_button("Play", icon=None, hint="Grow the window through the recording")
             self.preset_paper = gui.add_button(f"Paper subset ({state.paper_n} sweeps)")
-            self.first_days = gui.add_number("First N days", initial_value=min(7.0, round(days, 2)), min=0.1,
-                                             max=max(round(days, 2), 0.1), step=0.1)
+            first_max = max(round(days, 2), 0.1)
+            self.first_days = gui.add_number("First N days", initial_value=min(7.0, first_max), min=0.1,
+                                             max=first_max, step=0.1)
             self.preset_first = gui.add_button("First N days")
             self.preset_all = gui.add_button("Everything")
 
@@ -102,7 +107,9 @@ class Panels:
                                        initial_value=float(value), hint=spec.hint)
                 self.param_handles[spec.key] = h
             self.reset_params = gui.add_button("Reset to paper defaults")
-            self.params_file = gui.add_text("Parameter file", str(state.params_path()))
+            self.params_file = gui.add_text(
+                "Parameter file", state.params_name(),
+                hint=f"A name (letters, digits, . _ -): saved as NAME.params.json in {state.param_folder.folder.name}/")
             self.save_params = gui.add_button("Save parameters")
             self.load_params = gui.add_button("Load parameters")
             self.upload_params = gui.add_upload_button("Upload parameter file", mime_type="application/json")
@@ -135,6 +142,7 @@ class Panels:
             self.md_export = gui.add_markdown("")
 
         self._wire()
+        limit_uploads(server, MAX_GEOJSON_BYTES, lambda text: state.notify("error", text))
         state.on("progress", self.show_progress)
         state.on("window", lambda _w, _p: self.show_window())
         state.on("sweep", lambda _s: self.show_sweep())
@@ -220,26 +228,28 @@ class Panels:
 
         @self.save_params.on_click
         def _(_e: Any) -> None:
-            st.save_params(Path(self.params_file.value))
+            try:
+                st.save_params(self.params_file.value)
+            except HcvizError:
+                pass  # already reported as a notification
 
         @self.load_params.on_click
         def _(_e: Any) -> None:
             try:
-                st.load_params(Path(self.params_file.value))
+                st.load_params(self.params_file.value)
             except HcvizError:
                 pass  # already reported as a notification
 
         @self.upload_params.on_upload
         def _(_e: Any) -> None:
             up = self.upload_params.value
-            path = st.params_path().with_name(f".{Path(up.name).name}.uploaded")
-            path.write_bytes(up.content)
             try:
-                st.load_params(path)
+                name = check_upload(up.name, up.content, MAX_PARAMS_BYTES)
+                st.load_params_bytes(up.content, name)
+            except UploadRefused as exc:
+                st.notify("error", str(exc))
             except HcvizError:
-                pass
-            finally:
-                path.unlink(missing_ok=True)
+                pass  # already reported as a notification
 
         @self.mode.on_update
         def _(_e: Any) -> None:
@@ -282,9 +292,12 @@ class Panels:
         def _(_e: Any) -> None:
             up = self.import_ref.value
             try:
-                st.import_reference(up.content, source=up.name)
+                name = check_upload(up.name, up.content, MAX_GEOJSON_BYTES)
+                st.import_reference(up.content, source=name)
+            except UploadRefused as exc:
+                st.notify("error", str(exc))
             except HcvizError:
-                pass
+                pass  # already reported as a notification
 
         @self.export_ref.on_click
         def _(e: Any) -> None:

@@ -13,10 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import viser
-
 from hcviz.app.layers import Layers
 from hcviz.app.panels import Panels
+from hcviz.app.security import GatedServer, start_viser
 from hcviz.app.state import AppState, DataSource, Progress, RecordingSource
 from hcviz.errors import HcvizError
 from hcviz.params import Params
@@ -53,13 +52,20 @@ class AppHandle:
 
 
 def build_app(source: DataSource, server: Any, params: Params | None = None, *,
-              process: bool = True) -> AppHandle:
-    """Wire state, layers and panels onto a viser server (tests pass their own source)."""
-    state = AppState(source, params)
+              process: bool = True, url: str | None = None, params_dir: Path | None = None) -> AppHandle:
+    """Wire state, layers and panels onto a viser server (tests pass their own source).
+
+    ``server`` is a :class:`viser.ViserServer` or the :class:`~hcviz.app.security.GatedServer`
+    that :func:`~hcviz.app.security.start_viser` returns (then ``url`` carries its token).
+    """
+    if isinstance(server, GatedServer):
+        url = url or server.url
+        server = server.server
+    state = AppState(source, params, params_dir=params_dir)
     layers = Layers(server, state)
     panels = Panels(server, state, layers)
     handle = AppHandle(server=server, state=state, layers=layers, panels=panels,
-                       url=f"http://{server.get_host()}:{server.get_port()}")
+                       url=url or f"http://{server.get_host()}:{server.get_port()}")
     _wire_notifications(handle)
 
     def on_analysis(a: Any) -> None:
@@ -147,21 +153,25 @@ def _wire_notifications(app: AppHandle) -> None:
 
 
 def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Params | None = None,
-          block: bool = True) -> AppHandle:
+          block: bool = True, token: str | None = None, params_dir: Path | None = None) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
-    Binds to ``host`` (loopback by default). With ``block`` it serves until Ctrl-C and then stops;
-    otherwise it returns the running :class:`AppHandle`.
+    Binds to ``host`` (loopback by default) and ``port`` (a busy port is an error; 0 takes any free
+    one). Parameter files are saved and loaded by name in ``params_dir`` (default: the recording's
+    folder) only. The page and its websocket need the per-run access token (``token``, default a fresh
+    random one) that the printed URL carries; websockets from another origin are refused
+    (docs/security.md). With ``block`` it serves until Ctrl-C and then stops; otherwise it returns
+    the running :class:`AppHandle`.
     """
     recording = Path(recording)
     if not recording.exists():
         raise HcvizError(f"{recording}: no such recording")
     source = RecordingSource(recording)
-    server = viser.ViserServer(host=host, port=port, label="hcviz", verbose=False)
+    gated = start_viser(host=host, port=port, token=token)
     try:
-        app = build_app(source, server, params)
+        app = build_app(source, gated, params, params_dir=params_dir)
     except BaseException:
-        server.stop()
+        gated.server.stop()
         raise
     print(f"hcviz: {recording.name} at {app.url} (Ctrl-C stops)", flush=True)
     if not block:

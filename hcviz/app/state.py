@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 from shapely.geometry import Point, Polygon
 
+from hcviz.app.paramfiles import ParamFolder, params_from_bytes
 from hcviz.app.references import (  # re-exported: tests and layers import them from here
     ReferenceBook,
     RefRegion,
@@ -308,9 +309,14 @@ class AppState:
               "selection", "layers", "message", "play")
 
     def __init__(self, source: DataSource, params: Params | None = None, *,
-                 reference_file: Path | None = None, paper_n: int = 16) -> None:
+                 reference_file: Path | None = None, paper_n: int = 16,
+                 params_dir: Path | None = None) -> None:
         self.source = source
         self.defaults = Params()
+        if params_dir is None:
+            params_dir = source.recording.parent if source.recording is not None else Path.cwd()
+        self.param_folder = ParamFolder(params_dir)
+        """The only folder the app reads and writes parameter files in (by name)."""
         self.params = params or Params()
         self.index = sorted(source.sweep_index(), key=lambda s: (s.start_ns, s.sweep_id))
         self._by_id = {int(s.sweep_id): s for s in self.index}
@@ -611,24 +617,43 @@ class AppState:
     def reset_params(self) -> None:
         self.set_params(self.defaults)
 
-    def save_params(self, path: Path) -> Path:
-        path = Path(path)
-        self.params.to_json(path)
-        self.notify("info", f"parameters saved to {path}")
+    def save_params(self, name: str) -> Path:
+        """Save the parameters as the named file in :attr:`param_folder` (a name, never a path)."""
+        try:
+            path = self.param_folder.save(name, self.params)
+        except HcvizError as exc:
+            self.notify("error", str(exc))
+            raise
+        self.notify("info", f"parameters saved to {path.name}")
         return path
 
-    def load_params(self, path: Path) -> None:
+    def load_params(self, name: str) -> None:
+        """Load the named parameter file of :attr:`param_folder` (a name, never a path)."""
         try:
-            params = Params.from_json(path)
-        except ValueError as exc:
+            params, path = self.param_folder.load(name)
+        except HcvizError as exc:
             self.notify("error", str(exc))
-            raise HcvizError(str(exc)) from exc
+            raise
         self.set_params(params)
-        self.notify("info", f"parameters loaded from {path}")
+        self.notify("info", f"parameters loaded from {path.name}")
 
-    def params_path(self) -> Path:
+    def load_params_bytes(self, content: bytes, source: str) -> None:
+        """Apply an uploaded parameter file (parsed in memory; nothing is written)."""
+        try:
+            params = params_from_bytes(content, source)
+        except HcvizError as exc:
+            self.notify("error", str(exc))
+            raise
+        self.set_params(params)
+        self.notify("info", f"parameters loaded from {source}")
+
+    def params_name(self) -> str:
+        """The default parameter-file name: the recording's stem (REC.params.json)."""
         rec = self.source.recording
-        return Path("params.json") if rec is None else rec.with_name(rec.stem + ".params.json")
+        try:
+            return ParamFolder.clean_name(rec.stem) if rec is not None else "params"
+        except HcvizError:
+            return "params"
 
     # -- layers ---------------------------------------------------------------------------------
 
