@@ -53,8 +53,68 @@ class PlanePiece:
 # building blocks
 
 
+RANSAC_BATCH = 32
+"""Plane hypotheses scored together by :func:`_ransac` (one (N, batch) distance array at a time)."""
+
+
 def _ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Open3D RANSAC plane: (a, b, c, d) with c >= 0 and the inlier indices."""
+    """RANSAC plane, deterministic: (a, b, c, d) with c >= 0 and the inlier indices (ascending).
+
+    Not Open3D's ``segment_plane``: Open3D 0.19 scores its iterations in parallel threads and keeps
+    whichever best model a thread reports first, so with a fixed ``o3d.utility.random.seed`` the
+    inliers still change from run to run (measured: 93 or 94 inliers on one slab, and 48-51
+    tabletop candidates over four runs of one recording, also with ``OMP_NUM_THREADS=1``).
+
+    Here every draw comes from ``np.random.default_rng([params.ransac_seed, seed])``:
+    ``params.ransac_iterations`` triples of points are drawn at once, scored in batches of
+    :data:`RANSAC_BATCH` with element-wise numpy (no BLAS reduction whose order could depend on
+    threads); the hypothesis with most inliers wins (the first one on a tie), the plane is refitted
+    to its inliers by least squares and the inliers are those within ``params.ransac_distance`` of
+    the refitted plane.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n < 3:
+        return np.array([0.0, 0.0, 1.0, 0.0]), np.zeros(0, np.int64)
+    rng = np.random.default_rng([int(params.ransac_seed), int(seed) & 0xFFFFFFFF])
+    centre = pts.mean(axis=0)
+    c = pts - centre  # planes through the centred cloud: d stays small, float32 loses nothing
+    x, y, z = (np.ascontiguousarray(c[:, k], dtype=np.float32)[:, None] for k in range(3))
+    tri = rng.integers(0, n, size=(int(params.ransac_iterations), 3))
+    p0, p1, p2 = c[tri[:, 0]], c[tri[:, 1]], c[tri[:, 2]]
+    normals = np.cross(p1 - p0, p2 - p0)
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-12
+    normals, p0 = normals[ok] / norm[ok, None], p0[ok]
+    if len(normals) == 0:
+        return np.array([0.0, 0.0, 1.0, -centre[2]]), np.zeros(0, np.int64)
+    offsets = -np.einsum("ij,ij->i", normals, p0)
+    thr = np.float32(params.ransac_distance)
+    counts = np.empty(len(normals), np.int64)
+    nf, of = normals.astype(np.float32), offsets.astype(np.float32)
+    for k in range(0, len(normals), RANSAC_BATCH):
+        a, b, cc, d = (v[None, k:k + RANSAC_BATCH] for v in (nf[:, 0], nf[:, 1], nf[:, 2], of))
+        dist = np.abs(x * a + y * b + z * cc + d)
+        counts[k:k + RANSAC_BATCH] = np.count_nonzero(dist <= thr, axis=0)
+    best = int(np.argmax(counts))
+    normal, offset = normals[best], offsets[best]
+    inl = np.flatnonzero(np.abs(c @ normal + offset) <= params.ransac_distance)
+    if len(inl) >= 3:  # least-squares refit to the inliers
+        q = c[inl]
+        m = q.mean(axis=0)
+        _, _, vt = np.linalg.svd(q - m, full_matrices=False)
+        normal = vt[-1]
+        offset = -float(normal @ m)
+        inl = np.flatnonzero(np.abs(c @ normal + offset) <= params.ransac_distance)
+    if normal[2] < 0:
+        normal, offset = -normal, -offset
+    model = np.array([normal[0], normal[1], normal[2], offset - float(normal @ centre)])
+    return model, inl.astype(np.int64)
+
+
+def _o3d_ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Open3D RANSAC plane (the baseline's): (a, b, c, d) with c >= 0 and the inlier indices.
+    Not reproducible run to run (see :func:`_ransac`)."""
     o3d.utility.random.seed(seed)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
     model, inliers = pcd.segment_plane(params.ransac_distance, 3, params.ransac_iterations)
@@ -183,7 +243,7 @@ def plain_multiplane_ransac(points: np.ndarray, params: PerceptionParams, seed: 
     for k in range(max_planes):
         if len(rest) < params.min_plane_points:
             break
-        model, inl = _ransac(rest, params, seed + k)
+        model, inl = _o3d_ransac(rest, params, seed + k)
         if len(inl) < params.min_plane_points:
             break
         plane_pts = rest[inl]
