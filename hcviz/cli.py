@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -19,9 +18,18 @@ DEMO_PATTERN = "complete"
 
 
 def _params(path: Path | None):
+    """The parameters of a run: the file's (JSON, or TOML by suffix), validated field by field, or
+    the paper's. A bad file raises one line, ``PATH: section.name: what is wrong``."""
     from hcviz.params import Params
 
     return Params() if path is None else Params.from_json(path)
+
+
+def _check_selection(window: str | None, sweeps: int | None) -> None:
+    """Validate `--window` / `--sweeps` before anything is read from the recording."""
+    from hcviz.pipeline import select_sweeps
+
+    select_sweeps([], window=window, sweeps=sweeps)
 
 
 def simulate(
@@ -55,12 +63,13 @@ def simulate(
             (CompressedImage, 16-bit PNG, mm) or `raw32` (Image 32FC1, m).
         color_encoding: `jpeg` (CompressedImage, quality 90) or `raw` (Image rgb8).
     """
+    from hcviz.io_util import dumps_json
     from hcviz.sim.simulate import simulate as run
 
     summary = run(world, days, Path(out), seed=seed, pattern=pattern, width=width, height=height,
                   sweeps_per_day=sweeps_per_day, workers=workers, progress=True, max_sweeps=max_sweeps,
                   depth_encoding=depth_encoding, color_encoding=color_encoding)
-    print(json.dumps(summary, indent=2, default=str))
+    print(dumps_json(summary, indent=2, default=str))
 
 
 def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[int]:
@@ -77,7 +86,8 @@ def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[
 def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool):
     from hcviz.pipeline import analyse, process_recording, store_for
 
-    params = _params(params_file)
+    params = _params(params_file)  # validate every value before anything is read or computed
+    _check_selection(window, sweeps)
     ids = _selection(recording, window, sweeps)
     report = process_recording(recording, params, sweep_ids=ids, progress=not quiet)
     if report.error:
@@ -98,12 +108,13 @@ def process(
     Args:
         recording: The recording (.mcap).
         out: Output folder.
-        params: A parameter file (JSON, as saved by the app); default: the paper's parameters.
+        params: A parameter file (JSON as saved by the app, or TOML by its .toml suffix), checked
+            field by field before anything runs; default: the paper's parameters.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
     """
     from hcviz.analysis import write_geojson
-    from hcviz.io_util import atomic_write_text
+    from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.reasoning import regions_to_geojson
 
     p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False)
@@ -122,7 +133,7 @@ def process(
         **analysis.summary,
         "params": p.to_dict(),
     }
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
     print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
           f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}")
 
@@ -148,11 +159,14 @@ def evaluate(
         json_: Print one JSON object.
     """
     from hcviz.evaluation import evaluate_recording
+    from hcviz.io_util import dumps_json
 
-    result = evaluate_recording(recording, _params(params), window=window, sweeps=sweeps,
+    p = _params(params)
+    _check_selection(window, sweeps)
+    result = evaluate_recording(recording, p, window=window, sweeps=sweeps,
                                 reference=reference, truth=truth, progress=not json_)
     if json_:
-        print(json.dumps(result, indent=2))
+        print(dumps_json(result, indent=2))
     else:
         from hcviz.evaluation import format_evaluation
 
@@ -181,6 +195,7 @@ def experiment(
         pattern: Pan-tilt pattern of recordings simulated here.
     """
     from hcviz.experiment import paper_experiment, random_offices_experiment
+    from hcviz.io_util import dumps_json
 
     out = out or Path(f"out/{name}")
     if name == "random":
@@ -190,7 +205,7 @@ def experiment(
         result = paper_experiment(out, days=days or 30, recording=recording, progress=not json_,
                                   pattern=pattern)
     if json_:
-        print(json.dumps(result, indent=2))
+        print(dumps_json(result, indent=2))
     else:
         print(f"report: {out / 'report.md'}")
 
@@ -243,11 +258,12 @@ def train_detector(
         batch_size: Training crops per optimiser step (the learning rate scales with its square root);
             None: the default of the shipped weights (train.BATCH_SIZE).
     """
+    from hcviz.io_util import dumps_json
     from hcviz.perception.detector.train import train_detector as run
 
     extra = {} if batch_size is None else {"batch_size": batch_size}
     metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, **extra)
-    print(json.dumps(metrics, indent=2, default=str))
+    print(dumps_json(metrics, indent=2, default=str))
 
 
 COMMANDS = {

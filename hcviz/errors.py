@@ -21,3 +21,8 @@ class StoreError(HcvizError):
 
 class GeoJSONError(HcvizError):
     """A GeoJSON file is not a FeatureCollection of polygons."""
+
+
+class ParamsError(HcvizError, ValueError):
+    """A parameter (file, CLI value or app control) does not validate; the message names the field
+    as ``section.name`` and what is wrong, prefixed by the file or control it came from."""

@@ -7,14 +7,13 @@ reference regions), the density map with its peaks, and compares subset and mont
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
 
-from hcviz.io_util import atomic_write_text
+from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import Params
 
 PAPER = {
@@ -164,7 +163,7 @@ def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None
     numbers = _table(runs, iou)
     report = _markdown(numbers, figures, runs, rec)
     atomic_write_text(out / "report.md", report)
-    atomic_write_text(out / "report.json", json.dumps({"numbers": numbers, "runs": runs}, indent=2))
+    atomic_write_text(out / "report.json", dumps_json({"numbers": numbers, "runs": runs}, indent=2))
     return {"numbers": numbers, "subset_month_iou": iou, "runs": runs}
 
 
@@ -208,7 +207,7 @@ def _markdown(numbers: list[tuple[str, Any, Any]], figures: dict[str, list[str]]
     for name in ("subset", "month"):
         lines += [f"## {name}", ""]
         lines += [f"![{name} {f}]({f})" for f in figures[name]]
-        lines += ["", "```json", json.dumps({k: runs[name][k] for k in ("perception", "regions", "density")},
+        lines += ["", "```json", dumps_json({k: runs[name][k] for k in ("perception", "regions", "density")},
                                              indent=2), "```", ""]
     return "\n".join(lines)
 
@@ -268,5 +267,5 @@ def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, sub
             f" | {x['chair_clusters']} ({x['chairs_matched']} / {x['chairs_true']})"
             f" | {x['within'] + x['near']} / {x['peaks']} |")
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
-    atomic_write_text(out / "report.json", json.dumps(rows, indent=2))
+    atomic_write_text(out / "report.json", dumps_json(rows, indent=2))
     return {"seeds": rows}

@@ -1,71 +1,216 @@
 """All parameters as frozen dataclasses with the paper's defaults.
 
 The CLI, the app's sliders and the saved runs all read these. ``Params.to_json`` /
-``Params.from_json`` round-trip a parameter file.
+``Params.from_json`` round-trip a parameter file (``from_json`` reads TOML too, by the ``.toml``
+suffix).
+
+Every field is validated when a dataclass is built (``__post_init__``, so ``dataclasses.replace``
+validates too), by one mechanism driven by each field's declaration: its type, and the bounds
+given with :func:`_bounded`. Rules:
+
+* a ``float`` field takes any real number (not ``bool``) that is finite and within its bounds;
+  an ``int`` value is stored as a ``float`` (so ``1`` and ``1.0`` are the same parameters and the
+  same perception hash);
+* an ``int`` field takes an integer (not ``bool``); an integral float (``2.0``, as JSON or a
+  slider may give) is stored as the ``int``; ``2.5``, NaN or ±Infinity are refused;
+* a ``Literal`` field takes one of its strings;
+* ordered pairs (``table_rules.min_height <= max_height``) are checked once both are valid.
+
+A bad value raises :class:`~hcviz.errors.ParamsError` with one line naming ``section.name`` and
+what is wrong, e.g. ``reasoning.dbscan_eps: must be > 0 (got 0)``; every bad field of a file is
+reported in that one line, separated by ``; ``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import hashlib
 import json
+import math
+import numbers
+import stat
+import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
+
+from hcviz.errors import ParamsError
+
+MAX_PARAMS_FILE_BYTES = 1 << 20
+"""A parameter file larger than this (1 MiB) is refused before it is read."""
+
+
+def _bounded(default: Any, *, ge: float | None = None, gt: float | None = None,
+             le: float | None = None) -> Any:
+    """A dataclass field with ``default`` and its allowed range (``ge``/``gt`` below, ``le`` above)."""
+    return field(default=default, metadata={"ge": ge, "gt": gt, "le": le})
+
+
+def _show(value: Any) -> str:
+    """A short repr of a bad value for a one-line message."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        value = int(value)
+        if value.bit_length() > 64:
+            return f"an integer of {len(str(abs(value))) if value.bit_length() < 10000 else 'many'} digits"
+    elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+        try:
+            value = float(value)
+        except (OverflowError, ValueError, TypeError):
+            pass
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, list):
+        return "a list"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _num(x: float) -> str:
+    """A bound or value as a user writes it: ``1000000``, ``0.02``, ``1.1``."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(float(x))
+
+
+def check_value(kind: Any, meta: Any, value: Any) -> tuple[Any, str | None]:
+    """``(normalised value, None)`` or ``(value, problem)`` for a value of type ``kind`` (``float``,
+    ``int``, ``bool`` or a ``Literal``) within the bounds in ``meta`` (``ge``, ``gt``, ``le``): the
+    one check behind every field of every section (and the app's controls)."""
+    if typing.get_origin(kind) is Literal:
+        choices = typing.get_args(kind)
+        if not isinstance(value, str) or value not in choices:
+            return value, f"must be one of {', '.join(map(repr, choices))} (got {_show(value)})"
+        return value, None
+    shown = _show(value)
+    if kind is bool:
+        return value, None if isinstance(value, bool) else f"must be true or false (got {shown})"
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return value, f"must be {'an integer' if kind is int else 'a number'} (got {shown})"
+    if isinstance(value, numbers.Integral):
+        value = int(value)
+    else:
+        try:
+            value = float(value)
+        except (OverflowError, ValueError, TypeError):
+            return value, f"must be a finite number (got {shown})"
+        if not math.isfinite(value):
+            return value, f"must be finite (got {shown})"
+    if kind is int:
+        if isinstance(value, float):
+            if not value.is_integer():
+                return value, f"must be an integer (got {shown})"
+            value = int(value)
+    elif isinstance(value, int):
+        try:
+            value = float(value)
+        except OverflowError:
+            return value, f"must be a finite number (got {shown})"
+    if meta.get("gt") is not None and not value > meta["gt"]:
+        return value, f"must be > {_num(meta['gt'])} (got {shown})"
+    if meta.get("ge") is not None and not value >= meta["ge"]:
+        return value, f"must be >= {_num(meta['ge'])} (got {shown})"
+    if meta.get("le") is not None and not value <= meta["le"]:
+        return value, f"must be <= {_num(meta['le'])} (got {shown})"
+    return value, None
+
+
+@functools.cache
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+class _Validated:
+    """Mixin of the parameter sections: validates (and normalises) every field on construction."""
+
+    SECTION: ClassVar[str] = ""
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = ()
+    """Pairs of fields ``(lo, hi)`` that must satisfy ``lo <= hi``."""
+
+    def __post_init__(self) -> None:
+        problems = self.problems()
+        if problems:
+            raise ParamsError("; ".join(problems))
+
+    def problems(self) -> list[str]:
+        """Normalise the fields in place; return one ``section.name: problem`` line per bad field."""
+        types = _field_types(type(self))
+        problems: list[str] = []
+        bad: set[str] = set()
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value, problem = check_value(types[f.name], f.metadata, getattr(self, f.name))
+            if problem is None:
+                object.__setattr__(self, f.name, value)
+            else:
+                bad.add(f.name)
+                problems.append(f"{self.SECTION}.{f.name}: {problem}")
+        for lo, hi in self.ORDERED:
+            if not {lo, hi} & bad and getattr(self, lo) > getattr(self, hi):
+                problems.append(f"{self.SECTION}.{lo}: must be <= {hi} ({_num(getattr(self, hi))}) "
+                                f"(got {_num(getattr(self, lo))})")
+        return problems
 
 
 @dataclass(frozen=True)
-class TableRules:
+class TableRules(_Validated):
     """The paper's rules that make a horizontal plane a tabletop (applied to stored candidates)."""
 
-    max_normal_angle_deg: float = 17.0
-    min_height: float = 0.6
-    max_height: float = 1.1
-    min_area: float = 0.3
+    SECTION: ClassVar[str] = "table_rules"
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (("min_height", "max_height"),)
+
+    max_normal_angle_deg: float = _bounded(17.0, ge=0.0, le=90.0)
+    min_height: float = _bounded(0.6, ge=0.0, le=10.0)
+    max_height: float = _bounded(1.1, ge=0.0, le=10.0)
+    min_area: float = _bounded(0.3, ge=0.0, le=1000.0)
 
 
 @dataclass(frozen=True)
-class PerceptionParams:
+class PerceptionParams(_Validated):
     """Per-sweep perception. A change here invalidates the stored observations it produced."""
 
-    voxel_size: float = 0.03
+    SECTION: ClassVar[str] = "perception"
+
+    voxel_size: float = _bounded(0.03, ge=0.001, le=1.0)
     """Downsampling of the fused map-frame cloud before RANSAC (m)."""
-    ransac_distance: float = 0.02
-    ransac_iterations: int = 300
-    max_planes: int = 12
-    min_plane_points: int = 150
-    candidate_max_angle_deg: float = 30.0
+    ransac_distance: float = _bounded(0.02, gt=0.0, le=1.0)
+    ransac_iterations: int = _bounded(300, ge=1, le=100_000)
+    ransac_seed: int = _bounded(0, ge=0, le=2**32 - 1)
+    """Seed of the plane RANSAC (mixed with the sweep id): same recording and params, same planes."""
+    max_planes: int = _bounded(12, ge=1, le=1000)
+    min_plane_points: int = _bounded(150, ge=3, le=10_000_000)
+    candidate_max_angle_deg: float = _bounded(30.0, ge=0.0, le=90.0)
     """Planes tilted less than this from horizontal are stored as candidates (rules filter later)."""
-    cluster_distance: float = 0.08
+    cluster_distance: float = _bounded(0.08, gt=0.0, le=10.0)
     """Points of one plane closer than this are one connected piece (m)."""
-    max_range: float = 5.0
+    max_range: float = _bounded(5.0, gt=0.0, le=100.0)
     """Depth beyond this is ignored (m); the authors' system used 5 m."""
-    detector_score_threshold: float = 0.4
-    depth_stride: int = 2
+    detector_score_threshold: float = _bounded(0.4, ge=0.0, le=1.0)
+    depth_stride: int = _bounded(2, ge=1, le=64)
     """Pixel stride when fusing depth into the cloud."""
-    min_piece_points: int = 40
+    min_piece_points: int = _bounded(40, ge=1, le=10_000_000)
     """Connected plane pieces with fewer (voxel) points than this are not stored as candidates."""
-    slab_half_width: float = 0.08
+    slab_half_width: float = _bounded(0.08, gt=0.0, le=5.0)
     """Half height of the slab around a height-histogram peak that plane RANSAC searches (m)."""
-    lift_min_points: int = 30
+    lift_min_points: int = _bounded(30, ge=1, le=10_000_000)
     """A detection box needs at least this many usable depth pixels to be lifted to 3D."""
-    detector_batch: int = 17
+    detector_batch: int = _bounded(17, ge=1, le=1024)
     """Frames per detector forward pass."""
 
 
 @dataclass(frozen=True)
-class ReasoningParams:
+class ReasoningParams(_Validated):
     """Algorithm 1 of the paper."""
 
-    tau_d: float = 0.5
+    SECTION: ClassVar[str] = "reasoning"
+
+    tau_d: float = _bounded(0.5, ge=0.0, le=100.0)
     """Chairs of one sweep closer than this are duplicates (m)."""
-    dbscan_eps: float = 0.6
-    dbscan_min_samples: int = 2
-    tau_e: float = 0.1
+    dbscan_eps: float = _bounded(0.6, gt=0.0, le=100.0)
+    dbscan_min_samples: int = _bounded(2, ge=1, le=1_000_000)
+    tau_e: float = _bounded(0.1, ge=0.0, le=10.0)
     tau_e_mode: Literal["scale", "buffer"] = "scale"
     """'scale': footprint scaled by 1 + tau_e about its centroid; 'buffer': buffered by tau_e metres."""
-    tau_p: float = 1.0
+    tau_p: float = _bounded(1.0, ge=0.0, le=100.0)
     """A chair region within this distance of a table region expands it (m)."""
     association: Literal["all", "nearest"] = "all"
     """'all': a chair region expands every table region within tau_p (the paper's reading);
@@ -73,16 +218,26 @@ class ReasoningParams:
 
 
 @dataclass(frozen=True)
-class DensityParams:
+class DensityParams(_Validated):
     """People-density map and its peaks."""
 
-    sigma2: float = 1.0
-    resolution: float = 0.1
-    peak_min_distance: float = 2.0
-    peak_min_fraction: float = 0.2
+    SECTION: ClassVar[str] = "density"
+
+    sigma2: float = _bounded(1.0, gt=0.0, le=100.0)
+    resolution: float = _bounded(0.1, ge=0.02, le=10.0)
+    """Cell size of the density grid (m); at least 2 cm so that a 100 m floor stays 5000² cells."""
+    peak_min_distance: float = _bounded(2.0, ge=0.0, le=100.0)
+    peak_min_fraction: float = _bounded(0.2, ge=0.0, le=1.0)
     """A peak must reach this fraction of the map's maximum."""
-    near_tolerance: float = 0.5
+    near_tolerance: float = _bounded(0.5, ge=0.0, le=100.0)
     """A peak outside a region but within this distance of one is 'near' (m)."""
+
+
+SECTIONS: dict[str, type[_Validated]] = {
+    "perception": PerceptionParams, "table_rules": TableRules,
+    "reasoning": ReasoningParams, "density": DensityParams,
+}
+"""Each section of a parameter file and its dataclass."""
 
 
 @dataclass(frozen=True)
@@ -94,42 +249,95 @@ class Params:
     reasoning: ReasoningParams = field(default_factory=ReasoningParams)
     density: DensityParams = field(default_factory=DensityParams)
 
+    def __post_init__(self) -> None:
+        for name, cls in SECTIONS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ParamsError(f"{name}: must be a {cls.__name__} (got {_show(getattr(self, name))})")
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     def to_json(self, path: str | Path) -> None:
-        from hcviz.io_util import atomic_write_text
+        from hcviz.io_util import atomic_write_text, dumps_json
 
-        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2))
+        atomic_write_text(Path(path), dumps_json(self.to_dict(), indent=2))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Params:
-        sections = {f.name: f.type for f in dataclasses.fields(cls)}
+    def from_dict(cls, data: Any) -> Params:
+        """Params from a parameter file's object: ``{section: {name: value}}``, sections and names
+        optional (defaults). Raises :class:`ParamsError` naming every bad section and field."""
+        if not isinstance(data, dict):
+            raise ParamsError(f"must be an object of sections ({', '.join(SECTIONS)}), got {_show(data)}")
+        problems: list[str] = []
         kwargs: dict[str, Any] = {}
-        types = {"perception": PerceptionParams, "table_rules": TableRules,
-                 "reasoning": ReasoningParams, "density": DensityParams}
         for key, value in data.items():
-            if key not in sections:
-                raise ValueError(f"unknown parameter section {key!r} (known: {', '.join(sections)})")
-            sub = types[key]
-            names = {f.name for f in dataclasses.fields(sub)}
-            unknown = set(value) - names
+            sub = SECTIONS.get(key) if isinstance(key, str) else None
+            if sub is None:
+                problems.append(f"{_show(key)}: unknown parameter section (known: {', '.join(SECTIONS)})")
+                continue
+            if not isinstance(value, dict):
+                problems.append(f"{key}: must be an object of parameters (got {_show(value)})")
+                continue
+            names = [f.name for f in dataclasses.fields(sub)]  # type: ignore[arg-type]
+            unknown = [k for k in value if k not in names]
+            for k in unknown:
+                close = difflib.get_close_matches(k, names, n=1) if isinstance(k, str) else []
+                problems.append(f"{key}.{_show(k) if not isinstance(k, str) else k[:40]}: unknown parameter"
+                                + (f" (did you mean {close[0]}?)" if close else ""))
             if unknown:
-                raise ValueError(f"unknown parameter(s) in {key}: {', '.join(sorted(unknown))}")
-            kwargs[key] = sub(**value)
+                continue
+            try:
+                kwargs[key] = sub(**value)
+            except ParamsError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise ParamsError("; ".join(problems))
         return cls(**kwargs)
 
     @classmethod
     def from_json(cls, path: str | Path) -> Params:
+        """Params from a parameter file: JSON, or TOML when the name ends in ``.toml``. Every
+        problem (unreadable, over 1 MiB, not JSON/TOML, NaN/Infinity, a bad field) raises
+        :class:`ParamsError` with one line that starts with the file's path."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: not a parameter file ({exc})") from exc
-        try:
-            return cls.from_dict(data)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: {exc}") from exc
+            return cls.from_dict(_read_params_file(path))
+        except ParamsError as exc:
+            raise ParamsError(f"{path}: {exc}") from None
+
+    from_file = from_json
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON (parameters must be finite numbers)")
+
+
+def _read_params_file(path: Path) -> Any:
+    """The parsed content of a parameter file (JSON or, by suffix, TOML); ParamsError otherwise."""
+    toml = path.suffix.lower() == ".toml"
+    what = "TOML" if toml else "JSON"
+    try:
+        info = path.stat()  # before opening: a FIFO or device would block or never end
+        if not stat.S_ISREG(info.st_mode):
+            raise ParamsError("not a parameter file (not a regular file)")
+        if info.st_size > MAX_PARAMS_FILE_BYTES:
+            raise ParamsError(f"not a parameter file ({info.st_size} bytes; at most {MAX_PARAMS_FILE_BYTES})")
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_PARAMS_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ParamsError(f"cannot read the parameter file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_PARAMS_FILE_BYTES:
+        raise ParamsError(f"not a parameter file (over {MAX_PARAMS_FILE_BYTES} bytes)")
+    try:
+        text = raw.decode("utf-8")
+        return tomllib.loads(text) if toml else json.loads(text, parse_constant=_refuse_constant)
+    except UnicodeDecodeError:
+        raise ParamsError(f"not a parameter file (not UTF-8 {what})") from None
+    except RecursionError:
+        raise ParamsError(f"not a parameter file ({what} nested too deeply)") from None
+    except ValueError as exc:  # JSONDecodeError, TOMLDecodeError, NaN/Infinity, 4300-digit ints
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ParamsError(f"not a parameter file (not {what}: {detail[:120]})") from None
 
 
 DEFAULT_DETECTOR_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "weights.pt"

@@ -6,6 +6,7 @@ nothing here imports viser.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -164,9 +165,13 @@ def parse_time(value: str, recording_start: float) -> float:
     """A time given as ISO 8601 or as seconds from the recording's start → epoch seconds."""
     value = value.strip()
     try:
-        return recording_start + float(value)
+        seconds = float(value)
     except ValueError:
         pass
+    else:
+        if not math.isfinite(seconds):
+            raise HcvizError(f"window: {value!r} is not a finite time")
+        return recording_start + seconds
     try:
         dt = datetime.fromisoformat(value.replace("Z", "+00:00"))
     except ValueError as exc:
@@ -188,16 +193,22 @@ def parse_window(spec: str, recording_start: float) -> tuple[float, float]:
 
 
 def select_sweeps(index: Sequence[Any], *, window: str | None = None, sweeps: int | None = None) -> list[int]:
-    """The sweep ids a `--window` or `--sweeps N` option selects (all when neither is given)."""
+    """The sweep ids a `--window` or `--sweeps N` option selects (all when neither is given).
+
+    The options are checked even when ``index`` is empty, so ``select_sweeps([], window=...,
+    sweeps=...)`` validates them before anything is read."""
     if window is not None and sweeps is not None:
         raise HcvizError("give either --window or --sweeps, not both")
+    if sweeps is not None and (isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 1):
+        raise HcvizError(f"--sweeps: must be an integer >= 1 (got {sweeps!r})")
+    start = min(s.start_ns for s in index) * 1e-9 if index else 0.0
+    window_s = None if window is None else parse_window(window, start)
     if not index:
         return []
     if sweeps is not None:
         return paper_subset(index, sweeps)
-    if window is not None:
-        start = min(s.start_ns for s in index) * 1e-9
-        t0, t1 = parse_window(window, start)
+    if window_s is not None:
+        t0, t1 = window_s
         return [s.sweep_id for s in index if t0 <= s.start_ns * 1e-9 <= t1]
     return [s.sweep_id for s in index]
 

@@ -12,7 +12,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
 from hcviz.errors import GeoJSONError
-from hcviz.io_util import atomic_write_text
+from hcviz.io_util import atomic_write_text, dumps_json
 
 MIN_AREA = 1e-6
 """A region polygon with less area (m²) is degenerate and rejected."""
@@ -116,4 +116,4 @@ def regions_geojson_from_polygons(items: list[tuple[str, Polygon, dict]]) -> dic
 
 def write_geojson(path: str | Path, fc: dict[str, Any]) -> None:
     """Write a FeatureCollection atomically (temp file + rename)."""
-    atomic_write_text(Path(path), json.dumps(fc, indent=1) + "\n")
+    atomic_write_text(Path(path), dumps_json(fc, indent=1) + "\n")

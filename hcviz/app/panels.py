@@ -21,7 +21,7 @@ import numpy as np
 from hcviz.app.paramfiles import MAX_PARAMS_BYTES
 from hcviz.app.security import UploadRefused, check_upload, limit_uploads
 from hcviz.app.state import DAY, LAYERS, PARAM_SPECS, AppAnalysis, AppState, Progress, get_param
-from hcviz.errors import HcvizError
+from hcviz.errors import HcvizError, ParamsError
 
 log = logging.getLogger("hcviz.app")
 
@@ -221,7 +221,11 @@ class Panels:
                 @handle.on_update
                 def _(_e: Any) -> None:
                     if self._user():
-                        st.set_param(key, handle.value)
+                        try:
+                            st.set_param(key, handle.value)
+                        except ParamsError as exc:  # a bad value from the page: say so, show the valid one
+                            st.notify("error", str(exc))
+                            self.show_params()
             bind()
 
         self.reset_params.on_click(lambda _e: st.reset_params())

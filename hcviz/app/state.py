@@ -27,7 +27,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from shapely.geometry import Point, Polygon
@@ -40,10 +40,10 @@ from hcviz.app.references import (  # re-exported: tests and layers import them 
     regions_from_geojson,
     regions_to_geojson,
 )
-from hcviz.errors import GeoJSONError, HcvizError
-from hcviz.io_util import atomic_write_text
+from hcviz.errors import GeoJSONError, HcvizError, ParamsError
+from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.observations import ObservationBatch
-from hcviz.params import Params, perception_hash
+from hcviz.params import Params, check_value, perception_hash
 
 log = logging.getLogger("hcviz.app")
 
@@ -101,19 +101,24 @@ def get_param(params: Params, key: str) -> Any:
 
 
 def with_param(params: Params, key: str, value: Any) -> Params:
-    """A copy of ``params`` with one ``section.name`` changed (type kept)."""
+    """A copy of ``params`` with one ``section.name`` changed (type kept, validated).
+
+    A GUI control's value (a key of :data:`SPEC_BY_KEY`) must be one of its choices, or a finite
+    number within its slider's [min, max] (an integer for an integer slider; ``3.0`` is 3); then
+    every field is checked as in a parameter file. A bad value raises :class:`ParamsError`
+    ``LABEL: section.name: what is wrong``; ``params`` itself never changes."""
     section, name = key.split(".")
     sub = getattr(params, section)
-    current = getattr(sub, name)
-    if isinstance(current, bool):
-        value = bool(value)
-    elif isinstance(current, int):
-        value = int(round(float(value)))
-    elif isinstance(current, float):
-        value = float(value)
-    elif isinstance(current, str):
-        value = str(value)
-    return dataclasses.replace(params, **{section: dataclasses.replace(sub, **{name: value})})
+    spec = SPEC_BY_KEY.get(key)
+    try:
+        if spec is not None:
+            kind = Literal[spec.choices] if spec.choices else (int if spec.is_int else float)
+            value, problem = check_value(kind, {"ge": spec.min, "le": spec.max}, value)
+            if problem is not None:
+                raise ParamsError(f"{key}: {problem}")
+        return dataclasses.replace(params, **{section: dataclasses.replace(sub, **{name: value})})
+    except ParamsError as exc:
+        raise ParamsError(f"{spec.label if spec is not None else key}: {exc}") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -593,7 +598,8 @@ class AppState:
     # -- parameters -----------------------------------------------------------------------------
 
     def set_param(self, key: str, value: Any) -> None:
-        """Change one parameter (``section.name``); redraws the regions, no reload."""
+        """Change one parameter (``section.name``); redraws the regions, no reload. A bad value
+        (see :func:`with_param`) raises :class:`ParamsError` and changes nothing."""
         if key not in SPEC_BY_KEY:
             raise KeyError(f"not a tunable parameter: {key}")
         with self._lock:
@@ -914,16 +920,6 @@ class AppState:
         """Write regions.geojson and summary.json into the export folder beside the recording."""
         out = self.export_dir()
         paths = {"regions": out / "regions.geojson", "summary": out / "summary.json"}
-        atomic_write_text(paths["regions"], json.dumps(self.regions_geojson(), indent=1))
-        atomic_write_text(paths["summary"], json.dumps(self.summary(), indent=2, default=_json_default))
+        atomic_write_text(paths["regions"], dumps_json(self.regions_geojson(), indent=1))
+        atomic_write_text(paths["summary"], dumps_json(self.summary(), indent=2, default=str))
         return paths
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-

@@ -14,7 +14,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from hcviz.errors import HcvizError
-from hcviz.io_util import atomic_write_text
+from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import TableRules
 from hcviz.sim.dynamics import SceneState
 from hcviz.sim.patrol import PlannedSweep, sweep_duration
@@ -122,7 +122,7 @@ def build_truth(world: World, sweeps: list[PlannedSweep], states: list[SceneStat
 
 def write_truth(path: str | Path, truth: dict[str, Any]) -> None:
     """Write the truth JSON atomically."""
-    atomic_write_text(Path(path), json.dumps(truth, separators=(",", ":")) + "\n")
+    atomic_write_text(Path(path), dumps_json(truth, separators=(",", ":")) + "\n")
 
 
 def read_truth(path: str | Path) -> dict[str, Any]:

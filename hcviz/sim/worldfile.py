@@ -16,7 +16,7 @@ import shapely
 from shapely.geometry import LineString, MultiLineString, Point, Polygon
 
 from hcviz.errors import WorldFileError
-from hcviz.io_util import atomic_write_text
+from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.sim.world import (
     ROOM_KINDS,
     SURFACE_KINDS,
@@ -78,7 +78,7 @@ def load_world(spec: str) -> World:
 
 def save_world(world: World, path: str | Path) -> None:
     """Write ``world`` as a JSON world file, atomically."""
-    atomic_write_text(Path(path), json.dumps(world_to_dict(world), indent=1) + "\n")
+    atomic_write_text(Path(path), dumps_json(world_to_dict(world), indent=1) + "\n")
 
 
 def world_to_dict(world: World) -> dict[str, Any]:

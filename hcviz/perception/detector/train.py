@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import torch
 
-from hcviz.io_util import atomic_write_text
+from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import DETECTOR_FLIP_TTA
 from hcviz.perception.detector.data import (
     CALIBRATION_OFFSET,
@@ -428,7 +428,7 @@ def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int =
     metrics["training"]["score_calibration"] = calibration
     metrics["evaluation"] = evaluate_detector(out_dir / "weights.pt", workers=workers, log=log,
                                               **({"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}))
-    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out_dir / "metrics.json", dumps_json(metrics, indent=2))
     return metrics
 
 
@@ -506,5 +506,5 @@ def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58,
                                                 "train_world_seeds": f"random:{1000 + seed * 100000}.."},
         "evaluation": ev, "total_seconds": time.perf_counter() - t_start,
     }
-    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out_dir / "metrics.json", dumps_json(metrics, indent=2))
     return metrics
