@@ -55,6 +55,9 @@ class PlanePiece:
 
 RANSAC_BATCH = 32
 """Plane hypotheses scored together by :func:`_ransac` (one (N, batch) distance array at a time)."""
+RANSAC_SCORE_POINTS = 8192
+"""Hypotheses are scored on at most this many points (a seeded draw); the winner's inliers are
+then taken from all the points."""
 
 
 def _ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -68,9 +71,10 @@ def _ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np
     Here every draw comes from ``np.random.default_rng([params.ransac_seed, seed])``:
     ``params.ransac_iterations`` triples of points are drawn at once, scored in batches of
     :data:`RANSAC_BATCH` with element-wise numpy (no BLAS reduction whose order could depend on
-    threads); the hypothesis with most inliers wins (the first one on a tie), the plane is refitted
-    to its inliers by least squares and the inliers are those within ``params.ransac_distance`` of
-    the refitted plane.
+    threads) on a seeded draw of at most :data:`RANSAC_SCORE_POINTS` points (Open3D stops early
+    instead; scoring every point would cost ~10x its time); the hypothesis with most inliers wins
+    (the first one on a tie), the plane is refitted to its inliers among all the points by least
+    squares and the inliers are those within ``params.ransac_distance`` of the refitted plane.
     """
     pts = np.asarray(points, dtype=np.float64)
     n = len(pts)
@@ -79,8 +83,9 @@ def _ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np
     rng = np.random.default_rng([int(params.ransac_seed), int(seed) & 0xFFFFFFFF])
     centre = pts.mean(axis=0)
     c = pts - centre  # planes through the centred cloud: d stays small, float32 loses nothing
-    x, y, z = (np.ascontiguousarray(c[:, k], dtype=np.float32)[:, None] for k in range(3))
     tri = rng.integers(0, n, size=(int(params.ransac_iterations), 3))
+    score = c if n <= RANSAC_SCORE_POINTS else c[np.sort(rng.choice(n, RANSAC_SCORE_POINTS, replace=False))]
+    x, y, z = (np.ascontiguousarray(score[:, k], dtype=np.float32)[:, None] for k in range(3))
     p0, p1, p2 = c[tri[:, 0]], c[tri[:, 1]], c[tri[:, 2]]
     normals = np.cross(p1 - p0, p2 - p0)
     norm = np.linalg.norm(normals, axis=1)
