@@ -6,6 +6,7 @@ The truth file is read here only; perception never sees it.
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -201,6 +202,12 @@ def evaluate_recording(
     from hcviz.recording.reader import RecordingReader
 
     recording = Path(recording)
+    ref_polys: list[Polygon] | None = None
+    if reference is not None:  # checked before any work; repairs are noted on stderr
+        notes: list[str] = []
+        ref_polys = [p for _, p in read_regions_geojson(reference, notes=notes)]
+        for text in notes:
+            print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
     truth_data = load_truth(truth_path)
     index = RecordingReader(recording).sweep_index()
@@ -208,9 +215,7 @@ def evaluate_recording(
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")
     report = process_recording(recording, params, sweep_ids=ids, progress=progress)
-    if reference is not None:
-        ref_polys = [p for _, p in read_regions_geojson(reference)]
-    else:
+    if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
     store = store_for(recording, readonly=True)
     try:

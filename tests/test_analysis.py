@@ -253,7 +253,8 @@ def test_geojson_ids_from_properties_or_index(tmp_path: Path) -> None:
     (json.dumps(fc({"type": "Polygon", "coordinates": []})), "no coordinates"),
     (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1]]]})), "at least 3 positions"),
     (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1], [2, 2], [0, 0]]]})), "degenerate"),
-    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1], [1, 0], [0, 1], [0, 0]]]})), "not valid"),
+    # a bow-tie is repaired (tests/test_references.py); a spike with no area left is refused
+    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]]]})), "not valid"),
     (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], ["a", 1], [1, 0], [0, 0]]]})), "not [x, y]"),
     ('{"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Polygon", '
      '"coordinates": [[[0, 0], [NaN, 1], [1, 0], [0, 0]]]}}]}', "non-finite"),

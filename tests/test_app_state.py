@@ -183,7 +183,7 @@ def test_import_and_export_geojson(state: AppState) -> None:
     assert len(state.book.regions) == 2 and len({r.id for r in state.book.regions}) == 2
     out = state.export_reference()
     assert [f["properties"]["label"] for f in out["features"]] == ["kitchen", "kitchen"]
-    with pytest.raises(GeoJSONError, match="not a Polygon"):
+    with pytest.raises(GeoJSONError, match="expected Polygon"):
         state.import_reference({"type": "FeatureCollection", "features": [
             {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}}]})
     assert len(state.book.regions) == 2

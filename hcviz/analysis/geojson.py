@@ -1,14 +1,43 @@
-"""Reading and writing region GeoJSON (FeatureCollections of Polygons in map metres)."""
+"""Reading and writing region GeoJSON (FeatureCollections of Polygons in map metres).
+
+One parser, one set of rules, for every reader of region GeoJSON: the CLI's ``--reference``
+(:func:`read_regions_geojson`), the app's reference file and uploads
+(``hcviz.app.references`` wraps :func:`parse_region_features`).
+
+Rules (every message is one line that names the source and the feature index):
+
+* the document is a FeatureCollection of at most :data:`MAX_FEATURES` Features, each with a
+  ``Polygon`` geometry (other geometry types are refused);
+* every position is ``[x, y, ...]`` of finite numbers (``bool`` is not a number) with
+  ``|x|, |y| <=`` :data:`MAX_COORD` metres; at most :data:`MAX_VERTICES` positions per polygon
+  (all rings together); every ring has at least 3 distinct positions (closing position optional);
+* holes (interior rings) are kept, everywhere: in the CLI's scoring, in the app's regions and in
+  what the app saves;
+* a polygon that is not valid (a self-intersecting "bow-tie", a hole crossing the shell…) is
+  repaired with :func:`shapely.make_valid`, keeping the largest polygon part, and a note says so;
+  one with no area left after that is refused, as is a degenerate (zero-area) one;
+* ``properties`` is an object or null; the feature's ``id`` (else ``properties.id``) and
+  ``properties.label`` (else ``name``) are strings or finite numbers; longer than
+  :data:`MAX_TEXT` characters they are truncated, control characters become spaces (with a note).
+
+A refused feature raises :class:`~hcviz.errors.GeoJSONError`, or with ``drop_invalid=True`` is
+left out with a note (the app does that when it reads its own file, so that one bad region does
+not cost the others). Problems with the document itself (not JSON, not a FeatureCollection, too
+many features) always raise.
+"""
 
 from __future__ import annotations
 
 import json
 import math
+import unicodedata
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 from hcviz.errors import GeoJSONError
@@ -16,84 +45,253 @@ from hcviz.io_util import atomic_write_text, dumps_json
 
 MIN_AREA = 1e-6
 """A region polygon with less area (m²) is degenerate and rejected."""
+MAX_COORD = 1e5
+"""Largest accepted |x| or |y| (m): a sane map extent (100 km)."""
+MAX_FEATURES = 2000
+"""Most features in one FeatureCollection."""
+MAX_VERTICES = 10_000
+"""Most positions in one polygon (all its rings together)."""
+MAX_TEXT = 200
+"""Longest id or label (characters); longer ones are truncated with a note."""
+
+Ring = list[tuple[float, float]]
 
 
-def _ring(path: str, i: int, ring: Any, which: str) -> list[tuple[float, float]]:
+def one_line(text: str, limit: int = 300) -> str:
+    """``text`` without control characters (newlines become spaces), at most ``limit`` characters."""
+    out = "".join(" " if unicodedata.category(c) in ("Cc", "Zl", "Zp") else c for c in str(text))
+    return out if len(out) <= limit else out[: limit - 1] + "…"
+
+
+@dataclass(frozen=True)
+class RegionFeature:
+    """One parsed region: its valid polygon, its rings as floats, and its names as given."""
+
+    index: int
+    """Position of the feature in the FeatureCollection."""
+    polygon: Polygon
+    shell: Ring
+    """Exterior ring, not closed (the given order, or the repaired polygon's)."""
+    holes: list[Ring]
+    """Interior rings, not closed."""
+    id: str | None
+    """The feature's ``id``, else ``properties.id``; None when neither is given."""
+    label: str | None
+    """``properties.label``, else ``properties.name``; None when neither is given."""
+
+
+def _largest_polygon(geom: BaseGeometry) -> tuple[Polygon | None, float]:
+    """The largest Polygon inside ``geom`` (any collection) and the total polygonal area."""
+    if isinstance(geom, Polygon):
+        return (None if geom.is_empty else geom), float(geom.area)
+    best: Polygon | None = None
+    total = 0.0
+    for part in getattr(geom, "geoms", ()):
+        p, a = _largest_polygon(part)
+        total += a
+        if p is not None and (best is None or p.area > best.area):
+            best = p
+    return best, total
+
+
+def _open(ring: Ring) -> Ring:
+    return ring[:-1] if len(ring) >= 2 and ring[0] == ring[-1] else ring
+
+
+def region_polygon(shell: Ring, holes: list[Ring], where: str,
+                   notes: list[str]) -> tuple[Ring, list[Ring], Polygon]:
+    """Check the rings of one region and return ``(shell, holes, polygon)``, valid and of area.
+
+    Rings are lists of float ``(x, y)``; a closing position is dropped. Invalid polygons are
+    repaired (largest part of :func:`shapely.make_valid`, a note appended to ``notes``);
+    anything else wrong raises :class:`GeoJSONError` starting with ``where``.
+    """
+    rings = [shell, *holes]
+    n = sum(len(r) for r in rings)
+    if n > MAX_VERTICES:
+        raise GeoJSONError(f"{where}: polygon has {n} positions, more than {MAX_VERTICES}")
+    for ring in rings:
+        for x, y in ring:
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise GeoJSONError(f"{where}: polygon has a non-finite coordinate")
+            if abs(x) > MAX_COORD or abs(y) > MAX_COORD:
+                raise GeoJSONError(f"{where}: coordinate ({x:.6g}, {y:.6g}) is outside the map extent "
+                                   f"(|x|, |y| <= {MAX_COORD:g} m)")
+    shell = _open([(float(x), float(y)) for x, y in shell])
+    holes = [_open([(float(x), float(y)) for x, y in h]) for h in holes]
+    for which, ring in (("exterior", shell), *(("interior", h) for h in holes)):
+        if len(ring) < 3:
+            raise GeoJSONError(f"{where}: {which} ring needs at least 3 positions")
+    try:
+        poly = Polygon(shell, holes)
+    except (ValueError, shapely.errors.ShapelyError) as exc:
+        raise GeoJSONError(f"{where}: polygon cannot be built ({one_line(str(exc), 120)})") from exc
+    if poly.is_empty or poly.convex_hull.area < MIN_AREA:
+        raise GeoJSONError(f"{where}: polygon is degenerate (area {poly.area:.3g} m²)")
+    if not poly.is_valid:
+        reason = one_line(shapely.is_valid_reason(poly), 120)
+        best, total = _largest_polygon(shapely.make_valid(poly))
+        if best is None or best.area < MIN_AREA or not best.is_valid:
+            raise GeoJSONError(f"{where}: polygon is not valid ({reason}) and has no area left once repaired")
+        best = orient(best, 1.0)
+        notes.append(f"{where}: polygon was not valid ({reason}); repaired, kept the largest part "
+                     f"({best.area:.3g} of {total:.3g} m²)")
+        poly = best
+        shell = [(float(x), float(y)) for x, y in poly.exterior.coords][:-1]
+        holes = [[(float(x), float(y)) for x, y in r.coords][:-1] for r in poly.interiors]
+    if poly.area < MIN_AREA:
+        raise GeoJSONError(f"{where}: polygon is degenerate (area {poly.area:.3g} m²)")
+    return shell, holes, poly
+
+
+def clean_text(value: Any, where: str, what: str, notes: list[str]) -> str | None:
+    """An id or label: a string or finite number → at most :data:`MAX_TEXT` printable characters."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise GeoJSONError(f"{where}: {what} must be a string or a number (got {type(value).__name__})")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise GeoJSONError(f"{where}: {what} is not a finite number")
+    if isinstance(value, int) and abs(value) >= 10 ** MAX_TEXT:
+        raise GeoJSONError(f"{where}: {what} is a number of more than {MAX_TEXT} digits")
+    text = value if isinstance(value, str) else str(value)
+    cleaned = "".join(" " if unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") else c for c in text)
+    if cleaned != text:
+        notes.append(f"{where}: {what} had control characters, replaced by spaces")
+    if len(cleaned) > MAX_TEXT:
+        notes.append(f"{where}: {what} is {len(cleaned)} characters long; truncated to {MAX_TEXT}")
+        cleaned = cleaned[:MAX_TEXT]
+    return cleaned
+
+
+def _ring(where: str, ring: Any, which: str) -> Ring:
     if not isinstance(ring, list) or len(ring) < 3:
-        raise GeoJSONError(f"{path}: feature {i}: {which} ring needs at least 3 positions")
+        raise GeoJSONError(f"{where}: {which} ring needs at least 3 positions")
+    if len(ring) > MAX_VERTICES + 1:
+        raise GeoJSONError(f"{where}: {which} ring has {len(ring)} positions, more than {MAX_VERTICES}")
     out = []
     for pos in ring:
         if (not isinstance(pos, (list, tuple)) or len(pos) < 2
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos[:2])):
-            raise GeoJSONError(f"{path}: feature {i}: {which} ring has a position that is not [x, y]: {pos!r}"[:200])
-        x, y = float(pos[0]), float(pos[1])
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise GeoJSONError(f"{path}: feature {i}: {which} ring has a non-finite coordinate")
-        out.append((x, y))
+            raise GeoJSONError(one_line(f"{where}: {which} ring has a position that is not [x, y]: {pos!r}", 200))
+        xy = []
+        for v in pos[:2]:
+            if isinstance(v, int) and abs(v) > MAX_COORD:
+                raise GeoJSONError(f"{where}: {which} ring has a coordinate outside the map extent "
+                                   f"(|x|, |y| <= {MAX_COORD:g} m)")
+            xy.append(float(v))
+        if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
+            raise GeoJSONError(f"{where}: {which} ring has a non-finite coordinate")
+        out.append((xy[0], xy[1]))
     return out
 
 
-def parse_regions(data: Any, path: str = "<geojson>") -> list[tuple[str, Polygon]]:
-    """The (id, polygon) pairs of a parsed GeoJSON FeatureCollection of Polygons."""
+def _feature(source: str, i: int, feat: Any, notes: list[str]) -> RegionFeature:
+    where = f"{source}: feature {i}"
+    if not isinstance(feat, dict) or feat.get("type") != "Feature":
+        raise GeoJSONError(f"{where}: not a GeoJSON Feature")
+    geom = feat.get("geometry")
+    if not isinstance(geom, dict):
+        raise GeoJSONError(f"{where}: has no geometry")
+    gtype = geom.get("type")
+    if gtype != "Polygon":
+        shown = one_line(gtype, 40) if isinstance(gtype, str) else type(gtype).__name__
+        raise GeoJSONError(f"{where}: geometry is {shown}, expected Polygon")
+    coords = geom.get("coordinates")
+    if not isinstance(coords, list) or not coords:
+        raise GeoJSONError(f"{where}: Polygon has no coordinates")
+    props = feat.get("properties")
+    if props is not None and not isinstance(props, dict):
+        raise GeoJSONError(f"{where}: properties must be an object or null (got {type(props).__name__})")
+    props = props or {}
+    shell = _ring(where, coords[0], "exterior")
+    holes = [_ring(where, h, "interior") for h in coords[1:]]
+    local: list[str] = []
+    shell, holes, poly = region_polygon(shell, holes, where, local)
+    ident = feat.get("id")
+    ident = clean_text(ident if ident is not None else props.get("id"), where, "id", local)
+    label = props.get("label")
+    label = clean_text(label if label is not None else props.get("name"), where, "label", local)
+    notes.extend(local)
+    return RegionFeature(i, poly, shell, holes, ident or None, label)
+
+
+def parse_region_features(data: Any, source: str = "<geojson>", *, notes: list[str] | None = None,
+                          drop_invalid: bool = False) -> list[RegionFeature]:
+    """The regions of a parsed GeoJSON FeatureCollection, by the rules in this module's docstring.
+
+    ``notes`` (when given) receives one line per repair, truncation or (``drop_invalid``) dropped
+    feature; the caller shows them (the app as warnings, the CLI on stderr).
+    """
+    notes = [] if notes is None else notes
+    source = one_line(source, 200)
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
         got = data.get("type") if isinstance(data, dict) else type(data).__name__
-        raise GeoJSONError(f"{path}: not a GeoJSON FeatureCollection (type is {got!r})")
+        got = one_line(got, 40) if isinstance(got, str) else got
+        raise GeoJSONError(f"{source}: not a GeoJSON FeatureCollection (type is {got!r})")
     features = data.get("features")
     if not isinstance(features, list):
-        raise GeoJSONError(f"{path}: FeatureCollection has no 'features' list")
-    out: list[tuple[str, Polygon]] = []
-    seen: set[str] = set()
+        raise GeoJSONError(f"{source}: FeatureCollection has no 'features' list")
+    if len(features) > MAX_FEATURES:
+        raise GeoJSONError(f"{source}: {len(features)} features, more than {MAX_FEATURES}")
+    out: list[RegionFeature] = []
     for i, feat in enumerate(features):
-        if not isinstance(feat, dict) or feat.get("type") != "Feature":
-            raise GeoJSONError(f"{path}: feature {i}: not a GeoJSON Feature")
-        geom = feat.get("geometry")
-        if not isinstance(geom, dict):
-            raise GeoJSONError(f"{path}: feature {i}: has no geometry")
-        gtype = geom.get("type")
-        if gtype != "Polygon":
-            raise GeoJSONError(f"{path}: feature {i}: geometry is {gtype}, expected Polygon")
-        coords = geom.get("coordinates")
-        if not isinstance(coords, list) or not coords:
-            raise GeoJSONError(f"{path}: feature {i}: Polygon has no coordinates")
-        shell = _ring(path, i, coords[0], "exterior")
-        holes = [_ring(path, i, h, "interior") for h in coords[1:]]
-        poly = Polygon(shell, holes)
-        if poly.convex_hull.area < MIN_AREA:
-            raise GeoJSONError(f"{path}: feature {i}: polygon is degenerate (area {poly.area:.3g} m²)")
-        if not poly.is_valid:
-            reason = shapely.is_valid_reason(poly)
-            raise GeoJSONError(f"{path}: feature {i}: polygon is not valid ({reason})")
-        if poly.area < MIN_AREA:
-            raise GeoJSONError(f"{path}: feature {i}: polygon is degenerate (area {poly.area:.3g} m²)")
-        props = feat.get("properties") if isinstance(feat.get("properties"), dict) else {}
-        ident = feat.get("id", props.get("id", props.get("label", props.get("name", i))))
-        ident = str(ident)
-        if ident in seen:
-            ident = f"{ident}#{i}"
-        seen.add(ident)
-        out.append((ident, poly))
+        try:
+            out.append(_feature(source, i, feat, notes))
+        except GeoJSONError as exc:
+            if not drop_invalid:
+                raise
+            notes.append(f"{exc}; left out")
     return out
 
 
-def read_regions_geojson(path: str | Path) -> list[tuple[str, Polygon]]:
+def parse_regions(data: Any, path: str = "<geojson>", *,
+                  notes: list[str] | None = None) -> list[tuple[str, Polygon]]:
+    """The (id, polygon) pairs of a parsed GeoJSON FeatureCollection of Polygons.
+
+    The id is the feature's ``id``, else its ``properties.id``/``label``/``name``, else its index;
+    repeated ids get ``#index``. Rules and notes as :func:`parse_region_features` (strict).
+    """
+    out: list[tuple[str, Polygon]] = []
+    seen: set[str] = set()
+    for f in parse_region_features(data, path, notes=notes):
+        ident = f.id if f.id is not None else f.label if f.label else str(f.index)
+        if ident in seen:
+            ident = f"{ident}#{f.index}"
+        seen.add(ident)
+        out.append((ident, f.polygon))
+    return out
+
+
+def loads_geojson(text: str | bytes, source: str) -> Any:
+    """``json.loads`` with a one-line :class:`GeoJSONError` naming ``source`` for anything that fails."""
+    source = one_line(source, 200)
+    try:
+        if isinstance(text, bytes):
+            text = text.decode("utf-8")
+        return json.loads(text)
+    except UnicodeDecodeError as exc:
+        raise GeoJSONError(f"{source}: not UTF-8 text") from exc
+    except json.JSONDecodeError as exc:
+        raise GeoJSONError(f"{source}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
+    except (ValueError, RecursionError) as exc:
+        raise GeoJSONError(f"{source}: invalid JSON ({one_line(str(exc), 120)})") from exc
+
+
+def read_regions_geojson(path: str | Path, *, notes: list[str] | None = None) -> list[tuple[str, Polygon]]:
     """Read a FeatureCollection of Polygons → [(id or label, polygon)].
 
     The id is the feature's ``id``, else its ``properties.id``/``label``/``name``, else its index.
-    Anything else (other geometry types, invalid JSON, degenerate or self-intersecting polygons)
-    raises :class:`~hcviz.errors.GeoJSONError` with a one-line message naming the file.
+    Anything else (other geometry types, invalid JSON, degenerate polygons…) raises
+    :class:`~hcviz.errors.GeoJSONError` with a one-line message naming the file; invalid polygons
+    are repaired with a line in ``notes`` (see the module docstring).
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_bytes()
     except OSError as exc:
         raise GeoJSONError(f"{p}: cannot read ({exc.strerror or exc})") from exc
-    except UnicodeDecodeError as exc:
-        raise GeoJSONError(f"{p}: not UTF-8 text") from exc
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise GeoJSONError(f"{p}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
-    return parse_regions(data, str(p))
+    return parse_regions(loads_geojson(text, str(p)), str(p), notes=notes)
 
 
 def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:

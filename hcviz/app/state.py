@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import logging
 import threading
 import time
@@ -30,8 +29,9 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Point
 
+from hcviz.analysis.geojson import loads_geojson, one_line
 from hcviz.app.paramfiles import ParamFolder, params_from_bytes
 from hcviz.app.references import (  # re-exported: tests and layers import them from here
     ReferenceBook,
@@ -691,22 +691,25 @@ class AppState:
         self._emit("draft", [])
 
     def finish_draft(self, label: str | None = None) -> RefRegion | None:
-        """Close the polygon being drawn into a reference region (saved at once)."""
+        """Close the polygon being drawn into a reference region (saved at once).
+
+        An outline that crosses itself is repaired (its largest part kept) with a warning; one
+        that cannot be (no area) is refused with a warning and the draft stays for an undo.
+        """
         with self._lock:
             pts = list(self.draft)
             if len(pts) < 3:
                 self.notify("warning", "a reference region needs at least 3 points")
                 return None
-            poly = Polygon(pts)
-            if not poly.is_valid:
-                fixed = poly.buffer(0)
-                if fixed.geom_type != "Polygon" or fixed.is_empty:
-                    self.notify("warning", "the drawn outline crosses itself; undo a point and try again")
-                    return None
-                pts = list(fixed.exterior.coords)[:-1]
-            region = self.book.add(pts, label if label is not None else self.draft_label)
+            try:
+                region = self.book.add(pts, label if label is not None else self.draft_label)
+            except GeoJSONError as exc:
+                self._book_notes()
+                self.notify("warning", f"{exc}; undo a point and try again")
+                return None
             self.draft = []
             self.selected = region.id
+        self._book_notes()
         self._emit("draft", [])
         self._reference_changed()
         self._emit("selection", self.selected)
@@ -729,42 +732,58 @@ class AppState:
         self.select_reference(rid)
         return rid
 
-    def rename_reference(self, rid: str, label: str) -> None:
-        self.book.rename(rid, label)
+    def _book_edit(self, what: str, edit: Callable[[], None]) -> bool:
+        """Run one edit of the book; a refusal or a region gone (merged away) is a warning, not a raise."""
+        try:
+            edit()
+            ok = True
+        except GeoJSONError as exc:
+            self.notify("warning", str(exc))
+            ok = False
+        except (KeyError, IndexError) as exc:
+            self.notify("warning", f"cannot {what}: no such reference region or vertex ({exc})")
+            ok = False
+        self._book_notes()
         self._reference_changed()
+        return ok
+
+    def rename_reference(self, rid: str, label: str) -> None:
+        self._book_edit(f"rename {rid}", lambda: self.book.rename(rid, label))
 
     def delete_reference(self, rid: str) -> None:
-        self.book.delete(rid)
-        with self._lock:
-            if self.selected == rid:
-                self.selected = None
-        self._reference_changed()
-        self._emit("selection", self.selected)
+        self._book_edit(f"delete {rid}", lambda: self.book.delete(rid))
 
-    def move_vertex(self, rid: str, index: int, x: float, y: float) -> None:
-        self.book.move_vertex(rid, index, (x, y))
-        self._reference_changed()
+    def move_vertex(self, rid: str, index: int, x: float, y: float) -> bool:
+        """Move one vertex (saved at once); False, with a warning, when the move is refused (the
+        outline would cross itself or lose its area): the region stays as it was."""
+        return self._book_edit(f"move a vertex of {rid}", lambda: self.book.move_vertex(rid, index, (x, y)))
 
     def import_reference(self, data: bytes | str | dict, *, replace: bool = False, source: str = "upload") -> int:
-        """Add (or replace with) the regions of a GeoJSON; returns how many were imported."""
+        """Add (or replace with) the regions of a GeoJSON; returns how many were imported.
+
+        The rules are those of :mod:`hcviz.analysis.geojson`: a refused upload raises
+        :class:`GeoJSONError` (also shown as an error) and changes nothing; repairs are warnings.
+        """
+        source = one_line(source, 200)
+        notes: list[str] = []
         try:
-            obj = data if isinstance(data, dict) else json.loads(data)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            self.notify("error", f"{source}: not JSON ({exc})")
-            raise GeoJSONError(f"{source}: not JSON ({exc})") from exc
-        try:
-            regions = regions_from_geojson(obj, source)
+            obj = data if isinstance(data, dict) else loads_geojson(data, source)
+            regions = regions_from_geojson(obj, source, notes=notes)
+            with self._lock:
+                current = [] if replace else self.book.snapshot()
+                used = {r.id for r in current}
+                for r in regions:
+                    if r.id in used:
+                        r.id = f"{r.id[:180]}-imp{uuid.uuid4().hex[:4]}"
+                    used.add(r.id)
+                self.book.replace(current + regions)
         except GeoJSONError as exc:
+            self._book_notes()
             self.notify("error", str(exc))
             raise
-        with self._lock:
-            current = [] if replace else self.book.snapshot()
-            used = {r.id for r in current}
-            for r in regions:
-                if r.id in used:
-                    r.id = f"{r.id}-imp{uuid.uuid4().hex[:4]}"
-                used.add(r.id)
-            self.book.replace(current + regions)
+        for text in notes:
+            self.notify("warning", text)
+        self._book_notes()
         self._reference_changed()
         self.notify("info", f"imported {len(regions)} reference region(s) from {source}")
         return len(regions)
@@ -772,8 +791,29 @@ class AppState:
     def export_reference(self) -> dict[str, Any]:
         return regions_to_geojson(self.book.snapshot())
 
+    def refresh_reference(self) -> bool:
+        """Merge the reference file when it changed on disk (see :class:`ReferenceBook`); True when
+        the regions changed. Cheap (one ``stat``) when it did not; the recompute worker calls it
+        while idle, every edit does too."""
+        changed = self.book.refresh()
+        self._book_notes()
+        if changed:
+            self._reference_changed()
+        return changed
+
+    def _book_notes(self) -> None:
+        for level, text in self.book.take_notes():
+            self.notify(level, text)
+
     def _reference_changed(self) -> None:
-        self._emit("reference", self.book.snapshot())
+        regions = self.book.snapshot()
+        with self._lock:
+            gone = self.selected is not None and all(r.id != self.selected for r in regions)
+            if gone:
+                self.selected = None
+        self._emit("reference", regions)
+        if gone:
+            self._emit("selection", None)
         self.request_recompute()
 
     # -- recompute ------------------------------------------------------------------------------
@@ -803,12 +843,20 @@ class AppState:
     def _work_loop(self) -> None:
         while not self._stop.is_set():
             with self._cond:
-                while not self._dirty and not self._stop.is_set():
+                if not self._dirty and not self._stop.is_set():
                     self._cond.wait(timeout=0.5)
                 if self._stop.is_set():
                     return
-                self._dirty = False
-                self._busy = True
+                idle = not self._dirty
+                if not idle:
+                    self._dirty = False
+                    self._busy = True
+            if idle:  # pick up a hand edit of the reference file (one stat when there is none)
+                try:
+                    self.refresh_reference()
+                except Exception:  # never let it stop the worker
+                    log.exception("reference refresh failed")
+                continue
             try:
                 self.recompute_now()
             except Exception as exc:
