@@ -384,11 +384,9 @@ def test_corrupt_chunk(tmp_path: Path, default_rec) -> None:
     bad.write_bytes(bytes(data))
     r = RecordingReader(bad)
     assert r.has_index  # the summary is intact
-    got = []
-    with pytest.raises(RecordingError, match="after 1 complete sweeps"):
-        for sw in r.sweeps():
-            got.append(sw.sweep_id)
-    assert got == [0]
+    got = list(r.sweeps())  # the damage costs only the sweep in it (more in test_recording_damage.py)
+    assert [sw.sweep_id for sw in got] == [0, 2] and list(r.unreadable) == [1]
+    _check_against_truth(got, truth)
     _check_against_truth([r.read_sweep(2)], truth)  # seeks past the damage
     with pytest.raises(RecordingError, match=r"corrupt chunk at byte \d+"):
         r.read_sweep(1)

@@ -5,11 +5,18 @@ non-seeking ``StreamReader``), keeps only the undecoded messages of the sweep in
 decodes images only for the sweeps asked for. A file without a summary (a recording cut short)
 still reads up to the break. With a summary, :meth:`read_sweep` and ``sweeps(ids)`` seek to a
 sweep's time range through the MCAP chunk index. See docs/recording-format.md.
+
+Damage is contained: a chunk that fails its CRC or does not decompress costs only the sweeps whose
+time range it overlaps (:attr:`RecordingReader.unreadable`); the chunks after it are read (through
+the chunk index when the summary is intact, else by scanning forward for the next chunk record that
+parses, decompresses and passes its CRC).
 """
 
 from __future__ import annotations
 
 import bisect
+import io
+import mmap
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -18,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, DataEnd, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -85,6 +93,74 @@ class _RecoveredIndex:
     channels: dict[int, Channel]
     chunk_indexes: list[_ChunkRef]
     usable: bool = True
+
+
+@dataclass(frozen=True)
+class Damage:
+    """A corrupt chunk: where it starts, the log-time range it held (as far as known) and why."""
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+
+    def overlaps(self, start_ns: int, end_ns: int) -> bool:
+        return self.start_ns <= end_ns and self.end_ns >= start_ns
+
+    def describe(self) -> str:
+        return f"corrupt chunk at byte {self.offset} ({self.reason})"
+
+
+_CHUNK_COMPRESSIONS = (b"", b"zstd", b"lz4")
+_MAX_OPCODE = 0x0F
+
+
+def _chunk_at(buf: Any, p: int) -> Chunk | None:
+    """The chunk record starting at byte ``p`` of ``buf`` if one that parses, decompresses and
+    passes its CRC starts there, else None (cheap header checks first)."""
+    size = len(buf)
+    if buf[p] != Opcode.CHUNK or p + 9 + 40 > size:
+        return None
+    (length,) = struct.unpack_from("<Q", buf, p + 1)
+    body = p + 9
+    if length < 40 or body + length > size:
+        return None
+    # start, end, uncompressed size (u64), CRC, compression length (u32), compression, data length
+    start, end, usize, _crc, clen = struct.unpack_from("<QQQII", buf, body)
+    if start > end or clen > 8 or usize > 1 << 34 or bytes(buf[body + 32:body + 32 + clen]) not in _CHUNK_COMPRESSIONS:
+        return None
+    (dlen,) = struct.unpack_from("<Q", buf, body + 32 + clen)
+    if 32 + clen + 8 + dlen != length:
+        return None
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[body:body + length]))))
+        breakup_chunk(chunk, validate_crc=True)
+    except Exception:  # noqa: BLE001 - not a chunk after all
+        return None
+    return chunk
+
+
+def _next_chunk(path: Path, start: int) -> tuple[int, Chunk] | None:
+    """The first intact chunk record at or after byte ``start`` of the file (a forward scan)."""
+    with open(path, "rb") as fh:
+        if fh.seek(0, 2) <= start:
+            return None
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            p = mm.find(bytes([Opcode.CHUNK]), start)
+            while p >= 0:
+                chunk = _chunk_at(mm, p)
+                if chunk is not None:
+                    return p, chunk
+                p = mm.find(bytes([Opcode.CHUNK]), p + 1)
+    return None
+
+
+class _Unreadable(Exception):
+    """A sweep overlaps a corrupt chunk."""
+
+    def __init__(self, damage: Damage) -> None:
+        super().__init__(damage.describe())
+        self.damage = damage
 
 
 class _Broken(Exception):
@@ -196,6 +272,10 @@ class RecordingReader:
         self._static: list[tuple[str, str, np.ndarray]] | None = None
         self.truncation: str | None = None
         """Set when a scan met the end of a truncated/corrupt file (a one-line description)."""
+        self.damage: list[Damage] = []
+        """Corrupt chunks met so far (skipped; the reading went on after them)."""
+        self.unreadable: dict[int, str] = {}
+        """Sweeps asked for that overlap a corrupt chunk (not yielded) → why, one line."""
         if not self.path.is_file():
             raise RecordingError(f"{self.path}: no such recording file")
         with open(self.path, "rb") as fh:
@@ -317,44 +397,92 @@ class RecordingReader:
                     return role
         return None
 
+    def _note_damage(self, offset: int, start_ns: int, end_ns: int, reason: str) -> Damage:
+        for d in self.damage:
+            if d.offset == offset:
+                return d
+        d = Damage(int(offset), int(start_ns), int(end_ns), reason)
+        self.damage.append(d)
+        return d
+
+    def _damage_in(self, start_ns: int, end_ns: int) -> Damage | None:
+        """The first corrupt chunk met so far that overlaps [start_ns, end_ns]."""
+        return next((d for d in self.damage if d.overlaps(start_ns, end_ns)), None)
+
+    def unaccounted_damage(self) -> list[Damage]:
+        """Corrupt chunks that overlap no sweep of the index (e.g. a lost sweep marker: the sweep
+        it ended is not even in the index)."""
+        index = self.sweep_index()
+        return [d for d in self.damage if not any(d.overlaps(i.start_ns, i.end_ns) for i in index)]
+
     def _stream_messages(
         self, collect: _RecoveredIndex | None = None
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """Every message in file order, without seeking; raises _Broken at a truncation or a
-        corrupt record (chunk CRCs are checked). ``collect`` gathers a chunk index on the way."""
+        corrupt record after which no intact chunk follows. A chunk that fails its CRC or its
+        decompression is skipped (noted in :attr:`damage`); a record that does not parse is
+        skipped by scanning forward to the next intact chunk. ``collect`` gathers a chunk index on
+        the way."""
         schemas: dict[int, Schema] = collect.schemas if collect is not None else {}
         chans: dict[int, Channel] = collect.channels if collect is not None else {}
+        last_t = 0
+        resume = 0
         with open(self.path, "rb") as fh:
-            it = iter(StreamReader(fh, emit_chunks=True).records)
             while True:
-                offset = fh.tell()
-                try:
-                    rec = next(it)
-                    recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else (rec,)
-                except StopIteration:
-                    return
-                except Exception as e:  # noqa: BLE001 - any parse failure is a break in the file
-                    raise _Broken(fh.tell(), f"{type(e).__name__}: {e}".strip()) from None
-                if collect is not None:
-                    if isinstance(rec, Chunk):
-                        ids = {r.channel_id: 0 for r in recs if isinstance(r, Message)}
-                        if ids:
-                            collect.chunk_indexes.append(
-                                _ChunkRef(offset, rec.message_start_time, rec.message_end_time, ids)
-                            )
-                    elif isinstance(rec, Message):
-                        collect.usable = False  # an unchunked file: nothing to seek to
-                for item in recs:
-                    if isinstance(item, Message):
-                        ch = chans.get(item.channel_id)
-                        if ch is not None:
-                            yield schemas.get(ch.schema_id), ch, item
-                    elif isinstance(item, Schema):
-                        schemas[item.id] = item
-                    elif isinstance(item, Channel):
-                        chans[item.id] = item
-                    elif isinstance(item, DataEnd):
+                fh.seek(resume)
+                it = iter(StreamReader(fh, skip_magic=resume != 0, emit_chunks=True).records)
+                while True:
+                    offset = fh.tell()
+                    try:
+                        rec = next(it)
+                    except StopIteration:
                         return
+                    except Exception as e:  # noqa: BLE001 - any parse failure is a break in the file
+                        broken = _Broken(fh.tell(), f"{type(e).__name__}: {e}".strip())
+                        found = _next_chunk(self.path, offset + 1)
+                        if found is None:
+                            raise broken from None
+                        resume = found[0]
+                        self._note_damage(offset, last_t, found[1].message_start_time, broken.reason)
+                        break
+                    recs: Iterable[Any] = (rec,)
+                    if isinstance(rec, Chunk):
+                        try:
+                            recs = breakup_chunk(rec, validate_crc=True)
+                        except Exception as e:  # noqa: BLE001 - a corrupt chunk: skip it
+                            self._note_damage(offset, rec.message_start_time, rec.message_end_time,
+                                              f"{type(e).__name__}: {e}".strip())
+                            here = fh.tell()
+                            nxt = fh.read(1)
+                            fh.seek(here)
+                            if nxt and nxt[0] <= _MAX_OPCODE and nxt[0] != 0:
+                                continue  # its length was intact: the next record follows
+                            found = _next_chunk(self.path, offset + 1)
+                            if found is None:
+                                return
+                            resume = found[0]
+                            break
+                    if collect is not None:
+                        if isinstance(rec, Chunk):
+                            ids = {r.channel_id: 0 for r in recs if isinstance(r, Message)}
+                            if ids:
+                                collect.chunk_indexes.append(
+                                    _ChunkRef(offset, rec.message_start_time, rec.message_end_time, ids)
+                                )
+                        elif isinstance(rec, Message):
+                            collect.usable = False  # an unchunked file: nothing to seek to
+                    for item in recs:
+                        if isinstance(item, Message):
+                            last_t = max(last_t, item.log_time)
+                            ch = chans.get(item.channel_id)
+                            if ch is not None:
+                                yield schemas.get(ch.schema_id), ch, item
+                        elif isinstance(item, Schema):
+                            schemas[item.id] = item
+                        elif isinstance(item, Channel):
+                            chans[item.id] = item
+                        elif isinstance(item, DataEnd):
+                            return
 
     def _seek_messages(
         self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
@@ -376,10 +504,10 @@ class RecordingReader:
                 try:
                     fh.seek(ci.chunk_start_offset + 1 + 8)
                     records = breakup_chunk(Chunk.read(ReadDataStream(fh)), validate_crc=True)
-                except Exception as e:  # noqa: BLE001
-                    raise RecordingError(
-                        f"{self.path}: corrupt chunk at byte {ci.chunk_start_offset} ({type(e).__name__}: {e})"
-                    ) from None
+                except Exception as e:  # noqa: BLE001 - a corrupt chunk: noted, the others are read
+                    self._note_damage(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
+                                      f"{type(e).__name__}: {e}".strip())
+                    continue
                 for rec in records:
                     if not isinstance(rec, Message) or rec.channel_id not in chan_ids:
                         continue
@@ -466,18 +594,34 @@ class RecordingReader:
     def sweeps(self, sweep_ids: set[int] | None = None) -> Iterator[Sweep]:
         """Yield the sweeps (all, or those in ``sweep_ids``) one at a time, in file order.
 
-        Sweeps not asked for are skipped without decoding their images. On a truncated or
-        corrupt file every complete sweep before the break is yielded, then RecordingError.
+        Sweeps not asked for are skipped without decoding their images. A sweep that overlaps a
+        corrupt chunk is not yielded but noted in :attr:`unreadable`, and the sweeps after it are
+        read. On a truncated file every complete sweep before the break is yielded, then
+        RecordingError.
         """
         wanted = None if sweep_ids is None else {int(i) for i in sweep_ids}
         if wanted is not None and self._seek_index is not None:
             for info in self.sweep_index():
                 if info.sweep_id in wanted:
-                    yield self._read_range(info)
+                    try:
+                        sweep = self._read_range(info)
+                    except _Unreadable as u:
+                        self.unreadable[info.sweep_id] = f"{self.path}: sweep {info.sweep_id}: {u.damage.describe()}"
+                        continue
+                    yield sweep
             if self.truncation is not None:
                 raise RecordingError(self.truncation)
             return
         yield from self._stream_sweeps(wanted)
+
+    def _complete(self, asm: _Assembler, info: SweepInfo, wanted: set[int] | None) -> Sweep | None:
+        want = wanted is None or info.sweep_id in wanted
+        dmg = self._damage_in(info.start_ns, info.end_ns)
+        if dmg is not None:
+            if want:
+                self.unreadable[info.sweep_id] = f"{self.path}: sweep {info.sweep_id}: {dmg.describe()}"
+            want = False
+        return asm.complete(info, want)
 
     def _stream_sweeps(self, wanted: set[int] | None) -> Iterator[Sweep]:
         asm = _Assembler(self)
@@ -490,7 +634,7 @@ class RecordingReader:
                 while pending and msg.log_time > pending[0].end_ns + self._margin_ns:
                     info = pending.pop(0)
                     done += 1
-                    sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+                    sweep = self._complete(asm, info, wanted)
                     if sweep is not None:
                         yield sweep
                 role = self._role_of(ch, schema)
@@ -499,7 +643,7 @@ class RecordingReader:
                     if info is None:
                         continue
                     done += 1
-                    sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+                    sweep = self._complete(asm, info, wanted)
                     if sweep is not None:
                         yield sweep
                 elif role is not None:
@@ -508,7 +652,7 @@ class RecordingReader:
             self.truncation = f"{self.path}: truncated at byte {b.offset} after {done} complete sweeps ({b.reason})"
             raise RecordingError(self.truncation) from None
         for info in pending:
-            sweep = asm.complete(info, wanted is None or info.sweep_id in wanted)
+            sweep = self._complete(asm, info, wanted)
             if sweep is not None:
                 yield sweep
 
@@ -517,7 +661,10 @@ class RecordingReader:
         if self._seek_index is not None:
             for info in self.sweep_index():
                 if info.sweep_id == int(sweep_id):
-                    return self._read_range(info)
+                    try:
+                        return self._read_range(info)
+                    except _Unreadable as u:
+                        raise RecordingError(f"{self.path}: sweep {sweep_id} is unreadable: {u}") from None
             n = len(self.sweep_index())
             why = f"; {self.truncation}" if self.truncation else ""
             raise RecordingError(f"{self.path}: no sweep {sweep_id} (the recording has {n} sweeps{why})")
@@ -526,6 +673,8 @@ class RecordingReader:
                 return sweep
         except RecordingError as e:
             raise RecordingError(f"{e} (sweep {sweep_id} not found before the break)") from None
+        if int(sweep_id) in self.unreadable:
+            raise RecordingError(self.unreadable[int(sweep_id)])
         raise RecordingError(f"{self.path}: no sweep {sweep_id}")
 
     def static_transforms(self) -> list[tuple[str, str, np.ndarray]]:
@@ -556,6 +705,9 @@ class RecordingReader:
             role = self._role_of(ch, schema)
             if role is not None:
                 asm.feed(role, schema, ch.topic, msg)
+        dmg = self._damage_in(info.start_ns, info.end_ns)
+        if dmg is not None:
+            raise _Unreadable(dmg)
         sweep = asm.complete(info, True)
         assert sweep is not None
         return sweep

@@ -1,0 +1,129 @@
+"""A corrupt chunk in the middle of a recording costs only the sweeps in it (issue 20).
+
+The recordings are written by the project's writer (4 sweeps; the writer ends the chunk at every
+sweep marker, so each sweep's frames sit in chunks of their own), then 16 bytes in the middle of the
+compressed data of sweep 1's chunk are flipped.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from hcviz.errors import RecordingError
+from hcviz.recording.reader import RecordingReader
+from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
+
+SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    path = tmp_path_factory.mktemp("damage") / "rec.mcap"
+    return path, write_synthetic_recording(path, SPEC)
+
+
+def _chunks(path: Path):
+    with open(path, "rb") as fh:
+        return make_reader(fh).get_summary().chunk_indexes
+
+
+def sweep_chunk(path: Path, truth, sweep: int):
+    """The (largest) chunk that holds sweep ``sweep``'s frames, and only that sweep's."""
+    info = truth.sweeps[sweep]
+    inside = [c for c in _chunks(path) if c.message_start_time >= info.start_ns - 10**9
+              and c.message_end_time <= info.end_ns and c.compressed_size > 1000]
+    assert inside, "the writer put no chunk of its own around this sweep"
+    return max(inside, key=lambda c: c.compressed_size)
+
+
+def flip_middle(path: Path, truth, out: Path, sweep: int = 1, n: int = 16) -> int:
+    """Write ``out``: ``path`` with ``n`` bytes flipped in the middle of sweep ``sweep``'s chunk."""
+    data = bytearray(path.read_bytes())
+    c = sweep_chunk(path, truth, sweep)
+    mid = c.chunk_start_offset + c.chunk_length // 2
+    data[mid:mid + n] = bytes(b ^ 0xFF for b in data[mid:mid + n])
+    out.write_bytes(bytes(data))
+    return c.chunk_start_offset
+
+
+def test_stream_reads_the_sweeps_after_a_corrupt_chunk(tmp_path: Path, rec) -> None:
+    src, truth = rec
+    bad = tmp_path / "bad.mcap"
+    offset = flip_middle(src, truth, bad)
+    r = RecordingReader(bad)
+    assert r.has_index
+    got = [s for s in r.sweeps()]  # every sweep: the streaming path
+    assert [s.sweep_id for s in got] == [0, 2, 3]
+    assert all(len(s.frames) == SPEC.frames_per_sweep and not s.warnings for s in got)
+    assert list(r.unreadable) == [1]
+    assert f"corrupt chunk at byte {offset}" in r.unreadable[1] and str(bad) in r.unreadable[1]
+    assert r.truncation is None and r.unaccounted_damage() == []
+
+
+def test_seek_reads_the_sweeps_after_a_corrupt_chunk(tmp_path: Path, rec) -> None:
+    src, truth = rec
+    bad = tmp_path / "bad.mcap"
+    flip_middle(src, truth, bad)
+    r = RecordingReader(bad)
+    assert [s.sweep_id for s in r.sweeps({0, 1, 2, 3})] == [0, 2, 3]  # the chunk index path
+    assert list(r.unreadable) == [1]
+    assert r.read_sweep(3).sweep_id == 3
+    with pytest.raises(RecordingError, match=r"sweep 1 is unreadable: corrupt chunk at byte \d+"):
+        r.read_sweep(1)
+
+
+def _without_summary(path: Path) -> bytes:
+    """The bytes of ``path`` up to the end of its last chunk (no DataEnd, no summary)."""
+    last = max(_chunks(path), key=lambda c: c.chunk_start_offset)
+    return path.read_bytes()[: last.chunk_start_offset + last.chunk_length]
+
+
+def test_without_summary_the_scan_goes_on(tmp_path: Path, rec) -> None:
+    src, truth = rec
+    bad = tmp_path / "bad.mcap"
+    flip_middle(src, truth, bad)
+    cut = tmp_path / "nosummary.mcap"
+    cut.write_bytes(_without_summary(bad))
+    r = RecordingReader(cut)
+    assert not r.has_index
+    assert [s.sweep_id for s in r.sweep_index()] == [0, 1, 2, 3]
+    got = []
+    with pytest.raises(RecordingError, match="truncated"):  # the file still ends without a summary
+        for s in RecordingReader(cut).sweeps():
+            got.append(s.sweep_id)
+    assert got == [0, 2, 3]
+
+
+def test_a_broken_chunk_length_is_skipped_by_scanning_for_the_next_chunk(tmp_path: Path, rec) -> None:
+    src, truth = rec
+    data = bytearray(_without_summary(src))
+    c = sweep_chunk(src, truth, 1)
+    data[c.chunk_start_offset + 1:c.chunk_start_offset + 9] = (2**62).to_bytes(8, "little")  # record length
+    bad = tmp_path / "badlen.mcap"
+    bad.write_bytes(bytes(data))
+    r = RecordingReader(bad)
+    got = []
+    with pytest.raises(RecordingError, match="truncated"):
+        for s in r.sweeps():
+            got.append(s.sweep_id)
+    assert got == [0, 2, 3]
+    assert list(r.unreadable) == [1]
+
+
+def test_a_corrupt_marker_chunk_is_reported(tmp_path: Path, rec) -> None:
+    src, truth = rec
+    info = truth.sweeps[2]
+    (marker,) = [c for c in _chunks(src) if c.message_start_time == c.message_end_time == info.end_ns]
+    data = bytearray(src.read_bytes())
+    mid = marker.chunk_start_offset + marker.chunk_length - 8  # inside its compressed data
+    data[mid:mid + 4] = bytes(b ^ 0xFF for b in data[mid:mid + 4])
+    bad = tmp_path / "badmarker.mcap"
+    bad.write_bytes(bytes(data))
+    r = RecordingReader(bad)
+    assert [s.sweep_id for s in r.sweep_index()] == [0, 1, 3]
+    assert [s.sweep_id for s in r.sweeps({0, 1, 3})] == [0, 1, 3]
+    (lost,) = r.unaccounted_damage()
+    assert lost.offset == marker.chunk_start_offset
