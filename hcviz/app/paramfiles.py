@@ -54,7 +54,7 @@ class ParamFolder:
     @staticmethod
     def clean_name(name: str) -> str:
         """The file stem for a name the page sent (``office-a``, ``office-a.params.json``)."""
-        text = str(name).strip()
+        text = str(name).strip(" ")
         if text.endswith(SUFFIX):
             text = text[: -len(SUFFIX)]
         if not _NAME.fullmatch(text) or ".." in text:

@@ -265,8 +265,13 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
         return
 
     def on_start(_client_id: Any, message: Any) -> None:
-        if int(getattr(message, "size_bytes", 0)) > max_bytes:
+        size = int(getattr(message, "size_bytes", 0))
+        if size > max_bytes:
             states.pop(message.transfer_uuid, None)
+            # Close the page's "Uploading…" note: acknowledge the whole transfer (its parts are ignored).
+            interface.queue_message(_messages.FileTransferPartAck(
+                source_component_uuid=message.source_component_uuid, transfer_uuid=message.transfer_uuid,
+                transferred_bytes=size, total_bytes=size))
             on_refused(refusal_text(safe_upload_name(message.filename), int(message.size_bytes), max_bytes))
 
     interface.register_handler(_messages.FileTransferStartUpload, on_start)

@@ -23,6 +23,8 @@ from hcviz.params import Params
 log = logging.getLogger("hcviz.app")
 
 _COLORS = {"info": "blue", "warning": "yellow", "error": "red"}
+REPLAYED_MESSAGES = 3
+"""A browser that connects is shown this many of the latest warnings and errors."""
 
 
 @dataclass
@@ -105,9 +107,10 @@ def _wire_notifications(app: AppHandle) -> None:
         if layers.bounds is not None:
             layers.reset_camera(client)
         loading_note(client)
-        for level, text in list(state.messages):
-            if level in ("warning", "error"):
-                client.add_notification(level.capitalize(), text, color=_COLORS[level], auto_close_seconds=30.0)
+        # The latest few problems only: a page opened after many errors is not buried under them.
+        recent = [(level, text) for level, text in list(state.messages) if level in ("warning", "error")]
+        for level, text in recent[-REPLAYED_MESSAGES:]:
+            client.add_notification(level.capitalize(), text, color=_COLORS[level], auto_close_seconds=30.0)
 
     @server.on_client_disconnect
     def _(client: Any) -> None:
