@@ -15,6 +15,7 @@ import logging
 import os
 import shutil
 import threading
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -100,6 +101,15 @@ def regions_to_geojson(regions: Iterable[RefRegion]) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": feats}
 
 
+SETTLE_NS = 2_000_000_000
+"""A file that does not parse and changed less than this long ago (ns) may be half-written: a
+periodic :meth:`ReferenceBook.refresh` looks again later instead of putting it aside."""
+
+
+class _Unsettled(Exception):
+    pass
+
+
 def _key(r: RefRegion) -> tuple[Any, ...]:
     return (r.id, r.label, [tuple(p) for p in r.coords], [[tuple(p) for p in h] for h in r.holes])
 
@@ -132,7 +142,8 @@ class ReferenceBook:
     **Merge with the file on disk.** The file may change while the app runs (a hand edit, another
     tool). :meth:`refresh` — called before every edit and by the app periodically — re-reads it
     when its (mtime, size) or, before an edit, its SHA-256 differs from what the book last read
-    or wrote, and merges region by region, by id. With *base* = the file's regions at the last
+    or wrote (a periodic refresh leaves a file that does not parse and changed in the last
+    :data:`SETTLE_NS` alone, as it may be half-written), and merges region by region, by id. With *base* = the file's regions at the last
     sync (the last read or merge) and *edited* = the ids the app created, changed or deleted
     since then:
 
@@ -194,15 +205,18 @@ class ReferenceBook:
             shutil.copy2(self.path, aside)
         return aside.name
 
-    def _read_disk(self, data: bytes, instead: str) -> list[RefRegion] | None:
+    def _read_disk(self, data: bytes, instead: str, *, settle_after_ns: int | None = None) -> list[RefRegion] | None:
         """The regions of the file's bytes (bad features left out, noted); None when it does not parse
-        (then it has been renamed aside and reported)."""
+        (then it has been renamed aside and reported). With ``settle_after_ns``, a file that does not
+        parse and was modified after that time may be half-written: :class:`_Unsettled` is raised."""
         assert self.path is not None
         notes: list[str] = []
         try:
             regions = regions_from_geojson(loads_geojson(data, str(self.path)), str(self.path),
                                            notes=notes, drop_invalid=True)
         except GeoJSONError as exc:
+            if settle_after_ns is not None and self._mtime_ns() > settle_after_ns:
+                raise _Unsettled from exc
             aside = self._aside(move=True)
             self._stat = self._digest = None
             self._note("warning", f"{exc}; kept aside as {aside}, {instead}")
@@ -228,6 +242,12 @@ class ReferenceBook:
         self.regions = regions
         self._base = {r.id: copy.deepcopy(r) for r in regions}
         self._remember(st, data)
+
+    def _mtime_ns(self) -> int:
+        try:
+            return os.stat(self.path).st_mtime_ns if self.path is not None else 0
+        except OSError:
+            return 0
 
     def _remember(self, st: os.stat_result | None, data: bytes) -> None:
         self._digest = hashlib.sha256(data).hexdigest()
@@ -289,7 +309,11 @@ class ReferenceBook:
             if hashlib.sha256(data).hexdigest() == self._digest:
                 self._remember(st, data)
                 return False
-            disk = self._read_disk(data, "the app's regions are written back")
+            try:
+                disk = self._read_disk(data, "the app's regions are written back",
+                                       settle_after_ns=None if check_content else time.time_ns() - SETTLE_NS)
+            except _Unsettled:  # perhaps being written right now: look again at the next refresh
+                return False
             if disk is None:  # kept aside; the book's regions go back to disk
                 self._try_write()
                 return False
