@@ -308,10 +308,6 @@ class Params:
     from_file = from_json
 
 
-def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON (parameters must be finite numbers)")
-
-
 def _read_params_file(path: Path) -> Any:
     """The parsed content of a parameter file (JSON or, by suffix, TOML); ParamsError otherwise."""
     toml = path.suffix.lower() == ".toml"
@@ -328,14 +324,16 @@ def _read_params_file(path: Path) -> Any:
         raise ParamsError(f"cannot read the parameter file ({exc.strerror or exc})") from None
     if len(raw) > MAX_PARAMS_FILE_BYTES:
         raise ParamsError(f"not a parameter file (over {MAX_PARAMS_FILE_BYTES} bytes)")
+    # NaN/Infinity (not JSON) are read as floats only so that the message names the field that
+    # holds one: every number field refuses non-finite values, nothing else takes a number.
     try:
         text = raw.decode("utf-8")
-        return tomllib.loads(text) if toml else json.loads(text, parse_constant=_refuse_constant)
+        return tomllib.loads(text) if toml else json.loads(text, parse_constant=float)
     except UnicodeDecodeError:
         raise ParamsError(f"not a parameter file (not UTF-8 {what})") from None
     except RecursionError:
         raise ParamsError(f"not a parameter file ({what} nested too deeply)") from None
-    except ValueError as exc:  # JSONDecodeError, TOMLDecodeError, NaN/Infinity, 4300-digit ints
+    except ValueError as exc:  # JSONDecodeError, TOMLDecodeError, ints of over 4300 digits
         detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ParamsError(f"not a parameter file (not {what}: {detail[:120]})") from None
 
