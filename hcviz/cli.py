@@ -108,8 +108,7 @@ def process(
     Args:
         recording: The recording (.mcap).
         out: Output folder.
-        params: A parameter file (JSON as saved by the app, or TOML by its .toml suffix), checked
-            field by field before anything runs; default: the paper's parameters.
+        params: A parameter file, JSON or TOML (.toml), checked before anything runs; default: the paper's.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
     """
