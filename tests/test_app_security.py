@@ -318,3 +318,45 @@ def test_oversized_uploads_are_refused_in_the_browser(app: AppHandle, tree: Path
     assert all(len(t) < 300 for t in refusals)
     assert len(app.state.book.snapshot()) == regions_before
     assert _snapshot(tree) == before
+
+
+def test_any_name_from_the_page_stays_in_the_folder(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Property: whatever name the page sends, save and load either work on a plain file directly in
+    the folder or raise HcvizError; nothing outside the folder is created, changed or read."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from hcviz.app.paramfiles import ParamFolder
+
+    root = tmp_path_factory.mktemp("names")
+    folder = root / "rec"
+    folder.mkdir()
+    (root / "victim.params.json").write_text(json.dumps(Params().to_dict()))
+    (folder / "foreign.params.json").write_text("not parameters")
+    outside = {k: v for k, v in _snapshot(root).items() if not k.startswith("rec")}
+    params = Params()
+    pieces = st.sampled_from(["..", ".", "/", "\\", "~", "victim", "foreign", ".params.json", "\x00", "\n", " ",
+                              "a", "Z9", "-", "_", "é", "%2e%2e", "/etc/passwd", "rec"])
+    names = st.one_of(st.text(max_size=80), st.lists(pieces, max_size=8).map("".join))
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(name=names)
+    def check(name: str) -> None:
+        pf = ParamFolder(folder)
+        try:
+            path = pf.save(name, params)
+        except HcvizError:
+            path = None
+        if path is not None:
+            assert path.parent == folder and path.is_file() and not path.is_symlink()
+            assert pf.load(name)[1] == path
+        else:
+            try:
+                pf.load(name)
+            except HcvizError:
+                pass
+        now = _snapshot(root)
+        assert {k: v for k, v in now.items() if not k.startswith("rec")} == outside
+        assert (folder / "foreign.params.json").read_text() == "not parameters"
+
+    check()
