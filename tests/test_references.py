@@ -304,7 +304,6 @@ def test_a_region_added_by_hand_survives_the_next_edit_and_appears(rec: Path) ->
 
 
 def write_regions(path: Path, regions: list[RefRegion]) -> None:
-    from hcviz.app.references import regions_to_geojson
     path.write_text(json.dumps(regions_to_geojson(regions)))
     st = os.stat(path)
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # even on a coarse clock
