@@ -146,7 +146,7 @@ class _Validated:
                 problems.append(f"{self.SECTION}.{f.name}: {problem}")
         for lo, hi in self.ORDERED:
             if not {lo, hi} & bad and getattr(self, lo) > getattr(self, hi):
-                problems.append(f"{self.SECTION}.{lo}: must be <= {hi} ({_num(getattr(self, hi))}) "
+                problems.append(f"{self.SECTION}.{lo}: must be <= {self.SECTION}.{hi} ({_num(getattr(self, hi))}) "
                                 f"(got {_num(getattr(self, lo))})")
         return problems
 

@@ -78,7 +78,7 @@ BAD_FILES = [
     ("huge.json", {"perception": {"ransac_iterations": 10 ** 30}}, "perception.ransac_iterations: must be <= 100000"),
     ("hugefloat.json", {"reasoning": {"tau_p": 10 ** 400}}, "reasoning.tau_p: must be a finite number"),
     ("order.json", {"table_rules": {"min_height": 1.5, "max_height": 1.0}},
-     "table_rules.min_height: must be <= max_height (1) (got 1.5)"),
+     "table_rules.min_height: must be <= table_rules.max_height (1) (got 1.5)"),
     ("notjson.json", "{nope", "not a parameter file (not JSON"),
     ("digits.json", '{"reasoning": {"dbscan_min_samples": 1' + "0" * 5000 + "}}", "not a parameter file (not JSON"),
     ("deep.json", "[" * 100_000, "not a parameter file"),
@@ -217,7 +217,8 @@ def test_bounds_admit_the_defaults_and_every_slider_range() -> None:
     ("reasoning.tau_e_mode", 1, "must be one of"),
     ("density.sigma2", "abc", "density.sigma2: must be a number (got 'abc')"),
     ("density.sigma2", True, "must be a number (got True)"),
-    ("table_rules.min_height", 1.5, "Table min h (m): table_rules.min_height: must be <= max_height"),
+    ("table_rules.min_height", 1.5, "Table min h (m): table_rules.min_height: must be <= table_rules.max_height"),
+    ("table_rules.max_height", 0.5, "Table max h (m): table_rules.min_height: must be <= table_rules.max_height"),
 ])
 def test_with_param_refuses_bad_control_values(key: str, value, message: str) -> None:
     p = Params()
