@@ -7,7 +7,6 @@ not echo back into the state.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -22,6 +21,7 @@ from hcviz.app.paramfiles import MAX_PARAMS_BYTES
 from hcviz.app.security import UploadRefused, check_upload, limit_uploads
 from hcviz.app.state import DAY, LAYERS, PARAM_SPECS, AppAnalysis, AppState, Progress, get_param
 from hcviz.errors import HcvizError, ParamsError
+from hcviz.io_util import dumps_json
 
 log = logging.getLogger("hcviz.app")
 
@@ -305,7 +305,7 @@ class Panels:
 
         @self.export_ref.on_click
         def _(e: Any) -> None:
-            self._download(e, "reference.geojson", json.dumps(st.export_reference(), indent=1).encode())
+            self._download(e, "reference.geojson", dumps_json(st.export_reference(), indent=1).encode())
 
         @self.export_regions.on_click
         def _(e: Any) -> None:
