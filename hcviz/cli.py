@@ -15,6 +15,23 @@ Positional = tyro.conf.Positional
 DEMO_RECORDING = Path("recordings/demo.mcap")
 DEMO_DAYS = 2
 DEMO_PATTERN = "complete"
+EXIT_PARTIAL = 3
+"""Exit status of `process`/`evaluate` when sweeps of the recording were unreadable (corrupt
+chunks): the outputs of the sweeps that could be read are written all the same."""
+
+
+class PartialResult(Exception):
+    """Raised by a command after writing its outputs when part of the recording was unreadable."""
+
+
+def _partial(line: str | None, allow: bool) -> None:
+    """Say on stderr what could not be read (``line``); raise PartialResult unless ``allow``."""
+    if not line:
+        return
+    tail = "" if allow else f" (exit status {EXIT_PARTIAL}; --allow-partial for 0)"
+    print(f"hcviz: warning: {line}; results cover the sweeps that could be read{tail}", file=sys.stderr)
+    if not allow:
+        raise PartialResult(line)
 
 
 def _params(path: Path | None):
@@ -102,8 +119,13 @@ def process(
     params: Path | None = None,
     window: str | None = None,
     sweeps: int | None = None,
+    allow_partial: bool = False,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson and DIR/summary.json.
+
+    Exit status: 0 done; 2 bad input (one line on stderr); 3 partial result: sweeps in corrupt
+    chunks of the recording were unreadable (stderr says how many; the outputs of the sweeps read
+    are written all the same).
 
     Args:
         recording: The recording (.mcap).
@@ -111,6 +133,7 @@ def process(
         params: A parameter file, JSON or TOML (.toml), checked before anything runs; default: the paper's.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
+        allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
     """
     from hcviz.analysis import write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
@@ -129,12 +152,14 @@ def process(
         "processed": report.processed,
         "cached": report.skipped,
         "error": report.error,
+        "unreadable_sweeps": report.unreadable,
         **analysis.summary,
         "params": p.to_dict(),
     }
     atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
     print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
           f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}")
+    _partial(report.damage_line(), allow_partial)
 
 
 def evaluate(
@@ -145,8 +170,12 @@ def evaluate(
     reference: Path | None = None,
     truth: Path | None = None,
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    allow_partial: bool = False,
 ) -> None:
     """Run what `process` runs (cached), then score perception, regions and density.
+
+    Exit status: 0 done; 2 bad input; 3 partial result (sweeps in corrupt chunks unreadable; the
+    scores cover the sweeps read, `sweeps.unreadable` in the JSON lists the others).
 
     Args:
         recording: The recording (.mcap).
@@ -156,6 +185,7 @@ def evaluate(
         reference: Reference regions (GeoJSON); default: those of the truth file.
         truth: Ground truth (default: PATH.truth.json beside the recording).
         json_: Print one JSON object.
+        allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
@@ -170,6 +200,7 @@ def evaluate(
         from hcviz.evaluation import format_evaluation
 
         print(format_evaluation(result))
+    _partial(result.get("damage"), allow_partial)
 
 
 def experiment(
@@ -280,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `hcviz` console script."""
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="hcviz")
+    except PartialResult:
+        return EXIT_PARTIAL
     except HcvizError as exc:
         print(f"hcviz: error: {exc}", file=sys.stderr)
         return 2

@@ -220,15 +220,17 @@ def evaluate_recording(
     store = store_for(recording, readonly=True)
     try:
         analysis = analyse(store, params, sweep_ids=ids, reference=ref_polys)
-        perception = perception_scores(analysis, store, truth_data, ids, params)
+        perception = perception_scores(analysis, store, truth_data, analysis.sweep_ids, params)
     finally:
         store.close()
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
     return {
         "recording": str(recording),
-        "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped},
+        "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped,
+                   "unreadable": report.unreadable, "lost_chunks": len(report.lost)},
         "error": report.error,
+        "damage": report.damage_line() or None,
         "perception": perception,
         "reasoning": s["counts"],
         "regions": {

@@ -5,18 +5,30 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+STALE_TEMP_AGE_S = 600.0
+"""A temp file of :func:`atomic_write_bytes` older than this is stale even if its pid is alive
+(pids are reused)."""
+_TEMP_NAME = re.compile(r"^\..+?(?:\.p(\d+))?\.(?:[a-z0-9_]{8}|[0-9a-f]{12})\.tmp$")
+"""``.NAME.p<pid>.XXXXXXXX.tmp`` (tempfile's 8 random characters), the same without the pid
+(written before it was added) and the memory store's ``.NAME.<12 hex>.tmp``."""
+
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename).
+
+    The temp file is ``.NAME.p<pid>.XXXX.tmp``; one left by a killed writer is removed by
+    :func:`remove_stale_temp_files`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.p{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         umask = os.umask(0)
         os.umask(umask)
@@ -30,6 +42,47 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # someone else's process (or an odd pid): assume alive
+    return True
+
+
+def remove_stale_temp_files(folder: Path, max_age_s: float = STALE_TEMP_AGE_S) -> list[Path]:
+    """Remove the temp files :func:`atomic_write_bytes` left in ``folder`` when its writer died
+    (SIGKILL, power cut): those whose writer pid no longer runs, or older than ``max_age_s``
+    (names without a pid: only by age).
+    Files of a writer still running (and younger) and every other file are left alone; errors
+    (a read-only folder, a file removed meanwhile) are ignored. Returns what was removed."""
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    now = time.time()
+    for e in entries:
+        m = _TEMP_NAME.match(e.name)
+        if m is None:
+            continue
+        try:
+            if not e.is_file(follow_symlinks=False):
+                continue
+            alive = m.group(1) is None or _pid_alive(int(m.group(1)))
+            if alive and now - e.stat(follow_symlinks=False).st_mtime < max_age_s:
+                continue
+            os.unlink(e.path)
+            removed.append(Path(e.path))
+        except OSError:
+            continue
+    return removed
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -33,6 +33,26 @@ class ProcessReport:
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     seconds: float = 0.0
+    unreadable: list[int] = field(default_factory=list)
+    """Sweeps asked for that overlap a corrupt chunk of the recording (not processed)."""
+    lost: list[str] = field(default_factory=list)
+    """Corrupt chunks that overlap no sweep of the index (a lost sweep marker: a sweep not even
+    known), one line each."""
+
+    @property
+    def partial(self) -> bool:
+        """Whether part of the recording could not be read (the CLI exits with status 3)."""
+        return bool(self.unreadable or self.lost)
+
+    def damage_line(self) -> str:
+        """One line saying what could not be read ('' when nothing)."""
+        parts = []
+        if self.unreadable:
+            ids = ", ".join(map(str, self.unreadable[:20])) + (", …" if len(self.unreadable) > 20 else "")
+            parts.append(f"{len(self.unreadable)} of {self.total} sweeps unreadable (corrupt chunks; sweeps {ids})")
+        if self.lost:
+            parts.append(f"{len(self.lost)} corrupt chunks without a known sweep ({self.lost[0]})")
+        return "; ".join(parts)
 
 
 def store_for(recording: Path, **kwargs: Any):
@@ -55,28 +75,37 @@ def process_recording(
     """Run perception over the sweeps of a recording into its memory store, resuming.
 
     Sweeps already stored with the same perception parameters are skipped (a second run is
-    instant); rows made with other perception parameters are invalidated. A truncated recording
-    is processed up to the break and the error is reported in ``ProcessReport.error``.
+    instant). Rows made with other perception parameters are never deleted up front: a sweep's
+    old rows are replaced, in the one transaction that writes its new ones, only when this run
+    has processed it (so a failing or stopped run loses no cached sweep; reasoning reads only the
+    rows of the current parameters, see :func:`analyse`). A store that cannot be written is
+    refused (StoreError, one line) before any perception. A truncated recording is processed up
+    to the break and the error is reported in ``ProcessReport.error``; sweeps in corrupt chunks
+    are skipped and listed in ``ProcessReport.unreadable``. Stale temp files of killed writers
+    in the recording's folder are removed first.
     """
+    from hcviz.io_util import remove_stale_temp_files
     from hcviz.memory import SweepRecord
     from hcviz.perception.pipeline import SweepPerception
     from hcviz.recording.reader import RecordingReader
 
     started = time.perf_counter()
     recording = Path(recording)
+    remove_stale_temp_files(recording.parent)
     reader = RecordingReader(recording)
     index = reader.sweep_index()
     wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
     phash = perception_hash(params.perception)
     store = store_for(recording)
     try:
-        store.invalidate(keep_params_hash=phash)
         done = store.done_sweep_ids(phash) & wanted
         todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
         report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
         if not todo:
+            report.lost = [d.describe() for d in reader.unaccounted_damage()]
             report.seconds = time.perf_counter() - started
             return report
+        store.check_writable()
         if detector is None:
             from hcviz.perception.detector.infer import load_default_detector
 
@@ -108,6 +137,9 @@ def process_recording(
         finally:
             if bar is not None:
                 bar.close()
+        report.unreadable = sorted(s for s in reader.unreadable if s in todo)
+        report.lost = [d.describe() for d in reader.unaccounted_damage()]
+        report.warnings.extend(reader.unreadable[s] for s in report.unreadable)
         report.seconds = time.perf_counter() - started
         return report
     finally:
@@ -255,7 +287,9 @@ def analyse(
     sweep_ids: Sequence[int] | None = None,
     reference: Sequence[Polygon] | None = None,
 ) -> Analysis:
-    """Algorithm 1 + density + scoring over the stored observations of ``sweep_ids``."""
+    """Algorithm 1 + density + scoring over the stored observations of ``sweep_ids`` (all when
+    None) made with ``params.perception``: sweeps stored with other perception parameters (not yet
+    reprocessed) are left out, so that two parameter sets are never mixed."""
     from hcviz.analysis import (
         classify_peaks,
         density_map,
@@ -265,7 +299,8 @@ def analyse(
     )
     from hcviz.reasoning import run_reasoning
 
-    ids = None if sweep_ids is None else list(sweep_ids)
+    current = store.done_sweep_ids(perception_hash(params.perception))
+    ids = sorted(current) if sweep_ids is None else [int(s) for s in sweep_ids if int(s) in current]
     batch = store.query(None, sweep_ids=ids)
     reasoning = run_reasoning(batch, params)
     persons = batch.select(batch.kind == "person")
@@ -277,7 +312,7 @@ def analyse(
     polys = [r.polygon for r in reasoning.regions]
     classes = classify_peaks(peaks, polys, params.density.near_tolerance)
     score = score_regions(polys, list(reference)) if reference is not None else None
-    used = sorted(int(s) for s in np.unique(batch.sweep_id)) if ids is None else sorted(ids)
+    used = sorted(ids)
     summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
     return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
 

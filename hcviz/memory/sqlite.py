@@ -153,7 +153,10 @@ class SQLiteStore:
                 raise StoreError(f"{self.path}: no memory store there")
             self._create(coverage_res, index_tile)
         self._check_header()
-        self._conn = self._connect(busy_timeout_s)
+        try:
+            self._conn = self._connect(busy_timeout_s)
+        except sqlite3.Error as exc:  # e.g. the WAL cannot be created beside it (a read-only folder)
+            raise StoreError(f"{self.path}: cannot open the memory store ({exc}; is its folder writable?)") from None
         try:
             self._validate(check)
         except BaseException:
@@ -444,8 +447,21 @@ class SQLiteStore:
         with self._write() as c:
             return self._delete_sweeps(c, [int(sweep_id)]) > 0
 
+    def check_writable(self) -> None:
+        """Raise StoreError (one line naming the file) unless a write transaction can be started
+        and committed here (a read-only file or folder, a WAL that cannot be created); writes nothing."""
+        try:
+            with self._write() as c:
+                # a write that changes nothing, so that SQLite really needs the WAL and the lock
+                c.execute("UPDATE meta SET value = value WHERE key = 'next_id'")
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot write the memory store ({exc})") from None
+
     def invalidate(self, keep_params_hash: str) -> int:
-        """Delete every sweep produced by other perception parameters; returns how many."""
+        """Delete every sweep produced by other perception parameters; returns how many.
+
+        ``hcviz.pipeline.process_recording`` does not call this: it replaces a sweep's rows only
+        when the new run writes that sweep (:meth:`write_sweep`)."""
         with self._write() as c:
             ids = [r[0] for r in c.execute("SELECT sweep_id FROM sweeps WHERE params_hash != ?",
                                            (keep_params_hash,)).fetchall()]
