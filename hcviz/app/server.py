@@ -18,6 +18,7 @@ from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
 from hcviz.app.state import AppState, DataSource, Progress, RecordingSource
 from hcviz.errors import HcvizError
+from hcviz.io_util import remove_stale_temp_files
 from hcviz.params import Params
 
 log = logging.getLogger("hcviz.app")
@@ -169,6 +170,7 @@ def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Pa
     recording = Path(recording)
     if not recording.exists():
         raise HcvizError(f"{recording}: no such recording")
+    remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
     source = RecordingSource(recording)
     gated = start_viser(host=host, port=port, token=token)
     try:
