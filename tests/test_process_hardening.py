@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -21,6 +22,7 @@ from hcviz.errors import StoreError
 from hcviz.io_util import atomic_write_text, remove_stale_temp_files
 from hcviz.params import Params, perception_hash
 from hcviz.pipeline import analyse, process_recording, store_for
+from hcviz.recording.reader import RecordingReader
 from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -241,3 +243,20 @@ def test_atomic_writes_name_their_pid_and_process_cleans_the_recording_folder(re
     stale.write_text("half a file")
     process_recording(rec, Params(), sweep_ids=[0], progress=False, detector=_NoDetections())
     assert not stale.exists()
+
+
+def test_evaluate_a_corrupt_chunk_is_a_partial_result(tmp_path: Path, capsys) -> None:
+    rec = tmp_path / "replica.mcap"  # evaluate needs the truth file the simulator writes
+    assert main(["simulate", "--world", "replica", "--days", "1", "--out", str(rec), "--pattern", "medium",
+                 "--width", "160", "--height", "120", "--max-sweeps", "4", "--workers", "1"]) == 0
+    capsys.readouterr()
+    sweeps = RecordingReader(rec).sweep_index()
+    bad = tmp_path / "bad.mcap"
+    flip_middle(rec, SimpleNamespace(sweeps=sweeps), bad)  # it needs only the sweeps' time ranges
+    shutil.copy(rec.with_suffix(".truth.json"), bad.with_suffix(".truth.json"))
+    rc, out, err = _run(capsys, "evaluate", str(bad), "--json")
+    assert rc == EXIT_PARTIAL and "1 of 4 sweeps unreadable" in err
+    result = json.loads(out)
+    assert result["sweeps"]["unreadable"] == [sweeps[1].sweep_id] and result["sweeps"]["processed"] == 3
+    rc, out, err = _run(capsys, "evaluate", str(bad), "--json", "--allow-partial")
+    assert rc == 0 and json.loads(out)["sweeps"]["cached"] == 3
