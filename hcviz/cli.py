@@ -240,18 +240,28 @@ def experiment(
         print(f"report: {out / 'report.md'}")
 
 
-def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None) -> None:
+def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None,
+         params_dir: Path | None = None) -> None:
     """Open the app on a recording (perception runs live in the background).
+
+    The page needs the per-run access token that the printed URL carries (a page without it, or a
+    websocket from another origin, is refused; docs/security.md).
 
     Args:
         recording: The recording (.mcap).
-        host: Interface to bind (loopback unless told otherwise).
-        port: Port.
+        host: Interface to bind (loopback unless told otherwise; 0.0.0.0 for a demo room, the token
+            is still needed).
+        port: Port; a busy port is an error, 0 takes any free port.
         params: A parameter file to start from.
+        params_dir: The one folder the app saves and loads parameter files in, by name (default:
+            the recording's folder).
     """
     from hcviz.app.server import serve
 
-    serve(Path(recording), host=host, port=port, params=_params(params), block=True)
+    p = _params(params)
+    if params_dir is not None and not Path(params_dir).is_dir():
+        raise HcvizError(f"{params_dir}: --params-dir is not a folder")
+    serve(Path(recording), host=host, port=port, params=p, block=True, params_dir=params_dir)
 
 
 def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
@@ -259,8 +269,11 @@ def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
 
     Args:
         host: Interface to bind.
-        port: Port.
+        port: Port; a busy port is an error, 0 takes any free port.
     """
+    from hcviz.app.security import check_port_free
+
+    check_port_free(host, port)  # before minutes of simulation, not after
     if not DEMO_RECORDING.exists():
         from hcviz.sim.simulate import simulate as run
 

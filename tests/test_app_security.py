@@ -360,3 +360,12 @@ def test_any_name_from_the_page_stays_in_the_folder(tmp_path_factory: pytest.Tem
         assert (folder / "foreign.params.json").read_text() == "not parameters"
 
     check()
+
+
+def test_view_on_a_busy_port_is_one_line_and_exit_2(app: AppHandle, tree: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from hcviz.cli import main
+
+    assert main(["view", str(tree / "rec" / "office.mcap"), "--port", str(_port(app))]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "busy" in err[0] and "--port 0" in err[0]
