@@ -26,3 +26,8 @@ class GeoJSONError(HcvizError):
 class ParamsError(HcvizError, ValueError):
     """A parameter (file, CLI value or app control) does not validate; the message names the field
     as ``section.name`` and what is wrong, prefixed by the file or control it came from."""
+
+
+class DetectorError(HcvizError):
+    """A detector cannot be loaded: weights missing or not ours, an ONNX model of an unknown layout,
+    a bad ``--detector`` spec or class map; the message names the file and what was expected."""

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hcviz.errors import HcvizError
+from hcviz.errors import DetectorError
 from hcviz.params import DETECTOR_FLIP_TTA
 from hcviz.perception.detector.base import Detection
 from hcviz.perception.detector.model import (
@@ -26,8 +26,7 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "assets" / "detector" / 
 WEIGHTS_FORMAT = "hcviz-centernet-small"
 
 
-class DetectorError(HcvizError):
-    """Detector weights missing or unreadable."""
+# DetectorError (hcviz.errors) is imported from here by older code: keep the name.
 
 
 def fold_batchnorm(model: nn.Module) -> nn.Module:
