@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from hcviz.assets import DETECTOR_DIR
 from hcviz.errors import HcvizError
 
 Positional = tyro.conf.Positional
@@ -283,7 +284,7 @@ def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
 
 
 def train_detector(
-    out: Path = Path("assets/detector"),
+    out: Path = DETECTOR_DIR,
     minutes: float = 58.0,
     seed: int = 0,
     workers: int = 2,

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+from hcviz.assets import DETECTOR_DIR
 from hcviz.errors import ParamsError
 
 MAX_PARAMS_FILE_BYTES = 1 << 20
@@ -338,7 +339,7 @@ def _read_params_file(path: Path) -> Any:
         raise ParamsError(f"not a parameter file (not {what}: {detail[:120]})") from None
 
 
-DEFAULT_DETECTOR_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "detector" / "weights.pt"
+DEFAULT_DETECTOR_WEIGHTS = DETECTOR_DIR / "weights.pt"
 
 
 @functools.lru_cache(maxsize=4)

@@ -7,7 +7,7 @@ from hcviz.perception.tabletops import apply_table_rules, extract_tabletop_candi
 
 
 def load_default_detector(*args, **kwargs):
-    """The shipped detector (assets/detector/weights.pt); imports torch on first use."""
+    """The shipped detector (hcviz/assets/detector/weights.pt); imports torch on first use."""
     from hcviz.perception.detector.infer import load_default_detector as _load
 
     return _load(*args, **kwargs)

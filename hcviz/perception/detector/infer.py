@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from hcviz.errors import DetectorError
-from hcviz.params import DETECTOR_FLIP_TTA
+from hcviz.params import DEFAULT_DETECTOR_WEIGHTS, DETECTOR_FLIP_TTA
 from hcviz.perception.detector.base import Detection
 from hcviz.perception.detector.model import (
     BOX_CODING,
@@ -22,7 +22,7 @@ from hcviz.perception.detector.model import (
     preprocess,
 )
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "assets" / "detector" / "weights.pt"
+DEFAULT_WEIGHTS = DEFAULT_DETECTOR_WEIGHTS
 WEIGHTS_FORMAT = "hcviz-centernet-small"
 
 
@@ -140,7 +140,7 @@ def load_model(path: Path) -> CenterNetSmall:
 
 
 def load_default_detector(path: Path | None = None, **kwargs) -> CenterNetDetector:
-    """The shipped detector (assets/detector/weights.pt); DetectorError if the file is missing."""
+    """The shipped detector (hcviz/assets/detector/weights.pt); DetectorError if the file is missing."""
     p = Path(path) if path is not None else DEFAULT_WEIGHTS
     model = load_model(p)
     kwargs.setdefault("score_power", model.score_power)

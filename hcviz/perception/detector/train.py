@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import torch
 
+from hcviz.assets import DETECTOR_DIR
 from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import DETECTOR_FLIP_TTA
 from hcviz.perception.detector.data import (
@@ -407,7 +408,7 @@ def calibrate_scores(model: CenterNetSmall, cache: Path, seed: int = 0, workers:
             "flip": DETECTOR_FLIP_TTA}, powers
 
 
-def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int = 2, cache_dir: Path | None = None,
+def recalibrate_detector(out_dir: Path = DETECTOR_DIR, workers: int = 2, cache_dir: Path | None = None,
                          smoke: bool = False, log=print) -> dict:
     """Re-run the score calibration and the evaluation of trained weights in ``out_dir`` (after a
     change to the decoding: the network is untouched), rewriting ``weights.pt`` and ``metrics.json``
@@ -432,7 +433,7 @@ def recalibrate_detector(out_dir: Path = Path("assets/detector"), workers: int =
     return metrics
 
 
-def train_detector(out_dir: Path = Path("assets/detector"), minutes: float = 58, seed: int = 0, workers: int = 2,
+def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int = 0, workers: int = 2,
                    steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
                    eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float | None = None,
                    init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
