@@ -92,9 +92,9 @@ def simulate(
 
 def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[int]:
     from hcviz.pipeline import select_sweeps
-    from hcviz.recording.reader import RecordingReader
+    from hcviz.recording.open import open_recording
 
-    index = RecordingReader(recording).sweep_index()
+    index = open_recording(recording).sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")

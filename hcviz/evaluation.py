@@ -199,7 +199,7 @@ def evaluate_recording(
     """Everything `hcviz evaluate --json` prints (DESIGN §4 keys and more)."""
     from hcviz.analysis import read_regions_geojson
     from hcviz.pipeline import analyse, process_recording, select_sweeps, store_for
-    from hcviz.recording.reader import RecordingReader
+    from hcviz.recording.open import open_recording
 
     recording = Path(recording)
     ref_polys: list[Polygon] | None = None
@@ -210,7 +210,7 @@ def evaluate_recording(
             print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
     truth_data = load_truth(truth_path)
-    index = RecordingReader(recording).sweep_index()
+    index = open_recording(recording).sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")

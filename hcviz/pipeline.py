@@ -87,12 +87,12 @@ def process_recording(
     from hcviz.io_util import remove_stale_temp_files
     from hcviz.memory import SweepRecord
     from hcviz.perception.pipeline import SweepPerception
-    from hcviz.recording.reader import RecordingReader
+    from hcviz.recording.open import open_recording
 
     started = time.perf_counter()
     recording = Path(recording)
     remove_stale_temp_files(recording.parent)
-    reader = RecordingReader(recording)
+    reader = open_recording(recording)
     index = reader.sweep_index()
     wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
     phash = perception_hash(params.perception)

@@ -177,11 +177,11 @@ class RecordingSource:
     """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
 
     def __init__(self, recording: Path) -> None:
-        from hcviz.recording.reader import RecordingReader
+        from hcviz.recording.open import open_recording
 
         self.recording = Path(recording)
-        self._reader_cls = RecordingReader
-        self._index = RecordingReader(self.recording).sweep_index()
+        self._reader_cls = open_recording
+        self._index = open_recording(self.recording).sweep_index()
         self._local = threading.local()
 
     def _reader(self) -> Any:

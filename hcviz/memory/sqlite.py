@@ -170,8 +170,13 @@ class SQLiteStore:
 
     @classmethod
     def beside(cls, recording_path: str | os.PathLike[str], **kw: Any) -> SQLiteStore:
-        """The store beside a recording: ``PATH.mcap`` → ``PATH.hcdb``."""
-        return cls(Path(recording_path).with_suffix(".hcdb"), **kw)
+        """The store beside a recording: ``PATH.mcap`` (or ``.bag``, ``.db3``) → ``PATH.hcdb``; a
+        recording that is a directory (rosbag2, KTH metric rooms) ``DIR/`` → ``DIR.hcdb`` beside it."""
+        p = Path(recording_path)
+        if p.is_dir():
+            p = p.resolve()
+            return cls(p.parent / f"{p.name}.hcdb", **kw)
+        return cls(p.with_suffix(".hcdb"), **kw)
 
     def _create(self, coverage_res: float, index_tile: float) -> None:
         if not (coverage_res > 0 and np.isfinite(coverage_res)) or not index_tile > 0:
