@@ -14,6 +14,7 @@ given with :func:`_bounded`. Rules:
 * an ``int`` field takes an integer (not ``bool``); an integral float (``2.0``, as JSON or a
   slider may give) is stored as the ``int``; ``2.5``, NaN or ±Infinity are refused;
 * a ``Literal`` field takes one of its strings;
+* a ``str`` field takes a string that its field's ``check`` (given with :func:`_text`) accepts;
 * ordered pairs (``table_rules.min_height <= max_height``) are checked once both are valid.
 
 A bad value raises :class:`~hcviz.errors.ParamsError` with one line naming ``section.name`` and
@@ -50,6 +51,27 @@ def _bounded(default: Any, *, ge: float | None = None, gt: float | None = None,
     return field(default=default, metadata={"ge": ge, "gt": gt, "le": le})
 
 
+def _text(default: str, check: Any) -> Any:
+    """A string field with ``default`` and ``check(value) -> problem or None``."""
+    return field(default=default, metadata={"check": check})
+
+
+def _detector_problem(value: str) -> str | None:
+    from hcviz.perception.detector.plugins import spec_problem
+
+    return spec_problem(value)
+
+
+def _class_map_problem(value: str) -> str | None:
+    from hcviz.perception.detector.onnx import parse_class_map
+
+    try:
+        parse_class_map(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def _show(value: Any) -> str:
     """A short repr of a bad value for a one-line message."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
@@ -76,8 +98,13 @@ def _num(x: float) -> str:
 
 def check_value(kind: Any, meta: Any, value: Any) -> tuple[Any, str | None]:
     """``(normalised value, None)`` or ``(value, problem)`` for a value of type ``kind`` (``float``,
-    ``int``, ``bool`` or a ``Literal``) within the bounds in ``meta`` (``ge``, ``gt``, ``le``): the
-    one check behind every field of every section (and the app's controls)."""
+    ``int``, ``bool``, ``str`` or a ``Literal``) within the bounds in ``meta`` (``ge``, ``gt``, ``le``;
+    ``check`` for a string): the one check behind every field of every section (and the app's controls)."""
+    if kind is str:
+        if not isinstance(value, str):
+            return value, f"must be a string (got {_show(value)})"
+        check = meta.get("check")
+        return value, check(value) if check is not None else None
     if typing.get_origin(kind) is Literal:
         choices = typing.get_args(kind)
         if not isinstance(value, str) or value not in choices:
@@ -196,6 +223,14 @@ class PerceptionParams(_Validated):
     """A detection box needs at least this many usable depth pixels to be lifted to 3D."""
     detector_batch: int = _bounded(17, ge=1, le=1024)
     """Frames per detector forward pass."""
+    detector: str = _text("builtin", _detector_problem)
+    """``builtin`` (the shipped model) or ``onnx:PATH`` (a YOLOX / Ultralytics YOLO / RT-DETR export
+    run with ONNX Runtime, ``hcviz[onnx]``; a relative PATH is relative to the working folder);
+    ``--detector`` overrides it. Its identity (the weights' or the ONNX file's digest) is in the
+    perception cache key."""
+    detector_classes: str = _text("person=person,chair=chair", _class_map_problem)
+    """ONNX detectors only: model class → hcviz kind, comma-separated (``couch=chair,bench=chair``
+    add seats as chairs; a class index such as ``56=chair`` works for a model without names)."""
 
 
 @dataclass(frozen=True)
@@ -371,9 +406,20 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 
 
 def perception_hash(p: PerceptionParams) -> str:
-    """Stable short hash of the perception parameters and the shipped detector's weights (stored
-    with each sweep's rows): new weights or a changed parameter invalidate the cached rows."""
-    blob = json.dumps({**dataclasses.asdict(p), "detector": detector_identity(), "decoding": DETECTOR_DECODING,
-                       "lifting": LIFTING_VERSION},
+    """Stable short hash of the perception parameters and the chosen detector's identity (stored
+    with each sweep's rows): new weights, another detector or a changed parameter invalidate the
+    cached rows. ``detector`` and ``detector_classes`` enter only through the identity (the built-in
+    weights' digest, or the ONNX file's digest with its class map and decoding), so a cache made
+    before these fields existed stays valid for the built-in model, and moving an ONNX file keeps
+    its cache. A missing ONNX file raises DetectorError (one line naming it)."""
+    fields = dataclasses.asdict(p)
+    spec, classes = fields.pop("detector"), fields.pop("detector_classes")
+    if spec == "builtin":
+        ident, decoding = detector_identity(), DETECTOR_DECODING
+    else:
+        from hcviz.perception.detector.plugins import detector_identity_for
+
+        ident, decoding = detector_identity_for(spec, classes), "onnx"
+    blob = json.dumps({**fields, "detector": ident, "decoding": decoding, "lifting": LIFTING_VERSION},
                       sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -51,7 +51,8 @@ def _polygon_area(p: np.ndarray) -> float:
 
 
 class SweepPerception:
-    """Runs perception on sweeps. ``detector=None`` loads the shipped detector at first use."""
+    """Runs perception on sweeps. ``detector=None`` loads the detector of ``params.detector`` (the
+    shipped one by default) at first use."""
 
     def __init__(self, params: PerceptionParams | None = None, detector: Detector | None = None) -> None:
         self.params = params if params is not None else PerceptionParams()
@@ -59,9 +60,9 @@ class SweepPerception:
 
     def _detector(self) -> Detector:
         if self.detector is None:
-            from hcviz.perception.detector.infer import load_default_detector
+            from hcviz.perception.detector.plugins import load_detector_for
 
-            self.detector = load_default_detector(batch_size=self.params.detector_batch)
+            self.detector = load_detector_for(self.params)  # builtin or onnx:PATH (params.detector)
         return self.detector
 
     def _check_frame(self, f: Frame) -> str | None:
