@@ -8,6 +8,7 @@ not echo back into the state.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from contextlib import contextmanager
@@ -29,6 +30,25 @@ MODES = ("navigate", "draw", "select")
 MAX_GEOJSON_BYTES = 5_000_000
 """An imported reference GeoJSON larger than this is refused (thousands of regions fit in 1 MB)."""
 NO_REGION = "(none)"
+
+
+MAX_TEXT = 200
+"""Text boxes (labels, names) keep at most this many characters of what the page sends."""
+
+
+def page_number(control: str, value: Any) -> float:
+    """A finite number from the page, or an HcvizError naming the control."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise HcvizError(f"{control}: must be a number (got {type(value).__name__})")
+    if not math.isfinite(float(value)):
+        raise HcvizError(f"{control}: must be finite (got {value})")
+    return float(value)
+
+
+def page_text(value: Any) -> str:
+    """Printable text of at most :data:`MAX_TEXT` characters from a page's text box."""
+    text = value if isinstance(value, str) else str(value)
+    return "".join(ch if ch.isprintable() else " " for ch in text[:MAX_TEXT])
 
 
 def _fmt_time(t: float) -> str:
@@ -170,6 +190,17 @@ class Panels:
         finally:
             self._local.syncing = prev
 
+    @contextmanager
+    def _page_value(self, control: str, show: Any) -> Any:
+        """Run a callback on a value the page sent: a bad one is reported (one line naming the
+        control) and the control shows the state's value again; nothing else changes."""
+        try:
+            yield
+        except (HcvizError, ValueError, TypeError, KeyError, OverflowError) as exc:
+            text = str(exc) if isinstance(exc, HcvizError) else f"{control}: not a usable value ({exc})"
+            self.state.notify("error", text[:300])
+            show()
+
     def _user(self) -> bool:
         """True when a callback comes from a user (not from the state being shown)."""
         return not getattr(self._local, "syncing", False)
@@ -182,14 +213,16 @@ class Panels:
         @self.window.on_update
         def _(_e: Any) -> None:
             if self._user():
-                d0, d1 = self.window.value
-                st.set_window_days(float(d0), float(d1))
+                with self._page_value("Window (days)", self.show_window):
+                    d0, d1 = (page_number("Window (days)", v) for v in self.window.value)
+                    st.set_window_days(d0, d1)
 
         @self.sweep.on_update
         def _(_e: Any) -> None:
             if self._user() and st.index:
-                i = int(np.clip(self.sweep.value, 0, len(st.index) - 1))
-                st.set_current_sweep(int(st.index[i].sweep_id))
+                with self._page_value("Sweep", self.show_sweep):
+                    i = int(np.clip(page_number("Sweep", self.sweep.value), 0, len(st.index) - 1))
+                    st.set_current_sweep(int(st.index[i].sweep_id))
 
         @self.play.on_click
         def _(_e: Any) -> None:
@@ -199,7 +232,13 @@ class Panels:
                 st.play()
 
         self.preset_paper.on_click(lambda _e: st.apply_preset("paper"))
-        self.preset_first.on_click(lambda _e: st.apply_preset("first", float(self.first_days.value)))
+        @self.preset_first.on_click
+        def _(_e: Any) -> None:
+            with self._page_value("First N days", self.show_window):
+                days = page_number("First N days", self.first_days.value)
+                if days <= 0:
+                    raise HcvizError(f"First N days: must be > 0 (got {days:g})")
+                st.apply_preset("first", days)
         self.preset_all.on_click(lambda _e: st.apply_preset("everything"))
 
         for lname, box in self.layer_boxes.items():
@@ -257,26 +296,30 @@ class Panels:
 
         @self.mode.on_update
         def _(_e: Any) -> None:
-            self._set_click_mode(self.mode.value)
+            self._set_click_mode(self.mode.value if self.mode.value in MODES else "navigate")
 
-        self.finish.on_click(lambda _e: st.finish_draft(self.label.value))
+        self.finish.on_click(lambda _e: st.finish_draft(page_text(self.label.value)))
         self.undo.on_click(lambda _e: st.undo_draft_point())
         self.cancel.on_click(lambda _e: st.cancel_draft())
 
         @self.label.on_update
         def _(_e: Any) -> None:
-            st.draft_label = self.label.value
+            st.draft_label = page_text(self.label.value)
 
         @self.selected.on_update
         def _(_e: Any) -> None:
             if self._user():
                 v = self.selected.value
-                st.select_reference(None if v == NO_REGION else v)
+                with self._page_value("Reference region", self.show_reference):
+                    if v != NO_REGION and v not in {r.id for r in st.book.snapshot()}:
+                        raise HcvizError(f"Reference region: no region {page_text(str(v))[:40]!r}")
+                    st.select_reference(None if v == NO_REGION else v)
 
         @self.rename.on_click
         def _(_e: Any) -> None:
-            if st.selected is not None and self.rename_to.value.strip():
-                st.rename_reference(st.selected, self.rename_to.value)
+            label = page_text(self.rename_to.value)
+            if st.selected is not None and label.strip():
+                st.rename_reference(st.selected, label)
 
         @self.delete.on_click
         def _(_e: Any) -> None:
@@ -286,7 +329,9 @@ class Panels:
         @self.vertex.on_update
         def _(_e: Any) -> None:
             if self._user():
-                self._update_gizmo()
+                with self._page_value("Vertex", self.show_reference):
+                    page_number("Vertex", self.vertex.value)
+                    self._update_gizmo()
 
         @self.move_vertex.on_update
         def _(_e: Any) -> None:
