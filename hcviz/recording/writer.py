@@ -1,21 +1,33 @@
 """Write hcviz recordings: MCAP files of standard ROS 2 messages (CDR, ros2msg schemas).
 
-See docs/recording-format.md for the topics, frames and encodings. The writer finishes the
-MCAP chunk in progress at every sweep marker, so a recording cut short (a crash, a full disk)
-still holds every sweep completed before the cut, and the marker topic sits in tiny chunks of
-its own (the sweep index reads only those).
+See docs/recording-format.md for the topics, frames and encodings. The file is laid out as
+rosbag2's MCAP storage plugin lays out a bag, so that ``ros2 bag info`` / ``ros2 bag play`` (with
+``-s mcap``), Foxglove and rosbags read it as a recording of their own: profile ``ros2``, every
+channel with its ``offered_qos_profiles`` (``/tf_static`` and ``/map`` transient-local, so that a
+late subscriber still gets them) and ``topic_type_hash``, and a ``rosbag2`` metadata record
+(``ROS_DISTRO`` and ``serialized_metadata``, the bag's metadata.yaml).
+
+Messages are dicts in the ROS 2 field layout, serialised to CDR by rosbags (the ROS 2 Humble
+typestore; the definitions used are the same in every ROS 2 distribution since). The writer finishes
+the MCAP chunk in progress at every sweep marker, so a recording cut short (a crash, a full disk)
+still holds every sweep completed before the cut, and the marker topic sits in tiny chunks of its
+own (the sweep index reads only those). Only the public mcap API is used.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import functools
+import json
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
 import cv2
 import numpy as np
-from mcap_ros2.writer import Writer as Ros2Writer
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
+from mcap.writer import Writer as McapWriter
 
 from hcviz.geometry import CameraIntrinsics, matrix_to_quat_xyzw
 from hcviz.recording import msgdefs
@@ -40,6 +52,144 @@ SWEEP_STATUS_NAME = "hcviz/sweep"
 
 ColorEncoding = Literal["jpeg", "raw"]
 DepthEncoding = Literal["png", "raw16", "raw32"]
+
+ROS_DISTRO = "humble"
+"""What the ``rosbag2`` metadata record names as the distribution: the message definitions are
+Humble's (identical in every later distribution for the types used)."""
+ROSBAG2_VERSION = 8
+"""rosbag2 metadata version of ``serialized_metadata``: 8 is the last that stores QoS enums as
+integers, which every rosbag2 (Humble's, and Jazzy's for a bag of version ≤ 8 or a bare MCAP) and
+rosbags read."""
+
+LATCHED_TOPICS = frozenset({TF_STATIC_TOPIC, MAP_TOPIC})
+"""Topics offered transient-local (a late subscriber gets the last message), as tf2's static
+broadcaster and map servers publish them."""
+
+# rmw enums (rmw/types.h): history KEEP_LAST = 1; reliability RELIABLE = 1;
+# durability TRANSIENT_LOCAL = 1, VOLATILE = 2; liveliness AUTOMATIC = 1.
+_QOS_TEMPLATE = """- history: 1
+  depth: {depth}
+  reliability: 1
+  durability: {durability}
+  deadline:
+    sec: 0
+    nsec: 0
+  lifespan:
+    sec: 0
+    nsec: 0
+  liveliness: 1
+  liveliness_lease_duration:
+    sec: 0
+    nsec: 0
+  avoid_ros_namespace_conventions: false"""
+
+
+def offered_qos_profiles(topic: str, latched: Iterable[str] = LATCHED_TOPICS) -> str:
+    """The ``offered_qos_profiles`` YAML of a topic, as rosbag2 stores it (one profile, integer enums):
+    reliable, keep-last; transient-local with depth 1 for the latched topics (``/tf_static``,
+    ``/map``), volatile with depth 10 for the others. Deadline, lifespan and lease are 0 (unspecified:
+    the player's defaults)."""
+    if topic in set(latched):
+        return _QOS_TEMPLATE.format(depth=1, durability=1)
+    return _QOS_TEMPLATE.format(depth=10, durability=2)
+
+
+def _yaml(value: Any, indent: int = 0) -> str:
+    """Block-style YAML of nested dicts/lists/scalars (strings as JSON double-quoted scalars, which
+    YAML reads as they are); enough for rosbag2's metadata, no YAML library needed."""
+    pad = " " * indent
+    if isinstance(value, Mapping):
+        if not value:
+            return "{}"
+        lines = []
+        for k, v in value.items():
+            if isinstance(v, (Mapping, list)) and v:
+                lines.append(f"{pad}{k}:\n{_yaml(v, indent + 2)}")
+            else:
+                lines.append(f"{pad}{k}: {_yaml(v)}")
+        return "\n".join(lines)
+    if isinstance(value, list):
+        if not value:
+            return "[]"
+        lines = []
+        for v in value:
+            if isinstance(v, (Mapping, list)) and v:
+                inner = _yaml(v, indent + 2)
+                lines.append(f"{pad}- {inner[indent + 2:]}")
+            else:
+                lines.append(f"{pad}- {_yaml(v)}")
+        return "\n".join(lines)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "~"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return json.dumps(str(value), ensure_ascii=False)
+
+
+# -- CDR through rosbags ------------------------------------------------------------------------
+
+_DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "octet": np.uint8}
+
+
+@functools.lru_cache(maxsize=1)
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _field(ts: Any, desc: tuple[Any, Any], value: Any) -> Any:
+    kind = int(desc[0])
+    if kind == 1:  # BASE
+        return value
+    if kind == 2:  # NAME
+        return _build(ts, desc[1], value)
+    sub = desc[1][0]  # ARRAY (3) / SEQUENCE (4)
+    if int(sub[0]) == 1 and sub[1][0] not in ("string", "wstring"):
+        if isinstance(value, np.ndarray) and value.dtype == np.dtype(_DTYPES.get(sub[1][0], sub[1][0])):
+            return np.ascontiguousarray(value).ravel()
+        dtype = np.dtype(_DTYPES.get(sub[1][0], sub[1][0]))
+        if isinstance(value, (bytes, bytearray, memoryview)):
+            return np.frombuffer(value, dtype=dtype)
+        return np.ascontiguousarray(np.asarray(value, dtype=dtype).ravel())
+    if int(sub[0]) == 1:
+        return [str(v) for v in value]
+    return [_field(ts, sub, v) for v in value]
+
+
+def _build(ts: Any, typename: str, value: Any) -> Any:
+    if not isinstance(value, Mapping):
+        return value  # already a rosbags message
+    _consts, fields = ts.fielddefs[typename]
+    try:
+        return ts.types[typename](**{name: _field(ts, desc, value[name]) for name, desc in fields})
+    except KeyError as exc:
+        raise ValueError(f"{typename}: field {exc} missing") from None
+
+
+def _typename(schema_name: str) -> str:
+    pkg, _, name = schema_name.replace("/msg/", "/").partition("/")
+    return f"{pkg}/msg/{name}"
+
+
+def encode_message(schema_name: str, msg: Mapping[str, Any]) -> bytes:
+    """CDR bytes (little-endian, as ROS 2 publishes) of a message given as a dict in the ROS 2 field
+    layout (``data`` fields may be bytes or numpy arrays). Raises ValueError on a missing field."""
+    ts = _typestore()
+    typename = _typename(schema_name)
+    if typename not in ts.fielddefs:
+        raise ValueError(f"unknown message type {schema_name}")
+    return bytes(ts.serialize_cdr(_build(ts, typename, msg), typename))
+
+
+def type_hash(schema_name: str) -> str:
+    """The RIHS01 type hash of a message type (what Iron and later store as ``topic_type_hash``)."""
+    try:
+        return str(_typestore().hash_rihs01(_typename(schema_name)))
+    except Exception:  # noqa: BLE001 - an older rosbags without the hash: leave it empty
+        return ""
 
 
 def stamp_msg(stamp_ns: int) -> dict[str, int]:
@@ -92,12 +242,37 @@ def camera_info_msg(stamp_ns: int, frame_id: str, k: CameraIntrinsics) -> dict[s
     }
 
 
+def occupancy_grid_msg(data: np.ndarray, resolution: float, origin_xy: tuple[float, float], stamp_ns: int,
+                       frame_id: str = MAP_FRAME) -> dict[str, Any]:
+    """nav_msgs/OccupancyGrid of a 2D int8 grid (row 0 at ``origin_xy``, rows along y, columns
+    along x; values 0–100, −1 unknown)."""
+    grid = np.asarray(data)
+    if grid.ndim != 2:
+        raise ValueError(f"occupancy data must be 2D, got shape {grid.shape}")
+    rows, cols = grid.shape
+    return {
+        "header": header_msg(stamp_ns, frame_id),
+        "info": {
+            "map_load_time": stamp_msg(stamp_ns),
+            "resolution": float(resolution),
+            "width": int(cols),
+            "height": int(rows),
+            "origin": {
+                "position": {"x": float(origin_xy[0]), "y": float(origin_xy[1]), "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+        },
+        "data": np.ascontiguousarray(grid, dtype=np.int8).ravel(),
+    }
+
+
 class RecordingWriter:
     """Writes a recording (context manager; ``close()`` finishes the MCAP summary).
 
     ``color_encoding``: ``"jpeg"`` (CompressedImage on ``.../image_color/compressed``) or
     ``"raw"`` (Image rgb8). ``depth_encoding``: ``"png"`` (CompressedImage, 16-bit PNG in mm),
-    ``"raw16"`` (Image 16UC1 mm) or ``"raw32"`` (Image 32FC1 m).
+    ``"raw16"`` (Image 16UC1 mm) or ``"raw32"`` (Image 32FC1 m). ``latched_topics``: the topics
+    offered transient-local (default ``/tf_static`` and ``/map``).
     """
 
     def __init__(
@@ -108,6 +283,7 @@ class RecordingWriter:
         depth_encoding: DepthEncoding = "png",
         jpeg_quality: int = 90,
         png_compression: int = 1,
+        latched_topics: Iterable[str] = LATCHED_TOPICS,
     ) -> None:
         if color_encoding not in ("jpeg", "raw"):
             raise ValueError(f"color_encoding must be 'jpeg' or 'raw', not {color_encoding!r}")
@@ -120,80 +296,87 @@ class RecordingWriter:
         self.depth_encoding = depth_encoding
         self.jpeg_quality = int(jpeg_quality)
         self.png_compression = int(png_compression)
+        self.latched_topics = frozenset(latched_topics)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Ros2Writer(self._fh)
-        self._schemas: dict[str, Any] = {}
-        self._pending_static: list[StampedTransform] = []
+        self._w = McapWriter(self._fh, compression=CompressionType.ZSTD)
+        self._w.start(profile=Profile.ROS2, library=f"{LIBRARY_IDENTIFIER}; hcviz")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._counts: dict[str, int] = {}
+        self._t_min: int | None = None
+        self._t_max: int | None = None
+        self._static: dict[str, StampedTransform] = {}
+        self._pending_static = False
         self._closed = False
         self.frames_written = 0
         self.sweeps_written = 0
-        self._w.add_metadata(
-            "hcviz",
-            {
-                "format": "hcviz-recording",
-                "version": "1",
-                "color_encoding": color_encoding,
-                "depth_encoding": depth_encoding,
-                "jpeg_quality": str(self.jpeg_quality),
-            },
-        )
+        self._custom = {
+            "format": "hcviz-recording",
+            "version": "1",
+            "color_encoding": color_encoding,
+            "depth_encoding": depth_encoding,
+            "jpeg_quality": str(self.jpeg_quality),
+        }
+        self._w.add_metadata("hcviz", dict(self._custom))
 
     # -- plumbing -----------------------------------------------------------------------------
 
-    def _schema(self, name: str) -> Any:
-        s = self._schemas.get(name)
-        if s is None:
-            s = self._w.register_msgdef(name, msgdefs.MSGDEFS[name])
-            self._schemas[name] = s
-        return s
+    def _channel(self, topic: str, schema: str) -> int:
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[1] != schema:
+                raise ValueError(f"{self.path}: topic {topic} has type {known[1]}, not {schema}")
+            return known[0]
+        sid = self._schemas.get(schema)
+        if sid is None:
+            sid = self._w.register_schema(schema, SchemaEncoding.ROS2, msgdefs.MSGDEFS[schema].encode())
+            self._schemas[schema] = sid
+        meta = {"offered_qos_profiles": offered_qos_profiles(topic, self.latched_topics),
+                "topic_type_hash": type_hash(schema)}
+        cid = self._w.register_channel(topic, MessageEncoding.CDR, sid, meta)
+        self._channels[topic] = (cid, schema)
+        self._counts[topic] = 0
+        return cid
 
-    def _write(self, topic: str, schema: str, msg: dict[str, Any], log_time: int) -> None:
+    def _add(self, topic: str, schema: str, msg: Mapping[str, Any], log_time: int) -> None:
+        cid = self._channel(topic, schema)
+        log_time = int(log_time)
+        self._w.add_message(cid, log_time=log_time, data=encode_message(schema, msg), publish_time=log_time)
+        self._counts[topic] += 1
+        self._t_min = log_time if self._t_min is None else min(self._t_min, log_time)
+        self._t_max = log_time if self._t_max is None else max(self._t_max, log_time)
+
+    def _write(self, topic: str, schema: str, msg: Mapping[str, Any], log_time: int) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: writer is closed")
         if self._pending_static:
-            static, self._pending_static = self._pending_static, []
-            self._write_static_now(static, log_time)
-        self._w.write_message(topic, self._schema(schema), msg, log_time=int(log_time))
+            self._pending_static = False
+            self._write_static_now(log_time)
+        self._add(topic, schema, msg, log_time)
 
     def _end_chunk(self) -> None:
         """Finish the MCAP chunk in progress and push it to the file."""
-        inner = getattr(self._w, "_writer", None)
-        if inner is not None and hasattr(inner, "flush"):
-            inner.flush()
+        self._w.flush()
 
-    def _write_static_now(self, transforms: list[StampedTransform], log_time: int) -> None:
-        msg = {"transforms": [transform_msg(t) for t in transforms]}
-        self._w.write_message(TF_STATIC_TOPIC, self._schema(msgdefs.TF_MESSAGE), msg, log_time=int(log_time))
+    def _write_static_now(self, log_time: int) -> None:
+        """One TFMessage with every static transform so far (as tf2's static broadcaster sends
+        them: a late subscriber to the transient-local topic gets them all in the last message)."""
+        msg = {"transforms": [transform_msg(t) for t in self._static.values()]}
+        self._add(TF_STATIC_TOPIC, msgdefs.TF_MESSAGE, msg, log_time)
         self._end_chunk()
 
     # -- public API ---------------------------------------------------------------------------
 
     def write_map(self, occ: OccupancyMap, stamp_ns: int) -> None:
         """Publish the occupancy grid on ``/map`` (nav_msgs/OccupancyGrid, frame ``map``)."""
-        data = np.asarray(occ.data)
-        if data.ndim != 2:
-            raise ValueError(f"occupancy data must be 2D, got shape {data.shape}")
-        rows, cols = data.shape
-        msg = {
-            "header": header_msg(stamp_ns, MAP_FRAME),
-            "info": {
-                "map_load_time": stamp_msg(stamp_ns),
-                "resolution": float(occ.resolution),
-                "width": int(cols),
-                "height": int(rows),
-                "origin": {
-                    "position": {"x": float(occ.origin_xy[0]), "y": float(occ.origin_xy[1]), "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-                },
-            },
-            "data": data.astype(np.int8).ravel().tolist(),
-        }
+        msg = occupancy_grid_msg(occ.data, occ.resolution, occ.origin_xy, stamp_ns)
         self._write(MAP_TOPIC, msgdefs.OCCUPANCY_GRID, msg, stamp_ns)
         self._end_chunk()
 
     def write_static_transforms(self, transforms: list[StampedTransform]) -> None:
-        """Publish static transforms on ``/tf_static`` (one TFMessage).
+        """Publish static transforms on ``/tf_static``: one TFMessage holding these and every static
+        transform published before (a transform of the same child frame is replaced).
 
         Written with the log time of the next message (or each transform's stamp if that is
         later), so that a recording's time range starts at its data, not at stamp 0.
@@ -201,11 +384,16 @@ class RecordingWriter:
         transforms = list(transforms)
         if not transforms:
             return
+        for t in transforms:
+            self._static[t.child] = t
         stamp = max(t.stamp_ns for t in transforms)
+        if self._closed:
+            raise ValueError(f"{self.path}: writer is closed")
         if stamp > 0:
-            self._write_static_now(transforms, stamp)
+            self._pending_static = False
+            self._write_static_now(stamp)
         else:
-            self._pending_static.extend(transforms)
+            self._pending_static = True
 
     def write_transforms(self, transforms: Iterable[StampedTransform]) -> None:
         """Publish transforms on ``/tf``: one TFMessage per distinct stamp, in stamp order."""
@@ -308,18 +496,57 @@ class RecordingWriter:
             raise ValueError(f"no message definition for {schema_name} (known: {', '.join(msgdefs.MSGDEFS)})")
         self._write(topic, schema_name, msg, log_time_ns)
 
+    def rosbag2_metadata(self) -> dict[str, Any]:
+        """The bag's metadata as rosbag2 writes it to metadata.yaml (``rosbag2_bagfile_information``),
+        of what has been written so far; the ``rosbag2`` metadata record holds it serialised."""
+        start = self._t_min or 0
+        duration = (self._t_max or 0) - start
+        count = sum(self._counts.values())
+        return {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [self.path.name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": topic,
+                        "type": schema,
+                        "serialization_format": MessageEncoding.CDR,
+                        "offered_qos_profiles": offered_qos_profiles(topic, self.latched_topics),
+                        "type_description_hash": type_hash(schema),
+                    },
+                    "message_count": self._counts[topic],
+                }
+                for topic, (_cid, schema) in self._channels.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [{"path": self.path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "custom_data": dict(self._custom),
+            "ros_distro": ROS_DISTRO,
+        }
+
     def close(self) -> None:
-        """Finish the MCAP (summary, indexes, footer) and close the file."""
+        """Write the ``rosbag2`` metadata record, finish the MCAP (summary, indexes, footer) and
+        close the file."""
         if self._closed:
             return
-        if self._pending_static:
-            static, self._pending_static = self._pending_static, []
-            self._write_static_now(static, 0)
-        self._closed = True
         try:
-            self._w.finish()
+            if self._pending_static:
+                self._pending_static = False
+                self._write_static_now(self._t_max or 0)
+            self._w.add_metadata("rosbag2", {"ROS_DISTRO": ROS_DISTRO,
+                                             "serialized_metadata": _yaml(self.rosbag2_metadata())})
         finally:
-            self._fh.close()
+            self._closed = True
+            try:
+                self._w.finish()
+            finally:
+                self._fh.close()
 
     def __enter__(self) -> RecordingWriter:
         return self
