@@ -35,12 +35,24 @@ def _partial(line: str | None, allow: bool) -> None:
         raise PartialResult(line)
 
 
-def _params(path: Path | None):
+def _params(path: Path | None, detector: str | None = None):
     """The parameters of a run: the file's (JSON, or TOML by suffix), validated field by field, or
-    the paper's. A bad file raises one line, ``PATH: section.name: what is wrong``."""
-    from hcviz.params import Params
+    the paper's. A bad file raises one line, ``PATH: section.name: what is wrong``. ``detector``
+    (``--detector``) replaces ``perception.detector``; the detector's identity is computed here, so
+    a missing ONNX file is one line before anything is read."""
+    import dataclasses
 
-    return Params() if path is None else Params.from_json(path)
+    from hcviz.errors import ParamsError
+    from hcviz.params import Params, perception_hash
+
+    p = Params() if path is None else Params.from_json(path)
+    if detector is not None:
+        try:
+            p = dataclasses.replace(p, perception=dataclasses.replace(p.perception, detector=detector))
+        except ParamsError as exc:
+            raise ParamsError(f"--detector: {exc}") from None
+    perception_hash(p.perception)
+    return p
 
 
 def _check_selection(window: str | None, sweeps: int | None) -> None:
@@ -101,10 +113,11 @@ def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[
     return ids
 
 
-def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool):
+def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool,
+         detector: str | None = None):
     from hcviz.pipeline import analyse, process_recording, store_for
 
-    params = _params(params_file)  # validate every value before anything is read or computed
+    params = _params(params_file, detector)  # validate every value before anything is read or computed
     _check_selection(window, sweeps)
     ids = _selection(recording, window, sweeps)
     report = process_recording(recording, params, sweep_ids=ids, progress=not quiet)
@@ -121,6 +134,7 @@ def process(
     window: str | None = None,
     sweeps: int | None = None,
     allow_partial: bool = False,
+    detector: str | None = None,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson and DIR/summary.json.
 
@@ -135,12 +149,13 @@ def process(
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
+        detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
     """
     from hcviz.analysis import write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.reasoning import regions_to_geojson
 
-    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False)
+    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector)
     try:
         analysis = analyse(store, p, sweep_ids=ids)
     finally:
@@ -172,6 +187,7 @@ def evaluate(
     truth: Path | None = None,
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
     allow_partial: bool = False,
+    detector: str | None = None,
 ) -> None:
     """Run what `process` runs (cached), then score perception, regions and density.
 
@@ -187,11 +203,12 @@ def evaluate(
         truth: Ground truth (default: PATH.truth.json beside the recording).
         json_: Print one JSON object.
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
+        detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
 
-    p = _params(params)
+    p = _params(params, detector)
     _check_selection(window, sweeps)
     result = evaluate_recording(recording, p, window=window, sweeps=sweeps,
                                 reference=reference, truth=truth, progress=not json_)
@@ -242,7 +259,7 @@ def experiment(
 
 
 def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None,
-         params_dir: Path | None = None) -> None:
+         params_dir: Path | None = None, detector: str | None = None) -> None:
     """Open the app on a recording (perception runs live in the background).
 
     The page needs the per-run access token that the printed URL carries (a page without it, or a
@@ -256,10 +273,12 @@ def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080,
         params: A parameter file to start from.
         params_dir: The one folder the app saves and loads parameter files in, by name (default:
             the recording's folder).
+        detector: The detector perception runs with: `builtin` or `onnx:PATH` (default: the params
+            file's perception.detector, else builtin).
     """
     from hcviz.app.server import serve
 
-    p = _params(params)
+    p = _params(params, detector)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
     serve(Path(recording), host=host, port=port, params=p, block=True, params_dir=params_dir)
@@ -310,6 +329,54 @@ def train_detector(
     print(dumps_json(metrics, indent=2, default=str))
 
 
+def evaluate_detector(
+    images: Path,
+    labels: Path,
+    detector: str | None = None,
+    params: Path | None = None,
+    threshold: float | None = None,
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    threads: int | None = None,
+) -> None:
+    """Score a detector on labelled photos (standard COCO labels): AP50, and precision and recall at
+    the operating threshold, per class (person, chair), with the standard COCO tools (pycocotools;
+    crowd boxes ignored). Needs hcviz[onnx] (pycocotools; onnxruntime for ONNX detectors).
+
+    Args:
+        images: Folder of the images (the labels' file_name are relative to it).
+        labels: COCO labels (JSON: images, annotations with bbox [x, y, w, h] and iscrowd, categories
+            named person and chair).
+        detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        params: A parameter file (its perception.detector, detector_classes and detector_score_threshold).
+        threshold: Operating threshold for precision and recall (default: perception.detector_score_threshold, 0.4).
+        json_: Print one JSON object {"person": {"ap50", "precision", "recall", ...}, "chair": {...}, ...}.
+        threads: CPU threads of the detector (default: the runtime's).
+    """
+    from hcviz.errors import ParamsError
+    from hcviz.io_util import dumps_json
+    from hcviz.params import check_value
+    from hcviz.perception.detector.coco_eval import evaluate_detector_on_images
+
+    p = _params(params, detector).perception
+    if threshold is not None:
+        threshold, problem = check_value(float, {"ge": 0.0, "le": 1.0}, threshold)
+        if problem:
+            raise ParamsError(f"--threshold: {problem}")
+    thr = p.detector_score_threshold if threshold is None else threshold
+    result = evaluate_detector_on_images(p.detector, images, labels, threshold=thr, class_map=p.detector_classes,
+                                         threads=threads)
+    if json_:
+        print(dumps_json(result, indent=2))
+        return
+    print(f"{result['detector']} ({result['identity']}) on {result['images']} images, "
+          f"{result['ms_per_image']} ms per image; precision and recall at score >= {thr}:")
+    for cls in ("person", "chair"):
+        r = result[cls]
+        show = {k: ("-" if r[k] is None else f"{r[k]:.3f}") for k in ("ap50", "precision", "recall")}
+        print(f"  {cls:7s} AP50 {show['ap50']}  precision {show['precision']}  recall {show['recall']}  "
+              f"({r['tp']} TP, {r['fp']} FP, {r['n_gt']} labelled)")
+
+
 COMMANDS = {
     "simulate": simulate,
     "process": process,
@@ -318,6 +385,7 @@ COMMANDS = {
     "view": view,
     "demo": demo,
     "train-detector": train_detector,
+    "evaluate-detector": evaluate_detector,
 }
 
 

@@ -107,9 +107,9 @@ def process_recording(
             return report
         store.check_writable()
         if detector is None:
-            from hcviz.perception.detector.infer import load_default_detector
+            from hcviz.perception.detector.plugins import load_detector_for
 
-            detector = load_default_detector()
+            detector = load_detector_for(params.perception)  # builtin or onnx:PATH
         perception = SweepPerception(params.perception, detector)
         bar = None
         if progress:
