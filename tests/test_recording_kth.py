@@ -152,6 +152,7 @@ def test_boost_times_and_lzf() -> None:
     assert parse_boost_time("not-a-date-time") is None and parse_boost_time("") is None
     # a back reference that overlaps its own output ("abc" then 6 more bytes from 3 back)
     assert lzf_decompress(bytes([2]) + b"abc" + bytes([(4 << 5) | 0, 2]), 9) == b"abcabcabc"
+    assert lzf_decompress(bytes([0]) + b"a" + bytes([7 << 5, 3, 0]), 13) == b"a" * 13  # a long reference
     with pytest.raises(ValueError):
         lzf_decompress(bytes([5]) + b"ab", 6)
 

@@ -195,9 +195,9 @@ def lzf_decompress(data: bytes, out_len: int) -> bytes:
                 raise ValueError("LZF reference before the start of the output")
             if ref + ln <= len(out):
                 out += out[ref:ref + ln]
-            else:  # overlapping copy: repeats the last bytes
-                for k in range(ln):
-                    out.append(out[ref + k])
+            else:  # an overlapping copy repeats the last len(out) - ref bytes
+                pat = bytes(out[ref:])
+                out += (pat * (ln // len(pat) + 1))[:ln]
         if len(out) > out_len:
             raise ValueError(f"LZF data decompress to more than the {out_len} bytes announced")
     if len(out) != out_len:
