@@ -178,6 +178,54 @@ def process(
     _partial(report.damage_line(), allow_partial)
 
 
+def export(
+    recording: Positional[Path],
+    format_: Annotated[str, tyro.conf.arg(name="format")] = "foxglove",
+    out: Path | None = None,
+    params: Path | None = None,
+    window: str | None = None,
+    sweeps: int | None = None,
+    over_time: bool = True,
+    allow_partial: bool = False,
+    detector: str | None = None,
+) -> None:
+    """Run what `process` runs (cached), then write the result for other tools: `foxglove` (a sidecar
+    MCAP of SceneUpdates and OccupancyGrids to open beside the recording), `rerun` (.rrd),
+    `geojson` (regions.geojson) or `png` (a top-down figure).
+
+    Exit status: 0 done; 2 bad input (one line); 3 partial result (as `process`).
+
+    Args:
+        recording: The recording (.mcap, ROS bag, rosbag2 folder, KTH rooms).
+        format_: `foxglove`, `rerun`, `geojson` or `png`.
+        out: The file to write, or a folder for the default name (default: beside the recording,
+            REC.hcviz.mcap, REC.hcviz.rrd, REC.regions.geojson, REC.regions.png).
+        params: A parameter file, JSON or TOML, checked before anything runs; default: the paper's.
+        window: T0,T1 — ISO 8601 times or seconds from the recording's start.
+        sweeps: N sweeps chosen the paper's way.
+        over_time: Also write the regions and density as they formed, one state per day (foxglove, rerun).
+        allow_partial: Exit 0 on a partial result; the warning is still printed.
+        detector: The detector: `builtin` or `onnx:PATH`.
+    """
+    from hcviz.export import build_scene, check_format, output_path, write_scene
+    from hcviz.recording.open import open_recording
+
+    fmt = check_format(format_)
+    target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
+    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector)
+    try:
+        source = open_recording(recording)
+        occupancy = source.read_map() if fmt == "png" else None
+        scene = build_scene(recording, store, p, ids, source.sweep_index(), over_time=over_time and
+                            fmt in ("foxglove", "rerun"), occupancy=occupancy)
+    finally:
+        store.close()
+    written = write_scene(scene, fmt, target)
+    print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
+          f"{len(scene.final.reasoning.regions)} regions, {len(scene.steps)} steps over time → {written['path']}")
+    _partial(report.damage_line(), allow_partial)
+
+
 def evaluate(
     recording: Positional[Path],
     params: Path | None = None,
@@ -380,6 +428,7 @@ def evaluate_detector(
 COMMANDS = {
     "simulate": simulate,
     "process": process,
+    "export": export,
     "evaluate": evaluate,
     "experiment": experiment,
     "view": view,

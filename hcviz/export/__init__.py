@@ -1,0 +1,119 @@
+"""Results out: a run's regions, tables, chair clusters and density for the tools robotics users
+look at everything else in (no viser here).
+
+* ``foxglove``: a sidecar MCAP (``REC.hcviz.mcap``) of ``foxglove.SceneUpdate`` and
+  ``nav_msgs/OccupancyGrid`` messages, on the recording's clock (:mod:`hcviz.export.foxglove`;
+  needs ``hcviz[foxglove]``);
+* ``rerun``: a ``.rrd`` with the same entities on a timeline (:mod:`hcviz.export.rerun`; needs
+  ``hcviz[rerun]``);
+* ``geojson``: regions.geojson, as ``hcviz process`` writes it;
+* ``png``: a top-down figure of the map, the density and the regions (:mod:`hcviz.export.png`).
+
+``hcviz export REC --format F --out PATH`` runs what ``process`` runs (cached), then
+:func:`write_scene`; the app's Export panel calls :func:`export_app_state`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from hcviz.errors import HcvizError
+from hcviz.export.scene import Scene, Snapshot, build_scene
+
+FORMATS = ("foxglove", "rerun", "geojson", "png")
+SUFFIXES = {"foxglove": ".hcviz.mcap", "rerun": ".hcviz.rrd", "geojson": ".regions.geojson", "png": ".regions.png"}
+"""Default output beside the recording: ``REC`` + suffix (``REC.mcap`` → ``REC.hcviz.mcap``)."""
+
+__all__ = ["FORMATS", "Scene", "Snapshot", "build_scene", "check_format", "export_app_state", "output_path",
+           "write_scene"]
+
+
+def check_format(fmt: str) -> str:
+    """The format, or one line naming the known ones."""
+    f = str(fmt).strip().lower()
+    if f not in FORMATS:
+        raise HcvizError(f"--format: unknown format {fmt!r} (use {', '.join(FORMATS)})")
+    return f
+
+
+def _stem(recording: Path) -> Path:
+    recording = Path(recording)
+    return recording.with_suffix("") if recording.suffix in (".mcap", ".bag", ".db3") else recording
+
+
+def output_path(recording: Path, fmt: str, out: Path | None) -> Path:
+    """Where an export goes: ``out`` (a file path, or a folder to put the default name in), else
+    beside the recording. Refuses, in one line, a path whose folder is missing or not writable, or
+    an existing non-file, before anything runs."""
+    fmt = check_format(fmt)
+    default_name = _stem(Path(recording)).name + SUFFIXES[fmt]
+    if out is None:
+        path = _stem(Path(recording)).with_name(default_name)
+    else:
+        out = Path(out)
+        path = out / default_name if out.is_dir() else out
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise HcvizError(f"{path}: cannot write the export (folder {parent} does not exist)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise HcvizError(f"{path}: cannot write the export (folder {parent} is not writable)")
+    if path.exists() and not path.is_file():
+        raise HcvizError(f"{path}: cannot write the export (exists and is not a file)")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise HcvizError(f"{path}: cannot write the export (the file is not writable)")
+    if Path(recording).exists() and path.resolve() == Path(recording).resolve():
+        raise HcvizError(f"{path}: the export would overwrite the recording")
+    return path
+
+
+def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
+    """Write ``scene`` in ``fmt`` at ``out``; returns what was written (``path`` and details)."""
+    fmt = check_format(fmt)
+    out = Path(out)
+    try:
+        if fmt == "foxglove":
+            from hcviz.export.foxglove import write_foxglove
+
+            return write_foxglove(scene, out)
+        if fmt == "rerun":
+            from hcviz.export.rerun import write_rerun
+
+            return write_rerun(scene, out)
+        if fmt == "png":
+            from hcviz.export.png import write_png
+
+            return write_png(scene, out)
+        from hcviz.analysis import write_geojson
+        from hcviz.reasoning import regions_to_geojson
+
+        write_geojson(out, regions_to_geojson(scene.final.reasoning))
+        return {"path": str(out), "regions": len(scene.final.reasoning.regions)}
+    except OSError as exc:
+        raise HcvizError(f"{out}: cannot write the export ({exc.strerror or exc})") from None
+
+
+def export_app_state(state: Any, fmt: str, *, over_time: bool = True) -> Path:
+    """The app's Export panel: the current analysis (parameters, window) of an
+    :class:`hcviz.app.state.AppState` in ``fmt``, into its export folder; returns the file."""
+    fmt = check_format(fmt)
+    a = state.analysis or state.recompute_now()
+    rec = state.source.recording
+    out_dir = Path(state.export_dir())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = (_stem(Path(rec)).name if rec is not None else "hcviz") + SUFFIXES[fmt]
+    occupancy = None
+    try:
+        occupancy = state.source.read_map() if hasattr(state.source, "read_map") else None
+    except Exception:  # noqa: BLE001 - the map is only the PNG's background
+        occupancy = None
+    store = state.source.open_store()
+    try:
+        scene = build_scene(Path(rec) if rec is not None else Path("."), store, a.params, a.sweep_ids,
+                            state.index, final=a.analysis, over_time=over_time, occupancy=occupancy)
+    finally:
+        close = getattr(store, "close", None)
+        if close is not None:
+            close()
+    return Path(write_scene(scene, fmt, out_dir / name)["path"])
