@@ -159,6 +159,9 @@ class Panels:
             self.export_regions = gui.add_button("Regions GeoJSON")
             self.export_summary = gui.add_button("Summary JSON")
             self.export_png = gui.add_button("PNG of the view")
+            self.export_foxglove = gui.add_button(
+                "Foxglove MCAP", hint="Regions, tables, chair clusters and density as a sidecar MCAP to open beside the recording")
+            self.export_rerun = gui.add_button("rerun .rrd", hint="The same entities on a rerun timeline")
             self.md_export = gui.add_markdown("")
 
         self._wire()
@@ -367,6 +370,28 @@ class Panels:
         @self.export_png.on_click
         def _(e: Any) -> None:
             self.export_view_png(e.client)
+
+        @self.export_foxglove.on_click
+        def _(e: Any) -> None:
+            self.export_for_tool(e, "foxglove")
+
+        @self.export_rerun.on_click
+        def _(e: Any) -> None:
+            self.export_for_tool(e, "rerun")
+
+    def export_for_tool(self, event: Any, fmt: str) -> Path | None:
+        """Write the current analysis as a Foxglove sidecar MCAP or a rerun .rrd into the export
+        folder (hcviz.export) and send it as a download; a missing SDK is one notification."""
+        from hcviz.export import export_app_state
+
+        try:
+            path = export_app_state(self.state, fmt)
+        except HcvizError as exc:
+            self.state.notify("error", str(exc))
+            return None
+        self.md_export.content = f"wrote `{path}`"
+        self._download(event, path.name, path.read_bytes())
+        return path
 
     def _download(self, event: Any, filename: str, content: bytes) -> None:
         client = getattr(event, "client", None)

@@ -56,39 +56,42 @@ def density_image(density: Any, vmax: float) -> np.ndarray:
     return rgba
 
 
-def log_snapshot(rr: Any, rec: Any, root: str, snap: Snapshot, vmax: float, *, static: bool) -> None:
+def log_snapshot(rr: Any, rec: Any, root: str, snap: Snapshot, vmax: float, *, static: bool) -> set[str]:
+    """Log one state under ``root``; returns the entity paths logged."""
     r = snap.reasoning
-    rec.log(root, rr.Clear(recursive=True), static=static)
+    logged: set[str] = set()
+
+    def log(path: str, *archetypes: Any) -> None:
+        for a in archetypes:
+            rec.log(path, a, static=static)
+        logged.add(path)
+
     for reg in r.regions:
         h = region_height(r, reg)
         verts, tris = prism(reg.polygon, 0.0, h)
         xy = ring(reg.polygon)
-        rec.log(f"{root}/regions/{reg.id}", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
-                                                      albedo_factor=REGION_RGBA), static=static)
-        rec.log(f"{root}/regions/{reg.id}/outline",
-                rr.LineStrips3D([_closed(xy, h), _closed(xy, 0.0)], colors=REGION_LINE, radii=0.01,
-                                labels=[f"region {reg.id} · {reg.area:.1f} m²", ""]), static=static)
+        log(f"{root}/regions/{reg.id}", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
+                                                  albedo_factor=REGION_RGBA))
+        log(f"{root}/regions/{reg.id}/outline",
+            rr.LineStrips3D([_closed(xy, h), _closed(xy, 0.0)], colors=REGION_LINE, radii=0.01,
+                            labels=[f"region {reg.id} · {reg.area:.1f} m²", ""]))
     for t in r.tables:
-        rec.log(f"{root}/tables/{t.id}", rr.LineStrips3D([_closed(ring(t.polygon), float(t.height))],
-                                                         colors=TABLE_RGBA, radii=0.015,
-                                                         labels=[f"table {t.id} · {t.height:.2f} m"]),
-                static=static)
+        log(f"{root}/tables/{t.id}", rr.LineStrips3D([_closed(ring(t.polygon), float(t.height))], colors=TABLE_RGBA,
+                                                     radii=0.015, labels=[f"table {t.id} · {t.height:.2f} m"]))
     if r.clusters:
         cen = np.array([[*cl.centroid, 0.45] for cl in r.clusters], dtype=np.float64)
-        rec.log(f"{root}/chair_clusters", rr.Points3D(cen, colors=CHAIR_RGBA, radii=0.12,
-                                                      labels=[f"chairs {cl.id} · {int(cl.n)} det." for cl in r.clusters]),
-                static=static)
+        log(f"{root}/chair_clusters", rr.Points3D(cen, colors=CHAIR_RGBA, radii=0.12,
+                                                  labels=[f"chairs {cl.id} · {int(cl.n)} det." for cl in r.clusters]))
         strips = [_closed(ring(cl.footprint), 0.02) for cl in r.clusters
                   if getattr(cl.footprint, "geom_type", "") == "Polygon"]
         if strips:
-            rec.log(f"{root}/chair_clusters/footprints", rr.LineStrips3D(strips, colors=CHAIR_RGBA, radii=0.01),
-                    static=static)
+            log(f"{root}/chair_clusters/footprints", rr.LineStrips3D(strips, colors=CHAIR_RGBA, radii=0.01))
     g = snap.density.grid
     values = np.where(snap.density.observed, snap.density.values, np.nan).astype(np.float32)
-    rec.log(f"{root}/density", rr.Image(density_image(snap.density, vmax)), static=static)
-    rec.log(f"{root}/density/values", rr.Tensor(values, dim_names=("y", "x")), static=static)
-    rec.log(f"{root}/density", rr.AnyValues(origin_x=float(g.origin[0]), origin_y=float(g.origin[1]),
-                                            resolution=float(g.resolution)), static=static)
+    log(f"{root}/density", rr.Image(density_image(snap.density, vmax)),
+        rr.AnyValues(origin_x=float(g.origin[0]), origin_y=float(g.origin[1]), resolution=float(g.resolution)))
+    log(f"{root}/density/values", rr.Tensor(values, dim_names=("y", "x")))
+    return logged
 
 
 def write_rerun(scene: Scene, out: Path) -> dict[str, Any]:
@@ -101,9 +104,13 @@ def write_rerun(scene: Scene, out: Path) -> dict[str, Any]:
         rec.save(str(tmp))
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         log_snapshot(rr, rec, "result", scene.final, scene.density_max, static=True)
+        shown: set[str] = set()
         for snap in scene.steps:
             rec.set_time(TIMELINE, timestamp=np.datetime64(int(snap.t_ns), "ns"))
-            log_snapshot(rr, rec, "by_day", snap, scene.density_max, static=False)
+            now = log_snapshot(rr, rec, "by_day", snap, scene.density_max, static=False)
+            for path in sorted(shown - now):  # a region or table of the day before that is gone
+                rec.log(path, rr.Clear(recursive=False))
+            shown = now
         rec.flush()
         rec.disconnect()
         os.replace(tmp, out)
