@@ -239,6 +239,20 @@ def _pattern_of(n: int) -> str:
     return {51: "complete", 17: "medium"}.get(n, "unknown")
 
 
+def gap_sweeps(stamps: Iterable[int], gap_ns: int) -> list[SweepInfo]:
+    """Frame stamps grouped into sweeps by time gaps longer than ``gap_ns`` (ids 0.., no waypoint)."""
+    out: list[SweepInfo] = []
+    group: list[int] = []
+    for s in sorted(stamps):
+        if group and s - group[-1] > gap_ns:
+            out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
+            group = []
+        group.append(s)
+    if group:
+        out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
+    return out
+
+
 class RecordingReader:
     """Reads sweeps of RGB-D frames with poses from an MCAP recording.
 
@@ -519,7 +533,12 @@ class RecordingReader:
                     yield (summary.schemas.get(ch.schema_id) if ch.schema_id else None), ch, rec
 
     def _decode(self, schema: Schema | None, data: bytes, topic: str) -> Any:
-        dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
+        try:
+            dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
+        except Exception as e:  # noqa: BLE001 - e.g. ROS 1 field names ('D') in a converted bag
+            raise RecordingError(f"{self.path}: cannot build a decoder for {schema.name} on {topic} "
+                                 f"({type(e).__name__}: {e}; open the file with open_recording, which reads "
+                                 f"ROS 1 definitions through rosbags)") from None
         if dec is None:
             raise RecordingError(f"{self.path}: topic {topic} has no ros2msg schema to decode it")
         try:
@@ -577,17 +596,7 @@ class RecordingReader:
             self.truncation = f"{self.path}: truncated at byte {b.offset} ({b.reason})"
         if recovered is not None and recovered.usable:
             self._seek_index = recovered
-        stamps.sort()
-        out: list[SweepInfo] = []
-        group: list[int] = []
-        for s in stamps:
-            if group and s - group[-1] > self.sweep_gap_ns:
-                out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
-                group = []
-            group.append(s)
-        if group:
-            out.append(SweepInfo(len(out), "", group[0], group[-1], _pattern_of(len(group))))
-        return out
+        return gap_sweeps(stamps, self.sweep_gap_ns)
 
     # -- sweeps -----------------------------------------------------------------------------
 
