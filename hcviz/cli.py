@@ -102,11 +102,11 @@ def simulate(
     print(dumps_json(summary, indent=2, default=str))
 
 
-def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[int]:
+def _selection(recording: Path, window: str | None, sweeps: int | None, topics: str | None = None) -> list[int]:
     from hcviz.pipeline import select_sweeps
     from hcviz.recording.open import open_recording
 
-    index = open_recording(recording).sweep_index()
+    index = open_recording(recording, topics=topics).sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")
@@ -114,13 +114,13 @@ def _selection(recording: Path, window: str | None, sweeps: int | None) -> list[
 
 
 def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool,
-         detector: str | None = None):
+         detector: str | None = None, topics: str | None = None):
     from hcviz.pipeline import analyse, process_recording, store_for
 
     params = _params(params_file, detector)  # validate every value before anything is read or computed
     _check_selection(window, sweeps)
-    ids = _selection(recording, window, sweeps)
-    report = process_recording(recording, params, sweep_ids=ids, progress=not quiet)
+    ids = _selection(recording, window, sweeps, topics)
+    report = process_recording(recording, params, sweep_ids=ids, progress=not quiet, topics=topics)
     if report.error:
         print(f"warning: {report.error}", file=sys.stderr)
     store = store_for(recording, readonly=True)
@@ -135,6 +135,7 @@ def process(
     sweeps: int | None = None,
     allow_partial: bool = False,
     detector: str | None = None,
+    topics: str | None = None,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson and DIR/summary.json.
 
@@ -150,12 +151,14 @@ def process(
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
     from hcviz.analysis import write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.reasoning import regions_to_geojson
 
-    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector)
+    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector,
+                                          topics=topics)
     try:
         analysis = analyse(store, p, sweep_ids=ids)
     finally:
@@ -188,6 +191,7 @@ def export(
     over_time: bool = True,
     allow_partial: bool = False,
     detector: str | None = None,
+    topics: str | None = None,
 ) -> None:
     """Run what `process` runs (cached), then write the result for other tools: `foxglove` (a sidecar
     MCAP of SceneUpdates and OccupancyGrids to open beside the recording), `rerun` (.rrd),
@@ -206,6 +210,7 @@ def export(
         over_time: Also write the regions and density as they formed, one state per day (foxglove, rerun).
         allow_partial: Exit 0 on a partial result; the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH`.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
     from hcviz.recording.open import open_recording
@@ -236,6 +241,7 @@ def evaluate(
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
     allow_partial: bool = False,
     detector: str | None = None,
+    topics: str | None = None,
 ) -> None:
     """Run what `process` runs (cached), then score perception, regions and density.
 
@@ -252,6 +258,7 @@ def evaluate(
         json_: Print one JSON object.
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
@@ -259,7 +266,7 @@ def evaluate(
     p = _params(params, detector)
     _check_selection(window, sweeps)
     result = evaluate_recording(recording, p, window=window, sweeps=sweeps,
-                                reference=reference, truth=truth, progress=not json_)
+                                reference=reference, truth=truth, progress=not json_, topics=topics)
     if json_:
         print(dumps_json(result, indent=2))
     else:
@@ -307,7 +314,7 @@ def experiment(
 
 
 def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None,
-         params_dir: Path | None = None, detector: str | None = None) -> None:
+         params_dir: Path | None = None, detector: str | None = None, topics: str | None = None) -> None:
     """Open the app on a recording (perception runs live in the background).
 
     The page needs the per-run access token that the printed URL carries (a page without it, or a
@@ -323,13 +330,14 @@ def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080,
             the recording's folder).
         detector: The detector perception runs with: `builtin` or `onnx:PATH` (default: the params
             file's perception.detector, else builtin).
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
     from hcviz.app.server import serve
 
     p = _params(params, detector)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
-    serve(Path(recording), host=host, port=port, params=p, block=True, params_dir=params_dir)
+    serve(Path(recording), host=host, port=port, params=p, block=True, params_dir=params_dir, topics=topics)
 
 
 def demo(host: str = "127.0.0.1", port: int = 8080) -> None:

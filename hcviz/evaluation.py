@@ -195,6 +195,7 @@ def evaluate_recording(
     reference: Path | None = None,
     truth: Path | None = None,
     progress: bool = True,
+    topics: str | None = None,
 ) -> dict[str, Any]:
     """Everything `hcviz evaluate --json` prints (DESIGN §4 keys and more)."""
     from hcviz.analysis import read_regions_geojson
@@ -210,11 +211,11 @@ def evaluate_recording(
             print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
     truth_data = load_truth(truth_path)
-    index = open_recording(recording).sweep_index()
+    index = open_recording(recording, topics=topics).sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")
-    report = process_recording(recording, params, sweep_ids=ids, progress=progress)
+    report = process_recording(recording, params, sweep_ids=ids, progress=progress, topics=topics)
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
     store = store_for(recording, readonly=True)

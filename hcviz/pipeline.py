@@ -71,6 +71,7 @@ def process_recording(
     on_sweep: Callable[[Any, int, int], None] | None = None,
     stop_event: threading.Event | None = None,
     detector: Any = None,
+    topics: str | None = None,
 ) -> ProcessReport:
     """Run perception over the sweeps of a recording into its memory store, resuming.
 
@@ -82,7 +83,7 @@ def process_recording(
     refused (StoreError, one line) before any perception. A truncated recording is processed up
     to the break and the error is reported in ``ProcessReport.error``; sweeps in corrupt chunks
     are skipped and listed in ``ProcessReport.unreadable``. Stale temp files of killed writers
-    in the recording's folder are removed first.
+    in the recording's folder are removed first. ``topics``: see ``hcviz.recording.open.parse_topics``.
     """
     from hcviz.io_util import remove_stale_temp_files
     from hcviz.memory import SweepRecord
@@ -92,7 +93,7 @@ def process_recording(
     started = time.perf_counter()
     recording = Path(recording)
     remove_stale_temp_files(recording.parent)
-    reader = open_recording(recording)
+    reader = open_recording(recording, topics=topics)
     index = reader.sweep_index()
     wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
     phash = perception_hash(params.perception)

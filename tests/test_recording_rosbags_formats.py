@@ -276,6 +276,9 @@ def test_topics_override(sim, tmp_path: Path, capsys) -> None:
         open_recording(path, topics="colour=/nope")
     with pytest.raises(Exception, match="unknown role 'rgbd'"):
         parse_topics("rgbd=/x")
+    line = _one_line_error(["process", str(path), "--out", str(tmp_path / "o"), "--topics", "depth=/camera/nope"],
+                           capsys)
+    assert "--topics depth=/camera/nope" in line and str(path) in line
 
 
 # -- bad input: one line -------------------------------------------------------------------------

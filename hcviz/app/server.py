@@ -157,7 +157,8 @@ def _wire_notifications(app: AppHandle) -> None:
 
 
 def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Params | None = None,
-          block: bool = True, token: str | None = None, params_dir: Path | None = None) -> AppHandle:
+          block: bool = True, token: str | None = None, params_dir: Path | None = None,
+          topics: str | None = None) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
     Binds to ``host`` (loopback by default) and ``port`` (a busy port is an error; 0 takes any free
@@ -171,7 +172,7 @@ def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Pa
     if not recording.exists():
         raise HcvizError(f"{recording}: no such recording")
     remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
-    source = RecordingSource(recording)
+    source = RecordingSource(recording, topics=topics)
     gated = start_viser(host=host, port=port, token=token)
     try:
         app = build_app(source, gated, params, params_dir=params_dir)

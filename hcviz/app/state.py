@@ -176,18 +176,19 @@ class DataSource(Protocol):
 class RecordingSource:
     """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
 
-    def __init__(self, recording: Path) -> None:
+    def __init__(self, recording: Path, topics: str | None = None) -> None:
         from hcviz.recording.open import open_recording
 
         self.recording = Path(recording)
+        self.topics = topics
         self._reader_cls = open_recording
-        self._index = open_recording(self.recording).sweep_index()
+        self._index = open_recording(self.recording, topics=topics).sweep_index()
         self._local = threading.local()
 
     def _reader(self) -> Any:
         reader = getattr(self._local, "reader", None)
         if reader is None:
-            reader = self._local.reader = self._reader_cls(self.recording)
+            reader = self._local.reader = self._reader_cls(self.recording, topics=self.topics)
         return reader
 
     def sweep_index(self) -> list[Any]:
@@ -209,7 +210,7 @@ class RecordingSource:
         from hcviz.pipeline import process_recording
 
         return process_recording(self.recording, params, progress=True, on_sweep=on_sweep,
-                                 stop_event=stop_event)
+                                 stop_event=stop_event, topics=self.topics)
 
 
 # ----------------------------------------------------------------------------------------------
