@@ -134,7 +134,9 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
     else:
         matched_chairs = 0
 
-    batch = store.query(["chair", "person"], sweep_ids=list(sweep_ids))
+    from hcviz.perception.verify import verified_batch
+
+    batch = verified_batch(store, store.query(["chair", "person"], sweep_ids=list(sweep_ids)), params.verification)
     chairs = dedupe_chairs(batch.select(batch.kind == "chair"), params.reasoning.tau_d)
     persons = batch.select(batch.kind == "person")
     pr: dict[str, dict[str, list[float]]] = {"chair": {"p": [], "r": []}, "person": {"p": [], "r": []}}

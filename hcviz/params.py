@@ -269,9 +269,70 @@ class DensityParams(_Validated):
     """A peak outside a region but within this distance of one is 'near' (m)."""
 
 
+@dataclass(frozen=True)
+class VerificationParams(_Validated):
+    """3D verification of person and chair detections (:mod:`hcviz.perception.verify`).
+
+    Applied at reasoning time to the numbers perception stored with each detection, like the table
+    rules: a change re-filters without re-running perception. The paper has none (it trusted
+    R-FCN); the defaults are physical bounds with a margin, documented in docs/detector.md.
+    """
+
+    SECTION: ClassVar[str] = "verification"
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (
+        ("person_min_height", "person_max_height"), ("person_min_width", "person_max_width"),
+        ("chair_min_width", "chair_max_width"))
+
+    enabled: bool = True
+    """Off: every lifted detection counts, as before verification existed."""
+    min_points: int = _bounded(30, ge=1, le=10_000_000)
+    """A detection needs this many measured depth points (stride 2)."""
+    max_range: float = _bounded(5.0, gt=0.0, le=100.0)
+    """Objects farther than this are not trusted (m)."""
+    person_min_height: float = _bounded(0.25, ge=0.0, le=5.0)
+    """Height extent of a person's points: at least (m; head and shoulders above a desk ≈ 0.3)."""
+    person_max_height: float = _bounded(2.3, ge=0.0, le=10.0)
+    person_max_top: float = _bounded(2.3, ge=0.0, le=10.0)
+    """A person's highest points are at most this high above the floor (m)."""
+    person_min_top: float = _bounded(0.95, ge=0.0, le=10.0)
+    """… and at least this high (m): a seated adult's head is at ≥ 1.1 m; an empty chair's back at ≈ 0.9."""
+    person_min_width: float = _bounded(0.12, ge=0.0, le=5.0)
+    person_max_width: float = _bounded(1.3, ge=0.0, le=10.0)
+    person_max_bottom: float = _bounded(0.8, ge=0.0, le=5.0)
+    """A person's lowest points are at most this high (m): feet on the floor, or a seated person's
+    lowest visible part (the seat ≈ 0.45, the chair back or a desk edge hiding the rest ≈ 0.75)."""
+    person_seated_max_top: float = _bounded(1.6, ge=0.0, le=10.0)
+    """A person whose top is above this stands (m): …"""
+    person_standing_max_bottom: float = _bounded(0.4, ge=0.0, le=5.0)
+    """… and a standing person's lowest points are at most this high (m; feet on the floor)."""
+    occluded_max_bottom: float = _bounded(1.15, ge=0.0, le=5.0)
+    """…or at most this high when something nearer hides what is below the box (a desk, m)."""
+    plane_max_rms: float = _bounded(0.015, ge=0.0, le=1.0)
+    """A patch whose points lie within this rms of a plane (plus the depth noise of its range) …"""
+    plane_max_tilt_deg: float = _bounded(25.0, ge=0.0, le=90.0)
+    """… and whose normal is within this of horizontal is a flat vertical surface, not a person."""
+    person_max_top_fill: float = _bounded(0.85, ge=0.0, le=1.0)
+    """A person's head fills at most this fraction of the box's top quarter (a panel or cabinet fills it)."""
+    person_max_above_fill: float = _bounded(0.8, ge=0.0, le=1.0)
+    """At most this fraction of a strip just above a person's box is at its depth (else the object goes
+    on above the box: a wardrobe, a shelf, a door)."""
+    chair_max_top: float = _bounded(1.5, ge=0.0, le=10.0)
+    """A chair's highest points are at most this high (m; a tall office chair back ≈ 1.3)."""
+    chair_min_height: float = _bounded(0.12, ge=0.0, le=5.0)
+    chair_min_width: float = _bounded(0.08, ge=0.0, le=5.0)
+    chair_max_width: float = _bounded(1.6, ge=0.0, le=10.0)
+    chair_max_bottom: float = _bounded(0.6, ge=0.0, le=5.0)
+    """A chair's lowest points are at most this high (m), unless it shows a seat layer or is hidden below."""
+    chair_min_seat_fraction: float = _bounded(0.25, ge=0.0, le=1.0)
+    """Fraction of a chair's points in one horizontal layer at seat height that makes a seat."""
+    chair_planar_min_top: float = _bounded(1.2, ge=0.0, le=10.0)
+    """A flat vertical patch reaching above this is a cabinet or shelf face, not a chair back (m)."""
+
+
 SECTIONS: dict[str, type[_Validated]] = {
     "perception": PerceptionParams, "table_rules": TableRules,
     "reasoning": ReasoningParams, "density": DensityParams,
+    "verification": VerificationParams,
 }
 """Each section of a parameter file and its dataclass."""
 
@@ -284,6 +345,7 @@ class Params:
     table_rules: TableRules = field(default_factory=TableRules)
     reasoning: ReasoningParams = field(default_factory=ReasoningParams)
     density: DensityParams = field(default_factory=DensityParams)
+    verification: VerificationParams = field(default_factory=VerificationParams)
 
     def __post_init__(self) -> None:
         for name, cls in SECTIONS.items():
@@ -391,9 +453,10 @@ AP50 +0.025, chair ±0 and one chair fewer found within 0.5 m; with the present 
 validation frames only, chair +0.02 and person +0.03 (docs/detector.md)."""
 DETECTOR_DECODING = f"peaks3x3-top50-nms{DETECTOR_NMS_IOU}" + ("-flip" if DETECTOR_FLIP_TTA else "")
 """Identifies the built-in detector's decoding: part of the perception cache key."""
-LIFTING_VERSION = 2
+LIFTING_VERSION = 3
 """Bumped when the lifting of boxes to 3D changes (2: table tops in front of an object are passed
-over): part of the perception cache key."""
+over; 3: each detection stores its 3D verification numbers, ``meta["verify"]``): part of the
+perception cache key."""
 
 
 def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:

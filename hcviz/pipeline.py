@@ -302,7 +302,9 @@ def analyse(
 
     current = store.done_sweep_ids(perception_hash(params.perception))
     ids = sorted(current) if sweep_ids is None else [int(s) for s in sweep_ids if int(s) in current]
-    batch = store.query(None, sweep_ids=ids)
+    from hcviz.perception.verify import verification_counts, verified_batch
+
+    batch = verified_batch(store, store.query(None, sweep_ids=ids), params.verification)
     reasoning = run_reasoning(batch, params)
     persons = batch.select(batch.kind == "person")
     cells, cell_res = store.coverage(sweep_ids=ids)
@@ -315,6 +317,7 @@ def analyse(
     score = score_regions(polys, list(reference)) if reference is not None else None
     used = sorted(ids)
     summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
+    summary["verification"] = verification_counts(batch)
     return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
 
 

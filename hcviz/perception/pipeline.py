@@ -2,7 +2,10 @@
 
 All chair detections of a sweep are stored (no τd de-duplication here: reasoning de-duplicates at
 query time with ``hcviz.reasoning.dedupe_chairs``, so a τd slider works without re-running
-perception). Bad frames (no depth, non-finite pose, wrong image size) and boxes that cannot be
+perception). Each lifted detection stores its 3D verification numbers in ``meta["verify"]``
+(:func:`hcviz.perception.verify.measure_detection`); the verification thresholds are applied at
+reasoning time (:func:`hcviz.perception.verify.apply_verification`), so they re-filter without
+re-running perception either. Bad frames (no depth, non-finite pose, wrong image size) and boxes that cannot be
 lifted (image border, depth hole) give warnings; the rest of the sweep is processed.
 """
 
@@ -19,6 +22,7 @@ from hcviz.params import PerceptionParams
 from hcviz.perception.detector.base import Detection, Detector, detect_batch
 from hcviz.perception.lifting import lift_box_explain
 from hcviz.perception.tabletops import extract_tabletop_candidates
+from hcviz.perception.verify import measure_detection, rounded
 from hcviz.recording.types import Frame, Sweep
 
 DETECTED_KINDS = ("chair", "person")
@@ -120,13 +124,15 @@ class SweepPerception:
                     dropped[f"{d.kind} box not lifted: {why}"].append(f.index)
                     continue
                 c = lifted.centroid
+                stats = measure_detection(d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind,
+                                          range_m=lifted.range_m)
                 obs.append(Observation(
                     kind=d.kind, sweep_id=sweep.sweep_id, waypoint=sweep.waypoint, t=f.stamp_ns * 1e-9,
                     x=float(c[0]), y=float(c[1]), z=float(c[2]), score=float(d.score),
                     polygon=np.asarray(lifted.footprint, np.float64), area=_polygon_area(lifted.footprint),
                     n_points=lifted.n_points,
                     meta={"frame": f.index, "box": [round(float(v), 1) for v in d.box],
-                          "range_m": round(lifted.range_m, 3)},
+                          "range_m": round(lifted.range_m, 3), "verify": rounded(stats)},
                 ))
         for why, idx in dropped.items():
             warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
