@@ -305,7 +305,7 @@ def test_truncated_bag(noetic_bag, tmp_path: Path, capsys) -> None:
     data = noetic_bag.read_bytes()
     cut.write_bytes(data[: len(data) * 2 // 3])
     line = _one_line_error(["process", str(cut), "--out", str(tmp_path / "o")], capsys)
-    assert str(cut) in line and "truncated" in line
+    assert str(cut) in line and "the bag is truncated or was not closed" in line
 
 
 def test_unknown_depth_encoding(sim, tmp_path: Path, capsys) -> None:

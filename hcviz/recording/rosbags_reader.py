@@ -240,7 +240,8 @@ class RosbagsReader:
             reader.open()
         except Exception as e:  # noqa: BLE001 - any failure to open is one line
             hint = ""
-            if "not indexed" in str(e).lower() or "reindex" in str(e).lower():
+            low = str(e).lower()
+            if "index" in low or "header could not be read" in low:
                 hint = "; the bag is truncated or was not closed: `rosbag reindex` it first"
             raise RecordingError(f"{self.path}: cannot read this {self.kind} ({type(e).__name__}: "
                                  f"{str(e).strip() or 'no detail'}{hint})") from None
