@@ -121,6 +121,8 @@ def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: 
     _check_selection(window, sweeps)
     ids = _selection(recording, window, sweeps, topics)
     report = process_recording(recording, params, sweep_ids=ids, progress=not quiet, topics=topics)
+    for notice in report.notices:
+        print(f"hcviz: note: {notice}", file=sys.stderr)
     if report.error:
         print(f"warning: {report.error}", file=sys.stderr)
     store = store_for(recording, readonly=True)

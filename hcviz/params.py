@@ -307,6 +307,11 @@ class VerificationParams(_Validated):
     """… and a standing person's lowest points are at most this high (m; feet on the floor)."""
     occluded_max_bottom: float = _bounded(1.15, ge=0.0, le=5.0)
     """…or at most this high when something nearer hides what is below the box (a desk, m)."""
+    person_occluder_gap: float = _bounded(0.15, ge=0.0, le=10.0)
+    """What is just below a person's box hides its lower part when it is this much nearer (m; a desk
+    in front of a seated person)."""
+    chair_occluder_gap: float = _bounded(0.05, ge=0.0, le=10.0)
+    """The same for a chair (m; a chair pushed under a desk is a few centimetres behind its edge)."""
     plane_max_rms: float = _bounded(0.015, ge=0.0, le=1.0)
     """A patch whose points lie within this rms of a plane (plus the depth noise of its range) …"""
     plane_max_tilt_deg: float = _bounded(25.0, ge=0.0, le=90.0)

@@ -38,6 +38,9 @@ class ProcessReport:
     lost: list[str] = field(default_factory=list)
     """Corrupt chunks that overlap no sweep of the index (a lost sweep marker: a sweep not even
     known), one line each."""
+    notices: list[str] = field(default_factory=list)
+    """Things to tell the user once per run (the built-in detector on a recording that is not the
+    simulator's: :func:`hcviz.perception.verify.builtin_model_notice`)."""
 
     @property
     def partial(self) -> bool:
@@ -102,6 +105,11 @@ def process_recording(
         done = store.done_sweep_ids(phash) & wanted
         todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
         report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
+        from hcviz.perception.verify import builtin_model_notice
+
+        notice = builtin_model_notice(recording, params.perception)
+        if notice:
+            report.notices.append(notice)
         if not todo:
             report.lost = [d.describe() for d in reader.unaccounted_damage()]
             report.seconds = time.perf_counter() - started

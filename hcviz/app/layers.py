@@ -40,6 +40,10 @@ C_PEOPLE = (250, 120, 20)
 C_PEAK = (255, 255, 255)
 C_WAYPOINT = (60, 60, 230)
 C_TOP = (120, 90, 50)
+C_REJECTED = {"person_rejected": (150, 150, 150), "chair_rejected": (120, 60, 160)}
+MAX_REJECTED_LABELS = 60
+"""At most this many rejected detections get a label with their reason (the nearest to the view's
+centre are not chosen: the first ones of the window)."""
 
 Z = {"map": -0.01, "heatmap": 0.005, "regions": 0.02, "initial": 0.035, "reference": 0.05, "draft": 0.07,
      "clusters": 0.045, "chairs": 0.04, "peaks": 0.3, "waypoints": 0.05}
@@ -190,8 +194,8 @@ class Layers:
         self.gizmo: Any = None
         self._last: AppAnalysis | None = None
         self._drawn: dict[str, tuple[Any, ...]] = {}
-        self._analysis_layers = ("regions", "initial", "tabletops", "clusters", "chairs", "people", "heatmap",
-                                 "peaks")
+        self._analysis_layers = ("regions", "initial", "tabletops", "clusters", "chairs", "people", "rejected",
+                                 "heatmap", "peaks")
         self._gizmo_target: tuple[str, int] | None = None
 
         self.scene.set_up_direction("+z")
@@ -347,6 +351,8 @@ class Layers:
             self.draw_chairs(r)
         elif layer == "people":
             self.draw_people(a.batch)
+        elif layer == "rejected":
+            self.draw_rejected(a.batch, a.reject_codes)
         elif layer == "heatmap":
             self.draw_heatmap(a.analysis.density)
         elif layer == "peaks":
@@ -365,7 +371,7 @@ class Layers:
             return (r.tables,)
         if layer in ("clusters", "chairs"):
             return (r.clusters, r.chairs)
-        if layer == "people":
+        if layer in ("people", "rejected"):
             return (a.batch,)
         if layer == "heatmap":
             return (a.analysis.density,)
@@ -417,6 +423,23 @@ class Layers:
         """Person detections of the window."""
         mask = batch.kind == "person" if len(batch) else np.zeros(0, bool)
         self._points("people", "points", batch.xyz[mask] if len(batch) else np.zeros((0, 3)), C_PEOPLE, 0.1)
+
+    def draw_rejected(self, batch: Any, codes: np.ndarray) -> None:
+        """Detections the 3D verification rejected (grey people, purple chairs), with their reason."""
+        from hcviz.perception.verify import REASONS
+
+        kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
+        for kind, colour in C_REJECTED.items():
+            mask = kinds == kind
+            self._points("rejected", kind, batch.xyz[mask] if mask.any() else np.zeros((0, 3)), colour, 0.1, "square")
+        labels_root = self._node("rejected", "labels")
+        self.scene.remove_by_name(labels_root)
+        rows = np.flatnonzero(np.char.endswith(kinds, "_rejected"))[:MAX_REJECTED_LABELS] if len(kinds) else []
+        for i in rows:
+            code = int(codes[i]) if i < len(codes) else 0
+            text = f"{kinds[i].removesuffix('_rejected')}: {REASONS[code] if 0 < code < len(REASONS) else 'rejected'}"
+            x, y, z = (float(v) for v in batch.xyz[i])
+            self.scene.add_label(f"{labels_root}/r{int(batch.id[i])}", text, position=(x, y, z + 0.3))
 
     def draw_heatmap(self, dmap: Any) -> None:
         """People density on the floor, grey where unobserved."""

@@ -91,6 +91,17 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("table_rules", "min_area", "Table min area", 0.0, 4.0, 0.05, "Minimum tabletop area (m²)"),
     ParamSpec("density", "sigma2", "Density σ² (m²)", 0.05, 4.0, 0.05, "Variance of each person's Gaussian"),
     ParamSpec("density", "near_tolerance", "Near tol. (m)", 0.0, 3.0, 0.05, "A peak this close to a region is 'near'"),
+    # 3D verification: applied to the numbers stored with each detection (no perception re-run)
+    ParamSpec("verification", "max_range", "Verify range (m)", 0.5, 10.0, 0.1, "Detections farther than this are rejected"),
+    ParamSpec("verification", "person_min_top", "Person min top (m)", 0.0, 2.0, 0.05,
+              "A person's highest points reach at least this high (a seated head ≈ 1.1 m)"),
+    ParamSpec("verification", "person_max_bottom", "Person max bottom (m)", 0.0, 2.0, 0.05,
+              "A person's lowest points are at most this high (feet, or a seat)"),
+    ParamSpec("verification", "plane_max_rms", "Flat patch rms (m)", 0.0, 0.1, 0.005,
+              "A near-vertical patch this flat is a picture, window or screen, not a person"),
+    ParamSpec("verification", "chair_max_top", "Chair max top (m)", 0.5, 3.0, 0.05, "A chair's top is at most this high"),
+    ParamSpec("verification", "chair_max_bottom", "Chair max bottom (m)", 0.0, 2.0, 0.05,
+              "A chair's lowest points are at most this high (unless a seat layer or an occluder)"),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {s.key: s for s in PARAM_SPECS}
 
@@ -137,6 +148,7 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
     ("regions", "Final regions", True),
     ("reference", "Reference regions", True),
     ("people", "People", False),
+    ("rejected", "Rejected detections", False),
     ("heatmap", "Density heatmap", False),
     ("peaks", "Density peaks", False),
 )
@@ -267,8 +279,11 @@ class AppAnalysis:
     analysis: Any
     """``hcviz.pipeline.Analysis`` (reasoning, density, peaks, peak_classes, score, summary)."""
     batch: ObservationBatch
+    """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
     seconds: float
     stats: dict[str, float] = field(default_factory=dict)
+    reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Per row of ``batch``: the verification's reason code (``hcviz.perception.verify.REASONS``; 0 kept)."""
 
     @property
     def reasoning(self) -> Any:
@@ -368,6 +383,8 @@ class AppState:
         self._batch_cache: tuple[Any, ObservationBatch] | None = None
         self._density_cache: tuple[Any, Any] | None = None
         self._persons_cache: tuple[Any, ObservationBatch] | None = None
+        self._verify_stats: tuple[Any, np.ndarray] | None = None
+        self._verified: tuple[Any, tuple[ObservationBatch, np.ndarray]] | None = None
         self.reasoner = CachedReasoner()
         self.recompute_errors: list[str] = []
 
@@ -405,12 +422,22 @@ class AppState:
     def start(self, *, process: bool = True) -> None:
         """Start the recompute worker and (optionally) perception in the background."""
         self._load_processed()
+        self._detector_notice()
         if self._worker is None:
             self._worker = threading.Thread(target=self._work_loop, name="hcviz-recompute", daemon=True)
             self._worker.start()
         self.request_recompute()
         if process:
             self.start_processing()
+
+    def _detector_notice(self) -> None:
+        """Say once (a notification) when the built-in detector runs on a recording that is not
+        from hcviz's simulator: it is trained on simulated offices; how to plug in a real one."""
+        from hcviz.perception.verify import builtin_model_notice
+
+        notice = builtin_model_notice(self.source.recording, self.params.perception)
+        if notice and not any(text == notice for _, text in self.messages):
+            self.notify("warning", notice)
 
     def stop(self) -> None:
         self._stop.set()
@@ -907,6 +934,9 @@ class AppState:
             self._batch_cache = (key, batch)
         stats["query_s"] = time.perf_counter() - t
         t = time.perf_counter()
+        batch, codes, key = self._verify(store, batch, key, params)
+        stats["verify_s"] = time.perf_counter() - t
+        t = time.perf_counter()
         reasoning = self.reasoner.run(batch, key, params)
         stats["reasoning_s"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -933,14 +963,34 @@ class AppState:
         from hcviz.pipeline import analysis_summary
 
         summary = analysis_summary(reasoning, len(persons), peaks, classes, score, ids)
+        from hcviz.perception.verify import verification_counts
+
+        summary["verification"] = verification_counts(batch)
         analysis = Analysis(reasoning, dmap, peaks, classes, score, len(persons), list(ids), summary)
         with self._lock:
             self._version += 1
             result = AppAnalysis(self._version, params, list(ids), analysis, batch,
-                                 time.perf_counter() - started, stats)
+                                 time.perf_counter() - started, stats, codes)
             self.analysis = result
         self._emit("analysis", result)
         return result
+
+    def _verify(self, store: Any, batch: ObservationBatch, key: Any,
+                params: Params) -> tuple[ObservationBatch, np.ndarray, Any]:
+        """The batch with the 3D verification applied (its numbers read from the store once per
+        batch; a threshold change only re-applies them), the reason codes, and the key that
+        identifies the result (the batch's key with the verification parameters)."""
+        from hcviz.perception.verify import apply_verification, stats_for_batch
+
+        vkey = (key, params.verification)
+        if self._verified is not None and self._verified[0] == vkey:
+            vb, codes = self._verified[1]
+            return vb, codes, vkey
+        if self._verify_stats is None or self._verify_stats[0] != key:
+            self._verify_stats = (key, stats_for_batch(store, batch) if len(batch) else np.zeros((0, 0)))
+        vb, codes = apply_verification(batch, self._verify_stats[1], params.verification)
+        self._verified = (vkey, (vb, codes))
+        return vb, codes, vkey
 
     # -- export ---------------------------------------------------------------------------------
 

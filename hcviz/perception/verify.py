@@ -48,15 +48,16 @@ from hcviz.perception.lifting import EXTENT, FLOOR_Z, _object_depth_mode
 
 STAT_NAMES: tuple[str, ...] = (
     "n", "range", "bottom", "top", "height", "width", "plane_rms", "plane_tilt_deg", "seat_fraction",
-    "occluded_below", "top_fill", "above_fill",
+    "below_gap", "top_fill", "above_fill",
 )
 """The measured numbers of a detection (``meta["verify"]``), in this order in a stats matrix:
 points used, range to the seen surface (m), lowest and highest point above the floor (2nd/98th
 percentile, m), height extent (top − bottom, m), width across the viewing direction (5th–95th
 percentile, m), residual rms of a plane fitted to the points (m), that plane's normal angle from
 horizontal (0°: a vertical surface), fraction of points in the densest 5 cm horizontal layer at
-seat height (0.3–0.7 m), 1.0 when something nearer hides the part just below the box (or the
-box reaches the image bottom) else 0.0, the fraction of the box's top quarter (all columns) at the
+seat height (0.3–0.7 m), how much nearer (m, median) than the object is what hides the part just
+below the box (pixels just below it whose height reaches the object's lowest points: a desk edge;
+0 when nothing does, :data:`UNSEEN_BELOW` when the box reaches the image bottom), the fraction of the box's top quarter (all columns) at the
 object's depth (a head fills little of it, a cabinet or panel all of it), and the fraction of a
 strip just above the box at the object's depth (the object goes on above the box: a larger
 structure)."""
@@ -77,6 +78,12 @@ NOISE_PER_M2 = 0.0025
 """Depth noise allowance added to ``plane_max_rms`` per square metre of range (m / m²): structured-
 light depth noise grows with the square of the distance (Khoshelham & Elberink 2012: σ ≈ 1.4 mm·z²
 plus the disparity quantisation), so a wall 4 m away is a thicker 'plane' than one 1 m away."""
+
+UNSEEN_BELOW = 9.0
+"""``below_gap`` of a box that reaches the image bottom: what is below it is not seen."""
+PLANE_MIN_WIDTH = 0.25
+"""The flat-surface rule needs a patch at least this wide (m): a narrow sliver (a person seen
+edge-on, far away) is 'planar' whatever it is."""
 
 REJECTED_SUFFIX = "_rejected"
 REASONS: tuple[str, ...] = (
@@ -172,7 +179,7 @@ def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray,
     else:
         out["seat_fraction"] = 0.0
     out["top_fill"], out["above_fill"] = _fill_top_above(depth, (u0, u1), v0, v1, float(range_m), ext)
-    out["occluded_below"] = _occluded_below(depth, intrinsics, t, (a0, a1), v0, v1, float(range_m), float(bottom))
+    out["below_gap"] = _below_gap(depth, intrinsics, t, (a0, a1), v0, v1, float(range_m), float(bottom))
     return out
 
 
@@ -202,14 +209,14 @@ def _fill_top_above(depth: np.ndarray, cols: tuple[float, float], v0: float, v1:
     return top, above
 
 
-def _occluded_below(depth: np.ndarray, intrinsics: CameraIntrinsics, t: np.ndarray, cols: tuple[int, int],
+def _below_gap(depth: np.ndarray, intrinsics: CameraIntrinsics, t: np.ndarray, cols: tuple[int, int],
                     v0: float, v1: float, range_m: float, bottom: float) -> float:
-    """1.0 when the rows just below the box show something nearer than the object whose top reaches
-    the object's lowest points (a desk in front of a seated person), or the box reaches the image
-    bottom (what is below is not seen); else 0.0."""
+    """How much nearer than the object (m, median) the rows just below the box are where their
+    height reaches the object's lowest points (a desk in front of a seated person) and at least
+    30 % of them do; :data:`UNSEEN_BELOW` when the box reaches the image bottom; else 0."""
     h = depth.shape[0]
     if v1 >= h - 3:
-        return 1.0
+        return UNSEEN_BELOW
     r0 = int(np.ceil(v1))
     r1 = int(min(h, r0 + max(4, np.ceil(0.15 * (v1 - v0)))))
     a0, a1 = cols
@@ -223,8 +230,10 @@ def _occluded_below(depth: np.ndarray, intrinsics: CameraIntrinsics, t: np.ndarr
     rays = np.stack([(uu + a0 - intrinsics.cx) / intrinsics.fx, (vv + r0 - intrinsics.cy) / intrinsics.fy,
                      np.ones_like(d)], 1)
     z = ((rays * d[:, None]) @ t[:3, :3].T + t[:3, 3])[:, 2]
-    occluder = (d < range_m - 0.15) & (z >= bottom - 0.2)
-    return 1.0 if occluder.mean() >= 0.3 else 0.0
+    high = z >= bottom - 0.2
+    if high.mean() < 0.3:
+        return 0.0
+    return float(max(0.0, np.median(range_m - d[high])))
 
 
 def stats_row(stats: dict[str, Any] | None) -> np.ndarray:
@@ -258,8 +267,9 @@ def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
     either = person | chair
     with np.errstate(invalid="ignore"):
         planar = (col["plane_rms"] <= params.plane_max_rms + NOISE_PER_M2 * col["range"] ** 2) & \
-                 (col["plane_tilt_deg"] <= params.plane_max_tilt_deg)
-        occluded = col["occluded_below"] >= 0.5
+                 (col["plane_tilt_deg"] <= params.plane_max_tilt_deg) & (col["width"] >= PLANE_MIN_WIDTH)
+        occluded_p = col["below_gap"] >= params.person_occluder_gap
+        occluded_c = col["below_gap"] >= params.chair_occluder_gap
         rules: list[tuple[np.ndarray, str]] = [
             (either & (col["n"] < params.min_points), "too few points"),
             (either & ~(col["range"] <= params.max_range), "beyond range"),
@@ -271,9 +281,9 @@ def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
             (person & ~(col["width"] >= params.person_min_width), "too narrow"),
             (person & ~(col["width"] <= params.person_max_width), "too wide"),
             (person & ~((col["bottom"] <= params.person_max_bottom)
-                        | (occluded & (col["bottom"] <= params.occluded_max_bottom))),
+                        | (occluded_p & (col["bottom"] <= params.occluded_max_bottom))),
              "floating (lowest points far above the floor)"),
-            (person & (col["top"] > params.person_seated_max_top) & ~occluded
+            (person & (col["top"] > params.person_seated_max_top) & ~occluded_p
              & ~(col["bottom"] <= params.person_standing_max_bottom), "standing, feet not on the floor"),
             (person & planar, "flat vertical surface"),
             (person & (col["top_fill"] > params.person_max_top_fill), "box top filled (a panel or cabinet)"),
@@ -285,7 +295,7 @@ def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
             (chair & ~(col["width"] <= params.chair_max_width), "too wide"),
             (chair & ~((col["bottom"] <= params.chair_max_bottom)
                        | (col["seat_fraction"] >= params.chair_min_seat_fraction)
-                       | (occluded & (col["bottom"] <= params.occluded_max_bottom))),
+                       | (occluded_c & (col["bottom"] <= params.occluded_max_bottom))),
              "floating (lowest points far above the floor)"),
             (chair & planar & (col["top"] > params.chair_planar_min_top), "flat vertical surface"),
         ]
@@ -437,3 +447,51 @@ def verification_counts(batch: ObservationBatch) -> dict[str, int]:
     """Accepted and rejected detections of a relabelled batch (the summary's ``verification``)."""
     kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
     return {k: int((kinds == k).sum()) for k in ("person", "person_rejected", "chair", "chair_rejected")}
+
+
+# ----------------------------------------------------------------------------------------------
+# The built-in model on data that is not the simulator's
+
+BUILTIN_ON_REAL_NOTICE = (
+    "the built-in detector is trained on simulated offices only and does not yet generalise to real "
+    "cameras (on real photos: person AP50 ≈ 0.03); 3D verification removes most of its phantoms, but for "
+    "real recordings plug in a COCO-trained ONNX model: --detector onnx:PATH (YOLOX, Ultralytics YOLO, "
+    "RT-DETR exports; pip install 'hcviz[onnx]')"
+)
+
+
+def from_simulator(recording: Any) -> bool:
+    """Whether a recording was written by hcviz's office simulator: its ground truth
+    (``PATH.truth.json``) lies beside it, or it is an MCAP with hcviz's ``hcviz`` metadata record and
+    ``/hcviz/sweep`` markers. Anything else (a ROS 1 bag, a rosbag2 folder, another writer's MCAP, KTH
+    rooms, a live stream) is not. Never raises: an unreadable file is 'not from the simulator'."""
+    from pathlib import Path
+
+    try:
+        path = Path(recording)
+        if path.with_suffix(".truth.json").is_file():
+            return True
+        if not path.is_file() or path.suffix.lower() != ".mcap":
+            return False
+        from mcap.reader import make_reader
+
+        from hcviz.recording.writer import SWEEP_TOPIC
+
+        with path.open("rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is None:
+                return False
+            topics = {c.topic for c in summary.channels.values()}
+            names = {m.name for m in summary.metadata_indexes}
+        return SWEEP_TOPIC in topics and "hcviz" in names
+    except Exception:  # noqa: BLE001 - a notice must never stop processing
+        return False
+
+
+def builtin_model_notice(recording: Any, perception: Any) -> str | None:
+    """The one-time notice for the built-in detector run on a recording not from the simulator
+    (None for an ONNX detector or a simulator recording)."""
+    if getattr(perception, "detector", "builtin") != "builtin" or recording is None or from_simulator(recording):
+        return None
+    return BUILTIN_ON_REAL_NOTICE
