@@ -65,10 +65,15 @@ def test_recording_reads_back_with_truth_poses(tiny) -> None:
 
 def test_same_seed_same_bytes_any_workers(tiny, tmp_path) -> None:
     out, _ = tiny
-    again = tmp_path / "again.mcap"
+    again = tmp_path / out.name  # the metadata record names the file: same name, another folder
     simulate("replica", 1, again, seed=4, pattern="medium", width=W, height=H, max_sweeps=2, workers=1,
              progress=False)
     assert again.read_bytes() == out.read_bytes()
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as fh:
+        record = next(m for m in make_reader(fh).iter_metadata() if m.name == "rosbag2")
+    assert f'  - "{out.name}"' in record.metadata["serialized_metadata"]  # the final name, not the temp file's
     ta = json.loads(out.with_suffix(".truth.json").read_text())
     tb = json.loads(again.with_suffix(".truth.json").read_text())
     ta.pop("recording")

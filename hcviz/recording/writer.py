@@ -284,6 +284,7 @@ class RecordingWriter:
         jpeg_quality: int = 90,
         png_compression: int = 1,
         latched_topics: Iterable[str] = LATCHED_TOPICS,
+        file_name: str | None = None,
     ) -> None:
         if color_encoding not in ("jpeg", "raw"):
             raise ValueError(f"color_encoding must be 'jpeg' or 'raw', not {color_encoding!r}")
@@ -292,6 +293,9 @@ class RecordingWriter:
         if not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, not {jpeg_quality}")
         self.path = Path(path)
+        self.file_name = file_name or self.path.name
+        """The name the rosbag2 metadata record lists: the file's final name when ``path`` is a
+        temporary one that is renamed once complete."""
         self.color_encoding = color_encoding
         self.depth_encoding = depth_encoding
         self.jpeg_quality = int(jpeg_quality)
@@ -505,7 +509,7 @@ class RecordingWriter:
         return {
             "version": ROSBAG2_VERSION,
             "storage_identifier": "mcap",
-            "relative_file_paths": [self.path.name],
+            "relative_file_paths": [self.file_name],
             "duration": {"nanoseconds": duration},
             "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": count,

@@ -222,7 +222,7 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
     pool = None
     try:
         with RecordingWriter(tmp, color_encoding=color_encoding, depth_encoding=depth_encoding,
-                             jpeg_quality=jpeg_quality) as writer:
+                             jpeg_quality=jpeg_quality, file_name=out.name) as writer:
             t0_ns = int(round((sweeps[0].start_t if sweeps else 0.0) * 1e9)) - 1_000_000_000
             writer.write_static_transforms([StampedTransform(s.parent, s.child, s.matrix, max(t0_ns, 0))
                                             for s in robot.static_transforms()])
