@@ -445,11 +445,13 @@ def test_corrupt_store_is_refused_untouched(tmp_path: Path) -> None:
 
 def test_migrates_a_version_1_store(tmp_path: Path) -> None:
     """A store written by schema version 1 (no coverage table) is migrated on open, data kept."""
+    from hcviz.memory.schema import MIGRATIONS
+
     p = tmp_path / "v1.hcdb"
     c = sqlite3.connect(p, isolation_level=None)
     c.execute("PRAGMA journal_mode=WAL")
     c.execute(f"PRAGMA application_id={sq.APPLICATION_ID}")
-    for stmt in sq._MIGRATIONS[1]:
+    for stmt in MIGRATIONS[1]:
         c.execute(stmt)
     c.execute("PRAGMA user_version=1")
     c.close()
@@ -485,7 +487,7 @@ def test_fetch_falls_back_to_rows_when_the_concatenation_is_off(store: SQLiteSto
         rec, obs, cells = synthetic_sweep(sid, 40)
         store.write_sweep(rec, obs, cells)
     want = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
-    monkeypatch.setattr(sq, "_COLUMNS", "count(*), sum(length(o.poly)), x'00', CAST(group_concat(o.poly, '') AS BLOB)")
+    monkeypatch.setattr(sq, "COLUMNS", "count(*), sum(length(o.poly)), x'00', CAST(group_concat(o.poly, '') AS BLOB)")
     got = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
     assert len(want) > 10 and np.array_equal(got.id, want.id) and np.array_equal(got.poly_coords, want.poly_coords)
 

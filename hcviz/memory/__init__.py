@@ -4,14 +4,15 @@
 the protocol only, so that a server backend (PostgreSQL/PostGIS) can be added beside SQLite.
 """
 
-from hcviz.memory.sqlite import APPLICATION_ID, DEFAULT_COVERAGE_RES, SCHEMA_VERSION, SQLiteStore
+from hcviz.memory.open import open_store
+from hcviz.memory.schema import APPLICATION_ID, DEFAULT_COVERAGE_RES, SCHEMA_VERSION
+from hcviz.memory.sqlite import SQLiteStore
 from hcviz.memory.store import (
     STATUS_DONE,
     SpatialMode,
     Store,
     SweepRecord,
     floor_cells,
-    open_store,
     unique_cells,
 )
 

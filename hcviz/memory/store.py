@@ -1,8 +1,8 @@
 """The memory interface the rest of hcviz uses (``Store``), independent of the backend.
 
-The embedded default is :class:`hcviz.memory.sqlite.SQLiteStore`; a server backend
-(PostgreSQL/PostGIS, several robots sharing one memory) implements the same protocol and the
-callers (pipeline, reasoning, app) do not change.
+The embedded default is :class:`hcviz.memory.sqlite.SQLiteStore` (``hcviz.memory.open_store``
+opens one); a server backend (PostgreSQL/PostGIS, several robots sharing one memory) implements
+the same protocol and the callers (pipeline, reasoning, app) do not change.
 
 Query semantics every backend follows (all bounds are *closed*: touching a boundary counts):
 
@@ -128,14 +128,3 @@ def unique_cells(cells: np.ndarray) -> np.ndarray:
     key = np.unique(key)
     return np.stack([(key >> 32).astype(np.int32), ((key & 0xFFFFFFFF) - 2**31).astype(np.int32)], axis=1)
 
-
-def open_store(path: Any, **kw: Any) -> Store:
-    """Open (or create) the store at ``path``; ``*.mcap`` paths open the store beside it."""
-    from pathlib import Path
-
-    from hcviz.memory.sqlite import SQLiteStore
-
-    p = Path(path)
-    if p.suffix == ".mcap":
-        return SQLiteStore.beside(p, **kw)
-    return SQLiteStore(p, **kw)
