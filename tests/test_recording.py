@@ -403,7 +403,7 @@ def test_truncated_file_index_is_recovered_for_random_access(tmp_path: Path, def
     def no_stream(*a, **k):
         raise AssertionError("should seek, not stream")
 
-    monkeypatch.setattr(r, "_stream_messages", no_stream)
+    monkeypatch.setattr(r._chunks, "stream_messages", no_stream)
     _check_against_truth([r.read_sweep(0)], truth)
     got = []
     with pytest.raises(RecordingError, match="after 2 complete sweeps"):

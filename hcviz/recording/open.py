@@ -126,7 +126,7 @@ def _hcviz_mcap(path: Path, topics: dict[str, str]) -> Any:
         reader = RecordingReader(path, topics=_recording_topics(topics))
     except RecordingError:
         return None
-    wanted = set(reader._role_topic.values())
+    wanted = set(reader.role_topics.values())
     schemas: dict[int, Schema] = {}
     chans: dict[str, int] = {}
     try:

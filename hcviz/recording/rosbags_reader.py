@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from hcviz.errors import RecordingError
-from hcviz.geometry import CameraIntrinsics, quat_xyzw_to_matrix
+from hcviz.geometry import CameraIntrinsics
 from hcviz.recording import images
+from hcviz.recording.assembly import transform_matrix
 from hcviz.recording.tf import TFBuffer
 from hcviz.recording.types import MAP_FRAME, Frame, OccupancyMap, Sweep, SweepInfo
 
@@ -63,14 +64,6 @@ def _field(msg: Any, *names: str) -> Any:
 def _intrinsics(info: Any) -> CameraIntrinsics:
     k = [float(v) for v in _field(info, "k", "K")]
     return CameraIntrinsics(int(info.width), int(info.height), k[0], k[4], k[2], k[5])
-
-
-def _matrix(transform: Any) -> np.ndarray:
-    tr, q = transform.translation, transform.rotation
-    m = np.eye(4)
-    m[:3, :3] = quat_xyzw_to_matrix(np.array([q.x, q.y, q.z, q.w]))
-    m[:3, 3] = [tr.x, tr.y, tr.z]
-    return m
 
 
 def reproject_depth(depth: np.ndarray, k_depth: CameraIntrinsics, k_color: CameraIntrinsics,
@@ -415,18 +408,18 @@ class RosbagsReader:
         return out
 
     def _gap_index(self, stamps: list[int]) -> list[SweepInfo]:
-        from hcviz.recording.reader import gap_sweeps
+        from hcviz.recording.sweep_index import gap_sweeps
 
         return gap_sweeps(stamps, self.sweep_gap_ns)
 
     def _marker_index(self) -> list[SweepInfo]:
-        from hcviz.recording.reader import _marker_info
+        from hcviz.recording.sweep_index import marker_info
 
         out: list[SweepInfo] = []
         seen: set[int] = set()
         try:
             for con, _t, raw in self._messages([self.choice.sweep]):
-                info = _marker_info(self._deser(raw, con))
+                info = marker_info(self._deser(raw, con))
                 if info is not None and info.sweep_id not in seen:
                     seen.add(info.sweep_id)
                     out.append(info)
@@ -455,7 +448,7 @@ class RosbagsReader:
         """Sweeps from the pan-tilt head: a stop is a run of joint states that stay within 0.5° of
         each other for at least 0.2 s (or two samples); consecutive stops closer than
         ``sweep_gap_s`` and each shorter than it form a sweep; one frame per stop (its middle)."""
-        from hcviz.recording.reader import _pattern_of
+        from hcviz.recording.sweep_index import pattern_of
 
         ts, pan, tilt = self._joint_samples()
         if not len(ts):
@@ -492,7 +485,7 @@ class RosbagsReader:
                 continue
             sid = len(out)
             self._stops[sid] = frames
-            out.append(SweepInfo(sid, "", frames[0], frames[-1], _pattern_of(len(frames))))
+            out.append(SweepInfo(sid, "", frames[0], frames[-1], pattern_of(len(frames))))
         return out
 
     def _nodes(self) -> list[tuple[int, str]]:
@@ -505,7 +498,7 @@ class RosbagsReader:
     def _visit_index(self) -> list[SweepInfo]:
         """One sweep per waypoint visit: the colour frames while ``/current_node`` names one waypoint
         (``none`` / empty = between waypoints), split further by time gaps."""
-        from hcviz.recording.reader import _pattern_of
+        from hcviz.recording.sweep_index import pattern_of
 
         nodes = self._nodes()
         times = [t for t, _ in nodes]
@@ -518,13 +511,13 @@ class RosbagsReader:
             if node.lower() in ("", "none"):
                 node = None
             if group and (node != cur or s - group[-1] > self.sweep_gap_ns):
-                out.append(SweepInfo(len(out), cur or "", group[0], group[-1], _pattern_of(len(group))))
+                out.append(SweepInfo(len(out), cur or "", group[0], group[-1], pattern_of(len(group))))
                 group = []
             cur = node
             if node is not None:
                 group.append(s)
         if group:
-            out.append(SweepInfo(len(out), cur or "", group[0], group[-1], _pattern_of(len(group))))
+            out.append(SweepInfo(len(out), cur or "", group[0], group[-1], pattern_of(len(group))))
         return out
 
     def _name_waypoints(self, index: list[SweepInfo]) -> list[SweepInfo]:
@@ -546,7 +539,7 @@ class RosbagsReader:
             try:
                 for con, _t, raw in self._messages(self.choice.tf_static):
                     for t in self._deser(raw, con).transforms:
-                        out.append((str(t.header.frame_id), str(t.child_frame_id), _matrix(t.transform)))
+                        out.append((str(t.header.frame_id), str(t.child_frame_id), transform_matrix(t.transform)))
             except RecordingError:
                 pass
             self._static = out
