@@ -102,33 +102,6 @@ def simulate(
     print(dumps_json(summary, indent=2, default=str))
 
 
-def _selection(recording: Path, window: str | None, sweeps: int | None, topics: str | None = None) -> list[int]:
-    from hcviz.pipeline import select_sweeps
-    from hcviz.recording.open import open_recording
-
-    index = open_recording(recording, topics=topics).sweep_index()
-    ids = select_sweeps(index, window=window, sweeps=sweeps)
-    if not ids:
-        raise HcvizError(f"{recording}: the selection holds no sweep")
-    return ids
-
-
-def _run(recording: Path, params_file: Path | None, window: str | None, sweeps: int | None, quiet: bool,
-         detector: str | None = None, topics: str | None = None):
-    from hcviz.pipeline import analyse, process_recording, store_for
-
-    params = _params(params_file, detector)  # validate every value before anything is read or computed
-    _check_selection(window, sweeps)
-    ids = _selection(recording, window, sweeps, topics)
-    report = process_recording(recording, params, sweep_ids=ids, progress=not quiet, topics=topics)
-    for notice in report.notices:
-        print(f"hcviz: note: {notice}", file=sys.stderr)
-    if report.error:
-        print(f"warning: {report.error}", file=sys.stderr)
-    store = store_for(recording, readonly=True)
-    return params, ids, report, store, analyse
-
-
 def process(
     recording: Positional[Path],
     out: Path,
@@ -157,14 +130,12 @@ def process(
     """
     from hcviz.analysis import write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
+    from hcviz.pipeline import run_selection
     from hcviz.reasoning import regions_to_geojson
 
-    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector,
-                                          topics=topics)
-    try:
-        analysis = analyse(store, p, sweep_ids=ids)
-    finally:
-        store.close()
+    p = _params(params, detector)  # validate every value before anything is read or computed
+    run = run_selection(recording, p, window=window, sweeps=sweeps, topics=topics)
+    ids, report, analysis = run.sweep_ids, run.report, run.analysis
     out.mkdir(parents=True, exist_ok=True)
     write_geojson(out / "regions.geojson", regions_to_geojson(analysis.reasoning))
     summary = {
@@ -215,16 +186,17 @@ def export(
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
-    from hcviz.recording.open import open_recording
+    from hcviz.pipeline import run_selection, store_for
 
     fmt = check_format(format_)
     target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
-    p, ids, report, store, analyse = _run(recording, params, window, sweeps, quiet=False, detector=detector)
+    p = _params(params, detector)
+    run = run_selection(recording, p, window=window, sweeps=sweeps, topics=topics, read_map=fmt == "png")
+    ids, report = run.sweep_ids, run.report
+    store = store_for(recording, readonly=True)  # the analyses over time
     try:
-        source = open_recording(recording)
-        occupancy = source.read_map() if fmt == "png" else None
-        scene = build_scene(recording, store, p, ids, source.sweep_index(), over_time=over_time and
-                            fmt in ("foxglove", "rerun"), occupancy=occupancy)
+        scene = build_scene(recording, store, p, ids, run.index, final=run.analysis,
+                            over_time=over_time and fmt in ("foxglove", "rerun"), occupancy=run.occupancy)
     finally:
         store.close()
     written = write_scene(scene, fmt, target)
@@ -268,7 +240,7 @@ def evaluate(
     p = _params(params, detector)
     _check_selection(window, sweeps)
     result = evaluate_recording(recording, p, window=window, sweeps=sweeps,
-                                reference=reference, truth=truth, progress=not json_, topics=topics)
+                                reference=reference, truth=truth, progress=not json_, topics=topics).numbers
     if json_:
         print(dumps_json(result, indent=2))
     else:

@@ -8,8 +8,9 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -17,6 +18,9 @@ from shapely.geometry import Polygon
 
 from hcviz.errors import HcvizError
 from hcviz.params import Params
+
+if TYPE_CHECKING:
+    from hcviz.pipeline import RunResult
 
 MATCH_DISTANCE = 0.5
 """A detection matches a true chair or person within this distance (m), as the issue asks."""
@@ -95,9 +99,10 @@ def _table_matches(tracked: Sequence[Polygon], truth_polys: Sequence[Polygon]) -
     return [(int(r), int(c)) for r, c in zip(rows, cols) if score[r, c] > 0.1]
 
 
-def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_ids: Sequence[int],
+def perception_scores(analysis: Any, truth: dict[str, Any], sweep_ids: Sequence[int],
                       params: Params) -> dict[str, Any]:
-    """The perception part of `hcviz evaluate`."""
+    """The perception part of `hcviz evaluate` (the detections are the analysis' verified
+    observations)."""
     from hcviz.reasoning import dedupe_chairs
 
     reasoning = analysis.reasoning
@@ -134,9 +139,7 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
     else:
         matched_chairs = 0
 
-    from hcviz.perception.verify import verified_batch
-
-    batch = verified_batch(store, store.query(["chair", "person"], sweep_ids=list(sweep_ids)), params.verification)
+    batch = analysis.observations
     chairs = dedupe_chairs(batch.select(batch.kind == "chair"), params.reasoning.tau_d)
     persons = batch.select(batch.kind == "person")
     pr: dict[str, dict[str, list[float]]] = {"chair": {"p": [], "r": []}, "person": {"p": [], "r": []}}
@@ -188,6 +191,15 @@ def perception_scores(analysis: Any, store: Any, truth: dict[str, Any], sweep_id
     }
 
 
+@dataclass
+class Evaluation:
+    """One :func:`evaluate_recording`: the printed numbers and the run they score."""
+
+    numbers: dict[str, Any]
+    """What `hcviz evaluate --json` prints."""
+    run: RunResult
+
+
 def evaluate_recording(
     recording: Path,
     params: Params,
@@ -198,13 +210,15 @@ def evaluate_recording(
     truth: Path | None = None,
     progress: bool = True,
     topics: str | None = None,
-) -> dict[str, Any]:
-    """Everything `hcviz evaluate --json` prints (DESIGN §4 keys and more)."""
+) -> Evaluation:
+    """:func:`hcviz.pipeline.run_selection` scored against the truth (and ``reference``, else the
+    truth's reference regions): ``numbers`` is everything `hcviz evaluate --json` prints (DESIGN §4
+    keys and more), ``run`` the run they score (its analysis, for figures)."""
     from hcviz.analysis import read_regions_geojson
-    from hcviz.pipeline import analyse, process_recording, select_sweeps, store_for
-    from hcviz.recording.open import open_recording
+    from hcviz.pipeline import run_selection, select_sweeps
 
     recording = Path(recording)
+    select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read
     ref_polys: list[Polygon] | None = None
     if reference is not None:  # checked before any work; repairs are noted on stderr
         notes: list[str] = []
@@ -213,22 +227,15 @@ def evaluate_recording(
             print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
     truth_data = load_truth(truth_path)
-    index = open_recording(recording, topics=topics).sweep_index()
-    ids = select_sweeps(index, window=window, sweeps=sweeps)
-    if not ids:
-        raise HcvizError(f"{recording}: the selection holds no sweep")
-    report = process_recording(recording, params, sweep_ids=ids, progress=progress, topics=topics)
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
-    store = store_for(recording, readonly=True)
-    try:
-        analysis = analyse(store, params, sweep_ids=ids, reference=ref_polys)
-        perception = perception_scores(analysis, store, truth_data, analysis.sweep_ids, params)
-    finally:
-        store.close()
+    run = run_selection(recording, params, window=window, sweeps=sweeps, reference=ref_polys, progress=progress,
+                        topics=topics)
+    ids, report, analysis = run.sweep_ids, run.report, run.analysis
+    perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
-    return {
+    numbers = {
         "recording": str(recording),
         "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped,
                    "unreadable": report.unreadable, "lost_chunks": len(report.lost)},
@@ -249,6 +256,7 @@ def evaluate_recording(
         },
         "density": s["density"],
     }
+    return Evaluation(numbers, run)
 
 
 def _explain_extras(analysis: Any, truth: dict[str, Any]) -> dict[str, Any]:

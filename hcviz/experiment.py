@@ -134,7 +134,6 @@ def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None
                      pattern: str = "complete") -> dict[str, Any]:
     """Run the paper's experiment and write ``out/report.md`` with figures; returns the numbers."""
     from hcviz.evaluation import evaluate_recording, load_truth
-    from hcviz.pipeline import analyse, store_for
 
     params = params or Params()
     rec = Path(recording) if recording is not None else DEFAULT_RECORDING
@@ -148,15 +147,9 @@ def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None
     runs: dict[str, Any] = {}
     figures: dict[str, list[str]] = {}
     for name in ("subset", "month"):
-        result = evaluate_recording(rec, params, sweeps=subset_size if name == "subset" else None,
-                                    progress=progress)
-        runs[name] = result
-        store = store_for(rec, readonly=True)
-        try:
-            analysis = analyse(store, params, sweep_ids=result["sweeps"]["ids"],
-                               reference=[Polygon(x["polygon"]) for x in truth.get("reference_regions", [])])
-        finally:
-            store.close()
+        evaluation = evaluate_recording(rec, params, sweeps=subset_size if name == "subset" else None, progress=progress)
+        runs[name] = evaluation.numbers
+        analysis = evaluation.run.analysis
         runs[name]["_polygons"] = [g.polygon for g in analysis.reasoning.regions]
         figures[name] = _figures(out, name, analysis, truth)
     iou = region_set_iou(runs["subset"].pop("_polygons"), runs["month"].pop("_polygons"))
@@ -233,7 +226,7 @@ def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, sub
             from hcviz.sim.simulate import simulate
 
             simulate(f"random:{seed}", days, rec, seed=seed, pattern=pattern, progress=progress)
-        result = evaluate_recording(rec, params, sweeps=subset_size, progress=progress)
+        result = evaluate_recording(rec, params, sweeps=subset_size, progress=progress).numbers
         r, d, p = result["regions"], result["density"], result["perception"]
         rows.append({
             "seed": seed,

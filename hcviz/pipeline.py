@@ -18,8 +18,15 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
+from hcviz.analysis.analyser import Analyser, Analysis, analysis_summary, density_grid
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.params import Params, perception_hash
+
+__all__ = [
+    "Analyser", "Analysis", "ProcessReport", "RunResult", "analyse", "analysis_summary", "density_grid",
+    "fused_cloud", "paper_subset", "parse_time", "parse_window", "process_recording", "run_selection",
+    "select_sweeps", "store_for",
+]
 
 
 @dataclass
@@ -75,6 +82,8 @@ def process_recording(
     stop_event: threading.Event | None = None,
     detector: Any = None,
     topics: str | None = None,
+    reader: Any = None,
+    store: Any = None,
 ) -> ProcessReport:
     """Run perception over the sweeps of a recording into its memory store, resuming.
 
@@ -87,6 +96,8 @@ def process_recording(
     to the break and the error is reported in ``ProcessReport.error``; sweeps in corrupt chunks
     are skipped and listed in ``ProcessReport.unreadable``. Stale temp files of killed writers
     in the recording's folder are removed first. ``topics``: see ``hcviz.recording.open.parse_topics``.
+    ``reader`` / ``store``: the recording and its store when the caller has them open already
+    (:func:`run_selection`); a given store is left open.
     """
     from hcviz.io_util import remove_stale_temp_files
     from hcviz.memory import SweepRecord
@@ -96,11 +107,14 @@ def process_recording(
     started = time.perf_counter()
     recording = Path(recording)
     remove_stale_temp_files(recording.parent)
-    reader = open_recording(recording, topics=topics)
+    if reader is None:
+        reader = open_recording(recording, topics=topics)
     index = reader.sweep_index()
     wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
     phash = perception_hash(params.perception)
-    store = store_for(recording)
+    own_store = store is None
+    if own_store:
+        store = store_for(recording)
     try:
         done = store.done_sweep_ids(phash) & wanted
         todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
@@ -152,7 +166,8 @@ def process_recording(
         report.seconds = time.perf_counter() - started
         return report
     finally:
-        store.close()
+        if own_store:
+            store.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,37 +273,6 @@ def select_sweeps(index: Sequence[Any], *, window: str | None = None, sweeps: in
 # Analysis
 
 
-@dataclass
-class Analysis:
-    """Reasoning and analysis of one window of stored observations."""
-
-    reasoning: Any
-    density: Any
-    peaks: np.ndarray
-    peak_classes: Any
-    score: Any
-    person_detections: int
-    sweep_ids: list[int]
-    summary: dict[str, Any]
-
-
-def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: tuple | None = None):
-    """A density grid covering the observed floor cells (or ``bounds``) with a 1 m margin."""
-    from hcviz.analysis import Grid
-
-    if bounds is None:
-        if len(cells) == 0:
-            bounds = (0.0, 0.0, 1.0, 1.0)
-        else:
-            lo = cells.min(axis=0) * cell_res
-            hi = (cells.max(axis=0) + 1) * cell_res
-            bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-    x0, y0, x1, y1 = bounds
-    x0, y0, x1, y1 = x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0
-    shape = (int(np.ceil((y1 - y0) / resolution)), int(np.ceil((x1 - x0) / resolution)))
-    return Grid(origin=(x0, y0), resolution=resolution, shape=shape)
-
-
 def analyse(
     store: Any,
     params: Params,
@@ -296,67 +280,73 @@ def analyse(
     sweep_ids: Sequence[int] | None = None,
     reference: Sequence[Polygon] | None = None,
 ) -> Analysis:
-    """Algorithm 1 + density + scoring over the stored observations of ``sweep_ids`` (all when
-    None) made with ``params.perception``: sweeps stored with other perception parameters (not yet
-    reprocessed) are left out, so that two parameter sets are never mixed."""
-    from hcviz.analysis import (
-        classify_peaks,
-        density_map,
-        find_peaks,
-        observed_mask_from_cells,
-        score_regions,
-    )
-    from hcviz.reasoning import run_reasoning
-
-    current = store.done_sweep_ids(perception_hash(params.perception))
-    ids = sorted(current) if sweep_ids is None else [int(s) for s in sweep_ids if int(s) in current]
-    from hcviz.perception.verify import verification_counts, verified_batch
-
-    batch = verified_batch(store, store.query(None, sweep_ids=ids), params.verification)
-    reasoning = run_reasoning(batch, params)
-    persons = batch.select(batch.kind == "person")
-    cells, cell_res = store.coverage(sweep_ids=ids)
-    grid = density_grid(cells, cell_res, params.density.resolution)
-    observed = observed_mask_from_cells(cells, cell_res, grid)
-    dmap = density_map(persons.xyz[:, :2], grid, observed, params.density)
-    peaks = find_peaks(dmap, params.density)
-    polys = [r.polygon for r in reasoning.regions]
-    classes = classify_peaks(peaks, polys, params.density.near_tolerance)
-    score = score_regions(polys, list(reference)) if reference is not None else None
-    used = sorted(ids)
-    summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
-    summary["verification"] = verification_counts(batch)
-    return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary)
+    """:meth:`hcviz.analysis.analyser.Analyser.analyse` once over ``store`` (no cache kept)."""
+    return Analyser(store).analyse(params, sweep_ids, reference)
 
 
-def analysis_summary(reasoning: Any, person_detections: int, peaks: np.ndarray, classes: Any, score: Any,
-                     sweep_ids: Sequence[int]) -> dict[str, Any]:
-    """The summary of one analysis (the `process` summary.json keys; the app shows the same)."""
-    regions = reasoning.regions
-    summary: dict[str, Any] = {
-        "sweeps": len(sweep_ids),
-        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
-        "regions": {"generated": len(regions), "expanded": int(sum(1 for r in regions if r.expanded))},
-        "density": {
-            "person_detections": int(person_detections),
-            "peaks": int(len(peaks)),
-            "within": int(classes.within),
-            "near": int(classes.near),
-            "outside": int(classes.outside),
-            "coverage": _fraction(classes.within + classes.near, len(peaks)),
-        },
-    }
-    if score is not None:
-        summary["regions"].update(
-            reference=int(score.reference), reference_covered=int(score.reference_covered),
-            extra=int(score.extra), mean_iou=float(score.mean_iou),
-            area_precision=float(score.area_precision), area_recall=float(score.area_recall),
-        )
-    return summary
+# --------------------------------------------------------------------------------------------
+# A selection end to end
 
 
-def _fraction(num: float, den: float) -> float:
-    return float(num) / float(den) if den else 0.0
+@dataclass
+class RunResult:
+    """What :func:`run_selection` did and found."""
+
+    params: Params
+    sweep_ids: list[int]
+    """The selected sweeps (``--window`` / ``--sweeps``, or all)."""
+    report: ProcessReport
+    analysis: Analysis
+    index: list[Any]
+    """The recording's sweep index (SweepInfo records)."""
+    occupancy: Any = None
+    """The recording's map (only with ``read_map=True``; None when it has none)."""
+
+
+def run_selection(
+    recording: Path,
+    params: Params,
+    *,
+    window: str | None = None,
+    sweeps: int | None = None,
+    reference: Sequence[Polygon] | None = None,
+    progress: bool = True,
+    detector: Any = None,
+    topics: str | None = None,
+    read_map: bool = False,
+    analyser: Analyser | None = None,
+) -> RunResult:
+    """Select sweeps (``window`` / ``sweeps``, see :func:`select_sweeps`), run perception over
+    them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
+    ``export`` and ``experiment`` run. The recording and the store are opened once each. Notices
+    and a recording error go to stderr. An empty selection raises :class:`HcvizError`.
+    ``analyser``: the one to use (its caches kept; its store is replaced by this run's)."""
+    import sys
+
+    from hcviz.recording.open import open_recording
+
+    select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read
+    recording = Path(recording)
+    reader = open_recording(recording, topics=topics)
+    index = reader.sweep_index()
+    ids = select_sweeps(index, window=window, sweeps=sweeps)
+    if not ids:
+        raise HcvizError(f"{recording}: the selection holds no sweep")
+    store = store_for(recording)
+    try:
+        report = process_recording(recording, params, sweep_ids=ids, progress=progress, detector=detector,
+                                   topics=topics, reader=reader, store=store)
+        for notice in report.notices:
+            print(f"hcviz: note: {notice}", file=sys.stderr)
+        if report.error:
+            print(f"warning: {report.error}", file=sys.stderr)
+        analyser = analyser if analyser is not None else Analyser()
+        analysis = analyser.analyse(params, ids, reference, store=store)
+    finally:
+        store.close()
+    occupancy = reader.read_map() if read_map else None
+    return RunResult(params=params, sweep_ids=list(ids), report=report, analysis=analysis, index=list(index),
+                     occupancy=occupancy)
 
 
 def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np.ndarray, np.ndarray]:

@@ -255,30 +255,3 @@ def test_killed_while_drawing_keeps_every_finished_edit(tmp_path: Path) -> None:
     saved = regions_from_geojson(json.loads((tmp_path / "rec.reference.geojson").read_text()))
     assert [r.label for r in saved] == ["r0", "r1", "r2"]
     assert not list(tmp_path.glob(".rec.reference.geojson.*.tmp"))
-
-
-def test_cached_reasoner_equals_run_reasoning(month: Path) -> None:
-    import dataclasses
-
-    from hcviz.app.state import CachedReasoner, with_param
-    from hcviz.reasoning import run_reasoning
-
-    store = SQLiteStore.beside(month, readonly=True)
-    try:
-        batch = store.query(None, sweep_ids=range(120))  # what the app reads: the store's rows
-    finally:
-        store.close()
-    assert len(batch) > 1000
-    cached = CachedReasoner()
-    params = Params()
-    steps = [("reasoning.tau_p", 0.2), ("table_rules.min_area", 1.0), ("reasoning.dbscan_eps", 0.9),
-             ("reasoning.tau_e", 0.3), ("reasoning.tau_e_mode", "buffer"), ("reasoning.tau_d", 0.2),
-             ("table_rules.max_height", 0.8)]
-    for key, value in [(None, None), *steps]:
-        if key is not None:
-            params = with_param(params, key, value)
-        got = cached.run(batch, "k", params)
-        want = run_reasoning(batch, params)
-        assert got.counts == want.counts, key
-        assert [r.polygon.equals(w.polygon) for r, w in zip(got.regions, want.regions)] == [True] * len(want.regions)
-        assert [dataclasses.astuple(r)[2:] for r in got.regions] == [dataclasses.astuple(w)[2:] for w in want.regions]

@@ -7,8 +7,10 @@ runs in background threads:
 
 * the *perception* thread runs ``hcviz.pipeline.process_recording`` over the recording and
   reports each committed sweep;
-* the *recompute* worker runs reasoning + density + scoring on the latest state. Requests
-  coalesce: a burst of slider changes costs one recompute with the newest values, never a queue.
+* the *recompute* worker asks the one :class:`~hcviz.analysis.analyser.Analyser` for the
+  analysis of the latest state (reasoning + density + scoring, each stage cached by its inputs).
+  Requests coalesce: a burst of slider changes costs one recompute with the newest values, never
+  a queue.
 
 Listeners (the viser layers and panels) subscribe with :meth:`AppState.on` and are called from
 whichever thread changed the state; they must be thread-safe (viser's handles are).
@@ -31,6 +33,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from shapely.geometry import Point
 
+from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.analysis.geojson import loads_geojson, one_line
 from hcviz.app.paramfiles import ParamFolder, params_from_bytes
 from hcviz.app.references import (  # re-exported: tests and layers import them from here
@@ -229,46 +232,6 @@ class RecordingSource:
 # Analysis of the current selection
 
 
-class CachedReasoner:
-    """Algorithm 1 like ``hcviz.reasoning.run_reasoning``, keeping the intermediate results.
-
-    A slider change only recomputes the stages it touches: τe/τp only the regions; a table rule
-    the table filtering and tracking; τd/DBSCAN the chair de-duplication and clustering. The
-    result equals ``run_reasoning(batch, params)`` (tested).
-    """
-
-    def __init__(self) -> None:
-        self._batch_key: Any = None
-        self._split: tuple[ObservationBatch, ObservationBatch] | None = None
-        self._tables: tuple[Any, Any] | None = None
-        self._chairs: tuple[Any, Any] | None = None
-
-    def run(self, batch: ObservationBatch, batch_key: Any, params: Params) -> Any:
-        from hcviz.reasoning import cluster_chairs, dedupe_chairs, filter_tabletops, track_tables
-        from hcviz.reasoning.pipeline import assemble_result
-
-        if batch_key != self._batch_key or self._split is None:
-            kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
-            self._split = (batch.select(kinds == "tabletop"), batch.select(kinds == "chair"))
-            self._batch_key, self._tables, self._chairs = batch_key, None, None
-        candidates, raw_chairs = self._split
-        rp = params.reasoning
-        tkey = params.table_rules
-        if self._tables is None or self._tables[0] != tkey:
-            warn: list[str] = []
-            tops = filter_tabletops(candidates, params.table_rules)
-            self._tables = (tkey, (tops, track_tables(tops, warnings=warn), warn))
-        tops, tables, t_warn = self._tables[1]
-        ckey = (rp.tau_d, rp.dbscan_eps, rp.dbscan_min_samples)
-        if self._chairs is None or self._chairs[0] != ckey:
-            warn = []
-            chairs = dedupe_chairs(raw_chairs, rp.tau_d)
-            self._chairs = (ckey, (chairs, cluster_chairs(chairs, rp, warnings=warn), warn))
-        chairs, clusters, c_warn = self._chairs[1]
-        return assemble_result(tables, clusters, chairs, tops, rp, n_raw_chairs=len(raw_chairs),
-                               n_candidates=len(candidates), warnings=[*c_warn, *t_warn])
-
-
 @dataclass
 class AppAnalysis:
     """What the scene and the metrics show, from one recompute."""
@@ -276,8 +239,9 @@ class AppAnalysis:
     version: int
     params: Params
     sweep_ids: list[int]
-    analysis: Any
-    """``hcviz.pipeline.Analysis`` (reasoning, density, peaks, peak_classes, score, summary)."""
+    analysis: Analysis
+    """The analyser's :class:`~hcviz.analysis.analyser.Analysis` (reasoning, density, peaks,
+    peak_classes, score, summary)."""
     batch: ObservationBatch
     """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
     seconds: float
@@ -380,12 +344,9 @@ class AppState:
         self._player: threading.Thread | None = None
         self._store: Any = None
         self._store_thread: int | None = None
-        self._batch_cache: tuple[Any, ObservationBatch] | None = None
-        self._density_cache: tuple[Any, Any] | None = None
-        self._persons_cache: tuple[Any, ObservationBatch] | None = None
-        self._verify_stats: tuple[Any, np.ndarray] | None = None
-        self._verified: tuple[Any, tuple[ObservationBatch, np.ndarray]] | None = None
-        self.reasoner = CachedReasoner()
+        self.analyser = Analyser()
+        """The one analysis of the current selection (:mod:`hcviz.analysis.analyser`), fed the
+        worker's store and the current parameters; its stage caches make a slider move cheap."""
         self.recompute_errors: list[str] = []
 
     # -- events ---------------------------------------------------------------------------------
@@ -907,90 +868,23 @@ class AppState:
         return self._store
 
     def recompute_now(self) -> AppAnalysis:
-        """Reasoning + density + scoring of the current selection (runs in the caller's thread)."""
-        from hcviz.analysis import (
-            classify_peaks,
-            density_map,
-            find_peaks,
-            observed_mask_from_cells,
-            score_regions,
-        )
-        from hcviz.pipeline import Analysis, density_grid
-
+        """The analysis of the current selection (runs in the caller's thread): the analyser
+        re-runs only the stages whose inputs changed."""
         started = time.perf_counter()
         with self._lock:
             params = self.params
             ids = self.selected_sweep_ids()
             store_version = self._store_version
             reference = self.book.polygons()
-        store = self._worker_store()
-        key = (tuple(ids), store_version)
-        stats: dict[str, float] = {}
-        t = time.perf_counter()
-        if self._batch_cache is not None and self._batch_cache[0] == key:
-            batch = self._batch_cache[1]
-        else:
-            batch = store.query(None, sweep_ids=ids) if ids else ObservationBatch.empty()
-            self._batch_cache = (key, batch)
-        stats["query_s"] = time.perf_counter() - t
-        t = time.perf_counter()
-        batch, codes, key = self._verify(store, batch, key, params)
-        stats["verify_s"] = time.perf_counter() - t
-        t = time.perf_counter()
-        reasoning = self.reasoner.run(batch, key, params)
-        stats["reasoning_s"] = time.perf_counter() - t
-        t = time.perf_counter()
-        dparams = dataclasses.replace(params.density, near_tolerance=0.0)
-        dkey = (key, dparams)
-        if self._persons_cache is not None and self._persons_cache[0] == key:
-            persons = self._persons_cache[1]
-        else:
-            persons = batch.select(batch.kind == "person") if len(batch) else ObservationBatch.empty()
-            self._persons_cache = (key, persons)
-        if self._density_cache is not None and self._density_cache[0] == dkey:
-            dmap, peaks = self._density_cache[1]
-        else:
-            cells, cell_res = store.coverage(sweep_ids=ids) if ids else (np.zeros((0, 2), np.int32), 0.1)
-            grid = density_grid(cells, cell_res, params.density.resolution)
-            observed = observed_mask_from_cells(cells, cell_res, grid)
-            dmap = density_map(persons.xyz[:, :2], grid, observed, params.density)
-            peaks = find_peaks(dmap, params.density)
-            self._density_cache = (dkey, (dmap, peaks))
-        stats["density_s"] = time.perf_counter() - t
-        polys = [r.polygon for r in reasoning.regions]
-        classes = classify_peaks(peaks, polys, params.density.near_tolerance)
-        score = score_regions(polys, reference) if reference else None
-        from hcviz.pipeline import analysis_summary
-
-        summary = analysis_summary(reasoning, len(persons), peaks, classes, score, ids)
-        from hcviz.perception.verify import verification_counts
-
-        summary["verification"] = verification_counts(batch)
-        analysis = Analysis(reasoning, dmap, peaks, classes, score, len(persons), list(ids), summary)
+        analysis = self.analyser.analyse(params, ids, reference or None, store=self._worker_store(),
+                                         store_version=store_version)
         with self._lock:
             self._version += 1
-            result = AppAnalysis(self._version, params, list(ids), analysis, batch,
-                                 time.perf_counter() - started, stats, codes)
+            result = AppAnalysis(self._version, params, list(ids), analysis, analysis.observations,
+                                 time.perf_counter() - started, dict(analysis.stage_seconds), analysis.reject_codes)
             self.analysis = result
         self._emit("analysis", result)
         return result
-
-    def _verify(self, store: Any, batch: ObservationBatch, key: Any,
-                params: Params) -> tuple[ObservationBatch, np.ndarray, Any]:
-        """The batch with the 3D verification applied (its numbers read from the store once per
-        batch; a threshold change only re-applies them), the reason codes, and the key that
-        identifies the result (the batch's key with the verification parameters)."""
-        from hcviz.perception.verify import apply_verification, stats_for_batch
-
-        vkey = (key, params.verification)
-        if self._verified is not None and self._verified[0] == vkey:
-            vb, codes = self._verified[1]
-            return vb, codes, vkey
-        if self._verify_stats is None or self._verify_stats[0] != key:
-            self._verify_stats = (key, stats_for_batch(store, batch) if len(batch) else np.zeros((0, 0)))
-        vb, codes = apply_verification(batch, self._verify_stats[1], params.verification)
-        self._verified = (vkey, (vb, codes))
-        return vb, codes, vkey
 
     # -- export ---------------------------------------------------------------------------------
 

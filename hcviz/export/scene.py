@@ -25,7 +25,7 @@ class Snapshot:
     """Log time from which this state holds (ns since the epoch, the recording's clock)."""
     label: str
     analysis: Any
-    """:class:`hcviz.pipeline.Analysis` of the sweeps up to ``t_ns``."""
+    """:class:`hcviz.analysis.analyser.Analysis` of the sweeps up to ``t_ns``."""
 
     @property
     def reasoning(self) -> Any:
@@ -137,19 +137,20 @@ def day_groups(index: Sequence[Any], sweep_ids: Sequence[int], max_steps: int = 
 def build_scene(recording: Path, store: Any, params: Any, sweep_ids: Sequence[int], index: Sequence[Any], *,
                 final: Any = None, over_time: bool = True, occupancy: Any = None,
                 max_steps: int = MAX_STEPS) -> Scene:
-    """The scene of a run: ``final`` (the :class:`~hcviz.pipeline.Analysis` that ``process``
+    """The scene of a run: ``final`` (the :class:`~hcviz.analysis.analyser.Analysis` that ``process``
     computes; computed here when None) and, with ``over_time``, the same analysis of the sweeps up
     to each day's end. The store holds the perception of ``sweep_ids`` already."""
-    from hcviz.pipeline import analyse
+    from hcviz.analysis.analyser import Analyser
 
     ids = [int(s) for s in sweep_ids]
+    analyser = Analyser(store)
     if final is None:
-        final = analyse(store, params, sweep_ids=ids)
+        final = analyser.analyse(params, ids)
     start = recording_start_ns(recording, index)
     steps: list[Snapshot] = []
     if over_time:
         for label, t_ns, upto in day_groups(index, ids, max_steps):
-            a = final if len(upto) == len(ids) else analyse(store, params, sweep_ids=upto)
+            a = final if len(upto) == len(ids) else analyser.analyse(params, upto)
             steps.append(Snapshot(t_ns, label, a))
     return Scene(recording=str(recording), start_ns=start, final=Snapshot(start, "result", final),
                  steps=tuple(steps), density_max=max(float(final.density.max), 0.0), occupancy=occupancy)

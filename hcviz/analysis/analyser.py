@@ -1,0 +1,264 @@
+"""The one analysis path: a staged, cached analyser over the memory store (no viser).
+
+``hcviz process``, ``evaluate``, ``experiment``, ``export``, the benchmarks and the app all get
+their :class:`Analysis` from :meth:`Analyser.analyse`. The stages, each cached by exactly the
+inputs it reads (a stage re-runs only when one of them changed):
+
+========================  ===========================================================  ==========
+stage                     reads                                                        cache key
+========================  ===========================================================  ==========
+``selection``             the sweep ids, the sweeps stored with ``params.perception``  ids, store version, perception hash
+``observations``          ``store.query`` of the selected sweeps                       ids, store version
+``verification``          the stored 3D numbers, ``params.verification``               observations, verification params
+``tables``                tabletop candidates, ``params.table_rules``                  observations, table rules
+``chairs``                verified chairs, τd, DBSCAN ε and min samples                verification, τd, ε, min
+``regions``               tables, chair clusters, τe (and its reading), τp             tables, chairs, reasoning params
+``density``               verified people, the observed floor, density params          verification, density params but near_tolerance
+``classes``               peaks, regions, ``near_tolerance``                           density, regions, near_tolerance
+``score``                 regions, the reference polygons                              regions, reference polygons
+========================  ===========================================================  ==========
+
+The store version is the caller's count of writes to the store (the app bumps it for every
+committed sweep); a one-shot caller leaves it at 0. :attr:`Analyser.runs` counts how often each
+stage ran (tests check that a slider re-runs only what it should).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from hcviz.observations import ObservationBatch
+from hcviz.params import Params, perception_hash
+
+STAGES = ("selection", "observations", "verification", "tables", "chairs", "regions", "density", "classes",
+          "score")
+
+
+@dataclass
+class Analysis:
+    """Reasoning and analysis of one window of stored observations."""
+
+    reasoning: Any
+    density: Any
+    peaks: np.ndarray
+    peak_classes: Any
+    score: Any
+    person_detections: int
+    sweep_ids: list[int]
+    summary: dict[str, Any]
+    observations: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
+    """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
+    reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    """Per row of ``observations``: the verification's reason code (``hcviz.perception.verify.REASONS``; 0 kept)."""
+    stage_seconds: dict[str, float] = field(default_factory=dict, repr=False)
+    """Seconds spent per stage group in the call that made this analysis (``query_s``, ``verify_s``,
+    ``reasoning_s``, ``density_s``; a cached stage costs ~0)."""
+
+
+def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: tuple | None = None):
+    """A density grid covering the observed floor cells (or ``bounds``) with a 1 m margin."""
+    from hcviz.analysis.density import Grid
+
+    if bounds is None:
+        if len(cells) == 0:
+            bounds = (0.0, 0.0, 1.0, 1.0)
+        else:
+            lo = cells.min(axis=0) * cell_res
+            hi = (cells.max(axis=0) + 1) * cell_res
+            bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    x0, y0, x1, y1 = bounds
+    x0, y0, x1, y1 = x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0
+    shape = (int(np.ceil((y1 - y0) / resolution)), int(np.ceil((x1 - x0) / resolution)))
+    return Grid(origin=(x0, y0), resolution=resolution, shape=shape)
+
+
+def analysis_summary(reasoning: Any, person_detections: int, peaks: np.ndarray, classes: Any, score: Any,
+                     sweep_ids: Sequence[int]) -> dict[str, Any]:
+    """The summary of one analysis (the `process` summary.json keys; the app shows the same)."""
+    regions = reasoning.regions
+    summary: dict[str, Any] = {
+        "sweeps": len(sweep_ids),
+        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
+        "regions": {"generated": len(regions), "expanded": int(sum(1 for r in regions if r.expanded))},
+        "density": {
+            "person_detections": int(person_detections),
+            "peaks": int(len(peaks)),
+            "within": int(classes.within),
+            "near": int(classes.near),
+            "outside": int(classes.outside),
+            "coverage": _fraction(classes.within + classes.near, len(peaks)),
+        },
+    }
+    if score is not None:
+        summary["regions"].update(
+            reference=int(score.reference), reference_covered=int(score.reference_covered),
+            extra=int(score.extra), mean_iou=float(score.mean_iou),
+            area_precision=float(score.area_precision), area_recall=float(score.area_recall),
+        )
+    return summary
+
+
+def _fraction(num: float, den: float) -> float:
+    return float(num) / float(den) if den else 0.0
+
+
+class _Cache:
+    """One stage's last key and value."""
+
+    __slots__ = ("key", "value")
+
+    def __init__(self) -> None:
+        self.key: Any = _UNSET
+        self.value: Any = None
+
+
+_UNSET = object()
+
+
+class Analyser:
+    """Algorithm 1 + density + scoring over a memory store, stage by stage, with caches.
+
+    ``store``: the memory store (``query``, ``coverage``, ``meta``, ``done_sweep_ids``); it may be
+    replaced (``analyse(..., store=...)``: the app opens one connection per thread) as long as it
+    is the same database. Thread-safe: calls are serialised.
+    """
+
+    def __init__(self, store: Any = None) -> None:
+        self.store = store
+        self.store_version = 0
+        self.runs: Counter[str] = Counter()
+        """How often each stage of :data:`STAGES` ran."""
+        self._lock = threading.RLock()
+        self._c: dict[str, _Cache] = {name: _Cache() for name in (*STAGES, "split", "stats", "persons")}
+
+    def _stage(self, name: str, key: Any, compute: Any) -> Any:
+        c = self._c[name]
+        if c.key is _UNSET or c.key != key:
+            c.value = compute()
+            c.key = key
+            if name in STAGES:
+                self.runs[name] += 1
+        return c.value
+
+    def analyse(self, params: Params, sweep_ids: Sequence[int] | None = None,
+                reference: Sequence[Polygon] | None = None, *, store: Any = None,
+                store_version: int | None = None) -> Analysis:
+        """The analysis of the stored observations of ``sweep_ids`` (all when None) made with
+        ``params.perception``: sweeps stored with other perception parameters (not yet
+        reprocessed) are left out, so that two parameter sets are never mixed. ``reference``:
+        polygons to score against (no score when None)."""
+        with self._lock:
+            if store is not None:
+                self.store = store
+            if store_version is not None:
+                self.store_version = int(store_version)
+            return self._analyse(params, sweep_ids, reference)
+
+    def _analyse(self, params: Params, sweep_ids: Sequence[int] | None,
+                 reference: Sequence[Polygon] | None) -> Analysis:
+        from hcviz.analysis.density import classify_peaks, density_map, find_peaks, observed_mask_from_cells
+        from hcviz.analysis.scoring import score_regions
+        from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
+        from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
+        from hcviz.reasoning.pipeline import assemble_result
+        from hcviz.reasoning.tables import filter_tabletops, track_tables
+
+        store, version = self.store, self.store_version
+        seconds: dict[str, float] = {}
+        t = time.perf_counter()
+        # selection: the asked sweeps that are stored with the current perception parameters
+        phash = perception_hash(params.perception)
+        asked = None if sweep_ids is None else tuple(sorted({int(s) for s in sweep_ids}))
+
+        def select() -> tuple[int, ...]:
+            done = store.done_sweep_ids(phash)
+            return tuple(sorted(int(s) for s in done)) if asked is None else tuple(s for s in asked if s in done)
+
+        ids: tuple[int, ...] = self._stage("selection", (asked, version, phash), select)
+        qkey = (ids, version)
+        batch: ObservationBatch = self._stage(
+            "observations", qkey, lambda: store.query(None, sweep_ids=list(ids)) if ids else ObservationBatch.empty())
+        seconds["query_s"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        vp = params.verification
+        vkey = (qkey, vp)
+
+        def stats() -> np.ndarray:  # read once per batch, only when verification is on
+            return stats_for_batch(store, batch) if len(batch) else np.zeros((0, 0))
+
+        def verify() -> tuple[ObservationBatch, np.ndarray, dict[str, int]]:
+            if vp.enabled and len(batch):
+                vb, codes = apply_verification(batch, self._stage("stats", qkey, stats), vp)
+            else:
+                vb, codes = batch, np.zeros(len(batch), np.int64)
+            return vb, codes, verification_counts(vb)
+
+        verified, codes, v_counts = self._stage("verification", vkey, verify)
+        seconds["verify_s"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+
+        def split() -> tuple[ObservationBatch, ObservationBatch, ObservationBatch]:
+            kinds = verified.kind.astype(str) if len(verified) else np.zeros(0, str)
+            return (verified.select(kinds == "tabletop"), verified.select(kinds == "chair"),
+                    verified.select(kinds == "person") if len(verified) else ObservationBatch.empty())
+
+        # verification relabels only chairs and people: the tabletop rows are the query's
+        candidates, raw_chairs, persons = self._stage("split", vkey, split)
+        rp = params.reasoning
+        tkey = (qkey, params.table_rules)
+
+        def tables() -> tuple[ObservationBatch, list, list[str]]:
+            warn: list[str] = []
+            tops = filter_tabletops(candidates, params.table_rules)
+            return tops, track_tables(tops, warnings=warn), warn
+
+        tops, tracked, t_warn = self._stage("tables", tkey, tables)
+        ckey = (vkey, rp.tau_d, rp.dbscan_eps, rp.dbscan_min_samples)
+
+        def chairs() -> tuple[ObservationBatch, list, list[str]]:
+            warn: list[str] = []
+            kept = dedupe_chairs(raw_chairs, rp.tau_d)
+            return kept, cluster_chairs(kept, rp, warnings=warn), warn
+
+        kept, clusters, c_warn = self._stage("chairs", ckey, chairs)
+        rkey = (tkey, ckey, rp)
+        reasoning = self._stage("regions", rkey, lambda: assemble_result(
+            tracked, clusters, kept, tops, rp, n_raw_chairs=len(raw_chairs), n_candidates=len(candidates),
+            warnings=[*c_warn, *t_warn]))
+        seconds["reasoning_s"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        dp = params.density
+        dkey = (vkey, dataclasses.replace(dp, near_tolerance=0.0))
+
+        def density() -> tuple[Any, np.ndarray]:
+            cells, cell_res = store.coverage(sweep_ids=list(ids)) if ids else (np.zeros((0, 2), np.int32), 0.1)
+            grid = density_grid(cells, cell_res, dp.resolution)
+            observed = observed_mask_from_cells(cells, cell_res, grid)
+            dmap = density_map(persons.xyz[:, :2], grid, observed, dp)
+            return dmap, find_peaks(dmap, dp)
+
+        dmap, peaks = self._stage("density", dkey, density)
+        seconds["density_s"] = time.perf_counter() - t
+        polys = [r.polygon for r in reasoning.regions]
+        classes = self._stage("classes", (dkey, rkey, dp.near_tolerance),
+                              lambda: classify_peaks(peaks, polys, dp.near_tolerance))
+        ref = None if reference is None else list(reference)
+        skey = (rkey, None if ref is None else tuple(p.wkb for p in ref))
+        score = self._stage("score", skey, lambda: None if ref is None else score_regions(polys, ref))
+        used = list(ids)
+        summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
+        summary["verification"] = dict(v_counts)
+        return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary,
+                        observations=verified, reject_codes=codes, stage_seconds=seconds)
