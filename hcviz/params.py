@@ -57,7 +57,7 @@ def _text(default: str, check: Any) -> Any:
 
 
 def _detector_problem(value: str) -> str | None:
-    from hcviz.perception.detector.plugins import spec_problem
+    from hcviz.perception.detector.spec import spec_problem
 
     return spec_problem(value)
 
@@ -485,9 +485,9 @@ def perception_hash(p: PerceptionParams) -> str:
     if spec == "builtin":
         ident, decoding = detector_identity(), DETECTOR_DECODING
     else:
-        from hcviz.perception.detector.plugins import detector_identity_for
+        from hcviz.perception.detector.spec import onnx_spec_identity
 
-        ident, decoding = detector_identity_for(spec, classes), "onnx"
+        ident, decoding = onnx_spec_identity(spec, classes), "onnx"
     blob = json.dumps({**fields, "detector": ident, "decoding": decoding, "lifting": LIFTING_VERSION},
                       sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -64,7 +64,7 @@ def _hull_ccw(xy: np.ndarray) -> np.ndarray:
     return xy[h.vertices]
 
 
-def _object_depth_mode(d: np.ndarray, z: np.ndarray, extent: float, min_points: int) -> tuple[float, np.ndarray]:
+def object_depth_mode(d: np.ndarray, z: np.ndarray, extent: float, min_points: int) -> tuple[float, np.ndarray]:
     """The object's depth (m) among the box's depths ``d`` and the mask of its points.
 
     The nearest dense mode of a 0.1 m depth histogram, its points within −extent/2 … +extent of it.
@@ -134,7 +134,7 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     pts, d = pts[above], d[above]
     if len(d) < params.lift_min_points:
         return None, "only floor inside the box"
-    mode, keep = _object_depth_mode(d, pts[:, 2], EXTENT.get(kind, 0.4), params.lift_min_points)
+    mode, keep = object_depth_mode(d, pts[:, 2], EXTENT.get(kind, 0.4), params.lift_min_points)
     pts = pts[keep]
     if len(pts) < params.lift_min_points:
         return None, "no dense depth mode in the box"

@@ -37,14 +37,17 @@ image (for frames without a pose: the dev set's real RGB-D frames).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hcviz.geometry import CameraIntrinsics
 from hcviz.observations import ObservationBatch
 from hcviz.params import VerificationParams
-from hcviz.perception.lifting import EXTENT, FLOOR_Z, _object_depth_mode
+from hcviz.perception.lifting import EXTENT, FLOOR_Z, object_depth_mode
+
+if TYPE_CHECKING:  # perception runs before memory: the type only
+    from hcviz.memory.store import Store
 
 STAT_NAMES: tuple[str, ...] = (
     "n", "range", "bottom", "top", "height", "width", "plane_rms", "plane_tilt_deg", "seat_fraction",
@@ -149,7 +152,7 @@ def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray,
         return out
     ext = EXTENT.get(kind, 0.4)
     if range_m is None or not np.isfinite(range_m):
-        range_m, _ = _object_depth_mode(d, pts[:, 2], ext, max(3, len(d) // 50))
+        range_m, _ = object_depth_mode(d, pts[:, 2], ext, max(3, len(d) // 50))
     keep = (d >= range_m - 0.5 * ext) & (d <= range_m + ext)
     pts = pts[keep]
     n = len(pts)
@@ -328,7 +331,7 @@ def rounded(stats: dict[str, float]) -> dict[str, float]:
 # Reasoning time: stored numbers → relabelled batch
 
 
-def stats_for_batch(store: Any, batch: ObservationBatch) -> np.ndarray:
+def stats_for_batch(store: Store, batch: ObservationBatch) -> np.ndarray:
     """(N, :data:`N_STATS`) measured numbers of a batch's chair and person rows from the store's
     ``meta`` (NaN rows for other kinds and for detections stored without them)."""
     out = np.full((len(batch), N_STATS), np.nan)
@@ -361,7 +364,7 @@ def apply_verification(batch: ObservationBatch, stats: np.ndarray,
     return replace(batch, kind=new), code
 
 
-def verified_batch(store: Any, batch: ObservationBatch, params: VerificationParams) -> ObservationBatch:
+def verified_batch(store: Store, batch: ObservationBatch, params: VerificationParams) -> ObservationBatch:
     """:func:`apply_verification` with the numbers read from ``store`` (the CLI's one-shot path)."""
     if not params.enabled or not len(batch):
         return batch

@@ -13,7 +13,7 @@ from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams
 from hcviz.reasoning._geom import kind_mask, take
 from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
-from hcviz.reasoning.regions import Association, Region, _regions
+from hcviz.reasoning.regions import Association, Region, regions_and_initial
 from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
 
 
@@ -79,7 +79,7 @@ def assemble_result(tables: list, clusters: list, chairs: ObservationBatch, tops
                     warnings: list[str], association: Association | None = None) -> ReasoningResult:
     """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts."""
     association = params.association if association is None else association
-    t_init, c_init, regions = _regions(tables, clusters, params, association)
+    t_init, c_init, regions = regions_and_initial(tables, clusters, params, association)
     warnings = list(warnings)
     if not tables and clusters:
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")

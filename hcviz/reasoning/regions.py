@@ -84,8 +84,10 @@ def associate(table_regions: np.ndarray, chair_regions: np.ndarray, tau_p: float
     return near
 
 
-def _regions(tables: list[TrackedTable], clusters: list[ChairCluster], params: ReasoningParams,
-             association: Association) -> tuple[np.ndarray, np.ndarray, list[Region]]:
+def regions_and_initial(tables: list[TrackedTable], clusters: list[ChairCluster], params: ReasoningParams,
+                        association: Association) -> tuple[np.ndarray, np.ndarray, list[Region]]:
+    """The initial regions of the tables and of the chair clusters (shapely arrays) and the
+    regions (:func:`compute_regions`, which returns only the last)."""
     t_fp = np.array([t.polygon for t in tables], dtype=object)
     c_fp = np.array([c.footprint for c in clusters], dtype=object)
     t_init = initial_regions(t_fp, params.tau_e, params.tau_e_mode)
@@ -117,4 +119,4 @@ def compute_regions(tables: list[TrackedTable], clusters: list[ChairCluster], pa
     ``"nearest"`` only the nearest. The final regions are the (expanded) table regions, one per
     table, ids in table order; chair regions near no table make no region.
     """
-    return _regions(tables, clusters, params, association)[2]
+    return regions_and_initial(tables, clusters, params, association)[2]

@@ -109,7 +109,7 @@ def _rng(seed: int, *keys: int) -> np.random.Generator:
 # ------------------------------------------------------------------------------------------ context
 
 
-class _Ctx:
+class WorldGeometry:
     """Geometry of a world, prepared once."""
 
     def __init__(self, world: World) -> None:
@@ -185,18 +185,19 @@ class _Ctx:
         return self._rings[key]
 
 
-_CTX_CACHE: dict[int, tuple[World, _Ctx]] = {}
+_CTX_CACHE: dict[int, tuple[World, WorldGeometry]] = {}
 _DAY_CACHE: dict[tuple[int, int, int], dict[str, tuple[float, float, float, str]]] = {}
 
 
-def _ctx(world: World) -> _Ctx:
+def world_geometry(world: World) -> WorldGeometry:
+    """The prepared geometry of ``world`` (cached for the last few worlds)."""
     hit = _CTX_CACHE.get(id(world))
     if hit is not None and hit[0] is world:
         return hit[1]
     if len(_CTX_CACHE) > 16:
         _CTX_CACHE.clear()
         _DAY_CACHE.clear()
-    ctx = _Ctx(world)
+    ctx = WorldGeometry(world)
     _CTX_CACHE[id(world)] = (world, ctx)
     return ctx
 
@@ -213,7 +214,7 @@ def _wrap(a: float) -> float:
 # ------------------------------------------------------------------------------------------- chairs
 
 
-def _chair_day(ctx: _Ctx, day: int) -> int:
+def _chair_day(ctx: WorldGeometry, day: int) -> int:
     """The day whose chair layout holds on ``day`` (days nobody works keep the last workday's)."""
     if ctx.works_weekends:
         return day
@@ -221,7 +222,7 @@ def _chair_day(ctx: _Ctx, day: int) -> int:
     return day - (wd - 4) if wd >= 5 else day
 
 
-def _drift_target(ctx: _Ctx, seed: int, day: int, chair: Chair) -> str | None:
+def _drift_target(ctx: WorldGeometry, seed: int, day: int, chair: Chair) -> str | None:
     targets = ctx.drift_targets.get(chair.id, [])
     if not targets:
         return None
@@ -237,7 +238,7 @@ def _drift_target(ctx: _Ctx, seed: int, day: int, chair: Chair) -> str | None:
 def chair_layout(world: World, day: int, seed: int) -> dict[str, tuple[float, float, float, str]]:
     """Where every chair stands on ``day`` (days since the epoch) when nobody sits on it:
     ``{chair_id: (x, y, yaw, table_id)}``."""
-    ctx = _ctx(world)
+    ctx = world_geometry(world)
     day = _chair_day(ctx, day)
     key = (id(world), int(seed), day)
     hit = _DAY_CACHE.get(key)
@@ -290,7 +291,7 @@ def chair_layout(world: World, day: int, seed: int) -> dict[str, tuple[float, fl
     return out
 
 
-def _seat_pose(ctx: _Ctx, seed: int, day: int, c: Chair) -> tuple[float, float, float]:
+def _seat_pose(ctx: WorldGeometry, seed: int, day: int, c: Chair) -> tuple[float, float, float]:
     """Where a desk owner sits on ``day``: near the chair's nominal pose, facing the desk."""
     r = _rng(seed, day, _key(c.id), 4)
     s = float(r.uniform(-0.1, 0.1))
@@ -315,7 +316,7 @@ class _Segment:
 
 def day_plan(world: World, person: Person, day: int, seed: int) -> list[_Segment]:
     """A person's activities on ``day`` (hours of the day); empty on days off."""
-    ctx = _ctx(world)
+    ctx = world_geometry(world)
     if weekday(day, is_day=True) not in person.workdays:
         return []
     pk = _key(person.id)
@@ -373,7 +374,7 @@ def _activity(world: World, person: Person, t: float, seed: int) -> _Segment | N
 class _Placer:
     """Keeps the people and chairs placed so far and finds free standing spots."""
 
-    def __init__(self, ctx: _Ctx, chairs: dict[str, list]) -> None:
+    def __init__(self, ctx: WorldGeometry, chairs: dict[str, list]) -> None:
         self.ctx = ctx
         self.chairs = chairs
         self.people: list[tuple[float, float]] = []
@@ -413,7 +414,7 @@ class _Placer:
 
 def scene_at(world: World, t: float, seed: int) -> SceneState:
     """Chairs and people at time ``t`` (seconds since the epoch, UTC); deterministic in (world, t, seed)."""
-    ctx = _ctx(world)
+    ctx = world_geometry(world)
     day = day_index(t)
     layout = chair_layout(world, day, seed)
     chairs: dict[str, list] = {cid: [x, y, yaw, table, None] for cid, (x, y, yaw, table) in layout.items()}

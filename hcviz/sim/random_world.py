@@ -31,7 +31,9 @@ from hcviz.sim.world import (
     Waypoint,
     World,
     rect,
+    walls_from_rooms,
 )
+from hcviz.sim.worldformat import world_from_dict, world_to_dict
 
 WALL_GAP = 0.2
 """Furniture keeps this distance from the room outline (0.15 m from the wall's face)."""
@@ -439,8 +441,6 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
     for j in range(k):
         waypoints.append(Waypoint(f"WayPoint{len(waypoints) + 1}", "Corridor", _q((j + 0.5) * length / k),
                                   round(oy + cw / 2, 3)))
-    from hcviz.sim.worldfile import walls_from_rooms, world_from_dict, world_to_dict
-
     world = World(name=f"random:{seed}", rooms=rooms, walls=walls_from_rooms(rooms, doors), tables=tables,
                   surfaces=surfaces, chairs=chairs, people=people, waypoints=waypoints, seed=int(seed),
                   doors=doors, meetings=meetings, patrol_sweeps_per_day=None)
@@ -465,7 +465,7 @@ def layout_problems(world: World) -> list[str]:
     """What breaks the layout rules (empty when the world is sound): overlaps, furniture outside its
     room or against a wall, tables too close, chairs in furniture/walls/doorways, waypoints too close to
     furniture or not reachable by the robot through the doors."""
-    from hcviz.sim.dynamics import CHAIR_MIN_GAP, CHAIR_TABLE_MAX, _ctx
+    from hcviz.sim.dynamics import CHAIR_MIN_GAP, CHAIR_TABLE_MAX, world_geometry
     from hcviz.sim.patrol import occupancy_map
 
     problems: list[str] = []
@@ -483,7 +483,7 @@ def layout_problems(world: World) -> list[str]:
                 problems.append(f"{a[0]} and {b[0]} overlap")
             elif a[3] and b[3] and d < 0.3:
                 problems.append(f"tables {a[0]} and {b[0]} are {d:.2f} m apart (< 0.3)")
-    ctx = _ctx(world)
+    ctx = world_geometry(world)
     for c in world.chairs:
         t = ctx.tables[c.table]
         if not shapely.contains_xy(ctx.chair_free[t.room], c.x, c.y):

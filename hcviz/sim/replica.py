@@ -33,15 +33,15 @@ from hcviz.sim.world import (
     Waypoint,
     World,
     rect,
+    walls_from_rooms,
 )
+from hcviz.sim.worldformat import world_from_dict, world_to_dict
 
 NORTH, SOUTH, EAST, WEST = math.pi / 2, -math.pi / 2, 0.0, math.pi
 
 
 def replica_world() -> World:
     """The paper's office (deterministic; validated through the world-file reader)."""
-    from hcviz.sim.worldfile import walls_from_rooms, world_from_dict, world_to_dict
-
     rooms = [
         Room("Office1", "office", rect(0.0, 7.0, 8.0, 13.0)),
         Room("Office2", "office", rect(8.0, 7.0, 16.0, 13.0)),

@@ -19,7 +19,7 @@ from hcviz.params import TableRules
 from hcviz.sim.dynamics import SceneState
 from hcviz.sim.patrol import PlannedSweep, sweep_duration
 from hcviz.sim.world import World, chair_footprint
-from hcviz.sim.worldfile import world_to_dict
+from hcviz.sim.worldformat import world_to_dict
 
 TRUTH_FORMAT = "hcviz-truth"
 TRUTH_VERSION = 1

@@ -14,6 +14,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import shapely
+from shapely.geometry import LineString, MultiLineString, Point, Polygon
+
 RoomKind = Literal["office", "meeting", "kitchen", "storage", "corridor"]
 TableKind = Literal["desk", "meeting", "counter", "kitchen_table", "storage"]
 SurfaceKind = Literal["safebox", "cabinet", "coffee_table", "shelf"]
@@ -210,3 +213,33 @@ def chair_footprint(x: float, y: float, yaw: float, size: float = CHAIR_SIZE) ->
 def rect(x0: float, y0: float, x1: float, y1: float) -> list[Point2]:
     """Counter-clockwise axis-aligned rectangle."""
     return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+def walls_from_rooms(rooms: list[Room], doors: list[Door], height: float = 2.5,
+                     thickness: float = 0.1) -> list[Wall]:
+    """Wall segments on every room boundary (shared boundaries once), with a gap at each door."""
+    lines = shapely.union_all([Polygon(r.polygon).exterior for r in rooms])
+    for d in doors:
+        lines = lines.difference(Point(d.x, d.y).buffer(d.width / 2.0, cap_style="square"))
+    lines = shapely.line_merge(lines) if not lines.is_empty else lines
+    parts = list(lines.geoms) if isinstance(lines, MultiLineString) or hasattr(lines, "geoms") else [lines]
+    walls: list[Wall] = []
+    for part in parts:
+        if not isinstance(part, LineString) or part.length < 1e-6:
+            continue
+        coords = [tuple(c) for c in part.coords]
+        # merge collinear consecutive segments
+        pts = [coords[0]]
+        for c in coords[1:]:
+            if len(pts) >= 2:
+                (ax, ay), (bx, by) = pts[-2], pts[-1]
+                cross = (bx - ax) * (c[1] - ay) - (by - ay) * (c[0] - ax)
+                if abs(cross) < 1e-9:
+                    pts[-1] = c
+                    continue
+            pts.append(c)
+        for (x0, y0), (x1, y1) in zip(pts[:-1], pts[1:]):
+            if math.hypot(x1 - x0, y1 - y0) > 1e-6:
+                walls.append(Wall(round(x0, 4), round(y0, 4), round(x1, 4), round(y1, 4), height, thickness))
+    walls.sort(key=lambda w: (w.x0, w.y0, w.x1, w.y1))
+    return walls

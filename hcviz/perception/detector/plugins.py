@@ -7,51 +7,29 @@ without loading the model, so that switching detectors re-runs perception.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
-from hcviz.errors import DetectorError
+from hcviz.params import detector_identity
+from hcviz.perception.detector.spec import (
+    BUILTIN,
+    ONNX_PREFIX,
+    SPEC_HELP,
+    onnx_spec_identity,
+    parse_detector_spec,
+    spec_problem,
+)
 
-BUILTIN = "builtin"
-ONNX_PREFIX = "onnx:"
-SPEC_HELP = "builtin (the shipped model) or onnx:PATH (a YOLOX / Ultralytics YOLO / RT-DETR ONNX export)"
-
-
-def spec_problem(spec: Any) -> str | None:
-    """Why ``spec`` is not a detector spec (None when it is one)."""
-    if not isinstance(spec, str):
-        return f"must be {SPEC_HELP}"
-    if spec == BUILTIN:
-        return None
-    if spec.startswith(ONNX_PREFIX):
-        return None if spec[len(ONNX_PREFIX):].strip() else "onnx: needs a path, e.g. onnx:models/yolox_nano.onnx"
-    return f"must be {SPEC_HELP} (got {spec[:60]!r})"
-
-
-def parse_detector_spec(spec: str) -> tuple[str, Path | None]:
-    """``("builtin", None)`` or ``("onnx", PATH)``; DetectorError (one line) otherwise."""
-    problem = spec_problem(spec)
-    if problem:
-        raise DetectorError(f"--detector: {problem}")
-    if spec == BUILTIN:
-        return BUILTIN, None
-    return "onnx", Path(spec[len(ONNX_PREFIX):].strip()).expanduser()
+__all__ = ["BUILTIN", "ONNX_PREFIX", "SPEC_HELP", "detector_identity_for", "load_detector", "load_detector_for",
+           "parse_detector_spec", "spec_problem"]
 
 
 def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None) -> str:
     """The detector's identity in the perception cache key: the built-in weights' digest, or
     ``onnx-<file sha256[:16]>-<settings>`` (a missing ONNX file: DetectorError naming it)."""
-    kind, path = parse_detector_spec(spec)
+    kind, _path = parse_detector_spec(spec)
     if kind == BUILTIN:
-        from hcviz.params import detector_identity
-
         return detector_identity()
-    from hcviz.perception.detector.onnx import DEFAULT_CLASS_MAP, onnx_identity
-
-    try:
-        return onnx_identity(path, class_map or DEFAULT_CLASS_MAP)
-    except ValueError as exc:
-        raise DetectorError(f"perception.detector_classes: {exc}") from None
+    return onnx_spec_identity(spec, class_map)
 
 
 def load_detector(spec: str = BUILTIN, *, class_map: str | None = None, score_threshold: float | None = None,
