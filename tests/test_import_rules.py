@@ -1,0 +1,247 @@
+"""Import rules of the hcviz package, checked from the source (``ast``; nothing is imported).
+
+Every ``import`` / ``from ... import`` in every module of ``hcviz/`` is collected as an
+:class:`ImportEdge` — at module level and inside functions (lazy imports count: they run too);
+imports under ``if TYPE_CHECKING:`` are marked and never run. The rules:
+
+* **No cycles** among hcviz modules (lazy imports included, ``TYPE_CHECKING`` imports excluded).
+* **No private names across modules**: ``from hcviz.a import _name`` outside ``hcviz.a`` is refused,
+  and so is a private module (``hcviz/pkg/_mod.py``) imported from outside its package.
+
+Adding a rule: write a function ``(edges) -> list[str]`` of violations over :func:`import_edges`
+(e.g. layer rules: which package may import which, from ``edge.importer`` / ``edge.target``)
+and a test that asserts it returns nothing. The collection knows nothing of which modules exist.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterable
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import hcviz
+
+PACKAGE = "hcviz"
+ROOT = Path(hcviz.__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class ImportEdge:
+    """One import statement's dependency of ``importer`` on ``target`` (both hcviz module names)."""
+
+    importer: str
+    target: str
+    names: tuple[str, ...]
+    """The names taken from ``target`` (``from target import a, b``); () for ``import target``."""
+    line: int
+    lazy: bool
+    """Inside a function (runs when the function is called)."""
+    type_checking: bool
+    """Under ``if TYPE_CHECKING:`` (never runs)."""
+
+    def where(self) -> str:
+        return f"{self.importer}:{self.line}"
+
+
+def module_name(path: Path, root: Path = ROOT, package: str = PACKAGE) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join([package, *parts])
+
+
+def modules(root: Path = ROOT, package: str = PACKAGE) -> dict[str, Path]:
+    """Every module of the package: dotted name → file."""
+    return {module_name(p, root, package): p for p in sorted(root.rglob("*.py"))}
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _walk(node: ast.AST, lazy: bool = False, tc: bool = False) -> Iterable[tuple[ast.AST, bool, bool]]:
+    """Every import node below ``node`` with (inside a function, under TYPE_CHECKING)."""
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, ast.Import | ast.ImportFrom):
+            yield child, lazy, tc
+        elif isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            yield from _walk(child, True, tc)
+        elif isinstance(child, ast.If) and _is_type_checking(child.test):
+            for stmt in child.body:
+                yield from _walk(ast.Module(body=[stmt], type_ignores=[]), lazy, True)
+            for stmt in child.orelse:
+                yield from _walk(ast.Module(body=[stmt], type_ignores=[]), lazy, tc)
+        else:
+            yield from _walk(child, lazy, tc)
+
+
+def _resolve_from(importer: str, is_package: bool, node: ast.ImportFrom) -> str:
+    if not node.level:
+        return node.module or ""
+    base = importer.split(".")
+    if not is_package:
+        base = base[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+@cache
+def import_edges(root: Path = ROOT, package: str = PACKAGE) -> tuple[ImportEdge, ...]:
+    """Every import of an hcviz module by an hcviz module (see the module docstring)."""
+    mods = modules(root, package)
+    edges: list[ImportEdge] = []
+    for importer, path in mods.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node, lazy, tc in _walk(tree):
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    name = alias.name
+                    # "import a.b.c" runs a.b.c (and binds a); the dependency is on the deepest module
+                    while name and name not in mods:
+                        name = name.rpartition(".")[0]
+                    if name:
+                        edges.append(ImportEdge(importer, name, (), node.lineno, lazy, tc))
+                continue
+            assert isinstance(node, ast.ImportFrom)
+            source = _resolve_from(importer, path.name == "__init__.py", node)
+            if source not in mods:
+                continue
+            taken: list[str] = []
+            for alias in node.names:
+                sub = f"{source}.{alias.name}"
+                if sub in mods:  # "from pkg import submodule": a dependency on the submodule
+                    edges.append(ImportEdge(importer, sub, (), node.lineno, lazy, tc))
+                else:
+                    taken.append(alias.name)
+            if taken:
+                edges.append(ImportEdge(importer, source, tuple(taken), node.lineno, lazy, tc))
+    return tuple(edges)
+
+
+# ---------------------------------------------------------------------------------------- rules
+
+
+def import_cycles(edges: Iterable[ImportEdge]) -> list[list[str]]:
+    """The strongly connected components with more than one module (or a self-import), each
+    sorted, over the imports that run (lazy ones included, ``TYPE_CHECKING`` ones not)."""
+    graph: dict[str, set[str]] = {}
+    for e in edges:
+        if not e.type_checking:
+            graph.setdefault(e.importer, set()).add(e.target)
+            graph.setdefault(e.target, set())
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+    counter = 0
+    for start in sorted(graph):  # iterative Tarjan (no recursion limit on deep chains)
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = counter
+        counter += 1
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1 or v in graph[v]:
+                    out.append(sorted(comp))
+    return sorted(out)
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def private_imports(edges: Iterable[ImportEdge], allowed: frozenset[tuple[str, str]] = frozenset()) -> list[str]:
+    """Imports of a private name from another module, or of a private module from outside its
+    package; ``allowed``: (importer, name) pairs not reported."""
+    out = []
+    for e in edges:
+        if e.importer != e.target:
+            for name in e.names:
+                if _private(name) and (e.importer, name) not in allowed:
+                    out.append(f"{e.where()}: imports {name} from {e.target}")
+        parts = e.target.split(".")
+        for i, part in enumerate(parts):
+            owner = ".".join(parts[:i])  # a private module is private to the package holding it
+            if _private(part) and e.importer != owner and not e.importer.startswith(owner + "."):
+                out.append(f"{e.where()}: imports the private module {e.target} from outside {owner}")
+    return out
+
+
+# ---------------------------------------------------------------------------------------- tests
+
+PENDING_PRIVATE: frozenset[tuple[str, str]] = frozenset({
+    # (importer, name): test scaffolding and the training-data factory that are moving out of the
+    # package (to tests/support and hcviz/training, where the names are public); an entry that no
+    # longer occurs is ignored, so this set can be emptied once the moves have landed.
+    ("hcviz.app.testing", "_WAYPOINTS"),
+    ("hcviz.perception.detector.data", "_pose2"),
+})
+
+
+def test_the_import_collection_sees_the_package() -> None:
+    edges = import_edges()
+    assert len(modules()) > 20 and len(edges) > 50
+    assert any(e.lazy for e in edges), "lazy (function-level) imports must be collected"
+
+
+def test_no_import_cycles() -> None:
+    cycles = import_cycles(import_edges())
+    assert not cycles, "import cycles among hcviz modules:\n" + "\n".join(" <-> ".join(c) for c in cycles)
+
+
+def test_no_private_names_across_modules() -> None:
+    found = private_imports(import_edges(), PENDING_PRIVATE)
+    assert not found, "private names imported across modules:\n" + "\n".join(found)
+
+
+def test_the_rules_catch_what_they_should(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    files = {
+        "__init__.py": "",
+        "a.py": "from pkg.b import f\n",
+        "b.py": "def f():\n    from pkg import c\n",
+        "c.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg.a import x\n"
+                "from .sub import _hidden\n",
+        "d.py": "import pkg.a\nfrom pkg.sub import _impl\nfrom pkg.sub._impl import thing\n",
+        "sub/__init__.py": "from ._impl import thing\n_hidden = 1\n",
+        "sub/_impl.py": "from pkg.sub import __doc__\nthing = 1\n",
+    }
+    for name, text in files.items():
+        (pkg / name).write_text(text)
+    edges = import_edges(pkg, "pkg")
+    assert import_cycles(edges) == [["pkg.sub", "pkg.sub._impl"]]  # c -> a is TYPE_CHECKING only
+    assert [e for e in edges if e.importer == "pkg.b"][0].lazy
+    found = private_imports(edges)
+    assert len(found) == 3, found
+    assert any("pkg.c:4: imports _hidden from pkg.sub" in f for f in found)
+    assert sum("private module pkg.sub._impl from outside pkg.sub" in f for f in found) == 2
