@@ -10,8 +10,8 @@
     .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
 
 A month: the processed replica recording when its memory store holds every sweep, otherwise a
-real recording of the synthetic replica-like month (720 sweeps, ``hcviz.reasoning.synthetic``)
-with its real memory store pre-filled (``hcviz.app.testing``), in a temporary folder. While
+real recording of the synthetic replica-like month (720 sweeps, ``tests.support.reasoning_month``)
+with its real memory store pre-filled (``tests.support.app_fixtures``), in a temporary folder. While
 processing: real perception (the shipped detector) on a copy of ``--small``, otherwise on the last
 20 sweeps of such a month (17 frames of 320×240 each; the other 700 pre-filled).
 """
@@ -33,7 +33,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import viser  # noqa: E402
 
-from hcviz.app.browser import (  # noqa: E402
+from hcviz.app.server import build_app  # noqa: E402
+from hcviz.app.state import RecordingSource  # noqa: E402
+from hcviz.params import Params, perception_hash  # noqa: E402
+from tests.support.app_fixtures import synthetic_recording_with_store  # noqa: E402
+from tests.support.browser import (  # noqa: E402
     chromium,
     close_notifications,
     install_lag_probe,
@@ -42,10 +46,6 @@ from hcviz.app.browser import (  # noqa: E402
     regions_line,
     set_slider_and_time,
 )
-from hcviz.app.server import build_app  # noqa: E402
-from hcviz.app.state import RecordingSource  # noqa: E402
-from hcviz.app.testing import synthetic_recording_with_store  # noqa: E402
-from hcviz.params import Params, perception_hash  # noqa: E402
 
 SETTLE_S = 6.0
 
@@ -69,7 +69,7 @@ def month_source(recording: Path | None, tmp: Path) -> tuple[Any, str]:
         print(f"note: {recording} is not fully processed ({len(done)} / {len(src.sweep_index())}); "
               "using the synthetic month")
     rec = synthetic_recording_with_store(tmp / "month.mcap", 720, seed=0)
-    return RecordingSource(rec), "synthetic replica-like month (720 sweeps, hcviz.reasoning.synthetic, real MCAP + store)"
+    return RecordingSource(rec), "synthetic replica-like month (720 sweeps, tests.support.reasoning_month, real MCAP + store)"
 
 
 def slider_series(page: Any, label: str, values: list[float], which: str = "regions") -> list[float]:

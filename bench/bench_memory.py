@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hcviz.memory import SQLiteStore  # noqa: E402
-from hcviz.memory.testing import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
+from tests.support.memory_data import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
 
 
 def _insert(store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk: int = 200) -> dict[str, float]:

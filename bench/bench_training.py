@@ -26,8 +26,8 @@ def main() -> None:
     ap.add_argument("--batch-sizes", default=None, help="comma-separated crops per step (default: train-detector's)")
     args = ap.parse_args()
 
-    from hcviz.perception.detector.data import build_training_set
-    from hcviz.perception.detector.train import BATCH_SIZE, augment, bf16_available, noise_bank, train_model
+    from hcviz.training.data import build_training_set
+    from hcviz.training.train import BATCH_SIZE, augment, bf16_available, noise_bank, train_model
 
     batch_sizes = [int(b) for b in args.batch_sizes.split(",")] if args.batch_sizes else [BATCH_SIZE]
 

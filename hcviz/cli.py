@@ -352,7 +352,7 @@ def train_detector(
             None: the default of the shipped weights (train.BATCH_SIZE).
     """
     from hcviz.io_util import dumps_json
-    from hcviz.perception.detector.train import train_detector as run
+    from hcviz.training.train import train_detector as run
 
     extra = {} if batch_size is None else {"batch_size": batch_size}
     metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, **extra)

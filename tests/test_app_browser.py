@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hcviz.app.browser import (
+from hcviz.app.server import AppHandle, serve
+from hcviz.params import Params
+from tests.support.browser import (
     chromium,
     close_notifications,
     input_by_label,
@@ -19,8 +21,6 @@ from hcviz.app.browser import (
     regions_line,
     set_slider_and_time,
 )
-from hcviz.app.server import AppHandle, serve
-from hcviz.params import Params
 
 pytestmark = pytest.mark.browser
 
@@ -220,7 +220,7 @@ def dataclass_replace(params: Params, section: str, **kw: float) -> Params:
 def set_slider_and_time_or_same(page, label: str, value: float, which: str, want: int) -> tuple[float, str]:
     """Set a slider; when the expected line already shows (no change to wait for), just set it."""
     if regions_line(page, which) == f"{which}: {want}":
-        from hcviz.app.browser import mark_slider_input
+        from tests.support.browser import mark_slider_input
 
         box = mark_slider_input(page, label)
         box.fill(str(value))

@@ -5,7 +5,6 @@ synchronously in viser's value setter: ``_GuiInputHandle.value.setter`` loops ov
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +14,8 @@ from hcviz.app.layers import ROOT, polygon_segments, polygon_triangles
 from hcviz.app.panels import NO_REGION, floor_point
 from hcviz.app.server import AppHandle, build_app
 from hcviz.app.state import LAYERS
-from hcviz.app.testing import ObservedSource, synthetic_recording_with_store
 from hcviz.params import Params
+from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

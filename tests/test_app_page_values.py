@@ -20,8 +20,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hcviz.app.server import AppHandle, build_app
-from hcviz.app.testing import ObservedSource, synthetic_recording_with_store
 from hcviz.params import Params
+from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

@@ -21,10 +21,10 @@ from hcviz.app.state import (
     reference_path,
     regions_from_geojson,
 )
-from hcviz.app.testing import ObservedSource, copy_recording, synthetic_recording_with_store
 from hcviz.errors import GeoJSONError
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
+from tests.support.app_fixtures import ObservedSource, copy_recording, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

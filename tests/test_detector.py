@@ -11,8 +11,6 @@ import pytest
 import torch
 
 from hcviz.perception.detector.base import Detection, Detector
-from hcviz.perception.detector.data import TEST_SEED, FrameLabels, patrol_eval_frames
-from hcviz.perception.detector.evaluate import average_precision, iou_matrix
 from hcviz.perception.detector.infer import (
     DEFAULT_WEIGHTS,
     CenterNetDetector,
@@ -29,7 +27,9 @@ from hcviz.perception.detector.model import (
     n_parameters,
     non_maximum_suppression,
 )
-from hcviz.perception.detector.train import (
+from hcviz.training.data import TEST_SEED, FrameLabels, patrol_eval_frames
+from hcviz.training.evaluate import average_precision, iou_matrix
+from hcviz.training.train import (
     augment,
     bottom_cut_origin,
     colour_lut,

@@ -21,8 +21,8 @@ from hcviz.memory import (
     unique_cells,
 )
 from hcviz.memory import sqlite as sq
-from hcviz.memory.testing import T0, synthetic_sweep
 from hcviz.observations import Observation
+from tests.support.memory_data import T0, synthetic_sweep
 
 # ---------------------------------------------------------------------- helpers
 

@@ -10,9 +10,11 @@ import time
 from pathlib import Path
 
 from hcviz.memory import SQLiteStore
-from hcviz.memory.testing import expected_count
+from tests.support.memory_data import expected_count
 
 PER_SWEEP = 100
+ROOT = Path(__file__).resolve().parents[1]
+"""The repository root: the writer runs as ``python -m tests.support.memory_data`` from there."""
 # The writer sleeps 10 ms before each of the (three) bulk inserts of a sweep's transaction, so that
 # the kill almost surely lands inside a transaction, after some of its rows went to the WAL.
 
@@ -21,9 +23,9 @@ def _write_until_killed(path: Path, first: int, after: int, phase: float) -> lis
     """Start the writer, SIGKILL it ``phase`` of a sweep's duration after ``after`` sweeps
     reported their commit (so that successive rounds kill it at different points of a sweep)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hcviz.memory.testing", "write", str(path), "--first", str(first),
+        [sys.executable, "-m", "tests.support.memory_data", "write", str(path), "--first", str(first),
          "--sweeps", "100000", "--per-sweep", str(PER_SWEEP), "--slow", "0.01"],
-        stdout=subprocess.PIPE, text=True, env=os.environ | {"PYTHONUNBUFFERED": "1"})
+        stdout=subprocess.PIPE, text=True, env=os.environ | {"PYTHONUNBUFFERED": "1"}, cwd=ROOT)
     committed: list[int] = []
     stamps: list[float] = []
     assert proc.stdout is not None
@@ -67,7 +69,7 @@ def test_sigkill_mid_write_then_resume(tmp_path: Path) -> None:
         committed += _write_until_killed(p, first, after=3, phase=phase)
         assert Path(f"{p}-wal").exists()  # the kill left a hot WAL behind
         counts = _check(p, committed, readonly=rnd % 2 == 0)  # the app can open it right away
-    subprocess.run([sys.executable, "-m", "hcviz.memory.testing", "write", str(p), "--first", str(len(counts)),
-                    "--sweeps", "3", "--per-sweep", str(PER_SWEEP)], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "tests.support.memory_data", "write", str(p), "--first", str(len(counts)),
+                    "--sweeps", "3", "--per-sweep", str(PER_SWEEP)], check=True, capture_output=True, cwd=ROOT)
     final = _check(p, committed, readonly=False)
     assert len(final) == len(counts) + 3

@@ -15,10 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hcviz.app.state import PARAM_SPECS, AppState, RecordingSource, get_param
-from hcviz.app.testing import synthetic_recording_with_store
 from hcviz.errors import ParamsError
 from hcviz.io_util import dumps_json
 from hcviz.params import SECTIONS, Params
+from tests.support.app_fixtures import synthetic_recording_with_store
 
 SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 

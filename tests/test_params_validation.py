@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from hcviz.app.state import PARAM_SPECS, AppState, RecordingSource, with_param
-from hcviz.app.testing import synthetic_recording_with_store
 from hcviz.cli import main
 from hcviz.errors import HcvizError, ParamsError
 from hcviz.io_util import dumps_json
@@ -31,6 +30,7 @@ from hcviz.params import (
     perception_hash,
 )
 from hcviz.pipeline import select_sweeps
+from tests.support.app_fixtures import synthetic_recording_with_store
 
 
 def strict_loads(text: str):
@@ -246,7 +246,7 @@ def test_gui_reports_a_bad_value_and_shows_the_valid_one(tmp_path: Path) -> None
     import viser
 
     from hcviz.app.server import build_app
-    from hcviz.app.testing import ObservedSource
+    from tests.support.app_fixtures import ObservedSource
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(ObservedSource(synthetic_recording_with_store(tmp_path / "rec.mcap", 5, seed=0)), server)

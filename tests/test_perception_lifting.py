@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hcviz.geometry import CameraIntrinsics
+from hcviz.geometry import CameraIntrinsics, pan_tilt_camera_pose
 from hcviz.params import PerceptionParams
 from hcviz.perception.lifting import lift_box, lift_box_explain
-from hcviz.perception.synthetic import camera_pose, render_depth
+from tests.support.box_scenes import render_depth
 
 PARAMS = PerceptionParams()
 INTR = CameraIntrinsics.xtion()
@@ -24,7 +24,7 @@ def _truth_centre(kind: str = "chair") -> np.ndarray:
 
 
 def _scene(tilt_deg: float = 15.0, pan_deg: float = 0.0, kind: str = "chair"):
-    t = camera_pose(0.0, 0.0, 1.7, np.radians(pan_deg), np.radians(tilt_deg))
+    t = pan_tilt_camera_pose(0.0, 0.0, 1.7, np.radians(pan_deg), np.radians(tilt_deg))
     depth, ids = render_depth([*BACKGROUND, BLOCKS[kind]], INTR, t)
     return t, depth, ids
 
@@ -108,7 +108,7 @@ def test_degenerate_box():
 def test_table_top_in_front_of_a_chair_is_passed_over(tilt):
     """A chair tucked behind a desk: the nearest dense depth in its box is the desk's top, a flat
     layer; the lifted centre must be the chair's, not the desk's front edge."""
-    t = camera_pose(0.0, 0.0, 1.7, 0.0, np.radians(tilt))
+    t = pan_tilt_camera_pose(0.0, 0.0, 1.7, 0.0, np.radians(tilt))
     desk = (1.5, -0.6, 0.70, 2.2, 0.9, 0.74)  # a desk top 0.74 m high, 0.1 m in front of the chair
     depth, ids = render_depth([*BACKGROUND, BLOCKS["chair"], desk], INTR, t)
     chair_v, chair_u = np.nonzero(ids == 2)

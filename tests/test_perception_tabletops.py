@@ -8,7 +8,6 @@ import pytest
 from hcviz.geometry import CameraIntrinsics
 from hcviz.params import PerceptionParams, TableRules
 from hcviz.perception.fusion import floor_cells, fuse_frames
-from hcviz.perception.synthetic import office_boxes, synthetic_sweep
 from hcviz.perception.tabletops import (
     apply_table_rules,
     connected_pieces,
@@ -16,6 +15,7 @@ from hcviz.perception.tabletops import (
     pieces_to_observations,
     plain_multiplane_ransac,
 )
+from tests.support.box_scenes import office_boxes, synthetic_sweep
 
 PARAMS = PerceptionParams()
 

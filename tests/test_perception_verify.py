@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hcviz.geometry import R_LINK_OPTICAL, CameraIntrinsics, make_pose, rot_y, rot_z
+from hcviz.geometry import R_LINK_OPTICAL, CameraIntrinsics, make_pose, pan_tilt_camera_pose, rot_y, rot_z
 from hcviz.observations import Observation, ObservationBatch
 from hcviz.params import Params, ParamsError, PerceptionParams, VerificationParams
 from hcviz.perception.lifting import lift_box_explain
-from hcviz.perception.synthetic import camera_pose, render_depth
 from hcviz.perception.verify import (
     STAT_NAMES,
     apply_verification,
@@ -24,6 +23,7 @@ from hcviz.perception.verify import (
     stats_row,
     verify_detection,
 )
+from tests.support.box_scenes import render_depth
 
 VP = VerificationParams()
 PP = PerceptionParams()
@@ -141,7 +141,7 @@ WALL = (5.0, -3.0, 0.0, 5.1, 3.0, 2.8)
 
 
 def _blocks_box(blocks, k, tilt=15.0):
-    t = camera_pose(0.0, 0.0, 1.6, 0.0, np.radians(tilt))
+    t = pan_tilt_camera_pose(0.0, 0.0, 1.6, 0.0, np.radians(tilt))
     depth, ids = render_depth([FLOOR, WALL, *blocks], INTR, t)
     vv, uu = np.nonzero(ids == 2 + k)
     return depth, t, (uu.min() - 3.0, vv.min() - 3.0, uu.max() + 3.0, vv.max() + 3.0)
@@ -277,5 +277,5 @@ def test_notice_only_for_the_builtin_model_off_the_simulator(tmp_path):
 
 def test_measure_without_depth_is_nan():
     depth = np.full((480, 640), np.nan, np.float32)
-    s = measure_detection((100, 100, 200, 300), depth, INTR, camera_pose(0, 0, 1.6, 0, 0.2), "person")
+    s = measure_detection((100, 100, 200, 300), depth, INTR, pan_tilt_camera_pose(0, 0, 1.6, 0, 0.2), "person")
     assert s["n"] == 0 and np.isnan(s["top"])

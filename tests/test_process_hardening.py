@@ -23,10 +23,8 @@ from hcviz.io_util import atomic_write_text, remove_stale_temp_files
 from hcviz.params import Params, perception_hash
 from hcviz.pipeline import analyse, process_recording, store_for
 from hcviz.recording.reader import RecordingReader
-from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_recording_damage import flip_middle  # noqa: E402
+from tests.support.damage import flip_middle
+from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 
 SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 OTHER = dataclasses.replace(Params(), perception=dataclasses.replace(Params().perception, voxel_size=0.05))

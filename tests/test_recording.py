@@ -13,7 +13,6 @@ from hcviz.errors import RecordingError
 from hcviz.geometry import CameraIntrinsics
 from hcviz.recording import images, msgdefs
 from hcviz.recording.reader import RecordingReader, RecordingTopics
-from hcviz.recording.synthetic import SyntheticSpec, synthetic_images, write_synthetic_recording
 from hcviz.recording.types import CAMERA_OPTICAL_FRAME, StampedTransform
 from hcviz.recording.writer import (
     CAMERA_INFO_TOPIC,
@@ -23,6 +22,7 @@ from hcviz.recording.writer import (
     camera_info_msg,
     header_msg,
 )
+from tests.support.recordings import SyntheticSpec, synthetic_images, write_synthetic_recording
 
 SPEC = SyntheticSpec(n_sweeps=3, frames_per_sweep=3, width=64, height=48)
 

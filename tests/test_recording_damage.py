@@ -10,11 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
 
 from hcviz.errors import RecordingError
 from hcviz.recording.reader import RecordingReader
-from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
+from tests.support.damage import chunk_indexes, flip_middle, sweep_chunk
+from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 
 SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 
@@ -23,30 +23,6 @@ SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 def rec(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
     path = tmp_path_factory.mktemp("damage") / "rec.mcap"
     return path, write_synthetic_recording(path, SPEC)
-
-
-def _chunks(path: Path):
-    with open(path, "rb") as fh:
-        return make_reader(fh).get_summary().chunk_indexes
-
-
-def sweep_chunk(path: Path, truth, sweep: int):
-    """The (largest) chunk that holds sweep ``sweep``'s frames, and only that sweep's."""
-    info = truth.sweeps[sweep]
-    inside = [c for c in _chunks(path) if c.message_start_time >= info.start_ns - 10**9
-              and c.message_end_time <= info.end_ns and c.compressed_size > 1000]
-    assert inside, "the writer put no chunk of its own around this sweep"
-    return max(inside, key=lambda c: c.compressed_size)
-
-
-def flip_middle(path: Path, truth, out: Path, sweep: int = 1, n: int = 16) -> int:
-    """Write ``out``: ``path`` with ``n`` bytes flipped in the middle of sweep ``sweep``'s chunk."""
-    data = bytearray(path.read_bytes())
-    c = sweep_chunk(path, truth, sweep)
-    mid = c.chunk_start_offset + c.chunk_length // 2
-    data[mid:mid + n] = bytes(b ^ 0xFF for b in data[mid:mid + n])
-    out.write_bytes(bytes(data))
-    return c.chunk_start_offset
 
 
 def test_stream_reads_the_sweeps_after_a_corrupt_chunk(tmp_path: Path, rec) -> None:
@@ -77,7 +53,7 @@ def test_seek_reads_the_sweeps_after_a_corrupt_chunk(tmp_path: Path, rec) -> Non
 
 def _without_summary(path: Path) -> bytes:
     """The bytes of ``path`` up to the end of its last chunk (no DataEnd, no summary)."""
-    last = max(_chunks(path), key=lambda c: c.chunk_start_offset)
+    last = max(chunk_indexes(path), key=lambda c: c.chunk_start_offset)
     return path.read_bytes()[: last.chunk_start_offset + last.chunk_length]
 
 
@@ -116,7 +92,7 @@ def test_a_broken_chunk_length_is_skipped_by_scanning_for_the_next_chunk(tmp_pat
 def test_a_corrupt_marker_chunk_is_reported(tmp_path: Path, rec) -> None:
     src, truth = rec
     info = truth.sweeps[2]
-    (marker,) = [c for c in _chunks(src) if c.message_start_time == c.message_end_time == info.end_ns]
+    (marker,) = [c for c in chunk_indexes(src) if c.message_start_time == c.message_end_time == info.end_ns]
     data = bytearray(src.read_bytes())
     mid = marker.chunk_start_offset + marker.chunk_length - 8  # inside its compressed data
     data[mid:mid + 4] = bytes(b ^ 0xFF for b in data[mid:mid + 4])

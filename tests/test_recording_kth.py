@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kth_fixture import cloud_from_frame, write_kth_rooms, write_pcd
 
 from hcviz.errors import RecordingError
 from hcviz.geometry import CameraIntrinsics
@@ -23,6 +22,7 @@ from hcviz.recording.kth import (
 )
 from hcviz.recording.reader import RecordingReader
 from hcviz.recording.types import Sweep
+from tests.support.kth_fixture import cloud_from_frame, write_kth_rooms, write_pcd
 
 
 @pytest.fixture(scope="module")

@@ -28,9 +28,9 @@ from hcviz.app.references import (
     regions_to_geojson,
 )
 from hcviz.app.state import AppState, RecordingSource
-from hcviz.app.testing import synthetic_recording_with_store
 from hcviz.cli import main
 from hcviz.errors import GeoJSONError
+from tests.support.app_fixtures import synthetic_recording_with_store
 
 SQUARE = [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]
 BOW_TIE = [[0, 0], [2, 2], [2, 0], [0, 2], [0, 0]]
@@ -69,7 +69,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def rec(tmp_path: Path, recording: Path) -> Path:
-    from hcviz.app.testing import copy_recording
+    from tests.support.app_fixtures import copy_recording
     return copy_recording(recording, tmp_path)
 
 

@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 from hcviz.analysis.geojson import MAX_COORD, parse_region_features, parse_regions
 from hcviz.app.references import ReferenceBook, reference_path, regions_from_geojson
 from hcviz.app.state import AppState, RecordingSource
-from hcviz.app.testing import synthetic_recording_with_store
 from hcviz.errors import GeoJSONError
+from tests.support.app_fixtures import synthetic_recording_with_store
 
 SETTINGS = settings(max_examples=100, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])

@@ -1,17 +1,19 @@
 """A plain wheel of the repository works away from the checkout (DESIGN §4: weights inside the
-package).
+package), and ships no test helper.
 
-The wheel is built with ``pip wheel .`` and installed with ``--no-deps`` into a fresh venv. Its
-dependencies are the ones this project's ``.venv`` already has, reached through a ``.pth`` path
-line; a path line does not run the editable install's finder, so ``hcviz`` can only come from
-the wheel. Then the wheel's own ``hcviz`` console script processes a small recording in a folder
-outside the checkout.
+The wheel is built with ``pip wheel`` from a copy of the checkout without its build outputs (a stale
+``build/lib`` would otherwise ship modules that no longer exist) and installed with ``--no-deps``
+into a fresh venv. Its dependencies are the ones this project's ``.venv`` already has, reached
+through a ``.pth`` path line; a path line does not run the editable install's finder, so ``hcviz``
+can only come from the wheel. Then the wheel's own ``hcviz`` console script processes a small
+recording in a folder outside the checkout.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -22,6 +24,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+GENERATED = ("build", "dist", ".venv", ".git", "*.egg-info", "__pycache__", ".pytest_cache", ".ruff_cache",
+             ".hypothesis", "recordings", "out", "tmp")
+"""Left out of the copy the wheel is built from: build outputs, caches, environments, data."""
+HELPER_MODULES = ("testing.py", "synthetic.py", "browser.py", "conftest.py")
+"""Test and benchmark helpers (they live in tests/support): no module of the wheel has these names."""
 
 pytestmark = pytest.mark.slow
 
@@ -31,15 +38,20 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> subpro
 
 
 def test_wheel_installed_elsewhere_processes_a_recording(tmp_path: Path) -> None:
-    from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
+    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*GENERATED))
     built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                  "-w", str(tmp_path / "dist"), str(ROOT)], cwd=tmp_path)
+                  "-w", str(tmp_path / "dist"), str(src)], cwd=tmp_path)
     assert built.returncode == 0, built.stderr
     wheel = next((tmp_path / "dist").glob("hcviz-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "hcviz/assets/detector/weights.pt" in names and "hcviz/assets/detector/metrics.json" in names
     assert not any(n.startswith(("tests/", "bench/")) for n in names)
+    helpers = [n for n in names if n.endswith(".py") and n.rsplit("/", 1)[-1] in HELPER_MODULES]
+    assert not helpers, f"test helpers ship in the wheel: {helpers}"
+    assert "hcviz/training/train.py" in names and not any(n.startswith("hcviz/perception/detector/train") for n in names)
 
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)

@@ -17,7 +17,6 @@ from rosbags.typesys import Stores, get_typestore
 from ruamel.yaml import YAML
 
 from hcviz.recording import writer as writer_module
-from hcviz.recording.synthetic import SyntheticSpec, write_synthetic_recording
 from hcviz.recording.types import StampedTransform
 from hcviz.recording.writer import (
     LATCHED_TOPICS,
@@ -28,6 +27,7 @@ from hcviz.recording.writer import (
     encode_message,
     occupancy_grid_msg,
 )
+from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 
 yaml = YAML(typ="safe")
 

@@ -83,7 +83,8 @@ class RobotModel:
         return make_pose(rot_y(-np.radians(tilt_deg)), [0.0, 0.0, 0.0])
 
 
-def _pose2(x: float, y: float, yaw: float) -> np.ndarray:
+def planar_pose(x: float, y: float, yaw: float) -> np.ndarray:
+    """The 4 × 4 pose of a floor pose (x, y, yaw) (z = 0): T_map_base from a 2D pose."""
     return make_pose(rot_z(yaw), [x, y, 0.0])
 
 
@@ -99,7 +100,7 @@ def robot_poses(robot: RobotModel, seed: int, sweep_id: int, wx: float, wy: floa
     pub = [true[0] + mag * np.cos(ang), true[1] + mag * np.sin(ang), float(np.arctan2(np.sin(true[2] + dyaw),
                                                                                        np.cos(true[2] + dyaw)))]
     d = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(day), 0x0D0])
-    T_map_odom = _pose2(*(d.normal(0.0, robot.odom_drift_xy, 2)), float(d.normal(0.0, 0.05)))
+    T_map_odom = planar_pose(*(d.normal(0.0, robot.odom_drift_xy, 2)), float(d.normal(0.0, 0.05)))
     return true, pub, T_map_odom
 
 
@@ -138,8 +139,8 @@ def _render_sweep(sweep) -> dict[str, Any]:
     renderer.set_state(state)
     wp = sweep.waypoint
     true, pub, T_map_odom = robot_poses(robot, seed, sweep.sweep_id, wp.x, wp.y, day_index(sweep.start_t))
-    T_map_base = _pose2(*true)
-    T_map_base_pub = _pose2(*pub)
+    T_map_base = planar_pose(*true)
+    T_map_base_pub = planar_pose(*pub)
     T_odom_base = np.linalg.inv(T_map_odom) @ T_map_base
     T_map_odom_pub = T_map_base_pub @ np.linalg.inv(T_odom_base)
     frames, tfs = [], []

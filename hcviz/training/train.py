@@ -1,6 +1,6 @@
 """Training the built-in detector on simulated frames (CPU, two threads).
 
-``train_detector`` renders its own training frames (``hcviz.perception.detector.data``: random
+``train_detector`` renders its own training frames (``hcviz.training.data``: random
 worlds with seeds >= 1000 only, domain randomised), caches them, trains the CenterNet-style model,
 evaluates it on held-out patrol frames (``evaluate.evaluate_detector``) and writes
 ``weights.pt`` + ``metrics.json``. Deterministic for (seed, steps, n_frames): with ``steps=None``
@@ -23,13 +23,6 @@ import torch
 from hcviz.assets import DETECTOR_DIR
 from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import DETECTOR_FLIP_TTA
-from hcviz.perception.detector.data import (
-    CALIBRATION_OFFSET,
-    CLASSES,
-    MIN_VISIBLE,
-    FrameLabels,
-    build_training_set,
-)
 from hcviz.perception.detector.model import (
     INPUT_H,
     INPUT_W,
@@ -39,6 +32,13 @@ from hcviz.perception.detector.model import (
     decode,
     flip_averaged,
     n_parameters,
+)
+from hcviz.training.data import (
+    CALIBRATION_OFFSET,
+    CLASSES,
+    MIN_VISIBLE,
+    FrameLabels,
+    build_training_set,
 )
 
 OUT_H, OUT_W = INPUT_H // STRIDE, INPUT_W // STRIDE
@@ -414,8 +414,8 @@ def recalibrate_detector(out_dir: Path = DETECTOR_DIR, workers: int = 2, cache_d
     change to the decoding: the network is untouched), rewriting ``weights.pt`` and ``metrics.json``
     exactly as ``train_detector`` writes them after training (``smoke``: as after a smoke run).
     Returns the metrics dict."""
-    from hcviz.perception.detector.evaluate import evaluate_detector
     from hcviz.perception.detector.infer import load_model, save_weights
+    from hcviz.training.evaluate import evaluate_detector
 
     torch.set_num_threads(2)
     out_dir = Path(out_dir)
@@ -452,8 +452,8 @@ def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int 
     the weights before 2026-12-16). ``batch_size``: crops per step; ``lr`` defaults to
     3e-3 scaled by the square root of ``batch_size / 12``. Returns the metrics dict.
     """
-    from hcviz.perception.detector.evaluate import evaluate_detector
     from hcviz.perception.detector.infer import save_weights
+    from hcviz.training.evaluate import evaluate_detector
 
     torch.set_num_threads(2)
     if lr is None:

@@ -28,7 +28,7 @@ import numpy as np
 
 from hcviz.params import PerceptionParams
 from hcviz.perception.detector.base import iou_matrix
-from hcviz.perception.detector.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MIN_VISIBLE, patrol_eval_frames
+from hcviz.training.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MIN_VISIBLE, patrol_eval_frames
 
 UNOCCLUDED_MAX = 0.15
 SUBSETS = {"unoccluded": (-1.0, UNOCCLUDED_MAX), "partly_occluded": (UNOCCLUDED_MAX, MAX_OCCLUDED),

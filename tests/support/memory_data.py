@@ -1,7 +1,7 @@
 """Synthetic observations for the memory tests and benchmark (deterministic from a seed).
 
-``python -m hcviz.memory.testing write STORE --sweeps N --per-sweep M`` writes sweeps one by one
-and prints ``committed <sweep_id>`` after each commit (the crash test kills it with SIGKILL).
+``python -m tests.support.memory_data write STORE --sweeps N --per-sweep M`` writes sweeps one by one
+and prints ``committed <sweep_id>`` after each commit (the crash test kills it with SIGKILL); run it from the repository root.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def expected_count(sweep_id: int, per_sweep: int) -> int:
 
 def write_worker(path: str, first: int, n_sweeps: int, per_sweep: int, errors: Any) -> None:
     """Process target: write sweeps one per transaction (the concurrency test's writer)."""
-    from hcviz.memory.sqlite import SQLiteStore
+    from hcviz.memory import SQLiteStore
 
     try:
         with SQLiteStore(path) as store:
@@ -92,7 +92,7 @@ def write_worker(path: str, first: int, n_sweeps: int, per_sweep: int, errors: A
 
 def read_worker(path: str, per_sweep: int, stop: Any, errors: Any, stats: Any) -> None:
     """Process target: query while the writer appends; every sweep seen must be complete."""
-    from hcviz.memory.sqlite import SQLiteStore
+    from hcviz.memory import SQLiteStore
 
     n_queries, last = 0, -1
     try:
@@ -136,7 +136,7 @@ class _SlowConnection:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hcviz.memory.testing")
+    ap = argparse.ArgumentParser(prog="python -m tests.support.memory_data")
     sub = ap.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("write", help="write synthetic sweeps, printing each commit")
     w.add_argument("store")
@@ -145,7 +145,7 @@ def _main(argv: list[str] | None = None) -> int:
     w.add_argument("--first", type=int, default=0)
     w.add_argument("--slow", type=float, default=0.0, help="sleep this long (s) before each bulk insert")
     args = ap.parse_args(argv)
-    from hcviz.memory.sqlite import SQLiteStore
+    from hcviz.memory import SQLiteStore
 
     store = SQLiteStore(args.store)
     if args.slow > 0:

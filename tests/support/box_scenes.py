@@ -1,4 +1,4 @@
-"""Tiny synthetic RGB-D scenes of axis-aligned boxes (tests and benchmarks of perception).
+"""Tiny synthetic RGB-D scenes of axis-aligned boxes (tests of perception).
 
 Independent of the office simulator: boxes are raycast with Open3D so that the depth has the same
 geometry a real camera would see (occlusion, grazing floor), without textures.
@@ -11,17 +11,11 @@ from collections.abc import Sequence
 import numpy as np
 import open3d as o3d
 
-from hcviz.geometry import R_LINK_OPTICAL, CameraIntrinsics, make_pose, rot_y, rot_z
+from hcviz.geometry import CameraIntrinsics, pan_tilt_camera_pose
 from hcviz.recording.types import Frame, Sweep
 
 Box = tuple[float, float, float, float, float, float]
 """(xmin, ymin, zmin, xmax, ymax, zmax) in the map frame."""
-
-
-def camera_pose(x: float, y: float, height: float, pan_rad: float, tilt_rad: float) -> np.ndarray:
-    """T_map_camera (optical frame) of a pan-tilt head at (x, y, height); positive tilt looks down."""
-    t_map_link = make_pose(rot_z(pan_rad) @ rot_y(tilt_rad), np.array([x, y, height]))
-    return t_map_link @ make_pose(R_LINK_OPTICAL, np.zeros(3))
 
 
 def _scene(boxes: Sequence[Box]) -> o3d.t.geometry.RaycastingScene:
@@ -76,7 +70,7 @@ def synthetic_sweep(boxes: Sequence[Box] | None = None, position: tuple[float, f
     i = 0
     for tilt in tilts_deg:
         for pan in pans_deg:
-            t = camera_pose(position[0], position[1], height, np.radians(pan), np.radians(tilt))
+            t = pan_tilt_camera_pose(position[0], position[1], height, np.radians(pan), np.radians(tilt))
             depth, ids = render_depth(boxes, intr, t, scene)
             shade = (60 + (ids % 7) * 25).clip(0, 255).astype(np.uint8)
             color = np.repeat(shade[:, :, None], 3, axis=2)

@@ -31,8 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hcviz.geometry import CameraIntrinsics
-from hcviz.perception.synthetic import camera_pose
+from hcviz.geometry import CameraIntrinsics, pan_tilt_camera_pose
 
 CLASSES: tuple[str, ...] = ("chair", "person")
 TRAIN_SEED_BASE = 1000
@@ -132,7 +131,7 @@ def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, c
     u = rng.random()
     pool = people if (people and u < 0.6) else chairs if (chairs and u < 0.85) else []
     if robot_like:
-        from hcviz.sim.simulate import RobotModel, _pose2
+        from hcviz.sim.simulate import RobotModel, planar_pose
 
         robot = RobotModel(pan_height=float(1.65 + rng.uniform(-0.1, 0.1)))
         tilt = float(rng.choice(ROBOT_TILTS_DEG, p=ROBOT_TILT_P) + rng.normal(0, 5.0))
@@ -141,7 +140,7 @@ def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, c
             pan = float(np.degrees(np.arctan2(ty - y, tx - x)) + rng.normal(0, 25.0))
         else:
             pan = float(rng.uniform(-180.0, 180.0))
-        return _pose2(x, y, 0.0) @ robot.T_base_camera(pan, tilt)
+        return planar_pose(x, y, 0.0) @ robot.T_base_camera(pan, tilt)
     if pool:
         tx, ty = pool[int(rng.integers(0, len(pool)))]
         pan = float(np.arctan2(ty - y, tx - x) + rng.normal(0, np.radians(15)))
@@ -149,7 +148,7 @@ def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, c
         pan = float(rng.uniform(-np.pi, np.pi))
     tilt_deg = float(rng.uniform(-40.0, 20.0))
     height = float(rng.uniform(1.2, 1.9))
-    return camera_pose(x, y, height, pan, np.radians(-tilt_deg))
+    return pan_tilt_camera_pose(x, y, height, pan, np.radians(-tilt_deg))
 
 
 def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
@@ -334,7 +333,7 @@ def patrol_eval_frames(world_seed: int, rank: int, n_sweeps: int = 3, frame_step
         return
     ps, st = chosen[rank]
     from hcviz.sim.dynamics import day_index
-    from hcviz.sim.simulate import RobotModel, _pose2, robot_poses
+    from hcviz.sim.simulate import RobotModel, planar_pose, robot_poses
 
     robot = RobotModel()
     true, pub, _ = robot_poses(robot, world_seed, ps.sweep_id, ps.waypoint.x, ps.waypoint.y, day_index(ps.start_t))
@@ -344,10 +343,10 @@ def patrol_eval_frames(world_seed: int, rank: int, n_sweeps: int = 3, frame_step
     for i, (pan, tilt) in enumerate(ps.frames):
         if i % frame_step:
             continue
-        t_true = _pose2(*true) @ robot.T_base_camera(pan, tilt)
+        t_true = planar_pose(*true) @ robot.T_base_camera(pan, tilt)
         res = renderer.render(t_true, rng=np.random.default_rng([world_seed, ps.sweep_id, i]))
         lab = labels_from_render(renderer, res, scale=1.0)
         vis_chairs = {cid: chairs[cid] for cid, k in zip(lab.ids, lab.classes) if k == 0 and cid in chairs}
         # lifting uses the published (AMCL-like, slightly wrong) pose, as perception would
-        t_pub = _pose2(*pub) @ robot.T_base_camera(pan, tilt)
+        t_pub = planar_pose(*pub) @ robot.T_base_camera(pan, tilt)
         yield EvalFrame(res.color, res.depth, lab, t_pub, (world_seed, ps.sweep_id), vis_chairs)

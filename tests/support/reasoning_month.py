@@ -24,7 +24,7 @@ _TABLES = [  # (cx, cy, w, d, yaw, height)
 _CHAIRS = [(2.0, 1.3), (2.0, 4.7), (5.0, 1.3), (5.0, 4.7), (8.3, 2.1), (9.7, 2.1), (8.3, 3.9), (9.7, 3.9),
            (13.6, 2.0), (13.6, 5.0), (17.2, 2.3), (2.0, 9.7), (5.5, 9.7), (8.5, 10.4), (9.5, 10.4),
            (16.6, 9.3), (6.0, 13.4)]
-_WAYPOINTS = [(3.5, 3.0), (9.0, 5.0), (15.0, 3.5), (3.5, 10.5), (9.0, 11.5), (16.0, 10.0), (19.0, 6.0),
+WAYPOINTS = [(3.5, 3.0), (9.0, 5.0), (15.0, 3.5), (3.5, 10.5), (9.0, 11.5), (16.0, 10.0), (19.0, 6.0),
               (6.0, 6.5), (12.0, 7.0), (18.0, 13.0)]
 SIZE = (22.0, 15.0)
 
@@ -65,7 +65,7 @@ class _Builder:
             n_points=np.array(r["n"], np.int64),
             poly_coords=np.concatenate(self.polys) if n else np.zeros((0, 2)),
             poly_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
-            waypoint=np.array([f"wp{s % len(_WAYPOINTS)}" for s in r["sweep"]], dtype=object),
+            waypoint=np.array([f"wp{s % len(WAYPOINTS)}" for s in r["sweep"]], dtype=object),
         )
 
 
@@ -85,7 +85,7 @@ def synthetic_month(*, sweeps: int = 720, tiles: int = 1, seed: int = 0, people_
         drift = rng.normal(0, 0.08, (len(_CHAIRS), 2))
         for s in range(sweeps):
             sweep = tile * sweeps + s
-            wp = np.array(_WAYPOINTS[s % len(_WAYPOINTS)]) + off
+            wp = np.array(WAYPOINTS[s % len(WAYPOINTS)]) + off
             t0 = 1.7e9 + (s / sweeps) * 30 * day + rng.uniform(0, 600)
             if s % 24 == 0:
                 drift = drift * 0.5 + rng.normal(0, 0.1, drift.shape)

@@ -1,13 +1,16 @@
 """Driving the app in headless Chromium (Playwright, sync API) — shared by the browser tests and
-the benchmark. Never calls ``playwright install``: it uses the system's /usr/bin/chromium."""
+the benchmark. Never calls ``playwright install``: it uses the system's Chromium (``$HCVIZ_CHROMIUM``,
+else ``chromium`` on the PATH, else /usr/bin/chromium)."""
 
 from __future__ import annotations
 
+import os
+import shutil
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-CHROMIUM = "/usr/bin/chromium"
+CHROMIUM = os.environ.get("HCVIZ_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 

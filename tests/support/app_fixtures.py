@@ -5,7 +5,7 @@ memory store beside it, pre-filled with a synthetic month of observations.
   :class:`hcviz.recording.writer.RecordingWriter` — frames (synthetic textured colour + a
   quantised depth ramp), the robot's TF tree, an occupancy map of the office and a sweep marker
   per sweep — with the sweep ids, waypoints and times of
-  :func:`hcviz.reasoning.synthetic.synthetic_month`, and writes that month's observations into
+  :func:`tests.support.reasoning_month.synthetic_month`, and writes that month's observations into
   ``PATH.hcdb`` (:class:`hcviz.memory.SQLiteStore`) with the default perception parameters'
   hash, so that opening the recording finds them processed (a real cache hit, as on a second
   open). Sweeps left out of ``processed`` are not in the store: real perception
@@ -42,15 +42,15 @@ VIEW_RANGE = 5.0
 
 def waypoint_name(sweep_id: int) -> str:
     """The waypoint of a sweep of the synthetic month (``WayPoint1`` … ``WayPoint10``)."""
-    from hcviz.reasoning.synthetic import _WAYPOINTS
+    from tests.support.reasoning_month import WAYPOINTS
 
-    return f"WayPoint{int(sweep_id) % len(_WAYPOINTS) + 1}"
+    return f"WayPoint{int(sweep_id) % len(WAYPOINTS) + 1}"
 
 
 def waypoint_xy(sweep_id: int) -> tuple[float, float]:
-    from hcviz.reasoning.synthetic import _WAYPOINTS
+    from tests.support.reasoning_month import WAYPOINTS
 
-    return _WAYPOINTS[int(sweep_id) % len(_WAYPOINTS)]
+    return WAYPOINTS[int(sweep_id) % len(WAYPOINTS)]
 
 
 def month_index(batch: ObservationBatch, sweeps: int) -> list[SweepInfo]:
@@ -85,7 +85,7 @@ def observations_from_batch(batch: ObservationBatch, waypoints: Collection[str] 
 
 def office_map(resolution: float = 0.1) -> OccupancyMap:
     """The synthetic office's floor: free inside, walls around."""
-    from hcviz.reasoning.synthetic import SIZE
+    from tests.support.reasoning_month import SIZE
 
     rows, cols = int(round(SIZE[1] / resolution)), int(round(SIZE[0] / resolution))
     grid = np.zeros((rows, cols), np.int8)
@@ -95,7 +95,7 @@ def office_map(resolution: float = 0.1) -> OccupancyMap:
 
 def observed_cells(xy: tuple[float, float], res: float, view_range: float = VIEW_RANGE) -> np.ndarray:
     """Floor cells (on the store's lattice) of the office within ``view_range`` of ``xy``."""
-    from hcviz.reasoning.synthetic import SIZE
+    from tests.support.reasoning_month import SIZE
 
     gx, gy = np.meshgrid(np.arange(0.0, SIZE[0], res) + res / 2, np.arange(0.0, SIZE[1], res) + res / 2)
     pts = np.column_stack([gx.ravel(), gy.ravel()])
@@ -114,8 +114,8 @@ def write_month_recording(path: Path, index: list[SweepInfo], *, frames_per_swee
     Sweeps in ``large`` get ``large_frames`` frames of ``large_size`` instead (real perception
     costs about as much as on a robot's sweep: benchmarks).
     """
-    from hcviz.recording.synthetic import dynamic_chain, static_chain, synthetic_images
     from hcviz.recording.writer import RecordingWriter
+    from tests.support.recordings import dynamic_chain, static_chain, synthetic_images
 
     rng = np.random.default_rng(seed)
     large = set(int(s) for s in large)
@@ -177,7 +177,7 @@ def synthetic_recording_with_store(path: Path, sweeps: int = 120, seed: int = 0,
     and its real memory store beside it holding the month's observations of the ``processed``
     sweeps (default: all), as if perception had already run on them. Returns ``path``.
     """
-    from hcviz.reasoning.synthetic import synthetic_month
+    from tests.support.reasoning_month import synthetic_month
 
     path = Path(path)
     batch = synthetic_month(sweeps=sweeps, seed=seed)
