@@ -20,6 +20,7 @@ from shapely.geometry import Polygon
 
 from hcviz.analysis.analyser import Analyser, Analysis, analysis_summary, density_grid
 from hcviz.errors import HcvizError, RecordingError
+from hcviz.memory.store import Store
 from hcviz.params import Params, perception_hash
 
 __all__ = [
@@ -83,7 +84,7 @@ def process_recording(
     detector: Any = None,
     topics: str | None = None,
     reader: Any = None,
-    store: Any = None,
+    store: Store | None = None,
 ) -> ProcessReport:
     """Run perception over the sweeps of a recording into its memory store, resuming.
 
@@ -274,7 +275,7 @@ def select_sweeps(index: Sequence[Any], *, window: str | None = None, sweeps: in
 
 
 def analyse(
-    store: Any,
+    store: Store,
     params: Params,
     *,
     sweep_ids: Sequence[int] | None = None,

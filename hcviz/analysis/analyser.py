@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
+from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, perception_hash
 
@@ -132,7 +133,7 @@ class Analyser:
     is the same database. Thread-safe: calls are serialised.
     """
 
-    def __init__(self, store: Any = None) -> None:
+    def __init__(self, store: Store | None = None) -> None:
         self.store = store
         self.store_version = 0
         self.runs: Counter[str] = Counter()
@@ -150,7 +151,7 @@ class Analyser:
         return c.value
 
     def analyse(self, params: Params, sweep_ids: Sequence[int] | None = None,
-                reference: Sequence[Polygon] | None = None, *, store: Any = None,
+                reference: Sequence[Polygon] | None = None, *, store: Store | None = None,
                 store_version: int | None = None) -> Analysis:
         """The analysis of the stored observations of ``sweep_ids`` (all when None) made with
         ``params.perception``: sweeps stored with other perception parameters (not yet

@@ -45,6 +45,7 @@ from hcviz.app.references import (  # re-exported: tests and layers import them 
 )
 from hcviz.errors import GeoJSONError, HcvizError, ParamsError
 from hcviz.io_util import atomic_write_text, dumps_json
+from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, check_value, perception_hash
 
@@ -178,7 +179,7 @@ class DataSource(Protocol):
         """The OccupancyMap, or None."""
         ...
 
-    def open_store(self) -> Any:
+    def open_store(self) -> Store:
         """A new connection to the memory store (one per thread)."""
         ...
 
@@ -215,7 +216,7 @@ class RecordingSource:
     def read_map(self) -> Any:
         return self._reader().read_map()
 
-    def open_store(self) -> Any:
+    def open_store(self) -> Store:
         from hcviz.pipeline import store_for
 
         return store_for(self.recording)
@@ -342,7 +343,7 @@ class AppState:
         self._worker: threading.Thread | None = None
         self._perception: threading.Thread | None = None
         self._player: threading.Thread | None = None
-        self._store: Any = None
+        self._store: Store | None = None
         self._store_thread: int | None = None
         self.analyser = Analyser()
         """The one analysis of the current selection (:mod:`hcviz.analysis.analyser`), fed the

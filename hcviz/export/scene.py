@@ -7,9 +7,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from hcviz.memory.store import Store
 
 MAX_STEPS = 62
 """At most this many steps over time (a longer recording groups its days)."""
@@ -134,7 +137,7 @@ def day_groups(index: Sequence[Any], sweep_ids: Sequence[int], max_steps: int = 
     return out
 
 
-def build_scene(recording: Path, store: Any, params: Any, sweep_ids: Sequence[int], index: Sequence[Any], *,
+def build_scene(recording: Path, store: Store, params: Any, sweep_ids: Sequence[int], index: Sequence[Any], *,
                 final: Any = None, over_time: bool = True, occupancy: Any = None,
                 max_steps: int = MAX_STEPS) -> Scene:
     """The scene of a run: ``final`` (the :class:`~hcviz.analysis.analyser.Analysis` that ``process``

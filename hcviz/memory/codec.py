@@ -53,7 +53,6 @@ def json_default(value: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
-
 # ---------------------------------------------------------------------- coverage blobs
 # A sweep's cells as a bitmap over their bounding box: int32 header (ix0, iy0, w, h), then
 # np.packbits of the (w, h) boolean array (ix major). ~50x smaller than the cell list.
