@@ -198,14 +198,6 @@ def private_imports(edges: Iterable[ImportEdge], allowed: frozenset[tuple[str, s
 
 # ---------------------------------------------------------------------------------------- tests
 
-PENDING_PRIVATE: frozenset[tuple[str, str]] = frozenset({
-    # (importer, name): test scaffolding and the training-data factory that are moving out of the
-    # package (to tests/support and hcviz/training, where the names are public); an entry that no
-    # longer occurs is ignored, so this set can be emptied once the moves have landed.
-    ("hcviz.app.testing", "_WAYPOINTS"),
-    ("hcviz.perception.detector.data", "_pose2"),
-})
-
 
 def test_the_import_collection_sees_the_package() -> None:
     edges = import_edges()
@@ -219,7 +211,7 @@ def test_no_import_cycles() -> None:
 
 
 def test_no_private_names_across_modules() -> None:
-    found = private_imports(import_edges(), PENDING_PRIVATE)
+    found = private_imports(import_edges())
     assert not found, "private names imported across modules:\n" + "\n".join(found)
 
 
