@@ -24,7 +24,7 @@ def build_sweep(world_spec: str, waypoint_index: int, seed: int):
     from hcviz.sim.dynamics import scene_at
     from hcviz.sim.patrol import PAN_TILT_PATTERNS, start_epoch
     from hcviz.sim.render import OfficeRenderer
-    from hcviz.sim.simulate import RobotModel, _pose2
+    from hcviz.sim.simulate import RobotModel, planar_pose
     from hcviz.sim.worldfile import load_world
 
     world = load_world(world_spec)
@@ -34,7 +34,7 @@ def build_sweep(world_spec: str, waypoint_index: int, seed: int):
     r = OfficeRenderer(world, intr, seed=seed)
     r.set_state(scene_at(world, t0, seed))
     robot = RobotModel()
-    base = _pose2(wp.x, wp.y, 0.3)
+    base = planar_pose(wp.x, wp.y, 0.3)
     frames = []
     for i, (pan, tilt) in enumerate(PAN_TILT_PATTERNS["complete"]):
         T = base @ robot.T_base_camera(pan, tilt)
