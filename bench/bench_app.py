@@ -52,8 +52,10 @@ SETTLE_S = 6.0
 
 def _stats(ms: list[float]) -> str:
     a = np.asarray(ms)
-    return (f"median {statistics.median(ms):.0f} ms, p90 {np.percentile(a, 90):.0f} ms, max {a.max():.0f} ms "
-            f"(n={len(ms)})")
+    return (
+        f"median {statistics.median(ms):.0f} ms, p90 {np.percentile(a, 90):.0f} ms, max {a.max():.0f} ms "
+        f"(n={len(ms)})"
+    )
 
 
 def month_source(recording: Path | None, tmp: Path) -> tuple[Any, str]:
@@ -66,10 +68,14 @@ def month_source(recording: Path | None, tmp: Path) -> tuple[Any, str]:
             store.close()
         if len(done) >= len(src.sweep_index()) > 0:
             return src, f"{recording} ({len(done)} processed sweeps)"
-        print(f"note: {recording} is not fully processed ({len(done)} / {len(src.sweep_index())}); "
-              "using the synthetic month")
+        print(
+            f"note: {recording} is not fully processed ({len(done)} / {len(src.sweep_index())}); "
+            "using the synthetic month"
+        )
     rec = synthetic_recording_with_store(tmp / "month.mcap", 720, seed=0)
-    return RecordingSource(rec), "synthetic replica-like month (720 sweeps, tests.support.reasoning_month, real MCAP + store)"
+    return RecordingSource(
+        rec
+    ), "synthetic replica-like month (720 sweeps, tests.support.reasoning_month, real MCAP + store)"
 
 
 def slider_series(page: Any, label: str, values: list[float], which: str = "regions") -> list[float]:
@@ -94,7 +100,9 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
         tau = slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
         server_ms = [1000 * s for _v, s in app.layers.redraws[-changes:]]
         print(f"[1] data: {what}")
-        print(f"    regions: {app.state.analysis.n_regions}, sweeps used: {len(app.state.analysis.sweep_ids)}")
+        print(
+            f"    regions: {app.state.analysis.n_regions}, sweeps used: {len(app.state.analysis.sweep_ids)}"
+        )
         print(f"    table min-area slider → 'regions: N' in the page: {_stats(area)}")
         print(f"    τp slider → 'expanded regions: N' in the page:    {_stats(tau)}   (target ≤ 250 ms)")
         rec = [1000 * app.state.analysis.seconds]
@@ -122,8 +130,9 @@ def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
         src = None
     if src is None:
         todo = range(700, 720)
-        rec = synthetic_recording_with_store(tmp / "processing.mcap", 720, seed=0, processed=range(700),
-                                             large=todo)
+        rec = synthetic_recording_with_store(
+            tmp / "processing.mcap", 720, seed=0, processed=range(700), large=todo
+        )
         src = RecordingSource(rec)
         what = "real perception on a synthetic month, 20 sweeps of 17 frames 320×240 to go"
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -151,7 +160,9 @@ def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
         print(f"[2] while perception runs ({what}): {p.done}/{p.total} sweeps done so far")
         if lat:
             print(f"    slider → 'regions: N': {_stats(lat)}")
-        print(f"    longest event-loop stall in the page: {lag:.0f} ms; perception still running: {p.running}")
+        print(
+            f"    longest event-loop stall in the page: {lag:.0f} ms; perception still running: {p.running}"
+        )
         errs = [e for e in page.hc_errors if "WebGL" not in e]
         print(f"    page errors: {len(errs)}")
         page.context.close()
@@ -173,7 +184,10 @@ def bench_clients(browser: Any, n: int, tmp: Path) -> None:
             pg = ctx.new_page()
             pg.hc_errors = []
             pg.on("pageerror", lambda exc, pg=pg: pg.hc_errors.append(f"pageerror: {exc}"))
-            pg.on("console", lambda m, pg=pg: pg.hc_errors.append(f"console: {m.text}") if m.type == "error" else None)
+            pg.on(
+                "console",
+                lambda m, pg=pg: pg.hc_errors.append(f"console: {m.text}") if m.type == "error" else None,
+            )
             pg.goto(app.url, wait_until="commit")
             pages.append(pg)
         for pg in pages:
@@ -198,9 +212,13 @@ def bench_clients(browser: Any, n: int, tmp: Path) -> None:
         for pg in pages:
             errors += [e for e in pg.hc_errors if "WebGL" not in e]
         errors += app.state.recompute_errors
-        print(f"[3] {n} clients: opened in {t_open:.1f} s; {len(clients)} connected; "
-              f"'{first}' → '{line}' on client 1 in {ms:.0f} ms, on all {seen} within +{t_all * 1000:.0f} ms")
-        print(f"    cameras moved by moving client 1's: {sum(moved)} (own cameras: {moved[0] and sum(moved) == 1})")
+        print(
+            f"[3] {n} clients: opened in {t_open:.1f} s; {len(clients)} connected; "
+            f"'{first}' → '{line}' on client 1 in {ms:.0f} ms, on all {seen} within +{t_all * 1000:.0f} ms"
+        )
+        print(
+            f"    cameras moved by moving client 1's: {sum(moved)} (own cameras: {moved[0] and sum(moved) == 1})"
+        )
         print(f"    errors: {len(errors)} {errors[:3]}")
         for pg in pages:
             pg.context.close()
@@ -211,7 +229,9 @@ def bench_clients(browser: Any, n: int, tmp: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recording", type=Path, default=Path("recordings/replica.mcap"))
-    ap.add_argument("--small", type=Path, default=None, help="a small recording for the while-processing part")
+    ap.add_argument(
+        "--small", type=Path, default=None, help="a small recording for the while-processing part"
+    )
     ap.add_argument("--clients", type=int, default=10)
     ap.add_argument("--changes", type=int, default=10)
     args = ap.parse_args()

@@ -51,13 +51,23 @@ def main() -> None:
     naive_s = time.perf_counter() - t
     fast_sub = density_map(sub, grid, None, params).values
     diff = float(np.abs(fast_sub - naive).max())
-    print(f"grid {grid.shape[1]}x{grid.shape[0]} cells at {grid.resolution} m, {args.n} detections, sigma2 {params.sigma2}")
-    print(f"fast density map: {fast_ms:.1f} ms wall, {fast_cpu:.1f} ms cpu (median of {args.repeats}); find_peaks {peaks_ms:.1f} ms, {len(peaks)} peaks")
-    print(f"naive per-detection sum: {naive_s * 1e3:.0f} ms for {len(sub)} -> {naive_s * args.n / len(sub):.1f} s "
-          f"extrapolated to {args.n} ({naive_s * args.n / len(sub) * 1e3 / fast_ms:.0f}x slower)")
-    print(f"max abs difference on the subset: {diff:.3g} per m2 (naive max {naive.max():.3g}, "
-          f"relative {diff / naive.max():.2e})")
-    print(f"target: fast <= 100 ms (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(
+        f"grid {grid.shape[1]}x{grid.shape[0]} cells at {grid.resolution} m, {args.n} detections, sigma2 {params.sigma2}"
+    )
+    print(
+        f"fast density map: {fast_ms:.1f} ms wall, {fast_cpu:.1f} ms cpu (median of {args.repeats}); find_peaks {peaks_ms:.1f} ms, {len(peaks)} peaks"
+    )
+    print(
+        f"naive per-detection sum: {naive_s * 1e3:.0f} ms for {len(sub)} -> {naive_s * args.n / len(sub):.1f} s "
+        f"extrapolated to {args.n} ({naive_s * args.n / len(sub) * 1e3 / fast_ms:.0f}x slower)"
+    )
+    print(
+        f"max abs difference on the subset: {diff:.3g} per m2 (naive max {naive.max():.3g}, "
+        f"relative {diff / naive.max():.2e})"
+    )
+    print(
+        f"target: fast <= 100 ms (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

@@ -33,13 +33,19 @@ def frames(n: int) -> tuple[list[np.ndarray], str]:
         ims = [cv2.resize(cv2.imread(str(f)), (640, 480))[:, :, ::-1].copy() for f in files]
         return ims, f"{len(ims)} real COCO photos resized to 640×480"
     rng = np.random.default_rng(0)
-    return [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(n)], f"{n} noise frames 640×480"
+    return [
+        rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(n)
+    ], f"{n} noise frames 640×480"
 
 
 def time_backend(detector, images: list[np.ndarray], repeats: int, batch: bool) -> dict:
     from hcviz.perception.detector.base import detect_batch
 
-    run = (lambda: detect_batch(detector, images)) if batch else (lambda: [detector.detect(im) for im in images])
+    run = (
+        (lambda: detect_batch(detector, images))
+        if batch
+        else (lambda: [detector.detect(im) for im in images])
+    )
     run()  # warm-up
     wall, cpu = [], []
     for _ in range(repeats):
@@ -47,8 +53,11 @@ def time_backend(detector, images: list[np.ndarray], repeats: int, batch: bool) 
         run()
         wall.append((time.perf_counter() - t0) * 1000 / len(images))
         cpu.append((time.process_time() - c0) * 1000 / len(images))
-    return {"ms_per_frame": round(statistics.median(wall), 1), "best_ms": round(min(wall), 1),
-            "cpu_ms_per_frame": round(statistics.median(cpu), 1)}
+    return {
+        "ms_per_frame": round(statistics.median(wall), 1),
+        "best_ms": round(min(wall), 1),
+        "cpu_ms_per_frame": round(statistics.median(cpu), 1),
+    }
 
 
 def main() -> None:
@@ -74,10 +83,14 @@ def main() -> None:
         det = load_detector(f"onnx:{path}", threads=args.threads)
         key = f"onnx {path.name} ({det.layout.name} {det.layout.input_hw[1]}×{det.layout.input_hw[0]})"
         results[key] = time_backend(det, images, args.repeats, batch=True)
-    print(f"frames: {what}; {args.threads} threads; load average {os.getloadavg()[0]:.1f}; "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    print(
+        f"frames: {what}; {args.threads} threads; load average {os.getloadavg()[0]:.1f}; "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    )
     for name, r in results.items():
-        print(f"{name:48s} {r['ms_per_frame']:7.1f} ms/frame (best {r['best_ms']:.1f}, CPU {r['cpu_ms_per_frame']:.1f})")
+        print(
+            f"{name:48s} {r['ms_per_frame']:7.1f} ms/frame (best {r['best_ms']:.1f}, CPU {r['cpu_ms_per_frame']:.1f})"
+        )
     print(json.dumps({"frames": what, "threads": args.threads, "results": results}))
 
 

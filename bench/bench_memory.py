@@ -30,7 +30,9 @@ from hcviz.memory import SQLiteStore  # noqa: E402
 from tests.support.memory_data import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
 
 
-def _insert(store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk: int = 200) -> dict[str, float]:
+def _insert(
+    store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk: int = 200
+) -> dict[str, float]:
     """Write n observations in sweeps of per_sweep; time only the write_sweep calls.
 
     Returns rates (obs/s): overall wall clock, overall CPU time of this process, and the best
@@ -41,8 +43,10 @@ def _insert(store: SQLiteStore, n: int, per_sweep: int, first_id: int = 0, chunk
     rows = 0
     best = 0.0
     for c0 in range(0, n_sweeps, chunk):  # generate a chunk, then time its writes only
-        batch = [synthetic_sweep(first_id + i, per_sweep, n_sweeps=n_sweeps, days=30.0, seed=1)
-                 for i in range(c0, min(n_sweeps, c0 + chunk))]
+        batch = [
+            synthetic_sweep(first_id + i, per_sweep, n_sweeps=n_sweeps, days=30.0, seed=1)
+            for i in range(c0, min(n_sweeps, c0 + chunk))
+        ]
         k = sum(len(b[1]) for b in batch)
         t, c = time.perf_counter(), time.process_time()
         for rec, obs, cells in batch:
@@ -76,8 +80,12 @@ def _timeit(fn, reps: list) -> tuple[float, float, float, list[int]]:
         cpus.append(time.process_time() - c)
         sizes.append(r)
     times.sort()
-    return (statistics.median(times) * 1e3, times[int(0.95 * (len(times) - 1))] * 1e3,
-            statistics.median(cpus) * 1e3, sizes)
+    return (
+        statistics.median(times) * 1e3,
+        times[int(0.95 * (len(times) - 1))] * 1e3,
+        statistics.median(cpus) * 1e3,
+        sizes,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,13 +135,17 @@ def main(argv: list[str] | None = None) -> int:
         return len(store.query("chair", bbox=box, t0=t0, t1=t1))
 
     med, p95, cpu, sizes = _timeit(q_index, qs)
-    res.update(query_median_ms=med, query_p95_ms=p95, query_median_cpu_ms=cpu, query_mean_rows=float(np.mean(sizes)))
+    res.update(
+        query_median_ms=med, query_p95_ms=p95, query_median_cpu_ms=cpu, query_mean_rows=float(np.mean(sizes))
+    )
 
     conn = store._c()
     kid = store._kind_ids["chair"]
     # the same query (same output columns, same exact conditions) with the R*Tree bypassed
-    sql = ("SELECT o.rec, o.poly FROM observations o NOT INDEXED WHERE o.kind_id = ? AND o.maxx >= ? "
-           "AND o.minx <= ? AND o.maxy >= ? AND o.miny <= ? AND o.t >= ? AND o.t <= ?")
+    sql = (
+        "SELECT o.rec, o.poly FROM observations o NOT INDEXED WHERE o.kind_id = ? AND o.maxx >= ? "
+        "AND o.minx <= ? AND o.maxy >= ? AND o.miny <= ? AND o.t >= ? AND o.t <= ?"
+    )
 
     def q_scan(box, t0, t1):
         return len(conn.execute(sql, (kid, box[0], box[2], box[1], box[3], t0, t1)).fetchall())
@@ -147,7 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     del cols
 
     def q_numpy(box, t0, t1):
-        m = (k == kid) & (tt >= t0) & (tt <= t1) & (x1 >= box[0]) & (x0 <= box[2]) & (y1 >= box[1]) & (y0 <= box[3])
+        m = (
+            (k == kid)
+            & (tt >= t0)
+            & (tt <= t1)
+            & (x1 >= box[0])
+            & (x0 <= box[2])
+            & (y1 >= box[1])
+            & (y0 <= box[3])
+        )
         return int(np.count_nonzero(m))
 
     med_n, _, cpu_n, sizes_n = _timeit(q_numpy, qs)
@@ -170,20 +190,34 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        for key, label in (("sweep", f"{args.per_sweep} obs per sweep-transaction"),
-                           ("big", f"{args.big} obs per sweep-transaction")):
-            print(f"bulk insert, {label}: {res[f'insert_{key}_wall_obs_per_s']:,.0f} obs/s wall "
-                  f"({res[f'insert_{key}_cpu_obs_per_s']:,.0f} obs/s of CPU time; "
-                  f"best chunk {res[f'insert_{key}_best_chunk_obs_per_s']:,.0f} obs/s)")
-        print(f"store: {args.n:,} observations, {res['file_mb']:.0f} MB, opened (quick_check) in {res['open_ms']:.0f} ms")
-        print(f"query chair + 6x6 m box + 3 days: median {med:.2f} ms (p95 {p95:.2f} ms, CPU median {cpu:.2f} ms), "
-              f"{res['query_mean_rows']:.0f} rows on average")
-        print(f"baseline SQL scan (NOT INDEXED, same output): median {med_s:.1f} ms (CPU {cpu_s:.1f}) -> "
-              f"index is {res['speedup_vs_sql_scan']:.0f}x faster")
-        print(f"baseline numpy scan (columns already in memory, bbox count only, no fetch): median {med_n:.2f} ms "
-              f"(CPU {cpu_n:.2f}) -> index is {res['speedup_vs_numpy_scan']:.1f}x faster")
-        print(f"count(chair) {res['count_ms']:.1f} ms; coverage of all sweeps {res['coverage_all_ms']:.0f} ms "
-              f"({len(cells)} cells)")
+        for key, label in (
+            ("sweep", f"{args.per_sweep} obs per sweep-transaction"),
+            ("big", f"{args.big} obs per sweep-transaction"),
+        ):
+            print(
+                f"bulk insert, {label}: {res[f'insert_{key}_wall_obs_per_s']:,.0f} obs/s wall "
+                f"({res[f'insert_{key}_cpu_obs_per_s']:,.0f} obs/s of CPU time; "
+                f"best chunk {res[f'insert_{key}_best_chunk_obs_per_s']:,.0f} obs/s)"
+            )
+        print(
+            f"store: {args.n:,} observations, {res['file_mb']:.0f} MB, opened (quick_check) in {res['open_ms']:.0f} ms"
+        )
+        print(
+            f"query chair + 6x6 m box + 3 days: median {med:.2f} ms (p95 {p95:.2f} ms, CPU median {cpu:.2f} ms), "
+            f"{res['query_mean_rows']:.0f} rows on average"
+        )
+        print(
+            f"baseline SQL scan (NOT INDEXED, same output): median {med_s:.1f} ms (CPU {cpu_s:.1f}) -> "
+            f"index is {res['speedup_vs_sql_scan']:.0f}x faster"
+        )
+        print(
+            f"baseline numpy scan (columns already in memory, bbox count only, no fetch): median {med_n:.2f} ms "
+            f"(CPU {cpu_n:.2f}) -> index is {res['speedup_vs_numpy_scan']:.1f}x faster"
+        )
+        print(
+            f"count(chair) {res['count_ms']:.1f} ms; coverage of all sweeps {res['coverage_all_ms']:.0f} ms "
+            f"({len(cells)} cells)"
+        )
         print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 

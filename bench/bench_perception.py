@@ -69,7 +69,12 @@ def main() -> None:
     ap.add_argument("--waypoint", type=int, default=2)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--baseline-stride", type=int, default=1, help="pixel stride of the baseline's cloud (1 = full resolution)")
+    ap.add_argument(
+        "--baseline-stride",
+        type=int,
+        default=1,
+        help="pixel stride of the baseline's cloud (1 = full resolution)",
+    )
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -84,7 +89,9 @@ def main() -> None:
     params = PerceptionParams()
     t = time.perf_counter()
     world, wp, sweep = build_sweep(args.world, args.waypoint, args.seed)
-    print(f"sweep: {args.world} waypoint {wp.id}, {len(sweep.frames)} frames 640x480 (rendered in {time.perf_counter() - t:.1f} s)")
+    print(
+        f"sweep: {args.world} waypoint {wp.id}, {len(sweep.frames)} frames 640x480 (rendered in {time.perf_counter() - t:.1f} s)"
+    )
 
     try:
         det = load_default_detector(batch_size=params.detector_batch)
@@ -92,15 +99,19 @@ def main() -> None:
     except DetectorError as exc:
         det = CenterNetDetector(CenterNetSmall(), batch_size=params.detector_batch)
         which = f"UNTRAINED model ({exc})"
-    print(f"detector: {which}, {n_parameters(det.model) / 1e6:.2f} M parameters, batch {params.detector_batch}")
+    print(
+        f"detector: {which}, {n_parameters(det.model) / 1e6:.2f} M parameters, batch {params.detector_batch}"
+    )
     imgs = [f.color for f in sweep.frames]
-    det.detect_batch(imgs[:params.detector_batch])  # warm-up
+    det.detect_batch(imgs[: params.detector_batch])  # warm-up
     ms = []
     for _ in range(args.repeats):
         t = time.perf_counter()
         det.detect_batch(imgs)
         ms.append((time.perf_counter() - t) / len(imgs) * 1e3)
-    print(f"detector: {statistics.median(ms):.1f} ms/frame (median of {args.repeats}, {args.threads} threads; target <= 30)")
+    print(
+        f"detector: {statistics.median(ms):.1f} ms/frame (median of {args.repeats}, {args.threads} threads; target <= 30)"
+    )
 
     perc = SweepPerception(params, det)
     perc.process(sweep)  # warm-up (caches)
@@ -110,8 +121,10 @@ def main() -> None:
         runs.append(res.timings)
     tot = statistics.median(r["total"] for r in runs)
     keys = ("tabletops_fuse", "tabletops_voxel", "tabletops_planes", "tabletops", "detector", "lifting")
-    print(f"whole perception, 51-frame sweep: {tot:.2f} s (median of {args.repeats}; target <= 2.5) — "
-          + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.3f}" for k in keys))
+    print(
+        f"whole perception, 51-frame sweep: {tot:.2f} s (median of {args.repeats}; target <= 2.5) — "
+        + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.3f}" for k in keys)
+    )
     kinds = {k: sum(1 for o in res.observations if o.kind == k) for k in ("tabletop", "chair", "person")}
     print(f"  observations: {kinds}; warnings: {len(res.warnings)}")
     rules = TableRules()
@@ -125,15 +138,19 @@ def main() -> None:
     base_pieces = plain_multiplane_ransac(raw, params)
     t_base = time.perf_counter() - t
     base = tables_of(pieces_to_observations(base_pieces, 1, wp.id, sweep.t), rules)
-    print(f"baseline: plain Open3D multi-plane RANSAC (max_planes={params.max_planes}, {params.ransac_iterations} "
-          f"iterations) on the full-resolution fused cloud ({len(raw) / 1e6:.2f} M points, stride "
-          f"{args.baseline_stride}): {t_base:.2f} s (+ {t_fuse:.2f} s fusing) vs ours {t_ours:.2f} s "
-          f"(x{(t_base + t_fuse) / max(t_ours, 1e-9):.0f})")
+    print(
+        f"baseline: plain Open3D multi-plane RANSAC (max_planes={params.max_planes}, {params.ransac_iterations} "
+        f"iterations) on the full-resolution fused cloud ({len(raw) / 1e6:.2f} M points, stride "
+        f"{args.baseline_stride}): {t_base:.2f} s (+ {t_fuse:.2f} s fusing) vs ours {t_ours:.2f} s "
+        f"(x{(t_base + t_fuse) / max(t_ours, 1e-9):.0f})"
+    )
     pairs = match(ours, base)
     mo = {i for i, _, _ in pairs}
     mb = {j for _, j, _ in pairs}
     iou = f", mean IoU {np.mean([p[2] for p in pairs]):.2f}" if pairs else ""
-    print(f"tables (rules applied): ours {len(ours)}, baseline {len(base)}, matched {len(mo)} / {len(mb)}{iou}")
+    print(
+        f"tables (rules applied): ours {len(ours)}, baseline {len(base)}, matched {len(mo)} / {len(mb)}{iou}"
+    )
     for i, o in enumerate(ours):
         print(f"  ours  {'=' if i in mo else '+'} ({o.x:6.2f}, {o.y:6.2f}) z={o.z:.2f} area={o.area:.2f}")
     for j, o in enumerate(base):
@@ -145,8 +162,10 @@ def main() -> None:
     def seen(obs):
         return sum(1 for tb in truth if any(Polygon(tb.polygon).contains(Point(o.x, o.y)) for o in obs))
 
-    print(f"true tables hit (a candidate's centroid inside): ours {seen(ours)}, baseline {seen(base)} "
-          f"(of {len(truth)} in the world; not all are in view of this waypoint)")
+    print(
+        f"true tables hit (a candidate's centroid inside): ours {seen(ours)}, baseline {seen(base)} "
+        f"(of {len(truth)} in the world; not all are in view of this waypoint)"
+    )
 
 
 if __name__ == "__main__":

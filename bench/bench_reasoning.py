@@ -78,8 +78,10 @@ def main() -> None:
     args = ap.parse_args()
     params = Params()
     base = synthetic_month()
-    print(f"{'size':>5} {'observations':>12} {'candidates':>10} {'accepted':>9} {'chairs':>7} "
-          f"{'tables':>6} {'clusters':>8} {'regions':>7} {'wall ms':>8} {'cpu ms':>7} {'τp slider ms':>12}")
+    print(
+        f"{'size':>5} {'observations':>12} {'candidates':>10} {'accepted':>9} {'chairs':>7} "
+        f"{'tables':>6} {'clusters':>8} {'regions':>7} {'wall ms':>8} {'cpu ms':>7} {'τp slider ms':>12}"
+    )
     for scale in (1, 10, 100):
         b = base if scale == 1 else tile_batch(base, scale)
         r = run_reasoning(b, params)
@@ -87,11 +89,15 @@ def main() -> None:
         reps = args.repeats if scale < 100 else max(3, args.repeats // 5)
         wall, cpu = median_ms(lambda b=b: run_reasoning(b, params), reps)
         slider, _ = slider_ms(b, params, reps)
-        print(f"{scale:>4}x {len(b):>12} {c['tabletop_candidates']:>10} {c['tabletop_observations']:>9} "
-              f"{c['chair_detections_raw']:>7} {c['tabletops']:>6} {c['chair_clusters']:>8} {c['regions']:>7} "
-              f"{wall:>8.1f} {cpu:>7.1f} {slider:>12.1f}")
-    print(f"target: <= 30 ms at 1x (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores")
+        print(
+            f"{scale:>4}x {len(b):>12} {c['tabletop_candidates']:>10} {c['tabletop_observations']:>9} "
+            f"{c['chair_detections_raw']:>7} {c['tabletops']:>6} {c['chair_clusters']:>8} {c['regions']:>7} "
+            f"{wall:>8.1f} {cpu:>7.1f} {slider:>12.1f}"
+        )
+    print(
+        f"target: <= 30 ms at 1x (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

@@ -81,7 +81,9 @@ def write(path: Path, frames, dyns, sweeps: int = 1, **kw) -> float:
                 t0 = time.perf_counter()
                 w.write_frame(stamp, c, d, k)
                 t_frames += time.perf_counter() - t0
-            w.write_sweep_marker(s, "WayPoint1", START + off, START + off + (len(frames) - 1) * DT, "complete")
+            w.write_sweep_marker(
+                s, "WayPoint1", START + off, START + off + (len(frames) - 1) * DT, "complete"
+            )
     return t_frames / (len(frames) * sweeps)
 
 
@@ -110,8 +112,10 @@ def main() -> None:
         threads = -1
     t0 = time.perf_counter()
     what, frames, dyns = make_frames(args.frames)
-    print(f"content: {what}; {len(frames)} frames {W}x{H} made in {time.perf_counter() - t0:.1f} s; "
-          f"cpus {os.cpu_count()}, cv2 threads {threads}")
+    print(
+        f"content: {what}; {len(frames)} frames {W}x{H} made in {time.perf_counter() - t0:.1f} s; "
+        f"cpus {os.cpu_count()}, cv2 threads {threads}"
+    )
     configs = [
         dict(color_encoding="jpeg", depth_encoding="png", jpeg_quality=90),
         dict(color_encoding="jpeg", depth_encoding="png", jpeg_quality=90, png_compression=3),
@@ -121,11 +125,17 @@ def main() -> None:
         dict(color_encoding="raw", depth_encoding="raw32"),
     ]
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"{'encoding':34s} {'KB/frame':>9s} {'MB/sweep':>9s} {'GB/month':>9s} {'enc ms/fr':>9s} "
-              f"{'read fps':>9s} {'seek fps':>9s} {'PSNR dB':>8s} {'depth err mm':>12s}")
+        print(
+            f"{'encoding':34s} {'KB/frame':>9s} {'MB/sweep':>9s} {'GB/month':>9s} {'enc ms/fr':>9s} "
+            f"{'read fps':>9s} {'seek fps':>9s} {'PSNR dB':>8s} {'depth err mm':>12s}"
+        )
         for cfg in configs:
-            name = f"{cfg['color_encoding']}" + (f"/q{cfg['jpeg_quality']}" if cfg["color_encoding"] == "jpeg" else "") \
-                + f" + {cfg['depth_encoding']}" + (f"/z{cfg['png_compression']}" if "png_compression" in cfg else "")
+            name = (
+                f"{cfg['color_encoding']}"
+                + (f"/q{cfg['jpeg_quality']}" if cfg["color_encoding"] == "jpeg" else "")
+                + f" + {cfg['depth_encoding']}"
+                + (f"/z{cfg['png_compression']}" if "png_compression" in cfg else "")
+            )
             p = Path(tmp) / "one.mcap"
             enc_s = write(p, frames, dyns, **cfg)
             size = p.stat().st_size
@@ -140,8 +150,10 @@ def main() -> None:
                 seek_s = min(seek_s, time.perf_counter() - t0)
             psnr, derr = fidelity(p, frames)
             n = len(sw.frames)
-            print(f"{name:34s} {size / n / 1e3:9.1f} {size / 1e6:9.2f} {size * MONTH_SWEEPS * 51 / n / 1e9:9.2f} "
-                  f"{enc_s * 1e3:9.1f} {n / read_s:9.1f} {n / seek_s:9.1f} {psnr:8.1f} {derr * 1e3:12.2f}")
+            print(
+                f"{name:34s} {size / n / 1e3:9.1f} {size / 1e6:9.2f} {size * MONTH_SWEEPS * 51 / n / 1e9:9.2f} "
+                f"{enc_s * 1e3:9.1f} {n / read_s:9.1f} {n / seek_s:9.1f} {psnr:8.1f} {derr * 1e3:12.2f}"
+            )
         # the sweep index over a multi-sweep file (default encoding): marker chunks only
         p = Path(tmp) / "many.mcap"
         few = frames[: min(len(frames), 6)]
@@ -152,8 +164,10 @@ def main() -> None:
         t0 = time.perf_counter()
         (one,) = list(RecordingReader(p).sweeps({args.sweeps_for_index - 1}))
         t_one = time.perf_counter() - t0
-        print(f"sweep index of {len(idx)} sweeps (open + index): {t_idx * 1e3:.1f} ms "
-              f"({t_idx / len(idx) * 1e3:.2f} ms per sweep -> {t_idx / len(idx) * MONTH_SWEEPS:.2f} s for a month)")
+        print(
+            f"sweep index of {len(idx)} sweeps (open + index): {t_idx * 1e3:.1f} ms "
+            f"({t_idx / len(idx) * 1e3:.2f} ms per sweep -> {t_idx / len(idx) * MONTH_SWEEPS:.2f} s for a month)"
+        )
         print(f"sweeps({{last}}) on that file (seek, {len(one.frames)} frames): {t_one * 1e3:.1f} ms")
 
 

@@ -112,46 +112,75 @@ def main() -> None:
 
     s = render_split(args.width, args.height, args.split_sweeps)
     print(f"== render split, {args.width}x{args.height}, one core, {s['frames']} frames (complete pattern)")
-    print(f"  raycast   {s['raycast']:6.1f} ms   (edge rays: {100 * s['edge_ray_fraction']:.1f} % of the pixels)")
+    print(
+        f"  raycast   {s['raycast']:6.1f} ms   (edge rays: {100 * s['edge_ray_fraction']:.1f} % of the pixels)"
+    )
     print(f"  shading   {s['shading']:6.1f} ms")
     print(f"  noise     {s['noise']:6.1f} ms")
     print(f"  render    {s['raycast'] + s['shading'] + s['noise']:6.1f} ms  (colour + depth)")
     print(f"  jpeg      {s['jpeg']:6.1f} ms")
     print(f"  png       {s['png']:6.1f} ms")
     print(f"  total     {s['frame_total']:6.1f} ms wall, {s['cpu_per_frame']:.1f} ms CPU per frame")
-    print(f"  set_state {s['set_state']:6.1f} ms per sweep (rebuild); a second scene would add "
-          f"{s['second_scene_cast']:.1f} ms per frame; renderer init {s['init']:.0f} ms")
+    print(
+        f"  set_state {s['set_state']:6.1f} ms per sweep (rebuild); a second scene would add "
+        f"{s['second_scene_cast']:.1f} ms per frame; renderer init {s['init']:.0f} ms"
+    )
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
         cpu0 = _cpu()
-        summ = simulate("replica", 1, out, seed=0, pattern="complete", width=args.width, height=args.height,
-                        workers=args.workers, progress=False, max_sweeps=args.sweeps)
+        summ = simulate(
+            "replica",
+            1,
+            out,
+            seed=0,
+            pattern="complete",
+            width=args.width,
+            height=args.height,
+            workers=args.workers,
+            progress=False,
+            max_sweeps=args.sweeps,
+        )
         cpu = _cpu() - cpu0
     sps = summ["sweeps"] / summ["seconds"]
     bps = summ["bytes"] / summ["sweeps"]
     cpu_sweep = cpu / summ["sweeps"]
-    print(f"== simulate(): {summ['sweeps']} complete sweeps, {args.workers} workers: {summ['seconds']:.1f} s "
-          f"({sps:.3f} sweeps/s, {summ['seconds'] / summ['frames'] * 1000:.0f} ms per frame), "
-          f"{bps / 1e6:.2f} MB per sweep; CPU {cpu_sweep:.1f} s per sweep (all processes); "
-          f"timings {summ['timings_s']}")
-    print(f"  projected month ({MONTH_SWEEPS} sweeps): {MONTH_SWEEPS / sps / 60:.1f} min at the measured rate, "
-          f"{MONTH_SWEEPS * cpu_sweep / args.workers / 60:.1f} min from CPU time on {args.workers} free cores; "
-          f"{MONTH_SWEEPS * bps / 1e9:.2f} GB")
-    print(f"  (machine load average now: {os.getloadavg()[0]:.1f}; wall-clock figures assume the cores are free)")
+    print(
+        f"== simulate(): {summ['sweeps']} complete sweeps, {args.workers} workers: {summ['seconds']:.1f} s "
+        f"({sps:.3f} sweeps/s, {summ['seconds'] / summ['frames'] * 1000:.0f} ms per frame), "
+        f"{bps / 1e6:.2f} MB per sweep; CPU {cpu_sweep:.1f} s per sweep (all processes); "
+        f"timings {summ['timings_s']}"
+    )
+    print(
+        f"  projected month ({MONTH_SWEEPS} sweeps): {MONTH_SWEEPS / sps / 60:.1f} min at the measured rate, "
+        f"{MONTH_SWEEPS * cpu_sweep / args.workers / 60:.1f} min from CPU time on {args.workers} free cores; "
+        f"{MONTH_SWEEPS * bps / 1e9:.2f} GB"
+    )
+    print(
+        f"  (machine load average now: {os.getloadavg()[0]:.1f}; wall-clock figures assume the cores are free)"
+    )
 
     if args.demo_days > 0:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "demo.mcap"
             t0 = time.perf_counter()
             cpu0 = _cpu()
-            summ = simulate("replica", args.demo_days, out, seed=0, pattern=args.demo_pattern,
-                            workers=args.workers, progress=False)
+            summ = simulate(
+                "replica",
+                args.demo_days,
+                out,
+                seed=0,
+                pattern=args.demo_pattern,
+                workers=args.workers,
+                progress=False,
+            )
             dt = time.perf_counter() - t0
             cpu = _cpu() - cpu0
-        print(f"== demo: replica, {args.demo_days} days, {args.demo_pattern}: {summ['sweeps']} sweeps, "
-              f"{summ['frames']} frames, {dt:.0f} s wall ({cpu / args.workers:.0f} s from CPU time on "
-              f"{args.workers} free cores), {summ['bytes'] / 1e6:.0f} MB")
+        print(
+            f"== demo: replica, {args.demo_days} days, {args.demo_pattern}: {summ['sweeps']} sweeps, "
+            f"{summ['frames']} frames, {dt:.0f} s wall ({cpu / args.workers:.0f} s from CPU time on "
+            f"{args.workers} free cores), {summ['bytes'] / 1e6:.0f} MB"
+        )
 
 
 if __name__ == "__main__":

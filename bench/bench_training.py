@@ -23,7 +23,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=60, help="timed training steps per precision")
     ap.add_argument("--frames", type=int, default=48, help="training frames to load or render")
-    ap.add_argument("--batch-sizes", default=None, help="comma-separated crops per step (default: train-detector's)")
+    ap.add_argument(
+        "--batch-sizes", default=None, help="comma-separated crops per step (default: train-detector's)"
+    )
     args = ap.parse_args()
 
     from hcviz.training.data import build_training_set
@@ -43,8 +45,10 @@ def main() -> None:
     t = time.perf_counter()
     for i in range(n):
         augment(images[i % len(images)], labels[i % len(images)], rng, (224, 160), bank)
-    print(f"augmentation (zoom-crop 224x160, flip, colour LUT, blur, noise): "
-          f"{(time.perf_counter() - t) / n * 1000:.2f} ms per image")
+    print(
+        f"augmentation (zoom-crop 224x160, flip, colour LUT, blur, noise): "
+        f"{(time.perf_counter() - t) / n * 1000:.2f} ms per image"
+    )
 
     precisions = ["fp32"] + (["bf16"] if bf16_available() else [])
     if len(precisions) == 1:
@@ -56,8 +60,10 @@ def main() -> None:
             _, short = train_model(images, labels, steps=warm, **common)
             _, full = train_model(images, labels, steps=warm + args.steps, **common)
             per = (full["train_seconds"] - short["train_seconds"]) / args.steps
-            print(f"training step ({precision}, batch {batch}, 224x160 crops, 2 threads): {per:.3f} s "
-                  f"-> {int(3600 / per)} steps per hour, {batch / per:.0f} crops per second")
+            print(
+                f"training step ({precision}, batch {batch}, 224x160 crops, 2 threads): {per:.3f} s "
+                f"-> {int(3600 / per)} steps per hour, {batch / per:.0f} crops per second"
+            )
 
 
 if __name__ == "__main__":

@@ -25,8 +25,11 @@ import numpy as np
 from PIL import Image
 
 # (fx, fy, cx, cy) from ../shared/realdata/README.md
-INTRINSICS = {"TUM": (535.4, 539.2, 320.1, 247.6), "SUN": (525.0, 525.0, 319.5, 239.5),
-              "NYU": (582.6, 582.7, 313.0, 238.4)}
+INTRINSICS = {
+    "TUM": (535.4, 539.2, 320.1, 247.6),
+    "SUN": (525.0, 525.0, 319.5, 239.5),
+    "NYU": (582.6, 582.7, 313.0, 238.4),
+}
 TRUE_CHAIRS = {"TUM": 2, "SUN": 0, "NYU": 2}
 """Chairs in each frame by eye (the README)."""
 
@@ -35,15 +38,15 @@ def _pgm_u16(path: Path) -> np.ndarray:
     raw = path.read_bytes()
     fields, pos = [], 0
     while len(fields) < 4:  # P5 W H MAX, whitespace-separated, then one whitespace byte
-        while raw[pos:pos + 1].isspace():
+        while raw[pos : pos + 1].isspace():
             pos += 1
         end = pos
-        while not raw[end:end + 1].isspace():
+        while not raw[end : end + 1].isspace():
             end += 1
         fields.append(raw[pos:end])
         pos = end
     w, h = int(fields[1]), int(fields[2])
-    data = raw[pos + 1: pos + 1 + 2 * w * h]
+    data = raw[pos + 1 : pos + 1 + 2 * w * h]
     # The README says big-endian (the PGM standard); this file's bytes are little-endian (Open3D's
     # test copy): big-endian reads give 95 % invalid raw values, little-endian 7 %.
     return np.frombuffer(data, dtype="<u2").reshape(h, w)
@@ -93,15 +96,22 @@ def run(data: Path, detector_spec: str = "builtin", verbose: bool = False) -> di
         rgb, depth = load_frame(data, name)
         intr = intrinsics_of(name, depth.shape)
         T, floor = floor_pose_from_depth(depth, intr)
-        row = {"floor": {k: round(v, 3) for k, v in floor.items()},
-               "person": {"boxes": 0, "lifted": 0, "accepted": 0}, "chair": {"boxes": 0, "lifted": 0, "accepted": 0},
-               "detections": []}
+        row = {
+            "floor": {k: round(v, 3) for k, v in floor.items()},
+            "person": {"boxes": 0, "lifted": 0, "accepted": 0},
+            "chair": {"boxes": 0, "lifted": 0, "accepted": 0},
+            "detections": [],
+        }
         for d in detector.detect(rgb, depth):
             if d.kind not in ("person", "chair") or d.score < pp.detector_score_threshold:
                 continue
             row[d.kind]["boxes"] += 1
             lifted, why = lift_box_explain(d.box, depth, intr, T, d.kind, pp)
-            entry = {"kind": d.kind, "score": round(float(d.score), 3), "box": [round(float(v)) for v in d.box]}
+            entry = {
+                "kind": d.kind,
+                "score": round(float(d.score), 3),
+                "box": [round(float(v)) for v in d.box],
+            }
             if lifted is None:
                 entry["not_lifted"] = why
             else:
@@ -126,8 +136,10 @@ def run(data: Path, detector_spec: str = "builtin", verbose: bool = False) -> di
         "without_verification": sum(f["person"]["lifted"] for f in frames) / n,
         "with_verification": sum(f["person"]["accepted"] for f in frames) / n,
     }
-    out["chairs"] = {k: {"true": TRUE_CHAIRS[k], "lifted": f["chair"]["lifted"], "accepted": f["chair"]["accepted"]}
-                     for k, f in out["frames"].items()}
+    out["chairs"] = {
+        k: {"true": TRUE_CHAIRS[k], "lifted": f["chair"]["lifted"], "accepted": f["chair"]["accepted"]}
+        for k, f in out["frames"].items()
+    }
     out["verify_ms_per_detection"] = 1000 * t_verify / max(1, n_verified)
     return out
 
@@ -146,17 +158,23 @@ def main() -> None:
         print(json.dumps(res, indent=1))
         return
     for name, f in res["frames"].items():
-        print(f"{name}: floor {f['floor']['height']:.2f} m below the camera, tilt {f['floor']['tilt_deg']:.0f}°; "
-              f"person boxes {f['person']['boxes']}, lifted {f['person']['lifted']}, kept {f['person']['accepted']}; "
-              f"chair boxes {f['chair']['boxes']}, lifted {f['chair']['lifted']}, kept {f['chair']['accepted']} "
-              f"(true chairs {TRUE_CHAIRS[name]})")
+        print(
+            f"{name}: floor {f['floor']['height']:.2f} m below the camera, tilt {f['floor']['tilt_deg']:.0f}°; "
+            f"person boxes {f['person']['boxes']}, lifted {f['person']['lifted']}, kept {f['person']['accepted']}; "
+            f"chair boxes {f['chair']['boxes']}, lifted {f['chair']['lifted']}, kept {f['chair']['accepted']} "
+            f"(true chairs {TRUE_CHAIRS[name]})"
+        )
         for e in f["detections"]:
             if "accepted" in e:
-                print(f"    {e['kind']:6s} {e['score']:.2f} {e['box']} -> "
-                      f"{'kept' if e['accepted'] else 'rejected: ' + e['reason']}")
+                print(
+                    f"    {e['kind']:6s} {e['score']:.2f} {e['box']} -> "
+                    f"{'kept' if e['accepted'] else 'rejected: ' + e['reason']}"
+                )
     p = res["phantom_people_per_frame"]
-    print(f"phantom people per empty frame: {p['boxes']:.2f} boxes, {p['without_verification']:.2f} lifted "
-          f"(without verification), {p['with_verification']:.2f} with verification")
+    print(
+        f"phantom people per empty frame: {p['boxes']:.2f} boxes, {p['without_verification']:.2f} lifted "
+        f"(without verification), {p['with_verification']:.2f} with verification"
+    )
     print(f"verification: {res['verify_ms_per_detection']:.2f} ms per detection")
 
 

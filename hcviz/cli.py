@@ -96,9 +96,21 @@ def simulate(
     from hcviz.io_util import dumps_json
     from hcviz.sim.simulate import simulate as run
 
-    summary = run(world, days, Path(out), seed=seed, pattern=pattern, width=width, height=height,
-                  sweeps_per_day=sweeps_per_day, workers=workers, progress=True, max_sweeps=max_sweeps,
-                  depth_encoding=depth_encoding, color_encoding=color_encoding)
+    summary = run(
+        world,
+        days,
+        Path(out),
+        seed=seed,
+        pattern=pattern,
+        width=width,
+        height=height,
+        sweeps_per_day=sweeps_per_day,
+        workers=workers,
+        progress=True,
+        max_sweeps=max_sweeps,
+        depth_encoding=depth_encoding,
+        color_encoding=color_encoding,
+    )
     print(dumps_json(summary, indent=2, default=str))
 
 
@@ -149,8 +161,10 @@ def process(
         "params": p.to_dict(),
     }
     atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
-    print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
-          f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}")
+    print(
+        f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
+        f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
+    )
     _partial(report.damage_line(), allow_partial)
 
 
@@ -195,13 +209,23 @@ def export(
     ids, report = run.sweep_ids, run.report
     store = store_for(recording, readonly=True)  # the analyses over time
     try:
-        scene = build_scene(recording, store, p, ids, run.index, final=run.analysis,
-                            over_time=over_time and fmt in ("foxglove", "rerun"), occupancy=run.occupancy)
+        scene = build_scene(
+            recording,
+            store,
+            p,
+            ids,
+            run.index,
+            final=run.analysis,
+            over_time=over_time and fmt in ("foxglove", "rerun"),
+            occupancy=run.occupancy,
+        )
     finally:
         store.close()
     written = write_scene(scene, fmt, target)
-    print(f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
-          f"{len(scene.final.reasoning.regions)} regions, {len(scene.steps)} steps over time → {written['path']}")
+    print(
+        f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
+        f"{len(scene.final.reasoning.regions)} regions, {len(scene.steps)} steps over time → {written['path']}"
+    )
     _partial(report.damage_line(), allow_partial)
 
 
@@ -239,8 +263,16 @@ def evaluate(
 
     p = _params(params, detector)
     _check_selection(window, sweeps)
-    result = evaluate_recording(recording, p, window=window, sweeps=sweeps,
-                                reference=reference, truth=truth, progress=not json_, topics=topics).numbers
+    result = evaluate_recording(
+        recording,
+        p,
+        window=window,
+        sweeps=sweeps,
+        reference=reference,
+        truth=truth,
+        progress=not json_,
+        topics=topics,
+    ).numbers
     if json_:
         print(dumps_json(result, indent=2))
     else:
@@ -276,19 +308,28 @@ def experiment(
 
     out = out or Path(f"out/{name}")
     if name == "random":
-        result = random_offices_experiment(out, seeds=[int(s) for s in seeds.split(",")],
-                                           days=days or 1, progress=not json_, pattern=pattern)
+        result = random_offices_experiment(
+            out, seeds=[int(s) for s in seeds.split(",")], days=days or 1, progress=not json_, pattern=pattern
+        )
     else:
-        result = paper_experiment(out, days=days or 30, recording=recording, progress=not json_,
-                                  pattern=pattern)
+        result = paper_experiment(
+            out, days=days or 30, recording=recording, progress=not json_, pattern=pattern
+        )
     if json_:
         print(dumps_json(result, indent=2))
     else:
         print(f"report: {out / 'report.md'}")
 
 
-def view(recording: Positional[Path], host: str = "127.0.0.1", port: int = 8080, params: Path | None = None,
-         params_dir: Path | None = None, detector: str | None = None, topics: str | None = None) -> None:
+def view(
+    recording: Positional[Path],
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    params: Path | None = None,
+    params_dir: Path | None = None,
+    detector: str | None = None,
+    topics: str | None = None,
+) -> None:
     """Open the app on a recording (perception runs live in the background).
 
     The page needs the per-run access token that the printed URL carries (a page without it, or a
@@ -393,18 +434,23 @@ def evaluate_detector(
         if problem:
             raise ParamsError(f"--threshold: {problem}")
     thr = p.detector_score_threshold if threshold is None else threshold
-    result = evaluate_detector_on_images(p.detector, images, labels, threshold=thr, class_map=p.detector_classes,
-                                         threads=threads)
+    result = evaluate_detector_on_images(
+        p.detector, images, labels, threshold=thr, class_map=p.detector_classes, threads=threads
+    )
     if json_:
         print(dumps_json(result, indent=2))
         return
-    print(f"{result['detector']} ({result['identity']}) on {result['images']} images, "
-          f"{result['ms_per_image']} ms per image; precision and recall at score >= {thr}:")
+    print(
+        f"{result['detector']} ({result['identity']}) on {result['images']} images, "
+        f"{result['ms_per_image']} ms per image; precision and recall at score >= {thr}:"
+    )
     for cls in ("person", "chair"):
         r = result[cls]
         show = {k: ("-" if r[k] is None else f"{r[k]:.3f}") for k in ("ap50", "precision", "recall")}
-        print(f"  {cls:7s} AP50 {show['ap50']}  precision {show['precision']}  recall {show['recall']}  "
-              f"({r['tp']} TP, {r['fp']} FP, {r['n_gt']} labelled)")
+        print(
+            f"  {cls:7s} AP50 {show['ap50']}  precision {show['precision']}  recall {show['recall']}  "
+            f"({r['tp']} TP, {r['fp']} FP, {r['n_gt']} labelled)"
+        )
 
 
 COMMANDS = {

@@ -61,8 +61,9 @@ def match_points(a: np.ndarray, b: np.ndarray, max_distance: float) -> list[tupl
     return [(int(r), int(c), float(d[r, c])) for r, c in zip(rows, cols) if d[r, c] <= max_distance]
 
 
-def sweep_precision_recall(found: np.ndarray, truth: np.ndarray, one_to_one: bool = True
-                           ) -> tuple[float | None, float | None]:
+def sweep_precision_recall(
+    found: np.ndarray, truth: np.ndarray, one_to_one: bool = True
+) -> tuple[float | None, float | None]:
     """(precision, recall) of one sweep's detections (N, 2) against its visible truth objects (M, 2).
 
     Recall: truth objects matched one-to-one within MATCH_DISTANCE. Precision: with ``one_to_one``
@@ -99,8 +100,9 @@ def _table_matches(tracked: Sequence[Polygon], truth_polys: Sequence[Polygon]) -
     return [(int(r), int(c)) for r, c in zip(rows, cols) if score[r, c] > 0.1]
 
 
-def perception_scores(analysis: Any, truth: dict[str, Any], sweep_ids: Sequence[int],
-                      params: Params) -> dict[str, Any]:
+def perception_scores(
+    analysis: Any, truth: dict[str, Any], sweep_ids: Sequence[int], params: Params
+) -> dict[str, Any]:
     """The perception part of `hcviz evaluate` (the detections are the analysis' verified
     observations)."""
     from hcviz.reasoning import dedupe_chairs
@@ -151,9 +153,13 @@ def perception_scores(analysis: Any, truth: dict[str, Any], sweep_ids: Sequence[
         ):
             seen = vis.get(vis_key, {})
             pose = robot.get(int(s))
-            visible = [o for o in truth_list if seen.get(o["id"], 0) >= min_pixels
-                       and not (kind == "chair" and o.get("occupied_by"))
-                       and (pose is None or np.hypot(o["x"] - pose[0], o["y"] - pose[1]) <= max_range)]
+            visible = [
+                o
+                for o in truth_list
+                if seen.get(o["id"], 0) >= min_pixels
+                and not (kind == "chair" and o.get("occupied_by"))
+                and (pose is None or np.hypot(o["x"] - pose[0], o["y"] - pose[1]) <= max_range)
+            ]
             mask = det.sweep_id == int(s)
             found = det.xyz[mask][:, :2]
             tv = np.array([[o["x"], o["y"]] for o in visible], dtype=float).reshape(-1, 2)
@@ -229,16 +235,23 @@ def evaluate_recording(
     truth_data = load_truth(truth_path)
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
-    run = run_selection(recording, params, window=window, sweeps=sweeps, reference=ref_polys, progress=progress,
-                        topics=topics)
+    run = run_selection(
+        recording, params, window=window, sweeps=sweeps, reference=ref_polys, progress=progress, topics=topics
+    )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
     numbers = {
         "recording": str(recording),
-        "sweeps": {"selected": len(ids), "ids": ids, "processed": report.processed, "cached": report.skipped,
-                   "unreadable": report.unreadable, "lost_chunks": len(report.lost)},
+        "sweeps": {
+            "selected": len(ids),
+            "ids": ids,
+            "processed": report.processed,
+            "cached": report.skipped,
+            "unreadable": report.unreadable,
+            "lost_chunks": len(report.lost),
+        },
         "error": report.error,
         "damage": report.damage_line() or None,
         "perception": perception,
@@ -295,4 +308,3 @@ def format_evaluation(result: dict[str, Any]) -> str:
     if result.get("error"):
         lines.append(f"warning: {result['error']}")
     return "\n".join(lines)
-

@@ -49,8 +49,9 @@ def region_set_iou(a: list[Polygon], b: list[Polygon]) -> float:
     return float(ua.intersection(ub).area / union) if union > 0 else 0.0
 
 
-def _plot_polys(ax: Any, polys: list[Polygon], color: str, alpha: float, label: str | None = None,
-                fill: bool = True) -> None:
+def _plot_polys(
+    ax: Any, polys: list[Polygon], color: str, alpha: float, label: str | None = None, fill: bool = True
+) -> None:
     for i, p in enumerate(polys):
         if p.is_empty:
             continue
@@ -111,7 +112,12 @@ def _figures(out: Path, name: str, analysis: Any, truth: dict[str, Any]) -> list
     fig, ax = plt.subplots(figsize=(9, 7))
     vals = np.where(dm.observed, dm.values, np.nan)
     g = dm.grid
-    extent = (g.origin[0], g.origin[0] + g.shape[1] * g.resolution, g.origin[1], g.origin[1] + g.shape[0] * g.resolution)
+    extent = (
+        g.origin[0],
+        g.origin[0] + g.shape[1] * g.resolution,
+        g.origin[1],
+        g.origin[1] + g.shape[0] * g.resolution,
+    )
     ax.imshow(np.where(dm.observed, 0.0, 0.5), origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=1)
     im = ax.imshow(vals, origin="lower", extent=extent, cmap="inferno", alpha=0.85)
     background(ax)
@@ -129,9 +135,16 @@ def _figures(out: Path, name: str, analysis: Any, truth: dict[str, Any]) -> list
     return files
 
 
-def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None, progress: bool = True,
-                     subset_size: int = 16, params: Params | None = None,
-                     pattern: str = "complete") -> dict[str, Any]:
+def paper_experiment(
+    out: Path,
+    *,
+    days: int = 30,
+    recording: Path | None = None,
+    progress: bool = True,
+    subset_size: int = 16,
+    params: Params | None = None,
+    pattern: str = "complete",
+) -> dict[str, Any]:
     """Run the paper's experiment and write ``out/report.md`` with figures; returns the numbers."""
     from hcviz.evaluation import evaluate_recording, load_truth
 
@@ -147,7 +160,9 @@ def paper_experiment(out: Path, *, days: int = 30, recording: Path | None = None
     runs: dict[str, Any] = {}
     figures: dict[str, list[str]] = {}
     for name in ("subset", "month"):
-        evaluation = evaluate_recording(rec, params, sweeps=subset_size if name == "subset" else None, progress=progress)
+        evaluation = evaluate_recording(
+            rec, params, sweeps=subset_size if name == "subset" else None, progress=progress
+        )
         runs[name] = evaluation.numbers
         analysis = evaluation.run.analysis
         runs[name]["_polygons"] = [g.polygon for g in analysis.reasoning.regions]
@@ -166,12 +181,18 @@ def _table(runs: dict[str, Any], iou: float) -> list[tuple[str, Any, Any]]:
         ("sweeps used (subset)", PAPER["sweeps_used"], s["sweeps"]["selected"]),
         ("chair detections (subset)", PAPER["chair_detections"], s["perception"]["chairs"]["detections"]),
         ("chair clusters (subset)", PAPER["chair_clusters"], s["perception"]["chairs"]["clusters"]),
-        ("real chairs found (subset)", f"11 of {PAPER['real_chairs']}",
-         f"{s['perception']['chairs']['matched']} of {s['perception']['chairs']['true']}"),
+        (
+            "real chairs found (subset)",
+            f"11 of {PAPER['real_chairs']}",
+            f"{s['perception']['chairs']['matched']} of {s['perception']['chairs']['true']}",
+        ),
         ("tabletops (subset)", PAPER["tabletops"], s["perception"]["tables"]["detected"]),
         ("expanded regions (subset)", PAPER["expanded_regions"], s["regions"]["expanded"]),
-        ("regions vs reference (subset)", f"{PAPER['regions']} vs {PAPER['reference_regions']}",
-         f"{s['regions']['generated']} vs {s['regions']['reference']}"),
+        (
+            "regions vs reference (subset)",
+            f"{PAPER['regions']} vs {PAPER['reference_regions']}",
+            f"{s['regions']['generated']} vs {s['regions']['reference']}",
+        ),
         ("reference regions covered (subset)", PAPER["reference_covered"], s["regions"]["reference_covered"]),
         ("mean IoU (subset)", "—", round(s["regions"]["mean_iou"], 3)),
         ("chair clusters (month)", PAPER["month_chair_clusters"], m["perception"]["chairs"]["clusters"]),
@@ -179,14 +200,18 @@ def _table(runs: dict[str, Any], iou: float) -> list[tuple[str, Any, Any]]:
         ("expanded regions (month)", PAPER["month_expanded_regions"], m["regions"]["expanded"]),
         ("person detections (month)", PAPER["month_person_detections"], m["density"]["person_detections"]),
         ("density peaks (month)", PAPER["peaks"], m["density"]["peaks"]),
-        ("peaks within / near (month)", f"{PAPER['peaks_within']} / {PAPER['peaks_near']}",
-         f"{m['density']['within']} / {m['density']['near']}"),
+        (
+            "peaks within / near (month)",
+            f"{PAPER['peaks_within']} / {PAPER['peaks_near']}",
+            f"{m['density']['within']} / {m['density']['near']}",
+        ),
         ("subset vs month region IoU", "—", round(iou, 3)),
     ]
 
 
-def _markdown(numbers: list[tuple[str, Any, Any]], figures: dict[str, list[str]], runs: dict[str, Any],
-              rec: Path) -> str:
+def _markdown(
+    numbers: list[tuple[str, Any, Any]], figures: dict[str, list[str]], runs: dict[str, Any], rec: Path
+) -> str:
     lines = [
         "# hcviz — the paper's experiment (Section V) on the replica office",
         "",
@@ -200,14 +225,26 @@ def _markdown(numbers: list[tuple[str, Any, Any]], figures: dict[str, list[str]]
     for name in ("subset", "month"):
         lines += [f"## {name}", ""]
         lines += [f"![{name} {f}]({f})" for f in figures[name]]
-        lines += ["", "```json", dumps_json({k: runs[name][k] for k in ("perception", "regions", "density")},
-                                             indent=2), "```", ""]
+        lines += [
+            "",
+            "```json",
+            dumps_json({k: runs[name][k] for k in ("perception", "regions", "density")}, indent=2),
+            "```",
+            "",
+        ]
     return "\n".join(lines)
 
 
-def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, subset_size: int = 16,
-                              pattern: str = "complete", progress: bool = True,
-                              params: Params | None = None) -> dict[str, Any]:
+def random_offices_experiment(
+    out: Path,
+    *,
+    seeds: list[int],
+    days: int = 1,
+    subset_size: int = 16,
+    pattern: str = "complete",
+    progress: bool = True,
+    params: Params | None = None,
+) -> dict[str, Any]:
     """The paper's three properties on random offices: every reference region covered, extra
     regions only at unused tables or table-height surfaces, density peaks within or near a region.
 
@@ -228,20 +265,33 @@ def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, sub
             simulate(f"random:{seed}", days, rec, seed=seed, pattern=pattern, progress=progress)
         result = evaluate_recording(rec, params, sweeps=subset_size, progress=progress).numbers
         r, d, p = result["regions"], result["density"], result["perception"]
-        rows.append({
-            "seed": seed,
-            "sweeps": result["sweeps"]["selected"],
-            "tables_true": p["tables"]["true"], "tables_matched": p["tables"]["matched"],
-            "tables_false": p["tables"]["false"],
-            "chair_detections": p["chairs"]["detections"], "chair_clusters": p["chairs"]["clusters"],
-            "chairs_true": p["chairs"]["true"], "chairs_matched": p["chairs"]["matched"],
-            "chair_recall_per_sweep": p["chairs"]["per_sweep_recall"],
-            "reference": r["reference"], "reference_covered": r["reference_covered"],
-            "generated": r["generated"], "extra": r["extra"], "extra_at": r.get("extra_at", []),
-            "extra_unexplained": r.get("extra_unexplained", 0), "mean_iou": r["mean_iou"],
-            "person_detections": d["person_detections"], "peaks": d["peaks"],
-            "within": d["within"], "near": d["near"], "outside": d["outside"], "coverage": d["coverage"],
-        })
+        rows.append(
+            {
+                "seed": seed,
+                "sweeps": result["sweeps"]["selected"],
+                "tables_true": p["tables"]["true"],
+                "tables_matched": p["tables"]["matched"],
+                "tables_false": p["tables"]["false"],
+                "chair_detections": p["chairs"]["detections"],
+                "chair_clusters": p["chairs"]["clusters"],
+                "chairs_true": p["chairs"]["true"],
+                "chairs_matched": p["chairs"]["matched"],
+                "chair_recall_per_sweep": p["chairs"]["per_sweep_recall"],
+                "reference": r["reference"],
+                "reference_covered": r["reference_covered"],
+                "generated": r["generated"],
+                "extra": r["extra"],
+                "extra_at": r.get("extra_at", []),
+                "extra_unexplained": r.get("extra_unexplained", 0),
+                "mean_iou": r["mean_iou"],
+                "person_detections": d["person_detections"],
+                "peaks": d["peaks"],
+                "within": d["within"],
+                "near": d["near"],
+                "outside": d["outside"],
+                "coverage": d["coverage"],
+            }
+        )
     lines = [
         "# hcviz on random offices",
         "",
@@ -258,7 +308,8 @@ def random_offices_experiment(out: Path, *, seeds: list[int], days: int = 1, sub
             f" | {', '.join(x['extra_at']) or '—'} | {x['mean_iou']:.2f}"
             f" | {x['tables_matched']} / {x['tables_true']} ({x['tables_false']})"
             f" | {x['chair_clusters']} ({x['chairs_matched']} / {x['chairs_true']})"
-            f" | {x['within'] + x['near']} / {x['peaks']} |")
+            f" | {x['within'] + x['near']} / {x['peaks']} |"
+        )
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     atomic_write_text(out / "report.json", dumps_json(rows, indent=2))
     return {"seeds": rows}

@@ -114,9 +114,12 @@ class CameraIntrinsics:
     def scaled(self, factor: float) -> CameraIntrinsics:
         """Intrinsics of the image resized by ``factor``."""
         return CameraIntrinsics(
-            int(round(self.width * factor)), int(round(self.height * factor)),
-            self.fx * factor, self.fy * factor,
-            (self.cx + 0.5) * factor - 0.5, (self.cy + 0.5) * factor - 0.5,
+            int(round(self.width * factor)),
+            int(round(self.height * factor)),
+            self.fx * factor,
+            self.fy * factor,
+            (self.cx + 0.5) * factor - 0.5,
+            (self.cy + 0.5) * factor - 0.5,
         )
 
     def ray_directions(self, stride: int = 1) -> np.ndarray:

@@ -80,18 +80,37 @@ class ObservationBatch:
         np.cumsum(lengths, out=offsets[1:])
         gather = np.repeat(starts - offsets[:-1], lengths) + np.arange(int(offsets[-1]), dtype=np.int64)
         return ObservationBatch(
-            id=self.id[idx], kind=self.kind[idx], sweep_id=self.sweep_id[idx], t=self.t[idx],
-            xyz=self.xyz[idx], score=self.score[idx], area=self.area[idx], angle_deg=self.angle_deg[idx],
-            n_points=self.n_points[idx], poly_coords=self.poly_coords[gather].reshape(-1, 2),
-            poly_offsets=offsets, waypoint=None if self.waypoint is None else self.waypoint[idx],
+            id=self.id[idx],
+            kind=self.kind[idx],
+            sweep_id=self.sweep_id[idx],
+            t=self.t[idx],
+            xyz=self.xyz[idx],
+            score=self.score[idx],
+            area=self.area[idx],
+            angle_deg=self.angle_deg[idx],
+            n_points=self.n_points[idx],
+            poly_coords=self.poly_coords[gather].reshape(-1, 2),
+            poly_offsets=offsets,
+            waypoint=None if self.waypoint is None else self.waypoint[idx],
         )
 
     @classmethod
     def empty(cls) -> ObservationBatch:
         z = np.zeros(0)
-        return cls(id=np.zeros(0, np.int64), kind=np.zeros(0, dtype=object), sweep_id=np.zeros(0, np.int64),
-                   t=z, xyz=np.zeros((0, 3)), score=z, area=z, angle_deg=z, n_points=np.zeros(0, np.int64),
-                   poly_coords=np.zeros((0, 2)), poly_offsets=np.zeros(1, np.int64), waypoint=np.zeros(0, dtype=object))
+        return cls(
+            id=np.zeros(0, np.int64),
+            kind=np.zeros(0, dtype=object),
+            sweep_id=np.zeros(0, np.int64),
+            t=z,
+            xyz=np.zeros((0, 3)),
+            score=z,
+            area=z,
+            angle_deg=z,
+            n_points=np.zeros(0, np.int64),
+            poly_coords=np.zeros((0, 2)),
+            poly_offsets=np.zeros(1, np.int64),
+            waypoint=np.zeros(0, dtype=object),
+        )
 
     @classmethod
     def from_observations(cls, obs: list[Observation]) -> ObservationBatch:

@@ -45,8 +45,9 @@ MAX_PARAMS_FILE_BYTES = 1 << 20
 """A parameter file larger than this (1 MiB) is refused before it is read."""
 
 
-def _bounded(default: Any, *, ge: float | None = None, gt: float | None = None,
-             le: float | None = None) -> Any:
+def _bounded(
+    default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None
+) -> Any:
     """A dataclass field with ``default`` and its allowed range (``ge``/``gt`` below, ``le`` above)."""
     return field(default=default, metadata={"ge": ge, "gt": gt, "le": le})
 
@@ -174,8 +175,10 @@ class _Validated:
                 problems.append(f"{self.SECTION}.{f.name}: {problem}")
         for lo, hi in self.ORDERED:
             if not {lo, hi} & bad and getattr(self, lo) > getattr(self, hi):
-                problems.append(f"{self.SECTION}.{lo}: must be <= {self.SECTION}.{hi} ({_num(getattr(self, hi))}) "
-                                f"(got {_num(getattr(self, lo))})")
+                problems.append(
+                    f"{self.SECTION}.{lo}: must be <= {self.SECTION}.{hi} ({_num(getattr(self, hi))}) "
+                    f"(got {_num(getattr(self, lo))})"
+                )
         return problems
 
 
@@ -280,8 +283,10 @@ class VerificationParams(_Validated):
 
     SECTION: ClassVar[str] = "verification"
     ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (
-        ("person_min_height", "person_max_height"), ("person_min_width", "person_max_width"),
-        ("chair_min_width", "chair_max_width"))
+        ("person_min_height", "person_max_height"),
+        ("person_min_width", "person_max_width"),
+        ("chair_min_width", "chair_max_width"),
+    )
 
     enabled: bool = True
     """Off: every lifted detection counts, as before verification existed."""
@@ -335,8 +340,10 @@ class VerificationParams(_Validated):
 
 
 SECTIONS: dict[str, type[_Validated]] = {
-    "perception": PerceptionParams, "table_rules": TableRules,
-    "reasoning": ReasoningParams, "density": DensityParams,
+    "perception": PerceptionParams,
+    "table_rules": TableRules,
+    "reasoning": ReasoningParams,
+    "density": DensityParams,
     "verification": VerificationParams,
 }
 """Each section of a parameter file and its dataclass."""
@@ -385,8 +392,10 @@ class Params:
             unknown = [k for k in value if k not in names]
             for k in unknown:
                 close = difflib.get_close_matches(k, names, n=1) if isinstance(k, str) else []
-                problems.append(f"{key}.{_show(k) if not isinstance(k, str) else k[:40]}: unknown parameter"
-                                + (f" (did you mean {close[0]}?)" if close else ""))
+                problems.append(
+                    f"{key}.{_show(k) if not isinstance(k, str) else k[:40]}: unknown parameter"
+                    + (f" (did you mean {close[0]}?)" if close else "")
+                )
             if unknown:
                 continue
             try:
@@ -488,6 +497,7 @@ def perception_hash(p: PerceptionParams) -> str:
         from hcviz.perception.detector.spec import onnx_spec_identity
 
         ident, decoding = onnx_spec_identity(spec, classes), "onnx"
-    blob = json.dumps({**fields, "detector": ident, "decoding": decoding, "lifting": LIFTING_VERSION},
-                      sort_keys=True).encode()
+    blob = json.dumps(
+        {**fields, "detector": ident, "decoding": decoding, "lifting": LIFTING_VERSION}, sort_keys=True
+    ).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -24,9 +24,21 @@ from hcviz.memory.store import Store
 from hcviz.params import Params, perception_hash
 
 __all__ = [
-    "Analyser", "Analysis", "ProcessReport", "RunResult", "analyse", "analysis_summary", "density_grid",
-    "fused_cloud", "paper_subset", "parse_time", "parse_window", "process_recording", "run_selection",
-    "select_sweeps", "store_for",
+    "Analyser",
+    "Analysis",
+    "ProcessReport",
+    "RunResult",
+    "analyse",
+    "analysis_summary",
+    "density_grid",
+    "fused_cloud",
+    "paper_subset",
+    "parse_time",
+    "parse_window",
+    "process_recording",
+    "run_selection",
+    "select_sweeps",
+    "store_for",
 ]
 
 
@@ -60,7 +72,9 @@ class ProcessReport:
         parts = []
         if self.unreadable:
             ids = ", ".join(map(str, self.unreadable[:20])) + (", …" if len(self.unreadable) > 20 else "")
-            parts.append(f"{len(self.unreadable)} of {self.total} sweeps unreadable (corrupt chunks; sweeps {ids})")
+            parts.append(
+                f"{len(self.unreadable)} of {self.total} sweeps unreadable (corrupt chunks; sweeps {ids})"
+            )
         if self.lost:
             parts.append(f"{len(self.lost)} corrupt chunks without a known sweep ({self.lost[0]})")
         return "; ".join(parts)
@@ -146,12 +160,18 @@ def process_recording(
                     break
                 result = perception.process(sweep)
                 record = SweepRecord(
-                    sweep_id=sweep.sweep_id, waypoint=sweep.waypoint, start_t=sweep.start_ns * 1e-9,
-                    end_t=sweep.end_ns * 1e-9, params_hash=phash, status="done",
+                    sweep_id=sweep.sweep_id,
+                    waypoint=sweep.waypoint,
+                    start_t=sweep.start_ns * 1e-9,
+                    end_t=sweep.end_ns * 1e-9,
+                    params_hash=phash,
+                    status="done",
                 )
                 store.write_sweep(record, result.observations, result.coverage_cells)
                 report.processed += 1
-                report.warnings.extend(f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings])
+                report.warnings.extend(
+                    f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings]
+                )
                 if bar is not None:
                     bar.update(1)
                 if on_sweep is not None:
@@ -335,8 +355,16 @@ def run_selection(
         raise HcvizError(f"{recording}: the selection holds no sweep")
     store = store_for(recording)
     try:
-        report = process_recording(recording, params, sweep_ids=ids, progress=progress, detector=detector,
-                                   topics=topics, reader=reader, store=store)
+        report = process_recording(
+            recording,
+            params,
+            sweep_ids=ids,
+            progress=progress,
+            detector=detector,
+            topics=topics,
+            reader=reader,
+            store=store,
+        )
         for notice in report.notices:
             print(f"hcviz: note: {notice}", file=sys.stderr)
         if report.error:
@@ -346,8 +374,14 @@ def run_selection(
     finally:
         store.close()
     occupancy = reader.read_map() if read_map else None
-    return RunResult(params=params, sweep_ids=list(ids), report=report, analysis=analysis, index=list(index),
-                     occupancy=occupancy)
+    return RunResult(
+        params=params,
+        sweep_ids=list(ids),
+        report=report,
+        analysis=analysis,
+        index=list(index),
+        occupancy=occupancy,
+    )
 
 
 def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np.ndarray, np.ndarray]:

@@ -30,8 +30,11 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _tuned() -> Params:
     p = Params()
-    return dataclasses.replace(p, reasoning=dataclasses.replace(p.reasoning, tau_p=0.6, dbscan_eps=0.5),
-                               density=dataclasses.replace(p.density, near_tolerance=0.8))
+    return dataclasses.replace(
+        p,
+        reasoning=dataclasses.replace(p.reasoning, tau_p=0.6, dbscan_eps=0.5),
+        density=dataclasses.replace(p.density, near_tolerance=0.8),
+    )
 
 
 ANALYSIS_KEYS = ("sweeps", "counts", "regions", "density", "verification")
@@ -96,7 +99,10 @@ def test_stage_caches(recording: Path) -> None:
             (("table_rules", "min_area", 0.6), {"tables", "regions", "classes", "score"}),
             (("reasoning", "dbscan_eps", 0.8), {"chairs", "regions", "classes", "score"}),
             (("density", "sigma2", 0.5), {"density", "classes"}),
-            (("verification", "max_range", 3.0), {"verification", "chairs", "regions", "density", "classes", "score"}),
+            (
+                ("verification", "max_range", 3.0),
+                {"verification", "chairs", "regions", "density", "classes", "score"},
+            ),
         ]
         for (section, name, value), stages in steps:
             p = dataclasses.replace(p, **{section: dataclasses.replace(getattr(p, section), **{name: value})})

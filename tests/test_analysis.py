@@ -34,6 +34,7 @@ def closed_form(r2: np.ndarray, sigma2: float = 1.0) -> np.ndarray:
 
 # ---------------------------------------------------------------- grid
 
+
 def test_grid_geometry() -> None:
     g = Grid.from_bounds(0, 0, 40, 30, 0.1)
     assert g.shape == (300, 400)
@@ -44,6 +45,7 @@ def test_grid_geometry() -> None:
 
 
 # ---------------------------------------------------------------- density
+
 
 def test_single_detection_matches_closed_form() -> None:
     g = Grid.from_bounds(0, 0, 10, 10, 0.1)
@@ -110,6 +112,7 @@ def test_observed_mask_from_cells() -> None:
 
 # ---------------------------------------------------------------- peaks
 
+
 def blobs(separation: float, n: int = 50) -> np.ndarray:
     return np.concatenate([np.tile([[5.0, 5.0]], (n, 1)), np.tile([[5.0 + separation, 5.0]], (n, 1))])
 
@@ -157,11 +160,12 @@ def test_density_coverage() -> None:
     g = Grid.from_bounds(0, 0, 20, 20, 0.1)
     dm = density_map(np.array([[10.0, 10.0]]), g, None, P)
     cov = density_coverage(dm, [box(9, 9, 11, 11)])  # ±1 sigma square
-    assert cov == pytest.approx(0.6827 ** 2, abs=0.01)
+    assert cov == pytest.approx(0.6827**2, abs=0.01)
     assert density_coverage(dm, []) == 0.0
 
 
 # ---------------------------------------------------------------- scoring
+
 
 def test_iou_of_squares_offset_by_half() -> None:
     s = score_regions([box(0, 0, 1, 1)], [box(0.5, 0, 1.5, 1)])
@@ -209,18 +213,25 @@ def test_scoring_empty_sides() -> None:
 
 # ---------------------------------------------------------------- GeoJSON
 
+
 def fc(*geoms: dict, props: list[dict] | None = None) -> dict:
-    return {"type": "FeatureCollection",
-            "features": [{"type": "Feature", "properties": (props or [{}] * len(geoms))[i], "geometry": g}
-                         for i, g in enumerate(geoms)]}
+    return {
+        "type": "FeatureCollection",
+        "features": [
+            {"type": "Feature", "properties": (props or [{}] * len(geoms))[i], "geometry": g}
+            for i, g in enumerate(geoms)
+        ],
+    }
 
 
 SQUARE = {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]]}
 
 
 def test_geojson_round_trip(tmp_path: Path) -> None:
-    items = [("desk-1", box(0, 0, 2, 1), {"label": "desk"}),
-             ("meeting", Polygon([(5, 5), (8, 5), (8, 7)], [[(6.5, 5.2), (7.5, 5.2), (7.5, 5.8)]]), {})]
+    items = [
+        ("desk-1", box(0, 0, 2, 1), {"label": "desk"}),
+        ("meeting", Polygon([(5, 5), (8, 5), (8, 7)], [[(6.5, 5.2), (7.5, 5.2), (7.5, 5.8)]]), {}),
+    ]
     path = tmp_path / "sub" / "ref.geojson"
     write_geojson(path, regions_geojson_from_polygons(items))
     back = read_regions_geojson(path)
@@ -240,25 +251,48 @@ def test_geojson_ids_from_properties_or_index(tmp_path: Path) -> None:
     assert [i for i, _ in read_regions_geojson(path)] == ["a", "7", "2"]
 
 
-@pytest.mark.parametrize(("content", "message"), [
-    ("{not json", "invalid JSON"),
-    (json.dumps([1, 2]), "not a GeoJSON FeatureCollection"),
-    (json.dumps({"type": "Feature"}), "not a GeoJSON FeatureCollection"),
-    (json.dumps({"type": "FeatureCollection"}), "no 'features' list"),
-    (json.dumps(fc(SQUARE, SQUARE, SQUARE, {"type": "LineString", "coordinates": [[0, 0], [1, 1]]})),
-     "feature 3: geometry is LineString, expected Polygon"),
-    (json.dumps(fc({"type": "MultiPolygon", "coordinates": []})), "feature 0: geometry is MultiPolygon, expected Polygon"),
-    (json.dumps(fc({"type": "Point", "coordinates": [0, 0]})), "geometry is Point, expected Polygon"),
-    (json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": None}]}), "has no geometry"),
-    (json.dumps(fc({"type": "Polygon", "coordinates": []})), "no coordinates"),
-    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1]]]})), "at least 3 positions"),
-    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1], [2, 2], [0, 0]]]})), "degenerate"),
-    # a bow-tie is repaired (tests/test_references.py); a spike with no area left is refused
-    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]]]})), "not valid"),
-    (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], ["a", 1], [1, 0], [0, 0]]]})), "not [x, y]"),
-    ('{"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Polygon", '
-     '"coordinates": [[[0, 0], [NaN, 1], [1, 0], [0, 0]]]}}]}', "non-finite"),
-])
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{not json", "invalid JSON"),
+        (json.dumps([1, 2]), "not a GeoJSON FeatureCollection"),
+        (json.dumps({"type": "Feature"}), "not a GeoJSON FeatureCollection"),
+        (json.dumps({"type": "FeatureCollection"}), "no 'features' list"),
+        (
+            json.dumps(fc(SQUARE, SQUARE, SQUARE, {"type": "LineString", "coordinates": [[0, 0], [1, 1]]})),
+            "feature 3: geometry is LineString, expected Polygon",
+        ),
+        (
+            json.dumps(fc({"type": "MultiPolygon", "coordinates": []})),
+            "feature 0: geometry is MultiPolygon, expected Polygon",
+        ),
+        (json.dumps(fc({"type": "Point", "coordinates": [0, 0]})), "geometry is Point, expected Polygon"),
+        (
+            json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": None}]}),
+            "has no geometry",
+        ),
+        (json.dumps(fc({"type": "Polygon", "coordinates": []})), "no coordinates"),
+        (json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1]]]})), "at least 3 positions"),
+        (
+            json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1], [2, 2], [0, 0]]]})),
+            "degenerate",
+        ),
+        # a bow-tie is repaired (tests/test_references.py); a spike with no area left is refused
+        (
+            json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]]]})),
+            "not valid",
+        ),
+        (
+            json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], ["a", 1], [1, 0], [0, 0]]]})),
+            "not [x, y]",
+        ),
+        (
+            '{"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Polygon", '
+            '"coordinates": [[[0, 0], [NaN, 1], [1, 0], [0, 0]]]}}]}',
+            "non-finite",
+        ),
+    ],
+)
 def test_bad_geojson_gives_one_line_error(tmp_path: Path, content: str, message: str) -> None:
     path = tmp_path / "bad.geojson"
     path.write_text(content)

@@ -32,8 +32,18 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from hcviz.sim.simulate import simulate
 
     out = tmp_path_factory.mktemp("app-e2e") / "office.mcap"
-    simulate("replica", 2, out, seed=0, pattern="medium", width=320, height=240, workers=2,
-             progress=False, max_sweeps=6)
+    simulate(
+        "replica",
+        2,
+        out,
+        seed=0,
+        pattern="medium",
+        width=320,
+        height=240,
+        workers=2,
+        progress=False,
+        max_sweeps=6,
+    )
     return out
 
 
@@ -101,7 +111,9 @@ def test_lowering_tau_p_lowers_expanded_regions(app: AppHandle, page) -> None:
     want_wide, want_narrow = _expected(app, wide), _expected(app, narrow)
     set_slider_and_time_or_same(page, "τp (m)", 3.0, "expanded regions", want_wide["expanded_regions"])
     assert app.state.params.reasoning.tau_p == 3.0
-    _, line = set_slider_and_time_or_same(page, "τp (m)", 0.0, "expanded regions", want_narrow["expanded_regions"])
+    _, line = set_slider_and_time_or_same(
+        page, "τp (m)", 0.0, "expanded regions", want_narrow["expanded_regions"]
+    )
     assert app.state.params.reasoning.tau_p == 0.0
     assert line == f"expanded regions: {want_narrow['expanded_regions']}"
     assert want_narrow["expanded_regions"] <= want_wide["expanded_regions"]

@@ -175,7 +175,9 @@ def test_export_buttons_write_files(app: AppHandle) -> None:
     regions = json.loads((out / "regions.geojson").read_text())
     assert len(regions["features"]) == app.state.analysis.n_regions
     app.panels.export_summary.value = True
-    assert json.loads((out / "summary.json").read_text())["regions"]["generated"] == app.state.analysis.n_regions
+    assert (
+        json.loads((out / "summary.json").read_text())["regions"]["generated"] == app.state.analysis.n_regions
+    )
 
 
 def test_save_and_load_parameter_buttons(app: AppHandle) -> None:

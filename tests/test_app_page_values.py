@@ -47,35 +47,54 @@ def _outside(root: Path) -> dict[str, bytes]:
     return out
 
 
-numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6).map(float),
-                    st.sampled_from([0.0, -1.0, 1e308, -1e308, 1e-308, 0.5]))
-texts = st.one_of(st.text(max_size=300), st.sampled_from(["../victim", "/etc/passwd", "", "..", "(none)", "ref-1"]))
+numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**6), 10**6).map(float),
+    st.sampled_from([0.0, -1.0, 1e308, -1e308, 1e-308, 0.5]),
+)
+texts = st.one_of(
+    st.text(max_size=300), st.sampled_from(["../victim", "/etc/passwd", "", "..", "(none)", "ref-1"])
+)
 
 
 def _controls(app: AppHandle) -> dict[str, tuple[object, st.SearchStrategy]]:
     p = app.panels
     controls: dict[str, tuple[object, st.SearchStrategy]] = {
         "window": (p.window, st.tuples(numbers, numbers)),
-        "sweep": (p.sweep, st.integers(-10**9, 10**9)),
+        "sweep": (p.sweep, st.integers(-(10**9), 10**9)),
         "first_days": (p.first_days, numbers),
         "label": (p.label, texts),
         "rename_to": (p.rename_to, texts),
         "params_file": (p.params_file, texts),
         "mode": (p.mode, st.one_of(st.sampled_from(["navigate", "draw", "select"]), texts)),
         "selected": (p.selected, texts),
-        "vertex": (p.vertex, st.integers(-10**9, 10**9)),
+        "vertex": (p.vertex, st.integers(-(10**9), 10**9)),
     }
     for key, handle in p.param_handles.items():
         value = handle.value
-        strat = texts if isinstance(value, str) else (st.integers(-10**9, 10**9) if isinstance(value, int) else numbers)
+        strat = (
+            texts
+            if isinstance(value, str)
+            else (st.integers(-(10**9), 10**9) if isinstance(value, int) else numbers)
+        )
         controls[key] = (handle, strat)
     for name, box in p.layer_boxes.items():
         controls[f"layer:{name}"] = (box, st.booleans())
     return controls
 
 
-BUTTONS = ("preset_first", "preset_all", "preset_paper", "save_params", "load_params", "rename", "finish",
-           "undo", "cancel", "reset_params")
+BUTTONS = (
+    "preset_first",
+    "preset_all",
+    "preset_paper",
+    "save_params",
+    "load_params",
+    "rename",
+    "finish",
+    "undo",
+    "cancel",
+    "reset_params",
+)
 
 
 def test_any_page_values_are_reported_not_raised(app: AppHandle) -> None:

@@ -77,10 +77,17 @@ def _cookie(app: AppHandle) -> str:
     return headers["Set-Cookie"].split(";", 1)[0]
 
 
-def _ws(app: AppHandle, *, origin: str | None, headers: dict[str, str] | None = None, path: str = "") -> bytes:
+def _ws(
+    app: AppHandle, *, origin: str | None, headers: dict[str, str] | None = None, path: str = ""
+) -> bytes:
     """Open the app's websocket and return its first message (raises InvalidStatus when refused)."""
-    with connect(f"ws://127.0.0.1:{_port(app)}/{path}", origin=origin, additional_headers=headers or {},
-                 subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+    with connect(
+        f"ws://127.0.0.1:{_port(app)}/{path}",
+        origin=origin,
+        additional_headers=headers or {},
+        subprotocols=[SUBPROTOCOL],
+        open_timeout=10,
+    ) as ws:
         return ws.recv(timeout=10)
 
 
@@ -141,7 +148,10 @@ def test_the_policy_needs_the_token_on_every_interface() -> None:
     ws = {"Host": "demo-room.local:8080", "Upgrade": "websocket", "Origin": "http://demo-room.local:8080"}
     assert policy.check("/", ws)[0] == 403
     assert policy.check("/", {**ws, "Cookie": "hcviz_token_8080=" + "t" * 32})[0] == 0
-    assert policy.check("/", {**ws, "Cookie": "hcviz_token_8080=" + "t" * 32, "Origin": "http://x.example"})[0] == 403
+    assert (
+        policy.check("/", {**ws, "Cookie": "hcviz_token_8080=" + "t" * 32, "Origin": "http://x.example"})[0]
+        == 403
+    )
 
 
 def test_a_busy_port_is_an_error_unless_port_0(app: AppHandle) -> None:
@@ -200,8 +210,23 @@ def _snapshot(root: Path) -> dict[str, tuple[str, bytes | str]]:
     return out
 
 
-HOSTILE_NAMES = ["../victim", "../victim.txt", "/etc/passwd", "/tmp/hcviz-owned", "..", ".", "",
-                 "sub/dir", "..\\victim", ".hidden", "a" * 65, "x\x00y", "~/x", "nul:", "victim\n"]
+HOSTILE_NAMES = [
+    "../victim",
+    "../victim.txt",
+    "/etc/passwd",
+    "/tmp/hcviz-owned",
+    "..",
+    ".",
+    "",
+    "sub/dir",
+    "..\\victim",
+    ".hidden",
+    "a" * 65,
+    "x\x00y",
+    "~/x",
+    "nul:",
+    "victim\n",
+]
 
 
 def test_save_and_load_take_names_not_paths(app: AppHandle, tree: Path) -> None:
@@ -300,6 +325,7 @@ def test_oversized_uploads_are_refused_in_the_browser(app: AppHandle, tree: Path
     before = _snapshot(tree)
     with chromium() as browser:
         page = open_page(browser, app.url, width=1200, height=900, timeout_s=120)
+
         def wait_refusals(n: int) -> None:
             for _ in range(60):
                 if sum("refused" in t for _, t in app.state.messages[n_messages:]) >= n:
@@ -308,7 +334,9 @@ def test_oversized_uploads_are_refused_in_the_browser(app: AppHandle, tree: Path
 
         page.locator('input[type="file"][accept="application/geo+json"]').set_input_files(str(big))
         wait_refusals(1)
-        page.get_by_text("big.geojson: upload of", exact=False).first.wait_for(state="attached", timeout=20000)
+        page.get_by_text("big.geojson: upload of", exact=False).first.wait_for(
+            state="attached", timeout=20000
+        )
         page.locator('input[type="file"][accept="application/json"]').set_input_files(str(long_name))
         wait_refusals(2)
         page.context.close()
@@ -335,8 +363,29 @@ def test_any_name_from_the_page_stays_in_the_folder(tmp_path_factory: pytest.Tem
     (folder / "foreign.params.json").write_text("not parameters")
     outside = {k: v for k, v in _snapshot(root).items() if not k.startswith("rec")}
     params = Params()
-    pieces = st.sampled_from(["..", ".", "/", "\\", "~", "victim", "foreign", ".params.json", "\x00", "\n", " ",
-                              "a", "Z9", "-", "_", "é", "%2e%2e", "/etc/passwd", "rec"])
+    pieces = st.sampled_from(
+        [
+            "..",
+            ".",
+            "/",
+            "\\",
+            "~",
+            "victim",
+            "foreign",
+            ".params.json",
+            "\x00",
+            "\n",
+            " ",
+            "a",
+            "Z9",
+            "-",
+            "_",
+            "é",
+            "%2e%2e",
+            "/etc/passwd",
+            "rec",
+        ]
+    )
     names = st.one_of(st.text(max_size=80), st.lists(pieces, max_size=8).map("".join))
 
     @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -362,8 +411,9 @@ def test_any_name_from_the_page_stays_in_the_folder(tmp_path_factory: pytest.Tem
     check()
 
 
-def test_view_on_a_busy_port_is_one_line_and_exit_2(app: AppHandle, tree: Path,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_view_on_a_busy_port_is_one_line_and_exit_2(
+    app: AppHandle, tree: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from hcviz.cli import main
 
     assert main(["view", str(tree / "rec" / "office.mcap"), "--port", str(_port(app))]) == 2

@@ -86,8 +86,10 @@ def test_window_presets_select_sweeps(state: AppState) -> None:
     assert state.analysis.sweep_ids == sorted(paper)
     state.set_window_days(1.0, 2.0)
     assert state.preset == "custom"
-    assert all(state.t_start + DAY - 1 <= state.sweep_info(i).start_ns * 1e-9 <= state.t_start + 2 * DAY + 1
-               for i in state.selected_sweep_ids())
+    assert all(
+        state.t_start + DAY - 1 <= state.sweep_info(i).start_ns * 1e-9 <= state.t_start + 2 * DAY + 1
+        for i in state.selected_sweep_ids()
+    )
 
 
 def test_tau_p_and_min_area_change_the_regions(state: AppState) -> None:
@@ -126,7 +128,9 @@ def test_unknown_parameter_and_int_rounding(state: AppState) -> None:
     with pytest.raises(KeyError):
         state.set_param("perception.voxel_size", 0.1)
     state.set_param("reasoning.dbscan_min_samples", 3.0)
-    assert state.params.reasoning.dbscan_min_samples == 3 and isinstance(state.params.reasoning.dbscan_min_samples, int)
+    assert state.params.reasoning.dbscan_min_samples == 3 and isinstance(
+        state.params.reasoning.dbscan_min_samples, int
+    )
 
 
 def test_params_save_and_load(state: AppState) -> None:
@@ -175,17 +179,28 @@ def test_cancel_and_too_few_points(state: AppState) -> None:
 
 
 def test_import_and_export_geojson(state: AppState) -> None:
-    fc = {"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"id": "a", "label": "kitchen"},
-         "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]]}}]}
+    fc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"id": "a", "label": "kitchen"},
+                "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]]},
+            }
+        ],
+    }
     assert state.import_reference(json.dumps(fc)) == 1
     assert state.import_reference(fc) == 1  # same id again: renamed, both kept
     assert len(state.book.regions) == 2 and len({r.id for r in state.book.regions}) == 2
     out = state.export_reference()
     assert [f["properties"]["label"] for f in out["features"]] == ["kitchen", "kitchen"]
     with pytest.raises(GeoJSONError, match="expected Polygon"):
-        state.import_reference({"type": "FeatureCollection", "features": [
-            {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}}]})
+        state.import_reference(
+            {
+                "type": "FeatureCollection",
+                "features": [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}}],
+            }
+        )
     assert len(state.book.regions) == 2
 
 

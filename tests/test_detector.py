@@ -62,9 +62,14 @@ def _perfect_regression(box_t: torch.Tensor, box_w: torch.Tensor) -> torch.Tenso
 
 
 def test_encode_decode_round_trip():
-    lab = FrameLabels(np.array([[40, 30, 120, 200], [200, 100, 262, 150], [10, 10, 30, 30]], np.float32),
-                      np.array([0, 1, 0]), np.array([False, False, True]), np.zeros(3, np.float32),
-                      np.zeros(3, np.int64), [])
+    lab = FrameLabels(
+        np.array([[40, 30, 120, 200], [200, 100, 262, 150], [10, 10, 30, 30]], np.float32),
+        np.array([0, 1, 0]),
+        np.array([False, False, True]),
+        np.zeros(3, np.float32),
+        np.zeros(3, np.int64),
+        [],
+    )
     hm, wt, box_t, box_w = encode_targets([lab])
     assert int(hm.eq(1).sum()) == 2  # the ignored box is not a positive ...
     assert wt[0, 0, 3:7, 3:7].max() == 0  # ... and its area carries no loss
@@ -86,8 +91,14 @@ def test_encode_decode_round_trip():
 def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
     """An object cut by the crop stays a positive while its visible pixels reach the evaluation's bar."""
     img = np.zeros((240, 320, 3), np.uint8)
-    lab = FrameLabels(np.array([[0, 50, 100, 150], [250, 50, 320, 150]], np.float32), np.array([0, 1]),
-                      np.array([False, False]), np.zeros(2, np.float32), np.array([40000, 28000]), [])
+    lab = FrameLabels(
+        np.array([[0, 50, 100, 150], [250, 50, 320, 150]], np.float32),
+        np.array([0, 1]),
+        np.array([False, False]),
+        np.zeros(2, np.float32),
+        np.array([40000, 28000]),
+        [],
+    )
     rng = np.random.default_rng(0)
     for _ in range(50):
         _, out = augment(img, lab, rng, (224, 160))
@@ -96,11 +107,19 @@ def test_crop_keeps_cut_objects_positive_while_enough_is_visible():
             frac = (box[2] - box[0]) * (box[3] - box[1]) / full_area
             if frac > 0.3:
                 assert not ign
+
+
 def test_bottom_cut_crops_cut_an_object_at_the_crop_bottom():
     """With bottom_cut, the crop's bottom edge passes through a positive object, as a level robot
     view cuts chairs at the image border; uniform crops do so far less often."""
-    lab = FrameLabels(np.array([[100, 120, 160, 200], [10, 10, 30, 40]], np.float32), np.array([0, 1]),
-                      np.array([False, True]), np.zeros(2, np.float32), np.array([20000, 2400]), [])
+    lab = FrameLabels(
+        np.array([[100, 120, 160, 200], [10, 10, 30, 40]], np.float32),
+        np.array([0, 1]),
+        np.array([False, True]),
+        np.zeros(2, np.float32),
+        np.array([20000, 2400]),
+        [],
+    )
     rng = np.random.default_rng(3)
     for _ in range(200):
         x0, y0 = bottom_cut_origin(lab, rng, (320, 240), (224, 160))
@@ -115,15 +134,23 @@ def test_bottom_cut_crops_cut_an_object_at_the_crop_bottom():
     def cut_at_bottom(p: float) -> float:
         r = np.random.default_rng(0)
         outs = [augment(img, lab, r, (224, 160), bottom_cut=p)[1] for _ in range(300)]
-        return float(np.mean([any(b[3] >= 159.5 and b[1] > 0.5 and not ig for b, ig in zip(o.boxes, o.ignore))
-                              for o in outs]))
+        return float(
+            np.mean(
+                [
+                    any(b[3] >= 159.5 and b[1] > 0.5 and not ig for b, ig in zip(o.boxes, o.ignore))
+                    for o in outs
+                ]
+            )
+        )
 
     assert cut_at_bottom(1.0) > 0.9 and cut_at_bottom(0.0) < 0.7
 
 
 def test_colour_lut_matches_the_float_jitter():
     img = np.random.default_rng(3).integers(0, 256, (40, 50, 3), dtype=np.uint8)
-    assert np.array_equal(colour_lut(100.0, 1.0, np.ones(3), None)[0], np.repeat(np.arange(256)[:, None], 3, 1))
+    assert np.array_equal(
+        colour_lut(100.0, 1.0, np.ones(3), None)[0], np.repeat(np.arange(256)[:, None], 3, 1)
+    )
     mean, contrast, gain, gamma = float(img.mean()), 1.2, np.array([0.8, 1.0, 1.3]), 0.8
     ref = np.clip(((img.astype(np.float64) - mean) * contrast + mean) * gain, 0, 255)
     ref = 255.0 * (ref / 255.0) ** gamma
@@ -135,8 +162,14 @@ def test_colour_lut_matches_the_float_jitter():
 
 def test_augment_noise_comes_from_the_bank_and_is_reproducible():
     img = np.full((240, 320, 3), 128, np.uint8)
-    lab = FrameLabels(np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, bool),
-                      np.zeros(0, np.float32), np.zeros(0, np.int64), [])
+    lab = FrameLabels(
+        np.zeros((0, 4), np.float32),
+        np.zeros(0, np.int64),
+        np.zeros(0, bool),
+        np.zeros(0, np.float32),
+        np.zeros(0, np.int64),
+        [],
+    )
     bank = noise_bank(np.random.default_rng(0))
     assert bank.dtype == np.float32 and abs(float(bank.std()) - 1.0) < 0.01
     a, _ = augment(img, lab, np.random.default_rng(5), (224, 160), bank)
@@ -151,8 +184,16 @@ def test_augment_noise_comes_from_the_bank_and_is_reproducible():
 
 def _one_chair_each(n: int) -> list[FrameLabels]:
     """Labels of ``n`` frames with one unoccluded chair each (for short training runs)."""
-    return [FrameLabels(np.array([[10, 10, 60, 90]], np.float32), np.array([0]), np.array([False]),
-                        np.zeros(1, np.float32), np.array([4000]), [])] * n
+    return [
+        FrameLabels(
+            np.array([[10, 10, 60, 90]], np.float32),
+            np.array([0]),
+            np.array([False]),
+            np.zeros(1, np.float32),
+            np.array([4000]),
+            [],
+        )
+    ] * n
 
 
 def test_train_model_rejects_an_unknown_precision():
@@ -193,15 +234,24 @@ def test_ema_of_the_weights():
     assert info["ema_decay"] == 0.0
     for a, b in zip(last.state_dict().values(), same.state_dict().values()):
         assert torch.allclose(a.float(), b.float(), atol=1e-6)
-    assert any(not torch.allclose(a.float(), c.float(), atol=1e-4)
-               for a, c in zip(last.state_dict().values(), slow.state_dict().values()))
+    assert any(
+        not torch.allclose(a.float(), c.float(), atol=1e-4)
+        for a, c in zip(last.state_dict().values(), slow.state_dict().values())
+    )
 
 
 def test_non_maximum_suppression_per_class():
-    dets = [(0, 0.5, (0, 0, 10, 10)), (0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
+    dets = [
+        (0, 0.5, (0, 0, 10, 10)),
+        (0, 0.9, (1, 0, 11, 10)),
+        (1, 0.8, (0, 0, 10, 10)),
+        (0, 0.7, (30, 30, 40, 40)),
+    ]
     kept = non_maximum_suppression(dets, 0.5)
     # the weaker duplicate chair goes; the person on the same box and the far chair stay
-    assert sorted(kept) == sorted([(0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))])
+    assert sorted(kept) == sorted(
+        [(0, 0.9, (1, 0, 11, 10)), (1, 0.8, (0, 0, 10, 10)), (0, 0.7, (30, 30, 40, 40))]
+    )
     assert len(non_maximum_suppression(dets, 0.95)) == 4
 
 
@@ -222,18 +272,34 @@ def test_fold_batchnorm_is_exact():
 
 
 def test_average_precision_toy():
-    gt = {"boxes": np.array([[0, 0, 10, 10], [20, 20, 40, 40], [50, 50, 60, 60.0]]), "classes": np.array([0, 0, 0]),
-          "ignore": np.array([False, False, True]), "occluded": np.array([0.0, 0.0, 0.0])}
+    gt = {
+        "boxes": np.array([[0, 0, 10, 10], [20, 20, 40, 40], [50, 50, 60, 60.0]]),
+        "classes": np.array([0, 0, 0]),
+        "ignore": np.array([False, False, True]),
+        "occluded": np.array([0.0, 0.0, 0.0]),
+    }
     perfect = [{"dets": [(0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
     assert average_precision(perfect, 0, (-1, 0.6))[0] == pytest.approx(1.0)
     # a detection of the ignored object is not a false positive
-    ign = [{"dets": [(0, 0.95, (50, 50, 60, 60)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
+    ign = [
+        {
+            "dets": [(0, 0.95, (50, 50, 60, 60)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))],
+            "gt": gt,
+        }
+    ]
     assert average_precision(ign, 0, (-1, 0.6))[0] == pytest.approx(1.0)
     # a high-scoring false positive halves the precision at the first recall step
-    fp = [{"dets": [(0, 0.95, (100, 100, 120, 120)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))], "gt": gt}]
+    fp = [
+        {
+            "dets": [(0, 0.95, (100, 100, 120, 120)), (0, 0.9, (0, 0, 10, 10)), (0, 0.8, (20, 20, 40, 40))],
+            "gt": gt,
+        }
+    ]
     ap, n = average_precision(fp, 0, (-1, 0.6))
     assert n == 2 and ap == pytest.approx(2 / 3)
-    assert iou_matrix(np.array([[0, 0, 10, 10.0]]), np.array([[5, 0, 15, 10.0]]))[0, 0] == pytest.approx(1 / 3)
+    assert iou_matrix(np.array([[0, 0, 10, 10.0]]), np.array([[5, 0, 15, 10.0]]))[0, 0] == pytest.approx(
+        1 / 3
+    )
 
 
 def test_weights_errors(tmp_path):
@@ -275,8 +341,15 @@ def test_shipped_detector_finds_objects_in_an_unseen_world():
 
 
 def test_train_detector_smoke(tmp_path):
-    m = train_detector(out_dir=tmp_path / "det", steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache",
-                       batch_size=3, log=lambda *_: None)
+    m = train_detector(
+        out_dir=tmp_path / "det",
+        steps=3,
+        workers=1,
+        n_frames=4,
+        cache_dir=tmp_path / "cache",
+        batch_size=3,
+        log=lambda *_: None,
+    )
     assert (tmp_path / "det" / "weights.pt").is_file() and (tmp_path / "det" / "metrics.json").is_file()
     assert m["training"]["steps"] == 3 and m["training"]["n_frames"] == 4
     assert m["training"]["batch_size"] == 3 and m["training"]["lr"] == pytest.approx(3e-3 * 0.5)
@@ -289,11 +362,17 @@ def test_recalibration_reproduces_the_training_calibration(tmp_path):
     import json
 
     out = tmp_path / "det"
-    m = train_detector(out_dir=out, steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache", log=lambda *_: None)
+    m = train_detector(
+        out_dir=out, steps=3, workers=1, n_frames=4, cache_dir=tmp_path / "cache", log=lambda *_: None
+    )
     broken = {**m, "evaluation": {}}
     (out / "metrics.json").write_text(json.dumps(broken))
-    again = recalibrate_detector(out, workers=1, cache_dir=tmp_path / "cache", smoke=True, log=lambda *_: None)
+    again = recalibrate_detector(
+        out, workers=1, cache_dir=tmp_path / "cache", smoke=True, log=lambda *_: None
+    )
     assert again["training"]["score_calibration"]["power"] == m["training"]["score_calibration"]["power"]
     assert again["evaluation"]["ap50"] == m["evaluation"]["ap50"]
     assert json.loads((out / "metrics.json").read_text())["evaluation"]["frames"] == m["evaluation"]["frames"]
-    assert load_default_detector(out / "weights.pt").score_power == m["training"]["score_calibration"]["power"]
+    assert (
+        load_default_detector(out / "weights.pt").score_power == m["training"]["score_calibration"]["power"]
+    )

@@ -33,8 +33,10 @@ REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 YOLOX = REALDATA / "models" / "yolox_nano" / "yolox_nano.onnx"
 COCO_DIR = REALDATA / "coco"
 COCO_LABELS = COCO_DIR / "instances_person_chair.json"
-needs_yolox = pytest.mark.skipif(not YOLOX.is_file() or not COCO_LABELS.is_file(),
-                                 reason=f"the real YOLOX-nano and COCO dev images are not here ({REALDATA})")
+needs_yolox = pytest.mark.skipif(
+    not YOLOX.is_file() or not COCO_LABELS.is_file(),
+    reason=f"the real YOLOX-nano and COCO dev images are not here ({REALDATA})",
+)
 
 PERSON, CHAIR, CAR = COCO_CLASSES.index("person"), COCO_CLASSES.index("chair"), COCO_CLASSES.index("car")
 S = 320  # input size of the tiny models
@@ -53,13 +55,26 @@ class _Constant(torch.nn.Module):
         return self.out + images.mean() * 0.0
 
 
-def export(path: Path, out: np.ndarray, input_shape=(1, 3, S, S), names: dict | None = None,
-           input_name: str = "images", output_name: str = "output0") -> Path:
+def export(
+    path: Path,
+    out: np.ndarray,
+    input_shape=(1, 3, S, S),
+    names: dict | None = None,
+    input_name: str = "images",
+    output_name: str = "output0",
+) -> Path:
     """An ONNX model that ignores its input and outputs ``out``; ``names``: Ultralytics metadata."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(_Constant(out), (torch.zeros(input_shape),), str(path), input_names=[input_name],
-                          output_names=[output_name], dynamo=False, opset_version=17)
+        torch.onnx.export(
+            _Constant(out),
+            (torch.zeros(input_shape),),
+            str(path),
+            input_names=[input_name],
+            output_names=[output_name],
+            dynamo=False,
+            opset_version=17,
+        )
     if names is not None:
         import onnx
 
@@ -94,10 +109,12 @@ def _check(dets, expected=TRUE, tol=1e-3):
 
 def test_yolov8_layout(tmp_path):
     out = np.zeros((1, 4 + 80, G), np.float32)
-    rows = [*TRUE,
-            (PERSON, 0.5, (12.0, 21.0, 61.0, 89.0)),   # a duplicate of the person: NMS removes it
-            (CAR, 0.95, (120.0, 10.0, 190.0, 40.0)),   # not in the class map: dropped
-            (CHAIR, 0.03, (0.0, 0.0, 50.0, 50.0))]     # under the detector's threshold
+    rows = [
+        *TRUE,
+        (PERSON, 0.5, (12.0, 21.0, 61.0, 89.0)),  # a duplicate of the person: NMS removes it
+        (CAR, 0.95, (120.0, 10.0, 190.0, 40.0)),  # not in the class map: dropped
+        (CHAIR, 0.03, (0.0, 0.0, 50.0, 50.0)),
+    ]  # under the detector's threshold
     for j, (c, s, b) in enumerate(rows):
         out[0, :4, 100 + j] = _centre(b)
         out[0, 4 + c, 100 + j] = s
@@ -126,8 +143,12 @@ def test_yolox_layout_grid_decoding(tmp_path):
         x0, y0, x1, y1 = (v * r for v in b)
         base = {8: 0, 16: (S // 8) ** 2, 32: (S // 8) ** 2 + (S // 16) ** 2}[stride]
         row = base + gy * (S // stride) + gx
-        out[0, row, :4] = [(x0 + x1) / 2 / stride - gx, (y0 + y1) / 2 / stride - gy,
-                           np.log((x1 - x0) / stride), np.log((y1 - y0) / stride)]
+        out[0, row, :4] = [
+            (x0 + x1) / 2 / stride - gx,
+            (y0 + y1) / 2 / stride - gy,
+            np.log((x1 - x0) / stride),
+            np.log((y1 - y0) / stride),
+        ]
         out[0, row, 4] = 1.0
         out[0, row, 5 + c] = s
     det = OnnxDetector(export(tmp_path / "yolox.onnx", out, output_name="output"))
@@ -138,7 +159,12 @@ def test_yolox_layout_grid_decoding(tmp_path):
 def test_rtdetr_layout_normalised_boxes_no_letterbox(tmp_path):
     out = np.zeros((1, 300, 84), np.float32)
     for j, (c, s, (x0, y0, x1, y1)) in enumerate(TRUE):
-        out[0, 7 + j, :4] = [(x0 + x1) / 2 / IMG_W, (y0 + y1) / 2 / IMG_H, (x1 - x0) / IMG_W, (y1 - y0) / IMG_H]
+        out[0, 7 + j, :4] = [
+            (x0 + x1) / 2 / IMG_W,
+            (y0 + y1) / 2 / IMG_H,
+            (x1 - x0) / IMG_W,
+            (y1 - y0) / IMG_H,
+        ]
         out[0, 7 + j, 4 + c] = s
     # RT-DETR is NMS-free: a second, overlapping person query stays
     out[0, 50, :4] = out[0, 7, :4]
@@ -203,10 +229,18 @@ def test_letterbox_matches_the_reference_preprocessing():
 
 def test_wrong_models_give_one_line(tmp_path):
     cases = {
-        "flat.onnx": (export(tmp_path / "flat.onnx", np.zeros((1, 7), np.float32)), r"output \[1, 7\]: expected"),
-        "rank2.onnx": (export(tmp_path / "rank2.onnx", np.zeros((1, 84, G), np.float32), input_shape=(1, 12)),
-                       r"input 'images' \[1, 12\]: expected one image input \[1, 3, H, W\]"),
-        "odd.onnx": (export(tmp_path / "odd.onnx", np.zeros((1, 2101, 85), np.float32)), "expected one output"),
+        "flat.onnx": (
+            export(tmp_path / "flat.onnx", np.zeros((1, 7), np.float32)),
+            r"output \[1, 7\]: expected",
+        ),
+        "rank2.onnx": (
+            export(tmp_path / "rank2.onnx", np.zeros((1, 84, G), np.float32), input_shape=(1, 12)),
+            r"input 'images' \[1, 12\]: expected one image input \[1, 3, H, W\]",
+        ),
+        "odd.onnx": (
+            export(tmp_path / "odd.onnx", np.zeros((1, 2101, 85), np.float32)),
+            "expected one output",
+        ),
     }
     text = tmp_path / "notes.onnx"
     text.write_text("not a model")
@@ -259,16 +293,26 @@ def test_real_yolox_nano_finds_the_people_and_a_chair():
 
     def best_iou(kind: str, cat: int, min_score: float) -> float:
         d = np.array([x.box for x in dets if x.kind == kind and x.score >= min_score]).reshape(-1, 4)
-        g = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
-                      for a in gt if a["category_id"] == cat]).reshape(-1, 4)
+        g = np.array(
+            [
+                [a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
+                for a in gt
+                if a["category_id"] == cat
+            ]
+        ).reshape(-1, 4)
         m = iou_matrix(d, g)
         return float(m.max()) if m.size else 0.0
 
     assert best_iou("person", 1, 0.4) >= 0.5
     # at the pipeline's threshold, at least four people of the photo are found (IoU ≥ 0.5)
     d = np.array([x.box for x in dets if x.kind == "person" and x.score >= 0.4])
-    g = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
-                  for a in gt if a["category_id"] == 1])
+    g = np.array(
+        [
+            [a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
+            for a in gt
+            if a["category_id"] == 1
+        ]
+    )
     assert int(np.sum(iou_matrix(g, d).max(axis=1) >= 0.5)) >= 4
     assert best_iou("chair", 62, 0.2) >= 0.5
 
@@ -277,8 +321,18 @@ def test_real_yolox_nano_finds_the_people_and_a_chair():
 def test_evaluate_detector_command_on_the_dev_images(capsys):
     from hcviz.cli import main
 
-    rc = main(["evaluate-detector", "--images", str(COCO_DIR), "--labels", str(COCO_LABELS),
-               "--detector", f"onnx:{YOLOX}", "--json"])
+    rc = main(
+        [
+            "evaluate-detector",
+            "--images",
+            str(COCO_DIR),
+            "--labels",
+            str(COCO_LABELS),
+            "--detector",
+            f"onnx:{YOLOX}",
+            "--json",
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 0, err
     result = json.loads(out)
@@ -300,8 +354,15 @@ def test_evaluate_detector_bad_input_is_one_line(tmp_path, capsys):
     rc = main(["evaluate-detector", "--images", str(tmp_path), "--labels", str(bad), "--json"])
     err = capsys.readouterr().err
     assert rc == 2 and "labels.json: not COCO labels" in err and err.count("\n") == 1, err
-    bad.write_text(json.dumps({"images": [{"id": 1, "file_name": "x.jpg"}], "annotations": [],
-                               "categories": [{"id": 1, "name": "person"}]}))
+    bad.write_text(
+        json.dumps(
+            {
+                "images": [{"id": 1, "file_name": "x.jpg"}],
+                "annotations": [],
+                "categories": [{"id": 1, "name": "person"}],
+            }
+        )
+    )
     rc = main(["evaluate-detector", "--images", str(tmp_path), "--labels", str(bad)])
     err = capsys.readouterr().err
     assert rc == 2 and "1 of 1 labelled images not found (first: x.jpg)" in err and err.count("\n") == 1, err
@@ -328,14 +389,20 @@ def test_params_detector_fields_and_the_cache_key(tmp_path):
     hashes = {perception_hash(base), perception_hash(onnx), perception_hash(seats)}
     assert len(hashes) == 3
     # the class map is an ONNX setting: the built-in model's key ignores it
-    assert perception_hash(dataclasses.replace(base, detector_classes="person=person")) == perception_hash(base)
+    assert perception_hash(dataclasses.replace(base, detector_classes="person=person")) == perception_hash(
+        base
+    )
     # a params file names the detector; bad values are one line naming the field
     f = tmp_path / "p.json"
-    f.write_text(json.dumps({"perception": {"detector": f"onnx:{model}", "detector_classes": "person=person"}}))
+    f.write_text(
+        json.dumps({"perception": {"detector": f"onnx:{model}", "detector_classes": "person=person"}})
+    )
     assert Params.from_json(f).perception.detector == f"onnx:{model}"
-    for bad, what in [({"detector": "yolo"}, "perception.detector: must be builtin"),
-                      ({"detector": 1}, "perception.detector: must be a string"),
-                      ({"detector_classes": "person"}, "perception.detector_classes: expected CLASS=KIND")]:
+    for bad, what in [
+        ({"detector": "yolo"}, "perception.detector: must be builtin"),
+        ({"detector": 1}, "perception.detector: must be a string"),
+        ({"detector_classes": "person"}, "perception.detector_classes: expected CLASS=KIND"),
+    ]:
         f.write_text(json.dumps({"perception": bad}))
         with pytest.raises(ParamsError, match=what):
             Params.from_json(f)
@@ -351,8 +418,28 @@ def test_process_with_the_onnx_detector_through_the_cli(tmp_path, capsys):
     from hcviz.pipeline import store_for
 
     rec = tmp_path / "tiny.mcap"
-    assert main(["simulate", "--world", "replica", "--days", "1", "--out", str(rec), "--pattern", "medium",
-                 "--width", "320", "--height", "240", "--max-sweeps", "2"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--world",
+                "replica",
+                "--days",
+                "1",
+                "--out",
+                str(rec),
+                "--pattern",
+                "medium",
+                "--width",
+                "320",
+                "--height",
+                "240",
+                "--max-sweeps",
+                "2",
+            ]
+        )
+        == 0
+    )
     onnx = f"onnx:{YOLOX}"
 
     def process(*extra: str) -> dict:

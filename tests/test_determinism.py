@@ -20,8 +20,27 @@ from hcviz.recording.reader import RecordingReader
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small replica recording: 4 medium-pattern sweeps at 320×240 (tables, chairs, people)."""
     out = tmp_path_factory.mktemp("det") / "replica.mcap"
-    rc = main(["simulate", "--world", "replica", "--days", "1", "--out", str(out), "--pattern", "medium",
-               "--width", "320", "--height", "240", "--max-sweeps", "4", "--workers", "1"])
+    rc = main(
+        [
+            "simulate",
+            "--world",
+            "replica",
+            "--days",
+            "1",
+            "--out",
+            str(out),
+            "--pattern",
+            "medium",
+            "--width",
+            "320",
+            "--height",
+            "240",
+            "--max-sweeps",
+            "4",
+            "--workers",
+            "1",
+        ]
+    )
     assert rc == 0
     return out
 
@@ -43,8 +62,9 @@ def test_two_runs_from_scratch_give_byte_identical_outputs(recording: Path, tmp_
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in outputs)
     assert sa.pop("recording") != sb.pop("recording")  # the only field that may differ: the path
     assert sa == sb and sa["processed"] == 4
-    assert (a / "summary.json").read_text().replace(str(a.parent), "") == \
-        (b / "summary.json").read_text().replace(str(b.parent), "")
+    assert (a / "summary.json").read_text().replace(str(a.parent), "") == (
+        b / "summary.json"
+    ).read_text().replace(str(b.parent), "")
 
 
 def test_the_tabletop_stage_gives_the_same_candidates_every_time(recording: Path) -> None:

@@ -12,7 +12,10 @@ from shapely.geometry import Polygon, shape
 from hcviz.cli import main
 
 KEYS = {
-    "perception": {"tables": {"true", "detected", "matched"}, "chairs": {"true", "detections", "clusters", "matched"}},
+    "perception": {
+        "tables": {"true", "detected", "matched"},
+        "chairs": {"true", "detections", "clusters", "matched"},
+    },
     "regions": {"generated", "reference", "reference_covered", "extra", "mean_iou"},
     "density": {"person_detections", "peaks", "within", "near", "outside", "coverage"},
 }
@@ -22,8 +25,25 @@ KEYS = {
 def recording(tmp_path_factory) -> Path:
     """A small replica recording: 6 medium-pattern sweeps at 320×240."""
     out = tmp_path_factory.mktemp("e2e") / "replica.mcap"
-    rc = main(["simulate", "--world", "replica", "--days", "1", "--out", str(out), "--pattern", "medium",
-               "--width", "320", "--height", "240", "--max-sweeps", "6"])
+    rc = main(
+        [
+            "simulate",
+            "--world",
+            "replica",
+            "--days",
+            "1",
+            "--out",
+            str(out),
+            "--pattern",
+            "medium",
+            "--width",
+            "320",
+            "--height",
+            "240",
+            "--max-sweeps",
+            "6",
+        ]
+    )
     assert rc == 0
     return out
 
@@ -106,11 +126,15 @@ def test_bad_inputs_give_one_clear_line(recording, tmp_path, capsys):
     assert rc == 2 and "missing.mcap" in err
     bad_params = tmp_path / "p.json"
     bad_params.write_text('{"reasoning": {"tau_z": 3}}')
-    rc, _, err = _run(capsys, "process", str(recording), "--params", str(bad_params), "--out", str(tmp_path / "y"))
+    rc, _, err = _run(
+        capsys, "process", str(recording), "--params", str(bad_params), "--out", str(tmp_path / "y")
+    )
     assert rc == 2 and "tau_z" in err and "p.json" in err
     not_geojson = tmp_path / "ref.geojson"
-    not_geojson.write_text('{"type": "FeatureCollection", "features": [{"type": "Feature", '
-                           '"geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}}]}')
+    not_geojson.write_text(
+        '{"type": "FeatureCollection", "features": [{"type": "Feature", '
+        '"geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}}]}'
+    )
     rc, _, err = _run(capsys, "evaluate", str(recording), "--reference", str(not_geojson), "--json")
     assert rc == 2 and "ref.geojson" in err and "LineString" in err
     rc, _, err = _run(capsys, "process", str(recording), "--window", "5,1", "--out", str(tmp_path / "z"))
@@ -130,7 +154,10 @@ def test_paper_experiment_report(recording, tmp_path):
     assert numbers["sweeps used (subset)"][1] == 3
     month = result["runs"]["month"]
     assert numbers["tabletops (month)"][1] == month["perception"]["tables"]["detected"]
-    assert f"| tabletops (month) | {PAPER['month_tabletops']} | {month['perception']['tables']['detected']} |" in report
+    assert (
+        f"| tabletops (month) | {PAPER['month_tabletops']} | {month['perception']['tables']['detected']} |"
+        in report
+    )
     for name in ("subset_rooms.png", "subset_density.png", "month_rooms.png", "month_density.png"):
         assert (out / name).stat().st_size > 10_000
         assert f"]({name})" in report

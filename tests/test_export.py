@@ -24,8 +24,9 @@ pytest.importorskip("foxglove")
 
 @pytest.fixture(scope="module")
 def rec(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return synthetic_recording_with_store(tmp_path_factory.mktemp("export") / "rec.mcap", 48, seed=1,
-                                          frames_per_sweep=1, image_size=(32, 24))
+    return synthetic_recording_with_store(
+        tmp_path_factory.mktemp("export") / "rec.mcap", 48, seed=1, frames_per_sweep=1, image_size=(32, 24)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +89,9 @@ def test_sidecar_regions_match_geojson(sidecar: Path, geojson: dict, rec: Path, 
     ents = {e.id: e for e in update.entities}
     features = geojson["features"]
     assert len(features) == analysis.summary["regions"]["generated"] > 0
-    assert {f"region/{f['properties']['id']}" for f in features} == {k for k in ents if k.startswith("region/")}
+    assert {f"region/{f['properties']['id']}" for f in features} == {
+        k for k in ents if k.startswith("region/")
+    }
     assert sum(k.startswith("table/") for k in ents) == analysis.summary["counts"]["tabletops"]
     assert sum(k.startswith("chair_cluster/") for k in ents) == analysis.summary["counts"]["chair_clusters"]
     for f in features:
@@ -100,7 +103,9 @@ def test_sidecar_regions_match_geojson(sidecar: Path, geojson: dict, rec: Path, 
         assert len(top) == len(ring)
         dist = np.linalg.norm(ring[:, None, :] - top[None, :, :2], axis=2)
         assert dist.min(axis=1).max() < 1e-6  # every vertex of the GeoJSON polygon, to 1e-6 m
-        assert np.allclose(top[:, 2], f["properties"]["height"], atol=1e-6) or not np.isfinite(f["properties"]["height"])
+        assert np.allclose(top[:, 2], f["properties"]["height"], atol=1e-6) or not np.isfinite(
+            f["properties"]["height"]
+        )
         assert len(e.triangles[0].points) % 3 == 0 and len(e.triangles[0].points) >= 3 * (2 * len(ring) + 2)
         assert e.texts and f"region {f['properties']['id']}" in e.texts[0].text
         meta = {kv.key: kv.value for kv in e.metadata}
@@ -138,8 +143,12 @@ def test_sidecar_density_is_an_occupancy_grid(sidecar: Path, rec: Path, analysis
     # and a ROS 2 decoder built from the schema text decodes every density message
     with sidecar.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        decoded = [m for _s, _c, _m, m in reader.iter_decoded_messages(topics=[DENSITY_TOPIC, DENSITY_BY_DAY_TOPIC])]
-    assert len(decoded) == 1 + len(msgs[DENSITY_BY_DAY_TOPIC]) and all(m.header.frame_id == "map" for m in decoded)
+        decoded = [
+            m for _s, _c, _m, m in reader.iter_decoded_messages(topics=[DENSITY_TOPIC, DENSITY_BY_DAY_TOPIC])
+        ]
+    assert len(decoded) == 1 + len(msgs[DENSITY_BY_DAY_TOPIC]) and all(
+        m.header.frame_id == "map" for m in decoded
+    )
 
 
 def test_default_output_beside_the_recording(rec: Path) -> None:
@@ -177,17 +186,28 @@ def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], needle:
     assert "\n" not in err and needle in err and "Traceback" not in err, err
 
 
-def test_bad_input_is_one_line(rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_bad_input_is_one_line(
+    rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     _one_line_error(capsys, ["export", str(rec), "--format", "kml"], "unknown format 'kml'")
-    _one_line_error(capsys, ["export", str(rec), "--out", str(tmp_path / "missing" / "x.mcap")], "does not exist")
+    _one_line_error(
+        capsys, ["export", str(rec), "--out", str(tmp_path / "missing" / "x.mcap")], "does not exist"
+    )
     _one_line_error(capsys, ["export", str(rec), "--out", str(rec / "x.mcap")], "cannot write the export")
-    _one_line_error(capsys, ["export", str(rec), "--format", "geojson", "--out", str(rec)], "overwrite the recording")
-    _one_line_error(capsys, ["export", str(tmp_path / "nope.mcap"), "--format", "geojson",
-                             "--out", str(tmp_path / "x.geojson")], "nope.mcap")
+    _one_line_error(
+        capsys, ["export", str(rec), "--format", "geojson", "--out", str(rec)], "overwrite the recording"
+    )
+    _one_line_error(
+        capsys,
+        ["export", str(tmp_path / "nope.mcap"), "--format", "geojson", "--out", str(tmp_path / "x.geojson")],
+        "nope.mcap",
+    )
     monkeypatch.setitem(sys.modules, "rerun", None)  # rerun-sdk not installed
-    _one_line_error(capsys, ["export", str(rec), "--format", "rerun", "--out", str(tmp_path / "x.rrd")],
-                    "pip install 'hcviz[rerun]'")
+    _one_line_error(
+        capsys,
+        ["export", str(rec), "--format", "rerun", "--out", str(tmp_path / "x.rrd")],
+        "pip install 'hcviz[rerun]'",
+    )
     assert not (tmp_path / "x.rrd").exists() and not list(tmp_path.glob(".x.rrd*"))
 
 
@@ -198,8 +218,14 @@ def test_app_export_panel_writes_and_downloads(tmp_path: Path) -> None:
     from tests.support.app_fixtures import ObservedSource
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    handle = build_app(ObservedSource(synthetic_recording_with_store(tmp_path / "app.mcap", 24, seed=2,
-                                                                    frames_per_sweep=1, image_size=(32, 24))), server)
+    handle = build_app(
+        ObservedSource(
+            synthetic_recording_with_store(
+                tmp_path / "app.mcap", 24, seed=2, frames_per_sweep=1, image_size=(32, 24)
+            )
+        ),
+        server,
+    )
     try:
         assert handle.wait_until_processed(60) and handle.state.wait_idle(20)
         sent: list[tuple[str, int]] = []

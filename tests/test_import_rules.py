@@ -59,7 +59,8 @@ def modules(root: Path = ROOT, package: str = PACKAGE) -> dict[str, Path]:
 
 def _is_type_checking(test: ast.expr) -> bool:
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _walk(node: ast.AST, lazy: bool = False, tc: bool = False) -> Iterable[tuple[ast.AST, bool, bool]]:
@@ -179,7 +180,9 @@ def _private(name: str) -> bool:
     return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
 
 
-def private_imports(edges: Iterable[ImportEdge], allowed: frozenset[tuple[str, str]] = frozenset()) -> list[str]:
+def private_imports(
+    edges: Iterable[ImportEdge], allowed: frozenset[tuple[str, str]] = frozenset()
+) -> list[str]:
     """Imports of a private name from another module, or of a private module from outside its
     package; ``allowed``: (importer, name) pairs not reported."""
     out = []
@@ -223,7 +226,7 @@ def test_the_rules_catch_what_they_should(tmp_path: Path) -> None:
         "a.py": "from pkg.b import f\n",
         "b.py": "def f():\n    from pkg import c\n",
         "c.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg.a import x\n"
-                "from .sub import _hidden\n",
+        "from .sub import _hidden\n",
         "d.py": "import pkg.a\nfrom pkg.sub import _impl\nfrom pkg.sub._impl import thing\n",
         "sub/__init__.py": "from ._impl import thing\n_hidden = 1\n",
         "sub/_impl.py": "from pkg.sub import __doc__\nthing = 1\n",

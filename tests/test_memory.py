@@ -28,8 +28,18 @@ from tests.support.memory_data import T0, synthetic_sweep
 
 
 def _obs(sid: int, wp: str, kind: str, t: float, x: float, y: float, poly, **kw) -> Observation:
-    return Observation(kind=kind, sweep_id=sid, waypoint=wp, t=t, x=x, y=y, z=kw.pop("z", 0.5),
-                       score=kw.pop("score", 0.9), polygon=np.asarray(poly, dtype=np.float64).reshape(-1, 2), **kw)
+    return Observation(
+        kind=kind,
+        sweep_id=sid,
+        waypoint=wp,
+        t=t,
+        x=x,
+        y=y,
+        z=kw.pop("z", 0.5),
+        score=kw.pop("score", 0.9),
+        polygon=np.asarray(poly, dtype=np.float64).reshape(-1, 2),
+        **kw,
+    )
 
 
 def _square(cx: float, cy: float, r: float) -> np.ndarray:
@@ -59,17 +69,39 @@ def _random_store(path: Path, n_sweeps: int = 30, seed: int = 3) -> tuple[SQLite
             ang = np.sort(rng.uniform(0, 2 * np.pi, k))
             r = rng.uniform(0.1, 1.5)
             poly = np.stack([x + r * np.cos(ang), y + r * np.sin(ang)], axis=1) + rng.normal(0, 0.2, 2)
-            obs.append(_obs(sid, wp, kind, T0 + sid * 3600 + rng.uniform(0, 60), x, y, poly,
-                            n_points=int(rng.integers(0, 100)), area=float(r), angle_deg=float(rng.uniform(0, 30)),
-                            meta={"i": len(obs)} if rng.random() < 0.5 else {}))
+            obs.append(
+                _obs(
+                    sid,
+                    wp,
+                    kind,
+                    T0 + sid * 3600 + rng.uniform(0, 60),
+                    x,
+                    y,
+                    poly,
+                    n_points=int(rng.integers(0, 100)),
+                    area=float(r),
+                    angle_deg=float(rng.uniform(0, 30)),
+                    meta={"i": len(obs)} if rng.random() < 0.5 else {},
+                )
+            )
         rec = SweepRecord(sid, wp, T0 + sid * 3600, T0 + sid * 3600 + 60, "h1", "done")
         s.write_sweep(rec, obs)
         written += obs
     return s, written
 
 
-def _brute(full, *, kinds=None, t0=None, t1=None, bbox=None, polygon=None, waypoint=None, sweep_ids=None,
-           where="intersects") -> set[int]:
+def _brute(
+    full,
+    *,
+    kinds=None,
+    t0=None,
+    t1=None,
+    bbox=None,
+    polygon=None,
+    waypoint=None,
+    sweep_ids=None,
+    where="intersects",
+) -> set[int]:
     """The same filters as a plain loop over every row with shapely (the reference)."""
     out = set()
     box = None if bbox is None else shapely.box(*bbox)
@@ -173,9 +205,16 @@ def test_query_matches_brute_force(tmp_path: Path) -> None:
     rng = np.random.default_rng(11)
     tq = lambda a, b: (T0 + a * 3600, T0 + b * 3600)  # noqa: E731
     cases: list[dict] = [
-        {}, {"kinds": ["chair"]}, {"kinds": ["chair", "person"]}, {"kinds": ["sofa"]},
-        {"waypoint": "wp2"}, {"waypoint": "nowhere"}, {"sweep_ids": [3, 4, 17]}, {"sweep_ids": []},
-        {"sweep_ids": [3, 4, 17], "kinds": ["tabletop"]}, {"waypoint": "wp1", "kinds": ["person"]},
+        {},
+        {"kinds": ["chair"]},
+        {"kinds": ["chair", "person"]},
+        {"kinds": ["sofa"]},
+        {"waypoint": "wp2"},
+        {"waypoint": "nowhere"},
+        {"sweep_ids": [3, 4, 17]},
+        {"sweep_ids": []},
+        {"sweep_ids": [3, 4, 17], "kinds": ["tabletop"]},
+        {"waypoint": "wp1", "kinds": ["person"]},
     ]
     for _ in range(25):
         x0, y0 = rng.uniform(-6, 22), rng.uniform(-6, 12)
@@ -193,7 +232,9 @@ def test_query_matches_brute_force(tmp_path: Path) -> None:
         cases.append({"t0": t0, "t1": t1} | ({"kinds": ["chair"]} if rng.random() < 0.5 else {}))
         cases.append({"t0": t0} if rng.random() < 0.5 else {"t1": t1})
         poly = shapely.Point(rng.uniform(0, 20), rng.uniform(0, 10)).buffer(rng.uniform(0.5, 5), quad_segs=3)
-        cases.append({"polygon": poly, "sweep_ids": list(range(0, 30, 2))} if rng.random() < 0.3 else {"polygon": poly})
+        cases.append(
+            {"polygon": poly, "sweep_ids": list(range(0, 30, 2))} if rng.random() < 0.3 else {"polygon": poly}
+        )
         cases.append({"polygon": poly, "bbox": bbox})
     n_nonempty = 0
     for c in cases:
@@ -217,7 +258,9 @@ def test_query_matches_brute_force(tmp_path: Path) -> None:
 def test_query_boundaries_are_closed(store: SQLiteStore) -> None:
     rec = SweepRecord(1, "wp", T0, T0 + 60, "h", "done")
     obs = [
-        _obs(1, "wp", "chair", T0 + 10, 0.0, 0.0, _square(-1, 0, 0.5)),  # polygon touches x = -0.5 from the left
+        _obs(
+            1, "wp", "chair", T0 + 10, 0.0, 0.0, _square(-1, 0, 0.5)
+        ),  # polygon touches x = -0.5 from the left
         _obs(1, "wp", "chair", T0 + 20, 3.0, 3.0, _square(3, 3, 0.1)),
         _obs(1, "wp", "person", T0 + 30, 2.0, 1.0, []),  # no polygon: its point counts
     ]
@@ -238,8 +281,13 @@ def test_query_boundaries_are_closed(store: SQLiteStore) -> None:
     assert len(store.query(polygon=tri, where="intersects")) == 1
     assert len(store.query(polygon=np.array([(3.1, 3.0), (5, 2), (5, 5)]))) == 1
     # empty results come back as empty, well-formed batches
-    for b in (store.query(t0=T0 + 100), store.query("sofa"), store.query(bbox=(50, 50, 60, 60)),
-              store.query(t0=T0 + 40, t1=T0 + 30), store.query(polygon=shapely.Polygon())):
+    for b in (
+        store.query(t0=T0 + 100),
+        store.query("sofa"),
+        store.query(bbox=(50, 50, 60, 60)),
+        store.query(t0=T0 + 40, t1=T0 + 30),
+        store.query(polygon=shapely.Polygon()),
+    ):
         assert len(b) == 0 and b.poly_offsets.tolist() == [0] and b.xyz.shape == (0, 3)
     with pytest.raises(ValueError, match="bbox"):
         store.query(bbox=(1, 1, 0, 0))
@@ -300,7 +348,10 @@ def test_invalidate_removes_exactly_other_hashes(store: SQLiteStore) -> None:
 
 
 def test_sweep_records_round_trip(store: SQLiteStore) -> None:
-    recs = [SweepRecord(i, f"wp{i % 2}", T0 + 100 * (5 - i), T0 + 100 * (5 - i) + 50, "h", "done") for i in range(5)]
+    recs = [
+        SweepRecord(i, f"wp{i % 2}", T0 + 100 * (5 - i), T0 + 100 * (5 - i) + 50, "h", "done")
+        for i in range(5)
+    ]
     for r in recs:
         store.write_sweep(r, [])
     assert store.sweeps() == sorted(recs, key=lambda r: r.start_t)
@@ -350,9 +401,17 @@ def test_coverage_resolution_is_fixed_per_store(tmp_path: Path) -> None:
 
 
 def test_reference_regions_history(store: SQLiteStore) -> None:
-    fc = lambda n: {"type": "FeatureCollection", "features": [  # noqa: E731
-        {"type": "Feature", "properties": {"id": i}, "geometry": {"type": "Polygon", "coordinates": [
-            [[0, 0], [1, 0], [1, 1], [0, 0]]]}} for i in range(n)]}
+    fc = lambda n: {  # noqa: E731
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"id": i},
+                "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 0]]]},
+            }
+            for i in range(n)
+        ],
+    }
     assert store.save_reference_regions(fc(1), note="first") == 1
     assert store.save_reference_regions(fc(3), note="three tables") == 2
     assert store.reference_regions() == fc(3)
@@ -420,8 +479,10 @@ def test_newer_schema_is_refused_untouched(tmp_path: Path) -> None:
     c.commit()
     c.close()
     data = _bytes(p)
-    msg = (rf"new\.hcdb: written by schema version {SCHEMA_VERSION + 3}; this hcviz reads up to "
-           rf"{SCHEMA_VERSION}; upgrade hcviz")
+    msg = (
+        rf"new\.hcdb: written by schema version {SCHEMA_VERSION + 3}; this hcviz reads up to "
+        rf"{SCHEMA_VERSION}; upgrade hcviz"
+    )
     for kw in ({}, {"readonly": True}):
         with pytest.raises(StoreError, match=msg):
             SQLiteStore(p, **kw)
@@ -436,7 +497,7 @@ def test_corrupt_store_is_refused_untouched(tmp_path: Path) -> None:
             s.write_sweep(rec, obs, cells)
     raw = bytearray(_bytes(p))
     assert len(raw) > 40 * 4096
-    raw[20 * 4096: 24 * 4096] = np.random.default_rng(1).bytes(4 * 4096)  # garble pages in the middle
+    raw[20 * 4096 : 24 * 4096] = np.random.default_rng(1).bytes(4 * 4096)  # garble pages in the middle
     p.write_bytes(bytes(raw))
     with pytest.raises(StoreError, match=r"c\.hcdb: corrupt"):
         SQLiteStore(p)
@@ -487,9 +548,15 @@ def test_fetch_falls_back_to_rows_when_the_concatenation_is_off(store: SQLiteSto
         rec, obs, cells = synthetic_sweep(sid, 40)
         store.write_sweep(rec, obs, cells)
     want = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
-    monkeypatch.setattr(sq, "COLUMNS", "count(*), sum(length(o.poly)), x'00', CAST(group_concat(o.poly, '') AS BLOB)")
+    monkeypatch.setattr(
+        sq, "COLUMNS", "count(*), sum(length(o.poly)), x'00', CAST(group_concat(o.poly, '') AS BLOB)"
+    )
     got = store.query("chair", bbox=(0, 0, 30, 30), t0=0)
-    assert len(want) > 10 and np.array_equal(got.id, want.id) and np.array_equal(got.poly_coords, want.poly_coords)
+    assert (
+        len(want) > 10
+        and np.array_equal(got.id, want.id)
+        and np.array_equal(got.poly_coords, want.poly_coords)
+    )
 
 
 def test_threads_share_one_store(store: SQLiteStore) -> None:

@@ -23,9 +23,26 @@ def _write_until_killed(path: Path, first: int, after: int, phase: float) -> lis
     """Start the writer, SIGKILL it ``phase`` of a sweep's duration after ``after`` sweeps
     reported their commit (so that successive rounds kill it at different points of a sweep)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.support.memory_data", "write", str(path), "--first", str(first),
-         "--sweeps", "100000", "--per-sweep", str(PER_SWEEP), "--slow", "0.01"],
-        stdout=subprocess.PIPE, text=True, env=os.environ | {"PYTHONUNBUFFERED": "1"}, cwd=ROOT)
+        [
+            sys.executable,
+            "-m",
+            "tests.support.memory_data",
+            "write",
+            str(path),
+            "--first",
+            str(first),
+            "--sweeps",
+            "100000",
+            "--per-sweep",
+            str(PER_SWEEP),
+            "--slow",
+            "0.01",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        cwd=ROOT,
+    )
     committed: list[int] = []
     stamps: list[float] = []
     assert proc.stdout is not None
@@ -69,7 +86,23 @@ def test_sigkill_mid_write_then_resume(tmp_path: Path) -> None:
         committed += _write_until_killed(p, first, after=3, phase=phase)
         assert Path(f"{p}-wal").exists()  # the kill left a hot WAL behind
         counts = _check(p, committed, readonly=rnd % 2 == 0)  # the app can open it right away
-    subprocess.run([sys.executable, "-m", "tests.support.memory_data", "write", str(p), "--first", str(len(counts)),
-                    "--sweeps", "3", "--per-sweep", str(PER_SWEEP)], check=True, capture_output=True, cwd=ROOT)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tests.support.memory_data",
+            "write",
+            str(p),
+            "--first",
+            str(len(counts)),
+            "--sweeps",
+            "3",
+            "--per-sweep",
+            str(PER_SWEEP),
+        ],
+        check=True,
+        capture_output=True,
+        cwd=ROOT,
+    )
     final = _check(p, committed, readonly=False)
     assert len(final) == len(counts) + 3

@@ -20,7 +20,9 @@ from hcviz.io_util import dumps_json
 from hcviz.params import SECTIONS, Params
 from tests.support.app_fixtures import synthetic_recording_with_store
 
-SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 
 
 def strict_loads(text: str):
@@ -32,12 +34,20 @@ def strict_loads(text: str):
 
 # Values a careless or hostile params file holds: plausible numbers, edge numbers, wrong types, junk.
 junk = st.recursive(
-    st.none() | st.booleans() | st.text(max_size=8) | st.integers() | st.floats(allow_nan=True, allow_infinity=True),
+    st.none()
+    | st.booleans()
+    | st.text(max_size=8)
+    | st.integers()
+    | st.floats(allow_nan=True, allow_infinity=True),
     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
     max_leaves=6,
 )
-numbers = (st.floats(-10, 10) | st.integers(-5, 200) | st.sampled_from([0, 0.0, -0.0, 1e-9, 1e300, -1e300, 2 ** 70])
-           | st.floats(allow_nan=True, allow_infinity=True))
+numbers = (
+    st.floats(-10, 10)
+    | st.integers(-5, 200)
+    | st.sampled_from([0, 0.0, -0.0, 1e-9, 1e300, -1e300, 2**70])
+    | st.floats(allow_nan=True, allow_infinity=True)
+)
 choices = st.sampled_from(["scale", "buffer", "all", "nearest", "bogus", ""])
 FIELDS = {name: [f.name for f in dataclasses.fields(cls)] for name, cls in SECTIONS.items()}
 
@@ -105,9 +115,15 @@ def app_state(tmp_path_factory: pytest.TempPathFactory):
     state.stop()
 
 
-page_values = (st.floats(allow_nan=True, allow_infinity=True) | st.integers(-10, 20) | st.booleans()
-               | st.text(max_size=8) | st.none() | st.sampled_from(["scale", "buffer", 1e308, -0.0, 2 ** 64])
-               | st.lists(st.integers(), max_size=2))
+page_values = (
+    st.floats(allow_nan=True, allow_infinity=True)
+    | st.integers(-10, 20)
+    | st.booleans()
+    | st.text(max_size=8)
+    | st.none()
+    | st.sampled_from(["scale", "buffer", 1e308, -0.0, 2**64])
+    | st.lists(st.integers(), max_size=2)
+)
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -136,12 +152,21 @@ def test_recompute_still_works_after_random_page_values(app_state: AppState) -> 
 
 
 json_trees = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=5)
-    | st.floats(allow_nan=True, allow_infinity=True).map(np.float64) | st.integers(-100, 100).map(np.int64)
-    | st.floats(allow_nan=True, allow_infinity=True, width=32).map(np.float32) | st.booleans().map(np.bool_),
-    lambda inner: (st.lists(inner, max_size=4) | st.tuples(inner, inner)
-                   | st.dictionaries(st.text(max_size=4), inner, max_size=4)
-                   | st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4).map(np.array)),
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=5)
+    | st.floats(allow_nan=True, allow_infinity=True).map(np.float64)
+    | st.integers(-100, 100).map(np.int64)
+    | st.floats(allow_nan=True, allow_infinity=True, width=32).map(np.float32)
+    | st.booleans().map(np.bool_),
+    lambda inner: (
+        st.lists(inner, max_size=4)
+        | st.tuples(inner, inner)
+        | st.dictionaries(st.text(max_size=4), inner, max_size=4)
+        | st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4).map(np.array)
+    ),
     max_leaves=12,
 )
 

@@ -57,30 +57,71 @@ def store_state(rec: Path) -> tuple[list, int]:
 # Each defect of the issues: (file name, file content, what the one line must say).
 BAD_FILES = [
     ("stride.json", {"perception": {"depth_stride": 0}}, "perception.depth_stride: must be >= 1 (got 0)"),
-    ("range.json", {"perception": {"max_range": "abc"}}, "perception.max_range: must be a number (got 'abc')"),
+    (
+        "range.json",
+        {"perception": {"max_range": "abc"}},
+        "perception.max_range: must be a number (got 'abc')",
+    ),
     ("eps.json", {"reasoning": {"dbscan_eps": 0}}, "reasoning.dbscan_eps: must be > 0 (got 0)"),
     ("taup.json", {"reasoning": {"tau_p": -1}}, "reasoning.tau_p: must be >= 0 (got -1)"),
     ("inf.json", '{"reasoning": {"tau_p": Infinity}}', "reasoning.tau_p: must be finite"),
     ("nan.json", '{"density": {"sigma2": NaN}}', "density.sigma2: must be finite"),
     ("ninf.json", '{"table_rules": {"min_area": -Infinity}}', "table_rules.min_area: must be finite"),
-    ("mode.json", {"reasoning": {"tau_e_mode": "bogus"}},
-     "reasoning.tau_e_mode: must be one of 'scale', 'buffer' (got 'bogus')"),
-    ("samples.json", {"reasoning": {"dbscan_min_samples": -3}}, "reasoning.dbscan_min_samples: must be >= 1 (got -3)"),
-    ("voxel.json", {"perception": {"voxel_size": "abc"}}, "perception.voxel_size: must be a number (got 'abc')"),
-    ("issue15.json", {"reasoning": {"tau_e_mode": "bogus", "dbscan_min_samples": -3},
-                      "perception": {"voxel_size": "abc"}}, "perception.voxel_size: must be a number"),
+    (
+        "mode.json",
+        {"reasoning": {"tau_e_mode": "bogus"}},
+        "reasoning.tau_e_mode: must be one of 'scale', 'buffer' (got 'bogus')",
+    ),
+    (
+        "samples.json",
+        {"reasoning": {"dbscan_min_samples": -3}},
+        "reasoning.dbscan_min_samples: must be >= 1 (got -3)",
+    ),
+    (
+        "voxel.json",
+        {"perception": {"voxel_size": "abc"}},
+        "perception.voxel_size: must be a number (got 'abc')",
+    ),
+    (
+        "issue15.json",
+        {"reasoning": {"tau_e_mode": "bogus", "dbscan_min_samples": -3}, "perception": {"voxel_size": "abc"}},
+        "perception.voxel_size: must be a number",
+    ),
     ("section.json", {"reasoning": 5}, "reasoning: must be an object of parameters (got 5)"),
     ("list.json", [1, 2], "must be an object of sections"),
     ("unknown.json", {"reasoning": {"tau_q": 1}}, "reasoning.tau_q: unknown parameter"),
-    ("nested.json", {"perception": {"max_range": {"a": [1, {"b": None}]}}}, "perception.max_range: must be a number"),
-    ("bool.json", {"perception": {"depth_stride": True}}, "perception.depth_stride: must be an integer (got True)"),
-    ("frac.json", {"perception": {"depth_stride": 2.5}}, "perception.depth_stride: must be an integer (got 2.5)"),
-    ("huge.json", {"perception": {"ransac_iterations": 10 ** 30}}, "perception.ransac_iterations: must be <= 100000"),
-    ("hugefloat.json", {"reasoning": {"tau_p": 10 ** 400}}, "reasoning.tau_p: must be a finite number"),
-    ("order.json", {"table_rules": {"min_height": 1.5, "max_height": 1.0}},
-     "table_rules.min_height: must be <= table_rules.max_height (1) (got 1.5)"),
+    (
+        "nested.json",
+        {"perception": {"max_range": {"a": [1, {"b": None}]}}},
+        "perception.max_range: must be a number",
+    ),
+    (
+        "bool.json",
+        {"perception": {"depth_stride": True}},
+        "perception.depth_stride: must be an integer (got True)",
+    ),
+    (
+        "frac.json",
+        {"perception": {"depth_stride": 2.5}},
+        "perception.depth_stride: must be an integer (got 2.5)",
+    ),
+    (
+        "huge.json",
+        {"perception": {"ransac_iterations": 10**30}},
+        "perception.ransac_iterations: must be <= 100000",
+    ),
+    ("hugefloat.json", {"reasoning": {"tau_p": 10**400}}, "reasoning.tau_p: must be a finite number"),
+    (
+        "order.json",
+        {"table_rules": {"min_height": 1.5, "max_height": 1.0}},
+        "table_rules.min_height: must be <= table_rules.max_height (1) (got 1.5)",
+    ),
     ("notjson.json", "{nope", "not a parameter file (not JSON"),
-    ("digits.json", '{"reasoning": {"dbscan_min_samples": 1' + "0" * 5000 + "}}", "not a parameter file (not JSON"),
+    (
+        "digits.json",
+        '{"reasoning": {"dbscan_min_samples": 1' + "0" * 5000 + "}}",
+        "not a parameter file (not JSON",
+    ),
     ("deep.json", "[" * 100_000, "not a parameter file"),
     ("binary.json", b"\xff\xfe\x00{", "not a parameter file (not UTF-8 JSON)"),
     ("bad.toml", "[reasoning]\ndbscan_eps = 0\n", "reasoning.dbscan_eps: must be > 0 (got 0)"),
@@ -107,7 +148,8 @@ def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, s
 
 @pytest.mark.parametrize(("name", "content", "message"), BAD_FILES, ids=[b[0] for b in BAD_FILES])
 def test_bad_params_file_is_one_line_naming_file_and_field_before_the_store_is_touched(
-        rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, content, message: str) -> None:
+    rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, content, message: str
+) -> None:
     bad = write(tmp_path / name, content)
     before = store_state(rec)
     out = tmp_path / "out"
@@ -124,7 +166,9 @@ def test_bad_params_file_is_one_line_naming_file_and_field_before_the_store_is_t
     assert rc == 2 and err2 == err
 
 
-def test_oversized_params_file_is_refused_unread(rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_oversized_params_file_is_refused_unread(
+    rec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     big = tmp_path / "big.json"
     big.write_text('{"reasoning": {"tau_p": 1.0' + " " * (2 << 20) + "}}")
     rc, err = run_cli(capsys, ["process", str(rec), "--params", str(big), "--out", str(tmp_path / "out")])
@@ -137,18 +181,22 @@ def test_missing_or_folder_params_file(rec: Path, tmp_path: Path, capsys: pytest
         assert rc == 2 and err.count("\n") == 1 and f"{path}: " in err and what in err, err
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--sweeps", "0"], "--sweeps: must be an integer >= 1 (got 0)"),
-    (["--sweeps", "-2"], "--sweeps: must be an integer >= 1 (got -2)"),
-    (["--window", "nan,10"], "window: 'nan' is not a finite time"),
-    (["--window", "0,inf"], "window: 'inf' is not a finite time"),
-    (["--window", "0,1e999"], "not a finite time"),
-    (["--window", "10,0"], "is before start"),
-    (["--window", "1,2,3"], "expected T0,T1"),
-    (["--sweeps", "2", "--window", "0,10"], "not both"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--sweeps", "0"], "--sweeps: must be an integer >= 1 (got 0)"),
+        (["--sweeps", "-2"], "--sweeps: must be an integer >= 1 (got -2)"),
+        (["--window", "nan,10"], "window: 'nan' is not a finite time"),
+        (["--window", "0,inf"], "window: 'inf' is not a finite time"),
+        (["--window", "0,1e999"], "not a finite time"),
+        (["--window", "10,0"], "is before start"),
+        (["--window", "1,2,3"], "expected T0,T1"),
+        (["--sweeps", "2", "--window", "0,10"], "not both"),
+    ],
+)
 def test_bad_selection_is_refused_before_the_recording_is_read(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
     missing = tmp_path / "nothing.mcap"  # never opened: the options fail first
     rc, err = run_cli(capsys, ["process", str(missing), *args, "--out", str(tmp_path / "out")])
     assert rc == 2 and "Traceback" not in err and err.count("\n") == 1 and message in err, err
@@ -165,8 +213,10 @@ def test_select_sweeps_validates_even_without_sweeps() -> None:
 
 def test_good_toml_and_json_files_read_the_same(tmp_path: Path) -> None:
     toml = tmp_path / "p.toml"
-    toml.write_text('[reasoning]\ntau_p = 0.4\ntau_e_mode = "buffer"\ndbscan_min_samples = 3\n'
-                    "[perception]\ndepth_stride = 1\n")
+    toml.write_text(
+        '[reasoning]\ntau_p = 0.4\ntau_e_mode = "buffer"\ndbscan_min_samples = 3\n'
+        "[perception]\ndepth_stride = 1\n"
+    )
     p = Params.from_json(toml)
     assert p.reasoning.tau_p == 0.4 and p.reasoning.tau_e_mode == "buffer" and p.perception.depth_stride == 1
     p.to_json(tmp_path / "p.json")
@@ -206,20 +256,35 @@ def test_bounds_admit_the_defaults_and_every_slider_range() -> None:
             assert check_value(kind, f.metadata, v)[1] is None, (spec.key, v)
 
 
-@pytest.mark.parametrize(("key", "value", "message"), [
-    ("reasoning.dbscan_min_samples", 0, "DBSCAN min: reasoning.dbscan_min_samples: must be >= 1 (got 0)"),
-    ("reasoning.tau_e", float("nan"), "τe (expand): reasoning.tau_e: must be finite (got nan)"),
-    ("reasoning.tau_e", float("inf"), "reasoning.tau_e: must be finite"),
-    ("reasoning.tau_p", 3.5, "τp (m): reasoning.tau_p: must be <= 3 (got 3.5)"),
-    ("reasoning.dbscan_eps", 0.0, "reasoning.dbscan_eps: must be >= 0.05 (got 0.0)"),
-    ("reasoning.dbscan_min_samples", 2.5, "must be an integer (got 2.5)"),
-    ("reasoning.tau_e_mode", "bogus", "τe reading: reasoning.tau_e_mode: must be one of 'scale', 'buffer'"),
-    ("reasoning.tau_e_mode", 1, "must be one of"),
-    ("density.sigma2", "abc", "density.sigma2: must be a number (got 'abc')"),
-    ("density.sigma2", True, "must be a number (got True)"),
-    ("table_rules.min_height", 1.5, "Table min h (m): table_rules.min_height: must be <= table_rules.max_height"),
-    ("table_rules.max_height", 0.5, "Table max h (m): table_rules.min_height: must be <= table_rules.max_height"),
-])
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("reasoning.dbscan_min_samples", 0, "DBSCAN min: reasoning.dbscan_min_samples: must be >= 1 (got 0)"),
+        ("reasoning.tau_e", float("nan"), "τe (expand): reasoning.tau_e: must be finite (got nan)"),
+        ("reasoning.tau_e", float("inf"), "reasoning.tau_e: must be finite"),
+        ("reasoning.tau_p", 3.5, "τp (m): reasoning.tau_p: must be <= 3 (got 3.5)"),
+        ("reasoning.dbscan_eps", 0.0, "reasoning.dbscan_eps: must be >= 0.05 (got 0.0)"),
+        ("reasoning.dbscan_min_samples", 2.5, "must be an integer (got 2.5)"),
+        (
+            "reasoning.tau_e_mode",
+            "bogus",
+            "τe reading: reasoning.tau_e_mode: must be one of 'scale', 'buffer'",
+        ),
+        ("reasoning.tau_e_mode", 1, "must be one of"),
+        ("density.sigma2", "abc", "density.sigma2: must be a number (got 'abc')"),
+        ("density.sigma2", True, "must be a number (got True)"),
+        (
+            "table_rules.min_height",
+            1.5,
+            "Table min h (m): table_rules.min_height: must be <= table_rules.max_height",
+        ),
+        (
+            "table_rules.max_height",
+            0.5,
+            "Table max h (m): table_rules.min_height: must be <= table_rules.max_height",
+        ),
+    ],
+)
 def test_with_param_refuses_bad_control_values(key: str, value, message: str) -> None:
     p = Params()
     with pytest.raises(ParamsError) as exc:
@@ -233,8 +298,11 @@ def test_set_param_changes_nothing_on_a_bad_value(tmp_path: Path) -> None:
     seen: list = []
     st.on("params", lambda p: seen.append(p))
     before = st.params
-    for key, value in [("reasoning.dbscan_min_samples", 0), ("reasoning.tau_e", float("nan")),
-                       ("reasoning.tau_e_mode", "bogus")]:
+    for key, value in [
+        ("reasoning.dbscan_min_samples", 0),
+        ("reasoning.tau_e", float("nan")),
+        ("reasoning.tau_e_mode", "bogus"),
+    ]:
         with pytest.raises(ParamsError):
             st.set_param(key, value)
     assert st.params is before and seen == []
@@ -272,8 +340,9 @@ def test_outputs_are_strict_json(rec: Path, tmp_path: Path, capsys: pytest.Captu
     capsys.readouterr()
     for f in ("summary.json", "regions.geojson"):
         strict_loads((out / f).read_text())
-    text = dumps_json({"a": float("nan"), "b": [np.float32("inf"), np.arange(2)], "c": np.int64(3),
-                       "d": (1.5, -math.inf)})
+    text = dumps_json(
+        {"a": float("nan"), "b": [np.float32("inf"), np.arange(2)], "c": np.int64(3), "d": (1.5, -math.inf)}
+    )
     assert strict_loads(text) == {"a": None, "b": [None, [0, 1]], "c": 3, "d": [1.5, None]}
     with pytest.raises(TypeError):
         dumps_json({}, allow_nan=True)

@@ -67,7 +67,7 @@ def test_depth_hole_gives_none_with_reason():
     box = _bbox(ids, 2)
     holed = depth.copy()
     u0, v0, u1, v1 = (int(c) for c in box)
-    holed[v0:v1 + 1, u0:u1 + 1] = np.nan
+    holed[v0 : v1 + 1, u0 : u1 + 1] = np.nan
     reasons: list[str] = []
     assert lift_box(box, holed, INTR, t, "chair", PARAMS, reasons) is None
     assert reasons and "depth" in reasons[0]

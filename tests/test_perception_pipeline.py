@@ -56,7 +56,9 @@ def test_all_chair_detections_stored_and_lifted(sweep_and_detector):
     chairs = [o for o in res.observations if o.kind == "chair"]
     # one per frame whose box is inside the image (low-score duplicates are dropped by the threshold);
     # border boxes are dropped with a warning
-    dropped = sum(int(m.group(1)) for w in res.warnings for m in [re.match(r"(\d+) chair box not lifted", w)] if m)
+    dropped = sum(
+        int(m.group(1)) for w in res.warnings for m in [re.match(r"(\d+) chair box not lifted", w)] if m
+    )
     assert len(chairs) >= 2
     assert len(chairs) + dropped == len(det.script)
     truth = np.array([0.425, -1.675])
@@ -89,8 +91,10 @@ def test_bad_frames_warn_and_the_rest_is_processed(sweep_and_detector):
     f2 = bad.frames[2]
     f2.depth = f2.depth.copy()
     f2.depth[100:140, 100:140] = np.nan
-    det.script[id(f2.color)] = [Detection("chair", 0.8, (100.0, 100.0, 139.0, 139.0)),
-                                Detection("person", 0.8, (0.0, 50.0, 40.0, 200.0))]
+    det.script[id(f2.color)] = [
+        Detection("chair", 0.8, (100.0, 100.0, 139.0, 139.0)),
+        Detection("person", 0.8, (0.0, 50.0, 40.0, 200.0)),
+    ]
     try:
         res = SweepPerception(PerceptionParams(), det).process(bad)
     finally:

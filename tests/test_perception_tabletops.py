@@ -56,7 +56,9 @@ def test_floor_is_a_candidate_that_the_rules_reject(candidates):
     kept = apply_table_rules(obs, TableRules())
     assert all(abs(o.z) > 0.5 for o in kept)
     heights = sorted(round(o.z, 2) for o in kept)
-    assert len(kept) == 3, heights  # two desks + meeting table; safebox (0.5 m) and block (0.9 m, 0.2 m²) rejected
+    assert len(kept) == 3, (
+        heights
+    )  # two desks + meeting table; safebox (0.5 m) and block (0.9 m, 0.2 m²) rejected
     assert _near(obs, -2.2, 1.9, 0.5), "safebox top is stored as a candidate"
 
 

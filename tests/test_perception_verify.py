@@ -101,11 +101,19 @@ def sim_scene():
     world = World("verify-room", [Room("R", "office", rect(-3, -3, 3, 3))], walls, [desk], [])
     intr = CameraIntrinsics.xtion()
     r = OfficeRenderer(world, intr, seed=1, clutter=False)
-    r.set_state(SceneState(1772452800.0, (ChairState("c1", 1.7, 1.3, np.pi / 2, "desk1", "p2"),),
-                           (PersonState("p1", -0.6, 1.6, -np.pi / 2, "standing", None, "walking"),
-                            PersonState("p2", 1.7, 1.3, np.pi / 2, "sitting", "c1", "desk"))))
-    T = make_pose(rot_z(np.radians(90.0)) @ rot_y(np.radians(15.0)), [0.3, -1.5, 1.6]) @ \
-        make_pose(R_LINK_OPTICAL, [0, 0, 0])
+    r.set_state(
+        SceneState(
+            1772452800.0,
+            (ChairState("c1", 1.7, 1.3, np.pi / 2, "desk1", "p2"),),
+            (
+                PersonState("p1", -0.6, 1.6, -np.pi / 2, "standing", None, "walking"),
+                PersonState("p2", 1.7, 1.3, np.pi / 2, "sitting", "c1", "desk"),
+            ),
+        )
+    )
+    T = make_pose(rot_z(np.radians(90.0)) @ rot_y(np.radians(15.0)), [0.3, -1.5, 1.6]) @ make_pose(
+        R_LINK_OPTICAL, [0, 0, 0]
+    )
     res = r.render(T, rng=np.random.default_rng(0))
     boxes = {b["id"]: b["box"] for b in r.boxes(res)}
     return res.depth, intr, T, boxes
@@ -168,8 +176,16 @@ def test_picture_on_the_wall_is_rejected():
 
 
 def test_flat_vertical_rule_and_disabled_verification():
-    stats = {k: 0.0 for k in STAT_NAMES} | {"n": 500, "range": 2.0, "bottom": 0.05, "top": 1.7, "height": 1.65,
-                                            "width": 0.6, "plane_rms": 0.004, "plane_tilt_deg": 3.0}
+    stats = {k: 0.0 for k in STAT_NAMES} | {
+        "n": 500,
+        "range": 2.0,
+        "bottom": 0.05,
+        "top": 1.7,
+        "height": 1.65,
+        "width": 0.6,
+        "plane_rms": 0.004,
+        "plane_tilt_deg": 3.0,
+    }
     ok, why = decide("person", stats, VP)
     assert not ok and why == "flat vertical surface"
     ok, _ = decide("person", stats | {"plane_rms": 0.08}, VP)
@@ -184,17 +200,35 @@ def test_flat_vertical_rule_and_disabled_verification():
 
 
 def _det(kind: str, x: float, stats: dict) -> Observation:
-    return Observation(kind=kind, sweep_id=1, waypoint="w", t=0.0, x=x, y=0.0, z=0.9, score=0.9,
-                       polygon=np.array([[x - 0.2, -0.2], [x + 0.2, -0.2], [x + 0.2, 0.2], [x - 0.2, 0.2]]),
-                       meta={"verify": stats})
+    return Observation(
+        kind=kind,
+        sweep_id=1,
+        waypoint="w",
+        t=0.0,
+        x=x,
+        y=0.0,
+        z=0.9,
+        score=0.9,
+        polygon=np.array([[x - 0.2, -0.2], [x + 0.2, -0.2], [x + 0.2, 0.2], [x - 0.2, 0.2]]),
+        meta={"verify": stats},
+    )
 
 
 def test_threshold_change_refilters_stored_detections_without_perception():
-    base = {k: 0.0 for k in STAT_NAMES} | {"n": 800, "range": 2.0, "height": 0.8, "width": 0.4, "plane_rms": 0.06,
-                                           "plane_tilt_deg": 10.0, "top_fill": 0.3}
-    obs = [_det("person", 0.0, base | {"bottom": 0.05, "top": 1.7}),   # standing
-           _det("person", 2.0, base | {"bottom": 0.7, "top": 1.3}),    # seated, chair back hiding the seat
-           _det("chair", 4.0, base | {"bottom": 0.1, "top": 0.9})]
+    base = {k: 0.0 for k in STAT_NAMES} | {
+        "n": 800,
+        "range": 2.0,
+        "height": 0.8,
+        "width": 0.4,
+        "plane_rms": 0.06,
+        "plane_tilt_deg": 10.0,
+        "top_fill": 0.3,
+    }
+    obs = [
+        _det("person", 0.0, base | {"bottom": 0.05, "top": 1.7}),  # standing
+        _det("person", 2.0, base | {"bottom": 0.7, "top": 1.3}),  # seated, chair back hiding the seat
+        _det("chair", 4.0, base | {"bottom": 0.1, "top": 0.9}),
+    ]
     batch = ObservationBatch.from_observations(obs)
     stats = np.stack([stats_row(o.meta["verify"]) for o in obs])
     vb, codes = apply_verification(batch, stats, VP)
@@ -212,10 +246,19 @@ def test_app_slider_refilters_without_perception(tmp_path):
     from hcviz.memory import SweepRecord
     from hcviz.memory.sqlite import SQLiteStore
 
-    base = {k: 0.0 for k in STAT_NAMES} | {"n": 800, "range": 2.0, "height": 0.8, "width": 0.4, "plane_rms": 0.06,
-                                           "plane_tilt_deg": 10.0, "top_fill": 0.3}
-    obs = [_det("person", 0.0, base | {"bottom": 0.05, "top": 1.7}),
-           _det("person", 2.0, base | {"bottom": 0.7, "top": 1.3})]
+    base = {k: 0.0 for k in STAT_NAMES} | {
+        "n": 800,
+        "range": 2.0,
+        "height": 0.8,
+        "width": 0.4,
+        "plane_rms": 0.06,
+        "plane_tilt_deg": 10.0,
+        "top_fill": 0.3,
+    }
+    obs = [
+        _det("person", 0.0, base | {"bottom": 0.05, "top": 1.7}),
+        _det("person", 2.0, base | {"bottom": 0.7, "top": 1.3}),
+    ]
     params = Params()
 
     class Source:
@@ -226,9 +269,18 @@ def test_app_slider_refilters_without_perception(tmp_path):
             store = SQLiteStore(self.path)
             from hcviz.params import perception_hash
 
-            store.write_sweep(SweepRecord(sweep_id=1, waypoint="w", start_t=0.0, end_t=1.0,
-                                          params_hash=perception_hash(params.perception), status="done"),
-                              obs, np.zeros((1, 2), np.int32))
+            store.write_sweep(
+                SweepRecord(
+                    sweep_id=1,
+                    waypoint="w",
+                    start_t=0.0,
+                    end_t=1.0,
+                    params_hash=perception_hash(params.perception),
+                    status="done",
+                ),
+                obs,
+                np.zeros((1, 2), np.int32),
+            )
             store.close()
             self.processed = 0
 
@@ -259,7 +311,9 @@ def test_app_slider_refilters_without_perception(tmp_path):
 def test_params_section_validates():
     with pytest.raises(ParamsError, match=r"verification\.plane_max_rms: must be >= 0"):
         Params.from_dict({"verification": {"plane_max_rms": -1}})
-    with pytest.raises(ParamsError, match=r"verification\.person_min_height: must be <= verification\.person_max_height"):
+    with pytest.raises(
+        ParamsError, match=r"verification\.person_min_height: must be <= verification\.person_max_height"
+    ):
         Params.from_dict({"verification": {"person_min_height": 3.0, "person_max_height": 2.0}})
     assert Params.from_dict({"verification": {"enabled": False}}).verification.enabled is False
 
@@ -277,5 +331,7 @@ def test_notice_only_for_the_builtin_model_off_the_simulator(tmp_path):
 
 def test_measure_without_depth_is_nan():
     depth = np.full((480, 640), np.nan, np.float32)
-    s = measure_detection((100, 100, 200, 300), depth, INTR, pan_tilt_camera_pose(0, 0, 1.6, 0, 0.2), "person")
+    s = measure_detection(
+        (100, 100, 200, 300), depth, INTR, pan_tilt_camera_pose(0, 0, 1.6, 0, 0.2), "person"
+    )
     assert s["n"] == 0 and np.isnan(s["top"])

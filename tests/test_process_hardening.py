@@ -142,8 +142,10 @@ def _make_readonly(path: Path) -> bool:
     if os.geteuid() != 0:
         path.chmod(0o555 if path.is_dir() else 0o444)
         return True
-    return shutil.which("chattr") is not None and subprocess.run(
-        ["chattr", "+i", str(path)], capture_output=True).returncode == 0
+    return (
+        shutil.which("chattr") is not None
+        and subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+    )
 
 
 def _undo_readonly(path: Path) -> None:
@@ -245,8 +247,30 @@ def test_atomic_writes_name_their_pid_and_process_cleans_the_recording_folder(re
 
 def test_evaluate_a_corrupt_chunk_is_a_partial_result(tmp_path: Path, capsys) -> None:
     rec = tmp_path / "replica.mcap"  # evaluate needs the truth file the simulator writes
-    assert main(["simulate", "--world", "replica", "--days", "1", "--out", str(rec), "--pattern", "medium",
-                 "--width", "160", "--height", "120", "--max-sweeps", "4", "--workers", "1"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--world",
+                "replica",
+                "--days",
+                "1",
+                "--out",
+                str(rec),
+                "--pattern",
+                "medium",
+                "--width",
+                "160",
+                "--height",
+                "120",
+                "--max-sweeps",
+                "4",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     sweeps = RecordingReader(rec).sweep_index()
     bad = tmp_path / "bad.mcap"

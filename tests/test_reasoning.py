@@ -29,18 +29,36 @@ from tests.support.reasoning_month import synthetic_month
 
 def sq(cx: float, cy: float, w: float, d: float | None = None) -> np.ndarray:
     d = w if d is None else d
-    return np.array([[cx - w / 2, cy - d / 2], [cx + w / 2, cy - d / 2], [cx + w / 2, cy + d / 2], [cx - w / 2, cy + d / 2]])
+    return np.array(
+        [
+            [cx - w / 2, cy - d / 2],
+            [cx + w / 2, cy - d / 2],
+            [cx + w / 2, cy + d / 2],
+            [cx - w / 2, cy + d / 2],
+        ]
+    )
 
 
-def top(poly: np.ndarray, *, t: float = 0.0, z: float = 0.73, angle: float = 1.0, area: float | None = None,
-        sweep: int = 0) -> Observation:
+def top(
+    poly: np.ndarray,
+    *,
+    t: float = 0.0,
+    z: float = 0.73,
+    angle: float = 1.0,
+    area: float | None = None,
+    sweep: int = 0,
+) -> Observation:
     p = np.asarray(poly, float)
     a = Polygon(p).area if area is None else area
     c = p.mean(axis=0)
-    return Observation("tabletop", sweep, "wp", t, c[0], c[1], z, 1.0, p, area=a, angle_deg=angle, n_points=500)
+    return Observation(
+        "tabletop", sweep, "wp", t, c[0], c[1], z, 1.0, p, area=a, angle_deg=angle, n_points=500
+    )
 
 
-def chair(x: float, y: float, *, sweep: int = 0, score: float = 0.9, t: float = 0.0, size: float = 0.5) -> Observation:
+def chair(
+    x: float, y: float, *, sweep: int = 0, score: float = 0.9, t: float = 0.0, size: float = 0.5
+) -> Observation:
     return Observation("chair", sweep, "wp", t, x, y, 0.45, score, sq(x, y, size), area=size * size)
 
 
@@ -50,24 +68,27 @@ def batch(obs: list[Observation]) -> ObservationBatch:
 
 # ---------------------------------------------------------------- table rules
 
+
 def test_filter_tabletops_applies_each_rule_inclusively() -> None:
     rules = TableRules()
     obs = [
-        top(sq(0, 0, 1)),                                   # 0 ok
-        top(sq(0, 0, 1), angle=17.0),                        # 1 ok (boundary)
-        top(sq(0, 0, 1), angle=17.5),                        # 2 too tilted
-        top(sq(0, 0, 1), z=0.59),                            # 3 too low
-        top(sq(0, 0, 1), z=0.6),                             # 4 ok (boundary)
-        top(sq(0, 0, 1), z=1.1),                             # 5 ok (boundary)
-        top(sq(0, 0, 1), z=1.11),                            # 6 too high
-        top(sq(0, 0, 0.5)),                                  # 7 too small (0.25 m²)
-        top(sq(0, 0, 1), area=0.3),                          # 8 ok (boundary)
-        chair(0, 0),                                         # 9 other kind
+        top(sq(0, 0, 1)),  # 0 ok
+        top(sq(0, 0, 1), angle=17.0),  # 1 ok (boundary)
+        top(sq(0, 0, 1), angle=17.5),  # 2 too tilted
+        top(sq(0, 0, 1), z=0.59),  # 3 too low
+        top(sq(0, 0, 1), z=0.6),  # 4 ok (boundary)
+        top(sq(0, 0, 1), z=1.1),  # 5 ok (boundary)
+        top(sq(0, 0, 1), z=1.11),  # 6 too high
+        top(sq(0, 0, 0.5)),  # 7 too small (0.25 m²)
+        top(sq(0, 0, 1), area=0.3),  # 8 ok (boundary)
+        chair(0, 0),  # 9 other kind
     ]
     kept = filter_tabletops(batch(obs), rules)
     assert kept.id.tolist() == [0, 1, 4, 5, 8]
     assert np.allclose(kept.polygon(2), obs[4].polygon)
-    loose = filter_tabletops(batch(obs), TableRules(max_normal_angle_deg=20, min_height=0.0, max_height=2, min_area=0.1))
+    loose = filter_tabletops(
+        batch(obs), TableRules(max_normal_angle_deg=20, min_height=0.0, max_height=2, min_area=0.1)
+    )
     assert loose.id.tolist() == [0, 1, 2, 3, 4, 5, 6, 7, 8]
 
 
@@ -81,16 +102,17 @@ def test_take_matches_select() -> None:
 
 # ---------------------------------------------------------------- chairs
 
+
 def test_dedupe_keeps_best_of_close_chairs_in_one_sweep_only() -> None:
     obs = [
         chair(0.0, 0.0, sweep=1, score=0.6),
-        chair(0.3, 0.0, sweep=1, score=0.9),   # duplicate of 0, better: kept
-        chair(1.0, 0.0, sweep=1, score=0.5),   # 0.7 from the kept one: kept
-        chair(0.1, 0.0, sweep=2, score=0.4),   # another sweep: kept
+        chair(0.3, 0.0, sweep=1, score=0.9),  # duplicate of 0, better: kept
+        chair(1.0, 0.0, sweep=1, score=0.5),  # 0.7 from the kept one: kept
+        chair(0.1, 0.0, sweep=2, score=0.4),  # another sweep: kept
         chair(5.0, 5.0, sweep=1, score=0.8),
         chair(5.0, 5.49, sweep=1, score=0.7),  # 0.49 < 0.5: duplicate
         chair(9.0, 9.0, sweep=1, score=0.8),
-        chair(9.0, 9.5, sweep=1, score=0.7),   # exactly tau_d: not "closer than", kept
+        chair(9.0, 9.5, sweep=1, score=0.7),  # exactly tau_d: not "closer than", kept
     ]
     out = dedupe_chairs(batch(obs), 0.5)
     assert sorted(out.id.tolist()) == [1, 2, 3, 4, 6, 7]
@@ -123,14 +145,16 @@ def test_dbscan_two_groups_and_noise() -> None:
 
 def test_dbscan_min_samples_and_eps() -> None:
     chairs = batch([chair(0, 0), chair(0.55, 0), chair(3, 0), chair(3.65, 0)])
-    assert len(cluster_chairs(chairs, ReasoningParams())) == 1           # 0.65 > eps = 0.6
+    assert len(cluster_chairs(chairs, ReasoningParams())) == 1  # 0.65 > eps = 0.6
     assert len(cluster_chairs(chairs, ReasoningParams(dbscan_eps=0.7))) == 2
     assert len(cluster_chairs(chairs, ReasoningParams(dbscan_min_samples=3))) == 0
 
 
 def test_cluster_of_points_without_footprint_gets_a_polygon() -> None:
-    obs = [Observation("chair", 0, "wp", 0, 1.0, 1.0, 0.4, 0.9, np.zeros((0, 2))),
-           Observation("chair", 1, "wp", 0, 1.2, 1.0, 0.4, 0.9, np.zeros((0, 2)))]
+    obs = [
+        Observation("chair", 0, "wp", 0, 1.0, 1.0, 0.4, 0.9, np.zeros((0, 2))),
+        Observation("chair", 1, "wp", 0, 1.2, 1.0, 0.4, 0.9, np.zeros((0, 2))),
+    ]
     warnings: list[str] = []
     cl = cluster_chairs(batch(obs), ReasoningParams(), warnings=warnings)
     assert len(cl) == 1 and isinstance(cl[0].footprint, Polygon) and cl[0].footprint.area > 0
@@ -138,6 +162,7 @@ def test_cluster_of_points_without_footprint_gets_a_polygon() -> None:
 
 
 # ---------------------------------------------------------------- table tracking
+
 
 def test_overlapping_observations_merge_separate_do_not() -> None:
     obs = [top(sq(0, 0, 1.0), t=0, z=0.72), top(sq(0.2, 0.1, 1.0), t=1, z=0.74), top(sq(3, 0, 1.0), t=2)]
@@ -201,7 +226,10 @@ def _sequential_reference(tops: ObservationBatch) -> list[set[int]]:
             for x in range(len(tracks)):
                 for y in range(x + 1, len(tracks)):
                     if rule(tracks[x][0], tracks[y][0]):
-                        m = (shapely.union_all([tracks[x][0], tracks[y][0]]).convex_hull, tracks[x][1] | tracks[y][1])
+                        m = (
+                            shapely.union_all([tracks[x][0], tracks[y][0]]).convex_hull,
+                            tracks[x][1] | tracks[y][1],
+                        )
                         tracks = [tr for k, tr in enumerate(tracks) if k not in (x, y)] + [m]
                         changed = True
                         break
@@ -241,10 +269,11 @@ def test_degenerate_tabletop_polygons_are_skipped() -> None:
 
 # ---------------------------------------------------------------- regions
 
+
 def test_tau_e_scale_reading() -> None:
     square = box(0, 0, 2, 2)
     r = initial_region(square, 0.1, "scale")
-    assert r.area == pytest.approx(4 * 1.1 ** 2)
+    assert r.area == pytest.approx(4 * 1.1**2)
     assert r.centroid.equals_exact(square.centroid, 1e-12)
     assert r.bounds == pytest.approx((-0.1, -0.1, 2.1, 2.1))
 
@@ -278,7 +307,7 @@ def _cluster(i: int, cx: float, cy: float, size: float = 0.5) -> ChairCluster:
 @pytest.mark.parametrize(("gap", "expanded"), [(0.99, True), (1.0, True), (1.01, False)])
 def test_tau_p_just_inside_and_outside(gap: float, expanded: bool) -> None:
     params = ReasoningParams()  # tau_e 0.1 scale, tau_p 1.0
-    table = _table(0, box(0, 0, 1, 1))            # initial region [-0.05, 1.05]²
+    table = _table(0, box(0, 0, 1, 1))  # initial region [-0.05, 1.05]²
     # chair initial region half-size 0.25 * 1.1 = 0.275; its left edge at 1.05 + gap
     cx = 1.05 + gap + 0.275
     regions = compute_regions([table], [_cluster(0, cx, 0.5)], params)
@@ -288,9 +317,9 @@ def test_tau_p_just_inside_and_outside(gap: float, expanded: bool) -> None:
     assert r.chair_clusters == ((0,) if expanded else ())
     if expanded:
         assert r.polygon.bounds[2] == pytest.approx(cx + 0.275)
-        assert r.area == pytest.approx(r.polygon.area) and r.area > 1.1 ** 2
+        assert r.area == pytest.approx(r.polygon.area) and r.area > 1.1**2
     else:
-        assert r.polygon.area == pytest.approx(1.1 ** 2)
+        assert r.polygon.area == pytest.approx(1.1**2)
 
 
 def test_chair_region_expands_every_table_in_reach_or_only_the_nearest() -> None:
@@ -306,13 +335,16 @@ def test_chair_region_expands_every_table_in_reach_or_only_the_nearest() -> None
 
 def test_final_regions_are_table_regions_only() -> None:
     params = ReasoningParams()
-    regions = compute_regions([_table(0, box(0, 0, 1, 1))], [_cluster(0, 1.5, 0.5), _cluster(1, 20, 20)], params)
+    regions = compute_regions(
+        [_table(0, box(0, 0, 1, 1))], [_cluster(0, 1.5, 0.5), _cluster(1, 20, 20)], params
+    )
     assert len(regions) == 1 and regions[0].chair_clusters == (0,)
     assert not regions[0].polygon.intersects(box(19, 19, 21, 21))
     assert compute_regions([], [_cluster(0, 1, 1)], params) == []
 
 
 # ---------------------------------------------------------------- the whole algorithm
+
 
 def test_run_reasoning_empty_window_and_empty_batch() -> None:
     p = Params()
@@ -322,8 +354,11 @@ def test_run_reasoning_empty_window_and_empty_batch() -> None:
     b = synthetic_month(sweeps=10)
     r = run_reasoning(b, p, t0=0.0, t1=1.0)  # before the data
     assert r.counts["tabletop_candidates"] == 0 and r.regions == []
-    assert regions_to_geojson(r) == {"type": "FeatureCollection", "features": [],
-                                     "hcviz": {"frame": "map", "units": "m", "kind": "regions"}}
+    assert regions_to_geojson(r) == {
+        "type": "FeatureCollection",
+        "features": [],
+        "hcviz": {"frame": "map", "units": "m", "kind": "regions"},
+    }
 
 
 def test_run_reasoning_chairs_but_no_tables() -> None:
@@ -338,9 +373,9 @@ def test_run_reasoning_end_to_end_on_constructed_office() -> None:
     for s in range(4):
         obs.append(top(sq(0, 0, 1.6, 0.8) + 0.01 * s, t=s, sweep=s))
         obs.append(top(sq(6, 0, 1.2, 0.8), t=s, sweep=s))
-        obs.append(top(sq(3, 3, 2.0, 2.0), t=s, sweep=s, z=0.02))      # floor: rejected
+        obs.append(top(sq(3, 3, 2.0, 2.0), t=s, sweep=s, z=0.02))  # floor: rejected
         obs.append(chair(0, -0.9, sweep=s, t=s))
-        obs.append(chair(0.1, -0.9, sweep=s, t=s, score=0.5))        # duplicate in the sweep
+        obs.append(chair(0.1, -0.9, sweep=s, t=s, score=0.5))  # duplicate in the sweep
     r = run_reasoning(batch(obs), Params())
     c = r.counts
     assert c["tabletop_candidates"] == 12 and c["tabletop_observations"] == 8 and c["tabletops"] == 2
@@ -360,6 +395,7 @@ def test_run_reasoning_end_to_end_on_constructed_office() -> None:
     assert f0["properties"]["height"] == pytest.approx(0.73)
     json.dumps(fc)  # plain JSON types only
     from hcviz.analysis import parse_regions
+
     back = parse_regions(fc)
     assert [i for i, _ in back] == ["0", "1"]
     assert back[0][1].symmetric_difference(r.regions[0].polygon).area < 1e-9

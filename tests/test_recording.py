@@ -34,15 +34,26 @@ def default_rec(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]
     return path, truth
 
 
-def _check_against_truth(sweeps, truth, *, color_exact: bool = False, depth_tol: float = 0.0005 + 1e-6) -> None:
+def _check_against_truth(
+    sweeps, truth, *, color_exact: bool = False, depth_tol: float = 0.0005 + 1e-6
+) -> None:
     assert sweeps
     for sw in sweeps:
         info = truth.sweeps[sw.sweep_id]
-        assert (sw.waypoint, sw.start_ns, sw.end_ns, sw.pattern) == (info.waypoint, info.start_ns, info.end_ns, info.pattern)
+        assert (sw.waypoint, sw.start_ns, sw.end_ns, sw.pattern) == (
+            info.waypoint,
+            info.start_ns,
+            info.end_ns,
+            info.pattern,
+        )
         assert sw.warnings == []
         assert [f.stamp_ns for f in sw.frames] == truth.stamps[sw.sweep_id]
         for i, f in enumerate(sw.frames):
-            c0, d0, p0 = truth.colors[sw.sweep_id][i], truth.depths[sw.sweep_id][i], truth.poses[sw.sweep_id][i]
+            c0, d0, p0 = (
+                truth.colors[sw.sweep_id][i],
+                truth.depths[sw.sweep_id][i],
+                truth.poses[sw.sweep_id][i],
+            )
             assert f.index == i and f.camera_frame == CAMERA_OPTICAL_FRAME
             assert f.color.shape == c0.shape and f.color.dtype == np.uint8
             err = np.abs(f.color.astype(np.int16) - c0.astype(np.int16))
@@ -92,20 +103,35 @@ def test_read_map(default_rec) -> None:
 
 @pytest.mark.parametrize(
     ("color_encoding", "depth_encoding", "depth_tol"),
-    [("raw", "raw16", 0.0005 + 1e-6), ("raw", "raw32", 0.0), ("jpeg", "raw32", 0.0), ("raw", "png", 0.0005 + 1e-6)],
+    [
+        ("raw", "raw16", 0.0005 + 1e-6),
+        ("raw", "raw32", 0.0),
+        ("jpeg", "raw32", 0.0),
+        ("raw", "png", 0.0005 + 1e-6),
+    ],
 )
 def test_raw_variants(tmp_path: Path, color_encoding: str, depth_encoding: str, depth_tol: float) -> None:
     path = tmp_path / "raw.mcap"
     spec = SyntheticSpec(n_sweeps=2, frames_per_sweep=2, width=40, height=30)
-    truth = write_synthetic_recording(path, spec, color_encoding=color_encoding, depth_encoding=depth_encoding)
+    truth = write_synthetic_recording(
+        path, spec, color_encoding=color_encoding, depth_encoding=depth_encoding
+    )
     r = RecordingReader(path)
     want_color = "/head_xtion/rgb/image_color" + ("/compressed" if color_encoding == "jpeg" else "")
     assert want_color in r.topics
     _check_against_truth(list(r.sweeps()), truth, color_exact=color_encoding == "raw", depth_tol=depth_tol)
 
 
-def _write_one_frame_file(path: Path, color_msg: dict, depth_msg: dict, k: CameraIntrinsics, stamp: int,
-                          *, with_tf: bool = True, with_info: bool = True) -> None:
+def _write_one_frame_file(
+    path: Path,
+    color_msg: dict,
+    depth_msg: dict,
+    k: CameraIntrinsics,
+    stamp: int,
+    *,
+    with_tf: bool = True,
+    with_info: bool = True,
+) -> None:
     """A one-sweep recording whose colour/depth Image messages are given verbatim."""
     with RecordingWriter(path) as w:
         if with_tf:
@@ -113,15 +139,24 @@ def _write_one_frame_file(path: Path, color_msg: dict, depth_msg: dict, k: Camer
         w.write_message(COLOR_TOPIC, msgdefs.IMAGE, color_msg, stamp)
         w.write_message(DEPTH_TOPIC, msgdefs.IMAGE, depth_msg, stamp)
         if with_info:
-            w.write_message(CAMERA_INFO_TOPIC, msgdefs.CAMERA_INFO, camera_info_msg(stamp, CAMERA_OPTICAL_FRAME, k), stamp)
+            w.write_message(
+                CAMERA_INFO_TOPIC, msgdefs.CAMERA_INFO, camera_info_msg(stamp, CAMERA_OPTICAL_FRAME, k), stamp
+            )
         w.write_sweep_marker(0, "WayPoint1", stamp, stamp, "custom")
 
 
 def _image_msg(stamp: int, enc: str, arr: np.ndarray, big_endian: bool = False) -> dict:
     h, w = arr.shape[:2]
     data = arr.astype(arr.dtype.newbyteorder(">" if big_endian else "<")).tobytes()
-    return {"header": header_msg(stamp, CAMERA_OPTICAL_FRAME), "height": h, "width": w, "encoding": enc,
-            "is_bigendian": int(big_endian), "step": len(data) // h, "data": data}
+    return {
+        "header": header_msg(stamp, CAMERA_OPTICAL_FRAME),
+        "height": h,
+        "width": w,
+        "encoding": enc,
+        "is_bigendian": int(big_endian),
+        "step": len(data) // h,
+        "data": data,
+    }
 
 
 def test_bgr8_and_big_endian_16uc1(tmp_path: Path) -> None:
@@ -131,8 +166,13 @@ def test_bgr8_and_big_endian_16uc1(tmp_path: Path) -> None:
     mm = np.where(np.isnan(depth), 0, np.rint(depth * 1000)).astype(np.uint16)
     path = tmp_path / "bgr.mcap"
     stamp = 1_700_000_000_000_000_000
-    _write_one_frame_file(path, _image_msg(stamp, "bgr8", color[:, :, ::-1].copy()),
-                          _image_msg(stamp, "16UC1", mm, big_endian=True), k, stamp)
+    _write_one_frame_file(
+        path,
+        _image_msg(stamp, "bgr8", color[:, :, ::-1].copy()),
+        _image_msg(stamp, "16UC1", mm, big_endian=True),
+        k,
+        stamp,
+    )
     (sw,) = list(RecordingReader(path).sweeps())
     (f,) = sw.frames
     np.testing.assert_array_equal(f.color, color)
@@ -146,8 +186,13 @@ def test_unknown_encoding_is_named(tmp_path: Path) -> None:
     stamp = 1_700_000_000_000_000_000
     yuv = np.zeros((12, 32), np.uint8)
     path = tmp_path / "yuv.mcap"
-    _write_one_frame_file(path, _image_msg(stamp, "yuv422", yuv),
-                          _image_msg(stamp, "32FC1", np.ones((12, 16), np.float32)), k, stamp)
+    _write_one_frame_file(
+        path,
+        _image_msg(stamp, "yuv422", yuv),
+        _image_msg(stamp, "32FC1", np.ones((12, 16), np.float32)),
+        k,
+        stamp,
+    )
     with pytest.raises(RecordingError, match=r"yuv422.*image_color") as ei:
         list(RecordingReader(path).sweeps())
     assert str(path) in str(ei.value)
@@ -158,7 +203,9 @@ def test_missing_topics_listed(tmp_path: Path) -> None:
     stamp = 1_700_000_000_000_000_000
     path = tmp_path / "missing.mcap"
     with RecordingWriter(path) as w:
-        w.write_message(COLOR_TOPIC, msgdefs.IMAGE, _image_msg(stamp, "rgb8", np.zeros((12, 16, 3), np.uint8)), stamp)
+        w.write_message(
+            COLOR_TOPIC, msgdefs.IMAGE, _image_msg(stamp, "rgb8", np.zeros((12, 16, 3), np.uint8)), stamp
+        )
         w.write_message("/other", msgdefs.CAMERA_INFO, camera_info_msg(stamp, "x", k), stamp)
     with pytest.raises(RecordingError) as ei:
         RecordingReader(path)
@@ -183,11 +230,16 @@ def test_configurable_topic_names(tmp_path: Path) -> None:
         d["header"]["frame_id"] = "cam"
         w.write_message("/camera/color/image_raw", msgdefs.IMAGE, c, stamp)
         w.write_message("/camera/depth/image_rect_raw", msgdefs.IMAGE, d, stamp)
-        w.write_message("/camera/color/camera_info", msgdefs.CAMERA_INFO, camera_info_msg(stamp, "cam", k), stamp)
+        w.write_message(
+            "/camera/color/camera_info", msgdefs.CAMERA_INFO, camera_info_msg(stamp, "cam", k), stamp
+        )
     with pytest.raises(RecordingError, match="missing topics"):
         RecordingReader(path)
-    topics = RecordingTopics(color="/camera/color/image_raw", depth="/camera/depth/image_rect_raw",
-                             camera_info="/camera/color/camera_info")
+    topics = RecordingTopics(
+        color="/camera/color/image_raw",
+        depth="/camera/depth/image_rect_raw",
+        camera_info="/camera/color/camera_info",
+    )
     r = RecordingReader(path, topics=topics)
     # no marker topic: sweeps are grouped by time gaps
     (info,) = r.sweep_index()
@@ -199,8 +251,9 @@ def test_configurable_topic_names(tmp_path: Path) -> None:
 
 def test_missing_transform_skips_frame(tmp_path: Path) -> None:
     path = tmp_path / "notf.mcap"
-    truth = write_synthetic_recording(path, SyntheticSpec(n_sweeps=2, frames_per_sweep=3, width=32, height=24),
-                                      drop_tf_for={(1, 1)})
+    truth = write_synthetic_recording(
+        path, SyntheticSpec(n_sweeps=2, frames_per_sweep=3, width=32, height=24), drop_tf_for={(1, 1)}
+    )
     r = RecordingReader(path, tf_tolerance_s=0.1, tf_max_interp_gap_s=0.4)
     sweeps = list(r.sweeps())
     assert [len(s.frames) for s in sweeps] == [3, 2]
@@ -220,8 +273,13 @@ def _cut_in_sweep(path: Path, sweep: int, truth) -> bytes:
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     info = truth.sweeps[sweep]
-    chunks = [c for c in summary.chunk_indexes if c.message_start_time <= info.end_ns and c.message_end_time >= info.start_ns
-              and c.compressed_size > 1000]
+    chunks = [
+        c
+        for c in summary.chunk_indexes
+        if c.message_start_time <= info.end_ns
+        and c.message_end_time >= info.start_ns
+        and c.compressed_size > 1000
+    ]
     c = chunks[len(chunks) // 2]
     return data[: c.chunk_start_offset + c.chunk_length // 2]
 
@@ -305,7 +363,12 @@ def test_writer_validates_input(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match="uint8"):
             w.write_frame(0, np.zeros((12, 16, 3), np.float32), np.zeros((12, 16), np.float32), k)
         with pytest.raises(ValueError, match="intrinsics"):
-            w.write_frame(0, np.zeros((12, 16, 3), np.uint8), np.zeros((12, 16), np.float32), CameraIntrinsics.xtion(32, 24))
+            w.write_frame(
+                0,
+                np.zeros((12, 16, 3), np.uint8),
+                np.zeros((12, 16), np.float32),
+                CameraIntrinsics.xtion(32, 24),
+            )
         with pytest.raises(ValueError, match="end_ns"):
             w.write_sweep_marker(0, "w", 10, 5, "complete")
     with pytest.raises(ValueError, match="depth_encoding"):
@@ -317,7 +380,10 @@ def test_compressed_depth_transport_formats() -> None:
     ok, png = cv2.imencode(".png", mm)
     assert ok
     header = np.array([0], "<i4").tobytes() + np.array([0.0, 0.0], "<f4").tobytes()
-    for fmt, payload in (("16UC1; png compressed", png.tobytes()), ("16UC1; compressedDepth png", header + png.tobytes())):
+    for fmt, payload in (
+        ("16UC1; png compressed", png.tobytes()),
+        ("16UC1; compressedDepth png", header + png.tobytes()),
+    ):
         d = images.depth_from_compressed(fmt, payload)
         np.testing.assert_array_equal(np.isnan(d), mm == 0)
         np.testing.assert_allclose(d[mm > 0], mm[mm > 0] / 1000.0, rtol=1e-6)
@@ -335,12 +401,15 @@ def test_compressed_depth_transport_formats() -> None:
 
 def test_without_markers_sweeps_come_from_time_gaps(tmp_path: Path) -> None:
     path = tmp_path / "nomarker.mcap"
-    truth = write_synthetic_recording(path, SyntheticSpec(n_sweeps=3, frames_per_sweep=2, width=32, height=24),
-                                      with_markers=False)
+    truth = write_synthetic_recording(
+        path, SyntheticSpec(n_sweeps=3, frames_per_sweep=2, width=32, height=24), with_markers=False
+    )
     r = RecordingReader(path)
     assert "/hcviz/sweep" not in r.topics
     index = r.sweep_index()
-    assert [(i.sweep_id, i.start_ns, i.end_ns) for i in index] == [(s.sweep_id, s.start_ns, s.end_ns) for s in truth.sweeps]
+    assert [(i.sweep_id, i.start_ns, i.end_ns) for i in index] == [
+        (s.sweep_id, s.start_ns, s.end_ns) for s in truth.sweeps
+    ]
     assert {i.waypoint for i in index} == {""}
     sweeps = list(r.sweeps())
     assert [len(s.frames) for s in sweeps] == [2, 2, 2]
@@ -376,8 +445,13 @@ def test_corrupt_chunk(tmp_path: Path, default_rec) -> None:
     with open(src, "rb") as fh:
         summary = make_reader(fh).get_summary()
     info = truth.sweeps[1]
-    (c,) = [c for c in summary.chunk_indexes if c.message_start_time >= info.start_ns
-            and c.message_end_time <= info.end_ns and c.compressed_size > 1000]
+    (c,) = [
+        c
+        for c in summary.chunk_indexes
+        if c.message_start_time >= info.start_ns
+        and c.message_end_time <= info.end_ns
+        and c.compressed_size > 1000
+    ]
     mid = c.chunk_start_offset + c.chunk_length // 2
     data[mid : mid + 64] = bytes(64)
     bad = tmp_path / "corrupt.mcap"
@@ -392,8 +466,9 @@ def test_corrupt_chunk(tmp_path: Path, default_rec) -> None:
         r.read_sweep(1)
 
 
-def test_truncated_file_index_is_recovered_for_random_access(tmp_path: Path, default_rec,
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_truncated_file_index_is_recovered_for_random_access(
+    tmp_path: Path, default_rec, monkeypatch: pytest.MonkeyPatch
+) -> None:
     src, truth = default_rec
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(_cut_in_sweep(src, 2, truth))

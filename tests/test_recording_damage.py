@@ -77,7 +77,7 @@ def test_a_broken_chunk_length_is_skipped_by_scanning_for_the_next_chunk(tmp_pat
     src, truth = rec
     data = bytearray(_without_summary(src))
     c = sweep_chunk(src, truth, 1)
-    data[c.chunk_start_offset + 1:c.chunk_start_offset + 9] = (2**62).to_bytes(8, "little")  # record length
+    data[c.chunk_start_offset + 1 : c.chunk_start_offset + 9] = (2**62).to_bytes(8, "little")  # record length
     bad = tmp_path / "badlen.mcap"
     bad.write_bytes(bytes(data))
     r = RecordingReader(bad)
@@ -95,7 +95,7 @@ def test_a_corrupt_marker_chunk_is_reported(tmp_path: Path, rec) -> None:
     (marker,) = [c for c in chunk_indexes(src) if c.message_start_time == c.message_end_time == info.end_ns]
     data = bytearray(src.read_bytes())
     mid = marker.chunk_start_offset + marker.chunk_length - 8  # inside its compressed data
-    data[mid:mid + 4] = bytes(b ^ 0xFF for b in data[mid:mid + 4])
+    data[mid : mid + 4] = bytes(b ^ 0xFF for b in data[mid : mid + 4])
     bad = tmp_path / "badmarker.mcap"
     bad.write_bytes(bytes(data))
     r = RecordingReader(bad)

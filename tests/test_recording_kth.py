@@ -61,11 +61,13 @@ def _assert_same_frames(orig: list[Sweep], got: list[Sweep], pose_atol: float) -
 
 # -- round trip ------------------------------------------------------------------------------
 
+
 def test_round_trip_exact_numbers(sim, tmp_path: Path) -> None:
     _rec, orig = sim
     root = _rooms(tmp_path, orig, digits=17)
     assert sorted(p.relative_to(root).as_posix() for p in root.rglob("room.xml")) == [
-        f"20260302/patrol_run_1/room_{m}/room.xml" for m in range(3)]
+        f"20260302/patrol_run_1/room_{m}/room.xml" for m in range(3)
+    ]
     reader = KTHRoomsReader(root)
     index = reader.sweep_index()
     assert [i.sweep_id for i in index] == [0, 1, 2]
@@ -89,10 +91,16 @@ def test_round_trip_as_qt_writes_numbers(sim, tmp_path: Path) -> None:
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
 
 
-@pytest.mark.parametrize("variant", [{"pcd_mode": "ascii"}, {"pcd_mode": "binary_compressed"}, {"padded": True}])
+@pytest.mark.parametrize(
+    "variant", [{"pcd_mode": "ascii"}, {"pcd_mode": "binary_compressed"}, {"padded": True}]
+)
 def test_pcd_variants(sim, tmp_path: Path, variant: dict) -> None:
     _rec, orig = sim
-    one = [Sweep(orig[0].sweep_id, orig[0].waypoint, orig[0].start_ns, orig[0].end_ns, orig[0].frames[:2], "medium")]
+    one = [
+        Sweep(
+            orig[0].sweep_id, orig[0].waypoint, orig[0].start_ns, orig[0].end_ns, orig[0].frames[:2], "medium"
+        )
+    ]
     got = list(KTHRoomsReader(_rooms(tmp_path, one, digits=17, **variant)).sweeps())
     assert len(got[0].frames) == 2
     for fa, fb in zip(one[0].frames, got[0].frames, strict=True):
@@ -159,6 +167,7 @@ def test_boost_times_and_lzf() -> None:
 
 # -- the pipeline gives the same regions -----------------------------------------------------
 
+
 def _iou(a, b) -> float:
     inter = a.intersection(b).area
     return inter / (a.area + b.area - inter) if inter > 0 else 0.0
@@ -174,8 +183,11 @@ def _regions(recording: Path, monkeypatch: pytest.MonkeyPatch) -> list:
         import hcviz.recording.reader as reader_mod
 
         real = reader_mod.RecordingReader
-        monkeypatch.setattr(reader_mod, "RecordingReader",
-                            lambda p, **kw: KTHRoomsReader(p) if Path(p).is_dir() else real(p, **kw))
+        monkeypatch.setattr(
+            reader_mod,
+            "RecordingReader",
+            lambda p, **kw: KTHRoomsReader(p) if Path(p).is_dir() else real(p, **kw),
+        )
     report = pipeline.process_recording(recording, Params(), progress=False)
     assert report.processed == 3 and not report.partial, report
     store = pipeline.store_for(recording)
@@ -200,6 +212,7 @@ def test_pipeline_same_regions_as_the_original(sim, tmp_path: Path, monkeypatch:
 
 # -- bad input -------------------------------------------------------------------------------
 
+
 def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
     _rec, orig = sim
     good = orig[:2]
@@ -220,7 +233,9 @@ def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
 
     reader = KTHRoomsReader(root)
     damage = reader.unaccounted_damage()
-    assert len(damage) == 1 and str(broken) in damage[0].describe() and "does not parse" in damage[0].describe()
+    assert (
+        len(damage) == 1 and str(broken) in damage[0].describe() and "does not parse" in damage[0].describe()
+    )
     assert "\n" not in damage[0].describe()
     index = reader.sweep_index()
     assert len(index) == 5  # the two good rooms + three copies of room_0 with bad clouds
@@ -229,8 +244,10 @@ def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
     assert len(reader.unreadable) == 3
     lines = list(reader.unreadable.values())
     assert all("\n" not in line for line in lines)
-    assert any(str(root / "20260302/patrol_run_1/room_3/intermediate_cloud0004.pcd") in line and "missing" in line
-               for line in lines)
+    assert any(
+        str(root / "20260302/patrol_run_1/room_3/intermediate_cloud0004.pcd") in line and "missing" in line
+        for line in lines
+    )
     assert any(str(trunc) in line and "truncated" in line for line in lines)
     assert any(str(small) in line and "160x120" in line for line in lines)
     bad_id = next(iter(reader.unreadable))
@@ -238,13 +255,25 @@ def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
         reader.read_sweep(bad_id)
 
 
-@pytest.mark.parametrize(("data", "words"), [
-    (b"", "empty"),
-    (b"hello world\n", "no DATA"),
-    (b"VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary\n", "no 'x' field"),
-    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 2\nPOINTS 3\nDATA binary\n", "bad size"),
-    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA weird\n", "unknown DATA"),
-])
+@pytest.mark.parametrize(
+    ("data", "words"),
+    [
+        (b"", "empty"),
+        (b"hello world\n", "no DATA"),
+        (
+            b"VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary\n",
+            "no 'x' field",
+        ),
+        (
+            b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 2\nPOINTS 3\nDATA binary\n",
+            "bad size",
+        ),
+        (
+            b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA weird\n",
+            "unknown DATA",
+        ),
+    ],
+)
 def test_bad_pcd_is_one_line(tmp_path: Path, data: bytes, words: str) -> None:
     p = tmp_path / "bad.pcd"
     p.write_bytes(data)

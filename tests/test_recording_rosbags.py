@@ -36,11 +36,15 @@ def _matrix(tf) -> np.ndarray:
     return m
 
 
-@pytest.mark.parametrize(("color_encoding", "depth_encoding"), [("jpeg", "png"), ("raw", "raw16"), ("raw", "raw32")])
+@pytest.mark.parametrize(
+    ("color_encoding", "depth_encoding"), [("jpeg", "png"), ("raw", "raw16"), ("raw", "raw32")]
+)
 def test_rosbags_reads_every_topic(tmp_path: Path, color_encoding: str, depth_encoding: str) -> None:
     path = tmp_path / "rec.mcap"
     spec = SyntheticSpec(n_sweeps=2, frames_per_sweep=3, width=48, height=36)
-    truth = write_synthetic_recording(path, spec, color_encoding=color_encoding, depth_encoding=depth_encoding)
+    truth = write_synthetic_recording(
+        path, spec, color_encoding=color_encoding, depth_encoding=depth_encoding
+    )
     ts = get_typestore(Stores.ROS2_HUMBLE)
     counts: dict[str, int] = {}
     sizes: dict[int, dict[str, tuple[int, int]]] = {}
@@ -102,5 +106,10 @@ def test_rosbags_reads_every_topic(tmp_path: Path, color_encoding: str, depth_en
     assert f == MAP_FRAME and len(chain) == 7
     np.testing.assert_allclose(pose, truth.poses[-1][-1], atol=1e-9)
     assert [int(m["sweep_id"]) for m in markers] == [0, 1]
-    assert markers[1] == {"sweep_id": "1", "waypoint": "WayPoint2", "start_ns": str(truth.sweeps[1].start_ns),
-                          "end_ns": str(truth.sweeps[1].end_ns), "pattern": truth.sweeps[1].pattern}
+    assert markers[1] == {
+        "sweep_id": "1",
+        "waypoint": "WayPoint2",
+        "start_ns": str(truth.sweeps[1].start_ns),
+        "end_ns": str(truth.sweeps[1].end_ns),
+        "pattern": truth.sweeps[1].pattern,
+    }

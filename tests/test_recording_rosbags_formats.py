@@ -69,8 +69,12 @@ def noetic_bag(sim, tmp_path_factory) -> Path:
 # -- the formats -------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("variant", ["bag", "bag-noetic", "sqlite3", "sqlite3-noetic", "mcap-dir", "mcap-noetic-bare"])
-def test_converted_recording_gives_the_same_regions(sim, noetic_bag, tmp_path: Path, variant: str, capsys) -> None:
+@pytest.mark.parametrize(
+    "variant", ["bag", "bag-noetic", "sqlite3", "sqlite3-noetic", "mcap-dir", "mcap-noetic-bare"]
+)
+def test_converted_recording_gives_the_same_regions(
+    sim, noetic_bag, tmp_path: Path, variant: str, capsys
+) -> None:
     rec, want = sim
     if variant == "bag":
         path = _convert(rec, tmp_path / "rec.bag")
@@ -106,18 +110,33 @@ DEPTH_FRAME = "camera_depth_optical_frame"
 T_COLOUR_DEPTH = np.eye(4)
 T_COLOUR_DEPTH[:3, 3] = [-0.025, 0.0, 0.0]  # a depth camera 2.5 cm to the left, twice the resolution
 K_DEPTH = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
-FRAMES = {"head_xtion_rgb_optical_frame": COLOUR_FRAME, "base_link": "base_footprint", "odom": "odom_combined",
-          "head_xtion_link": "camera_link"}
-TOPICS = {"/head_xtion/rgb/image_color/compressed": "/camera/color/image_raw/compressed",
-          "/head_xtion/rgb/image_color": "/camera/color/image_raw",
-          "/head_xtion/rgb/camera_info": "/camera/color/camera_info",
-          "/head_xtion/depth/image_raw": "/camera/aligned/depth/image_rect_raw",
-          "/head_xtion/depth/image_raw/compressed": "/camera/aligned/depth/image_rect_raw/compressed"}
+FRAMES = {
+    "head_xtion_rgb_optical_frame": COLOUR_FRAME,
+    "base_link": "base_footprint",
+    "odom": "odom_combined",
+    "head_xtion_link": "camera_link",
+}
+TOPICS = {
+    "/head_xtion/rgb/image_color/compressed": "/camera/color/image_raw/compressed",
+    "/head_xtion/rgb/image_color": "/camera/color/image_raw",
+    "/head_xtion/rgb/camera_info": "/camera/color/camera_info",
+    "/head_xtion/depth/image_raw": "/camera/aligned/depth/image_rect_raw",
+    "/head_xtion/depth/image_raw/compressed": "/camera/aligned/depth/image_rect_raw/compressed",
+}
 
 
-def _transcode(src: Path, dst: Path, *, rename: bool = False, unregister: bool = False, markers: bool = True,
-               waypoints: bool = False, joints: bool = False, depth_encoding: str | None = None,
-               storage: StoragePlugin = StoragePlugin.MCAP) -> Path:
+def _transcode(
+    src: Path,
+    dst: Path,
+    *,
+    rename: bool = False,
+    unregister: bool = False,
+    markers: bool = True,
+    waypoints: bool = False,
+    joints: bool = False,
+    depth_encoding: str | None = None,
+    storage: StoragePlugin = StoragePlugin.MCAP,
+) -> Path:
     """Rewrite an hcviz recording as a rosbag2 the way another robot would have recorded it."""
     T = HUMBLE.types
     Image, TFMsg = T["sensor_msgs/msg/Image"], T["tf2_msgs/msg/TFMessage"]
@@ -135,6 +154,7 @@ def _transcode(src: Path, dst: Path, *, rename: bool = False, unregister: bool =
         return dataclasses.replace(h, frame_id=f if f is not None else frame(h.frame_id))
 
     with AnyReader([src], default_typestore=HUMBLE) as r, Writer(dst, version=8, storage_plugin=storage) as w:
+
         def put(t: str, typ: str, msg, ts: int) -> None:
             if (t, typ) not in conns:
                 conns[(t, typ)] = w.add_connection(t, typ, typestore=HUMBLE)
@@ -149,25 +169,47 @@ def _transcode(src: Path, dst: Path, *, rename: bool = False, unregister: bool =
                 if not markers:
                     continue
             elif typ == "tf2_msgs/msg/TFMessage":
-                tfs = [dataclasses.replace(x, header=hdr(x.header), child_frame_id=frame(x.child_frame_id))
-                       for x in msg.transforms]
+                tfs = [
+                    dataclasses.replace(x, header=hdr(x.header), child_frame_id=frame(x.child_frame_id))
+                    for x in msg.transforms
+                ]
                 if unregister and t == "/tf_static":
                     x = tfs[0]
                     q = _quat(T_COLOUR_DEPTH[:3, :3])
                     tr = dataclasses.replace(
                         x.transform,
                         translation=T["geometry_msgs/msg/Vector3"](*T_COLOUR_DEPTH[:3, 3]),
-                        rotation=T["geometry_msgs/msg/Quaternion"](*q))
-                    tfs.append(dataclasses.replace(x, header=dataclasses.replace(x.header, frame_id=frame(
-                        "head_xtion_rgb_optical_frame")), child_frame_id=DEPTH_FRAME, transform=tr))
+                        rotation=T["geometry_msgs/msg/Quaternion"](*q),
+                    )
+                    tfs.append(
+                        dataclasses.replace(
+                            x,
+                            header=dataclasses.replace(
+                                x.header, frame_id=frame("head_xtion_rgb_optical_frame")
+                            ),
+                            child_frame_id=DEPTH_FRAME,
+                            transform=tr,
+                        )
+                    )
                 msg = TFMsg(transforms=tfs)
             elif typ == "sensor_msgs/msg/CameraInfo":
                 msg = dataclasses.replace(msg, header=hdr(msg.header))
                 if unregister:
                     kd = np.array([K_DEPTH.fx, 0, K_DEPTH.cx, 0, K_DEPTH.fy, K_DEPTH.cy, 0, 0, 1.0])
                     pd = np.array([K_DEPTH.fx, 0, K_DEPTH.cx, 0, 0, K_DEPTH.fy, K_DEPTH.cy, 0, 0, 0, 1.0, 0])
-                    put(info_d, typ, dataclasses.replace(msg, header=hdr(msg.header, DEPTH_FRAME), width=K_DEPTH.width,
-                                                         height=K_DEPTH.height, k=kd, p=pd), ts)
+                    put(
+                        info_d,
+                        typ,
+                        dataclasses.replace(
+                            msg,
+                            header=hdr(msg.header, DEPTH_FRAME),
+                            width=K_DEPTH.width,
+                            height=K_DEPTH.height,
+                            k=kd,
+                            p=pd,
+                        ),
+                        ts,
+                    )
             elif typ in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"):
                 is_depth = "depth" in t
                 if not is_depth:
@@ -180,9 +222,15 @@ def _transcode(src: Path, dst: Path, *, rename: bool = False, unregister: bool =
                     d = images.depth_from_image(msg.encoding, msg.height, msg.width, msg.step, 0, msg.data)
                     dd = reproject_depth(d, k_colour, K_DEPTH, np.linalg.inv(T_COLOUR_DEPTH))
                     mm = np.where(np.isfinite(dd), np.rint(dd * 1000), 0).astype("<u2")
-                    msg = Image(header=hdr(msg.header, DEPTH_FRAME), height=K_DEPTH.height, width=K_DEPTH.width,
-                                encoding="16UC1", is_bigendian=0, step=2 * K_DEPTH.width,
-                                data=np.frombuffer(mm.tobytes(), np.uint8))
+                    msg = Image(
+                        header=hdr(msg.header, DEPTH_FRAME),
+                        height=K_DEPTH.height,
+                        width=K_DEPTH.width,
+                        encoding="16UC1",
+                        is_bigendian=0,
+                        step=2 * K_DEPTH.width,
+                        data=np.frombuffer(mm.tobytes(), np.uint8),
+                    )
                     t = topic_d
                 if is_depth and depth_encoding is not None:
                     msg = dataclasses.replace(msg, encoding=depth_encoding)
@@ -202,10 +250,18 @@ def _transcode(src: Path, dst: Path, *, rename: bool = False, unregister: bool =
                     for i, x in enumerate(frames):
                         for dt in (-150_000_000, 150_000_000):
                             st = x + dt
-                            put("/ptu/state", "sensor_msgs/msg/JointState",
-                                JS(header=Hdr(stamp=Time(sec=st // 10**9, nanosec=st % 10**9), frame_id=""),
-                                   name=["pan", "tilt"], position=np.array([np.radians(-160 + 20 * i), -0.5]),
-                                   velocity=np.zeros(2), effort=np.zeros(2)), st)
+                            put(
+                                "/ptu/state",
+                                "sensor_msgs/msg/JointState",
+                                JS(
+                                    header=Hdr(stamp=Time(sec=st // 10**9, nanosec=st % 10**9), frame_id=""),
+                                    name=["pan", "tilt"],
+                                    position=np.array([np.radians(-160 + 20 * i), -0.5]),
+                                    velocity=np.zeros(2),
+                                    effort=np.zeros(2),
+                                ),
+                                st,
+                            )
     return dst
 
 
@@ -237,8 +293,9 @@ def test_robot_layouts_give_the_same_regions(sim, tmp_path: Path, variant: str, 
     if variant == "unregistered":
         path = _transcode(rec, tmp_path / "r2", unregister=True)
     elif variant.startswith("renamed"):
-        path = _transcode(rec, tmp_path / "r2", rename=True, markers=False, waypoints=True,
-                          storage=StoragePlugin.SQLITE3)
+        path = _transcode(
+            rec, tmp_path / "r2", rename=True, markers=False, waypoints=True, storage=StoragePlugin.SQLITE3
+        )
         if variant.endswith("bag"):
             path = _convert(path, tmp_path / "rec.bag", typestore=NOETIC)
     else:
@@ -249,7 +306,9 @@ def test_robot_layouts_give_the_same_regions(sim, tmp_path: Path, variant: str, 
     assert len(index) == 3
     if variant.startswith("renamed"):
         assert [s.waypoint for s in index] == ["WayPoint1", "WayPoint2", "WayPoint3"]
-        assert "/camera/color/image_raw" in line and f"on {COLOUR_FRAME}" in line and "waypoint visits" in line
+        assert (
+            "/camera/color/image_raw" in line and f"on {COLOUR_FRAME}" in line and "waypoint visits" in line
+        )
     if variant == "unregistered":
         assert "reprojected into the colour camera" in line
         sw = reader.read_sweep(1)
@@ -268,7 +327,9 @@ def test_topics_override(sim, tmp_path: Path, capsys) -> None:
     rec, _ = sim
     path = _transcode(rec, tmp_path / "r2", rename=True)
     assert parse_topics("colour=/camera/color/image_raw,info=camera/color/camera_info") == {
-        "colour": "/camera/color/image_raw", "info": "/camera/color/camera_info"}
+        "colour": "/camera/color/image_raw",
+        "info": "/camera/color/camera_info",
+    }
     colour = "/camera/color/image_raw/compressed"
     r = open_recording(path, topics={"colour": colour, "depth": TOPICS["/head_xtion/depth/image_raw"]})
     assert r.choice.colour == colour
@@ -276,8 +337,9 @@ def test_topics_override(sim, tmp_path: Path, capsys) -> None:
         open_recording(path, topics="colour=/nope")
     with pytest.raises(Exception, match="unknown role 'rgbd'"):
         parse_topics("rgbd=/x")
-    line = _one_line_error(["process", str(path), "--out", str(tmp_path / "o"), "--topics", "depth=/camera/nope"],
-                           capsys)
+    line = _one_line_error(
+        ["process", str(path), "--out", str(tmp_path / "o"), "--topics", "depth=/camera/nope"], capsys
+    )
     assert "--topics depth=/camera/nope" in line and str(path) in line
 
 
@@ -294,8 +356,11 @@ def _one_line_error(args: list[str], capsys) -> str:
 
 
 def test_bag_without_image_topic(noetic_bag, tmp_path: Path, capsys) -> None:
-    bad = _convert(noetic_bag, tmp_path / "noimg.bag",
-                   exclude_msgtypes=["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"])
+    bad = _convert(
+        noetic_bag,
+        tmp_path / "noimg.bag",
+        exclude_msgtypes=["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"],
+    )
     line = _one_line_error(["process", str(bad), "--out", str(tmp_path / "o")], capsys)
     assert str(bad) in line and "no colour image topic" in line and "/tf" in line
 
@@ -316,7 +381,9 @@ def test_unknown_depth_encoding(sim, tmp_path: Path, capsys) -> None:
 
 def test_not_a_recording(tmp_path: Path, capsys) -> None:
     (tmp_path / "x.bag").write_bytes(b"#ROSBAG V1.2\n....")
-    assert "unsupported version" in _one_line_error(["process", str(tmp_path / "x.bag"), "--out", str(tmp_path)], capsys)
+    assert "unsupported version" in _one_line_error(
+        ["process", str(tmp_path / "x.bag"), "--out", str(tmp_path)], capsys
+    )
     (tmp_path / "d").mkdir()
     (tmp_path / "d" / "a.txt").write_text("x")
     line = _one_line_error(["process", str(tmp_path / "d"), "--out", str(tmp_path / "o")], capsys)

@@ -54,6 +54,7 @@ def box(x0, y0, x1, y1):
 def strict_json(text: str):
     def no_constant(name: str):
         raise ValueError(f"not strict JSON: {name}")
+
     return json.loads(text, parse_constant=no_constant)
 
 
@@ -70,6 +71,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture
 def rec(tmp_path: Path, recording: Path) -> Path:
     from tests.support.app_fixtures import copy_recording
+
     return copy_recording(recording, tmp_path)
 
 
@@ -91,15 +93,18 @@ def test_bow_tie_is_repaired_with_a_note_by_the_shared_parser() -> None:
     assert "repaired" in notes[0] and "largest part" in notes[0]
 
 
-@pytest.mark.parametrize(("ring", "message"), [
-    ([[0, 0], [1, 0], [2, 0], [0, 0]], "degenerate"),
-    ([[0, 0], [0, 0], [0, 0], [0, 0]], "degenerate"),
-    ([[0, 0], [1e300, 0], [0, 1e300], [0, 0]], "outside the map extent"),
-    ([[0, 0], [10**400, 0], [0, 1], [0, 0]], "outside the map extent"),
-    ([[0, 0], [2e5, 0], [0, 1], [0, 0]], "outside the map extent"),
-    ([[0, 0], [True, 0], [0, 1], [0, 0]], "not [x, y]"),
-    ([[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]], "no area left"),
-])
+@pytest.mark.parametrize(
+    ("ring", "message"),
+    [
+        ([[0, 0], [1, 0], [2, 0], [0, 0]], "degenerate"),
+        ([[0, 0], [0, 0], [0, 0], [0, 0]], "degenerate"),
+        ([[0, 0], [1e300, 0], [0, 1e300], [0, 0]], "outside the map extent"),
+        ([[0, 0], [10**400, 0], [0, 1], [0, 0]], "outside the map extent"),
+        ([[0, 0], [2e5, 0], [0, 1], [0, 0]], "outside the map extent"),
+        ([[0, 0], [True, 0], [0, 1], [0, 0]], "not [x, y]"),
+        ([[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]], "no area left"),
+    ],
+)
 def test_refused_polygons_name_the_source_and_feature(ring, message: str) -> None:
     with pytest.raises(GeoJSONError) as exc:
         parse_regions(fc(feature(SQUARE), feature(ring)), "ref.geojson")
@@ -107,15 +112,18 @@ def test_refused_polygons_name_the_source_and_feature(ring, message: str) -> Non
     assert text.startswith("ref.geojson: feature 1: ") and message in text and "\n" not in text
 
 
-@pytest.mark.parametrize(("feat", "message"), [
-    (feature(SQUARE, props=[1, 2]), "properties must be an object or null (got list)"),
-    (feature(SQUARE, props="desk"), "properties must be an object or null (got str)"),
-    (feature(SQUARE, props={"id": {"a": 1}}), "id must be a string or a number (got dict)"),
-    (feature(SQUARE, props={"label": [1]}), "label must be a string or a number (got list)"),
-    (feature(SQUARE, props={"id": True}), "id must be a string or a number (got bool)"),
-    (feature(SQUARE, id=float("nan")), "id is not a finite number"),
-    (feature([[i * 1e-3, (i % 2) * 1e-3] for i in range(MAX_VERTICES + 5)]), f"more than {MAX_VERTICES}"),
-])
+@pytest.mark.parametrize(
+    ("feat", "message"),
+    [
+        (feature(SQUARE, props=[1, 2]), "properties must be an object or null (got list)"),
+        (feature(SQUARE, props="desk"), "properties must be an object or null (got str)"),
+        (feature(SQUARE, props={"id": {"a": 1}}), "id must be a string or a number (got dict)"),
+        (feature(SQUARE, props={"label": [1]}), "label must be a string or a number (got list)"),
+        (feature(SQUARE, props={"id": True}), "id must be a string or a number (got bool)"),
+        (feature(SQUARE, id=float("nan")), "id is not a finite number"),
+        (feature([[i * 1e-3, (i % 2) * 1e-3] for i in range(MAX_VERTICES + 5)]), f"more than {MAX_VERTICES}"),
+    ],
+)
 def test_bad_properties_and_limits_are_one_line(feat, message: str) -> None:
     with pytest.raises(GeoJSONError) as exc:
         parse_regions(fc(feat), "ref.geojson")
@@ -131,7 +139,9 @@ def test_too_many_features_and_null_properties() -> None:
 
 def test_long_label_is_truncated_with_a_note() -> None:
     notes: list[str] = []
-    [f] = parse_region_features(fc(feature(SQUARE, props={"label": "x" * 300, "id": "a\nb"})), "r", notes=notes)
+    [f] = parse_region_features(
+        fc(feature(SQUARE, props={"label": "x" * 300, "id": "a\nb"})), "r", notes=notes
+    )
     assert f.label == "x" * MAX_TEXT and f.id == "a b"
     assert any("truncated" in n for n in notes) and any("control characters" in n for n in notes)
 
@@ -151,7 +161,11 @@ def test_holes_are_kept_everywhere(tmp_path: Path) -> None:
     # a hole outside the shell is a repair (the largest part: the shell), with a note
     notes: list[str] = []
     [(_, poly)] = parse_regions(fc(feature(box(0, 0, 4, 4), holes=[box(5, 5, 6, 6)])), "h", notes=notes)
-    assert poly.area == pytest.approx(16.0) and len(poly.interiors) == 0 and "Hole lies outside shell" in notes[0]
+    assert (
+        poly.area == pytest.approx(16.0)
+        and len(poly.interiors) == 0
+        and "Hole lies outside shell" in notes[0]
+    )
 
 
 def test_cli_evaluate_with_a_bad_reference_gives_one_line(tmp_path: Path, capsys) -> None:
@@ -165,9 +179,13 @@ def test_cli_evaluate_with_a_bad_reference_gives_one_line(tmp_path: Path, capsys
     # a repairable polygon: the note goes to stderr before anything else runs
     fixable = tmp_path / "fixable.geojson"
     fixable.write_text(json.dumps(fc(feature(BOW_TIE))))
-    rc = main(["evaluate", str(rec), "--reference", str(fixable), "--truth", str(tmp_path / "none.json"), "--json"])
+    rc = main(
+        ["evaluate", str(rec), "--reference", str(fixable), "--truth", str(tmp_path / "none.json"), "--json"]
+    )
     lines = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and "fixable.geojson: feature 0: polygon was not valid" in lines[0] and "repaired" in lines[0]
+    assert (
+        rc == 2 and "fixable.geojson: feature 0: polygon was not valid" in lines[0] and "repaired" in lines[0]
+    )
     assert "none.json" in lines[-1]
     assert [p.area for _, p in read_regions_geojson(fixable)] == [pytest.approx(1.0)]
 
@@ -178,7 +196,10 @@ def test_cli_evaluate_with_a_bad_reference_gives_one_line(tmp_path: Path, capsys
 def test_self_intersecting_import_is_repaired_and_recompute_works_after_restart(rec: Path) -> None:
     st = started(rec)
     try:
-        assert st.import_reference(json.dumps(fc(feature(BOW_TIE, props={"label": "bow"}))), source="up.geojson") == 1
+        assert (
+            st.import_reference(json.dumps(fc(feature(BOW_TIE, props={"label": "bow"}))), source="up.geojson")
+            == 1
+        )
         assert any("up.geojson: feature 0: polygon was not valid" in t for t in messages(st, "warning"))
         [r] = st.book.snapshot()
         assert r.polygon().is_valid and r.area == pytest.approx(1.0)
@@ -209,8 +230,14 @@ def test_a_self_intersecting_file_from_main_is_repaired_on_start(rec: Path) -> N
 
 def test_properties_list_in_the_reference_file_the_app_starts_with_a_warning(rec: Path) -> None:
     ref = reference_path(rec)
-    ref.write_text(json.dumps(fc(feature(box(0, 0, 1, 1), props=[1, 2]),
-                                 feature(box(3, 3, 5, 5), props={"id": "good", "label": "kept"}))))
+    ref.write_text(
+        json.dumps(
+            fc(
+                feature(box(0, 0, 1, 1), props=[1, 2]),
+                feature(box(3, 3, 5, 5), props={"id": "good", "label": "kept"}),
+            )
+        )
+    )
     st = AppState(RecordingSource(rec))
     warnings = messages(st, "warning")
     assert any("feature 0: properties must be an object or null" in t and "left out" in t for t in warnings)
@@ -236,14 +263,20 @@ def test_a_file_that_does_not_parse_never_stops_the_app(rec: Path) -> None:
 
 def test_zero_area_and_huge_polygons_are_refused(rec: Path) -> None:
     st = AppState(RecordingSource(rec))
-    for ring, message in [([[0, 0], [1, 1], [2, 2], [0, 0]], "degenerate"),
-                          ([[0, 0], [1e300, 0], [0, 1e300], [0, 0]], "outside the map extent")]:
+    for ring, message in [
+        ([[0, 0], [1, 1], [2, 2], [0, 0]], "degenerate"),
+        ([[0, 0], [1e300, 0], [0, 1e300], [0, 0]], "outside the map extent"),
+    ]:
         with pytest.raises(GeoJSONError, match=message):
             st.import_reference(fc(feature(ring)), source="u.geojson")
         assert st.book.regions == [] and any(message in t for t in messages(st, "error"))
     for x, y in [(0, 0), (1, 1), (2, 2)]:
         st.add_draft_point(x, y)
-    assert st.finish_draft("line") is None and st.draft and any("degenerate" in t for t in messages(st, "warning"))
+    assert (
+        st.finish_draft("line") is None
+        and st.draft
+        and any("degenerate" in t for t in messages(st, "warning"))
+    )
     assert not reference_path(rec).exists()
 
 
@@ -321,7 +354,9 @@ def test_merge_disk_wins_for_regions_the_app_did_not_edit(tmp_path: Path) -> Non
     assert book.refresh() is True
     assert [(r.id, r.label) for r in book.regions] == [("a", "renamed on disk"), ("c", "c"), ("d", "d")]
     notes = " | ".join(t for _, t in book.take_notes())
-    assert "'a' was changed on disk" in notes and "'b' was removed on disk" in notes and "'d' was added" in notes
+    assert (
+        "'a' was changed on disk" in notes and "'b' was removed on disk" in notes and "'d' was added" in notes
+    )
     assert book.refresh() is False  # nothing new
 
 
@@ -330,15 +365,20 @@ def test_merge_keeps_the_apps_edits_against_a_stale_writer(tmp_path: Path) -> No
     write_regions(path, [sq("a", 0), sq("b", 2), sq("c", 4)])
     stale = path.read_text()
     book = ReferenceBook(path)
-    book.rename("a", "mine")          # edited in the app
-    book.delete("b")                  # deleted in the app
+    book.rename("a", "mine")  # edited in the app
+    book.delete("b")  # deleted in the app
     new = book.add([(8, 0), (9, 0), (9, 1)], "drawn")
     # another tool writes its old copy of the file plus one region of its own
     data = json.loads(stale)
     data["features"].append(feature(box(20, 0, 21, 1), props={"id": "tool"}))
     path.write_text(json.dumps(data))
-    book.rename("c", "c2")            # the next edit merges first
-    assert [(r.id, r.label) for r in book.regions] == [("a", "mine"), ("c", "c2"), (new.id, "drawn"), ("tool", "tool")]
+    book.rename("c", "c2")  # the next edit merges first
+    assert [(r.id, r.label) for r in book.regions] == [
+        ("a", "mine"),
+        ("c", "c2"),
+        (new.id, "drawn"),
+        ("tool", "tool"),
+    ]
     on_disk = regions_from_geojson(strict_json(path.read_text()))
     assert [(r.id, r.label) for r in on_disk] == [(r.id, r.label) for r in book.regions]
 
@@ -355,7 +395,11 @@ def test_merge_conflicts_keep_both_versions(tmp_path: Path) -> None:
     got = [(r.id, r.label) for r in book.regions]
     assert got == [("a", "app's a"), ("c", "app's c"), ("a-disk", "disk's a (from disk)"), ("b", "disk's b")]
     notes = " | ".join(t for _, t in book.take_notes())
-    assert "changed both in the app and on disk" in notes and "kept the app's" in notes and "kept the disk's" in notes
+    assert (
+        "changed both in the app and on disk" in notes
+        and "kept the app's" in notes
+        and "kept the disk's" in notes
+    )
     assert [(r.id, r.label) for r in regions_from_geojson(strict_json(path.read_text()))] == got
 
 
@@ -366,7 +410,7 @@ def test_merge_same_size_same_mtime_change_is_seen_before_an_edit(tmp_path: Path
     st = os.stat(path)
     path.write_text(path.read_text().replace("aaaa", "bbbb"))
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
-    assert book.refresh() is False          # a stat alone cannot tell
+    assert book.refresh() is False  # a stat alone cannot tell
     book.add([(5, 5), (6, 5), (6, 6)], "x")  # an edit hashes the file
     assert book.get("a").label == "bbbb"
 
@@ -393,8 +437,10 @@ def test_a_half_written_file_is_left_to_settle_by_the_periodic_refresh(tmp_path:
     path.write_text('{"type": "FeatureCollection", "features": [')  # being written right now
     assert book.refresh() is False
     assert path.read_text().endswith("[") and not list(tmp_path.glob("*.broken-*"))
-    data = fc(*strict_json(json.dumps(regions_to_geojson(book.regions)))["features"],
-              feature(box(5, 5, 6, 6), props={"id": "later"}))
+    data = fc(
+        *strict_json(json.dumps(regions_to_geojson(book.regions)))["features"],
+        feature(box(5, 5, 6, 6), props={"id": "later"}),
+    )
     path.write_text(json.dumps(data))  # ... and finished
     assert book.refresh() is True and [r.id for r in book.regions] == ["ref-1", "later"]
     path.write_text("{")  # an edit cannot wait: the half file is kept aside

@@ -18,19 +18,31 @@ from hcviz.app.state import AppState, RecordingSource
 from hcviz.errors import GeoJSONError
 from tests.support.app_fixtures import synthetic_recording_with_store
 
-SETTINGS = settings(max_examples=100, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=100,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 junk = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats(allow_nan=True, allow_infinity=True)
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**30), 10**30)
+    | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4),
-    max_leaves=12)
+    max_leaves=12,
+)
 
 sane = st.floats(-20, 20, allow_nan=False, allow_infinity=False)
-number = (sane | st.integers(-20, 20)
-          | st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, MAX_COORD * 2, 10**400, 0.0])
-          | st.booleans() | st.text(max_size=3) | st.none())
+number = (
+    sane
+    | st.integers(-20, 20)
+    | st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, MAX_COORD * 2, 10**400, 0.0])
+    | st.booleans()
+    | st.text(max_size=3)
+    | st.none()
+)
 position = st.one_of(
     st.tuples(sane, sane).map(list),
     st.tuples(number, number).map(list),
@@ -40,16 +52,30 @@ position = st.one_of(
 ring = st.one_of(
     st.lists(st.tuples(sane, sane).map(list), min_size=3, max_size=8),  # often self-intersecting
     st.lists(position, max_size=7),
-    st.builds(lambda x, y, s: [[x, y], [x + s, y + s], [x + s, y], [x, y + s], [x, y]], sane, sane,
-              st.floats(0.01, 5)),  # bow-tie
-    st.builds(lambda x, y, w, h: [[x, y], [x + w, y], [x + w, y + h], [x, y + h], [x, y]], sane, sane,
-              st.floats(0, 5), st.floats(0, 5)),  # box, zero area when w or h is 0
+    st.builds(
+        lambda x, y, s: [[x, y], [x + s, y + s], [x + s, y], [x, y + s], [x, y]],
+        sane,
+        sane,
+        st.floats(0.01, 5),
+    ),  # bow-tie
+    st.builds(
+        lambda x, y, w, h: [[x, y], [x + w, y], [x + w, y + h], [x, y + h], [x, y]],
+        sane,
+        sane,
+        st.floats(0, 5),
+        st.floats(0, 5),
+    ),  # box, zero area when w or h is 0
     junk,
 )
 geometry = st.one_of(
-    st.builds(lambda rings: {"type": "Polygon", "coordinates": rings}, st.lists(ring, min_size=1, max_size=3)),
-    st.builds(lambda t, c: {"type": t, "coordinates": c}, st.sampled_from(["Point", "LineString", "MultiPolygon"]),
-              junk),
+    st.builds(
+        lambda rings: {"type": "Polygon", "coordinates": rings}, st.lists(ring, min_size=1, max_size=3)
+    ),
+    st.builds(
+        lambda t, c: {"type": t, "coordinates": c},
+        st.sampled_from(["Point", "LineString", "MultiPolygon"]),
+        junk,
+    ),
     junk,
 )
 name = st.none() | st.text(max_size=250) | st.integers() | st.floats() | st.booleans() | junk
@@ -59,26 +85,50 @@ properties = st.one_of(
     junk,
 )
 good_ring = st.one_of(
-    st.builds(lambda x, y, w, h: [[x, y], [x + w, y], [x + w, y + h], [x, y + h], [x, y]], sane, sane,
-              st.floats(0.1, 5), st.floats(0.1, 5)),
-    st.builds(lambda x, y, s: [[x, y], [x + s, y + s], [x + s, y], [x, y + s], [x, y]], sane, sane,
-              st.floats(0.1, 5)),  # bow-tie: repaired
+    st.builds(
+        lambda x, y, w, h: [[x, y], [x + w, y], [x + w, y + h], [x, y + h], [x, y]],
+        sane,
+        sane,
+        st.floats(0.1, 5),
+        st.floats(0.1, 5),
+    ),
+    st.builds(
+        lambda x, y, s: [[x, y], [x + s, y + s], [x + s, y], [x, y + s], [x, y]],
+        sane,
+        sane,
+        st.floats(0.1, 5),
+    ),  # bow-tie: repaired
     st.lists(st.tuples(sane, sane).map(list), min_size=3, max_size=8),
 )
-good_polygon = st.builds(lambda shell, holes: {"type": "Polygon", "coordinates": [shell, *holes]},
-                         good_ring, st.lists(good_ring, max_size=1))
+good_polygon = st.builds(
+    lambda shell, holes: {"type": "Polygon", "coordinates": [shell, *holes]},
+    good_ring,
+    st.lists(good_ring, max_size=1),
+)
 good_properties = st.one_of(
     st.none(),
-    st.fixed_dictionaries({}, optional={"id": st.text(max_size=250) | st.integers(-5, 5),
-                                        "label": st.text(max_size=250), "kind": st.just("reference")}),
+    st.fixed_dictionaries(
+        {},
+        optional={
+            "id": st.text(max_size=250) | st.integers(-5, 5),
+            "label": st.text(max_size=250),
+            "kind": st.just("reference"),
+        },
+    ),
 )
-good_feature = st.builds(lambda g, p: {"type": "Feature", "geometry": g, "properties": p}, good_polygon,
-                         good_properties)
+good_feature = st.builds(
+    lambda g, p: {"type": "Feature", "geometry": g, "properties": p}, good_polygon, good_properties
+)
 feature = st.one_of(
     good_feature,
     good_feature,
     st.builds(lambda g, p: {"type": "Feature", "geometry": g, "properties": p}, geometry, properties),
-    st.builds(lambda g, p, i: {"type": "Feature", "geometry": g, "properties": p, "id": i}, geometry, properties, name),
+    st.builds(
+        lambda g, p, i: {"type": "Feature", "geometry": g, "properties": p, "id": i},
+        geometry,
+        properties,
+        name,
+    ),
     junk,
 )
 collection = st.one_of(
@@ -92,6 +142,7 @@ collection = st.one_of(
 def strict_json(text: str):
     def no_constant(name: str):
         raise ValueError(f"not strict JSON: {name}")
+
     return json.loads(text, parse_constant=no_constant)
 
 
@@ -129,7 +180,9 @@ def app(tmp_path_factory: pytest.TempPathFactory):
 
 @SETTINGS
 @given(collection, st.booleans())
-def test_an_import_never_breaks_recompute_and_what_is_saved_reloads(app: AppState, data, replace: bool) -> None:
+def test_an_import_never_breaks_recompute_and_what_is_saved_reloads(
+    app: AppState, data, replace: bool
+) -> None:
     before = key(app.book.snapshot())
     try:
         app.import_reference(json.dumps(data), replace=replace, source="upload.geojson")

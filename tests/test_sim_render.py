@@ -103,8 +103,12 @@ def test_instance_labels_cover_the_chair(renderer: OfficeRenderer) -> None:
 def test_occlusion_fraction() -> None:
     r = OfficeRenderer(room_world(), K, seed=0, clutter=False)
     # the chair behind a standing person: partly occluded
-    r.set_state(state([ChairState("c1", 0.0, 1.2, -np.pi / 2, "desk1", None)],
-                      [PersonState("p1", 0.25, 0.5, -np.pi / 2, "standing", None, "walking")]))
+    r.set_state(
+        state(
+            [ChairState("c1", 0.0, 1.2, -np.pi / 2, "desk1", None)],
+            [PersonState("p1", 0.25, 0.5, -np.pi / 2, "standing", None, "walking")],
+        )
+    )
     T = cam(0.0, -0.8, 1.7, 90.0, -20.0)
     res = r.render(T, rng=np.random.default_rng(0))
     by_id = {b["id"]: b for b in r.boxes(res, occlusion=True)}
@@ -198,8 +202,12 @@ def test_full_resolution_matches_exact_raycast(stride: int) -> None:
     import open3d as o3d
 
     r = OfficeRenderer(room_world(), K, seed=1, clutter=True, stride=stride)
-    r.set_state(state([ChairState("c1", 0.3, 1.1, 2.0, "desk1", None)],
-                      [PersonState("p1", -0.5, 0.8, 0.0, "standing", None, "desk")]))
+    r.set_state(
+        state(
+            [ChairState("c1", 0.3, 1.1, 2.0, "desk1", None)],
+            [PersonState("p1", -0.5, 0.8, 0.0, "standing", None, "desk")],
+        )
+    )
     T = cam(0.1, -0.4, 1.7, 85.0, -25.0)
     res = r.render(T, noise=False)
     rays = r._rays(T, r._rays_opt)

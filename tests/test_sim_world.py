@@ -59,7 +59,7 @@ def test_replica_tables_are_plausible(replica):
         assert poly.area >= 0.4, t.id
         assert poly.convex_hull.area == pytest.approx(poly.area)
     for i, a in enumerate(replica.tables):
-        for b in replica.tables[i + 1:]:
+        for b in replica.tables[i + 1 :]:
             assert Polygon(a.polygon).distance(Polygon(b.polygon)) >= 0.3, (a.id, b.id)
     assert layout_problems(replica) == []
 
@@ -117,25 +117,66 @@ def _broken(replica, edit):
 @pytest.mark.parametrize(
     ("edit", "pattern"),
     [
-        (lambda d: d["tables"][3].__setitem__("height", "abc"), r"office\.json: tables\[3\]\.height: must be a number > 0.*'abc'"),
+        (
+            lambda d: d["tables"][3].__setitem__("height", "abc"),
+            r"office\.json: tables\[3\]\.height: must be a number > 0.*'abc'",
+        ),
         (lambda d: d["tables"][2].__setitem__("height", -0.5), r"tables\[2\]\.height: must be a number > 0"),
-        (lambda d: d["tables"][0].__setitem__("polygon", [[0.5, 12.2], [1.7, 12.2], [1.0, 12.4], [1.7, 12.7], [0.5, 12.7]]),
-         r"tables\[0\]\.polygon: must be convex"),
-        (lambda d: d["tables"][0].__setitem__("polygon", [[0.5, 12.2], [1.7, 12.2]]), r"tables\[0\]\.polygon: must have at least 3 points"),
-        (lambda d: d["tables"][0].__setitem__("polygon", [[0.5, 12.2], [1.0, 12.2], [1.5, 12.2]]), r"tables\[0\]\.polygon: has zero area"),
-        (lambda d: d["surfaces"][0].__setitem__("polygon", [[6.1, 0.2], [6.8, 0.8], [6.8, 0.2], [6.1, 0.8]]),
-         r"surfaces\[0\]\.polygon: crosses itself"),
-        (lambda d: d["chairs"][4].__setitem__("table", "no_such_table"), r"chairs\[4\]\.table: unknown table 'no_such_table'"),
+        (
+            lambda d: d["tables"][0].__setitem__(
+                "polygon", [[0.5, 12.2], [1.7, 12.2], [1.0, 12.4], [1.7, 12.7], [0.5, 12.7]]
+            ),
+            r"tables\[0\]\.polygon: must be convex",
+        ),
+        (
+            lambda d: d["tables"][0].__setitem__("polygon", [[0.5, 12.2], [1.7, 12.2]]),
+            r"tables\[0\]\.polygon: must have at least 3 points",
+        ),
+        (
+            lambda d: d["tables"][0].__setitem__("polygon", [[0.5, 12.2], [1.0, 12.2], [1.5, 12.2]]),
+            r"tables\[0\]\.polygon: has zero area",
+        ),
+        (
+            lambda d: d["surfaces"][0].__setitem__(
+                "polygon", [[6.1, 0.2], [6.8, 0.8], [6.8, 0.2], [6.1, 0.8]]
+            ),
+            r"surfaces\[0\]\.polygon: crosses itself",
+        ),
+        (
+            lambda d: d["chairs"][4].__setitem__("table", "no_such_table"),
+            r"chairs\[4\]\.table: unknown table 'no_such_table'",
+        ),
         (lambda d: d["tables"][1].pop("id"), r"tables\[1\]\.id: missing required field"),
         (lambda d: d.pop("rooms"), r"rooms: missing required field"),
-        (lambda d: d["people"][0].__setitem__("desk", "nowhere"), r"people\[0\]\.desk: unknown table 'nowhere'"),
-        (lambda d: d["waypoints"][2].__setitem__("room", "Attic"), r"waypoints\[2\]\.room: unknown room 'Attic'"),
-        (lambda d: d["waypoints"][0].__setitem__("x", 50.0), r"waypoints\[0\]: .* is not inside its room 'Office1'"),
-        (lambda d: d["chairs"][1].__setitem__("id", d["chairs"][0]["id"]), r"chairs\[1\]\.id: duplicate id 'chair01'"),
+        (
+            lambda d: d["people"][0].__setitem__("desk", "nowhere"),
+            r"people\[0\]\.desk: unknown table 'nowhere'",
+        ),
+        (
+            lambda d: d["waypoints"][2].__setitem__("room", "Attic"),
+            r"waypoints\[2\]\.room: unknown room 'Attic'",
+        ),
+        (
+            lambda d: d["waypoints"][0].__setitem__("x", 50.0),
+            r"waypoints\[0\]: .* is not inside its room 'Office1'",
+        ),
+        (
+            lambda d: d["chairs"][1].__setitem__("id", d["chairs"][0]["id"]),
+            r"chairs\[1\]\.id: duplicate id 'chair01'",
+        ),
         (lambda d: d["rooms"][0].__setitem__("kind", "ballroom"), r"rooms\[0\]\.kind: must be one of office"),
-        (lambda d: d["tables"][0].__setitem__("room", "Office2"), r"tables\[0\]\.polygon: is not inside its room 'Office2'"),
-        (lambda d: d["meetings"][0]["attendees"].append("ghost"), r"meetings\[0\]\.attendees\[4\]: unknown person 'ghost'"),
-        (lambda d: d["people"][0].__setitem__("leave_hour", 7.0), r"people\[0\]\.leave_hour: must be later than arrive_hour"),
+        (
+            lambda d: d["tables"][0].__setitem__("room", "Office2"),
+            r"tables\[0\]\.polygon: is not inside its room 'Office2'",
+        ),
+        (
+            lambda d: d["meetings"][0]["attendees"].append("ghost"),
+            r"meetings\[0\]\.attendees\[4\]: unknown person 'ghost'",
+        ),
+        (
+            lambda d: d["people"][0].__setitem__("leave_hour", 7.0),
+            r"people\[0\]\.leave_hour: must be later than arrive_hour",
+        ),
         (lambda d: d["tables"][5].__setitem__("used", "yes"), r"tables\[5\]\.used: must be true or false"),
     ],
 )

@@ -31,7 +31,11 @@ def worlds(replica):
 
 
 def _times(days: int = 10) -> list[float]:
-    return [MONDAY + d * 86400 + h * H + 97.0 for d in range(days) for h in (3, 8.75, 10.1, 11.3, 12.2, 14.3, 16.9)]
+    return [
+        MONDAY + d * 86400 + h * H + 97.0
+        for d in range(days)
+        for h in (3, 8.75, 10.1, 11.3, 12.2, 14.3, 16.9)
+    ]
 
 
 def test_start_date_is_a_monday_at_midnight():
@@ -101,7 +105,11 @@ def test_nights_and_weekends_are_empty(worlds):
 
 def test_work_hours_have_people(worlds):
     for w in worlds:
-        counts = [len(scene_at(w, MONDAY + d * 86400 + h * H, 0).people) for d in range(5) for h in (9.9, 11.2, 14.6)]
+        counts = [
+            len(scene_at(w, MONDAY + d * 86400 + h * H, 0).people)
+            for d in range(5)
+            for h in (9.9, 11.2, 14.6)
+        ]
         assert np.mean(counts) >= 0.5 * len(w.people), w.name
 
 

@@ -20,8 +20,18 @@ W, H = 160, 120
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("sim") / "tiny.mcap"
-    summary = simulate("replica", 1, out, seed=4, pattern="medium", width=W, height=H, max_sweeps=2,
-                       workers=2, progress=False)
+    summary = simulate(
+        "replica",
+        1,
+        out,
+        seed=4,
+        pattern="medium",
+        width=W,
+        height=H,
+        max_sweeps=2,
+        workers=2,
+        progress=False,
+    )
     return out, summary
 
 
@@ -66,22 +76,44 @@ def test_recording_reads_back_with_truth_poses(tiny) -> None:
 def test_same_seed_same_bytes_any_workers(tiny, tmp_path) -> None:
     out, _ = tiny
     again = tmp_path / out.name  # the metadata record names the file: same name, another folder
-    simulate("replica", 1, again, seed=4, pattern="medium", width=W, height=H, max_sweeps=2, workers=1,
-             progress=False)
+    simulate(
+        "replica",
+        1,
+        again,
+        seed=4,
+        pattern="medium",
+        width=W,
+        height=H,
+        max_sweeps=2,
+        workers=1,
+        progress=False,
+    )
     assert again.read_bytes() == out.read_bytes()
     from mcap.reader import make_reader
 
     with open(out, "rb") as fh:
         record = next(m for m in make_reader(fh).iter_metadata() if m.name == "rosbag2")
-    assert f'  - "{out.name}"' in record.metadata["serialized_metadata"]  # the final name, not the temp file's
+    assert (
+        f'  - "{out.name}"' in record.metadata["serialized_metadata"]
+    )  # the final name, not the temp file's
     ta = json.loads(out.with_suffix(".truth.json").read_text())
     tb = json.loads(again.with_suffix(".truth.json").read_text())
     ta.pop("recording")
     tb.pop("recording")
     assert ta == tb
     other = tmp_path / "other.mcap"
-    simulate("replica", 1, other, seed=5, pattern="medium", width=W, height=H, max_sweeps=1, workers=1,
-             progress=False)
+    simulate(
+        "replica",
+        1,
+        other,
+        seed=5,
+        pattern="medium",
+        width=W,
+        height=H,
+        max_sweeps=1,
+        workers=1,
+        progress=False,
+    )
     tc = read_truth(other.with_suffix(".truth.json"))
     assert tc["sweeps"][0]["robot_true_pose"] != ta["sweeps"][0]["robot_true_pose"]
     a = next(RecordingReader(out).sweeps()).frames[0].color

@@ -24,8 +24,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-GENERATED = ("build", "dist", ".venv", ".git", "*.egg-info", "__pycache__", ".pytest_cache", ".ruff_cache",
-             ".hypothesis", "recordings", "out", "tmp")
+GENERATED = (
+    "build",
+    "dist",
+    ".venv",
+    ".git",
+    "*.egg-info",
+    "__pycache__",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    "recordings",
+    "out",
+    "tmp",
+)
 """Left out of the copy the wheel is built from: build outputs, caches, environments, data."""
 HELPER_MODULES = ("testing.py", "synthetic.py", "browser.py", "conftest.py")
 """Test and benchmark helpers (they live in tests/support): no module of the wheel has these names."""
@@ -42,8 +54,21 @@ def test_wheel_installed_elsewhere_processes_a_recording(tmp_path: Path) -> None
 
     src = tmp_path / "src"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*GENERATED))
-    built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                  "-w", str(tmp_path / "dist"), str(src)], cwd=tmp_path)
+    built = _run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path / "dist"),
+            str(src),
+        ],
+        cwd=tmp_path,
+    )
     assert built.returncode == 0, built.stderr
     wheel = next((tmp_path / "dist").glob("hcviz-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
@@ -51,23 +76,38 @@ def test_wheel_installed_elsewhere_processes_a_recording(tmp_path: Path) -> None
     assert not any(n.startswith(("tests/", "bench/")) for n in names)
     helpers = [n for n in names if n.endswith(".py") and n.rsplit("/", 1)[-1] in HELPER_MODULES]
     assert not helpers, f"test helpers ship in the wheel: {helpers}"
-    assert "hcviz/training/train.py" in names and not any(n.startswith("hcviz/perception/detector/train") for n in names)
+    assert "hcviz/training/train.py" in names and not any(
+        n.startswith("hcviz/perception/detector/train") for n in names
+    )
 
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     py = env_dir / "bin" / "python"
-    site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                     cwd=tmp_path).stdout.strip())
+    site = Path(
+        _run(
+            [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=tmp_path
+        ).stdout.strip()
+    )
     (site / "hcviz-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     installed = _run([str(py), "-m", "pip", "install", "--no-deps", "-q", str(wheel)], cwd=tmp_path)
     assert installed.returncode == 0, installed.stderr
 
     work = tmp_path / "elsewhere"
     work.mkdir()
-    write_synthetic_recording(work / "small.mcap", SyntheticSpec(n_sweeps=2, frames_per_sweep=3, width=160, height=120))
+    write_synthetic_recording(
+        work / "small.mcap", SyntheticSpec(n_sweeps=2, frames_per_sweep=3, width=160, height=120)
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    where = _run([str(py), "-c", "import hcviz, hcviz.params as p; print(hcviz.__file__); "
-                  "print(p.DEFAULT_DETECTOR_WEIGHTS.is_file())"], cwd=work, env=env)
+    where = _run(
+        [
+            str(py),
+            "-c",
+            "import hcviz, hcviz.params as p; print(hcviz.__file__); "
+            "print(p.DEFAULT_DETECTOR_WEIGHTS.is_file())",
+        ],
+        cwd=work,
+        env=env,
+    )
     origin, has_weights = where.stdout.split()
     assert Path(origin).is_relative_to(site) and has_weights == "True", where.stdout + where.stderr
 

@@ -20,7 +20,20 @@ from hcviz.analysis.geojson import (
 from hcviz.analysis.scoring import RegionScore, overlap_matrix, score_regions
 
 __all__ = [
-    "DensityMap", "Grid", "PeakClasses", "RegionScore", "classify_peaks", "density_coverage", "density_map",
-    "density_map_naive", "find_peaks", "observed_mask_from_cells", "overlap_matrix", "parse_regions",
-    "read_regions_geojson", "regions_geojson_from_polygons", "score_regions", "write_geojson",
+    "DensityMap",
+    "Grid",
+    "PeakClasses",
+    "RegionScore",
+    "classify_peaks",
+    "density_coverage",
+    "density_map",
+    "density_map_naive",
+    "find_peaks",
+    "observed_mask_from_cells",
+    "overlap_matrix",
+    "parse_regions",
+    "read_regions_geojson",
+    "regions_geojson_from_polygons",
+    "score_regions",
+    "write_geojson",
 ]

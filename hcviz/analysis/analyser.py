@@ -40,8 +40,17 @@ from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, perception_hash
 
-STAGES = ("selection", "observations", "verification", "tables", "chairs", "regions", "density", "classes",
-          "score")
+STAGES = (
+    "selection",
+    "observations",
+    "verification",
+    "tables",
+    "chairs",
+    "regions",
+    "density",
+    "classes",
+    "score",
+)
 
 
 @dataclass
@@ -82,13 +91,21 @@ def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: 
     return Grid(origin=(x0, y0), resolution=resolution, shape=shape)
 
 
-def analysis_summary(reasoning: Any, person_detections: int, peaks: np.ndarray, classes: Any, score: Any,
-                     sweep_ids: Sequence[int]) -> dict[str, Any]:
+def analysis_summary(
+    reasoning: Any,
+    person_detections: int,
+    peaks: np.ndarray,
+    classes: Any,
+    score: Any,
+    sweep_ids: Sequence[int],
+) -> dict[str, Any]:
     """The summary of one analysis (the `process` summary.json keys; the app shows the same)."""
     regions = reasoning.regions
     summary: dict[str, Any] = {
         "sweeps": len(sweep_ids),
-        "counts": {k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()},
+        "counts": {
+            k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()
+        },
         "regions": {"generated": len(regions), "expanded": int(sum(1 for r in regions if r.expanded))},
         "density": {
             "person_detections": int(person_detections),
@@ -101,9 +118,12 @@ def analysis_summary(reasoning: Any, person_detections: int, peaks: np.ndarray, 
     }
     if score is not None:
         summary["regions"].update(
-            reference=int(score.reference), reference_covered=int(score.reference_covered),
-            extra=int(score.extra), mean_iou=float(score.mean_iou),
-            area_precision=float(score.area_precision), area_recall=float(score.area_recall),
+            reference=int(score.reference),
+            reference_covered=int(score.reference_covered),
+            extra=int(score.extra),
+            mean_iou=float(score.mean_iou),
+            area_precision=float(score.area_precision),
+            area_recall=float(score.area_recall),
         )
     return summary
 
@@ -150,9 +170,15 @@ class Analyser:
                 self.runs[name] += 1
         return c.value
 
-    def analyse(self, params: Params, sweep_ids: Sequence[int] | None = None,
-                reference: Sequence[Polygon] | None = None, *, store: Store | None = None,
-                store_version: int | None = None) -> Analysis:
+    def analyse(
+        self,
+        params: Params,
+        sweep_ids: Sequence[int] | None = None,
+        reference: Sequence[Polygon] | None = None,
+        *,
+        store: Store | None = None,
+        store_version: int | None = None,
+    ) -> Analysis:
         """The analysis of the stored observations of ``sweep_ids`` (all when None) made with
         ``params.perception``: sweeps stored with other perception parameters (not yet
         reprocessed) are left out, so that two parameter sets are never mixed. ``reference``:
@@ -164,8 +190,9 @@ class Analyser:
                 self.store_version = int(store_version)
             return self._analyse(params, sweep_ids, reference)
 
-    def _analyse(self, params: Params, sweep_ids: Sequence[int] | None,
-                 reference: Sequence[Polygon] | None) -> Analysis:
+    def _analyse(
+        self, params: Params, sweep_ids: Sequence[int] | None, reference: Sequence[Polygon] | None
+    ) -> Analysis:
         from hcviz.analysis.density import classify_peaks, density_map, find_peaks, observed_mask_from_cells
         from hcviz.analysis.scoring import score_regions
         from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
@@ -182,12 +209,17 @@ class Analyser:
 
         def select() -> tuple[int, ...]:
             done = store.done_sweep_ids(phash)
-            return tuple(sorted(int(s) for s in done)) if asked is None else tuple(s for s in asked if s in done)
+            return (
+                tuple(sorted(int(s) for s in done)) if asked is None else tuple(s for s in asked if s in done)
+            )
 
         ids: tuple[int, ...] = self._stage("selection", (asked, version, phash), select)
         qkey = (ids, version)
         batch: ObservationBatch = self._stage(
-            "observations", qkey, lambda: store.query(None, sweep_ids=list(ids)) if ids else ObservationBatch.empty())
+            "observations",
+            qkey,
+            lambda: store.query(None, sweep_ids=list(ids)) if ids else ObservationBatch.empty(),
+        )
         seconds["query_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -211,8 +243,11 @@ class Analyser:
 
         def split() -> tuple[ObservationBatch, ObservationBatch, ObservationBatch]:
             kinds = verified.kind.astype(str) if len(verified) else np.zeros(0, str)
-            return (verified.select(kinds == "tabletop"), verified.select(kinds == "chair"),
-                    verified.select(kinds == "person") if len(verified) else ObservationBatch.empty())
+            return (
+                verified.select(kinds == "tabletop"),
+                verified.select(kinds == "chair"),
+                verified.select(kinds == "person") if len(verified) else ObservationBatch.empty(),
+            )
 
         # verification relabels only chairs and people: the tabletop rows are the query's
         candidates, raw_chairs, persons = self._stage("split", vkey, split)
@@ -234,9 +269,20 @@ class Analyser:
 
         kept, clusters, c_warn = self._stage("chairs", ckey, chairs)
         rkey = (tkey, ckey, rp)
-        reasoning = self._stage("regions", rkey, lambda: assemble_result(
-            tracked, clusters, kept, tops, rp, n_raw_chairs=len(raw_chairs), n_candidates=len(candidates),
-            warnings=[*c_warn, *t_warn]))
+        reasoning = self._stage(
+            "regions",
+            rkey,
+            lambda: assemble_result(
+                tracked,
+                clusters,
+                kept,
+                tops,
+                rp,
+                n_raw_chairs=len(raw_chairs),
+                n_candidates=len(candidates),
+                warnings=[*c_warn, *t_warn],
+            ),
+        )
         seconds["reasoning_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -244,7 +290,9 @@ class Analyser:
         dkey = (vkey, dataclasses.replace(dp, near_tolerance=0.0))
 
         def density() -> tuple[Any, np.ndarray]:
-            cells, cell_res = store.coverage(sweep_ids=list(ids)) if ids else (np.zeros((0, 2), np.int32), 0.1)
+            cells, cell_res = (
+                store.coverage(sweep_ids=list(ids)) if ids else (np.zeros((0, 2), np.int32), 0.1)
+            )
             grid = density_grid(cells, cell_res, dp.resolution)
             observed = observed_mask_from_cells(cells, cell_res, grid)
             dmap = density_map(persons.xyz[:, :2], grid, observed, dp)
@@ -253,13 +301,27 @@ class Analyser:
         dmap, peaks = self._stage("density", dkey, density)
         seconds["density_s"] = time.perf_counter() - t
         polys = [r.polygon for r in reasoning.regions]
-        classes = self._stage("classes", (dkey, rkey, dp.near_tolerance),
-                              lambda: classify_peaks(peaks, polys, dp.near_tolerance))
+        classes = self._stage(
+            "classes",
+            (dkey, rkey, dp.near_tolerance),
+            lambda: classify_peaks(peaks, polys, dp.near_tolerance),
+        )
         ref = None if reference is None else list(reference)
         skey = (rkey, None if ref is None else tuple(p.wkb for p in ref))
         score = self._stage("score", skey, lambda: None if ref is None else score_regions(polys, ref))
         used = list(ids)
         summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
         summary["verification"] = dict(v_counts)
-        return Analysis(reasoning, dmap, peaks, classes, score, len(persons), used, summary,
-                        observations=verified, reject_codes=codes, stage_seconds=seconds)
+        return Analysis(
+            reasoning,
+            dmap,
+            peaks,
+            classes,
+            score,
+            len(persons),
+            used,
+            summary,
+            observations=verified,
+            reject_codes=codes,
+            stage_seconds=seconds,
+        )

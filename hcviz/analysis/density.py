@@ -58,8 +58,12 @@ class Grid:
     def xy_of(self, rc: np.ndarray) -> np.ndarray:
         """(N, 2) xy centres of (row, col) cells."""
         rc = np.asarray(rc).reshape(-1, 2)
-        return np.column_stack([self.origin[0] + (rc[:, 1] + 0.5) * self.resolution,
-                                self.origin[1] + (rc[:, 0] + 0.5) * self.resolution])
+        return np.column_stack(
+            [
+                self.origin[0] + (rc[:, 1] + 0.5) * self.resolution,
+                self.origin[1] + (rc[:, 0] + 0.5) * self.resolution,
+            ]
+        )
 
 
 @dataclass
@@ -104,8 +108,9 @@ def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, i
     return np.bincount(idx, weights=w, minlength=rows * cols).reshape(shape)
 
 
-def density_map(person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None = None,
-                params: DensityParams | None = None) -> DensityMap:
+def density_map(
+    person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None = None, params: DensityParams | None = None
+) -> DensityMap:
     """Sum over detections of the normalised 2D Gaussian pdf with variance ``params.sigma2`` (m²).
 
     A single detection integrates to one; at distance r its density is
@@ -130,7 +135,7 @@ def density_map(person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None =
     if len(xy):
         hist = _splat(xy, x0, y0, res, shape)
         dens = ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=TRUNCATE)
-        dens = dens[pad:pad + rows, pad:pad + cols] / (res * res)
+        dens = dens[pad : pad + rows, pad : pad + cols] / (res * res)
     else:
         dens = np.zeros(grid.shape)
     dens = np.maximum(dens, 0.0)  # filter round-off
@@ -138,8 +143,9 @@ def density_map(person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None =
     return DensityMap(grid=grid, values=dens, observed=obs)
 
 
-def density_map_naive(person_xy: np.ndarray, grid: Grid, params: DensityParams | None = None,
-                      observed: np.ndarray | None = None) -> np.ndarray:
+def density_map_naive(
+    person_xy: np.ndarray, grid: Grid, params: DensityParams | None = None, observed: np.ndarray | None = None
+) -> np.ndarray:
     """The exact per-detection sum of Gaussian pdfs at every cell centre (the baseline)."""
     params = params or DensityParams()
     xs, ys = grid.centers()
@@ -209,7 +215,7 @@ def find_peaks(dm: DensityMap, params: DensityParams | None = None) -> np.ndarra
     rc = rc[order]
     xy = dm.grid.xy_of(rc)
     kept: list[int] = []
-    d2 = params.peak_min_distance ** 2
+    d2 = params.peak_min_distance**2
     for i in range(len(xy)):
         if kept:
             k = xy[kept]
@@ -247,8 +253,12 @@ def classify_peaks(peaks_xy: np.ndarray, regions: list[Polygon], near_tolerance:
     d = shapely.distance(points[:, None], geoms[None, :]).min(axis=1)
     inside = shapely.intersects(points[:, None], geoms[None, :]).any(axis=1)
     labels = np.where(inside, "within", np.where(d <= near_tolerance, "near", "outside")).tolist()
-    return PeakClasses(within=labels.count("within"), near=labels.count("near"),
-                       outside=labels.count("outside"), labels=labels)
+    return PeakClasses(
+        within=labels.count("within"),
+        near=labels.count("near"),
+        outside=labels.count("outside"),
+        labels=labels,
+    )
 
 
 def density_coverage(dm: DensityMap, regions: list[Polygon]) -> float:

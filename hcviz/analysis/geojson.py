@@ -98,8 +98,9 @@ def _open(ring: Ring) -> Ring:
     return ring[:-1] if len(ring) >= 2 and ring[0] == ring[-1] else ring
 
 
-def region_polygon(shell: Ring, holes: list[Ring], where: str,
-                   notes: list[str]) -> tuple[Ring, list[Ring], Polygon]:
+def region_polygon(
+    shell: Ring, holes: list[Ring], where: str, notes: list[str]
+) -> tuple[Ring, list[Ring], Polygon]:
     """Check the rings of one region and return ``(shell, holes, polygon)``, valid and of area.
 
     Rings are lists of float ``(x, y)``; a closing position is dropped. Invalid polygons are
@@ -115,8 +116,10 @@ def region_polygon(shell: Ring, holes: list[Ring], where: str,
             if not (math.isfinite(x) and math.isfinite(y)):
                 raise GeoJSONError(f"{where}: polygon has a non-finite coordinate")
             if abs(x) > MAX_COORD or abs(y) > MAX_COORD:
-                raise GeoJSONError(f"{where}: coordinate ({x:.6g}, {y:.6g}) is outside the map extent "
-                                   f"(|x|, |y| <= {MAX_COORD:g} m)")
+                raise GeoJSONError(
+                    f"{where}: coordinate ({x:.6g}, {y:.6g}) is outside the map extent "
+                    f"(|x|, |y| <= {MAX_COORD:g} m)"
+                )
     shell = _open([(float(x), float(y)) for x, y in shell])
     holes = [_open([(float(x), float(y)) for x, y in h]) for h in holes]
     for which, ring in (("exterior", shell), *(("interior", h) for h in holes)):
@@ -134,8 +137,10 @@ def region_polygon(shell: Ring, holes: list[Ring], where: str,
         if best is None or best.area < MIN_AREA or not best.is_valid:
             raise GeoJSONError(f"{where}: polygon is not valid ({reason}) and has no area left once repaired")
         best = orient(best, 1.0)
-        notes.append(f"{where}: polygon was not valid ({reason}); repaired, kept the largest part "
-                     f"({best.area:.3g} of {total:.3g} m²)")
+        notes.append(
+            f"{where}: polygon was not valid ({reason}); repaired, kept the largest part "
+            f"({best.area:.3g} of {total:.3g} m²)"
+        )
         poly = best
         shell = [(float(x), float(y)) for x, y in poly.exterior.coords][:-1]
         holes = [[(float(x), float(y)) for x, y in r.coords][:-1] for r in poly.interiors]
@@ -152,7 +157,7 @@ def clean_text(value: Any, where: str, what: str, notes: list[str]) -> str | Non
         raise GeoJSONError(f"{where}: {what} must be a string or a number (got {type(value).__name__})")
     if isinstance(value, float) and not math.isfinite(value):
         raise GeoJSONError(f"{where}: {what} is not a finite number")
-    if isinstance(value, int) and abs(value) >= 10 ** MAX_TEXT:
+    if isinstance(value, int) and abs(value) >= 10**MAX_TEXT:
         raise GeoJSONError(f"{where}: {what} is a number of more than {MAX_TEXT} digits")
     text = value if isinstance(value, str) else str(value)
     cleaned = "".join(" " if unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") else c for c in text)
@@ -171,14 +176,21 @@ def _ring(where: str, ring: Any, which: str) -> Ring:
         raise GeoJSONError(f"{where}: {which} ring has {len(ring)} positions, more than {MAX_VERTICES}")
     out = []
     for pos in ring:
-        if (not isinstance(pos, (list, tuple)) or len(pos) < 2
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos[:2])):
-            raise GeoJSONError(one_line(f"{where}: {which} ring has a position that is not [x, y]: {pos!r}", 200))
+        if (
+            not isinstance(pos, (list, tuple))
+            or len(pos) < 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos[:2])
+        ):
+            raise GeoJSONError(
+                one_line(f"{where}: {which} ring has a position that is not [x, y]: {pos!r}", 200)
+            )
         xy = []
         for v in pos[:2]:
             if isinstance(v, int) and abs(v) > MAX_COORD:
-                raise GeoJSONError(f"{where}: {which} ring has a coordinate outside the map extent "
-                                   f"(|x|, |y| <= {MAX_COORD:g} m)")
+                raise GeoJSONError(
+                    f"{where}: {which} ring has a coordinate outside the map extent "
+                    f"(|x|, |y| <= {MAX_COORD:g} m)"
+                )
             xy.append(float(v))
         if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
             raise GeoJSONError(f"{where}: {which} ring has a non-finite coordinate")
@@ -216,8 +228,9 @@ def _feature(source: str, i: int, feat: Any, notes: list[str]) -> RegionFeature:
     return RegionFeature(i, poly, shell, holes, ident or None, label)
 
 
-def parse_region_features(data: Any, source: str = "<geojson>", *, notes: list[str] | None = None,
-                          drop_invalid: bool = False) -> list[RegionFeature]:
+def parse_region_features(
+    data: Any, source: str = "<geojson>", *, notes: list[str] | None = None, drop_invalid: bool = False
+) -> list[RegionFeature]:
     """The regions of a parsed GeoJSON FeatureCollection, by the rules in this module's docstring.
 
     ``notes`` (when given) receives one line per repair, truncation or (``drop_invalid``) dropped
@@ -245,8 +258,9 @@ def parse_region_features(data: Any, source: str = "<geojson>", *, notes: list[s
     return out
 
 
-def parse_regions(data: Any, path: str = "<geojson>", *,
-                  notes: list[str] | None = None) -> list[tuple[str, Polygon]]:
+def parse_regions(
+    data: Any, path: str = "<geojson>", *, notes: list[str] | None = None
+) -> list[tuple[str, Polygon]]:
     """The (id, polygon) pairs of a parsed GeoJSON FeatureCollection of Polygons.
 
     The id is the feature's ``id``, else its ``properties.id``/``label``/``name``, else its index;
@@ -273,7 +287,9 @@ def loads_geojson(text: str | bytes, source: str) -> Any:
     except UnicodeDecodeError as exc:
         raise GeoJSONError(f"{source}: not UTF-8 text") from exc
     except json.JSONDecodeError as exc:
-        raise GeoJSONError(f"{source}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
+        raise GeoJSONError(
+            f"{source}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
+        ) from exc
     except (ValueError, RecursionError) as exc:
         raise GeoJSONError(f"{source}: invalid JSON ({one_line(str(exc), 120)})") from exc
 
@@ -305,10 +321,18 @@ def regions_geojson_from_polygons(items: list[tuple[str, Polygon, dict]]) -> dic
     features = []
     for ident, poly, props in items:
         if not isinstance(poly, Polygon) or poly.is_empty:
-            raise GeoJSONError(f"region {ident!r}: not a Polygon ({getattr(poly, 'geom_type', type(poly).__name__)})")
+            raise GeoJSONError(
+                f"region {ident!r}: not a Polygon ({getattr(poly, 'geom_type', type(poly).__name__)})"
+            )
         properties = {"id": ident, "area": round(float(poly.area), 6), **(props or {})}
-        features.append({"type": "Feature", "id": ident, "properties": properties,
-                         "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(poly)}})
+        features.append(
+            {
+                "type": "Feature",
+                "id": ident,
+                "properties": properties,
+                "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(poly)},
+            }
+        )
     return {"type": "FeatureCollection", "features": features}
 
 

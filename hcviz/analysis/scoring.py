@@ -46,11 +46,18 @@ class RegionScore:
 
     def to_dict(self) -> dict:
         return {
-            "generated": self.generated, "reference": self.reference,
-            "reference_covered": self.reference_covered, "extra": self.extra,
-            "mean_iou": self.mean_iou, "area_precision": self.area_precision, "area_recall": self.area_recall,
-            "area_precision_mean": self.area_precision_mean, "area_recall_mean": self.area_recall_mean,
-            "matches": [list(m) for m in self.matches], "covered_ids": self.covered_ids, "extra_ids": self.extra_ids,
+            "generated": self.generated,
+            "reference": self.reference,
+            "reference_covered": self.reference_covered,
+            "extra": self.extra,
+            "mean_iou": self.mean_iou,
+            "area_precision": self.area_precision,
+            "area_recall": self.area_recall,
+            "area_precision_mean": self.area_precision_mean,
+            "area_recall_mean": self.area_recall_mean,
+            "matches": [list(m) for m in self.matches],
+            "covered_ids": self.covered_ids,
+            "extra_ids": self.extra_ids,
         }
 
 
@@ -63,7 +70,9 @@ def overlap_matrix(generated: list[Polygon], reference: list[Polygon]) -> np.nda
     return shapely.area(shapely.intersection(g, r))
 
 
-def score_regions(generated: list[Polygon], reference: list[Polygon], min_iou: float = DEFAULT_MIN_IOU) -> RegionScore:
+def score_regions(
+    generated: list[Polygon], reference: list[Polygon], min_iou: float = DEFAULT_MIN_IOU
+) -> RegionScore:
     """Match generated to reference regions one-to-one and score them.
 
     The matching maximises the total IoU (``scipy.optimize.linear_sum_assignment`` on −IoU); an
@@ -95,8 +104,17 @@ def score_regions(generated: list[Polygon], reference: list[Polygon], min_iou: f
         prec_mean = float(np.mean(np.where(ga > 0, best_g / ga, 0.0))) if ng else 0.0
         rec_mean = float(np.mean(np.where(ra > 0, best_r / ra, 0.0))) if nr else 0.0
     return RegionScore(
-        generated=ng, reference=nr, reference_covered=len(covered), extra=len(extra), matches=matches,
+        generated=ng,
+        reference=nr,
+        reference_covered=len(covered),
+        extra=len(extra),
+        matches=matches,
         mean_iou=float(np.mean([m[2] for m in matches])) if matches else 0.0,
-        area_precision=prec, area_recall=rec, covered_ids=covered, extra_ids=extra,
-        area_precision_mean=prec_mean, area_recall_mean=rec_mean, iou=iou,
+        area_precision=prec,
+        area_recall=rec,
+        covered_ids=covered,
+        extra_ids=extra,
+        area_precision_mean=prec_mean,
+        area_recall_mean=rec_mean,
+        iou=iou,
     )

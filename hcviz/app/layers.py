@@ -45,8 +45,18 @@ MAX_REJECTED_LABELS = 60
 """At most this many rejected detections get a label with their reason (the nearest to the view's
 centre are not chosen: the first ones of the window)."""
 
-Z = {"map": -0.01, "heatmap": 0.005, "regions": 0.02, "initial": 0.035, "reference": 0.05, "draft": 0.07,
-     "clusters": 0.045, "chairs": 0.04, "peaks": 0.3, "waypoints": 0.05}
+Z = {
+    "map": -0.01,
+    "heatmap": 0.005,
+    "regions": 0.02,
+    "initial": 0.035,
+    "reference": 0.05,
+    "draft": 0.07,
+    "clusters": 0.045,
+    "chairs": 0.04,
+    "peaks": 0.3,
+    "waypoints": 0.05,
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -173,8 +183,15 @@ def _wxyz(rotation: np.ndarray) -> np.ndarray:
 class Layers:
     """Draws the app state into a viser server's scene (shared by every client)."""
 
-    def __init__(self, server: Any, state: AppState, *, cloud_points: int = 60000, keep_sweeps: int = 12,
-                 thumb_width: int = 96) -> None:
+    def __init__(
+        self,
+        server: Any,
+        state: AppState,
+        *,
+        cloud_points: int = 60000,
+        keep_sweeps: int = 12,
+        thumb_width: int = 96,
+    ) -> None:
         self.server = server
         self.scene = server.scene
         self.state = state
@@ -194,14 +211,24 @@ class Layers:
         self.gizmo: Any = None
         self._last: AppAnalysis | None = None
         self._drawn: dict[str, tuple[Any, ...]] = {}
-        self._analysis_layers = ("regions", "initial", "tabletops", "clusters", "chairs", "people", "rejected",
-                                 "heatmap", "peaks")
+        self._analysis_layers = (
+            "regions",
+            "initial",
+            "tabletops",
+            "clusters",
+            "chairs",
+            "people",
+            "rejected",
+            "heatmap",
+            "peaks",
+        )
         self._gizmo_target: tuple[str, int] | None = None
 
         self.scene.set_up_direction("+z")
         for name, _label, default in LAYERS:
-            self.roots[name] = self.scene.add_frame(f"{ROOT}/{name}", show_axes=False,
-                                                    visible=state.layers.get(name, default))
+            self.roots[name] = self.scene.add_frame(
+                f"{ROOT}/{name}", show_axes=False, visible=state.layers.get(name, default)
+            )
         self.draw_map()
         state.on("layers", self._on_layer)
         state.on("reference", lambda regions: self.draw_reference(regions))
@@ -231,32 +258,51 @@ class Layers:
     def _node(self, layer: str, name: str) -> str:
         return f"{ROOT}/{layer}/{name}"
 
-    def _lines(self, layer: str, name: str, segs: np.ndarray, color: tuple[int, int, int],
-               thickness: float = 0.03) -> None:
+    def _lines(
+        self, layer: str, name: str, segs: np.ndarray, color: tuple[int, int, int], thickness: float = 0.03
+    ) -> None:
         path = self._node(layer, name)
         if len(segs) == 0:
             self.scene.remove_by_name(path)
             return
         self.scene.add_line_segments(path, segs, color, thickness=thickness)
 
-    def _mesh(self, layer: str, name: str, polys: Sequence[Polygon], z: float | Sequence[float],
-              color: tuple[int, int, int], opacity: float) -> None:
+    def _mesh(
+        self,
+        layer: str,
+        name: str,
+        polys: Sequence[Polygon],
+        z: float | Sequence[float],
+        color: tuple[int, int, int],
+        opacity: float,
+    ) -> None:
         path = self._node(layer, name)
         v, f = polygon_triangles(polys, z)
         if len(f) == 0:
             self.scene.remove_by_name(path)
             return
-        self.scene.add_mesh_simple(path, v, f, color=color, opacity=opacity, side="double",
-                                   cast_shadow=False, receive_shadow=False, flat_shading=True)
+        self.scene.add_mesh_simple(
+            path,
+            v,
+            f,
+            color=color,
+            opacity=opacity,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
+            flat_shading=True,
+        )
 
-    def _points(self, layer: str, name: str, xyz: np.ndarray, color: Any, size: float,
-                shape: str = "circle") -> None:
+    def _points(
+        self, layer: str, name: str, xyz: np.ndarray, color: Any, size: float, shape: str = "circle"
+    ) -> None:
         path = self._node(layer, name)
         if len(xyz) == 0:
             self.scene.remove_by_name(path)
             return
-        self.scene.add_point_cloud(path, np.asarray(xyz, np.float32), color, point_size=size,
-                                   point_shape=shape, precision="float32")
+        self.scene.add_point_cloud(
+            path, np.asarray(xyz, np.float32), color, point_size=size, point_shape=shape, precision="float32"
+        )
 
     # -- static layers --------------------------------------------------------------------------
 
@@ -274,8 +320,16 @@ class Layers:
         w, h = cols * res, rows * res
         cx, cy = occ.origin_xy[0] + w / 2, occ.origin_xy[1] + h / 2
         img = occupancy_rgb(occ.data)  # viser shows image row 0 at the node's -y edge: no flip
-        self.scene.add_image(self._node("map", "grid"), img, w, h, format="png", position=(cx, cy, Z["map"]),
-                             cast_shadow=False, receive_shadow=False)
+        self.scene.add_image(
+            self._node("map", "grid"),
+            img,
+            w,
+            h,
+            format="png",
+            position=(cx, cy, Z["map"]),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         known = np.argwhere(occ.data != -1)
         if len(known):
             (r0, c0), (r1, c1) = known.min(axis=0), known.max(axis=0)
@@ -365,8 +419,10 @@ class Layers:
         if layer == "regions":
             return (_digest([g.polygon for g in r.regions]),)
         if layer == "initial":
-            return (_digest(list(r.table_regions_initial) + list(r.chair_regions_initial)),
-                    len(r.table_regions_initial))
+            return (
+                _digest(list(r.table_regions_initial) + list(r.chair_regions_initial)),
+                len(r.table_regions_initial),
+            )
         if layer == "tabletops":
             return (r.tables,)
         if layer in ("clusters", "chairs"):
@@ -397,20 +453,31 @@ class Layers:
 
     def draw_initial(self, r: Any) -> None:
         """Initial regions: tables green, chairs red (outlines)."""
-        self._lines("initial", "tables", polygon_segments(r.table_regions_initial, Z["initial"]), C_TABLE, 0.03)
-        self._lines("initial", "chairs", polygon_segments(r.chair_regions_initial, Z["initial"]), C_CHAIR, 0.03)
+        self._lines(
+            "initial", "tables", polygon_segments(r.table_regions_initial, Z["initial"]), C_TABLE, 0.03
+        )
+        self._lines(
+            "initial", "chairs", polygon_segments(r.chair_regions_initial, Z["initial"]), C_CHAIR, 0.03
+        )
 
     def draw_tabletops(self, r: Any) -> None:
         """Tracked tables at their height."""
         polys = [t.polygon for t in r.tables]
         heights = [float(t.height) for t in r.tables]
         self._mesh("tabletops", "fill", polys, heights, C_TOP, 0.55)
-        self._lines("tabletops", "outline", polygon_segments(polys, [h + 0.005 for h in heights]), C_TABLE, 0.02)
+        self._lines(
+            "tabletops", "outline", polygon_segments(polys, [h + 0.005 for h in heights]), C_TABLE, 0.02
+        )
 
     def draw_clusters(self, r: Any) -> None:
         """Chair clusters: footprints (red outlines) and centroids."""
-        self._lines("clusters", "outline", polygon_segments([c.footprint for c in r.clusters], Z["clusters"]),
-                    C_CHAIR, 0.025)
+        self._lines(
+            "clusters",
+            "outline",
+            polygon_segments([c.footprint for c in r.clusters], Z["clusters"]),
+            C_CHAIR,
+            0.025,
+        )
         cen = np.array([[c.centroid[0], c.centroid[1], 0.45] for c in r.clusters]).reshape(-1, 3)
         self._points("clusters", "centroids", cen, C_CHAIR, 0.18, "diamond")
 
@@ -431,10 +498,14 @@ class Layers:
         kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
         for kind, colour in C_REJECTED.items():
             mask = kinds == kind
-            self._points("rejected", kind, batch.xyz[mask] if mask.any() else np.zeros((0, 3)), colour, 0.1, "square")
+            self._points(
+                "rejected", kind, batch.xyz[mask] if mask.any() else np.zeros((0, 3)), colour, 0.1, "square"
+            )
         labels_root = self._node("rejected", "labels")
         self.scene.remove_by_name(labels_root)
-        rows = np.flatnonzero(np.char.endswith(kinds, "_rejected"))[:MAX_REJECTED_LABELS] if len(kinds) else []
+        rows = (
+            np.flatnonzero(np.char.endswith(kinds, "_rejected"))[:MAX_REJECTED_LABELS] if len(kinds) else []
+        )
         for i in rows:
             code = int(codes[i]) if i < len(codes) else 0
             text = f"{kinds[i].removesuffix('_rejected')}: {REASONS[code] if 0 < code < len(REASONS) else 'rejected'}"
@@ -454,16 +525,28 @@ class Layers:
         w, h = cols * res, rows * res
         cx, cy = grid.origin[0] + w / 2, grid.origin[1] + h / 2
         img = density_rgba(values, getattr(dmap, "observed", None))  # row 0 at the grid's y0 (-y edge)
-        self.scene.add_image(path, np.ascontiguousarray(img), w, h, format="png",
-                             position=(cx, cy, Z["heatmap"]), cast_shadow=False, receive_shadow=False)
+        self.scene.add_image(
+            path,
+            np.ascontiguousarray(img),
+            w,
+            h,
+            format="png",
+            position=(cx, cy, Z["heatmap"]),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
 
     def draw_peaks(self, peaks: np.ndarray, classes: Any) -> None:
         """Density peaks coloured by class: within (cyan), near (yellow), outside (red)."""
         peaks = np.asarray(peaks, float).reshape(-1, 2)
         labels = list(getattr(classes, "labels", []) or [])
         cmap = {"within": C_PEAK, "near": C_DRAFT, "outside": C_CHAIR}
-        cols = np.array([cmap.get(str(lab), C_PEAK) for lab in labels] if len(labels) == len(peaks)
-                        else [C_PEAK] * len(peaks), np.uint8).reshape(-1, 3)
+        cols = np.array(
+            [cmap.get(str(lab), C_PEAK) for lab in labels]
+            if len(labels) == len(peaks)
+            else [C_PEAK] * len(peaks),
+            np.uint8,
+        ).reshape(-1, 3)
         xyz = np.column_stack([peaks, np.full(len(peaks), Z["peaks"])]) if len(peaks) else np.zeros((0, 3))
         self._points("peaks", "points", xyz, cols, 0.45, "sparkle")
 
@@ -476,13 +559,22 @@ class Layers:
         polys = [r.polygon() for r in regions if len(r.coords) >= 3]
         with self.server.atomic():
             self._mesh("reference", "fill", polys, Z["reference"], C_REFERENCE, 0.25)
-            self._lines("reference", "outline", polygon_segments(polys, Z["reference"] + 0.005), C_REFERENCE, 0.05)
+            self._lines(
+                "reference", "outline", polygon_segments(polys, Z["reference"] + 0.005), C_REFERENCE, 0.05
+            )
             chosen = [r for r in regions if r.id == sel]
             if chosen:
                 ring = np.asarray(chosen[0].coords)
-                self._lines("reference", "selected", polygon_segments([ring], Z["reference"] + 0.01), C_SELECTED, 0.07)
-                self._points("reference", "vertices", np.column_stack([ring, np.full(len(ring), 0.08)]),
-                             C_SELECTED, 0.15)
+                self._lines(
+                    "reference", "selected", polygon_segments([ring], Z["reference"] + 0.01), C_SELECTED, 0.07
+                )
+                self._points(
+                    "reference",
+                    "vertices",
+                    np.column_stack([ring, np.full(len(ring), 0.08)]),
+                    C_SELECTED,
+                    0.15,
+                )
             else:
                 self._lines("reference", "selected", np.zeros((0, 2, 3)), C_SELECTED)
                 self._points("reference", "vertices", np.zeros((0, 3)), C_SELECTED, 0.15)
@@ -497,11 +589,20 @@ class Layers:
         """The polygon being drawn: its points and open outline (yellow)."""
         ring = np.asarray(pts, float).reshape(-1, 2)
         with self.server.atomic():
-            self._points("reference", "draft_points", np.column_stack([ring, np.full(len(ring), Z["draft"])]),
-                         C_DRAFT, 0.15)
-            self._lines("reference", "draft_lines",
-                        polygon_segments([ring], Z["draft"], closed=False) if len(ring) >= 2 else np.zeros((0, 2, 3)),
-                        C_DRAFT, 0.04)
+            self._points(
+                "reference",
+                "draft_points",
+                np.column_stack([ring, np.full(len(ring), Z["draft"])]),
+                C_DRAFT,
+                0.15,
+            )
+            self._lines(
+                "reference",
+                "draft_lines",
+                polygon_segments([ring], Z["draft"], closed=False) if len(ring) >= 2 else np.zeros((0, 2, 3)),
+                C_DRAFT,
+                0.04,
+            )
 
     def show_vertex_gizmo(self, rid: str | None, index: int | None) -> None:
         """Transform controls on one vertex of a reference region (drag moves it, saved on release)."""
@@ -519,8 +620,13 @@ class Layers:
         if self.gizmo is not None:
             self.gizmo.remove()
         self.gizmo = self.scene.add_transform_controls(
-            path, scale=0.6, active_axes=(True, True, False), disable_rotations=True, depth_test=False,
-            position=(x, y, Z["reference"] + 0.02))
+            path,
+            scale=0.6,
+            active_axes=(True, True, False),
+            disable_rotations=True,
+            depth_test=False,
+            position=(x, y, Z["reference"] + 0.02),
+        )
 
         @self.gizmo.on_update
         def _(event: Any) -> None:
@@ -533,8 +639,9 @@ class Layers:
             else:  # live preview of the outline while dragging
                 ring = np.asarray(self.state.book.get(rid_).coords, float)
                 ring[idx_] = (px, py)
-                self._lines("reference", "selected", polygon_segments([ring], Z["reference"] + 0.01),
-                            C_SELECTED, 0.07)
+                self._lines(
+                    "reference", "selected", polygon_segments([ring], Z["reference"] + 0.01), C_SELECTED, 0.07
+                )
 
     # -- sweeps: clouds, frusta, waypoints -------------------------------------------------------
 
@@ -581,20 +688,36 @@ class Layers:
         sweep = self.state.source.read_sweep(sid)
         pts, cols = fused_cloud(sweep, self._stride(sweep))
         with self._lock, self.server.atomic():
-            cloud = self.scene.add_point_cloud(self._node("cloud", f"s{sid}"), pts, cols, point_size=0.025,
-                                               precision="float16", point_shape="square",
-                                               visible=sid == self.state.current_sweep)
-            frusta = self.scene.add_frame(self._node("frusta", f"s{sid}"), show_axes=False,
-                                          visible=sid == self.state.current_sweep)
+            cloud = self.scene.add_point_cloud(
+                self._node("cloud", f"s{sid}"),
+                pts,
+                cols,
+                point_size=0.025,
+                precision="float16",
+                point_shape="square",
+                visible=sid == self.state.current_sweep,
+            )
+            frusta = self.scene.add_frame(
+                self._node("frusta", f"s{sid}"), show_axes=False, visible=sid == self.state.current_sweep
+            )
             for i, fr in enumerate(sweep.frames):
                 k = fr.intrinsics
                 step = max(1, k.width // self.thumb_width)
                 thumb = np.ascontiguousarray(fr.color[::step, ::step])
                 fov = 2 * math.atan(k.height / (2 * k.fy))
                 self.scene.add_camera_frustum(
-                    f"{ROOT}/frusta/s{sid}/f{i}", fov=fov, aspect=k.width / k.height, scale=0.12,
-                    thickness=0.006, image=thumb, format="jpeg", jpeg_quality=70,
-                    wxyz=_wxyz(fr.T_map_camera[:3, :3]), position=fr.T_map_camera[:3, 3], color=(60, 60, 60))
+                    f"{ROOT}/frusta/s{sid}/f{i}",
+                    fov=fov,
+                    aspect=k.width / k.height,
+                    scale=0.12,
+                    thickness=0.006,
+                    image=thumb,
+                    format="jpeg",
+                    jpeg_quality=70,
+                    wxyz=_wxyz(fr.T_map_camera[:3, :3]),
+                    position=fr.T_map_camera[:3, 3],
+                    color=(60, 60, 60),
+                )
             self._sweep_nodes[sid] = (cloud, frusta)
             while len(self._sweep_nodes) > self.keep_sweeps:
                 old, (c, fr_root) = self._sweep_nodes.popitem(last=False)
@@ -645,8 +768,13 @@ class Layers:
         pts = np.concatenate([p for p, _ in self._all_points])
         cols = np.concatenate([c for _, c in self._all_points])
         pts, cols = voxel_downsample(pts, cols, 0.06)
-        self.scene.add_point_cloud(self._node("cloud_all", "points"), pts.astype(np.float32), cols,
-                                   point_size=0.04, precision="float16")
+        self.scene.add_point_cloud(
+            self._node("cloud_all", "points"),
+            pts.astype(np.float32),
+            cols,
+            point_size=0.04,
+            precision="float16",
+        )
 
     def draw_waypoints(self) -> None:
         """The robot's waypoints (blue) and its patrol path in sweep order."""
@@ -664,8 +792,17 @@ class Layers:
             self._points("waypoints", "points", xyz, C_WAYPOINT, 0.3)
             path = np.array([wps[w] for w in order])
             if len(path) >= 2:
-                self._lines("waypoints", "path", polygon_segments([path], Z["waypoints"], closed=False),
-                            (120, 120, 240), 0.015)
+                self._lines(
+                    "waypoints",
+                    "path",
+                    polygon_segments([path], Z["waypoints"], closed=False),
+                    (120, 120, 240),
+                    0.015,
+                )
             for w, p in wps.items():
-                self.scene.add_label(self._node("waypoints", f"label_{w}"), w, position=(p[0], p[1], 0.4),
-                                     font_screen_scale=0.8)
+                self.scene.add_label(
+                    self._node("waypoints", f"label_{w}"),
+                    w,
+                    position=(p[0], p[1], 0.4),
+                    font_screen_scale=0.8,
+                )

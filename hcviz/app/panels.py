@@ -90,18 +90,30 @@ class Panels:
         days = max(state.days(), 0.01)
         n = max(len(state.index), 1)
         with gui.add_folder("Time", order=2):
-            self.window = gui.add_multi_slider("Window (days)", min=0.0, max=round(days + 0.005, 2), step=0.01,
-                                               initial_value=(0.0, round(days + 0.005, 2)),
-                                               hint="The time range the reasoning uses")
+            self.window = gui.add_multi_slider(
+                "Window (days)",
+                min=0.0,
+                max=round(days + 0.005, 2),
+                step=0.01,
+                initial_value=(0.0, round(days + 0.005, 2)),
+                hint="The time range the reasoning uses",
+            )
             self.md_window = gui.add_markdown("")
-            self.sweep = gui.add_slider("Sweep", min=0, max=max(n - 1, 1), step=1, initial_value=0,
-                                        hint="Current sweep (its cloud and camera frusta)")
+            self.sweep = gui.add_slider(
+                "Sweep",
+                min=0,
+                max=max(n - 1, 1),
+                step=1,
+                initial_value=0,
+                hint="Current sweep (its cloud and camera frusta)",
+            )
             self.md_sweep = gui.add_markdown("")
             self.play = gui.add_button("Play", icon=None, hint="Grow the window through the recording")
             self.preset_paper = gui.add_button(f"Paper subset ({state.paper_n} sweeps)")
             first_max = max(round(days, 2), 0.1)
-            self.first_days = gui.add_number("First N days", initial_value=min(7.0, first_max), min=0.1,
-                                             max=first_max, step=0.1)
+            self.first_days = gui.add_number(
+                "First N days", initial_value=min(7.0, first_max), min=0.1, max=first_max, step=0.1
+            )
             self.preset_first = gui.add_button("First N days")
             self.preset_all = gui.add_button("Everything")
 
@@ -120,24 +132,42 @@ class Panels:
                 if spec.choices:
                     h = gui.add_dropdown(spec.label, spec.choices, initial_value=str(value), hint=spec.hint)
                 elif spec.is_int:
-                    h = gui.add_slider(spec.label, min=int(spec.min), max=int(spec.max), step=int(spec.step),
-                                       initial_value=int(value), hint=spec.hint)
+                    h = gui.add_slider(
+                        spec.label,
+                        min=int(spec.min),
+                        max=int(spec.max),
+                        step=int(spec.step),
+                        initial_value=int(value),
+                        hint=spec.hint,
+                    )
                 else:
-                    h = gui.add_slider(spec.label, min=spec.min, max=spec.max, step=spec.step,
-                                       initial_value=float(value), hint=spec.hint)
+                    h = gui.add_slider(
+                        spec.label,
+                        min=spec.min,
+                        max=spec.max,
+                        step=spec.step,
+                        initial_value=float(value),
+                        hint=spec.hint,
+                    )
                 self.param_handles[spec.key] = h
             self.reset_params = gui.add_button("Reset to paper defaults")
             self.params_file = gui.add_text(
-                "Parameter file", state.params_name(),
-                hint=f"A name (letters, digits, . _ -): saved as NAME.params.json in {state.param_folder.folder.name}/")
+                "Parameter file",
+                state.params_name(),
+                hint=f"A name (letters, digits, . _ -): saved as NAME.params.json in {state.param_folder.folder.name}/",
+            )
             self.save_params = gui.add_button("Save parameters")
             self.load_params = gui.add_button("Load parameters")
             self.upload_params = gui.add_upload_button("Upload parameter file", mime_type="application/json")
 
         # -- annotation ---------------------------------------------------------------------------
         with gui.add_folder("Annotation", order=5):
-            self.mode = gui.add_dropdown("Mode", MODES, initial_value="navigate",
-                                         hint="draw: click the floor to add points; select: click a region")
+            self.mode = gui.add_dropdown(
+                "Mode",
+                MODES,
+                initial_value="navigate",
+                hint="draw: click the floor to add points; select: click a region",
+            )
             self.label = gui.add_text("Label", "", hint="Label of the region being drawn")
             self.finish = gui.add_button("Finish polygon")
             self.undo = gui.add_button("Undo last point")
@@ -160,7 +190,9 @@ class Panels:
             self.export_summary = gui.add_button("Summary JSON")
             self.export_png = gui.add_button("PNG of the view")
             self.export_foxglove = gui.add_button(
-                "Foxglove MCAP", hint="Regions, tables, chair clusters and density as a sidecar MCAP to open beside the recording")
+                "Foxglove MCAP",
+                hint="Regions, tables, chair clusters and density as a sidecar MCAP to open beside the recording",
+            )
             self.export_rerun = gui.add_button("rerun .rrd", hint="The same entities on a rerun timeline")
             self.md_export = gui.add_markdown("")
 
@@ -235,6 +267,7 @@ class Panels:
                 st.play()
 
         self.preset_paper.on_click(lambda _e: st.apply_preset("paper"))
+
         @self.preset_first.on_click
         def _(_e: Any) -> None:
             with self._page_value("First N days", self.show_window):
@@ -242,14 +275,17 @@ class Panels:
                 if days <= 0:
                     raise HcvizError(f"First N days: must be > 0 (got {days:g})")
                 st.apply_preset("first", days)
+
         self.preset_all.on_click(lambda _e: st.apply_preset("everything"))
 
         for lname, box in self.layer_boxes.items():
+
             def make(lname: str = lname, box: Any = box):
                 @box.on_update
                 def _(_e: Any) -> None:
                     if self._user():
                         st.set_layer(lname, bool(box.value))
+
             make()
 
         @self.reset_view.on_click
@@ -259,6 +295,7 @@ class Panels:
                 self.layers.reset_camera(c)
 
         for key, handle in self.param_handles.items():
+
             def bind(key: str = key, handle: Any = handle):
                 @handle.on_update
                 def _(_e: Any) -> None:
@@ -268,6 +305,7 @@ class Panels:
                         except ParamsError as exc:  # a bad value from the page: say so, show the valid one
                             st.notify("error", str(exc))
                             self.show_params()
+
             bind()
 
         self.reset_params.on_click(lambda _e: st.reset_params())
@@ -484,14 +522,14 @@ class Panels:
             else:
                 self.md_score.content = "reference covered: – (draw or import reference regions)"
             d = s["density"]
-            self.md_peaks.content = (
-                f"density peaks: {d['peaks']} — within {d['within']}, near {d['near']}, outside {d['outside']}"
-            )
+            self.md_peaks.content = f"density peaks: {d['peaks']} — within {d['within']}, near {d['near']}, outside {d['outside']}"
 
     def show_progress(self, p: Progress) -> None:
         with self._progress_lock:
             now = time.monotonic()
-            if p.seq < self._progress_seq or (p.running and now - self._last_progress_ui < 0.2 and p.done < p.total):
+            if p.seq < self._progress_seq or (
+                p.running and now - self._last_progress_ui < 0.2 and p.done < p.total
+            ):
                 return
             self._progress_seq = p.seq
             self._last_progress_ui = now
@@ -514,10 +552,15 @@ class Panels:
         ids = st.window_sweep_ids()
         with self._syncing():
             self.window.value = (round((t0 - st.t_start) / DAY, 2), round((t1 - st.t_start) / DAY, 2))
-        what = {"paper": f"the paper's {st.paper_n}-sweep subset", "everything": "everything",
-                "first": "first days", "custom": "custom window"}.get(st.preset, st.preset)
-        self.md_window.content = (f"{what}: {len(ids)} sweeps  \n"
-                                  f"{_fmt_time(t0)} → {_fmt_time(t1)}" if st.index else "no sweeps")
+        what = {
+            "paper": f"the paper's {st.paper_n}-sweep subset",
+            "everything": "everything",
+            "first": "first days",
+            "custom": "custom window",
+        }.get(st.preset, st.preset)
+        self.md_window.content = (
+            f"{what}: {len(ids)} sweeps  \n{_fmt_time(t0)} → {_fmt_time(t1)}" if st.index else "no sweeps"
+        )
 
     def show_sweep(self) -> None:
         st = self.state
@@ -527,7 +570,9 @@ class Panels:
         info = st.index[pos]
         with self._syncing():
             self.sweep.value = pos
-        self.md_sweep.content = f"sweep {info.sweep_id} at `{info.waypoint}`, {_fmt_time(info.start_ns * 1e-9)}"
+        self.md_sweep.content = (
+            f"sweep {info.sweep_id} at `{info.waypoint}`, {_fmt_time(info.start_ns * 1e-9)}"
+        )
 
     def show_params(self) -> None:
         with self._syncing():
@@ -548,8 +593,9 @@ class Panels:
                 self.rename_to.value = sel.label
         lines = [f"- `{r.id}` {r.label} ({r.area:.1f} m²)" for r in regions]
         path = st.book.path
-        self.md_ref.content = (f"{len(regions)} reference region(s), saved to `{path.name}`" if path else "") + (
-            "\n\n" + "\n".join(lines) if lines else "")
+        self.md_ref.content = (
+            f"{len(regions)} reference region(s), saved to `{path.name}`" if path else ""
+        ) + ("\n\n" + "\n".join(lines) if lines else "")
         if self.move_vertex.value:
             self._update_gizmo()
 

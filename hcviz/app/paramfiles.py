@@ -59,8 +59,10 @@ class ParamFolder:
             text = text[: -len(SUFFIX)]
         if not _NAME.fullmatch(text) or ".." in text:
             shown = text if len(text) <= 40 else text[:40] + "…"
-            raise HcvizError(f"parameter file name {shown!r}: use letters, digits, '.', '_' and '-' only "
-                             "(at most 64, no folders); files stay in the recording's folder")
+            raise HcvizError(
+                f"parameter file name {shown!r}: use letters, digits, '.', '_' and '-' only "
+                "(at most 64, no folders); files stay in the recording's folder"
+            )
         return text
 
     def path_for(self, name: str) -> Path:
@@ -121,6 +123,8 @@ class ParamFolder:
             try:
                 self.load(name)
             except HcvizError as exc:
-                raise HcvizError(f"{path.name}: exists and is not an hcviz parameter file; not replaced") from exc
+                raise HcvizError(
+                    f"{path.name}: exists and is not an hcviz parameter file; not replaced"
+                ) from exc
         atomic_write_text(path, json.dumps(params.to_dict(), indent=2, allow_nan=False))
         return path

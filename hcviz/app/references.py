@@ -62,8 +62,9 @@ def reference_path(recording: Path) -> Path:
     return recording.with_name(recording.stem + ".reference.geojson")
 
 
-def regions_from_geojson(data: Any, source: str = "GeoJSON", *, notes: list[str] | None = None,
-                         drop_invalid: bool = False) -> list[RefRegion]:
+def regions_from_geojson(
+    data: Any, source: str = "GeoJSON", *, notes: list[str] | None = None, drop_invalid: bool = False
+) -> list[RefRegion]:
     """Reference regions of a parsed FeatureCollection, by :mod:`hcviz.analysis.geojson`'s rules.
 
     Raises :class:`GeoJSONError` (one line naming ``source`` and the feature) for what is refused;
@@ -93,11 +94,13 @@ def regions_to_geojson(regions: Iterable[RefRegion]) -> dict[str, Any]:
             if closed:
                 closed.append(closed[0])
             rings.append(closed)
-        feats.append({
-            "type": "Feature",
-            "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
-            "geometry": {"type": "Polygon", "coordinates": rings},
-        })
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
+                "geometry": {"type": "Polygon", "coordinates": rings},
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -205,15 +208,18 @@ class ReferenceBook:
             shutil.copy2(self.path, aside)
         return aside.name
 
-    def _read_disk(self, data: bytes, instead: str, *, settle_after_ns: int | None = None) -> list[RefRegion] | None:
+    def _read_disk(
+        self, data: bytes, instead: str, *, settle_after_ns: int | None = None
+    ) -> list[RefRegion] | None:
         """The regions of the file's bytes (bad features left out, noted); None when it does not parse
         (then it has been renamed aside and reported). With ``settle_after_ns``, a file that does not
         parse and was modified after that time may be half-written: :class:`_Unsettled` is raised."""
         assert self.path is not None
         notes: list[str] = []
         try:
-            regions = regions_from_geojson(loads_geojson(data, str(self.path)), str(self.path),
-                                           notes=notes, drop_invalid=True)
+            regions = regions_from_geojson(
+                loads_geojson(data, str(self.path)), str(self.path), notes=notes, drop_invalid=True
+            )
         except GeoJSONError as exc:
             if settle_after_ns is not None and self._mtime_ns() > settle_after_ns:
                 raise _Unsettled from exc
@@ -234,7 +240,10 @@ class ReferenceBook:
             data = self.path.read_bytes()
             st = os.stat(self.path)
         except OSError as exc:
-            self._note("warning", f"{self.path}: cannot read ({exc.strerror or exc}); starting with no reference regions")
+            self._note(
+                "warning",
+                f"{self.path}: cannot read ({exc.strerror or exc}); starting with no reference regions",
+            )
             return
         regions = self._read_disk(data, "starting with no reference regions")
         if regions is None:
@@ -274,8 +283,11 @@ class ReferenceBook:
             try:
                 self._write()
             except OSError as exc:
-                self._note("error", f"{self.path}: cannot save the reference regions ({exc.strerror or exc});"
-                                    " they are kept in the app and saved at the next edit")
+                self._note(
+                    "error",
+                    f"{self.path}: cannot save the reference regions ({exc.strerror or exc});"
+                    " they are kept in the app and saved at the next edit",
+                )
 
     def refresh(self, *, check_content: bool = False) -> bool:
         """Re-read and merge the file when it changed on disk; True when the regions changed.
@@ -293,8 +305,11 @@ class ReferenceBook:
                 if self._digest is not None or self._stat is not None:
                     self._stat = self._digest = None
                     if self.regions:
-                        self._note("warning", f"{self.path.name} disappeared from disk; writing the app's "
-                                              f"{len(self.regions)} reference region(s) again")
+                        self._note(
+                            "warning",
+                            f"{self.path.name} disappeared from disk; writing the app's "
+                            f"{len(self.regions)} reference region(s) again",
+                        )
                         self._try_write()
                 return False
             except OSError:
@@ -310,8 +325,11 @@ class ReferenceBook:
                 self._remember(st, data)
                 return False
             try:
-                disk = self._read_disk(data, "the app's regions are written back",
-                                       settle_after_ns=None if check_content else time.time_ns() - SETTLE_NS)
+                disk = self._read_disk(
+                    data,
+                    "the app's regions are written back",
+                    settle_after_ns=None if check_content else time.time_ns() - SETTLE_NS,
+                )
             except _Unsettled:  # perhaps being written right now: look again at the next refresh
                 return False
             if disk is None:  # kept aside; the book's regions go back to disk
@@ -348,7 +366,9 @@ class ReferenceBook:
             d = theirs.get(r.id)
             if r.id not in self._edited:
                 if d is None:
-                    self._note("info", f"{name}: reference region {r.id!r} was removed on disk; removed here too")
+                    self._note(
+                        "info", f"{name}: reference region {r.id!r} was removed on disk; removed here too"
+                    )
                 else:
                     out.append(copy.deepcopy(d))
                     if not _same(d, r):
@@ -357,8 +377,11 @@ class ReferenceBook:
                 out.append(r)
             elif d is None:
                 out.append(r)
-                self._note("warning", f"{name}: reference region {r.id!r} was removed on disk but edited in "
-                                      "the app; kept the app's")
+                self._note(
+                    "warning",
+                    f"{name}: reference region {r.id!r} was removed on disk but edited in "
+                    "the app; kept the app's",
+                )
             else:
                 out.append(r)
                 used = set(mine) | set(theirs) | {x.id for x in extra}
@@ -366,10 +389,16 @@ class ReferenceBook:
                 while new_id in used:
                     new_id, n = f"{r.id[:190]}-disk{n}", n + 1
                 copy_ = copy.deepcopy(d)
-                copy_.id, copy_.label = new_id, clean_text(f"{d.label} (from disk)", name, "label", []) or new_id
+                copy_.id, copy_.label = (
+                    new_id,
+                    clean_text(f"{d.label} (from disk)", name, "label", []) or new_id,
+                )
                 extra.append(copy_)
-                self._note("warning", f"{name}: reference region {r.id!r} was changed both in the app and on "
-                                      f"disk; kept the app's, the disk's is now {new_id!r}")
+                self._note(
+                    "warning",
+                    f"{name}: reference region {r.id!r} was changed both in the app and on "
+                    f"disk; kept the app's, the disk's is now {new_id!r}",
+                )
         for d in disk:
             if d.id in mine:
                 continue
@@ -381,8 +410,11 @@ class ReferenceBook:
                     extra.append(copy.deepcopy(d))
             elif not _same(d, base.get(d.id)):  # deleted in the app, changed on disk: keep the disk's
                 extra.append(copy.deepcopy(d))
-                self._note("warning", f"{name}: reference region {d.id!r} was deleted in the app but changed "
-                                      "on disk; kept the disk's")
+                self._note(
+                    "warning",
+                    f"{name}: reference region {d.id!r} was deleted in the app but changed "
+                    "on disk; kept the disk's",
+                )
         return out + extra
 
     # -- edits ----------------------------------------------------------------------------------
@@ -412,17 +444,27 @@ class ReferenceBook:
             self._note("warning", text)
         return RefRegion(rid, label, shell, holes)
 
-    def add(self, coords: Sequence[tuple[float, float]], label: str = "",
-            holes: Sequence[Sequence[tuple[float, float]]] = ()) -> RefRegion:
+    def add(
+        self,
+        coords: Sequence[tuple[float, float]],
+        label: str = "",
+        holes: Sequence[Sequence[tuple[float, float]]] = (),
+    ) -> RefRegion:
         """A new region (repaired with a note when its outline crosses itself); GeoJSONError if refused."""
         if len(coords) < 3:
             raise GeoJSONError("a reference region needs at least 3 points")
         with self._lock:
             self.refresh(check_content=True)
             rid = self._new_id()
-            region = self._checked(RefRegion(rid, label.strip() or rid, [(float(x), float(y)) for x, y in coords],
-                                             [[(float(x), float(y)) for x, y in h] for h in holes]),
-                                   f"new reference region {rid}")
+            region = self._checked(
+                RefRegion(
+                    rid,
+                    label.strip() or rid,
+                    [(float(x), float(y)) for x, y in coords],
+                    [[(float(x), float(y)) for x, y in h] for h in holes],
+                ),
+                f"new reference region {rid}",
+            )
             self.regions.append(region)
             self._edited.add(rid)
             self.save()
@@ -458,8 +500,10 @@ class ReferenceBook:
             notes: list[str] = []
             shell, holes, _ = region_polygon(coords, [list(h) for h in r.holes], where, notes)
             if notes:
-                raise GeoJSONError(f"{where}: moving vertex {index} to ({xy[0]:.2f}, {xy[1]:.2f}) would make "
-                                   "the outline cross itself; not moved")
+                raise GeoJSONError(
+                    f"{where}: moving vertex {index} to ({xy[0]:.2f}, {xy[1]:.2f}) would make "
+                    "the outline cross itself; not moved"
+                )
             r.coords, r.holes = shell, holes
             self._edited.add(rid)
             self.save()
@@ -477,8 +521,11 @@ class ReferenceBook:
                 seen.add(c.id)
                 checked.append(c)
             old = {r.id: r for r in self.regions}
-            self._edited |= {i for i in set(old) | seen
-                             if not _same(old.get(i), next((c for c in checked if c.id == i), None))}
+            self._edited |= {
+                i
+                for i in set(old) | seen
+                if not _same(old.get(i), next((c for c in checked if c.id == i), None))
+            }
             self.regions = checked
             self.save()
 

@@ -94,14 +94,24 @@ class AccessPolicy:
                 return 403, "hcviz: websocket without the access token refused", {}
             return 0, "", {}
         if not authorised:
-            return 403, ("hcviz: this page needs the access token; open the URL that hcviz printed "
-                         "in its terminal (http://HOST:PORT/?token=...)"), {}
+            return (
+                403,
+                (
+                    "hcviz: this page needs the access token; open the URL that hcviz printed "
+                    "in its terminal (http://HOST:PORT/?token=...)"
+                ),
+                {},
+            )
         if from_query is not None:
             # Keep the token out of the address bar and the history: cookie, then the bare URL.
             rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
             location = (parts.path or "/") + (f"?{rest}" if rest else "")
             cookie = f"{self.cookie_name}={self.token}; HttpOnly; SameSite=Strict; Path=/"
-            return 303, "see the app", {"Location": location, "Set-Cookie": cookie, "Cache-Control": "no-store"}
+            return (
+                303,
+                "see the app",
+                {"Location": location, "Set-Cookie": cookie, "Cache-Control": "no-store"},
+            )
         return 0, "", {}
 
 
@@ -117,7 +127,9 @@ def _same_origin(origin: str, host_header: str) -> bool:
         o = urlsplit(origin)
     except ValueError:
         return False
-    return o.scheme in ("http", "https") and o.netloc.lower() == host_header.strip().lower() and bool(o.netloc)
+    return (
+        o.scheme in ("http", "https") and o.netloc.lower() == host_header.strip().lower() and bool(o.netloc)
+    )
 
 
 def _cookie(header: str, name: str) -> str | None:
@@ -139,8 +151,9 @@ def make_gate(policy: AccessPolicy | _LazyPolicy, inner: Callable[..., Any] | No
         status, text, extra = policy.check(request.path, request.headers)
         if status:
             body = (text + "\n").encode()
-            headers = Headers({"Content-Type": "text/plain; charset=utf-8", "Content-Length": str(len(body)),
-                               **extra})
+            headers = Headers(
+                {"Content-Type": "text/plain; charset=utf-8", "Content-Length": str(len(body)), **extra}
+            )
             return Response(status, http.HTTPStatus(status).phrase, headers, body)
         return None if inner is None else inner(connection, request)
 
@@ -158,8 +171,10 @@ def check_port_free(host: str, port: int) -> None:
         try:
             s.bind((host, port))
         except OSError as exc:
-            raise HcvizError(f"port {port} on {host} is busy ({exc.strerror}); choose another with --port, "
-                             "or --port 0 for any free port") from exc
+            raise HcvizError(
+                f"port {port} on {host} is busy ({exc.strerror}); choose another with --port, "
+                "or --port 0 for any free port"
+            ) from exc
 
 
 @dataclass
@@ -178,8 +193,9 @@ class GatedServer:
         return f"http://{shown}:{self.server.get_port()}/?{TOKEN_PARAM}={self.policy.token}"
 
 
-def start_viser(host: str = "127.0.0.1", port: int = 0, *, token: str | None = None, label: str = "hcviz",
-                **kwargs: Any) -> GatedServer:
+def start_viser(
+    host: str = "127.0.0.1", port: int = 0, *, token: str | None = None, label: str = "hcviz", **kwargs: Any
+) -> GatedServer:
     """Start a :class:`viser.ViserServer` on ``host:port`` behind the token/origin gate.
 
     ``port=0`` takes any free port; any other busy port is an error (never the next one).
@@ -210,11 +226,15 @@ def start_viser(host: str = "127.0.0.1", port: int = 0, *, token: str | None = N
     holder["policy"] = AccessPolicy(token=token, port=bound, loopback_only=is_loopback(host))
     if installed["n"] == 0:
         server.stop()
-        raise HcvizError("viser started its server without hcviz's access gate; refusing to serve "
-                         "(this viser version is not supported)")
+        raise HcvizError(
+            "viser started its server without hcviz's access gate; refusing to serve "
+            "(this viser version is not supported)"
+        )
     if port != 0 and bound != port:
         server.stop()
-        raise HcvizError(f"port {port} on {host} is busy; choose another with --port, or --port 0 for any free port")
+        raise HcvizError(
+            f"port {port} on {host} is busy; choose another with --port, or --port 0 for any free port"
+        )
     return GatedServer(server=server, policy=holder["policy"], gated=True)
 
 
@@ -269,9 +289,14 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
         if size > max_bytes:
             states.pop(message.transfer_uuid, None)
             # Close the page's "Uploading…" note: acknowledge the whole transfer (its parts are ignored).
-            interface.queue_message(_messages.FileTransferPartAck(
-                source_component_uuid=message.source_component_uuid, transfer_uuid=message.transfer_uuid,
-                transferred_bytes=size, total_bytes=size))
+            interface.queue_message(
+                _messages.FileTransferPartAck(
+                    source_component_uuid=message.source_component_uuid,
+                    transfer_uuid=message.transfer_uuid,
+                    transferred_bytes=size,
+                    total_bytes=size,
+                )
+            )
             on_refused(refusal_text(safe_upload_name(message.filename), int(message.size_bytes), max_bytes))
 
     interface.register_handler(_messages.FileTransferStartUpload, on_start)

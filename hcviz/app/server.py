@@ -54,8 +54,15 @@ class AppHandle:
         return self.state.wait_until_processed(timeout)
 
 
-def build_app(source: DataSource, server: Any, params: Params | None = None, *,
-              process: bool = True, url: str | None = None, params_dir: Path | None = None) -> AppHandle:
+def build_app(
+    source: DataSource,
+    server: Any,
+    params: Params | None = None,
+    *,
+    process: bool = True,
+    url: str | None = None,
+    params_dir: Path | None = None,
+) -> AppHandle:
     """Wire state, layers and panels onto a viser server (tests pass their own source).
 
     ``server`` is a :class:`viser.ViserServer` or the :class:`~hcviz.app.security.GatedServer`
@@ -67,8 +74,13 @@ def build_app(source: DataSource, server: Any, params: Params | None = None, *,
     state = AppState(source, params, params_dir=params_dir)
     layers = Layers(server, state)
     panels = Panels(server, state, layers)
-    handle = AppHandle(server=server, state=state, layers=layers, panels=panels,
-                       url=url or f"http://{server.get_host()}:{server.get_port()}")
+    handle = AppHandle(
+        server=server,
+        state=state,
+        layers=layers,
+        panels=panels,
+        url=url or f"http://{server.get_host()}:{server.get_port()}",
+    )
     _wire_notifications(handle)
 
     def on_analysis(a: Any) -> None:
@@ -100,7 +112,8 @@ def _wire_notifications(app: AppHandle) -> None:
             if client.client_id in app._notes:
                 return
             app._notes[client.client_id] = client.add_notification(
-                "Processing the recording", _progress_text(p), loading=True, with_close_button=False)
+                "Processing the recording", _progress_text(p), loading=True, with_close_button=False
+            )
 
     @server.on_client_connect
     def _(client: Any) -> None:
@@ -148,17 +161,27 @@ def _wire_notifications(app: AppHandle) -> None:
 
     def on_message(level: str, text: str) -> None:
         for client in server.get_clients().values():
-            client.add_notification(level.capitalize() if level != "info" else "hcviz", text,
-                                    color=_COLORS.get(level, "blue"),
-                                    auto_close_seconds=6.0 if level == "info" else 20.0)
+            client.add_notification(
+                level.capitalize() if level != "info" else "hcviz",
+                text,
+                color=_COLORS.get(level, "blue"),
+                auto_close_seconds=6.0 if level == "info" else 20.0,
+            )
 
     state.on("progress", on_progress)
     state.on("message", on_message)
 
 
-def serve(recording: Path, host: str = "127.0.0.1", port: int = 8080, params: Params | None = None,
-          block: bool = True, token: str | None = None, params_dir: Path | None = None,
-          topics: str | None = None) -> AppHandle:
+def serve(
+    recording: Path,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    params: Params | None = None,
+    block: bool = True,
+    token: str | None = None,
+    params_dir: Path | None = None,
+    topics: str | None = None,
+) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
     Binds to ``host`` (loopback by default) and ``port`` (a busy port is an error; 0 takes any free

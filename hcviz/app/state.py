@@ -82,30 +82,99 @@ class ParamSpec:
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("reasoning", "tau_e", "τe (expand)", 0.0, 1.0, 0.01, "Footprint expansion of initial regions"),
-    ParamSpec("reasoning", "tau_e_mode", "τe reading", 0, 0, 0,
-              "scale: footprint scaled by 1+τe about its centroid; buffer: grown by τe metres",
-              choices=("scale", "buffer")),
-    ParamSpec("reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"),
+    ParamSpec(
+        "reasoning",
+        "tau_e_mode",
+        "τe reading",
+        0,
+        0,
+        0,
+        "scale: footprint scaled by 1+τe about its centroid; buffer: grown by τe metres",
+        choices=("scale", "buffer"),
+    ),
+    ParamSpec(
+        "reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"
+    ),
     ParamSpec("reasoning", "dbscan_eps", "DBSCAN ε (m)", 0.05, 2.0, 0.05, "Chair clustering radius"),
     ParamSpec("reasoning", "dbscan_min_samples", "DBSCAN min", 1, 10, 1, "Chair clustering min samples"),
     ParamSpec("reasoning", "tau_d", "τd (m)", 0.0, 2.0, 0.05, "Chairs of one sweep closer than this are one"),
-    ParamSpec("table_rules", "max_normal_angle_deg", "Table tilt (°)", 0.0, 45.0, 1.0, "Max normal angle from vertical"),
+    ParamSpec(
+        "table_rules",
+        "max_normal_angle_deg",
+        "Table tilt (°)",
+        0.0,
+        45.0,
+        1.0,
+        "Max normal angle from vertical",
+    ),
     ParamSpec("table_rules", "min_height", "Table min h (m)", 0.0, 2.0, 0.05, "Minimum tabletop height"),
     ParamSpec("table_rules", "max_height", "Table max h (m)", 0.0, 2.5, 0.05, "Maximum tabletop height"),
     ParamSpec("table_rules", "min_area", "Table min area", 0.0, 4.0, 0.05, "Minimum tabletop area (m²)"),
     ParamSpec("density", "sigma2", "Density σ² (m²)", 0.05, 4.0, 0.05, "Variance of each person's Gaussian"),
-    ParamSpec("density", "near_tolerance", "Near tol. (m)", 0.0, 3.0, 0.05, "A peak this close to a region is 'near'"),
+    ParamSpec(
+        "density",
+        "near_tolerance",
+        "Near tol. (m)",
+        0.0,
+        3.0,
+        0.05,
+        "A peak this close to a region is 'near'",
+    ),
     # 3D verification: applied to the numbers stored with each detection (no perception re-run)
-    ParamSpec("verification", "max_range", "Verify range (m)", 0.5, 10.0, 0.1, "Detections farther than this are rejected"),
-    ParamSpec("verification", "person_min_top", "Person min top (m)", 0.0, 2.0, 0.05,
-              "A person's highest points reach at least this high (a seated head ≈ 1.1 m)"),
-    ParamSpec("verification", "person_max_bottom", "Person max bottom (m)", 0.0, 2.0, 0.05,
-              "A person's lowest points are at most this high (feet, or a seat)"),
-    ParamSpec("verification", "plane_max_rms", "Flat patch rms (m)", 0.0, 0.1, 0.005,
-              "A near-vertical patch this flat is a picture, window or screen, not a person"),
-    ParamSpec("verification", "chair_max_top", "Chair max top (m)", 0.5, 3.0, 0.05, "A chair's top is at most this high"),
-    ParamSpec("verification", "chair_max_bottom", "Chair max bottom (m)", 0.0, 2.0, 0.05,
-              "A chair's lowest points are at most this high (unless a seat layer or an occluder)"),
+    ParamSpec(
+        "verification",
+        "max_range",
+        "Verify range (m)",
+        0.5,
+        10.0,
+        0.1,
+        "Detections farther than this are rejected",
+    ),
+    ParamSpec(
+        "verification",
+        "person_min_top",
+        "Person min top (m)",
+        0.0,
+        2.0,
+        0.05,
+        "A person's highest points reach at least this high (a seated head ≈ 1.1 m)",
+    ),
+    ParamSpec(
+        "verification",
+        "person_max_bottom",
+        "Person max bottom (m)",
+        0.0,
+        2.0,
+        0.05,
+        "A person's lowest points are at most this high (feet, or a seat)",
+    ),
+    ParamSpec(
+        "verification",
+        "plane_max_rms",
+        "Flat patch rms (m)",
+        0.0,
+        0.1,
+        0.005,
+        "A near-vertical patch this flat is a picture, window or screen, not a person",
+    ),
+    ParamSpec(
+        "verification",
+        "chair_max_top",
+        "Chair max top (m)",
+        0.5,
+        3.0,
+        0.05,
+        "A chair's top is at most this high",
+    ),
+    ParamSpec(
+        "verification",
+        "chair_max_bottom",
+        "Chair max bottom (m)",
+        0.0,
+        2.0,
+        0.05,
+        "A chair's lowest points are at most this high (unless a seat layer or an occluder)",
+    ),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {s.key: s for s in PARAM_SPECS}
 
@@ -183,8 +252,9 @@ class DataSource(Protocol):
         """A new connection to the memory store (one per thread)."""
         ...
 
-    def process(self, params: Params, on_sweep: Callable[[Any, int, int], None],
-                stop_event: threading.Event) -> Any:
+    def process(
+        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
+    ) -> Any:
         """Run perception over every sweep into the store, calling ``on_sweep`` after each."""
         ...
 
@@ -221,12 +291,19 @@ class RecordingSource:
 
         return store_for(self.recording)
 
-    def process(self, params: Params, on_sweep: Callable[[Any, int, int], None],
-                stop_event: threading.Event) -> Any:
+    def process(
+        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
+    ) -> Any:
         from hcviz.pipeline import process_recording
 
-        return process_recording(self.recording, params, progress=True, on_sweep=on_sweep,
-                                 stop_event=stop_event, topics=self.topics)
+        return process_recording(
+            self.recording,
+            params,
+            progress=True,
+            on_sweep=on_sweep,
+            stop_event=stop_event,
+            topics=self.topics,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -291,12 +368,29 @@ Listener = Callable[..., None]
 class AppState:
     """Shared state of the app (one per server, all clients)."""
 
-    EVENTS = ("params", "window", "sweep", "progress", "analysis", "reference", "draft",
-              "selection", "layers", "message", "play")
+    EVENTS = (
+        "params",
+        "window",
+        "sweep",
+        "progress",
+        "analysis",
+        "reference",
+        "draft",
+        "selection",
+        "layers",
+        "message",
+        "play",
+    )
 
-    def __init__(self, source: DataSource, params: Params | None = None, *,
-                 reference_file: Path | None = None, paper_n: int = 16,
-                 params_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        source: DataSource,
+        params: Params | None = None,
+        *,
+        reference_file: Path | None = None,
+        paper_n: int = 16,
+        params_dir: Path | None = None,
+    ) -> None:
         self.source = source
         self.defaults = Params()
         if params_dir is None:
@@ -471,7 +565,9 @@ class AppState:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             with self._lock:
-                done = not self.progress.running and (self._perception is None or not self._perception.is_alive())
+                done = not self.progress.running and (
+                    self._perception is None or not self._perception.is_alive()
+                )
             if done:
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
                 return self.wait_idle(left)
@@ -716,8 +812,11 @@ class AppState:
 
     def select_at(self, x: float, y: float) -> str | None:
         """Select the reference region under a floor point (the smallest one), or none."""
-        hits = [(r.area, r.id) for r in self.book.snapshot()
-                if len(r.coords) >= 3 and r.polygon().buffer(0.05).contains(Point(x, y))]
+        hits = [
+            (r.area, r.id)
+            for r in self.book.snapshot()
+            if len(r.coords) >= 3 and r.polygon().buffer(0.05).contains(Point(x, y))
+        ]
         rid = min(hits)[1] if hits else None
         self.select_reference(rid)
         return rid
@@ -748,7 +847,9 @@ class AppState:
         outline would cross itself or lose its area): the region stays as it was."""
         return self._book_edit(f"move a vertex of {rid}", lambda: self.book.move_vertex(rid, index, (x, y)))
 
-    def import_reference(self, data: bytes | str | dict, *, replace: bool = False, source: str = "upload") -> int:
+    def import_reference(
+        self, data: bytes | str | dict, *, replace: bool = False, source: str = "upload"
+    ) -> int:
         """Add (or replace with) the regions of a GeoJSON; returns how many were imported.
 
         The rules are those of :mod:`hcviz.analysis.geojson`: a refused upload raises
@@ -877,12 +978,21 @@ class AppState:
             ids = self.selected_sweep_ids()
             store_version = self._store_version
             reference = self.book.polygons()
-        analysis = self.analyser.analyse(params, ids, reference or None, store=self._worker_store(),
-                                         store_version=store_version)
+        analysis = self.analyser.analyse(
+            params, ids, reference or None, store=self._worker_store(), store_version=store_version
+        )
         with self._lock:
             self._version += 1
-            result = AppAnalysis(self._version, params, list(ids), analysis, analysis.observations,
-                                 time.perf_counter() - started, dict(analysis.stage_seconds), analysis.reject_codes)
+            result = AppAnalysis(
+                self._version,
+                params,
+                list(ids),
+                analysis,
+                analysis.observations,
+                time.perf_counter() - started,
+                dict(analysis.stage_seconds),
+                analysis.reject_codes,
+            )
             self.analysis = result
         self._emit("analysis", result)
         return result
@@ -905,8 +1015,12 @@ class AppState:
         a = self.analysis or self.recompute_now()
         out = copy.deepcopy(a.summary)
         out["parameters"] = self.params.to_dict()
-        out["window"] = {"preset": self.preset, "t0": self.window[0], "t1": self.window[1],
-                         "sweep_ids": list(a.sweep_ids)}
+        out["window"] = {
+            "preset": self.preset,
+            "t0": self.window[0],
+            "t1": self.window[1],
+            "sweep_ids": list(a.sweep_ids),
+        }
         out["recording"] = None if self.source.recording is None else str(self.source.recording)
         return out
 

@@ -23,11 +23,24 @@ from hcviz.errors import HcvizError
 from hcviz.export.scene import Scene, Snapshot, build_scene
 
 FORMATS = ("foxglove", "rerun", "geojson", "png")
-SUFFIXES = {"foxglove": ".hcviz.mcap", "rerun": ".hcviz.rrd", "geojson": ".regions.geojson", "png": ".regions.png"}
+SUFFIXES = {
+    "foxglove": ".hcviz.mcap",
+    "rerun": ".hcviz.rrd",
+    "geojson": ".regions.geojson",
+    "png": ".regions.png",
+}
 """Default output beside the recording: ``REC`` + suffix (``REC.mcap`` → ``REC.hcviz.mcap``)."""
 
-__all__ = ["FORMATS", "Scene", "Snapshot", "build_scene", "check_format", "export_app_state", "output_path",
-           "write_scene"]
+__all__ = [
+    "FORMATS",
+    "Scene",
+    "Snapshot",
+    "build_scene",
+    "check_format",
+    "export_app_state",
+    "output_path",
+    "write_scene",
+]
 
 
 def check_format(fmt: str) -> str:
@@ -110,8 +123,16 @@ def export_app_state(state: Any, fmt: str, *, over_time: bool = True) -> Path:
         occupancy = None
     store = state.source.open_store()
     try:
-        scene = build_scene(Path(rec) if rec is not None else Path("."), store, a.params, a.sweep_ids,
-                            state.index, final=a.analysis, over_time=over_time, occupancy=occupancy)
+        scene = build_scene(
+            Path(rec) if rec is not None else Path("."),
+            store,
+            a.params,
+            a.sweep_ids,
+            state.index,
+            final=a.analysis,
+            over_time=over_time,
+            occupancy=occupancy,
+        )
     finally:
         close = getattr(store, "close", None)
         if close is not None:

@@ -76,19 +76,32 @@ def _timestamp(M: Any, t_ns: int) -> Any:
 
 
 def _outline(M: Any, xy: np.ndarray, z: float, rgba: tuple[float, float, float, float]) -> Any:
-    return M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=_pose(M), thickness=LINE_THICKNESS,
-                           scale_invariant=False, points=_points(M, np.column_stack([xy, np.full(len(xy), z)])),
-                           color=_color(M, rgba))
+    return M.LinePrimitive(
+        type=M.LinePrimitiveLineType.LineLoop,
+        pose=_pose(M),
+        thickness=LINE_THICKNESS,
+        scale_invariant=False,
+        points=_points(M, np.column_stack([xy, np.full(len(xy), z)])),
+        color=_color(M, rgba),
+    )
 
 
 def _solid(M: Any, polygon: Any, z0: float, z1: float, rgba: tuple[float, float, float, float]) -> Any:
     verts, tris = prism(polygon, z0, z1)
-    return M.TriangleListPrimitive(pose=_pose(M), points=_points(M, verts[tris.ravel()]), color=_color(M, rgba))
+    return M.TriangleListPrimitive(
+        pose=_pose(M), points=_points(M, verts[tris.ravel()]), color=_color(M, rgba)
+    )
 
 
 def _label(M: Any, x: float, y: float, z: float, text: str) -> Any:
-    return M.TextPrimitive(pose=_pose(M, x, y, z), billboard=True, font_size=14.0, scale_invariant=True,
-                           color=_color(M, TEXT_RGBA), text=text)
+    return M.TextPrimitive(
+        pose=_pose(M, x, y, z),
+        billboard=True,
+        font_size=14.0,
+        scale_invariant=True,
+        color=_color(M, TEXT_RGBA),
+        text=text,
+    )
 
 
 def _meta(M: Any, **kv: Any) -> list[Any]:
@@ -104,38 +117,67 @@ def scene_entities(M: Any, snap: Snapshot, t_ns: int) -> list[Any]:
         h = region_height(r, reg)
         xy = ring(reg.polygon)
         c = reg.polygon.centroid
-        out.append(M.SceneEntity(
-            timestamp=ts, frame_id=FRAME, id=f"region/{reg.id}",
-            metadata=_meta(M, kind="region", id=reg.id, source_table=reg.source_table,
-                           chair_clusters=list(reg.chair_clusters), area=round(float(reg.area), 6),
-                           expanded=bool(reg.expanded), height=round(h, 6)),
-            triangles=[_solid(M, reg.polygon, 0.0, h, REGION_RGBA)],
-            lines=[_outline(M, xy, h, REGION_RGBA[:3] + (1.0,)), _outline(M, xy, 0.0, REGION_RGBA[:3] + (1.0,))],
-            texts=[_label(M, float(c.x), float(c.y), h + 0.25, f"region {reg.id} · {reg.area:.1f} m²")],
-        ))
+        out.append(
+            M.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id=f"region/{reg.id}",
+                metadata=_meta(
+                    M,
+                    kind="region",
+                    id=reg.id,
+                    source_table=reg.source_table,
+                    chair_clusters=list(reg.chair_clusters),
+                    area=round(float(reg.area), 6),
+                    expanded=bool(reg.expanded),
+                    height=round(h, 6),
+                ),
+                triangles=[_solid(M, reg.polygon, 0.0, h, REGION_RGBA)],
+                lines=[
+                    _outline(M, xy, h, REGION_RGBA[:3] + (1.0,)),
+                    _outline(M, xy, 0.0, REGION_RGBA[:3] + (1.0,)),
+                ],
+                texts=[_label(M, float(c.x), float(c.y), h + 0.25, f"region {reg.id} · {reg.area:.1f} m²")],
+            )
+        )
     for t in r.tables:
         xy = ring(t.polygon)
         c = t.polygon.centroid
         h = float(t.height)
-        out.append(M.SceneEntity(
-            timestamp=ts, frame_id=FRAME, id=f"table/{t.id}",
-            metadata=_meta(M, kind="table", id=t.id, height=round(h, 6), observations=t.n_obs),
-            triangles=[_solid(M, t.polygon, h - TABLE_SLAB, h, TABLE_RGBA)],
-            lines=[_outline(M, xy, h, TABLE_RGBA)],
-            texts=[_label(M, float(c.x), float(c.y), h + 0.1, f"table {t.id} · {h:.2f} m")],
-        ))
+        out.append(
+            M.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id=f"table/{t.id}",
+                metadata=_meta(M, kind="table", id=t.id, height=round(h, 6), observations=t.n_obs),
+                triangles=[_solid(M, t.polygon, h - TABLE_SLAB, h, TABLE_RGBA)],
+                lines=[_outline(M, xy, h, TABLE_RGBA)],
+                texts=[_label(M, float(c.x), float(c.y), h + 0.1, f"table {t.id} · {h:.2f} m")],
+            )
+        )
     for cl in r.clusters:
         fp = cl.footprint
         x, y = (float(v) for v in cl.centroid)
         lines = [_outline(M, ring(fp), 0.02, CHAIR_RGBA)] if getattr(fp, "geom_type", "") == "Polygon" else []
-        out.append(M.SceneEntity(
-            timestamp=ts, frame_id=FRAME, id=f"chair_cluster/{cl.id}",
-            metadata=_meta(M, kind="chair_cluster", id=cl.id, detections=int(cl.n)),
-            lines=lines,
-            cylinders=[M.CylinderPrimitive(pose=_pose(M, x, y, 0.225), size=M.Vector3(x=0.35, y=0.35, z=0.45),
-                                           bottom_scale=1.0, top_scale=1.0, color=_color(M, CHAIR_RGBA))],
-            texts=[_label(M, x, y, 0.7, f"chairs {cl.id} · {int(cl.n)} det.")],
-        ))
+        out.append(
+            M.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id=f"chair_cluster/{cl.id}",
+                metadata=_meta(M, kind="chair_cluster", id=cl.id, detections=int(cl.n)),
+                lines=lines,
+                cylinders=[
+                    M.CylinderPrimitive(
+                        pose=_pose(M, x, y, 0.225),
+                        size=M.Vector3(x=0.35, y=0.35, z=0.45),
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=_color(M, CHAIR_RGBA),
+                    )
+                ],
+                texts=[_label(M, x, y, 0.7, f"chairs {cl.id} · {int(cl.n)} det.")],
+            )
+        )
     return out
 
 
@@ -169,13 +211,24 @@ def write_foxglove(scene: Scene, out: Path) -> dict[str, Any]:
         with fg.open_mcap(str(tmp), allow_overwrite=True, context=ctx) as w:
             regions = fg.channels.SceneUpdateChannel(REGIONS_TOPIC, context=ctx)
             by_day = fg.channels.SceneUpdateChannel(REGIONS_BY_DAY_TOPIC, context=ctx)
-            schema = fg.Schema(name=msgdefs.OCCUPANCY_GRID, encoding="ros2msg",
-                               data=msgdefs.MSGDEFS[msgdefs.OCCUPANCY_GRID].encode())
+            schema = fg.Schema(
+                name=msgdefs.OCCUPANCY_GRID,
+                encoding="ros2msg",
+                data=msgdefs.MSGDEFS[msgdefs.OCCUPANCY_GRID].encode(),
+            )
             density = fg.Channel(DENSITY_TOPIC, schema=schema, message_encoding="cdr", context=ctx)
-            density_by_day = fg.Channel(DENSITY_BY_DAY_TOPIC, schema=schema, message_encoding="cdr", context=ctx)
-            w.write_metadata("hcviz", {"kind": "hcviz-sidecar", "recording": Path(scene.recording).name,
-                                       "density_max": repr(scene.density_max),
-                                       "regions": str(len(scene.final.reasoning.regions))})
+            density_by_day = fg.Channel(
+                DENSITY_BY_DAY_TOPIC, schema=schema, message_encoding="cdr", context=ctx
+            )
+            w.write_metadata(
+                "hcviz",
+                {
+                    "kind": "hcviz-sidecar",
+                    "recording": Path(scene.recording).name,
+                    "density_max": repr(scene.density_max),
+                    "regions": str(len(scene.final.reasoning.regions)),
+                },
+            )
             regions.log(scene_update(M, scene.final, scene.start_ns), log_time=scene.start_ns)
             density.log(density_cdr(scene.final, scene.start_ns, scene.density_max), log_time=scene.start_ns)
             counts[REGIONS_TOPIC] += 1

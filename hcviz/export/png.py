@@ -34,13 +34,26 @@ def write_png(scene: Scene, out: Path, dpi: int = 110) -> dict[str, Any]:
     if scene.occupancy is not None:
         occ = np.asarray(scene.occupancy.data, dtype=np.float64)
         shade = np.where(occ < 0, 0.75, 1.0 - np.clip(occ, 0, 100) / 100.0 * 0.85)
-        ax.imshow(shade, origin="lower", cmap="gray", vmin=0, vmax=1, interpolation="nearest",
-                  extent=_extent(scene.occupancy.origin_xy, scene.occupancy.resolution, occ.shape))
+        ax.imshow(
+            shade,
+            origin="lower",
+            cmap="gray",
+            vmin=0,
+            vmax=1,
+            interpolation="nearest",
+            extent=_extent(scene.occupancy.origin_xy, scene.occupancy.resolution, occ.shape),
+        )
     g = dm.grid
     vals = np.where(dm.observed, dm.values, np.nan)
     if np.isfinite(vals).any():
-        im = ax.imshow(vals, origin="lower", cmap="inferno", alpha=0.6, interpolation="nearest",
-                       extent=_extent(g.origin, g.resolution, g.shape))
+        im = ax.imshow(
+            vals,
+            origin="lower",
+            cmap="inferno",
+            alpha=0.6,
+            interpolation="nearest",
+            extent=_extent(g.origin, g.resolution, g.shape),
+        )
         fig.colorbar(im, ax=ax, label="people density (detections / m²)", shrink=0.8)
     for t in r.tables:
         x, y = _loop(ring(t.polygon))
@@ -55,13 +68,23 @@ def write_png(scene: Scene, out: Path, dpi: int = 110) -> dict[str, Any]:
         ax.fill(x, y, color="c", alpha=0.25, lw=0)
         ax.plot(x, y, color="c", lw=1.5)
         c = reg.polygon.centroid
-        ax.annotate(f"{reg.id}", (c.x, c.y), ha="center", va="center", fontsize=9, color="k",
-                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.8, "lw": 0})
+        ax.annotate(
+            f"{reg.id}",
+            (c.x, c.y),
+            ha="center",
+            va="center",
+            fontsize=9,
+            color="k",
+            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.8, "lw": 0},
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, map)")
     ax.set_ylabel("y (m, map)")
-    ax.set_title(f"{Path(scene.recording).name}: {len(r.regions)} regions (cyan), {len(r.tables)} tables "
-                 f"(green), {len(r.clusters)} chair clusters (red)", fontsize=10)
+    ax.set_title(
+        f"{Path(scene.recording).name}: {len(r.regions)} regions (cyan), {len(r.tables)} tables "
+        f"(green), {len(r.clusters)} chair clusters (red)",
+        fontsize=10,
+    )
     fig.tight_layout()
     out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}.png")

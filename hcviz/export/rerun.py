@@ -70,26 +70,56 @@ def log_snapshot(rr: Any, rec: Any, root: str, snap: Snapshot, vmax: float, *, s
         h = region_height(r, reg)
         verts, tris = prism(reg.polygon, 0.0, h)
         xy = ring(reg.polygon)
-        log(f"{root}/regions/{reg.id}", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
-                                                  albedo_factor=REGION_RGBA))
-        log(f"{root}/regions/{reg.id}/outline",
-            rr.LineStrips3D([_closed(xy, h), _closed(xy, 0.0)], colors=REGION_LINE, radii=0.01,
-                            labels=[f"region {reg.id} · {reg.area:.1f} m²", ""]))
+        log(
+            f"{root}/regions/{reg.id}",
+            rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, albedo_factor=REGION_RGBA),
+        )
+        log(
+            f"{root}/regions/{reg.id}/outline",
+            rr.LineStrips3D(
+                [_closed(xy, h), _closed(xy, 0.0)],
+                colors=REGION_LINE,
+                radii=0.01,
+                labels=[f"region {reg.id} · {reg.area:.1f} m²", ""],
+            ),
+        )
     for t in r.tables:
-        log(f"{root}/tables/{t.id}", rr.LineStrips3D([_closed(ring(t.polygon), float(t.height))], colors=TABLE_RGBA,
-                                                     radii=0.015, labels=[f"table {t.id} · {t.height:.2f} m"]))
+        log(
+            f"{root}/tables/{t.id}",
+            rr.LineStrips3D(
+                [_closed(ring(t.polygon), float(t.height))],
+                colors=TABLE_RGBA,
+                radii=0.015,
+                labels=[f"table {t.id} · {t.height:.2f} m"],
+            ),
+        )
     if r.clusters:
         cen = np.array([[*cl.centroid, 0.45] for cl in r.clusters], dtype=np.float64)
-        log(f"{root}/chair_clusters", rr.Points3D(cen, colors=CHAIR_RGBA, radii=0.12,
-                                                  labels=[f"chairs {cl.id} · {int(cl.n)} det." for cl in r.clusters]))
-        strips = [_closed(ring(cl.footprint), 0.02) for cl in r.clusters
-                  if getattr(cl.footprint, "geom_type", "") == "Polygon"]
+        log(
+            f"{root}/chair_clusters",
+            rr.Points3D(
+                cen,
+                colors=CHAIR_RGBA,
+                radii=0.12,
+                labels=[f"chairs {cl.id} · {int(cl.n)} det." for cl in r.clusters],
+            ),
+        )
+        strips = [
+            _closed(ring(cl.footprint), 0.02)
+            for cl in r.clusters
+            if getattr(cl.footprint, "geom_type", "") == "Polygon"
+        ]
         if strips:
             log(f"{root}/chair_clusters/footprints", rr.LineStrips3D(strips, colors=CHAIR_RGBA, radii=0.01))
     g = snap.density.grid
     values = np.where(snap.density.observed, snap.density.values, np.nan).astype(np.float32)
-    log(f"{root}/density", rr.Image(density_image(snap.density, vmax)),
-        rr.AnyValues(origin_x=float(g.origin[0]), origin_y=float(g.origin[1]), resolution=float(g.resolution)))
+    log(
+        f"{root}/density",
+        rr.Image(density_image(snap.density, vmax)),
+        rr.AnyValues(
+            origin_x=float(g.origin[0]), origin_y=float(g.origin[1]), resolution=float(g.resolution)
+        ),
+    )
     log(f"{root}/density/values", rr.Tensor(values, dim_names=("y", "x")))
     return logged
 

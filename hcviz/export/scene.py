@@ -112,7 +112,9 @@ def prism(polygon: Any, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:
     return verts, tris
 
 
-def day_groups(index: Sequence[Any], sweep_ids: Sequence[int], max_steps: int = MAX_STEPS) -> list[tuple[str, int, list[int]]]:
+def day_groups(
+    index: Sequence[Any], sweep_ids: Sequence[int], max_steps: int = MAX_STEPS
+) -> list[tuple[str, int, list[int]]]:
     """(label, t_ns, cumulative sweep ids) per UTC day of the selected sweeps, ``t_ns`` the end of
     the day's last selected sweep; more than ``max_steps`` days are grouped evenly."""
     chosen = set(int(s) for s in sweep_ids)
@@ -137,9 +139,18 @@ def day_groups(index: Sequence[Any], sweep_ids: Sequence[int], max_steps: int = 
     return out
 
 
-def build_scene(recording: Path, store: Store, params: Any, sweep_ids: Sequence[int], index: Sequence[Any], *,
-                final: Any = None, over_time: bool = True, occupancy: Any = None,
-                max_steps: int = MAX_STEPS) -> Scene:
+def build_scene(
+    recording: Path,
+    store: Store,
+    params: Any,
+    sweep_ids: Sequence[int],
+    index: Sequence[Any],
+    *,
+    final: Any = None,
+    over_time: bool = True,
+    occupancy: Any = None,
+    max_steps: int = MAX_STEPS,
+) -> Scene:
     """The scene of a run: ``final`` (the :class:`~hcviz.analysis.analyser.Analysis` that ``process``
     computes; computed here when None) and, with ``over_time``, the same analysis of the sweeps up
     to each day's end. The store holds the perception of ``sweep_ids`` already."""
@@ -155,8 +166,14 @@ def build_scene(recording: Path, store: Store, params: Any, sweep_ids: Sequence[
         for label, t_ns, upto in day_groups(index, ids, max_steps):
             a = final if len(upto) == len(ids) else analyser.analyse(params, upto)
             steps.append(Snapshot(t_ns, label, a))
-    return Scene(recording=str(recording), start_ns=start, final=Snapshot(start, "result", final),
-                 steps=tuple(steps), density_max=max(float(final.density.max), 0.0), occupancy=occupancy)
+    return Scene(
+        recording=str(recording),
+        start_ns=start,
+        final=Snapshot(start, "result", final),
+        steps=tuple(steps),
+        density_max=max(float(final.density.max), 0.0),
+        occupancy=occupancy,
+    )
 
 
 def density_occupancy(density: Any, vmax: float) -> np.ndarray:

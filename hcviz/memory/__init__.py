@@ -17,6 +17,15 @@ from hcviz.memory.store import (
 )
 
 __all__ = [
-    "APPLICATION_ID", "DEFAULT_COVERAGE_RES", "SCHEMA_VERSION", "STATUS_DONE", "SQLiteStore", "SpatialMode",
-    "Store", "SweepRecord", "floor_cells", "open_store", "unique_cells",
+    "APPLICATION_ID",
+    "DEFAULT_COVERAGE_RES",
+    "SCHEMA_VERSION",
+    "STATUS_DONE",
+    "SQLiteStore",
+    "SpatialMode",
+    "Store",
+    "SweepRecord",
+    "floor_cells",
+    "open_store",
+    "unique_cells",
 ]

@@ -34,14 +34,29 @@ T_SCALE = 1.0 / 3600.0
 K_SCALE = 1000.0
 """R*Tree kind coordinate: kind_id * this, so that the tree separates kinds first."""
 
-REC_FIELDS = ("id", "kind_id", "sweep_id", "waypoint_id", "t", "x", "y", "z", "score", "area", "angle_deg",
-              "n_points", "npts")
+REC_FIELDS = (
+    "id",
+    "kind_id",
+    "sweep_id",
+    "waypoint_id",
+    "t",
+    "x",
+    "y",
+    "z",
+    "score",
+    "area",
+    "angle_deg",
+    "n_points",
+    "npts",
+)
 """The float64 fields of ``observations.rec`` (ints are exact in float64)."""
 REC_WIDTH = len(REC_FIELDS)
 # One aggregate row per query: every record and polygon concatenated in C (group_concat keeps a
 # blob's bytes; both aggregates see the rows in the same order), split with numpy.
-COLUMNS = ("count(*), sum(length(o.poly)), CAST(group_concat(o.rec, '') AS BLOB), "
-            "CAST(group_concat(o.poly, '') AS BLOB)")
+COLUMNS = (
+    "count(*), sum(length(o.poly)), CAST(group_concat(o.rec, '') AS BLOB), "
+    "CAST(group_concat(o.poly, '') AS BLOB)"
+)
 COLUMNS_ROWS = "o.rec, o.poly"
 
 
@@ -68,7 +83,9 @@ def encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, byt
     x0, y0 = int(cx.min()), int(cy.min())
     w, h = int(cx.max()) - x0 + 1, int(cy.max()) - y0 + 1
     if w * h > MAX_BITMAP or max(abs(x0), abs(y0), abs(x0 + w), abs(y0 + h)) >= 2**31:
-        raise ValueError(f"{path}: coverage cells of sweep {sweep_id} span {w} x {h} cells; not a floor patch")
+        raise ValueError(
+            f"{path}: coverage cells of sweep {sweep_id} span {w} x {h} cells; not a floor patch"
+        )
     bm = np.zeros(w * h, bool)
     bm[(cx - x0) * h + (cy - y0)] = True
     head = np.array([x0, y0, w, h], "<i4").tobytes()
@@ -88,7 +105,7 @@ def union_cells(blobs: list[bytes]) -> np.ndarray:
         ix0, iy0, w, h = np.frombuffer(b, "<i4", 4).tolist()
         if w and h:
             bm = np.unpackbits(np.frombuffer(b, np.uint8, offset=16), count=w * h).reshape(w, h).astype(bool)
-            out[ix0 - lo[0]:ix0 - lo[0] + w, iy0 - lo[1]:iy0 - lo[1] + h] |= bm
+            out[ix0 - lo[0] : ix0 - lo[0] + w, iy0 - lo[1] : iy0 - lo[1] + h] |= bm
     ix, iy = np.nonzero(out)
     return np.stack([ix + lo[0], iy + lo[1]], axis=1).astype(np.int32)
 
@@ -149,7 +166,9 @@ def polygons_of(obs: list[Observation]) -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate(polys) if lengths.sum() else np.zeros((0, 2))), lengths
 
 
-def prepare_rows(path: Path, sweep: SweepRecord, observations: Sequence[Observation], tile: float) -> SweepRows:
+def prepare_rows(
+    path: Path, sweep: SweepRecord, observations: Sequence[Observation], tile: float
+) -> SweepRows:
     """Validate a sweep's observations and lay them out: sorted by (kind, tile, t), grouped."""
     obs = observations if isinstance(observations, list) else list(observations)
     n = len(obs)
@@ -161,17 +180,21 @@ def prepare_rows(path: Path, sweep: SweepRecord, observations: Sequence[Observat
     wps = {o.waypoint for o in obs} - {"", sweep.waypoint}
     if wps or (allnum[:, 8] != sid).any():
         i = int(np.flatnonzero((allnum[:, 8] != sid) | np.array([o.waypoint in wps for o in obs]))[0])
-        raise ValueError(f"{path}: observation {i} of sweep {sid} says sweep {obs[i].sweep_id} at "
-                         f"waypoint {obs[i].waypoint!r} (sweep is at {sweep.waypoint!r})")
+        raise ValueError(
+            f"{path}: observation {i} of sweep {sid} says sweep {obs[i].sweep_id} at "
+            f"waypoint {obs[i].waypoint!r} (sweep is at {sweep.waypoint!r})"
+        )
     coords0, npts0 = polygons_of(obs)
     num = allnum[:, :7]
     if not np.isfinite(num).all() or not np.isfinite(coords0).all():
         ok = np.isfinite(num).all(axis=1)
         if len(coords0):
             bad_pt = ~np.isfinite(coords0).all(axis=1)
-            ok &= np.add.reduceat(np.append(bad_pt, False), np.cumsum(npts0) - npts0)[: n] * (npts0 > 0) == 0
-        raise ValueError(f"{path}: observation {int(np.flatnonzero(~ok)[0])} of sweep {sid} has a "
-                         "non-finite value (NaN or inf)")
+            ok &= np.add.reduceat(np.append(bad_pt, False), np.cumsum(npts0) - npts0)[:n] * (npts0 > 0) == 0
+        raise ValueError(
+            f"{path}: observation {int(np.flatnonzero(~ok)[0])} of sweep {sid} has a "
+            "non-finite value (NaN or inf)"
+        )
     kind_list = [o.kind for o in obs]
     rows.kinds = sorted(set(kind_list))
     kmap = {k: i for i, k in enumerate(rows.kinds)}
@@ -228,7 +251,9 @@ def as_geometry(polygon: Any) -> shapely.Geometry:
     else:
         arr = np.asarray(polygon, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 3:
-            raise ValueError(f"polygon must be a shapely geometry or an (N >= 3, 2) ring, got shape {arr.shape}")
+            raise ValueError(
+                f"polygon must be a shapely geometry or an (N >= 3, 2) ring, got shape {arr.shape}"
+            )
         geom = shapely.Polygon(arr)
     shapely.prepare(geom)
     return geom
@@ -280,8 +305,9 @@ class Columns:
             out[~poly] = shapely.points(self.xyz[idx[~poly], :2])
         return out
 
-    def spatial_mask(self, box: tuple[float, float, float, float] | None, qgeom: Any,
-                     where: SpatialMode) -> np.ndarray:
+    def spatial_mask(
+        self, box: tuple[float, float, float, float] | None, qgeom: Any, where: SpatialMode
+    ) -> np.ndarray:
         n = len(self.id)
         keep = np.ones(n, bool)
         if box is None and qgeom is None:
@@ -326,8 +352,16 @@ class Columns:
         idx = idx[np.lexsort((self.id[idx], self.t[idx]))]
         gather, off = ragged_take(self.offsets, idx)
         return ObservationBatch(
-            id=self.id[idx], kind=kind_names[self.kind_id[idx]], sweep_id=self.sweep_id[idx], t=self.t[idx],
-            xyz=self.xyz[idx], score=self.score[idx], area=self.area[idx], angle_deg=self.angle[idx],
-            n_points=self.n_points[idx], poly_coords=self.coords[gather].reshape(-1, 2), poly_offsets=off,
+            id=self.id[idx],
+            kind=kind_names[self.kind_id[idx]],
+            sweep_id=self.sweep_id[idx],
+            t=self.t[idx],
+            xyz=self.xyz[idx],
+            score=self.score[idx],
+            area=self.area[idx],
+            angle_deg=self.angle[idx],
+            n_points=self.n_points[idx],
+            poly_coords=self.coords[gather].reshape(-1, 2),
+            poly_offsets=off,
             waypoint=wp_names[self.wp_id[idx]],
         )

@@ -96,8 +96,9 @@ def create_store_file(path: Path, coverage_res: float, index_tile: float) -> Non
     """Create an empty store at ``path`` (built beside it, then linked in: never half a file,
     and a store created meanwhile by another process wins)."""
     if not (coverage_res > 0 and np.isfinite(coverage_res)) or not index_tile > 0:
-        raise StoreError(f"{path}: coverage resolution and index tile must be > 0, "
-                         f"got {coverage_res}, {index_tile}")
+        raise StoreError(
+            f"{path}: coverage resolution and index tile must be > 0, got {coverage_res}, {index_tile}"
+        )
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,7 +114,9 @@ def _create_at(path: Path, tmp: Path, coverage_res: float, index_tile: float) ->
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
             migrate(conn, 0, tmp)
-            conn.execute("INSERT OR REPLACE INTO meta VALUES ('coverage_res', ?)", (repr(float(coverage_res)),))
+            conn.execute(
+                "INSERT OR REPLACE INTO meta VALUES ('coverage_res', ?)", (repr(float(coverage_res)),)
+            )
             conn.execute("INSERT OR REPLACE INTO meta VALUES ('created_t', ?)", (repr(time.time()),))
             conn.execute("INSERT OR REPLACE INTO meta VALUES ('index_tile', ?)", (repr(float(index_tile)),))
         finally:
@@ -139,19 +142,21 @@ def check_header(path: Path) -> None:
         raise StoreError(f"{path}: not an hcviz memory store (not an SQLite database); left untouched")
     (app_id,) = struct.unpack(">I", head[68:72])
     if app_id != APPLICATION_ID:
-        raise StoreError(f"{path}: not an hcviz memory store (an SQLite database of another "
-                         f"application, application_id {app_id:#x}); left untouched")
+        raise StoreError(
+            f"{path}: not an hcviz memory store (an SQLite database of another "
+            f"application, application_id {app_id:#x}); left untouched"
+        )
 
 
 def connect(path: Path, readonly: bool, busy_timeout_s: float) -> sqlite3.Connection:
     """A connection with the store's pragmas (read-only: ``mode=ro``); raises sqlite3.Error."""
     if readonly:
         uri = f"{path.resolve().as_uri()}?mode=ro"
-        conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False,
-                               timeout=busy_timeout_s)
+        conn = sqlite3.connect(
+            uri, uri=True, isolation_level=None, check_same_thread=False, timeout=busy_timeout_s
+        )
     else:
-        conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False,
-                               timeout=busy_timeout_s)
+        conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False, timeout=busy_timeout_s)
     conn.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
     conn.execute("PRAGMA cache_size=-65536")
     conn.execute("PRAGMA mmap_size=268435456")
@@ -171,22 +176,24 @@ def validate(conn: sqlite3.Connection, path: Path, readonly: bool, check: bool) 
     try:
         version = conn.execute("PRAGMA user_version").fetchone()[0]
         if version > SCHEMA_VERSION:
-            raise StoreError(f"{path}: written by schema version {version}; this hcviz reads up "
-                             f"to {SCHEMA_VERSION}; upgrade hcviz")
+            raise StoreError(
+                f"{path}: written by schema version {version}; this hcviz reads up "
+                f"to {SCHEMA_VERSION}; upgrade hcviz"
+            )
         if check:
             rows = conn.execute("PRAGMA quick_check").fetchall()
             if rows != [("ok",)]:
-                raise StoreError(f"{path}: corrupt memory store (quick_check: {rows[0][0]}); "
-                                 "left untouched")
-        has_meta = conn.execute(
-            "SELECT 1 FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
+                raise StoreError(f"{path}: corrupt memory store (quick_check: {rows[0][0]}); left untouched")
+        has_meta = conn.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
         fmt = has_meta and conn.execute("SELECT value FROM meta WHERE key='format'").fetchone()
         if not fmt or fmt[0] != FORMAT:
             raise StoreError(f"{path}: not an hcviz memory store (no hcviz meta); left untouched")
         if version < SCHEMA_VERSION:
             if readonly:
-                raise StoreError(f"{path}: schema version {version} must be migrated to "
-                                 f"{SCHEMA_VERSION}; open it once writable")
+                raise StoreError(
+                    f"{path}: schema version {version} must be migrated to "
+                    f"{SCHEMA_VERSION}; open it once writable"
+                )
             migrate(conn, version, path)
     except sqlite3.OperationalError as exc:  # cannot open, locked, ...
         raise StoreError(f"{path}: cannot open the memory store ({exc})") from exc
@@ -210,4 +217,3 @@ def migrate(conn: sqlite3.Connection, from_version: int, path: Path) -> None:
         if isinstance(exc, sqlite3.Error):
             raise StoreError(f"{path}: migrating the memory store failed ({exc}); nothing changed") from exc
         raise
-

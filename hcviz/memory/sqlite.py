@@ -10,7 +10,6 @@ every committed sweep and nothing of the one in flight (SQLite's atomic commit; 
 NORMAL`` keeps that against process crashes, a power cut may lose the last sweeps, never the file).
 """
 
-
 from __future__ import annotations
 
 import json
@@ -52,7 +51,15 @@ from hcviz.memory.schema import (
 from hcviz.memory.store import STATUS_DONE, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
-__all__ = ["APPLICATION_ID", "DEFAULT_COVERAGE_RES", "DEFAULT_INDEX_TILE", "FORMAT", "SCHEMA_VERSION", "SQLiteStore"]
+__all__ = [
+    "APPLICATION_ID",
+    "DEFAULT_COVERAGE_RES",
+    "DEFAULT_INDEX_TILE",
+    "FORMAT",
+    "SCHEMA_VERSION",
+    "SQLiteStore",
+]
+
 
 class SQLiteStore:
     """The SQLite implementation of :class:`hcviz.memory.store.Store` (see the module docstring).
@@ -63,10 +70,17 @@ class SQLiteStore:
     an older schema version is migrated (writable opens only).
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, readonly: bool = False, create: bool = True,
-                 coverage_res: float = DEFAULT_COVERAGE_RES, index_tile: float = DEFAULT_INDEX_TILE,
-                 check: bool = True,
-                 busy_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        readonly: bool = False,
+        create: bool = True,
+        coverage_res: float = DEFAULT_COVERAGE_RES,
+        index_tile: float = DEFAULT_INDEX_TILE,
+        check: bool = True,
+        busy_timeout_s: float = 30.0,
+    ) -> None:
         self.path = Path(path)
         self.readonly = readonly
         self._lock = threading.RLock()
@@ -83,7 +97,9 @@ class SQLiteStore:
         try:
             self._conn = schema.connect(self.path, readonly, busy_timeout_s)
         except sqlite3.Error as exc:  # e.g. the WAL cannot be created beside it (a read-only folder)
-            raise StoreError(f"{self.path}: cannot open the memory store ({exc}; is its folder writable?)") from None
+            raise StoreError(
+                f"{self.path}: cannot open the memory store ({exc}; is its folder writable?)"
+            ) from None
         try:
             schema.validate(self._conn, self.path, readonly, check)
         except BaseException:
@@ -104,7 +120,6 @@ class SQLiteStore:
             p = p.resolve()
             return cls(p.parent / f"{p.name}.hcdb", **kw)
         return cls(p.with_suffix(".hcdb"), **kw)
-
 
     def __enter__(self) -> SQLiteStore:
         return self
@@ -177,8 +192,12 @@ class SQLiteStore:
 
     # ------------------------------------------------------------------ writing
 
-    def write_sweep(self, sweep: SweepRecord, observations: Sequence[Observation],
-                    coverage_cells: np.ndarray | None = None) -> None:
+    def write_sweep(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None = None,
+    ) -> None:
         """Store one sweep in one transaction, replacing its previous rows and coverage.
 
         ``coverage_cells``: (K, 2) integer floor cells on this store's lattice
@@ -189,9 +208,13 @@ class SQLiteStore:
         cov = None
         if coverage_cells is not None:
             cells = np.asarray(coverage_cells)
-            if cells.size and (cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer)):
-                raise ValueError(f"{self.path}: coverage cells of sweep {sweep.sweep_id} must be (K, 2) integers, "
-                                 f"got {cells.dtype} {cells.shape}")
+            if cells.size and (
+                cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer)
+            ):
+                raise ValueError(
+                    f"{self.path}: coverage cells of sweep {sweep.sweep_id} must be (K, 2) integers, "
+                    f"got {cells.dtype} {cells.shape}"
+                )
             cov = (int(sweep.sweep_id), *encode_cells(self.path, sweep.sweep_id, cells))
         sid = int(sweep.sweep_id)
         with self._write() as c:
@@ -199,8 +222,10 @@ class SQLiteStore:
             wp = self._wp_ids.get(sweep.waypoint)
             if wp is None:
                 wp = self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
-            kid_of = np.array([self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k)
-                               for k in rows.kinds], np.int64)
+            kid_of = np.array(
+                [self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds],
+                np.int64,
+            )
             next_id = int(c.execute("SELECT value FROM meta WHERE key='next_id'").fetchone()[0])
             t_ref_v = self._ensure_t_ref()
             if t_ref_v is None:
@@ -210,9 +235,21 @@ class SQLiteStore:
                 t_ref_v = float(c.execute("SELECT value FROM meta WHERE key='t_ref'").fetchone()[0])
             if c.execute("SELECT 1 FROM sweeps WHERE sweep_id=?", (sid,)).fetchone() is not None:
                 self._delete_sweeps(c, [sid])
-            c.execute("INSERT INTO sweeps VALUES (?,?,?,?,?,?,?,?,?,?)",
-                      (sid, wp, float(sweep.start_t), float(sweep.end_t), sweep.params_hash, sweep.status,
-                       rows.n, next_id, next_id + rows.n - 1, time.time()))
+            c.execute(
+                "INSERT INTO sweeps VALUES (?,?,?,?,?,?,?,?,?,?)",
+                (
+                    sid,
+                    wp,
+                    float(sweep.start_t),
+                    float(sweep.end_t),
+                    sweep.params_hash,
+                    sweep.status,
+                    rows.n,
+                    next_id,
+                    next_id + rows.n - 1,
+                    time.time(),
+                ),
+            )
             if rows.n:
                 kid = kid_of[rows.kind_idx]
                 ids = range(next_id, next_id + rows.n)
@@ -225,18 +262,39 @@ class SQLiteStore:
                 w = 8 * REC_WIDTH
                 c.executemany(
                     "INSERT INTO observations VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-                    zip(ids, kid.tolist(), repeat(sid), repeat(wp), rows.t.tolist(),
-                        *(b.tolist() for b in rows.bbox), [rb[i:i + w] for i in range(0, len(rb), w)], rows.blobs))
+                    zip(
+                        ids,
+                        kid.tolist(),
+                        repeat(sid),
+                        repeat(wp),
+                        rows.t.tolist(),
+                        *(b.tolist() for b in rows.bbox),
+                        [rb[i : i + w] for i in range(0, len(rb), w)],
+                        rows.blobs,
+                    ),
+                )
                 g = rows.groups
                 gk = (kid[g.start] * K_SCALE).tolist()
-                c.executemany("INSERT INTO obs_rtree VALUES (?,?,?,?,?,?,?,?,?,?)",
-                              zip((g.start + next_id).tolist(), g.minx.tolist(), g.maxx.tolist(), g.miny.tolist(),
-                                  g.maxy.tolist(), ((g.mint - t_ref_v) * T_SCALE).tolist(),
-                                  ((g.maxt - t_ref_v) * T_SCALE).tolist(), gk, gk,
-                                  (g.end - 1 + next_id).tolist()))
+                c.executemany(
+                    "INSERT INTO obs_rtree VALUES (?,?,?,?,?,?,?,?,?,?)",
+                    zip(
+                        (g.start + next_id).tolist(),
+                        g.minx.tolist(),
+                        g.maxx.tolist(),
+                        g.miny.tolist(),
+                        g.maxy.tolist(),
+                        ((g.mint - t_ref_v) * T_SCALE).tolist(),
+                        ((g.maxt - t_ref_v) * T_SCALE).tolist(),
+                        gk,
+                        gk,
+                        (g.end - 1 + next_id).tolist(),
+                    ),
+                )
                 kinds_n = np.bincount(rows.kind_idx, minlength=len(rows.kinds))
-                c.executemany("INSERT INTO sweep_kinds VALUES (?,?,?)",
-                              zip(repeat(sid), kid_of.tolist(), kinds_n.tolist()))
+                c.executemany(
+                    "INSERT INTO sweep_kinds VALUES (?,?,?)",
+                    zip(repeat(sid), kid_of.tolist(), kinds_n.tolist()),
+                )
                 if rows.meta_json is not None:
                     c.execute("INSERT INTO sweep_meta VALUES (?,?)", (sid, rows.meta_json))
                 c.execute("UPDATE meta SET value=? WHERE key='next_id'", (str(next_id + rows.n),))
@@ -252,12 +310,17 @@ class SQLiteStore:
         if not sweep_ids:
             return 0
         arg = (json.dumps([int(s) for s in sweep_ids]),)
-        ranges = c.execute("SELECT first_id, last_id FROM sweeps WHERE sweep_id IN "
-                           "(SELECT value FROM json_each(?)) AND last_id >= first_id", arg).fetchall()
+        ranges = c.execute(
+            "SELECT first_id, last_id FROM sweeps WHERE sweep_id IN "
+            "(SELECT value FROM json_each(?)) AND last_id >= first_id",
+            arg,
+        ).fetchall()
         if ranges:
             # index groups are keyed by their first observation id: probe every id of the range
-            c.executemany("DELETE FROM obs_rtree WHERE id IN (SELECT id FROM observations "
-                          "WHERE id BETWEEN ? AND ?)", ranges)
+            c.executemany(
+                "DELETE FROM obs_rtree WHERE id IN (SELECT id FROM observations WHERE id BETWEEN ? AND ?)",
+                ranges,
+            )
             c.executemany("DELETE FROM observations WHERE id BETWEEN ? AND ?", ranges)
         sub = "SELECT value FROM json_each(?)"
         for table in ("sweep_kinds", "sweep_meta", "coverage"):
@@ -285,15 +348,21 @@ class SQLiteStore:
         ``hcviz.pipeline.process_recording`` does not call this: it replaces a sweep's rows only
         when the new run writes that sweep (:meth:`write_sweep`)."""
         with self._write() as c:
-            ids = [r[0] for r in c.execute("SELECT sweep_id FROM sweeps WHERE params_hash != ?",
-                                           (keep_params_hash,)).fetchall()]
+            ids = [
+                r[0]
+                for r in c.execute(
+                    "SELECT sweep_id FROM sweeps WHERE params_hash != ?", (keep_params_hash,)
+                ).fetchall()
+            ]
             return self._delete_sweeps(c, ids)
 
     # ------------------------------------------------------------------ sweeps
 
     def sweeps(self, params_hash: str | None = None) -> list[SweepRecord]:
-        sql = ("SELECT s.sweep_id, w.name, s.start_t, s.end_t, s.params_hash, s.status FROM sweeps s "
-               "JOIN waypoints w ON w.waypoint_id = s.waypoint_id")
+        sql = (
+            "SELECT s.sweep_id, w.name, s.start_t, s.end_t, s.params_hash, s.status FROM sweeps s "
+            "JOIN waypoints w ON w.waypoint_id = s.waypoint_id"
+        )
         args: tuple[Any, ...] = ()
         if params_hash is not None:
             sql += " WHERE s.params_hash=?"
@@ -305,27 +374,45 @@ class SQLiteStore:
     def sweep(self, sweep_id: int) -> SweepRecord | None:
         """One stored sweep, or None."""
         with self._lock:
-            r = self._c().execute(
-                "SELECT s.sweep_id, w.name, s.start_t, s.end_t, s.params_hash, s.status FROM sweeps s "
-                "JOIN waypoints w ON w.waypoint_id = s.waypoint_id WHERE s.sweep_id=?", (int(sweep_id),)).fetchone()
+            r = (
+                self._c()
+                .execute(
+                    "SELECT s.sweep_id, w.name, s.start_t, s.end_t, s.params_hash, s.status FROM sweeps s "
+                    "JOIN waypoints w ON w.waypoint_id = s.waypoint_id WHERE s.sweep_id=?",
+                    (int(sweep_id),),
+                )
+                .fetchone()
+            )
         return None if r is None else SweepRecord(*r)
 
     def done_sweep_ids(self, params_hash: str) -> set[int]:
         with self._lock:
-            rows = self._c().execute("SELECT sweep_id FROM sweeps WHERE params_hash=? AND status=?",
-                                     (params_hash, STATUS_DONE)).fetchall()
+            rows = (
+                self._c()
+                .execute(
+                    "SELECT sweep_id FROM sweeps WHERE params_hash=? AND status=?", (params_hash, STATUS_DONE)
+                )
+                .fetchall()
+            )
         return {r[0] for r in rows}
 
     def sweep_counts(self) -> dict[int, int]:
         """Observations stored per sweep, counted from the rows themselves (not the bookkeeping)."""
         with self._lock:
-            rows = self._c().execute(
-                "SELECT s.sweep_id, (SELECT COUNT(*) FROM observations o WHERE o.id BETWEEN s.first_id "
-                "AND s.last_id AND o.sweep_id = s.sweep_id) FROM sweeps s").fetchall()
+            rows = (
+                self._c()
+                .execute(
+                    "SELECT s.sweep_id, (SELECT COUNT(*) FROM observations o WHERE o.id BETWEEN s.first_id "
+                    "AND s.last_id AND o.sweep_id = s.sweep_id) FROM sweeps s"
+                )
+                .fetchall()
+            )
             total = self._c().execute("SELECT COUNT(*) FROM observations").fetchone()[0]
         counts = dict(rows)
         if sum(counts.values()) != total:
-            raise StoreError(f"{self.path}: {total - sum(counts.values())} observation rows belong to no sweep")
+            raise StoreError(
+                f"{self.path}: {total - sum(counts.values())} observation rows belong to no sweep"
+            )
         return counts
 
     # ------------------------------------------------------------------ queries
@@ -338,18 +425,27 @@ class SQLiteStore:
             kid = self._kind_id(kind)
             if kid is None:
                 return 0
-            return int(c.execute("SELECT COALESCE(SUM(n), 0) FROM sweep_kinds WHERE kind_id=?",
-                                 (kid,)).fetchone()[0])
+            return int(
+                c.execute("SELECT COALESCE(SUM(n), 0) FROM sweep_kinds WHERE kind_id=?", (kid,)).fetchone()[0]
+            )
 
     def _kind_id(self, kind: str) -> int | None:
         if kind not in self._kind_ids:
             self._reload_names()
         return self._kind_ids.get(kind)
 
-    def query(self, kind: str | Sequence[str] | None = None, *, t0: float | None = None,
-              t1: float | None = None, bbox: tuple[float, float, float, float] | None = None,
-              polygon: Any = None, waypoint: str | None = None, sweep_ids: Sequence[int] | None = None,
-              where: SpatialMode = "intersects") -> ObservationBatch:
+    def query(
+        self,
+        kind: str | Sequence[str] | None = None,
+        *,
+        t0: float | None = None,
+        t1: float | None = None,
+        bbox: tuple[float, float, float, float] | None = None,
+        polygon: Any = None,
+        waypoint: str | None = None,
+        sweep_ids: Sequence[int] | None = None,
+        where: SpatialMode = "intersects",
+    ) -> ObservationBatch:
         """Observations matching every given filter, as numpy columns ordered by (t, id).
 
         The R*Tree (or the sweeps' id ranges) pre-selects, exact tests follow: time, kind and
@@ -375,7 +471,12 @@ class SQLiteStore:
                 region = b
             else:  # pre-select with the overlap of both boxes (Helly: a footprint box meeting both
                 # boxes meets their overlap); when they are disjoint, with the bbox alone
-                both = (max(region[0], b[0]), max(region[1], b[1]), min(region[2], b[2]), min(region[3], b[3]))
+                both = (
+                    max(region[0], b[0]),
+                    max(region[1], b[1]),
+                    min(region[2], b[2]),
+                    min(region[3], b[3]),
+                )
                 if both[0] <= both[2] and both[1] <= both[3]:
                     region = both
         if t0 is not None and t1 is not None and t0 > t1:
@@ -393,16 +494,30 @@ class SQLiteStore:
             sweep_list = None
             if sweep_ids is not None:
                 sweep_list = json.dumps([int(s) for s in np.asarray(sweep_ids).ravel().tolist()])
-            if region is not None or t0 is not None or t1 is not None or (kind_ids is not None and sweep_list is None
-                                                                         and waypoint is None):
+            if (
+                region is not None
+                or t0 is not None
+                or t1 is not None
+                or (kind_ids is not None and sweep_list is None and waypoint is None)
+            ):
                 t_ref = self._ensure_t_ref()
                 if t_ref is None:  # nothing written yet
                     return ObservationBatch.empty()
-                sql = (f"SELECT {COLUMNS} FROM obs_rtree r CROSS JOIN observations o "
-                       "ON o.id BETWEEN r.id AND r.last_id")
+                sql = (
+                    f"SELECT {COLUMNS} FROM obs_rtree r CROSS JOIN observations o "
+                    "ON o.id BETWEEN r.id AND r.last_id"
+                )
                 if region is not None:
-                    conds += ["r.maxx >= ?", "r.minx <= ?", "r.maxy >= ?", "r.miny <= ?",
-                              "o.maxx >= ?", "o.minx <= ?", "o.maxy >= ?", "o.miny <= ?"]
+                    conds += [
+                        "r.maxx >= ?",
+                        "r.minx <= ?",
+                        "r.maxy >= ?",
+                        "r.miny <= ?",
+                        "o.maxx >= ?",
+                        "o.minx <= ?",
+                        "o.maxy >= ?",
+                        "o.miny <= ?",
+                    ]
                     args += [region[0], region[2], region[1], region[3]] * 2
                 if t0 is not None:
                     conds.append("r.maxt >= ?")
@@ -442,7 +557,9 @@ class SQLiteStore:
             cols = self._fetch(c, sql, args)
             if cols is None:
                 return ObservationBatch.empty()
-            if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(self._wp_names):
+            if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(
+                self._wp_names
+            ):
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
         keep = cols.spatial_mask(box, qgeom, where)
@@ -466,10 +583,16 @@ class SQLiteStore:
         if len(ids_arr) == 0:
             return []
         with self._lock:
-            rows = self._c().execute(
-                "SELECT s.first_id, s.last_id, m.meta FROM sweeps s JOIN sweep_meta m ON m.sweep_id = s.sweep_id "
-                "WHERE s.sweep_id IN (SELECT DISTINCT sweep_id FROM observations WHERE id IN "
-                "(SELECT value FROM json_each(?)))", (json.dumps(ids_arr.tolist()),)).fetchall()
+            rows = (
+                self._c()
+                .execute(
+                    "SELECT s.first_id, s.last_id, m.meta FROM sweeps s JOIN sweep_meta m ON m.sweep_id = s.sweep_id "
+                    "WHERE s.sweep_id IN (SELECT DISTINCT sweep_id FROM observations WHERE id IN "
+                    "(SELECT value FROM json_each(?)))",
+                    (json.dumps(ids_arr.tolist()),),
+                )
+                .fetchall()
+            )
         out: list[dict[str, Any]] = [{} for _ in range(len(ids_arr))]
         for first, last, text in rows:
             lst = json.loads(text)
@@ -479,8 +602,9 @@ class SQLiteStore:
 
     # ------------------------------------------------------------------ coverage
 
-    def coverage(self, sweep_ids: Sequence[int] | None = None, t0: float | None = None,
-                 t1: float | None = None) -> tuple[np.ndarray, float]:
+    def coverage(
+        self, sweep_ids: Sequence[int] | None = None, t0: float | None = None, t1: float | None = None
+    ) -> tuple[np.ndarray, float]:
         """Unique observed floor cells (K, 2) int32 of the chosen sweeps, and the resolution.
 
         Sweeps are chosen by id and/or by overlapping the closed window: end_t >= t0, start_t <= t1.
@@ -510,24 +634,35 @@ class SQLiteStore:
             raise GeoJSONError(f"{self.path}: reference regions must be a GeoJSON FeatureCollection")
         text = json.dumps(geojson, default=json_default)
         with self._write() as c:
-            return int(c.execute("INSERT INTO reference_regions(saved_t, note, geojson) VALUES (?,?,?)",
-                                 (time.time(), note, text)).lastrowid)
+            return int(
+                c.execute(
+                    "INSERT INTO reference_regions(saved_t, note, geojson) VALUES (?,?,?)",
+                    (time.time(), note, text),
+                ).lastrowid
+            )
 
     def reference_regions(self, version: int | None = None) -> dict[str, Any] | None:
         """The latest (or the given version of the) reference regions, or None."""
         with self._lock:
             if version is None:
-                row = self._c().execute(
-                    "SELECT geojson FROM reference_regions ORDER BY version DESC LIMIT 1").fetchone()
+                row = (
+                    self._c()
+                    .execute("SELECT geojson FROM reference_regions ORDER BY version DESC LIMIT 1")
+                    .fetchone()
+                )
             else:
-                row = self._c().execute("SELECT geojson FROM reference_regions WHERE version=?",
-                                        (int(version),)).fetchone()
+                row = (
+                    self._c()
+                    .execute("SELECT geojson FROM reference_regions WHERE version=?", (int(version),))
+                    .fetchone()
+                )
         return None if row is None else json.loads(row[0])
 
     def reference_history(self) -> list[tuple[int, float, str]]:
         with self._lock:
-            rows = self._c().execute(
-                "SELECT version, saved_t, note FROM reference_regions ORDER BY version").fetchall()
+            rows = (
+                self._c()
+                .execute("SELECT version, saved_t, note FROM reference_regions ORDER BY version")
+                .fetchall()
+            )
         return [(int(v), float(t), str(n)) for v, t, n in rows]
-
-

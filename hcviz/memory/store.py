@@ -56,8 +56,12 @@ class Store(Protocol):
         """Cell size (m) of the global floor lattice coverage cells are given on."""
         ...
 
-    def write_sweep(self, sweep: SweepRecord, observations: Sequence[Observation],
-                    coverage_cells: np.ndarray | None = None) -> None:
+    def write_sweep(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None = None,
+    ) -> None:
         """Store one sweep atomically (replacing what was stored for it before)."""
         ...
 
@@ -73,11 +77,18 @@ class Store(Protocol):
         """Delete every sweep (rows, coverage) produced by another hash; returns sweeps removed."""
         ...
 
-    def query(self, kind: str | Sequence[str] | None = None, *, t0: float | None = None,
-              t1: float | None = None, bbox: tuple[float, float, float, float] | None = None,
-              polygon: Any = None, waypoint: str | None = None,
-              sweep_ids: Sequence[int] | None = None,
-              where: SpatialMode = "intersects") -> ObservationBatch:
+    def query(
+        self,
+        kind: str | Sequence[str] | None = None,
+        *,
+        t0: float | None = None,
+        t1: float | None = None,
+        bbox: tuple[float, float, float, float] | None = None,
+        polygon: Any = None,
+        waypoint: str | None = None,
+        sweep_ids: Sequence[int] | None = None,
+        where: SpatialMode = "intersects",
+    ) -> ObservationBatch:
         """The matching observations as columnar numpy arrays (see the module docstring)."""
         ...
 
@@ -89,8 +100,9 @@ class Store(Protocol):
         """The ``meta`` dicts of the observations with these ids (same order; {} when unknown)."""
         ...
 
-    def coverage(self, sweep_ids: Sequence[int] | None = None, t0: float | None = None,
-                 t1: float | None = None) -> tuple[np.ndarray, float]:
+    def coverage(
+        self, sweep_ids: Sequence[int] | None = None, t0: float | None = None, t1: float | None = None
+    ) -> tuple[np.ndarray, float]:
         """Observed floor cells ``(K, 2) int32`` (unique, sorted) of the chosen sweeps, and the
         lattice resolution; sweeps are chosen by id and/or by overlapping ``[t0, t1]``."""
         ...
@@ -107,8 +119,7 @@ class Store(Protocol):
         """Every saved version: (version, saved time, note), oldest first."""
         ...
 
-    def close(self) -> None:
-        ...
+    def close(self) -> None: ...
 
 
 def floor_cells(xy: np.ndarray, res: float) -> np.ndarray:
@@ -127,4 +138,3 @@ def unique_cells(cells: np.ndarray) -> np.ndarray:
     key = (cells[:, 0].astype(np.int64) << 32) | (cells[:, 1].astype(np.int64) + 2**31)
     key = np.unique(key)
     return np.stack([(key >> 32).astype(np.int32), ((key & 0xFFFFFFFF) - 2**31).astype(np.int32)], axis=1)
-

@@ -14,6 +14,15 @@ def load_default_detector(*args, **kwargs):
 
 
 __all__ = [
-    "Detection", "Detector", "LiftedObject", "NullDetector", "SweepPerception", "SweepResult",
-    "apply_table_rules", "extract_tabletop_candidates", "lift_box", "lift_box_explain", "load_default_detector",
+    "Detection",
+    "Detector",
+    "LiftedObject",
+    "NullDetector",
+    "SweepPerception",
+    "SweepResult",
+    "apply_table_rules",
+    "extract_tabletop_candidates",
+    "lift_box",
+    "lift_box_explain",
+    "load_default_detector",
 ]

@@ -30,8 +30,10 @@ def frame_points(frame: Frame, stride: int, max_range: float) -> np.ndarray:
     d = np.asarray(frame.depth)[::stride, ::stride]
     rays = _rays(frame.intrinsics, stride)
     if rays.shape[:2] != d.shape:
-        raise ValueError(f"frame {frame.index}: depth {frame.depth.shape} does not match the camera "
-                         f"({frame.intrinsics.height}x{frame.intrinsics.width})")
+        raise ValueError(
+            f"frame {frame.index}: depth {frame.depth.shape} does not match the camera "
+            f"({frame.intrinsics.height}x{frame.intrinsics.width})"
+        )
     with np.errstate(invalid="ignore"):
         valid = (d > 0) & (d <= max_range)  # NaN compares False
     if not valid.any():

@@ -64,7 +64,9 @@ def _hull_ccw(xy: np.ndarray) -> np.ndarray:
     return xy[h.vertices]
 
 
-def object_depth_mode(d: np.ndarray, z: np.ndarray, extent: float, min_points: int) -> tuple[float, np.ndarray]:
+def object_depth_mode(
+    d: np.ndarray, z: np.ndarray, extent: float, min_points: int
+) -> tuple[float, np.ndarray]:
     """The object's depth (m) among the box's depths ``d`` and the mask of its points.
 
     The nearest dense mode of a 0.1 m depth histogram, its points within −extent/2 … +extent of it.
@@ -101,9 +103,14 @@ def object_depth_mode(d: np.ndarray, z: np.ndarray, extent: float, min_points: i
     return nearest
 
 
-def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
-                     T_map_camera: np.ndarray, kind: str,  # noqa: N803 - the project's pose naming
-                     params: PerceptionParams) -> tuple[LiftedObject | None, str]:
+def lift_box_explain(
+    box: tuple[float, float, float, float],
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_map_camera: np.ndarray,
+    kind: str,  # noqa: N803 - the project's pose naming
+    params: PerceptionParams,
+) -> tuple[LiftedObject | None, str]:
     """Like :func:`lift_box`, and the reason when the result is None ("" otherwise)."""
     h, w = depth.shape[:2]
     u0, v0, u1, v1 = (float(c) for c in box)
@@ -122,11 +129,20 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(patch) & (patch > 0) & (patch <= params.max_range)
     if ok.sum() < params.lift_min_points:
-        return None, f"no usable depth in the box ({int(ok.sum())} pixels: depth hole or beyond {params.max_range} m)"
+        return (
+            None,
+            f"no usable depth in the box ({int(ok.sum())} pixels: depth hole or beyond {params.max_range} m)",
+        )
     vv, uu = np.nonzero(ok)
     d = patch[vv, uu]
-    rays = np.stack([(uu + a0 - intrinsics.cx) / intrinsics.fx, (vv + b0 - intrinsics.cy) / intrinsics.fy,
-                     np.ones_like(d)], axis=1)
+    rays = np.stack(
+        [
+            (uu + a0 - intrinsics.cx) / intrinsics.fx,
+            (vv + b0 - intrinsics.cy) / intrinsics.fy,
+            np.ones_like(d),
+        ],
+        axis=1,
+    )
     cam = rays * d[:, None]
     t = np.asarray(T_map_camera, dtype=np.float64)
     pts = cam @ t[:3, :3].T + t[:3, 3]
@@ -153,13 +169,20 @@ def lift_box_explain(box: tuple[float, float, float, float], depth: np.ndarray, 
     footprint = _hull_ccw(np.concatenate([pts[::step, :2], square]))
     if len(footprint) < 3:
         footprint = square
-    return LiftedObject(kind=kind, centroid=centre, footprint=footprint, n_points=int(len(pts)),
-                        range_m=mode), ""
+    return LiftedObject(
+        kind=kind, centroid=centre, footprint=footprint, n_points=int(len(pts)), range_m=mode
+    ), ""
 
 
-def lift_box(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
-             T_map_camera: np.ndarray, kind: str, params: PerceptionParams,  # noqa: N803
-             reasons: list[str] | None = None) -> LiftedObject | None:
+def lift_box(
+    box: tuple[float, float, float, float],
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_map_camera: np.ndarray,
+    kind: str,
+    params: PerceptionParams,  # noqa: N803
+    reasons: list[str] | None = None,
+) -> LiftedObject | None:
     """The map-frame centroid and floor footprint of the object in ``box`` (u0, v0, u1, v1 pixels).
 
     None when the box has no usable depth (depth hole, beyond ``max_range``, only floor) or touches

@@ -124,20 +124,40 @@ class SweepPerception:
                     dropped[f"{d.kind} box not lifted: {why}"].append(f.index)
                     continue
                 c = lifted.centroid
-                stats = measure_detection(d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind,
-                                          range_m=lifted.range_m)
-                obs.append(Observation(
-                    kind=d.kind, sweep_id=sweep.sweep_id, waypoint=sweep.waypoint, t=f.stamp_ns * 1e-9,
-                    x=float(c[0]), y=float(c[1]), z=float(c[2]), score=float(d.score),
-                    polygon=np.asarray(lifted.footprint, np.float64), area=_polygon_area(lifted.footprint),
-                    n_points=lifted.n_points,
-                    meta={"frame": f.index, "box": [round(float(v), 1) for v in d.box],
-                          "range_m": round(lifted.range_m, 3), "verify": rounded(stats)},
-                ))
+                stats = measure_detection(
+                    d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind, range_m=lifted.range_m
+                )
+                obs.append(
+                    Observation(
+                        kind=d.kind,
+                        sweep_id=sweep.sweep_id,
+                        waypoint=sweep.waypoint,
+                        t=f.stamp_ns * 1e-9,
+                        x=float(c[0]),
+                        y=float(c[1]),
+                        z=float(c[2]),
+                        score=float(d.score),
+                        polygon=np.asarray(lifted.footprint, np.float64),
+                        area=_polygon_area(lifted.footprint),
+                        n_points=lifted.n_points,
+                        meta={
+                            "frame": f.index,
+                            "box": [round(float(v), 1) for v in d.box],
+                            "range_m": round(lifted.range_m, 3),
+                            "verify": rounded(stats),
+                        },
+                    )
+                )
         for why, idx in dropped.items():
             warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
         t3 = time.perf_counter()
-        timings = {"tabletops": t1 - t0, "detector": t2 - t1, "lifting": t3 - t2,
-                   "total": time.perf_counter() - t_all, "frames": float(len(frames)),
-                   "detections": float(n_det), **{f"tabletops_{k}": v for k, v in tm.items()}}
+        timings = {
+            "tabletops": t1 - t0,
+            "detector": t2 - t1,
+            "lifting": t3 - t2,
+            "total": time.perf_counter() - t_all,
+            "frames": float(len(frames)),
+            "detections": float(n_det),
+            **{f"tabletops_{k}": v for k, v in tm.items()},
+        }
         return SweepResult(observations=obs, coverage_cells=cells, warnings=warnings, timings=timings)

@@ -98,9 +98,9 @@ def _ransac(points: np.ndarray, params: PerceptionParams, seed: int) -> tuple[np
     counts = np.empty(len(normals), np.int64)
     nf, of = normals.astype(np.float32), offsets.astype(np.float32)
     for k in range(0, len(normals), RANSAC_BATCH):
-        a, b, cc, d = (v[None, k:k + RANSAC_BATCH] for v in (nf[:, 0], nf[:, 1], nf[:, 2], of))
+        a, b, cc, d = (v[None, k : k + RANSAC_BATCH] for v in (nf[:, 0], nf[:, 1], nf[:, 2], of))
         dist = np.abs(x * a + y * b + z * cc + d)
-        counts[k:k + RANSAC_BATCH] = np.count_nonzero(dist <= thr, axis=0)
+        counts[k : k + RANSAC_BATCH] = np.count_nonzero(dist <= thr, axis=0)
     best = int(np.argmax(counts))
     normal, offset = normals[best], offsets[best]
     inl = np.flatnonzero(np.abs(c @ normal + offset) <= params.ransac_distance)
@@ -156,14 +156,16 @@ def connected_pieces(points: np.ndarray, distance: float, min_points: int) -> li
     order = np.argsort(-counts, kind="stable")
     sort_idx = np.argsort(labels, kind="stable")
     starts = np.concatenate([[0], np.cumsum(counts)])
-    return [sort_idx[starts[lab]:starts[lab + 1]] for lab in order if counts[lab] >= min_points]
+    return [sort_idx[starts[lab] : starts[lab + 1]] for lab in order if counts[lab] >= min_points]
 
 
 def horizontal_mask(points: np.ndarray, params: PerceptionParams) -> np.ndarray:
     """Points whose local normal (PCA of the nearest neighbours) is near vertical."""
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * params.voxel_size, max_nn=12),
-                         fast_normal_computation=True)
+    pcd.estimate_normals(
+        o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * params.voxel_size, max_nn=12),
+        fast_normal_computation=True,
+    )
     nz = np.abs(np.asarray(pcd.normals)[:, 2])
     return nz >= np.cos(np.radians(params.candidate_max_angle_deg))
 
@@ -232,8 +234,9 @@ def find_horizontal_pieces(points: np.ndarray, params: PerceptionParams, seed: i
     return pieces
 
 
-def plain_multiplane_ransac(points: np.ndarray, params: PerceptionParams, seed: int = 0,
-                            max_planes: int | None = None) -> list[PlanePiece]:
+def plain_multiplane_ransac(
+    points: np.ndarray, params: PerceptionParams, seed: int = 0, max_planes: int | None = None
+) -> list[PlanePiece]:
     """Baseline: plain iterative Open3D RANSAC on the whole cloud, then the same piece splitting.
 
     Extracts up to ``max_planes`` planes of any orientation (largest first), keeps the
@@ -284,13 +287,25 @@ def piece_to_observation(piece: PlanePiece, sweep_id: int, waypoint: str, t: flo
         cx, cy = float(x.mean()), float(y.mean())
     z = piece.points[:, 2]
     return Observation(
-        kind="tabletop", sweep_id=sweep_id, waypoint=waypoint, t=t, x=cx, y=cy, z=float(z.mean()),
-        score=1.0, polygon=poly.astype(np.float64), area=area, angle_deg=piece.angle_deg,
-        n_points=int(len(z)), meta={"z_std": float(z.std()), "normal": [float(v) for v in piece.normal]},
+        kind="tabletop",
+        sweep_id=sweep_id,
+        waypoint=waypoint,
+        t=t,
+        x=cx,
+        y=cy,
+        z=float(z.mean()),
+        score=1.0,
+        polygon=poly.astype(np.float64),
+        area=area,
+        angle_deg=piece.angle_deg,
+        n_points=int(len(z)),
+        meta={"z_std": float(z.std()), "normal": [float(v) for v in piece.normal]},
     )
 
 
-def pieces_to_observations(pieces: list[PlanePiece], sweep_id: int, waypoint: str, t: float) -> list[Observation]:
+def pieces_to_observations(
+    pieces: list[PlanePiece], sweep_id: int, waypoint: str, t: float
+) -> list[Observation]:
     """Observations of the pieces (degenerate pieces skipped), most points first."""
     obs = [piece_to_observation(p, sweep_id, waypoint, t) for p in pieces]
     out = [o for o in obs if o is not None]
@@ -298,8 +313,9 @@ def pieces_to_observations(pieces: list[PlanePiece], sweep_id: int, waypoint: st
     return out
 
 
-def extract_tabletop_candidates(sweep: Sweep, params: PerceptionParams,
-                                timings: dict[str, float] | None = None) -> tuple[list[Observation], np.ndarray]:
+def extract_tabletop_candidates(
+    sweep: Sweep, params: PerceptionParams, timings: dict[str, float] | None = None
+) -> tuple[list[Observation], np.ndarray]:
     """Every near-horizontal plane piece of the sweep (rules NOT applied) and its observed-floor cells.
 
     Returns ``(candidates, floor_cells)``: ``candidates`` are ``tabletop`` observations (polygon =

@@ -50,8 +50,18 @@ if TYPE_CHECKING:  # perception runs before memory: the type only
     from hcviz.memory.store import Store
 
 STAT_NAMES: tuple[str, ...] = (
-    "n", "range", "bottom", "top", "height", "width", "plane_rms", "plane_tilt_deg", "seat_fraction",
-    "below_gap", "top_fill", "above_fill",
+    "n",
+    "range",
+    "bottom",
+    "top",
+    "height",
+    "width",
+    "plane_rms",
+    "plane_tilt_deg",
+    "seat_fraction",
+    "below_gap",
+    "top_fill",
+    "above_fill",
 )
 """The measured numbers of a detection (``meta["verify"]``), in this order in a stats matrix:
 points used, range to the seen surface (m), lowest and highest point above the floor (2nd/98th
@@ -90,10 +100,22 @@ edge-on, far away) is 'planar' whatever it is."""
 
 REJECTED_SUFFIX = "_rejected"
 REASONS: tuple[str, ...] = (
-    "", "beyond range", "too few points", "too short", "too tall", "too narrow", "too wide",
-    "top above head height", "floating (lowest points far above the floor)", "flat vertical surface",
-    "too tall for a chair", "too flat for a chair", "top below head height", "standing, feet not on the floor",
-    "box top filled (a panel or cabinet)", "goes on above the box (a larger structure)",
+    "",
+    "beyond range",
+    "too few points",
+    "too short",
+    "too tall",
+    "too narrow",
+    "too wide",
+    "top above head height",
+    "floating (lowest points far above the floor)",
+    "flat vertical surface",
+    "too tall for a chair",
+    "too flat for a chair",
+    "top below head height",
+    "standing, feet not on the floor",
+    "box top filled (a panel or cabinet)",
+    "goes on above the box (a larger structure)",
 )
 """Reason codes of :func:`decide_many` (index 0: accepted)."""
 _R = {r: i for i, r in enumerate(REASONS)}
@@ -112,9 +134,15 @@ def _nan_stats() -> dict[str, float]:
     return {k: float("nan") for k in STAT_NAMES}
 
 
-def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
-                      T_map_camera: np.ndarray, kind: str,  # noqa: N803 - the project's pose naming
-                      range_m: float | None = None, max_depth: float = 10.0) -> dict[str, float]:
+def measure_detection(
+    box: tuple[float, float, float, float],
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_map_camera: np.ndarray,
+    kind: str,  # noqa: N803 - the project's pose naming
+    range_m: float | None = None,
+    max_depth: float = 10.0,
+) -> dict[str, float]:
     """The :data:`STAT_NAMES` numbers of the points inside ``box`` (u0, v0, u1, v1 pixels).
 
     ``depth`` is (H, W) metres (NaN/0 missing) in the camera of ``intrinsics`` at ``T_map_camera``
@@ -144,7 +172,9 @@ def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray,
     uu = uu * STRIDE + a0
     vv = vv * STRIDE + b0
     t = np.asarray(T_map_camera, dtype=np.float64)
-    rays = np.stack([(uu - intrinsics.cx) / intrinsics.fx, (vv - intrinsics.cy) / intrinsics.fy, np.ones_like(d)], 1)
+    rays = np.stack(
+        [(uu - intrinsics.cx) / intrinsics.fx, (vv - intrinsics.cy) / intrinsics.fy, np.ones_like(d)], 1
+    )
     pts = (rays * d[:, None]) @ t[:3, :3].T + t[:3, 3]
     above = pts[:, 2] >= FLOOR_Z
     pts, d = pts[above], d[above]
@@ -178,7 +208,9 @@ def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray,
     band = (z >= SEAT_BAND[0]) & (z <= SEAT_BAND[1])
     if band.any():
         hist, _ = np.histogram(z[band], bins=np.arange(SEAT_BAND[0], SEAT_BAND[1] + 0.05, 0.025))
-        out["seat_fraction"] = float((hist[:-1] + hist[1:]).max() / n) if len(hist) > 1 else float(hist.sum() / n)
+        out["seat_fraction"] = (
+            float((hist[:-1] + hist[1:]).max() / n) if len(hist) > 1 else float(hist.sum() / n)
+        )
     else:
         out["seat_fraction"] = 0.0
     out["top_fill"], out["above_fill"] = _fill_top_above(depth, (u0, u1), v0, v1, float(range_m), ext)
@@ -186,8 +218,9 @@ def measure_detection(box: tuple[float, float, float, float], depth: np.ndarray,
     return out
 
 
-def _fill_top_above(depth: np.ndarray, cols: tuple[float, float], v0: float, v1: float, range_m: float,
-                    ext: float) -> tuple[float, float]:
+def _fill_top_above(
+    depth: np.ndarray, cols: tuple[float, float], v0: float, v1: float, range_m: float, ext: float
+) -> tuple[float, float]:
     """Fractions of valid pixels at the object's depth band in the box's top quarter (full width)
     and in a strip above the box (central half of the columns; NaN when the box reaches the image
     top)."""
@@ -196,7 +229,7 @@ def _fill_top_above(depth: np.ndarray, cols: tuple[float, float], v0: float, v1:
     bh = v1 - v0
 
     def band(rows: tuple[int, int], c0: int, c1: int) -> float:
-        patch = np.asarray(depth[rows[0]:rows[1]:STRIDE, c0:c1:STRIDE], dtype=np.float64)
+        patch = np.asarray(depth[rows[0] : rows[1] : STRIDE, c0:c1:STRIDE], dtype=np.float64)
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(patch) & (patch > 0)
             if ok.sum() < 3:
@@ -208,12 +241,22 @@ def _fill_top_above(depth: np.ndarray, cols: tuple[float, float], v0: float, v1:
     if v0 < 3:
         return top, float("nan")
     q = 0.25 * (a1 - a0)
-    above = band((int(max(0, np.floor(v0 - max(4.0, 0.1 * bh)))), int(np.floor(v0))), int(a0 + q), int(a1 - q))
+    above = band(
+        (int(max(0, np.floor(v0 - max(4.0, 0.1 * bh)))), int(np.floor(v0))), int(a0 + q), int(a1 - q)
+    )
     return top, above
 
 
-def _below_gap(depth: np.ndarray, intrinsics: CameraIntrinsics, t: np.ndarray, cols: tuple[int, int],
-                    v0: float, v1: float, range_m: float, bottom: float) -> float:
+def _below_gap(
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    t: np.ndarray,
+    cols: tuple[int, int],
+    v0: float,
+    v1: float,
+    range_m: float,
+    bottom: float,
+) -> float:
     """How much nearer than the object (m, median) the rows just below the box are where their
     height reaches the object's lowest points (a desk in front of a seated person) and at least
     30 % of them do; :data:`UNSEEN_BELOW` when the box reaches the image bottom; else 0."""
@@ -230,8 +273,14 @@ def _below_gap(depth: np.ndarray, intrinsics: CameraIntrinsics, t: np.ndarray, c
         return 0.0
     vv, uu = np.nonzero(ok)
     d = strip[vv, uu]
-    rays = np.stack([(uu + a0 - intrinsics.cx) / intrinsics.fx, (vv + r0 - intrinsics.cy) / intrinsics.fy,
-                     np.ones_like(d)], 1)
+    rays = np.stack(
+        [
+            (uu + a0 - intrinsics.cx) / intrinsics.fx,
+            (vv + r0 - intrinsics.cy) / intrinsics.fy,
+            np.ones_like(d),
+        ],
+        1,
+    )
     z = ((rays * d[:, None]) @ t[:3, :3].T + t[:3, 3])[:, 2]
     high = z >= bottom - 0.2
     if high.mean() < 0.3:
@@ -250,7 +299,9 @@ def stats_row(stats: dict[str, Any] | None) -> np.ndarray:
     return row
 
 
-def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams) -> tuple[np.ndarray, np.ndarray]:
+def decide_many(
+    kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
+) -> tuple[np.ndarray, np.ndarray]:
     """Accepted mask and reason codes (indices into :data:`REASONS`) of detections.
 
     ``kinds`` (N,) str, ``stats`` (N, :data:`N_STATS`). A row without measurements (``n`` NaN), a
@@ -269,8 +320,11 @@ def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
     chair = measured & (kinds == "chair")
     either = person | chair
     with np.errstate(invalid="ignore"):
-        planar = (col["plane_rms"] <= params.plane_max_rms + NOISE_PER_M2 * col["range"] ** 2) & \
-                 (col["plane_tilt_deg"] <= params.plane_max_tilt_deg) & (col["width"] >= PLANE_MIN_WIDTH)
+        planar = (
+            (col["plane_rms"] <= params.plane_max_rms + NOISE_PER_M2 * col["range"] ** 2)
+            & (col["plane_tilt_deg"] <= params.plane_max_tilt_deg)
+            & (col["width"] >= PLANE_MIN_WIDTH)
+        )
         occluded_p = col["below_gap"] >= params.person_occluder_gap
         occluded_c = col["below_gap"] >= params.chair_occluder_gap
         rules: list[tuple[np.ndarray, str]] = [
@@ -283,23 +337,41 @@ def decide_many(kinds: np.ndarray, stats: np.ndarray, params: VerificationParams
             (person & ~(col["top"] >= params.person_min_top), "top below head height"),
             (person & ~(col["width"] >= params.person_min_width), "too narrow"),
             (person & ~(col["width"] <= params.person_max_width), "too wide"),
-            (person & ~((col["bottom"] <= params.person_max_bottom)
-                        | (occluded_p & (col["bottom"] <= params.occluded_max_bottom))),
-             "floating (lowest points far above the floor)"),
-            (person & (col["top"] > params.person_seated_max_top) & ~occluded_p
-             & ~(col["bottom"] <= params.person_standing_max_bottom), "standing, feet not on the floor"),
+            (
+                person
+                & ~(
+                    (col["bottom"] <= params.person_max_bottom)
+                    | (occluded_p & (col["bottom"] <= params.occluded_max_bottom))
+                ),
+                "floating (lowest points far above the floor)",
+            ),
+            (
+                person
+                & (col["top"] > params.person_seated_max_top)
+                & ~occluded_p
+                & ~(col["bottom"] <= params.person_standing_max_bottom),
+                "standing, feet not on the floor",
+            ),
             (person & planar, "flat vertical surface"),
             (person & (col["top_fill"] > params.person_max_top_fill), "box top filled (a panel or cabinet)"),
-            (person & (col["above_fill"] > params.person_max_above_fill), "goes on above the box (a larger structure)"),
+            (
+                person & (col["above_fill"] > params.person_max_above_fill),
+                "goes on above the box (a larger structure)",
+            ),
             # chair
             (chair & ~(col["top"] <= params.chair_max_top), "too tall for a chair"),
             (chair & ~(col["height"] >= params.chair_min_height), "too flat for a chair"),
             (chair & ~(col["width"] >= params.chair_min_width), "too narrow"),
             (chair & ~(col["width"] <= params.chair_max_width), "too wide"),
-            (chair & ~((col["bottom"] <= params.chair_max_bottom)
-                       | (col["seat_fraction"] >= params.chair_min_seat_fraction)
-                       | (occluded_c & (col["bottom"] <= params.occluded_max_bottom))),
-             "floating (lowest points far above the floor)"),
+            (
+                chair
+                & ~(
+                    (col["bottom"] <= params.chair_max_bottom)
+                    | (col["seat_fraction"] >= params.chair_min_seat_fraction)
+                    | (occluded_c & (col["bottom"] <= params.occluded_max_bottom))
+                ),
+                "floating (lowest points far above the floor)",
+            ),
             (chair & planar & (col["top"] > params.chair_planar_min_top), "flat vertical surface"),
         ]
     for failed, reason in reversed(rules):  # the first failing rule wins
@@ -313,9 +385,15 @@ def decide(kind: str, stats: dict[str, Any] | None, params: VerificationParams) 
     return bool(ok[0]), REASONS[int(code[0])]
 
 
-def verify_detection(box: tuple[float, float, float, float], depth: np.ndarray, intrinsics: CameraIntrinsics,
-                     T_map_camera: np.ndarray, kind: str, params: VerificationParams | None = None,  # noqa: N803
-                     range_m: float | None = None) -> Verification:
+def verify_detection(
+    box: tuple[float, float, float, float],
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_map_camera: np.ndarray,
+    kind: str,
+    params: VerificationParams | None = None,  # noqa: N803
+    range_m: float | None = None,
+) -> Verification:
     """Measure and decide one detection box (see the module docstring)."""
     stats = measure_detection(box, depth, intrinsics, T_map_camera, kind, range_m=range_m)
     ok, why = decide(kind, stats, params if params is not None else VerificationParams())
@@ -347,8 +425,9 @@ def stats_for_batch(store: Store, batch: ObservationBatch) -> np.ndarray:
     return out
 
 
-def apply_verification(batch: ObservationBatch, stats: np.ndarray,
-                       params: VerificationParams) -> tuple[ObservationBatch, np.ndarray]:
+def apply_verification(
+    batch: ObservationBatch, stats: np.ndarray, params: VerificationParams
+) -> tuple[ObservationBatch, np.ndarray]:
     """The batch with rejected detections relabelled ``<kind>_rejected``, and the reason code of
     every row (0 for accepted rows and other kinds). Cheap (vectorised): a slider change re-filters."""
     if not len(batch):
@@ -375,9 +454,17 @@ def verified_batch(store: Store, batch: ObservationBatch, params: VerificationPa
 # Frames without a pose
 
 
-def floor_pose_from_depth(depth: np.ndarray, intrinsics: CameraIntrinsics, *, stride: int = 4,
-                          iterations: int = 400, inlier: float = 0.03, max_tilt_deg: float = 60.0,
-                          min_fraction: float = 0.04, seed: int = 0) -> tuple[np.ndarray, dict[str, float]]:
+def floor_pose_from_depth(
+    depth: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    *,
+    stride: int = 4,
+    iterations: int = 400,
+    inlier: float = 0.03,
+    max_tilt_deg: float = 60.0,
+    min_fraction: float = 0.04,
+    seed: int = 0,
+) -> tuple[np.ndarray, dict[str, float]]:
     """A ``T_map_camera`` (map z up, floor at z = 0, the camera above the origin, map x along the
     camera's view projected on the floor) from one depth image, and what was found (``height``,
     ``tilt_deg`` below horizontal, ``fraction`` of points on the floor).
@@ -495,6 +582,10 @@ def from_simulator(recording: Any) -> bool:
 def builtin_model_notice(recording: Any, perception: Any) -> str | None:
     """The one-time notice for the built-in detector run on a recording not from the simulator
     (None for an ONNX detector or a simulator recording)."""
-    if getattr(perception, "detector", "builtin") != "builtin" or recording is None or from_simulator(recording):
+    if (
+        getattr(perception, "detector", "builtin") != "builtin"
+        or recording is None
+        or from_simulator(recording)
+    ):
         return None
     return BUILTIN_ON_REAL_NOTICE

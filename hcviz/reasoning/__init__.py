@@ -6,7 +6,19 @@ from hcviz.reasoning.regions import Region, associate, compute_regions, initial_
 from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
 
 __all__ = [
-    "ChairCluster", "Region", "ReasoningResult", "TrackedTable", "associate", "cluster_chairs",
-    "compute_regions", "dedupe_chairs", "filter_tabletops", "initial_region", "initial_regions",
-    "polygon_coordinates", "regions_to_geojson", "run_reasoning", "track_tables",
+    "ChairCluster",
+    "Region",
+    "ReasoningResult",
+    "TrackedTable",
+    "associate",
+    "cluster_chairs",
+    "compute_regions",
+    "dedupe_chairs",
+    "filter_tabletops",
+    "initial_region",
+    "initial_regions",
+    "polygon_coordinates",
+    "regions_to_geojson",
+    "run_reasoning",
+    "track_tables",
 ]

@@ -75,8 +75,14 @@ def ragged_bounds(coords: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         s = offsets[nonempty]
         x, y = coords[:, 0], coords[:, 1]
         # rows are contiguous and in order, so reduceat over the non-empty starts is exact
-        out[nonempty] = np.column_stack([np.minimum.reduceat(x, s), np.minimum.reduceat(y, s),
-                                         np.maximum.reduceat(x, s), np.maximum.reduceat(y, s)])
+        out[nonempty] = np.column_stack(
+            [
+                np.minimum.reduceat(x, s),
+                np.minimum.reduceat(y, s),
+                np.maximum.reduceat(x, s),
+                np.maximum.reduceat(y, s),
+            ]
+        )
     return out
 
 

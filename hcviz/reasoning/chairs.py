@@ -72,8 +72,9 @@ class ChairCluster:
     n: int
 
 
-def cluster_chairs(chairs: ObservationBatch, params: ReasoningParams,
-                   *, warnings: list[str] | None = None) -> list[ChairCluster]:
+def cluster_chairs(
+    chairs: ObservationBatch, params: ReasoningParams, *, warnings: list[str] | None = None
+) -> list[ChairCluster]:
     """DBSCAN (``dbscan_eps``, ``dbscan_min_samples``) over the chairs' xy; noise is dropped.
 
     Cluster ids follow scikit-learn's labels (0..C-1). A member without a footprint polygon
@@ -90,8 +91,11 @@ def cluster_chairs(chairs: ObservationBatch, params: ReasoningParams,
     if n == 0:
         return []
     xy = chairs.xyz[:, :2]
-    labels = DBSCAN(eps=params.dbscan_eps, min_samples=params.dbscan_min_samples,
-                    algorithm="ball_tree").fit(xy).labels_
+    labels = (
+        DBSCAN(eps=params.dbscan_eps, min_samples=params.dbscan_min_samples, algorithm="ball_tree")
+        .fit(xy)
+        .labels_
+    )
     n_clusters = int(labels.max()) + 1 if len(labels) else 0
     if n_clusters == 0:
         return []
@@ -112,8 +116,15 @@ def cluster_chairs(chairs: ObservationBatch, params: ReasoningParams,
         h = hulls[c]
         fp = as_region_polygon(h)
         degenerate += fp is not h
-        out.append(ChairCluster(id=c, centroid=(float(cent[c, 0]), float(cent[c, 1])), footprint=fp,
-                                members=order[bounds[c]:bounds[c + 1]].copy(), n=int(counts[c])))
+        out.append(
+            ChairCluster(
+                id=c,
+                centroid=(float(cent[c, 0]), float(cent[c, 1])),
+                footprint=fp,
+                members=order[bounds[c] : bounds[c + 1]].copy(),
+                n=int(counts[c]),
+            )
+        )
     if degenerate and warnings is not None:
         warnings.append(f"{degenerate} chair cluster(s) with a degenerate footprint buffered")
     return out

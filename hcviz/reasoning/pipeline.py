@@ -42,8 +42,14 @@ class ReasoningResult:
     """The tabletop observations that passed the rules (``TrackedTable.members`` index these rows)."""
 
 
-def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = None, t1: float | None = None,
-                  association: Association | None = None) -> ReasoningResult:
+def run_reasoning(
+    obs: ObservationBatch,
+    params: Params,
+    *,
+    t0: float | None = None,
+    t1: float | None = None,
+    association: Association | None = None,
+) -> ReasoningResult:
     """Algorithm 1 on a mixed batch (tabletop candidates, chairs, people are ignored).
 
     Restricts to ``t0 <= t <= t1`` when given, filters the tabletop candidates by the table rules,
@@ -70,13 +76,31 @@ def run_reasoning(obs: ObservationBatch, params: Params, *, t0: float | None = N
     chairs = dedupe_chairs(obs, params.reasoning.tau_d)
     clusters = cluster_chairs(chairs, params.reasoning, warnings=warnings)
     tables = track_tables(tops, warnings=warnings)
-    return assemble_result(tables, clusters, chairs, tops, params.reasoning, n_raw_chairs=n_raw_chairs,
-                           n_candidates=n_candidates, warnings=warnings, association=association)
+    return assemble_result(
+        tables,
+        clusters,
+        chairs,
+        tops,
+        params.reasoning,
+        n_raw_chairs=n_raw_chairs,
+        n_candidates=n_candidates,
+        warnings=warnings,
+        association=association,
+    )
 
 
-def assemble_result(tables: list, clusters: list, chairs: ObservationBatch, tops: ObservationBatch,
-                    params: ReasoningParams, *, n_raw_chairs: int, n_candidates: int,
-                    warnings: list[str], association: Association | None = None) -> ReasoningResult:
+def assemble_result(
+    tables: list,
+    clusters: list,
+    chairs: ObservationBatch,
+    tops: ObservationBatch,
+    params: ReasoningParams,
+    *,
+    n_raw_chairs: int,
+    n_candidates: int,
+    warnings: list[str],
+    association: Association | None = None,
+) -> ReasoningResult:
     """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts."""
     association = params.association if association is None else association
     t_init, c_init, regions = regions_and_initial(tables, clusters, params, association)
@@ -95,9 +119,16 @@ def assemble_result(tables: list, clusters: list, chairs: ObservationBatch, tops
         "regions": len(regions),
     }
     return ReasoningResult(
-        tables=tables, clusters=clusters, table_regions_initial=list(t_init),
-        chair_regions_initial=list(c_init), regions=regions, chair_detections=len(chairs), counts=counts,
-        warnings=tuple(warnings), chairs=chairs, tabletops=tops,
+        tables=tables,
+        clusters=clusters,
+        table_regions_initial=list(t_init),
+        chair_regions_initial=list(c_init),
+        regions=regions,
+        chair_detections=len(chairs),
+        counts=counts,
+        warnings=tuple(warnings),
+        chairs=chairs,
+        tabletops=tops,
     )
 
 
@@ -110,15 +141,23 @@ def regions_to_geojson(result: ReasoningResult) -> dict[str, Any]:
     heights = {t.id: t.height for t in result.tables}
     features = []
     for r in result.regions:
-        features.append({
-            "type": "Feature",
-            "id": r.id,
-            "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(r.polygon)},
-            "properties": {
-                "id": r.id, "source_table": r.source_table, "chair_clusters": list(r.chair_clusters),
-                "area": round(r.area, 6), "expanded": r.expanded,
-                "height": round(float(heights.get(r.source_table, float("nan"))), 6),
-            },
-        })
-    return {"type": "FeatureCollection", "features": features,
-            "hcviz": {"frame": "map", "units": "m", "kind": "regions"}}
+        features.append(
+            {
+                "type": "Feature",
+                "id": r.id,
+                "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(r.polygon)},
+                "properties": {
+                    "id": r.id,
+                    "source_table": r.source_table,
+                    "chair_clusters": list(r.chair_clusters),
+                    "area": round(r.area, 6),
+                    "expanded": r.expanded,
+                    "height": round(float(heights.get(r.source_table, float("nan"))), 6),
+                },
+            }
+        )
+    return {
+        "type": "FeatureCollection",
+        "features": features,
+        "hcviz": {"frame": "map", "units": "m", "kind": "regions"},
+    }

@@ -57,8 +57,9 @@ def initial_region(footprint: Polygon, tau_e: float, mode: TauEMode = "scale") -
     return initial_regions(np.array([fp], dtype=object), tau_e, mode)[0]
 
 
-def associate(table_regions: np.ndarray, chair_regions: np.ndarray, tau_p: float,
-              association: Association = "all") -> np.ndarray:
+def associate(
+    table_regions: np.ndarray, chair_regions: np.ndarray, tau_p: float, association: Association = "all"
+) -> np.ndarray:
     """Boolean (tables × chairs) matrix: chair region j expands table region i.
 
     ``all`` (the paper's wording, the default): a chair region expands every table region whose
@@ -84,8 +85,12 @@ def associate(table_regions: np.ndarray, chair_regions: np.ndarray, tau_p: float
     return near
 
 
-def regions_and_initial(tables: list[TrackedTable], clusters: list[ChairCluster], params: ReasoningParams,
-                        association: Association) -> tuple[np.ndarray, np.ndarray, list[Region]]:
+def regions_and_initial(
+    tables: list[TrackedTable],
+    clusters: list[ChairCluster],
+    params: ReasoningParams,
+    association: Association,
+) -> tuple[np.ndarray, np.ndarray, list[Region]]:
     """The initial regions of the tables and of the chair clusters (shapely arrays) and the
     regions (:func:`compute_regions`, which returns only the last)."""
     t_fp = np.array([t.polygon for t in tables], dtype=object)
@@ -97,19 +102,30 @@ def regions_and_initial(tables: list[TrackedTable], clusters: list[ChairCluster]
     for i, table in enumerate(tables):
         js = np.flatnonzero(near[i])
         if len(js):
-            coords = np.concatenate([shapely.get_coordinates(t_init[i]),
-                                     shapely.get_coordinates(c_init[js])])
+            coords = np.concatenate([shapely.get_coordinates(t_init[i]), shapely.get_coordinates(c_init[js])])
             poly = shapely.convex_hull(shapely.multipoints(coords))
         else:
             poly = t_init[i]
-        regions.append(Region(id=i, polygon=poly, source_table=table.id,
-                              chair_clusters=tuple(clusters[j].id for j in js),
-                              expanded=bool(len(js)), area=float(poly.area)))
+        regions.append(
+            Region(
+                id=i,
+                polygon=poly,
+                source_table=table.id,
+                chair_clusters=tuple(clusters[j].id for j in js),
+                expanded=bool(len(js)),
+                area=float(poly.area),
+            )
+        )
     return t_init, c_init, regions
 
 
-def compute_regions(tables: list[TrackedTable], clusters: list[ChairCluster], params: ReasoningParams,
-                    *, association: Association = "all") -> list[Region]:
+def compute_regions(
+    tables: list[TrackedTable],
+    clusters: list[ChairCluster],
+    params: ReasoningParams,
+    *,
+    association: Association = "all",
+) -> list[Region]:
     """Algorithm 1, steps 3–4: initial regions, then chair regions expand the table regions.
 
     Every table and every chair cluster gets an initial region (:func:`initial_region`, ``tau_e``,

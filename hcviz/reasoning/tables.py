@@ -70,8 +70,9 @@ def _hull(points: np.ndarray) -> Polygon:
 
 def _rule(hull_a: Polygon, cen_a: np.ndarray, polys_b: np.ndarray, cen_b: np.ndarray) -> np.ndarray:
     """The merge rule between one track and other tracks: either centroid inside (or on) the other's polygon."""
-    return (shapely.intersects_xy(hull_a, cen_b[:, 0], cen_b[:, 1])
-            | shapely.intersects_xy(polys_b, cen_a[0], cen_a[1]))
+    return shapely.intersects_xy(hull_a, cen_b[:, 0], cen_b[:, 1]) | shapely.intersects_xy(
+        polys_b, cen_a[0], cen_a[1]
+    )
 
 
 def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = None) -> list[TrackedTable]:
@@ -128,8 +129,12 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
     def joining(k: int) -> np.ndarray:
         """Unassigned observations that satisfy the rule with track k."""
         x0, y0, x1, y1 = tbox[k]
-        cand = np.asarray(kd.query_ball_point(((x0 + x1) / 2, (y0 + y1) / 2),
-                                              np.hypot(x1 - x0, y1 - y0) / 2 + box_r + 1e-9), dtype=np.int64)
+        cand = np.asarray(
+            kd.query_ball_point(
+                ((x0 + x1) / 2, (y0 + y1) / 2), np.hypot(x1 - x0, y1 - y0) / 2 + box_r + 1e-9
+            ),
+            dtype=np.int64,
+        )
         if len(cand) == 0:
             return cand
         b = box[cand]
@@ -215,8 +220,13 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
                 k = find(todo.pop())
                 x0, y0, x1, y1 = tbox[k]
                 tb = tbox[:n_tracks]
-                cand = np.flatnonzero(alive[:n_tracks] & (tb[:, 0] <= x1) & (tb[:, 2] >= x0)
-                                      & (tb[:, 1] <= y1) & (tb[:, 3] >= y0))
+                cand = np.flatnonzero(
+                    alive[:n_tracks]
+                    & (tb[:, 0] <= x1)
+                    & (tb[:, 2] >= x0)
+                    & (tb[:, 1] <= y1)
+                    & (tb[:, 3] >= y0)
+                )
                 cand = cand[cand != k]
                 if len(cand) == 0:
                     continue
@@ -242,10 +252,16 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
     first_pos = by_root[bounds[live]]  # the earliest member (positions are in time order)
     tables: list[TrackedTable] = []
     for new_id, r in enumerate(live[np.argsort(first_pos, kind="stable")].tolist()):
-        pos = by_root[bounds[r]:bounds[r + 1]]
-        tables.append(TrackedTable(
-            id=new_id, polygon=hulls[r], height=float(z[pos].mean()), n_obs=int(len(pos)),
-            first_seen=float(t[pos].min()), last_seen=float(t[pos].max()),
-            members=tuple(order[pos].tolist()),
-        ))
+        pos = by_root[bounds[r] : bounds[r + 1]]
+        tables.append(
+            TrackedTable(
+                id=new_id,
+                polygon=hulls[r],
+                height=float(z[pos].mean()),
+                n_obs=int(len(pos)),
+                first_seen=float(t[pos].min()),
+                last_seen=float(t[pos].max()),
+                members=tuple(order[pos].tolist()),
+            )
+        )
     return tables

@@ -42,7 +42,9 @@ def stamp_ns(stamp: Any) -> int:
 
 def intrinsics_of(info: Any) -> CameraIntrinsics:
     k = list(info.k)
-    return CameraIntrinsics(int(info.width), int(info.height), float(k[0]), float(k[4]), float(k[2]), float(k[5]))
+    return CameraIntrinsics(
+        int(info.width), int(info.height), float(k[0]), float(k[4]), float(k[2]), float(k[5])
+    )
 
 
 class Assembler:
@@ -50,8 +52,17 @@ class Assembler:
 
     MAX_PENDING = 4000
 
-    def __init__(self, path: Path, decode: Callable[[Schema | None, bytes, str], Any], *, map_frame: str,
-                 tf_tolerance_ns: int, tf_max_interp_gap_ns: int, pair_tolerance_ns: int, margin_ns: int) -> None:
+    def __init__(
+        self,
+        path: Path,
+        decode: Callable[[Schema | None, bytes, str], Any],
+        *,
+        map_frame: str,
+        tf_tolerance_ns: int,
+        tf_max_interp_gap_ns: int,
+        pair_tolerance_ns: int,
+        margin_ns: int,
+    ) -> None:
         self.path = path
         self.decode = decode
         """``decode(schema, data, topic)``: the message, or RecordingError naming the file."""
@@ -124,8 +135,11 @@ class Assembler:
             for t in m.transforms:
                 tr, q = t.transform.translation, t.transform.rotation
                 buf.add(
-                    t.header.frame_id, t.child_frame_id, stamp_ns(t.header.stamp),
-                    np.array([tr.x, tr.y, tr.z]), np.array([q.x, q.y, q.z, q.w]),
+                    t.header.frame_id,
+                    t.child_frame_id,
+                    stamp_ns(t.header.stamp),
+                    np.array([tr.x, tr.y, tr.z]),
+                    np.array([q.x, q.y, q.z, q.w]),
                 )
         return buf
 

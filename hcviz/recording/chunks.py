@@ -72,13 +72,18 @@ def chunk_at(buf: Any, p: int) -> Chunk | None:
         return None
     # start, end, uncompressed size (u64), CRC, compression length (u32), compression, data length
     start, end, usize, _crc, clen = struct.unpack_from("<QQQII", buf, body)
-    if start > end or clen > 8 or usize > 1 << 34 or bytes(buf[body + 32:body + 32 + clen]) not in CHUNK_COMPRESSIONS:
+    if (
+        start > end
+        or clen > 8
+        or usize > 1 << 34
+        or bytes(buf[body + 32 : body + 32 + clen]) not in CHUNK_COMPRESSIONS
+    ):
         return None
     (dlen,) = struct.unpack_from("<Q", buf, body + 32 + clen)
     if 32 + clen + 8 + dlen != length:
         return None
     try:
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[body:body + length]))))
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[body : body + length]))))
         breakup_chunk(chunk, validate_crc=True)
     except Exception:  # noqa: BLE001 - not a chunk after all
         return None
@@ -183,8 +188,12 @@ class ChunkScanner:
                         try:
                             recs = breakup_chunk(rec, validate_crc=True)
                         except Exception as e:  # noqa: BLE001 - a corrupt chunk: skip it
-                            self.note_damage(offset, rec.message_start_time, rec.message_end_time,
-                                              f"{type(e).__name__}: {e}".strip())
+                            self.note_damage(
+                                offset,
+                                rec.message_start_time,
+                                rec.message_end_time,
+                                f"{type(e).__name__}: {e}".strip(),
+                            )
                             here = fh.tell()
                             nxt = fh.read(1)
                             fh.seek(here)
@@ -238,8 +247,12 @@ class ChunkScanner:
                     fh.seek(ci.chunk_start_offset + 1 + 8)
                     records = breakup_chunk(Chunk.read(ReadDataStream(fh)), validate_crc=True)
                 except Exception as e:  # noqa: BLE001 - a corrupt chunk: noted, the others are read
-                    self.note_damage(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
-                                      f"{type(e).__name__}: {e}".strip())
+                    self.note_damage(
+                        ci.chunk_start_offset,
+                        ci.message_start_time,
+                        ci.message_end_time,
+                        f"{type(e).__name__}: {e}".strip(),
+                    )
                     continue
                 for rec in records:
                     if not isinstance(rec, Message) or rec.channel_id not in chan_ids:

@@ -37,7 +37,9 @@ def _rows(data: bytes, h: int, w: int, step: int, bytes_per_px: int) -> np.ndarr
 def color_from_image(encoding: str, h: int, w: int, step: int, data: bytes) -> np.ndarray:
     """(H, W, 3) uint8 RGB of a raw sensor_msgs/Image."""
     if encoding not in _CHANNELS:
-        raise UnknownEncodingError(f"unknown colour encoding '{encoding}' (supported: {', '.join(COLOR_ENCODINGS)})")
+        raise UnknownEncodingError(
+            f"unknown colour encoding '{encoding}' (supported: {', '.join(COLOR_ENCODINGS)})"
+        )
     c = _CHANNELS[encoding]
     a = _rows(data, h, w, step, c).reshape(h, w, c)
     if encoding == "rgb8":
@@ -56,12 +58,16 @@ def _codec(fmt: str) -> str:
     if "compresseddepth" in f:
         if "png" in f or f.strip().endswith("compresseddepth"):
             return "compressedDepth"
-        raise UnknownEncodingError(f"unknown compressed format '{fmt}' (supported: jpeg, png, compressedDepth png)")
+        raise UnknownEncodingError(
+            f"unknown compressed format '{fmt}' (supported: jpeg, png, compressedDepth png)"
+        )
     if "jpeg" in f or "jpg" in f:
         return "jpeg"
     if "png" in f:
         return "png"
-    raise UnknownEncodingError(f"unknown compressed format '{fmt}' (supported: jpeg, png, compressedDepth png)")
+    raise UnknownEncodingError(
+        f"unknown compressed format '{fmt}' (supported: jpeg, png, compressedDepth png)"
+    )
 
 
 def color_from_compressed(fmt: str, data: bytes) -> np.ndarray:
@@ -93,7 +99,9 @@ def depth_from_image(encoding: str, h: int, w: int, step: int, is_bigendian: int
         d = _rows(data, h, w, step, 4).copy().view(dt).reshape(h, w).astype(np.float32)
         d[~(np.isfinite(d) & (d > 0))] = np.nan
         return d
-    raise UnknownEncodingError(f"unknown depth encoding '{encoding}' (supported: {', '.join(DEPTH_ENCODINGS)})")
+    raise UnknownEncodingError(
+        f"unknown depth encoding '{encoding}' (supported: {', '.join(DEPTH_ENCODINGS)})"
+    )
 
 
 def depth_from_compressed(fmt: str, data: bytes) -> np.ndarray:
@@ -119,7 +127,9 @@ def depth_from_compressed(fmt: str, data: bytes) -> np.ndarray:
     if img is None:
         raise ImageDecodeError(f"cannot decode {len(buf)}-byte '{fmt}' depth image")
     if img.dtype != np.uint16 or img.ndim != 2:
-        raise ImageDecodeError(f"depth '{fmt}' decodes to {img.dtype} {img.shape}, expected 16-bit single channel")
+        raise ImageDecodeError(
+            f"depth '{fmt}' decodes to {img.dtype} {img.shape}, expected 16-bit single channel"
+        )
     if enc in ("16UC1", "mono16"):
         return mm_to_depth(img)
     if enc == "32FC1" and quant is not None:

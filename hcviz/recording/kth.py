@@ -106,8 +106,12 @@ ROOM_XML = "room.xml"
 MAX_XML_BYTES = 64 * 1024 * 1024
 MAX_PCD_HEADER_LINES = 64
 
-_MONTHS = {m: i for i, m in enumerate(
-    ["jan", "feb", "mar", "apr", "may", "jun", "jul", "aug", "sep", "oct", "nov", "dec"], start=1)}
+_MONTHS = {
+    m: i
+    for i, m in enumerate(
+        ["jan", "feb", "mar", "apr", "may", "jun", "jul", "aug", "sep", "oct", "nov", "dec"], start=1
+    )
+}
 _TIME_RE = re.compile(
     r"^\s*(\d{4})[-/]?([A-Za-z]{3}|\d{1,2})[-/]?(\d{1,2})[ T](\d{1,2}):?(\d{2}):?(\d{2})(?:[.,](\d{1,9}))?\s*(?:Z|UTC)?\s*$"
 )
@@ -148,6 +152,7 @@ def format_boost_time(ns: int) -> str:
 
 # -- PCD -------------------------------------------------------------------------------------
 
+
 @dataclass
 class PCDCloud:
     """A PCD file's points: ``xyz`` (N, 3) float32 and ``rgb`` (N, 3) uint8 or None, N = W x H."""
@@ -162,8 +167,18 @@ class PCDCloud:
         return self.height > 1
 
 
-_PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("U", 1): "<u1", ("U", 2): "<u2", ("U", 4): "<u4",
-              ("U", 8): "<u8", ("I", 1): "<i1", ("I", 2): "<i2", ("I", 4): "<i4", ("I", 8): "<i8"}
+_PCD_TYPES = {
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
+    ("U", 1): "<u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("U", 8): "<u8",
+    ("I", 1): "<i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+    ("I", 8): "<i8",
+}
 
 
 def lzf_decompress(data: bytes, out_len: int) -> bytes:
@@ -177,7 +192,7 @@ def lzf_decompress(data: bytes, out_len: int) -> bytes:
             ln = ctrl + 1
             if i + ln > n:
                 raise ValueError("LZF literal run past the end of the data")
-            out += data[i:i + ln]
+            out += data[i : i + ln]
             i += ln
         else:  # a back reference
             ln = ctrl >> 5
@@ -194,7 +209,7 @@ def lzf_decompress(data: bytes, out_len: int) -> bytes:
             if ref < 0:
                 raise ValueError("LZF reference before the start of the output")
             if ref + ln <= len(out):
-                out += out[ref:ref + ln]
+                out += out[ref : ref + ln]
             else:  # an overlapping copy repeats the last len(out) - ref bytes
                 pat = bytes(out[ref:])
                 out += (pat * (ln // len(pat) + 1))[:ln]
@@ -240,7 +255,9 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
     for _ in range(MAX_PCD_HEADER_LINES):
         end = raw.find(b"\n", pos)
         if end < 0:
-            raise RecordingError("not a PCD file (no DATA line in its header)" if header else "empty or not a PCD file")
+            raise RecordingError(
+                "not a PCD file (no DATA line in its header)" if header else "empty or not a PCD file"
+            )
         line = raw[pos:end].decode("ascii", "replace").strip()
         pos = end + 1
         if not line or line.startswith("#"):
@@ -259,7 +276,9 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
     types = [t.upper() for t in header.get("TYPE", ["F"] * k)]
     counts = [int(c) for c in header.get("COUNT", ["1"] * k)]
     if not (len(sizes) == len(types) == len(counts) == k):
-        raise RecordingError(f"FIELDS, SIZE, TYPE and COUNT disagree ({k}, {len(sizes)}, {len(types)}, {len(counts)} entries)")
+        raise RecordingError(
+            f"FIELDS, SIZE, TYPE and COUNT disagree ({k}, {len(sizes)}, {len(types)}, {len(counts)} entries)"
+        )
     width = int(header.get("WIDTH", ["0"])[0])
     height = int(header.get("HEIGHT", ["1"])[0])
     points = int(header.get("POINTS", [str(width * height)])[0])
@@ -281,8 +300,10 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
     if mode == "binary":
         need = points * dt.itemsize
         if len(body) < need:
-            raise RecordingError(f"truncated binary PCD ({len(body)} bytes of point data, {need} expected "
-                                 f"for {width}x{height} points)")
+            raise RecordingError(
+                f"truncated binary PCD ({len(body)} bytes of point data, {need} expected "
+                f"for {width}x{height} points)"
+            )
         arr = np.frombuffer(body, dtype=dt, count=points)
         cols = {n: arr[n] for n in dt.names if not n.startswith("_pad")}
     elif mode == "binary_compressed":
@@ -293,9 +314,11 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
         if usize != need:
             raise RecordingError(f"binary_compressed PCD announces {usize} bytes, {need} expected")
         if len(body) < 8 + int(csize):
-            raise RecordingError(f"truncated binary_compressed PCD ({len(body) - 8} of {csize} compressed bytes)")
+            raise RecordingError(
+                f"truncated binary_compressed PCD ({len(body) - 8} of {csize} compressed bytes)"
+            )
         try:
-            plain = lzf_decompress(body[8:8 + int(csize)], int(usize))
+            plain = lzf_decompress(body[8 : 8 + int(csize)], int(usize))
         except ValueError as e:
             raise RecordingError(f"corrupt binary_compressed PCD ({e})") from None
         cols = {}
@@ -303,7 +326,9 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
         for fname, sub in ((n, dt.fields[n][0]) for n in dt.names):  # stored field by field (SoA)
             nbytes = points * sub.itemsize
             if not fname.startswith("_pad"):
-                a = np.frombuffer(plain, dtype=sub.base, count=points * max(1, int(np.prod(sub.shape))), offset=off)
+                a = np.frombuffer(
+                    plain, dtype=sub.base, count=points * max(1, int(np.prod(sub.shape))), offset=off
+                )
                 cols[fname] = a.reshape((points, *sub.shape)) if sub.shape else a
             off += nbytes
     elif mode == "ascii":
@@ -311,16 +336,18 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
         text = body.decode("ascii", "replace").split()
         if len(text) < points * ncols:
             raise RecordingError(f"truncated ascii PCD ({len(text)} values, {points * ncols} expected)")
-        tokens = np.array(text[:points * ncols], dtype=object).reshape(points, ncols)
+        tokens = np.array(text[: points * ncols], dtype=object).reshape(points, ncols)
         cols = {}
         c = 0
         for name, typ, count in zip(names, types, counts, strict=True):
             if name != "_":
-                vals = tokens[:, c] if count == 1 else tokens[:, c:c + count]
+                vals = tokens[:, c] if count == 1 else tokens[:, c : c + count]
                 if name in ("rgb", "rgba"):
                     # PCL writes packed colours of float fields as their uint32 bits; accept floats too.
-                    cols[name] = np.array([int(v) if v.isdigit() else np.float32(float(v)).view(np.uint32)
-                                           for v in vals], dtype=np.uint32)
+                    cols[name] = np.array(
+                        [int(v) if v.isdigit() else np.float32(float(v)).view(np.uint32) for v in vals],
+                        dtype=np.uint32,
+                    )
                 else:
                     cols[name] = vals.astype(np.float64 if typ == "F" else np.int64)
             c += count
@@ -336,6 +363,7 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
 
 
 # -- room.xml --------------------------------------------------------------------------------
+
 
 @dataclass
 class _Cloud:
@@ -425,15 +453,27 @@ def _parse_cloud(el: ET.Element) -> _Cloud:
         if sec is not None and sec > 0:
             stamp = sec * 1_000_000_000 + (nsec or 0)
         parent, child = tr.findtext("FrameId"), tr.findtext("ChildFrameId")
-        T = _pose([_float(tr.findtext(f"Transform/Translation/{a}")) for a in "xyz"],
-                  [_float(tr.findtext(f"Transform/Rotation/{a}")) for a in "wxyz"])
+        T = _pose(
+            [_float(tr.findtext(f"Transform/Translation/{a}")) for a in "xyz"],
+            [_float(tr.findtext(f"Transform/Rotation/{a}")) for a in "wxyz"],
+        )
     reg = el.find("RoomIntermediateCloudTransformRegistered")
     T_reg = None
     if reg is not None:
-        T_reg = _pose([_float(reg.get(f"Trans_{a}")) for a in "xyz"], [_float(reg.get(f"Rot_{a}")) for a in "wxyz"])
+        T_reg = _pose(
+            [_float(reg.get(f"Trans_{a}")) for a in "xyz"], [_float(reg.get(f"Rot_{a}")) for a in "wxyz"]
+        )
     intr, size = _camera(el.find("RoomIntermediateCameraParameters"))
-    return _Cloud((el.get("filename") or "").strip(), stamp, (parent or "").strip(), (child or "").strip(),
-                  T, T_reg, intr, size)
+    return _Cloud(
+        (el.get("filename") or "").strip(),
+        stamp,
+        (parent or "").strip(),
+        (child or "").strip(),
+        T,
+        T_reg,
+        intr,
+        size,
+    )
 
 
 def parse_room_xml(path: str | os.PathLike[str]) -> _Room:
@@ -449,7 +489,9 @@ def parse_room_xml(path: str | os.PathLike[str]) -> _Room:
     except OSError as e:
         raise RecordingError(f"{path}: cannot read room.xml ({e.strerror or e})") from None
     if root.tag != "SemanticRoom":
-        raise RecordingError(f"{path}: not a metric room (root element <{root.tag}>, expected <SemanticRoom>)")
+        raise RecordingError(
+            f"{path}: not a metric room (root element <{root.tag}>, expected <SemanticRoom>)"
+        )
     clouds = [_parse_cloud(el) for el in root.iter("RoomIntermediateCloud")]
     if not clouds:
         raise RecordingError(f"{path}: room.xml lists no intermediate clouds (RoomIntermediateClouds)")
@@ -459,18 +501,31 @@ def parse_room_xml(path: str | os.PathLike[str]) -> _Room:
     notes = []
     if start is None:
         if not stamps:
-            raise RecordingError(f"{path}: no usable RoomLogStartTime and no cloud stamps: the sweep has no time")
+            raise RecordingError(
+                f"{path}: no usable RoomLogStartTime and no cloud stamps: the sweep has no time"
+            )
         start = min(stamps)
         notes.append("no usable RoomLogStartTime; the first cloud stamp is the sweep's start")
     if end is None or end < start:
         end = max([start, *stamps])
-    return _Room(path, (root.findtext("RoomLogName") or "").strip(), _int(root.findtext("RoomRunNumber")),
-                 (root.findtext("RoomStringId") or "").strip(), int(start), int(end), clouds, notes)
+    return _Room(
+        path,
+        (root.findtext("RoomLogName") or "").strip(),
+        _int(root.findtext("RoomRunNumber")),
+        (root.findtext("RoomStringId") or "").strip(),
+        int(start),
+        int(end),
+        clouds,
+        notes,
+    )
 
 
 # -- clouds to frames ------------------------------------------------------------------------
 
-def fit_intrinsics(xyz: np.ndarray, width: int, height: int, min_points: int = 200) -> tuple[CameraIntrinsics, float] | None:
+
+def fit_intrinsics(
+    xyz: np.ndarray, width: int, height: int, min_points: int = 200
+) -> tuple[CameraIntrinsics, float] | None:
     """Pinhole intrinsics of an organised camera-frame cloud (``u = fx·x/z + cx``, ``v = fy·y/z + cy``
     by least squares over its valid pixels) and the RMS residual in pixels, or None."""
     pts = xyz.reshape(height, width, 3)
@@ -489,16 +544,26 @@ def fit_intrinsics(xyz: np.ndarray, width: int, height: int, min_points: int = 2
     (fy, cy), res_v, *_ = np.linalg.lstsq(np.stack([b, np.ones_like(b)], 1), vs, rcond=None)
     if fx <= 0 or fy <= 0:
         return None
-    rms = math.sqrt((float(np.sum(res_u)) + float(np.sum(res_v))) / (2 * len(us))) if len(res_u) and len(res_v) else 0.0
+    rms = (
+        math.sqrt((float(np.sum(res_u)) + float(np.sum(res_v))) / (2 * len(us)))
+        if len(res_u) and len(res_v)
+        else 0.0
+    )
     return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy)), rms
 
 
 def _agree(a: CameraIntrinsics, b: CameraIntrinsics) -> bool:
-    return (abs(a.fx - b.fx) <= 0.005 * b.fx and abs(a.fy - b.fy) <= 0.005 * b.fy
-            and abs(a.cx - b.cx) <= 0.5 and abs(a.cy - b.cy) <= 0.5)
+    return (
+        abs(a.fx - b.fx) <= 0.005 * b.fx
+        and abs(a.fy - b.fy) <= 0.005 * b.fy
+        and abs(a.cx - b.cx) <= 0.5
+        and abs(a.cy - b.cy) <= 0.5
+    )
 
 
-def rasterise(xyz: np.ndarray, rgb: np.ndarray | None, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+def rasterise(
+    xyz: np.ndarray, rgb: np.ndarray | None, intr: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray]:
     """Colour and depth images of camera-frame points through ``intr`` (nearest point per pixel)."""
     color = np.zeros((intr.height, intr.width, 3), np.uint8)
     depth = np.full((intr.height, intr.width), np.nan, np.float32)
@@ -536,7 +601,9 @@ class KTHRoomsReader:
     the tf at capture. ``map_frame``: the name hcviz gives the rooms' ``/map``.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, registered: bool = False, map_frame: str = MAP_FRAME) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], *, registered: bool = False, map_frame: str = MAP_FRAME
+    ) -> None:
         self.path = Path(path)
         self.registered = bool(registered)
         self.map_frame = map_frame
@@ -565,7 +632,9 @@ class KTHRoomsReader:
             rooms, damage = [], []
             files = self.room_files()
             if not files:
-                raise RecordingError(f"{self.path}: no room.xml in this folder (expected DATE/patrol_run_N/room_M/room.xml)")
+                raise RecordingError(
+                    f"{self.path}: no room.xml in this folder (expected DATE/patrol_run_N/room_M/room.xml)"
+                )
             for f in files:
                 try:
                     rooms.append(parse_room_xml(f))
@@ -577,14 +646,18 @@ class KTHRoomsReader:
 
     def sweep_index(self) -> list[SweepInfo]:
         """One entry per readable ``room.xml``, in start-time order (sweep ids 0..)."""
-        return [SweepInfo(i, r.waypoint, r.start_ns, r.end_ns, _pattern_of(len(r.clouds)))
-                for i, r in enumerate(self._load())]
+        return [
+            SweepInfo(i, r.waypoint, r.start_ns, r.end_ns, _pattern_of(len(r.clouds)))
+            for i, r in enumerate(self._load())
+        ]
 
     def room_xml(self, sweep_id: int) -> Path:
         """The ``room.xml`` of a sweep."""
         rooms = self._load()
         if not 0 <= int(sweep_id) < len(rooms):
-            raise RecordingError(f"{self.path}: no sweep {sweep_id} (the folder has {len(rooms)} readable rooms)")
+            raise RecordingError(
+                f"{self.path}: no sweep {sweep_id} (the folder has {len(rooms)} readable rooms)"
+            )
         return rooms[int(sweep_id)].xml
 
     def unaccounted_damage(self) -> list[RoomDamage]:
@@ -613,7 +686,9 @@ class KTHRoomsReader:
         rooms = self._load()
         sid = int(sweep_id)
         if not 0 <= sid < len(rooms):
-            raise RecordingError(f"{self.path}: no sweep {sweep_id} (the folder has {len(rooms)} readable rooms)")
+            raise RecordingError(
+                f"{self.path}: no sweep {sweep_id} (the folder has {len(rooms)} readable rooms)"
+            )
         try:
             return self._read(sid, rooms[sid])
         except RecordingError as e:
@@ -653,8 +728,10 @@ class KTHRoomsReader:
         T0 = room.clouds[0].T_map_camera
         use_reg = self.registered and T0 is not None and all(c.T_registered is not None for c in room.clouds)
         if self.registered and not use_reg:
-            warnings.append("registered poses asked for but not on every cloud (or no first transform): "
-                            "using the tf at capture")
+            warnings.append(
+                "registered poses asked for but not on every cloud (or no first transform): "
+                "using the tf at capture"
+            )
         intr_note = parent_note = False
         for idx, c in enumerate(room.clouds):
             if not c.filename:
@@ -667,11 +744,15 @@ class KTHRoomsReader:
                 warnings.append(f"{pcd_path.name}: no usable RoomIntermediateCloudTransform: skipped")
                 continue
             if c.parent and c.parent.strip("/") != "map" and not parent_note:
-                warnings.append(f"{pcd_path.name}: transform parent is '{c.parent}', not /map (used as the map frame)")
+                warnings.append(
+                    f"{pcd_path.name}: transform parent is '{c.parent}', not /map (used as the map frame)"
+                )
                 parent_note = True
             if c.size is not None and cloud.organised and (cloud.width, cloud.height) != c.size:
-                raise RecordingError(f"{pcd_path}: a {cloud.width}x{cloud.height} cloud, but room.xml's camera is "
-                                     f"{c.size[0]}x{c.size[1]}")
+                raise RecordingError(
+                    f"{pcd_path}: a {cloud.width}x{cloud.height} cloud, but room.xml's camera is "
+                    f"{c.size[0]}x{c.size[1]}"
+                )
             color, depth, intr, note = self._images(cloud, c, pcd_path)
             if note and not intr_note:
                 warnings.append(note)
@@ -679,15 +760,31 @@ class KTHRoomsReader:
             if intr is None:
                 warnings.append(f"{pcd_path.name}: {note or 'no camera intrinsics'}: skipped")
                 continue
-            stamp = c.stamp_ns if c.stamp_ns is not None else room.start_ns + (room.end_ns - room.start_ns) * idx // max(1, n - 1)
-            frames.append(Frame(stamp_ns=int(stamp), color=color, depth=depth, intrinsics=intr, T_map_camera=T,
-                                index=idx, camera_frame=c.child.strip("/") or CAMERA_OPTICAL_FRAME))
+            stamp = (
+                c.stamp_ns
+                if c.stamp_ns is not None
+                else room.start_ns + (room.end_ns - room.start_ns) * idx // max(1, n - 1)
+            )
+            frames.append(
+                Frame(
+                    stamp_ns=int(stamp),
+                    color=color,
+                    depth=depth,
+                    intrinsics=intr,
+                    T_map_camera=T,
+                    index=idx,
+                    camera_frame=c.child.strip("/") or CAMERA_OPTICAL_FRAME,
+                )
+            )
         if not frames:
-            raise RecordingError(f"{room.xml}: no readable intermediate cloud ({'; '.join(warnings[-3:]) or 'none listed'})")
+            raise RecordingError(
+                f"{room.xml}: no readable intermediate cloud ({'; '.join(warnings[-3:]) or 'none listed'})"
+            )
         return Sweep(sweep_id, room.waypoint, room.start_ns, room.end_ns, frames, _pattern_of(n), warnings)
 
-    def _images(self, cloud: PCDCloud, c: _Cloud, pcd_path: Path
-                ) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics | None, str | None]:
+    def _images(
+        self, cloud: PCDCloud, c: _Cloud, pcd_path: Path
+    ) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics | None, str | None]:
         note = None
         if cloud.organised:
             fit = fit_intrinsics(cloud.xyz, cloud.width, cloud.height)
@@ -697,17 +794,34 @@ class KTHRoomsReader:
                     if _agree(c.intrinsics, intr):
                         intr = c.intrinsics
                     else:
-                        note = (f"{pcd_path.name}: room.xml camera (fx {c.intrinsics.fx:.1f}, cx {c.intrinsics.cx:.1f}) "
-                                f"is not the one the cloud was built with (fx {intr.fx:.1f}, cx {intr.cx:.1f}): "
-                                f"using the cloud's")
+                        note = (
+                            f"{pcd_path.name}: room.xml camera (fx {c.intrinsics.fx:.1f}, cx {c.intrinsics.cx:.1f}) "
+                            f"is not the one the cloud was built with (fx {intr.fx:.1f}, cx {intr.cx:.1f}): "
+                            f"using the cloud's"
+                        )
                 return *_grid_images(cloud), intr, note
-            if fit is None and c.intrinsics is not None and (c.intrinsics.width, c.intrinsics.height) == (cloud.width, cloud.height):
+            if (
+                fit is None
+                and c.intrinsics is not None
+                and (c.intrinsics.width, c.intrinsics.height) == (cloud.width, cloud.height)
+            ):
                 return *_grid_images(cloud), c.intrinsics, None
             if fit is not None:
-                note = (f"{pcd_path.name}: the organised cloud is not a pinhole image of its grid "
-                        f"(residual {fit[1]:.1f} px): rasterised through room.xml's camera")
+                note = (
+                    f"{pcd_path.name}: the organised cloud is not a pinhole image of its grid "
+                    f"(residual {fit[1]:.1f} px): rasterised through room.xml's camera"
+                )
         if c.intrinsics is None:
-            return (np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.float32), None,
-                    note or "an unorganised cloud and no camera parameters in room.xml to rasterise it")
+            return (
+                np.zeros((1, 1, 3), np.uint8),
+                np.zeros((1, 1), np.float32),
+                None,
+                note or "an unorganised cloud and no camera parameters in room.xml to rasterise it",
+            )
         color, depth = rasterise(cloud.xyz, cloud.rgb, c.intrinsics)
-        return color, depth, c.intrinsics, note or f"{pcd_path.name}: unorganised cloud rasterised through room.xml's camera"
+        return (
+            color,
+            depth,
+            c.intrinsics,
+            note or f"{pcd_path.name}: unorganised cloud rasterised through room.xml's camera",
+        )

@@ -32,13 +32,22 @@ ROSBAG1_MAGIC = b"#ROSBAG V2.0"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 TOPIC_ROLES = {
-    "colour": "colour", "color": "colour", "rgb": "colour",
+    "colour": "colour",
+    "color": "colour",
+    "rgb": "colour",
     "depth": "depth",
-    "info": "info", "camera_info": "info", "colour_info": "info", "color_info": "info",
+    "info": "info",
+    "camera_info": "info",
+    "colour_info": "info",
+    "color_info": "info",
     "depth_info": "depth_info",
-    "tf": "tf", "tf_static": "tf_static",
+    "tf": "tf",
+    "tf_static": "tf_static",
     "map": "map",
-    "sweep": "sweep", "joints": "joints", "ptu": "joints", "waypoint": "waypoint",
+    "sweep": "sweep",
+    "joints": "joints",
+    "ptu": "joints",
+    "waypoint": "waypoint",
 }
 """Keys accepted by ``--topics`` (aliases → role)."""
 
@@ -77,7 +86,9 @@ def parse_topics(spec: str | Mapping[str, str] | None, *, source: str = "--topic
             if not part:
                 continue
             if "=" not in part:
-                raise HcvizError(f"{source}: '{part}' is not ROLE=TOPIC (roles: {', '.join(sorted(set(TOPIC_ROLES)))})")
+                raise HcvizError(
+                    f"{source}: '{part}' is not ROLE=TOPIC (roles: {', '.join(sorted(set(TOPIC_ROLES)))})"
+                )
             k, v = part.split("=", 1)
             items.append((k.strip(), v.strip()))
     else:
@@ -168,8 +179,15 @@ def _recording_topics(topics: dict[str, str]) -> Any:
     from hcviz.recording.reader import RecordingTopics
 
     kw = {}
-    for role, field in (("colour", "color"), ("depth", "depth"), ("info", "camera_info"), ("tf", "tf"),
-                        ("tf_static", "tf_static"), ("map", "map"), ("sweep", "sweep")):
+    for role, field in (
+        ("colour", "color"),
+        ("depth", "depth"),
+        ("info", "camera_info"),
+        ("tf", "tf"),
+        ("tf_static", "tf_static"),
+        ("map", "map"),
+        ("sweep", "sweep"),
+    ):
         if role in topics:
             kw[field] = topics[role]
     return RecordingTopics(**kw)
@@ -183,7 +201,9 @@ def _rosbags(path: Path, topics: dict[str, str], kind: str) -> RecordingLike:
     return RosbagsReader(path, topics=topics, kind=kind)
 
 
-def open_recording(path: str | os.PathLike[str], *, topics: str | Mapping[str, str] | None = None) -> RecordingLike:
+def open_recording(
+    path: str | os.PathLike[str], *, topics: str | Mapping[str, str] | None = None
+) -> RecordingLike:
     """A reader for the recording at ``path``, whatever its format (see the module docstring).
 
     ``topics``: an override of the discovered topics, ``"colour=/a,depth=/b,info=/c"`` or a
@@ -191,8 +211,10 @@ def open_recording(path: str | os.PathLike[str], *, topics: str | Mapping[str, s
     path = Path(path)
     roles = parse_topics(topics)
     if not path.exists():
-        raise RecordingError(f"{path}: no such recording (expected an MCAP file, a ROS 1 .bag, a rosbag2 "
-                             f"directory or a folder of KTH metric rooms)")
+        raise RecordingError(
+            f"{path}: no such recording (expected an MCAP file, a ROS 1 .bag, a rosbag2 "
+            f"directory or a folder of KTH metric rooms)"
+        )
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return _rosbags(path, roles, "rosbag2 directory")
@@ -203,12 +225,15 @@ def open_recording(path: str | os.PathLike[str], *, topics: str | Mapping[str, s
             try:
                 from hcviz.recording.kth import KTHRoomsReader
             except ImportError as e:
-                raise RecordingError(f"{path}: a folder of KTH metric rooms, but this hcviz cannot read them "
-                                     f"yet ({e})") from None
+                raise RecordingError(
+                    f"{path}: a folder of KTH metric rooms, but this hcviz cannot read them yet ({e})"
+                ) from None
             return KTHRoomsReader(path)
         many = f" ({len(files)} *.db3/*.mcap files and no metadata.yaml: name one)" if files else ""
-        raise RecordingError(f"{path}: a directory that is neither a rosbag2 recording (metadata.yaml with *.db3 "
-                             f"or *.mcap) nor a folder of KTH metric rooms (room.xml files){many}")
+        raise RecordingError(
+            f"{path}: a directory that is neither a rosbag2 recording (metadata.yaml with *.db3 "
+            f"or *.mcap) nor a folder of KTH metric rooms (room.xml files){many}"
+        )
     head = _head(path)
     if head.startswith(MCAP_MAGIC):
         reader = _hcviz_mcap(path, roles)
@@ -218,10 +243,14 @@ def open_recording(path: str | os.PathLike[str], *, topics: str | Mapping[str, s
     if head.startswith(ROSBAG1_MAGIC):
         return _rosbags(path, roles, "ROS 1 bag")
     if head.startswith(b"#ROSBAG"):
-        raise RecordingError(f"{path}: a ROS bag of an unsupported version ({head[:13]!r}; expected #ROSBAG V2.0)")
+        raise RecordingError(
+            f"{path}: a ROS bag of an unsupported version ({head[:13]!r}; expected #ROSBAG V2.0)"
+        )
     if head.startswith(SQLITE_MAGIC) and path.suffix == ".db3":
         return _rosbags(path, roles, "rosbag2 sqlite3 file")
     if not head:
         raise RecordingError(f"{path}: an empty file (expected an MCAP file, a ROS 1 .bag or a rosbag2 .db3)")
-    raise RecordingError(f"{path}: not a recording hcviz reads (starts with {head[:8]!r}; expected an MCAP "
-                         f"file, a ROS 1 .bag, a rosbag2 directory or .db3, or a folder of KTH metric rooms)")
+    raise RecordingError(
+        f"{path}: not a recording hcviz reads (starts with {head[:8]!r}; expected an MCAP "
+        f"file, a ROS 1 .bag, a rosbag2 directory or .db3, or a folder of KTH metric rooms)"
+    )

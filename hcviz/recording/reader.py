@@ -176,9 +176,15 @@ class RecordingReader:
         return dict(self._role_topic)
 
     def _assembler(self) -> Assembler:
-        return Assembler(self.path, self._decode, map_frame=self.map_frame, tf_tolerance_ns=self.tf_tolerance_ns,
-                         tf_max_interp_gap_ns=self.tf_max_interp_gap_ns, pair_tolerance_ns=self.pair_tolerance_ns,
-                         margin_ns=self._margin_ns)
+        return Assembler(
+            self.path,
+            self._decode,
+            map_frame=self.map_frame,
+            tf_tolerance_ns=self.tf_tolerance_ns,
+            tf_max_interp_gap_ns=self.tf_max_interp_gap_ns,
+            pair_tolerance_ns=self.pair_tolerance_ns,
+            margin_ns=self._margin_ns,
+        )
 
     @property
     def has_index(self) -> bool:
@@ -213,9 +219,13 @@ class RecordingReader:
         cfg = self.topics_config
         out = []
         if "color" not in roles:
-            out.append(f"colour ({' or '.join(self._color_candidates(cfg.color))}, sensor_msgs Image/CompressedImage)")
+            out.append(
+                f"colour ({' or '.join(self._color_candidates(cfg.color))}, sensor_msgs Image/CompressedImage)"
+            )
         if "depth" not in roles:
-            out.append(f"depth ({' or '.join(self._color_candidates(cfg.depth))}, sensor_msgs Image/CompressedImage)")
+            out.append(
+                f"depth ({' or '.join(self._color_candidates(cfg.depth))}, sensor_msgs Image/CompressedImage)"
+            )
         if "camera_info" not in roles:
             out.append(f"camera_info ({cfg.camera_info}, sensor_msgs/CameraInfo)")
         if "tf" not in roles and "tf_static" not in roles:
@@ -229,7 +239,9 @@ class RecordingReader:
             why = ""
             if self.truncation:
                 why = f" (the file is {self.truncation.split(': ', 1)[1]})"
-            raise RecordingError(f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}{why}")
+            raise RecordingError(
+                f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}{why}"
+            )
 
     def _scan_channels(self) -> dict[int, tuple[str, str]]:
         """Without a summary: read channel records from the start until the required topics
@@ -278,15 +290,19 @@ class RecordingReader:
         try:
             dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
         except Exception as e:  # noqa: BLE001 - e.g. ROS 1 field names ('D') in a converted bag
-            raise RecordingError(f"{self.path}: cannot build a decoder for {schema.name} on {topic} "
-                                 f"({type(e).__name__}: {e}; open the file with open_recording, which reads "
-                                 f"ROS 1 definitions through rosbags)") from None
+            raise RecordingError(
+                f"{self.path}: cannot build a decoder for {schema.name} on {topic} "
+                f"({type(e).__name__}: {e}; open the file with open_recording, which reads "
+                f"ROS 1 definitions through rosbags)"
+            ) from None
         if dec is None:
             raise RecordingError(f"{self.path}: topic {topic} has no ros2msg schema to decode it")
         try:
             return dec(data)
         except Exception as e:  # noqa: BLE001
-            raise RecordingError(f"{self.path}: cannot decode a {schema.name} message on {topic}: {e}") from None
+            raise RecordingError(
+                f"{self.path}: cannot decode a {schema.name} message on {topic}: {e}"
+            ) from None
 
     # -- sweep index ------------------------------------------------------------------------
 
@@ -304,7 +320,9 @@ class RecordingReader:
         out: list[SweepInfo] = []
         recovered = None
         if self._chunks.seek_index is not None:
-            msgs: Iterable[tuple[Schema | None, Channel, Message]] = self._chunks.seek_messages([self._role_topic["sweep"]])
+            msgs: Iterable[tuple[Schema | None, Channel, Message]] = self._chunks.seek_messages(
+                [self._role_topic["sweep"]]
+            )
         else:
             recovered = RecoveredIndex({}, {}, [])
             msgs = self._chunks.stream_messages(recovered)
@@ -315,7 +333,9 @@ class RecordingReader:
                     if info is not None:
                         out.append(info)
         except BrokenRecord as b:
-            self.truncation = f"{self.path}: truncated at byte {b.offset} after {len(out)} complete sweeps ({b.reason})"
+            self.truncation = (
+                f"{self.path}: truncated at byte {b.offset} after {len(out)} complete sweeps ({b.reason})"
+            )
         if recovered is not None and recovered.usable:
             self._chunks.seek_index = recovered
         seen: set[int] = set()
@@ -357,7 +377,9 @@ class RecordingReader:
                     try:
                         sweep = self._read_range(info)
                     except _Unreadable as u:
-                        self.unreadable[info.sweep_id] = f"{self.path}: sweep {info.sweep_id}: {u.damage.describe()}"
+                        self.unreadable[info.sweep_id] = (
+                            f"{self.path}: sweep {info.sweep_id}: {u.damage.describe()}"
+                        )
                         continue
                     yield sweep
             if self.truncation is not None:
@@ -400,7 +422,9 @@ class RecordingReader:
                 elif role is not None:
                     asm.feed(role, schema, ch.topic, msg)
         except BrokenRecord as b:
-            self.truncation = f"{self.path}: truncated at byte {b.offset} after {done} complete sweeps ({b.reason})"
+            self.truncation = (
+                f"{self.path}: truncated at byte {b.offset} after {done} complete sweeps ({b.reason})"
+            )
             raise RecordingError(self.truncation) from None
         for info in pending:
             sweep = self._complete(asm, info, wanted)
@@ -434,7 +458,11 @@ class RecordingReader:
             out: list[tuple[str, str, np.ndarray]] = []
             topic = self._role_topic.get("tf_static")
             if topic is not None:
-                msgs = self._chunks.seek_messages([topic]) if self._chunks.seek_index is not None else self._chunks.stream_messages()
+                msgs = (
+                    self._chunks.seek_messages([topic])
+                    if self._chunks.seek_index is not None
+                    else self._chunks.stream_messages()
+                )
                 tmp = self._assembler()
                 try:
                     for schema, ch, msg in msgs:
@@ -449,7 +477,9 @@ class RecordingReader:
     def _read_range(self, info: SweepInfo) -> Sweep:
         asm = self._assembler()
         asm.static = self.static_transforms()
-        topics = [self._role_topic[r] for r in ("color", "depth", "camera_info", "tf") if r in self._role_topic]
+        topics = [
+            self._role_topic[r] for r in ("color", "depth", "camera_info", "tf") if r in self._role_topic
+        ]
         for schema, ch, msg in self._chunks.seek_messages(
             topics, info.start_ns - self._margin_ns, info.end_ns + self._margin_ns + 1
         ):
@@ -469,7 +499,11 @@ class RecordingReader:
         if topic is None and self._chunks.seek_index is not None:
             return None
         last: bytes | None = None
-        msgs = self._chunks.seek_messages([topic]) if (self._chunks.seek_index is not None and topic) else self._chunks.stream_messages()
+        msgs = (
+            self._chunks.seek_messages([topic])
+            if (self._chunks.seek_index is not None and topic)
+            else self._chunks.stream_messages()
+        )
         try:
             for schema, ch, msg in msgs:
                 if self._role_of(ch, schema) == "map":
@@ -481,7 +515,9 @@ class RecordingReader:
         try:
             return parse_occupancy_grid(last)
         except Exception as e:  # noqa: BLE001
-            raise RecordingError(f"{self.path}: bad occupancy grid on {self.topics_config.map}: {e}") from None
+            raise RecordingError(
+                f"{self.path}: bad occupancy grid on {self.topics_config.map}: {e}"
+            ) from None
 
     def __enter__(self) -> RecordingReader:
         return self

@@ -66,8 +66,9 @@ def _intrinsics(info: Any) -> CameraIntrinsics:
     return CameraIntrinsics(int(info.width), int(info.height), k[0], k[4], k[2], k[5])
 
 
-def reproject_depth(depth: np.ndarray, k_depth: CameraIntrinsics, k_color: CameraIntrinsics,
-                    T_color_depth: np.ndarray) -> np.ndarray:
+def reproject_depth(
+    depth: np.ndarray, k_depth: CameraIntrinsics, k_color: CameraIntrinsics, T_color_depth: np.ndarray
+) -> np.ndarray:
     """Depth of one camera (metres, NaN = none) seen from another: back-project every valid pixel,
     transform by ``T_color_depth`` (maps depth-frame points into the colour frame), project into
     the colour camera and keep the nearest point per pixel (z-buffer). When the depth image is
@@ -92,7 +93,7 @@ def reproject_depth(depth: np.ndarray, k_depth: CameraIntrinsics, k_color: Camer
     scale = max(k_color.fx / k_depth.fx, k_color.fy / k_depth.fy)
     s = int(np.ceil(scale - 1e-6)) if scale > 1.0 + 1e-6 else 1
     if s > 1:  # each coarse depth pixel covers an s x s block of colour pixels
-        offs = (np.arange(s) - (s - 1) / 2.0)
+        offs = np.arange(s) - (s - 1) / 2.0
         du, dv = np.meshgrid(offs, offs)
         uc = (uc[:, None] + du.ravel()[None, :]).ravel()
         vc = (vc[:, None] + dv.ravel()[None, :]).ravel()
@@ -131,8 +132,16 @@ def _colour_score(topic: str, msgtype: str) -> int:
     if "depth" in t or "/ir" in t or "infra" in t or "disparity" in t or "theora" in t or "mono" in t:
         return -1
     s = 0
-    for word, w in (("image_rect_color", 6), ("image_color", 5), ("rgb", 3), ("color", 3), ("colour", 3),
-                    ("image_raw", 2), ("image_rect", 2), ("image", 1)):
+    for word, w in (
+        ("image_rect_color", 6),
+        ("image_color", 5),
+        ("rgb", 3),
+        ("color", 3),
+        ("colour", 3),
+        ("image_raw", 2),
+        ("image_rect", 2),
+        ("image", 1),
+    ):
         if word in t:
             s += w
     if msgtype == _COMPRESSED and not t.endswith("/compressed"):
@@ -145,8 +154,15 @@ def _depth_score(topic: str, msgtype: str) -> int:
     if "depth" not in t or "theora" in t or "points" in t or "disparity" in t:
         return -1
     s = 1
-    for word, w in (("depth_registered", 6), ("aligned_depth_to_color", 6), ("registered", 4),
-                    ("image_raw", 2), ("image_rect", 2), ("compresseddepth", 1), ("image", 1)):
+    for word, w in (
+        ("depth_registered", 6),
+        ("aligned_depth_to_color", 6),
+        ("registered", 4),
+        ("image_raw", 2),
+        ("image_rect", 2),
+        ("compresseddepth", 1),
+        ("image", 1),
+    ):
         if word in t:
             s += w
     return s
@@ -236,8 +252,10 @@ class RosbagsReader:
             low = str(e).lower()
             if "index" in low or "header could not be read" in low:
                 hint = "; the bag is truncated or was not closed: `rosbag reindex` it first"
-            raise RecordingError(f"{self.path}: cannot read this {self.kind} ({type(e).__name__}: "
-                                 f"{str(e).strip() or 'no detail'}{hint})") from None
+            raise RecordingError(
+                f"{self.path}: cannot read this {self.kind} ({type(e).__name__}: "
+                f"{str(e).strip() or 'no detail'}{hint})"
+            ) from None
         return reader
 
     def _conn(self, topic: str | None) -> list[Any]:
@@ -251,21 +269,27 @@ class RosbagsReader:
             if c.topic not in by_type[c.msgtype]:
                 by_type[c.msgtype].append(c.topic)
             counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount or 0)
-        images_ = [(t, typ) for typ in (_IMAGE, _COMPRESSED) for t in by_type.get(typ, []) if counts.get(t, 1) > 0]
+        images_ = [
+            (t, typ) for typ in (_IMAGE, _COMPRESSED) for t in by_type.get(typ, []) if counts.get(t, 1) > 0
+        ]
         found = ", ".join(f"{t} [{typ}]" for t, typ in sorted(self.topics.items())) or "none"
 
         def pick(role: str, score: Any) -> str:
             if role in override:
                 t = override[role]
                 if self.topics.get(t) not in (_IMAGE, _COMPRESSED):
-                    raise RecordingError(f"{self.path}: --topics {role}={t}: no sensor_msgs Image/CompressedImage "
-                                         f"topic of that name; topics found: {found}")
+                    raise RecordingError(
+                        f"{self.path}: --topics {role}={t}: no sensor_msgs Image/CompressedImage "
+                        f"topic of that name; topics found: {found}"
+                    )
                 return t
             ranked = sorted(((score(t, typ), counts.get(t, 0), t) for t, typ in images_), reverse=True)
             ranked = [r for r in ranked if r[0] >= 0]
             if not ranked:
-                raise RecordingError(f"{self.path}: no {role} image topic (sensor_msgs Image/CompressedImage"
-                                     f"{' with depth in its name' if role == 'depth' else ''}); topics found: {found}")
+                raise RecordingError(
+                    f"{self.path}: no {role} image topic (sensor_msgs Image/CompressedImage"
+                    f"{' with depth in its name' if role == 'depth' else ''}); topics found: {found}"
+                )
             return ranked[0][2]
 
         colour = pick("colour", _colour_score)
@@ -276,23 +300,30 @@ class RosbagsReader:
             if role in override:
                 t = override[role]
                 if self.topics.get(t) != _INFO:
-                    raise RecordingError(f"{self.path}: --topics {role}={t}: no sensor_msgs/CameraInfo topic of "
-                                         f"that name; topics found: {found}")
+                    raise RecordingError(
+                        f"{self.path}: --topics {role}={t}: no sensor_msgs/CameraInfo topic of "
+                        f"that name; topics found: {found}"
+                    )
                 return t
             return _info_for(image, infos)
 
         info = info_pick("info", colour)
         if info is None:
-            raise RecordingError(f"{self.path}: no camera_info topic (sensor_msgs/CameraInfo) for {colour}; "
-                                 f"topics found: {found}")
+            raise RecordingError(
+                f"{self.path}: no camera_info topic (sensor_msgs/CameraInfo) for {colour}; "
+                f"topics found: {found}"
+            )
         dinfo = info_pick("depth_info", depth)
         ch = _Choice(colour, depth, info, dinfo)
         tfs = by_type.get(_TF, [])
         ch.tf = [override["tf"]] if "tf" in override else [t for t in tfs if "static" not in t]
-        ch.tf_static = [override["tf_static"]] if "tf_static" in override else [t for t in tfs if "static" in t]
+        ch.tf_static = (
+            [override["tf_static"]] if "tf_static" in override else [t for t in tfs if "static" in t]
+        )
         if not ch.tf and not ch.tf_static:
-            raise RecordingError(f"{self.path}: no transforms (tf2_msgs/TFMessage on /tf or /tf_static); "
-                                 f"topics found: {found}")
+            raise RecordingError(
+                f"{self.path}: no transforms (tf2_msgs/TFMessage on /tf or /tf_static); topics found: {found}"
+            )
 
         def opt(role: str, typ: str, prefer: tuple[str, ...]) -> str | None:
             if role in override:
@@ -336,8 +367,11 @@ class RosbagsReader:
     def describe(self) -> str:
         """One line: what was chosen."""
         ch = self.choice
-        reg = "registered to colour" if self.depth_frame == self.camera_frame else (
-            f"on {self.depth_frame}, reprojected into the colour camera (info {ch.depth_info})")
+        reg = (
+            "registered to colour"
+            if self.depth_frame == self.camera_frame
+            else (f"on {self.depth_frame}, reprojected into the colour camera (info {ch.depth_info})")
+        )
         if ch.sweep:
             sweeps = f"markers on {ch.sweep}"
         elif ch.joints:
@@ -346,11 +380,13 @@ class RosbagsReader:
             sweeps = f"waypoint visits on {ch.waypoint}"
         else:
             sweeps = f"time gaps > {self.sweep_gap_ns / 1e9:g} s"
-        return (f"{self.kind}: colour {ch.colour} [{self.topics[ch.colour].split('/')[-1]}] on {self.camera_frame}, "
-                f"depth {ch.depth} [{self.topics[ch.depth].split('/')[-1]}] {reg}, camera_info {ch.info}, "
-                f"tf {', '.join(ch.tf + ch.tf_static)} (poses {self.map_frame} -> {self.camera_frame}), "
-                f"map {ch.map or 'none'}, sweeps by {sweeps}"
-                + (f", waypoints from {ch.waypoint}" if ch.waypoint else ""))
+        return (
+            f"{self.kind}: colour {ch.colour} [{self.topics[ch.colour].split('/')[-1]}] on {self.camera_frame}, "
+            f"depth {ch.depth} [{self.topics[ch.depth].split('/')[-1]}] {reg}, camera_info {ch.info}, "
+            f"tf {', '.join(ch.tf + ch.tf_static)} (poses {self.map_frame} -> {self.camera_frame}), "
+            f"map {ch.map or 'none'}, sweeps by {sweeps}"
+            + (f", waypoints from {ch.waypoint}" if ch.waypoint else "")
+        )
 
     # -- messages -------------------------------------------------------------------------
 
@@ -360,7 +396,9 @@ class RosbagsReader:
         except Exception as e:  # noqa: BLE001
             raise self._fail(f"cannot decode a {con.msgtype} message on {con.topic}", e) from None
 
-    def _messages(self, topics: list[str], start: int | None = None, stop: int | None = None) -> Iterator[Any]:
+    def _messages(
+        self, topics: list[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[Any]:
         conns = [c for t in topics for c in self._conn(t)]
         if not conns:
             return
@@ -477,7 +515,7 @@ class RosbagsReader:
         for g in groups:
             frames = []
             for a, b in g:
-                inside = colour[bisect.bisect_left(colour, a):bisect.bisect_right(colour, b)]
+                inside = colour[bisect.bisect_left(colour, a) : bisect.bisect_right(colour, b)]
                 if inside:
                     mid = (a + b) // 2
                     frames.append(min(inside, key=lambda s, mid=mid: abs(s - mid)))
@@ -539,7 +577,9 @@ class RosbagsReader:
             try:
                 for con, _t, raw in self._messages(self.choice.tf_static):
                     for t in self._deser(raw, con).transforms:
-                        out.append((str(t.header.frame_id), str(t.child_frame_id), transform_matrix(t.transform)))
+                        out.append(
+                            (str(t.header.frame_id), str(t.child_frame_id), transform_matrix(t.transform))
+                        )
             except RecordingError:
                 pass
             self._static = out
@@ -563,7 +603,9 @@ class RosbagsReader:
         for info in self.sweep_index():
             if info.sweep_id == int(sweep_id):
                 return self._read(info)
-        raise RecordingError(f"{self.path}: no sweep {sweep_id} (the recording has {len(self.sweep_index())} sweeps)")
+        raise RecordingError(
+            f"{self.path}: no sweep {sweep_id} (the recording has {len(self.sweep_index())} sweeps)"
+        )
 
     def _read(self, info: SweepInfo) -> Sweep:
         ch = self.choice
@@ -584,8 +626,13 @@ class RosbagsReader:
             if con.topic in ch.tf:
                 for t in m.transforms:
                     tr, q = t.transform.translation, t.transform.rotation
-                    tf.add(str(t.header.frame_id), str(t.child_frame_id), _stamp(t.header),
-                           np.array([tr.x, tr.y, tr.z]), np.array([q.x, q.y, q.z, q.w]))
+                    tf.add(
+                        str(t.header.frame_id),
+                        str(t.child_frame_id),
+                        _stamp(t.header),
+                        np.array([tr.x, tr.y, tr.z]),
+                        np.array([q.x, q.y, q.z, q.w]),
+                    )
                 continue
             s = _stamp(m.header)
             if con.topic == ch.colour and info.start_ns <= s <= info.end_ns:
@@ -601,8 +648,10 @@ class RosbagsReader:
         if info.sweep_id in self._stops:
             stamps = [s for s in self._stops[info.sweep_id] if s in colours]
         if not stamps:
-            sweep.warnings.append(f"sweep {info.sweep_id}: no colour frames between t={info.start_ns / 1e9:.3f} "
-                                  f"and t={info.end_ns / 1e9:.3f}")
+            sweep.warnings.append(
+                f"sweep {info.sweep_id}: no colour frames between t={info.start_ns / 1e9:.3f} "
+                f"and t={info.end_ns / 1e9:.3f}"
+            )
         for idx, s in enumerate(stamps):
             fr = self._frame(s, idx, colours[s], depths, infos, dinfos, tf, sweep.warnings)
             if fr is not None:
@@ -622,8 +671,17 @@ class RosbagsReader:
     def _latest(self, table: dict[int, Any], stamp: int) -> Any:
         return self._nearest(table, stamp) or self._nearest(table, stamp, tol=1 << 62)
 
-    def _frame(self, stamp: int, idx: int, colour: tuple[Any, Any], depths: dict[int, Any], infos: dict[int, Any],
-               dinfos: dict[int, Any], tf: TFBuffer, warnings: list[str]) -> Frame | None:
+    def _frame(
+        self,
+        stamp: int,
+        idx: int,
+        colour: tuple[Any, Any],
+        depths: dict[int, Any],
+        infos: dict[int, Any],
+        dinfos: dict[int, Any],
+        tf: TFBuffer,
+        warnings: list[str],
+    ) -> Frame | None:
         ch = self.choice
         t_s = f"frame {idx} (t={stamp / 1e9:.3f})"
         dep = self._nearest(depths, stamp)
@@ -648,22 +706,29 @@ class RosbagsReader:
             return None
         dframe = str(dep[1].header.frame_id)
         if (k.width, k.height) != (rgb.shape[1], rgb.shape[0]):
-            warnings.append(f"{t_s}: colour {rgb.shape[1]}x{rgb.shape[0]} but camera_info {k.width}x{k.height}, "
-                            f"skipped")
+            warnings.append(
+                f"{t_s}: colour {rgb.shape[1]}x{rgb.shape[0]} but camera_info {k.width}x{k.height}, skipped"
+            )
             return None
         if dframe != cframe or depth.shape != rgb.shape[:2]:
             dinf = self._latest(dinfos, _stamp(dep[1].header)) if ch.depth_info else None
             if dinf is None:
                 if dframe == cframe:
-                    warnings.append(f"{t_s}: depth {depth.shape[1]}x{depth.shape[0]} differs from colour "
-                                    f"{rgb.shape[1]}x{rgb.shape[0]} and has no camera_info of its own, skipped")
+                    warnings.append(
+                        f"{t_s}: depth {depth.shape[1]}x{depth.shape[0]} differs from colour "
+                        f"{rgb.shape[1]}x{rgb.shape[0]} and has no camera_info of its own, skipped"
+                    )
                     return None
-                warnings.append(f"{t_s}: depth on {dframe} (not {cframe}) has no camera_info of its own, skipped")
+                warnings.append(
+                    f"{t_s}: depth on {dframe} (not {cframe}) has no camera_info of its own, skipped"
+                )
                 return None
             kd = _intrinsics(dinf)
             if (kd.width, kd.height) != (depth.shape[1], depth.shape[0]):
-                warnings.append(f"{t_s}: depth {depth.shape[1]}x{depth.shape[0]} but its camera_info "
-                                f"{kd.width}x{kd.height}, skipped")
+                warnings.append(
+                    f"{t_s}: depth {depth.shape[1]}x{depth.shape[0]} but its camera_info "
+                    f"{kd.width}x{kd.height}, skipped"
+                )
                 return None
             T = np.eye(4) if dframe == cframe else tf.lookup(cframe, dframe, stamp)
             if T is None:
@@ -684,8 +749,9 @@ class RosbagsReader:
         try:
             if con.msgtype == _COMPRESSED:
                 return images.depth_from_compressed(m.format, m.data)
-            return images.depth_from_image(m.encoding, int(m.height), int(m.width), int(m.step),
-                                           int(m.is_bigendian), m.data)
+            return images.depth_from_image(
+                m.encoding, int(m.height), int(m.width), int(m.step), int(m.is_bigendian), m.data
+            )
         except images.UnknownEncodingError as e:
             raise RecordingError(f"{self.path}: {e} on topic {con.topic}") from None
 
@@ -702,8 +768,9 @@ class RosbagsReader:
         try:
             info = last.info
             grid = np.asarray(last.data, np.int8).reshape(int(info.height), int(info.width)).copy()
-            return OccupancyMap(grid, float(info.resolution),
-                                (float(info.origin.position.x), float(info.origin.position.y)))
+            return OccupancyMap(
+                grid, float(info.resolution), (float(info.origin.position.x), float(info.origin.position.y))
+            )
         except Exception as e:  # noqa: BLE001
             raise self._fail(f"bad occupancy grid on {self.choice.map}", e) from None
 

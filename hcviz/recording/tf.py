@@ -72,7 +72,9 @@ class TFBuffer:
         """Add a static transform (valid at every time)."""
         self._edge(parent, child).static = np.asarray(matrix, dtype=np.float64)
 
-    def add(self, parent: str, child: str, stamp_ns: int, translation: np.ndarray, quat_xyzw: np.ndarray) -> None:
+    def add(
+        self, parent: str, child: str, stamp_ns: int, translation: np.ndarray, quat_xyzw: np.ndarray
+    ) -> None:
         """Add a dynamic sample of T_parent_child at ``stamp_ns``."""
         e = self._edge(parent, child)
         e.static = None
@@ -158,7 +160,9 @@ class TFBuffer:
                     near = ""
                     if e.stamps:
                         i = bisect.bisect_left(e.stamps, int(stamp_ns))
-                        gaps = [abs(e.stamps[j] - int(stamp_ns)) for j in (i - 1, i) if 0 <= j < len(e.stamps)]
+                        gaps = [
+                            abs(e.stamps[j] - int(stamp_ns)) for j in (i - 1, i) if 0 <= j < len(e.stamps)
+                        ]
                         near = f", nearest sample {min(gaps) / 1e9:.3f} s away"
                     return f"no transform {e.parent} -> {f} near t={stamp_ns / 1e9:.3f}{near}"
                 f = e.parent

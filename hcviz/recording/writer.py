@@ -115,7 +115,7 @@ def _yaml(value: Any, indent: int = 0) -> str:
         for v in value:
             if isinstance(v, (Mapping, list)) and v:
                 inner = _yaml(v, indent + 2)
-                lines.append(f"{pad}- {inner[indent + 2:]}")
+                lines.append(f"{pad}- {inner[indent + 2 :]}")
             else:
                 lines.append(f"{pad}- {_yaml(v)}")
         return "\n".join(lines)
@@ -242,8 +242,13 @@ def camera_info_msg(stamp_ns: int, frame_id: str, k: CameraIntrinsics) -> dict[s
     }
 
 
-def occupancy_grid_msg(data: np.ndarray, resolution: float, origin_xy: tuple[float, float], stamp_ns: int,
-                       frame_id: str = MAP_FRAME) -> dict[str, Any]:
+def occupancy_grid_msg(
+    data: np.ndarray,
+    resolution: float,
+    origin_xy: tuple[float, float],
+    stamp_ns: int,
+    frame_id: str = MAP_FRAME,
+) -> dict[str, Any]:
     """nav_msgs/OccupancyGrid of a 2D int8 grid (row 0 at ``origin_xy``, rows along y, columns
     along x; values 0–100, −1 unknown)."""
     grid = np.asarray(data)
@@ -336,8 +341,10 @@ class RecordingWriter:
         if sid is None:
             sid = self._w.register_schema(schema, SchemaEncoding.ROS2, msgdefs.MSGDEFS[schema].encode())
             self._schemas[schema] = sid
-        meta = {"offered_qos_profiles": offered_qos_profiles(topic, self.latched_topics),
-                "topic_type_hash": type_hash(schema)}
+        meta = {
+            "offered_qos_profiles": offered_qos_profiles(topic, self.latched_topics),
+            "topic_type_hash": type_hash(schema),
+        }
         cid = self._w.register_channel(topic, MessageEncoding.CDR, sid, meta)
         self._channels[topic] = (cid, schema)
         self._counts[topic] = 0
@@ -425,9 +432,7 @@ class RecordingWriter:
             raise ValueError(f"depth shape {depth.shape} differs from colour {color.shape[:2]}")
         h, w = depth.shape
         if (intrinsics.width, intrinsics.height) != (w, h):
-            raise ValueError(
-                f"intrinsics are {intrinsics.width}x{intrinsics.height} but images are {w}x{h}"
-            )
+            raise ValueError(f"intrinsics are {intrinsics.width}x{intrinsics.height} but images are {w}x{h}")
         stamp_ns = int(stamp_ns)
         header = header_msg(stamp_ns, camera_frame)
         if self.color_encoding == "jpeg":
@@ -440,12 +445,19 @@ class RecordingWriter:
             self._write(COLOR_COMPRESSED_TOPIC, msgdefs.COMPRESSED_IMAGE, cmsg, stamp_ns)
         else:
             cmsg = {
-                "header": header, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0,
-                "step": 3 * w, "data": np.ascontiguousarray(color).tobytes(),
+                "header": header,
+                "height": h,
+                "width": w,
+                "encoding": "rgb8",
+                "is_bigendian": 0,
+                "step": 3 * w,
+                "data": np.ascontiguousarray(color).tobytes(),
             }
             self._write(COLOR_TOPIC, msgdefs.IMAGE, cmsg, stamp_ns)
         if self.depth_encoding == "png":
-            ok, buf = cv2.imencode(".png", depth_to_mm(depth), [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression])
+            ok, buf = cv2.imencode(
+                ".png", depth_to_mm(depth), [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression]
+            )
             if not ok:
                 raise ValueError("PNG encoding failed")
             dmsg = {"header": header, "format": DEPTH_PNG_FORMAT, "data": buf.tobytes()}
@@ -457,14 +469,26 @@ class RecordingWriter:
                 d = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype("<f4")
                 enc, step, payload = "32FC1", 4 * w, d.tobytes()
             dmsg = {
-                "header": header, "height": h, "width": w, "encoding": enc, "is_bigendian": 0,
-                "step": step, "data": payload,
+                "header": header,
+                "height": h,
+                "width": w,
+                "encoding": enc,
+                "is_bigendian": 0,
+                "step": step,
+                "data": payload,
             }
             self._write(DEPTH_TOPIC, msgdefs.IMAGE, dmsg, stamp_ns)
-        self._write(CAMERA_INFO_TOPIC, msgdefs.CAMERA_INFO, camera_info_msg(stamp_ns, camera_frame, intrinsics), stamp_ns)
+        self._write(
+            CAMERA_INFO_TOPIC,
+            msgdefs.CAMERA_INFO,
+            camera_info_msg(stamp_ns, camera_frame, intrinsics),
+            stamp_ns,
+        )
         self.frames_written += 1
 
-    def write_sweep_marker(self, sweep_id: int, waypoint: str, start_ns: int, end_ns: int, pattern: str) -> None:
+    def write_sweep_marker(
+        self, sweep_id: int, waypoint: str, start_ns: int, end_ns: int, pattern: str
+    ) -> None:
         """Publish the end-of-sweep marker on ``/hcviz/sweep`` (diagnostic_msgs/DiagnosticArray,
         stamp = ``end_ns``). The sweep is the frames whose stamps lie in [start_ns, end_ns]."""
         if int(end_ns) < int(start_ns):
@@ -528,8 +552,14 @@ class RecordingWriter:
             ],
             "compression_format": "",
             "compression_mode": "",
-            "files": [{"path": self.path.name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "files": [
+                {
+                    "path": self.path.name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
             "custom_data": dict(self._custom),
             "ros_distro": ROS_DISTRO,
         }
@@ -543,8 +573,9 @@ class RecordingWriter:
             if self._pending_static:
                 self._pending_static = False
                 self._write_static_now(self._t_max or 0)
-            self._w.add_metadata("rosbag2", {"ROS_DISTRO": ROS_DISTRO,
-                                             "serialized_metadata": _yaml(self.rosbag2_metadata())})
+            self._w.add_metadata(
+                "rosbag2", {"ROS_DISTRO": ROS_DISTRO, "serialized_metadata": _yaml(self.rosbag2_metadata())}
+            )
         finally:
             self._closed = True
             try:

@@ -119,22 +119,41 @@ class WorldGeometry:
         furniture = [Polygon(t.polygon) for t in world.tables] + [Polygon(s.polygon) for s in world.surfaces]
         self.furniture = shapely.union_all(furniture) if furniture else Polygon()
         self.room_poly = {r.name: Polygon(r.polygon) for r in world.rooms}
-        doors = [box(d.x - d.width / 2 - DOOR_CLEAR, d.y - d.width / 2 - DOOR_CLEAR,
-                     d.x + d.width / 2 + DOOR_CLEAR, d.y + d.width / 2 + DOOR_CLEAR) for d in world.doors]
+        doors = [
+            box(
+                d.x - d.width / 2 - DOOR_CLEAR,
+                d.y - d.width / 2 - DOOR_CLEAR,
+                d.x + d.width / 2 + DOOR_CLEAR,
+                d.y + d.width / 2 + DOOR_CLEAR,
+            )
+            for d in world.doors
+        ]
         self.doors = shapely.union_all(doors) if doors else Polygon()
         wps = [Point(w.x, w.y) for w in world.waypoints]
         wall_margin = 0.05 + 0.05  # half a wall + a little
         # Chairs: centre far enough from walls, furniture, doorways and waypoints to turn freely.
-        chair_block = shapely.union_all([
-            self.furniture.buffer(CHAIR_RADIUS + 0.01), self.doors,
-            *[p.buffer(CHAIR_RADIUS + ROBOT_RADIUS + 0.05) for p in wps]])
-        self.chair_free = {n: p.buffer(-(CHAIR_RADIUS + wall_margin)).difference(chair_block)
-                           for n, p in self.room_poly.items()}
-        person_block = shapely.union_all([
-            self.furniture.buffer(PERSON_RADIUS + 0.05), self.doors,
-            *[p.buffer(PERSON_RADIUS + ROBOT_RADIUS + 0.05) for p in wps]])
-        self.person_free = {n: p.buffer(-(PERSON_RADIUS + wall_margin)).difference(person_block)
-                            for n, p in self.room_poly.items()}
+        chair_block = shapely.union_all(
+            [
+                self.furniture.buffer(CHAIR_RADIUS + 0.01),
+                self.doors,
+                *[p.buffer(CHAIR_RADIUS + ROBOT_RADIUS + 0.05) for p in wps],
+            ]
+        )
+        self.chair_free = {
+            n: p.buffer(-(CHAIR_RADIUS + wall_margin)).difference(chair_block)
+            for n, p in self.room_poly.items()
+        }
+        person_block = shapely.union_all(
+            [
+                self.furniture.buffer(PERSON_RADIUS + 0.05),
+                self.doors,
+                *[p.buffer(PERSON_RADIUS + ROBOT_RADIUS + 0.05) for p in wps],
+            ]
+        )
+        self.person_free = {
+            n: p.buffer(-(PERSON_RADIUS + wall_margin)).difference(person_block)
+            for n, p in self.room_poly.items()
+        }
         for g in list(self.chair_free.values()) + list(self.person_free.values()):
             shapely.prepare(g)
         self.nominal = {c.id: c for c in world.chairs}
@@ -148,8 +167,13 @@ class WorldGeometry:
                 continue
             # another used table of the same room, within 4 m (chairs are not carried through walls)
             self.drift_targets[c.id] = [
-                t.id for t in used if t.id != home.id and t.kind != "counter" and t.room == home.room
-                and self.table_poly[t.id].distance(self.table_poly[home.id]) < 4.0]
+                t.id
+                for t in used
+                if t.id != home.id
+                and t.kind != "counter"
+                and t.room == home.room
+                and self.table_poly[t.id].distance(self.table_poly[home.id]) < 4.0
+            ]
         self.works_weekends = any(d >= 5 for p in world.people for d in p.workdays)
         corridors = [r.name for r in world.rooms if r.kind == "corridor"]
         self.corridors = corridors
@@ -161,7 +185,9 @@ class WorldGeometry:
                 self.kitchen_of[p.id] = None
                 continue
             c = self.table_poly[desk.id].centroid
-            self.kitchen_of[p.id] = min(kitchens, key=lambda r: self.room_poly[r.name].centroid.distance(c)).name
+            self.kitchen_of[p.id] = min(
+                kitchens, key=lambda r: self.room_poly[r.name].centroid.distance(c)
+            ).name
         self._rings: dict[tuple[str, float], list[tuple[float, float]]] = {}
 
     def chair_ok(self, x: float, y: float, table: str, others: list[tuple[float, float]], gap: float) -> bool:
@@ -256,24 +282,35 @@ def chair_layout(world: World, day: int, seed: int) -> dict[str, tuple[float, fl
             continue
         r = _rng(seed, day, _key(c.id), 2)
         others = [(p[0], p[1]) for p in placed.values()]
-        reserved = [xy for cid, xy in nominal_xy.items()
-                    if cid != c.id and (cid not in placed or cid in ctx.person_chairs)]
+        reserved = [
+            xy
+            for cid, xy in nominal_xy.items()
+            if cid != c.id and (cid not in placed or cid in ctx.person_chairs)
+        ]
         pose = (c.x, c.y, c.yaw, c.table)
         for _ in range(25):
             radius = CHAIR_JITTER * math.sqrt(r.random()) * (0.3 if r.random() < 0.25 else 1.0)
             ang = r.uniform(-math.pi, math.pi)
             x, y = c.x + radius * math.cos(ang), c.y + radius * math.sin(ang)
-            yaw = c.yaw + (r.uniform(-math.pi, math.pi) if r.random() < 0.1 else float(np.clip(r.normal(0, 0.35), -1, 1)))
-            if c.table in ctx.tables and ctx.chair_ok(x, y, c.table, others, gap) and \
-                    all((x - ox) ** 2 + (y - oy) ** 2 >= reserve ** 2 for ox, oy in reserved):
+            yaw = c.yaw + (
+                r.uniform(-math.pi, math.pi) if r.random() < 0.1 else float(np.clip(r.normal(0, 0.35), -1, 1))
+            )
+            if (
+                c.table in ctx.tables
+                and ctx.chair_ok(x, y, c.table, others, gap)
+                and all((x - ox) ** 2 + (y - oy) ** 2 >= reserve**2 for ox, oy in reserved)
+            ):
                 pose = (x, y, _wrap(yaw), c.table)
                 break
         placed[c.id] = pose
     for c, target in drifting:
         r = _rng(seed, day, _key(c.id), 3)
         others = [(p[0], p[1]) for p in placed.values()]
-        reserved = [xy for cid, xy in nominal_xy.items()
-                    if cid != c.id and (cid not in placed or cid in ctx.person_chairs)]
+        reserved = [
+            xy
+            for cid, xy in nominal_xy.items()
+            if cid != c.id and (cid not in placed or cid in ctx.person_chairs)
+        ]
         ring = ctx.table_poly[target].buffer(0.5).exterior
         pose = (c.x, c.y, c.yaw, c.table)
         for _ in range(30):
@@ -445,13 +482,17 @@ def scene_at(world: World, t: float, seed: int) -> SceneState:
             where_table = seg.where
         elif seg.activity == "kitchen" and seg.where:
             room = seg.where
-            sit_tables = [t.id for t in world.tables if t.room == room and t.kind == "kitchen_table" and t.used]
+            sit_tables = [
+                t.id for t in world.tables if t.room == room and t.kind == "kitchen_table" and t.used
+            ]
             if sit_tables and r.random() < 0.4:
                 free_chairs = [cid for cid, c in chairs.items() if c[3] in sit_tables and c[4] is None]
                 if free_chairs:
                     chair_id = free_chairs[int(r.integers(len(free_chairs)))]
             if chair_id is None:
-                counters = [t.id for t in world.tables if t.room == room and t.kind == "counter"] or sit_tables
+                counters = [
+                    t.id for t in world.tables if t.room == room and t.kind == "counter"
+                ] or sit_tables
                 for tid in counters:
                     pose = placer.at_table(tid, r)
                     if pose:
@@ -486,7 +527,8 @@ def scene_at(world: World, t: float, seed: int) -> SceneState:
             continue  # nowhere free to stand: this person is out of sight for now
         placer.people.append((pose[0], pose[1]))
         out[p.id] = PersonState(p.id, pose[0], pose[1], _wrap(pose[2]), "standing", None, activity)
-    chair_states = tuple(ChairState(cid, float(c[0]), float(c[1]), float(c[2]), c[3], c[4])
-                         for cid, c in chairs.items())
+    chair_states = tuple(
+        ChairState(cid, float(c[0]), float(c[1]), float(c[2]), c[3], c[4]) for cid, c in chairs.items()
+    )
     people = tuple(out[p.id] for p in world.people if p.id in out)
     return SceneState(float(t), chair_states, people)

@@ -131,9 +131,13 @@ class _Builder:
             z = np.zeros((0, 3), np.float32)
             return Mesh(z, np.zeros((0, 3), np.int32), z, np.zeros((0, 2), np.float32), kind, obj_id, meta)
         return Mesh(
-            np.concatenate(self.v), np.concatenate(self.t),
-            np.ascontiguousarray(np.concatenate(self.c)), np.ascontiguousarray(np.concatenate(self.x)),
-            kind, obj_id, meta,
+            np.concatenate(self.v),
+            np.concatenate(self.t),
+            np.ascontiguousarray(np.concatenate(self.c)),
+            np.ascontiguousarray(np.concatenate(self.x)),
+            kind,
+            obj_id,
+            meta,
         )
 
 
@@ -254,8 +258,13 @@ def wall_mesh(wall: Wall, obj_id: str, rng: np.random.Generator) -> Mesh:
     b_ = _Builder()
     yaw = float(np.arctan2(d[1], d[0]))
     mid = (a + b) / 2
-    b_.box((mid[0], mid[1], wall.height / 2), (length + wall.thickness, wall.thickness, wall.height),
-           random_color(rng, "wall"), yaw, tex=(rng.uniform(0.02, 0.1), rng.uniform(0.01, 0.05)))
+    b_.box(
+        (mid[0], mid[1], wall.height / 2),
+        (length + wall.thickness, wall.thickness, wall.height),
+        random_color(rng, "wall"),
+        yaw,
+        tex=(rng.uniform(0.02, 0.1), rng.uniform(0.01, 0.05)),
+    )
     return b_.build("wall", obj_id)
 
 
@@ -265,8 +274,12 @@ def floor_meshes(world: World, rng: np.random.Generator) -> list[Mesh]:
     xmin, ymin, xmax, ymax = world.bounds()
     m = 1.0
     base = _Builder()
-    base.box(((xmin + xmax) / 2, (ymin + ymax) / 2, -0.03), (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
-             random_color(rng, "floor"), tex=(0.1, 0.05))
+    base.box(
+        ((xmin + xmax) / 2, (ymin + ymax) / 2, -0.03),
+        (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
+        random_color(rng, "floor"),
+        tex=(0.1, 0.05),
+    )
     out.append(base.build("floor", "floor"))
     for room in world.rooms:
         poly = Polygon(room.polygon)
@@ -279,8 +292,12 @@ def floor_meshes(world: World, rng: np.random.Generator) -> list[Mesh]:
             out.append(b.build("floor", f"floor:{room.name}"))
     h = max((w.height for w in world.walls), default=2.5)
     ceil = _Builder()
-    ceil.box(((xmin + xmax) / 2, (ymin + ymax) / 2, h + 0.025), (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
-             random_color(rng, "wall"), tex=(0.03, 0.02))
+    ceil.box(
+        ((xmin + xmax) / 2, (ymin + ymax) / 2, h + 0.025),
+        (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
+        random_color(rng, "wall"),
+        tex=(0.03, 0.02),
+    )
     out.append(ceil.build("ceiling", "ceiling"))
     return out
 
@@ -295,15 +312,25 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
     leg_c = _any_of(rng, ("metal", "dark", "wood"))
     thick = float(rng.uniform(0.025, 0.045))
     b = _Builder()
-    b.prism(np.asarray(poly.exterior.coords), table.height - thick, table.height, top_c,
-            tex=(rng.uniform(0.03, 0.15), rng.uniform(0.02, 0.1)))
+    b.prism(
+        np.asarray(poly.exterior.coords),
+        table.height - thick,
+        table.height,
+        top_c,
+        tex=(rng.uniform(0.03, 0.15), rng.uniform(0.02, 0.1)),
+    )
     z_leg = table.height - thick
     if table.kind == "counter":
         body = poly.buffer(-0.04)
         if body.is_empty or body.geom_type != "Polygon":
             body = poly
-        b.prism(np.asarray(body.exterior.coords), 0.0, z_leg, _any_of(rng, ("laminate", "wood", "any")),
-                tex=(0.05, 0.03))
+        b.prism(
+            np.asarray(body.exterior.coords),
+            0.0,
+            z_leg,
+            _any_of(rng, ("laminate", "wood", "any")),
+            tex=(0.05, 0.03),
+        )
         return b.build("table", table.id)
     coords = np.asarray(poly.exterior.coords)[:-1]
     if len(coords) > 6:  # round / many-sided: a pedestal
@@ -334,19 +361,26 @@ def surface_mesh(surface: Surface, rng: np.random.Generator) -> Mesh:
         top_c = _any_of(rng, ("wood", "laminate", "dark"))
         b.prism(coords, surface.height - 0.03, surface.height, top_c, tex=(0.08, 0.05))
         inner = poly.buffer(-0.06)
-        legs = np.asarray((inner if not inner.is_empty and inner.geom_type == "Polygon" else poly)
-                          .minimum_rotated_rectangle.exterior.coords)[:-1]
+        legs = np.asarray(
+            (
+                inner if not inner.is_empty and inner.geom_type == "Polygon" else poly
+            ).minimum_rotated_rectangle.exterior.coords
+        )[:-1]
         for p in legs:
             b.box((p[0], p[1], (surface.height - 0.03) / 2), (0.04, 0.04, surface.height - 0.03), top_c)
     else:
-        fam = {"safebox": ("metal", "dark"), "cabinet": ("laminate", "wood", "metal"),
-               "shelf": ("wood", "laminate")}.get(surface.kind, ("any",))
+        fam = {
+            "safebox": ("metal", "dark"),
+            "cabinet": ("laminate", "wood", "metal"),
+            "shelf": ("wood", "laminate"),
+        }.get(surface.kind, ("any",))
         b.prism(coords, 0.0, surface.height, _any_of(rng, fam), tex=(0.05, 0.03))
     return b.build("surface", surface.id)
 
 
-def clutter_meshes(world: World, rng: np.random.Generator, n_floor: int | None = None,
-                   on_tables: bool = True) -> list[Mesh]:
+def clutter_meshes(
+    world: World, rng: np.random.Generator, n_floor: int | None = None, on_tables: bool = True
+) -> list[Mesh]:
     """Random clutter for domain randomisation: boxes, bins and plants on free floor near walls,
     and monitors / laptops / papers on some tables (never covering most of a top)."""
     out: list[Mesh] = []
@@ -405,8 +439,13 @@ def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj
         for _ in range(int(rng.integers(1, 3))):
             sx, sy, sz = rng.uniform(0.25, 0.6), rng.uniform(0.25, 0.5), rng.uniform(0.15, 0.5)
             z = 0.0 if not b.v else float(max(v[:, 2].max() for v in b.v))
-            b.box((x, y, z + sz / 2), (sx, sy, sz), _any_of(rng, ("wood", "any", "laminate")),
-                  yaw + rng.uniform(-0.3, 0.3), tex=(0.1, 0.06))
+            b.box(
+                (x, y, z + sz / 2),
+                (sx, sy, sz),
+                _any_of(rng, ("wood", "any", "laminate")),
+                yaw + rng.uniform(-0.3, 0.3),
+                tex=(0.1, 0.06),
+            )
     elif kind == "bin":
         h = rng.uniform(0.3, 0.7)
         b.cylinder((x, y, 0.0), (x, y, h), rng.uniform(0.12, 0.2), random_color(rng, "any"), res=10)
@@ -416,8 +455,11 @@ def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj
         green = rng.uniform(0.25, 0.42)
         for _ in range(int(rng.integers(3, 7))):
             c = (x + rng.normal(0, 0.12), y + rng.normal(0, 0.12), h + rng.uniform(0.1, 0.9))
-            col = _srgb_to_linear(colorsys.hsv_to_rgb(green + rng.normal(0, 0.03), rng.uniform(0.4, 0.9),
-                                                      rng.uniform(0.15, 0.6))).astype(np.float32)
+            col = _srgb_to_linear(
+                colorsys.hsv_to_rgb(
+                    green + rng.normal(0, 0.03), rng.uniform(0.4, 0.9), rng.uniform(0.15, 0.6)
+                )
+            ).astype(np.float32)
             b.sphere(c, rng.uniform(0.1, 0.22), col, tex=(0.2, 0.2), scale=(1, 1, rng.uniform(0.7, 1.4)))
     return b.build("clutter", obj_id, clutter=kind)
 
@@ -433,8 +475,12 @@ def _table_object(x: float, y: float, z: float, rng: np.random.Generator, obj_id
         b.box((x, y, z + 0.12), (0.04, 0.04, 0.22), dark, yaw)
         b.box((x, y, z + 0.12 + h / 2), (0.03, w, h), dark, yaw, tex=(0.02, 0.01))
     elif r < 0.7:  # laptop / papers / books: low boxes
-        b.box((x, y, z + 0.015), (rng.uniform(0.2, 0.35), rng.uniform(0.2, 0.3), 0.03),
-              random_color(rng, "any"), yaw)
+        b.box(
+            (x, y, z + 0.015),
+            (rng.uniform(0.2, 0.35), rng.uniform(0.2, 0.3), 0.03),
+            random_color(rng, "any"),
+            yaw,
+        )
     else:  # mug / bottle
         hh = rng.uniform(0.1, 0.28)
         b.cylinder((x, y, z), (x, y, z + hh), rng.uniform(0.03, 0.05), random_color(rng, "any"), res=8)
@@ -487,8 +533,12 @@ def chair_style(chair_id: str, seed: int = 0) -> ChairStyle:
         seat_height=float(rng.uniform(0.42, 0.5)),
         seat_width=float(rng.uniform(0.42, 0.52)),
         seat_depth=float(rng.uniform(0.4, 0.5)),
-        back_height=float(rng.uniform(0.3, 0.55)) if style != "stool_back" else float(rng.uniform(0.15, 0.25)),
-        seat_color=tuple(seat), frame_color=tuple(frame), back_color=tuple(back),
+        back_height=float(rng.uniform(0.3, 0.55))
+        if style != "stool_back"
+        else float(rng.uniform(0.15, 0.25)),
+        seat_color=tuple(seat),
+        frame_color=tuple(frame),
+        back_color=tuple(back),
         armrests=bool(style == "office" and rng.random() < 0.6),
     )
 
@@ -508,8 +558,13 @@ def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle)
     b.box(P(0, 0, sh - th / 2), (sd, sw, th), s.seat_color, yaw, tex=(0.1, 0.12))
     # backrest behind the seat
     bx = -sd / 2 - 0.03
-    b.box(P(bx, 0, sh + 0.05 + s.back_height / 2), (0.05, sw * 0.95, s.back_height), s.back_color, yaw,
-          tex=(0.1, 0.12))
+    b.box(
+        P(bx, 0, sh + 0.05 + s.back_height / 2),
+        (0.05, sw * 0.95, s.back_height),
+        s.back_color,
+        yaw,
+        tex=(0.1, 0.12),
+    )
     if s.style == "office":
         col_h = sh - th
         b.cylinder(P(0, 0, 0.08), P(0, 0, col_h), 0.025, s.frame_color)
@@ -528,7 +583,9 @@ def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle)
             yy = side * (sw / 2 - 0.02)
             b.cylinder(P(sd / 2, yy, 0.01), P(-sd / 2, yy, 0.01), 0.012, s.frame_color, res=6)
             b.cylinder(P(sd / 2, yy, 0.01), P(sd / 2 - 0.05, yy, sh - th), 0.012, s.frame_color, res=6)
-            b.cylinder(P(-sd / 2, yy, 0.01), P(bx, yy, sh + 0.05 + s.back_height), 0.012, s.frame_color, res=6)
+            b.cylinder(
+                P(-sd / 2, yy, 0.01), P(bx, yy, sh + 0.05 + s.back_height), 0.012, s.frame_color, res=6
+            )
     else:  # four legs
         r = 0.018 if s.style == "four_leg" else 0.014
         for fx in (-1, 1):
@@ -538,8 +595,13 @@ def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle)
                 b.cylinder(bot, top, r, s.frame_color, res=6)
         if s.style == "four_leg":
             for fy in (-1, 1):
-                b.cylinder(P(-sd / 2 + 0.02, fy * (sw / 2 - 0.04), sh - th), P(bx, fy * (sw / 2 - 0.04),
-                           sh + 0.05 + s.back_height), 0.012, s.frame_color, res=6)
+                b.cylinder(
+                    P(-sd / 2 + 0.02, fy * (sw / 2 - 0.04), sh - th),
+                    P(bx, fy * (sw / 2 - 0.04), sh + 0.05 + s.back_height),
+                    0.012,
+                    s.frame_color,
+                    res=6,
+                )
     return b.build("chair", chair_id, style=s.style, seat_height=sh)
 
 
@@ -568,14 +630,28 @@ def person_look(person_id: str, seed: int = 0, day: int = 0) -> PersonLook:
     skin, hair = random_color(rng, "skin"), _any_of(rng, ("dark", "wood", "metal"))
     crng = stable_rng("clothes", seed, person_id, day)
     return PersonLook(
-        height=height, build=build, skin=tuple(skin), hair=tuple(hair),
-        shirt=tuple(random_color(crng, "fabric")), trousers=tuple(_any_of(crng, ("fabric", "dark"))),
-        shoes=tuple(random_color(crng, "dark")), arm_swing=float(crng.uniform(-0.25, 0.25)),
+        height=height,
+        build=build,
+        skin=tuple(skin),
+        hair=tuple(hair),
+        shirt=tuple(random_color(crng, "fabric")),
+        trousers=tuple(_any_of(crng, ("fabric", "dark"))),
+        shoes=tuple(random_color(crng, "dark")),
+        arm_swing=float(crng.uniform(-0.25, 0.25)),
     )
 
 
-def person_mesh(person_id: str, x: float, y: float, yaw: float, posture: str, look: PersonLook, *,
-                seat_height: float = 0.46, activity: str = "") -> Mesh:
+def person_mesh(
+    person_id: str,
+    x: float,
+    y: float,
+    yaw: float,
+    posture: str,
+    look: PersonLook,
+    *,
+    seat_height: float = 0.46,
+    activity: str = "",
+) -> Mesh:
     """An articulated person (capsules and boxes) standing or sitting, facing ``yaw``.
 
     Sitting: the hips rest on a seat of ``seat_height`` centred at (x, y), thighs forward along
@@ -616,7 +692,7 @@ def person_mesh(person_id: str, x: float, y: float, yaw: float, posture: str, lo
         hip_c = P(0, 0, hip_z)
         walk = activity in ("walking", "walk")
         for side in (-1, 1):
-            stride = (0.25 * side if walk else 0.03 * side * look.arm_swing)
+            stride = 0.25 * side if walk else 0.03 * side * look.arm_swing
             hip = P(0, side * hip_w, hip_z)
             knee = P(stride * 0.5, side * hip_w, hip_z - thigh)
             ankle = P(stride, side * hip_w * 1.05, 0.09)
@@ -627,18 +703,35 @@ def person_mesh(person_id: str, x: float, y: float, yaw: float, posture: str, lo
     # torso: pelvis box + chest capsule
     Rw = R
     up_w = Rw @ up
-    b.box(hip_c + up_w * 0.06 * s, (0.2 * s * w, 2 * hip_w + 0.12 * s, 0.16 * s), look.trousers, yaw, fabric,
-          R=Rw @ _rot_from_z(up))
+    b.box(
+        hip_c + up_w * 0.06 * s,
+        (0.2 * s * w, 2 * hip_w + 0.12 * s, 0.16 * s),
+        look.trousers,
+        yaw,
+        fabric,
+        R=Rw @ _rot_from_z(up),
+    )
     chest_lo = hip_c + up_w * 0.14 * s
     chest_hi = hip_c + up_w * (torso_len - 0.06 * s)
-    b.box((chest_lo + chest_hi) / 2, (0.22 * s * w, 2 * sh_w, float(np.linalg.norm(chest_hi - chest_lo)) + 0.1 * s),
-          look.shirt, yaw, fabric, R=Rw @ _rot_from_z(up))
+    b.box(
+        (chest_lo + chest_hi) / 2,
+        (0.22 * s * w, 2 * sh_w, float(np.linalg.norm(chest_hi - chest_lo)) + 0.1 * s),
+        look.shirt,
+        yaw,
+        fabric,
+        R=Rw @ _rot_from_z(up),
+    )
     neck = hip_c + up_w * torso_len
     b.cylinder(neck - up_w * 0.02, neck + up_w * 0.08 * s, 0.05 * s, look.skin)
     head_c = neck + up_w * (0.08 * s + head_r)
     b.sphere(head_c, head_r, look.skin, tex=(0.05, 0.05), scale=(1.0, 0.9, 1.15))
-    b.sphere(head_c + up_w * 0.03 * s - Rw @ np.array([0.02, 0, 0]), head_r * 1.03, look.hair, tex=(0.1, 0.2),
-             scale=(1.0, 0.92, 0.9))
+    b.sphere(
+        head_c + up_w * 0.03 * s - Rw @ np.array([0.02, 0, 0]),
+        head_r * 1.03,
+        look.hair,
+        tex=(0.1, 0.2),
+        scale=(1.0, 0.92, 0.9),
+    )
     # arms
     for side in (-1, 1):
         shoulder = neck - up_w * 0.05 * s + Rw @ np.array([0, side * sh_w, 0])
@@ -651,8 +744,11 @@ def person_mesh(person_id: str, x: float, y: float, yaw: float, posture: str, lo
             wrist = elbow + Rw @ np.array([np.sin(sw_ + 0.2) * farm, side * 0.02, -np.cos(sw_ + 0.2) * farm])
         b.capsule(shoulder, elbow, r_uarm, look.shirt, fabric)
         b.capsule(elbow, wrist, r_farm, look.shirt if h > 1.7 else look.skin, fabric)
-        b.sphere(wrist + (wrist - elbow) / max(np.linalg.norm(wrist - elbow), 1e-9) * 0.06 * s, 0.045 * s,
-                 look.skin)
+        b.sphere(
+            wrist + (wrist - elbow) / max(np.linalg.norm(wrist - elbow), 1e-9) * 0.06 * s,
+            0.045 * s,
+            look.skin,
+        )
     return b.build("person", person_id, posture=posture, height=h)
 
 

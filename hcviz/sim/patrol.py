@@ -71,8 +71,15 @@ def default_sweeps_per_day(world: World) -> int:
     return world.patrol_sweeps_per_day or 4 * max(1, len(world.waypoints))
 
 
-def patrol_schedule(world: World, days: int, seed: int, *, pattern: str = "complete",
-                    sweeps_per_day: int | None = None, start_date: str = "2026-03-02") -> list[PlannedSweep]:
+def patrol_schedule(
+    world: World,
+    days: int,
+    seed: int,
+    *,
+    pattern: str = "complete",
+    sweeps_per_day: int | None = None,
+    start_date: str = "2026-03-02",
+) -> list[PlannedSweep]:
     """The sweeps of ``days`` days of patrol, in time order, ids 0, 1, ...
 
     Day ``d`` has ``sweeps_per_day`` slots of equal length; slot ``j`` sweeps waypoint
@@ -120,9 +127,12 @@ def occupancy_map(world: World, resolution: float = 0.05) -> OccupancyMap:
     data = np.full((rows, cols), -1, dtype=np.int8)
     floor = shapely.union_all([Polygon(r.polygon) for r in world.rooms])
     data[shapely.contains_xy(floor, gx, gy)] = 0
-    solids = [LineString([(w.x0, w.y0), (w.x1, w.y1)]).buffer(max(w.thickness / 2, 0.75 * resolution),
-                                                               cap_style="flat")
-              for w in world.walls]
+    solids = [
+        LineString([(w.x0, w.y0), (w.x1, w.y1)]).buffer(
+            max(w.thickness / 2, 0.75 * resolution), cap_style="flat"
+        )
+        for w in world.walls
+    ]
     solids += [Polygon(t.polygon) for t in world.tables] + [Polygon(s.polygon) for s in world.surfaces]
     if solids:
         occ = shapely.union_all(solids)

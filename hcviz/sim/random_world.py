@@ -58,12 +58,21 @@ def _q(v: float, step: float = 0.05) -> float:
 class _RoomBuilder:
     """Places the furniture of one rectangular room by rejection sampling."""
 
-    def __init__(self, rng: np.random.Generator, name: str, kind: str, bounds: tuple[float, float, float, float],
-                 door: Door, door_side: str) -> None:
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        name: str,
+        kind: str,
+        bounds: tuple[float, float, float, float],
+        door: Door,
+        door_side: str,
+    ) -> None:
         self.rng, self.name, self.kind = rng, name, kind
         self.x0, self.y0, self.x1, self.y1 = bounds
         self.inner = box(self.x0 + WALL_GAP, self.y0 + WALL_GAP, self.x1 - WALL_GAP, self.y1 - WALL_GAP)
-        self.chair_area = box(self.x0 + CHAIR_WALL, self.y0 + CHAIR_WALL, self.x1 - CHAIR_WALL, self.y1 - CHAIR_WALL)
+        self.chair_area = box(
+            self.x0 + CHAIR_WALL, self.y0 + CHAIR_WALL, self.x1 - CHAIR_WALL, self.y1 - CHAIR_WALL
+        )
         hw = door.width / 2 + 0.4
         if door_side == "S":
             self.door_zone = box(door.x - hw, self.y0, door.x + hw, self.y0 + DOOR_DEPTH)
@@ -129,7 +138,9 @@ class _RoomBuilder:
         return all(math.hypot(x - cx, y - cy) >= CHAIR_SPACING for _, cx, cy, _ in self.chairs)
 
     @staticmethod
-    def chair_slots(poly: Polygon, sides: list[str], per_side: dict[str, int]) -> list[tuple[float, float, float]]:
+    def chair_slots(
+        poly: Polygon, sides: list[str], per_side: dict[str, int]
+    ) -> list[tuple[float, float, float]]:
         """Chair poses (x, y, yaw facing the table) along the given sides of an axis-aligned table."""
         x0, y0, x1, y1 = poly.bounds
         out = []
@@ -148,8 +159,20 @@ class _RoomBuilder:
         return out
 
     # --- furniture
-    def add_table(self, tid: str, kind: str, length: float, depth: float, height: float, *, wall: bool,
-                  used: bool = True, n_chairs: int = 0, min_chairs: int = 0, tries: int = 30) -> bool:
+    def add_table(
+        self,
+        tid: str,
+        kind: str,
+        length: float,
+        depth: float,
+        height: float,
+        *,
+        wall: bool,
+        used: bool = True,
+        n_chairs: int = 0,
+        min_chairs: int = 0,
+        tries: int = 30,
+    ) -> bool:
         opposite = {"N": "S", "S": "N", "E": "W", "W": "E"}
         for _ in range(tries):
             if wall:
@@ -174,20 +197,24 @@ class _RoomBuilder:
                 per_side = {longs[0]: k, longs[1]: k, ends[0]: 1, ends[1]: 1}
             if not self._fits(poly, is_table=True):
                 continue
-            table = Table(tid, self.name, kind, [(x, y) for x, y in rect(*poly.bounds)], round(height, 3), used)  # type: ignore[arg-type]
+            table = Table(
+                tid, self.name, kind, [(x, y) for x, y in rect(*poly.bounds)], round(height, 3), used
+            )  # type: ignore[arg-type]
             self.tables.append((poly, table))
             slots = self.chair_slots(poly, order, per_side) if n_chairs else []
             if not wall and slots:
                 # fill long sides alternately first
-                slots = sorted(slots, key=lambda s: (order.index(self._side_of(poly, s)) >= 2,
-                                                     self.rng.random()))
+                slots = sorted(
+                    slots, key=lambda s: (order.index(self._side_of(poly, s)) >= 2, self.rng.random())
+                )
             chosen: list[tuple[str, float, float, float]] = []
             for x, y, yaw in slots:
                 if len(chosen) >= n_chairs:
                     break
                 x, y = round(x, 3), round(y, 3)
-                if self._chair_fits(x, y) and all(math.hypot(x - cx, y - cy) >= CHAIR_SPACING
-                                                  for _, cx, cy, _ in chosen):
+                if self._chair_fits(x, y) and all(
+                    math.hypot(x - cx, y - cy) >= CHAIR_SPACING for _, cx, cy, _ in chosen
+                ):
                     chosen.append((tid, x, y, round(yaw, 6)))
             if len(chosen) < min_chairs:
                 self.tables.pop()
@@ -206,8 +233,17 @@ class _RoomBuilder:
             return "N"
         return "W" if x < x0 else "E"
 
-    def add_surface(self, sid: str, kind: str, length: float, depth: float, height: float, *, wall: bool = True,
-                    tries: int = 20) -> bool:
+    def add_surface(
+        self,
+        sid: str,
+        kind: str,
+        length: float,
+        depth: float,
+        height: float,
+        *,
+        wall: bool = True,
+        tries: int = 20,
+    ) -> bool:
         for _ in range(tries):
             if wall:
                 cand = self._against_wall(length, depth)
@@ -216,8 +252,18 @@ class _RoomBuilder:
                 poly = self._free(length, depth, margin=0.8)
             if poly is None or not self._fits(poly, is_table=False):
                 continue
-            self.surfaces.append((poly, Surface(sid, self.name, kind, [(x, y) for x, y in rect(*poly.bounds)],  # type: ignore[arg-type]
-                                                round(height, 3))))
+            self.surfaces.append(
+                (
+                    poly,
+                    Surface(
+                        sid,
+                        self.name,
+                        kind,
+                        [(x, y) for x, y in rect(*poly.bounds)],  # type: ignore[arg-type]
+                        round(height, 3),
+                    ),
+                )
+            )
             return True
         return False
 
@@ -275,75 +321,171 @@ def _furnish(b: _RoomBuilder, counters: dict[str, int]) -> bool:
         placed = 0
         for _ in range(target):
             two = rng.random() < 0.15
-            if b.add_table(nid("desk"), "desk", _q(rng.uniform(1.2, 1.6)), _q(rng.uniform(0.6, 0.8)),
-                           rng.uniform(0.7, 0.76), wall=True, n_chairs=2 if two else 1, min_chairs=1):
+            if b.add_table(
+                nid("desk"),
+                "desk",
+                _q(rng.uniform(1.2, 1.6)),
+                _q(rng.uniform(0.6, 0.8)),
+                rng.uniform(0.7, 0.76),
+                wall=True,
+                n_chairs=2 if two else 1,
+                min_chairs=1,
+            ):
                 placed += 1
         if placed == 0:
             return False
         if not b.choose_waypoint():
             return False
         if rng.random() < 0.3:
-            b.add_table(nid("storage"), "storage", _q(rng.uniform(1.0, 1.6)), _q(rng.uniform(0.5, 0.8)),
-                        rng.uniform(0.7, 0.95), wall=True, used=False)
+            b.add_table(
+                nid("storage"),
+                "storage",
+                _q(rng.uniform(1.0, 1.6)),
+                _q(rng.uniform(0.5, 0.8)),
+                rng.uniform(0.7, 0.95),
+                wall=True,
+                used=False,
+            )
         if rng.random() < 0.5:
-            b.add_surface(nid("cabinet"), "cabinet", _q(rng.uniform(0.6, 1.2)), _q(rng.uniform(0.4, 0.6)),
-                          rng.uniform(0.65, 1.05))
+            b.add_surface(
+                nid("cabinet"),
+                "cabinet",
+                _q(rng.uniform(0.6, 1.2)),
+                _q(rng.uniform(0.4, 0.6)),
+                rng.uniform(0.65, 1.05),
+            )
         if rng.random() < 0.4:
-            b.add_surface(nid("shelf"), "shelf", _q(rng.uniform(0.8, 1.6)), _q(rng.uniform(0.3, 0.45)),
-                          rng.uniform(1.3, 2.0))
+            b.add_surface(
+                nid("shelf"),
+                "shelf",
+                _q(rng.uniform(0.8, 1.6)),
+                _q(rng.uniform(0.3, 0.45)),
+                rng.uniform(1.3, 2.0),
+            )
         if rng.random() < 0.1:
-            b.add_surface(nid("safebox"), "safebox", _q(rng.uniform(0.5, 0.8)), _q(rng.uniform(0.5, 0.7)),
-                          rng.uniform(0.65, 1.0))
+            b.add_surface(
+                nid("safebox"),
+                "safebox",
+                _q(rng.uniform(0.5, 0.8)),
+                _q(rng.uniform(0.5, 0.7)),
+                rng.uniform(0.65, 1.0),
+            )
     elif b.kind == "meeting":
         long_dim = max(b.x1 - b.x0, b.y1 - b.y0)
         top = min(3.2, long_dim - 2.4)
         if top < 1.2:
             return False
-        if not b.add_table(nid("table"), "meeting", _q(rng.uniform(min(1.6, top), top)), _q(rng.uniform(0.9, 1.3)),
-                           rng.uniform(0.72, 0.76), wall=False, n_chairs=int(rng.integers(3, 7)), min_chairs=2,
-                           tries=40):
+        if not b.add_table(
+            nid("table"),
+            "meeting",
+            _q(rng.uniform(min(1.6, top), top)),
+            _q(rng.uniform(0.9, 1.3)),
+            rng.uniform(0.72, 0.76),
+            wall=False,
+            n_chairs=int(rng.integers(3, 7)),
+            min_chairs=2,
+            tries=40,
+        ):
             return False
         if not b.choose_waypoint():
             return False
         if rng.random() < 0.5:
-            b.add_surface(nid("safebox"), "safebox", _q(rng.uniform(0.5, 0.8)), _q(rng.uniform(0.5, 0.7)),
-                          rng.uniform(0.65, 1.0))
+            b.add_surface(
+                nid("safebox"),
+                "safebox",
+                _q(rng.uniform(0.5, 0.8)),
+                _q(rng.uniform(0.5, 0.7)),
+                rng.uniform(0.65, 1.0),
+            )
         if rng.random() < 0.3:
-            b.add_surface(nid("coffee"), "coffee_table", _q(rng.uniform(0.6, 1.0)), _q(rng.uniform(0.4, 0.6)),
-                          rng.uniform(0.35, 0.5), wall=False)
+            b.add_surface(
+                nid("coffee"),
+                "coffee_table",
+                _q(rng.uniform(0.6, 1.0)),
+                _q(rng.uniform(0.4, 0.6)),
+                rng.uniform(0.35, 0.5),
+                wall=False,
+            )
         if rng.random() < 0.3:
-            b.add_surface(nid("shelf"), "shelf", _q(rng.uniform(0.8, 1.6)), _q(rng.uniform(0.3, 0.45)),
-                          rng.uniform(1.3, 2.0))
+            b.add_surface(
+                nid("shelf"),
+                "shelf",
+                _q(rng.uniform(0.8, 1.6)),
+                _q(rng.uniform(0.3, 0.45)),
+                rng.uniform(1.3, 2.0),
+            )
     elif b.kind == "kitchen":
         wall_len = min(b.x1 - b.x0, b.y1 - b.y0) - 2 * WALL_GAP
-        if not b.add_table(nid("counter"), "counter", _q(rng.uniform(min(1.8, wall_len), min(4.0, wall_len))),
-                           0.6, rng.uniform(0.88, 0.95), wall=True, tries=40):
+        if not b.add_table(
+            nid("counter"),
+            "counter",
+            _q(rng.uniform(min(1.8, wall_len), min(4.0, wall_len))),
+            0.6,
+            rng.uniform(0.88, 0.95),
+            wall=True,
+            tries=40,
+        ):
             return False
         for _ in range(int(rng.integers(1, 3))):
             side = _q(rng.uniform(0.8, 1.2))
-            b.add_table(nid("table"), "kitchen_table", side, _q(rng.uniform(0.7, side)), rng.uniform(0.72, 0.76),
-                        wall=False, n_chairs=int(rng.integers(2, 5)), min_chairs=1)
+            b.add_table(
+                nid("table"),
+                "kitchen_table",
+                side,
+                _q(rng.uniform(0.7, side)),
+                rng.uniform(0.72, 0.76),
+                wall=False,
+                n_chairs=int(rng.integers(2, 5)),
+                min_chairs=1,
+            )
         if not b.choose_waypoint():
             return False
         if rng.random() < 0.4:
             tall = rng.random() < 0.5
-            b.add_surface(nid("cabinet"), "shelf" if tall else "cabinet", _q(rng.uniform(0.6, 1.2)),
-                          _q(rng.uniform(0.4, 0.6)), rng.uniform(1.4, 2.0) if tall else rng.uniform(0.8, 0.95))
+            b.add_surface(
+                nid("cabinet"),
+                "shelf" if tall else "cabinet",
+                _q(rng.uniform(0.6, 1.2)),
+                _q(rng.uniform(0.4, 0.6)),
+                rng.uniform(1.4, 2.0) if tall else rng.uniform(0.8, 0.95),
+            )
     elif b.kind == "storage":
         if not b.choose_waypoint():
             return False
         for _ in range(int(rng.integers(1, 4))):
-            b.add_table(nid("table"), "storage", _q(rng.uniform(1.0, 1.8)), _q(rng.uniform(0.5, 0.9)),
-                        rng.uniform(0.7, 0.95), wall=True, used=False)
+            b.add_table(
+                nid("table"),
+                "storage",
+                _q(rng.uniform(1.0, 1.8)),
+                _q(rng.uniform(0.5, 0.9)),
+                rng.uniform(0.7, 0.95),
+                wall=True,
+                used=False,
+            )
         for _ in range(int(rng.integers(1, 3))):
-            b.add_surface(nid("shelf"), "shelf", _q(rng.uniform(0.8, 1.6)), _q(rng.uniform(0.3, 0.5)),
-                          rng.uniform(1.3, 2.0))
+            b.add_surface(
+                nid("shelf"),
+                "shelf",
+                _q(rng.uniform(0.8, 1.6)),
+                _q(rng.uniform(0.3, 0.5)),
+                rng.uniform(1.3, 2.0),
+            )
         if rng.random() < 0.4:
-            b.add_surface(nid("safebox"), "safebox", _q(rng.uniform(0.5, 0.8)), _q(rng.uniform(0.5, 0.7)),
-                          rng.uniform(0.65, 1.0))
+            b.add_surface(
+                nid("safebox"),
+                "safebox",
+                _q(rng.uniform(0.5, 0.8)),
+                _q(rng.uniform(0.5, 0.7)),
+                rng.uniform(0.65, 1.0),
+            )
         if rng.random() < 0.4:
-            b.add_surface(nid("cabinet"), "cabinet", _q(rng.uniform(0.6, 1.2)), _q(rng.uniform(0.4, 0.6)),
-                          rng.uniform(0.65, 1.05))
+            b.add_surface(
+                nid("cabinet"),
+                "cabinet",
+                _q(rng.uniform(0.6, 1.2)),
+                _q(rng.uniform(0.4, 0.6)),
+                rng.uniform(0.65, 1.05),
+            )
     return True
 
 
@@ -356,20 +498,33 @@ def _people(rng: np.random.Generator, tables: list[Table], chairs: list[Chair]) 
             continue
         arrive = _q(rng.uniform(7.75, 9.5), 0.05)
         leave = _q(rng.uniform(16.5, 18.5), 0.05)
-        breaks = [(_q(rng.uniform(9.75, 10.75)), _q(rng.uniform(0.15, 0.3))),
-                  (_q(rng.uniform(11.5, 12.75)), _q(rng.uniform(0.4, 0.75)))]
+        breaks = [
+            (_q(rng.uniform(9.75, 10.75)), _q(rng.uniform(0.15, 0.3))),
+            (_q(rng.uniform(11.5, 12.75)), _q(rng.uniform(0.4, 0.75))),
+        ]
         if rng.random() < 0.6:
             breaks.append((_q(rng.uniform(14.5, 15.75)), _q(rng.uniform(0.15, 0.25))))
         workdays = [0, 1, 2, 3, 4]
         if rng.random() < 0.15:
             workdays.remove(int(rng.integers(0, 5)))
-        people.append(Person(f"p{len(people) + 1:02d}", t.id, mine[0].id, arrive, leave, breaks, workdays,
-                             round(float(rng.uniform(0.04, 0.12)), 3)))
+        people.append(
+            Person(
+                f"p{len(people) + 1:02d}",
+                t.id,
+                mine[0].id,
+                arrive,
+                leave,
+                breaks,
+                workdays,
+                round(float(rng.uniform(0.04, 0.12)), 3),
+            )
+        )
     return people
 
 
-def _meetings(rng: np.random.Generator, tables: list[Table], chairs: list[Chair],
-              people: list[Person]) -> list[Meeting]:
+def _meetings(
+    rng: np.random.Generator, tables: list[Table], chairs: list[Chair], people: list[Person]
+) -> list[Meeting]:
     out: list[Meeting] = []
     if len(people) < 2:
         return out
@@ -383,7 +538,9 @@ def _meetings(rng: np.random.Generator, tables: list[Table], chairs: list[Chair]
             start = float(rng.choice([9.5, 10.0, 10.5, 11.0, 13.0, 13.5, 14.0, 14.5, 15.0]))
             size = int(rng.integers(2, min(seats, len(ids)) + 1))
             att = sorted(str(a) for a in rng.choice(ids, size=size, replace=False))
-            out.append(Meeting(f"{t.id}_m{k + 1}", t.id, days, start, float(rng.choice([0.5, 1.0, 1.5])), att))
+            out.append(
+                Meeting(f"{t.id}_m{k + 1}", t.id, days, start, float(rng.choice([0.5, 1.0, 1.5])), att)
+            )
     return out
 
 
@@ -392,12 +549,18 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
     kinds = _kinds(rng, n)
     cw = _q(rng.uniform(1.8, 2.6), 0.1)
     n_north = n // 2 + (int(rng.random() < 0.5) if n % 2 else 0)
-    sizes = {"office": (4.0, 8.0, 4.0, 6.5), "meeting": (4.5, 7.5, 4.0, 6.5),
-             "kitchen": (4.0, 7.0, 4.0, 6.0), "storage": (3.0, 5.0, 3.5, 5.5)}
+    sizes = {
+        "office": (4.0, 8.0, 4.0, 6.5),
+        "meeting": (4.5, 7.5, 4.0, 6.5),
+        "kitchen": (4.0, 7.0, 4.0, 6.0),
+        "storage": (3.0, 5.0, 3.5, 5.5),
+    }
     rows: list[list[tuple[str, float, float]]] = [[], []]
     for i, k in enumerate(kinds):
         wlo, whi, dlo, dhi = sizes[k]
-        rows[0 if i < n_north else 1].append((k, _q(rng.uniform(wlo, whi), 0.1), _q(rng.uniform(dlo, dhi), 0.1)))
+        rows[0 if i < n_north else 1].append(
+            (k, _q(rng.uniform(wlo, whi), 0.1), _q(rng.uniform(dlo, dhi), 0.1))
+        )
     south_off = _q(rng.uniform(0.0, 1.5), 0.1)
     ends = [sum(w for _, w, _ in rows[0]), south_off + sum(w for _, w, _ in rows[1])]
     length = _q(max(ends) + rng.uniform(0.0, 1.5), 0.1)
@@ -431,19 +594,38 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
             return None
     tables = [t for b in builders for _, t in b.tables]
     surfaces = [s for b in builders for _, s in b.surfaces]
-    chairs = [Chair(f"chair{i + 1:02d}", tid, x, y, yaw)
-              for i, (tid, x, y, yaw) in enumerate(c for b in builders for c in b.chairs)]
+    chairs = [
+        Chair(f"chair{i + 1:02d}", tid, x, y, yaw)
+        for i, (tid, x, y, yaw) in enumerate(c for b in builders for c in b.chairs)
+    ]
     people = _people(rng, tables, chairs)
     meetings = _meetings(rng, tables, chairs, people)
-    waypoints = [Waypoint(f"WayPoint{i + 1}", b.name, *b.waypoint) for i, b in enumerate(builders)
-                 if b.waypoint is not None]
+    waypoints = [
+        Waypoint(f"WayPoint{i + 1}", b.name, *b.waypoint)
+        for i, b in enumerate(builders)
+        if b.waypoint is not None
+    ]
     k = max(1, int(round(length / 9.0)))
     for j in range(k):
-        waypoints.append(Waypoint(f"WayPoint{len(waypoints) + 1}", "Corridor", _q((j + 0.5) * length / k),
-                                  round(oy + cw / 2, 3)))
-    world = World(name=f"random:{seed}", rooms=rooms, walls=walls_from_rooms(rooms, doors), tables=tables,
-                  surfaces=surfaces, chairs=chairs, people=people, waypoints=waypoints, seed=int(seed),
-                  doors=doors, meetings=meetings, patrol_sweeps_per_day=None)
+        waypoints.append(
+            Waypoint(
+                f"WayPoint{len(waypoints) + 1}", "Corridor", _q((j + 0.5) * length / k), round(oy + cw / 2, 3)
+            )
+        )
+    world = World(
+        name=f"random:{seed}",
+        rooms=rooms,
+        walls=walls_from_rooms(rooms, doors),
+        tables=tables,
+        surfaces=surfaces,
+        chairs=chairs,
+        people=people,
+        waypoints=waypoints,
+        seed=int(seed),
+        doors=doors,
+        meetings=meetings,
+        patrol_sweeps_per_day=None,
+    )
     return world_from_dict(world_to_dict(world), source=f"random:{seed}")
 
 
@@ -470,8 +652,9 @@ def layout_problems(world: World) -> list[str]:
 
     problems: list[str] = []
     rooms = {r.name: Polygon(r.polygon) for r in world.rooms}
-    items = [(t.id, Polygon(t.polygon), t.room, True) for t in world.tables] + \
-            [(s.id, Polygon(s.polygon), s.room, False) for s in world.surfaces]
+    items = [(t.id, Polygon(t.polygon), t.room, True) for t in world.tables] + [
+        (s.id, Polygon(s.polygon), s.room, False) for s in world.surfaces
+    ]
     for iid, poly, room, _ in items:
         if not rooms[room].buffer(-0.15).contains(poly):
             problems.append(f"{iid}: not inside {room} at 0.1 m from its walls")
@@ -491,7 +674,7 @@ def layout_problems(world: World) -> list[str]:
         if ctx.table_poly[c.table].distance(Point(c.x, c.y)) > CHAIR_TABLE_MAX:
             problems.append(f"{c.id}: farther than {CHAIR_TABLE_MAX} m from its table")
     for i, a in enumerate(world.chairs):
-        for b in world.chairs[i + 1:]:
+        for b in world.chairs[i + 1 :]:
             if math.hypot(a.x - b.x, a.y - b.y) < CHAIR_MIN_GAP:
                 problems.append(f"chairs {a.id} and {b.id} overlap")
     furniture = shapely.union_all([p for _, p, _, _ in items]) if items else Polygon()
@@ -509,7 +692,7 @@ def layout_problems(world: World) -> list[str]:
         m = occupancy_map(world, 0.05)
         blocked = m.data != 0
         rad = int(math.ceil((ROBOT_RADIUS - 0.05) / m.resolution))
-        yy, xx = np.mgrid[-rad:rad + 1, -rad:rad + 1]
+        yy, xx = np.mgrid[-rad : rad + 1, -rad : rad + 1]
         grown = ndimage.binary_dilation(blocked, structure=(xx * xx + yy * yy) <= rad * rad)
         labels, _ = ndimage.label(~grown)
         ids = set()

@@ -60,6 +60,8 @@ def _single_blas():
         return _CONTROLLER.limit(limits=1, user_api="blas")
     except Exception:  # pragma: no cover - threadpoolctl missing or unusable
         return contextlib.nullcontext()
+
+
 DYNAMIC_KINDS = ("chair", "person")
 
 
@@ -137,12 +139,19 @@ def make_lighting(seed: int, t: float) -> Lighting:
     el = rng.uniform(np.radians(10), np.radians(40))
     az = rng.uniform(-np.pi, np.pi)
     dirs.append([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    cols.append((np.array([1.0, 0.97, 0.9]) * rng.uniform(0.5, 1.0)) if not night else warm * rng.uniform(0.0, 0.1))
+    cols.append(
+        (np.array([1.0, 0.97, 0.9]) * rng.uniform(0.5, 1.0)) if not night else warm * rng.uniform(0.0, 0.1)
+    )
     ambient = (np.array([0.9, 0.95, 1.0]) if not night else warm) * rng.uniform(0.18, 0.35)
     d = np.asarray(dirs)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return Lighting(ambient.astype(np.float32), d.astype(np.float32), np.asarray(cols, np.float32),
-                    float(rng.uniform(0.8, 1.25) * (0.8 if night else 1.0)), night)
+    return Lighting(
+        ambient.astype(np.float32),
+        d.astype(np.float32),
+        np.asarray(cols, np.float32),
+        float(rng.uniform(0.8, 1.25) * (0.8 if night else 1.0)),
+        night,
+    )
 
 
 class _Merged:
@@ -151,15 +160,21 @@ class _Merged:
     def __init__(self, meshes: list[Mesh], first_instance: int) -> None:
         self.meshes = meshes
         n_v = [len(m.vertices) for m in meshes]
-        offs = np.concatenate([[0], np.cumsum(n_v)[:-1]]).astype(np.int64) if meshes else np.zeros(0, np.int64)
+        offs = (
+            np.concatenate([[0], np.cumsum(n_v)[:-1]]).astype(np.int64) if meshes else np.zeros(0, np.int64)
+        )
         if meshes:
-            self.vertices = np.ascontiguousarray(np.concatenate([m.vertices for m in meshes]), dtype=np.float32)
+            self.vertices = np.ascontiguousarray(
+                np.concatenate([m.vertices for m in meshes]), dtype=np.float32
+            )
             self.triangles = np.ascontiguousarray(
-                np.concatenate([m.triangles + o for m, o in zip(meshes, offs)]), dtype=np.uint32)
+                np.concatenate([m.triangles + o for m, o in zip(meshes, offs)]), dtype=np.uint32
+            )
             self.colors = np.concatenate([m.colors for m in meshes]).astype(np.float32)
             self.texture = np.concatenate([m.texture for m in meshes]).astype(np.float32)
             self.instance = np.concatenate(
-                [np.full(m.n_triangles, first_instance + i, np.int32) for i, m in enumerate(meshes)])
+                [np.full(m.n_triangles, first_instance + i, np.int32) for i, m in enumerate(meshes)]
+            )
         else:
             self.vertices = np.zeros((0, 3), np.float32)
             self.triangles = np.zeros((0, 3), np.uint32)
@@ -174,8 +189,17 @@ class _Merged:
 class OfficeRenderer:
     """Renders RGB-D frames of a world in a given dynamic state (chairs and people)."""
 
-    def __init__(self, world: World, intrinsics: CameraIntrinsics, *, seed: int = 0, clutter: bool = True,
-                 depth_model: DepthModel | None = None, nthreads: int = 1, stride: int = 2) -> None:
+    def __init__(
+        self,
+        world: World,
+        intrinsics: CameraIntrinsics,
+        *,
+        seed: int = 0,
+        clutter: bool = True,
+        depth_model: DepthModel | None = None,
+        nthreads: int = 1,
+        stride: int = 2,
+    ) -> None:
         self.world = world
         self.intrinsics = intrinsics
         self.seed = int(seed)
@@ -191,7 +215,7 @@ class OfficeRenderer:
         # per-instance texture phase, sized lazily
         grid = intrinsics.ray_directions().astype(np.float32)
         self._rays_opt = grid.reshape(-1, 3)
-        yy, xx = np.ogrid[-1:1:complex(0, intrinsics.height), -1:1:complex(0, intrinsics.width)]
+        yy, xx = np.ogrid[-1 : 1 : complex(0, intrinsics.height), -1 : 1 : complex(0, intrinsics.width)]
         self._vignette = (1.0 - 0.18 * (xx * xx + yy * yy)).astype(np.float32)
         st = self.stride
         self._half = np.array([[1.0 / st, 0.0, 0.0], [0.0, 1.0 / st, 0.0]])
@@ -222,7 +246,9 @@ class OfficeRenderer:
         sc = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
         sc.add_triangles(o3d.core.Tensor(self._static.vertices), o3d.core.Tensor(self._static.triangles))
         if len(self._dynamic):
-            sc.add_triangles(o3d.core.Tensor(self._dynamic.vertices), o3d.core.Tensor(self._dynamic.triangles))
+            sc.add_triangles(
+                o3d.core.Tensor(self._dynamic.vertices), o3d.core.Tensor(self._dynamic.triangles)
+            )
         self._scene = sc
         self._tri_color = np.concatenate([self._static.colors, self._dynamic.colors])
         self._tri_tex = np.concatenate([self._static.texture, self._dynamic.texture])
@@ -247,8 +273,18 @@ class OfficeRenderer:
             if p.posture == "sitting" and p.chair in chairs:
                 c = chairs[p.chair]
                 x, y, yaw, seat_h = c.x, c.y, c.yaw, styles[c.id].seat_height
-            meshes.append(person_mesh(p.id, x, y, yaw, p.posture, look, seat_height=seat_h,
-                                      activity=getattr(p, "activity", "") or ""))
+            meshes.append(
+                person_mesh(
+                    p.id,
+                    x,
+                    y,
+                    yaw,
+                    p.posture,
+                    look,
+                    seat_height=seat_h,
+                    activity=getattr(p, "activity", "") or "",
+                )
+            )
         return meshes
 
     def set_state(self, state) -> None:
@@ -274,8 +310,9 @@ class OfficeRenderer:
         o = np.asarray(T_map_camera[:3, 3], np.float32)
         return np.concatenate([np.broadcast_to(o, (len(rays_opt), 3)), rays_opt @ R.T], axis=1)
 
-    def _features(self, t_hit: np.ndarray, gid: np.ndarray, pid: np.ndarray, nrm: np.ndarray,
-                  rays: np.ndarray) -> dict[str, np.ndarray]:
+    def _features(
+        self, t_hit: np.ndarray, gid: np.ndarray, pid: np.ndarray, nrm: np.ndarray, rays: np.ndarray
+    ) -> dict[str, np.ndarray]:
         """Per-hit quantities: linear colour (N, 3) with texture, inverse depth (0 = miss), cosine of
         incidence, instance (-1 = miss), dark-material flag, camera-facing normal (map frame) and
         plane distance n·(p - o)."""
@@ -293,21 +330,34 @@ class OfficeRenderer:
         proj = pts @ self._tex_w.T
         ph = np.take(self._phase, inst & 4095)
         texa = np.take(self._tri_tex, tri, axis=0)
-        tex = (1.0 + texa[:, 0] * (np.sin(proj[:, 0] + ph) * np.sin(proj[:, 1]))
-               + texa[:, 1] * np.sin(proj[:, 2] + ph))
+        tex = (
+            1.0
+            + texa[:, 0] * (np.sin(proj[:, 0] + ph) * np.sin(proj[:, 1]))
+            + texa[:, 1] * np.sin(proj[:, 2] + ph)
+        )
         lin = np.take(self._tri_color, tri, axis=0) * lam * tex[:, None]
         lin[~valid] = 0.02
         with np.errstate(divide="ignore"):
             invz = np.where(valid & (tt > 0), 1.0 / tt, 0.0).astype(np.float32)
         norm_d = np.sqrt(np.einsum("ij,ij->i", d, d))
-        return {"lin": lin.astype(np.float32), "invz": invz, "cos": (adn / norm_d).astype(np.float32),
-                "inst": inst, "dark": np.take(self._tri_dark, tri) & valid,
-                "normal": nrm, "plane": (tt * adn).astype(np.float32)}
+        return {
+            "lin": lin.astype(np.float32),
+            "invz": invz,
+            "cos": (adn / norm_d).astype(np.float32),
+            "inst": inst,
+            "dark": np.take(self._tri_dark, tri) & valid,
+            "normal": nrm,
+            "plane": (tt * adn).astype(np.float32),
+        }
 
     def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, ...]:
         hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
-        return (hit["t_hit"].numpy(), hit["geometry_ids"].numpy(), hit["primitive_ids"].numpy(),
-                hit["primitive_normals"].numpy())
+        return (
+            hit["t_hit"].numpy(),
+            hit["geometry_ids"].numpy(),
+            hit["primitive_ids"].numpy(),
+            hit["primitive_normals"].numpy(),
+        )
 
     def _up_nearest(self, a: np.ndarray) -> np.ndarray:
         H, W = self.intrinsics.height, self.intrinsics.width
@@ -319,11 +369,17 @@ class OfficeRenderer:
     def _up_linear(self, a: np.ndarray) -> np.ndarray:
         """Bilinear upsampling with the samples on the even full-resolution pixels."""
         H, W = self.intrinsics.height, self.intrinsics.width
-        return cv2.warpAffine(a, self._half, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpAffine(
+            a,
+            self._half,
+            (W, H),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
 
-    def render(self, T_map_camera: np.ndarray, *, rng: np.random.Generator | None = None,
-               noise: bool = True) -> RenderResult:
+    def render(
+        self, T_map_camera: np.ndarray, *, rng: np.random.Generator | None = None, noise: bool = True
+    ) -> RenderResult:
         """Render colour, depth and instances from the camera optical-frame pose ``T_map_camera``.
 
         Rays are cast on every ``stride``-th pixel (both directions). A cell whose four corner
@@ -399,10 +455,20 @@ class OfficeRenderer:
             m = self.depth_model
             depth = np.where((z >= m.min_range) & (z <= m.max_range), z, np.nan).astype(np.float32)
         t5 = time.perf_counter()
-        return RenderResult(color=color, depth=depth, instance=inst, labels=dict(self.labels),
-                            T_map_camera=T.copy(), true_depth=z,
-                            timings={"raycast": (t1 - t0) + (t3 - t2), "shading": (t2 - t1) + (t4 - t3),
-                                     "noise": t5 - t4, "edge_rays": float(len(vv))})
+        return RenderResult(
+            color=color,
+            depth=depth,
+            instance=inst,
+            labels=dict(self.labels),
+            T_map_camera=T.copy(),
+            true_depth=z,
+            timings={
+                "raycast": (t1 - t0) + (t3 - t2),
+                "shading": (t2 - t1) + (t4 - t3),
+                "noise": t5 - t4,
+                "edge_rays": float(len(vv)),
+            },
+        )
 
     def _auto_gain(self, lin_lo: np.ndarray) -> float:
         """Auto-exposure: bring the mean sRGB-ish brightness to about mid grey (clipped gain)."""
@@ -410,8 +476,9 @@ class OfficeRenderer:
         return float(np.clip(0.16 / max(float(lum), 1e-4), 0.6, 4.0))
 
     @staticmethod
-    def _lowfreq(rng: np.random.Generator, shape: tuple[int, int], cells: int = 12,
-                 cubic: bool = True) -> np.ndarray:
+    def _lowfreq(
+        rng: np.random.Generator, shape: tuple[int, int], cells: int = 12, cubic: bool = True
+    ) -> np.ndarray:
         """Smooth unit-variance-ish noise: a (cells·H/W × cells) Gaussian grid, upsampled."""
         H, W = shape
         gh = max(2, int(round(cells * H / W)))
@@ -433,8 +500,14 @@ class OfficeRenderer:
         # the few values a noise draw pushes below 0 - at most 4 DN - instead of clipping them)
         return cv2.convertScaleAbs(out, alpha=255.0, beta=0.5 - 127.5 * sigma)
 
-    def _depth_noise(self, z: np.ndarray, cos_inc: np.ndarray, dark: np.ndarray, valid: np.ndarray,
-                     rng: np.random.Generator) -> np.ndarray:
+    def _depth_noise(
+        self,
+        z: np.ndarray,
+        cos_inc: np.ndarray,
+        dark: np.ndarray,
+        valid: np.ndarray,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
         """Ideal depth (inf = no hit) → structured-light depth (NaN = no reading)."""
         m = self.depth_model
         H, W = z.shape
@@ -463,8 +536,14 @@ class OfficeRenderer:
 
     # ------------------------------------------------------------------------------- boxes
 
-    def boxes(self, result: RenderResult, min_pixels: int = 50, *, occlusion: bool = False,
-              kinds: tuple[str, ...] = DYNAMIC_KINDS) -> list[dict]:
+    def boxes(
+        self,
+        result: RenderResult,
+        min_pixels: int = 50,
+        *,
+        occlusion: bool = False,
+        kinds: tuple[str, ...] = DYNAMIC_KINDS,
+    ) -> list[dict]:
         """Image boxes of the chair and person instances visible in ``result``.
 
         Each entry: kind, id, instance, box [u0, v0, u1, v1] (inclusive pixel bounds of the visible
@@ -484,9 +563,13 @@ class OfficeRenderer:
             sl = slices[inst]
             if sl is None:
                 continue
-            ent = {"kind": kind, "id": oid, "instance": int(inst),
-                   "box": [int(sl[1].start), int(sl[0].start), int(sl[1].stop - 1), int(sl[0].stop - 1)],
-                   "visible_pixels": n}
+            ent = {
+                "kind": kind,
+                "id": oid,
+                "instance": int(inst),
+                "box": [int(sl[1].start), int(sl[0].start), int(sl[1].stop - 1), int(sl[0].stop - 1)],
+                "visible_pixels": n,
+            }
             if occlusion:
                 alone = self.alone_pixels(inst, result.T_map_camera)
                 ent["alone_pixels"] = alone
@@ -514,8 +597,10 @@ class OfficeRenderer:
         d = np.stack([(us - K.cx) / K.fx, (vs - K.cy) / K.fy, np.ones_like(us, dtype=np.float64)], -1)
         rays = self._rays(T_map_camera, d.reshape(-1, 3).astype(np.float32))
         sc = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
-        sc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                         o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+        sc.add_triangles(
+            o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+            o3d.core.Tensor(mesh.triangles.astype(np.uint32)),
+        )
         hit = sc.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
         n = int(np.count_nonzero(np.isfinite(hit["t_hit"].numpy())))
         return n * stride * stride

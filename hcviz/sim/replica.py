@@ -54,8 +54,13 @@ def replica_world() -> World:
     tables: list[Table] = []
     chairs: list[Chair] = []
 
-    def desk(tid: str, room: str, poly: list[tuple[float, float]], chair_xy_yaw: tuple[float, float, float],
-             height: float = 0.72) -> None:
+    def desk(
+        tid: str,
+        room: str,
+        poly: list[tuple[float, float]],
+        chair_xy_yaw: tuple[float, float, float],
+        height: float = 0.72,
+    ) -> None:
         tables.append(Table(tid, room, "desk", poly, height))
         x, y, yaw = chair_xy_yaw
         chairs.append(Chair(f"chair{len(chairs) + 1:02d}", tid, x, y, yaw))
@@ -81,8 +86,11 @@ def replica_world() -> World:
     tables.append(Table("kitchen_counter", "Kitchen", "counter", rect(16.5, 12.2, 20.5, 12.8), 0.9))
     tables.append(Table("kitchen_table1", "Kitchen", "kitchen_table", rect(17.0, 8.8, 18.2, 10.0), 0.75))
     tables.append(Table("kitchen_table2", "Kitchen", "kitchen_table", rect(19.8, 8.8, 20.8, 9.8), 0.75))
-    for tid, x, y, yaw in (("kitchen_table1", 17.6, 8.35, NORTH), ("kitchen_table1", 17.6, 10.45, SOUTH),
-                           ("kitchen_table2", 20.3, 8.35, NORTH)):
+    for tid, x, y, yaw in (
+        ("kitchen_table1", 17.6, 8.35, NORTH),
+        ("kitchen_table1", 17.6, 10.45, SOUTH),
+        ("kitchen_table2", 20.3, 8.35, NORTH),
+    ):
         chairs.append(Chair(f"chair{len(chairs) + 1:02d}", tid, x, y, yaw))
 
     surfaces = [
@@ -100,8 +108,11 @@ def replica_world() -> World:
         breaks = [(10.0 + 0.25 * (i % 4), 0.2), (lu, 0.5)]
         if i % 3 != 2:
             breaks.append((14.75 + 0.25 * (i % 3), 0.2))
-        people.append(Person(f"p{i + 1:02d}", t.id, chair, a, lv, breaks,
-                             [0, 1, 2, 3, 4] if i != 6 else [0, 1, 2, 3], 0.08))
+        people.append(
+            Person(
+                f"p{i + 1:02d}", t.id, chair, a, lv, breaks, [0, 1, 2, 3, 4] if i != 6 else [0, 1, 2, 3], 0.08
+            )
+        )
     meetings = [
         Meeting("standup", "meeting_table", [0, 1, 2, 3, 4], 9.5, 0.25, ["p01", "p02", "p06", "p07"]),
         Meeting("office1_weekly", "meeting_table", [0], 10.5, 1.0, ["p01", "p03", "p04", "p05"]),
@@ -117,7 +128,18 @@ def replica_world() -> World:
         Waypoint("WayPoint5", "Corridor", 5.0, 6.0),
         Waypoint("WayPoint6", "Corridor", 15.0, 6.0),
     ]
-    world = World(name="replica", rooms=rooms, walls=walls_from_rooms(rooms, doors), tables=tables,
-                  surfaces=surfaces, chairs=chairs, people=people, waypoints=waypoints, seed=0, doors=doors,
-                  meetings=meetings, patrol_sweeps_per_day=24)
+    world = World(
+        name="replica",
+        rooms=rooms,
+        walls=walls_from_rooms(rooms, doors),
+        tables=tables,
+        surfaces=surfaces,
+        chairs=chairs,
+        people=people,
+        waypoints=waypoints,
+        seed=0,
+        doors=doors,
+        meetings=meetings,
+        patrol_sweeps_per_day=24,
+    )
     return world_from_dict(world_to_dict(world), source="replica")

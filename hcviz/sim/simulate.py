@@ -88,8 +88,9 @@ def planar_pose(x: float, y: float, yaw: float) -> np.ndarray:
     return make_pose(rot_z(yaw), [x, y, 0.0])
 
 
-def robot_poses(robot: RobotModel, seed: int, sweep_id: int, wx: float, wy: float, day: int
-                ) -> tuple[list[float], list[float], np.ndarray]:
+def robot_poses(
+    robot: RobotModel, seed: int, sweep_id: int, wx: float, wy: float, day: int
+) -> tuple[list[float], list[float], np.ndarray]:
     """(true [x, y, yaw], published [x, y, yaw], T_map_odom) of a sweep."""
     r = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(sweep_id), 0xB0B])
     off = r.normal(0.0, robot.placement_sigma, 2)
@@ -97,8 +98,11 @@ def robot_poses(robot: RobotModel, seed: int, sweep_id: int, wx: float, wy: floa
     mag = r.uniform(*robot.loc_error_xy)
     ang = r.uniform(-np.pi, np.pi)
     dyaw = np.radians(r.uniform(*robot.loc_error_yaw_deg)) * (1.0 if r.random() < 0.5 else -1.0)
-    pub = [true[0] + mag * np.cos(ang), true[1] + mag * np.sin(ang), float(np.arctan2(np.sin(true[2] + dyaw),
-                                                                                       np.cos(true[2] + dyaw)))]
+    pub = [
+        true[0] + mag * np.cos(ang),
+        true[1] + mag * np.sin(ang),
+        float(np.arctan2(np.sin(true[2] + dyaw), np.cos(true[2] + dyaw))),
+    ]
     d = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(day), 0x0D0])
     T_map_odom = planar_pose(*(d.normal(0.0, robot.odom_drift_xy, 2)), float(d.normal(0.0, 0.05)))
     return true, pub, T_map_odom
@@ -163,12 +167,14 @@ def _render_sweep(sweep) -> dict[str, Any]:
             if kind == "chair" and n > best.get(oid, (0, 0, None))[1]:
                 best[oid] = (i, n, T_map_cam)
         frames.append((stamp, res.color, res.depth))
-        tfs.append([
-            StampedTransform(MAP_FRAME, ODOM_FRAME, T_map_odom_pub, stamp),
-            StampedTransform(ODOM_FRAME, BASE_FRAME, T_odom_base, stamp),
-            StampedTransform(BASE_FRAME, PAN_FRAME, robot.T_base_pan(pan), stamp),
-            StampedTransform(PAN_FRAME, TILT_FRAME, robot.T_pan_tilt(tilt), stamp),
-        ])
+        tfs.append(
+            [
+                StampedTransform(MAP_FRAME, ODOM_FRAME, T_map_odom_pub, stamp),
+                StampedTransform(ODOM_FRAME, BASE_FRAME, T_odom_base, stamp),
+                StampedTransform(BASE_FRAME, PAN_FRAME, robot.T_base_pan(pan), stamp),
+                StampedTransform(PAN_FRAME, TILT_FRAME, robot.T_pan_tilt(tilt), stamp),
+            ]
+        )
     # occluded fraction of each chair in the frame where it shows most
     inst_of = {oid: inst for inst, (kind, oid) in renderer.labels.items() if kind == "chair"}
     occl: dict[str, float] = {}
@@ -179,18 +185,39 @@ def _render_sweep(sweep) -> dict[str, Any]:
     vis_out["chairs_occluded"] = dict(sorted(occl.items()))
     vis_out["chairs_best_frame"] = {oid: b[0] for oid, b in sorted(best.items())}
     timings["total"] = time.perf_counter() - t0
-    return {"sweep_id": sweep.sweep_id, "state": state, "true_pose": true, "published_pose": pub,
-            "frames": frames, "tfs": tfs, "visibility": vis_out, "timings": timings}
+    return {
+        "sweep_id": sweep.sweep_id,
+        "state": state,
+        "true_pose": true,
+        "published_pose": pub,
+        "frames": frames,
+        "tfs": tfs,
+        "visibility": vis_out,
+        "timings": timings,
+    }
 
 
 # --------------------------------------------------------------------------------------- main
 
 
-def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: str = "complete",
-             width: int = 640, height: int = 480, sweeps_per_day: int | None = None, workers: int = 2,
-             progress: bool = True, max_sweeps: int | None = None, start_date: str = "2026-03-02",
-             color_encoding: str = "jpeg", depth_encoding: str = "raw16", jpeg_quality: int = 90
-             ) -> dict[str, Any]:
+def simulate(
+    world_spec: str,
+    days: int,
+    out: Path,
+    *,
+    seed: int = 0,
+    pattern: str = "complete",
+    width: int = 640,
+    height: int = 480,
+    sweeps_per_day: int | None = None,
+    workers: int = 2,
+    progress: bool = True,
+    max_sweeps: int | None = None,
+    start_date: str = "2026-03-02",
+    color_encoding: str = "jpeg",
+    depth_encoding: str = "raw16",
+    jpeg_quality: int = 90,
+) -> dict[str, Any]:
     """Simulate ``days`` days of patrol in a world and write ``out`` (MCAP) and
     ``out.with_suffix('.truth.json')``. Returns a summary (sweeps, frames, bytes, seconds...)."""
     from tqdm import tqdm
@@ -205,8 +232,9 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
     if width < 16 or height < 12:
         raise ValueError(f"image size {width}x{height} is too small (at least 16x12)")
     world = load_world(world_spec)
-    sweeps = patrol_schedule(world, days, seed, pattern=pattern, sweeps_per_day=sweeps_per_day,
-                             start_date=start_date)
+    sweeps = patrol_schedule(
+        world, days, seed, pattern=pattern, sweeps_per_day=sweeps_per_day, start_date=start_date
+    )
     if max_sweeps is not None:
         sweeps = sweeps[: max(0, int(max_sweeps))]
     if not sweeps:
@@ -222,11 +250,20 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
     bar = tqdm(total=len(sweeps), desc=f"simulate {world.name}", unit="sweep", disable=not progress)
     pool = None
     try:
-        with RecordingWriter(tmp, color_encoding=color_encoding, depth_encoding=depth_encoding,
-                             jpeg_quality=jpeg_quality, file_name=out.name) as writer:
+        with RecordingWriter(
+            tmp,
+            color_encoding=color_encoding,
+            depth_encoding=depth_encoding,
+            jpeg_quality=jpeg_quality,
+            file_name=out.name,
+        ) as writer:
             t0_ns = int(round((sweeps[0].start_t if sweeps else 0.0) * 1e9)) - 1_000_000_000
-            writer.write_static_transforms([StampedTransform(s.parent, s.child, s.matrix, max(t0_ns, 0))
-                                            for s in robot.static_transforms()])
+            writer.write_static_transforms(
+                [
+                    StampedTransform(s.parent, s.child, s.matrix, max(t0_ns, 0))
+                    for s in robot.static_transforms()
+                ]
+            )
             writer.write_map(occupancy_map(world), max(t0_ns, 0))
             if workers == 1:
                 _init_worker(world_spec, world, width, height, seed)
@@ -236,7 +273,9 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
 
                 # Never fork: a caller that already runs threads (torch, the app) would deadlock the workers.
                 ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-                pool = ctx.Pool(workers, initializer=_init_worker, initargs=(world_spec, world, width, height, seed))
+                pool = ctx.Pool(
+                    workers, initializer=_init_worker, initargs=(world_spec, world, width, height, seed)
+                )
                 results = _bounded_imap(pool, _render_sweep, sweeps, 2 * workers)
             for sw, res in zip(sweeps, results):
                 tw = time.perf_counter()
@@ -244,8 +283,13 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
                     writer.write_transforms(tfs)
                     writer.write_frame(stamp, color, depth, intr, camera_frame=CAMERA_OPTICAL_FRAME)
                     n_frames += 1
-                writer.write_sweep_marker(sw.sweep_id, sw.waypoint.id, int(round(sw.start_t * 1e9)),
-                                          int(round(sw.end_t * 1e9)), sw.pattern)
+                writer.write_sweep_marker(
+                    sw.sweep_id,
+                    sw.waypoint.id,
+                    int(round(sw.start_t * 1e9)),
+                    int(round(sw.end_t * 1e9)),
+                    sw.pattern,
+                )
                 timings["write"] += time.perf_counter() - tw
                 for k in ("raycast", "shading", "noise"):
                     timings[k] += res["timings"][k]
@@ -264,21 +308,51 @@ def simulate(world_spec: str, days: int, out: Path, *, seed: int = 0, pattern: s
         if tmp.exists():
             tmp.unlink()
     truth = build_truth(
-        world, sweeps, states, true_poses, visibility,
-        recording=out.name, seed=seed, days=days, pattern=pattern, width=width, height=height,
+        world,
+        sweeps,
+        states,
+        true_poses,
+        visibility,
+        recording=out.name,
+        seed=seed,
+        days=days,
+        pattern=pattern,
+        width=width,
+        height=height,
         intrinsics={"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy},
         robot_published_poses=[[round(v, 4) for v in p] for p in pub_poses],
-        camera_model={"tf": [MAP_FRAME, ODOM_FRAME, BASE_FRAME, PAN_FRAME, TILT_FRAME, CAMERA_LINK,
-                             CAMERA_OPTICAL_FRAME],
-                      "pan_height": robot.pan_height, "camera_offset": list(robot.camera_offset),
-                      "tilt_convention": "pattern tilt positive up; ptu_pan_link→ptu_tilt_link pitch = −tilt"},
+        camera_model={
+            "tf": [
+                MAP_FRAME,
+                ODOM_FRAME,
+                BASE_FRAME,
+                PAN_FRAME,
+                TILT_FRAME,
+                CAMERA_LINK,
+                CAMERA_OPTICAL_FRAME,
+            ],
+            "pan_height": robot.pan_height,
+            "camera_offset": list(robot.camera_offset),
+            "tilt_convention": "pattern tilt positive up; ptu_pan_link→ptu_tilt_link pitch = −tilt",
+        },
     )
     write_truth(truth_path, truth)
     seconds = time.perf_counter() - t_start
-    return {"recording": str(out), "truth": str(truth_path), "world": world.name, "sweeps": len(sweeps),
-            "frames": n_frames, "bytes": out.stat().st_size, "seconds": round(seconds, 2),
-            "width": width, "height": height, "pattern": pattern, "seed": seed, "workers": workers,
-            "timings_s": {k: round(v, 2) for k, v in timings.items()}}
+    return {
+        "recording": str(out),
+        "truth": str(truth_path),
+        "world": world.name,
+        "sweeps": len(sweeps),
+        "frames": n_frames,
+        "bytes": out.stat().st_size,
+        "seconds": round(seconds, 2),
+        "width": width,
+        "height": height,
+        "pattern": pattern,
+        "seed": seed,
+        "workers": workers,
+        "timings_s": {k: round(v, 2) for k, v in timings.items()},
+    }
 
 
 def _bounded_imap(pool, fn, items, window: int):

@@ -42,14 +42,26 @@ def reference_regions(world: World, buffer: float = REFERENCE_BUFFER) -> list[di
     Unused (storage) tables and non-table surfaces get none."""
     out: list[dict[str, Any]] = []
     for t in world.used_tables():
-        parts = [Polygon(t.polygon)] + [Polygon(chair_footprint(c.x, c.y, c.yaw)) for c in world.chairs_of(t.id)]
+        parts = [Polygon(t.polygon)] + [
+            Polygon(chair_footprint(c.x, c.y, c.yaw)) for c in world.chairs_of(t.id)
+        ]
         hull = shapely.union_all(parts).convex_hull.buffer(buffer, join_style="mitre")
         hull = shapely.simplify(hull, 0.005)
-        out.append({"id": f"ref_{t.id}", "label": f"{t.room} {t.kind.replace('_', ' ')} ({t.id})",
-                    "table": t.id, "room": t.room, "chairs": [c.id for c in world.chairs_of(t.id)],
-                    "polygon": _poly(shapely.orient_polygons(hull) if hasattr(shapely, "orient_polygons")
-                                     else shapely.geometry.polygon.orient(hull)),
-                    "area": _r(hull.area)})
+        out.append(
+            {
+                "id": f"ref_{t.id}",
+                "label": f"{t.room} {t.kind.replace('_', ' ')} ({t.id})",
+                "table": t.id,
+                "room": t.room,
+                "chairs": [c.id for c in world.chairs_of(t.id)],
+                "polygon": _poly(
+                    shapely.orient_polygons(hull)
+                    if hasattr(shapely, "orient_polygons")
+                    else shapely.geometry.polygon.orient(hull)
+                ),
+                "area": _r(hull.area),
+            }
+        )
     return out
 
 
@@ -59,9 +71,14 @@ def is_table_height(height: float, rules: TableRules | None = None) -> bool:
     return rules.min_height <= height <= rules.max_height
 
 
-def build_truth(world: World, sweeps: list[PlannedSweep], states: list[SceneState],
-                robot_true_poses: list[list[float]], visibility: list[dict] | None = None,
-                **extra: Any) -> dict[str, Any]:
+def build_truth(
+    world: World,
+    sweeps: list[PlannedSweep],
+    states: list[SceneState],
+    robot_true_poses: list[list[float]],
+    visibility: list[dict] | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
     """The ground truth of a simulated recording as a JSON-able dict.
 
     ``states[i]`` and ``robot_true_poses[i]`` (``[x, y, yaw]``) belong to ``sweeps[i]``;
@@ -69,8 +86,10 @@ def build_truth(world: World, sweeps: list[PlannedSweep], states: list[SceneStat
     ``extra`` keys are stored at the top level (e.g. ``recording``, ``seed``, ``days``).
     """
     if len(states) != len(sweeps) or len(robot_true_poses) != len(sweeps):
-        raise ValueError(f"build_truth: {len(sweeps)} sweeps but {len(states)} states and "
-                         f"{len(robot_true_poses)} robot poses")
+        raise ValueError(
+            f"build_truth: {len(sweeps)} sweeps but {len(states)} states and "
+            f"{len(robot_true_poses)} robot poses"
+        )
     if visibility is not None and len(visibility) != len(sweeps):
         raise ValueError(f"build_truth: {len(sweeps)} sweeps but {len(visibility)} visibility entries")
     rules = TableRules()
@@ -83,13 +102,32 @@ def build_truth(world: World, sweeps: list[PlannedSweep], states: list[SceneStat
         "doors": wd["doors"],
         "walls": wd["walls"],
         "waypoints": wd["waypoints"],
-        "tables": [{"id": t.id, "room": t.room, "kind": t.kind, "polygon": _poly(t.polygon), "height": t.height,
-                    "used": t.used, "area": _r(Polygon(t.polygon).area)} for t in world.tables],
-        "surfaces": [{"id": s.id, "room": s.room, "kind": s.kind, "polygon": _poly(s.polygon), "height": s.height,
-                      "area": _r(Polygon(s.polygon).area), "is_table_height": is_table_height(s.height, rules),
-                      "passes_table_rules": is_table_height(s.height, rules)
-                      and Polygon(s.polygon).area >= rules.min_area}
-                     for s in world.surfaces],
+        "tables": [
+            {
+                "id": t.id,
+                "room": t.room,
+                "kind": t.kind,
+                "polygon": _poly(t.polygon),
+                "height": t.height,
+                "used": t.used,
+                "area": _r(Polygon(t.polygon).area),
+            }
+            for t in world.tables
+        ],
+        "surfaces": [
+            {
+                "id": s.id,
+                "room": s.room,
+                "kind": s.kind,
+                "polygon": _poly(s.polygon),
+                "height": s.height,
+                "area": _r(Polygon(s.polygon).area),
+                "is_table_height": is_table_height(s.height, rules),
+                "passes_table_rules": is_table_height(s.height, rules)
+                and Polygon(s.polygon).area >= rules.min_area,
+            }
+            for s in world.surfaces
+        ],
         "chairs": wd["chairs"],
         "people": wd["people"],
         "meetings": wd["meetings"],
@@ -101,18 +139,45 @@ def build_truth(world: World, sweeps: list[PlannedSweep], states: list[SceneStat
     }
     for i, (sw, st, pose) in enumerate(zip(sweeps, states, robot_true_poses)):
         if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
-            raise ValueError(f"build_truth: robot pose of sweep {sw.sweep_id} must be [x, y, yaw], got {pose!r}")
+            raise ValueError(
+                f"build_truth: robot pose of sweep {sw.sweep_id} must be [x, y, yaw], got {pose!r}"
+            )
         key = str(sw.sweep_id)
-        truth["sweeps"].append({"sweep_id": sw.sweep_id, "waypoint": sw.waypoint.id, "room": sw.waypoint.room,
-                                "start_t": sw.start_t, "end_t": round(sw.start_t + sweep_duration(sw.pattern), 3),
-                                "pattern": sw.pattern, "scene_t": st.t,
-                                "robot_true_pose": [_r(v) for v in pose]})
+        truth["sweeps"].append(
+            {
+                "sweep_id": sw.sweep_id,
+                "waypoint": sw.waypoint.id,
+                "room": sw.waypoint.room,
+                "start_t": sw.start_t,
+                "end_t": round(sw.start_t + sweep_duration(sw.pattern), 3),
+                "pattern": sw.pattern,
+                "scene_t": st.t,
+                "robot_true_pose": [_r(v) for v in pose],
+            }
+        )
         truth["chairs_per_sweep"][key] = [
-            {"id": c.id, "x": _r(c.x), "y": _r(c.y), "yaw": _r(c.yaw), "table": c.table, "occupied_by": c.occupied_by}
-            for c in st.chairs]
+            {
+                "id": c.id,
+                "x": _r(c.x),
+                "y": _r(c.y),
+                "yaw": _r(c.yaw),
+                "table": c.table,
+                "occupied_by": c.occupied_by,
+            }
+            for c in st.chairs
+        ]
         truth["people_per_sweep"][key] = [
-            {"id": p.id, "x": _r(p.x), "y": _r(p.y), "yaw": _r(p.yaw), "posture": p.posture, "chair": p.chair,
-             "activity": p.activity} for p in st.people]
+            {
+                "id": p.id,
+                "x": _r(p.x),
+                "y": _r(p.y),
+                "yaw": _r(p.yaw),
+                "posture": p.posture,
+                "chair": p.chair,
+                "activity": p.activity,
+            }
+            for p in st.people
+        ]
         if visibility is not None:
             truth["visibility"][key] = visibility[i]
     for k, v in extra.items():
@@ -135,5 +200,5 @@ def read_truth(path: str | Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HcvizError(f"{path}: not a truth file ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != TRUTH_FORMAT:
-        raise HcvizError(f"{path}: not a truth file (no \"format\": \"{TRUTH_FORMAT}\")")
+        raise HcvizError(f'{path}: not a truth file (no "format": "{TRUTH_FORMAT}")')
     return data

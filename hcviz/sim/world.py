@@ -114,7 +114,9 @@ class Person:
     chair: str | None = None
     arrive_hour: float = 8.5
     leave_hour: float = 17.0
-    breaks: list[tuple[float, float]] = field(default_factory=lambda: [(10.25, 0.25), (12.0, 0.5), (15.0, 0.2)])
+    breaks: list[tuple[float, float]] = field(
+        default_factory=lambda: [(10.25, 0.25), (12.0, 0.5), (15.0, 0.2)]
+    )
     """Kitchen breaks as (start hour, duration in hours)."""
     workdays: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     """Days of the week this person works (0 = Monday)."""
@@ -215,8 +217,9 @@ def rect(x0: float, y0: float, x1: float, y1: float) -> list[Point2]:
     return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
 
 
-def walls_from_rooms(rooms: list[Room], doors: list[Door], height: float = 2.5,
-                     thickness: float = 0.1) -> list[Wall]:
+def walls_from_rooms(
+    rooms: list[Room], doors: list[Door], height: float = 2.5, thickness: float = 0.1
+) -> list[Wall]:
     """Wall segments on every room boundary (shared boundaries once), with a gap at each door."""
     lines = shapely.union_all([Polygon(r.polygon).exterior for r in rooms])
     for d in doors:

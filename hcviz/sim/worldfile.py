@@ -16,8 +16,15 @@ from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.sim.world import World, walls_from_rooms
 from hcviz.sim.worldformat import FORMAT_NAME, FORMAT_VERSION, world_from_dict, world_to_dict
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "load_world", "save_world", "walls_from_rooms", "world_from_dict",
-           "world_to_dict"]
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "load_world",
+    "save_world",
+    "walls_from_rooms",
+    "world_from_dict",
+    "world_to_dict",
+]
 
 
 def load_world(spec: str) -> World:
@@ -32,7 +39,9 @@ def load_world(spec: str) -> World:
         try:
             seed = int(text)
         except ValueError:
-            raise WorldFileError(f"{spec}: the seed of 'random:SEED' must be an integer, got {text!r}") from None
+            raise WorldFileError(
+                f"{spec}: the seed of 'random:SEED' must be an integer, got {text!r}"
+            ) from None
         if seed < 0:
             raise WorldFileError(f"{spec}: the seed of 'random:SEED' must be >= 0")
         from hcviz.sim.random_world import random_world
@@ -48,7 +57,9 @@ def load_world(spec: str) -> World:
     except UnicodeDecodeError as exc:
         raise WorldFileError(f"{spec}: not a text file ({exc.reason})") from None
     except json.JSONDecodeError as exc:
-        raise WorldFileError(f"{spec}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+        raise WorldFileError(
+            f"{spec}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}"
+        ) from None
     except OSError as exc:
         raise WorldFileError(f"{spec}: cannot read ({exc.strerror})") from None
     return world_from_dict(data, source=str(path))

@@ -57,8 +57,14 @@ def world_to_dict(world: World) -> dict[str, Any]:
             for w in world.walls
         ],
         "tables": [
-            {"id": t.id, "room": t.room, "kind": t.kind, "polygon": poly(t.polygon), "height": t.height,
-             "used": t.used}
+            {
+                "id": t.id,
+                "room": t.room,
+                "kind": t.kind,
+                "polygon": poly(t.polygon),
+                "height": t.height,
+                "used": t.used,
+            }
             for t in world.tables
         ],
         "surfaces": [
@@ -67,14 +73,27 @@ def world_to_dict(world: World) -> dict[str, Any]:
         ],
         "chairs": [{"id": c.id, "table": c.table, "x": c.x, "y": c.y, "yaw": c.yaw} for c in world.chairs],
         "people": [
-            {"id": p.id, "desk": p.desk, "chair": p.chair, "arrive_hour": p.arrive_hour,
-             "leave_hour": p.leave_hour, "breaks": [[a, b] for a, b in p.breaks],
-             "workdays": list(p.workdays), "absence_rate": p.absence_rate}
+            {
+                "id": p.id,
+                "desk": p.desk,
+                "chair": p.chair,
+                "arrive_hour": p.arrive_hour,
+                "leave_hour": p.leave_hour,
+                "breaks": [[a, b] for a, b in p.breaks],
+                "workdays": list(p.workdays),
+                "absence_rate": p.absence_rate,
+            }
             for p in world.people
         ],
         "meetings": [
-            {"id": m.id, "table": m.table, "weekdays": list(m.weekdays), "start_hour": m.start_hour,
-             "duration_h": m.duration_h, "attendees": list(m.attendees)}
+            {
+                "id": m.id,
+                "table": m.table,
+                "weekdays": list(m.weekdays),
+                "start_hour": m.start_hour,
+                "duration_h": m.duration_h,
+                "attendees": list(m.attendees),
+            }
             for m in world.meetings
         ],
         "waypoints": [{"id": w.id, "room": w.room, "x": w.x, "y": w.y} for w in world.waypoints],
@@ -119,8 +138,9 @@ class _Reader:
             return default
         return d[key]
 
-    def string(self, d: dict[str, Any], key: str, path: str, required: bool = True,
-               default: str | None = None) -> str | None:
+    def string(
+        self, d: dict[str, Any], key: str, path: str, required: bool = True, default: str | None = None
+    ) -> str | None:
         v = self.get(d, key, path, required, default)
         if v is None and not required:
             return default
@@ -128,8 +148,17 @@ class _Reader:
             self.fail(f"{path}.{key}", f"must be a non-empty string, got {_fmt(v)}")
         return v
 
-    def number(self, d: dict[str, Any], key: str, path: str, required: bool = True, default: float | None = None,
-               lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> float:
+    def number(
+        self,
+        d: dict[str, Any],
+        key: str,
+        path: str,
+        required: bool = True,
+        default: float | None = None,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+    ) -> float:
         v = self.get(d, key, path, required, default)
         fp = f"{path}.{key}"
         ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(float(v))
@@ -150,7 +179,12 @@ class _Reader:
         return float(v)
 
     def integer(self, v: Any, path: str, lo: int | None = None, hi: int | None = None) -> int:
-        if not isinstance(v, int) or isinstance(v, bool) or (lo is not None and v < lo) or (hi is not None and v > hi):
+        if (
+            not isinstance(v, int)
+            or isinstance(v, bool)
+            or (lo is not None and v < lo)
+            or (hi is not None and v > hi)
+        ):
             rng = f" in {lo}..{hi}" if lo is not None and hi is not None else ""
             self.fail(path, f"must be an integer{rng}, got {_fmt(v)}")
         return int(v)
@@ -182,8 +216,13 @@ class _Reader:
             self.fail(fp, f"must be a list of [x, y] points, got {_fmt(v)}")
         pts: list[tuple[float, float]] = []
         for i, p in enumerate(v):
-            if (not isinstance(p, list | tuple) or len(p) != 2
-                    or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in p)):
+            if (
+                not isinstance(p, list | tuple)
+                or len(p) != 2
+                or not all(
+                    isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in p
+                )
+            ):
                 self.fail(f"{fp}[{i}]", f"must be a point [x, y] of two numbers, got {_fmt(p)}")
             pts.append((float(p[0]), float(p[1])))
         if len(pts) >= 2 and pts[0] == pts[-1]:
@@ -205,7 +244,9 @@ class _Reader:
         seen: set[str] = set()
         for i, x in enumerate(ids):
             if x in seen:
-                self.fail(f"{path}[{i}].id" if path != "rooms" else f"{path}[{i}].name", f"duplicate id {x!r}")
+                self.fail(
+                    f"{path}[{i}].id" if path != "rooms" else f"{path}[{i}].name", f"duplicate id {x!r}"
+                )
             seen.add(x)
 
     # -- the world
@@ -216,7 +257,9 @@ class _Reader:
             self.fail("format", f"must be {FORMAT_NAME!r}, got {_fmt(fmt)}")
         version = d.get("version", FORMAT_VERSION)
         if version != FORMAT_VERSION:
-            self.fail("version", f"version {_fmt(version)} is not supported (this hcviz reads {FORMAT_VERSION})")
+            self.fail(
+                "version", f"version {_fmt(version)} is not supported (this hcviz reads {FORMAT_VERSION})"
+            )
         name = self.string(d, "name", "", required=False, default=Path(self.source).stem or "world")
         seed_v = d.get("seed", 0)
         seed = self.integer(seed_v, "seed", 0, 2**63 - 1)
@@ -271,16 +314,29 @@ class _Reader:
                 if a not in person_ids:
                     self.fail(f"meetings[{i}].attendees[{j}]", f"unknown person {a!r}")
 
-        waypoints = [self.waypoint(x, f"waypoints[{i}]") for i, x in enumerate(self.array(d, "waypoints", ""))]
+        waypoints = [
+            self.waypoint(x, f"waypoints[{i}]") for i, x in enumerate(self.array(d, "waypoints", ""))
+        ]
         self.unique([w.id for w in waypoints], "waypoints")
         for i, w in enumerate(waypoints):
             self.in_room(w.room, room_polys, f"waypoints[{i}].room")
             if not room_polys[w.room].buffer(_INSIDE_TOLERANCE).contains(Point(w.x, w.y)):
                 self.fail(f"waypoints[{i}]", f"({w.x:g}, {w.y:g}) is not inside its room {w.room!r}")
 
-        return World(name=name, rooms=rooms, walls=walls, tables=tables, surfaces=surfaces, chairs=chairs,
-                     people=people, waypoints=waypoints, seed=seed, doors=doors, meetings=meetings,
-                     patrol_sweeps_per_day=spd)
+        return World(
+            name=name,
+            rooms=rooms,
+            walls=walls,
+            tables=tables,
+            surfaces=surfaces,
+            chairs=chairs,
+            people=people,
+            waypoints=waypoints,
+            seed=seed,
+            doors=doors,
+            meetings=meetings,
+            patrol_sweeps_per_day=spd,
+        )
 
     def in_room(self, room: str, rooms: dict[str, Polygon], path: str) -> None:
         if room not in rooms:
@@ -288,49 +344,74 @@ class _Reader:
 
     def room(self, v: Any, path: str) -> Room:
         d = self.obj(v, path)
-        return Room(self.string(d, "name", path), self.choice(d, "kind", path, ROOM_KINDS),  # type: ignore[arg-type]
-                    self.polygon(d, "polygon", path, convex=False))
+        return Room(
+            self.string(d, "name", path),
+            self.choice(d, "kind", path, ROOM_KINDS),  # type: ignore[arg-type]
+            self.polygon(d, "polygon", path, convex=False),
+        )
 
     def door(self, v: Any, path: str) -> Door:
         d = self.obj(v, path)
-        return Door(self.number(d, "x", path), self.number(d, "y", path),
-                    self.number(d, "width", path, required=False, default=1.0, lo=0.0, lo_open=True))
+        return Door(
+            self.number(d, "x", path),
+            self.number(d, "y", path),
+            self.number(d, "width", path, required=False, default=1.0, lo=0.0, lo_open=True),
+        )
 
     def wall(self, v: Any, path: str) -> Wall:
         d = self.obj(v, path)
-        w = Wall(self.number(d, "x0", path), self.number(d, "y0", path), self.number(d, "x1", path),
-                 self.number(d, "y1", path),
-                 self.number(d, "height", path, required=False, default=2.5, lo=0.0, lo_open=True),
-                 self.number(d, "thickness", path, required=False, default=0.1, lo=0.0, lo_open=True))
+        w = Wall(
+            self.number(d, "x0", path),
+            self.number(d, "y0", path),
+            self.number(d, "x1", path),
+            self.number(d, "y1", path),
+            self.number(d, "height", path, required=False, default=2.5, lo=0.0, lo_open=True),
+            self.number(d, "thickness", path, required=False, default=0.1, lo=0.0, lo_open=True),
+        )
         if math.hypot(w.x1 - w.x0, w.y1 - w.y0) < 1e-6:
             self.fail(path, "has zero length")
         return w
 
     def table(self, v: Any, path: str) -> Table:
         d = self.obj(v, path)
-        return Table(self.string(d, "id", path), self.string(d, "room", path),
-                     self.choice(d, "kind", path, TABLE_KINDS),  # type: ignore[arg-type]
-                     self.polygon(d, "polygon", path, convex=True),
-                     self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0),
-                     self.boolean(d, "used", path, True))
+        return Table(
+            self.string(d, "id", path),
+            self.string(d, "room", path),
+            self.choice(d, "kind", path, TABLE_KINDS),  # type: ignore[arg-type]
+            self.polygon(d, "polygon", path, convex=True),
+            self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0),
+            self.boolean(d, "used", path, True),
+        )
 
     def surface(self, v: Any, path: str) -> Surface:
         d = self.obj(v, path)
-        return Surface(self.string(d, "id", path), self.string(d, "room", path),
-                       self.choice(d, "kind", path, SURFACE_KINDS),  # type: ignore[arg-type]
-                       self.polygon(d, "polygon", path, convex=True),
-                       self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0))
+        return Surface(
+            self.string(d, "id", path),
+            self.string(d, "room", path),
+            self.choice(d, "kind", path, SURFACE_KINDS),  # type: ignore[arg-type]
+            self.polygon(d, "polygon", path, convex=True),
+            self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0),
+        )
 
     def chair(self, v: Any, path: str) -> Chair:
         d = self.obj(v, path)
-        return Chair(self.string(d, "id", path), self.string(d, "table", path), self.number(d, "x", path),
-                     self.number(d, "y", path), self.number(d, "yaw", path, required=False, default=0.0))
+        return Chair(
+            self.string(d, "id", path),
+            self.string(d, "table", path),
+            self.number(d, "x", path),
+            self.number(d, "y", path),
+            self.number(d, "yaw", path, required=False, default=0.0),
+        )
 
     def person(self, v: Any, path: str) -> Person:
         d = self.obj(v, path)
         default = Person("_", "_")
-        arrive = self.number(d, "arrive_hour", path, required=False, default=default.arrive_hour, lo=0.0, hi=24.0)
-        leave = self.number(d, "leave_hour", path, required=False, default=default.leave_hour, lo=0.0, hi=24.0)
+        arrive = self.number(
+            d, "arrive_hour", path, required=False, default=default.arrive_hour, lo=0.0, hi=24.0
+        )
+        leave = self.number(
+            d, "leave_hour", path, required=False, default=default.leave_hour, lo=0.0, hi=24.0
+        )
         if leave <= arrive:
             self.fail(f"{path}.leave_hour", f"must be later than arrive_hour ({arrive:g}), got {leave:g}")
         breaks_v = d.get("breaks")
@@ -338,23 +419,38 @@ class _Reader:
             breaks = list(default.breaks)
         else:
             if not isinstance(breaks_v, list):
-                self.fail(f"{path}.breaks", f"must be a list of [start_hour, duration_h], got {_fmt(breaks_v)}")
+                self.fail(
+                    f"{path}.breaks", f"must be a list of [start_hour, duration_h], got {_fmt(breaks_v)}"
+                )
             breaks = []
             for i, b in enumerate(breaks_v):
                 bp = f"{path}.breaks[{i}]"
                 if not isinstance(b, list | tuple) or len(b) != 2:
                     self.fail(bp, f"must be [start_hour, duration_h], got {_fmt(b)}")
                 tmp = {"start_hour": b[0], "duration_h": b[1]}
-                breaks.append((self.number(tmp, "start_hour", bp, lo=0.0, hi=24.0),
-                               self.number(tmp, "duration_h", bp, lo=0.0, lo_open=True, hi=24.0)))
+                breaks.append(
+                    (
+                        self.number(tmp, "start_hour", bp, lo=0.0, hi=24.0),
+                        self.number(tmp, "duration_h", bp, lo=0.0, lo_open=True, hi=24.0),
+                    )
+                )
         wd_v = d.get("workdays", default.workdays)
         if not isinstance(wd_v, list):
             self.fail(f"{path}.workdays", f"must be a list of weekdays 0..6, got {_fmt(wd_v)}")
         workdays = [self.integer(x, f"{path}.workdays[{i}]", 0, 6) for i, x in enumerate(wd_v)]
         chair = self.string(d, "chair", path, required=False, default=None)
-        return Person(self.string(d, "id", path), self.string(d, "desk", path), chair, arrive, leave, breaks,
-                      workdays, self.number(d, "absence_rate", path, required=False,
-                                            default=default.absence_rate, lo=0.0, hi=1.0))
+        return Person(
+            self.string(d, "id", path),
+            self.string(d, "desk", path),
+            chair,
+            arrive,
+            leave,
+            breaks,
+            workdays,
+            self.number(
+                d, "absence_rate", path, required=False, default=default.absence_rate, lo=0.0, hi=1.0
+            ),
+        )
 
     def meeting(self, v: Any, path: str) -> Meeting:
         d = self.obj(v, path)
@@ -365,11 +461,20 @@ class _Reader:
         att_v = self.get(d, "attendees", path)
         if not isinstance(att_v, list) or not all(isinstance(a, str) for a in att_v):
             self.fail(f"{path}.attendees", f"must be a list of person ids, got {_fmt(att_v)}")
-        return Meeting(self.string(d, "id", path), self.string(d, "table", path), weekdays,
-                       self.number(d, "start_hour", path, lo=0.0, hi=24.0),
-                       self.number(d, "duration_h", path, lo=0.0, lo_open=True, hi=24.0), list(att_v))
+        return Meeting(
+            self.string(d, "id", path),
+            self.string(d, "table", path),
+            weekdays,
+            self.number(d, "start_hour", path, lo=0.0, hi=24.0),
+            self.number(d, "duration_h", path, lo=0.0, lo_open=True, hi=24.0),
+            list(att_v),
+        )
 
     def waypoint(self, v: Any, path: str) -> Waypoint:
         d = self.obj(v, path)
-        return Waypoint(self.string(d, "id", path), self.string(d, "room", path), self.number(d, "x", path),
-                        self.number(d, "y", path))
+        return Waypoint(
+            self.string(d, "id", path),
+            self.string(d, "room", path),
+            self.number(d, "x", path),
+            self.number(d, "y", path),
+        )

@@ -76,8 +76,14 @@ def labels_from_render(renderer, result, scale: float = OUT_W / 640.0) -> FrameL
         occ.append(o)
         vis.append(int(e["visible_pixels"]))
         ids.append(str(e["id"]))
-    return FrameLabels(np.asarray(boxes, np.float32).reshape(-1, 4), np.asarray(cls, np.int64),
-                       np.asarray(ign, bool), np.asarray(occ, np.float32), np.asarray(vis, np.int64), ids)
+    return FrameLabels(
+        np.asarray(boxes, np.float32).reshape(-1, 4),
+        np.asarray(cls, np.int64),
+        np.asarray(ign, bool),
+        np.asarray(occ, np.float32),
+        np.asarray(vis, np.int64),
+        ids,
+    )
 
 
 def _free_points(world, rng: np.random.Generator, n: int, state) -> list[tuple[float, float]]:
@@ -89,10 +95,12 @@ def _free_points(world, rng: np.random.Generator, n: int, state) -> list[tuple[f
     rooms = [r for r in rooms if not r.is_empty]
     if not rooms:
         return []
-    blocked = unary_union([Polygon(t.polygon).buffer(0.35) for t in world.tables]
-                          + [Polygon(s.polygon).buffer(0.35) for s in world.surfaces]
-                          + [Point(c.x, c.y).buffer(0.45) for c in state.chairs]
-                          + [Point(p.x, p.y).buffer(0.45) for p in state.people])
+    blocked = unary_union(
+        [Polygon(t.polygon).buffer(0.35) for t in world.tables]
+        + [Polygon(s.polygon).buffer(0.35) for s in world.surfaces]
+        + [Point(c.x, c.y).buffer(0.45) for c in state.chairs]
+        + [Point(p.x, p.y).buffer(0.45) for p in state.people]
+    )
     area = np.array([r.area for r in rooms])
     out: list[tuple[float, float]] = []
     for _ in range(n * 30):
@@ -118,8 +126,9 @@ ROBOT_TILTS_DEG = (-30.0, 0.0, 30.0)
 ROBOT_TILT_P = (0.45, 0.4, 0.15)
 
 
-def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, chairs: list,
-                   robot_like: bool) -> np.ndarray:
+def _training_pose(
+    rng: np.random.Generator, x: float, y: float, people: list, chairs: list, robot_like: bool
+) -> np.ndarray:
     """A camera pose (map → optical) for a training frame at (x, y).
 
     ``robot_like``: the robot's own head (``hcviz.sim.simulate.RobotModel``, pan axis height
@@ -151,8 +160,9 @@ def _training_pose(rng: np.random.Generator, x: float, y: float, people: list, c
     return pan_tilt_camera_pose(x, y, height, pan, np.radians(-tilt_deg))
 
 
-def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
-                          frames_per_scene: int = 12) -> tuple[np.ndarray, list[FrameLabels]]:
+def render_training_chunk(
+    world_seed: int, chunk: int, n_frames: int, frames_per_scene: int = 12
+) -> tuple[np.ndarray, list[FrameLabels]]:
     """``n_frames`` training frames of world ``random:world_seed`` (deterministic in its arguments).
 
     Returns (N, 240, 320, 3) uint8 images (rendered at 640 × 480, resized with area filtering) and
@@ -178,8 +188,10 @@ def render_training_chunk(world_seed: int, chunk: int, n_frames: int,
         state = max(states, key=lambda st: len(st.people)) if rng.random() < 0.7 else states[0]
         renderer.set_state(state)
         n_wp = frames_per_scene // 2
-        spots = [(w.x + rng.normal(0, 0.25), w.y + rng.normal(0, 0.25))
-                 for w in (world.waypoints[int(i)] for i in rng.integers(0, len(world.waypoints), n_wp))]
+        spots = [
+            (w.x + rng.normal(0, 0.25), w.y + rng.normal(0, 0.25))
+            for w in (world.waypoints[int(i)] for i in rng.integers(0, len(world.waypoints), n_wp))
+        ]
         spots += _free_points(world, rng, frames_per_scene - n_wp, state)
         chairs = [(c.x, c.y) for c in state.chairs]
         people = [(p.x, p.y) for p in state.people]
@@ -209,15 +221,23 @@ def _chunk_task(args: tuple[int, int, int, str]) -> str:
 def save_chunk(path: Path, images: np.ndarray, labels: list[FrameLabels]) -> None:
     """Write a chunk of frames (npz, atomically)."""
     n = [len(lab.boxes) for lab in labels]
+
     def cat(name: str, dt, shape: tuple[int, ...]) -> np.ndarray:
         if labels and sum(n):
             return np.concatenate([getattr(lab, name) for lab in labels]).astype(dt)
         return np.zeros(shape, dt)
 
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, images=images, counts=np.asarray(n, np.int64), boxes=cat("boxes", np.float32, (0, 4)),
-             classes=cat("classes", np.int64, (0,)), ignore=cat("ignore", bool, (0,)),
-             occluded=cat("occluded", np.float32, (0,)), visible=cat("visible", np.int64, (0,)))
+    np.savez(
+        tmp,
+        images=images,
+        counts=np.asarray(n, np.int64),
+        boxes=cat("boxes", np.float32, (0, 4)),
+        classes=cat("classes", np.int64, (0,)),
+        ignore=cat("ignore", bool, (0,)),
+        occluded=cat("occluded", np.float32, (0,)),
+        visible=cat("visible", np.int64, (0,)),
+    )
     os.replace(tmp, path)
 
 
@@ -225,14 +245,24 @@ def load_chunk(path: Path) -> tuple[np.ndarray, list[FrameLabels]]:
     """Read a chunk written by :func:`save_chunk`."""
     z = np.load(path)
     off = np.concatenate([[0], np.cumsum(z["counts"])])
-    labs = [FrameLabels(z["boxes"][a:b], z["classes"][a:b], z["ignore"][a:b], z["occluded"][a:b],
-                        z["visible"][a:b], []) for a, b in zip(off[:-1], off[1:])]
+    labs = [
+        FrameLabels(
+            z["boxes"][a:b], z["classes"][a:b], z["ignore"][a:b], z["occluded"][a:b], z["visible"][a:b], []
+        )
+        for a, b in zip(off[:-1], off[1:])
+    ]
     return z["images"], labs
 
 
-def build_training_set(cache_dir: Path, n_frames: int, seed: int = 0, workers: int = 2,
-                       chunk_frames: int = 48, progress=None, world_offset: int = 0
-                       ) -> tuple[np.ndarray, list[FrameLabels]]:
+def build_training_set(
+    cache_dir: Path,
+    n_frames: int,
+    seed: int = 0,
+    workers: int = 2,
+    chunk_frames: int = 48,
+    progress=None,
+    world_offset: int = 0,
+) -> tuple[np.ndarray, list[FrameLabels]]:
     """Render (or load from ``cache_dir``) ``n_frames`` training frames, ``chunk_frames`` per world.
 
     Chunk ``i`` comes from world ``random:(1000 + seed * 100000 + world_offset + i)`` (the score
@@ -255,7 +285,9 @@ def build_training_set(cache_dir: Path, n_frames: int, seed: int = 0, workers: i
             if progress:
                 progress(k + 1, len(tasks))
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+        ) as pool:
             for k, p in enumerate(pool.map(_chunk_task, tasks)):
                 paths.append(p)
                 if progress:
@@ -303,9 +335,14 @@ def eval_sweeps(world_seed: int, n_sweeps: int = 3, pattern: str = "complete"):
         n_p = sum(1 for p in st.people if (p.x - wx) ** 2 + (p.y - wy) ** 2 <= 16.0)
         return n_c + 2 * n_p
 
-    scored = sorted(((-near(ps, st), ps.sweep_id, ps, st)
-                     for ps in sched for st in [scene_at(world, ps.start_t, world_seed)]),
-                    key=lambda s: (s[0], s[1]))
+    scored = sorted(
+        (
+            (-near(ps, st), ps.sweep_id, ps, st)
+            for ps in sched
+            for st in [scene_at(world, ps.start_t, world_seed)]
+        ),
+        key=lambda s: (s[0], s[1]),
+    )
     chosen, seen = [], set()
     for _, _, ps, st in scored:
         if ps.waypoint.id not in seen:
@@ -321,8 +358,9 @@ def eval_sweeps(world_seed: int, n_sweeps: int = 3, pattern: str = "complete"):
     return world, chosen
 
 
-def patrol_eval_frames(world_seed: int, rank: int, n_sweeps: int = 3, frame_step: int = 1,
-                       pattern: str = "complete"):
+def patrol_eval_frames(
+    world_seed: int, rank: int, n_sweeps: int = 3, frame_step: int = 1, pattern: str = "complete"
+):
     """Yield the :class:`EvalFrame` of evaluation sweep ``rank`` of world ``random:world_seed``:
     every ``frame_step``-th frame of its pan-tilt pattern, from the robot's pose at the waypoint
     (``hcviz.sim.simulate.RobotModel``: camera 1.70 m above the floor at tilt 0)."""
@@ -336,7 +374,9 @@ def patrol_eval_frames(world_seed: int, rank: int, n_sweeps: int = 3, frame_step
     from hcviz.sim.simulate import RobotModel, planar_pose, robot_poses
 
     robot = RobotModel()
-    true, pub, _ = robot_poses(robot, world_seed, ps.sweep_id, ps.waypoint.x, ps.waypoint.y, day_index(ps.start_t))
+    true, pub, _ = robot_poses(
+        robot, world_seed, ps.sweep_id, ps.waypoint.x, ps.waypoint.y, day_index(ps.start_t)
+    )
     renderer = OfficeRenderer(world, CameraIntrinsics.xtion(), seed=world_seed, clutter=True)
     renderer.set_state(st)
     chairs = {c.id: (c.x, c.y) for c in st.chairs}

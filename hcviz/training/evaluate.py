@@ -31,8 +31,12 @@ from hcviz.perception.detector.base import iou_matrix
 from hcviz.training.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MIN_VISIBLE, patrol_eval_frames
 
 UNOCCLUDED_MAX = 0.15
-SUBSETS = {"unoccluded": (-1.0, UNOCCLUDED_MAX), "partly_occluded": (UNOCCLUDED_MAX, MAX_OCCLUDED),
-           "all": (-1.0, MAX_OCCLUDED), "unoccluded_inside": (-1.0, UNOCCLUDED_MAX, True)}
+SUBSETS = {
+    "unoccluded": (-1.0, UNOCCLUDED_MAX),
+    "partly_occluded": (UNOCCLUDED_MAX, MAX_OCCLUDED),
+    "all": (-1.0, MAX_OCCLUDED),
+    "unoccluded_inside": (-1.0, UNOCCLUDED_MAX, True),
+}
 BORDER_PX = 1.0
 """A box within this many pixels of the image border is cut by it (``unoccluded_inside`` excludes it)."""
 RECALL_DISTANCE = 0.5
@@ -103,8 +107,9 @@ def _get_detector(weights: str):
     return _DET_CACHE[weights]
 
 
-def evaluate_sweep(detector, world_seed: int, rank: int, n_sweeps: int, frame_step: int,
-                   params: PerceptionParams) -> dict:
+def evaluate_sweep(
+    detector, world_seed: int, rank: int, n_sweeps: int, frame_step: int, params: PerceptionParams
+) -> dict:
     """Detections, ground truth and chair recall of one evaluation sweep."""
     from hcviz.perception.lifting import lift_box
 
@@ -112,16 +117,36 @@ def evaluate_sweep(detector, world_seed: int, rank: int, n_sweeps: int, frame_st
     lifted: list[np.ndarray] = []
     chair_cls = CLASSES.index("chair")
     for ef in patrol_eval_frames(world_seed, rank, n_sweeps, frame_step):
-        dets = detector.detect_batch([ef.color])[0] if hasattr(detector, "detect_batch") else detector.detect(ef.color)
+        dets = (
+            detector.detect_batch([ef.color])[0]
+            if hasattr(detector, "detect_batch")
+            else detector.detect(ef.color)
+        )
         lab = ef.labels
         h, w = ef.color.shape[:2]
         b = lab.boxes
-        inside = ((b[:, 0] > BORDER_PX) & (b[:, 1] > BORDER_PX) & (b[:, 2] < w - BORDER_PX)
-                  & (b[:, 3] < h - BORDER_PX))
-        frames.append({"dets": [(detector.classes.index(d.kind), d.score, d.box) for d in dets
-                                if d.kind in detector.classes],
-                       "gt": {"boxes": lab.boxes.astype(np.float64), "classes": lab.classes, "ignore": lab.ignore,
-                              "occluded": lab.occluded, "inside": inside}})
+        inside = (
+            (b[:, 0] > BORDER_PX)
+            & (b[:, 1] > BORDER_PX)
+            & (b[:, 2] < w - BORDER_PX)
+            & (b[:, 3] < h - BORDER_PX)
+        )
+        frames.append(
+            {
+                "dets": [
+                    (detector.classes.index(d.kind), d.score, d.box)
+                    for d in dets
+                    if d.kind in detector.classes
+                ],
+                "gt": {
+                    "boxes": lab.boxes.astype(np.float64),
+                    "classes": lab.classes,
+                    "ignore": lab.ignore,
+                    "occluded": lab.occluded,
+                    "inside": inside,
+                },
+            }
+        )
         for cid, k, ign in zip(lab.ids, lab.classes, lab.ignore):
             if k == chair_cls and not ign and cid in ef.chair_positions:
                 visible.add(cid)
@@ -155,9 +180,15 @@ def _task(args) -> dict:
     return evaluate_sweep(_get_detector(weights), seed, rank, n_sweeps, frame_step, params)
 
 
-def evaluate_detector(detector_or_weights, seeds: tuple[int, ...] = EVAL_SEEDS, n_sweeps: int = 3,
-                      frame_step: int = 1, workers: int = 2, params: PerceptionParams | None = None,
-                      log=None) -> dict:
+def evaluate_detector(
+    detector_or_weights,
+    seeds: tuple[int, ...] = EVAL_SEEDS,
+    n_sweeps: int = 3,
+    frame_step: int = 1,
+    workers: int = 2,
+    params: PerceptionParams | None = None,
+    log=None,
+) -> dict:
     """AP50 per class and subset, and per-sweep chair recall, on held-out patrol frames.
 
     ``detector_or_weights``: a weights path (evaluated in ``workers`` processes) or a Detector
@@ -169,16 +200,25 @@ def evaluate_detector(detector_or_weights, seeds: tuple[int, ...] = EVAL_SEEDS, 
     if isinstance(detector_or_weights, (str, Path)):
         args = [(str(detector_or_weights), s, r, n_sweeps, frame_step, params) for s, r in tasks]
         if workers > 1:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+            ) as pool:
                 results = list(pool.map(_task, args))
         else:
             results = [_task(a) for a in args]
     else:
         results = [evaluate_sweep(detector_or_weights, s, r, n_sweeps, frame_step, params) for s, r in tasks]
     frames = [f for r in results for f in r["frames"]]
-    out: dict = {"world_seeds": list(seeds), "sweeps": sum(1 for r in results if r["frames"]),
-                 "frames": len(frames), "min_visible_pixels": MIN_VISIBLE, "unoccluded_max": UNOCCLUDED_MAX,
-                 "max_occluded": MAX_OCCLUDED, "ap50": {}, "n_gt": {}}
+    out: dict = {
+        "world_seeds": list(seeds),
+        "sweeps": sum(1 for r in results if r["frames"]),
+        "frames": len(frames),
+        "min_visible_pixels": MIN_VISIBLE,
+        "unoccluded_max": UNOCCLUDED_MAX,
+        "max_occluded": MAX_OCCLUDED,
+        "ap50": {},
+        "n_gt": {},
+    }
     for ci, c in enumerate(CLASSES):
         out["ap50"][c], out["n_gt"][c] = {}, {}
         for name, sub in SUBSETS.items():
@@ -188,9 +228,13 @@ def evaluate_detector(detector_or_weights, seeds: tuple[int, ...] = EVAL_SEEDS, 
     vis = sum(r["visible_chairs"] for r in results)
     found = sum(r["found_chairs"] for r in results)
     per = [r["found_chairs"] / r["visible_chairs"] for r in results if r["visible_chairs"]]
-    out["chair_recall_0.5m"] = {"visible": vis, "found": found, "recall": round(found / vis, 4) if vis else None,
-                                "mean_per_sweep": round(float(np.mean(per)), 4) if per else None,
-                                "lifted_detections": sum(r["lifted_chairs"] for r in results)}
+    out["chair_recall_0.5m"] = {
+        "visible": vis,
+        "found": found,
+        "recall": round(found / vis, 4) if vis else None,
+        "mean_per_sweep": round(float(np.mean(per)), 4) if per else None,
+        "lifted_detections": sum(r["lifted_chairs"] for r in results),
+    }
     if log:
         log(f"AP50 {out['ap50']}  chair recall {out['chair_recall_0.5m']}")
     return out

@@ -54,7 +54,9 @@ REG_RADIUS = 0.5
 BOX_LOSS_WEIGHT = 5.0
 
 
-def encode_targets(labels: list[FrameLabels], n_classes: int = len(CLASSES), size: tuple[int, int] = (INPUT_W, INPUT_H)):
+def encode_targets(
+    labels: list[FrameLabels], n_classes: int = len(CLASSES), size: tuple[int, int] = (INPUT_W, INPUT_H)
+):
     """Targets of a batch (boxes in input pixels): heatmap, heatmap weight, box per cell, box-loss weight.
 
     Heatmap: an elliptical Gaussian per positive object at its centre cell (TTFNet radius ALPHA),
@@ -74,7 +76,7 @@ def encode_targets(labels: list[FrameLabels], n_classes: int = len(CLASSES), siz
         for box, c in zip(lab.boxes[lab.ignore], lab.classes[lab.ignore]):
             x0, y0 = int(np.floor(box[0] / STRIDE)), int(np.floor(box[1] / STRIDE))
             x1, y1 = int(np.ceil(box[2] / STRIDE)), int(np.ceil(box[3] / STRIDE))
-            wt[i, c, max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = 0.0
+            wt[i, c, max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = 0.0
         keep = np.flatnonzero(~lab.ignore)
         areas = (lab.boxes[keep, 2] - lab.boxes[keep, 0]) * (lab.boxes[keep, 3] - lab.boxes[keep, 1])
         for j in keep[np.argsort(-areas, kind="stable")]:  # large first: smaller boxes overwrite
@@ -89,7 +91,9 @@ def encode_targets(labels: list[FrameLabels], n_classes: int = len(CLASSES), siz
             np.maximum(hm[i, c], g, out=hm[i, c])
             wt[i, c][g > 0.05] = 1.0
             hm[i, c, iy, ix] = 1.0
-            area = (np.abs(xs + 0.5 - cx) <= max(REG_RADIUS * w / 2, 0.5)) & (np.abs(ys + 0.5 - cy) <= max(REG_RADIUS * h / 2, 0.5))
+            area = (np.abs(xs + 0.5 - cx) <= max(REG_RADIUS * w / 2, 0.5)) & (
+                np.abs(ys + 0.5 - cy) <= max(REG_RADIUS * h / 2, 0.5)
+            )
             area[iy, ix] = True
             gw = np.where(area, g, 0.0)
             box_t[i, :, area] = box
@@ -103,8 +107,9 @@ def giou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     ih = (torch.minimum(a[:, 3], b[:, 3]) - torch.maximum(a[:, 1], b[:, 1])).clamp(min=0)
     inter = iw * ih
     union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
-    hull = ((torch.maximum(a[:, 2], b[:, 2]) - torch.minimum(a[:, 0], b[:, 0]))
-            * (torch.maximum(a[:, 3], b[:, 3]) - torch.minimum(a[:, 1], b[:, 1])))
+    hull = (torch.maximum(a[:, 2], b[:, 2]) - torch.minimum(a[:, 0], b[:, 0])) * (
+        torch.maximum(a[:, 3], b[:, 3]) - torch.minimum(a[:, 1], b[:, 1])
+    )
     iou = inter / union.clamp(min=1e-6)
     return iou - (hull - union) / hull.clamp(min=1e-6)
 
@@ -116,7 +121,7 @@ def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> t
     pos = hm_t.eq(1).float()
     neg = (1 - pos) * wt
     pos_loss = -(torch.log(p) * (1 - p) ** 2 * pos).sum()
-    neg_loss = -(torch.log(1 - p) * p ** 2 * (1 - hm_t) ** 4 * neg).sum()
+    neg_loss = -(torch.log(1 - p) * p**2 * (1 - hm_t) ** 4 * neg).sum()
     n_pos = pos.sum().clamp(min=1.0)
     focal = (pos_loss + neg_loss) / n_pos
     m = box_w > 0
@@ -159,8 +164,9 @@ def colour_lut(mean: float, contrast: float, gain: np.ndarray, gamma: float | No
     return np.clip(np.rint(f), 0, 255).astype(np.uint8)[None]
 
 
-def bottom_cut_origin(lab: FrameLabels, rng: np.random.Generator, frame: tuple[int, int],
-                      window: tuple[float, float]) -> tuple[float, float] | None:
+def bottom_cut_origin(
+    lab: FrameLabels, rng: np.random.Generator, frame: tuple[int, int], window: tuple[float, float]
+) -> tuple[float, float] | None:
     """Top-left corner of a ``window`` (w, h) crop of a ``frame`` (w, h) image whose bottom edge cuts
     a random positive object at 35–90 % of its height (its centre column inside the crop), as
     the robot's level views cut chairs and people at the image's bottom border; None when the frame
@@ -176,9 +182,14 @@ def bottom_cut_origin(lab: FrameLabels, rng: np.random.Generator, frame: tuple[i
     return float(np.clip(x0, 0, w0 - cw)), float(np.clip(bottom - ch, 0, h0 - ch))
 
 
-def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
-            crop: tuple[int, int] = (INPUT_W, INPUT_H), noise: np.ndarray | None = None,
-            bottom_cut: float = 0.0) -> tuple[np.ndarray, FrameLabels]:
+def augment(
+    img: np.ndarray,
+    lab: FrameLabels,
+    rng: np.random.Generator,
+    crop: tuple[int, int] = (INPUT_W, INPUT_H),
+    noise: np.ndarray | None = None,
+    bottom_cut: float = 0.0,
+) -> tuple[np.ndarray, FrameLabels]:
     """Random zoom, crop to ``crop`` (w, h), flip, colour jitter, noise and blur (boxes follow).
 
     ``bottom_cut``: the probability that the crop is placed so that its bottom edge cuts an object
@@ -209,8 +220,14 @@ def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
         # zoom) still reach the evaluation's bar, as for objects cut by the camera's own image border
         left = lab.visible * (area / old_area) * (INPUT_W / 640.0) ** 2 / (s * s)
         ignore = lab.ignore | (left < MIN_VISIBLE * (INPUT_W / 640.0) ** 2)
-        lab = FrameLabels(boxes[keep].astype(np.float32), lab.classes[keep], ignore[keep], lab.occluded[keep],
-                          lab.visible[keep], [])
+        lab = FrameLabels(
+            boxes[keep].astype(np.float32),
+            lab.classes[keep],
+            ignore[keep],
+            lab.occluded[keep],
+            lab.visible[keep],
+            [],
+        )
     else:
         lab = FrameLabels(boxes, lab.classes, lab.ignore, lab.occluded, lab.visible, [])
     if rng.random() < 0.5:
@@ -234,7 +251,7 @@ def augment(img: np.ndarray, lab: FrameLabels, rng: np.random.Generator,
     else:
         k = int(rng.integers(0, noise.shape[0]))
         ny, nx = int(rng.integers(0, noise.shape[1] - h + 1)), int(rng.integers(0, noise.shape[2] - w + 1))
-        win = noise[k, ny:ny + h, nx:nx + w]
+        win = noise[k, ny : ny + h, nx : nx + w]
     out = cv2.scaleAdd(win, sigma, img.astype(np.float32))
     return np.clip(out, 0, 255).astype(np.uint8), lab
 
@@ -255,11 +272,23 @@ def bf16_available() -> bool:
         return False
 
 
-def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | None, minutes: float,
-                seed: int = 0, batch_size: int = 12, lr: float = 3e-3, log=print,
-                checkpoint=None, crop: tuple[int, int] = (224, 160),
-                init: CenterNetSmall | None = None, precision: str = "auto",
-                ema_decay: float | None = None, bottom_cut: float = 0.0) -> tuple[CenterNetSmall, dict]:
+def train_model(
+    images: np.ndarray,
+    labels: list[FrameLabels],
+    *,
+    steps: int | None,
+    minutes: float,
+    seed: int = 0,
+    batch_size: int = 12,
+    lr: float = 3e-3,
+    log=print,
+    checkpoint=None,
+    crop: tuple[int, int] = (224, 160),
+    init: CenterNetSmall | None = None,
+    precision: str = "auto",
+    ema_decay: float | None = None,
+    bottom_cut: float = 0.0,
+) -> tuple[CenterNetSmall, dict]:
     """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
 
     ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
@@ -284,7 +313,11 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     if n == 0:
         raise ValueError("no training frames")
     noise = noise_bank(rng)
-    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True) if ema_decay is not None else None
+    ema = (
+        AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
+        if ema_decay is not None
+        else None
+    )
     total = steps if steps is not None else 10**9
     warm = 20 if steps is None else min(100, max(1, steps // 10))
     order = [rng.permutation(n), 0]
@@ -292,7 +325,7 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
     def make_batch():
         if order[1] + batch_size > n:
             order[0], order[1] = rng.permutation(n), 0
-        idx = order[0][order[1]:order[1] + batch_size]
+        idx = order[0][order[1] : order[1] + batch_size]
         order[1] += batch_size
         batch = [augment(images[i], labels[i], rng, crop, noise, bottom_cut) for i in idx]
         x = to_tensor([b[0] for b in batch]).contiguous(memory_format=torch.channels_last)
@@ -311,7 +344,11 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
             log(f"calibrated at step {step}: {per:.3f} s/step -> {total} steps in {minutes:.1f} min")
         x, tg = make_batch()
         frac = step / max(1, total)
-        cur = lr * min(1.0, (step + 1) / max(1, warm)) * (0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) * 0.97 + 0.03)
+        cur = (
+            lr
+            * min(1.0, (step + 1) / max(1, warm))
+            * (0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) * 0.97 + 0.03)
+        )
         for g in opt.param_groups:
             g["lr"] = cur
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
@@ -327,24 +364,33 @@ def train_model(images: np.ndarray, labels: list[FrameLabels], *, steps: int | N
         step += 1
         if step % 50 == 0 or step == total:
             el = time.perf_counter() - t0
-            log(f"step {step}/{total if total < 10**9 else '?'} loss {np.mean(hist[-50:]):.3f} "
-                f"(focal {parts['focal']:.2f}, giou {parts['giou']:.2f}) lr {cur:.2e} {el / 60:.1f} min")
+            log(
+                f"step {step}/{total if total < 10**9 else '?'} loss {np.mean(hist[-50:]):.3f} "
+                f"(focal {parts['focal']:.2f}, giou {parts['giou']:.2f}) lr {cur:.2e} {el / 60:.1f} min"
+            )
         if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
     if ema is not None:
         model = ema.module
     model = model.to(memory_format=torch.contiguous_format)
     model.eval()
-    info = {"steps": step, "batch_size": batch_size, "lr": lr, "crop": list(crop), "precision": precision,
-            **({"ema_decay": ema_decay} if ema_decay is not None else {}),
-            **({"bottom_cut": bottom_cut} if bottom_cut else {}),
-            "train_seconds": time.perf_counter() - t0,
-            "final_loss": float(np.mean(hist[-50:])) if hist else None}
+    info = {
+        "steps": step,
+        "batch_size": batch_size,
+        "lr": lr,
+        "crop": list(crop),
+        "precision": precision,
+        **({"ema_decay": ema_decay} if ema_decay is not None else {}),
+        **({"bottom_cut": bottom_cut} if bottom_cut else {}),
+        "train_seconds": time.perf_counter() - t0,
+        "final_loss": float(np.mean(hist[-50:])) if hist else None,
+    }
     return model, info
 
 
-def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels],
-                       flip: bool = DETECTOR_FLIP_TTA) -> dict[str, float]:
+def best_f1_thresholds(
+    model: CenterNetSmall, images: np.ndarray, labels: list[FrameLabels], flip: bool = DETECTOR_FLIP_TTA
+) -> dict[str, float]:
     """Per class, the raw score threshold of the best F1 (IoU ≥ 0.5, ignored objects neither way),
     with the same decoding (``flip``: test-time flip averaging) as the shipped detector."""
     from hcviz.perception.detector.base import iou_matrix
@@ -354,9 +400,9 @@ def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[F
     n_gt = dict.fromkeys(range(len(CLASSES)), 0)
     with torch.inference_mode():
         for k in range(0, len(images), 32):
-            x = to_tensor(list(images[k:k + 32]))
+            x = to_tensor(list(images[k : k + 32]))
             hm, reg = flip_averaged(model, x) if flip else model(x)
-            for dets, lab in zip(decode(hm, reg, 0.02), labels[k:k + 32]):
+            for dets, lab in zip(decode(hm, reg, 0.02), labels[k : k + 32]):
                 for c in range(len(CLASSES)):
                     care = (lab.classes == c) & ~lab.ignore
                     n_gt[c] += int(care.sum())
@@ -382,12 +428,15 @@ def best_f1_thresholds(model: CenterNetSmall, images: np.ndarray, labels: list[F
 
 def score_powers(thresholds: dict[str, float], target: float) -> dict[str, float]:
     """Per class the power p with threshold ** p == target (scores are mapped s → s ** p, AP unchanged)."""
-    return {k: float(np.clip(math.log(target) / math.log(min(max(t, 0.03), 0.97)), 0.25, 4.0))
-            for k, t in thresholds.items()}
+    return {
+        k: float(np.clip(math.log(target) / math.log(min(max(t, 0.03), 0.97)), 0.25, 4.0))
+        for k, t in thresholds.items()
+    }
 
 
-def calibrate_scores(model: CenterNetSmall, cache: Path, seed: int = 0, workers: int = 2, smoke: bool = False,
-                     log=print) -> tuple[dict, dict[str, float]]:
+def calibrate_scores(
+    model: CenterNetSmall, cache: Path, seed: int = 0, workers: int = 2, smoke: bool = False, log=print
+) -> tuple[dict, dict[str, float]]:
     """Score calibration of a trained model: (record for the metrics, power per class).
 
     The best-F1 threshold per class on 384 frames of other training-range worlds (never trained
@@ -397,19 +446,35 @@ def calibrate_scores(model: CenterNetSmall, cache: Path, seed: int = 0, workers:
     from hcviz.params import PerceptionParams
 
     n_cal = 8 if smoke else 384
-    cal_images, cal_labels = build_training_set(cache, n_cal, seed=seed, workers=workers,
-                                                chunk_frames=8 if smoke else 48, world_offset=CALIBRATION_OFFSET)
+    cal_images, cal_labels = build_training_set(
+        cache,
+        n_cal,
+        seed=seed,
+        workers=workers,
+        chunk_frames=8 if smoke else 48,
+        world_offset=CALIBRATION_OFFSET,
+    )
     thresholds = best_f1_thresholds(model, cal_images, cal_labels)
     target = PerceptionParams().detector_score_threshold
     powers = score_powers(thresholds, target)
     log(f"score calibration: best-F1 thresholds {thresholds} -> powers {powers}")
-    return {"frames": len(cal_images), "world_seeds": f"random:{1000 + seed * 100000 + CALIBRATION_OFFSET}..",
-            "best_f1_threshold": thresholds, "mapped_to": target, "power": powers,
-            "flip": DETECTOR_FLIP_TTA}, powers
+    return {
+        "frames": len(cal_images),
+        "world_seeds": f"random:{1000 + seed * 100000 + CALIBRATION_OFFSET}..",
+        "best_f1_threshold": thresholds,
+        "mapped_to": target,
+        "power": powers,
+        "flip": DETECTOR_FLIP_TTA,
+    }, powers
 
 
-def recalibrate_detector(out_dir: Path = DETECTOR_DIR, workers: int = 2, cache_dir: Path | None = None,
-                         smoke: bool = False, log=print) -> dict:
+def recalibrate_detector(
+    out_dir: Path = DETECTOR_DIR,
+    workers: int = 2,
+    cache_dir: Path | None = None,
+    smoke: bool = False,
+    log=print,
+) -> dict:
     """Re-run the score calibration and the evaluation of trained weights in ``out_dir`` (after a
     change to the decoding: the network is untouched), rewriting ``weights.pt`` and ``metrics.json``
     exactly as ``train_detector`` writes them after training (``smoke``: as after a smoke run).
@@ -427,17 +492,35 @@ def recalibrate_detector(out_dir: Path = DETECTOR_DIR, workers: int = 2, cache_d
     meta["score_calibration"] = calibration
     save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
     metrics["training"]["score_calibration"] = calibration
-    metrics["evaluation"] = evaluate_detector(out_dir / "weights.pt", workers=workers, log=log,
-                                              **({"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}))
+    metrics["evaluation"] = evaluate_detector(
+        out_dir / "weights.pt",
+        workers=workers,
+        log=log,
+        **({"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}),
+    )
     atomic_write_text(out_dir / "metrics.json", dumps_json(metrics, indent=2))
     return metrics
 
 
-def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int = 0, workers: int = 2,
-                   steps: int | None = None, *, n_frames: int | None = None, cache_dir: Path | None = None,
-                   eval_seeds: tuple[int, ...] | None = None, eval_sweeps: int = 3, lr: float | None = None,
-                   init_weights: Path | None = None, precision: str = "auto", ema_decay: float | None = None,
-                   bottom_cut: float = BOTTOM_CUT, batch_size: int = BATCH_SIZE, log=print) -> dict:
+def train_detector(
+    out_dir: Path = DETECTOR_DIR,
+    minutes: float = 58,
+    seed: int = 0,
+    workers: int = 2,
+    steps: int | None = None,
+    *,
+    n_frames: int | None = None,
+    cache_dir: Path | None = None,
+    eval_seeds: tuple[int, ...] | None = None,
+    eval_sweeps: int = 3,
+    lr: float | None = None,
+    init_weights: Path | None = None,
+    precision: str = "auto",
+    ema_decay: float | None = None,
+    bottom_cut: float = BOTTOM_CUT,
+    batch_size: int = BATCH_SIZE,
+    log=print,
+) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
@@ -466,10 +549,18 @@ def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int 
         n_frames = 8 if smoke else int(max(200, min(8000, minutes * 140)))
     cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
     log(f"rendering {n_frames} training frames into {cache} with {workers} workers")
-    images, labels = build_training_set(cache, n_frames, seed=seed, workers=workers, chunk_frames=8 if smoke else 48,
-                                        progress=lambda k, n: log(f"  chunk {k}/{n}") if k % 10 == 0 or k == n else None)
+    images, labels = build_training_set(
+        cache,
+        n_frames,
+        seed=seed,
+        workers=workers,
+        chunk_frames=8 if smoke else 48,
+        progress=lambda k, n: log(f"  chunk {k}/{n}") if k % 10 == 0 or k == n else None,
+    )
     t_data = time.perf_counter() - t_start
-    npos = np.array([[(~lab.ignore & (lab.classes == c)).sum() for c in range(len(CLASSES))] for lab in labels]).sum(0)
+    npos = np.array(
+        [[(~lab.ignore & (lab.classes == c)).sum() for c in range(len(CLASSES))] for lab in labels]
+    ).sum(0)
     log(f"{len(images)} frames, positives {dict(zip(CLASSES, npos.tolist()))}, {t_data / 60:.1f} min")
     remaining = max(1.0, minutes - (time.perf_counter() - t_start) / 60)
     train_min = remaining * (TRAIN_SHARE if not smoke else 1.0)
@@ -485,10 +576,21 @@ def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int 
         init = load_model(Path(init_weights))
         previous = torch.load(Path(init_weights), map_location="cpu", weights_only=True).get("meta")
         init.train()
-    model, info = train_model(images, labels, steps=steps, minutes=train_min, seed=seed, log=log, lr=lr,
-                              checkpoint=None if smoke else checkpoint, init=init,
-                              precision=precision, ema_decay=ema_decay, bottom_cut=bottom_cut,
-                              batch_size=batch_size)
+    model, info = train_model(
+        images,
+        labels,
+        steps=steps,
+        minutes=train_min,
+        seed=seed,
+        log=log,
+        lr=lr,
+        checkpoint=None if smoke else checkpoint,
+        init=init,
+        precision=precision,
+        ema_decay=ema_decay,
+        bottom_cut=bottom_cut,
+        batch_size=batch_size,
+    )
     del images
 
     calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
@@ -498,14 +600,27 @@ def train_detector(out_dir: Path = DETECTOR_DIR, minutes: float = 58, seed: int 
     save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
     seeds = eval_seeds if eval_seeds is not None else ((500,) if smoke else (500, 501, 502, 503, 504))
     log(f"evaluating on held-out worlds {seeds}")
-    ev = evaluate_detector(out_dir / "weights.pt", seeds=seeds, n_sweeps=1 if smoke else eval_sweeps,
-                           frame_step=17 if smoke else 1, workers=workers, log=log)
+    ev = evaluate_detector(
+        out_dir / "weights.pt",
+        seeds=seeds,
+        n_sweeps=1 if smoke else eval_sweeps,
+        frame_step=17 if smoke else 1,
+        workers=workers,
+        log=log,
+    )
     metrics = {
-        "model": "CenterNetSmall", "parameters": n_parameters(model), "input": [INPUT_W, INPUT_H],
-        "classes": list(CLASSES), "training": {**meta, "data_seconds": t_data,
-                                                "positives": dict(zip(CLASSES, npos.tolist())),
-                                                "train_world_seeds": f"random:{1000 + seed * 100000}.."},
-        "evaluation": ev, "total_seconds": time.perf_counter() - t_start,
+        "model": "CenterNetSmall",
+        "parameters": n_parameters(model),
+        "input": [INPUT_W, INPUT_H],
+        "classes": list(CLASSES),
+        "training": {
+            **meta,
+            "data_seconds": t_data,
+            "positives": dict(zip(CLASSES, npos.tolist())),
+            "train_world_seeds": f"random:{1000 + seed * 100000}..",
+        },
+        "evaluation": ev,
+        "total_seconds": time.perf_counter() - t_start,
     }
     atomic_write_text(out_dir / "metrics.json", dumps_json(metrics, indent=2))
     return metrics

@@ -60,11 +60,21 @@ def month_index(batch: ObservationBatch, sweeps: int) -> list[SweepInfo]:
     np.minimum.at(t_first, batch.sweep_id.astype(np.int64), batch.t)
     nominal = 1.7e9 + np.arange(sweeps) / sweeps * 30 * DAY
     start = np.where(np.isfinite(t_first), t_first, nominal)
-    return [SweepInfo(s, waypoint_name(s), int(round(start[s] * 1e9)),
-                      int(round((start[s] + SWEEP_SECONDS) * 1e9)), "custom") for s in range(sweeps)]
+    return [
+        SweepInfo(
+            s,
+            waypoint_name(s),
+            int(round(start[s] * 1e9)),
+            int(round((start[s] + SWEEP_SECONDS) * 1e9)),
+            "custom",
+        )
+        for s in range(sweeps)
+    ]
 
 
-def observations_from_batch(batch: ObservationBatch, waypoints: Collection[str] | None = None) -> list[Observation]:
+def observations_from_batch(
+    batch: ObservationBatch, waypoints: Collection[str] | None = None
+) -> list[Observation]:
     """The :class:`~hcviz.observations.Observation` records of a batch (for ``Store.write_sweep``).
 
     ``waypoints``: one name per row (default: the batch's own column)."""
@@ -72,15 +82,43 @@ def observations_from_batch(batch: ObservationBatch, waypoints: Collection[str] 
     if n == 0:
         return []
     polys = np.split(np.asarray(batch.poly_coords, np.float64), batch.poly_offsets[1:-1])
-    wps = list(waypoints) if waypoints is not None else (
-        batch.waypoint.tolist() if batch.waypoint is not None else [""] * n)
+    wps = (
+        list(waypoints)
+        if waypoints is not None
+        else (batch.waypoint.tolist() if batch.waypoint is not None else [""] * n)
+    )
     x, y, z = batch.xyz.T.tolist()
-    return [Observation(kind=k, sweep_id=s, waypoint=w, t=t, x=xx, y=yy, z=zz, score=sc, polygon=p,
-                        area=a, angle_deg=ang, n_points=npt)
-            for k, s, w, t, xx, yy, zz, sc, p, a, ang, npt in zip(
-                batch.kind.tolist(), batch.sweep_id.tolist(), wps, batch.t.tolist(), x, y, z,
-                batch.score.tolist(), polys, batch.area.tolist(), batch.angle_deg.tolist(),
-                batch.n_points.tolist(), strict=True)]
+    return [
+        Observation(
+            kind=k,
+            sweep_id=s,
+            waypoint=w,
+            t=t,
+            x=xx,
+            y=yy,
+            z=zz,
+            score=sc,
+            polygon=p,
+            area=a,
+            angle_deg=ang,
+            n_points=npt,
+        )
+        for k, s, w, t, xx, yy, zz, sc, p, a, ang, npt in zip(
+            batch.kind.tolist(),
+            batch.sweep_id.tolist(),
+            wps,
+            batch.t.tolist(),
+            x,
+            y,
+            z,
+            batch.score.tolist(),
+            polys,
+            batch.area.tolist(),
+            batch.angle_deg.tolist(),
+            batch.n_points.tolist(),
+            strict=True,
+        )
+    ]
 
 
 def office_map(resolution: float = 0.1) -> OccupancyMap:
@@ -103,10 +141,17 @@ def observed_cells(xy: tuple[float, float], res: float, view_range: float = VIEW
     return floor_cells(pts[near], res)
 
 
-def write_month_recording(path: Path, index: list[SweepInfo], *, frames_per_sweep: int = 3,
-                          image_size: tuple[int, int] = (64, 48), seed: int = 0,
-                          large: Collection[int] = (), large_frames: int = 17,
-                          large_size: tuple[int, int] = (320, 240)) -> Path:
+def write_month_recording(
+    path: Path,
+    index: list[SweepInfo],
+    *,
+    frames_per_sweep: int = 3,
+    image_size: tuple[int, int] = (64, 48),
+    seed: int = 0,
+    large: Collection[int] = (),
+    large_frames: int = 17,
+    large_size: tuple[int, int] = (320, 240),
+) -> Path:
     """Write a recording with one sweep per entry of ``index``: the map, the TF tree (the robot
     at the sweep's waypoint, the pan-tilt head turning), ``frames_per_sweep`` frames of
     ``image_size`` per sweep, spread over the sweep, and its marker.
@@ -124,7 +169,9 @@ def write_month_recording(path: Path, index: list[SweepInfo], *, frames_per_swee
         w.write_map(office_map(), index[0].start_ns if index else 0)
         w.write_static_transforms(static_chain())
         for info in index:
-            n, (iw, ih) = (large_frames, large_size) if info.sweep_id in large else (frames_per_sweep, image_size)
+            n, (iw, ih) = (
+                (large_frames, large_size) if info.sweep_id in large else (frames_per_sweep, image_size)
+            )
             k = CameraIntrinsics.xtion(iw, ih)
             xy = waypoint_xy(info.sweep_id)
             yaw = 0.3 * info.sweep_id
@@ -143,8 +190,13 @@ def write_month_recording(path: Path, index: list[SweepInfo], *, frames_per_swee
     return Path(path)
 
 
-def prefill_store(recording: Path, batch: ObservationBatch, index: list[SweepInfo],
-                  sweep_ids: Collection[int], params: Params | None = None) -> None:
+def prefill_store(
+    recording: Path,
+    batch: ObservationBatch,
+    index: list[SweepInfo],
+    sweep_ids: Collection[int],
+    params: Params | None = None,
+) -> None:
     """Write the month's observations of ``sweep_ids`` into the real store beside ``recording``,
     as done sweeps of the perception parameters of ``params`` (default: the defaults)."""
     from hcviz.memory import SQLiteStore
@@ -162,17 +214,26 @@ def prefill_store(recording: Path, batch: ObservationBatch, index: list[SweepInf
             rows = batch.select(order[lo:hi])
             if info.waypoint not in cells:
                 cells[info.waypoint] = observed_cells(waypoint_xy(sid), store.coverage_res)
-            record = SweepRecord(sid, info.waypoint, info.start_ns * 1e-9, info.end_ns * 1e-9,
-                                 params_hash=phash, status="done")
-            store.write_sweep(record, observations_from_batch(rows, [info.waypoint] * len(rows)),
-                              cells[info.waypoint])
+            record = SweepRecord(
+                sid, info.waypoint, info.start_ns * 1e-9, info.end_ns * 1e-9, params_hash=phash, status="done"
+            )
+            store.write_sweep(
+                record, observations_from_batch(rows, [info.waypoint] * len(rows)), cells[info.waypoint]
+            )
     finally:
         store.close()
 
 
-def synthetic_recording_with_store(path: Path, sweeps: int = 120, seed: int = 0, *,
-                                   processed: Collection[int] | None = None, frames_per_sweep: int = 3,
-                                   image_size: tuple[int, int] = (64, 48), large: Collection[int] = ()) -> Path:
+def synthetic_recording_with_store(
+    path: Path,
+    sweeps: int = 120,
+    seed: int = 0,
+    *,
+    processed: Collection[int] | None = None,
+    frames_per_sweep: int = 3,
+    image_size: tuple[int, int] = (64, 48),
+    large: Collection[int] = (),
+) -> Path:
     """A real recording at ``path`` (``.mcap``) with the sweeps of ``synthetic_month(sweeps, seed)``
     and its real memory store beside it holding the month's observations of the ``processed``
     sweeps (default: all), as if perception had already run on them. Returns ``path``.
@@ -182,8 +243,9 @@ def synthetic_recording_with_store(path: Path, sweeps: int = 120, seed: int = 0,
     path = Path(path)
     batch = synthetic_month(sweeps=sweeps, seed=seed)
     index = month_index(batch, sweeps)
-    write_month_recording(path, index, frames_per_sweep=frames_per_sweep, image_size=image_size,
-                          seed=seed, large=large)
+    write_month_recording(
+        path, index, frames_per_sweep=frames_per_sweep, image_size=image_size, seed=seed, large=large
+    )
     done = range(sweeps) if processed is None else processed
     prefill_store(path, batch, index, done)
     return path
@@ -220,8 +282,9 @@ class ObservedSource(RecordingSource):
             self.read_calls += 1
         return super().read_sweep(sweep_id)
 
-    def process(self, params: Params, on_sweep: Callable[[Any, int, int], None],
-                stop_event: threading.Event) -> Any:
+    def process(
+        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
+    ) -> Any:
         with self._count_lock:
             self.process_calls += 1
 

@@ -27,8 +27,12 @@ def _scene(boxes: Sequence[Box]) -> o3d.t.geometry.RaycastingScene:
     return scene
 
 
-def render_depth(boxes: Sequence[Box], intr: CameraIntrinsics, t_map_camera: np.ndarray,
-                 scene: o3d.t.geometry.RaycastingScene | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render_depth(
+    boxes: Sequence[Box],
+    intr: CameraIntrinsics,
+    t_map_camera: np.ndarray,
+    scene: o3d.t.geometry.RaycastingScene | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(depth float32 metres with NaN for no hit, box index int32 per pixel, −1 for none)."""
     scene = scene or _scene(boxes)
     rays_cam = intr.ray_directions(1).reshape(-1, 3)
@@ -49,19 +53,29 @@ def office_boxes() -> list[Box]:
     a safebox (0.5 m), a chair-sized box."""
     return [
         (-3.0, -2.5, -0.05, 3.0, 2.5, 0.0),  # floor
-        (-3.1, -2.6, 0.0, 3.1, -2.5, 2.5), (-3.1, 2.5, 0.0, 3.1, 2.6, 2.5),  # walls
-        (-3.1, -2.5, 0.0, -3.0, 2.5, 2.5), (3.0, -2.5, 0.0, 3.1, 2.5, 2.5),
-        (1.0, 1.0, 0.69, 2.2, 1.8, 0.72), (1.0, -0.4, 0.69, 2.2, 0.4, 0.72),  # two desks, same height
+        (-3.1, -2.6, 0.0, 3.1, -2.5, 2.5),
+        (-3.1, 2.5, 0.0, 3.1, 2.6, 2.5),  # walls
+        (-3.1, -2.5, 0.0, -3.0, 2.5, 2.5),
+        (3.0, -2.5, 0.0, 3.1, 2.5, 2.5),
+        (1.0, 1.0, 0.69, 2.2, 1.8, 0.72),
+        (1.0, -0.4, 0.69, 2.2, 0.4, 0.72),  # two desks, same height
         (-2.2, -1.8, 0.72, -0.8, -0.8, 0.75),  # meeting table
         (-2.5, 1.6, 0.0, -1.9, 2.2, 0.5),  # safebox (solid)
         (0.2, -1.9, 0.0, 0.65, -1.45, 0.9),  # chair-sized block
     ]
 
 
-def synthetic_sweep(boxes: Sequence[Box] | None = None, position: tuple[float, float] = (0.0, 0.0),
-                    height: float = 1.7, pans_deg: Sequence[float] = tuple(range(-160, 161, 20)),
-                    tilts_deg: Sequence[float] = (30.0, 0.0, -30.0), intr: CameraIntrinsics | None = None,
-                    sweep_id: int = 1, waypoint: str = "WP1", t0: float = 1.7e9) -> Sweep:
+def synthetic_sweep(
+    boxes: Sequence[Box] | None = None,
+    position: tuple[float, float] = (0.0, 0.0),
+    height: float = 1.7,
+    pans_deg: Sequence[float] = tuple(range(-160, 161, 20)),
+    tilts_deg: Sequence[float] = (30.0, 0.0, -30.0),
+    intr: CameraIntrinsics | None = None,
+    sweep_id: int = 1,
+    waypoint: str = "WP1",
+    t0: float = 1.7e9,
+) -> Sweep:
     """A pan-tilt sweep (default: the "complete" 51-frame pattern) of a box scene."""
     boxes = list(office_boxes() if boxes is None else boxes)
     intr = intr or CameraIntrinsics.xtion()
@@ -74,8 +88,21 @@ def synthetic_sweep(boxes: Sequence[Box] | None = None, position: tuple[float, f
             depth, ids = render_depth(boxes, intr, t, scene)
             shade = (60 + (ids % 7) * 25).clip(0, 255).astype(np.uint8)
             color = np.repeat(shade[:, :, None], 3, axis=2)
-            frames.append(Frame(stamp_ns=int((t0 + 0.5 * i) * 1e9), color=color, depth=depth,
-                                intrinsics=intr, T_map_camera=t, index=i))
+            frames.append(
+                Frame(
+                    stamp_ns=int((t0 + 0.5 * i) * 1e9),
+                    color=color,
+                    depth=depth,
+                    intrinsics=intr,
+                    T_map_camera=t,
+                    index=i,
+                )
+            )
             i += 1
-    return Sweep(sweep_id=sweep_id, waypoint=waypoint, start_ns=int(t0 * 1e9),
-                 end_ns=int((t0 + 0.5 * i) * 1e9), frames=frames)
+    return Sweep(
+        sweep_id=sweep_id,
+        waypoint=waypoint,
+        start_ns=int(t0 * 1e9),
+        end_ns=int((t0 + 0.5 * i) * 1e9),
+        frames=frames,
+    )

@@ -11,8 +11,15 @@ from pathlib import Path
 from typing import Any
 
 CHROMIUM = os.environ.get("HCVIZ_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 
 # Mark the number input of the slider whose label is ``label`` with data-hc="<label>".
 _JS_MARK_INPUT = """(label) => {
@@ -82,13 +89,17 @@ def chromium(headless: bool = True):
             browser.close()
 
 
-def open_page(browser: Any, url: str, *, width: int = 1400, height: int = 900, timeout_s: float = 90.0) -> Any:
+def open_page(
+    browser: Any, url: str, *, width: int = 1400, height: int = 900, timeout_s: float = 90.0
+) -> Any:
     """A new page (own context: own camera) on the app, once its GUI is there; collects errors."""
     ctx = browser.new_context(viewport={"width": width, "height": height})
     page = ctx.new_page()
     page.hc_errors = []  # type: ignore[attr-defined]
     page.on("pageerror", lambda exc: page.hc_errors.append(f"pageerror: {exc}"))
-    page.on("console", lambda msg: page.hc_errors.append(f"console: {msg.text}") if msg.type == "error" else None)
+    page.on(
+        "console", lambda msg: page.hc_errors.append(f"console: {msg.text}") if msg.type == "error" else None
+    )
     page.goto(url)
     page.get_by_text("regions:", exact=False).first.wait_for(timeout=timeout_s * 1000)
     return page
@@ -106,20 +117,30 @@ def mark_slider_input(page: Any, label: str) -> Any:
     return page.locator(f'[data-hc="{label}"]')
 
 
-def set_slider_and_time(page: Any, label: str, value: float, timeout_s: float = 20.0,
-                        which: str = "regions") -> tuple[float, str]:
+def set_slider_and_time(
+    page: Any, label: str, value: float, timeout_s: float = 20.0, which: str = "regions"
+) -> tuple[float, str]:
     """Type ``value`` into a slider's number box; ms until the page's '<which>: N' line changed
     (``which`` is 'regions' or 'expanded regions'), and the new line."""
     mark_slider_input(page, label)
     before = regions_line(page, which)
-    ms, line = page.evaluate(_JS_SET_AND_TIME, {"label": label, "value": value, "before": before,
-                                                "timeoutMs": int(timeout_s * 1000), "which": which})
+    ms, line = page.evaluate(
+        _JS_SET_AND_TIME,
+        {
+            "label": label,
+            "value": value,
+            "before": before,
+            "timeoutMs": int(timeout_s * 1000),
+            "which": which,
+        },
+    )
     return float(ms), str(line)
 
 
 def input_by_label(page: Any, label: str) -> Any:
     """The GUI text/number input in the row labelled exactly ``label`` (a locator)."""
-    found = page.evaluate("""(label) => {
+    found = page.evaluate(
+        """(label) => {
       for (const l of document.querySelectorAll('label')) {
         if (l.textContent.trim() !== label) continue;
         let row = l;
@@ -130,7 +151,9 @@ def input_by_label(page: Any, label: str) -> Any:
         }
       }
       return false;
-    }""", label)
+    }""",
+        label,
+    )
     if not found:
         raise LookupError(f"no input labelled {label!r} in the page")
     return page.locator(f'[data-hc-input="{label}"]')

@@ -34,8 +34,16 @@ def cloud_from_frame(color: np.ndarray, depth: np.ndarray, intr: CameraIntrinsic
     return np.stack([x, y, z, rgb], axis=-1).reshape(-1, 4)
 
 
-def write_pcd(path: Path, cloud: np.ndarray, width: int, height: int, *, mode: str = "binary",
-              padded: bool = False, alpha: int = 0) -> None:
+def write_pcd(
+    path: Path,
+    cloud: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    mode: str = "binary",
+    padded: bool = False,
+    alpha: int = 0,
+) -> None:
     """Write an x y z rgb cloud as PCD v0.7 (``binary``, ``ascii`` or ``binary_compressed`` with
     literal-only LZF). ``padded``: PCL's in-memory PointXYZRGB layout with ``_`` padding fields."""
     cloud = np.asarray(cloud, np.float32).copy()
@@ -47,8 +55,21 @@ def write_pcd(path: Path, cloud: np.ndarray, width: int, height: int, *, mode: s
         head = ["FIELDS x y z _ rgb _", "SIZE 4 4 4 4 4 4", "TYPE F F F U F U", "COUNT 1 1 1 1 1 3"]
     else:
         head = ["FIELDS x y z rgb", "SIZE 4 4 4 4", "TYPE F F F F", "COUNT 1 1 1 1"]
-    text = "\n".join(["# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7", *head, f"WIDTH {width}",
-                      f"HEIGHT {height}", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}", f"DATA {mode}"]) + "\n"
+    text = (
+        "\n".join(
+            [
+                "# .PCD v0.7 - Point Cloud Data file format",
+                "VERSION 0.7",
+                *head,
+                f"WIDTH {width}",
+                f"HEIGHT {height}",
+                "VIEWPOINT 0 0 0 1 0 0 0",
+                f"POINTS {n}",
+                f"DATA {mode}",
+            ]
+        )
+        + "\n"
+    )
     if mode == "binary":
         if padded:
             rec = np.zeros((n, 8), np.float32)
@@ -66,7 +87,7 @@ def write_pcd(path: Path, cloud: np.ndarray, width: int, height: int, *, mode: s
         plain = b"".join(np.ascontiguousarray(cloud[:, j]).tobytes() for j in range(4))  # field by field
         comp = bytearray()
         for i in range(0, len(plain), 32):  # literal runs only: valid LZF
-            chunk = plain[i:i + 32]
+            chunk = plain[i : i + 32]
             comp.append(len(chunk) - 1)
             comp += chunk
         body = np.array([len(comp), len(plain)], "<u4").tobytes() + bytes(comp)
@@ -86,9 +107,18 @@ def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrs: str) ->
     return el
 
 
-def write_room(folder: Path, sweep: Sweep, *, log_name: str, run_number: int, digits: int = 6,
-               pcd_mode: str = "binary", padded: bool = False, registered: bool = False,
-               xml_intrinsics: CameraIntrinsics | None = None) -> Path:
+def write_room(
+    folder: Path,
+    sweep: Sweep,
+    *,
+    log_name: str,
+    run_number: int,
+    digits: int = 6,
+    pcd_mode: str = "binary",
+    padded: bool = False,
+    registered: bool = False,
+    xml_intrinsics: CameraIntrinsics | None = None,
+) -> Path:
     """One ``room_M`` folder: ``room.xml`` + ``intermediate_cloudNNNN.pcd``. ``xml_intrinsics``:
     the camera parameters to write into the XML (default: the frame's own)."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -108,7 +138,14 @@ def write_room(folder: Path, sweep: Sweep, *, log_name: str, run_number: int, di
     for i, f in enumerate(sweep.frames):
         name = f"intermediate_cloud{i:04d}.pcd"
         h, w = f.depth.shape
-        write_pcd(folder / name, cloud_from_frame(f.color, f.depth, f.intrinsics), w, h, mode=pcd_mode, padded=padded)
+        write_pcd(
+            folder / name,
+            cloud_from_frame(f.color, f.depth, f.intrinsics),
+            w,
+            h,
+            mode=pcd_mode,
+            padded=padded,
+        )
         el = _sub(clouds, "RoomIntermediateCloud", filename=name)
         tr = _sub(el, "RoomIntermediateCloudTransform")
         stamp = _sub(tr, "Stamp")
@@ -127,18 +164,30 @@ def write_room(folder: Path, sweep: Sweep, *, log_name: str, run_number: int, di
         if registered:  # relative to the first camera, as the precalibrated sweep poses are
             rel = T0_inv @ f.T_map_camera
             qr = matrix_to_quat_xyzw(rel[:3, :3])
-            attrs = {"Stamp_sec": str(f.stamp_ns // 1_000_000_000), "Stamp_nsec": str(f.stamp_ns % 1_000_000_000),
-                     "FrameId": "/map", "ChildFrameId": "/" + f.camera_frame}
+            attrs = {
+                "Stamp_sec": str(f.stamp_ns // 1_000_000_000),
+                "Stamp_nsec": str(f.stamp_ns % 1_000_000_000),
+                "FrameId": "/map",
+                "ChildFrameId": "/" + f.camera_frame,
+            }
             attrs.update({f"Trans_{a}": _num(v, digits) for a, v in zip("xyz", rel[:3, 3], strict=True)})
             attrs.update({f"Rot_{a}": _num(v, digits) for a, v in zip("wxyz", (qr[3], *qr[:3]), strict=True)})
             _sub(el, "RoomIntermediateCloudTransformRegistered", **attrs)
         k = xml_intrinsics or f.intrinsics
         K = [k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1]
         P = [k.fx, 0, k.cx, 0, 0, k.fy, k.cy, 0, 0, 0, 1, 0]
-        _sub(el, "RoomIntermediateCameraParameters", width=str(k.width), height=str(k.height),
-             distortion_model="plumb_bob", frame_id="/" + f.camera_frame,
-             K="".join(_num(v, digits) + "," for v in K), D="0,0,0,0,0,",
-             R="1,0,0,0,1,0,0,0,1,", P="".join(_num(v, digits) + "," for v in P))
+        _sub(
+            el,
+            "RoomIntermediateCameraParameters",
+            width=str(k.width),
+            height=str(k.height),
+            distortion_model="plumb_bob",
+            frame_id="/" + f.camera_frame,
+            K="".join(_num(v, digits) + "," for v in K),
+            D="0,0,0,0,0,",
+            R="1,0,0,0,1,0,0,0,1,",
+            P="".join(_num(v, digits) + "," for v in P),
+        )
     path = folder / "room.xml"
     tree = ET.ElementTree(root)
     tree.write(path, encoding="UTF-8", xml_declaration=True)  # QXmlStreamWriter: one line, no indentation

@@ -33,8 +33,9 @@ def sweep_time(sweep_id: int, n_sweeps: int = 720, days: float = 30.0) -> float:
     return T0 + (sweep_id % n_sweeps) * days * DAY / n_sweeps
 
 
-def random_polygons(rng: np.random.Generator, centers: np.ndarray, radius: np.ndarray,
-                    npts: np.ndarray) -> list[np.ndarray]:
+def random_polygons(
+    rng: np.random.Generator, centers: np.ndarray, radius: np.ndarray, npts: np.ndarray
+) -> list[np.ndarray]:
     """Convex CCW polygons: ``npts[i]`` points on a circle of ``radius[i]`` about ``centers[i]``."""
     out = []
     for c, r, k in zip(centers, radius, npts):
@@ -43,9 +44,17 @@ def random_polygons(rng: np.random.Generator, centers: np.ndarray, radius: np.nd
     return out
 
 
-def synthetic_sweep(sweep_id: int, n_obs: int, *, seed: int = 0, params_hash: str = "p0",
-                    n_sweeps: int = 720, days: float = 30.0, spread: float = 5.0,
-                    with_meta: bool = True) -> tuple[SweepRecord, list[Observation], np.ndarray]:
+def synthetic_sweep(
+    sweep_id: int,
+    n_obs: int,
+    *,
+    seed: int = 0,
+    params_hash: str = "p0",
+    n_sweeps: int = 720,
+    days: float = 30.0,
+    spread: float = 5.0,
+    with_meta: bool = True,
+) -> tuple[SweepRecord, list[Observation], np.ndarray]:
     """One sweep of ``n_obs`` random observations near its waypoint, with its floor coverage."""
     rng = np.random.default_rng([seed, sweep_id])
     wp = sweep_id % N_WAYPOINTS
@@ -53,19 +62,40 @@ def synthetic_sweep(sweep_id: int, n_obs: int, *, seed: int = 0, params_hash: st
     start = sweep_time(sweep_id, n_sweeps, days)
     rec = SweepRecord(sweep_id, f"WayPoint{wp}", start, start + 60.0, params_hash, "done")
     kinds = rng.choice(len(KINDS), size=n_obs, p=[0.1, 0.4, 0.5])
-    centers = np.stack([cx + rng.uniform(-spread, spread, n_obs), cy + rng.uniform(-spread, spread, n_obs)], axis=1)
+    centers = np.stack(
+        [cx + rng.uniform(-spread, spread, n_obs), cy + rng.uniform(-spread, spread, n_obs)], axis=1
+    )
     radius = np.where(kinds == 0, rng.uniform(0.4, 1.2, n_obs), rng.uniform(0.15, 0.4, n_obs))
     npts = rng.integers(4, 9, n_obs)
     polys = random_polygons(rng, centers, radius, npts)
     ts = start + rng.uniform(0.0, 60.0, n_obs)
     obs = [
-        Observation(kind=KINDS[k], sweep_id=sweep_id, waypoint=rec.waypoint, t=float(t), x=float(c[0]),
-                    y=float(c[1]), z=0.75 if k == 0 else 0.5, score=float(s), polygon=p,
-                    area=float(np.pi * r * r), angle_deg=float(a), n_points=int(m),
-                    meta={"frame": int(f)} if with_meta else {})
-        for k, t, c, s, p, r, a, m, f in zip(kinds, ts, centers, rng.uniform(0.3, 1.0, n_obs), polys, radius,
-                                             rng.uniform(0, 20, n_obs), rng.integers(100, 5000, n_obs),
-                                             rng.integers(0, 51, n_obs))
+        Observation(
+            kind=KINDS[k],
+            sweep_id=sweep_id,
+            waypoint=rec.waypoint,
+            t=float(t),
+            x=float(c[0]),
+            y=float(c[1]),
+            z=0.75 if k == 0 else 0.5,
+            score=float(s),
+            polygon=p,
+            area=float(np.pi * r * r),
+            angle_deg=float(a),
+            n_points=int(m),
+            meta={"frame": int(f)} if with_meta else {},
+        )
+        for k, t, c, s, p, r, a, m, f in zip(
+            kinds,
+            ts,
+            centers,
+            rng.uniform(0.3, 1.0, n_obs),
+            polys,
+            radius,
+            rng.uniform(0, 20, n_obs),
+            rng.integers(100, 5000, n_obs),
+            rng.integers(0, 51, n_obs),
+        )
     ]
     gx, gy = np.meshgrid(np.arange(cx - spread, cx + spread, 0.2), np.arange(cy - spread, cy + spread, 0.2))
     cells = floor_cells(np.stack([gx.ravel(), gy.ravel()], axis=1) + 0.1, 0.2)

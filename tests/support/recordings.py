@@ -59,7 +59,9 @@ class SyntheticTruth:
     occupancy: OccupancyMap | None = None
 
 
-def structured_light_quantise(depth_m: np.ndarray, baseline_focal: float = 0.075 * 580.0, subpixel: int = 8) -> np.ndarray:
+def structured_light_quantise(
+    depth_m: np.ndarray, baseline_focal: float = 0.075 * 580.0, subpixel: int = 8
+) -> np.ndarray:
     """Quantise depth like a structured-light sensor: disparity in 1/``subpixel`` pixel steps."""
     with np.errstate(divide="ignore", invalid="ignore"):
         disp = np.round(baseline_focal * subpixel / depth_m) / subpixel
@@ -101,7 +103,9 @@ def static_chain() -> list[StampedTransform]:
     ]
 
 
-def dynamic_chain(stamp_ns: int, xy: tuple[float, float], yaw: float, pan: float, tilt: float) -> list[StampedTransform]:
+def dynamic_chain(
+    stamp_ns: int, xy: tuple[float, float], yaw: float, pan: float, tilt: float
+) -> list[StampedTransform]:
     """map→odom, odom→base_link, ptu_base→ptu_pan, ptu_pan→ptu_tilt at ``stamp_ns``."""
     odom = make_pose(rot_z(0.05), [0.3, -0.2, 0.0])
     t_map_base = make_pose(rot_z(yaw), [xy[0], xy[1], 0.0])
@@ -172,7 +176,9 @@ def write_synthetic_recording(
                 deps.append(depth)
                 poses.append(compose(statics + dyn, MAP_FRAME, CAMERA_OPTICAL_FRAME))
                 t += spec.frame_dt_ns
-            info = SweepInfo(s, f"WayPoint{s + 1}", stamps[0], stamps[-1], "complete" if n == 51 else "custom")
+            info = SweepInfo(
+                s, f"WayPoint{s + 1}", stamps[0], stamps[-1], "complete" if n == 51 else "custom"
+            )
             if with_markers:
                 w.write_sweep_marker(info.sweep_id, info.waypoint, info.start_ns, info.end_ns, info.pattern)
             truth.sweeps.append(info)

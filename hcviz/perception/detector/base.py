@@ -33,8 +33,9 @@ class Detector(Protocol):
         ...
 
 
-def detect_batch(detector: Detector, images: list[np.ndarray],
-                 depths: list[np.ndarray | None] | None = None) -> list[list[Detection]]:
+def detect_batch(
+    detector: Detector, images: list[np.ndarray], depths: list[np.ndarray | None] | None = None
+) -> list[list[Detection]]:
     """Detections of many images: the detector's own ``detect_batch`` when it has one (faster)."""
     fn = getattr(detector, "detect_batch", None)
     if callable(fn):

@@ -42,8 +42,9 @@ def _coco():
         from pycocotools.coco import COCO
         from pycocotools.cocoeval import COCOeval
     except ImportError:
-        raise EvaluationError("evaluate-detector needs pycocotools: pip install 'hcviz[onnx]' "
-                              "(or pip install pycocotools)") from None
+        raise EvaluationError(
+            "evaluate-detector needs pycocotools: pip install 'hcviz[onnx]' (or pip install pycocotools)"
+        ) from None
     return COCO, COCOeval
 
 
@@ -57,26 +58,45 @@ def load_labels(path: Path) -> dict[str, Any]:
     except OSError as exc:
         raise EvaluationError(f"{path}: cannot read the labels ({exc.strerror or exc})") from None
     except (UnicodeDecodeError, ValueError) as exc:
-        raise EvaluationError(f"{path}: not COCO labels (not JSON: {str(exc).splitlines()[0][:100]})") from None
+        raise EvaluationError(
+            f"{path}: not COCO labels (not JSON: {str(exc).splitlines()[0][:100]})"
+        ) from None
     if not isinstance(data, dict):
-        raise EvaluationError(f"{path}: not COCO labels (expected an object with images, annotations, categories)")
+        raise EvaluationError(
+            f"{path}: not COCO labels (expected an object with images, annotations, categories)"
+        )
     for key in ("images", "annotations", "categories"):
         if not isinstance(data.get(key), list):
             raise EvaluationError(f"{path}: not COCO labels (no {key!r} list)")
     for i, im in enumerate(data["images"]):
-        if not isinstance(im, dict) or not isinstance(im.get("id"), int) or not isinstance(im.get("file_name"), str):
-            raise EvaluationError(f"{path}: images[{i}]: expected an object with an integer id and a file_name")
+        if (
+            not isinstance(im, dict)
+            or not isinstance(im.get("id"), int)
+            or not isinstance(im.get("file_name"), str)
+        ):
+            raise EvaluationError(
+                f"{path}: images[{i}]: expected an object with an integer id and a file_name"
+            )
     ids = {im["id"] for im in data["images"]}
     for i, a in enumerate(data["annotations"]):
-        ok = (isinstance(a, dict) and a.get("image_id") in ids and isinstance(a.get("category_id"), int)
-              and isinstance(a.get("bbox"), list) and len(a["bbox"]) == 4
-              and all(isinstance(v, (int, float)) and np.isfinite(v) for v in a["bbox"]))
+        ok = (
+            isinstance(a, dict)
+            and a.get("image_id") in ids
+            and isinstance(a.get("category_id"), int)
+            and isinstance(a.get("bbox"), list)
+            and len(a["bbox"]) == 4
+            and all(isinstance(v, (int, float)) and np.isfinite(v) for v in a["bbox"])
+        )
         if not ok:
-            raise EvaluationError(f"{path}: annotations[{i}]: expected image_id of a listed image, an integer "
-                                  "category_id and a bbox [x, y, w, h]")
+            raise EvaluationError(
+                f"{path}: annotations[{i}]: expected image_id of a listed image, an integer "
+                "category_id and a bbox [x, y, w, h]"
+            )
     for i, c in enumerate(data["categories"]):
         if not isinstance(c, dict) or not isinstance(c.get("id"), int) or not isinstance(c.get("name"), str):
-            raise EvaluationError(f"{path}: categories[{i}]: expected an object with an integer id and a name")
+            raise EvaluationError(
+                f"{path}: categories[{i}]: expected an object with an integer id and a name"
+            )
     return data
 
 
@@ -89,8 +109,15 @@ def read_rgb(path: Path) -> np.ndarray:
     return np.ascontiguousarray(im[:, :, ::-1])
 
 
-def evaluate_on_coco(detector: Any, images: Path, labels: Path, *, threshold: float = 0.4,
-                     classes: tuple[str, ...] = CLASSES, log=None) -> dict[str, Any]:
+def evaluate_on_coco(
+    detector: Any,
+    images: Path,
+    labels: Path,
+    *,
+    threshold: float = 0.4,
+    classes: tuple[str, ...] = CLASSES,
+    log=None,
+) -> dict[str, Any]:
     """AP50 and precision / recall at ``threshold`` per class of ``detector`` on the labelled images."""
     images, labels = Path(images), Path(labels)
     if not images.is_dir():
@@ -100,8 +127,10 @@ def evaluate_on_coco(detector: Any, images: Path, labels: Path, *, threshold: fl
         raise EvaluationError(f"{labels}: the labels list no image")
     missing = [im["file_name"] for im in data["images"] if not (images / im["file_name"]).is_file()]
     if missing:
-        raise EvaluationError(f"{images}: {len(missing)} of {len(data['images'])} labelled images not found "
-                              f"(first: {missing[0]})")
+        raise EvaluationError(
+            f"{images}: {len(missing)} of {len(data['images'])} labelled images not found "
+            f"(first: {missing[0]})"
+        )
     cat_of = {c["name"].lower(): c["id"] for c in data["categories"]}
     COCO, COCOeval = _coco()
     results: list[dict[str, Any]] = []
@@ -113,15 +142,29 @@ def evaluate_on_coco(detector: Any, images: Path, labels: Path, *, threshold: fl
             if cid is None or d.kind not in classes:
                 continue
             x0, y0, x1, y1 = d.box
-            results.append({"image_id": im["id"], "category_id": cid, "score": float(d.score),
-                            "bbox": [float(x0), float(y0), float(x1 - x0), float(y1 - y0)]})
+            results.append(
+                {
+                    "image_id": im["id"],
+                    "category_id": cid,
+                    "score": float(d.score),
+                    "bbox": [float(x0), float(y0), float(x1 - x0), float(y1 - y0)],
+                }
+            )
         if log and (k + 1) % 10 == 0:
             log(f"{k + 1}/{len(data['images'])} images")
     seconds = time.perf_counter() - t0
-    gt_data = {**data, "annotations": [{**a, "id": a.get("id", i + 1),
-                                        "area": a.get("area", float(a["bbox"][2] * a["bbox"][3])),
-                                        "iscrowd": int(a.get("iscrowd", 0))}
-                                       for i, a in enumerate(data["annotations"])]}
+    gt_data = {
+        **data,
+        "annotations": [
+            {
+                **a,
+                "id": a.get("id", i + 1),
+                "area": a.get("area", float(a["bbox"][2] * a["bbox"][3])),
+                "iscrowd": int(a.get("iscrowd", 0)),
+            }
+            for i, a in enumerate(data["annotations"])
+        ],
+    }
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO()
         gt.dataset = gt_data
@@ -131,8 +174,16 @@ def evaluate_on_coco(detector: Any, images: Path, labels: Path, *, threshold: fl
         cid = cat_of.get(name)
         dets = [r for r in results if r["category_id"] == cid] if cid is not None else []
         n_gt = sum(1 for a in gt_data["annotations"] if a["category_id"] == cid and not a["iscrowd"])
-        row: dict[str, Any] = {"ap50": None, "precision": None, "recall": None, "tp": 0, "fp": 0,
-                               "n_gt": n_gt, "detections": len(dets), "threshold": float(threshold)}
+        row: dict[str, Any] = {
+            "ap50": None,
+            "precision": None,
+            "recall": None,
+            "tp": 0,
+            "fp": 0,
+            "n_gt": n_gt,
+            "detections": len(dets),
+            "threshold": float(threshold),
+        }
         out[name] = row
         if cid is None:
             row["note"] = f"no category {name!r} in the labels"
@@ -164,15 +215,27 @@ def evaluate_on_coco(detector: Any, images: Path, labels: Path, *, threshold: fl
             above = scores >= threshold
             tp += int(np.sum(above & matched & ~ignored))
             fp += int(np.sum(above & ~matched & ~ignored))
-        row.update(tp=tp, fp=fp, precision=round(tp / (tp + fp), 4) if tp + fp else None,
-                   recall=round(tp / n_gt, 4) if n_gt else None)
+        row.update(
+            tp=tp,
+            fp=fp,
+            precision=round(tp / (tp + fp), 4) if tp + fp else None,
+            recall=round(tp / n_gt, 4) if n_gt else None,
+        )
     out["images"] = len(data["images"])
     out["ms_per_image"] = round(1000 * seconds / len(data["images"]), 1)
     return out
 
 
-def evaluate_detector_on_images(spec: str, images: Path, labels: Path, *, threshold: float = 0.4,
-                                class_map: str | None = None, threads: int | None = None, log=None) -> dict[str, Any]:
+def evaluate_detector_on_images(
+    spec: str,
+    images: Path,
+    labels: Path,
+    *,
+    threshold: float = 0.4,
+    class_map: str | None = None,
+    threads: int | None = None,
+    log=None,
+) -> dict[str, Any]:
     """:func:`evaluate_on_coco` of the detector ``spec`` (``builtin`` or ``onnx:PATH``)."""
     from hcviz.perception.detector.plugins import load_detector
 

@@ -40,8 +40,16 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
                 w = conv.weight.detach() * scale[:, None, None, None]
                 b = conv.bias.detach() if conv.bias is not None else torch.zeros_like(bn.running_mean)
                 b = (b - bn.running_mean) * scale + bn.bias.detach()
-                new = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
-                                conv.padding, conv.dilation, conv.groups, bias=True)
+                new = nn.Conv2d(
+                    conv.in_channels,
+                    conv.out_channels,
+                    conv.kernel_size,
+                    conv.stride,
+                    conv.padding,
+                    conv.dilation,
+                    conv.groups,
+                    bias=True,
+                )
                 new.weight.data.copy_(w)
                 new.bias.data.copy_(b)
                 seq[i] = new
@@ -58,9 +66,17 @@ class CenterNetDetector:
     network time; off by default, see ``hcviz.params.DETECTOR_FLIP_TTA``).
     """
 
-    def __init__(self, model: CenterNetSmall, classes: tuple[str, ...] = CLASSES, score_threshold: float = 0.05,
-                 batch_size: int = 17, threads: int | None = None, fold_bn: bool = True,
-                 score_power: dict[str, float] | None = None, flip: bool = DETECTOR_FLIP_TTA) -> None:
+    def __init__(
+        self,
+        model: CenterNetSmall,
+        classes: tuple[str, ...] = CLASSES,
+        score_threshold: float = 0.05,
+        batch_size: int = 17,
+        threads: int | None = None,
+        fold_bn: bool = True,
+        score_power: dict[str, float] | None = None,
+        flip: bool = DETECTOR_FLIP_TTA,
+    ) -> None:
         self.flip = bool(flip)
         self.classes = tuple(classes)
         self.score_power = dict(score_power or {})
@@ -83,22 +99,32 @@ class CenterNetDetector:
             torch.set_num_threads(self.threads)
         out: list[list[Detection]] = []
         for k in range(0, len(images), self.batch_size):
-            chunk = images[k:k + self.batch_size]
+            chunk = images[k : k + self.batch_size]
             x = preprocess(chunk)
             hm, reg = flip_averaged(self.model, x) if self.flip else self.model(x)
             # boxes per image size (all images of a sweep share one)
             for j, im in enumerate(chunk):
                 h, w = np.asarray(im).shape[:2]
-                dets = decode(hm[j:j + 1], reg[j:j + 1], min(self.score_threshold, 0.02),
-                              scale_xy=(w / INPUT_W, h / INPUT_H))[0]
+                dets = decode(
+                    hm[j : j + 1],
+                    reg[j : j + 1],
+                    min(self.score_threshold, 0.02),
+                    scale_xy=(w / INPUT_W, h / INPUT_H),
+                )[0]
                 cal = [(c, s ** self.score_power.get(self.classes[c], 1.0), b) for c, s, b in dets]
-                out.append([Detection(self.classes[c], s, tuple(float(v) for v in b))
-                            for c, s, b in cal if s >= self.score_threshold])
+                out.append(
+                    [
+                        Detection(self.classes[c], s, tuple(float(v) for v in b))
+                        for c, s, b in cal
+                        if s >= self.score_threshold
+                    ]
+                )
         return out
 
 
-def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None,
-                 score_power: dict[str, float] | None = None) -> None:
+def save_weights(
+    model: CenterNetSmall, path: Path, meta: dict | None = None, score_power: dict[str, float] | None = None
+) -> None:
     """Write the model (float16 tensors, a few MB) with its configuration, atomically."""
     import io
 
@@ -106,9 +132,19 @@ def save_weights(model: CenterNetSmall, path: Path, meta: dict | None = None,
 
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     buf = io.BytesIO()
-    torch.save({"format": WEIGHTS_FORMAT, "version": 2, "box_coding": BOX_CODING, "classes": list(CLASSES),
-                "config": model.config, "state_dict": state, "meta": meta or {},
-                "score_power": score_power or {}}, buf)
+    torch.save(
+        {
+            "format": WEIGHTS_FORMAT,
+            "version": 2,
+            "box_coding": BOX_CODING,
+            "classes": list(CLASSES),
+            "config": model.config,
+            "state_dict": state,
+            "meta": meta or {},
+            "score_power": score_power or {},
+        },
+        buf,
+    )
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
@@ -122,12 +158,17 @@ def load_model(path: Path) -> CenterNetSmall:
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
         raise DetectorError(f"{path}: not a detector weights file ({type(exc).__name__}: {exc})") from None
     if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
-        raise DetectorError(f"{path}: not an hcviz detector weights file (format {blob.get('format')!r})"
-                            if isinstance(blob, dict) else f"{path}: not an hcviz detector weights file")
+        raise DetectorError(
+            f"{path}: not an hcviz detector weights file (format {blob.get('format')!r})"
+            if isinstance(blob, dict)
+            else f"{path}: not an hcviz detector weights file"
+        )
     if blob.get("box_coding") != BOX_CODING:
-        raise DetectorError(f"{path}: weights of an older detector version (box coding "
-                            f"{blob.get('box_coding', 'size-offset')!r}, this hcviz reads {BOX_CODING!r}); "
-                            "retrain with `hcviz train-detector`")
+        raise DetectorError(
+            f"{path}: weights of an older detector version (box coding "
+            f"{blob.get('box_coding', 'size-offset')!r}, this hcviz reads {BOX_CODING!r}); "
+            "retrain with `hcviz train-detector`"
+        )
     model = CenterNetSmall(**blob["config"])
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in blob["state_dict"].items()}
     try:

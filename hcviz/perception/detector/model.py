@@ -38,8 +38,9 @@ def cell_boxes(reg: torch.Tensor) -> torch.Tensor:
 
 
 def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout),
-                         nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
 
 
 class _Res(nn.Module):
@@ -57,18 +58,28 @@ class _Res(nn.Module):
 class CenterNetSmall(nn.Module):
     """Heatmaps (n_classes) and box sides (4: log distances l, t, r, b in output cells) at stride 4."""
 
-    def __init__(self, n_classes: int = len(CLASSES), widths: tuple[int, ...] = (24, 32, 64, 112, 160),
-                 head: int = 48, in_channels: int = 3) -> None:
+    def __init__(
+        self,
+        n_classes: int = len(CLASSES),
+        widths: tuple[int, ...] = (24, 32, 64, 112, 160),
+        head: int = 48,
+        in_channels: int = 3,
+    ) -> None:
         super().__init__()
         w0, w1, w2, w3, w4 = widths
         self.n_classes = n_classes
-        self.config = {"n_classes": n_classes, "widths": tuple(widths), "head": head, "in_channels": in_channels}
+        self.config = {
+            "n_classes": n_classes,
+            "widths": tuple(widths),
+            "head": head,
+            "in_channels": in_channels,
+        }
         self.box_coding = BOX_CODING
-        self.stem = _cbr(in_channels, w0, 2)                    # /2
-        self.s1 = nn.Sequential(_cbr(w0, w1, 2), _Res(w1))      # /4
-        self.s2 = nn.Sequential(_cbr(w1, w2, 2), _Res(w2))      # /8
-        self.s3 = nn.Sequential(_cbr(w2, w3, 2), _Res(w3))      # /16
-        self.s4 = nn.Sequential(_cbr(w3, w4, 2), _Res(w4))      # /32
+        self.stem = _cbr(in_channels, w0, 2)  # /2
+        self.s1 = nn.Sequential(_cbr(w0, w1, 2), _Res(w1))  # /4
+        self.s2 = nn.Sequential(_cbr(w1, w2, 2), _Res(w2))  # /8
+        self.s3 = nn.Sequential(_cbr(w2, w3, 2), _Res(w3))  # /16
+        self.s4 = nn.Sequential(_cbr(w3, w4, 2), _Res(w4))  # /32
         self.l4 = _cbr(w4, head, k=1)
         self.l3 = _cbr(w3, head, k=1)
         self.l2 = _cbr(w2, head, k=1)
@@ -109,8 +120,11 @@ def preprocess(images: list[np.ndarray]) -> torch.Tensor:
         im = np.asarray(im)
         if im.ndim != 3 or im.shape[2] != 3:
             raise ValueError(f"detector input must be (H, W, 3) RGB, got shape {im.shape}")
-        out[i] = im if im.shape[:2] == (INPUT_H, INPUT_W) else cv2.resize(
-            im, (INPUT_W, INPUT_H), interpolation=cv2.INTER_AREA)
+        out[i] = (
+            im
+            if im.shape[:2] == (INPUT_H, INPUT_W)
+            else cv2.resize(im, (INPUT_W, INPUT_H), interpolation=cv2.INTER_AREA)
+        )
     t = torch.from_numpy(out).permute(0, 3, 1, 2).float()
     return t.mul_(1.0 / 127.5).sub_(1.0)
 
@@ -128,9 +142,14 @@ def flip_averaged(model: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, torc
     return torch.logit(prob, eps=1e-6), (reg[:n] + reg_m) / 2
 
 
-def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, top_k: int = 50,
-           scale_xy: tuple[float, float] = (1.0, 1.0), nms_iou: float | None = NMS_IOU
-           ) -> list[list[tuple[int, float, tuple[float, ...]]]]:
+def decode(
+    hm_logits: torch.Tensor,
+    reg: torch.Tensor,
+    score_threshold: float,
+    top_k: int = 50,
+    scale_xy: tuple[float, float] = (1.0, 1.0),
+    nms_iou: float | None = NMS_IOU,
+) -> list[list[tuple[int, float, tuple[float, ...]]]]:
     """Peaks of the heatmaps → per image a list of (class index, score, (u0, v0, u1, v1)), after NMS.
 
     Boxes are in model-input pixels times ``scale_xy`` (to map back to the original image).
@@ -149,14 +168,25 @@ def decode(hm_logits: torch.Tensor, reg: torch.Tensor, score_threshold: float, t
         for s, k in zip(scores[i][keep].tolist(), idx[i][keep].tolist()):
             cls, pix = divmod(k, h * w)
             u0, v0, u1, v1 = boxes[i, :, pix].tolist()
-            dets.append((cls, float(s), (max(0.0, u0) * sx, max(0.0, v0) * sy,
-                                         min(float(INPUT_W), u1) * sx, min(float(INPUT_H), v1) * sy)))
+            dets.append(
+                (
+                    cls,
+                    float(s),
+                    (
+                        max(0.0, u0) * sx,
+                        max(0.0, v0) * sy,
+                        min(float(INPUT_W), u1) * sx,
+                        min(float(INPUT_H), v1) * sy,
+                    ),
+                )
+            )
         out.append(non_maximum_suppression(dets, nms_iou) if nms_iou is not None else dets)
     return out
 
 
-def non_maximum_suppression(dets: list[tuple[int, float, tuple[float, ...]]], iou: float
-                            ) -> list[tuple[int, float, tuple[float, ...]]]:
+def non_maximum_suppression(
+    dets: list[tuple[int, float, tuple[float, ...]]], iou: float
+) -> list[tuple[int, float, tuple[float, ...]]]:
     """Greedy per-class NMS of (class, score, box) detections sorted by falling score."""
     if len(dets) < 2:
         return dets

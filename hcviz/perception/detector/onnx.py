@@ -61,20 +61,97 @@ from hcviz.errors import DetectorError
 from hcviz.perception.detector.base import Detection
 
 COCO_CLASSES: tuple[str, ...] = (
-    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
-    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
-    "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee",
-    "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard",
-    "tennis racket", "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
-    "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch",
-    "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard",
-    "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase",
-    "scissors", "teddy bear", "hair drier", "toothbrush",
+    "person",
+    "bicycle",
+    "car",
+    "motorcycle",
+    "airplane",
+    "bus",
+    "train",
+    "truck",
+    "boat",
+    "traffic light",
+    "fire hydrant",
+    "stop sign",
+    "parking meter",
+    "bench",
+    "bird",
+    "cat",
+    "dog",
+    "horse",
+    "sheep",
+    "cow",
+    "elephant",
+    "bear",
+    "zebra",
+    "giraffe",
+    "backpack",
+    "umbrella",
+    "handbag",
+    "tie",
+    "suitcase",
+    "frisbee",
+    "skis",
+    "snowboard",
+    "sports ball",
+    "kite",
+    "baseball bat",
+    "baseball glove",
+    "skateboard",
+    "surfboard",
+    "tennis racket",
+    "bottle",
+    "wine glass",
+    "cup",
+    "fork",
+    "knife",
+    "spoon",
+    "bowl",
+    "banana",
+    "apple",
+    "sandwich",
+    "orange",
+    "broccoli",
+    "carrot",
+    "hot dog",
+    "pizza",
+    "donut",
+    "cake",
+    "chair",
+    "couch",
+    "potted plant",
+    "bed",
+    "dining table",
+    "toilet",
+    "tv",
+    "laptop",
+    "mouse",
+    "remote",
+    "keyboard",
+    "cell phone",
+    "microwave",
+    "oven",
+    "toaster",
+    "sink",
+    "refrigerator",
+    "book",
+    "clock",
+    "vase",
+    "scissors",
+    "teddy bear",
+    "hair drier",
+    "toothbrush",
 )
 """The 80 COCO classes in the order of the contiguous indices every COCO export uses."""
 
-CLASS_ALIASES = {"sofa": "couch", "diningtable": "dining table", "tvmonitor": "tv", "motorbike": "motorcycle",
-                 "aeroplane": "airplane", "pottedplant": "potted plant"}
+CLASS_ALIASES = {
+    "sofa": "couch",
+    "diningtable": "dining table",
+    "tvmonitor": "tv",
+    "motorbike": "motorcycle",
+    "aeroplane": "airplane",
+    "pottedplant": "potted plant",
+}
 """VOC-style spellings some class lists use (e.g. YOLOX's demo ``coco_classes.txt``)."""
 
 DEFAULT_CLASS_MAP = "person=person,chair=chair"
@@ -104,8 +181,10 @@ def parse_class_map(text: str) -> dict[str, str]:
         src, sep, dst = part.partition("=")
         src, dst = " ".join(src.split()).lower(), dst.strip().lower()
         if not sep or not src or not dst:
-            raise ValueError(f"expected CLASS=KIND pairs separated by commas, e.g. {DEFAULT_CLASS_MAP!r} "
-                             f"(got {part[:40]!r})")
+            raise ValueError(
+                f"expected CLASS=KIND pairs separated by commas, e.g. {DEFAULT_CLASS_MAP!r} "
+                f"(got {part[:40]!r})"
+            )
         src = CLASS_ALIASES.get(src, src)
         if src in out and out[src] != dst:
             raise ValueError(f"class {src!r} mapped twice")
@@ -146,8 +225,14 @@ def onnx_identity(path: str | Path, class_map: str = DEFAULT_CLASS_MAP, nms_iou:
     version, the class map and the NMS IoU. The detector's own score threshold is not part of it:
     it only needs to be at most the pipeline's ``perception.detector_score_threshold`` (in the key),
     which decides what is kept (NMS in score order keeps the same boxes above it)."""
-    settings = json.dumps({"classes": format_class_map(parse_class_map(class_map)), "nms_iou": float(nms_iou),
-                           "decoder": DECODER_VERSION}, sort_keys=True)
+    settings = json.dumps(
+        {
+            "classes": format_class_map(parse_class_map(class_map)),
+            "nms_iou": float(nms_iou),
+            "decoder": DECODER_VERSION,
+        },
+        sort_keys=True,
+    )
     return f"onnx-{file_digest(path)}-{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
 
 
@@ -175,12 +260,15 @@ def grid_cells(h: int, w: int, strides: tuple[int, ...] = STRIDES) -> int:
     return sum((h // s) * (w // s) for s in strides)
 
 
-EXPECTED = ("expected one output [1, G, 5+C] (YOLOX), [1, 3G, 5+C] (YOLOv5), [1, 4+C, G] (YOLOv8/11) "
-            "or [1, Q ≤ 1000, 4+C] (RT-DETR), G the grid cells of strides 8/16/32 at the input size")
+EXPECTED = (
+    "expected one output [1, G, 5+C] (YOLOX), [1, 3G, 5+C] (YOLOv5), [1, 4+C, G] (YOLOv8/11) "
+    "or [1, Q ≤ 1000, 4+C] (RT-DETR), G the grid cells of strides 8/16/32 at the input size"
+)
 
 
-def recognise_layout(input_shape: tuple[int, ...], output_shape: tuple[int, ...],
-                     metadata_classes: int | None = None) -> Layout | str:
+def recognise_layout(
+    input_shape: tuple[int, ...], output_shape: tuple[int, ...], metadata_classes: int | None = None
+) -> Layout | str:
     """The layout of a model with input ``(1, 3, H, W)`` and output ``output_shape``, or a one-line
     reason why none fits. ``metadata_classes``: the class count the file's metadata names, if any."""
     if len(input_shape) != 4 or input_shape[1] != 3:
@@ -252,7 +340,7 @@ def letterbox(rgb: np.ndarray, layout: Layout) -> tuple[np.ndarray, Placement]:
             top, left = int(round(dh - 0.1)), int(round(dw - 0.1))
         canvas = np.full((H, W, 3), 114, np.uint8)
         resized = im if (nw, nh) == (w, h) else cv2.resize(im, (nw, nh), interpolation=cv2.INTER_LINEAR)
-        canvas[top:top + nh, left:left + nw] = resized
+        canvas[top : top + nh, left : left + nw] = resized
         place = Placement(r, r, float(left), float(top), w, h)
     x = canvas.transpose(2, 0, 1)[None].astype(np.float32)
     if layout.scale != 1.0:
@@ -283,7 +371,9 @@ def nms(boxes: np.ndarray, scores: np.ndarray, groups: np.ndarray, iou: float) -
 
 
 def _cxcywh(b: np.ndarray) -> np.ndarray:
-    return np.stack([b[:, 0] - b[:, 2] / 2, b[:, 1] - b[:, 3] / 2, b[:, 0] + b[:, 2] / 2, b[:, 1] + b[:, 3] / 2], 1)
+    return np.stack(
+        [b[:, 0] - b[:, 2] / 2, b[:, 1] - b[:, 3] / 2, b[:, 0] + b[:, 2] / 2, b[:, 1] + b[:, 3] / 2], 1
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -297,7 +387,9 @@ def _yolox_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(grids).astype(np.float32), np.concatenate(strides).astype(np.float32)
 
 
-def decode_raw(out: np.ndarray, layout: Layout, min_score: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def decode_raw(
+    out: np.ndarray, layout: Layout, min_score: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(boxes x0 y0 x1 y1 in network pixels, scores, model class indices) of one image's output
     (the batch dimension removed), candidates with score ≥ ``min_score``."""
     out = np.asarray(out, np.float32)
@@ -359,8 +451,9 @@ def _session(path: Path, threads: int | None):
         detail = " ".join(str(exc).split())
         if len(detail) > 160:
             detail = detail[:157] + "..."
-        raise DetectorError(f"{path}: not an ONNX model that ONNX Runtime can load ({type(exc).__name__}: "
-                            f"{detail})") from None
+        raise DetectorError(
+            f"{path}: not an ONNX model that ONNX Runtime can load ({type(exc).__name__}: {detail})"
+        ) from None
 
 
 def _metadata_names(session) -> list[str] | None:
@@ -391,8 +484,15 @@ class OnnxDetector:
     :class:`Layout`; ``identity`` the perception cache key's part (:func:`onnx_identity`).
     """
 
-    def __init__(self, path: str | Path, class_map: str = DEFAULT_CLASS_MAP, score_threshold: float = 0.05,
-                 nms_iou: float = NMS_IOU, threads: int | None = None, input_size: int = DEFAULT_INPUT) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        class_map: str = DEFAULT_CLASS_MAP,
+        score_threshold: float = 0.05,
+        nms_iou: float = NMS_IOU,
+        threads: int | None = None,
+        input_size: int = DEFAULT_INPUT,
+    ) -> None:
         self.path = Path(path)
         self.class_map = class_map
         self.score_threshold = float(score_threshold)
@@ -407,23 +507,30 @@ class OnnxDetector:
         self.session_ = _session(self.path, threads)
         inputs, outputs = self.session_.get_inputs(), self.session_.get_outputs()
         if len(inputs) != 1:
-            raise DetectorError(f"{self.path}: {len(inputs)} inputs ({', '.join(i.name for i in inputs)}): "
-                                "expected one image input [1, 3, H, W]")
+            raise DetectorError(
+                f"{self.path}: {len(inputs)} inputs ({', '.join(i.name for i in inputs)}): "
+                "expected one image input [1, 3, H, W]"
+            )
         inp = inputs[0]
         if "float" not in str(inp.type):
-            raise DetectorError(f"{self.path}: input {inp.name!r} is {inp.type}: expected float image input "
-                                "[1, 3, H, W]")
+            raise DetectorError(
+                f"{self.path}: input {inp.name!r} is {inp.type}: expected float image input [1, 3, H, W]"
+            )
         self.input_name = inp.name
         shape = list(inp.shape)
         if len(shape) != 4:
-            raise DetectorError(f"{self.path}: input {inp.name!r} {shape}: expected one image input [1, 3, H, W]")
+            raise DetectorError(
+                f"{self.path}: input {inp.name!r} {shape}: expected one image input [1, 3, H, W]"
+            )
         in_shape = (1, _dim(shape[1], 3), _dim(shape[2], self.input_size), _dim(shape[3], self.input_size))
         self.batch_dynamic = not (isinstance(shape[0], int) and shape[0] == 1)
         names = _metadata_names(self.session_)
         out_shapes = [list(o.shape) for o in outputs]
         if len(outputs) != 1:
-            raise DetectorError(f"{self.path}: {len(outputs)} outputs "
-                                f"({', '.join(f'{o.name} {s}' for o, s in zip(outputs, out_shapes))}): {EXPECTED}")
+            raise DetectorError(
+                f"{self.path}: {len(outputs)} outputs "
+                f"({', '.join(f'{o.name} {s}' for o, s in zip(outputs, out_shapes))}): {EXPECTED}"
+            )
         self.output_name = outputs[0].name
         out_shape = out_shapes[0]
         if not all(isinstance(d, int) and d > 0 for d in out_shape):
@@ -448,8 +555,10 @@ class OnnxDetector:
             if not idx and src.isdigit() and int(src) < layout.n_classes:
                 idx = [int(src)]
             if not idx:
-                raise DetectorError(f"{self.path}: class map names {src!r}, which this model "
-                                    f"({layout.name}, {layout.n_classes} classes) does not have")
+                raise DetectorError(
+                    f"{self.path}: class map names {src!r}, which this model "
+                    f"({layout.name}, {layout.n_classes} classes) does not have"
+                )
             if dst not in kinds:
                 kinds.append(dst)
             kind_of[idx] = kinds.index(dst)
@@ -458,12 +567,17 @@ class OnnxDetector:
 
     def _probe(self, in_shape: tuple[int, ...]) -> np.ndarray:
         try:
-            return np.asarray(self.session_.run([self.session_.get_outputs()[0].name],
-                                                {self.session_.get_inputs()[0].name:
-                                                 np.zeros(in_shape, np.float32)})[0])
+            return np.asarray(
+                self.session_.run(
+                    [self.session_.get_outputs()[0].name],
+                    {self.session_.get_inputs()[0].name: np.zeros(in_shape, np.float32)},
+                )[0]
+            )
         except Exception as exc:  # noqa: BLE001
-            raise DetectorError(f"{self.path}: the model does not run on a blank {list(in_shape)} image "
-                                f"({type(exc).__name__}): expected one image input [1, 3, H, W]") from None
+            raise DetectorError(
+                f"{self.path}: the model does not run on a blank {list(in_shape)} image "
+                f"({type(exc).__name__}): expected one image input [1, 3, H, W]"
+            ) from None
 
     def __repr__(self) -> str:
         return f"OnnxDetector({str(self.path)!r}, layout={self.layout.name}, classes={self.classes})"
@@ -471,8 +585,10 @@ class OnnxDetector:
     def describe(self) -> str:
         """One line: file, layout, input size, class map."""
         h, w = self.layout.input_hw
-        return (f"{self.path.name}: {self.layout.name} {w}×{h}, {self.layout.n_classes} classes, "
-                f"class map {format_class_map(parse_class_map(self.class_map))}")
+        return (
+            f"{self.path.name}: {self.layout.name} {w}×{h}, {self.layout.n_classes} classes, "
+            f"class map {format_class_map(parse_class_map(self.class_map))}"
+        )
 
     def detect(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> list[Detection]:
         """Detections (score ≥ ``score_threshold``) in one (H, W, 3) uint8 RGB image."""
@@ -503,7 +619,7 @@ class OnnxDetector:
         boxes, scores, kind = boxes[keep], scores[keep], kind[keep]
         if self.layout.nms and len(boxes):
             if len(boxes) > 4 * MAX_DETECTIONS:
-                top = np.argsort(-scores, kind="stable")[:4 * MAX_DETECTIONS]
+                top = np.argsort(-scores, kind="stable")[: 4 * MAX_DETECTIONS]
                 boxes, scores, kind = boxes[top], scores[top], kind[top]
             k = nms(boxes, scores, kind, self.nms_iou)
             boxes, scores, kind = boxes[k], scores[k], kind[k]
@@ -513,6 +629,9 @@ class OnnxDetector:
         for b, s, k in zip(img, scores[order], kind[order]):
             if b[2] - b[0] <= 0 or b[3] - b[1] <= 0 or not math.isfinite(float(s)):
                 continue
-            dets.append(Detection(self.classes[int(k)], float(s), (float(b[0]), float(b[1]), float(b[2]),
-                                                                     float(b[3]))))
+            dets.append(
+                Detection(
+                    self.classes[int(k)], float(s), (float(b[0]), float(b[1]), float(b[2]), float(b[3]))
+                )
+            )
         return dets

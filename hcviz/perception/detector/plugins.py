@@ -19,8 +19,16 @@ from hcviz.perception.detector.spec import (
     spec_problem,
 )
 
-__all__ = ["BUILTIN", "ONNX_PREFIX", "SPEC_HELP", "detector_identity_for", "load_detector", "load_detector_for",
-           "parse_detector_spec", "spec_problem"]
+__all__ = [
+    "BUILTIN",
+    "ONNX_PREFIX",
+    "SPEC_HELP",
+    "detector_identity_for",
+    "load_detector",
+    "load_detector_for",
+    "parse_detector_spec",
+    "spec_problem",
+]
 
 
 def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None) -> str:
@@ -32,8 +40,14 @@ def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None) -> 
     return onnx_spec_identity(spec, class_map)
 
 
-def load_detector(spec: str = BUILTIN, *, class_map: str | None = None, score_threshold: float | None = None,
-                  batch_size: int = 17, threads: int | None = None):
+def load_detector(
+    spec: str = BUILTIN,
+    *,
+    class_map: str | None = None,
+    score_threshold: float | None = None,
+    batch_size: int = 17,
+    threads: int | None = None,
+):
     """The detector a spec names, ready for :class:`~hcviz.perception.pipeline.SweepPerception`.
 
     ``class_map`` (ONNX only): model class → hcviz kind, see
@@ -54,5 +68,9 @@ def load_detector(spec: str = BUILTIN, *, class_map: str | None = None, score_th
 def load_detector_for(params: Any, **kwargs: Any):
     """The detector of a :class:`~hcviz.params.PerceptionParams` (its ``detector`` and
     ``detector_classes``, when it has them; the built-in model otherwise)."""
-    return load_detector(getattr(params, "detector", BUILTIN), class_map=getattr(params, "detector_classes", None),
-                         batch_size=getattr(params, "detector_batch", 17), **kwargs)
+    return load_detector(
+        getattr(params, "detector", BUILTIN),
+        class_map=getattr(params, "detector_classes", None),
+        batch_size=getattr(params, "detector_batch", 17),
+        **kwargs,
+    )

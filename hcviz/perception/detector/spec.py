@@ -21,7 +21,11 @@ def spec_problem(spec: Any) -> str | None:
     if spec == BUILTIN:
         return None
     if spec.startswith(ONNX_PREFIX):
-        return None if spec[len(ONNX_PREFIX):].strip() else "onnx: needs a path, e.g. onnx:models/yolox_nano.onnx"
+        return (
+            None
+            if spec[len(ONNX_PREFIX) :].strip()
+            else "onnx: needs a path, e.g. onnx:models/yolox_nano.onnx"
+        )
     return f"must be {SPEC_HELP} (got {spec[:60]!r})"
 
 
@@ -32,7 +36,7 @@ def parse_detector_spec(spec: str) -> tuple[str, Path | None]:
         raise DetectorError(f"--detector: {problem}")
     if spec == BUILTIN:
         return BUILTIN, None
-    return "onnx", Path(spec[len(ONNX_PREFIX):].strip()).expanduser()
+    return "onnx", Path(spec[len(ONNX_PREFIX) :].strip()).expanduser()
 
 
 def onnx_spec_identity(spec: str, class_map: str | None = None) -> str:
