@@ -8,8 +8,14 @@ imports under ``if TYPE_CHECKING:`` are marked and never run. The rules:
 * **No private names across modules**: ``from hcviz.a import _name`` outside ``hcviz.a`` is refused,
   and so is a private module (``hcviz/pkg/_mod.py``) imported from outside its package.
 
+* **Layers** (DESIGN §3; the table is ``MAY_IMPORT``, documented in docs/architecture.md, "Import
+  rules"): an import that runs goes only from a layer into one it may import, or into the base
+  modules; the few that do not are ``LAYER_EXCEPTIONS``, each with its reason (and a test that
+  each is still needed). ``TYPE_CHECKING`` imports may name any stage's types but the app's or
+  the CLI's.
+* **viser** is imported only by ``hcviz.app``.
+
 Adding a rule: write a function ``(edges) -> list[str]`` of violations over :func:`import_edges`
-(e.g. layer rules: which package may import which, from ``edge.importer`` / ``edge.target``)
 and a test that asserts it returns nothing. The collection knows nothing of which modules exist.
 """
 
@@ -199,6 +205,123 @@ def private_imports(
     return out
 
 
+# Layers (DESIGN §3: recording → perception → memory → reasoning → analysis → CLI / app, with the
+# simulator beside recording and used only by training, the paper experiment and the CLI). Every
+# module belongs to the first layer whose prefix it has; the base modules are importable by all.
+BASE = ("hcviz", "hcviz.errors", "hcviz.geometry", "hcviz.io_util", "hcviz.observations", "hcviz.params")
+BASE_PACKAGES = ("hcviz.assets",)
+STAGES = (
+    "recording",
+    "sim",
+    "perception",
+    "memory",
+    "reasoning",
+    "analysis",
+    "export",
+    "pipeline",
+    "evaluation",
+    "experiment",
+    "training",
+    "app",
+    "cli",
+)
+_RUNTIME = ("recording", "perception", "memory", "reasoning", "analysis")
+MAY_IMPORT: dict[str, frozenset[str]] = {
+    "base": frozenset(),
+    "recording": frozenset(),
+    "sim": frozenset({"recording"}),  # the simulator writes recordings
+    "perception": frozenset({"recording"}),  # never sim, training, memory, reasoning or above
+    "memory": frozenset(),  # stores observations; knows no stage
+    "reasoning": frozenset(),  # reads observation batches, not the store, perception or recordings
+    "analysis": frozenset({"memory", "perception", "reasoning"}),
+    "export": frozenset({"recording", "memory", "reasoning", "analysis"}),
+    "pipeline": frozenset(_RUNTIME),
+    "evaluation": frozenset({*_RUNTIME, "pipeline"}),
+    "experiment": frozenset({*_RUNTIME, "pipeline", "evaluation", "sim"}),
+    "training": frozenset({"sim", "perception"}),  # the training-data factory, above both
+    "app": frozenset({*_RUNTIME, "export", "pipeline"}),  # never sim, training or the CLI
+    "cli": frozenset(STAGES) - {"cli"},
+}
+LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {
+    # (importer, target): why it is allowed
+    ("hcviz.reasoning.pipeline", "hcviz.analysis.geojson"): (
+        "regions_to_geojson writes with the one GeoJSON module's polygon_coordinates; "
+        "analysis.geojson imports only base modules"
+    ),
+    ("hcviz.perception.tabletops", "hcviz.reasoning"): (
+        "apply_table_rules applies the paper's table rules (reasoning.filter_tabletops) to "
+        "perception's candidates; lazy, at call time"
+    ),
+    ("hcviz.params", "hcviz.perception.detector.spec"): (
+        "validating the `detector` field with the detector's own spec parser; lazy"
+    ),
+    ("hcviz.params", "hcviz.perception.detector.onnx"): (
+        "validating `detector_classes` with the ONNX class-map parser; lazy"
+    ),
+}
+ONLY_IMPORTER_OF: dict[str, str] = {"viser": "hcviz.app"}
+"""Third-party packages only one hcviz package may import."""
+
+
+def layer_of(module: str) -> str:
+    if module in BASE or any(module == p or module.startswith(p + ".") for p in BASE_PACKAGES):
+        return "base"
+    parts = module.split(".")
+    if len(parts) > 1 and parts[1] in STAGES:
+        return parts[1]
+    raise KeyError(f"{module} belongs to no layer: add it to BASE or STAGES in {__name__}")
+
+
+def layer_violations(
+    edges: Iterable[ImportEdge], exceptions: dict[tuple[str, str], str] = LAYER_EXCEPTIONS
+) -> list[str]:
+    """Imports that run (lazy included, ``TYPE_CHECKING`` not) from one layer into a layer it may
+    not import. ``TYPE_CHECKING`` imports only name types; they may not name the app or the CLI."""
+    out = []
+    for e in edges:
+        src, dst = layer_of(e.importer), layer_of(e.target)
+        if src == dst or dst == "base":
+            continue
+        if e.type_checking:
+            if dst in ("app", "cli"):
+                out.append(f"{e.where()}: {src} names {e.target} (the {dst}) even for types")
+            continue
+        if dst not in MAY_IMPORT[src] and (e.importer, e.target) not in exceptions:
+            out.append(f"{e.where()}: {src} imports {e.target} ({dst})")
+    return out
+
+
+@cache
+def external_imports(root: Path = ROOT, package: str = PACKAGE) -> tuple[tuple[str, str, int], ...]:
+    """(importer, top-level third-party module, line) for every absolute import outside the package."""
+    out = []
+    for importer, path in modules(root, package).items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node, _lazy, _tc in _walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.partition(".")[0]
+                if top != package:
+                    out.append((importer, top, node.lineno))
+    return tuple(out)
+
+
+def sole_importer_violations(
+    found: Iterable[tuple[str, str, int]], only: dict[str, str] = ONLY_IMPORTER_OF
+) -> list[str]:
+    out = []
+    for importer, top, line in found:
+        owner = only.get(top)
+        if owner and importer != owner and not importer.startswith(owner + "."):
+            out.append(f"{importer}:{line}: imports {top} (only {owner} may)")
+    return out
+
+
 # ---------------------------------------------------------------------------------------- tests
 
 
@@ -240,3 +363,47 @@ def test_the_rules_catch_what_they_should(tmp_path: Path) -> None:
     assert len(found) == 3, found
     assert any("pkg.c:4: imports _hidden from pkg.sub" in f for f in found)
     assert sum("private module pkg.sub._impl from outside pkg.sub" in f for f in found) == 2
+
+
+def test_every_module_has_a_layer() -> None:
+    for name in modules():
+        layer_of(name)
+
+
+def test_layer_rules() -> None:
+    found = layer_violations(import_edges())
+    assert not found, "imports against the layer rules (docs/architecture.md):\n" + "\n".join(found)
+
+
+def test_the_layer_exceptions_are_still_needed() -> None:
+    runs = {(e.importer, e.target) for e in import_edges() if not e.type_checking}
+    stale = [f"{a} -> {b}" for a, b in LAYER_EXCEPTIONS if (a, b) not in runs]
+    assert not stale, "layer exceptions no import needs any more (remove them):\n" + "\n".join(stale)
+
+
+def test_only_the_app_imports_viser() -> None:
+    found = sole_importer_violations(external_imports())
+    assert not found, "\n".join(found)
+    assert any(top == "viser" for _, top, _ in external_imports()), "the collection must see viser"
+
+
+def test_the_layer_rules_catch_what_they_should() -> None:
+    def edge(a: str, b: str, tc: bool = False) -> ImportEdge:
+        return ImportEdge(a, b, (), 1, False, tc)
+
+    edges = [
+        edge("hcviz.perception.lifting", "hcviz.sim.render"),  # perception never sees the simulator
+        edge("hcviz.perception.lifting", "hcviz.training.data"),
+        edge("hcviz.memory.sqlite", "hcviz.reasoning.tables"),  # memory is below reasoning
+        edge("hcviz.analysis.density", "hcviz.app.state"),  # no stage imports the app
+        edge("hcviz.reasoning.tables", "hcviz.cli", tc=True),  # not even for types
+        edge("hcviz.app.state", "hcviz.sim.truth"),
+        edge("hcviz.analysis.analyser", "hcviz.memory.store", tc=True),  # fine
+        edge("hcviz.training.data", "hcviz.sim.render"),  # fine
+        edge("hcviz.recording.reader", "hcviz.errors"),  # fine: base
+    ]
+    found = layer_violations(edges, exceptions={})
+    assert len(found) == 6, found
+    assert sole_importer_violations(
+        [("hcviz.analysis.density", "viser", 3), ("hcviz.app.server", "viser", 4)]
+    ) == ["hcviz.analysis.density:3: imports viser (only hcviz.app may)"]
