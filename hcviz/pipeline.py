@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -22,6 +22,9 @@ from hcviz.analysis.analyser import Analyser, Analysis, analysis_summary, densit
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.memory.store import Store
 from hcviz.params import Params, perception_hash
+
+if TYPE_CHECKING:
+    from hcviz.memory.sqlite import SQLiteStore
 
 __all__ = [
     "Analyser",
@@ -80,7 +83,7 @@ class ProcessReport:
         return "; ".join(parts)
 
 
-def store_for(recording: Path, **kwargs: Any):
+def store_for(recording: Path, **kwargs: Any) -> SQLiteStore:
     """The memory store beside a recording (PATH.mcap → PATH.hcdb)."""
     from hcviz.memory import SQLiteStore
 
@@ -128,7 +131,7 @@ def process_recording(
     wanted = {s.sweep_id for s in index} if sweep_ids is None else set(int(s) for s in sweep_ids)
     phash = perception_hash(params.perception)
     own_store = store is None
-    if own_store:
+    if store is None:
         store = store_for(recording)
     try:
         done = store.done_sweep_ids(phash) & wanted

@@ -201,6 +201,8 @@ class Analyser:
         from hcviz.reasoning.tables import filter_tabletops, track_tables
 
         store, version = self.store, self.store_version
+        if store is None:
+            raise ValueError("Analyser.analyse needs a store: pass store= here or to Analyser(store)")
         seconds: dict[str, float] = {}
         t = time.perf_counter()
         # selection: the asked sweeps that are stored with the current perception parameters

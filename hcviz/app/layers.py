@@ -503,7 +503,7 @@ class Layers:
             )
         labels_root = self._node("rejected", "labels")
         self.scene.remove_by_name(labels_root)
-        rows = (
+        rows: np.ndarray | list[int] = (
             np.flatnonzero(np.char.endswith(kinds, "_rejected"))[:MAX_REJECTED_LABELS] if len(kinds) else []
         )
         for i in rows:
@@ -781,7 +781,7 @@ class Layers:
         wps = dict(self._waypoints)
         if not wps:
             return
-        order = []
+        order: list[str] = []
         for info in self.state.index:
             if info.waypoint in wps and (not order or order[-1] != info.waypoint):
                 order.append(info.waypoint)

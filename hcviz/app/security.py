@@ -217,11 +217,12 @@ def start_viser(
 
     with _PATCH_LOCK, contextlib.redirect_stdout(io.StringIO()):
         # (viser's banner prints the URL without the token, which would only get a 403.)
-        ws_server.serve = gated_serve  # type: ignore[assignment]
+        # websockets.asyncio.server.serve is a class; the gate stands in for it during this start
+        ws_server.serve = gated_serve  # type: ignore[misc, assignment]
         try:
             server = viser.ViserServer(host=host, port=port, label=label, verbose=False, **kwargs)
         finally:
-            ws_server.serve = real_serve  # type: ignore[assignment]
+            ws_server.serve = real_serve  # type: ignore[misc]
     bound = int(server.get_port())
     holder["policy"] = AccessPolicy(token=token, port=bound, loopback_only=is_loopback(host))
     if installed["n"] == 0:

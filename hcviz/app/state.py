@@ -234,7 +234,10 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
 class DataSource(Protocol):
     """What the app reads: a recording with its memory store (or a stand-in in tests)."""
 
-    recording: Path | None
+    @property
+    def recording(self) -> Path | None:
+        """The recording's file (None for a stand-in without one)."""
+        ...
 
     def sweep_index(self) -> list[Any]:
         """SweepInfo-like records (sweep_id, waypoint, start_ns, end_ns), in time order."""

@@ -119,6 +119,10 @@ class Store(Protocol):
         """Every saved version: (version, saved time, note), oldest first."""
         ...
 
+    def check_writable(self) -> None:
+        """Raise StoreError (one line) unless the store can be written; writes nothing."""
+        ...
+
     def close(self) -> None: ...
 
 
