@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import shapely
@@ -249,7 +250,7 @@ def classify_peaks(peaks_xy: np.ndarray, regions: list[Polygon], near_tolerance:
     if not regions:
         return PeakClasses(0, 0, len(pts), ["outside"] * len(pts))
     geoms = np.array(regions, dtype=object)
-    points = shapely.points(pts)
+    points = cast(np.ndarray, shapely.points(pts))  # (N, 2) in, N points out
     d = shapely.distance(points[:, None], geoms[None, :]).min(axis=1)
     inside = shapely.intersects(points[:, None], geoms[None, :]).any(axis=1)
     labels = np.where(inside, "within", np.where(d <= near_tolerance, "near", "outside")).tolist()

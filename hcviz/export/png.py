@@ -12,7 +12,9 @@ import numpy as np
 from hcviz.export.scene import Scene, ring
 
 
-def _extent(origin: tuple[float, float], resolution: float, shape: tuple[int, int]) -> tuple[float, ...]:
+def _extent(
+    origin: tuple[float, float], resolution: float, shape: tuple[int, int]
+) -> tuple[float, float, float, float]:
     return (origin[0], origin[0] + shape[1] * resolution, origin[1], origin[1] + shape[0] * resolution)
 
 

@@ -73,8 +73,9 @@ def recording_start_ns(recording: Path, index: Sequence[Any]) -> int:
             from mcap.reader import make_reader
 
             with path.open("rb") as f:
-                stats = make_reader(f).get_summary().statistics
-            if stats.message_count:
+                summary = make_reader(f).get_summary()
+            stats = summary.statistics if summary is not None else None
+            if stats is not None and stats.message_count:
                 times.append(int(stats.message_start_time))
         except Exception:  # noqa: BLE001 - not an MCAP, or no summary: the sweep index decides
             pass

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
@@ -14,7 +16,7 @@ DEGENERATE_PAD = 0.05
 """A degenerate chair footprint (a point or a line) is buffered by this much (m) to become a region."""
 
 
-def take(batch: ObservationBatch, idx: np.ndarray | slice) -> ObservationBatch:
+def take(batch: ObservationBatch, idx: np.ndarray) -> ObservationBatch:
     """Rows ``idx`` (int array or bool mask) of ``batch``."""
     return batch.select(idx)
 
@@ -63,7 +65,7 @@ def hull_of_points(points: np.ndarray) -> shapely.Geometry:
     """Convex hull of an (N, 2) point array (one geometry)."""
     if len(points) == 1:
         points = np.concatenate([points, points])
-    return shapely.convex_hull(shapely.linestrings(points))
+    return cast(shapely.Geometry, shapely.convex_hull(shapely.linestrings(points)))  # one in, one out
 
 
 def ragged_bounds(coords: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -158,7 +160,7 @@ def as_region_polygon(geom: shapely.Geometry, pad: float = DEGENERATE_PAD) -> Po
     """A proper Polygon from any hull: degenerate ones (point, line, zero area) are buffered by ``pad``."""
     if isinstance(geom, Polygon) and not geom.is_empty and geom.area > MIN_AREA:
         return geom
-    return shapely.convex_hull(shapely.buffer(geom, pad))
+    return cast(Polygon, shapely.convex_hull(shapely.buffer(geom, pad)))  # a buffer by pad > 0 is 2-D
 
 
 def scale_about_centroids(geoms: np.ndarray, factor: float) -> np.ndarray:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import shapely
@@ -103,9 +103,9 @@ def regions_and_initial(
         js = np.flatnonzero(near[i])
         if len(js):
             coords = np.concatenate([shapely.get_coordinates(t_init[i]), shapely.get_coordinates(c_init[js])])
-            poly = shapely.convex_hull(shapely.multipoints(coords))
+            poly = cast(Polygon, shapely.convex_hull(shapely.multipoints(coords)))  # hull of two regions
         else:
-            poly = t_init[i]
+            poly = cast(Polygon, t_init[i])
         regions.append(
             Region(
                 id=i,

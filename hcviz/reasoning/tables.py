@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import shapely
@@ -63,7 +64,7 @@ class TrackedTable:
 
 
 def _hull(points: np.ndarray) -> Polygon:
-    h = hull_of_points(points)
+    h = cast(Polygon, hull_of_points(points))  # tabletop vertices: a hull with an area
     shapely.prepare(h)
     return h
 
