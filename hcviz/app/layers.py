@@ -22,7 +22,9 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from hcviz.app.state import LAYERS, AppAnalysis, AppState, RefRegion
+from hcviz.app.controls import LAYERS
+from hcviz.app.references import RefRegion
+from hcviz.app.state import AppAnalysis, AppState
 from hcviz.geometry import matrix_to_quat_xyzw, xyzw_to_wxyz
 
 log = logging.getLogger("hcviz.app")

@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from hcviz.app.controls import LAYERS, PARAM_SPECS, get_param
 from hcviz.app.paramfiles import MAX_PARAMS_BYTES
 from hcviz.app.security import UploadRefused, check_upload, limit_uploads
-from hcviz.app.state import DAY, LAYERS, PARAM_SPECS, AppAnalysis, AppState, Progress, get_param
+from hcviz.app.state import DAY, AppAnalysis, AppState, Progress
 from hcviz.errors import HcvizError, ParamsError
 from hcviz.io_util import dumps_json
 

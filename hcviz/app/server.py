@@ -16,7 +16,8 @@ from typing import Any
 from hcviz.app.layers import Layers
 from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
-from hcviz.app.state import AppState, DataSource, Progress, RecordingSource
+from hcviz.app.sources import DataSource, RecordingSource
+from hcviz.app.state import AppState, Progress
 from hcviz.errors import HcvizError
 from hcviz.io_util import remove_stale_temp_files
 from hcviz.params import Params

@@ -28,286 +28,41 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any
 
 import numpy as np
 from shapely.geometry import Point
 
 from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.analysis.geojson import loads_geojson, one_line
+
+# The controls and the data sources live in hcviz.app.controls and hcviz.app.sources; the names
+# below stay importable from here ("X as X" re-exports them) for tests and scripts.
+from hcviz.app.controls import LAYERS as LAYERS
+from hcviz.app.controls import PARAM_SPECS as PARAM_SPECS
+from hcviz.app.controls import SPEC_BY_KEY as SPEC_BY_KEY
+from hcviz.app.controls import ParamSpec as ParamSpec
+from hcviz.app.controls import get_param as get_param
+from hcviz.app.controls import with_param as with_param
 from hcviz.app.paramfiles import ParamFolder, params_from_bytes
-from hcviz.app.references import (  # re-exported: tests and layers import them from here
+from hcviz.app.references import (  # re-exported: tests import them from here
     ReferenceBook,
     RefRegion,
     reference_path,
     regions_from_geojson,
     regions_to_geojson,
 )
-from hcviz.errors import GeoJSONError, HcvizError, ParamsError
+from hcviz.app.sources import DataSource as DataSource
+from hcviz.app.sources import RecordingSource as RecordingSource
+from hcviz.errors import GeoJSONError, HcvizError
 from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
-from hcviz.params import Params, check_value, perception_hash
+from hcviz.params import Params, perception_hash
 
 log = logging.getLogger("hcviz.app")
 
 DAY = 86400.0
-
-# ----------------------------------------------------------------------------------------------
-# Parameters the GUI exposes
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One tunable parameter: where it lives in :class:`Params` and how a slider shows it."""
-
-    section: str
-    name: str
-    label: str
-    min: float
-    max: float
-    step: float
-    hint: str = ""
-    choices: tuple[str, ...] = ()
-    """Non-empty for a choice (dropdown) parameter."""
-
-    @property
-    def key(self) -> str:
-        return f"{self.section}.{self.name}"
-
-    @property
-    def is_int(self) -> bool:
-        return not self.choices and float(self.step).is_integer() and float(self.min).is_integer()
-
-
-PARAM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("reasoning", "tau_e", "τe (expand)", 0.0, 1.0, 0.01, "Footprint expansion of initial regions"),
-    ParamSpec(
-        "reasoning",
-        "tau_e_mode",
-        "τe reading",
-        0,
-        0,
-        0,
-        "scale: footprint scaled by 1+τe about its centroid; buffer: grown by τe metres",
-        choices=("scale", "buffer"),
-    ),
-    ParamSpec(
-        "reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"
-    ),
-    ParamSpec("reasoning", "dbscan_eps", "DBSCAN ε (m)", 0.05, 2.0, 0.05, "Chair clustering radius"),
-    ParamSpec("reasoning", "dbscan_min_samples", "DBSCAN min", 1, 10, 1, "Chair clustering min samples"),
-    ParamSpec("reasoning", "tau_d", "τd (m)", 0.0, 2.0, 0.05, "Chairs of one sweep closer than this are one"),
-    ParamSpec(
-        "table_rules",
-        "max_normal_angle_deg",
-        "Table tilt (°)",
-        0.0,
-        45.0,
-        1.0,
-        "Max normal angle from vertical",
-    ),
-    ParamSpec("table_rules", "min_height", "Table min h (m)", 0.0, 2.0, 0.05, "Minimum tabletop height"),
-    ParamSpec("table_rules", "max_height", "Table max h (m)", 0.0, 2.5, 0.05, "Maximum tabletop height"),
-    ParamSpec("table_rules", "min_area", "Table min area", 0.0, 4.0, 0.05, "Minimum tabletop area (m²)"),
-    ParamSpec("density", "sigma2", "Density σ² (m²)", 0.05, 4.0, 0.05, "Variance of each person's Gaussian"),
-    ParamSpec(
-        "density",
-        "near_tolerance",
-        "Near tol. (m)",
-        0.0,
-        3.0,
-        0.05,
-        "A peak this close to a region is 'near'",
-    ),
-    # 3D verification: applied to the numbers stored with each detection (no perception re-run)
-    ParamSpec(
-        "verification",
-        "max_range",
-        "Verify range (m)",
-        0.5,
-        10.0,
-        0.1,
-        "Detections farther than this are rejected",
-    ),
-    ParamSpec(
-        "verification",
-        "person_min_top",
-        "Person min top (m)",
-        0.0,
-        2.0,
-        0.05,
-        "A person's highest points reach at least this high (a seated head ≈ 1.1 m)",
-    ),
-    ParamSpec(
-        "verification",
-        "person_max_bottom",
-        "Person max bottom (m)",
-        0.0,
-        2.0,
-        0.05,
-        "A person's lowest points are at most this high (feet, or a seat)",
-    ),
-    ParamSpec(
-        "verification",
-        "plane_max_rms",
-        "Flat patch rms (m)",
-        0.0,
-        0.1,
-        0.005,
-        "A near-vertical patch this flat is a picture, window or screen, not a person",
-    ),
-    ParamSpec(
-        "verification",
-        "chair_max_top",
-        "Chair max top (m)",
-        0.5,
-        3.0,
-        0.05,
-        "A chair's top is at most this high",
-    ),
-    ParamSpec(
-        "verification",
-        "chair_max_bottom",
-        "Chair max bottom (m)",
-        0.0,
-        2.0,
-        0.05,
-        "A chair's lowest points are at most this high (unless a seat layer or an occluder)",
-    ),
-)
-SPEC_BY_KEY: dict[str, ParamSpec] = {s.key: s for s in PARAM_SPECS}
-
-
-def get_param(params: Params, key: str) -> Any:
-    section, name = key.split(".")
-    return getattr(getattr(params, section), name)
-
-
-def with_param(params: Params, key: str, value: Any) -> Params:
-    """A copy of ``params`` with one ``section.name`` changed (type kept, validated).
-
-    A GUI control's value (a key of :data:`SPEC_BY_KEY`) must be one of its choices, or a finite
-    number within its slider's [min, max] (an integer for an integer slider; ``3.0`` is 3); then
-    every field is checked as in a parameter file. A bad value raises :class:`ParamsError`
-    ``LABEL: section.name: what is wrong``; ``params`` itself never changes."""
-    section, name = key.split(".")
-    sub = getattr(params, section)
-    spec = SPEC_BY_KEY.get(key)
-    try:
-        if spec is not None:
-            kind = Literal[spec.choices] if spec.choices else (int if spec.is_int else float)
-            value, problem = check_value(kind, {"ge": spec.min, "le": spec.max}, value)
-            if problem is not None:
-                raise ParamsError(f"{key}: {problem}")
-        return dataclasses.replace(params, **{section: dataclasses.replace(sub, **{name: value})})
-    except ParamsError as exc:
-        raise ParamsError(f"{spec.label if spec is not None else key}: {exc}") from None
-
-
-# ----------------------------------------------------------------------------------------------
-# Layers (names shared by the scene and the panels)
-
-LAYERS: tuple[tuple[str, str, bool], ...] = (
-    ("map", "Map", True),
-    ("cloud", "Cloud: current sweep", True),
-    ("cloud_all", "Cloud: all sweeps", False),
-    ("frusta", "Camera frusta", False),
-    ("waypoints", "Waypoints", True),
-    ("chairs", "Chair detections", False),
-    ("clusters", "Chair clusters", True),
-    ("tabletops", "Tabletops", True),
-    ("initial", "Initial regions", False),
-    ("regions", "Final regions", True),
-    ("reference", "Reference regions", True),
-    ("people", "People", False),
-    ("rejected", "Rejected detections", False),
-    ("heatmap", "Density heatmap", False),
-    ("peaks", "Density peaks", False),
-)
-
-
-# ----------------------------------------------------------------------------------------------
-# Where the data comes from
-
-
-class DataSource(Protocol):
-    """What the app reads: a recording with its memory store (or a stand-in in tests)."""
-
-    @property
-    def recording(self) -> Path | None:
-        """The recording's file (None for a stand-in without one)."""
-        ...
-
-    def sweep_index(self) -> list[Any]:
-        """SweepInfo-like records (sweep_id, waypoint, start_ns, end_ns), in time order."""
-        ...
-
-    def read_sweep(self, sweep_id: int) -> Any:
-        """The Sweep (frames with colour, depth, poses)."""
-        ...
-
-    def read_map(self) -> Any:
-        """The OccupancyMap, or None."""
-        ...
-
-    def open_store(self) -> Store:
-        """A new connection to the memory store (one per thread)."""
-        ...
-
-    def process(
-        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
-    ) -> Any:
-        """Run perception over every sweep into the store, calling ``on_sweep`` after each."""
-        ...
-
-
-class RecordingSource:
-    """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
-
-    def __init__(self, recording: Path, topics: str | None = None) -> None:
-        from hcviz.recording.open import open_recording
-
-        self.recording = Path(recording)
-        self.topics = topics
-        self._reader_cls = open_recording
-        self._index = open_recording(self.recording, topics=topics).sweep_index()
-        self._local = threading.local()
-
-    def _reader(self) -> Any:
-        reader = getattr(self._local, "reader", None)
-        if reader is None:
-            reader = self._local.reader = self._reader_cls(self.recording, topics=self.topics)
-        return reader
-
-    def sweep_index(self) -> list[Any]:
-        return list(self._index)
-
-    def read_sweep(self, sweep_id: int) -> Any:
-        return self._reader().read_sweep(sweep_id)
-
-    def read_map(self) -> Any:
-        return self._reader().read_map()
-
-    def open_store(self) -> Store:
-        from hcviz.pipeline import store_for
-
-        return store_for(self.recording)
-
-    def process(
-        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
-    ) -> Any:
-        from hcviz.pipeline import process_recording
-
-        return process_recording(
-            self.recording,
-            params,
-            progress=True,
-            on_sweep=on_sweep,
-            stop_event=stop_event,
-            topics=self.topics,
-        )
-
 
 # ----------------------------------------------------------------------------------------------
 # Analysis of the current selection

@@ -1,0 +1,90 @@
+"""Where the app's data comes from: the :class:`DataSource` protocol and :class:`RecordingSource`
+(a recording on disk, perception through ``hcviz.pipeline``, the store beside it)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+from hcviz.memory.store import Store
+from hcviz.params import Params
+
+
+class DataSource(Protocol):
+    """What the app reads: a recording with its memory store (or a stand-in in tests)."""
+
+    @property
+    def recording(self) -> Path | None:
+        """The recording's file (None for a stand-in without one)."""
+        ...
+
+    def sweep_index(self) -> list[Any]:
+        """SweepInfo-like records (sweep_id, waypoint, start_ns, end_ns), in time order."""
+        ...
+
+    def read_sweep(self, sweep_id: int) -> Any:
+        """The Sweep (frames with colour, depth, poses)."""
+        ...
+
+    def read_map(self) -> Any:
+        """The OccupancyMap, or None."""
+        ...
+
+    def open_store(self) -> Store:
+        """A new connection to the memory store (one per thread)."""
+        ...
+
+    def process(
+        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
+    ) -> Any:
+        """Run perception over every sweep into the store, calling ``on_sweep`` after each."""
+        ...
+
+
+class RecordingSource:
+    """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
+
+    def __init__(self, recording: Path, topics: str | None = None) -> None:
+        from hcviz.recording.open import open_recording
+
+        self.recording = Path(recording)
+        self.topics = topics
+        self._reader_cls = open_recording
+        self._index = open_recording(self.recording, topics=topics).sweep_index()
+        self._local = threading.local()
+
+    def _reader(self) -> Any:
+        reader = getattr(self._local, "reader", None)
+        if reader is None:
+            reader = self._local.reader = self._reader_cls(self.recording, topics=self.topics)
+        return reader
+
+    def sweep_index(self) -> list[Any]:
+        return list(self._index)
+
+    def read_sweep(self, sweep_id: int) -> Any:
+        return self._reader().read_sweep(sweep_id)
+
+    def read_map(self) -> Any:
+        return self._reader().read_map()
+
+    def open_store(self) -> Store:
+        from hcviz.pipeline import store_for
+
+        return store_for(self.recording)
+
+    def process(
+        self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
+    ) -> Any:
+        from hcviz.pipeline import process_recording
+
+        return process_recording(
+            self.recording,
+            params,
+            progress=True,
+            on_sweep=on_sweep,
+            stop_event=stop_event,
+            topics=self.topics,
+        )
