@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -51,7 +52,7 @@ def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
     return np.array([q[3], q[0], q[1], q[2]])
 
 
-def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def make_pose(rotation: npt.ArrayLike, translation: npt.ArrayLike) -> np.ndarray:
     """4x4 pose from a 3x3 rotation and a translation."""
     t = np.eye(4)
     t[:3, :3] = rotation

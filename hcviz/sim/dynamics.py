@@ -184,9 +184,9 @@ class WorldGeometry:
             if not kitchens or desk is None:
                 self.kitchen_of[p.id] = None
                 continue
-            c = self.table_poly[desk.id].centroid
+            desk_centroid = self.table_poly[desk.id].centroid
             self.kitchen_of[p.id] = min(
-                kitchens, key=lambda r: self.room_poly[r.name].centroid.distance(c)
+                kitchens, key=lambda r: self.room_poly[r.name].centroid.distance(desk_centroid)
             ).name
         self._rings: dict[tuple[str, float], list[tuple[float, float]]] = {}
 

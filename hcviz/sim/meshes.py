@@ -21,6 +21,7 @@ import colorsys
 import functools
 import hashlib
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import open3d as o3d
@@ -29,6 +30,14 @@ from shapely.geometry import MultiPoint, Point, Polygon
 
 from hcviz.geometry import rot_z
 from hcviz.sim.world import Surface, Table, Wall, World
+
+
+def o3d_tensor(a: np.ndarray) -> o3d.core.Tensor:
+    """``o3d.core.Tensor(a)``: a copy of a numpy array, its dtype kept, on the CPU."""
+    # open3d's generated stub lists dtype and device as required; at runtime they default to the
+    # array's dtype and CPU:0
+    return o3d.core.Tensor(a)  # type: ignore[call-overload]
+
 
 KINDS = ("wall", "floor", "ceiling", "table", "surface", "chair", "person", "clutter")
 CHAIR_STYLES = ("office", "four_leg", "sled", "stool_back")
@@ -71,8 +80,8 @@ class Mesh:
     def to_tensor(self) -> o3d.t.geometry.TriangleMesh:
         """An Open3D tensor mesh (what RaycastingScene takes)."""
         m = o3d.t.geometry.TriangleMesh()
-        m.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
-        m.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))
+        m.vertex.positions = o3d_tensor(self.vertices.astype(np.float32))
+        m.triangle.indices = o3d_tensor(self.triangles.astype(np.int32))
         return m
 
     @property
@@ -198,7 +207,7 @@ def _flat_mesh(poly: Polygon, z: float) -> tuple[np.ndarray, np.ndarray]:
     tri = shapely.constrained_delaunay_triangles(poly)
     vs, ts = [], []
     for k, g in enumerate(tri.geoms):
-        c = np.asarray(g.exterior.coords)[:3]
+        c = np.asarray(cast(Polygon, g).exterior.coords)[:3]  # the pieces are triangles
         vs.append(np.column_stack([c, np.full(3, z)]))
         ts.append((3 * k, 3 * k + 1, 3 * k + 2))
     if not vs:
@@ -307,7 +316,7 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
 
     Counters and kitchen counters get a cabinet body under the top instead of legs.
     """
-    poly = Polygon(table.polygon).convex_hull
+    poly = cast(Polygon, Polygon(table.polygon).convex_hull)  # the hull of a polygon with an area
     top_c = random_color(rng, "wood") if rng.random() < 0.5 else random_color(rng, "laminate")
     leg_c = _any_of(rng, ("metal", "dark", "wood"))
     thick = float(rng.uniform(0.025, 0.045))
@@ -338,7 +347,12 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
         b.cylinder((c[0], c[1], 0.0), (c[0], c[1], z_leg), 0.04, leg_c)
         b.cylinder((c[0], c[1], 0.0), (c[0], c[1], 0.03), min(0.3, np.sqrt(poly.area) * 0.3), leg_c)
     else:
-        rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:-1] if len(coords) != 4 else coords
+        # the minimum rectangle of a polygon with an area is a polygon
+        rect = (
+            np.asarray(cast(Polygon, poly.minimum_rotated_rectangle).exterior.coords)[:-1]
+            if len(coords) != 4
+            else coords
+        )
         cen = rect.mean(axis=0)
         r = float(rng.uniform(0.02, 0.035))
         for p in rect:
@@ -354,18 +368,16 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
 
 def surface_mesh(surface: Surface, rng: np.random.Generator) -> Mesh:
     """A flat non-table surface: a solid box (safebox, cabinet, shelf) or a low coffee table."""
-    poly = Polygon(surface.polygon).convex_hull
+    poly = cast(Polygon, Polygon(surface.polygon).convex_hull)  # the hull of a polygon with an area
     coords = np.asarray(poly.exterior.coords)
     b = _Builder()
     if surface.kind == "coffee_table":
         top_c = _any_of(rng, ("wood", "laminate", "dark"))
         b.prism(coords, surface.height - 0.03, surface.height, top_c, tex=(0.08, 0.05))
         inner = poly.buffer(-0.06)
-        legs = np.asarray(
-            (
-                inner if not inner.is_empty and inner.geom_type == "Polygon" else poly
-            ).minimum_rotated_rectangle.exterior.coords
-        )[:-1]
+        base = inner if not inner.is_empty and inner.geom_type == "Polygon" else poly
+        # the minimum rectangle of a polygon with an area is a polygon
+        legs = np.asarray(cast(Polygon, base.minimum_rotated_rectangle).exterior.coords)[:-1]
         for p in legs:
             b.box((p[0], p[1], (surface.height - 0.03) / 2), (0.04, 0.04, surface.height - 0.03), top_c)
     else:
@@ -754,4 +766,5 @@ def person_mesh(
 
 def footprint(mesh: Mesh) -> Polygon:
     """Convex floor footprint of a mesh (the xy hull of its vertices)."""
-    return MultiPoint(mesh.vertices[:, :2].astype(np.float64)).convex_hull
+    # a mesh is a solid: the xy hull of its vertices has an area
+    return cast(Polygon, MultiPoint(mesh.vertices[:, :2].astype(np.float64)).convex_hull)

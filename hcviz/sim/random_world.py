@@ -11,6 +11,7 @@ every room has a waypoint 0.8 m clear of furniture that the robot can reach.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 import shapely
@@ -26,8 +27,11 @@ from hcviz.sim.world import (
     Meeting,
     Person,
     Room,
+    RoomKind,
     Surface,
+    SurfaceKind,
     Table,
+    TableKind,
     Waypoint,
     World,
     rect,
@@ -130,7 +134,7 @@ class _RoomBuilder:
         p = Point(x, y)
         if not self.chair_area.contains(p) or self.door_zone.distance(p) < CHAIR_RADIUS + 0.05:
             return False
-        for poly, _ in self.tables + self.surfaces:  # type: ignore[operator]
+        for poly, _ in self.tables + self.surfaces:
             if poly.distance(p) < CHAIR_RADIUS + 0.02:
                 return False
         if any(k.distance(p) < 0.15 for k in self.keepout):
@@ -162,7 +166,7 @@ class _RoomBuilder:
     def add_table(
         self,
         tid: str,
-        kind: str,
+        kind: TableKind,
         length: float,
         depth: float,
         height: float,
@@ -185,9 +189,10 @@ class _RoomBuilder:
                 order = [front] + list(self.rng.permutation(ends))
                 per_side = {front: 1}
             else:
-                poly = self._free(length, depth, margin=1.0 if n_chairs else 0.6)
-                if poly is None:
+                free = self._free(length, depth, margin=1.0 if n_chairs else 0.6)
+                if free is None:
                     continue
+                poly = free
                 bx0, by0, bx1, by1 = poly.bounds
                 long_x = (bx1 - bx0) >= (by1 - by0)
                 longs, ends = (["S", "N"], ["W", "E"]) if long_x else (["W", "E"], ["S", "N"])
@@ -199,7 +204,7 @@ class _RoomBuilder:
                 continue
             table = Table(
                 tid, self.name, kind, [(x, y) for x, y in rect(*poly.bounds)], round(height, 3), used
-            )  # type: ignore[arg-type]
+            )
             self.tables.append((poly, table))
             slots = self.chair_slots(poly, order, per_side) if n_chairs else []
             if not wall and slots:
@@ -236,7 +241,7 @@ class _RoomBuilder:
     def add_surface(
         self,
         sid: str,
-        kind: str,
+        kind: SurfaceKind,
         length: float,
         depth: float,
         height: float,
@@ -259,7 +264,7 @@ class _RoomBuilder:
                         sid,
                         self.name,
                         kind,
-                        [(x, y) for x, y in rect(*poly.bounds)],  # type: ignore[arg-type]
+                        [(x, y) for x, y in rect(*poly.bounds)],
                         round(height, 3),
                     ),
                 )
@@ -295,7 +300,7 @@ class _RoomBuilder:
         return True
 
 
-def _kinds(rng: np.random.Generator, n: int) -> list[str]:
+def _kinds(rng: np.random.Generator, n: int) -> list[RoomKind]:
     kinds = ["office"]
     if n >= 2 and rng.random() < 0.8:
         kinds.append("kitchen")
@@ -303,7 +308,7 @@ def _kinds(rng: np.random.Generator, n: int) -> list[str]:
         kinds.append("meeting")
     while len(kinds) < n:
         kinds.append(str(rng.choice(["office", "meeting", "kitchen", "storage"], p=[0.5, 0.12, 0.08, 0.3])))
-    return [str(k) for k in rng.permutation(kinds)]
+    return [cast(RoomKind, str(k)) for k in rng.permutation(kinds)]  # each one of the room kinds above
 
 
 def _furnish(b: _RoomBuilder, counters: dict[str, int]) -> bool:
@@ -555,7 +560,7 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
         "kitchen": (4.0, 7.0, 4.0, 6.0),
         "storage": (3.0, 5.0, 3.5, 5.5),
     }
-    rows: list[list[tuple[str, float, float]]] = [[], []]
+    rows: list[list[tuple[RoomKind, float, float]]] = [[], []]
     for i, k in enumerate(kinds):
         wlo, whi, dlo, dhi = sizes[k]
         rows[0 if i < n_north else 1].append(
@@ -583,10 +588,11 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
                 bounds = (x, oy - d, x + w, oy)
                 door = Door(_q(rng.uniform(x + 0.9, x + w - 0.9)), oy, DOOR_WIDTH)
                 side = "N"
-            bounds = tuple(round(v, 3) for v in bounds)  # type: ignore[assignment]
-            rooms.append(Room(name, kind, rect(*bounds)))  # type: ignore[arg-type]
+            bx0, by0, bx1, by1 = (round(v, 3) for v in bounds)
+            bounds = (bx0, by0, bx1, by1)
+            rooms.append(Room(name, kind, rect(*bounds)))
             doors.append(door)
-            builders.append(_RoomBuilder(rng, name, kind, bounds, door, side))  # type: ignore[arg-type]
+            builders.append(_RoomBuilder(rng, name, kind, bounds, door, side))
             x = round(x + w, 3)
     counters: dict[str, int] = {}
     for b in builders:
@@ -605,11 +611,14 @@ def _generate(rng: np.random.Generator, seed: int) -> World | None:
         for i, b in enumerate(builders)
         if b.waypoint is not None
     ]
-    k = max(1, int(round(length / 9.0)))
-    for j in range(k):
+    n_corridor = max(1, int(round(length / 9.0)))
+    for j in range(n_corridor):
         waypoints.append(
             Waypoint(
-                f"WayPoint{len(waypoints) + 1}", "Corridor", _q((j + 0.5) * length / k), round(oy + cw / 2, 3)
+                f"WayPoint{len(waypoints) + 1}",
+                "Corridor",
+                _q((j + 0.5) * length / n_corridor),
+                round(oy + cw / 2, 3),
             )
         )
     world = World(
@@ -673,10 +682,10 @@ def layout_problems(world: World) -> list[str]:
             problems.append(f"{c.id}: nominal pose in furniture, a wall, a doorway or at a waypoint")
         if ctx.table_poly[c.table].distance(Point(c.x, c.y)) > CHAIR_TABLE_MAX:
             problems.append(f"{c.id}: farther than {CHAIR_TABLE_MAX} m from its table")
-    for i, a in enumerate(world.chairs):
-        for b in world.chairs[i + 1 :]:
-            if math.hypot(a.x - b.x, a.y - b.y) < CHAIR_MIN_GAP:
-                problems.append(f"chairs {a.id} and {b.id} overlap")
+    for i, ca in enumerate(world.chairs):
+        for cb in world.chairs[i + 1 :]:
+            if math.hypot(ca.x - cb.x, ca.y - cb.y) < CHAIR_MIN_GAP:
+                problems.append(f"chairs {ca.id} and {cb.id} overlap")
     furniture = shapely.union_all([p for _, p, _, _ in items]) if items else Polygon()
     for w in world.waypoints:
         if not furniture.is_empty and furniture.distance(Point(w.x, w.y)) < WAYPOINT_CLEARANCE - 1e-6:
@@ -684,9 +693,9 @@ def layout_problems(world: World) -> list[str]:
     for r in world.rooms:
         if r.kind != "corridor" and not any(w.room == r.name for w in world.waypoints):
             problems.append(f"{r.name}: no waypoint")
-    for d in world.doors:
-        if d.width < 0.9:
-            problems.append(f"door at ({d.x}, {d.y}) is narrower than 0.9 m")
+    for door in world.doors:
+        if door.width < 0.9:
+            problems.append(f"door at ({door.x}, {door.y}) is narrower than 0.9 m")
     # reachability: free cells eroded by the robot's radius, one connected piece holds every waypoint
     if world.waypoints:
         m = occupancy_map(world, 0.05)
@@ -697,9 +706,9 @@ def layout_problems(world: World) -> list[str]:
         labels, _ = ndimage.label(~grown)
         ids = set()
         for w in world.waypoints:
-            c = int((w.x - m.origin_xy[0]) / m.resolution)
+            col = int((w.x - m.origin_xy[0]) / m.resolution)
             r_ = int((w.y - m.origin_xy[1]) / m.resolution)
-            lab = int(labels[r_, c])
+            lab = int(labels[r_, col])
             if lab == 0:
                 problems.append(f"{w.id}: the robot does not fit there")
             ids.add(lab)

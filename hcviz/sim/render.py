@@ -37,6 +37,7 @@ from hcviz.sim.meshes import (
     Mesh,
     chair_mesh,
     chair_style,
+    o3d_tensor,
     person_look,
     person_mesh,
     stable_rng,
@@ -244,11 +245,9 @@ class OfficeRenderer:
     def _build_scene(self) -> None:
         t0 = time.perf_counter()
         sc = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
-        sc.add_triangles(o3d.core.Tensor(self._static.vertices), o3d.core.Tensor(self._static.triangles))
+        sc.add_triangles(o3d_tensor(self._static.vertices), o3d_tensor(self._static.triangles))
         if len(self._dynamic):
-            sc.add_triangles(
-                o3d.core.Tensor(self._dynamic.vertices), o3d.core.Tensor(self._dynamic.triangles)
-            )
+            sc.add_triangles(o3d_tensor(self._dynamic.vertices), o3d_tensor(self._dynamic.triangles))
         self._scene = sc
         self._tri_color = np.concatenate([self._static.colors, self._dynamic.colors])
         self._tri_tex = np.concatenate([self._static.texture, self._dynamic.texture])
@@ -350,8 +349,8 @@ class OfficeRenderer:
             "plane": (tt * adn).astype(np.float32),
         }
 
-    def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, ...]:
-        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+    def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        hit = self._scene.cast_rays(o3d_tensor(rays), nthreads=self.nthreads)
         return (
             hit["t_hit"].numpy(),
             hit["geometry_ids"].numpy(),
@@ -598,10 +597,10 @@ class OfficeRenderer:
         rays = self._rays(T_map_camera, d.reshape(-1, 3).astype(np.float32))
         sc = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
         sc.add_triangles(
-            o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-            o3d.core.Tensor(mesh.triangles.astype(np.uint32)),
+            o3d_tensor(mesh.vertices.astype(np.float32)),
+            o3d_tensor(mesh.triangles.astype(np.uint32)),
         )
-        hit = sc.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        hit = sc.cast_rays(o3d_tensor(rays), nthreads=self.nthreads)
         n = int(np.count_nonzero(np.isfinite(hit["t_hit"].numpy())))
         return n * stride * stride
 

@@ -28,7 +28,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from hcviz.recording.types import (
     StampedTransform,
 )
 from hcviz.sim.world import World
+
+if TYPE_CHECKING:
+    from hcviz.recording.writer import ColorEncoding, DepthEncoding
 
 PAN_FRAME = "ptu_pan_link"
 TILT_FRAME = "ptu_tilt_link"
@@ -104,7 +107,8 @@ def robot_poses(
         float(np.arctan2(np.sin(true[2] + dyaw), np.cos(true[2] + dyaw))),
     ]
     d = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(day), 0x0D0])
-    T_map_odom = planar_pose(*(d.normal(0.0, robot.odom_drift_xy, 2)), float(d.normal(0.0, 0.05)))
+    odom_x, odom_y = d.normal(0.0, robot.odom_drift_xy, 2)
+    T_map_odom = planar_pose(odom_x, odom_y, float(d.normal(0.0, 0.05)))
     return true, pub, T_map_odom
 
 
@@ -214,8 +218,8 @@ def simulate(
     progress: bool = True,
     max_sweeps: int | None = None,
     start_date: str = "2026-03-02",
-    color_encoding: str = "jpeg",
-    depth_encoding: str = "raw16",
+    color_encoding: ColorEncoding = "jpeg",
+    depth_encoding: DepthEncoding = "raw16",
     jpeg_quality: int = 90,
 ) -> dict[str, Any]:
     """Simulate ``days`` days of patrol in a world and write ``out`` (MCAP) and

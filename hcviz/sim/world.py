@@ -21,9 +21,9 @@ RoomKind = Literal["office", "meeting", "kitchen", "storage", "corridor"]
 TableKind = Literal["desk", "meeting", "counter", "kitchen_table", "storage"]
 SurfaceKind = Literal["safebox", "cabinet", "coffee_table", "shelf"]
 
-ROOM_KINDS: tuple[str, ...] = ("office", "meeting", "kitchen", "storage", "corridor")
-TABLE_KINDS: tuple[str, ...] = ("desk", "meeting", "counter", "kitchen_table", "storage")
-SURFACE_KINDS: tuple[str, ...] = ("safebox", "cabinet", "coffee_table", "shelf")
+ROOM_KINDS: tuple[RoomKind, ...] = ("office", "meeting", "kitchen", "storage", "corridor")
+TABLE_KINDS: tuple[TableKind, ...] = ("desk", "meeting", "counter", "kitchen_table", "storage")
+SURFACE_KINDS: tuple[SurfaceKind, ...] = ("safebox", "cabinet", "coffee_table", "shelf")
 
 Point2 = tuple[float, float]
 

@@ -8,8 +8,9 @@ path and the problem, e.g. ``office.json: tables[3].height: must be a number > 0
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, NoReturn, TypeVar, overload
 
 import shapely
 from shapely.geometry import Point, Polygon
@@ -116,13 +117,16 @@ def _fmt(value: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
+_K = TypeVar("_K", bound=str)
+
+
 class _Reader:
     """Walks a world dict, building dataclasses; every error names the field path."""
 
     def __init__(self, source: str) -> None:
         self.source = source
 
-    def fail(self, path: str, problem: str) -> None:
+    def fail(self, path: str, problem: str) -> NoReturn:
         raise WorldFileError(f"{self.source}: {path}: {problem}")
 
     # -- primitives
@@ -138,6 +142,16 @@ class _Reader:
             return default
         return d[key]
 
+    @overload
+    def string(
+        self, d: dict[str, Any], key: str, path: str, required: Literal[True] = True, default: None = None
+    ) -> str: ...
+    @overload
+    def string(self, d: dict[str, Any], key: str, path: str, required: bool, default: str) -> str: ...
+    @overload
+    def string(
+        self, d: dict[str, Any], key: str, path: str, required: bool, default: None = None
+    ) -> str | None: ...
     def string(
         self, d: dict[str, Any], key: str, path: str, required: bool = True, default: str | None = None
     ) -> str | None:
@@ -195,7 +209,7 @@ class _Reader:
             self.fail(f"{path}.{key}", f"must be true or false, got {_fmt(v)}")
         return v
 
-    def choice(self, d: dict[str, Any], key: str, path: str, options: tuple[str, ...]) -> str:
+    def choice(self, d: dict[str, Any], key: str, path: str, options: tuple[_K, ...]) -> _K:
         v = self.get(d, key, path)
         if v not in options:
             self.fail(f"{path}.{key}", f"must be one of {', '.join(options)}, got {_fmt(v)}")
@@ -282,7 +296,11 @@ class _Reader:
         surfaces = [self.surface(x, f"surfaces[{i}]") for i, x in enumerate(self.array(d, "surfaces", ""))]
         self.unique([t.id for t in tables], "tables")
         self.unique([s.id for s in surfaces], "surfaces")
-        for group, items in (("tables", tables), ("surfaces", surfaces)):
+        groups: tuple[tuple[str, Sequence[Table | Surface]], ...] = (
+            ("tables", tables),
+            ("surfaces", surfaces),
+        )
+        for group, items in groups:
             for i, item in enumerate(items):
                 self.in_room(item.room, room_polys, f"{group}[{i}].room")
                 if not room_polys[item.room].buffer(_INSIDE_TOLERANCE).contains(Polygon(item.polygon)):
@@ -346,7 +364,7 @@ class _Reader:
         d = self.obj(v, path)
         return Room(
             self.string(d, "name", path),
-            self.choice(d, "kind", path, ROOM_KINDS),  # type: ignore[arg-type]
+            self.choice(d, "kind", path, ROOM_KINDS),
             self.polygon(d, "polygon", path, convex=False),
         )
 
@@ -377,7 +395,7 @@ class _Reader:
         return Table(
             self.string(d, "id", path),
             self.string(d, "room", path),
-            self.choice(d, "kind", path, TABLE_KINDS),  # type: ignore[arg-type]
+            self.choice(d, "kind", path, TABLE_KINDS),
             self.polygon(d, "polygon", path, convex=True),
             self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0),
             self.boolean(d, "used", path, True),
@@ -388,7 +406,7 @@ class _Reader:
         return Surface(
             self.string(d, "id", path),
             self.string(d, "room", path),
-            self.choice(d, "kind", path, SURFACE_KINDS),  # type: ignore[arg-type]
+            self.choice(d, "kind", path, SURFACE_KINDS),
             self.polygon(d, "polygon", path, convex=True),
             self.number(d, "height", path, lo=0.0, lo_open=True, hi=3.0),
         )
