@@ -19,10 +19,11 @@ import json
 from collections.abc import Sequence
 from operator import attrgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import shapely
+from shapely.geometry.base import BaseGeometry
 
 from hcviz.errors import StoreError
 from hcviz.memory.store import SpatialMode, SweepRecord
@@ -245,7 +246,7 @@ def prepare_rows(
 # ---------------------------------------------------------------------- query results
 
 
-def as_geometry(polygon: Any) -> shapely.Geometry:
+def as_geometry(polygon: Any) -> BaseGeometry:
     if isinstance(polygon, shapely.Geometry):
         geom = polygon
     else:
@@ -256,7 +257,7 @@ def as_geometry(polygon: Any) -> shapely.Geometry:
             )
         geom = shapely.Polygon(arr)
     shapely.prepare(geom)
-    return geom
+    return cast(BaseGeometry, geom)  # shapely's geometry classes all derive from BaseGeometry
 
 
 def ragged_take(offsets: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

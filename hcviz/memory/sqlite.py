@@ -21,7 +21,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from itertools import repeat
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -188,7 +188,8 @@ class SQLiteStore:
         row = c.execute(f"SELECT {id_col} FROM {table} WHERE name=?", (name,)).fetchone()
         if row is not None:
             return int(row[0])
-        return int(c.execute(f"INSERT INTO {table}(name) VALUES (?)", (name,)).lastrowid)
+        # an INSERT sets lastrowid
+        return int(cast(int, c.execute(f"INSERT INTO {table}(name) VALUES (?)", (name,)).lastrowid))
 
     # ------------------------------------------------------------------ writing
 
@@ -609,7 +610,8 @@ class SQLiteStore:
 
         Sweeps are chosen by id and/or by overlapping the closed window: end_t >= t0, start_t <= t1.
         """
-        conds, args = [], []
+        conds: list[str] = []
+        args: list[str | float] = []
         if sweep_ids is not None:
             conds.append("c.sweep_id IN (SELECT value FROM json_each(?))")
             args.append(json.dumps([int(s) for s in np.asarray(sweep_ids).ravel().tolist()]))
@@ -634,12 +636,11 @@ class SQLiteStore:
             raise GeoJSONError(f"{self.path}: reference regions must be a GeoJSON FeatureCollection")
         text = json.dumps(geojson, default=json_default)
         with self._write() as c:
-            return int(
-                c.execute(
-                    "INSERT INTO reference_regions(saved_t, note, geojson) VALUES (?,?,?)",
-                    (time.time(), note, text),
-                ).lastrowid
+            cur = c.execute(
+                "INSERT INTO reference_regions(saved_t, note, geojson) VALUES (?,?,?)",
+                (time.time(), note, text),
             )
+            return int(cast(int, cur.lastrowid))  # an INSERT sets lastrowid
 
     def reference_regions(self, version: int | None = None) -> dict[str, Any] | None:
         """The latest (or the given version of the) reference regions, or None."""
