@@ -83,7 +83,7 @@ def main() -> None:
     from hcviz.perception.detector.infer import CenterNetDetector, DetectorError, load_default_detector
     from hcviz.perception.detector.model import CenterNetSmall, n_parameters
     from hcviz.perception.fusion import fuse_frames
-    from hcviz.perception.pipeline import SweepPerception
+    from hcviz.perception.sweep import SweepPerception
     from hcviz.perception.tabletops import pieces_to_observations, plain_multiplane_ransac
 
     params = PerceptionParams()

@@ -140,16 +140,15 @@ def process(
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
     """
-    from hcviz.analysis import write_geojson
+    from hcviz.analysis import reasoning_to_geojson, write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.pipeline import run_selection
-    from hcviz.reasoning import regions_to_geojson
 
     p = _params(params, detector)  # validate every value before anything is read or computed
     run = run_selection(recording, p, window=window, sweeps=sweeps, topics=topics)
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     out.mkdir(parents=True, exist_ok=True)
-    write_geojson(out / "regions.geojson", regions_to_geojson(analysis.reasoning))
+    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning))
     summary = {
         "recording": str(recording),
         "selected_sweeps": ids,

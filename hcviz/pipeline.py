@@ -119,7 +119,7 @@ def process_recording(
     """
     from hcviz.io_util import remove_stale_temp_files
     from hcviz.memory import SweepRecord
-    from hcviz.perception.pipeline import SweepPerception
+    from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.open import open_recording
 
     started = time.perf_counter()

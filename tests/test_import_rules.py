@@ -244,10 +244,6 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
 }
 LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {
     # (importer, target): why it is allowed
-    ("hcviz.reasoning.pipeline", "hcviz.analysis.geojson"): (
-        "regions_to_geojson writes with the one GeoJSON module's polygon_coordinates; "
-        "analysis.geojson imports only base modules"
-    ),
     ("hcviz.perception.tabletops", "hcviz.reasoning"): (
         "apply_table_rules applies the paper's table rules (reasoning.filter_tabletops) to "
         "perception's candidates; lazy, at call time"

@@ -16,7 +16,7 @@ from hcviz.memory import (
     SQLiteStore,
     Store,
     SweepRecord,
-    floor_cells,
+    lattice_cells,
     open_store,
     unique_cells,
 )
@@ -363,7 +363,7 @@ def test_sweep_records_round_trip(store: SQLiteStore) -> None:
 
 def test_coverage_union_by_sweeps_and_time(store: SQLiteStore) -> None:
     res = store.coverage_res
-    a = floor_cells(np.array([[0.05, 0.05], [0.3, 0.1], [-0.1, -0.1], [0.31, 0.12]]), res)
+    a = lattice_cells(np.array([[0.05, 0.05], [0.3, 0.1], [-0.1, -0.1], [0.31, 0.12]]), res)
     assert a.tolist() == [[-1, -1], [0, 0], [1, 0]]
     b = np.array([[1, 0], [7, -3], [7, -3]], np.int32)
     store.write_sweep(SweepRecord(1, "w", T0, T0 + 60, "h"), [], a)

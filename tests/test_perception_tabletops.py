@@ -7,7 +7,7 @@ import pytest
 
 from hcviz.geometry import CameraIntrinsics
 from hcviz.params import PerceptionParams, TableRules
-from hcviz.perception.fusion import floor_cells, fuse_frames
+from hcviz.perception.fusion import fuse_frames, observed_floor_cells
 from hcviz.perception.tabletops import (
     apply_table_rules,
     connected_pieces,
@@ -72,9 +72,9 @@ def test_floor_cells(candidates):
     assert cells[:, 1].min() >= -14 and cells[:, 1].max() <= 13
 
 
-def test_floor_cells_function():
+def test_observed_floor_cells():
     pts = np.array([[0.05, 0.05, 0.0], [0.15, 0.1, 0.01], [-0.1, 0.3, -0.02], [1.0, 1.0, 0.7]])
-    cells = floor_cells(pts)
+    cells = observed_floor_cells(pts)
     assert sorted(map(tuple, cells.tolist())) == [(-1, 1), (0, 0)]
 
 

@@ -106,7 +106,7 @@ def test_a_stopped_run_with_new_params_keeps_the_other_cached_sweeps(rec: Path) 
 
 
 def test_a_run_that_crashes_with_new_params_keeps_every_cached_sweep(rec: Path, monkeypatch) -> None:
-    from hcviz.perception.pipeline import SweepPerception
+    from hcviz.perception.sweep import SweepPerception
 
     old, new = perception_hash(Params().perception), perception_hash(OTHER.perception)
     process_recording(rec, Params(), progress=False)
@@ -128,7 +128,7 @@ def test_a_run_that_crashes_with_new_params_keeps_every_cached_sweep(rec: Path, 
 
 
 def _forbid_perception(monkeypatch: pytest.MonkeyPatch) -> None:
-    from hcviz.perception.pipeline import SweepPerception
+    from hcviz.perception.sweep import SweepPerception
 
     def fail(self, sweep):
         raise AssertionError("perception ran before the store was found unwritable")

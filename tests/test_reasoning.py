@@ -9,6 +9,7 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Polygon, box
 
+from hcviz.analysis.geojson import reasoning_to_geojson
 from hcviz.observations import Observation, ObservationBatch
 from hcviz.params import Params, ReasoningParams, TableRules
 from hcviz.reasoning import (
@@ -19,7 +20,6 @@ from hcviz.reasoning import (
     dedupe_chairs,
     filter_tabletops,
     initial_region,
-    regions_to_geojson,
     run_reasoning,
     track_tables,
 )
@@ -354,7 +354,7 @@ def test_run_reasoning_empty_window_and_empty_batch() -> None:
     b = synthetic_month(sweeps=10)
     r = run_reasoning(b, p, t0=0.0, t1=1.0)  # before the data
     assert r.counts["tabletop_candidates"] == 0 and r.regions == []
-    assert regions_to_geojson(r) == {
+    assert reasoning_to_geojson(r) == {
         "type": "FeatureCollection",
         "features": [],
         "hcviz": {"frame": "map", "units": "m", "kind": "regions"},
@@ -385,7 +385,7 @@ def test_run_reasoning_end_to_end_on_constructed_office() -> None:
     # the window keeps the first two sweeps only
     w = run_reasoning(batch(obs), Params(), t0=0, t1=1)
     assert w.counts["tabletop_observations"] == 4 and w.tables[0].n_obs == 2
-    fc = regions_to_geojson(r)
+    fc = reasoning_to_geojson(r)
     assert len(fc["features"]) == 2
     f0 = fc["features"][0]
     ring = f0["geometry"]["coordinates"][0]

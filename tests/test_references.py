@@ -19,13 +19,13 @@ from hcviz.analysis.geojson import (
     parse_region_features,
     parse_regions,
     read_regions_geojson,
+    references_to_geojson,
 )
 from hcviz.app.references import (
     ReferenceBook,
     RefRegion,
     reference_path,
     regions_from_geojson,
-    regions_to_geojson,
 )
 from hcviz.app.state import AppState, RecordingSource
 from hcviz.cli import main
@@ -337,7 +337,7 @@ def test_a_region_added_by_hand_survives_the_next_edit_and_appears(rec: Path) ->
 
 
 def write_regions(path: Path, regions: list[RefRegion]) -> None:
-    path.write_text(json.dumps(regions_to_geojson(regions)))
+    path.write_text(json.dumps(references_to_geojson(regions)))
     st = os.stat(path)
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # even on a coarse clock
 
@@ -438,7 +438,7 @@ def test_a_half_written_file_is_left_to_settle_by_the_periodic_refresh(tmp_path:
     assert book.refresh() is False
     assert path.read_text().endswith("[") and not list(tmp_path.glob("*.broken-*"))
     data = fc(
-        *strict_json(json.dumps(regions_to_geojson(book.regions)))["features"],
+        *strict_json(json.dumps(references_to_geojson(book.regions)))["features"],
         feature(box(5, 5, 6, 6), props={"id": "later"}),
     )
     path.write_text(json.dumps(data))  # ... and finished

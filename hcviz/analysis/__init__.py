@@ -14,6 +14,8 @@ from hcviz.analysis.density import (
 from hcviz.analysis.geojson import (
     parse_regions,
     read_regions_geojson,
+    reasoning_to_geojson,
+    references_to_geojson,
     regions_geojson_from_polygons,
     write_geojson,
 )
@@ -33,6 +35,8 @@ __all__ = [
     "overlap_matrix",
     "parse_regions",
     "read_regions_geojson",
+    "reasoning_to_geojson",
+    "references_to_geojson",
     "regions_geojson_from_polygons",
     "score_regions",
     "write_geojson",

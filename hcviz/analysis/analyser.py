@@ -196,8 +196,8 @@ class Analyser:
         from hcviz.analysis.density import classify_peaks, density_map, find_peaks, observed_mask_from_cells
         from hcviz.analysis.scoring import score_regions
         from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
+        from hcviz.reasoning.algorithm1 import assemble_result
         from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
-        from hcviz.reasoning.pipeline import assemble_result
         from hcviz.reasoning.tables import filter_tabletops, track_tables
 
         store, version = self.store, self.store_version

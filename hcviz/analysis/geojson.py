@@ -2,7 +2,10 @@
 
 One parser, one set of rules, for every reader of region GeoJSON: the CLI's ``--reference``
 (:func:`read_regions_geojson`), the app's reference file and uploads
-(``hcviz.app.references`` wraps :func:`parse_region_features`).
+(``hcviz.app.references`` wraps :func:`parse_region_features`). The writers sit beside it:
+:func:`reasoning_to_geojson` (the final regions of a reasoning result: ``regions.geojson`` of
+``hcviz process``, the app's and ``hcviz export``'s), :func:`references_to_geojson` (reference
+regions: the app's reference file) and :func:`regions_geojson_from_polygons` (named polygons).
 
 Rules (every message is one line that names the source and the feature index):
 
@@ -31,9 +34,10 @@ from __future__ import annotations
 import json
 import math
 import unicodedata
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import shapely
 from shapely.geometry import Polygon
@@ -42,6 +46,9 @@ from shapely.geometry.polygon import orient
 
 from hcviz.errors import GeoJSONError
 from hcviz.io_util import atomic_write_text, dumps_json
+
+if TYPE_CHECKING:
+    from hcviz.reasoning.algorithm1 import ReasoningResult
 
 MIN_AREA = 1e-6
 """A region polygon with less area (m²) is degenerate and rejected."""
@@ -314,6 +321,80 @@ def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
     """GeoJSON coordinates: closed rings, exterior counter-clockwise, holes clockwise (RFC 7946)."""
     poly = orient(poly, 1.0)
     return [[[float(x), float(y)] for x, y in ring.coords] for ring in (poly.exterior, *poly.interiors)]
+
+
+def reasoning_to_geojson(result: ReasoningResult) -> dict[str, Any]:
+    """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
+
+    One Polygon per region; properties ``id``, ``source_table``, ``chair_clusters``, ``area``
+    (m²), ``expanded`` and ``height`` (the source table's mean height, m).
+    """
+    heights = {t.id: t.height for t in result.tables}
+    features = []
+    for r in result.regions:
+        features.append(
+            {
+                "type": "Feature",
+                "id": r.id,
+                "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(r.polygon)},
+                "properties": {
+                    "id": r.id,
+                    "source_table": r.source_table,
+                    "chair_clusters": list(r.chair_clusters),
+                    "area": round(r.area, 6),
+                    "expanded": r.expanded,
+                    "height": round(float(heights.get(r.source_table, float("nan"))), 6),
+                },
+            }
+        )
+    return {
+        "type": "FeatureCollection",
+        "features": features,
+        "hcviz": {"frame": "map", "units": "m", "kind": "regions"},
+    }
+
+
+class ReferenceRegionLike(Protocol):
+    """What :func:`references_to_geojson` reads of a reference region (the app's ``RefRegion``)."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def coords(self) -> Sequence[Sequence[float]]:
+        """The exterior ring, not closed."""
+        ...
+
+    @property
+    def holes(self) -> Sequence[Sequence[Sequence[float]]]:
+        """The interior rings, not closed."""
+        ...
+
+    @property
+    def area(self) -> float: ...
+
+
+def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, Any]:
+    """The FeatureCollection (map frame, metres) of reference regions, holes included: the rings
+    closed, in the order they were drawn; properties ``id``, ``label``, ``area`` (m²) and
+    ``kind: "reference"`` (what the app saves and :func:`parse_region_features` reads back)."""
+    feats = []
+    for r in regions:
+        rings = []
+        for ring in (r.coords, *r.holes):
+            closed = [[float(x), float(y)] for x, y in ring]
+            if closed:
+                closed.append(closed[0])
+            rings.append(closed)
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
+                "geometry": {"type": "Polygon", "coordinates": rings},
+            }
+        )
+    return {"type": "FeatureCollection", "features": feats}
 
 
 def regions_geojson_from_polygons(items: list[tuple[str, Polygon, dict]]) -> dict[str, Any]:

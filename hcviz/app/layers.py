@@ -150,8 +150,11 @@ def occupancy_rgb(data: np.ndarray) -> np.ndarray:
     return img
 
 
-def voxel_downsample(points: np.ndarray, colors: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """One point per voxel (the first), for the all-sweeps cloud."""
+def voxel_downsample_colored(
+    points: np.ndarray, colors: np.ndarray, voxel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One point per voxel (the first) with its colour, for the all-sweeps cloud (display only;
+    perception's ``hcviz.perception.fusion.voxel_downsample`` averages points, without colours)."""
     if len(points) == 0:
         return points, colors
     keys = np.floor(points / voxel).astype(np.int64)
@@ -735,7 +738,7 @@ class Layers:
         new = sweep.waypoint not in self._waypoints
         self._waypoints[sweep.waypoint] = pos[:2]
         if new:
-            p, c = voxel_downsample(pts, cols, 0.06)
+            p, c = voxel_downsample_colored(pts, cols, 0.06)
             self._all_points.append((p, c))
             self.draw_all_cloud()
             self.draw_waypoints()
@@ -769,7 +772,7 @@ class Layers:
             return
         pts = np.concatenate([p for p, _ in self._all_points])
         cols = np.concatenate([c for _, c in self._all_points])
-        pts, cols = voxel_downsample(pts, cols, 0.06)
+        pts, cols = voxel_downsample_colored(pts, cols, 0.06)
         self.scene.add_point_cloud(
             self._node("cloud_all", "points"),
             pts.astype(np.float32),

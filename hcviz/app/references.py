@@ -29,6 +29,7 @@ from hcviz.analysis.geojson import (
     loads_geojson,
     one_line,
     parse_region_features,
+    references_to_geojson,
     region_polygon,
 )
 from hcviz.errors import GeoJSONError
@@ -82,26 +83,6 @@ def regions_from_geojson(
         seen.add(rid)
         out.append(RefRegion(rid, f.label or rid, list(f.shell), [list(h) for h in f.holes]))
     return out
-
-
-def regions_to_geojson(regions: Iterable[RefRegion]) -> dict[str, Any]:
-    """The FeatureCollection (map frame, metres) of reference regions, holes included."""
-    feats = []
-    for r in regions:
-        rings = []
-        for ring in (r.coords, *r.holes):
-            closed = [[float(x), float(y)] for x, y in ring]
-            if closed:
-                closed.append(closed[0])
-            rings.append(closed)
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
-                "geometry": {"type": "Polygon", "coordinates": rings},
-            }
-        )
-    return {"type": "FeatureCollection", "features": feats}
 
 
 SETTLE_NS = 2_000_000_000
@@ -264,7 +245,7 @@ class ReferenceBook:
 
     def _write(self) -> bytes:
         assert self.path is not None
-        text = json.dumps(regions_to_geojson(self.regions), indent=1, allow_nan=False)
+        text = json.dumps(references_to_geojson(self.regions), indent=1, allow_nan=False)
         data = text.encode("utf-8")
         atomic_write_text(self.path, text)
         try:

@@ -34,7 +34,7 @@ import numpy as np
 from shapely.geometry import Point
 
 from hcviz.analysis.analyser import Analyser, Analysis
-from hcviz.analysis.geojson import loads_geojson, one_line
+from hcviz.analysis.geojson import loads_geojson, one_line, reasoning_to_geojson, references_to_geojson
 
 # The controls and the data sources live in hcviz.app.controls and hcviz.app.sources; the names
 # below stay importable from here ("X as X" re-exports them) for tests and scripts.
@@ -50,7 +50,6 @@ from hcviz.app.references import (  # re-exported: tests import them from here
     RefRegion,
     reference_path,
     regions_from_geojson,
-    regions_to_geojson,
 )
 from hcviz.app.sources import DataSource as DataSource
 from hcviz.app.sources import RecordingSource as RecordingSource
@@ -638,7 +637,7 @@ class AppState:
         return len(regions)
 
     def export_reference(self) -> dict[str, Any]:
-        return regions_to_geojson(self.book.snapshot())
+        return references_to_geojson(self.book.snapshot())
 
     def refresh_reference(self) -> bool:
         """Merge the reference file when it changed on disk (see :class:`ReferenceBook`); True when
@@ -763,10 +762,8 @@ class AppState:
 
     def regions_geojson(self) -> dict[str, Any]:
         """The final regions of the last analysis as GeoJSON (a planner's input)."""
-        from hcviz.reasoning import regions_to_geojson as to_geojson
-
         a = self.analysis or self.recompute_now()
-        return to_geojson(a.reasoning)
+        return reasoning_to_geojson(a.reasoning)
 
     def summary(self) -> dict[str, Any]:
         """The summary JSON (the DESIGN §4 evaluate keys, plus the parameters and the window)."""

@@ -98,10 +98,9 @@ def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
             from hcviz.export.png import write_png
 
             return write_png(scene, out)
-        from hcviz.analysis import write_geojson
-        from hcviz.reasoning import regions_to_geojson
+        from hcviz.analysis import reasoning_to_geojson, write_geojson
 
-        write_geojson(out, regions_to_geojson(scene.final.reasoning))
+        write_geojson(out, reasoning_to_geojson(scene.final.reasoning))
         return {"path": str(out), "regions": len(scene.final.reasoning.regions)}
     except OSError as exc:
         raise HcvizError(f"{out}: cannot write the export ({exc.strerror or exc})") from None

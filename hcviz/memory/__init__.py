@@ -12,7 +12,7 @@ from hcviz.memory.store import (
     SpatialMode,
     Store,
     SweepRecord,
-    floor_cells,
+    lattice_cells,
     unique_cells,
 )
 
@@ -25,7 +25,7 @@ __all__ = [
     "SpatialMode",
     "Store",
     "SweepRecord",
-    "floor_cells",
+    "lattice_cells",
     "open_store",
     "unique_cells",
 ]

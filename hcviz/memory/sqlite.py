@@ -202,7 +202,7 @@ class SQLiteStore:
         """Store one sweep in one transaction, replacing its previous rows and coverage.
 
         ``coverage_cells``: (K, 2) integer floor cells on this store's lattice
-        (:attr:`coverage_res`), e.g. from :func:`hcviz.memory.floor_cells`. The sweep's rows get
+        (:attr:`coverage_res`), e.g. from :func:`hcviz.memory.lattice_cells`. The sweep's rows get
         contiguous ids (grouped by kind and index tile, so not in the input order).
         """
         rows = prepare_rows(self.path, sweep, observations, self._index_tile)

@@ -126,8 +126,9 @@ class Store(Protocol):
     def close(self) -> None: ...
 
 
-def floor_cells(xy: np.ndarray, res: float) -> np.ndarray:
-    """Unique lattice cells ``(K, 2) int32`` (ix = floor(x / res), iy = floor(y / res)) of points."""
+def lattice_cells(xy: np.ndarray, res: float) -> np.ndarray:
+    """Unique lattice cells ``(K, 2) int32`` (ix = floor(x / res), iy = floor(y / res)) of xy points
+    (non-finite rows dropped), sorted by (ix, iy)."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     xy = xy[np.isfinite(xy).all(axis=1)]
     cells = np.floor(xy / res).astype(np.int32)

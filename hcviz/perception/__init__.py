@@ -2,7 +2,7 @@
 
 from hcviz.perception.detector.base import Detection, Detector
 from hcviz.perception.lifting import LiftedObject, lift_box, lift_box_explain
-from hcviz.perception.pipeline import NullDetector, SweepPerception, SweepResult
+from hcviz.perception.sweep import NullDetector, SweepPerception, SweepResult
 from hcviz.perception.tabletops import apply_table_rules, extract_tabletop_candidates
 
 

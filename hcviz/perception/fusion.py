@@ -58,8 +58,11 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel).points)
 
 
-def floor_cells(points: np.ndarray, cell: float = FLOOR_CELL, floor_z: float = FLOOR_Z) -> np.ndarray:
-    """(K, 2) int32 unique cells ``floor(x / cell), floor(y / cell)`` of the points with |z| < floor_z."""
+def observed_floor_cells(
+    points: np.ndarray, cell: float = FLOOR_CELL, floor_z: float = FLOOR_Z
+) -> np.ndarray:
+    """The observed floor of a cloud: (K, 2) int32 unique cells ``floor(x / cell), floor(y / cell)``
+    of the points with |z| < floor_z (``hcviz.memory.lattice_cells`` puts any xy on a lattice)."""
     if len(points) == 0:
         return np.zeros((0, 2), np.int32)
     p = points[np.abs(points[:, 2]) < floor_z]

@@ -31,7 +31,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from hcviz.observations import Observation
 from hcviz.params import PerceptionParams, TableRules
-from hcviz.perception.fusion import floor_cells, fuse_frames, voxel_downsample
+from hcviz.perception.fusion import fuse_frames, observed_floor_cells, voxel_downsample
 from hcviz.recording.types import Sweep
 
 
@@ -330,7 +330,7 @@ def extract_tabletop_candidates(
     pts = voxel_downsample(raw, params.voxel_size)
     del raw
     t2 = time.perf_counter()
-    cells = floor_cells(pts)
+    cells = observed_floor_cells(pts)
     pieces = find_horizontal_pieces(pts, params, seed=int(sweep.sweep_id) & 0xFFFF)
     obs = pieces_to_observations(pieces, sweep.sweep_id, sweep.waypoint, sweep.t)
     t3 = time.perf_counter()

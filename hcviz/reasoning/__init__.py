@@ -1,7 +1,7 @@
 """Reasoning: Algorithm 1 of the paper (chair clusters, table tracking, regions)."""
 
+from hcviz.reasoning.algorithm1 import ReasoningResult, run_reasoning
 from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
-from hcviz.reasoning.pipeline import ReasoningResult, polygon_coordinates, regions_to_geojson, run_reasoning
 from hcviz.reasoning.regions import Region, associate, compute_regions, initial_region, initial_regions
 from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
 
@@ -17,8 +17,6 @@ __all__ = [
     "filter_tabletops",
     "initial_region",
     "initial_regions",
-    "polygon_coordinates",
-    "regions_to_geojson",
     "run_reasoning",
     "track_tables",
 ]

@@ -28,7 +28,7 @@ import numpy as np
 
 from hcviz.app.state import RecordingSource
 from hcviz.geometry import CameraIntrinsics
-from hcviz.memory.store import SweepRecord, floor_cells
+from hcviz.memory.store import SweepRecord, lattice_cells
 from hcviz.observations import Observation, ObservationBatch
 from hcviz.params import Params, perception_hash
 from hcviz.recording.types import OccupancyMap, SweepInfo
@@ -138,7 +138,7 @@ def observed_cells(xy: tuple[float, float], res: float, view_range: float = VIEW
     gx, gy = np.meshgrid(np.arange(0.0, SIZE[0], res) + res / 2, np.arange(0.0, SIZE[1], res) + res / 2)
     pts = np.column_stack([gx.ravel(), gy.ravel()])
     near = np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]) < view_range
-    return floor_cells(pts[near], res)
+    return lattice_cells(pts[near], res)
 
 
 def write_month_recording(

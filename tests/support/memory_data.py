@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from hcviz.memory.store import SweepRecord, floor_cells
+from hcviz.memory.store import SweepRecord, lattice_cells
 from hcviz.observations import KINDS, Observation
 
 T0 = 1_700_006_400.0
@@ -98,7 +98,7 @@ def synthetic_sweep(
         )
     ]
     gx, gy = np.meshgrid(np.arange(cx - spread, cx + spread, 0.2), np.arange(cy - spread, cy + spread, 0.2))
-    cells = floor_cells(np.stack([gx.ravel(), gy.ravel()], axis=1) + 0.1, 0.2)
+    cells = lattice_cells(np.stack([gx.ravel(), gy.ravel()], axis=1) + 0.1, 0.2)
     return rec, obs, cells
 
 

@@ -1,7 +1,7 @@
 """The detector interface: anything with ``classes`` and ``detect(rgb, depth=None)`` plugs in.
 
 A user with COCO weights can wrap another model (e.g. a torchvision Faster R-CNN outside this
-environment) in a class with this shape and pass it to :class:`hcviz.perception.pipeline.SweepPerception`.
+environment) in a class with this shape and pass it to :class:`hcviz.perception.sweep.SweepPerception`.
 Only the kinds in ``("chair", "person")`` are used by perception; others are ignored.
 """
 

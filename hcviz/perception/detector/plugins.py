@@ -48,7 +48,7 @@ def load_detector(
     batch_size: int = 17,
     threads: int | None = None,
 ):
-    """The detector a spec names, ready for :class:`~hcviz.perception.pipeline.SweepPerception`.
+    """The detector a spec names, ready for :class:`~hcviz.perception.sweep.SweepPerception`.
 
     ``class_map`` (ONNX only): model class → hcviz kind, see
     :func:`hcviz.perception.detector.onnx.parse_class_map`; ``score_threshold``: the detector's

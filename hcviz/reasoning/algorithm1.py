@@ -1,14 +1,13 @@
-"""The whole of Algorithm 1 from a mixed observation batch, and its GeoJSON export."""
+"""The whole of Algorithm 1 from a mixed observation batch (its GeoJSON is written by
+``hcviz.analysis.geojson.reasoning_to_geojson``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
 
-from hcviz.analysis.geojson import polygon_coordinates
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams
 from hcviz.reasoning._geom import kind_mask, take
@@ -130,34 +129,3 @@ def assemble_result(
         chairs=chairs,
         tabletops=tops,
     )
-
-
-def regions_to_geojson(result: ReasoningResult) -> dict[str, Any]:
-    """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
-
-    One Polygon per region; properties ``id``, ``source_table``, ``chair_clusters``, ``area``
-    (m²), ``expanded`` and ``height`` (the source table's mean height, m).
-    """
-    heights = {t.id: t.height for t in result.tables}
-    features = []
-    for r in result.regions:
-        features.append(
-            {
-                "type": "Feature",
-                "id": r.id,
-                "geometry": {"type": "Polygon", "coordinates": polygon_coordinates(r.polygon)},
-                "properties": {
-                    "id": r.id,
-                    "source_table": r.source_table,
-                    "chair_clusters": list(r.chair_clusters),
-                    "area": round(r.area, 6),
-                    "expanded": r.expanded,
-                    "height": round(float(heights.get(r.source_table, float("nan"))), 6),
-                },
-            }
-        )
-    return {
-        "type": "FeatureCollection",
-        "features": features,
-        "hcviz": {"frame": "map", "units": "m", "kind": "regions"},
-    }
