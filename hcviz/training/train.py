@@ -15,6 +15,7 @@ import math
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -307,7 +308,8 @@ def train_model(
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 7, 0 if init is None else 1])
     model = CenterNetSmall() if init is None else init
-    model = model.to(memory_format=torch.channels_last)
+    # Module.to takes memory_format at runtime; torch's overloads of it leave it out
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4, fused=True)
     n = len(images)
     if n == 0:
@@ -371,8 +373,8 @@ def train_model(
         if checkpoint is not None and step % 100 == 0 and step < total:
             checkpoint(model, step)
     if ema is not None:
-        model = ema.module
-    model = model.to(memory_format=torch.contiguous_format)
+        model = cast(CenterNetSmall, ema.module)  # the averaged copy of the model
+    model = model.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]  # as above
     model.eval()
     info = {
         "steps": step,
@@ -492,12 +494,8 @@ def recalibrate_detector(
     meta["score_calibration"] = calibration
     save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)
     metrics["training"]["score_calibration"] = calibration
-    metrics["evaluation"] = evaluate_detector(
-        out_dir / "weights.pt",
-        workers=workers,
-        log=log,
-        **({"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}),
-    )
+    smoke_kw: dict[str, Any] = {"seeds": (500,), "n_sweeps": 1, "frame_step": 17} if smoke else {}
+    metrics["evaluation"] = evaluate_detector(out_dir / "weights.pt", workers=workers, log=log, **smoke_kw)
     atomic_write_text(out_dir / "metrics.json", dumps_json(metrics, indent=2))
     return metrics
 
