@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -36,22 +37,26 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         for i in range(len(mods) - 1):
             conv, bn = mods[i], mods[i + 1]
             if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
-                scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps)
+                # a BatchNorm2d that tracks running statistics (the default) has them
+                running_mean = cast(torch.Tensor, bn.running_mean)
+                running_var = cast(torch.Tensor, bn.running_var)
+                scale = bn.weight.detach() / torch.sqrt(running_var + bn.eps)
                 w = conv.weight.detach() * scale[:, None, None, None]
-                b = conv.bias.detach() if conv.bias is not None else torch.zeros_like(bn.running_mean)
-                b = (b - bn.running_mean) * scale + bn.bias.detach()
+                b = conv.bias.detach() if conv.bias is not None else torch.zeros_like(running_mean)
+                b = (b - running_mean) * scale + bn.bias.detach()
+                # a Conv2d's sizes are pairs (torch types them as tuples of any length)
                 new = nn.Conv2d(
                     conv.in_channels,
                     conv.out_channels,
-                    conv.kernel_size,
-                    conv.stride,
-                    conv.padding,
-                    conv.dilation,
+                    cast(tuple[int, int], conv.kernel_size),
+                    cast(tuple[int, int], conv.stride),
+                    cast("str | tuple[int, int]", conv.padding),
+                    cast(tuple[int, int], conv.dilation),
                     conv.groups,
                     bias=True,
                 )
                 new.weight.data.copy_(w)
-                new.bias.data.copy_(b)
+                cast(torch.Tensor, new.bias).data.copy_(b)  # built with bias=True
                 seq[i] = new
                 seq[i + 1] = nn.Identity()
     return model
@@ -114,7 +119,7 @@ class CenterNetDetector:
                 cal = [(c, s ** self.score_power.get(self.classes[c], 1.0), b) for c, s, b in dets]
                 out.append(
                     [
-                        Detection(self.classes[c], s, tuple(float(v) for v in b))
+                        Detection(self.classes[c], s, (float(b[0]), float(b[1]), float(b[2]), float(b[3])))
                         for c, s, b in cal
                         if s >= self.score_threshold
                     ]

@@ -11,6 +11,7 @@ About 1.2 M parameters, ~0.6 GMAC per 320 × 240 image.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 import torch
@@ -19,6 +20,11 @@ from torch import nn
 
 from hcviz.params import DETECTOR_NMS_IOU as NMS_IOU
 from hcviz.perception.detector.base import iou_matrix
+
+Box = tuple[float, float, float, float]
+"""(u0, v0, u1, v1) in pixels."""
+Det = tuple[int, float, Box]
+"""(class index, score, box) of one decoded detection."""
 
 INPUT_W, INPUT_H = 320, 240
 STRIDE = 4
@@ -58,6 +64,11 @@ class _Res(nn.Module):
 class CenterNetSmall(nn.Module):
     """Heatmaps (n_classes) and box sides (4: log distances l, t, r, b in output cells) at stride 4."""
 
+    classes: tuple[str, ...]
+    """Class names, set by :func:`hcviz.perception.detector.infer.load_model`."""
+    score_power: dict[str, float]
+    """Per-class score calibration exponents, set with ``classes``."""
+
     def __init__(
         self,
         n_classes: int = len(CLASSES),
@@ -87,8 +98,9 @@ class CenterNetSmall(nn.Module):
         self.m3, self.m2, self.m1 = _cbr(head, head), _cbr(head, head), _cbr(head, head)
         self.hm = nn.Sequential(_cbr(head, head), nn.Conv2d(head, n_classes, 1))
         self.reg = nn.Sequential(_cbr(head, head), nn.Conv2d(head, 4, 1))
-        nn.init.constant_(self.hm[-1].bias, -math.log((1 - 0.01) / 0.01))
-        nn.init.constant_(self.reg[-1].bias, math.log(2.0))
+        # the last layer of each head is a Conv2d with a bias
+        nn.init.constant_(cast(torch.Tensor, self.hm[-1].bias), -math.log((1 - 0.01) / 0.01))
+        nn.init.constant_(cast(torch.Tensor, self.reg[-1].bias), math.log(2.0))
 
     @staticmethod
     def _up(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -149,7 +161,7 @@ def decode(
     top_k: int = 50,
     scale_xy: tuple[float, float] = (1.0, 1.0),
     nms_iou: float | None = NMS_IOU,
-) -> list[list[tuple[int, float, tuple[float, ...]]]]:
+) -> list[list[Det]]:
     """Peaks of the heatmaps → per image a list of (class index, score, (u0, v0, u1, v1)), after NMS.
 
     Boxes are in model-input pixels times ``scale_xy`` (to map back to the original image).
@@ -159,12 +171,12 @@ def decode(
     hm = hm * (peak == hm)
     b, c, h, w = hm.shape
     scores, idx = hm.reshape(b, -1).topk(min(top_k, c * h * w))
-    out: list[list[tuple[int, float, tuple[float, ...]]]] = []
+    out: list[list[Det]] = []
     sx, sy = scale_xy
     boxes = cell_boxes(reg).reshape(b, 4, h * w)
     for i in range(b):
         keep = scores[i] >= score_threshold
-        dets = []
+        dets: list[Det] = []
         for s, k in zip(scores[i][keep].tolist(), idx[i][keep].tolist()):
             cls, pix = divmod(k, h * w)
             u0, v0, u1, v1 = boxes[i, :, pix].tolist()
@@ -184,9 +196,7 @@ def decode(
     return out
 
 
-def non_maximum_suppression(
-    dets: list[tuple[int, float, tuple[float, ...]]], iou: float
-) -> list[tuple[int, float, tuple[float, ...]]]:
+def non_maximum_suppression(dets: list[Det], iou: float) -> list[Det]:
     """Greedy per-class NMS of (class, score, box) detections sorted by falling score."""
     if len(dets) < 2:
         return dets
