@@ -7,7 +7,8 @@ without loading the model, so that switching detectors re-runs perception.
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import Any, cast
 
 from hcviz.params import detector_identity
 from hcviz.perception.detector.spec import (
@@ -62,7 +63,8 @@ def load_detector(
         return load_default_detector(batch_size=batch_size, threads=threads, **kw)
     from hcviz.perception.detector.onnx import DEFAULT_CLASS_MAP, OnnxDetector
 
-    return OnnxDetector(path, class_map=class_map or DEFAULT_CLASS_MAP, threads=threads, **kw)
+    onnx_path = cast(Path, path)  # parse_detector_spec gives a path with every spec but the builtin
+    return OnnxDetector(onnx_path, class_map=class_map or DEFAULT_CLASS_MAP, threads=threads, **kw)
 
 
 def load_detector_for(params: Any, **kwargs: Any):
