@@ -83,7 +83,7 @@ def object_depth_mode(
     dense = np.flatnonzero(hist >= max(min_points * 0.5, 0.25 * hist.max()))
     layer = np.zeros(len(d), bool)
     nearest: tuple[float, np.ndarray] | None = None
-    for first in dense:
+    for first in dense.tolist():  # bin indices as ints
         lo, hi = edges[max(0, first - 1)], edges[min(len(edges) - 1, first + 2)]
         sel = (d >= lo) & (d <= hi) & ~layer
         if sel.sum() < max(1, min_points // 2):
