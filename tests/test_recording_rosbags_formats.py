@@ -365,12 +365,41 @@ def test_bag_without_image_topic(noetic_bag, tmp_path: Path, capsys) -> None:
     assert str(bad) in line and "no colour image topic" in line and "/tf" in line
 
 
-def test_truncated_bag(noetic_bag, tmp_path: Path, capsys) -> None:
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_truncated_bag_is_processed_up_to_the_break(
+    sim, noetic_bag, tmp_path: Path, compression: str, capsys
+) -> None:
+    """No index at the end (rosbags refuses it): the records are scanned from the start and the
+    sweeps before the break processed; a warning, exit 0, the error in the summary, as for a
+    truncated MCAP."""
+    from rosbags.rosbag1 import Reader as Bag1Reader
+
+    from hcviz.recording.rosbag1_scan import ScannedBag1
+
+    bag = noetic_bag
+    if compression != "none":
+        bag = tmp_path / "lz4.bag"
+        convert([sim[0]], bag, "sqlite3", 8, compression, "file", None, NOETIC, [], [], [], [])
     cut = tmp_path / "cut.bag"
-    data = noetic_bag.read_bytes()
+    data = bag.read_bytes()
     cut.write_bytes(data[: len(data) * 2 // 3])
-    line = _one_line_error(["process", str(cut), "--out", str(tmp_path / "o")], capsys)
-    assert str(cut) in line and "the bag is truncated or was not closed" in line
+    with pytest.raises(Exception):  # noqa: B017 - what rosbags itself does with it
+        Bag1Reader(cut).open()
+    scanned = ScannedBag1(cut)
+    assert scanned.truncation and {c.compression for c in scanned._chunks} == {compression}
+    with Bag1Reader(bag) as whole:  # what was scanned is what the whole bag has up to the break
+        first = {c.topic for c in whole.connections}
+        assert {c.topic for c in scanned.connections} == first
+        want = [(c.topic, t) for c, t, _raw in whole.messages()][: sum(1 for _ in scanned.messages())]
+    assert sorted((c.topic, t) for c, t, _raw in scanned.messages()) == sorted(want)
+    capsys.readouterr()
+    rc = main(["process", str(cut), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc in (0, None), err
+    assert "truncated" in err and "Traceback" not in err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert 1 <= summary["processed"] < 3 and summary["selected_sweeps"] == list(range(summary["processed"]))
+    assert summary["error"] and str(cut) in summary["error"]
 
 
 def test_unknown_depth_encoding(sim, tmp_path: Path, capsys) -> None:

@@ -6,7 +6,11 @@ Nothing is assumed of the names: the colour and depth topics are found by messag
 the camera infos by their place beside the images, the camera frames from the messages' headers,
 and the poses through any tf tree that links ``map`` to the colour camera (``hcviz.recording.tf``).
 ``topics`` overrides any role (``parse_topics`` in ``hcviz.recording.open``). What was chosen is
-printed once on stderr.
+printed once on stderr (and kept: :func:`chosen_description`).
+
+A ROS 1 bag without a valid index (truncated, or never closed), which rosbags refuses, is read
+record by record from the start up to the break (``hcviz.recording.rosbag1_scan``); the break is
+reported as for a truncated MCAP (a warning; the sweeps before it are processed).
 
 Depth: 16UC1 (mm), 32FC1 (m), image_transport ``compressed`` PNG and ``compressedDepth``. Depth
 that is not registered to colour (another optical frame, its own CameraInfo, possibly another size)
@@ -47,6 +51,13 @@ _JOINTS = "sensor_msgs/msg/JointState"
 _STRING = "std_msgs/msg/String"
 
 _ANNOUNCED: set[str] = set()
+_CHOSEN: dict[str, str] = {}
+
+
+def chosen_description(path: str | Path) -> str | None:
+    """The line a reader printed of what it chose for ``path`` in this process (topics, frames,
+    sweeps), without the ``hcviz: PATH:`` prefix; None when none was opened (e.g. an hcviz MCAP)."""
+    return _CHOSEN.get(str(Path(path)))
 
 
 def _stamp(header: Any) -> int:
@@ -229,9 +240,10 @@ class RosbagsReader:
         """Every topic → its message type (``pkg/msg/Name``)."""
         self.choice = self._choose(dict(topics or {}))
         self.camera_frame, self.depth_frame = self._frames()
+        _CHOSEN[str(self.path)] = self.describe()
         if announce and str(self.path) not in _ANNOUNCED:
             _ANNOUNCED.add(str(self.path))
-            print(f"hcviz: {self.path}: {self.describe()}", file=sys.stderr)
+            print(f"hcviz: {self.path}: {_CHOSEN[str(self.path)]}", file=sys.stderr)
 
     # -- opening --------------------------------------------------------------------------
 
@@ -251,12 +263,38 @@ class RosbagsReader:
             hint = ""
             low = str(e).lower()
             if "index" in low or "header could not be read" in low:
+                scanned = self._scan_bag1()
+                if scanned is not None:
+                    return scanned
                 hint = "; the bag is truncated or was not closed: `rosbag reindex` it first"
             raise RecordingError(
                 f"{self.path}: cannot read this {self.kind} ({type(e).__name__}: "
                 f"{str(e).strip() or 'no detail'}{hint})"
             ) from None
         return reader
+
+    def _scan_bag1(self) -> Any:
+        """A ROS 1 bag without a valid index (truncated, or never closed), read record by record
+        from the start up to the break (``hcviz.recording.rosbag1_scan``); None when it is not
+        one or nothing can be read from it."""
+        from hcviz.recording.rosbag1_scan import ScanError, ScannedBag1
+
+        try:
+            with open(self.path, "rb") as fh:
+                if not fh.read(13) == b"#ROSBAG V2.0\n":
+                    return None
+            scanned = ScannedBag1(self.path)
+        except (OSError, ScanError):
+            return None
+        except Exception:  # noqa: BLE001 - records the scan cannot make sense of: the original error stands
+            return None
+        if scanned.truncation is not None:
+            self.truncation = (
+                f"{self.path}: the bag is truncated or was not closed (no valid index); read from the "
+                f"start up to the break: {scanned.truncation}"
+            )
+            print(f"hcviz: warning: {self.truncation}", file=sys.stderr)
+        return scanned
 
     def _conn(self, topic: str | None) -> list[Any]:
         return [c for c in self._reader.connections if c.topic == topic] if topic else []
