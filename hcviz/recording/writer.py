@@ -441,7 +441,7 @@ class RecordingWriter:
             )
             if not ok:
                 raise ValueError("JPEG encoding failed")
-            cmsg = {"header": header, "format": JPEG_FORMAT, "data": buf.tobytes()}
+            cmsg: dict[str, Any] = {"header": header, "format": JPEG_FORMAT, "data": buf.tobytes()}
             self._write(COLOR_COMPRESSED_TOPIC, msgdefs.COMPRESSED_IMAGE, cmsg, stamp_ns)
         else:
             cmsg = {
@@ -460,7 +460,7 @@ class RecordingWriter:
             )
             if not ok:
                 raise ValueError("PNG encoding failed")
-            dmsg = {"header": header, "format": DEPTH_PNG_FORMAT, "data": buf.tobytes()}
+            dmsg: dict[str, Any] = {"header": header, "format": DEPTH_PNG_FORMAT, "data": buf.tobytes()}
             self._write(DEPTH_COMPRESSED_TOPIC, msgdefs.COMPRESSED_IMAGE, dmsg, stamp_ns)
         else:
             if self.depth_encoding == "raw16":
