@@ -95,8 +95,8 @@ def depth_from_image(encoding: str, h: int, w: int, step: int, is_bigendian: int
         mm = _rows(data, h, w, step, 2).copy().view(dt).reshape(h, w)
         return mm_to_depth(mm.astype(np.uint16))
     if encoding == "32FC1":
-        dt = np.dtype(">f4" if is_bigendian else "<f4")
-        d = _rows(data, h, w, step, 4).copy().view(dt).reshape(h, w).astype(np.float32)
+        dt_f = np.dtype(">f4" if is_bigendian else "<f4")
+        d = _rows(data, h, w, step, 4).copy().view(dt_f).reshape(h, w).astype(np.float32)
         d[~(np.isfinite(d) & (d > 0))] = np.nan
         return d
     raise UnknownEncodingError(
