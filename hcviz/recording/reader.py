@@ -287,8 +287,10 @@ class RecordingReader:
         return [d for d in self.damage if not any(d.overlaps(i.start_ns, i.end_ns) for i in index)]
 
     def _decode(self, schema: Schema | None, data: bytes, topic: str) -> Any:
+        if schema is None:
+            raise RecordingError(f"{self.path}: topic {topic} has no ros2msg schema to decode it")
         try:
-            dec = self._decoders.decoder_for("cdr", schema) if schema is not None else None
+            dec = self._decoders.decoder_for("cdr", schema)
         except Exception as e:  # noqa: BLE001 - e.g. ROS 1 field names ('D') in a converted bag
             raise RecordingError(
                 f"{self.path}: cannot build a decoder for {schema.name} on {topic} "
@@ -339,7 +341,12 @@ class RecordingReader:
         if recovered is not None and recovered.usable:
             self._chunks.seek_index = recovered
         seen: set[int] = set()
-        return [s for s in out if not (s.sweep_id in seen or seen.add(s.sweep_id))]
+        unique: list[SweepInfo] = []
+        for s in out:  # the first of each sweep id, in order
+            if s.sweep_id not in seen:
+                seen.add(s.sweep_id)
+                unique.append(s)
+        return unique
 
     def _gap_index(self) -> list[SweepInfo]:
         stamps: list[int] = []
@@ -412,11 +419,11 @@ class RecordingReader:
                         yield sweep
                 role = self._role_of(ch, schema)
                 if role == "sweep":
-                    info = marker_info(self._decode(schema, msg.data, ch.topic))
-                    if info is None:
+                    marker = marker_info(self._decode(schema, msg.data, ch.topic))
+                    if marker is None:
                         continue
                     done += 1
-                    sweep = self._complete(asm, info, wanted)
+                    sweep = self._complete(asm, marker, wanted)
                     if sweep is not None:
                         yield sweep
                 elif role is not None:
