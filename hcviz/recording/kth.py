@@ -92,9 +92,10 @@ import math
 import os
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -296,6 +297,9 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
         fname = name if name != "_" else f"_pad{j}"
         dtype_fields.append((fname, code) if count == 1 else (fname, code, (count,)))
     dt = np.dtype(dtype_fields)
+    # a structured dtype: its names and fields are set
+    field_names = cast(tuple[str, ...], dt.names)
+    fields = cast(Mapping[str, tuple[np.dtype[Any], int]], dt.fields)
     body = raw[pos:]
     if mode == "binary":
         need = points * dt.itemsize
@@ -305,7 +309,7 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
                 f"for {width}x{height} points)"
             )
         arr = np.frombuffer(body, dtype=dt, count=points)
-        cols = {n: arr[n] for n in dt.names if not n.startswith("_pad")}
+        cols = {n: arr[n] for n in field_names if not n.startswith("_pad")}
     elif mode == "binary_compressed":
         if len(body) < 8:
             raise RecordingError("truncated binary_compressed PCD (no size words)")
@@ -323,7 +327,7 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
             raise RecordingError(f"corrupt binary_compressed PCD ({e})") from None
         cols = {}
         off = 0
-        for fname, sub in ((n, dt.fields[n][0]) for n in dt.names):  # stored field by field (SoA)
+        for fname, sub in ((n, fields[n][0]) for n in field_names):  # stored field by field (SoA)
             nbytes = points * sub.itemsize
             if not fname.startswith("_pad"):
                 a = np.frombuffer(
@@ -341,15 +345,15 @@ def _parse_pcd(raw: bytes) -> PCDCloud:
         c = 0
         for name, typ, count in zip(names, types, counts, strict=True):
             if name != "_":
-                vals = tokens[:, c] if count == 1 else tokens[:, c : c + count]
+                column = tokens[:, c] if count == 1 else tokens[:, c : c + count]
                 if name in ("rgb", "rgba"):
                     # PCL writes packed colours of float fields as their uint32 bits; accept floats too.
                     cols[name] = np.array(
-                        [int(v) if v.isdigit() else np.float32(float(v)).view(np.uint32) for v in vals],
+                        [int(v) if v.isdigit() else np.float32(float(v)).view(np.uint32) for v in column],
                         dtype=np.uint32,
                     )
                 else:
-                    cols[name] = vals.astype(np.float64 if typ == "F" else np.int64)
+                    cols[name] = column.astype(np.float64 if typ == "F" else np.int64)
             c += count
     else:
         raise RecordingError(f"unknown DATA mode '{mode}' (expected ascii, binary or binary_compressed)")
