@@ -163,7 +163,8 @@ class _Validated:
 
     def problems(self) -> list[str]:
         """Normalise the fields in place; return one ``section.name: problem`` line per bad field."""
-        types = _field_types(type(self))
+        cls: type = type(self)  # as a plain type: mypy does not see type[Self] as Hashable
+        types = _field_types(cls)
         problems: list[str] = []
         bad: set[str] = set()
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
