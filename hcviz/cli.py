@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
+from tyro.conf import Positional
 
 from hcviz.assets import DETECTOR_DIR
 from hcviz.errors import HcvizError
-
-Positional = tyro.conf.Positional
 
 DEMO_RECORDING = Path("recordings/demo.mcap")
 DEMO_DAYS = 2
@@ -394,7 +394,7 @@ def train_detector(
     from hcviz.io_util import dumps_json
     from hcviz.training.train import train_detector as run
 
-    extra = {} if batch_size is None else {"batch_size": batch_size}
+    extra: dict[str, Any] = {} if batch_size is None else {"batch_size": batch_size}
     metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, **extra)
     print(dumps_json(metrics, indent=2, default=str))
 
@@ -452,7 +452,7 @@ def evaluate_detector(
         )
 
 
-COMMANDS = {
+COMMANDS: dict[str, Callable[..., Any]] = {
     "simulate": simulate,
     "process": process,
     "export": export,
