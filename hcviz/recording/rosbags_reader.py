@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import bisect
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -435,8 +435,8 @@ class RosbagsReader:
             raise self._fail(f"cannot decode a {con.msgtype} message on {con.topic}", e) from None
 
     def _messages(
-        self, topics: list[str], start: int | None = None, stop: int | None = None
-    ) -> Iterator[Any]:
+        self, topics: Sequence[str | None], start: int | None = None, stop: int | None = None
+    ) -> Iterator[Any]:  # a topic that is None (not in the recording) gives no messages
         conns = [c for t in topics for c in self._conn(t)]
         if not conns:
             return
@@ -556,7 +556,11 @@ class RosbagsReader:
                 inside = colour[bisect.bisect_left(colour, a) : bisect.bisect_right(colour, b)]
                 if inside:
                     mid = (a + b) // 2
-                    frames.append(min(inside, key=lambda s, mid=mid: abs(s - mid)))
+
+                    def off_mid(s: int, mid: int = mid) -> int:
+                        return abs(s - mid)
+
+                    frames.append(min(inside, key=off_mid))
             if len(frames) < 2:
                 continue
             sid = len(out)
@@ -583,9 +587,8 @@ class RosbagsReader:
         cur = None
         for s in self._colour_stamps():
             i = bisect.bisect_right(times, s) - 1
-            node = nodes[i][1] if i >= 0 else ""
-            if node.lower() in ("", "none"):
-                node = None
+            name = nodes[i][1] if i >= 0 else ""
+            node = None if name.lower() in ("", "none") else name
             if group and (node != cur or s - group[-1] > self.sweep_gap_ns):
                 out.append(SweepInfo(len(out), cur or "", group[0], group[-1], pattern_of(len(group))))
                 group = []
