@@ -35,15 +35,16 @@ def _partial(line: str | None, allow: bool) -> None:
         raise PartialResult(line)
 
 
-def _params(path: Path | None, detector: str | None = None):
+def _params(path: Path | None, detector: str | None = None, topics: str | None = None):
     """The parameters of a run: the file's (JSON, or TOML by suffix), validated field by field, or
     the paper's. A bad file raises one line, ``PATH: section.name: what is wrong``. ``detector``
     (``--detector``) replaces ``perception.detector``; the detector's identity is computed here, so
-    a missing ONNX file is one line before anything is read."""
+    a missing ONNX file is one line before anything is read. ``topics`` (``--topics``) replaces
+    ``perception.topics``."""
     import dataclasses
 
     from hcviz.errors import ParamsError
-    from hcviz.params import Params, perception_hash
+    from hcviz.params import Params, perception_hash, with_topics
 
     p = Params() if path is None else Params.from_json(path)
     if detector is not None:
@@ -51,6 +52,11 @@ def _params(path: Path | None, detector: str | None = None):
             p = dataclasses.replace(p, perception=dataclasses.replace(p.perception, detector=detector))
         except ParamsError as exc:
             raise ParamsError(f"--detector: {exc}") from None
+    if topics is not None:
+        try:
+            p = with_topics(p, topics)
+        except ParamsError as exc:
+            raise ParamsError(f"--topics: {exc}") from None
     perception_hash(p.perception)
     return p
 
@@ -138,14 +144,14 @@ def process(
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
-        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
     """
     from hcviz.analysis import reasoning_to_geojson, write_geojson
     from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.pipeline import run_selection
 
-    p = _params(params, detector)  # validate every value before anything is read or computed
-    run = run_selection(recording, p, window=window, sweeps=sweeps, topics=topics)
+    p = _params(params, detector, topics)  # validate every value before anything is read or computed
+    run = run_selection(recording, p, window=window, sweeps=sweeps)
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     out.mkdir(parents=True, exist_ok=True)
     write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning))
@@ -196,15 +202,15 @@ def export(
         over_time: Also write the regions and density as they formed, one state per day (foxglove, rerun).
         allow_partial: Exit 0 on a partial result; the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH`.
-        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
     from hcviz.pipeline import run_selection, store_for
 
     fmt = check_format(format_)
     target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
-    p = _params(params, detector)
-    run = run_selection(recording, p, window=window, sweeps=sweeps, topics=topics, read_map=fmt == "png")
+    p = _params(params, detector, topics)
+    run = run_selection(recording, p, window=window, sweeps=sweeps, read_map=fmt == "png")
     ids, report = run.sweep_ids, run.report
     store = store_for(recording, readonly=True)  # the analyses over time
     try:
@@ -255,12 +261,12 @@ def evaluate(
         json_: Print one JSON object.
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
-        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
 
-    p = _params(params, detector)
+    p = _params(params, detector, topics)
     _check_selection(window, sweeps)
     result = evaluate_recording(
         recording,
@@ -270,7 +276,6 @@ def evaluate(
         reference=reference,
         truth=truth,
         progress=not json_,
-        topics=topics,
     ).numbers
     if json_:
         print(dumps_json(result, indent=2))
@@ -344,14 +349,22 @@ def view(
             the recording's folder).
         detector: The detector perception runs with: `builtin` or `onnx:PATH` (default: the params
             file's perception.detector, else builtin).
-        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
     """
     from hcviz.app.server import serve
 
-    p = _params(params, detector)
+    p = _params(params, detector, topics)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
-    serve(Path(recording), host=host, port=port, params=p, block=True, params_dir=params_dir, topics=topics)
+    serve(
+        Path(recording),
+        host=host,
+        port=port,
+        params=p,
+        block=True,
+        params_dir=params_dir,
+        topics=p.perception.topics or None,
+    )
 
 
 def demo(host: str = "127.0.0.1", port: int = 8080) -> None:

@@ -73,6 +73,36 @@ def _class_map_problem(value: str) -> str | None:
     return None
 
 
+def _topics_problem(value: str) -> str | None:
+    from hcviz.errors import HcvizError
+    from hcviz.recording.open import parse_topics
+
+    try:
+        parse_topics(value, source="")
+    except HcvizError as exc:
+        return str(exc).removeprefix(": ")
+    return None
+
+
+def canonical_topics(value: str) -> str:
+    """``topics`` as ``role=/topic`` pairs sorted by role ("" for none): what enters the cache key,
+    so ``color=a`` and ``colour=/a`` are the same choice."""
+    from hcviz.recording.open import parse_topics
+
+    return ",".join(f"{k}={v}" for k, v in sorted(parse_topics(value).items()))
+
+
+def with_topics(params: Params, topics: str | typing.Mapping[str, str] | None) -> Params:
+    """``params`` with ``perception.topics`` set to ``topics`` (``--topics``, or a mapping) when
+    given and different; unchanged otherwise. Raises ParamsError for a bad spec."""
+    if topics is None:
+        return params
+    text = topics if isinstance(topics, str) else ",".join(f"{k}={v}" for k, v in topics.items())
+    if text == params.perception.topics:
+        return params
+    return dataclasses.replace(params, perception=dataclasses.replace(params.perception, topics=text))
+
+
 def _show(value: Any) -> str:
     """A short repr of a bad value for a one-line message."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
@@ -232,6 +262,11 @@ class PerceptionParams(_Validated):
     run with ONNX Runtime, ``hcviz[onnx]``; a relative PATH is relative to the working folder);
     ``--detector`` overrides it. Its identity (the weights' or the ONNX file's digest) is in the
     perception cache key."""
+    topics: str = _text("", _topics_problem)
+    """Which topic plays which role, ``colour=TOPIC,depth=TOPIC,info=TOPIC`` (also ``depth_info``,
+    ``tf``, ``tf_static``, ``map``, ``sweep``, ``joints``, ``waypoint``; see
+    ``hcviz.recording.open.parse_topics``); empty: discovered. ``--topics`` overrides it. Other
+    images give other rows, so the topics (canonical, when given) are in the perception cache key."""
     detector_classes: str = _text("person=person,chair=chair", _class_map_problem)
     """ONNX detectors only: model class → hcviz kind, comma-separated (``couch=chair,bench=chair``
     add seats as chairs; a class index such as ``56=chair`` works for a model without names)."""
@@ -486,12 +521,15 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 def perception_hash(p: PerceptionParams) -> str:
     """Stable short hash of the perception parameters and the chosen detector's identity (stored
     with each sweep's rows): new weights, another detector or a changed parameter invalidate the
-    cached rows. ``detector`` and ``detector_classes`` enter only through the identity (the built-in
+    cached rows (and so do other ``topics``). ``detector`` and ``detector_classes`` enter only through the identity (the built-in
     weights' digest, or the ONNX file's digest with its class map and decoding), so a cache made
     before these fields existed stays valid for the built-in model, and moving an ONNX file keeps
     its cache. A missing ONNX file raises DetectorError (one line naming it)."""
     fields = dataclasses.asdict(p)
     spec, classes = fields.pop("detector"), fields.pop("detector_classes")
+    topics = canonical_topics(fields.pop("topics"))
+    if topics:  # absent when discovered: caches made before the field existed stay valid
+        fields["topics"] = topics
     if spec == "builtin":
         ident, decoding = detector_identity(), DETECTOR_DECODING
     else:

@@ -21,7 +21,7 @@ from shapely.geometry import Polygon
 from hcviz.analysis.analyser import Analyser, Analysis, analysis_summary, density_grid
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.memory.store import Store
-from hcviz.params import Params, perception_hash
+from hcviz.params import Params, perception_hash, with_topics
 
 if TYPE_CHECKING:
     from hcviz.memory.sqlite import SQLiteStore
@@ -113,7 +113,8 @@ def process_recording(
     refused (StoreError, one line) before any perception. A truncated recording is processed up
     to the break and the error is reported in ``ProcessReport.error``; sweeps in corrupt chunks
     are skipped and listed in ``ProcessReport.unreadable``. Stale temp files of killed writers
-    in the recording's folder are removed first. ``topics``: see ``hcviz.recording.open.parse_topics``.
+    in the recording's folder are removed first. ``topics``: see ``hcviz.recording.open.parse_topics``
+    (default: ``params.perception.topics``; given, it replaces that field, cache key included).
     ``reader`` / ``store``: the recording and its store when the caller has them open already
     (:func:`run_selection`); a given store is left open.
     """
@@ -124,6 +125,8 @@ def process_recording(
 
     started = time.perf_counter()
     recording = Path(recording)
+    params = with_topics(params, topics)  # the topics are in the perception cache key
+    topics = params.perception.topics or None
     remove_stale_temp_files(recording.parent)
     if reader is None:
         reader = open_recording(recording, topics=topics)
@@ -351,6 +354,8 @@ def run_selection(
 
     select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read
     recording = Path(recording)
+    params = with_topics(params, topics)  # ``topics`` or the params file's perception.topics
+    topics = params.perception.topics or None
     reader = open_recording(recording, topics=topics)
     index = reader.sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)

@@ -254,6 +254,9 @@ LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {
     ("hcviz.params", "hcviz.perception.detector.onnx"): (
         "validating `detector_classes` with the ONNX class-map parser; lazy"
     ),
+    ("hcviz.params", "hcviz.recording.open"): (
+        "validating and canonicalising `perception.topics` with the `--topics` parser; lazy"
+    ),
 }
 ONLY_IMPORTER_OF: dict[str, str] = {"viser": "hcviz.app"}
 """Third-party packages only one hcviz package may import."""

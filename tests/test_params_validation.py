@@ -346,3 +346,28 @@ def test_outputs_are_strict_json(rec: Path, tmp_path: Path, capsys: pytest.Captu
     assert strict_loads(text) == {"a": None, "b": [None, [0, 1]], "c": 3, "d": [1.5, None]}
     with pytest.raises(TypeError):
         dumps_json({}, allow_nan=True)
+
+
+def test_perception_topics_validated_and_in_the_cache_key(tmp_path) -> None:
+    import dataclasses
+
+    from hcviz.cli import _params
+    from hcviz.errors import ParamsError
+    from hcviz.params import Params, PerceptionParams, perception_hash
+
+    base = PerceptionParams()
+    assert base.topics == ""
+    with_t = PerceptionParams(topics="colour=/cam/image_raw,depth=/cam/depth")
+    same = PerceptionParams(topics="depth=cam/depth, color=/cam/image_raw")
+    assert perception_hash(with_t) == perception_hash(same) != perception_hash(base)
+    with pytest.raises(ParamsError, match=r"perception\.topics: unknown role 'rgbd'"):
+        PerceptionParams(topics="rgbd=/x")
+    with pytest.raises(ParamsError, match=r"perception\.topics: 'nope' is not ROLE=TOPIC"):
+        Params.from_dict({"perception": {"topics": "nope"}})
+    f = tmp_path / "p.json"
+    f.write_text('{"perception": {"topics": "colour=/a"}}')
+    assert _params(f).perception.topics == "colour=/a"
+    assert _params(f, topics="colour=/b").perception.topics == "colour=/b"  # the flag wins
+    with pytest.raises(ParamsError, match=r"^--topics: perception\.topics: unknown role"):
+        _params(f, topics="bogus=/b")
+    assert dataclasses.replace(base, topics="") == base

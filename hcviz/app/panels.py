@@ -56,6 +56,17 @@ def _fmt_time(t: float) -> str:
     return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M")
 
 
+def _chosen_topics(recording: Path | None) -> str:
+    """What the reader chose (topics, frames, sweeps), as it printed it at open; read-only here:
+    other topics need the recording re-opened (``--topics`` or ``perception.topics``)."""
+    from hcviz.recording.rosbags_reader import chosen_description
+
+    text = chosen_description(recording) if recording is not None else None
+    if not text:
+        return "topics: hcviz's own" if recording is not None else ""
+    return "topics: `" + text.replace("`", "'") + "` (set with `--topics` or `perception.topics`)"
+
+
 class Panels:
     """Every GUI element of the app, built on ``server.gui`` (shared by all browsers)."""
 
@@ -84,6 +95,7 @@ class Panels:
         # -- recording ----------------------------------------------------------------------------
         with gui.add_folder("Recording", order=1):
             self.md_status = gui.add_markdown(f"**{name}**")
+            self.md_topics = gui.add_markdown(_chosen_topics(state.source.recording))
             self.progress = gui.add_progress_bar(0.0, animated=True)
             self.md_progress = gui.add_markdown("")
 
