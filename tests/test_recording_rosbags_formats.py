@@ -136,6 +136,8 @@ def _transcode(
     joints: bool = False,
     depth_encoding: str | None = None,
     storage: StoragePlugin = StoragePlugin.MCAP,
+    k_depth: CameraIntrinsics = K_DEPTH,
+    t_colour_depth: np.ndarray = T_COLOUR_DEPTH,
 ) -> Path:
     """Rewrite an hcviz recording as a rosbag2 the way another robot would have recorded it."""
     T = HUMBLE.types
@@ -175,10 +177,10 @@ def _transcode(
                 ]
                 if unregister and t == "/tf_static":
                     x = tfs[0]
-                    q = _quat(T_COLOUR_DEPTH[:3, :3])
+                    q = _quat(t_colour_depth[:3, :3])
                     tr = dataclasses.replace(
                         x.transform,
-                        translation=T["geometry_msgs/msg/Vector3"](*T_COLOUR_DEPTH[:3, 3]),
+                        translation=T["geometry_msgs/msg/Vector3"](*t_colour_depth[:3, 3]),
                         rotation=T["geometry_msgs/msg/Quaternion"](*q),
                     )
                     tfs.append(
@@ -195,16 +197,16 @@ def _transcode(
             elif typ == "sensor_msgs/msg/CameraInfo":
                 msg = dataclasses.replace(msg, header=hdr(msg.header))
                 if unregister:
-                    kd = np.array([K_DEPTH.fx, 0, K_DEPTH.cx, 0, K_DEPTH.fy, K_DEPTH.cy, 0, 0, 1.0])
-                    pd = np.array([K_DEPTH.fx, 0, K_DEPTH.cx, 0, 0, K_DEPTH.fy, K_DEPTH.cy, 0, 0, 0, 1.0, 0])
+                    kd = np.array([k_depth.fx, 0, k_depth.cx, 0, k_depth.fy, k_depth.cy, 0, 0, 1.0])
+                    pd = np.array([k_depth.fx, 0, k_depth.cx, 0, 0, k_depth.fy, k_depth.cy, 0, 0, 0, 1.0, 0])
                     put(
                         info_d,
                         typ,
                         dataclasses.replace(
                             msg,
                             header=hdr(msg.header, DEPTH_FRAME),
-                            width=K_DEPTH.width,
-                            height=K_DEPTH.height,
+                            width=k_depth.width,
+                            height=k_depth.height,
                             k=kd,
                             p=pd,
                         ),
@@ -220,15 +222,15 @@ def _transcode(
 
                     assert typ == "sensor_msgs/msg/Image" and msg.encoding == "16UC1", (typ, msg.encoding)
                     d = images.depth_from_image(msg.encoding, msg.height, msg.width, msg.step, 0, msg.data)
-                    dd = reproject_depth(d, k_colour, K_DEPTH, np.linalg.inv(T_COLOUR_DEPTH))
+                    dd = reproject_depth(d, k_colour, k_depth, np.linalg.inv(t_colour_depth))
                     mm = np.where(np.isfinite(dd), np.rint(dd * 1000), 0).astype("<u2")
                     msg = Image(
                         header=hdr(msg.header, DEPTH_FRAME),
-                        height=K_DEPTH.height,
-                        width=K_DEPTH.width,
+                        height=k_depth.height,
+                        width=k_depth.width,
                         encoding="16UC1",
                         is_bigendian=0,
-                        step=2 * K_DEPTH.width,
+                        step=2 * k_depth.width,
                         data=np.frombuffer(mm.tobytes(), np.uint8),
                     )
                     t = topic_d
@@ -285,13 +287,40 @@ def test_reproject_depth_roundtrip() -> None:
     small = depth[::2, ::2]
     up = reproject_depth(small, coarse, k, np.eye(4))
     assert np.isfinite(up[2:-2, 2:-2]).all()
+    rotated = np.eye(4)  # … and few when turned 1.5° and shifted
+    rotated[:3, :3] = [[np.cos(0.026), 0, np.sin(0.026)], [0, 1, 0], [-np.sin(0.026), 0, np.cos(0.026)]]
+    rotated[0, 3] = -0.025
+    assert np.isfinite(reproject_depth(small, coarse, k, rotated)[10:-10, 20:-20]).mean() > 0.99
+    # at a non-integer scale (1.25x) depth edges stay where they are: a checkerboard there and
+    # back is off by > 5 cm at 3% of the pixels (exact ties at the cell edges), not 9% (a fixed
+    # 2x2 block per point grew the near cells by a pixel)
+    k400 = CameraIntrinsics(400, 300, 328.125, 328.125, 199.5, 149.5)
+    checker = np.where((xx // 7 + yy // 9) % 2 == 0, 1.5, 3.0).astype(np.float32)
+    back = reproject_depth(reproject_depth(checker, k, k400, np.eye(4)), k400, k, np.eye(4))
+    assert np.isfinite(back[2:-2, 2:-2]).all()
+    assert (np.abs(back - checker)[2:-2, 2:-2] > 0.05).mean() < 0.05
 
 
-@pytest.mark.parametrize("variant", ["unregistered", "renamed-visits", "renamed-visits-bag", "ptu"])
+T_ROTATED = T_COLOUR_DEPTH.copy()  # … also turned 1.5° about the vertical, at 400x300 (1.25x colour)
+T_ROTATED[:3, :3] = [
+    [np.cos(np.radians(1.5)), 0, np.sin(np.radians(1.5))],
+    [0, 1, 0],
+    [-np.sin(np.radians(1.5)), 0, np.cos(np.radians(1.5))],
+]
+K_DEPTH_400 = CameraIntrinsics(400, 300, 328.125, 328.125, 199.5, 149.5)
+
+
+@pytest.mark.parametrize(
+    "variant", ["unregistered", "unregistered-rotated-400x300", "renamed-visits", "renamed-visits-bag", "ptu"]
+)
 def test_robot_layouts_give_the_same_regions(sim, tmp_path: Path, variant: str, capsys) -> None:
     rec, want = sim
     if variant == "unregistered":
         path = _transcode(rec, tmp_path / "r2", unregister=True)
+    elif variant == "unregistered-rotated-400x300":
+        path = _transcode(
+            rec, tmp_path / "r2", unregister=True, k_depth=K_DEPTH_400, t_colour_depth=T_ROTATED
+        )
     elif variant.startswith("renamed"):
         path = _transcode(
             rec, tmp_path / "r2", rename=True, markers=False, waypoints=True, storage=StoragePlugin.SQLITE3
@@ -309,7 +338,7 @@ def test_robot_layouts_give_the_same_regions(sim, tmp_path: Path, variant: str, 
         assert (
             "/camera/color/image_raw" in line and f"on {COLOUR_FRAME}" in line and "waypoint visits" in line
         )
-    if variant == "unregistered":
+    if variant.startswith("unregistered"):
         assert "reprojected into the colour camera" in line
         sw = reader.read_sweep(1)
         ref = RecordingReader(rec).read_sweep(1)
@@ -333,6 +362,12 @@ def test_topics_override(sim, tmp_path: Path, capsys) -> None:
     colour = "/camera/color/image_raw/compressed"
     r = open_recording(path, topics={"colour": colour, "depth": TOPICS["/head_xtion/depth/image_raw"]})
     assert r.choice.colour == colour
+    from hcviz.app.panels import _chosen_topics  # the app's Recording panel shows the choice
+    from hcviz.recording.rosbags_reader import chosen_description
+
+    assert f"colour {colour} [CompressedImage]" in (chosen_description(path) or "")
+    assert f"colour {colour} [CompressedImage]" in _chosen_topics(path)
+    assert _chosen_topics(rec) == "topics: hcviz's own"
     with pytest.raises(RecordingError, match="--topics colour=/nope"):
         open_recording(path, topics="colour=/nope")
     with pytest.raises(Exception, match="unknown role 'rgbd'"):

@@ -83,7 +83,8 @@ def reproject_depth(
     """Depth of one camera (metres, NaN = none) seen from another: back-project every valid pixel,
     transform by ``T_color_depth`` (maps depth-frame points into the colour frame), project into
     the colour camera and keep the nearest point per pixel (z-buffer). When the depth image is
-    coarser than the colour one, each point covers a block of colour pixels so that no holes open.
+    coarser than the colour one, each point fills the colour pixels of its footprint (so that no
+    holes open, at any scale).
     Returns (k_color.height, k_color.width) float32 metres, NaN where nothing projects."""
     H, W = k_color.height, k_color.width
     out = np.full((H, W), np.nan, np.float32)
@@ -101,16 +102,26 @@ def reproject_depth(
     X, Y, Z = X[ok], Y[ok], Z[ok]
     uc = k_color.fx * X / Z + k_color.cx
     vc = k_color.fy * Y / Z + k_color.cy
-    scale = max(k_color.fx / k_depth.fx, k_color.fy / k_depth.fy)
-    s = int(np.ceil(scale - 1e-6)) if scale > 1.0 + 1e-6 else 1
-    if s > 1:  # each coarse depth pixel covers an s x s block of colour pixels
-        offs = np.arange(s) - (s - 1) / 2.0
-        du, dv = np.meshgrid(offs, offs)
-        uc = (uc[:, None] + du.ravel()[None, :]).ravel()
-        vc = (vc[:, None] + dv.ravel()[None, :]).ravel()
-        Z = np.repeat(Z, s * s)
-    ui = np.rint(uc).astype(np.int64)
-    vi = np.rint(vc).astype(np.int64)
+    # Each depth pixel covers a footprint of sx x sy colour pixels, (f_colour / f_depth) * (z / Z):
+    # a coarser depth image fills the colour pixels whose centres lie in it, the footprints tiling
+    # the image as the depth pixels do (no holes, no foreground grown into the background at any
+    # scale, integer or not; a turned camera opens a few, under 1%); a finer one
+    # gives each point to the pixel it falls in.
+    zr = z[ok] / Z
+    hx = np.where((sx := k_color.fx / k_depth.fx * zr) > 1.0, sx / 2.0 + 1e-6, 0.5)
+    hy = np.where((sy := k_color.fy / k_depth.fy * zr) > 1.0, sy / 2.0 + 1e-6, 0.5)
+    u0, v0 = np.ceil(uc - hx), np.ceil(vc - hy)
+    nu, nv = int(np.ceil(2 * hx.max())), int(np.ceil(2 * hy.max()))
+    if nu > 1 or nv > 1:
+        du, dv = np.meshgrid(np.arange(nu), np.arange(nv))
+        uu = u0[:, None] + du.ravel()[None, :]
+        vv = v0[:, None] + dv.ravel()[None, :]
+        keep = (uu < (uc + hx)[:, None]) & (vv < (vc + hy)[:, None])
+        ui = uu[keep].astype(np.int64)
+        vi = vv[keep].astype(np.int64)
+        Z = np.broadcast_to(Z[:, None], keep.shape)[keep]
+    else:
+        ui, vi = u0.astype(np.int64), v0.astype(np.int64)
     inside = (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
     idx = vi[inside] * W + ui[inside]
     zz = Z[inside]
