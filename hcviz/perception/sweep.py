@@ -14,10 +14,11 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
-from hcviz.observations import Observation
+from hcviz.observations import Kind, Observation
 from hcviz.params import PerceptionParams
 from hcviz.perception.detector.base import Detection, Detector, detect_batch
 from hcviz.perception.lifting import lift_box_explain
@@ -129,7 +130,7 @@ class SweepPerception:
                 )
                 obs.append(
                     Observation(
-                        kind=d.kind,
+                        kind=cast(Kind, d.kind),  # one of DETECTED_KINDS, checked above
                         sweep_id=sweep.sweep_id,
                         waypoint=sweep.waypoint,
                         t=f.stamp_ns * 1e-9,
