@@ -29,7 +29,7 @@ from hcviz.perception.detector.onnx import (  # noqa: E402
 )
 from hcviz.perception.detector.plugins import detector_identity_for, load_detector, parse_detector_spec  # noqa: E402
 
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+REALDATA = Path(__file__).resolve().parents[3] / "shared" / "realdata"
 YOLOX = REALDATA / "models" / "yolox_nano" / "yolox_nano.onnx"
 COCO_DIR = REALDATA / "coco"
 COCO_LABELS = COCO_DIR / "instances_person_chair.json"

@@ -13,7 +13,7 @@ from hcviz.memory import SQLiteStore
 from tests.support.memory_data import expected_count
 
 PER_SWEEP = 100
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 """The repository root: the writer runs as ``python -m tests.support.memory_data`` from there."""
 # The writer sleeps 10 ms before each of the (three) bulk inserts of a sweep's transaction, so that
 # the kill almost surely lands inside a transaction, after some of its rows went to the WAL.

@@ -260,7 +260,7 @@ def test_killed_while_drawing_keeps_every_finished_edit(tmp_path: Path) -> None:
         print("ready", flush=True)
         time.sleep(60)
     """)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env)
     try:
         assert proc.stdout.readline().strip() == "ready"

@@ -27,7 +27,7 @@ from tests.support.box_scenes import render_depth
 
 VP = VerificationParams()
 PP = PerceptionParams()
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "rgbd"
+REALDATA = Path(__file__).resolve().parents[3] / "shared" / "realdata" / "rgbd"
 
 
 def _verify(box, depth, intr, t, kind):

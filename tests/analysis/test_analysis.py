@@ -277,7 +277,7 @@ def test_geojson_ids_from_properties_or_index(tmp_path: Path) -> None:
             json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 1], [2, 2], [0, 0]]]})),
             "degenerate",
         ),
-        # a bow-tie is repaired (tests/test_references.py); a spike with no area left is refused
+        # a bow-tie is repaired (tests/app/test_references.py); a spike with no area left is refused
         (
             json.dumps(fc({"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [1, 0], [0, 0]]]})),
             "not valid",
