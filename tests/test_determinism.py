@@ -14,34 +14,14 @@ from hcviz.cli import main
 from hcviz.params import Params
 from hcviz.perception.tabletops import extract_tabletop_candidates
 from hcviz.recording.reader import RecordingReader
+from tests.support.replica import simulate_small_replica
 
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small replica recording: 4 medium-pattern sweeps at 320×240 (tables, chairs, people)."""
     out = tmp_path_factory.mktemp("det") / "replica.mcap"
-    rc = main(
-        [
-            "simulate",
-            "--world",
-            "replica",
-            "--days",
-            "1",
-            "--out",
-            str(out),
-            "--pattern",
-            "medium",
-            "--width",
-            "320",
-            "--height",
-            "240",
-            "--max-sweeps",
-            "4",
-            "--workers",
-            "1",
-        ]
-    )
-    assert rc == 0
+    simulate_small_replica(out, sweeps=4, workers=1)
     return out
 
 

@@ -10,6 +10,7 @@ import pytest
 from shapely.geometry import Polygon, shape
 
 from hcviz.cli import main
+from tests.support.replica import simulate_small_replica
 
 KEYS = {
     "perception": {
@@ -25,26 +26,7 @@ KEYS = {
 def recording(tmp_path_factory) -> Path:
     """A small replica recording: 6 medium-pattern sweeps at 320×240."""
     out = tmp_path_factory.mktemp("e2e") / "replica.mcap"
-    rc = main(
-        [
-            "simulate",
-            "--world",
-            "replica",
-            "--days",
-            "1",
-            "--out",
-            str(out),
-            "--pattern",
-            "medium",
-            "--width",
-            "320",
-            "--height",
-            "240",
-            "--max-sweeps",
-            "6",
-        ]
-    )
-    assert rc == 0
+    simulate_small_replica(out, sweeps=6)
     return out
 
 

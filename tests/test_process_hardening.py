@@ -25,6 +25,7 @@ from hcviz.pipeline import analyse, process_recording, store_for
 from hcviz.recording.reader import RecordingReader
 from tests.support.damage import flip_middle
 from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from tests.support.replica import simulate_small_replica
 
 SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 OTHER = dataclasses.replace(Params(), perception=dataclasses.replace(Params().perception, voxel_size=0.05))
@@ -247,30 +248,7 @@ def test_atomic_writes_name_their_pid_and_process_cleans_the_recording_folder(re
 
 def test_evaluate_a_corrupt_chunk_is_a_partial_result(tmp_path: Path, capsys) -> None:
     rec = tmp_path / "replica.mcap"  # evaluate needs the truth file the simulator writes
-    assert (
-        main(
-            [
-                "simulate",
-                "--world",
-                "replica",
-                "--days",
-                "1",
-                "--out",
-                str(rec),
-                "--pattern",
-                "medium",
-                "--width",
-                "160",
-                "--height",
-                "120",
-                "--max-sweeps",
-                "4",
-                "--workers",
-                "1",
-            ]
-        )
-        == 0
-    )
+    simulate_small_replica(rec, sweeps=4, width=160, height=120, workers=1)
     capsys.readouterr()
     sweeps = RecordingReader(rec).sweep_index()
     bad = tmp_path / "bad.mcap"

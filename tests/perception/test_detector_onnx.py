@@ -28,6 +28,7 @@ from hcviz.perception.detector.onnx import (  # noqa: E402
     recognise_layout,
 )
 from hcviz.perception.detector.plugins import detector_identity_for, load_detector, parse_detector_spec  # noqa: E402
+from tests.support.replica import simulate_small_replica  # noqa: E402
 
 REALDATA = Path(__file__).resolve().parents[3] / "shared" / "realdata"
 YOLOX = REALDATA / "models" / "yolox_nano" / "yolox_nano.onnx"
@@ -418,28 +419,7 @@ def test_process_with_the_onnx_detector_through_the_cli(tmp_path, capsys):
     from hcviz.pipeline import store_for
 
     rec = tmp_path / "tiny.mcap"
-    assert (
-        main(
-            [
-                "simulate",
-                "--world",
-                "replica",
-                "--days",
-                "1",
-                "--out",
-                str(rec),
-                "--pattern",
-                "medium",
-                "--width",
-                "320",
-                "--height",
-                "240",
-                "--max-sweeps",
-                "2",
-            ]
-        )
-        == 0
-    )
+    simulate_small_replica(rec, sweeps=2)
     onnx = f"onnx:{YOLOX}"
 
     def process(*extra: str) -> dict:
