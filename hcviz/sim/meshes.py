@@ -41,6 +41,8 @@ def o3d_tensor(a: np.ndarray) -> o3d.core.Tensor:
 
 KINDS = ("wall", "floor", "ceiling", "table", "surface", "chair", "person", "clutter")
 CHAIR_STYLES = ("office", "four_leg", "sled", "stool_back")
+TRAINING_CHAIR_STYLES = (*CHAIR_STYLES, "armchair", "stool")
+"""The detector's training scenes add upholstered armchairs and backless stools (never in recordings)."""
 
 
 # --------------------------------------------------------------------------------------- meshes
@@ -89,8 +91,8 @@ class Mesh:
         return int(len(self.triangles))
 
 
-class _Builder:
-    """Accumulates placed primitives into one Mesh."""
+class MeshBuilder:
+    """Accumulates placed primitives (boxes, cylinders, spheres, capsules, prisms) into one Mesh."""
 
     def __init__(self) -> None:
         self.v: list[np.ndarray] = []
@@ -252,7 +254,8 @@ def random_color(rng: np.random.Generator, family: str = "any") -> np.ndarray:
     return _srgb_to_linear(colorsys.hsv_to_rgb(h, s, v)).astype(np.float32)
 
 
-def _any_of(rng: np.random.Generator, families: tuple[str, ...]) -> np.ndarray:
+def color_of_any(rng: np.random.Generator, families: tuple[str, ...]) -> np.ndarray:
+    """A random colour of one of ``families`` (each equally likely)."""
     return random_color(rng, families[int(rng.integers(len(families)))])
 
 
@@ -264,7 +267,7 @@ def wall_mesh(wall: Wall, obj_id: str, rng: np.random.Generator) -> Mesh:
     a, b = np.array([wall.x0, wall.y0]), np.array([wall.x1, wall.y1])
     d = b - a
     length = float(np.linalg.norm(d))
-    b_ = _Builder()
+    b_ = MeshBuilder()
     yaw = float(np.arctan2(d[1], d[0]))
     mid = (a + b) / 2
     b_.box(
@@ -282,7 +285,7 @@ def floor_meshes(world: World, rng: np.random.Generator) -> list[Mesh]:
     out = []
     xmin, ymin, xmax, ymax = world.bounds()
     m = 1.0
-    base = _Builder()
+    base = MeshBuilder()
     base.box(
         ((xmin + xmax) / 2, (ymin + ymax) / 2, -0.03),
         (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
@@ -296,11 +299,11 @@ def floor_meshes(world: World, rng: np.random.Generator) -> list[Mesh]:
             continue
         v, t = _flat_mesh(poly, 0.0)
         if len(t):
-            b = _Builder()
+            b = MeshBuilder()
             b.add(v, t, random_color(rng, "floor"), (rng.uniform(0.03, 0.2), rng.uniform(0.02, 0.15)))
             out.append(b.build("floor", f"floor:{room.name}"))
     h = max((w.height for w in world.walls), default=2.5)
-    ceil = _Builder()
+    ceil = MeshBuilder()
     ceil.box(
         ((xmin + xmax) / 2, (ymin + ymax) / 2, h + 0.025),
         (xmax - xmin + 2 * m, ymax - ymin + 2 * m, 0.05),
@@ -318,9 +321,9 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
     """
     poly = cast(Polygon, Polygon(table.polygon).convex_hull)  # the hull of a polygon with an area
     top_c = random_color(rng, "wood") if rng.random() < 0.5 else random_color(rng, "laminate")
-    leg_c = _any_of(rng, ("metal", "dark", "wood"))
+    leg_c = color_of_any(rng, ("metal", "dark", "wood"))
     thick = float(rng.uniform(0.025, 0.045))
-    b = _Builder()
+    b = MeshBuilder()
     b.prism(
         np.asarray(poly.exterior.coords),
         table.height - thick,
@@ -337,7 +340,7 @@ def table_mesh(table: Table, rng: np.random.Generator) -> Mesh:
             np.asarray(body.exterior.coords),
             0.0,
             z_leg,
-            _any_of(rng, ("laminate", "wood", "any")),
+            color_of_any(rng, ("laminate", "wood", "any")),
             tex=(0.05, 0.03),
         )
         return b.build("table", table.id)
@@ -370,9 +373,9 @@ def surface_mesh(surface: Surface, rng: np.random.Generator) -> Mesh:
     """A flat non-table surface: a solid box (safebox, cabinet, shelf) or a low coffee table."""
     poly = cast(Polygon, Polygon(surface.polygon).convex_hull)  # the hull of a polygon with an area
     coords = np.asarray(poly.exterior.coords)
-    b = _Builder()
+    b = MeshBuilder()
     if surface.kind == "coffee_table":
-        top_c = _any_of(rng, ("wood", "laminate", "dark"))
+        top_c = color_of_any(rng, ("wood", "laminate", "dark"))
         b.prism(coords, surface.height - 0.03, surface.height, top_c, tex=(0.08, 0.05))
         inner = poly.buffer(-0.06)
         base = inner if not inner.is_empty and inner.geom_type == "Polygon" else poly
@@ -386,7 +389,7 @@ def surface_mesh(surface: Surface, rng: np.random.Generator) -> Mesh:
             "cabinet": ("laminate", "wood", "metal"),
             "shelf": ("wood", "laminate"),
         }.get(surface.kind, ("any",))
-        b.prism(coords, 0.0, surface.height, _any_of(rng, fam), tex=(0.05, 0.03))
+        b.prism(coords, 0.0, surface.height, color_of_any(rng, fam), tex=(0.05, 0.03))
     return b.build("surface", surface.id)
 
 
@@ -445,7 +448,7 @@ def clutter_meshes(
 
 
 def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj_id: str) -> Mesh:
-    b = _Builder()
+    b = MeshBuilder()
     yaw = float(rng.uniform(0, np.pi))
     if kind == "box":
         for _ in range(int(rng.integers(1, 3))):
@@ -454,7 +457,7 @@ def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj
             b.box(
                 (x, y, z + sz / 2),
                 (sx, sy, sz),
-                _any_of(rng, ("wood", "any", "laminate")),
+                color_of_any(rng, ("wood", "any", "laminate")),
                 yaw + rng.uniform(-0.3, 0.3),
                 tex=(0.1, 0.06),
             )
@@ -463,7 +466,7 @@ def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj
         b.cylinder((x, y, 0.0), (x, y, h), rng.uniform(0.12, 0.2), random_color(rng, "any"), res=10)
     else:
         h = rng.uniform(0.25, 0.45)
-        b.cylinder((x, y, 0.0), (x, y, h), rng.uniform(0.1, 0.18), _any_of(rng, ("any", "dark")), res=10)
+        b.cylinder((x, y, 0.0), (x, y, h), rng.uniform(0.1, 0.18), color_of_any(rng, ("any", "dark")), res=10)
         green = rng.uniform(0.25, 0.42)
         for _ in range(int(rng.integers(3, 7))):
             c = (x + rng.normal(0, 0.12), y + rng.normal(0, 0.12), h + rng.uniform(0.1, 0.9))
@@ -477,7 +480,7 @@ def _clutter_object(kind: str, x: float, y: float, rng: np.random.Generator, obj
 
 
 def _table_object(x: float, y: float, z: float, rng: np.random.Generator, obj_id: str) -> Mesh:
-    b = _Builder()
+    b = MeshBuilder()
     yaw = float(rng.uniform(-np.pi, np.pi))
     r = rng.random()
     if r < 0.4:  # monitor on a stand
@@ -533,17 +536,17 @@ class ChairStyle:
     armrests: bool
 
 
-def chair_style(chair_id: str, seed: int = 0) -> ChairStyle:
-    """The style of a chair: one of CHAIR_STYLES with random sizes and colours."""
+def chair_style(chair_id: str, seed: int = 0, styles: tuple[str, ...] = CHAIR_STYLES) -> ChairStyle:
+    """The style of a chair: one of ``styles`` with random sizes and colours."""
     rng = stable_rng("chair", seed, chair_id)
-    style = CHAIR_STYLES[int(rng.integers(len(CHAIR_STYLES)))]
+    style = styles[int(rng.integers(len(styles)))]
     seat = random_color(rng, "fabric")
     back = seat if rng.random() < 0.7 else random_color(rng, "any")
-    frame = _any_of(rng, ("metal", "dark", "wood", "any"))
+    frame = color_of_any(rng, ("metal", "dark", "wood", "any"))
     return ChairStyle(
         style=style,
-        seat_height=float(rng.uniform(0.42, 0.5)),
-        seat_width=float(rng.uniform(0.42, 0.52)),
+        seat_height=float(rng.uniform(0.42, 0.5)) if style != "stool" else float(rng.uniform(0.45, 0.78)),
+        seat_width=float(rng.uniform(0.42, 0.52)) * (1.3 if style == "armchair" else 1.0),
         seat_depth=float(rng.uniform(0.4, 0.5)),
         back_height=float(rng.uniform(0.3, 0.55))
         if style != "stool_back"
@@ -557,7 +560,7 @@ def chair_style(chair_id: str, seed: int = 0) -> ChairStyle:
 
 def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle) -> Mesh:
     """A chair at (x, y) facing ``yaw``: seat, backrest, and a 5-star base or 4 legs or a sled."""
-    b = _Builder()
+    b = MeshBuilder()
     R = rot_z(yaw)
     o = np.array([x, y, 0.0])
 
@@ -567,6 +570,9 @@ def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle)
     s = style
     sh, sw, sd = s.seat_height, s.seat_width, s.seat_depth
     th = 0.06
+    if s.style in ("armchair", "stool"):
+        _soft_chair(b, P, s, yaw)
+        return b.build("chair", chair_id, style=s.style, seat_height=sh)
     b.box(P(0, 0, sh - th / 2), (sd, sw, th), s.seat_color, yaw, tex=(0.1, 0.12))
     # backrest behind the seat
     bx = -sd / 2 - 0.03
@@ -617,6 +623,31 @@ def chair_mesh(chair_id: str, x: float, y: float, yaw: float, style: ChairStyle)
     return b.build("chair", chair_id, style=s.style, seat_height=sh)
 
 
+def _soft_chair(b: MeshBuilder, P, s: ChairStyle, yaw: float) -> None:
+    """An upholstered armchair (thick seat, back and arms on short legs) or a round backless stool."""
+    sh, sw, sd = s.seat_height, s.seat_width, s.seat_depth
+    if s.style == "stool":
+        r = 0.17 + 0.05 * (sw - 0.42) / 0.1
+        b.cylinder(P(0, 0, sh - 0.05), P(0, 0, sh), r, s.seat_color, res=12)
+        for k in range(4 if sh < 0.6 else 3):
+            a = 2 * np.pi * k / (4 if sh < 0.6 else 3)
+            b.cylinder(P(0.7 * r * np.cos(a), 0.7 * r * np.sin(a), sh - 0.05), P(r * np.cos(a), r * np.sin(a), 0.0), 0.014, s.frame_color, res=6)
+        if sh > 0.6:  # a foot ring on bar stools
+            for k in range(4):
+                a0, a1 = 2 * np.pi * k / 4, 2 * np.pi * (k + 1) / 4
+                z = 0.3
+                b.cylinder(P(0.85 * r * np.cos(a0), 0.85 * r * np.sin(a0), z), P(0.85 * r * np.cos(a1), 0.85 * r * np.sin(a1), z), 0.01, s.frame_color, res=6)
+        return
+    cushion = 0.16
+    legs = max(0.05, sh - cushion)
+    b.box(P(0, 0, legs + cushion / 2), (sd + 0.1, sw, cushion), s.seat_color, yaw, tex=(0.12, 0.15))
+    b.box(P(-sd / 2 - 0.05, 0, legs + cushion + s.back_height / 2 + 0.05), (0.16, sw, s.back_height + 0.25), s.back_color, yaw, tex=(0.12, 0.15))
+    for side in (-1, 1):
+        b.box(P(0, side * (sw / 2 + 0.07), legs + 0.2), (sd + 0.1, 0.14, 0.4 if legs < 0.3 else 0.3), s.seat_color, yaw, tex=(0.12, 0.15))
+        for fx in (-1, 1):
+            b.cylinder(P(fx * sd / 2, side * sw / 2, 0.0), P(fx * sd / 2, side * sw / 2, legs), 0.02, s.frame_color, res=6)
+
+
 # ---------------------------------------------------------------------------------------- people
 
 
@@ -639,7 +670,7 @@ def person_look(person_id: str, seed: int = 0, day: int = 0) -> PersonLook:
     rng = stable_rng("person", seed, person_id)
     height = float(np.clip(rng.normal(1.75, 0.1), 1.55, 1.95))
     build = float(rng.uniform(0.85, 1.2))
-    skin, hair = random_color(rng, "skin"), _any_of(rng, ("dark", "wood", "metal"))
+    skin, hair = random_color(rng, "skin"), color_of_any(rng, ("dark", "wood", "metal"))
     crng = stable_rng("clothes", seed, person_id, day)
     return PersonLook(
         height=height,
@@ -647,7 +678,7 @@ def person_look(person_id: str, seed: int = 0, day: int = 0) -> PersonLook:
         skin=tuple(skin),
         hair=tuple(hair),
         shirt=tuple(random_color(crng, "fabric")),
-        trousers=tuple(_any_of(crng, ("fabric", "dark"))),
+        trousers=tuple(color_of_any(crng, ("fabric", "dark"))),
         shoes=tuple(random_color(crng, "dark")),
         arm_swing=float(crng.uniform(-0.25, 0.25)),
     )
@@ -677,7 +708,7 @@ def person_mesh(
     def P(px, py, pz):
         return o + R @ np.array([px, py, pz])
 
-    b = _Builder()
+    b = MeshBuilder()
     r_thigh, r_shin, r_uarm, r_farm = 0.07 * s * w, 0.05 * s * w, 0.045 * s * w, 0.036 * s * w
     hip_w = 0.09 * s * w
     sh_w = 0.19 * s * w

@@ -34,6 +34,8 @@ from scipy import ndimage
 
 from hcviz.geometry import CameraIntrinsics
 from hcviz.sim.meshes import (
+    CHAIR_STYLES,
+    TRAINING_CHAIR_STYLES,
     Mesh,
     chair_mesh,
     chair_style,
@@ -200,7 +202,10 @@ class OfficeRenderer:
         depth_model: DepthModel | None = None,
         nthreads: int = 1,
         stride: int = 2,
+        variety: bool = False,
     ) -> None:
+        """``variety``: the detector's training scenes — distractors on the walls and floor
+        (``hcviz.sim.distractors``) and the extra chair kinds of ``TRAINING_CHAIR_STYLES``."""
         self.world = world
         self.intrinsics = intrinsics
         self.seed = int(seed)
@@ -210,7 +215,13 @@ class OfficeRenderer:
         if stride not in (1, 2, 3, 4):
             raise ValueError(f"stride must be 1..4, got {stride}")
         self.stride = int(stride)
-        self._static = _Merged(static_meshes(world, seed, clutter), 0)
+        self.variety = bool(variety)
+        static = static_meshes(world, seed, clutter)
+        if self.variety:
+            from hcviz.sim.distractors import distractor_meshes
+
+            static += distractor_meshes(world, stable_rng("distractors", seed, world.name))
+        self._static = _Merged(static, 0)
         self._n_static_inst = len(self._static.meshes)
         self._static_labels = {i: (m.kind, m.obj_id) for i, m in enumerate(self._static.meshes)}
         # per-instance texture phase, sized lazily
@@ -262,7 +273,7 @@ class OfficeRenderer:
         chairs = {c.id: c for c in state.chairs}
         styles = {}
         for c in state.chairs:
-            st = chair_style(c.id, self.seed)
+            st = chair_style(c.id, self.seed, TRAINING_CHAIR_STYLES if self.variety else CHAIR_STYLES)
             styles[c.id] = st
             meshes.append(chair_mesh(c.id, c.x, c.y, c.yaw, st))
         day = int(float(state.t) // 86400)

@@ -9,7 +9,10 @@ Worlds (documented in docs/detector.md):
 * tests: :data:`TEST_SEED` (777), neither trained nor evaluated on.
 
 Domain randomisation per training scene: the renderer's seed (materials of walls, floors, tables,
-chairs, people, clutter), clutter on/off, the time of day (lighting, who is there, chair layout);
+chairs, people, clutter), clutter on/off, distractors and extra chair kinds (85 % of scenes:
+pictures, posters, windows, screens, bookshelves, coat racks, globes, lamps, fans, toys, plants as
+hard negatives; armchairs and stools; ``hcviz.sim.distractors``), procedural textures over whole
+instances (70 % of frames) and camera effects (exposure, colour cast, vignetting, motion blur, JPEG), the time of day (lighting, who is there, chair layout);
 cameras at waypoints (jittered), mostly on the robot's own head at its pattern's tilts so that
 objects are cut by the image border as in a sweep, and free cameras (height 1.2–1.9 m, tilt
 −40…+20°, negative looks down) at random floor points (see :func:`_training_pose`). Labels come from the renderer's instance
@@ -46,7 +49,10 @@ MIN_IGNORE = 40
 MAX_OCCLUDED = 0.6
 """Objects more occluded than this are ignored."""
 OUT_W, OUT_H = 320, 240
-DATASET_VERSION = 4
+DATASET_VERSION = 5
+"""5: distractors, extra chair kinds, procedural textures and camera effects (``hcviz.sim.distractors``)."""
+RETEXTURE_P = 0.7
+"""Share of training frames whose instances get procedural textures (:func:`hcviz.sim.distractors.retexture`)."""
 CALIBRATION_OFFSET = 50000
 """World-seed offset of the frames the score calibration uses (never trained on)."""
 
@@ -170,6 +176,7 @@ def render_training_chunk(
     """
     if world_seed < TRAIN_SEED_BASE:
         raise ValueError(f"training worlds must have seeds >= {TRAIN_SEED_BASE}, got {world_seed}")
+    from hcviz.sim.distractors import camera_effects, retexture
     from hcviz.sim.dynamics import scene_at
     from hcviz.sim.render import OfficeRenderer
     from hcviz.sim.worldfile import load_world
@@ -182,7 +189,9 @@ def render_training_chunk(
     attempts = 0
     while len(images) < n_frames and attempts < n_frames * 8:
         mat_seed = int(rng.integers(0, 2**31))
-        renderer = OfficeRenderer(world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8))
+        renderer = OfficeRenderer(
+            world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8), variety=bool(rng.random() < 0.85)
+        )
         # people are the rarer class: most scenes take the busiest of three random times
         states = [scene_at(world, _scene_time(rng), world_seed) for _ in range(3)]
         state = max(states, key=lambda st: len(st.people)) if rng.random() < 0.7 else states[0]
@@ -204,7 +213,11 @@ def render_training_chunk(
             lab = labels_from_render(renderer, res)
             if len(lab.boxes) == 0 and rng.random() > 0.25:
                 continue
-            images.append(cv2.resize(res.color, (OUT_W, OUT_H), interpolation=cv2.INTER_AREA))
+            color = res.color
+            if rng.random() < RETEXTURE_P:
+                color = retexture(color, res.instance, res.labels, rng)
+            color = camera_effects(color, rng)
+            images.append(cv2.resize(color, (OUT_W, OUT_H), interpolation=cv2.INTER_AREA))
             labels.append(lab)
     return np.stack(images) if images else np.zeros((0, OUT_H, OUT_W, 3), np.uint8), labels
 
