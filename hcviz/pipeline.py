@@ -64,6 +64,9 @@ class ProcessReport:
     notices: list[str] = field(default_factory=list)
     """Things to tell the user once per run (the built-in detector on a recording that is not the
     simulator's: :func:`hcviz.perception.verify.builtin_model_notice`)."""
+    restored: int = 0
+    """Sweeps (counted in ``skipped``) whose rows of these parameters came back from the store's
+    shelf (made before, replaced by another detector or other thresholds since) instead of perception."""
 
     @property
     def partial(self) -> bool:
@@ -138,8 +141,13 @@ def process_recording(
         store = store_for(recording)
     try:
         done = store.done_sweep_ids(phash) & wanted
+        shelved = (store.shelved(phash) & wanted) - done
+        if shelved:  # made with these parameters before (e.g. switching back to a detector)
+            store.check_writable()
+            done |= {sid for sid in sorted(shelved) if store.restore(sid, phash)}
         todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
         report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
+        report.restored = len(shelved & done)
         from hcviz.perception.verify import builtin_model_notice
 
         notice = builtin_model_notice(recording, params.perception)

@@ -24,6 +24,9 @@ versions are migrated in one transaction by :data:`MIGRATIONS`):
   dicts, one JSON list per sweep), ``coverage`` (the observed floor cells of each sweep as a bitmap
   over their bbox on the store's lattice of ``meta.coverage_res`` metres).
 * ``reference_regions``: every saved version of the manual reference regions (latest = current).
+* ``shelf`` (version 3): the rows a sweep had under earlier perception parameters, up to
+  :data:`SHELF_DEPTH` parameter sets per sweep, so that switching back (to a detector used
+  before) restores them instead of re-running perception; they are outside every query.
 
 Opening refuses — and never modifies — a file that is not an hcviz store (:func:`check_header`,
 :func:`validate`), a corrupt one and one of a newer schema version; an older one is migrated.
@@ -42,7 +45,7 @@ import numpy as np
 
 from hcviz.errors import StoreError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 APPLICATION_ID = 0x68637664  # "hcvd"
 FORMAT = "hcviz-store"
 DEFAULT_COVERAGE_RES = 0.2
@@ -85,8 +88,22 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             sweep_id INTEGER PRIMARY KEY, n INTEGER NOT NULL, cells BLOB NOT NULL)""",
         f"INSERT OR IGNORE INTO meta VALUES ('coverage_res', '{DEFAULT_COVERAGE_RES}')",
     ),
+    # The shelf: a sweep's rows of earlier perception parameters (another detector, other
+    # thresholds), kept when a new run replaces them so that switching back restores them
+    # instead of re-running perception. ``rec``/``poly``: the observations' blobs concatenated
+    # in id order; ``meta``: their meta list (JSON); ``cells``: the coverage bitmap or NULL.
+    3: (
+        """CREATE TABLE shelf(
+            sweep_id INTEGER NOT NULL, params_hash TEXT NOT NULL, shelved_t REAL NOT NULL,
+            waypoint TEXT NOT NULL, start_t REAL NOT NULL, end_t REAL NOT NULL, status TEXT NOT NULL,
+            n_obs INTEGER NOT NULL, rec BLOB NOT NULL, poly BLOB NOT NULL, meta TEXT,
+            cells BLOB, PRIMARY KEY (sweep_id, params_hash)) WITHOUT ROWID""",
+    ),
 }
 assert max(MIGRATIONS) == SCHEMA_VERSION
+
+SHELF_DEPTH = 3
+"""Earlier perception results kept per sweep on the shelf (the oldest beyond this are dropped)."""
 
 DEFAULT_INDEX_TILE = 8.0
 """Side (m) of the tiles that split a sweep's observations of one kind into R*Tree entries."""

@@ -234,8 +234,12 @@ class SQLiteStore:
                 t_ref_v = float(np.floor(t_first / 86400.0) * 86400.0)
                 c.execute("INSERT OR IGNORE INTO meta VALUES ('t_ref', ?)", (repr(t_ref_v),))
                 t_ref_v = float(c.execute("SELECT value FROM meta WHERE key='t_ref'").fetchone()[0])
-            if c.execute("SELECT 1 FROM sweeps WHERE sweep_id=?", (sid,)).fetchone() is not None:
+            old = c.execute("SELECT params_hash, status FROM sweeps WHERE sweep_id=?", (sid,)).fetchone()
+            if old is not None:
+                if old[0] != sweep.params_hash and old[1] == STATUS_DONE:
+                    self._shelve(c, sid)
                 self._delete_sweeps(c, [sid])
+            c.execute("DELETE FROM shelf WHERE sweep_id=? AND params_hash=?", (sid, sweep.params_hash))
             c.execute(
                 "INSERT INTO sweeps VALUES (?,?,?,?,?,?,?,?,?,?)",
                 (
@@ -306,6 +310,98 @@ class SQLiteStore:
             self._reload_names()
 
     @staticmethod
+    def _shelve(c: sqlite3.Connection, sweep_id: int) -> None:
+        """Copy a stored sweep's rows onto the shelf (inside a write transaction), keeping at most
+        ``SHELF_DEPTH`` parameter sets per sweep (the most recently shelved)."""
+        row = c.execute(
+            "SELECT w.name, s.start_t, s.end_t, s.params_hash, s.status, s.n_obs, s.first_id, s.last_id "
+            "FROM sweeps s JOIN waypoints w ON w.waypoint_id = s.waypoint_id WHERE s.sweep_id=?",
+            (sweep_id,),
+        ).fetchone()
+        if row is None:
+            return
+        wp, start_t, end_t, phash, status, n_obs, first, last = row
+        blobs = c.execute(
+            "SELECT rec, poly FROM observations WHERE id BETWEEN ? AND ? ORDER BY id", (first, last)
+        ).fetchall()
+        meta = c.execute("SELECT meta FROM sweep_meta WHERE sweep_id=?", (sweep_id,)).fetchone()
+        cells = c.execute("SELECT cells FROM coverage WHERE sweep_id=?", (sweep_id,)).fetchone()
+        c.execute(
+            "INSERT OR REPLACE INTO shelf VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+            (
+                sweep_id,
+                phash,
+                time.time(),
+                wp,
+                start_t,
+                end_t,
+                status,
+                len(blobs),
+                b"".join(r[0] for r in blobs),
+                b"".join(r[1] for r in blobs),
+                None if meta is None else meta[0],
+                None if cells is None else cells[0],
+            ),
+        )
+        c.execute(
+            "DELETE FROM shelf WHERE sweep_id=? AND params_hash NOT IN (SELECT params_hash FROM shelf "
+            "WHERE sweep_id=? ORDER BY shelved_t DESC LIMIT ?)",
+            (sweep_id, sweep_id, schema.SHELF_DEPTH),
+        )
+
+    def shelved(self, params_hash: str) -> set[int]:
+        """Sweeps whose rows under ``params_hash`` are on the shelf (see :meth:`restore`)."""
+        with self._lock:
+            rows = (
+                self._c().execute("SELECT sweep_id FROM shelf WHERE params_hash=?", (params_hash,)).fetchall()
+            )
+        return {int(r[0]) for r in rows}
+
+    def restore(self, sweep_id: int, params_hash: str) -> bool:
+        """Bring a sweep's shelved rows of ``params_hash`` back (the current ones go on the shelf),
+        in one transaction; False when there are none. Costs a write, not a perception run."""
+        with self._lock:
+            row = (
+                self._c()
+                .execute(
+                    "SELECT waypoint, start_t, end_t, status, rec, poly, meta, cells FROM shelf "
+                    "WHERE sweep_id=? AND params_hash=?",
+                    (int(sweep_id), params_hash),
+                )
+                .fetchone()
+            )
+            if row is None:
+                return False
+            wp, start_t, end_t, status, rec, poly, meta_json, cells = row
+            cols = Columns(rec, poly)
+            kinds = self._kind_names
+            if len(cols.id) and int(cols.kind_id.max()) >= len(kinds):
+                self._reload_names()
+                kinds = self._kind_names
+            metas = json.loads(meta_json) if meta_json else [None] * len(cols.id)
+            obs = [
+                Observation(
+                    kind=kinds[int(cols.kind_id[i])],
+                    sweep_id=int(sweep_id),
+                    waypoint=wp,
+                    t=float(cols.t[i]),
+                    x=float(cols.xyz[i, 0]),
+                    y=float(cols.xyz[i, 1]),
+                    z=float(cols.xyz[i, 2]),
+                    score=float(cols.score[i]),
+                    polygon=cols.coords[cols.offsets[i] : cols.offsets[i + 1]].copy(),
+                    area=float(cols.area[i]),
+                    angle_deg=float(cols.angle[i]),
+                    n_points=int(cols.n_points[i]),
+                    meta=metas[i] or {},
+                )
+                for i in range(len(cols.id))
+            ]
+            record = SweepRecord(int(sweep_id), wp, float(start_t), float(end_t), params_hash, status)
+            self.write_sweep(record, obs, None if cells is None else union_cells([cells]))
+        return True
+
+    @staticmethod
     def _delete_sweeps(c: sqlite3.Connection, sweep_ids: Sequence[int]) -> int:
         """Delete sweeps with everything they produced (inside a write transaction)."""
         if not sweep_ids:
@@ -329,8 +425,9 @@ class SQLiteStore:
         return c.execute(f"DELETE FROM sweeps WHERE sweep_id IN ({sub})", arg).rowcount
 
     def delete_sweep(self, sweep_id: int) -> bool:
-        """Remove one sweep (its rows and coverage); True if it was stored."""
+        """Remove one sweep (its rows, coverage and shelf); True if it was stored."""
         with self._write() as c:
+            c.execute("DELETE FROM shelf WHERE sweep_id=?", (int(sweep_id),))
             return self._delete_sweeps(c, [int(sweep_id)]) > 0
 
     def check_writable(self) -> None:

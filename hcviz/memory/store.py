@@ -73,6 +73,14 @@ class Store(Protocol):
         """Sweeps stored as done with these perception parameters (the pipeline skips them)."""
         ...
 
+    def shelved(self, params_hash: str) -> set[int]:
+        """Sweeps with rows of these perception parameters put aside by a later run."""
+        ...
+
+    def restore(self, sweep_id: int, params_hash: str) -> bool:
+        """Make a sweep's put-aside rows of ``params_hash`` current again (False when none)."""
+        ...
+
     def invalidate(self, keep_params_hash: str) -> int:
         """Delete every sweep (rows, coverage) produced by another hash; returns sweeps removed."""
         ...
