@@ -25,9 +25,10 @@ import cv2
 import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import nearest_points
 
 from hcviz.geometry import rot_z
-from hcviz.sim.meshes import Mesh, color_of_any, MeshBuilder, random_color
+from hcviz.sim.meshes import Mesh, MeshBuilder, color_of_any, random_color
 from hcviz.sim.world import World
 
 FLOOR_DISTRACTORS: tuple[str, ...] = ("bookshelf", "coat_rack", "globe", "floor_lamp", "fan", "toy", "plant")
@@ -88,7 +89,9 @@ def _picture_cells(kind: str, rng: np.random.Generator, rows: int, cols: int) ->
         out = np.broadcast_to(base, (rows, cols, 3)).copy()
         for _ in range(int(rng.integers(1, 4))):  # windows on the screen
             r0, c0 = int(rng.integers(rows)), int(rng.integers(cols))
-            out[r0 : r0 + int(rng.integers(1, rows)), c0 : c0 + int(rng.integers(1, cols))] = random_color(rng)
+            out[r0 : r0 + int(rng.integers(1, rows)), c0 : c0 + int(rng.integers(1, cols))] = random_color(
+                rng
+            )
         return out
     style = rng.integers(3)
     if style == 0:  # blobs: a painting
@@ -127,7 +130,12 @@ def _wall_object(kind: str, p: np.ndarray, along: np.ndarray, normal: np.ndarray
     frame = random_color(rng, "dark") if rng.random() < 0.6 else random_color(rng, "any")
     yaw = float(np.arctan2(along[1], along[0]))
     fw = 0.03 if kind in ("picture", "poster") else 0.05
-    b.box((p[0] + normal[0] * 0.005, p[1] + normal[1] * 0.005, z0 + h / 2), (w + 2 * fw, 0.01, h + 2 * fw), frame, yaw)
+    b.box(
+        (p[0] + normal[0] * 0.005, p[1] + normal[1] * 0.005, z0 + h / 2),
+        (w + 2 * fw, 0.01, h + 2 * fw),
+        frame,
+        yaw,
+    )
     _panel(b, p, along, normal, w, h, z0, cells, depth=0.012)
     return b.build("clutter", obj_id, clutter=kind)
 
@@ -156,7 +164,12 @@ def _floor_object(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
             while yy < w / 2 - 0.05 and rng.random() < 0.97:
                 bw = rng.uniform(0.02, 0.06)
                 bh = rng.uniform(0.5, 0.9) * h / n_shelves
-                b.box(P(rng.uniform(-0.03, 0.02), yy + bw / 2, z + 0.02 + bh / 2), (d * 0.8, bw, bh), random_color(rng), yaw)
+                b.box(
+                    P(rng.uniform(-0.03, 0.02), yy + bw / 2, z + 0.02 + bh / 2),
+                    (d * 0.8, bw, bh),
+                    random_color(rng),
+                    yaw,
+                )
                 yy += bw + rng.uniform(0.0, 0.01)
     elif kind == "coat_rack":
         h = rng.uniform(1.6, 1.9)
@@ -165,7 +178,7 @@ def _floor_object(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
         for k in range(3):
             a = 2 * np.pi * k / 3
             b.cylinder(P(0, 0, 0.02), P(0.25 * np.cos(a), 0.25 * np.sin(a), 0.0), 0.015, metal)
-        for k in range(int(rng.integers(1, 4))):  # coats: a long body-sized fabric shape
+        for _ in range(int(rng.integers(1, 4))):  # coats: a long body-sized fabric shape
             a = rng.uniform(0, 2 * np.pi)
             top = P(0.12 * np.cos(a), 0.12 * np.sin(a), h - 0.1)
             length = rng.uniform(0.6, 1.1)
@@ -183,7 +196,13 @@ def _floor_object(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
         metal = color_of_any(rng, ("metal", "dark"))
         b.cylinder(P(0, 0, 0), P(0, 0, 0.03), 0.18, metal)
         b.cylinder(P(0, 0, 0), P(0, 0, h), 0.015, metal)
-        b.cylinder(P(0, 0, h - 0.3), P(0, 0, h), rng.uniform(0.15, 0.25), _hsv(rng.uniform(0, 0.15), 0.3, 0.9), res=12)
+        b.cylinder(
+            P(0, 0, h - 0.3),
+            P(0, 0, h),
+            rng.uniform(0.15, 0.25),
+            _hsv(rng.uniform(0, 0.15), 0.3, 0.9),
+            res=12,
+        )
     elif kind == "fan":
         h = rng.uniform(0.9, 1.4)
         col = color_of_any(rng, ("metal", "laminate", "dark"))
@@ -211,7 +230,12 @@ def _floor_object(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
         green = rng.uniform(0.22, 0.4)
         for _ in range(int(rng.integers(6, 14))):
             c = P(rng.normal(0, 0.12), rng.normal(0, 0.12), pot_h + rng.uniform(0.1, 1.4))
-            b.sphere(c, rng.uniform(0.08, 0.2), _hsv(green + rng.normal(0, 0.03), 0.7, rng.uniform(0.2, 0.6)), tex=(0.2, 0.2))
+            b.sphere(
+                c,
+                rng.uniform(0.08, 0.2),
+                _hsv(green + rng.normal(0, 0.03), 0.7, rng.uniform(0.2, 0.6)),
+                tex=(0.2, 0.2),
+            )
     return b.build("clutter", obj_id, clutter=kind)
 
 
@@ -246,7 +270,9 @@ def distractor_meshes(world: World, rng: np.random.Generator, density: float = 1
         for side in (1, -1):
             normal = side * np.array([-along[1], along[0]])
             p = a + along * t + normal * (w.thickness / 2)
-            if floor.contains(Point(*(p + normal * 0.3))) and not blocked_u.contains(Point(*(p + normal * 0.3))):
+            if floor.contains(Point(*(p + normal * 0.3))) and not blocked_u.contains(
+                Point(*(p + normal * 0.3))
+            ):
                 kind = WALL_DISTRACTORS[int(rng.integers(len(WALL_DISTRACTORS)))]
                 out.append(_wall_object(kind, p, along, normal, rng, f"distractor{k}"))
                 k += 1
@@ -267,7 +293,7 @@ def distractor_meshes(world: World, rng: np.random.Generator, density: float = 1
             continue
         placed.append(foot)
         # face away from the nearest wall
-        near = shapely.ops.nearest_points(walls_u, p)[0]
+        near = nearest_points(walls_u, p)[0]
         yaw = float(np.arctan2(p.y - near.y, p.x - near.x))
         kind = FLOOR_DISTRACTORS[int(rng.integers(len(FLOOR_DISTRACTORS)))]
         out.append(_floor_object(kind, p.x, p.y, yaw, rng, f"distractor{k}"))
@@ -351,11 +377,11 @@ def camera_effects(color: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         img *= (1.0 - rng.uniform(0.1, 0.5) * (xx * xx + yy * yy))[:, :, None].astype(np.float32)
     if rng.random() < 0.25:
         n = int(rng.integers(3, 12))
-        k = np.zeros((n, n), np.float32)
-        k[n // 2, :] = 1.0 / n
+        line = np.zeros((n, n), np.float32)
+        line[n // 2, :] = 1.0 / n
         rot = cv2.getRotationMatrix2D((n / 2 - 0.5, n / 2 - 0.5), float(rng.uniform(0, 180)), 1.0)
-        k = cv2.warpAffine(k, rot, (n, n))
-        img = cv2.filter2D(img, -1, k / max(float(k.sum()), 1e-6))
+        kernel = np.asarray(cv2.warpAffine(line, rot, (n, n)), np.float32)
+        img = np.asarray(cv2.filter2D(img, -1, kernel / max(float(kernel.sum()), 1e-6)), np.float32)
     out = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
     if rng.random() < 0.5:
         q = int(rng.integers(25, 85))

@@ -631,21 +631,51 @@ def _soft_chair(b: MeshBuilder, P, s: ChairStyle, yaw: float) -> None:
         b.cylinder(P(0, 0, sh - 0.05), P(0, 0, sh), r, s.seat_color, res=12)
         for k in range(4 if sh < 0.6 else 3):
             a = 2 * np.pi * k / (4 if sh < 0.6 else 3)
-            b.cylinder(P(0.7 * r * np.cos(a), 0.7 * r * np.sin(a), sh - 0.05), P(r * np.cos(a), r * np.sin(a), 0.0), 0.014, s.frame_color, res=6)
+            b.cylinder(
+                P(0.7 * r * np.cos(a), 0.7 * r * np.sin(a), sh - 0.05),
+                P(r * np.cos(a), r * np.sin(a), 0.0),
+                0.014,
+                s.frame_color,
+                res=6,
+            )
         if sh > 0.6:  # a foot ring on bar stools
             for k in range(4):
                 a0, a1 = 2 * np.pi * k / 4, 2 * np.pi * (k + 1) / 4
                 z = 0.3
-                b.cylinder(P(0.85 * r * np.cos(a0), 0.85 * r * np.sin(a0), z), P(0.85 * r * np.cos(a1), 0.85 * r * np.sin(a1), z), 0.01, s.frame_color, res=6)
+                b.cylinder(
+                    P(0.85 * r * np.cos(a0), 0.85 * r * np.sin(a0), z),
+                    P(0.85 * r * np.cos(a1), 0.85 * r * np.sin(a1), z),
+                    0.01,
+                    s.frame_color,
+                    res=6,
+                )
         return
     cushion = 0.16
     legs = max(0.05, sh - cushion)
     b.box(P(0, 0, legs + cushion / 2), (sd + 0.1, sw, cushion), s.seat_color, yaw, tex=(0.12, 0.15))
-    b.box(P(-sd / 2 - 0.05, 0, legs + cushion + s.back_height / 2 + 0.05), (0.16, sw, s.back_height + 0.25), s.back_color, yaw, tex=(0.12, 0.15))
+    b.box(
+        P(-sd / 2 - 0.05, 0, legs + cushion + s.back_height / 2 + 0.05),
+        (0.16, sw, s.back_height + 0.25),
+        s.back_color,
+        yaw,
+        tex=(0.12, 0.15),
+    )
     for side in (-1, 1):
-        b.box(P(0, side * (sw / 2 + 0.07), legs + 0.2), (sd + 0.1, 0.14, 0.4 if legs < 0.3 else 0.3), s.seat_color, yaw, tex=(0.12, 0.15))
+        b.box(
+            P(0, side * (sw / 2 + 0.07), legs + 0.2),
+            (sd + 0.1, 0.14, 0.4 if legs < 0.3 else 0.3),
+            s.seat_color,
+            yaw,
+            tex=(0.12, 0.15),
+        )
         for fx in (-1, 1):
-            b.cylinder(P(fx * sd / 2, side * sw / 2, 0.0), P(fx * sd / 2, side * sw / 2, legs), 0.02, s.frame_color, res=6)
+            b.cylinder(
+                P(fx * sd / 2, side * sw / 2, 0.0),
+                P(fx * sd / 2, side * sw / 2, legs),
+                0.02,
+                s.frame_color,
+                res=6,
+            )
 
 
 # ---------------------------------------------------------------------------------------- people
