@@ -413,8 +413,9 @@ def train_detector(
 
 
 def evaluate_detector(
-    images: Path,
-    labels: Path,
+    images: Path | None = None,
+    labels: Path | None = None,
+    rgbd: Path | None = None,
     detector: str | None = None,
     params: Path | None = None,
     threshold: float | None = None,
@@ -424,11 +425,15 @@ def evaluate_detector(
     """Score a detector on labelled photos (standard COCO labels): AP50, and precision and recall at
     the operating threshold, per class (person, chair), with the standard COCO tools (pycocotools;
     crowd boxes ignored). Needs hcviz[onnx] (pycocotools; onnxruntime for ONNX detectors).
+    With --rgbd: on real RGB-D frames, the phantom people per frame without people before and
+    after the 3D verification, and the chairs kept (hcviz.perception.rgbd_eval).
 
     Args:
         images: Folder of the images (the labels' file_name are relative to it).
         labels: COCO labels (JSON: images, annotations with bbox [x, y, w, h] and iscrowd, categories
             named person and chair).
+        rgbd: A frames file (JSON: frames with color, depth, depth_format, intrinsics, people, chairs;
+            see hcviz.perception.rgbd_eval) of RGB-D frames to verify the detections on in 3D.
         detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
         params: A parameter file (its perception.detector, detector_classes and detector_score_threshold).
         threshold: Operating threshold for precision and recall (default: perception.detector_score_threshold, 0.4).
@@ -446,9 +451,31 @@ def evaluate_detector(
         if problem:
             raise ParamsError(f"--threshold: {problem}")
     thr = p.detector_score_threshold if threshold is None else threshold
+    if (images is None) != (labels is None) or (images is None and rgbd is None):
+        raise HcvizError(
+            "evaluate-detector: give --images and --labels (COCO photos), or --rgbd FRAMES.json, or all three"
+        )
+    rgbd_result = None
+    if rgbd is not None:
+        from dataclasses import replace
+
+        from hcviz.perception.rgbd_eval import evaluate_rgbd_frames
+
+        pv = _params(params, detector)
+        rgbd_result = evaluate_rgbd_frames(
+            rgbd,
+            p.detector,
+            perception=replace(p, detector_score_threshold=thr),
+            verification=pv.verification,
+        )
+    if images is None or labels is None:
+        _print_rgbd(rgbd_result, json_)
+        return
     result = evaluate_detector_on_images(
         p.detector, images, labels, threshold=thr, class_map=p.detector_classes, threads=threads
     )
+    if rgbd_result is not None:
+        result["rgbd"] = rgbd_result
     if json_:
         print(dumps_json(result, indent=2))
         return
@@ -462,6 +489,31 @@ def evaluate_detector(
         print(
             f"  {cls:7s} AP50 {show['ap50']}  precision {show['precision']}  recall {show['recall']}  "
             f"({r['tp']} TP, {r['fp']} FP, {r['n_gt']} labelled)"
+        )
+    _print_rgbd(rgbd_result)
+
+
+def _print_rgbd(result: dict[str, Any] | None, json_: bool = False) -> None:
+    """The RGB-D part of ``evaluate-detector`` (JSON, or a few lines)."""
+    from hcviz.io_util import dumps_json
+
+    if result is None:
+        return
+    if json_:
+        print(dumps_json({"rgbd": result}, indent=2))
+        return
+    for name, f in result["frames"].items():
+        pr, ch = f["person"], f["chair"]
+        print(
+            f"  {name}: person boxes {pr['boxes']}, lifted {pr['lifted']}, kept {pr['accepted']}"
+            f" (true {f['people_true'] if f['people_true'] is not None else '?'}); chair boxes {ch['boxes']},"
+            f" lifted {ch['lifted']}, kept {ch['accepted']} (true {f['chairs_true'] if f['chairs_true'] is not None else '?'})"
+        )
+    p = result["phantom_people_per_empty_frame"]
+    if p is not None:
+        print(
+            f"  phantom people per frame without people ({result['empty_frames']} frames): "
+            f"{p['without_verification']:.2f} without 3D verification, {p['with_verification']:.2f} with it"
         )
 
 

@@ -45,10 +45,9 @@ def _verify(box, depth, intr, t, kind):
 def tum():
     if not (REALDATA / "TUM_depth.png").exists():
         pytest.skip(f"the dev set's real RGB-D frames are not here ({REALDATA}; a clone without ../shared)")
-    from PIL import Image
+    from hcviz.perception.rgbd_eval import load_depth
 
-    depth = np.asarray(Image.open(REALDATA / "TUM_depth.png")).astype(np.float64) / 5000.0
-    depth = np.where(depth > 0, depth, np.nan).astype(np.float32)
+    depth = load_depth(REALDATA / "TUM_depth.png", "scale:5000")
     intr = CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6)
     t, floor = floor_pose_from_depth(depth, intr)
     return depth, intr, t, floor
