@@ -139,8 +139,11 @@ def evaluate_rgbd_frames(
     *,
     perception: PerceptionParams | None = None,
     verification: VerificationParams | None = None,
+    detector: Any = None,
 ) -> dict[str, Any]:
-    """Per frame and in all: the person and chair boxes at the threshold, how many lift to 3D, how
+    """``detector``: an object to use instead of loading ``detector_spec`` (e.g. weights not shipped).
+
+    Per frame and in all: the person and chair boxes at the threshold, how many lift to 3D, how
     many the verification keeps (with reasons); phantom people per frame without people, before
     and after verification; chairs kept against the true count."""
     from PIL import Image
@@ -156,7 +159,8 @@ def evaluate_rgbd_frames(
         pp = replace(pp, detector=detector_spec)
     vp = verification or VerificationParams()
     frames = read_frames_file(frames_file)
-    detector = load_detector_for(pp)
+    if detector is None:
+        detector = load_detector_for(pp)
     out: dict[str, Any] = {"detector": detector_spec, "frames": {}}
     t_verify, n_verified = 0.0, 0
     for f in frames:
