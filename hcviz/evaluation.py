@@ -5,7 +5,6 @@ The truth file is read here only; perception never sees it.
 
 from __future__ import annotations
 
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -16,7 +15,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from shapely.geometry import Polygon
 
-from hcviz.errors import HcvizError
+from hcviz.analysis.truth_references import load_truth as load_truth
+from hcviz.analysis.truth_references import truth_path, truth_references
 from hcviz.params import Params
 
 if TYPE_CHECKING:
@@ -29,16 +29,6 @@ VISIBLE_FRACTION = 0.005
 fraction of one frame, and it stands within the perception's maximum range of the robot."""
 
 
-def load_truth(path: Path) -> dict[str, Any]:
-    """Read a *.truth.json file with a clear error."""
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError as exc:
-        raise HcvizError(f"{path}: no ground-truth file (give --truth)") from exc
-    except json.JSONDecodeError as exc:
-        raise HcvizError(f"{path}: not a JSON truth file ({exc})") from exc
-
-
 def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
     value = truth.get(key) or {}
     if isinstance(value, dict):
@@ -48,7 +38,8 @@ def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
 
 
 def truth_reference_polygons(truth: dict[str, Any]) -> list[Polygon]:
-    return [Polygon(r["polygon"]) for r in truth.get("reference_regions", [])]
+    """The polygons of the truth's reference regions (those the app offers too)."""
+    return [r.polygon for r in truth_references(truth)]
 
 
 def match_points(a: np.ndarray, b: np.ndarray, max_distance: float) -> list[tuple[int, int, float]]:
@@ -231,8 +222,7 @@ def evaluate_recording(
         ref_polys = [p for _, p in read_regions_geojson(reference, notes=notes)]
         for text in notes:
             print(f"hcviz: warning: {text}", file=sys.stderr)
-    truth_path = Path(truth) if truth is not None else recording.with_suffix(".truth.json")
-    truth_data = load_truth(truth_path)
+    truth_data = load_truth(Path(truth) if truth is not None else truth_path(recording))
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
     run = run_selection(

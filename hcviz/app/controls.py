@@ -181,6 +181,7 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
     ("initial", "Initial regions", False),
     ("regions", "Final regions", True),
     ("reference", "Reference regions", True),
+    ("truth", "Truth references", False),  # only where the recording has a truth file
     ("people", "People", False),
     ("rejected", "Rejected detections", False),
     ("heatmap", "Density heatmap", False),

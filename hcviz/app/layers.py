@@ -25,6 +25,17 @@ from shapely.geometry import Polygon
 from hcviz.app.controls import LAYERS
 from hcviz.app.references import RefRegion
 from hcviz.app.state import AppAnalysis, AppState
+from hcviz.app.view import (
+    DEFAULT_ASPECT,
+    DEFAULT_FOV_Y,
+    Bounds,
+    ceiling_height,
+    clip_cloud,
+    floor_bounds,
+    floor_camera,
+    union_bounds,
+    visible_width,
+)
 from hcviz.geometry import matrix_to_quat_xyzw, xyzw_to_wxyz
 
 log = logging.getLogger("hcviz.app")
@@ -36,6 +47,7 @@ C_TABLE = (40, 170, 60)
 C_CHAIR = (220, 40, 40)
 C_REGION = (0, 200, 220)
 C_REFERENCE = (255, 150, 0)
+C_TRUTH = (150, 60, 255)
 C_SELECTED = (255, 0, 200)
 C_DRAFT = (250, 220, 0)
 C_PEOPLE = (250, 120, 20)
@@ -53,6 +65,7 @@ Z = {
     "regions": 0.02,
     "initial": 0.035,
     "reference": 0.05,
+    "truth": 0.06,
     "draft": 0.07,
     "clusters": 0.045,
     "chairs": 0.04,
@@ -206,6 +219,13 @@ class Layers:
         self.roots: dict[str, Any] = {}
         self._lock = threading.RLock()
         self._sweep_nodes: OrderedDict[int, tuple[Any, Any]] = OrderedDict()
+        self._sweep_clouds: dict[int, tuple[np.ndarray, np.ndarray, float, float | None]] = {}
+        """Per uploaded sweep: its whole fused cloud (points, colours), the clip height it was
+        uploaded with and its measured ceiling; a clip change re-uploads from here (no re-read,
+        no perception)."""
+        self._bounds_from_map = False
+        self._all_clip: float | None = None
+        """The clip height the all-sweeps cloud was last drawn with."""
         self._waypoints: dict[str, np.ndarray] = {}
         self._all_points: list[tuple[np.ndarray, np.ndarray]] = []
         self._loader_q: queue.Queue[int | None] = queue.Queue()
@@ -230,11 +250,14 @@ class Layers:
         self._gizmo_target: tuple[str, int] | None = None
 
         self.scene.set_up_direction("+z")
-        for name, _label, default in LAYERS:
-            self.roots[name] = self.scene.add_frame(
-                f"{ROOT}/{name}", show_axes=False, visible=state.layers.get(name, default)
-            )
+        for name, _label, _default in LAYERS:
+            if name in state.layers:  # e.g. no truth layer without a truth file
+                self.roots[name] = self.scene.add_frame(
+                    f"{ROOT}/{name}", show_axes=False, visible=state.layers[name]
+                )
         self.draw_map()
+        self.draw_truth()
+        state.on("clip", lambda _h: self.apply_clip())
         state.on("layers", self._on_layer)
         state.on("reference", lambda regions: self.draw_reference(regions))
         state.on("selection", lambda _rid: self.draw_reference())
@@ -339,10 +362,12 @@ class Layers:
         if len(known):
             (r0, c0), (r1, c1) = known.min(axis=0), known.max(axis=0)
             ox, oy = occ.origin_xy
+            self._bounds_from_map = True
             self.set_bounds((ox + c0 * res, oy + r0 * res, ox + (c1 + 1) * res, oy + (r1 + 1) * res))
 
     def set_bounds(self, bounds: tuple[float, float, float, float]) -> None:
-        """The office's floor extent: sets the initial camera (looking down at it)."""
+        """The office's floor extent: sets the initial camera (looking down at it); the first
+        extent known also frames every page already open."""
         first = self.bounds is None
         self.bounds = bounds
         pos, look = self.camera_pose()
@@ -354,21 +379,36 @@ class Layers:
             for client in self.server.get_clients().values():
                 self.reset_camera(client)
 
-    def camera_pose(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        x0, y0, x1, y1 = self.bounds or (-5.0, -5.0, 5.0, 5.0)
-        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-        ext = max(x1 - x0, (y1 - y0) * 1.3, 4.0)
-        # Looking down at the office from the south, a little to the right of it: the GUI panel
-        # covers the right of the page, so the office sits left of centre.
-        look = (cx + 0.12 * ext, cy + 0.05 * ext, 0.0)
-        return (look[0], cy - 0.38 * ext, 0.8 * ext), look
+    def grow_bounds(self, bounds: Bounds | None) -> None:
+        """Add an observed extent (a cloud's floor, the waypoints) where the map gives none."""
+        if bounds is None or self._bounds_from_map:
+            return
+        self.set_bounds(union_bounds(self.bounds, bounds))
+
+    def camera_pose(
+        self, fov_y: float | None = None, aspect: float | None = None, width_share: float | None = None
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Looking down from the south at the whole floor (:func:`hcviz.app.view.floor_camera`),
+        which sits left of the GUI panel; a page's own field of view and aspect when given."""
+        return floor_camera(
+            self.bounds or (-5.0, -5.0, 5.0, 5.0),
+            fov_y or DEFAULT_FOV_Y,
+            aspect or DEFAULT_ASPECT,
+            width_share or visible_width(None),
+        )
 
     def reset_camera(self, client: Any) -> None:
-        pos, look = self.camera_pose()
+        """Frame the floor in one page's camera (its own field of view and size)."""
+        cam = client.camera
+        try:
+            fov, aspect, width = float(cam.fov), float(cam.aspect), int(cam.image_width)
+        except (AssertionError, ZeroDivisionError, TypeError, ValueError):  # no camera state yet
+            fov, aspect, width = 0.0, 0.0, 0
+        pos, look = self.camera_pose(fov or None, aspect or None, visible_width(width))
         with client.atomic():
-            client.camera.up_direction = (0.0, 0.0, 1.0)
-            client.camera.position = pos
-            client.camera.look_at = look
+            cam.up_direction = (0.0, 0.0, 1.0)
+            cam.position = pos
+            cam.look_at = look
 
     # -- analysis layers ------------------------------------------------------------------------
 
@@ -590,6 +630,25 @@ class Layers:
                     c = r.polygon().representative_point()
                     self.scene.add_label(f"{labels_root}/{r.id}", r.label, position=(c.x, c.y, 0.3))
 
+    def draw_truth(self) -> None:
+        """The truth file's reference regions (purple outlines, faint fill, labels): what the
+        simulator's annotator drew; only for a recording with a truth file."""
+        refs = self.state.truth_references
+        if "truth" not in self.roots or not refs:
+            return
+        polys = [r.polygon for r in refs]
+        with self.server.atomic():
+            self._mesh("truth", "fill", polys, Z["truth"], C_TRUTH, 0.15)
+            self._lines("truth", "outline", polygon_segments(polys, Z["truth"] + 0.005), C_TRUTH, 0.04)
+            for i, r in enumerate(refs):
+                c = r.polygon.representative_point()
+                self.scene.add_label(
+                    self._node("truth", f"labels/t{i}"),
+                    r.label,
+                    position=(c.x, c.y, 0.2),
+                    font_screen_scale=0.7,
+                )
+
     def draw_draft(self, pts: list[tuple[float, float]]) -> None:
         """The polygon being drawn: its points and open outline (yellow)."""
         ring = np.asarray(pts, float).reshape(-1, 2)
@@ -651,8 +710,13 @@ class Layers:
     # -- sweeps: clouds, frusta, waypoints -------------------------------------------------------
 
     def show_sweep(self, sweep_id: int) -> None:
-        """Show the cloud and frusta of one sweep (uploaded once, then toggled)."""
+        """Show the cloud and frusta of one sweep (uploaded once, then toggled; a cloud uploaded
+        under another clip height is uploaded again from the points kept here)."""
         with self._lock:
+            if sweep_id in self._sweep_nodes:
+                self.state.note_ceiling(self._sweep_clouds[sweep_id][3])  # the default clip follows
+                if self._sweep_clouds[sweep_id][2] != self.state.clip_height:
+                    self._upload_cloud(sweep_id)
             for sid, (cloud, frusta) in self._sweep_nodes.items():
                 on = sid == sweep_id
                 cloud.visible = on
@@ -661,6 +725,37 @@ class Layers:
                 self._sweep_nodes.move_to_end(sweep_id)
                 return
         self._loader_q.put(int(sweep_id))
+
+    def _upload_cloud(self, sid: int) -> Any:
+        """(Re-)upload one sweep's cloud, clipped at the state's height; returns its handle."""
+        pts, cols, _, ceiling = self._sweep_clouds[sid]
+        height = self.state.clip_height
+        shown, shown_cols = clip_cloud(pts, cols, height)
+        cloud = self.scene.add_point_cloud(
+            self._node("cloud", f"s{sid}"),
+            shown,
+            shown_cols,
+            point_size=0.025,
+            precision="float16",
+            point_shape="square",
+            visible=sid == self.state.current_sweep,
+        )
+        self._sweep_clouds[sid] = (pts, cols, height, ceiling)
+        if sid in self._sweep_nodes:
+            self._sweep_nodes[sid] = (cloud, self._sweep_nodes[sid][1])
+        return cloud
+
+    def apply_clip(self) -> None:
+        """The clip height changed: re-upload the current sweep's cloud and the all-sweeps cloud
+        (the other kept sweeps follow when they are shown). Nothing is read or recomputed."""
+        height = self.state.clip_height
+        with self._lock, self.server.atomic():
+            sid = self.state.current_sweep
+            if sid is not None and sid in self._sweep_nodes and self._sweep_clouds[sid][2] != height:
+                self._upload_cloud(sid)
+            if self._all_clip != height:
+                self.draw_all_cloud()
+        self.server.flush()
 
     def _load_loop(self) -> None:
         while not self._stop.is_set():
@@ -692,16 +787,13 @@ class Layers:
 
         sweep = self.state.source.read_sweep(sid)
         pts, cols = fused_cloud(sweep, self._stride(sweep))
+        ceiling = ceiling_height(pts)
+        if sid == self.state.current_sweep:
+            self.state.note_ceiling(ceiling)  # the default clip follows it
+        self.grow_bounds(floor_bounds(pts))
         with self._lock, self.server.atomic():
-            cloud = self.scene.add_point_cloud(
-                self._node("cloud", f"s{sid}"),
-                pts,
-                cols,
-                point_size=0.025,
-                precision="float16",
-                point_shape="square",
-                visible=sid == self.state.current_sweep,
-            )
+            self._sweep_clouds[sid] = (pts, cols, self.state.clip_height, ceiling)
+            cloud = self._upload_cloud(sid)
             frusta = self.scene.add_frame(
                 self._node("frusta", f"s{sid}"), show_axes=False, visible=sid == self.state.current_sweep
             )
@@ -726,6 +818,7 @@ class Layers:
             self._sweep_nodes[sid] = (cloud, frusta)
             while len(self._sweep_nodes) > self.keep_sweeps:
                 old, (c, fr_root) = self._sweep_nodes.popitem(last=False)
+                self._sweep_clouds.pop(old, None)
                 c.remove()
                 fr_root.remove()
         self.show_sweep(self.state.current_sweep if self.state.current_sweep is not None else sid)
@@ -761,18 +854,20 @@ class Layers:
                 self._note_waypoint(sweep, pts, cols)
             except Exception as exc:
                 log.warning("waypoint %s: %s", info.waypoint, exc)
-        if self.bounds is None and self._waypoints:
+        if self._waypoints:
             pts = np.array(list(self._waypoints.values()))
             lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
-            self.set_bounds((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+            self.grow_bounds((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
 
     def draw_all_cloud(self) -> None:
-        """The fused cloud of all waypoints' sweeps, voxel-downsampled (6 cm)."""
+        """The fused cloud of all waypoints' sweeps, voxel-downsampled (6 cm), clipped as the
+        current sweep's."""
         if not self._all_points:
             return
         pts = np.concatenate([p for p, _ in self._all_points])
         cols = np.concatenate([c for _, c in self._all_points])
-        pts, cols = voxel_downsample_colored(pts, cols, 0.06)
+        self._all_clip = self.state.clip_height
+        pts, cols = clip_cloud(*voxel_downsample_colored(pts, cols, 0.06), self._all_clip)
         self.scene.add_point_cloud(
             self._node("cloud_all", "points"),
             pts.astype(np.float32),

@@ -22,6 +22,7 @@ from hcviz.app.controls import LAYERS, PARAM_SPECS, get_param
 from hcviz.app.paramfiles import MAX_PARAMS_BYTES
 from hcviz.app.security import UploadRefused, check_upload, limit_uploads
 from hcviz.app.state import DAY, AppAnalysis, AppState, Progress
+from hcviz.app.view import CLIP_MAX, CLIP_MIN, CLIP_STEP
 from hcviz.errors import HcvizError, ParamsError
 from hcviz.io_util import dumps_json
 
@@ -31,6 +32,8 @@ MODES = ("navigate", "draw", "select")
 MAX_GEOJSON_BYTES = 5_000_000
 """An imported reference GeoJSON larger than this is refused (thousands of regions fit in 1 MB)."""
 NO_REGION = "(none)"
+SCORE_TRUTH = "Score against truth references"
+SCORE_MINE = "Score against my reference regions"
 
 
 MAX_TEXT = 200
@@ -90,6 +93,14 @@ class Panels:
             self.md_expanded = gui.add_markdown("expanded regions: 0")
             self.md_counts = gui.add_markdown("")
             self.md_score = gui.add_markdown("")
+            self.score_truth: Any = None
+            """Switches scoring to the truth's reference regions and back (only with a truth file)."""
+            if state.truth_references:
+                self.score_truth = gui.add_button(
+                    SCORE_TRUTH,
+                    hint="The simulator's reference regions (truth file beside the recording); "
+                    "your own reference regions stay as they are",
+                )
             self.md_peaks = gui.add_markdown("")
 
         # -- recording ----------------------------------------------------------------------------
@@ -134,7 +145,20 @@ class Panels:
         self.layer_boxes: dict[str, Any] = {}
         with gui.add_folder("Layers", order=3):
             for lname, label, _default in LAYERS:
-                self.layer_boxes[lname] = gui.add_checkbox(label, initial_value=state.layers[lname])
+                if lname in state.layers:  # e.g. no truth layer without a truth file
+                    self.layer_boxes[lname] = gui.add_checkbox(label, initial_value=state.layers[lname])
+            self.clip = gui.add_slider(
+                "Clip clouds above (m)",
+                min=CLIP_MIN,
+                max=CLIP_MAX,
+                step=CLIP_STEP,
+                initial_value=state.clip_height,
+                hint="Clouds are drawn without their points above this height (default: just under the ceiling)",
+            )
+            self.clip_ceiling = gui.add_button(
+                "Clip under the ceiling", hint="Follow the measured ceiling again"
+            )
+            self.md_clip = gui.add_markdown("")
             self.reset_view = gui.add_button("Reset camera")
 
         # -- parameters ---------------------------------------------------------------------------
@@ -220,6 +244,9 @@ class Panels:
         state.on("draft", self.show_draft)
         state.on("layers", self._layer_changed)
         state.on("play", lambda playing: setattr(self.play, "label", "Pause" if playing else "Play"))
+        state.on("clip", lambda _h: self.show_clip())
+        state.on("scoring", lambda _w: self.show_scoring())
+        self.show_clip()
         self.show_window()
         self.show_sweep()
         self.show_progress(state.progress)
@@ -300,6 +327,17 @@ class Panels:
                         st.set_layer(lname, bool(box.value))
 
             make()
+
+        @self.clip.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                with self._page_value("Clip clouds above (m)", self.show_clip):
+                    st.set_clip_height(page_number("Clip clouds above (m)", self.clip.value))
+
+        self.clip_ceiling.on_click(lambda _e: st.clip_under_ceiling())
+
+        if self.score_truth is not None:
+            self.score_truth.on_click(lambda _e: self.toggle_scoring())
 
         @self.reset_view.on_click
         def _(e: Any) -> None:
@@ -527,10 +565,16 @@ class Panels:
                 f"| recompute | {a.seconds * 1000:.0f} ms |"
             )
             r = s["regions"]
+            against = "truth references" if self.state.score_set == "truth" else "your reference regions"
             if "reference" in r:
                 self.md_score.content = (
+                    f"scored against: {against}  \n"
                     f"reference covered: {r['reference_covered']} / {r['reference']}  \n"
                     f"extra regions: {r['extra']}  \nmean IoU: {r['mean_iou']:.2f}"
+                )
+            elif self.state.truth_references:
+                self.md_score.content = (
+                    "reference covered: – (draw or import reference regions, or score against the truth's)"
                 )
             else:
                 self.md_score.content = "reference covered: – (draw or import reference regions)"
@@ -611,6 +655,30 @@ class Panels:
         ) + ("\n\n" + "\n".join(lines) if lines else "")
         if self.move_vertex.value:
             self._update_gizmo()
+
+    def show_clip(self) -> None:
+        st = self.state
+        with self._syncing():
+            self.clip.value = st.clip_height
+        seen = f"ceiling measured at {st.ceiling:.2f} m" if st.ceiling is not None else "no ceiling seen"
+        how = (
+            "just under the ceiling"
+            if st.clip_auto and st.ceiling is not None
+            else ("default height" if st.clip_auto else "set by hand")
+        )
+        self.md_clip.content = f"clouds clipped at {st.clip_height:.2f} m ({how}; {seen})"
+
+    def toggle_scoring(self) -> None:
+        """The score button: against the truth's reference regions (and show them), or back."""
+        if self.state.score_set == "truth":
+            self.state.set_score_set("mine")
+        else:
+            self.state.set_score_set("truth")
+            self.state.set_layer("truth", True)  # show what the regions are scored against
+
+    def show_scoring(self) -> None:
+        if self.score_truth is not None:
+            self.score_truth.label = SCORE_MINE if self.state.score_set == "truth" else SCORE_TRUTH
 
     def show_draft(self, pts: list[tuple[float, float]]) -> None:
         self.md_draft.content = f"drawing: {len(pts)} point(s)" if pts else ""

@@ -35,6 +35,7 @@ from shapely.geometry import Point
 
 from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.analysis.geojson import loads_geojson, one_line, reasoning_to_geojson, references_to_geojson
+from hcviz.analysis.truth_references import TruthReference, read_truth_references
 
 # The controls and the data sources live in hcviz.app.controls and hcviz.app.sources; the names
 # below stay importable from here ("X as X" re-exports them) for tests and scripts.
@@ -53,6 +54,7 @@ from hcviz.app.references import (  # re-exported: tests import them from here
 )
 from hcviz.app.sources import DataSource as DataSource
 from hcviz.app.sources import RecordingSource as RecordingSource
+from hcviz.app.view import CLIP_MAX, CLIP_MIN, DEFAULT_CLIP_HEIGHT, clip_for_ceiling
 from hcviz.errors import GeoJSONError, HcvizError
 from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.memory.store import Store
@@ -137,7 +139,12 @@ class AppState:
         "layers",
         "message",
         "play",
+        "clip",
+        "scoring",
     )
+    SCORE_SETS = ("mine", "truth")
+    """What the regions are scored against: the user's reference regions (the reference book) or
+    the truth file's reference regions (a simulated recording)."""
 
     def __init__(
         self,
@@ -167,7 +174,25 @@ class AppState:
         self.window: tuple[float, float] = (self.t_start, self.t_end)
         self.preset = "everything"
         self.current_sweep: int | None = int(self.index[0].sweep_id) if self.index else None
-        self.layers = {name: default for name, _, default in LAYERS}
+        self.truth_references: list[TruthReference] = []
+        """The reference regions of the truth file beside the recording (none for a real one)."""
+        truth_problem = None
+        if source.recording is not None:
+            try:
+                self.truth_references = read_truth_references(source.recording) or []
+            except HcvizError as exc:
+                truth_problem = f"{exc}; no truth references"
+        self.score_set = "mine"
+        """One of :attr:`SCORE_SETS`."""
+        self.clip_height = DEFAULT_CLIP_HEIGHT
+        """Clouds are drawn without their points above this (m); a view setting (hcviz.app.view)."""
+        self.clip_auto = True
+        """The clip follows the measured ceiling until the user sets it."""
+        self.ceiling: float | None = None
+        """The ceiling height measured in the current sweep's cloud (the last one seen), or None."""
+        self.layers = {
+            name: default for name, _, default in LAYERS if name != "truth" or self.truth_references
+        }
         self.processed: set[int] = set()
         self.progress = Progress(total=len(self.index))
         if reference_file is None and source.recording is not None:
@@ -177,6 +202,8 @@ class AppState:
         self.draft_label = ""
         self.selected: str | None = None
         self.messages: list[tuple[str, str]] = [("warning", p) for p in self.book.problems]
+        if truth_problem:
+            self.messages.append(("warning", truth_problem))
         self.analysis: AppAnalysis | None = None
         self.playing = False
         self.play_step_days = max(self.days() / 30.0, 1.0 / 24.0)
@@ -664,6 +691,64 @@ class AppState:
             self._emit("selection", None)
         self.request_recompute()
 
+    # -- scoring against the user's or the truth's reference regions ---------------------------
+
+    def reference_polygons(self) -> list[Any]:
+        """The polygons the regions are scored against (see :attr:`score_set`)."""
+        if self.score_set == "truth":
+            return [r.polygon for r in self.truth_references]
+        return self.book.polygons()
+
+    def set_score_set(self, which: str) -> None:
+        """Score against the user's reference regions (``mine``) or the truth's (``truth``); the
+        user's regions are kept as they are either way (nothing is copied into the book)."""
+        if which not in self.SCORE_SETS:
+            raise ValueError(f"score against: one of {', '.join(self.SCORE_SETS)} (got {which!r})")
+        if which == "truth" and not self.truth_references:
+            raise HcvizError("this recording has no truth file with reference regions beside it")
+        with self._lock:
+            if which == self.score_set:
+                return
+            self.score_set = which
+        self._emit("scoring", which)
+        self.request_recompute()
+
+    # -- clipping clouds (a view setting: nothing is recomputed) -------------------------------
+
+    def set_clip_height(self, height: float) -> None:
+        """Draw clouds without their points above ``height`` (m); the clip no longer follows the
+        ceiling. Out of the slider's range or not finite: HcvizError, nothing changes."""
+        h = float(height)
+        if not (CLIP_MIN <= h <= CLIP_MAX):
+            raise HcvizError(f"Clip clouds above (m): must be in [{CLIP_MIN:g}, {CLIP_MAX:g}] (got {height})")
+        self._put_clip(h, auto=False)
+
+    def clip_under_ceiling(self) -> None:
+        """Let the clip follow the measured ceiling again (just under it, or the default height)."""
+        self._put_clip(None, auto=True)
+
+    def note_ceiling(self, ceiling: float | None) -> None:
+        """The scene measured the current sweep's ceiling (None: none in view; the last one stays)."""
+        with self._lock:
+            if ceiling is not None:
+                self.ceiling = float(ceiling)
+        self._put_clip(None, auto=None)
+
+    def _put_clip(self, height: float | None, *, auto: bool | None) -> None:
+        """Set the clip (``None``: the ceiling's default, when it follows the ceiling) and whether
+        it follows the ceiling (``None``: as it was); emits ``clip`` when either changed."""
+        with self._lock:
+            before = (self.clip_height, self.clip_auto)
+            if auto is not None:
+                self.clip_auto = auto
+            if height is None and self.clip_auto:
+                height = clip_for_ceiling(self.ceiling)
+            if height is not None:
+                self.clip_height = height
+            if (self.clip_height, self.clip_auto) == before:
+                return
+        self._emit("clip", self.clip_height)
+
     # -- recompute ------------------------------------------------------------------------------
 
     def request_recompute(self) -> None:
@@ -734,7 +819,7 @@ class AppState:
             params = self.params
             ids = self.selected_sweep_ids()
             store_version = self._store_version
-            reference = self.book.polygons()
+            reference = self.reference_polygons()
         analysis = self.analyser.analyse(
             params, ids, reference or None, store=self._worker_store(), store_version=store_version
         )

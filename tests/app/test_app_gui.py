@@ -81,7 +81,8 @@ def test_state_changes_show_in_the_handles(app: AppHandle) -> None:
 
 
 def test_layer_checkboxes_toggle_scene_roots(app: AppHandle) -> None:
-    for name, _label, _default in LAYERS:
+    assert set(app.panels.layer_boxes) == set(app.state.layers) == {n for n, _l, _d in LAYERS} - {"truth"}
+    for name in app.state.layers:
         box = app.panels.layer_boxes[name]
         box.value = not box.value
         assert app.layers.roots[name].visible == box.value == app.state.layers[name]

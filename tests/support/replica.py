@@ -6,10 +6,17 @@ from pathlib import Path
 
 
 def simulate_small_replica(
-    out: Path, *, sweeps: int, width: int = 320, height: int = 240, workers: int | None = None
+    out: Path,
+    *,
+    sweeps: int,
+    width: int = 320,
+    height: int = 240,
+    workers: int | None = None,
+    pattern: str = "medium",
 ) -> Path:
-    """``hcviz simulate --world replica --days 1 --pattern medium`` at a small size; returns ``out``
-    (with ``out.truth.json`` beside it)."""
+    """``hcviz simulate --world replica --days 1 --pattern medium`` (or ``pattern``: ``complete``
+    also looks up, at the ceiling) at a small size; returns ``out`` (with ``out.truth.json``
+    beside it)."""
     from hcviz.cli import main
 
     args = [
@@ -21,7 +28,7 @@ def simulate_small_replica(
         "--out",
         str(out),
         "--pattern",
-        "medium",
+        pattern,
         "--width",
         str(width),
         "--height",
