@@ -631,23 +631,13 @@ class Layers:
                     self.scene.add_label(f"{labels_root}/{r.id}", r.label, position=(c.x, c.y, 0.3))
 
     def draw_truth(self) -> None:
-        """The truth file's reference regions (purple outlines, faint fill, labels): what the
-        simulator's annotator drew; only for a recording with a truth file."""
+        """The truth file's reference regions (purple outlines, over the cyan final regions they
+        score): what the simulator's annotator drew; only for a recording with a truth file."""
         refs = self.state.truth_references
         if "truth" not in self.roots or not refs:
             return
-        polys = [r.polygon for r in refs]
-        with self.server.atomic():
-            self._mesh("truth", "fill", polys, Z["truth"], C_TRUTH, 0.15)
-            self._lines("truth", "outline", polygon_segments(polys, Z["truth"] + 0.005), C_TRUTH, 0.04)
-            for i, r in enumerate(refs):
-                c = r.polygon.representative_point()
-                self.scene.add_label(
-                    self._node("truth", f"labels/t{i}"),
-                    r.label,
-                    position=(c.x, c.y, 0.2),
-                    font_screen_scale=0.7,
-                )
+        segs = polygon_segments([r.polygon for r in refs], Z["truth"])
+        self._lines("truth", "outline", segs, C_TRUTH, 0.035)
 
     def draw_draft(self, pts: list[tuple[float, float]]) -> None:
         """The polygon being drawn: its points and open outline (yellow)."""

@@ -194,6 +194,47 @@ def test_a_second_browser_shares_the_state_with_its_own_camera(app: AppHandle, p
         other.context.close()
 
 
+def test_a_new_page_frames_the_floor_and_scores_against_truth(app: AppHandle, page, browser) -> None:
+    import viser.transforms as vtf
+
+    # A page that connects gets a camera (as the browser reports it) looking down at all the floor.
+    before = set(app.server.get_clients())
+    other = open_page(browser, app.url, width=1100, height=800, timeout_s=120)
+    try:
+        _wait(lambda: set(app.server.get_clients()) - before)
+        (cid,) = set(app.server.get_clients()) - before
+        time.sleep(1.0)  # the browser applies the camera and reports it back
+        cam = app.server.get_clients()[cid].camera
+        x0, y0, x1, y1 = app.layers.bounds
+        corners = np.array([[x, y, 0.0] for x in (x0, x1) for y in (y0, y1)])
+        rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
+        local = (corners - np.asarray(cam.position)) @ rot  # x right, y down, z forward
+        assert (local[:, 2] > 0).all(), "the floor is in front of the camera"
+        ty = np.tan(cam.fov / 2)
+        u, v = local[:, 0] / local[:, 2] / (ty * cam.aspect), local[:, 1] / local[:, 2] / ty
+        assert np.abs(v).max() < 1 and u.min() > -1 and u.max() < 1, "all of the floor in view"
+    finally:
+        other.context.close()
+    # One click scores against the truth's reference regions; the metrics show it.
+    page.get_by_role("button", name="Reset to paper defaults").click()  # earlier tests moved sliders
+    _wait(lambda: app.state.params == Params())
+    n_truth = len(app.state.truth_references)
+    assert n_truth > 0
+    page.get_by_role("button", name="Score against truth references").click()
+    _wait(lambda: app.state.score_set == "truth")
+    assert app.state.wait_idle(30)
+    r = app.state.analysis.summary["regions"]
+    assert r["reference"] == n_truth and r["reference_covered"] > 0
+    for text in (
+        "scored against: truth references",
+        f"reference covered: {r['reference_covered']} / {n_truth}",
+        f"mean IoU: {r['mean_iou']:.2f}",
+    ):
+        page.get_by_text(text, exact=False).first.wait_for(timeout=20_000)
+    page.get_by_role("button", name="Score against my reference regions").wait_for(timeout=20_000)
+    # (left on: the README screenshot shows the score against the truth)
+
+
 def test_screenshot_for_the_readme(app: AppHandle, page) -> None:
     page.get_by_role("button", name="Reset to paper defaults").click()
     _wait(lambda: app.state.params == Params())
