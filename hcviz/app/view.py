@@ -76,9 +76,9 @@ def ceiling_height(points: np.ndarray) -> float | None:
 
 def clip_for_ceiling(ceiling: float | None) -> float:
     """The default clip height for a measured ceiling (None: :data:`DEFAULT_CLIP_HEIGHT`), on the
-    slider's step and within its range."""
+    slider's step (the nearest) and within its range."""
     h = DEFAULT_CLIP_HEIGHT if ceiling is None else ceiling - CLIP_BELOW_CEILING
-    h = round(math.floor(h / CLIP_STEP + 1e-6) * CLIP_STEP, 4)
+    h = round(round(h / CLIP_STEP) * CLIP_STEP, 4)
     return float(min(max(h, CLIP_MIN), CLIP_MAX))
 
 
