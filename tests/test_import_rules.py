@@ -218,6 +218,7 @@ STAGES = (
     "reasoning",
     "analysis",
     "export",
+    "live",
     "pipeline",
     "evaluation",
     "experiment",
@@ -235,6 +236,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "reasoning": frozenset(),  # reads observation batches, not the store, perception or recordings
     "analysis": frozenset({"memory", "perception", "reasoning"}),
     "export": frozenset({"recording", "memory", "reasoning", "analysis"}),
+    "live": frozenset({"recording"}),  # streams in and out of recordings; no perception, no viser
     "pipeline": frozenset(_RUNTIME),
     "evaluation": frozenset({*_RUNTIME, "pipeline"}),
     "experiment": frozenset({*_RUNTIME, "pipeline", "evaluation", "sim"}),

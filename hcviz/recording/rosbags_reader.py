@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import bisect
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,8 +134,8 @@ def reproject_depth(
 
 
 @dataclass
-class _Choice:
-    """The topics and frames chosen for one recording."""
+class TopicChoice:
+    """The topics chosen for one recording or stream, by role (:func:`choose_topics`)."""
 
     colour: str
     depth: str
@@ -147,6 +147,19 @@ class _Choice:
     sweep: str | None = None
     joints: str | None = None
     waypoint: str | None = None
+
+    def roles(self) -> dict[str, list[str]]:
+        """Role (``colour``, ``depth``, ``info``, ``depth_info``, ``tf``, ``tf_static``, ``map``,
+        ``sweep``, ``joints``, ``waypoint``) → its topics; roles without a topic left out."""
+        out: dict[str, list[str]] = {}
+        for role in ("colour", "depth", "info", "depth_info", "map", "sweep", "joints", "waypoint"):
+            topic = getattr(self, role)
+            if topic:
+                out[role] = [topic]
+        for role in ("tf", "tf_static"):
+            if getattr(self, role):
+                out[role] = list(getattr(self, role))
+        return out
 
 
 def _colour_score(topic: str, msgtype: str) -> int:
@@ -215,6 +228,97 @@ def _info_for(image_topic: str, infos: list[str]) -> str | None:
         return n
 
     return max(infos, key=lambda i: (common(i, image_topic), -len(i)))
+
+
+def choose_topics(
+    topics: Mapping[str, str],
+    counts: Mapping[str, int] | None = None,
+    override: Mapping[str, str] | None = None,
+    *,
+    where: str = "recording",
+) -> TopicChoice:
+    """The topics that play each role, chosen from ``topics`` (topic → message type,
+    ``pkg/msg/Name``) by type and name as for a bag: colour and depth images, their camera infos,
+    tf and tf_static, map, sweep markers, pan-tilt joints, waypoint. ``counts``: messages per topic
+    (a topic with 0 is passed over; unknown counts as present). ``override``: ``{role: topic}``
+    (``--topics``). ``where`` names the source in the one-line RecordingError raised when a
+    required role is missing (colour, depth, camera_info, transforms)."""
+    override = dict(override or {})
+    counts = dict(counts or {})
+    by_type: dict[str, list[str]] = {}
+    for t, typ in topics.items():
+        by_type.setdefault(typ, []).append(t)
+    images_ = [
+        (t, typ) for typ in (_IMAGE, _COMPRESSED) for t in by_type.get(typ, []) if counts.get(t, 1) > 0
+    ]
+    found = ", ".join(f"{t} [{typ}]" for t, typ in sorted(topics.items())) or "none"
+
+    def pick(role: str, score: Any) -> str:
+        if role in override:
+            t = override[role]
+            if topics.get(t) not in (_IMAGE, _COMPRESSED):
+                raise RecordingError(
+                    f"{where}: --topics {role}={t}: no sensor_msgs Image/CompressedImage "
+                    f"topic of that name; topics found: {found}"
+                )
+            return t
+        ranked = sorted(((score(t, typ), counts.get(t, 0), t) for t, typ in images_), reverse=True)
+        ranked = [r for r in ranked if r[0] >= 0]
+        if not ranked:
+            raise RecordingError(
+                f"{where}: no {role} image topic (sensor_msgs Image/CompressedImage"
+                f"{' with depth in its name' if role == 'depth' else ''}); topics found: {found}"
+            )
+        return ranked[0][2]
+
+    colour = pick("colour", _colour_score)
+    depth = pick("depth", _depth_score)
+    infos = [t for t in by_type.get(_INFO, []) if counts.get(t, 1) > 0]
+
+    def info_pick(role: str, image: str) -> str | None:
+        if role in override:
+            t = override[role]
+            if topics.get(t) != _INFO:
+                raise RecordingError(
+                    f"{where}: --topics {role}={t}: no sensor_msgs/CameraInfo topic of "
+                    f"that name; topics found: {found}"
+                )
+            return t
+        return _info_for(image, infos)
+
+    info = info_pick("info", colour)
+    if info is None:
+        raise RecordingError(
+            f"{where}: no camera_info topic (sensor_msgs/CameraInfo) for {colour}; topics found: {found}"
+        )
+    dinfo = info_pick("depth_info", depth)
+    ch = TopicChoice(colour, depth, info, dinfo)
+    tfs = by_type.get(_TF, [])
+    ch.tf = [override["tf"]] if "tf" in override else [t for t in tfs if "static" not in t]
+    ch.tf_static = [override["tf_static"]] if "tf_static" in override else [t for t in tfs if "static" in t]
+    if not ch.tf and not ch.tf_static:
+        raise RecordingError(
+            f"{where}: no transforms (tf2_msgs/TFMessage on /tf or /tf_static); topics found: {found}"
+        )
+
+    def opt(role: str, typ: str, prefer: tuple[str, ...]) -> str | None:
+        if role in override:
+            t = override[role]
+            if topics.get(t) != typ:
+                raise RecordingError(f"{where}: --topics {role}={t}: no {typ} topic of that name")
+            return t
+        cands = by_type.get(typ, [])
+        for p in prefer:
+            for t in cands:
+                if p in t.lower():
+                    return t
+        return None
+
+    ch.map = opt("map", _GRID, ("/map",))
+    ch.sweep = opt("sweep", _DIAG, ("/hcviz/sweep", "sweep"))
+    ch.joints = opt("joints", _JOINTS, ("ptu", "pan", "tilt", "head"))
+    ch.waypoint = opt("waypoint", _STRING, ("current_node", "waypoint"))
+    return ch
 
 
 class RosbagsReader:
@@ -310,88 +414,11 @@ class RosbagsReader:
     def _conn(self, topic: str | None) -> list[Any]:
         return [c for c in self._reader.connections if c.topic == topic] if topic else []
 
-    def _choose(self, override: dict[str, str]) -> _Choice:
-        by_type: dict[str, list[str]] = {}
+    def _choose(self, override: dict[str, str]) -> TopicChoice:
         counts: dict[str, int] = {}
         for c in self._reader.connections:
-            by_type.setdefault(c.msgtype, [])
-            if c.topic not in by_type[c.msgtype]:
-                by_type[c.msgtype].append(c.topic)
             counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount or 0)
-        images_ = [
-            (t, typ) for typ in (_IMAGE, _COMPRESSED) for t in by_type.get(typ, []) if counts.get(t, 1) > 0
-        ]
-        found = ", ".join(f"{t} [{typ}]" for t, typ in sorted(self.topics.items())) or "none"
-
-        def pick(role: str, score: Any) -> str:
-            if role in override:
-                t = override[role]
-                if self.topics.get(t) not in (_IMAGE, _COMPRESSED):
-                    raise RecordingError(
-                        f"{self.path}: --topics {role}={t}: no sensor_msgs Image/CompressedImage "
-                        f"topic of that name; topics found: {found}"
-                    )
-                return t
-            ranked = sorted(((score(t, typ), counts.get(t, 0), t) for t, typ in images_), reverse=True)
-            ranked = [r for r in ranked if r[0] >= 0]
-            if not ranked:
-                raise RecordingError(
-                    f"{self.path}: no {role} image topic (sensor_msgs Image/CompressedImage"
-                    f"{' with depth in its name' if role == 'depth' else ''}); topics found: {found}"
-                )
-            return ranked[0][2]
-
-        colour = pick("colour", _colour_score)
-        depth = pick("depth", _depth_score)
-        infos = [t for t in by_type.get(_INFO, []) if counts.get(t, 1) > 0]
-
-        def info_pick(role: str, image: str) -> str | None:
-            if role in override:
-                t = override[role]
-                if self.topics.get(t) != _INFO:
-                    raise RecordingError(
-                        f"{self.path}: --topics {role}={t}: no sensor_msgs/CameraInfo topic of "
-                        f"that name; topics found: {found}"
-                    )
-                return t
-            return _info_for(image, infos)
-
-        info = info_pick("info", colour)
-        if info is None:
-            raise RecordingError(
-                f"{self.path}: no camera_info topic (sensor_msgs/CameraInfo) for {colour}; "
-                f"topics found: {found}"
-            )
-        dinfo = info_pick("depth_info", depth)
-        ch = _Choice(colour, depth, info, dinfo)
-        tfs = by_type.get(_TF, [])
-        ch.tf = [override["tf"]] if "tf" in override else [t for t in tfs if "static" not in t]
-        ch.tf_static = (
-            [override["tf_static"]] if "tf_static" in override else [t for t in tfs if "static" in t]
-        )
-        if not ch.tf and not ch.tf_static:
-            raise RecordingError(
-                f"{self.path}: no transforms (tf2_msgs/TFMessage on /tf or /tf_static); topics found: {found}"
-            )
-
-        def opt(role: str, typ: str, prefer: tuple[str, ...]) -> str | None:
-            if role in override:
-                t = override[role]
-                if self.topics.get(t) != typ:
-                    raise RecordingError(f"{self.path}: --topics {role}={t}: no {typ} topic of that name")
-                return t
-            cands = by_type.get(typ, [])
-            for p in prefer:
-                for t in cands:
-                    if p in t.lower():
-                        return t
-            return None
-
-        ch.map = opt("map", _GRID, ("/map",))
-        ch.sweep = opt("sweep", _DIAG, ("/hcviz/sweep", "sweep"))
-        ch.joints = opt("joints", _JOINTS, ("ptu", "pan", "tilt", "head"))
-        ch.waypoint = opt("waypoint", _STRING, ("current_node", "waypoint"))
-        return ch
+        return choose_topics(self.topics, counts, override, where=str(self.path))
 
     def _first(self, topic: str | None) -> Any:
         for con, _t, raw in self._messages([topic] if topic else []):

@@ -277,7 +277,9 @@ class RecordingWriter:
     ``color_encoding``: ``"jpeg"`` (CompressedImage on ``.../image_color/compressed``) or
     ``"raw"`` (Image rgb8). ``depth_encoding``: ``"png"`` (CompressedImage, 16-bit PNG in mm),
     ``"raw16"`` (Image 16UC1 mm) or ``"raw32"`` (Image 32FC1 m). ``latched_topics``: the topics
-    offered transient-local (default ``/tf_static`` and ``/map``).
+    offered transient-local (default ``/tf_static`` and ``/map``). ``custom``: the ``hcviz`` metadata
+    record's entries in place of the encodings (for a recording of messages another source
+    serialised, :meth:`write_serialized`).
     """
 
     def __init__(
@@ -290,6 +292,7 @@ class RecordingWriter:
         png_compression: int = 1,
         latched_topics: Iterable[str] = LATCHED_TOPICS,
         file_name: str | None = None,
+        custom: Mapping[str, str] | None = None,
     ) -> None:
         if color_encoding not in ("jpeg", "raw"):
             raise ValueError(f"color_encoding must be 'jpeg' or 'raw', not {color_encoding!r}")
@@ -327,11 +330,17 @@ class RecordingWriter:
             "depth_encoding": depth_encoding,
             "jpeg_quality": str(self.jpeg_quality),
         }
+        if custom is not None:  # a recording of what another source sent: its own description
+            self._custom = {
+                "format": "hcviz-recording",
+                "version": "1",
+                **{str(k): str(v) for k, v in custom.items()},
+            }
         self._w.add_metadata("hcviz", dict(self._custom))
 
     # -- plumbing -----------------------------------------------------------------------------
 
-    def _channel(self, topic: str, schema: str) -> int:
+    def _channel(self, topic: str, schema: str, schema_text: bytes | None = None) -> int:
         known = self._channels.get(topic)
         if known is not None:
             if known[1] != schema:
@@ -339,7 +348,8 @@ class RecordingWriter:
             return known[0]
         sid = self._schemas.get(schema)
         if sid is None:
-            sid = self._w.register_schema(schema, SchemaEncoding.ROS2, msgdefs.MSGDEFS[schema].encode())
+            text = msgdefs.MSGDEFS[schema].encode() if schema_text is None else schema_text
+            sid = self._w.register_schema(schema, SchemaEncoding.ROS2, text)
             self._schemas[schema] = sid
         meta = {
             "offered_qos_profiles": offered_qos_profiles(topic, self.latched_topics),
@@ -351,9 +361,14 @@ class RecordingWriter:
         return cid
 
     def _add(self, topic: str, schema: str, msg: Mapping[str, Any], log_time: int) -> None:
-        cid = self._channel(topic, schema)
+        self._add_data(topic, schema, encode_message(schema, msg), log_time)
+
+    def _add_data(
+        self, topic: str, schema: str, data: bytes, log_time: int, schema_text: bytes | None = None
+    ) -> None:
+        cid = self._channel(topic, schema, schema_text)
         log_time = int(log_time)
-        self._w.add_message(cid, log_time=log_time, data=encode_message(schema, msg), publish_time=log_time)
+        self._w.add_message(cid, log_time=log_time, data=data, publish_time=log_time)
         self._counts[topic] += 1
         self._t_min = log_time if self._t_min is None else min(self._t_min, log_time)
         self._t_max = log_time if self._t_max is None else max(self._t_max, log_time)
@@ -523,6 +538,24 @@ class RecordingWriter:
         if schema_name not in msgdefs.MSGDEFS:
             raise ValueError(f"no message definition for {schema_name} (known: {', '.join(msgdefs.MSGDEFS)})")
         self._write(topic, schema_name, msg, log_time_ns)
+
+    def write_serialized(
+        self, topic: str, schema_name: str, data: bytes, log_time_ns: int, *, schema_text: bytes | None = None
+    ) -> None:
+        """Publish a message already serialised as CDR (as a robot or a stream delivered it), stored
+        byte for byte. ``schema_text``: its ``ros2msg`` definition as the source gave it (needed for
+        a type outside :data:`hcviz.recording.msgdefs.MSGDEFS`); the first one given for a type is
+        kept."""
+        if self._closed:
+            raise ValueError(f"{self.path}: writer is closed")
+        if schema_text is None and schema_name not in msgdefs.MSGDEFS:
+            raise ValueError(f"no message definition for {schema_name}: pass schema_text")
+        self._add_data(topic, schema_name, bytes(data), log_time_ns, schema_text)
+
+    def end_chunk(self) -> None:
+        """Finish the MCAP chunk in progress and flush it to the file, so that a reader following
+        the growing file sees every message written so far."""
+        self._end_chunk()
 
     def rosbag2_metadata(self) -> dict[str, Any]:
         """The bag's metadata as rosbag2 writes it to metadata.yaml (``rosbag2_bagfile_information``),

@@ -1,0 +1,339 @@
+"""Record a Foxglove WebSocket stream into an hcviz MCAP recording as it arrives: :func:`record_stream`.
+
+The client speaks the protocol's small subscriber side (:mod:`hcviz.live.protocol`) on
+``websockets``. (No maintained client library fits: foxglove-sdk has servers only, the
+``foxglove-websocket`` package is deprecated and has no client, and the one client package on PyPI
+is GPL-3.0, which hcviz's MIT licence cannot take in.)
+
+* **Discovery**: the advertised ROS 2 channels are chosen as a bag's topics are
+  (:func:`hcviz.recording.rosbags_reader.choose_topics`: colour, depth, camera infos, tf,
+  tf_static, map, sweep markers, pan-tilt joints, waypoint); ``topics`` overrides roles as
+  ``--topics`` does. Channels advertised later are taken when they fit a role still open.
+* **Recording**: every message is written byte for byte as it arrives
+  (:meth:`hcviz.recording.writer.RecordingWriter.write_serialized`, with the schema the server
+  advertised); at each sweep marker the MCAP chunk is ended and flushed, so a reader following the
+  file sees each sweep at once, and a crash loses no finished sweep. The file is closed properly
+  (summary, rosbag2 metadata) when the stream ends (the server's end-of-recording status,
+  :data:`hcviz.live.server.END_STATUS_ID`), on ``stop_event``, or on an error.
+* **Reconnecting**: when the connection drops, the client reconnects with exponential back-off
+  (0.25 s doubling, at most ``max_backoff_s`` = 5 s) and goes on appending to the same recording.
+  Messages it already has (same topic, log time and bytes: a latched topic re-sent, a replay
+  started again) are skipped. Never connected at all: after ``connect_tries`` tries, one
+  HcvizError line; a malformed URL fails at once.
+* **A sweep cut in half**: its messages are in the file as they came; the sweep counts once its
+  end marker arrives (after a resume, the rest of it comes). One still open when recording ends is
+  not a sweep of the recording (the readers index sweeps by their markers): a warning says so.
+* **The clock jumps** (a topic's log time goes backwards): a warning, the messages are recorded.
+
+The status callback gets a :class:`StreamStatus` at each change of state, at each sweep, and at
+most every 0.2 s while messages flow.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import threading
+import time
+import zlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from hcviz.errors import HcvizError, RecordingError
+from hcviz.live import protocol
+from hcviz.recording.open import parse_topics
+from hcviz.recording.rosbags_reader import TopicChoice, choose_topics
+from hcviz.recording.writer import RecordingWriter
+
+StreamState = Literal["connecting", "connected", "reconnecting", "ended", "closed"]
+DEDUP_CAP = 2_000_000
+"""How many message keys are remembered to skip repeats (the oldest are forgotten first)."""
+END_STATUS_ID = "hcviz.end-of-recording"
+"""The status id that ends a stream (what ``hcviz serve-recording`` sends at the recording's end;
+the same string as :data:`hcviz.live.server.END_STATUS_ID`, kept here so that the client needs no
+foxglove-sdk)."""
+
+
+@dataclass(frozen=True)
+class StreamStatus:
+    """Where a recording of a stream stands."""
+
+    state: StreamState
+    url: str
+    path: Path
+    messages: int = 0
+    """Messages written to the recording."""
+    bytes: int = 0
+    sweeps: int = 0
+    """Sweep markers written (finished sweeps)."""
+    in_sweep: int = 0
+    """Messages written since the last sweep marker (the sweep in progress)."""
+    duplicates: int = 0
+    """Messages skipped because the recording has them already."""
+    reconnects: int = 0
+    clock_jumps: int = 0
+    topics: tuple[str, ...] = ()
+    """The topics subscribed to."""
+    detail: str = ""
+    """The last error or warning, one line."""
+
+
+class _Ended(Exception):
+    """The server said the recording is over."""
+
+
+class StreamRecorder:
+    """The state of one :func:`record_stream` (see the module docstring)."""
+
+    def __init__(
+        self,
+        url: str,
+        out_path: str | Path,
+        stop_event: threading.Event,
+        on_status: Callable[[StreamStatus], None] | None = None,
+        *,
+        topics: str | Mapping[str, str] | None = None,
+        connect_tries: int = 6,
+        max_backoff_s: float = 5.0,
+        discover_timeout_s: float = 10.0,
+        give_up_s: float | None = None,
+    ) -> None:
+        self.url = protocol.check_url(url)
+        self.path = Path(out_path)
+        if self.path.exists():
+            raise HcvizError(f"{self.path}: exists already; record the stream into a new file")
+        self.stop_event = stop_event
+        self.on_status = on_status
+        self.override = parse_topics(topics)
+        self.connect_tries = max(1, int(connect_tries))
+        self.max_backoff_s = float(max_backoff_s)
+        self.discover_timeout_s = float(discover_timeout_s)
+        self.give_up_s = give_up_s
+        self.status = StreamStatus("connecting", self.url, self.path)
+        self.choice: TopicChoice | None = None
+        self._role_of: dict[str, str] = {}
+        self._writer: RecordingWriter | None = None
+        self._seen: dict[tuple[str, int, int, int], None] = {}
+        self._last_t: dict[str, int] = {}
+        self._last_report = 0.0
+
+    # -- status -------------------------------------------------------------------------------
+
+    def _report(self, force: bool = True, **changes: Any) -> None:
+        if changes:
+            self.status = replace(self.status, **changes)
+        now = time.monotonic()
+        if self.on_status is not None and (force or now - self._last_report >= 0.2):
+            self._last_report = now
+            self.on_status(self.status)
+
+    def _warn(self, line: str) -> None:
+        print(f"hcviz: warning: {self.url}: {line}", file=sys.stderr, flush=True)
+        self._report(detail=line)
+
+    # -- recording ----------------------------------------------------------------------------
+
+    def _write(self, ch: protocol.AdvertisedChannel, log_time: int, payload: memoryview) -> None:
+        data = bytes(payload)
+        key = (ch.topic, log_time, len(data), zlib.crc32(data))
+        if key in self._seen:
+            self._report(False, duplicates=self.status.duplicates + 1)
+            return
+        self._seen[key] = None
+        if len(self._seen) > DEDUP_CAP:
+            del self._seen[next(iter(self._seen))]
+        last = self._last_t.get(ch.topic)
+        jumps = self.status.clock_jumps
+        if last is not None and log_time < last:
+            jumps += 1
+            self._warn(
+                f"the clock jumped back {(last - log_time) / 1e9:.3f} s on {ch.topic}; recorded as it came"
+            )
+        self._last_t[ch.topic] = log_time if last is None else max(last, log_time)
+        if self._writer is None:
+            self._writer = RecordingWriter(
+                self.path, custom={"format": "hcviz-stream-recording", "source": self.url}
+            )
+        w = self._writer
+        schema_text = ch.schema.encode() if ch.schema else None
+        is_marker = self._role_of.get(ch.topic) == "sweep"
+        if is_marker:
+            w.end_chunk()
+        w.write_serialized(ch.topic, ch.message_type, data, log_time, schema_text=schema_text)
+        if is_marker:
+            w.end_chunk()
+        st = self.status
+        self._report(
+            is_marker,
+            messages=st.messages + 1,
+            bytes=st.bytes + len(data),
+            sweeps=st.sweeps + (1 if is_marker else 0),
+            in_sweep=0 if is_marker else st.in_sweep + 1,
+            clock_jumps=jumps,
+        )
+
+    def close(self) -> None:
+        """Close the recording (summary and metadata written); warn about a sweep left open."""
+        if self._writer is not None:
+            self._writer.close()
+        if self.choice is not None and self.choice.sweep and self.status.in_sweep:
+            self._warn(
+                f"{self.status.in_sweep} messages came after the last sweep marker: a sweep still "
+                f"open when recording ended; they are in {self.path} but it is no sweep of the recording"
+            )
+        self._report(state="closed")
+
+    # -- one connection -----------------------------------------------------------------------
+
+    def _choose(self, channels: dict[int, protocol.AdvertisedChannel]) -> None:
+        ros2 = {c.topic: c.message_type for c in channels.values() if c.ros2}
+        choice = choose_topics(ros2, None, self.override, where=self.url)
+        if self.choice is not None:  # keep what was chosen; take roles opened since
+            for role, topics in choice.roles().items():
+                if role not in self.choice.roles():
+                    setattr(self.choice, role, topics if role in ("tf", "tf_static") else topics[0])
+        else:
+            self.choice = choice
+        self._role_of = {t: role for role, ts in self.choice.roles().items() for t in ts}
+        self._report(topics=tuple(sorted(self._role_of)))
+
+    async def _session(self, ws: Any) -> None:
+        channels: dict[int, protocol.AdvertisedChannel] = {}
+        subs: dict[int, protocol.AdvertisedChannel] = {}
+        subscribed: set[int] = set()
+        next_sub = 1
+        t0 = time.monotonic()
+        problem = ""
+        while not self.stop_event.is_set():
+            try:
+                frame = await asyncio.wait_for(ws.recv(), 0.2)
+            except TimeoutError:
+                frame = None
+            if isinstance(frame, bytes):
+                got = protocol.message_data(frame)
+                if got is not None and got[0] in subs:
+                    self._write(subs[got[0]], got[1], got[2])
+                continue
+            if isinstance(frame, str):
+                msg = protocol.parse_json(frame)
+                op = msg.get("op")
+                if op == "advertise":
+                    for c in protocol.advertised(msg):
+                        channels[c.id] = c
+                elif op == "unadvertise":
+                    for cid in msg.get("channelIds") or []:
+                        channels.pop(int(cid), None)
+                        subscribed.discard(int(cid))
+                elif op == "status":
+                    if msg.get("id") == END_STATUS_ID:
+                        raise _Ended()
+                    if int(msg.get("level", 0) or 0) >= 1:
+                        self._warn(f"server says: {msg.get('message', '')}")
+                if op in ("advertise", "unadvertise"):
+                    try:
+                        self._choose(channels)
+                        problem = ""
+                    except RecordingError as e:
+                        problem = str(e)
+                    wanted = [
+                        c for c in channels.values() if c.topic in self._role_of and c.id not in subscribed
+                    ]
+                    if wanted:
+                        pairs = []
+                        for c in wanted:
+                            subs[next_sub] = c
+                            subscribed.add(c.id)
+                            pairs.append((next_sub, c.id))
+                            next_sub += 1
+                        await ws.send(protocol.subscribe(pairs))
+            if self.choice is None and time.monotonic() - t0 > self.discover_timeout_s:
+                raise HcvizError(problem or f"{self.url}: the server advertised no channels")
+
+    # -- the whole recording ------------------------------------------------------------------
+
+    async def _wait(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while not self.stop_event.is_set() and time.monotonic() < end:
+            await asyncio.sleep(min(0.05, max(0.0, end - time.monotonic())))
+
+    async def run(self) -> Path:
+        """Connect, record, reconnect until the stream ends or ``stop_event`` is set."""
+        from websockets.asyncio.client import connect
+        from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
+        from websockets.typing import Subprotocol
+
+        failures = 0
+        connected_once = False
+        lost_at: float | None = None
+        first_try = time.monotonic()
+        why = ""
+        while not self.stop_event.is_set():
+            try:
+                async with connect(
+                    self.url,
+                    subprotocols=[Subprotocol(p) for p in protocol.SUBPROTOCOLS],
+                    max_size=None,
+                    compression=None,
+                    open_timeout=5,
+                    ping_interval=20,
+                ) as ws:
+                    failures = 0
+                    lost_at = None
+                    if connected_once:
+                        self._report(state="connected", reconnects=self.status.reconnects + 1)
+                    else:
+                        self._report(state="connected")
+                    connected_once = True
+                    await self._session(ws)
+                    return self.path  # stopped
+            except _Ended:
+                self._report(state="ended")
+                return self.path
+            except InvalidURI as e:
+                raise HcvizError(f"{self.url}: not a WebSocket URL ({e})") from None
+            except (OSError, TimeoutError, InvalidHandshake, ConnectionClosed) as e:
+                why = f"{type(e).__name__}: {e}".strip().rstrip(":")
+            if self.stop_event.is_set():
+                break
+            failures += 1
+            if not connected_once and failures >= self.connect_tries:
+                raise HcvizError(
+                    f"{self.url}: cannot connect after {failures} tries over "
+                    f"{time.monotonic() - first_try:.1f} s ({why}); is a Foxglove WebSocket server "
+                    f"(foxglove_bridge, hcviz serve-recording) listening there?"
+                )
+            now = time.monotonic()
+            lost_at = lost_at or now
+            if connected_once and self.give_up_s is not None and now - lost_at > self.give_up_s:
+                self._warn(f"no connection for {now - lost_at:.0f} s; recording ended ({why})")
+                break
+            delay = min(self.max_backoff_s, 0.25 * 2 ** (failures - 1))
+            self._report(state="reconnecting" if connected_once else "connecting", detail=why)
+            await self._wait(delay)
+        return self.path
+
+
+def record_stream(
+    url: str,
+    out_path: str | Path,
+    stop_event: threading.Event,
+    on_status: Callable[[StreamStatus], None] | None = None,
+    **options: Any,
+) -> Path:
+    """Record the Foxglove WebSocket stream at ``url`` (``ws://HOST:PORT``) into the new MCAP
+    recording ``out_path`` until the stream ends (the server's end-of-recording status) or
+    ``stop_event`` is set; returns ``out_path``. Blocks: run it in a thread to follow the file.
+
+    ``on_status`` gets a :class:`StreamStatus` (connected / reconnecting / messages / sweeps).
+    ``options``: ``topics`` (role overrides, as ``--topics``), ``connect_tries`` (6),
+    ``max_backoff_s`` (5), ``discover_timeout_s`` (10), ``give_up_s`` (None: reconnect until
+    stopped) — see :class:`StreamRecorder` and the module docstring. Raises HcvizError (one line) for
+    a malformed URL, a server that never answers, or one without the topics hcviz needs; the
+    recording written so far is closed and kept."""
+    rec = StreamRecorder(url, out_path, stop_event, on_status, **options)
+    try:
+        return asyncio.run(rec.run())
+    finally:
+        rec.close()
