@@ -69,7 +69,7 @@ class StreamStatus:
     sweeps: int = 0
     """Sweep markers written (finished sweeps)."""
     in_sweep: int = 0
-    """Messages written since the last sweep marker (the sweep in progress)."""
+    """Colour frames written since the last sweep marker (the sweep in progress)."""
     duplicates: int = 0
     """Messages skipped because the recording has them already."""
     reconnects: int = 0
@@ -151,7 +151,7 @@ class StreamRecorder:
             self._warn(
                 f"the clock jumped back {(last - log_time) / 1e9:.3f} s on {ch.topic}; recorded as it came"
             )
-        self._last_t[ch.topic] = log_time if last is None else max(last, log_time)
+        self._last_t[ch.topic] = log_time
         if self._writer is None:
             self._writer = RecordingWriter(
                 self.path, custom={"format": "hcviz-stream-recording", "source": self.url}
@@ -170,7 +170,7 @@ class StreamRecorder:
             messages=st.messages + 1,
             bytes=st.bytes + len(data),
             sweeps=st.sweeps + (1 if is_marker else 0),
-            in_sweep=0 if is_marker else st.in_sweep + 1,
+            in_sweep=0 if is_marker else st.in_sweep + (self._role_of.get(ch.topic) == "colour"),
             clock_jumps=jumps,
         )
 
@@ -180,7 +180,7 @@ class StreamRecorder:
             self._writer.close()
         if self.choice is not None and self.choice.sweep and self.status.in_sweep:
             self._warn(
-                f"{self.status.in_sweep} messages came after the last sweep marker: a sweep still "
+                f"{self.status.in_sweep} frames came after the last sweep marker: a sweep still "
                 f"open when recording ended; they are in {self.path} but it is no sweep of the recording"
             )
         self._report(state="closed")
