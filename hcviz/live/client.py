@@ -156,6 +156,7 @@ class StreamRecorder:
             self._writer = RecordingWriter(
                 self.path, custom={"format": "hcviz-stream-recording", "source": self.url}
             )
+            self._writer.end_chunk()  # the file's header on disk at once: a follower can open it
         w = self._writer
         schema_text = ch.schema.encode() if ch.schema else None
         is_marker = self._role_of.get(ch.topic) == "sweep"

@@ -5,7 +5,7 @@ up front, then every message in file order, undecoded.
   schemas exactly as stored; a corrupt chunk is skipped, a truncated file ends at the break (a
   warning, :attr:`RecordedMessages.truncation`).
 * rosbag2 (directory or ``.db3``) and ROS 1 bags: through ``rosbags``; ROS 2 messages are CDR as
-  stored, ROS 1 messages are converted to CDR (``ros1_to_cdr``) with a ``ros2msg`` schema generated
+  stored, ROS 1 messages are converted to CDR (deserialised and serialised by rosbags) with a ``ros2msg`` schema generated
   from the bag's definitions, so that every stream is ROS 2 CDR as Foxglove reads it.
 
 A folder of KTH metric rooms holds no message stream: one RecordingError line.
@@ -166,7 +166,12 @@ class RecordedMessages:
                 key = by_topic.get(con.topic)
                 if key is None:
                     continue
-                data = bytes(raw) if reader.is2 else bytes(reader.typestore.ros1_to_cdr(raw, con.msgtype))
+                if reader.is2:
+                    data = bytes(raw)
+                else:  # ROS 1 → CDR through rosbags (its byte-level ros1_to_cdr fails on these bags)
+                    data = bytes(
+                        reader.typestore.serialize_cdr(reader.deserialize(raw, con.msgtype), con.msgtype)
+                    )
                 yield key, int(t), data
         except Exception as e:  # noqa: BLE001 - truncated/corrupt data: what was read was served
             self.truncation = f"{self.path}: the recording breaks off ({type(e).__name__}: {e})"

@@ -128,8 +128,12 @@ def test_recording_stopped_mid_sweep_keeps_every_finished_sweep(tmp_path: Path, 
     out = tmp_path / "b.mcap"
     with RecordingServer(rec, port=0, rate=1, max_gap_s=0.3) as server:
         stop_now: list[threading.Event] = []
+        seen_by_follower: list[tuple[int, int]] = []
 
         def watch(st: StreamStatus) -> None:
+            if st.sweeps and (not seen_by_follower or seen_by_follower[-1][0] != st.sweeps):
+                # the moment a marker is written, a reader of the growing file has that sweep
+                seen_by_follower.append((st.sweeps, len(RecordingReader(out).sweep_index())))
             if st.sweeps >= 2 and st.in_sweep >= 3 and stop_now:
                 stop_now[0].set()
 
@@ -137,6 +141,7 @@ def test_recording_stopped_mid_sweep_keeps_every_finished_sweep(tmp_path: Path, 
         stop_now.append(rs.stop)
         rs.join()
     assert "a sweep still open when recording ended" in capsys.readouterr().err
+    assert seen_by_follower and all(n == k for k, n in seen_by_follower), seen_by_follower
     got = RecordingReader(out)
     assert got.has_index  # closed properly
     want = RecordingReader(rec).sweep_index()
@@ -218,3 +223,77 @@ def test_serve_recording_cli_bad_input_is_one_line(tmp_path: Path, capsys) -> No
     assert main(["serve-recording", str(rec), "--rate", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--rate 0" in err
+
+
+@pytest.mark.parametrize("fmt", ["rosbag2-sqlite3", "ros1-noetic"])
+def test_serve_recording_plays_bags_too(tmp_path: Path, fmt: str) -> None:
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    from hcviz.recording.open import open_recording
+
+    rec = tmp_path / "a.mcap"
+    write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2, frames_per_sweep=3))
+    if fmt == "rosbag2-sqlite3":
+        bag, ts = tmp_path / "bag2", None
+    else:  # ROS 1 serialisation and the Noetic definitions (CameraInfo D, K, R, P): converted to CDR
+        bag, ts = tmp_path / "a.bag", get_typestore(Stores.ROS1_NOETIC)
+    convert([rec], bag, "sqlite3", 8, None, "file", None, ts, [], [], [], [])
+    with RecordingServer(bag, port=0, rate=50, max_gap_s=0.2) as server:
+        rs = Recording(server.url, tmp_path / "out.mcap")
+        rs.join()
+    want, got = open_recording(rec), open_recording(tmp_path / "out.mcap")
+    assert [(i.sweep_id, i.start_ns, i.end_ns) for i in got.sweep_index()] == [
+        (i.sweep_id, i.start_ns, i.end_ns) for i in want.sweep_index()
+    ]
+    for sa, sb in zip(want.sweeps(), got.sweeps(), strict=True):
+        assert [f.stamp_ns for f in sb.frames] == [f.stamp_ns for f in sa.frames]
+        assert all(np.allclose(fa.T_map_camera, fb.T_map_camera) for fa, fb in zip(sa.frames, sb.frames))
+
+
+def test_recorder_killed_mid_stream_leaves_a_readable_file_with_every_finished_sweep(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hcviz.errors import RecordingError
+
+    rec = tmp_path / "a.mcap"
+    write_synthetic_recording(rec, SyntheticSpec(n_sweeps=6, frames_per_sweep=4, frame_dt_ns=250_000_000))
+    out = tmp_path / "b.mcap"
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    with RecordingServer(rec, port=0, rate=1, max_gap_s=0.3) as server:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hcviz.cli", "record-stream", server.url, "--out", str(out)],
+            env=env,
+            stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+        )
+        try:
+            deadline = time.monotonic() + 60
+            n = 0
+            while time.monotonic() < deadline and n < 2:
+                time.sleep(0.2)
+                try:
+                    n = len(RecordingReader(out).sweep_index())  # the growing file, as a follower reads it
+                except RecordingError:
+                    pass  # not there yet
+            assert n >= 2, "the recording never showed two finished sweeps"
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+    got = RecordingReader(out)
+    assert not got.has_index  # it never closed …
+    index = got.sweep_index()
+    want = RecordingReader(rec).sweep_index()
+    assert len(index) >= 2 and index == want[: len(index)]
+    sweeps = []
+    try:
+        for s in got.sweeps():
+            sweeps.append(s)
+    except RecordingError:
+        pass  # … and breaks off after its last whole chunk
+    assert [len(s.frames) for s in sweeps] == [4] * len(index)  # every finished sweep, whole
