@@ -297,3 +297,33 @@ def test_recorder_killed_mid_stream_leaves_a_readable_file_with_every_finished_s
     except RecordingError:
         pass  # … and breaks off after its last whole chunk
     assert [len(s.frames) for s in sweeps] == [4] * len(index)  # every finished sweep, whole
+
+
+def test_serve_recording_cli_streams_and_exits_at_the_end(tmp_path: Path) -> None:
+    import os
+    import re
+    import subprocess
+    import sys
+
+    rec = tmp_path / "a.mcap"
+    write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2, frames_per_sweep=3))
+    root = Path(__file__).resolve().parents[2]
+    cmd = [sys.executable, "-m", "hcviz.cli", "serve-recording", str(rec), "--port", "0", "--rate", "50"]
+    cmd += ["--max-gap", "0.2", "--exit-at-end"]
+    proc = subprocess.Popen(
+        cmd, env={**os.environ, "PYTHONPATH": str(root)}, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()
+        found = re.search(r"on (ws://127\.0\.0\.1:\d+) ", first)
+        assert found, first  # loopback unless told, the port it took printed
+        rs = Recording(found.group(1), tmp_path / "b.mcap")
+        rs.join()
+        assert proc.wait(30) == 0
+        assert "played to the end" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    _same_sweeps(rec, tmp_path / "b.mcap")
