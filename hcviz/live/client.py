@@ -12,9 +12,10 @@ is GPL-3.0, which hcviz's MIT licence cannot take in.)
 * **Recording**: every message is written byte for byte as it arrives
   (:meth:`hcviz.recording.writer.RecordingWriter.write_serialized`, with the schema the server
   advertised); at each sweep marker the MCAP chunk is ended and flushed, so a reader following the
-  file sees each sweep at once, and a crash loses no finished sweep. The file is closed properly
-  (summary, rosbag2 metadata) when the stream ends (the server's end-of-recording status,
-  :data:`hcviz.live.server.END_STATUS_ID`), on ``stop_event``, or on an error.
+  file sees each sweep at once, and a crash loses no finished sweep. The file is created at the
+  first subscription and closed properly (summary, rosbag2 metadata) when the stream ends (the
+  server's end-of-recording status, :data:`hcviz.live.server.END_STATUS_ID`; the messages still in
+  flight are taken first), on ``stop_event``, or on an error.
 * **Reconnecting**: when the connection drops, the client reconnects with exponential back-off
   (0.25 s doubling, at most ``max_backoff_s`` = 5 s) and goes on appending to the same recording.
   Messages it already has (same topic, log time and bytes: a latched topic re-sent, a replay
@@ -152,12 +153,7 @@ class StreamRecorder:
                 f"the clock jumped back {(last - log_time) / 1e9:.3f} s on {ch.topic}; recorded as it came"
             )
         self._last_t[ch.topic] = log_time
-        if self._writer is None:
-            self._writer = RecordingWriter(
-                self.path, custom={"format": "hcviz-stream-recording", "source": self.url}
-            )
-            self._writer.end_chunk()  # the file's header on disk at once: a follower can open it
-        w = self._writer
+        w = self._open_writer()
         schema_text = ch.schema.encode() if ch.schema else None
         is_marker = self._role_of.get(ch.topic) == "sweep"
         if is_marker:
@@ -174,6 +170,16 @@ class StreamRecorder:
             in_sweep=0 if is_marker else st.in_sweep + (self._role_of.get(ch.topic) == "colour"),
             clock_jumps=jumps,
         )
+
+    def _open_writer(self) -> RecordingWriter:
+        """The recording, created at the first subscription (its header on disk at once, so that a
+        follower can open it)."""
+        if self._writer is None:
+            self._writer = RecordingWriter(
+                self.path, custom={"format": "hcviz-stream-recording", "source": self.url}
+            )
+            self._writer.end_chunk()
+        return self._writer
 
     def close(self) -> None:
         """Close the recording (summary and metadata written); warn about a sweep left open."""
@@ -199,6 +205,20 @@ class StreamRecorder:
             self.choice = choice
         self._role_of = {t: role for role, ts in self.choice.roles().items() for t in ts}
         self._report(topics=tuple(sorted(self._role_of)))
+
+    async def _drain(self, ws: Any, subs: dict[int, protocol.AdvertisedChannel]) -> None:
+        """Take the messages still in flight when the end-of-recording status came (the server's
+        status and data travel apart): until the socket is quiet for 0.2 s, at most 2 s."""
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), 0.2)
+            except TimeoutError:
+                return
+            if isinstance(frame, bytes):
+                got = protocol.message_data(frame)
+                if got is not None and got[0] in subs:
+                    self._write(subs[got[0]], got[1], got[2])
 
     async def _session(self, ws: Any) -> None:
         channels: dict[int, protocol.AdvertisedChannel] = {}
@@ -229,6 +249,7 @@ class StreamRecorder:
                         subscribed.discard(int(cid))
                 elif op == "status":
                     if msg.get("id") == END_STATUS_ID:
+                        await self._drain(ws, subs)
                         raise _Ended()
                     if int(msg.get("level", 0) or 0) >= 1:
                         self._warn(f"server says: {msg.get('message', '')}")
@@ -249,6 +270,7 @@ class StreamRecorder:
                             pairs.append((next_sub, c.id))
                             next_sub += 1
                         await ws.send(protocol.subscribe(pairs))
+                        self._open_writer()
             if self.choice is None and time.monotonic() - t0 > self.discover_timeout_s:
                 raise HcvizError(problem or f"{self.url}: the server advertised no channels")
 

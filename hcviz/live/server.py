@@ -98,6 +98,7 @@ class RecordingServer:
         self._stop = threading.Event()
         self._first_sub = threading.Event()
         self._last_sub = 0.0
+        self._end_due: float | None = None
         self._latest: dict[int, tuple[bytes, int]] = {}
         self._channels: dict[int, Any] = {}
         self._by_id: dict[int, int] = {}
@@ -118,8 +119,8 @@ class RecordingServer:
         if key is not None and key in self._latest:
             data, log_time = self._latest[key]
             self._channels[key].log(data, log_time=log_time, sink_id=client.id)
-        if self.finished.is_set():
-            self._announce_end()
+        if self.finished.is_set():  # told once its subscriptions have settled (see _play)
+            self._end_due = time.monotonic() + SETTLE_S
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         return None
@@ -272,6 +273,10 @@ class RecordingServer:
                 break
         self.finished.set()
         self._announce_end()
+        while not self._stop.wait(0.05):  # clients subscribing after the end are told it too
+            if self._end_due is not None and time.monotonic() >= self._end_due:
+                self._end_due = None
+                self._announce_end()
 
 
 def serve_recording(

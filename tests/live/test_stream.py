@@ -327,3 +327,15 @@ def test_serve_recording_cli_streams_and_exits_at_the_end(tmp_path: Path) -> Non
             proc.kill()
             proc.wait(10)
     _same_sweeps(rec, tmp_path / "b.mcap")
+
+
+def test_a_client_after_the_end_gets_the_latched_topics_and_the_end(tmp_path: Path) -> None:
+    rec = tmp_path / "a.mcap"
+    write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2, frames_per_sweep=2))
+    with RecordingServer(rec, port=0, rate=100, max_gap_s=0.1, wait_for_subscriber=False) as server:
+        assert server.wait(30)  # played to nobody
+        rs = Recording(server.url, tmp_path / "late.mcap")
+        rs.join()  # it ends: the server tells it the recording is over
+    assert rs.states()[-2:] == ["ended", "closed"]
+    topics = {ch.topic for _s, ch, _m in ChunkScanner(tmp_path / "late.mcap").stream_messages()}
+    assert topics == {"/tf_static", "/map"}
