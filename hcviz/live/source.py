@@ -43,9 +43,10 @@ class SourceChannel:
     @property
     def latched(self) -> bool:
         """Offered transient-local (a late subscriber gets the last message): ``/tf_static``,
-        ``/map``, or a channel whose QoS profile says so."""
+        ``/map``, a channel whose QoS profile says so, or a ROS 1 latched topic."""
         qos = self.metadata.get("offered_qos_profiles", "")
-        return self.topic in LATCHED_TOPICS or TRANSIENT_LOCAL in qos or "transient_local" in qos.lower()
+        latched_qos = TRANSIENT_LOCAL in qos or "transient_local" in qos.lower()
+        return self.topic in LATCHED_TOPICS or latched_qos or self.metadata.get("latching") == "1"
 
 
 class RecordedMessages:
@@ -149,8 +150,11 @@ class RecordedMessages:
                     continue
                 seen.add(con.topic)
                 text = reader.typestore.generate_msgdef(con.msgtype, ros_version=2)[0]
-                qos = getattr(getattr(con, "ext", None), "offered_qos_profiles", "")
+                ext = getattr(con, "ext", None)
+                qos = getattr(ext, "offered_qos_profiles", "")
                 meta = {"offered_qos_profiles": qos} if isinstance(qos, str) and qos else {}
+                if getattr(ext, "latching", 0):  # a ROS 1 latched publisher
+                    meta["latching"] = "1"
                 out[con.id] = SourceChannel(
                     con.id, con.topic, "cdr", con.msgtype, "ros2msg", text.encode(), meta
                 )
