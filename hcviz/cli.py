@@ -151,10 +151,12 @@ def process(
     from hcviz.pipeline import run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
-    run = run_selection(recording, p, window=window, sweeps=sweeps)
+    run = run_selection(recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled)
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     out.mkdir(parents=True, exist_ok=True)
-    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning))
+    # each region's best viewpoints (an empty list per region when the recording has no map)
+    vps = (run.viewpoints.by_region() if run.viewpoints is not None else {}) if p.viewpoints.enabled else None
+    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
     summary = {
         "recording": str(recording),
         "selected_sweeps": ids,
@@ -165,12 +167,66 @@ def process(
         **analysis.summary,
         "params": p.to_dict(),
     }
+    if run.viewpoints is not None:
+        vp = run.viewpoints.to_dict()
+        summary["viewpoints"] = {k: vp[k] for k in ("cover", "covered_fraction", "notes")}
     atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
         f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
     )
     _partial(report.damage_line(), allow_partial)
+
+
+def viewpoints(
+    recording: Positional[Path],
+    params: Path | None = None,
+    window: str | None = None,
+    sweeps: int | None = None,
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    out: Path | None = None,
+    detector: str | None = None,
+    topics: str | None = None,
+) -> None:
+    """Where to watch each region from: the best robot poses per region and a greedy set of poses
+    that sees every region, on the recording's occupancy map (/map), reachable from its waypoints.
+
+    Runs what `process` runs (cached), then casts rays against the map's walls and furniture. A
+    pose is [x, y, yaw, visible_fraction]: map metres, the camera's viewing direction (radians,
+    counter-clockwise from +x; the pan-tilt head pans, the base's heading is free), and the
+    fraction of the region's area one view of the camera's horizontal field of view sees. The
+    robot, the camera and the search are the params file's `viewpoints` section.
+
+    Args:
+        recording: The recording (needs /map).
+        params: A parameter file, JSON or TOML (.toml); its `viewpoints` section (robot_radius,
+            camera_range, min_range, hfov_deg, grid_step, sample_step, yaw_step_deg, per_region,
+            min_separation, cover_fraction, see_over_tables, outside_regions).
+        window: T0,T1 — ISO 8601 times or seconds from the recording's start.
+        sweeps: N sweeps chosen the paper's way.
+        json_: Print one JSON object (regions with their viewpoints, the cover, the parameters).
+        out: Also write that JSON object to this file.
+        detector: `builtin` or `onnx:PATH`.
+        topics: Override the discovered topics (as for `process`).
+    """
+    from hcviz.analysis.viewpoints import viewpoint_lines
+    from hcviz.io_util import atomic_write_text, dumps_json
+    from hcviz.pipeline import run_selection
+
+    p = _params(params, detector, topics)
+    if not p.viewpoints.enabled:
+        raise HcvizError(f"{params}: viewpoints.enabled is false")
+    run = run_selection(recording, p, window=window, sweeps=sweeps, viewpoints=True)
+    if run.viewpoints is None:
+        raise HcvizError(f"{recording}: no occupancy map (/map): viewpoints need one")
+    report = {"recording": str(recording), "selected_sweeps": len(run.sweep_ids), **run.viewpoints.to_dict()}
+    if out is not None:
+        atomic_write_text(Path(out), dumps_json(report, indent=2) + "\n")
+    if json_:
+        print(dumps_json(report, indent=2))
+        return
+    for line in [*run.viewpoints.notes, *viewpoint_lines(run.viewpoints)]:
+        print(line)
 
 
 def export(
@@ -596,6 +652,7 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "simulate": simulate,
     "process": process,
     "export": export,
+    "viewpoints": viewpoints,
     "evaluate": evaluate,
     "experiment": experiment,
     "view": view,

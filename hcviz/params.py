@@ -375,12 +375,52 @@ class VerificationParams(_Validated):
     """A flat vertical patch reaching above this is a cabinet or shelf face, not a chair back (m)."""
 
 
+@dataclass(frozen=True)
+class ViewpointParams(_Validated):
+    """Where to watch each region from (:mod:`hcviz.analysis.viewpoints`): the robot, its camera
+    and the search. Analysis only: a change never re-runs perception or reasoning."""
+
+    SECTION: ClassVar[str] = "viewpoints"
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (("min_range", "camera_range"),)
+
+    enabled: bool = True
+    """Off: ``hcviz process`` writes no ``viewpoints`` into regions.geojson."""
+    robot_radius: float = _bounded(0.3, ge=0.0, le=5.0)
+    """The robot's footprint radius (m): poses keep this clearance from occupied and unknown cells
+    (the KTH robot, a SCITOS G5, is about 0.6 m across)."""
+    camera_range: float = _bounded(5.0, gt=0.0, le=50.0)
+    """Farthest visible distance (m; the depth range perception uses, ``perception.max_range``)."""
+    min_range: float = _bounded(0.5, ge=0.0, le=50.0)
+    """Nearest visible distance (m; the Xtion measures no depth nearer than about 0.5 m)."""
+    hfov_deg: float = _bounded(58.0, gt=0.0, le=360.0)
+    """The camera's horizontal field of view (°): one view of it, panned to the best yaw, scores a
+    pose (the Xtion's 58°; 360 scores a full panorama of the pan-tilt head)."""
+    grid_step: float = _bounded(0.25, ge=0.05, le=10.0)
+    """Spacing of the candidate poses on the reachable free space (m)."""
+    sample_step: float = _bounded(0.2, ge=0.05, le=5.0)
+    """Spacing of the points that sample each region's area (m)."""
+    yaw_step_deg: float = _bounded(5.0, ge=0.5, le=90.0)
+    """Spacing of the yaws tried at each candidate (°)."""
+    per_region: int = _bounded(3, ge=1, le=50)
+    """Best viewpoints kept per region."""
+    min_separation: float = _bounded(1.0, ge=0.0, le=100.0)
+    """A region's best viewpoints are at least this far apart (m): alternatives, not neighbours."""
+    cover_fraction: float = _bounded(0.9, gt=0.0, le=1.0)
+    """The greedy cover stops when it sees this fraction of each region's visible samples."""
+    see_over_tables: bool = True
+    """Occupied cells under the tracked tabletops (0.6–1.1 m high) do not block the camera's view."""
+    outside_regions: bool = True
+    """Poses keep ``robot_radius`` clear of every region (the robot does not stand among the chairs
+    it watches; chairs move, so the map does not hold them)."""
+
+
 SECTIONS: dict[str, type[_Validated]] = {
     "perception": PerceptionParams,
     "table_rules": TableRules,
     "reasoning": ReasoningParams,
     "density": DensityParams,
     "verification": VerificationParams,
+    "viewpoints": ViewpointParams,
 }
 """Each section of a parameter file and its dataclass."""
 
@@ -394,6 +434,7 @@ class Params:
     reasoning: ReasoningParams = field(default_factory=ReasoningParams)
     density: DensityParams = field(default_factory=DensityParams)
     verification: VerificationParams = field(default_factory=VerificationParams)
+    viewpoints: ViewpointParams = field(default_factory=ViewpointParams)
 
     def __post_init__(self) -> None:
         for name, cls in SECTIONS.items():

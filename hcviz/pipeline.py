@@ -40,8 +40,10 @@ __all__ = [
     "parse_window",
     "process_recording",
     "run_selection",
+    "run_viewpoints",
     "select_sweeps",
     "store_for",
+    "waypoint_positions",
 ]
 
 
@@ -336,6 +338,9 @@ class RunResult:
     """The recording's sweep index (SweepInfo records)."""
     occupancy: Any = None
     """The recording's map (only with ``read_map=True``; None when it has none)."""
+    viewpoints: Any = None
+    """Each region's best viewpoints and the greedy cover (a ``ViewpointResult``; only with
+    ``viewpoints=True`` and a map; None otherwise)."""
 
 
 def run_selection(
@@ -350,12 +355,15 @@ def run_selection(
     topics: str | None = None,
     read_map: bool = False,
     analyser: Analyser | None = None,
+    viewpoints: bool = False,
 ) -> RunResult:
     """Select sweeps (``window`` / ``sweeps``, see :func:`select_sweeps`), run perception over
     them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
     ``export`` and ``experiment`` run. The recording and the store are opened once each. Notices
     and a recording error go to stderr. An empty selection raises :class:`HcvizError`.
-    ``analyser``: the one to use (its caches kept; its store is replaced by this run's)."""
+    ``analyser``: the one to use (its caches kept; its store is replaced by this run's).
+    ``viewpoints``: also read the map and the waypoints and compute where to watch each region
+    from (:func:`run_viewpoints`; ``RunResult.viewpoints``, None without a map)."""
     import sys
 
     from hcviz.recording.open import open_recording
@@ -389,7 +397,12 @@ def run_selection(
         analysis = analyser.analyse(params, ids, reference, store=store)
     finally:
         store.close()
-    occupancy = reader.read_map() if read_map else None
+    occupancy = reader.read_map() if (read_map or viewpoints) else None
+    vp = None
+    if viewpoints:
+        vp = run_viewpoints(reader, index, occupancy, analysis, params)
+        if vp is None and params.viewpoints.enabled:
+            print(f"hcviz: note: {recording}: no occupancy map (/map): no viewpoints", file=sys.stderr)
     return RunResult(
         params=params,
         sweep_ids=list(ids),
@@ -397,7 +410,40 @@ def run_selection(
         analysis=analysis,
         index=list(index),
         occupancy=occupancy,
+        viewpoints=vp,
     )
+
+
+def waypoint_positions(reader: Any, index: Sequence[Any]) -> dict[str, tuple[float, float]]:
+    """Where the robot stood at each waypoint (map xy): the mean camera position of the first
+    readable sweep of each waypoint in ``index``. One sweep is read per waypoint."""
+    out: dict[str, tuple[float, float]] = {}
+    for info in index:
+        wp = str(info.waypoint)
+        if wp in out:
+            continue
+        try:
+            sweep = reader.read_sweep(int(info.sweep_id))
+        except (HcvizError, ValueError, OSError):
+            continue  # unreadable: the waypoint's next sweep is tried
+        if sweep.frames:
+            xy = np.mean([f.T_map_camera[:2, 3] for f in sweep.frames], axis=0)
+            out[wp] = (float(xy[0]), float(xy[1]))
+    return out
+
+
+def run_viewpoints(
+    reader: Any, index: Sequence[Any], occupancy: Any, analysis: Analysis, params: Params
+) -> Any:
+    """Where to watch each final region of ``analysis`` from
+    (:func:`hcviz.analysis.viewpoints.viewpoints_for_reasoning`) on ``occupancy``, reachable from
+    the recording's waypoints; None without a map or with ``viewpoints.enabled`` off."""
+    if occupancy is None or not params.viewpoints.enabled:
+        return None
+    from hcviz.analysis.viewpoints import viewpoints_for_reasoning
+
+    robot = np.array(list(waypoint_positions(reader, index).values()), float).reshape(-1, 2)
+    return viewpoints_for_reasoning(occupancy, analysis.reasoning, params.viewpoints, robot_xy=robot)
 
 
 def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np.ndarray, np.ndarray]:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import math
 import unicodedata
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -323,11 +323,16 @@ def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
     return [[[float(x), float(y)] for x, y in ring.coords] for ring in (poly.exterior, *poly.interiors)]
 
 
-def reasoning_to_geojson(result: ReasoningResult) -> dict[str, Any]:
+def reasoning_to_geojson(
+    result: ReasoningResult, viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None
+) -> dict[str, Any]:
     """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
 
     One Polygon per region; properties ``id``, ``source_table``, ``chair_clusters``, ``area``
-    (m²), ``expanded`` and ``height`` (the source table's mean height, m).
+    (m²), ``expanded`` and ``height`` (the source table's mean height, m). With ``viewpoints``
+    (region id → ``[[x, y, yaw, visible_fraction], …]``, from
+    :meth:`hcviz.analysis.viewpoints.ViewpointResult.by_region`) every region also gets
+    ``viewpoints``, its best robot poses (an empty list for a region no reachable pose sees).
     """
     heights = {t.id: t.height for t in result.tables}
     features = []
@@ -344,6 +349,11 @@ def reasoning_to_geojson(result: ReasoningResult) -> dict[str, Any]:
                     "area": round(r.area, 6),
                     "expanded": r.expanded,
                     "height": round(float(heights.get(r.source_table, float("nan"))), 6),
+                    **(
+                        {"viewpoints": [[float(v) for v in vp] for vp in viewpoints.get(str(r.id), [])]}
+                        if viewpoints is not None
+                        else {}
+                    ),
                 },
             }
         )
