@@ -186,4 +186,5 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
     ("rejected", "Rejected detections", False),
     ("heatmap", "Density heatmap", False),
     ("peaks", "Density peaks", False),
+    ("viewpoints", "Viewpoints", False),
 )

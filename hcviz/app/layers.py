@@ -54,6 +54,8 @@ C_PEOPLE = (250, 120, 20)
 C_PEAK = (255, 255, 255)
 C_WAYPOINT = (60, 60, 230)
 C_TOP = (120, 90, 50)
+C_VIEWPOINT = (90, 200, 90)
+C_COVER = (255, 60, 160)
 C_REJECTED = {"person_rejected": (150, 150, 150), "chair_rejected": (120, 60, 160)}
 MAX_REJECTED_LABELS = 60
 """At most this many rejected detections get a label with their reason (the nearest to the view's
@@ -71,6 +73,7 @@ Z = {
     "chairs": 0.04,
     "peaks": 0.3,
     "waypoints": 0.05,
+    "viewpoints": 0.1,
 }
 
 
@@ -175,6 +178,31 @@ def voxel_downsample_colored(
     return points[first], colors[first]
 
 
+def viewpoint_segments(
+    poses: Sequence[Sequence[float]], hfov_deg: float, z: float, length: float = 0.6
+) -> np.ndarray:
+    """Line segments (5 per pose, (5N, 2, 3)) drawing each pose ``[x, y, yaw, …]`` on the floor at
+    height ``z``: an arrow along the yaw (shaft and two barbs) and the two edges of the camera's
+    horizontal field of view (a floor frustum; a panorama draws none, only the arrow)."""
+    segs = np.zeros((len(poses), 5, 2, 3), np.float32)
+    half = math.radians(min(float(hfov_deg), 359.0)) / 2 if hfov_deg < 360 else 0.0
+    for i, pose in enumerate(poses):
+        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+        tip = (x + length * math.cos(yaw), y + length * math.sin(yaw))
+        ends = [
+            ((x, y), tip),
+            (tip, (tip[0] - 0.18 * math.cos(yaw - 0.5), tip[1] - 0.18 * math.sin(yaw - 0.5))),
+            (tip, (tip[0] - 0.18 * math.cos(yaw + 0.5), tip[1] - 0.18 * math.sin(yaw + 0.5))),
+        ]
+        edge = 1.2 * length
+        for a in (yaw - half, yaw + half) if half else (yaw, yaw):
+            ends.append(((x, y), (x + edge * math.cos(a), y + edge * math.sin(a))))
+        for j, (a0, a1) in enumerate(ends):
+            segs[i, j, 0] = (a0[0], a0[1], z)
+            segs[i, j, 1] = (a1[0], a1[1], z)
+    return segs.reshape(-1, 2, 3)
+
+
 def _digest(polys: Sequence[Any]) -> bytes:
     """A short fingerprint of a list of shapely geometries (what a layer drew)."""
     import hashlib
@@ -246,8 +274,14 @@ class Layers:
             "rejected",
             "heatmap",
             "peaks",
+            "viewpoints",
         )
         self._gizmo_target: tuple[str, int] | None = None
+        self._occupancy: Any = None
+        self._vp_pending: AppAnalysis | None = None
+        self._vp_thread: threading.Thread | None = None
+        self.viewpoints: Any = None
+        """The last ``ViewpointResult`` the viewpoints layer drew (None before)."""
 
         self.scene.set_up_direction("+z")
         for name, _label, _default in LAYERS:
@@ -343,6 +377,7 @@ class Layers:
             occ = None
         if occ is None:
             return
+        self._occupancy = occ
         rows, cols = occ.data.shape
         res = float(occ.resolution)
         w, h = cols * res, rows * res
@@ -456,6 +491,8 @@ class Layers:
             self.draw_heatmap(a.analysis.density)
         elif layer == "peaks":
             self.draw_peaks(a.analysis.peaks, a.analysis.peak_classes)
+        elif layer == "viewpoints":
+            self._request_viewpoints(a)
         self._drawn[layer] = key
 
     @staticmethod
@@ -479,6 +516,11 @@ class Layers:
         if layer == "peaks":
             labels = tuple(getattr(a.analysis.peak_classes, "labels", ()) or ())
             return (np.asarray(a.analysis.peaks).tobytes(), labels)
+        if layer == "viewpoints":
+            return (
+                _digest([g.polygon for g in r.regions] + [t.polygon for t in r.tables]),
+                a.params.viewpoints,
+            )
         return (a,)
 
     def _bounds_from_analysis(self, a: AppAnalysis) -> None:
@@ -594,6 +636,62 @@ class Layers:
         ).reshape(-1, 3)
         xyz = np.column_stack([peaks, np.full(len(peaks), Z["peaks"])]) if len(peaks) else np.zeros((0, 3))
         self._points("peaks", "points", xyz, cols, 0.45, "sparkle")
+
+    # -- viewpoints ---------------------------------------------------------------------------------
+
+    def _request_viewpoints(self, a: AppAnalysis) -> None:
+        """Compute where to watch each region from in a worker thread (a second or two on a month's
+        regions; never in a GUI callback), then draw it; a newer request replaces a waiting one."""
+        with self._lock:
+            self._vp_pending = a
+            if self._vp_thread is None or not self._vp_thread.is_alive():
+                self._vp_thread = threading.Thread(
+                    target=self._viewpoint_loop, name="hcviz-viewpoints", daemon=True
+                )
+                self._vp_thread.start()
+
+    def _viewpoint_loop(self) -> None:
+        from hcviz.analysis.viewpoints import viewpoints_for_reasoning
+
+        self._wp_thread.join(timeout=120)  # the waypoints pick the free space the robot drove
+        while not self._stop.is_set():
+            with self._lock:
+                a, self._vp_pending = self._vp_pending, None
+            if a is None:
+                return
+            if self._occupancy is None:
+                log.warning("viewpoints: the recording has no occupancy map (/map)")
+                return
+            robot = np.array(list(self._waypoints.values()), float).reshape(-1, 2)
+            try:
+                result = viewpoints_for_reasoning(
+                    self._occupancy, a.reasoning, a.params.viewpoints, robot_xy=robot
+                )
+            except Exception as exc:  # a bad map or parameters: say so, keep the app running
+                log.warning("viewpoints: %s", exc)
+                continue
+            if self._stop.is_set():  # the app stopped while it computed
+                return
+            with self._lock, self.server.atomic():
+                self.draw_viewpoints(result)
+            self.server.flush()
+
+    def draw_viewpoints(self, result: Any) -> None:
+        """Each region's best poses (green arrows with their field of view on the floor) and the
+        greedy cover (magenta, thicker, numbered)."""
+        hfov = float(result.params.hfov_deg)
+        best = [v.as_list() for r in result.regions for v in r.best]
+        cover = [[c.x, c.y, c.yaw] for c in result.cover]
+        z = Z["viewpoints"]
+        self._lines("viewpoints", "best", viewpoint_segments(best, hfov, z), C_VIEWPOINT, 0.02)
+        self._lines("viewpoints", "cover", viewpoint_segments(cover, hfov, z + 0.01, 0.9), C_COVER, 0.045)
+        xyz = np.array([[c[0], c[1], z] for c in cover]).reshape(-1, 3)
+        self._points("viewpoints", "cover_points", xyz, C_COVER, 0.15)
+        labels_root = self._node("viewpoints", "labels")
+        self.scene.remove_by_name(labels_root)
+        for i, c in enumerate(result.cover, 1):
+            self.scene.add_label(f"{labels_root}/c{i}", f"view {i}", position=(c.x, c.y, 0.35))
+        self.viewpoints = result  # last: what it names is in the scene
 
     # -- reference regions and drawing -----------------------------------------------------------
 

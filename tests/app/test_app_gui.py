@@ -219,3 +219,42 @@ def _wait(cond, timeout: float = 10.0) -> None:
     while not cond():
         assert time.monotonic() < deadline, "timed out"
         time.sleep(0.02)
+
+
+def test_viewpoints_layer_draws_best_poses_and_the_cover(app: AppHandle) -> None:
+    """Off by default; switched on it computes (in a worker) each region's best poses on the
+    recording's map and the greedy cover, and draws them under /hcviz/viewpoints."""
+    import math
+
+    from hcviz.app.layers import viewpoint_segments
+
+    assert not app.state.layers["viewpoints"] and not app.layers.roots["viewpoints"].visible
+    settle(app)
+    app.panels.layer_boxes["viewpoints"].value = True
+    regions = app.state.analysis.reasoning.regions
+    ids = [str(r.id) for r in regions]
+    _wait(
+        lambda: (
+            app.layers.viewpoints is not None and [r.region_id for r in app.layers.viewpoints.regions] == ids
+        ),
+        120,
+    )
+    result = app.layers.viewpoints
+    assert result.cover and all(v > 0 for v in result.covered_fraction.values())
+    for name in ("best", "cover", "cover_points"):
+        assert app.server.scene.get_handle_by_name(f"{ROOT}/viewpoints/{name}") is not None
+    occ = app.state.source.read_map()
+    for r in result.regions:  # every drawn pose stands on a free cell of the map
+        for v in r.best:
+            col = int((v.x - occ.origin_xy[0]) / occ.resolution)
+            row = int((v.y - occ.origin_xy[1]) / occ.resolution)
+            assert occ.data[row, col] == 0
+    # the drawing: an arrow along the yaw and the two edges of the field of view, on the floor
+    segs = viewpoint_segments([[1.0, 2.0, math.pi / 2, 0.9]], 60.0, 0.1, length=0.5)
+    assert segs.shape == (5, 2, 3) and np.all(segs[:, :, 2] == pytest.approx(0.1))
+    assert segs[0, 0] == pytest.approx([1.0, 2.0, 0.1]) and segs[0, 1] == pytest.approx([1.0, 2.5, 0.1])
+    for edge, angle in zip(segs[3:], (math.radians(60), math.radians(120))):
+        d = edge[1, :2] - edge[0, :2]
+        assert math.atan2(d[1], d[0]) == pytest.approx(angle)
+    app.panels.layer_boxes["viewpoints"].value = False
+    assert not app.layers.roots["viewpoints"].visible
