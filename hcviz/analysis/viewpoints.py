@@ -24,10 +24,11 @@ How (every step vectorised; the rays are cast by Open3D's ``RaycastingScene``):
   ``[min_range, camera_range]`` and the horizontal ray between them, cast against the map's
   blocking cells extruded into boxes (one box per horizontal run of cells; the rays travel at
   half the boxes' height, so only their sides are meshed), meets nothing before the sample.
-  Blocking cells are the occupied and the unknown cells, except (``see_over_tables``) the cells
-  under the tracked tabletops: tables are 0.6–1.1 m high and the camera looks at the region from
-  head height, over the table it surrounds; walls, cabinets and everything else block. A 2D map
-  knows no heights, so this is the one exception made.
+  Blocking cells are the occupied and the unknown cells, except (``see_over_tables``) the pieces
+  of furniture under the tracked tabletops (connected blobs of occupied cells mostly under a
+  tabletop, :func:`blocking_cells`): tables are 0.6–1.1 m high and the camera looks at the region
+  from head height, over the table it surrounds; walls, cabinets, a desk joined to a wall and
+  everything else block. A 2D map knows no heights, so this is the one exception made.
 * **Field of view.** The robot's pan-tilt head pans (the KTH head ±160°), so the base's heading is
   free and a pose's ``yaw`` is the camera's viewing direction in the map frame (radians,
   counter-clockwise from +x, REP 103). A pose is scored with **one view of the camera's
@@ -221,12 +222,26 @@ def _grid(occupancy: Any) -> _Grid:
 
 def blocking_cells(occupancy: Any, see_through: Sequence[BaseGeometry] = ()) -> np.ndarray:
     """(rows, cols) bool: the cells that stop a ray — occupied (≥ 50) or unknown (< 0) — less the
-    cells under ``see_through`` (the tracked tabletops when the camera looks over them)."""
+    pieces of furniture under ``see_through`` (the tracked tabletops, which the camera looks over).
+
+    A piece is a connected (8-neighbour) blob of occupied cells; it is seen over when most of its
+    cells lie under the footprints. A footprint that overlaps a wall (a tabletop estimated a few
+    centimetres too large, a desk pushed against the wall) never opens the wall: the wall's blob
+    is mostly not under any table, so it blocks, and so does a desk merged with it."""
+    from scipy import ndimage
+
     g = _grid(occupancy)
-    block = (g.data >= 50) | (g.data < 0)
+    occupied = g.data >= 50
+    block = occupied | (g.data < 0)
     geoms = [s for s in see_through if s is not None and not s.is_empty]
-    if geoms:
-        block &= ~g.cell_mask(geoms)
+    if geoms and occupied.any():
+        under = g.cell_mask(geoms) & occupied
+        blobs, n = ndimage.label(occupied, structure=np.ones((3, 3), bool))
+        size = np.bincount(blobs.ravel(), minlength=n + 1)
+        covered = np.bincount(blobs[under], minlength=n + 1)
+        low = covered >= 0.5 * size
+        low[0] = False
+        block &= ~low[blobs]
     return block
 
 

@@ -203,6 +203,38 @@ def test_panorama_and_field_of_view() -> None:
     assert scores[58.0] == pytest.approx(58 / 360, abs=0.04)
 
 
+def test_the_camera_looks_over_the_table_it_watches_but_never_through_a_wall() -> None:
+    table = box(2.0, 1.0, 3.0, 2.0)  # a free-standing table in room A, on the map
+    around = box(1.6, 0.6, 3.4, 2.4)  # its region: the table and its chairs' floor
+    occ = occupancy(WALLS + [table])
+    over = compute_viewpoints(
+        occ, [("t", around)], ViewpointParams(), robot_xy=WAYPOINTS, see_through=[table]
+    )
+    best = over.regions[0].best[0]
+    assert best.visible_fraction == pytest.approx(1.0)
+    # by hand, against the walls alone (the table is seen over): every sample
+    assert seen_by_hand((best.x, best.y, best.yaw), over.regions[0].samples, WALLS, ViewpointParams()).all()
+    # not seen over: the samples on the table (and some behind it) are hidden
+    flat = compute_viewpoints(
+        occ, [("t", around)], ViewpointParams(see_over_tables=False), robot_xy=WAYPOINTS, see_through=[table]
+    )
+    assert flat.regions[0].best[0].visible_fraction <= 1 - table.area / around.area + 0.02
+    # a tabletop footprint that reaches into the wall opens no hole in it: room B still sees nothing
+    # of region A from behind the wall
+    spill = box(4.6, 1.0, 6.3, 2.0)
+    res = compute_viewpoints(
+        occ, [("a", REGION_A)], ViewpointParams(), robot_xy=WAYPOINTS, see_through=[spill]
+    )
+    r = res.regions[0]
+    cands = res.candidates
+    behind = [
+        k
+        for k in np.flatnonzero((cands[:, 0] > 6.05) & (cands[:, 1] < 4.0))
+        if not reached_by_hand(tuple(cands[k]), r.samples, WALLS, ViewpointParams()).any()
+    ]
+    assert len(behind) > 20 and np.all(r.candidate_scores[behind] == 0)
+
+
 def test_process_writes_viewpoints_into_regions_geojson(tmp_path, capsys) -> None:
     """`hcviz process` on a real recording (its map, its waypoints) and its real store: every
     region's properties carry ``viewpoints`` in the contract's shape, and ``hcviz viewpoints
