@@ -71,6 +71,9 @@ SNAP_DISTANCE = 1.0
 nearest reachable cell within this distance (m)."""
 MAX_RAYS = 20_000_000
 """Most rays one computation may cast (about 20 s on one core); more raises a one-line error."""
+LAZY_RECOUNTS = 32
+"""The lazy greedy cover re-counts at most this many stale candidates one by one per pick, then all
+of them at once."""
 RAY_CHUNK = 2_000_000
 """Rays cast per call of the ray caster (bounds the memory of one call)."""
 _BEARING_ROW = 8.0
@@ -606,13 +609,19 @@ def _greedy_cover(
         # its last computed gain bounds it; only the candidate on top is re-counted
         bound = win.counts(w).max(axis=1)
         fresh = np.ones(len(used), bool)
+        recounts = 0
         while still_open:
             k = int(np.argmax(bound))
             if bound[k] <= 0:
                 break
             if not fresh[k]:
-                bound[k] = win.counts_of(k, w).max()
-                fresh[k] = True
+                if recounts >= LAZY_RECOUNTS:  # many bounds went stale at once: recount all, vectorised
+                    bound = win.counts(w).max(axis=1)
+                    fresh[:] = True
+                else:
+                    bound[k] = win.counts_of(k, w).max()
+                    fresh[k] = True
+                    recounts += 1
                 continue
             gains = win.counts_of(k, w)
             j = int(np.argmax(gains))
@@ -630,6 +639,7 @@ def _greedy_cover(
             cover.append(CoverPose(float(x), float(y), _wrap(yaw), sees, int(round(gains[j]))))
             w, still_open = weights()
             fresh[:] = False
+            recounts = 0
     fractions = {
         r.region_id: float(covered[offset[i] : offset[i + 1]].mean()) if sizes[i] else 0.0
         for i, r in enumerate(per_region)
