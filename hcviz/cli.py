@@ -266,7 +266,8 @@ def export(
     fmt = check_format(format_)
     target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
     p = _params(params, detector, topics)
-    run = run_selection(recording, p, window=window, sweeps=sweeps, read_map=fmt == "png")
+    with_vp = fmt == "geojson" and p.viewpoints.enabled  # regions.geojson as `process` writes it
+    run = run_selection(recording, p, window=window, sweeps=sweeps, read_map=fmt == "png", viewpoints=with_vp)
     ids, report = run.sweep_ids, run.report
     store = store_for(recording, readonly=True)  # the analyses over time
     try:
@@ -282,6 +283,11 @@ def export(
         )
     finally:
         store.close()
+    if with_vp:
+        import dataclasses
+
+        vps = run.viewpoints.by_region() if run.viewpoints is not None else {}
+        scene = dataclasses.replace(scene, viewpoints=vps)
     written = write_scene(scene, fmt, target)
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "

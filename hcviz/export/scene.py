@@ -54,6 +54,9 @@ class Scene:
     """The largest density of the final map (every step's OccupancyGrid is scaled by it)."""
     occupancy: Any = None
     """The recording's :class:`~hcviz.recording.types.OccupancyMap`, if it has one (PNG background)."""
+    viewpoints: Any = None
+    """Region id → its best viewpoints ``[[x, y, yaw, visible_fraction], …]`` for the GeoJSON, as
+    ``hcviz process`` writes them (``ViewpointResult.by_region``); None: no ``viewpoints`` property."""
 
 
 def region_height(reasoning: Any, region: Any) -> float:

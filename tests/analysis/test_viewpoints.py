@@ -273,6 +273,10 @@ def test_process_writes_viewpoints_into_regions_geojson(tmp_path, capsys) -> Non
     by_id = {str(f["properties"]["id"]): f["properties"]["viewpoints"] for f in fc["features"]}
     assert {r["id"]: r["viewpoints"] for r in report["regions"]} == by_id
     assert all(v > 0 for v in report["covered_fraction"].values()) and report["cover"]
+    # `hcviz export --format geojson` writes regions.geojson as `process` does, viewpoints included
+    assert main(["export", str(rec), "--format", "geojson", "--out", str(tmp_path / "x.geojson")]) == 0
+    exported = json.loads((tmp_path / "x.geojson").read_text())
+    assert [f["properties"] for f in exported["features"]] == [f["properties"] for f in fc["features"]]
     # off: no viewpoints in the GeoJSON; and a bad value is one line naming the field
     (tmp_path / "off.json").write_text(json.dumps({"viewpoints": {"enabled": False}}))
     assert (
