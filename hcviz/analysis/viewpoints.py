@@ -16,7 +16,9 @@ How (every step vectorised; the rays are cast by Open3D's ``RaycastingScene``):
   snaps to the nearest reachable cell within :data:`SNAP_DISTANCE`) are kept. Without waypoints
   every component is kept (``ViewpointResult.notes`` says so).
 * **Candidates.** The reachable cells on a lattice of ``grid_step`` (every k-th row and column of
-  the map, k = round(grid_step / resolution)), at their cell centres.
+  the map, k = round(grid_step / resolution)), at their cell centres; with ``outside_regions``
+  only those at least ``robot_radius`` clear of every region (the robot does not stand among the
+  chairs it watches: chairs move, so the static map does not hold them).
 * **Samples.** Each region is sampled on a lattice of ``sample_step`` (points inside the polygon;
   its representative point when it is smaller than one cell of that lattice); every sample stands
   for the same area, so a count of samples is a fraction of the region's area.
@@ -44,8 +46,8 @@ How (every step vectorised; the rays are cast by Open3D's ``RaycastingScene``):
   every region has ``cover_fraction`` of the samples that any pose can see (its *coverable*
   samples) seen by some chosen pose. Greedy set cover is within a factor ln(n) of the optimum.
 
-Cost: one ray per (candidate within range of a region, sample of it) pair; with the defaults on
-the replica office about 10⁶ rays for a month's regions (docs/performance.md,
+Cost: one ray per (candidate, sample) pair within range; with the defaults about 0.6 M rays for
+the 16 regions of a replica day, under half a second of CPU (docs/performance.md,
 ``bench/bench_viewpoints.py``). :data:`MAX_RAYS` bounds it: beyond that a clear error names the
 parameters to coarsen.
 """
@@ -70,7 +72,8 @@ SNAP_DISTANCE = 1.0
 """A waypoint whose cell is not reachable (too close to an obstacle) joins the component of the
 nearest reachable cell within this distance (m)."""
 MAX_RAYS = 20_000_000
-"""Most rays one computation may cast (about 20 s on one core); more raises a one-line error."""
+"""Most rays one computation may cast (some 20 s of CPU, scaled from docs/performance.md); more
+raises a one-line error."""
 LAZY_RECOUNTS = 32
 """The lazy greedy cover re-counts at most this many stale candidates one by one per pick, then all
 of them at once."""
