@@ -186,6 +186,9 @@ def test_the_greedy_cover_sees_every_region() -> None:
     # greedy: each pose added fewer (or as many) new samples than the one before
     new = [c.new_samples for c in res.cover]
     assert new == sorted(new, reverse=True) and new[-1] > 0
+    # the same inputs, the same poses
+    again = compute_viewpoints(occupancy(WALLS), regions, p, robot_xy=WAYPOINTS)
+    assert again.to_dict() == res.to_dict()
 
 
 def test_panorama_and_field_of_view() -> None:
