@@ -130,7 +130,9 @@ def process(
     detector: str | None = None,
     topics: str | None = None,
 ) -> None:
-    """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson and DIR/summary.json.
+    """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson, DIR/summary.json
+    and DIR/profiles.csv (each region's occupancy: `region_id, weekday, hour, observed_sweeps,
+    presence`; weekday 0 = Monday, presence empty where no sweep observed the region).
 
     Exit status: 0 done; 2 bad input (one line on stderr); 3 partial result: sweeps in corrupt
     chunks of the recording were unreadable (stderr says how many; the outputs of the sweeps read
@@ -151,12 +153,15 @@ def process(
     from hcviz.pipeline import run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
-    run = run_selection(recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled)
+    run = run_selection(
+        recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled, profiles=True
+    )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     out.mkdir(parents=True, exist_ok=True)
     # each region's best viewpoints (an empty list per region when the recording has no map)
     vps = (run.viewpoints.by_region() if run.viewpoints is not None else {}) if p.viewpoints.enabled else None
     write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
+    atomic_write_text(out / "profiles.csv", run.profiles.to_csv())
     summary = {
         "recording": str(recording),
         "selected_sweeps": ids,
@@ -165,6 +170,7 @@ def process(
         "error": report.error,
         "unreadable_sweeps": report.unreadable,
         **analysis.summary,
+        "profiles": run.profiles.summary(),
         "params": p.to_dict(),
     }
     if run.viewpoints is not None:
@@ -227,6 +233,59 @@ def viewpoints(
         return
     for line in [*run.viewpoints.notes, *viewpoint_lines(run.viewpoints)]:
         print(line)
+
+
+def query(
+    recording: Positional[Path],
+    region: str,
+    at: str,
+    params: Path | None = None,
+    window: str | None = None,
+    sweeps: int | None = None,
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
+    detector: str | None = None,
+    topics: str | None = None,
+) -> None:
+    """When is a region used? Run what `process` runs (cached), then print, for region R at a time,
+    the periodic model's probability that someone is there, and the observed presence of that
+    weekday and hour with its counts (sweeps that observed the region, sweeps with someone present).
+
+    Args:
+        recording: The recording (.mcap, ROS bag, rosbag2 folder, KTH rooms).
+        region: The region's id (as in regions.geojson).
+        at: The time, ISO 8601 (UTC unless it names a zone), e.g. 2026-03-04T10:30.
+        params: A parameter file (its `profiles` section sets the rule, the model and the local time).
+        window: T0,T1 — the sweeps the profile is made from (default: all).
+        sweeps: N sweeps chosen the paper's way.
+        json_: Print one JSON object.
+        detector: The detector: `builtin` or `onnx:PATH`.
+        topics: Override the discovered topics (as `process`).
+    """
+    from hcviz.analysis.profiles import parse_at
+    from hcviz.io_util import dumps_json
+    from hcviz.pipeline import run_selection
+
+    p = _params(params, detector, topics)
+    t = parse_at(at)  # a bad time is one line before anything is read
+    if not str(region).strip():
+        raise HcvizError("--region: give a region id")
+    _check_selection(window, sweeps)
+    run = run_selection(recording, p, window=window, sweeps=sweeps, profiles=True, progress=not json_)
+    answer = run.profiles.region(region).at(t)
+    if json_:
+        print(dumps_json(answer, indent=2))
+        return
+    seen = (
+        f"observed {answer['presence']:.0%} present"
+        if answer["presence"] is not None
+        else "never observed (unknown)"
+    )
+    predicted = "unknown" if answer["predicted"] is None else f"{answer['predicted']:.2f}"
+    print(
+        f"region {answer['region_id']} at {answer['time']} ({answer['weekday_name']} {answer['hour']:02d}h): "
+        f"predicted {predicted}; {answer['weekday_name']} {answer['hour']:02d}h {seen} "
+        f"({answer['present_sweeps']} of {answer['observed_sweeps']} observing sweeps)"
+    )
 
 
 def export(
@@ -657,6 +716,7 @@ def record_stream(url: Positional[str], out: Path, topics: str | None = None) ->
 COMMANDS: dict[str, Callable[..., Any]] = {
     "simulate": simulate,
     "process": process,
+    "query": query,
     "export": export,
     "viewpoints": viewpoints,
     "evaluate": evaluate,

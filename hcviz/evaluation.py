@@ -226,7 +226,14 @@ def evaluate_recording(
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
     run = run_selection(
-        recording, params, window=window, sweeps=sweeps, reference=ref_polys, progress=progress, topics=topics
+        recording,
+        params,
+        window=window,
+        sweeps=sweeps,
+        reference=ref_polys,
+        progress=progress,
+        topics=topics,
+        profiles=True,
     )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)
@@ -258,8 +265,72 @@ def evaluate_recording(
             **extras,
         },
         "density": s["density"],
+        "profiles": profile_scores(run.profiles, analysis.score, ref_polys, truth_data),
     }
     return Evaluation(numbers, run)
+
+
+def true_occupancy(truth: dict[str, Any], polygons: Sequence[Polygon]) -> tuple[np.ndarray, np.ndarray]:
+    """(times (S,), present (S, R)): at every sweep of the truth file (seen by the robot or not),
+    whether a true person stood inside each polygon (``people_per_sweep``, at the sweep's scene time)."""
+    from hcviz.analysis.profiles import true_presence
+
+    people = _per_sweep(truth, "people_per_sweep")
+    sweeps = sorted(truth.get("sweeps", []), key=lambda s: float(s.get("scene_t", s["start_t"])))
+    times = np.array([float(s.get("scene_t", s["start_t"])) for s in sweeps], dtype=np.float64)
+    xy = [
+        np.array([[p["x"], p["y"]] for p in people.get(int(s["sweep_id"]), [])], dtype=np.float64)
+        for s in sweeps
+    ]
+    return times, true_presence(list(polygons), xy)
+
+
+def profile_scores(
+    profiles: Any, score: Any, references: Sequence[Polygon], truth: dict[str, Any]
+) -> dict[str, Any]:
+    """Each matched region's occupancy profile against its reference region's true occupancy
+    (:func:`true_occupancy`, binned by weekday and hour): mean absolute error of the observed
+    presence and of the periodic model over the bins the robot observed (pooled over the regions),
+    and of the model over every bin of the truth."""
+    from hcviz.analysis.profiles import profile_error
+
+    out: dict[str, Any] = {"regions_compared": 0, "mae_observed": None, "mae_model_observed": None}
+    out["mae_model_all"] = None
+    if profiles is None or score is None or not score.matches:
+        out["per_region"] = []
+        return out
+    times, present = true_occupancy(truth, references)
+    ref_ids = [r.get("id", str(i)) for i, r in enumerate(truth.get("reference_regions", []))]
+    per: list[dict[str, Any]] = []
+    pooled: dict[str, list[float]] = {"mae_observed": [], "mae_model_observed": [], "mae_model_all": []}
+    bins = {
+        "mae_observed": "observed_bins",
+        "mae_model_observed": "observed_bins",
+        "mae_model_all": "truth_bins",
+    }
+    for g, r, iou in score.matches:
+        prof = profiles.regions[g]
+        err = profile_error(prof, times, present[:, r])
+        err.pop("truth")
+        per.append(
+            {
+                "region_id": prof.region_id,
+                "reference": ref_ids[r] if r < len(ref_ids) and len(ref_ids) == len(references) else r,
+                "iou": round(float(iou), 4),
+                **{
+                    k: (None if v is None else round(v, 4)) if k.startswith("mae") else v
+                    for k, v in err.items()
+                },
+            }
+        )
+        for key in pooled:
+            if err[key] is not None:
+                pooled[key] += [err[key]] * err[bins[key]]
+    out["regions_compared"] = len(per)
+    for key, values in pooled.items():
+        out[key] = round(float(np.mean(values)), 4) if values else None
+    out["per_region"] = per
+    return out
 
 
 def _explain_extras(analysis: Any, truth: dict[str, Any]) -> dict[str, Any]:

@@ -414,6 +414,23 @@ class ViewpointParams(_Validated):
     it watches; chairs move, so the map does not hold them)."""
 
 
+@dataclass(frozen=True)
+class ProfileParams(_Validated):
+    """Occupancy profiles of the final regions (:mod:`hcviz.analysis.profiles`)."""
+
+    SECTION: ClassVar[str] = "profiles"
+
+    presence_margin: float = _bounded(0.3, ge=0.0, le=10.0)
+    """A person detection whose centroid lies within this distance of a region is in it (m)."""
+    min_observed_fraction: float = _bounded(0.2, ge=0.0, le=1.0)
+    """A sweep observed a region when at least this fraction of the floor cells of the region
+    (grown by ``presence_margin``) is in the sweep's observed floor (or it saw a person there)."""
+    components: int = _bounded(3, ge=0, le=28)
+    """Periodic components of the FreMEn-style model (the strongest of the spectrum)."""
+    utc_offset_h: float = _bounded(0.0, ge=-14.0, le=14.0)
+    """Local time = UTC + this (h): the hours and weekdays of the profile are local."""
+
+
 SECTIONS: dict[str, type[_Validated]] = {
     "perception": PerceptionParams,
     "table_rules": TableRules,
@@ -421,6 +438,7 @@ SECTIONS: dict[str, type[_Validated]] = {
     "density": DensityParams,
     "verification": VerificationParams,
     "viewpoints": ViewpointParams,
+    "profiles": ProfileParams,
 }
 """Each section of a parameter file and its dataclass."""
 
@@ -435,6 +453,7 @@ class Params:
     density: DensityParams = field(default_factory=DensityParams)
     verification: VerificationParams = field(default_factory=VerificationParams)
     viewpoints: ViewpointParams = field(default_factory=ViewpointParams)
+    profiles: ProfileParams = field(default_factory=ProfileParams)
 
     def __post_init__(self) -> None:
         for name, cls in SECTIONS.items():

@@ -341,6 +341,9 @@ class RunResult:
     viewpoints: Any = None
     """Each region's best viewpoints and the greedy cover (a ``ViewpointResult``; only with
     ``viewpoints=True`` and a map; None otherwise)."""
+    profiles: Any = None
+    """The regions' occupancy profiles (``hcviz.analysis.profiles.Profiles``; only with
+    ``profiles=True``)."""
 
 
 def run_selection(
@@ -356,6 +359,7 @@ def run_selection(
     read_map: bool = False,
     analyser: Analyser | None = None,
     viewpoints: bool = False,
+    profiles: bool = False,
 ) -> RunResult:
     """Select sweeps (``window`` / ``sweeps``, see :func:`select_sweeps`), run perception over
     them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
@@ -363,7 +367,8 @@ def run_selection(
     and a recording error go to stderr. An empty selection raises :class:`HcvizError`.
     ``analyser``: the one to use (its caches kept; its store is replaced by this run's).
     ``viewpoints``: also read the map and the waypoints and compute where to watch each region
-    from (:func:`run_viewpoints`; ``RunResult.viewpoints``, None without a map)."""
+    from (:func:`run_viewpoints`; ``RunResult.viewpoints``, None without a map).
+    ``profiles``: also compute the regions' occupancy profiles (``params.profiles``)."""
     import sys
 
     from hcviz.recording.open import open_recording
@@ -395,6 +400,11 @@ def run_selection(
             print(f"warning: {report.error}", file=sys.stderr)
         analyser = analyser if analyser is not None else Analyser()
         analysis = analyser.analyse(params, ids, reference, store=store)
+        found = None
+        if profiles:
+            from hcviz.analysis.profiles import region_profiles
+
+            found = region_profiles(store, analysis, params.profiles)
     finally:
         store.close()
     occupancy = reader.read_map() if (read_map or viewpoints) else None
@@ -411,6 +421,7 @@ def run_selection(
         index=list(index),
         occupancy=occupancy,
         viewpoints=vp,
+        profiles=found,
     )
 
 
