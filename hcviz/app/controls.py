@@ -187,4 +187,5 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
     ("heatmap", "Density heatmap", False),
     ("peaks", "Density peaks", False),
     ("viewpoints", "Viewpoints", False),
+    ("occupancy", "Occupancy now (predicted)", False),
 )

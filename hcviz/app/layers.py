@@ -15,7 +15,7 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -282,6 +282,8 @@ class Layers:
         self._vp_thread: threading.Thread | None = None
         self.viewpoints: Any = None
         """The last ``ViewpointResult`` the viewpoints layer drew (None before)."""
+        self.region_click_handlers: list[Callable[[Any], None]] = []
+        """Called with the click event of the final regions' fill (``hcviz.app.occupancy``)."""
 
         self.scene.set_up_direction("+z")
         for name, _label, _default in LAYERS:
@@ -337,13 +339,13 @@ class Layers:
         z: float | Sequence[float],
         color: tuple[int, int, int],
         opacity: float,
-    ) -> None:
+    ) -> Any:
         path = self._node(layer, name)
         v, f = polygon_triangles(polys, z)
         if len(f) == 0:
             self.scene.remove_by_name(path)
-            return
-        self.scene.add_mesh_simple(
+            return None
+        return self.scene.add_mesh_simple(
             path,
             v,
             f,
@@ -535,7 +537,9 @@ class Layers:
     def draw_regions(self, r: Any) -> None:
         """Final regions: cyan, translucent, with outlines."""
         polys = [reg.polygon for reg in r.regions]
-        self._mesh("regions", "fill", polys, Z["regions"], C_REGION, 0.35)
+        fill = self._mesh("regions", "fill", polys, Z["regions"], C_REGION, 0.35)
+        for handler in self.region_click_handlers if fill is not None else ():
+            fill.on_click(handler)
         self._lines("regions", "outline", polygon_segments(polys, Z["regions"] + 0.005), C_REGION, 0.05)
 
     def draw_initial(self, r: Any) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from hcviz.app.layers import Layers
+from hcviz.app.occupancy import OccupancyView
 from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
 from hcviz.app.sources import DataSource, RecordingSource
@@ -37,6 +38,7 @@ class AppHandle:
     state: AppState
     layers: Layers
     panels: Panels
+    occupancy: OccupancyView
     url: str
     _notes: dict[int, Any] = field(default_factory=dict)
     _stopped: bool = False
@@ -75,11 +77,13 @@ def build_app(
     state = AppState(source, params, params_dir=params_dir)
     layers = Layers(server, state)
     panels = Panels(server, state, layers)
+    occupancy = OccupancyView(server, state, layers)
     handle = AppHandle(
         server=server,
         state=state,
         layers=layers,
         panels=panels,
+        occupancy=occupancy,
         url=url or f"http://{server.get_host()}:{server.get_port()}",
     )
     _wire_notifications(handle)
