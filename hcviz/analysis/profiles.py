@@ -202,6 +202,18 @@ class RegionProfile:
         o, p = self.observed.sum(axis=1), self.present_counts.sum(axis=1)
         return o, p, presence_of(o, p)
 
+    def model_by_hour(self) -> np.ndarray:
+        """(24,) the model's mean prediction at each hour of day, every quarter hour of the
+        observed span's days (NaN when nothing was observed)."""
+        if not len(self.times):
+            return np.full(24, np.nan)
+        start = np.floor(float(self.times.min()) / DAY) * DAY
+        days = max(int(np.ceil((float(self.times.max()) - start) / DAY)), 1)
+        t = start + np.arange(days * 24 * 4) * HOUR / 4
+        _wd, hr = week_bins(t, self.model.utc_offset_h)
+        p = self.model.predict(t)
+        return np.array([p[hr == h].mean() if (hr == h).any() else np.nan for h in range(24)])
+
     def at(self, t: float) -> dict[str, Any]:
         """What is known at epoch time ``t``: the model's probability, and the observed presence of
         its (weekday, hour) bin with the counts (``presence`` None where unobserved)."""

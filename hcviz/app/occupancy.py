@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Point
 
-from hcviz.analysis.profiles import DAY, HOUR, Profiles, RegionProfile, region_profiles, week_bins
+from hcviz.analysis.profiles import Profiles, RegionProfile, region_profiles
 from hcviz.app.layers import ROOT
 from hcviz.app.panels import floor_point
 from hcviz.app.state import AppAnalysis, AppState
@@ -38,18 +38,6 @@ def occupancy_rgb(p: float) -> tuple[int, int, int]:
         return (int(40 + 215 * a), int(90 + 130 * a), int(220 - 180 * a))
     a = (p - 0.5) / 0.5
     return (255, int(220 - 180 * a), 40)
-
-
-def hourly_model(profile: RegionProfile) -> np.ndarray:
-    """The model's mean prediction at each hour of day (over the weekdays of the observed span)."""
-    if not len(profile.times):
-        return np.full(24, np.nan)
-    start = np.floor(float(profile.times.min()) / DAY) * DAY
-    days = max(int(np.ceil((float(profile.times.max()) - start) / DAY)), 1)
-    t = start + np.arange(days * 24 * 4) * HOUR / 4  # every quarter hour
-    _wd, hr = week_bins(t, profile.model.utc_offset_h)
-    p = profile.model.predict(t)
-    return np.array([p[hr == h].mean() if (hr == h).any() else np.nan for h in range(24)])
 
 
 def profile_figure(profile: RegionProfile) -> Any:
@@ -74,7 +62,7 @@ def profile_figure(profile: RegionProfile) -> Any:
         name="not observed (unknown)",
         marker={"symbol": "x", "color": "#999999", "size": 8},
     )
-    fig.add_scatter(x=hours, y=hourly_model(profile), mode="lines", name="model", line={"color": "#d62728"})
+    fig.add_scatter(x=hours, y=profile.model_by_hour(), mode="lines", name="model", line={"color": "#d62728"})
     fig.update_layout(
         title=f"region {profile.region_id}: {int(profile.observed.sum())} observing sweeps",
         xaxis={"title": "hour of day", "dtick": 3, "range": [-0.5, 23.5]},
