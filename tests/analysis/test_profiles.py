@@ -125,3 +125,31 @@ def test_query_errors_are_one_line(recording: Path, capsys, args: list[str], mes
     assert main(["query", str(recording), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and message in err, err
+
+
+def test_profile_error_against_the_known_truth(profile) -> None:
+    from hcviz.analysis.profiles import profile_error
+    from tests.support.profile_data import desk_sweeps
+
+    times = np.array([r.start_t + 10.0 for r, _, _ in desk_sweeps(14)])
+    truth = np.array([truly_present(t) for t in times])
+    err = profile_error(profile, times, truth)
+    assert err["truth_bins"] == 7 * 24 and err["observed_bins"] == 7 * (24 - len(UNOBSERVED_HOURS))
+    assert err["mae_observed"] == 0.0  # every detection right, every observed bin exact
+    assert 0.0 < err["mae_model_all"] < 0.25
+    wrong = profile_error(profile, times, ~truth)  # the opposite truth: the error shows it
+    assert wrong["mae_observed"] == 1.0
+
+
+def test_true_occupancy_reads_people_per_sweep() -> None:
+    from shapely.geometry import box
+
+    from hcviz.evaluation import true_occupancy
+
+    truth = {
+        "sweeps": [{"sweep_id": 1, "start_t": 20.0}, {"sweep_id": 0, "start_t": 10.0, "scene_t": 10.5}],
+        "people_per_sweep": {"0": [{"x": 0.5, "y": 0.5}], "1": [{"x": 5.0, "y": 5.0}]},
+    }
+    times, present = true_occupancy(truth, [box(0, 0, 1, 1), box(4, 4, 6, 6)])
+    assert times.tolist() == [10.5, 20.0]
+    assert present.tolist() == [[True, False], [False, True]]
