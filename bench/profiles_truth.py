@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +85,16 @@ def main(argv: list[str] | None = None) -> int:
             round(sum((e["mae_model_all"] or 0.0) * e["truth_bins"] for e in errs) / n, 4) if n else None
         )
         sched = (st, sp)
+    from hcviz.analysis.profiles import region_profiles
+    from hcviz.pipeline import store_for
+
+    store = store_for(args.recording, readonly=True)
+    try:
+        t = time.perf_counter()
+        region_profiles(store, run.analysis, run.params.profiles)
+        numbers["profiles_seconds"] = round(time.perf_counter() - t, 3)
+    finally:
+        store.close()
     out = {k: v for k, v in numbers.items() if k != "per_region"}
     if args.json:
         print(json.dumps(numbers, indent=2))
@@ -124,7 +135,8 @@ def figure(path: Path, run, truth: dict, refs: list[dict], matches, sched) -> No
         o, p, pres = prof.by_hour
         known = o > 0
         ax.bar(hours[known], pres[known], color="#9ecae1", label="observed presence")
-        ax.plot(hours[~known], np.zeros((~known).sum()), "x", color="#888888", label="not observed")
+        ax.plot(hours[known], pres[known], "s", ms=4, color="#3182bd", zorder=5)
+        ax.plot(hours[~known], np.full((~known).sum(), -0.04), "x", color="#888888", label="not observed")
         ax.plot(hours, prof.model_by_hour(), color="#d62728", lw=2, label="model")
         ax.plot(hours, hourly(times, present[:, r]), "o--", ms=3, color="#222222", label="truth at sweeps")
         if sched is not None:
@@ -133,7 +145,7 @@ def figure(path: Path, run, truth: dict, refs: list[dict], matches, sched) -> No
         ax.set_title(f"{ref_id} (region {prof.region_id}, {int(o.sum())} sweeps)", fontsize=9)
         ax.set_xlabel("hour of day (UTC)")
         ax.set_xticks(range(0, 24, 3))
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(-0.08, 1.05)
     axes[0][0].set_ylabel("presence")
     axes[0][-1].legend(fontsize=7, loc="upper right")
     fig.tight_layout()

@@ -422,11 +422,13 @@ class ProfileParams(_Validated):
 
     presence_margin: float = _bounded(0.3, ge=0.0, le=10.0)
     """A person detection whose centroid lies within this distance of a region is in it (m)."""
-    min_observed_fraction: float = _bounded(0.2, ge=0.0, le=1.0)
+    min_observed_fraction: float = _bounded(0.1, ge=0.0, le=1.0)
     """A sweep observed a region when at least this fraction of the floor cells of the region
     (grown by ``presence_margin``) is in the sweep's observed floor (or it saw a person there)."""
-    components: int = _bounded(3, ge=0, le=28)
-    """Periodic components of the FreMEn-style model (the strongest of the spectrum)."""
+    components: int = _bounded(1, ge=-1, le=28)
+    """Periodic components of the FreMEn-style model (the strongest of the spectrum); -1: the
+    number (0 … 6) that predicts held-out days best (cross-validation over the days). One is what
+    a week of replica sweeps supports best (docs/results.md)."""
     utc_offset_h: float = _bounded(0.0, ge=-14.0, le=14.0)
     """Local time = UTC + this (h): the hours and weekdays of the profile are local."""
 

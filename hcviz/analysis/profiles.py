@@ -19,7 +19,8 @@ For every final region of an analysis, from the person detections in it over the
   observed sweeps ``s(t_i) ∈ {0, 1}`` is analysed over the candidate periods of one week divided
   by 1…28 (weekly, daily at 1/7 and their harmonics down to 6 h, each no longer than the observed
   span, a day at least); the ``params.components`` periods with the largest spectral amplitude
-  ``|γ(ω)| = |mean((s_i − p̄) e^{−iωt_i})|`` are kept, and the model
+  ``|γ(ω)| = |mean((s_i − p̄) e^{−iωt_i})|`` are kept (``components = -1``: the number 0 … 6
+  that predicts held-out days best, 4-fold cross-validation over the days), and the model
   ``p(t) = p̄ + Σ_k a_k cos ω_k t + b_k sin ω_k t`` is fitted to the sequence by least squares
   (a small ridge keeps the components bounded where the robot never looked), then clipped to
   [0, 1]. The least-squares fit, rather than FreMEn's ``2|γ|`` amplitudes, is what irregular
@@ -54,6 +55,10 @@ CANDIDATE_HARMONICS = 28
 """Candidate periods: one week / n for n = 1 … 28 (168 h … 6 h; the day is n = 7)."""
 RIDGE = 1e-3
 """Ridge of the least-squares fit, relative to the number of samples."""
+AUTO_MAX_COMPONENTS = 6
+"""``components = -1`` chooses among 0 … this many components."""
+AUTO_FOLDS = 4
+"""Folds of days of the cross-validation that chooses the number of components."""
 CSV_COLUMNS = ("region_id", "weekday", "hour", "observed_sweeps", "presence")
 """The columns of ``profiles.csv`` (DESIGN §4)."""
 WEEKDAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
@@ -129,17 +134,46 @@ def candidate_periods(span_s: float) -> np.ndarray:
     return periods[periods <= max(float(span_s), DAY) * (1 + 1e-9)]
 
 
+def choose_components(t: np.ndarray, s: np.ndarray, most: int = AUTO_MAX_COMPONENTS) -> int:
+    """The number of components (0 … ``most``) that predicts held-out days best: the days of the
+    sequence in :data:`AUTO_FOLDS` folds (day index modulo the folds), each fold predicted by the
+    model fitted to the others; the least mean squared error wins, ties go to fewer components.
+    0 when the sequence spans fewer than two days."""
+    days = np.floor(t / DAY).astype(np.int64)
+    n_folds = min(AUTO_FOLDS, len(np.unique(days)))
+    if n_folds < 2:
+        return 0
+    fold = days % n_folds
+    errors = np.zeros((most + 1, len(t)))
+    for k in range(most + 1):
+        for f in range(n_folds):
+            train, test = fold != f, fold == f
+            model = fit_periodic(t[train], s[train], k)
+            errors[k, test] = (model.predict(t[test]) - s[test]) ** 2
+    return int(np.argmin(np.round(errors.mean(axis=1), 12)))
+
+
 def fit_periodic(
-    times: np.ndarray, states: np.ndarray, components: int, utc_offset_h: float = 0.0
+    times: np.ndarray,
+    states: np.ndarray,
+    components: int,
+    utc_offset_h: float = 0.0,
+    *,
+    ridge: float = RIDGE,
+    method: str = "lstsq",
 ) -> PeriodicModel:
     """The FreMEn-style model of a presence sequence (see the module docstring): the
-    ``components`` strongest candidate periods by spectral amplitude, fitted by ridge least squares."""
+    ``components`` strongest candidate periods by spectral amplitude (``-1``: as many as
+    :func:`choose_components` picks), fitted by ridge least squares (``method="fremen"``: FreMEn's
+    own amplitudes 2γ instead)."""
     t = np.asarray(times, dtype=np.float64).ravel() + float(utc_offset_h) * HOUR
     s = np.asarray(states, dtype=np.float64).ravel()
     if t.shape != s.shape:
         raise ValueError(f"fit_periodic: {t.size} times but {s.size} states")
     if t.size == 0:
         return PeriodicModel(float("nan"), utc_offset_h=float(utc_offset_h))
+    if components < 0:
+        components = choose_components(t, s) if np.ptp(s) > 0 else 0
     mean = float(s.mean())
     periods = candidate_periods(float(t.max() - t.min()))
     if components <= 0 or periods.size == 0 or np.ptp(s) == 0:
@@ -151,11 +185,15 @@ def fit_periodic(
     keep = keep[gamma[keep] > 1e-12]
     if keep.size == 0:
         return PeriodicModel(mean, utc_offset_h=float(utc_offset_h))
-    design = np.column_stack([np.ones_like(t), np.cos(phase[:, keep]), np.sin(phase[:, keep])])
-    reg = RIDGE * t.size * np.eye(design.shape[1])
-    reg[0, 0] = 0.0  # the mean is not shrunk
-    coef = np.linalg.solve(design.T @ design + reg, design.T @ s)
     k = keep.size
+    if method == "fremen":  # the classic FreMEn amplitudes: 2 γ
+        g = ((s - mean)[:, None] * np.exp(-1j * phase[:, keep])).mean(axis=0)
+        coef = np.concatenate([[mean], 2 * g.real, -2 * g.imag])
+    else:
+        design = np.column_stack([np.ones_like(t), np.cos(phase[:, keep]), np.sin(phase[:, keep])])
+        reg = ridge * t.size * np.eye(design.shape[1])
+        reg[0, 0] = 0.0  # the mean is not shrunk
+        coef = np.linalg.solve(design.T @ design + reg, design.T @ s)
     return PeriodicModel(
         mean=float(coef[0]),
         periods_h=tuple(float(p / HOUR) for p in periods[keep]),

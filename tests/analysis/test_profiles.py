@@ -61,10 +61,15 @@ def test_unobserved_hours_are_unknown_not_zero(profile) -> None:
 
 
 def test_model_of_the_desk_is_high_at_work_and_low_at_night(profile) -> None:
-    wednesday = T0 + 2 * DAY
-    assert profile.model.predict(wednesday + 11 * HOUR) > 0.6
+    wednesday, saturday = T0 + 2 * DAY, T0 + 5 * DAY
+    assert profile.model.predict(wednesday + 11 * HOUR) > 0.5
     assert profile.model.predict(wednesday + 3 * HOUR) < 0.2
     assert 24.0 in profile.model.periods_h, profile.model.periods_h
+    # components chosen on held-out days: the week shows, Saturday is quiet
+    auto = fit_periodic(profile.times, profile.present, -1)
+    assert len(auto.periods_h) > 1 and 168.0 in auto.periods_h, auto.periods_h
+    assert auto.predict(wednesday + 11 * HOUR) > 0.8 > 0.5 > auto.predict(saturday + 11 * HOUR)
+    assert auto.predict(wednesday + 3 * HOUR) < 0.1
 
 
 def test_fremen_model_of_a_pure_daily_pattern() -> None:
@@ -107,7 +112,7 @@ def test_process_writes_profiles_csv_and_query_answers(recording: Path, tmp_path
     answer = json.loads(capsys.readouterr().out)
     assert answer["weekday"] == 2 and answer["hour"] == 10
     assert answer["observed_sweeps"] == 2 and answer["present_sweeps"] == 2 and answer["presence"] == 1.0
-    assert answer["predicted"] > 0.6
+    assert answer["predicted"] > 0.5
     assert main(["query", str(recording), "--region", str(region), "--at", "2026-03-07T03:00"]) == 0
     line = capsys.readouterr().out.strip()
     assert line.count("\n") == 0 and "Sat 03h" in line and "0 of 2" in line

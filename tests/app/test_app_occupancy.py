@@ -57,7 +57,7 @@ def test_layer_colours_regions_by_predicted_occupancy_at_the_scrubbed_time(app: 
     p.sweep.value = _sweep_at(app, T0 + 2 * DAY + 11 * HOUR)  # Wednesday 11:20
     busy = dict(app.occupancy.colours)
     now = app.occupancy.predicted_now()
-    assert len(busy) == 1 and list(now.values())[0] > 0.6
+    assert len(busy) == 1 and list(now.values())[0] > 0.5
     p.sweep.value = _sweep_at(app, T0 + 2 * DAY + 3 * HOUR)  # Wednesday 03:20
     quiet = dict(app.occupancy.colours)
     assert list(app.occupancy.predicted_now().values())[0] < 0.2
