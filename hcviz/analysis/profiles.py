@@ -285,6 +285,8 @@ class RegionProfile:
             "observed_weekday_hours": int((self.observed > 0).sum()),
             "peak_hour": peak,
             "model": self.model.to_dict(),
+            "observed_sweeps_by_weekday_hour": self.observed.tolist(),
+            "present_sweeps_by_weekday_hour": self.present_counts.tolist(),
         }
 
 

@@ -106,6 +106,10 @@ def test_process_writes_profiles_csv_and_query_answers(recording: Path, tmp_path
     summary = json.loads((out / "summary.json").read_text())
     assert summary["profiles"]["regions"][0]["id"] == region
     assert summary["profiles"]["regions"][0]["peak_hour"] in WORK_HOURS
+    counts = np.array(summary["profiles"]["regions"][0]["observed_sweeps_by_weekday_hour"])
+    present = np.array(summary["profiles"]["regions"][0]["present_sweeps_by_weekday_hour"])
+    assert counts.shape == (7, 24) and counts[2, 11] == 2 and present[2, 11] == 2 and present[5, 11] == 0
+    assert [int(r["observed_sweeps"]) for r in body] == counts.ravel().tolist()
 
     capsys.readouterr()
     assert main(["query", str(recording), "--region", str(region), "--at", "2026-03-04T10:30", "--json"]) == 0
