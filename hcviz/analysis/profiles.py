@@ -35,7 +35,7 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import shapely
@@ -160,7 +160,7 @@ def fit_periodic(
     utc_offset_h: float = 0.0,
     *,
     ridge: float = RIDGE,
-    method: str = "lstsq",
+    method: Literal["lstsq", "fremen"] = "lstsq",
 ) -> PeriodicModel:
     """The FreMEn-style model of a presence sequence (see the module docstring): the
     ``components`` strongest candidate periods by spectral amplitude (``-1``: as many as
