@@ -83,6 +83,11 @@ def test_fremen_model_of_a_pure_daily_pattern() -> None:
     assert model.predict(day + 11 * HOUR) > 0.8
     assert model.predict(day + 3 * HOUR) < 0.1
     assert np.all((model.predict(t) >= 0) & (model.predict(t) <= 1))
+    classic = fit_periodic(t, states, components=3, method="fremen")  # FreMEn's own 2γ amplitudes
+    assert classic.periods_h == model.periods_h
+    assert classic.predict(day + 11 * HOUR) > 0.7 and classic.predict(day + 3 * HOUR) < 0.25
+    # on irregular samples the least-squares fit is nearer the truth (0 at night)
+    assert model.predict(day + 3 * HOUR) < classic.predict(day + 3 * HOUR)
     flat = fit_periodic(t, np.ones_like(t), components=3)
     assert flat.periods_h == () and float(flat.predict(day)) == 1.0
     assert np.isnan(fit_periodic(np.zeros(0), np.zeros(0), 3).predict(day))
