@@ -59,6 +59,23 @@ def schedule_truth(
     return times, true_presence(polygons, xy)
 
 
+def components_error(run, matches, st: np.ndarray, sp: np.ndarray, k: int) -> dict:
+    """The model refitted with ``k`` components for every matched region, against the schedules:
+    pooled MAE over all bins and the mean number of components used."""
+    from hcviz.analysis.profiles import fit_periodic
+
+    errs, used = [], []
+    for g, r, _ in matches:
+        prof = run.profiles.regions[g]
+        model = fit_periodic(prof.times, prof.present, k, prof.model.utc_offset_h)
+        used.append(len(model.periods_h))
+        refit = type(prof)(**{**prof.__dict__, "model": model})
+        errs.append(profile_error(refit, st, sp[:, r]))
+    n = sum(e["truth_bins"] for e in errs)
+    mae = sum((e["mae_model_all"] or 0.0) * e["truth_bins"] for e in errs) / n if n else None
+    return {"mae": None if mae is None else round(mae, 4), "mean_components": round(float(np.mean(used)), 2)}
+
+
 def hourly(times: np.ndarray, present: np.ndarray) -> np.ndarray:
     o, p = occupancy_grid(times, present)
     return presence_of(o.sum(axis=0), p.sum(axis=0))
@@ -69,6 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("recording", type=Path)
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--components",
+        default="",
+        help="comma-separated numbers of components (-1: cross-validated) to score against the schedules",
+    )
     args = ap.parse_args(argv)
     truth = load_truth(args.recording.with_suffix(".truth.json"))
     ev = evaluate_recording(args.recording, Params(), progress=False)
@@ -85,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
             round(sum((e["mae_model_all"] or 0.0) * e["truth_bins"] for e in errs) / n, 4) if n else None
         )
         sched = (st, sp)
+        for k in [int(c) for c in args.components.split(",") if c.strip()]:
+            numbers[f"mae_model_schedules_k{k}"] = components_error(run, matches, st, sp, k)
     from hcviz.analysis.profiles import region_profiles
     from hcviz.pipeline import store_for
 
