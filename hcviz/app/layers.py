@@ -655,25 +655,19 @@ class Layers:
                 self._vp_thread.start()
 
     def _viewpoint_loop(self) -> None:
-        from hcviz.analysis.viewpoints import viewpoints_for_reasoning
-
-        self._wp_thread.join(timeout=120)  # the waypoints pick the free space the robot drove
         while not self._stop.is_set():
             with self._lock:
                 a, self._vp_pending = self._vp_pending, None
             if a is None:
                 return
-            if self._occupancy is None:
-                log.warning("viewpoints: the recording has no occupancy map (/map)")
-                return
-            robot = np.array(list(self._waypoints.values()), float).reshape(-1, 2)
             try:
-                result = viewpoints_for_reasoning(
-                    self._occupancy, a.reasoning, a.params.viewpoints, robot_xy=robot
-                )
+                result = self.state.viewpoints(a)  # the same as regions.geojson's (cached)
             except Exception as exc:  # a bad map or parameters: say so, keep the app running
                 log.warning("viewpoints: %s", exc)
                 continue
+            if result is None:
+                log.warning("viewpoints: the recording has no occupancy map (/map), or they are off")
+                return
             if self._stop.is_set():  # the app stopped while it computed
                 return
             with self._lock, self.server.atomic():

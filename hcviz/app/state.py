@@ -211,6 +211,9 @@ class AppState:
         self.play_interval_s = 0.75
 
         self._lock = threading.RLock()
+        self._vp_lock = threading.Lock()
+        self._vp_cache: tuple[Any, Any] | None = None
+        self._robot_xy: np.ndarray | None = None
         self._listeners: dict[str, list[Listener]] = {e: [] for e in self.EVENTS}
         self._cond = threading.Condition()
         self._dirty = False
@@ -846,9 +849,39 @@ class AppState:
         return Path("exports") if rec is None else rec.with_name(rec.stem + ".exports")
 
     def regions_geojson(self) -> dict[str, Any]:
-        """The final regions of the last analysis as GeoJSON (a planner's input)."""
+        """The final regions of the last analysis as GeoJSON (a planner's input), with each
+        region's viewpoints as ``hcviz process`` writes them."""
         a = self.analysis or self.recompute_now()
-        return reasoning_to_geojson(a.reasoning)
+        vp = self.viewpoints(a)
+        return reasoning_to_geojson(a.reasoning, None if vp is None else vp.by_region())
+
+    def viewpoints(self, a: AppAnalysis | None = None) -> Any:
+        """Where to watch each final region of ``a`` (default: the last analysis) from — the
+        ``ViewpointResult`` of :func:`hcviz.pipeline.run_viewpoints`, cached per analysis and
+        viewpoint parameters; None without a map or with ``viewpoints.enabled`` off. Seconds on a
+        month's regions: call it off the GUI callbacks."""
+        a = a or self.analysis or self.recompute_now()
+        if not a.params.viewpoints.enabled:
+            return None
+        key = (id(a.reasoning), a.params.viewpoints)
+        with self._vp_lock:
+            if self._vp_cache is not None and self._vp_cache[0] == key:
+                return self._vp_cache[1]
+            occupancy = self.source.read_map()
+            if occupancy is None:
+                result = None
+            else:
+                from hcviz.analysis.viewpoints import viewpoints_for_reasoning
+                from hcviz.pipeline import waypoint_positions
+
+                if self._robot_xy is None:
+                    pos = waypoint_positions(self.source, self.index)
+                    self._robot_xy = np.array(list(pos.values()), float).reshape(-1, 2)
+                result = viewpoints_for_reasoning(
+                    occupancy, a.reasoning, a.params.viewpoints, robot_xy=self._robot_xy
+                )
+            self._vp_cache = (key, result)
+            return result
 
     def summary(self) -> dict[str, Any]:
         """The summary JSON (the DESIGN §4 evaluate keys, plus the parameters and the window)."""
