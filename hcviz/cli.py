@@ -129,6 +129,8 @@ def process(
     allow_partial: bool = False,
     detector: str | None = None,
     topics: str | None = None,
+    follow: bool = False,
+    idle_timeout: float | None = None,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson, DIR/summary.json
     and DIR/profiles.csv (each region's occupancy: `region_id, weekday, hour, observed_sweeps,
@@ -147,36 +149,24 @@ def process(
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
+        follow: The recording is still being written (an MCAP growing on disk, or `ws://HOST:PORT`):
+            process each sweep as it completes, refresh DIR/ after each, stop when the writer closes the file.
+        idle_timeout: With --follow: stop when the recording has not grown for this many seconds
+            (default: wait until the writer closes it).
     """
-    from hcviz.analysis import reasoning_to_geojson, write_geojson
-    from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.pipeline import run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
-    run = run_selection(
-        recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled, profiles=True
-    )
+    if follow or _ws_url(recording):
+        if window is not None or sweeps is not None or topics is not None:
+            raise HcvizError("--follow takes every sweep as it arrives: no --window, --sweeps or --topics")
+        run = _follow(recording, p, out, idle_timeout_s=idle_timeout)
+    else:
+        run = run_selection(
+            recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled, profiles=True
+        )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
-    out.mkdir(parents=True, exist_ok=True)
-    # each region's best viewpoints (an empty list per region when the recording has no map)
-    vps = (run.viewpoints.by_region() if run.viewpoints is not None else {}) if p.viewpoints.enabled else None
-    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
-    atomic_write_text(out / "profiles.csv", run.profiles.to_csv())
-    summary = {
-        "recording": str(recording),
-        "selected_sweeps": ids,
-        "processed": report.processed,
-        "cached": report.skipped,
-        "error": report.error,
-        "unreadable_sweeps": report.unreadable,
-        **analysis.summary,
-        "profiles": run.profiles.summary(),
-        "params": p.to_dict(),
-    }
-    if run.viewpoints is not None:
-        vp = run.viewpoints.to_dict()
-        summary["viewpoints"] = {k: vp[k] for k in ("cover", "covered_fraction", "notes")}
-    atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
+    write_outputs(out, recording, p, run)
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
         f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
@@ -286,6 +276,89 @@ def query(
         f"predicted {predicted}; {answer['weekday_name']} {answer['hour']:02d}h {seen} "
         f"({answer['present_sweeps']} of {answer['observed_sweeps']} observing sweeps)"
     )
+
+
+def _ws_url(recording: Path | str) -> str | None:
+    """The ``ws://HOST:PORT`` URL a recording argument names (a Path folds ``//``), else None."""
+    text = str(recording)
+    for scheme in ("ws", "wss"):
+        if text.startswith(f"{scheme}:/"):
+            return f"{scheme}://" + text[len(scheme) + 1 :].lstrip("/")
+    return None
+
+
+def _follow(recording: Path, params: Any, out: Path, *, idle_timeout_s: float | None = None) -> Any:
+    """`process --follow`: perception of each sweep as it completes in a growing MCAP, DIR/ refreshed
+    after each (atomically); a ``ws://`` stream is first recorded into DIR/stream.mcap."""
+    import threading
+    from types import SimpleNamespace
+
+    from hcviz.pipeline import ProcessReport, follow_recording
+
+    url = _ws_url(recording)
+    writer_alive = None
+    stop = threading.Event()
+    if url is not None:
+        raise HcvizError(f"{url}: following a Foxglove WebSocket stream is not in this build yet")
+    if not Path(recording).exists():
+        raise HcvizError(f"{recording}: no such recording")
+
+    def on_analysis(analysis: Any, ids: list[int]) -> None:
+        partial = SimpleNamespace(report=ProcessReport(len(ids), 0, 0, ids), analysis=analysis, sweep_ids=ids)
+        write_outputs(out, recording, params, partial)
+
+    def on_status(st: Any) -> None:
+        print(
+            f"hcviz: {st.done} sweeps through perception, {st.queued} queued, {st.behind_s:.0f} s behind"
+            + ("" if st.live else " (recording closed)"),
+            file=sys.stderr,
+            flush=True,
+        )
+
+    print(f"hcviz: following {recording} (until its writer closes it)", file=sys.stderr, flush=True)
+    try:
+        return follow_recording(
+            Path(recording),
+            params,
+            writer_alive=writer_alive,
+            stop_event=stop,
+            on_analysis=on_analysis,
+            on_status=on_status,
+            idle_timeout_s=idle_timeout_s,
+        )
+    finally:
+        stop.set()
+
+
+def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
+    """DIR/regions.geojson and DIR/summary.json of a run (each written atomically)."""
+    from hcviz.analysis import reasoning_to_geojson, write_geojson
+    from hcviz.io_util import atomic_write_text, dumps_json
+
+    report, analysis = run.report, run.analysis
+    viewpoints = getattr(run, "viewpoints", None)
+    out.mkdir(parents=True, exist_ok=True)
+    # each region's best viewpoints (an empty list per region when the recording has no map)
+    vps = (viewpoints.by_region() if viewpoints is not None else {}) if params.viewpoints.enabled else None
+    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
+    profiles = getattr(run, "profiles", None)
+    if profiles is not None:
+        atomic_write_text(out / "profiles.csv", profiles.to_csv())
+    summary = {
+        "recording": str(recording),
+        "selected_sweeps": run.sweep_ids,
+        "processed": report.processed,
+        "cached": report.skipped,
+        "error": report.error,
+        "unreadable_sweeps": report.unreadable,
+        **analysis.summary,
+        **({"profiles": profiles.summary()} if profiles is not None else {}),
+        "params": params.to_dict(),
+    }
+    if viewpoints is not None:
+        vp = viewpoints.to_dict()
+        summary["viewpoints"] = {k: vp[k] for k in ("cover", "covered_fraction", "notes")}
+    atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
 
 
 def export(

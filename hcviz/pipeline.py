@@ -124,7 +124,6 @@ def process_recording(
     (:func:`run_selection`); a given store is left open.
     """
     from hcviz.io_util import remove_stale_temp_files
-    from hcviz.memory import SweepRecord
     from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.open import open_recording
 
@@ -174,20 +173,7 @@ def process_recording(
             for sweep in reader.sweeps(sweep_ids=todo):
                 if stop_event is not None and stop_event.is_set():
                     break
-                result = perception.process(sweep)
-                record = SweepRecord(
-                    sweep_id=sweep.sweep_id,
-                    waypoint=sweep.waypoint,
-                    start_t=sweep.start_ns * 1e-9,
-                    end_t=sweep.end_ns * 1e-9,
-                    params_hash=phash,
-                    status="done",
-                )
-                store.write_sweep(record, result.observations, result.coverage_cells)
-                report.processed += 1
-                report.warnings.extend(
-                    f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings]
-                )
+                record = perceive_and_store(perception, sweep, store, phash, report)
                 if bar is not None:
                     bar.update(1)
                 if on_sweep is not None:
@@ -205,6 +191,26 @@ def process_recording(
     finally:
         if own_store:
             store.close()
+
+
+def perceive_and_store(perception: Any, sweep: Any, store: Store, phash: str, report: ProcessReport) -> Any:
+    """Perception of one sweep, its observations written to the store in one transaction; counts
+    it and its warnings in ``report``; returns the stored :class:`~hcviz.memory.SweepRecord`."""
+    from hcviz.memory import SweepRecord
+
+    result = perception.process(sweep)
+    record = SweepRecord(
+        sweep_id=sweep.sweep_id,
+        waypoint=sweep.waypoint,
+        start_t=sweep.start_ns * 1e-9,
+        end_t=sweep.end_ns * 1e-9,
+        params_hash=phash,
+        status="done",
+    )
+    store.write_sweep(record, result.observations, result.coverage_cells)
+    report.processed += 1
+    report.warnings.extend(f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings])
+    return record
 
 
 # --------------------------------------------------------------------------------------------
@@ -472,3 +478,136 @@ def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np
     if not pts:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
     return np.concatenate(pts).astype(np.float32), np.concatenate(cols).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------------------------
+# Following a recording that is still being written
+
+
+@dataclass
+class FollowStatus:
+    """Where the following of a growing recording stands (what the app shows as "live")."""
+
+    seen: int
+    """Complete sweeps in the file so far."""
+    done: int
+    """Of those, through perception (this run or cached)."""
+    behind_s: float
+    """Wall seconds since the oldest sweep not yet through perception completed in the file (0
+    when perception has caught up)."""
+    newest_ns: int
+    """The newest log time in the file."""
+    live: bool
+    """Still following (the writer has not finished the file)."""
+
+    @property
+    def queued(self) -> int:
+        """Sweeps in the file waiting for perception."""
+        return self.seen - self.done
+
+
+def follow_recording(
+    recording: Path,
+    params: Params,
+    *,
+    store_recording: Path | None = None,
+    alt_path: Path | None = None,
+    writer_alive: Callable[[], bool] | None = None,
+    stop_event: threading.Event | None = None,
+    on_index: Callable[[Any], None] | None = None,
+    on_sweep: Callable[[Any, int, int], None] | None = None,
+    on_status: Callable[[FollowStatus], None] | None = None,
+    on_analysis: Callable[[Analysis, list[int]], None] | None = None,
+    detector: Any = None,
+    poll_s: float = 0.25,
+    idle_timeout_s: float | None = None,
+) -> RunResult:
+    """Perception of each sweep of a growing MCAP as it completes, into the memory store
+    (resuming: sweeps stored with the same perception parameters are skipped), until the writer
+    closes the file, the writer is gone (``writer_alive``), the file stops growing
+    (``idle_timeout_s``) or ``stop_event`` is set; then the analysis of every stored sweep.
+
+    ``store_recording``: the recording the store is beside (default: ``recording``, or ``NAME``
+    for a ``.NAME.part`` being written). ``alt_path``: the name the file will have once complete. Callbacks:
+    ``on_index(info)`` when a sweep completes in the file, ``on_sweep(record, done, seen)`` when
+    it is stored (or found cached), ``on_status(FollowStatus)`` after each, and
+    ``on_analysis(analysis, ids)`` with the analysis refreshed after each stored sweep."""
+    from hcviz.perception.sweep import SweepPerception
+    from hcviz.recording.follow import RecordingFollower, final_name
+
+    follower = RecordingFollower(
+        recording, alt_path=alt_path, writer_alive=writer_alive, poll_s=poll_s, idle_timeout_s=idle_timeout_s
+    )
+    phash = perception_hash(params.perception)
+    report = ProcessReport(total=0, processed=0, skipped=0, sweep_ids=[])
+    analyser = Analyser()
+    ids: list[int] = []
+    store = store_for(Path(store_recording or final_name(Path(recording)) or recording))
+    perception = None
+
+    def status() -> None:
+        if on_status is None:
+            return
+        waiting = follower.index[len(ids) :]
+        behind = time.time() - follower.arrived[waiting[0].sweep_id] if waiting else 0.0
+        on_status(
+            FollowStatus(
+                len(follower.index), len(ids), max(behind, 0.0), follower.newest_ns, not follower.ended
+            )
+        )
+
+    try:
+        done = store.done_sweep_ids(phash)
+        for info in follower.follow(stop_event):
+            sid = int(info.sweep_id)
+            report.total += 1
+            report.sweep_ids.append(sid)
+            if on_index is not None:
+                on_index(info)
+            from hcviz.memory import SweepRecord
+
+            record = SweepRecord(sid, info.waypoint, info.start_ns * 1e-9, info.end_ns * 1e-9, phash, "done")
+            if sid in done:
+                report.skipped += 1
+            else:
+                try:
+                    sweep = follower.read_sweep(sid)
+                except RecordingError as exc:
+                    report.unreadable.append(sid)
+                    report.warnings.append(str(exc))
+                    ids.append(sid)
+                    status()
+                    continue
+                if perception is None:
+                    store.check_writable()
+                    if detector is None:
+                        from hcviz.perception.detector.plugins import load_detector_for
+
+                        detector = load_detector_for(params.perception)
+                    perception = SweepPerception(params.perception, detector)
+                record = perceive_and_store(perception, sweep, store, phash, report)
+            ids.append(sid)
+            if on_sweep is not None:
+                on_sweep(record, len(ids), len(follower.index))
+            if on_analysis is not None and sid not in report.unreadable:
+                stored = [i for i in ids if i not in report.unreadable]
+                on_analysis(
+                    analyser.analyse(params, stored, None, store=store, store_version=len(ids)), stored
+                )
+            status()
+        report.warnings.extend(follower.warnings)
+        report.error = follower.truncation
+        report.lost = [
+            d.describe()
+            for d in follower.damage
+            if not any(d.overlaps(i.start_ns, i.end_ns) for i in follower.index)
+        ]
+        stored = [i for i in ids if i not in report.unreadable]
+        analysis = analyser.analyse(params, stored, None, store=store, store_version=len(ids) + 1)
+        status()
+    finally:
+        store.close()
+        follower.close()
+    return RunResult(
+        params=params, sweep_ids=stored, report=report, analysis=analysis, index=list(follower.index)
+    )

@@ -186,6 +186,14 @@ class RecordingReader:
             margin_ns=self._margin_ns,
         )
 
+    def adopt_index(self, chunk_index: RecoveredIndex, sweeps: list[SweepInfo]) -> None:
+        """Read through a chunk index and a sweep index built elsewhere (by
+        :class:`hcviz.recording.follow.RecordingFollower` while the file grows): ``read_sweep``
+        and ``read_map`` seek through them; the static transforms are read again."""
+        self._chunks.seek_index = chunk_index
+        self._index = list(sweeps)
+        self._static = None
+
     @property
     def has_index(self) -> bool:
         """Whether the file has an MCAP summary (chunk index) for random access."""

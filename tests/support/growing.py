@@ -1,0 +1,49 @@
+"""A recording that grows on disk while a test follows it: the bytes of a finished MCAP copied
+into a new file a slice at a time (cutting chunks in half on the way), by a writer thread."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+
+class GrowingCopy(threading.Thread):
+    """Copy ``src`` into ``dst`` ``piece`` bytes at a time with ``pause_s`` between pieces
+    (``stop_at``: stop after this many bytes, leaving the file unfinished, as a killed writer does).
+    ``written_at`` holds (bytes on disk, time.time()) after each piece."""
+
+    def __init__(
+        self,
+        src: Path,
+        dst: Path,
+        *,
+        piece: int = 64 << 10,
+        pause_s: float = 0.01,
+        stop_at: int | None = None,
+    ) -> None:
+        super().__init__(name="growing-copy", daemon=True)
+        self.src, self.dst = Path(src), Path(dst)
+        self.piece, self.pause_s, self.stop_at = piece, pause_s, stop_at
+        self.written_at: list[tuple[int, float]] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        data = self.src.read_bytes()
+        end = len(data) if self.stop_at is None else min(self.stop_at, len(data))
+        with open(self.dst, "wb") as fh:
+            pos = 0
+            while pos < end:
+                n = min(self.piece, end - pos)
+                fh.write(data[pos : pos + n])
+                fh.flush()
+                os.fsync(fh.fileno())
+                pos += n
+                self.written_at.append((pos, time.time()))
+                time.sleep(self.pause_s)
+        self.done.set()
+
+    def alive(self) -> bool:
+        """Whether the writer still writes (for ``writer_alive``)."""
+        return not self.done.is_set()
