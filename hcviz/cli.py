@@ -15,7 +15,7 @@ from hcviz.errors import HcvizError
 
 DEMO_RECORDING = Path("recordings/demo.mcap")
 DEMO_DAYS = 2
-DEMO_PATTERN = "complete"
+DEMO_PATTERN: Literal["complete", "medium"] = "complete"
 EXIT_PARTIAL = 3
 """Exit status of `process`/`evaluate` when sweeps of the recording were unreadable (corrupt
 chunks): the outputs of the sweeps that could be read are written all the same."""
@@ -561,22 +561,74 @@ def view(
     )
 
 
-def demo(host: str = "127.0.0.1", port: int = 8080) -> None:
-    """Simulate the replica demo recording into recordings/ if missing, then view it.
+def demo(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    recording: Path = DEMO_RECORDING,
+    days: int = DEMO_DAYS,
+    pattern: Literal["complete", "medium"] = DEMO_PATTERN,
+    width: int = 640,
+    height: int = 480,
+    max_sweeps: int | None = None,
+    workers: int = 1,
+) -> None:
+    """View the replica demo recording; when it is missing, the simulator writes it live and the
+    page is served at once, perception taking each sweep as it is written.
 
     Args:
         host: Interface to bind.
         port: Port; a busy port is an error, 0 takes any free port.
+        recording: The demo recording (simulated here when missing).
+        days: Days of patrol simulated when the recording is missing.
+        pattern: Pan-tilt pattern simulated: `complete` (51 frames) or `medium` (17).
+        width: Image width simulated.
+        height: Image height simulated.
+        max_sweeps: Stop the simulation after this many sweeps.
+        workers: Rendering processes of the simulator (perception shares the CPU with them).
     """
+    import subprocess
+
     from hcviz.app.security import check_port_free
+    from hcviz.recording.follow import is_closed_mcap
 
-    check_port_free(host, port)  # before minutes of simulation, not after
-    if not DEMO_RECORDING.exists():
-        from hcviz.sim.simulate import simulate as run
+    check_port_free(host, port)  # before anything starts
+    recording = Path(recording)
+    part = recording.with_name(f".{recording.name}.part")
+    if recording.exists() or _being_written(part):
+        view(recording, host=host, port=port)  # finished, or another demo is writing it: follow
+        return
+    from hcviz.app.live_source import LiveRecordingSource
+    from hcviz.app.server import serve
 
-        print(f"simulating {DEMO_RECORDING} ({DEMO_DAYS} days, {DEMO_PATTERN} pattern)…")
-        run("replica", DEMO_DAYS, DEMO_RECORDING, seed=0, pattern=DEMO_PATTERN, progress=True)
-    view(DEMO_RECORDING, host=host, port=port)
+    part.unlink(missing_ok=True)  # left by a simulator that was killed
+    cmd = [sys.executable, "-m", "hcviz.cli", "simulate", "--world", "replica", "--out", str(recording)]
+    cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
+    cmd += ["--height", str(height), "--workers", str(workers)]
+    cmd += [] if max_sweeps is None else ["--max-sweeps", str(max_sweeps)]
+    print(
+        f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
+        flush=True,
+    )
+    sim = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    try:
+        source = LiveRecordingSource(part, final=recording, writer_alive=lambda: sim.poll() is None)
+        serve(recording, host=host, port=port, block=True, source=source)
+    finally:
+        if sim.poll() is None:
+            sim.terminate()
+            sim.wait(timeout=30)
+    if sim.returncode not in (0, None) and not is_closed_mcap(recording):
+        print(f"hcviz: warning: the simulator stopped (exit status {sim.returncode})", file=sys.stderr)
+
+
+def _being_written(part: Path, within_s: float = 60.0) -> bool:
+    """Whether a ``.NAME.part`` recording is being written now (changed in the last ``within_s``)."""
+    import time
+
+    try:
+        return time.time() - part.stat().st_mtime < within_s
+    except OSError:
+        return False
 
 
 def train_detector(

@@ -521,6 +521,7 @@ def follow_recording(
     detector: Any = None,
     poll_s: float = 0.25,
     idle_timeout_s: float | None = None,
+    follower: Any = None,
 ) -> RunResult:
     """Perception of each sweep of a growing MCAP as it completes, into the memory store
     (resuming: sweeps stored with the same perception parameters are skipped), until the writer
@@ -531,13 +532,21 @@ def follow_recording(
     for a ``.NAME.part`` being written). ``alt_path``: the name the file will have once complete. Callbacks:
     ``on_index(info)`` when a sweep completes in the file, ``on_sweep(record, done, seen)`` when
     it is stored (or found cached), ``on_status(FollowStatus)`` after each, and
-    ``on_analysis(analysis, ids)`` with the analysis refreshed after each stored sweep."""
+    ``on_analysis(analysis, ids)`` with the analysis refreshed after each stored sweep.
+    ``follower``: a :class:`~hcviz.recording.follow.RecordingFollower` the caller made (the app's
+    source, which reads sweeps through it too); then the options of the follower are its own."""
     from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.follow import RecordingFollower, final_name
 
-    follower = RecordingFollower(
-        recording, alt_path=alt_path, writer_alive=writer_alive, poll_s=poll_s, idle_timeout_s=idle_timeout_s
-    )
+    own_follower = follower is None
+    if follower is None:
+        follower = RecordingFollower(
+            recording,
+            alt_path=alt_path,
+            writer_alive=writer_alive,
+            poll_s=poll_s,
+            idle_timeout_s=idle_timeout_s,
+        )
     phash = perception_hash(params.perception)
     report = ProcessReport(total=0, processed=0, skipped=0, sweep_ids=[])
     analyser = Analyser()
@@ -607,7 +616,8 @@ def follow_recording(
         status()
     finally:
         store.close()
-        follower.close()
+        if own_follower:
+            follower.close()
     return RunResult(
         params=params, sweep_ids=stored, report=report, analysis=analysis, index=list(follower.index)
     )

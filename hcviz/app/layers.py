@@ -299,6 +299,7 @@ class Layers:
         state.on("selection", lambda _rid: self.draw_reference())
         state.on("draft", self.draw_draft)
         state.on("sweep", lambda sid: self.show_sweep(sid))
+        state.on("index", self._on_index)
         self.draw_reference()
         self._loader = threading.Thread(target=self._load_loop, name="hcviz-sweep-loader", daemon=True)
         self._loader.start()
@@ -310,6 +311,11 @@ class Layers:
     def stop(self) -> None:
         self._stop.set()
         self._loader_q.put(None)
+
+    def _on_index(self, _index: Any) -> None:
+        """A live source's index grew: the map, when the recording had none to draw before."""
+        if self.bounds is None:
+            self.draw_map()
 
     # -- visibility -----------------------------------------------------------------------------
 

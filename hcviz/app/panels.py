@@ -109,6 +109,7 @@ class Panels:
             self.md_topics = gui.add_markdown(_chosen_topics(state.source.recording))
             self.progress = gui.add_progress_bar(0.0, animated=True)
             self.md_progress = gui.add_markdown("")
+            self.md_live = gui.add_markdown("")
 
         # -- time ---------------------------------------------------------------------------------
         days = max(state.days(), 0.01)
@@ -247,8 +248,12 @@ class Panels:
         state.on("clip", lambda _h: self.show_clip())
         state.on("scoring", lambda _w: self.show_scoring())
         self.show_clip()
+        state.on("index", lambda _i: self.show_index())
+        state.on("live", self.show_live)
         self.show_window()
         self.show_sweep()
+        if getattr(state.source, "live", False):
+            self.md_live.content = "**live** — waiting for the first complete sweep"
         self.show_progress(state.progress)
         self.show_reference()
         if state.analysis is not None:
@@ -602,6 +607,30 @@ class Panels:
         else:
             text = f"processed: {p.done} / {p.total} sweeps"
         self.md_progress.content = text
+
+    def show_index(self) -> None:
+        """A live source's index grew: the time sliders' ranges grow with it."""
+        st = self.state
+        days = round(max(st.days(), 0.01) + 0.005, 2)
+        with self._syncing():
+            self.window.max = days
+            self.sweep.max = max(len(st.index) - 1, 1)
+            self.first_days.max = max(round(st.days(), 2), 0.1)
+        self.show_window()
+        self.show_sweep()
+
+    def show_live(self, status: Any) -> None:
+        """'live' and how far behind perception is (a live source's FollowStatus)."""
+        if status is None:
+            self.md_live.content = ""
+        elif status.live:
+            newest = _fmt_time(status.newest_ns * 1e-9) if status.newest_ns else "–"
+            self.md_live.content = (
+                f"**live** — {status.queued} sweep(s) queued, {status.behind_s:.0f} s behind; "
+                f"newest data {newest}"
+            )
+        else:
+            self.md_live.content = f"recording complete: {status.seen} sweeps"
 
     def show_window(self) -> None:
         st = self.state

@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from hcviz.app.layers import Layers
+from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
 from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
-from hcviz.app.sources import DataSource, RecordingSource
+from hcviz.app.sources import DataSource
 from hcviz.app.state import AppState, Progress
 from hcviz.errors import HcvizError
 from hcviz.io_util import remove_stale_temp_files
@@ -186,6 +187,7 @@ def serve(
     token: str | None = None,
     params_dir: Path | None = None,
     topics: str | None = None,
+    source: DataSource | None = None,
 ) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
@@ -194,13 +196,15 @@ def serve(
     folder) only. The page and its websocket need the per-run access token (``token``, default a fresh
     random one) that the printed URL carries; websockets from another origin are refused
     (docs/security.md). With ``block`` it serves until Ctrl-C and then stops; otherwise it returns
-    the running :class:`AppHandle`.
+    the running :class:`AppHandle`. A recording still being written is followed
+    (:func:`hcviz.app.live_source.open_source`); ``source`` replaces the one made from ``recording``.
     """
     recording = Path(recording)
-    if not recording.exists():
-        raise HcvizError(f"{recording}: no such recording")
+    if source is None:
+        if not recording.exists() and not recording.with_name(f".{recording.name}.part").exists():
+            raise HcvizError(f"{recording}: no such recording")
+        source = open_source(recording, topics)  # live when the file is still being written
     remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
-    source = RecordingSource(recording, topics=topics)
     gated = start_viser(host=host, port=port, token=token)
     try:
         app = build_app(source, gated, params, params_dir=params_dir)

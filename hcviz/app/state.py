@@ -141,6 +141,8 @@ class AppState:
         "play",
         "clip",
         "scoring",
+        "index",
+        "live",
     )
     SCORE_SETS = ("mine", "truth")
     """What the regions are scored against: the user's reference regions (the reference book) or
@@ -230,6 +232,8 @@ class AppState:
         """The one analysis of the current selection (:mod:`hcviz.analysis.analyser`), fed the
         worker's store and the current parameters; its stage caches make a slider move cheap."""
         self.recompute_errors: list[str] = []
+        self.live_status: Any = None
+        """A live source's last :class:`~hcviz.pipeline.FollowStatus` (None: not live)."""
 
     # -- events ---------------------------------------------------------------------------------
 
@@ -310,7 +314,7 @@ class AppState:
         with self._lock:
             if self._perception is not None and self._perception.is_alive():
                 return
-            if self.progress.done >= self.progress.total:
+            if self.progress.done >= self.progress.total and not getattr(self.source, "live", False):
                 self.progress.finished = True
                 self._emit_progress()
                 return
@@ -332,7 +336,13 @@ class AppState:
 
         error = None
         try:
-            report = self.source.process(self.params, on_sweep, self._stop)
+            follow = getattr(self.source, "follow", None)
+            if follow is not None:  # a live source: the index grows as sweeps arrive
+                report = follow(
+                    self.params, on_sweep, self._stop, on_index=self.add_sweep, on_status=self.set_live_status
+                )
+            else:
+                report = self.source.process(self.params, on_sweep, self._stop)
             error = getattr(report, "error", None)
         except Exception as exc:  # reported to the user; the app keeps running
             error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
@@ -361,6 +371,43 @@ class AppState:
             if deadline is not None and time.monotonic() > deadline:
                 return False
             time.sleep(0.05)
+
+    # -- a live source ----------------------------------------------------------------------------
+
+    def add_sweep(self, info: Any) -> None:
+        """A sweep a live source found complete: the index and the time range grow; a window that
+        showed everything (or reached the end) grows with them, and the newest sweep becomes the
+        current one when the current one was the newest."""
+        with self._lock:
+            sid = int(info.sweep_id)
+            if sid in self._by_id:
+                return
+            empty = not self.index
+            was_newest = self.current_sweep is None or self.current_sweep == int(self.index[-1].sweep_id)
+            at_end = empty or self.preset == "everything" or self.window[1] >= self.t_end - 1e-6
+            self._by_id[sid] = info
+            self.index = sorted([*self.index, info], key=lambda s: (s.start_ns, s.sweep_id))
+            self.t_start = self.index[0].start_ns * 1e-9
+            self.t_end = max(s.end_ns for s in self.index) * 1e-9
+            if at_end:
+                t0 = self.t_start if empty or self.preset == "everything" else self.window[0]
+                self.window = (t0, self.t_end)
+            self.progress.total = max(self.progress.total, len(self.index))
+            self._paper_ids = None
+            self.play_step_days = max(self.days() / 30.0, 1.0 / 24.0)
+            newest = int(self.index[-1].sweep_id)
+        self._emit("index", list(self.index))
+        self._emit("window", self.window, self.preset)
+        self._emit_progress()
+        if was_newest:
+            self.set_current_sweep(newest)
+        self.request_recompute()
+
+    def set_live_status(self, status: Any) -> None:
+        """A live source's :class:`~hcviz.pipeline.FollowStatus` (shown as "live" in the page)."""
+        with self._lock:
+            self.live_status = status
+        self._emit("live", status)
 
     # -- selection of sweeps --------------------------------------------------------------------
 

@@ -220,15 +220,17 @@ class RecordingFollower:
             return new
 
     def follow(self, stop_event: threading.Event | None = None) -> Iterator[SweepInfo]:
-        """Every complete sweep as it completes (from the start of the file), polling every
-        ``poll_s``; returns when the following ended or ``stop_event`` is set."""
-        pending: list[SweepInfo] = []
+        """Every complete sweep (from the first in the file, also those an earlier :meth:`poll`
+        found) as it completes, polling every ``poll_s``; returns when the following ended or
+        ``stop_event`` is set."""
+        i = 0
         while True:
             if stop_event is not None and stop_event.is_set():
                 return
-            pending.extend(self.poll())
-            if pending:
-                yield pending.pop(0)
+            self.poll()
+            if i < len(self.index):
+                i += 1
+                yield self.index[i - 1]
                 continue
             if self.ended:
                 return
