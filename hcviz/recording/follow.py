@@ -335,7 +335,7 @@ class RecordingFollower:
             if info is not None and info.sweep_id not in self._seen_ids:
                 self._seen_ids.add(info.sweep_id)
                 self._held.append(info)
-                self._release_held(None, new)
+                self._release_held(rec.log_time, new)
 
     def _frames_in(self, info: SweepInfo) -> int:
         lo = bisect.bisect_left(self._colours, info.start_ns)
