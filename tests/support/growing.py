@@ -11,7 +11,8 @@ from pathlib import Path
 
 class GrowingCopy(threading.Thread):
     """Copy ``src`` into ``dst`` ``piece`` bytes at a time with ``pause_s`` between pieces
-    (``stop_at``: stop after this many bytes, leaving the file unfinished, as a killed writer does).
+    (``stop_at``: stop after this many bytes, leaving the file unfinished, as a killed writer does;
+    ``hold_at``: wait there until :attr:`release` is set).
     ``written_at`` holds (bytes on disk, time.time()) after each piece."""
 
     def __init__(
@@ -22,12 +23,16 @@ class GrowingCopy(threading.Thread):
         piece: int = 64 << 10,
         pause_s: float = 0.01,
         stop_at: int | None = None,
+        hold_at: int | None = None,
     ) -> None:
         super().__init__(name="growing-copy", daemon=True)
         self.src, self.dst = Path(src), Path(dst)
         self.piece, self.pause_s, self.stop_at = piece, pause_s, stop_at
         self.written_at: list[tuple[int, float]] = []
         self.done = threading.Event()
+        self.hold_at = hold_at
+        self.release = threading.Event()
+        self.holding = threading.Event()
 
     def run(self) -> None:
         data = self.src.read_bytes()
@@ -36,6 +41,11 @@ class GrowingCopy(threading.Thread):
             pos = 0
             while pos < end:
                 n = min(self.piece, end - pos)
+                if self.hold_at is not None and pos < self.hold_at <= pos + n:
+                    n = self.hold_at - pos
+                if self.hold_at is not None and pos == self.hold_at:
+                    self.holding.set()
+                    self.release.wait()
                 fh.write(data[pos : pos + n])
                 fh.flush()
                 os.fsync(fh.fileno())

@@ -1,0 +1,112 @@
+"""`hcviz process --follow` on a recording that grows on disk (a real simulated replica recording
+copied into a new file by a writer thread): the same regions as the finished file processed
+normally; killed with SIGKILL mid-way and run again, nothing finished is lost."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hcviz.cli import main
+from hcviz.memory import SQLiteStore
+from hcviz.params import Params, perception_hash
+from hcviz.recording.follow import RecordingFollower
+from hcviz.recording.reader import RecordingReader
+from tests.support.growing import GrowingCopy
+from tests.support.replica import simulate_small_replica
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """A 3-sweep replica recording and the regions `hcviz process` gives on it once finished."""
+    rec = tmp_path_factory.mktemp("follow-src") / "replica.mcap"
+    simulate_small_replica(rec, sweeps=3, width=160, height=120, workers=1)
+    out = rec.parent / "out"
+    assert main(["process", str(rec), "--out", str(out)]) == 0
+    regions = json.loads((out / "regions.geojson").read_text())
+    assert regions["features"], "the small replica recording makes regions"
+    return rec, regions
+
+
+def test_follow_gives_the_regions_of_the_finished_file(finished, tmp_path: Path, capsys) -> None:
+    src, regions = finished
+    grow = tmp_path / "live.mcap"
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.03)
+    writer.start()
+    rc = main(["process", str(grow), "--out", str(tmp_path / "out"), "--follow"])
+    err = capsys.readouterr().err
+    writer.join()
+    assert rc == 0, err
+    assert json.loads((tmp_path / "out" / "regions.geojson").read_text()) == regions
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["processed"] == 3 and summary["cached"] == 0
+    assert summary["selected_sweeps"] == [i.sweep_id for i in RecordingReader(src).sweep_index()]
+    assert "3 sweeps through perception, 0 queued" in err
+
+
+def _into_chunk_after_marker(src: Path, k: int) -> int:
+    """A byte offset inside the chunk that follows the one holding sweep ``k``'s marker."""
+    f = RecordingFollower(src)
+    f.poll()
+    marker = next(c.id for c in f.channels.values() if c.topic == "/hcviz/sweep")
+    offsets = sorted(c.chunk_start_offset for c in f.chunks)
+    holding = sorted(c.chunk_start_offset for c in f.chunks if marker in c.message_index_offsets)
+    return offsets[offsets.index(holding[k]) + 1] + 50
+
+
+def _done(store_path: Path) -> set[int]:
+    if not store_path.exists():
+        return set()
+    store = SQLiteStore(store_path, readonly=True)
+    try:
+        return store.done_sweep_ids(perception_hash(Params().perception))
+    finally:
+        store.close()
+
+
+def test_kill_9_mid_follow_loses_no_finished_sweep(finished, tmp_path: Path, capsys) -> None:
+    src, regions = finished
+    index = RecordingReader(src).sweep_index()
+    grow = tmp_path / "live.mcap"
+    # the writer holds the file part-way: sweeps 0 and 1, and the start of sweep 2's first chunk
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.01, hold_at=_into_chunk_after_marker(src, 1))
+    writer.start()
+    assert writer.holding.wait(60)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hcviz.cli", "process", str(grow), "--out", str(tmp_path / "a"), "--follow"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while not _done(grow.with_suffix(".hcdb")) and time.monotonic() < deadline:
+            assert proc.poll() is None, "process --follow ended before the recording was closed"
+            time.sleep(0.3)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = _done(grow.with_suffix(".hcdb"))
+    assert before and before <= {i.sweep_id for i in index[:2]}
+    # the recording on disk, unfinished, reads up to its break
+    cut = RecordingReader(grow)
+    assert [i.sweep_id for i in cut.sweep_index()] == [i.sweep_id for i in index[:2]]
+    assert cut.truncation is not None
+    writer.release.set()
+    writer.join()
+    rc = main(["process", str(grow), "--out", str(tmp_path / "b"), "--follow"])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["cached"] >= len(before) and summary["processed"] + summary["cached"] == 3
+    assert _done(grow.with_suffix(".hcdb")) == {i.sweep_id for i in index}
+    assert json.loads((tmp_path / "b" / "regions.geojson").read_text()) == regions
