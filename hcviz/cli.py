@@ -605,20 +605,46 @@ def demo(
     cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
     cmd += ["--height", str(height), "--workers", str(workers)]
     cmd += [] if max_sweeps is None else ["--max-sweeps", str(max_sweeps)]
-    print(
-        f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
-        flush=True,
-    )
-    sim = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    running: list[subprocess.Popen] = []  # the simulator, started once the page is served
+
+    def start_simulator(_app: Any) -> None:
+        print(
+            f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
+            flush=True,
+        )
+        running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+
+    def writer_alive() -> bool:
+        return not running or running[0].poll() is None
+
+    _stop_on_sigterm()
     try:
-        source = LiveRecordingSource(part, final=recording, writer_alive=lambda: sim.poll() is None)
-        serve(recording, host=host, port=port, block=True, source=source)
+        source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive)
+        serve(recording, host=host, port=port, block=True, source=source, on_served=start_simulator)
     finally:
-        if sim.poll() is None:
-            sim.terminate()
+        for sim in running:
+            if sim.poll() is None:
+                sim.terminate()
             sim.wait(timeout=30)
-    if sim.returncode not in (0, None) and not is_closed_mcap(recording):
-        print(f"hcviz: warning: the simulator stopped (exit status {sim.returncode})", file=sys.stderr)
+            if sim.returncode != 0:  # stopped part-way: its sweeps are in the store, a rerun redoes the file
+                part.unlink(missing_ok=True)
+                if not is_closed_mcap(recording):
+                    print(
+                        f"hcviz: warning: the simulator stopped (exit status {sim.returncode})",
+                        file=sys.stderr,
+                    )
+
+
+def _stop_on_sigterm() -> None:
+    """SIGTERM stops like Ctrl-C (the app stops, the demo's simulator is ended with it)."""
+    import signal
+    import threading
+
+    def interrupt(_sig: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)
 
 
 def _being_written(part: Path, within_s: float = 60.0) -> bool:

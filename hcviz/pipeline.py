@@ -552,7 +552,6 @@ def follow_recording(
     analyser = Analyser()
     ids: list[int] = []
     store = store_for(Path(store_recording or final_name(Path(recording)) or recording))
-    perception = None
 
     def status() -> None:
         if on_status is None:
@@ -567,6 +566,13 @@ def follow_recording(
 
     try:
         done = store.done_sweep_ids(phash)
+        # the detector loads while the first sweep is being written (not after it arrived)
+        store.check_writable()
+        if detector is None:
+            from hcviz.perception.detector.plugins import load_detector_for
+
+            detector = load_detector_for(params.perception)
+        perception = SweepPerception(params.perception, detector)
         for info in follower.follow(stop_event):
             sid = int(info.sweep_id)
             report.total += 1
@@ -587,13 +593,6 @@ def follow_recording(
                     ids.append(sid)
                     status()
                     continue
-                if perception is None:
-                    store.check_writable()
-                    if detector is None:
-                        from hcviz.perception.detector.plugins import load_detector_for
-
-                        detector = load_detector_for(params.perception)
-                    perception = SweepPerception(params.perception, detector)
                 record = perceive_and_store(perception, sweep, store, phash, report)
             ids.append(sid)
             if on_sweep is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -188,6 +189,7 @@ def serve(
     params_dir: Path | None = None,
     topics: str | None = None,
     source: DataSource | None = None,
+    on_served: Callable[[AppHandle], None] | None = None,
 ) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
@@ -198,6 +200,7 @@ def serve(
     (docs/security.md). With ``block`` it serves until Ctrl-C and then stops; otherwise it returns
     the running :class:`AppHandle`. A recording still being written is followed
     (:func:`hcviz.app.live_source.open_source`); ``source`` replaces the one made from ``recording``.
+    ``on_served(app)`` is called once the page is served (the demo starts its simulator there).
     """
     recording = Path(recording)
     if source is None:
@@ -212,6 +215,12 @@ def serve(
         gated.server.stop()
         raise
     print(f"hcviz: {recording.name} at {app.url} (Ctrl-C stops)", flush=True)
+    if on_served is not None:
+        try:
+            on_served(app)
+        except BaseException:
+            app.stop()
+            raise
     if not block:
         return app
     try:
