@@ -17,24 +17,15 @@ import pytest
 from hcviz.cli import main
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
-from hcviz.recording.follow import RecordingFollower
 from hcviz.recording.reader import RecordingReader
-from tests.support.growing import GrowingCopy
-from tests.support.replica import simulate_small_replica
+from tests.support.growing import GrowingCopy, finished_replica, into_chunk_after_marker
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    """A 3-sweep replica recording and the regions `hcviz process` gives on it once finished."""
-    rec = tmp_path_factory.mktemp("follow-src") / "replica.mcap"
-    simulate_small_replica(rec, sweeps=3, width=160, height=120, workers=1)
-    out = rec.parent / "out"
-    assert main(["process", str(rec), "--out", str(out)]) == 0
-    regions = json.loads((out / "regions.geojson").read_text())
-    assert regions["features"], "the small replica recording makes regions"
-    return rec, regions
+    return finished_replica(tmp_path_factory.mktemp("follow-src"))
 
 
 def test_follow_gives_the_regions_of_the_finished_file(finished, tmp_path: Path, capsys) -> None:
@@ -53,16 +44,6 @@ def test_follow_gives_the_regions_of_the_finished_file(finished, tmp_path: Path,
     assert "3 sweeps through perception, 0 queued" in err
 
 
-def _into_chunk_after_marker(src: Path, k: int) -> int:
-    """A byte offset inside the chunk that follows the one holding sweep ``k``'s marker."""
-    f = RecordingFollower(src)
-    f.poll()
-    marker = next(c.id for c in f.channels.values() if c.topic == "/hcviz/sweep")
-    offsets = sorted(c.chunk_start_offset for c in f.chunks)
-    holding = sorted(c.chunk_start_offset for c in f.chunks if marker in c.message_index_offsets)
-    return offsets[offsets.index(holding[k]) + 1] + 50
-
-
 def _done(store_path: Path) -> set[int]:
     if not store_path.exists():
         return set()
@@ -78,7 +59,7 @@ def test_kill_9_mid_follow_loses_no_finished_sweep(finished, tmp_path: Path, cap
     index = RecordingReader(src).sweep_index()
     grow = tmp_path / "live.mcap"
     # the writer holds the file part-way: sweeps 0 and 1, and the start of sweep 2's first chunk
-    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.01, hold_at=_into_chunk_after_marker(src, 1))
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.01, hold_at=into_chunk_after_marker(src, 1))
     writer.start()
     assert writer.holding.wait(60)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -175,7 +175,8 @@ class AppState:
         self._paper_ids: list[int] | None = None
         self.window: tuple[float, float] = (self.t_start, self.t_end)
         self.preset = "everything"
-        self.current_sweep: int | None = int(self.index[0].sweep_id) if self.index else None
+        newest = -1 if getattr(source, "live", False) else 0  # a live recording opens on its newest sweep
+        self.current_sweep: int | None = int(self.index[newest].sweep_id) if self.index else None
         self.truth_references: list[TruthReference] = []
         """The reference regions of the truth file beside the recording (none for a real one)."""
         truth_problem = None

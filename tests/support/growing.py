@@ -57,3 +57,32 @@ class GrowingCopy(threading.Thread):
     def alive(self) -> bool:
         """Whether the writer still writes (for ``writer_alive``)."""
         return not self.done.is_set()
+
+
+def into_chunk_after_marker(src: Path, k: int) -> int:
+    """A byte offset inside the chunk that follows the one holding sweep ``k``'s marker."""
+    from hcviz.recording.follow import RecordingFollower
+
+    f = RecordingFollower(src)
+    f.poll()
+    marker = next(c.id for c in f.channels.values() if c.topic == "/hcviz/sweep")
+    offsets = sorted(c.chunk_start_offset for c in f.chunks)
+    holding = sorted(c.chunk_start_offset for c in f.chunks if marker in c.message_index_offsets)
+    return offsets[offsets.index(holding[k]) + 1] + 50
+
+
+def finished_replica(folder: Path) -> tuple[Path, dict]:
+    """A finished 3-sweep replica recording (160×120, medium pattern) in ``folder`` and the regions
+    `hcviz process` gives on it (the GeoJSON, which has features)."""
+    import json
+
+    from hcviz.cli import main
+    from tests.support.replica import simulate_small_replica
+
+    rec = Path(folder) / "replica.mcap"
+    simulate_small_replica(rec, sweeps=3, width=160, height=120, workers=1)
+    out = rec.parent / "out"
+    assert main(["process", str(rec), "--out", str(out)]) == 0
+    regions = json.loads((out / "regions.geojson").read_text())
+    assert regions["features"], "the small replica recording makes regions"
+    return rec, regions

@@ -1,0 +1,113 @@
+"""The app on a recording that is still being written (a real replica recording copied into a new
+file by a writer thread that holds part-way): the index, the time range and the page's "live" line
+grow as sweeps arrive; the final regions are the finished file's; the app killed with SIGKILL
+mid-stream and reopened has every finished sweep in its memory."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hcviz.app.live_source import LiveRecordingSource
+from hcviz.app.server import serve
+from hcviz.io_util import dumps_json
+from hcviz.memory import SQLiteStore
+from hcviz.params import Params, perception_hash
+from hcviz.recording.reader import RecordingReader
+from tests.support.growing import GrowingCopy, finished_replica, into_chunk_after_marker
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    return finished_replica(tmp_path_factory.mktemp("live-src"))
+
+
+def _wait(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def test_the_app_follows_a_growing_recording(finished, tmp_path: Path) -> None:
+    src, regions = finished
+    index = RecordingReader(src).sweep_index()
+    grow = tmp_path / "live.mcap"
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.01, hold_at=into_chunk_after_marker(src, 1))
+    writer.start()
+    assert writer.holding.wait(60)
+    app = serve(grow, port=0, block=False)  # no footer yet, written to just now: followed
+    try:
+        st = app.state
+        assert isinstance(st.source, LiveRecordingSource)
+        _wait(lambda: st.live_status is not None and st.live_status.done == 2, 240, "two sweeps processed")
+        assert [int(s.sweep_id) for s in st.index] == [i.sweep_id for i in index[:2]]
+        assert st.t_end == pytest.approx(index[1].end_ns * 1e-9)
+        assert st.live_status.live and st.live_status.queued == 0
+        assert "**live**" in app.panels.md_live.content
+        assert app.panels.sweep.max >= 1 and st.current_sweep == index[1].sweep_id  # follows the newest
+        writer.release.set()
+        writer.join()
+        assert app.wait_until_processed(240)
+        assert [int(s.sweep_id) for s in st.index] == [i.sweep_id for i in index]
+        assert st.window == (pytest.approx(st.t_start), pytest.approx(index[-1].end_ns * 1e-9))
+        assert not st.live_status.live and "recording complete: 3 sweeps" in app.panels.md_live.content
+        assert app.panels.window.max >= round(st.days(), 2)
+        assert json.loads(dumps_json(st.regions_geojson(), indent=1)) == regions
+        assert app.panels.md_regions.content == f"regions: {len(regions['features'])}"
+    finally:
+        app.stop()
+
+
+def test_the_app_killed_mid_stream_keeps_every_finished_sweep(finished, tmp_path: Path) -> None:
+    src, regions = finished
+    index = RecordingReader(src).sweep_index()
+    grow = tmp_path / "live.mcap"
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.01, hold_at=into_chunk_after_marker(src, 1))
+    writer.start()
+    assert writer.holding.wait(60)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hcviz.cli", "view", str(grow), "--port", "0"],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    phash = perception_hash(Params().perception)
+
+    def done() -> set[int]:
+        if not grow.with_suffix(".hcdb").exists():
+            return set()
+        store = SQLiteStore(grow.with_suffix(".hcdb"), readonly=True)
+        try:
+            return store.done_sweep_ids(phash)
+        finally:
+            store.close()
+
+    try:
+        _wait(lambda: bool(done()) or proc.poll() is not None, 240, "a sweep stored by the app")
+        assert proc.poll() is None
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = done()
+    assert before and before <= {i.sweep_id for i in index[:2]}
+    assert [i.sweep_id for i in RecordingReader(grow).sweep_index()] == [i.sweep_id for i in index[:2]]
+    writer.release.set()
+    writer.join()
+    app = serve(grow, port=0, block=False)  # finished now: opened as a file
+    try:
+        assert not isinstance(app.state.source, LiveRecordingSource)
+        assert before <= app.state.processed
+        assert app.wait_until_processed(240)
+        assert json.loads(dumps_json(app.state.regions_geojson(), indent=1)) == regions
+    finally:
+        app.stop()
