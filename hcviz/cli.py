@@ -287,9 +287,9 @@ def _ws_url(recording: Path | str) -> str | None:
     return None
 
 
-def _follow(recording: Path, params: Any, out: Path, *, idle_timeout_s: float | None = None) -> Any:
-    """`process --follow`: perception of each sweep as it completes in a growing MCAP, DIR/ refreshed
-    after each (atomically); a ``ws://`` stream is first recorded into DIR/stream.mcap."""
+def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: float | None = None) -> Any:
+    """`process --follow`: perception of each sweep as it completes in a growing MCAP, ``out``/
+    refreshed after each (atomically; nothing written when ``out`` is None)."""
     import threading
     from types import SimpleNamespace
 
@@ -305,7 +305,8 @@ def _follow(recording: Path, params: Any, out: Path, *, idle_timeout_s: float | 
 
     def on_analysis(analysis: Any, ids: list[int]) -> None:
         partial = SimpleNamespace(report=ProcessReport(len(ids), 0, 0, ids), analysis=analysis, sweep_ids=ids)
-        write_outputs(out, recording, params, partial)
+        if out is not None:
+            write_outputs(out, recording, params, partial)
 
     def on_status(st: Any) -> None:
         print(
@@ -322,7 +323,7 @@ def _follow(recording: Path, params: Any, out: Path, *, idle_timeout_s: float | 
             params,
             writer_alive=writer_alive,
             stop_event=stop,
-            on_analysis=on_analysis,
+            on_analysis=on_analysis if out is not None else None,
             on_status=on_status,
             idle_timeout_s=idle_timeout_s,
         )
@@ -439,6 +440,8 @@ def evaluate(
     allow_partial: bool = False,
     detector: str | None = None,
     topics: str | None = None,
+    follow: bool = False,
+    idle_timeout: float | None = None,
 ) -> None:
     """Run what `process` runs (cached), then score perception, regions and density.
 
@@ -456,12 +459,22 @@ def evaluate(
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
+        follow: The recording is still being written: process each sweep as it completes, score
+            once the writer has closed it (the truth file is read then).
+        idle_timeout: With --follow: stop following when the recording has not grown for this many seconds.
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
 
     p = _params(params, detector, topics)
     _check_selection(window, sweeps)
+    if follow:
+        from hcviz.recording.follow import final_name
+
+        if topics is not None:
+            raise HcvizError("--follow reads hcviz's own topics: no --topics")
+        _follow(recording, p, None, idle_timeout_s=idle_timeout)
+        recording = final_name(recording) or recording  # a .NAME.part is NAME once complete
     result = evaluate_recording(
         recording,
         p,
