@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -42,6 +43,11 @@ def test_follow_gives_the_regions_of_the_finished_file(finished, tmp_path: Path,
     assert summary["processed"] == 3 and summary["cached"] == 0
     assert summary["selected_sweeps"] == [i.sweep_id for i in RecordingReader(src).sweep_index()]
     assert "3 sweeps through perception, 0 queued" in err
+    # evaluate --follow on the (now closed) file: every sweep cached, scored against the truth
+    shutil.copy(src.with_suffix(".truth.json"), grow.with_suffix(".truth.json"))
+    assert main(["evaluate", str(grow), "--follow", "--json"]) == 0
+    numbers = json.loads(capsys.readouterr().out)
+    assert numbers["sweeps"]["cached"] == 3 and numbers["regions"]["generated"] == len(regions["features"])
 
 
 def _done(store_path: Path) -> set[int]:
