@@ -13,7 +13,11 @@ from hcviz.params import Params
 
 
 class DataSource(Protocol):
-    """What the app reads: a recording with its memory store (or a stand-in in tests)."""
+    """What the app reads: a recording with its memory store (or a stand-in in tests).
+
+    A source of a recording still being written (:class:`hcviz.app.live_source.LiveRecordingSource`)
+    also has ``live = True`` and ``follow(params, on_sweep, stop_event, on_index=, on_status=)``:
+    the app's state calls that instead of :meth:`process`, and its index grows with each sweep."""
 
     @property
     def recording(self) -> Path | None:
