@@ -141,7 +141,8 @@ def process(
     are written all the same).
 
     Args:
-        recording: The recording (.mcap).
+        recording: The recording (.mcap), or `ws://HOST:PORT` (a Foxglove WebSocket stream, recorded
+            into DIR/stream-TIME.mcap as it arrives; implies --follow).
         out: Output folder.
         params: A parameter file, JSON or TOML (.toml), checked before anything runs; default: the paper's.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
@@ -166,7 +167,7 @@ def process(
             recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled, profiles=True
         )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
-    write_outputs(out, recording, p, run)
+    write_outputs(out, _ws_url(recording) or recording, p, run)
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
         f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
@@ -296,17 +297,20 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
     from hcviz.pipeline import ProcessReport, follow_recording
 
     url = _ws_url(recording)
+    shown = url or recording  # what summary.json names as the recording
     writer_alive = None
     stop = threading.Event()
-    if url is not None:
-        raise HcvizError(f"{url}: following a Foxglove WebSocket stream is not in this build yet")
-    if not Path(recording).exists():
+    stream = None
+    if url is not None:  # recorded into DIR/stream-TIME.mcap (kept: a second open is a file's)
+        stream = _StreamRecording(url, (out or Path("recordings")) / _stream_name())
+        recording, writer_alive = stream.path, stream.alive
+    elif not Path(recording).exists():
         raise HcvizError(f"{recording}: no such recording")
 
     def on_analysis(analysis: Any, ids: list[int]) -> None:
         partial = SimpleNamespace(report=ProcessReport(len(ids), 0, 0, ids), analysis=analysis, sweep_ids=ids)
         if out is not None:
-            write_outputs(out, recording, params, partial)
+            write_outputs(out, shown, params, partial)
 
     def on_status(st: Any) -> None:
         print(
@@ -318,7 +322,7 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
 
     print(f"hcviz: following {recording} (until its writer closes it)", file=sys.stderr, flush=True)
     try:
-        return follow_recording(
+        run = follow_recording(
             Path(recording),
             params,
             writer_alive=writer_alive,
@@ -329,6 +333,51 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
         )
     finally:
         stop.set()
+        if stream is not None:
+            stream.stop()
+    if stream is not None and stream.error is not None and not run.sweep_ids:
+        raise stream.error
+    return run
+
+
+def _stream_name() -> str:
+    from datetime import UTC, datetime
+
+    return f"stream-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.mcap"
+
+
+class _StreamRecording:
+    """A Foxglove WebSocket stream recorded into ``path`` by ``hcviz.live.client.record_stream`` in
+    a thread (what `process --follow ws://…` and `view ws://…` follow)."""
+
+    def __init__(self, url: str, path: Path, *, say_errors: bool = False) -> None:
+        import threading
+
+        from hcviz.live.client import record_stream
+
+        self.url, self.path = url, Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.error: HcvizError | None = None
+        self._stop = threading.Event()
+
+        def run() -> None:
+            try:
+                record_stream(url, self.path, self._stop)
+            except HcvizError as exc:
+                self.error = exc
+                if say_errors:  # the app keeps running: the error is said here
+                    print(f"hcviz: error: {exc}", file=sys.stderr, flush=True)
+
+        self._thread = threading.Thread(target=run, name="hcviz-record-stream", daemon=True)
+        self._thread.start()
+        print(f"hcviz: recording {url} into {self.path}", file=sys.stderr, flush=True)
+
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
 
 
 def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
@@ -547,7 +596,9 @@ def view(
     websocket from another origin, is refused; docs/security.md).
 
     Args:
-        recording: The recording (.mcap).
+        recording: The recording (.mcap; one still being written is followed live), or
+            `ws://HOST:PORT`: a Foxglove WebSocket stream, recorded into recordings/stream-TIME.mcap
+            as it arrives and followed.
         host: Interface to bind (loopback unless told otherwise; 0.0.0.0 for a demo room, the token
             is still needed).
         port: Port; a busy port is an error, 0 takes any free port.
@@ -563,6 +614,10 @@ def view(
     p = _params(params, detector, topics)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
+    url = _ws_url(recording)
+    if url is not None:
+        _view_stream(url, p, host=host, port=port, params_dir=params_dir)
+        return
     serve(
         Path(recording),
         host=host,
@@ -572,6 +627,20 @@ def view(
         params_dir=params_dir,
         topics=p.perception.topics or None,
     )
+
+
+def _view_stream(url: str, params: Any, **serve_options: Any) -> None:
+    """`view ws://HOST:PORT`: the stream recorded into recordings/stream-TIME.mcap as it arrives,
+    the app following that file."""
+    from hcviz.app.live_source import LiveRecordingSource
+    from hcviz.app.server import serve
+
+    stream = _StreamRecording(url, Path("recordings") / _stream_name(), say_errors=True)
+    try:
+        source = LiveRecordingSource(stream.path, writer_alive=stream.alive)
+        serve(stream.path, params=params, block=True, source=source, **serve_options)
+    finally:
+        stream.stop()
 
 
 def demo(

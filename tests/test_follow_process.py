@@ -97,3 +97,35 @@ def test_kill_9_mid_follow_loses_no_finished_sweep(finished, tmp_path: Path, cap
     assert summary["cached"] >= len(before) and summary["processed"] + summary["cached"] == 3
     assert _done(grow.with_suffix(".hcdb")) == {i.sweep_id for i in index}
     assert json.loads((tmp_path / "b" / "regions.geojson").read_text()) == regions
+
+
+def test_follow_a_foxglove_websocket_stream_gives_the_regions_of_the_file_it_played(
+    finished, tmp_path: Path, capsys
+) -> None:
+    from hcviz.live.server import RecordingServer
+
+    src, regions = finished
+    out = tmp_path / "out"
+    with RecordingServer(src, port=0, rate=20, max_gap_s=0.3) as server:
+        url = server.url
+        rc = main(["process", url, "--out", str(out)])  # ws:// implies --follow
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert json.loads((out / "regions.geojson").read_text()) == regions
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["recording"] == url and summary["processed"] == 3
+    streams = list(out.glob("stream-*.mcap"))  # what arrived, kept: a file like any other
+    assert len(streams) == 1
+    assert [i.sweep_id for i in RecordingReader(streams[0]).sweep_index()] == summary["selected_sweeps"]
+
+
+def test_a_stream_nobody_serves_is_one_line(tmp_path: Path, capsys) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    rc = main(["process", f"ws://127.0.0.1:{port}", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "error" in line]
+    assert rc == 2 and len(lines) == 1 and f"127.0.0.1:{port}" in lines[0]
