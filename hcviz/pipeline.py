@@ -522,6 +522,7 @@ def follow_recording(
     poll_s: float = 0.25,
     idle_timeout_s: float | None = None,
     follower: Any = None,
+    with_viewpoints: bool = False,
 ) -> RunResult:
     """Perception of each sweep of a growing MCAP as it completes, into the memory store
     (resuming: sweeps stored with the same perception parameters are skipped), until the writer
@@ -534,7 +535,9 @@ def follow_recording(
     it is stored (or found cached), ``on_status(FollowStatus)`` after each, and
     ``on_analysis(analysis, ids)`` with the analysis refreshed after each stored sweep.
     ``follower``: a :class:`~hcviz.recording.follow.RecordingFollower` the caller made (the app's
-    source, which reads sweeps through it too); then the options of the follower are its own."""
+    source, which reads sweeps through it too); then the options of the follower are its own.
+    ``with_viewpoints``: also each region's best viewpoints at the end (``RunResult.viewpoints``,
+    as :func:`run_selection` computes them; None without a map)."""
     from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.follow import RecordingFollower, final_name
 
@@ -613,10 +616,19 @@ def follow_recording(
         stored = [i for i in ids if i not in report.unreadable]
         analysis = analyser.analyse(params, stored, None, store=store, store_version=len(ids) + 1)
         status()
+        vp = None
+        if with_viewpoints and params.viewpoints.enabled:  # as run_selection gives them
+            occupancy = follower.read_map()
+            vp = run_viewpoints(follower, list(follower.index), occupancy, analysis, params)
     finally:
         store.close()
         if own_follower:
             follower.close()
     return RunResult(
-        params=params, sweep_ids=stored, report=report, analysis=analysis, index=list(follower.index)
+        params=params,
+        sweep_ids=stored,
+        report=report,
+        analysis=analysis,
+        index=list(follower.index),
+        viewpoints=vp,
     )
