@@ -31,6 +31,14 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return finished_replica(tmp_path_factory.mktemp("live-src"))
 
 
+def _regions(fc: dict) -> list:
+    """The regions of a GeoJSON without the viewpoints (process writes them, the app does not)."""
+    return [
+        (f["geometry"], {k: v for k, v in f["properties"].items() if k != "viewpoints"})
+        for f in fc["features"]
+    ]
+
+
 def _wait(cond, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not cond():
@@ -62,7 +70,7 @@ def test_the_app_follows_a_growing_recording(finished, tmp_path: Path) -> None:
         assert st.window == (pytest.approx(st.t_start), pytest.approx(index[-1].end_ns * 1e-9))
         assert not st.live_status.live and "recording complete: 3 sweeps" in app.panels.md_live.content
         assert app.panels.window.max >= round(st.days(), 2)
-        assert json.loads(dumps_json(st.regions_geojson(), indent=1)) == regions
+        assert _regions(json.loads(dumps_json(st.regions_geojson(), indent=1))) == _regions(regions)
         assert app.panels.md_regions.content == f"regions: {len(regions['features'])}"
     finally:
         app.stop()
@@ -108,6 +116,6 @@ def test_the_app_killed_mid_stream_keeps_every_finished_sweep(finished, tmp_path
         assert not isinstance(app.state.source, LiveRecordingSource)
         assert before <= app.state.processed
         assert app.wait_until_processed(240)
-        assert json.loads(dumps_json(app.state.regions_geojson(), indent=1)) == regions
+        assert _regions(json.loads(dumps_json(app.state.regions_geojson(), indent=1))) == _regions(regions)
     finally:
         app.stop()
