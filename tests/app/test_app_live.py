@@ -119,3 +119,39 @@ def test_the_app_killed_mid_stream_keeps_every_finished_sweep(finished, tmp_path
         assert _regions(json.loads(dumps_json(app.state.regions_geojson(), indent=1))) == _regions(regions)
     finally:
         app.stop()
+
+
+def test_view_of_a_foxglove_websocket_stream_records_and_processes_it(finished, tmp_path: Path) -> None:
+    from hcviz.live.server import RecordingServer
+
+    src, _regions = finished
+    index = RecordingReader(src).sweep_index()
+    with RecordingServer(src, port=0, rate=20, max_gap_s=0.3) as server:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hcviz.cli", "view", server.url, "--port", "0"],
+            cwd=tmp_path,  # the stream is recorded into recordings/ here
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        phash = perception_hash(Params().perception)
+
+        def done() -> set[int]:
+            stores = list((tmp_path / "recordings").glob("stream-*.hcdb"))
+            if not stores:
+                return set()
+            store = SQLiteStore(stores[0], readonly=True)
+            try:
+                return store.done_sweep_ids(phash)
+            finally:
+                store.close()
+
+        try:
+            _wait(lambda: len(done()) == len(index) or proc.poll() is not None, 240, "every sweep stored")
+            assert proc.poll() is None, "view ended on its own"
+        finally:
+            proc.terminate()
+            proc.wait(timeout=60)
+    assert done() == {i.sweep_id for i in index}
+    (stream,) = (tmp_path / "recordings").glob("stream-*.mcap")
+    assert [i.sweep_id for i in RecordingReader(stream).sweep_index()] == [i.sweep_id for i in index]
