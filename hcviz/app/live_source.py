@@ -18,7 +18,9 @@ class LiveRecordingSource:
     """A :class:`~hcviz.app.sources.DataSource` on a growing MCAP (``path``; a ``.NAME.part`` the
     simulator writes is followed through its rename to ``NAME``). The store, the reference regions
     and the parameter files go beside ``final`` (default ``NAME`` for a ``.NAME.part``, else
-    ``path``). ``writer_alive``: whether the writer still runs (the demo's simulator)."""
+    ``path``). ``writer_alive``: whether the writer still runs (the demo's simulator).
+    ``idle_timeout_s``: the following ends when the file has not grown for this long (a writer
+    of unknown fate; None: until the writer closes the file or is gone)."""
 
     live = True
 
@@ -29,6 +31,7 @@ class LiveRecordingSource:
         final: Path | None = None,
         writer_alive: Callable[[], bool] | None = None,
         poll_s: float = 0.5,
+        idle_timeout_s: float | None = None,
     ) -> None:
         from hcviz.recording.follow import RecordingFollower, final_name
 
@@ -39,6 +42,7 @@ class LiveRecordingSource:
             alt_path=self.recording if self.recording != self.path else None,
             writer_alive=writer_alive,
             poll_s=poll_s,
+            idle_timeout_s=idle_timeout_s,
         )
         self.follower.poll()  # what is complete already is in the index from the start
 
@@ -89,7 +93,8 @@ class LiveRecordingSource:
 
 WRITING_WITHIN_S = 120.0
 """An MCAP without footer modified this recently is taken as being written (older: a recording cut
-short, read up to its break as before)."""
+short, read up to its break as before); followed, it is taken as ended once it has not grown for
+this long."""
 
 
 def _recently_written(path: Path) -> bool:
@@ -113,9 +118,9 @@ def open_source(recording: Path, topics: str | None = None) -> Any:
     recording = Path(recording)
     part = recording.with_name(f".{recording.name}.part")
     if not recording.exists() and part.exists():
-        return LiveRecordingSource(part, final=recording)
+        return LiveRecordingSource(part, final=recording, idle_timeout_s=WRITING_WITHIN_S)
     if recording.is_file() and is_growing_recording(recording) and _recently_written(recording):
         if topics:
             raise HcvizError(f"{recording}: --topics is not taken on a recording still being written")
-        return LiveRecordingSource(recording)
+        return LiveRecordingSource(recording, idle_timeout_s=WRITING_WITHIN_S)
     return RecordingSource(recording, topics=topics)

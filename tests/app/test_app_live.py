@@ -155,3 +155,28 @@ def test_view_of_a_foxglove_websocket_stream_records_and_processes_it(finished, 
     assert done() == {i.sweep_id for i in index}
     (stream,) = (tmp_path / "recordings").glob("stream-*.mcap")
     assert [i.sweep_id for i in RecordingReader(stream).sweep_index()] == [i.sweep_id for i in index]
+
+
+def test_which_recordings_the_app_follows(tmp_path: Path) -> None:
+    from hcviz.app.live_source import WRITING_WITHIN_S, open_source
+    from hcviz.app.sources import RecordingSource
+    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+
+    done = tmp_path / "done.mcap"
+    write_synthetic_recording(done, SyntheticSpec(n_sweeps=2, frames_per_sweep=3))
+    assert isinstance(open_source(done), RecordingSource)  # finished: a file
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(done.read_bytes()[: done.stat().st_size * 2 // 3])  # no footer, written just now
+    live = open_source(cut)
+    assert isinstance(live, LiveRecordingSource) and live.recording == cut
+    assert live.follower.idle_timeout_s == WRITING_WITHIN_S  # a writer of unknown fate: ends when idle
+    old = time.time() - 2 * WRITING_WITHIN_S
+    os.utime(cut, (old, old))
+    assert isinstance(open_source(cut), RecordingSource)  # no footer, long untouched: a cut recording
+    part = tmp_path / ".office.mcap.part"
+    part.write_bytes(cut.read_bytes())
+    live = open_source(tmp_path / "office.mcap")  # NAME absent while .NAME.part is written
+    assert isinstance(live, LiveRecordingSource) and live.recording == tmp_path / "office.mcap"
+    assert [s.sweep_id for s in live.sweep_index()] == [
+        s.sweep_id for s in RecordingReader(cut).sweep_index()
+    ]
