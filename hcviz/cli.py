@@ -590,6 +590,7 @@ def view(
     params_dir: Path | None = None,
     detector: str | None = None,
     topics: str | None = None,
+    follow: bool = False,
 ) -> None:
     """Open the app on a recording (perception runs live in the background).
 
@@ -609,6 +610,8 @@ def view(
         detector: The detector perception runs with: `builtin` or `onnx:PATH` (default: the params
             file's perception.detector, else builtin).
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
+        follow: Follow the recording as it is written until its writer closes it (a file without
+            MCAP footer written to in the last two minutes is followed without it).
     """
     from hcviz.app.server import serve
 
@@ -619,6 +622,11 @@ def view(
     if url is not None:
         _view_stream(url, p, host=host, port=port, params_dir=params_dir)
         return
+    source = None
+    if follow:
+        from hcviz.app.live_source import LiveRecordingSource
+
+        source = LiveRecordingSource(Path(recording))  # until its writer closes it
     serve(
         Path(recording),
         host=host,
@@ -627,6 +635,7 @@ def view(
         block=True,
         params_dir=params_dir,
         topics=p.perception.topics or None,
+        source=source,
     )
 
 
