@@ -150,7 +150,7 @@ def main() -> None:
             r = run(src, period, args.sweeps, tmp)
             print(
                 f"one sweep every {period:g} s: {r['sweeps']} sweeps, lag from marker on disk to "
-                f"perception stored: first {r['lag_first_s']:.1f} s (detector loaded before), "
+                f"perception stored: first {r['lag_first_s']:.1f} s, "
                 f"median {r['lag_median_s']:.1f} s, max {r['lag_max_s']:.1f} s; "
                 f"behind at most {r['behind_max_s']:.1f} s"
             )
