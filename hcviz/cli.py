@@ -330,7 +330,7 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
             on_analysis=on_analysis if out is not None else None,
             on_status=on_status,
             idle_timeout_s=idle_timeout_s,
-            with_viewpoints=out is not None,
+            with_outputs=out is not None,
         )
     finally:
         stop.set()

@@ -522,7 +522,7 @@ def follow_recording(
     poll_s: float = 0.25,
     idle_timeout_s: float | None = None,
     follower: Any = None,
-    with_viewpoints: bool = False,
+    with_outputs: bool = False,
 ) -> RunResult:
     """Perception of each sweep of a growing MCAP as it completes, into the memory store
     (resuming: sweeps stored with the same perception parameters are skipped), until the writer
@@ -536,8 +536,8 @@ def follow_recording(
     ``on_analysis(analysis, ids)`` with the analysis refreshed after each stored sweep.
     ``follower``: a :class:`~hcviz.recording.follow.RecordingFollower` the caller made (the app's
     source, which reads sweeps through it too); then the options of the follower are its own.
-    ``with_viewpoints``: also each region's best viewpoints at the end (``RunResult.viewpoints``,
-    as :func:`run_selection` computes them; None without a map)."""
+    ``with_outputs``: also the regions' best viewpoints and occupancy profiles at the end
+    (``RunResult.viewpoints`` and ``.profiles``, as :func:`run_selection` computes them)."""
     from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.follow import RecordingFollower, final_name
 
@@ -616,10 +616,13 @@ def follow_recording(
         stored = [i for i in ids if i not in report.unreadable]
         analysis = analyser.analyse(params, stored, None, store=store, store_version=len(ids) + 1)
         status()
-        vp = None
-        if with_viewpoints and params.viewpoints.enabled:  # as run_selection gives them
-            occupancy = follower.read_map()
-            vp = run_viewpoints(follower, list(follower.index), occupancy, analysis, params)
+        vp = found = None
+        if with_outputs:  # the viewpoints and the profiles, as run_selection gives them
+            from hcviz.analysis.profiles import region_profiles
+
+            found = region_profiles(store, analysis, params.profiles)
+            if params.viewpoints.enabled:
+                vp = run_viewpoints(follower, list(follower.index), follower.read_map(), analysis, params)
     finally:
         store.close()
         if own_follower:
@@ -631,4 +634,5 @@ def follow_recording(
         analysis=analysis,
         index=list(follower.index),
         viewpoints=vp,
+        profiles=found,
     )
