@@ -39,6 +39,9 @@ def test_follow_gives_the_regions_of_the_finished_file(finished, tmp_path: Path,
     writer.join()
     assert rc == 0, err
     assert json.loads((tmp_path / "out" / "regions.geojson").read_text()) == regions
+    assert (tmp_path / "out" / "profiles.csv").read_text() == (
+        src.parent / "out" / "profiles.csv"
+    ).read_text()
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["processed"] == 3 and summary["cached"] == 0
     assert summary["selected_sweeps"] == [i.sweep_id for i in RecordingReader(src).sweep_index()]
