@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.hcviz-setup
-APT_PACKAGES := libusb-1.0-0 chromium
+APT_PACKAGES := libusb-1.0-0 chromium postgresql postgresql-15-postgis-3
 
 .PHONY: setup demo test bench lint clean-venv system-packages
 

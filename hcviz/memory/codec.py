@@ -93,6 +93,18 @@ def encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, byt
     return int(np.count_nonzero(bm)), head + np.packbits(bm).tobytes()
 
 
+def coverage_blob(path: Any, sweep_id: int, coverage_cells: np.ndarray | None) -> tuple[int, bytes] | None:
+    """A sweep's coverage cells validated ((K, 2) integers) and encoded: (count, bitmap), or None."""
+    if coverage_cells is None:
+        return None
+    cells = np.asarray(coverage_cells)
+    if cells.size and (cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer)):
+        raise ValueError(
+            f"{path}: coverage cells of sweep {sweep_id} must be (K, 2) integers, got {cells.dtype} {cells.shape}"
+        )
+    return encode_cells(path, sweep_id, cells)
+
+
 def union_cells(blobs: list[bytes]) -> np.ndarray:
     """Unique cells (K, 2) int32, sorted by (ix, iy), of the union of encoded bitmaps."""
     heads = np.array([np.frombuffer(b, "<i4", 4) for b in blobs], np.int64).reshape(-1, 4)
@@ -260,6 +272,37 @@ def as_geometry(polygon: Any) -> BaseGeometry:
     return cast(BaseGeometry, geom)  # shapely's geometry classes all derive from BaseGeometry
 
 
+class SpatialFilter:
+    """A query's bbox / polygon arguments checked: ``region`` pre-selects (the overlap of both boxes
+    when both are given and meet, by Helly a footprint box meeting both meets it; else the bbox),
+    ``box`` and ``geom`` are the exact tests; ``empty``: an empty polygon, nothing matches."""
+
+    def __init__(self, bbox: tuple[float, float, float, float] | None, polygon: Any, where: str) -> None:
+        if where not in ("intersects", "centroid"):
+            raise ValueError(f"where must be 'intersects' or 'centroid', got {where!r}")
+        self.box: tuple[float, float, float, float] | None = None
+        self.geom: Any = None
+        self.empty = False
+        if bbox is not None:
+            xmin, ymin, xmax, ymax = (float(v) for v in bbox)
+            if not (xmin <= xmax and ymin <= ymax):
+                raise ValueError(f"bbox must be (xmin, ymin, xmax, ymax), got {tuple(bbox)}")
+            self.box = (xmin, ymin, xmax, ymax)
+        region = self.box
+        if polygon is not None:
+            self.geom = as_geometry(polygon)
+            self.empty = bool(self.geom.is_empty)
+            if not self.empty:
+                b = self.geom.bounds
+                if region is None:
+                    region = b
+                else:
+                    both = (max(region[0], b[0]), max(region[1], b[1]), min(region[2], b[2]), min(region[3], b[3]))
+                    if both[0] <= both[2] and both[1] <= both[3]:
+                        region = both
+        self.region: tuple[float, float, float, float] | None = region
+
+
 def ragged_take(offsets: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Gather index into the flat coords and the new offsets for rows ``idx`` (vectorised)."""
     starts = offsets[idx]
@@ -347,6 +390,30 @@ class Columns:
             idx = np.flatnonzero(keep)
             keep[idx] = shapely.intersects(qgeom, self.geometries(idx))
         return keep
+
+    def observations(
+        self, kind_names: np.ndarray, sweep_id: int, waypoint: str, metas: list[Any] | None
+    ) -> list[Observation]:
+        """All rows as :class:`Observation` objects of one sweep (a shelf's rows going back)."""
+        metas = metas if metas is not None else [None] * len(self.id)
+        return [
+            Observation(
+                kind=kind_names[int(self.kind_id[i])],
+                sweep_id=int(sweep_id),
+                waypoint=waypoint,
+                t=float(self.t[i]),
+                x=float(self.xyz[i, 0]),
+                y=float(self.xyz[i, 1]),
+                z=float(self.xyz[i, 2]),
+                score=float(self.score[i]),
+                polygon=self.coords[self.offsets[i] : self.offsets[i + 1]].copy(),
+                area=float(self.area[i]),
+                angle_deg=float(self.angle[i]),
+                n_points=int(self.n_points[i]),
+                meta=metas[i] or {},
+            )
+            for i in range(len(self.id))
+        ]
 
     def batch(self, keep: np.ndarray, kind_names: np.ndarray, wp_names: np.ndarray) -> ObservationBatch:
         idx = np.flatnonzero(keep)

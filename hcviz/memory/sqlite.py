@@ -34,8 +34,8 @@ from hcviz.memory.codec import (
     REC_WIDTH,
     T_SCALE,
     Columns,
-    as_geometry,
-    encode_cells,
+    SpatialFilter,
+    coverage_blob,
     json_default,
     name_lookup,
     prepare_rows,
@@ -206,17 +206,8 @@ class SQLiteStore:
         contiguous ids (grouped by kind and index tile, so not in the input order).
         """
         rows = prepare_rows(self.path, sweep, observations, self._index_tile)
-        cov = None
-        if coverage_cells is not None:
-            cells = np.asarray(coverage_cells)
-            if cells.size and (
-                cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer)
-            ):
-                raise ValueError(
-                    f"{self.path}: coverage cells of sweep {sweep.sweep_id} must be (K, 2) integers, "
-                    f"got {cells.dtype} {cells.shape}"
-                )
-            cov = (int(sweep.sweep_id), *encode_cells(self.path, sweep.sweep_id, cells))
+        enc = coverage_blob(self.path, sweep.sweep_id, coverage_cells)
+        cov = None if enc is None else (int(sweep.sweep_id), *enc)
         sid = int(sweep.sweep_id)
         with self._write() as c:
             # kinds and waypoints are never deleted, so their ids are cached once committed
@@ -378,25 +369,8 @@ class SQLiteStore:
             if len(cols.id) and int(cols.kind_id.max()) >= len(kinds):
                 self._reload_names()
                 kinds = self._kind_names
-            metas = json.loads(meta_json) if meta_json else [None] * len(cols.id)
-            obs = [
-                Observation(
-                    kind=kinds[int(cols.kind_id[i])],
-                    sweep_id=int(sweep_id),
-                    waypoint=wp,
-                    t=float(cols.t[i]),
-                    x=float(cols.xyz[i, 0]),
-                    y=float(cols.xyz[i, 1]),
-                    z=float(cols.xyz[i, 2]),
-                    score=float(cols.score[i]),
-                    polygon=cols.coords[cols.offsets[i] : cols.offsets[i + 1]].copy(),
-                    area=float(cols.area[i]),
-                    angle_deg=float(cols.angle[i]),
-                    n_points=int(cols.n_points[i]),
-                    meta=metas[i] or {},
-                )
-                for i in range(len(cols.id))
-            ]
+            metas = json.loads(meta_json) if meta_json else None
+            obs = cols.observations(kinds, int(sweep_id), wp, metas)
             record = SweepRecord(int(sweep_id), wp, float(start_t), float(end_t), params_hash, status)
             self.write_sweep(record, obs, None if cells is None else union_cells([cells]))
         return True
@@ -550,33 +524,10 @@ class SQLiteStore:
         bbox in SQL on the float64 columns, footprint/polygon tests with shapely (vectorised).
         See :mod:`hcviz.memory.store` for the semantics; every bound is closed.
         """
-        if where not in ("intersects", "centroid"):
-            raise ValueError(f"where must be 'intersects' or 'centroid', got {where!r}")
-        qgeom = None
-        region = None
-        if bbox is not None:
-            xmin, ymin, xmax, ymax = (float(v) for v in bbox)
-            if not (xmin <= xmax and ymin <= ymax):
-                raise ValueError(f"bbox must be (xmin, ymin, xmax, ymax), got {tuple(bbox)}")
-            region = (xmin, ymin, xmax, ymax)
-        box = region
-        if polygon is not None:
-            qgeom = as_geometry(polygon)
-            if qgeom.is_empty:
-                return ObservationBatch.empty()
-            b = qgeom.bounds
-            if region is None:
-                region = b
-            else:  # pre-select with the overlap of both boxes (Helly: a footprint box meeting both
-                # boxes meets their overlap); when they are disjoint, with the bbox alone
-                both = (
-                    max(region[0], b[0]),
-                    max(region[1], b[1]),
-                    min(region[2], b[2]),
-                    min(region[3], b[3]),
-                )
-                if both[0] <= both[2] and both[1] <= both[3]:
-                    region = both
+        spatial = SpatialFilter(bbox, polygon, where)
+        if spatial.empty:
+            return ObservationBatch.empty()
+        region, box, qgeom = spatial.region, spatial.box, spatial.geom
         if t0 is not None and t1 is not None and t0 > t1:
             return ObservationBatch.empty()
         conds: list[str] = []
