@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -121,7 +122,7 @@ def simulate(
 
 
 def process(
-    recording: Positional[Path],
+    recording: Positional[tuple[Path, ...]],
     out: Path,
     params: Path | None = None,
     window: str | None = None,
@@ -131,6 +132,9 @@ def process(
     topics: str | None = None,
     follow: bool = False,
     idle_timeout: float | None = None,
+    store: str = "sqlite",
+    robot: str | None = None,
+    floor: str | None = None,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson, DIR/summary.json
     and DIR/profiles.csv (each region's occupancy: `region_id, weekday, hour, observed_sweeps,
@@ -142,7 +146,9 @@ def process(
 
     Args:
         recording: The recording (.mcap), or `ws://HOST:PORT` (a Foxglove WebSocket stream, recorded
-            into DIR/stream-TIME.mcap as it arrives; implies --follow).
+            into DIR/stream-TIME.mcap as it arrives; implies --follow); several (or a folder of .mcap
+            files) with `--store postgresql://…` share one memory and give regions per floor
+            (DIR/FLOOR/regions.geojson).
         out: Output folder.
         params: A parameter file, JSON or TOML (.toml), checked before anything runs; default: the paper's.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
@@ -154,20 +160,49 @@ def process(
             process each sweep as it completes, refresh DIR/ after each, stop when the writer closes the file.
         idle_timeout: With --follow: stop when the recording has not grown for this many seconds
             (default: wait until the writer closes it).
+        store: The memory: `sqlite` (PATH.hcdb beside the recording) or `postgresql://USER@HOST:PORT/DB` (a PostGIS memory several robots and processes share).
+        robot: The robot the recordings' rows are keyed by in a PostGIS memory (default `robot`).
+        floor: The floor the recordings' rows are keyed by in a PostGIS memory (default: the recording's map frame).
     """
-    from hcviz.pipeline import run_selection
+    from hcviz.memory.open import check_store_spec, open_memory
+    from hcviz.pipeline import expand_recordings, run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
-    if follow or _ws_url(recording):
+    url = check_store_spec(store)
+    if not recording:
+        raise HcvizError("process: give a recording (or several, with --store postgresql://…)")
+    first = recording[0]
+    if follow or _ws_url(first):
         if window is not None or sweeps is not None or topics is not None:
             raise HcvizError("--follow takes every sweep as it arrives: no --window, --sweeps or --topics")
-        run = _follow(recording, p, out, idle_timeout_s=idle_timeout)
+        if len(recording) != 1 or url is not None:
+            raise HcvizError("--follow takes one recording and its SQLite store (no --store)")
+        run = _follow(first, p, out, idle_timeout_s=idle_timeout)
+        shown: Any = _ws_url(first) or first
     else:
-        run = run_selection(
-            recording, p, window=window, sweeps=sweeps, viewpoints=p.viewpoints.enabled, profiles=True
-        )
+        recordings = expand_recordings(recording)
+        if not recordings:
+            raise HcvizError("process: give a recording (or several, with --store postgresql://…)")
+        if len(recordings) != 1 or len(recording) != 1:
+            _process_many(recordings, p, url, out, window, sweeps, robot, floor, allow_partial)
+            return
+        (shown,) = recordings
+        memory = None if url is None else open_memory(url, shown, robot=robot, floor=floor)
+        try:
+            run = run_selection(
+                shown,
+                p,
+                window=window,
+                sweeps=sweeps,
+                viewpoints=p.viewpoints.enabled,
+                profiles=True,
+                store=memory,
+            )
+        finally:
+            if memory is not None:
+                memory.close()
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
-    write_outputs(out, _ws_url(recording) or recording, p, run)
+    write_outputs(out, shown, p, run)
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
         f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
@@ -277,6 +312,50 @@ def query(
         f"predicted {predicted}; {answer['weekday_name']} {answer['hour']:02d}h {seen} "
         f"({answer['present_sweeps']} of {answer['observed_sweeps']} observing sweeps)"
     )
+
+
+def _process_many(
+    recordings: list[Path],
+    p: Any,
+    url: str | None,
+    out: Path,
+    window: str | None,
+    sweeps: int | None,
+    robot: str | None,
+    floor: str | None,
+    allow_partial: bool,
+) -> None:
+    """`process` of several recordings into one PostGIS memory: regions per floor."""
+    from hcviz.analysis import reasoning_to_geojson, write_geojson
+    from hcviz.io_util import atomic_write_text, dumps_json
+    from hcviz.pipeline import process_fleet
+
+    if url is None:
+        raise HcvizError("several recordings share one memory only with --store postgresql://…")
+    if window is not None or sweeps is not None:
+        raise HcvizError("--window / --sweeps select sweeps of one recording; give one recording")
+    reports, floors = process_fleet(recordings, p, url, robot=robot, floor=floor)
+    for res in floors:
+        d = out / (re.sub(r"[^A-Za-z0-9._-]+", "_", res.floor) or "_")
+        d.mkdir(parents=True, exist_ok=True)
+        write_geojson(d / "regions.geojson", reasoning_to_geojson(res.analysis.reasoning))
+        summary = {
+            "floor": res.floor,
+            "recordings": [{"recording": r, "robot": b, "floor": f} for r, b, f in res.recordings],
+            **res.analysis.summary,
+            "params": p.to_dict(),
+        }
+        atomic_write_text(d / "summary.json", dumps_json(summary, indent=2))
+        print(
+            f"floor {res.floor}: {len(res.recordings)} recordings, {len(res.analysis.sweep_ids)} sweeps: "
+            f"{res.analysis.summary['regions']['generated']} regions → {d / 'regions.geojson'}"
+        )
+    processed = sum(r.processed for r in reports)
+    print(
+        f"{len(recordings)} recordings: {processed} sweeps processed, {sum(r.skipped for r in reports)} cached"
+    )
+    damage = "; ".join(f"{rec}: {r.damage_line()}" for rec, r in zip(recordings, reports) if r.partial)
+    _partial(damage, allow_partial)
 
 
 def _ws_url(recording: Path | str) -> str | None:
@@ -492,6 +571,9 @@ def evaluate(
     topics: str | None = None,
     follow: bool = False,
     idle_timeout: float | None = None,
+    store: str = "sqlite",
+    robot: str | None = None,
+    floor: str | None = None,
 ) -> None:
     """Run what `process` runs (cached), then score perception, regions and density.
 
@@ -512,12 +594,19 @@ def evaluate(
         follow: The recording is still being written: process each sweep as it completes, score
             once the writer has closed it (the truth file is read then).
         idle_timeout: With --follow: stop following when the recording has not grown for this many seconds.
+        store: The memory: `sqlite` (beside the recording) or `postgresql://…` (the recording's part of a PostGIS memory).
+        robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
+        floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
+    from hcviz.memory.open import check_store_spec, open_memory
 
     p = _params(params, detector, topics)
     _check_selection(window, sweeps)
+    url = check_store_spec(store)
+    if follow and url is not None:
+        raise HcvizError("--follow processes into the SQLite store beside the recording (no --store)")
     if follow:
         from hcviz.recording.follow import final_name
 
@@ -525,15 +614,21 @@ def evaluate(
             raise HcvizError("--follow reads hcviz's own topics: no --topics")
         _follow(recording, p, None, idle_timeout_s=idle_timeout)
         recording = final_name(recording) or recording  # a .NAME.part is NAME once complete
-    result = evaluate_recording(
-        recording,
-        p,
-        window=window,
-        sweeps=sweeps,
-        reference=reference,
-        truth=truth,
-        progress=not json_,
-    ).numbers
+    memory = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
+    try:
+        result = evaluate_recording(
+            recording,
+            p,
+            window=window,
+            sweeps=sweeps,
+            reference=reference,
+            truth=truth,
+            progress=not json_,
+            store=memory,
+        ).numbers
+    finally:
+        if memory is not None:
+            memory.close()
     if json_:
         print(dumps_json(result, indent=2))
     else:

@@ -207,10 +207,12 @@ def evaluate_recording(
     truth: Path | None = None,
     progress: bool = True,
     topics: str | None = None,
+    store: Any = None,
 ) -> Evaluation:
     """:func:`hcviz.pipeline.run_selection` scored against the truth (and ``reference``, else the
     truth's reference regions): ``numbers`` is everything `hcviz evaluate --json` prints (DESIGN §4
-    keys and more), ``run`` the run they score (its analysis, for figures)."""
+    keys and more), ``run`` the run they score (its analysis, for figures). ``store``: the memory
+    to use (left open), default the SQLite store beside the recording."""
     from hcviz.analysis import read_regions_geojson
     from hcviz.pipeline import run_selection, select_sweeps
 
@@ -234,6 +236,7 @@ def evaluate_recording(
         progress=progress,
         topics=topics,
         profiles=True,
+        store=store,
     )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)

@@ -366,6 +366,7 @@ def run_selection(
     analyser: Analyser | None = None,
     viewpoints: bool = False,
     profiles: bool = False,
+    store: Store | None = None,
 ) -> RunResult:
     """Select sweeps (``window`` / ``sweeps``, see :func:`select_sweeps`), run perception over
     them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
@@ -374,7 +375,9 @@ def run_selection(
     ``analyser``: the one to use (its caches kept; its store is replaced by this run's).
     ``viewpoints``: also read the map and the waypoints and compute where to watch each region
     from (:func:`run_viewpoints`; ``RunResult.viewpoints``, None without a map).
-    ``profiles``: also compute the regions' occupancy profiles (``params.profiles``)."""
+    ``profiles``: also compute the regions' occupancy profiles (``params.profiles``).
+    ``store``: the memory to use (e.g. a PostGIS one, :func:`hcviz.memory.open.open_memory`; left
+    open); default: the SQLite store beside the recording."""
     import sys
 
     from hcviz.recording.open import open_recording
@@ -388,7 +391,9 @@ def run_selection(
     ids = select_sweeps(index, window=window, sweeps=sweeps)
     if not ids:
         raise HcvizError(f"{recording}: the selection holds no sweep")
-    store = store_for(recording)
+    own_store = store is None
+    if store is None:
+        store = store_for(recording)
     try:
         report = process_recording(
             recording,
@@ -412,7 +417,8 @@ def run_selection(
 
             found = region_profiles(store, analysis, params.profiles)
     finally:
-        store.close()
+        if own_store:
+            store.close()
     occupancy = reader.read_map() if (read_map or viewpoints) else None
     vp = None
     if viewpoints:
@@ -636,3 +642,75 @@ def follow_recording(
         viewpoints=vp,
         profiles=found,
     )
+
+
+# Many recordings, one memory
+
+
+def expand_recordings(paths: Sequence[Path]) -> list[Path]:
+    """The recordings a ``process`` command names: each path, or the ``*.mcap`` files of a folder
+    that is not itself a recording (no rosbag2 ``metadata.yaml``, no KTH ``room.xml`` inside)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.rglob("room.xml")):
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                raise HcvizError(f"{p}: a folder without recordings (*.mcap)")
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+@dataclass
+class FloorResult:
+    """The regions of one floor from every robot's and recording's observations in the memory."""
+
+    floor: str
+    recordings: list[tuple[str, str, str]]
+    """(recording, robot, floor) of the memory's recordings on this floor."""
+    analysis: Analysis
+
+
+def process_fleet(
+    recordings: Sequence[Path],
+    params: Params,
+    url: str,
+    *,
+    robot: str | None = None,
+    floor: str | None = None,
+    progress: bool = True,
+    detector: Any = None,
+    topics: str | None = None,
+) -> tuple[list[ProcessReport], list[FloorResult]]:
+    """Perception of every recording into the PostGIS memory at ``url`` (rows keyed by the
+    recording, ``robot`` — default ``robot`` — and ``floor`` — default the recording's map frame),
+    then the regions of each floor touched from all observations of that floor in the memory
+    (every robot and recording stored there, made with these perception parameters)."""
+    from hcviz.memory.open import open_memory
+    from hcviz.memory.postgis import DEFAULT_FLOOR, PostGISStore
+    from hcviz.recording.open import open_recording
+
+    params = with_topics(params, topics)
+    reports: list[ProcessReport] = []
+    floors: list[str] = []
+    for rec in recordings:
+        reader = open_recording(Path(rec), topics=params.perception.topics or None)
+        rec_floor = floor or str(getattr(reader, "map_frame", "") or DEFAULT_FLOOR)
+        store = open_memory(url, rec, robot=robot, floor=rec_floor)
+        try:
+            reports.append(
+                process_recording(
+                    Path(rec), params, progress=progress, detector=detector, reader=reader, store=store
+                )
+            )
+            stored_floor = getattr(store, "floor", rec_floor)
+        finally:
+            store.close()
+        if stored_floor not in floors:
+            floors.append(stored_floor)
+    results = []
+    for f in floors:
+        with PostGISStore(url, floor=f, readonly=True) as view:
+            results.append(FloorResult(f, view.recordings(), Analyser(view).analyse(params)))
+    return reports, results

@@ -297,7 +297,12 @@ class SpatialFilter:
                 if region is None:
                     region = b
                 else:
-                    both = (max(region[0], b[0]), max(region[1], b[1]), min(region[2], b[2]), min(region[3], b[3]))
+                    both = (
+                        max(region[0], b[0]),
+                        max(region[1], b[1]),
+                        min(region[2], b[2]),
+                        min(region[3], b[3]),
+                    )
                     if both[0] <= both[2] and both[1] <= both[3]:
                         region = both
         self.region: tuple[float, float, float, float] | None = region

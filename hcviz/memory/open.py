@@ -1,17 +1,59 @@
-"""Opening a memory store by path: the one place that picks the backend (SQLite today)."""
+"""Opening a memory store: the one place that picks the backend (SQLite beside the recording, or
+a shared PostGIS database named by a ``postgresql://`` URL)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
+from hcviz.errors import StoreError
 from hcviz.memory.sqlite import SQLiteStore
 from hcviz.memory.store import Store
 
 
 def open_store(path: Any, **kw: Any) -> Store:
-    """Open (or create) the store at ``path``; ``*.mcap`` paths open the store beside it."""
+    """Open (or create) the store at ``path``; ``*.mcap`` paths open the store beside it; a
+    ``postgresql://`` URL opens the PostGIS memory (``kw``: :class:`PostGISStore`'s)."""
+    from hcviz.memory.postgis import PostGISStore, is_postgres_url
+
+    if is_postgres_url(path):
+        return PostGISStore(str(path), **kw)
     p = Path(path)
     if p.suffix == ".mcap":
         return SQLiteStore.beside(p, **kw)
     return SQLiteStore(p, **kw)
+
+
+def recording_key(recording: Any) -> str:
+    """The name a recording has in a shared memory: its resolved path."""
+    return str(Path(recording).resolve())
+
+
+def check_store_spec(spec: str | None) -> str | None:
+    """A ``--store`` value checked: None / ``sqlite`` (the file beside the recording) → None, a
+    PostgreSQL URL → itself; anything else is refused in one line."""
+    from hcviz.memory.postgis import is_postgres_url
+
+    if spec is None or spec == "sqlite":
+        return None
+    if is_postgres_url(spec):
+        return spec
+    raise StoreError(f"--store: {spec!r} is neither 'sqlite' nor a postgresql://… URL")
+
+
+def open_memory(
+    spec: str | None,
+    recording: Any,
+    *,
+    robot: str | None = None,
+    floor: str | None = None,
+    readonly: bool = False,
+) -> Store:
+    """The memory a ``--store`` value names, for ``recording``: the SQLite file beside it, or
+    the recording's part of the PostGIS memory (rows keyed by ``robot`` and ``floor``)."""
+    url = check_store_spec(spec)
+    if url is None:
+        return SQLiteStore.beside(Path(recording), readonly=readonly)
+    from hcviz.memory.postgis import PostGISStore
+
+    return PostGISStore(url, recording=recording_key(recording), robot=robot, floor=floor, readonly=readonly)

@@ -254,7 +254,9 @@ class PostGISStore:
         c = self._conn
         if c.execute("SELECT to_regclass(%s)", (f"{SCHEMA}.meta",)).fetchone()[0] is None:
             return None
-        rows = dict(c.execute("SELECT key, value FROM meta WHERE key IN ('format', 'schema_version')").fetchall())
+        rows = dict(
+            c.execute("SELECT key, value FROM meta WHERE key IN ('format', 'schema_version')").fetchall()
+        )
         if rows.get("format") != FORMAT:
             raise StoreError(f"{self.label}: schema {SCHEMA!r} is not an hcviz memory; left untouched")
         return int(rows.get("schema_version", 0))
@@ -262,7 +264,9 @@ class PostGISStore:
     def _recording_row(self, name: str, robot: str | None, floor: str | None) -> tuple[int, str, str]:
         c = self._conn
         try:
-            row = c.execute("SELECT recording_id, robot, floor FROM recordings WHERE name=%s", (name,)).fetchone()
+            row = c.execute(
+                "SELECT recording_id, robot, floor FROM recordings WHERE name=%s", (name,)
+            ).fetchone()
             if row is None:
                 if self._readonly_asked:
                     raise StoreError(f"{self.label}: recording {name!r} is not in this memory")
@@ -477,7 +481,9 @@ class PostGISStore:
             "FROM observations WHERE sweep_key=%s",
             (key,),
         ).fetchone()
-        metas = [r[0] for r in c.execute("SELECT meta FROM observations WHERE sweep_key=%s ORDER BY id", (key,))]
+        metas = [
+            r[0] for r in c.execute("SELECT meta FROM observations WHERE sweep_key=%s ORDER BY id", (key,))
+        ]
         cells = c.execute("SELECT cells FROM coverage WHERE sweep_key=%s", (key,)).fetchone()
         c.execute(
             "INSERT INTO shelf VALUES (%s,%s,%s,%s,%s,%s,%s,%s,%s,%s,%s,%s) ON CONFLICT (sweep_key, params_hash) "
@@ -602,7 +608,8 @@ class PostGISStore:
 
     def done_sweep_ids(self, params_hash: str) -> set[int]:
         return {
-            s.sweep_id for s in self._sweep_rows(["s.params_hash = %s", "s.status = %s"], [params_hash, STATUS_DONE])
+            s.sweep_id
+            for s in self._sweep_rows(["s.params_hash = %s", "s.status = %s"], [params_hash, STATUS_DONE])
         }
 
     def recordings(self) -> list[tuple[str, str, str]]:
@@ -695,7 +702,9 @@ class PostGISStore:
             if not n:
                 return ObservationBatch.empty()
             cols = Columns(bytes(rec), bytes(poly))
-            if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(self._wp_names):
+            if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(
+                self._wp_names
+            ):
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
         cols.sweep_id -= self._base

@@ -22,6 +22,7 @@ import subprocess
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -32,9 +33,13 @@ TEMPLATE = "hcviz_template"
 
 def pg_bin_dir() -> Path | None:
     """The newest ``/usr/lib/postgresql/*/bin`` that has ``initdb`` and PostGIS installed."""
-    for d in sorted(glob.glob("/usr/lib/postgresql/*/bin"), key=lambda p: int(p.split("/")[-2]), reverse=True):
+    for d in sorted(
+        glob.glob("/usr/lib/postgresql/*/bin"), key=lambda p: int(p.split("/")[-2]), reverse=True
+    ):
         version = d.split("/")[-2]
-        if (Path(d) / "initdb").exists() and glob.glob(f"/usr/share/postgresql/{version}/extension/postgis.control"):
+        if (Path(d) / "initdb").exists() and glob.glob(
+            f"/usr/share/postgresql/{version}/extension/postgis.control"
+        ):
             return Path(d)
     return None
 
@@ -114,7 +119,9 @@ def skip_reason() -> str | None:
     except ImportError:
         return "psycopg is not installed (pip install -e '.[postgis]')"
     if pg_bin_dir() is None:
-        return "PostgreSQL + PostGIS are not installed (make setup installs postgresql, postgresql-15-postgis-3)"
+        return (
+            "PostgreSQL + PostGIS are not installed (make setup installs postgresql, postgresql-15-postgis-3)"
+        )
     if os.geteuid() == 0 and shutil.which("runuser") is None:
         return "running as root without runuser: PostgreSQL cannot be started as root"
     return None
@@ -139,3 +146,48 @@ def postgres_server() -> Iterator[PostgresServer]:
 def postgis_url(postgres_server: PostgresServer) -> str:
     """The URL of a fresh, empty PostGIS database on the tests' own server."""
     return postgres_server.new_database()
+
+
+def pg_write_worker(url: str, recording: str, robot: str, n_sweeps: int, per_sweep: int, errors: Any) -> None:
+    """Process target: one recording's synthetic sweeps into the PostGIS memory, one per transaction."""
+    from hcviz.memory.postgis import PostGISStore
+    from tests.support.memory_data import expected_count, synthetic_sweep
+
+    try:
+        with PostGISStore(url, recording=recording, robot=robot, floor="f1") as store:
+            for sid in range(n_sweeps):
+                rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per_sweep), with_meta=sid % 2 == 0)
+                store.write_sweep(rec, obs, cells)
+    except BaseException as exc:  # reported to the parent test
+        errors.put(f"writer {recording}: {type(exc).__name__}: {exc}")
+
+
+def pg_read_worker(url: str, per_sweep: int, stop: Any, errors: Any, stats: Any) -> None:
+    """Process target: query the floor while writers append; every sweep seen must be complete."""
+    import numpy as np
+
+    from hcviz.memory.postgis import SWEEP_SHIFT, PostGISStore
+    from tests.support.memory_data import DAY, T0, expected_count
+
+    n_queries, last = 0, -1
+    try:
+        with PostGISStore(url, floor="f1", readonly=True) as store:
+            while True:
+                done = stop.is_set()
+                b = store.query(None, t0=T0, t1=T0 + 40 * DAY)
+                if len(b) < last:
+                    raise AssertionError(f"rows went from {last} to {len(b)}")
+                last = len(b)
+                keys, counts = np.unique(b.sweep_id, return_counts=True)
+                for key, n in zip(keys.tolist(), counts.tolist()):
+                    sid = key & ((1 << SWEEP_SHIFT) - 1)
+                    if n != expected_count(sid, per_sweep):
+                        raise AssertionError(f"sweep {key} seen with {n} rows (half-written?)")
+                store.query("chair", bbox=(0.0, 0.0, 20.0, 20.0), t0=T0, t1=T0 + 5 * DAY)
+                store.coverage()
+                n_queries += 1
+                if done:
+                    break
+    except BaseException as exc:
+        errors.put(f"reader: {type(exc).__name__}: {exc}")
+    stats.put((n_queries, last))
