@@ -4,6 +4,11 @@ the Store contract on both backends, versioning, several writers and a reader at
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -198,3 +203,42 @@ def test_four_writers_and_a_reader_lose_nothing(postgis_url: str) -> None:
         assert f.count() == 4 * expected and len(f.query()) == 4 * expected
         ids = f.query().id
         assert len(np.unique(ids)) == len(ids)
+
+
+def test_killed_writer_loses_no_finished_sweep(postgis_url: str) -> None:
+    """SIGKILL a writer at different points of a sweep: every committed sweep is there, complete,
+    and nothing of the one in flight; writing again completes the recording without doubles."""
+    root = Path(__file__).resolve().parents[2]
+    per = 400
+    PostGISStore(postgis_url, recording="init").close()
+    for round_, after in enumerate((2, 5)):
+        name = f"killed-{round_}"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tests.support.postgres", "write", postgis_url, name, "100000", str(per)],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=root,
+            env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        )
+        assert proc.stdout is not None
+        committed = []
+        for line in proc.stdout:
+            committed.append(int(line.split()[1]))
+            if len(committed) >= after:
+                break
+        time.sleep(0.01 * round_)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        proc.stdout.close()
+        with PostGISStore(postgis_url, recording=name) as s:
+            done = s.done_sweep_ids("p0")
+            assert set(committed) <= done
+            b = s.query()
+            sids, counts = np.unique(b.sweep_id, return_counts=True)
+            assert set(sids.tolist()) == done
+            assert all(n == expected_count(sid, per) for sid, n in zip(sids.tolist(), counts.tolist()))
+            assert s.count() == len(b)
+            for sid in range(max(done) + 2):  # the rest written again: complete, nothing doubled
+                rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per))
+                s.write_sweep(rec, obs, cells)
+            assert len(s.query()) == sum(expected_count(sid, per) for sid in range(max(done) + 2))

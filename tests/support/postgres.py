@@ -191,3 +191,24 @@ def pg_read_worker(url: str, per_sweep: int, stop: Any, errors: Any, stats: Any)
     except BaseException as exc:
         errors.put(f"reader: {type(exc).__name__}: {exc}")
     stats.put((n_queries, last))
+
+
+def _main(argv: list[str] | None = None) -> int:
+    """``python -m tests.support.postgres write URL RECORDING N PER``: write sweeps 0..N-1, printing
+    ``committed SID`` after each commit (the kill test's writer)."""
+    import sys
+
+    from hcviz.memory.postgis import PostGISStore
+    from tests.support.memory_data import expected_count, synthetic_sweep
+
+    _, url, recording, n, per = argv if argv is not None else sys.argv[1:]
+    with PostGISStore(url, recording=recording, floor="f1") as store:
+        for sid in range(int(n)):
+            rec, obs, cells = synthetic_sweep(sid, expected_count(sid, int(per)))
+            store.write_sweep(rec, obs, cells)
+            print(f"committed {sid}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
