@@ -135,6 +135,7 @@ def process(
     store: str = "sqlite",
     robot: str | None = None,
     floor: str | None = None,
+    cluster: str | None = None,
 ) -> None:
     """Run perception (cached in PATH.hcdb) and reasoning; write DIR/regions.geojson, DIR/summary.json
     and DIR/profiles.csv (each region's occupancy: `region_id, weekday, hour, observed_sweeps,
@@ -163,6 +164,7 @@ def process(
         store: The memory: `sqlite` (PATH.hcdb beside the recording) or `postgresql://USER@HOST:PORT/DB` (a PostGIS memory several robots and processes share).
         robot: The robot the recordings' rows are keyed by in a PostGIS memory (default `robot`).
         floor: The floor the recordings' rows are keyed by in a PostGIS memory (default: the recording's map frame).
+        cluster: Run perception on Dask workers that write into the PostGIS memory: `local:N` (N worker processes here) or a scheduler `tcp://HOST:PORT`.
     """
     from hcviz.memory.open import check_store_spec, open_memory
     from hcviz.pipeline import expand_recordings, run_selection
@@ -175,14 +177,16 @@ def process(
     if follow or _ws_url(first):
         if window is not None or sweeps is not None or topics is not None:
             raise HcvizError("--follow takes every sweep as it arrives: no --window, --sweeps or --topics")
-        if len(recording) != 1 or url is not None:
-            raise HcvizError("--follow takes one recording and its SQLite store (no --store)")
+        if len(recording) != 1 or url is not None or cluster is not None:
+            raise HcvizError("--follow takes one recording and its SQLite store (no --store, --cluster)")
         run = _follow(first, p, out, idle_timeout_s=idle_timeout)
         shown: Any = _ws_url(first) or first
     else:
         recordings = expand_recordings(recording)
         if not recordings:
             raise HcvizError("process: give a recording (or several, with --store postgresql://…)")
+        if cluster is not None:
+            _perceive_on_cluster(recordings, p, url, cluster, window, sweeps, robot, floor)
         if len(recordings) != 1 or len(recording) != 1:
             _process_many(recordings, p, url, out, window, sweeps, robot, floor, allow_partial)
             return
@@ -312,6 +316,35 @@ def query(
         f"predicted {predicted}; {answer['weekday_name']} {answer['hour']:02d}h {seen} "
         f"({answer['present_sweeps']} of {answer['observed_sweeps']} observing sweeps)"
     )
+
+
+def _perceive_on_cluster(
+    recordings: list[Path],
+    p: Any,
+    url: str | None,
+    cluster: str,
+    window: str | None,
+    sweeps: int | None,
+    robot: str | None,
+    floor: str | None,
+) -> None:
+    """`process --cluster`: perception of the recordings' (selected) sweeps on Dask workers; the
+    analysis that follows finds them stored."""
+    from hcviz.cluster import parse_cluster, process_on_cluster
+    from hcviz.pipeline import select_sweeps
+    from hcviz.recording.open import open_recording
+
+    parse_cluster(cluster)
+    if url is None:
+        raise HcvizError("--cluster: the workers write into a shared memory; give --store postgresql://…")
+    for rec in recordings:
+        reader = open_recording(rec, topics=p.perception.topics or None)
+        ids = select_sweeps(reader.sweep_index(), window=window, sweeps=sweeps)
+        rec_floor = floor or str(getattr(reader, "map_frame", "") or "map")
+        report = process_on_cluster(rec, p, url, cluster, sweep_ids=ids, robot=robot, floor=rec_floor)
+        print(
+            f"{rec}: {report.processed} sweeps on {cluster}, {report.skipped} cached ({report.seconds:.1f} s)"
+        )
 
 
 def _process_many(

@@ -220,6 +220,7 @@ STAGES = (
     "export",
     "live",
     "pipeline",
+    "cluster",
     "evaluation",
     "experiment",
     "training",
@@ -238,6 +239,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "export": frozenset({"recording", "memory", "reasoning", "analysis"}),
     "live": frozenset({"recording"}),  # streams in and out of recordings; no perception, no viser
     "pipeline": frozenset(_RUNTIME),
+    "cluster": frozenset({*_RUNTIME, "pipeline"}),  # perception over Dask workers, beside pipeline
     "evaluation": frozenset({*_RUNTIME, "pipeline"}),
     "experiment": frozenset({*_RUNTIME, "pipeline", "evaluation", "sim"}),
     "training": frozenset({"sim", "perception"}),  # the training-data factory, above both

@@ -40,15 +40,26 @@ def test_sqlite_and_postgis_regions_and_two_robots_union(tmp_path: Path, postgis
     a = simulate_small_replica(tmp_path / "a" / "robot_a.mcap", sweeps=4, width=160, height=120, workers=1)
     b = tmp_path / "b" / "robot_b.mcap"
     args = ["simulate", "--world", "replica", "--days", "1", "--out", str(b), "--pattern", "medium"]
-    assert main([*args, "--width", "160", "--height", "120", "--max-sweeps", "3", "--seed", "7", "--workers", "1"]) == 0
+    assert (
+        main(
+            [*args, "--width", "160", "--height", "120", "--max-sweeps", "3", "--seed", "7", "--workers", "1"]
+        )
+        == 0
+    )
     # one recording: SQLite (the default) and PostGIS give the same regions
     assert main(["process", str(a), "--out", str(tmp_path / "sq_a")]) == 0
-    assert main(["process", str(a), "--out", str(tmp_path / "pg_a"), "--store", postgis_url, "--robot", "ra"]) == 0
+    assert (
+        main(["process", str(a), "--out", str(tmp_path / "pg_a"), "--store", postgis_url, "--robot", "ra"])
+        == 0
+    )
     regions_a = _regions(tmp_path / "sq_a" / "regions.geojson")
     assert regions_a and regions_a == _regions(tmp_path / "pg_a" / "regions.geojson")
     # robot b into the same memory; the floor's regions come from both robots' sweeps
     assert main(["process", str(b), "--out", str(tmp_path / "sq_b")]) == 0
-    assert main(["process", str(b), "--out", str(tmp_path / "pg_b"), "--store", postgis_url, "--robot", "rb"]) == 0
+    assert (
+        main(["process", str(b), "--out", str(tmp_path / "pg_b"), "--store", postgis_url, "--robot", "rb"])
+        == 0
+    )
     out = tmp_path / "floor"
     assert main(["process", str(a), str(b), "--out", str(out), "--store", postgis_url]) == 0
     summary = json.loads((out / "map" / "summary.json").read_text())
