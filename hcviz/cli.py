@@ -719,6 +719,9 @@ def view(
     detector: str | None = None,
     topics: str | None = None,
     follow: bool = False,
+    store: str = "sqlite",
+    robot: str | None = None,
+    floor: str | None = None,
 ) -> None:
     """Open the app on a recording (perception runs live in the background).
 
@@ -740,6 +743,10 @@ def view(
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
         follow: Follow the recording as it is written until its writer closes it (a file without
             MCAP footer written to in the last two minutes is followed without it).
+
+        store: The memory: `sqlite` (beside the recording) or `postgresql://…` (the recording's part of a PostGIS memory).
+        robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
+        floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
     """
     from hcviz.app.server import serve
 
@@ -751,6 +758,8 @@ def view(
         _view_stream(url, p, host=host, port=port, params_dir=params_dir)
         return
     source = None
+    if follow and store != "sqlite":
+        raise HcvizError("--follow processes into the SQLite store beside the recording (no --store)")
     if follow:
         from hcviz.app.live_source import LiveRecordingSource
 
@@ -764,6 +773,9 @@ def view(
         params_dir=params_dir,
         topics=p.perception.topics or None,
         source=source,
+        store=store,
+        robot=robot,
+        floor=floor,
     )
 
 

@@ -19,7 +19,7 @@ from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
 from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
-from hcviz.app.sources import DataSource
+from hcviz.app.sources import DataSource, RecordingSource
 from hcviz.app.state import AppState, Progress
 from hcviz.errors import HcvizError
 from hcviz.io_util import remove_stale_temp_files
@@ -190,8 +190,14 @@ def serve(
     topics: str | None = None,
     source: DataSource | None = None,
     on_served: Callable[[AppHandle], None] | None = None,
+    store: str | None = None,
+    robot: str | None = None,
+    floor: str | None = None,
 ) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
+
+    ``store``: ``None`` / ``"sqlite"`` (the store beside the recording) or a ``postgresql://`` URL
+    (the recording's part of a PostGIS memory, keyed by ``robot`` and ``floor``).
 
     Binds to ``host`` (loopback by default) and ``port`` (a busy port is an error; 0 takes any free
     one). Parameter files are saved and loaded by name in ``params_dir`` (default: the recording's
@@ -206,7 +212,10 @@ def serve(
     if source is None:
         if not recording.exists() and not recording.with_name(f".{recording.name}.part").exists():
             raise HcvizError(f"{recording}: no such recording")
-        source = open_source(recording, topics)  # live when the file is still being written
+        if store is not None and store != "sqlite":  # a PostGIS memory (a finished recording)
+            source = RecordingSource(recording, topics=topics, store=store, robot=robot, floor=floor)
+        else:
+            source = open_source(recording, topics)  # live when the file is still being written
     remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
     gated = start_viser(host=host, port=port, token=token)
     try:

@@ -175,6 +175,7 @@ class PostGISStore:
         self.recording = recording
         self._lock = threading.RLock()
         self._kind_ids: dict[str, int] = {}
+        self._wp_ids: dict[str, int] = {}
         self._kind_names: np.ndarray = np.zeros(0, dtype=object)
         self._wp_names: np.ndarray = np.zeros(0, dtype=object)
         self._psycopg = psycopg
@@ -326,6 +327,7 @@ class PostGISStore:
         kinds = [(int(i), str(n)) for i, n in c.execute("SELECT kind_id, name FROM kinds").fetchall()]
         wps = [(int(i), str(n)) for i, n in c.execute("SELECT waypoint_id, name FROM waypoints").fetchall()]
         self._kind_ids = {name: kid for kid, name in kinds}
+        self._wp_ids = {name: wid for wid, name in wps}
         self._kind_names = name_lookup(kinds)
         self._wp_names = name_lookup(wps)
 
@@ -401,8 +403,14 @@ class PostGISStore:
         key = self._base + sid
         with self._write() as c:
             c.execute("SELECT pg_advisory_xact_lock(%s)", (key,))  # one writer per sweep at a time
-            wp = self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
-            kid_of = np.array([self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds], np.int64)
+            # kinds and waypoints are never deleted: ids known once committed are cached
+            wp = self._wp_ids.get(sweep.waypoint) or self._name_id(
+                c, "waypoints", "waypoint_id", sweep.waypoint
+            )
+            kid_of = np.array(
+                [self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds],
+                np.int64,
+            )
             old = c.execute("SELECT params_hash, status FROM sweeps WHERE sweep_key=%s", (key,)).fetchone()
             if old is not None:
                 if old[0] != sweep.params_hash and old[1] == STATUS_DONE:
@@ -426,7 +434,7 @@ class PostGISStore:
                 )
             if cov is not None:
                 c.execute("INSERT INTO coverage VALUES (%s,%s,%s)", (key, cov[0], cov[1]))
-        if any(k not in self._kind_ids for k in rows.kinds) or sweep.waypoint not in set(self._wp_names):
+        if any(k not in self._kind_ids for k in rows.kinds) or sweep.waypoint not in self._wp_ids:
             with self._lock:
                 self._reload_names()
 

@@ -242,3 +242,25 @@ def test_killed_writer_loses_no_finished_sweep(postgis_url: str) -> None:
                 rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per))
                 s.write_sweep(rec, obs, cells)
             assert len(s.query()) == sum(expected_count(sid, per) for sid in range(max(done) + 2))
+
+
+def test_app_source_with_a_postgis_store(tmp_path: Path, postgis_url: str) -> None:
+    """`hcviz view --store URL`: the app's source runs perception into PostGIS, nothing beside."""
+    import threading
+
+    from hcviz.app.sources import RecordingSource
+    from hcviz.params import Params
+    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+
+    rec = tmp_path / "r.mcap"
+    write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2))
+    source = RecordingSource(rec, store=postgis_url, robot="r7", floor="lab")
+    seen: list[int] = []
+    report = source.process(Params(), lambda r, i, n: seen.append(i), threading.Event())
+    assert report.processed == 2 and seen == [1, 2]
+    with source.open_store() as s:
+        assert isinstance(s, PostGISStore) and s.robot == "r7" and s.floor == "lab"
+        assert len(s.sweeps()) == 2
+    assert not rec.with_suffix(".hcdb").exists()
+    with pytest.raises(StoreError, match="--store"):
+        RecordingSource(rec, store="mysql://x")
