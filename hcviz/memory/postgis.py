@@ -10,7 +10,8 @@ Layout (schema ``hcviz``; version :data:`SCHEMA_VERSION` in ``meta``, migrated b
   status.
 * ``observations``: robot, floor, recording, sweep key, kind, waypoint as key columns; ``ts``
   (``timestamptz``, B-tree) beside the exact float ``t``; ``position geometry(PointZ, 0)`` and
-  ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3 points), both GiST-indexed; the plain
+  ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3 points), both GiST-indexed (and the
+  points of the rows without a footprint in a partial GiST, for intersects queries); the plain
   numbers (score, area, …); ``meta`` (jsonb); and the same float64 ``rec`` / ``poly`` blobs as the
   SQLite store (:mod:`hcviz.memory.codec`), which a query concatenates in the server
   (``string_agg``) and numpy splits.
@@ -103,6 +104,8 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "CREATE INDEX observations_floor ON observations(floor, kind_id)",
         "CREATE INDEX observations_position ON observations USING gist(position)",
         "CREATE INDEX observations_footprint ON observations USING gist(footprint)",
+        # the rows without a footprint (tested as their point): a GiST cannot find NULLs fast
+        "CREATE INDEX observations_pointlike ON observations USING gist(position) WHERE footprint IS NULL",
         "CREATE TABLE coverage(sweep_key bigint PRIMARY KEY, n int NOT NULL, cells bytea NOT NULL)",
         """CREATE TABLE reference_regions(
             version serial PRIMARY KEY, floor text NOT NULL, saved_t float8 NOT NULL,
