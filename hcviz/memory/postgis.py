@@ -10,8 +10,9 @@ Layout (schema ``hcviz``; version :data:`SCHEMA_VERSION` in ``meta``, migrated b
   status.
 * ``observations``: robot, floor, recording, sweep key, kind, waypoint as key columns; ``ts``
   (``timestamptz``, B-tree) beside the exact float ``t``; ``position geometry(PointZ, 0)`` and
-  ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3 points), both GiST-indexed (and the
-  points of the rows without a footprint in a partial GiST, for intersects queries); the plain
+  ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3 points), both GiST-indexed, and
+  GiSTs over (kind, time, footprint) and (kind, time, point) of the rows without a footprint
+  (``btree_gist``: the R*Tree of the SQLite store); the plain
   numbers (score, area, …); ``meta`` (jsonb); and the same float64 ``rec`` / ``poly`` blobs as the
   SQLite store (:mod:`hcviz.memory.codec`), which a query concatenates in the server
   (``string_agg``) and numpy splits.
@@ -104,8 +105,13 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "CREATE INDEX observations_floor ON observations(floor, kind_id)",
         "CREATE INDEX observations_position ON observations USING gist(position)",
         "CREATE INDEX observations_footprint ON observations USING gist(footprint)",
-        # the rows without a footprint (tested as their point): a GiST cannot find NULLs fast
-        "CREATE INDEX observations_pointlike ON observations USING gist(position) WHERE footprint IS NULL",
+        # kind + time + place in one GiST (btree_gist), what the R*Tree is in SQLite: a room over a
+        # few days is one index scan, not the AND of a place and a time bitmap; the rows without a
+        # footprint (tested as their point) have their own, partial one (GiST finds NULLs slowly)
+        "CREATE EXTENSION IF NOT EXISTS btree_gist SCHEMA public",
+        "CREATE INDEX observations_kind_ts_footprint ON observations USING gist(kind_id, ts, footprint)",
+        """CREATE INDEX observations_kind_ts_pointlike ON observations USING gist(kind_id, ts, position)
+            WHERE footprint IS NULL""",
         "CREATE TABLE coverage(sweep_key bigint PRIMARY KEY, n int NOT NULL, cells bytea NOT NULL)",
         """CREATE TABLE reference_regions(
             version serial PRIMARY KEY, floor text NOT NULL, saved_t float8 NOT NULL,
