@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -73,7 +74,7 @@ def _cluster_rates(url: str, n_sweeps: int, workers: list[int], tmp: Path) -> di
     out["single_process_sweeps_per_s"] = n_sweeps / (time.perf_counter() - t)
     for n in workers:
         link = tmp / f"bench_{n}w.mcap"
-        link.symlink_to(rec)  # another name: another recording in the memory, nothing cached
+        shutil.copyfile(rec, link)  # another recording in the memory: nothing cached
         t = time.perf_counter()
         r = process_on_cluster(link, Params(), url, f"local:{n}", progress=False)
         out[f"cluster_{n}_workers_sweeps_per_s"] = r.processed / (time.perf_counter() - t)
