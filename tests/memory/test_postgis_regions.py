@@ -36,7 +36,7 @@ def _copy_into(dst: SQLiteStore, src: SQLiteStore, offset: int, phash: str) -> N
         dst.write_sweep(rec, obs, cells)
 
 
-def test_sqlite_and_postgis_regions_and_two_robots_union(tmp_path: Path, postgis_url: str) -> None:
+def test_sqlite_and_postgis_regions_and_two_robots_union(tmp_path: Path, postgis_url: str, capsys) -> None:
     a = simulate_small_replica(tmp_path / "a" / "robot_a.mcap", sweeps=4, width=160, height=120, workers=1)
     b = tmp_path / "b" / "robot_b.mcap"
     args = ["simulate", "--world", "replica", "--days", "1", "--out", str(b), "--pattern", "medium"]
@@ -54,6 +54,11 @@ def test_sqlite_and_postgis_regions_and_two_robots_union(tmp_path: Path, postgis
     )
     regions_a = _regions(tmp_path / "sq_a" / "regions.geojson")
     assert regions_a and regions_a == _regions(tmp_path / "pg_a" / "regions.geojson")
+    capsys.readouterr()
+    assert main(["evaluate", str(a), "--store", postgis_url, "--json"]) == 0  # from the memory
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["sweeps"]["processed"] == 0 and ev["sweeps"]["cached"] == 4
+    assert ev["regions"]["generated"] == len(regions_a)
     # robot b into the same memory; the floor's regions come from both robots' sweeps
     assert main(["process", str(b), "--out", str(tmp_path / "sq_b")]) == 0
     assert (
