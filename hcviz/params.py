@@ -443,6 +443,10 @@ SECTIONS: dict[str, type[_Validated]] = {
     "profiles": ProfileParams,
 }
 """Each section of a parameter file and its dataclass."""
+PROVENANCE_KEY = "provenance"
+"""A parameter file may hold, beside its sections, an object under this key saying where its
+values came from (``hcviz tune`` writes the recordings, references, trials, seed and scores);
+loading ignores it."""
 
 
 @dataclass(frozen=True)
@@ -465,10 +469,15 @@ class Params:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def to_json(self, path: str | Path) -> None:
+    def to_json(self, path: str | Path, provenance: dict[str, Any] | None = None) -> None:
+        """Write the parameter file (atomically); ``provenance`` (how the values were made, e.g.
+        by ``hcviz tune``) goes beside the sections under :data:`PROVENANCE_KEY`."""
         from hcviz.io_util import atomic_write_text, dumps_json
 
-        atomic_write_text(Path(path), dumps_json(self.to_dict(), indent=2))
+        data = self.to_dict()
+        if provenance is not None:
+            data[PROVENANCE_KEY] = provenance
+        atomic_write_text(Path(path), dumps_json(data, indent=2))
 
     @classmethod
     def from_dict(cls, data: Any) -> Params:
@@ -479,6 +488,10 @@ class Params:
         problems: list[str] = []
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
+            if key == PROVENANCE_KEY:  # not a section: where the values came from (kept in the file)
+                if not isinstance(value, dict):
+                    problems.append(f"{PROVENANCE_KEY}: must be an object (got {_show(value)})")
+                continue
             sub = SECTIONS.get(key) if isinstance(key, str) else None
             if sub is None:
                 problems.append(f"{_show(key)}: unknown parameter section (known: {', '.join(SECTIONS)})")
@@ -516,6 +529,18 @@ class Params:
             raise ParamsError(f"{path}: {exc}") from None
 
     from_file = from_json
+
+
+def read_provenance(path: str | Path) -> dict[str, Any] | None:
+    """The provenance block of a parameter file (None when it has none); ParamsError as
+    :meth:`Params.from_json` for a file that is not one."""
+    path = Path(path)
+    try:
+        data = _read_params_file(path)
+    except ParamsError as exc:
+        raise ParamsError(f"{path}: {exc}") from None
+    value = data.get(PROVENANCE_KEY) if isinstance(data, dict) else None
+    return value if isinstance(value, dict) else None
 
 
 def _read_params_file(path: Path) -> Any:

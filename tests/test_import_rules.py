@@ -223,6 +223,7 @@ STAGES = (
     "cluster",
     "evaluation",
     "experiment",
+    "tuning",
     "training",
     "app",
     "cli",
@@ -242,6 +243,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "cluster": frozenset({*_RUNTIME, "pipeline"}),  # perception over Dask workers, beside pipeline
     "evaluation": frozenset({*_RUNTIME, "pipeline"}),
     "experiment": frozenset({*_RUNTIME, "pipeline", "evaluation", "sim"}),
+    "tuning": frozenset({*_RUNTIME, "pipeline", "evaluation"}),  # `hcviz tune` over recordings
     "training": frozenset({"sim", "perception"}),  # the training-data factory, above both
     "app": frozenset({*_RUNTIME, "export", "pipeline"}),  # never sim, training or the CLI
     "cli": frozenset(STAGES) - {"cli"},
