@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hcviz.app.fitting import FitPanel
 from hcviz.app.layers import Layers
 from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
@@ -42,6 +43,8 @@ class AppHandle:
     panels: Panels
     occupancy: OccupancyView
     url: str
+    fit: Any = None
+    """The "Fit to my references" panel (:class:`hcviz.app.fitting.FitPanel`)."""
     _notes: dict[int, Any] = field(default_factory=dict)
     _stopped: bool = False
 
@@ -89,6 +92,7 @@ def build_app(
         url=url or f"http://{server.get_host()}:{server.get_port()}",
     )
     _wire_notifications(handle)
+    handle.fit = FitPanel(server, state)
 
     def on_analysis(a: Any) -> None:
         # The regions and the metrics that describe them reach the browsers together.
