@@ -245,6 +245,8 @@ class Fit:
     """Per trial: the seconds its scoring took (optuna's sampling excluded)."""
     seconds: float = 0.0
     """Wall time of the whole search (sampling included)."""
+    history: list[float] = field(repr=False, default_factory=list)
+    """Per trial: its objective, in order."""
 
     def to_dict(self) -> dict[str, Any]:
         ts = np.asarray(self.trial_seconds)
@@ -287,6 +289,27 @@ def _start_values(base: Params, space: Sequence[Dim]) -> dict[str, Any]:
     return out
 
 
+def one_factor_design(start: dict[str, Any], space: Sequence[Dim], points: int = 5) -> list[dict[str, Any]]:
+    """Trials that each move one parameter of ``start`` to one of ``points`` values spread over its
+    range (every choice, every integer up to ``points`` + 2 of them): enqueued after ``start``, they
+    give the sampler each parameter's effect near the start before it models the good region."""
+    out: list[dict[str, Any]] = []
+    for d in space:
+        if d.kind == "choice":
+            values: list[Any] = list(d.choices)
+        elif d.kind == "int":
+            values = [
+                int(v)
+                for v in np.unique(
+                    np.round(np.linspace(d.low, d.high, min(points + 2, int(d.high - d.low) + 1)))
+                )
+            ]
+        else:
+            values = [float(d.low + (d.high - d.low) * (i + 0.5) / points) for i in range(points)]
+        out += [{**start, d.key: v} for v in values if v != start[d.key]]
+    return out
+
+
 def fit(
     cases: Sequence[Case],
     *,
@@ -301,7 +324,8 @@ def fit(
     """Search ``space`` for the parameters that best fit the cases' reference regions.
 
     ``base``: the parameters the search starts from (trial 0) and that keep every unsearched
-    field (default: the paper's). Reproducible: same cases, base, trials and seed → same result.
+    field (default: the paper's). The next trials move one parameter of ``base`` at a time
+    (:func:`one_factor_design`, about 45 trials); the rest are the TPE sampler's. Reproducible: same cases, base, trials and seed → same result.
     ``progress`` is called after every trial; ``stop()`` returning True ends the search early.
     """
     try:
@@ -344,9 +368,11 @@ def fit(
     started = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        sampler = optuna.samplers.TPESampler(seed=seed)
+        sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True)
         study = optuna.create_study(direction="maximize", sampler=sampler)
-        study.enqueue_trial(_start_values(base, space))
+        start = _start_values(base, space)
+        for values in [start, *one_factor_design(start, space)][:trials]:
+            study.enqueue_trial(values)
         study.optimize(objective, n_trials=trials, callbacks=[stopper], gc_after_trial=False)
     _, number, score, values = best[0]
     return Fit(
@@ -359,6 +385,7 @@ def fit(
         best_trial=number,
         trial_seconds=trial_seconds,
         seconds=time.perf_counter() - started,
+        history=[scores[i].objective for i in sorted(scores)],
     )
 
 

@@ -52,13 +52,14 @@ def test_fit_recovers_tau_p_and_beats_the_defaults(offices) -> None:
 
 
 def test_same_seed_same_result(offices) -> None:
-    a = fit(_cases(offices, (0, 1)), trials=20, seed=7)
-    b = fit(_cases(offices, (0, 1)), trials=20, seed=7)
-    c = fit(_cases(offices, (0, 1)), trials=20, seed=8)
+    a = fit(_cases(offices, (0, 1)), trials=60, seed=7)
+    b = fit(_cases(offices, (0, 1)), trials=60, seed=7)
+    c = fit(_cases(offices, (0, 1)), trials=60, seed=8)
     assert a.values == b.values and a.best_trial == b.best_trial
     assert a.score == b.score
     assert a.params == b.params
-    assert c.values != a.values
+    assert a.history == b.history and len(a.history) == 60
+    assert c.history != a.history, "another seed samples other trials"
 
 
 def test_trial_zero_is_the_base_so_the_fit_never_loses_to_it(offices) -> None:
