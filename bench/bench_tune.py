@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
 
-from hcviz.analysis.tuning import Case, fit, score_params  # noqa: E402
+from hcviz.analysis.tuning import SPACE, Case, fit, params_with, score_params  # noqa: E402
 from hcviz.memory import SQLiteStore  # noqa: E402
 from hcviz.params import Params  # noqa: E402
 from hcviz.pipeline import analyse  # noqa: E402
@@ -59,6 +59,25 @@ def main() -> None:
             before = score_params([case], p)
             print(
                 f"first analysis (query, verification, density, reasoning): {(time.perf_counter() - t) * 1e3:.0f} ms"
+            )
+            rng = np.random.default_rng(args.seed)
+            cpu_ms = []
+            for _ in range(50):  # random points of the space: CPU time of a trial's scoring alone
+                values = {
+                    d.key: rng.choice(d.choices)
+                    if d.kind == "choice"
+                    else (
+                        int(rng.integers(d.low, d.high + 1))
+                        if d.kind == "int"
+                        else float(rng.uniform(d.low, d.high))
+                    )
+                    for d in SPACE
+                }
+                c = time.process_time()
+                score_params([case], params_with(p, values))
+                cpu_ms.append((time.process_time() - c) * 1e3)
+            print(
+                f"trial scoring CPU (50 random points): median {np.median(cpu_ms):.1f} ms, max {max(cpu_ms):.1f} ms"
             )
             t, c = time.perf_counter(), time.process_time()
             result = fit([case], trials=args.trials, seed=args.seed)
