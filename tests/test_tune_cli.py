@@ -97,3 +97,23 @@ def test_a_provenance_that_is_not_an_object_is_one_clear_error(tmp_path: Path) -
     assert Params.from_json(good) == Params() and read_provenance(good) == {"tool": "test"}
     Params().to_json(good)
     assert read_provenance(good) is None
+
+
+def test_holdout_is_scored_not_fitted(recordings: list[tuple[Path, Path]], tmp_path: Path, capsys) -> None:
+    (r1, f1), (r2, f2) = recordings
+    truth = r2.with_suffix(".truth.json")  # a truth file holding only the reference regions
+    polys = [p for _, p in read_regions_geojson(f2)]
+    truth.write_text(json.dumps({"reference_regions": [{"polygon": list(p.exterior.coords)} for p in polys]}))
+    out = tmp_path / "h.json"
+    argv = ["tune", str(r1), "--reference", str(f1), "--holdout", str(r2), "--out", str(out), "--trials", "50"]
+    assert main([*argv, "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    prov = read_provenance(out)
+    assert [r["recording"] for r in prov["recordings"]] == [str(r1)]
+    assert [r["recording"] for r in prov["holdout"]] == [str(r2)]
+    assert prov["holdout"][0]["reference"] == f"truth:{truth}"
+    held = printed["scores"]["holdout"]
+    assert [c["name"] for c in held["fitted"]["cases"]] == [str(r2)]
+    assert "cross_validation" not in printed["scores"], "one recording: nothing to cross-validate"
+    # the held-out office needs the same τp as the fitted one: the fitted values carry over
+    assert held["fitted"]["mean_iou"] > held["defaults"]["mean_iou"] + 0.2
