@@ -105,7 +105,18 @@ def test_holdout_is_scored_not_fitted(recordings: list[tuple[Path, Path]], tmp_p
     polys = [p for _, p in read_regions_geojson(f2)]
     truth.write_text(json.dumps({"reference_regions": [{"polygon": list(p.exterior.coords)} for p in polys]}))
     out = tmp_path / "h.json"
-    argv = ["tune", str(r1), "--reference", str(f1), "--holdout", str(r2), "--out", str(out), "--trials", "50"]
+    argv = [
+        "tune",
+        str(r1),
+        "--reference",
+        str(f1),
+        "--holdout",
+        str(r2),
+        "--out",
+        str(out),
+        "--trials",
+        "50",
+    ]
     assert main([*argv, "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     prov = read_provenance(out)
