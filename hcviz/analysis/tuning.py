@@ -48,7 +48,7 @@ DEFAULT_EXTRA_WEIGHT = 0.1
 
 @dataclass(frozen=True)
 class Dim:
-    """One searched parameter: ``section.name``, its range (or choices), log scale or not."""
+    """One searched parameter: ``section.name`` and its range (or choices)."""
 
     key: str
     low: float = 0.0
@@ -325,7 +325,8 @@ def fit(
 
     ``base``: the parameters the search starts from (trial 0) and that keep every unsearched
     field (default: the paper's). The next trials move one parameter of ``base`` at a time
-    (:func:`one_factor_design`, about 45 trials); the rest are the TPE sampler's. Reproducible: same cases, base, trials and seed → same result.
+    (:func:`one_factor_design`, about 45 trials); the rest are the TPE sampler's (multivariate).
+    Reproducible: same cases, base, trials and seed → same result.
     ``progress`` is called after every trial; ``stop()`` returning True ends the search early.
     """
     try:
