@@ -212,7 +212,7 @@ FITTED_NODE = "/hcviz/fitted"
 class FitPanel:
     """The "Fit to my references" folder and the fitted-regions layer."""
 
-    def __init__(self, server: Any, state: AppState, *, order: int = 7) -> None:
+    def __init__(self, server: Any, state: AppState, *, order: int = 8) -> None:
         self.server = server
         self.state = state
         self.job = FitJob(state)
