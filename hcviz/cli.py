@@ -400,6 +400,23 @@ def _ws_url(recording: Path | str) -> str | None:
     return None
 
 
+FOLLOW_APPEAR_S = 10.0
+"""``--follow`` waits this long for a recording (or the ``.NAME.part`` its writer makes) to appear."""
+
+
+def _appears(path: Path, timeout_s: float) -> bool:
+    """Whether ``path`` or its writer's ``.NAME.part`` exists within ``timeout_s`` seconds."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if path.exists() or path.with_name(f".{path.name}.part").exists():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)
+
+
 def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: float | None = None) -> Any:
     """`process --follow`: perception of each sweep as it completes in a growing MCAP, ``out``/
     refreshed after each (atomically; nothing written when ``out`` is None)."""
@@ -416,8 +433,8 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
     if url is not None:  # recorded into DIR/stream-TIME.mcap (kept: a second open is a file's)
         stream = _StreamRecording(url, (out or Path("recordings")) / _stream_name())
         recording, writer_alive = stream.path, stream.alive
-    elif not Path(recording).exists():
-        raise HcvizError(f"{recording}: no such recording")
+    elif not _appears(Path(recording), FOLLOW_APPEAR_S):
+        raise HcvizError(f"{recording}: no such recording (waited {FOLLOW_APPEAR_S:.0f} s for it to appear)")
 
     def on_analysis(analysis: Any, ids: list[int]) -> None:
         partial = SimpleNamespace(report=ProcessReport(len(ids), 0, 0, ids), analysis=analysis, sweep_ids=ids)

@@ -650,14 +650,14 @@ def follow_recording(
 
 def expand_recordings(paths: Sequence[Path]) -> list[Path]:
     """The recordings a ``process`` command names: each path, or the ``*.mcap`` files of a folder
-    that is not itself a recording (no rosbag2 ``metadata.yaml``, no KTH ``room.xml`` inside)."""
+    that is not itself a recording (no rosbag2 ``metadata.yaml``, no KTH ``room.xml`` inside; a
+    folder with none of these stays itself, and opening it says why it is not a recording)."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.rglob("room.xml")):
             found = sorted(p.glob("*.mcap"))
-            if not found:
-                raise HcvizError(f"{p}: a folder without recordings (*.mcap)")
-            out.extend(found)
+            # a folder of no recordings is given to the reader, which says what it is not
+            out.extend(found or [p])
         else:
             out.append(p)
     return out

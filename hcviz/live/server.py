@@ -35,6 +35,8 @@ from hcviz.live.source import RecordedMessages
 
 END_STATUS_ID = "hcviz.end-of-recording"
 """The id of the status message the server sends when the recording has been played to its end."""
+RESEND_S = 0.25
+"""A latched message is re-sent to a new subscriber at once and again after this many seconds."""
 SETTLE_S = 0.3
 """After the first subscription, playback starts once no new subscription came for this long (a
 client subscribes to its channels in one burst)."""
@@ -119,6 +121,17 @@ class RecordingServer:
         if key is not None and key in self._latest:
             data, log_time = self._latest[key]
             self._channels[key].log(data, log_time=log_time, sink_id=client.id)
+            # once more a moment later: a message logged inside the subscribe callback can be
+            # dropped when the SDK has not yet routed the channel to the client (seen under load);
+            # the client skips the repeat (same topic, log time and bytes)
+            resend = threading.Timer(
+                RESEND_S,
+                self._channels[key].log,
+                args=(data,),
+                kwargs={"log_time": log_time, "sink_id": client.id},
+            )
+            resend.daemon = True
+            resend.start()
         if self.finished.is_set():  # told once its subscriptions have settled (see _play)
             self._end_due = time.monotonic() + SETTLE_S
 
