@@ -850,6 +850,13 @@ def demo(
     from hcviz.app.server import serve
 
     part.unlink(missing_ok=True)  # left by a simulator that was killed
+    from hcviz.sim.truth import preliminary_truth, write_truth
+    from hcviz.sim.worldfile import load_world
+
+    # the truth's references before the page opens: the demo scores against them from the start
+    write_truth(
+        recording.with_suffix(".truth.json"), preliminary_truth(load_world("replica"), recording.name)
+    )
     cmd = [sys.executable, "-m", "hcviz.cli", "simulate", "--world", "replica", "--out", str(recording)]
     cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
     cmd += ["--height", str(height), "--workers", str(workers)]

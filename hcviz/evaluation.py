@@ -17,6 +17,7 @@ from shapely.geometry import Polygon
 
 from hcviz.analysis.truth_references import load_truth as load_truth
 from hcviz.analysis.truth_references import truth_path, truth_references
+from hcviz.errors import HcvizError
 from hcviz.params import Params
 
 if TYPE_CHECKING:
@@ -224,7 +225,13 @@ def evaluate_recording(
         ref_polys = [p for _, p in read_regions_geojson(reference, notes=notes)]
         for text in notes:
             print(f"hcviz: warning: {text}", file=sys.stderr)
-    truth_data = load_truth(Path(truth) if truth is not None else truth_path(recording))
+    truth_file = Path(truth) if truth is not None else truth_path(recording)
+    truth_data = load_truth(truth_file)
+    if truth_data.get("complete") is False:
+        raise HcvizError(
+            f"{truth_file}: the truth of a simulation still running (only its reference regions so far); "
+            "evaluate when it has finished"
+        )
     if ref_polys is None:
         ref_polys = truth_reference_polygons(truth_data)
     run = run_selection(

@@ -228,7 +228,7 @@ def simulate(
 
     from hcviz.recording.writer import RecordingWriter
     from hcviz.sim.patrol import occupancy_map, patrol_schedule
-    from hcviz.sim.truth import build_truth, write_truth
+    from hcviz.sim.truth import build_truth, preliminary_truth, write_truth
     from hcviz.sim.worldfile import load_world
 
     t_start = time.perf_counter()
@@ -247,6 +247,8 @@ def simulate(
     robot = RobotModel()
     workers = max(1, min(int(workers), len(sweeps) or 1, os.cpu_count() or 1))
     truth_path = out.with_suffix(".truth.json")
+    # the references first, so that a viewer following the recording can score against them
+    write_truth(truth_path, preliminary_truth(world, out.name, seed))
     tmp = out.with_name(f".{out.name}.part")
     states, true_poses, pub_poses, visibility = [], [], [], []
     n_frames = 0

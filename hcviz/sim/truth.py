@@ -185,6 +185,20 @@ def build_truth(
     return truth
 
 
+def preliminary_truth(world: World, recording: str, seed: int = 0) -> dict[str, Any]:
+    """What a simulation's truth file holds while the simulation runs: the world's reference
+    regions only (they depend on the world, not on the sweeps), marked ``"complete": false``; the
+    full truth replaces it when the simulation ends. Lets a live demo score against the truth's
+    references from its first sweep; ``hcviz evaluate`` refuses it (it needs the sweeps' truth)."""
+    return {
+        "complete": False,
+        "recording": recording,
+        "world": world.name,
+        "seed": seed,
+        "reference_regions": reference_regions(world),
+    }
+
+
 def write_truth(path: str | Path, truth: dict[str, Any]) -> None:
     """Write the truth JSON atomically."""
     atomic_write_text(Path(path), dumps_json(truth, separators=(",", ":")) + "\n")
