@@ -14,24 +14,14 @@ import pytest
 from hcviz.cli import main
 from hcviz.sim.truth import preliminary_truth, write_truth
 from hcviz.sim.worldfile import load_world
+from tests.support.replica import simulate_small_replica, small_replica_args
 
 
 def test_the_references_are_there_before_the_first_sweep_and_stay_the_same(tmp_path: Path) -> None:
     out = tmp_path / "rep.mcap"
     truth = out.with_suffix(".truth.json")
-    cmd = [
-        sys.executable,
-        "-m",
-        "hcviz.cli",
-        "simulate",
-        "--world",
-        "replica",
-        "--days",
-        "1",
-        "--out",
-        str(out),
-    ]
-    cmd += ["--pattern", "medium", "--width", "160", "--height", "120", "--max-sweeps", "2", "--workers", "1"]
+    args = small_replica_args(out, sweeps=2, width=160, height=120, workers=1)
+    cmd = [sys.executable, "-m", "hcviz.cli", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     seen = None
     try:
@@ -54,8 +44,6 @@ def test_the_references_are_there_before_the_first_sweep_and_stay_the_same(tmp_p
 def test_evaluate_refuses_the_truth_of_a_running_simulation(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from tests.support.replica import simulate_small_replica
-
     rec = simulate_small_replica(tmp_path / "r.mcap", sweeps=1, width=160, height=120, workers=1)
     write_truth(rec.with_suffix(".truth.json"), preliminary_truth(load_world("replica"), rec.name))
     capsys.readouterr()  # the simulator's progress

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
-def simulate_small_replica(
+def small_replica_args(
     out: Path,
     *,
     sweeps: int,
@@ -13,30 +14,18 @@ def simulate_small_replica(
     height: int = 240,
     workers: int | None = None,
     pattern: str = "medium",
-) -> Path:
+) -> list[str]:
+    """The ``hcviz simulate`` arguments of :func:`simulate_small_replica` (for a subprocess too)."""
+    args = ["simulate", "--world", "replica", "--days", "1", "--out", str(out), "--pattern", pattern]
+    args += ["--width", str(width), "--height", str(height), "--max-sweeps", str(sweeps)]
+    return args if workers is None else [*args, "--workers", str(workers)]
+
+
+def simulate_small_replica(out: Path, **options: Any) -> Path:
     """``hcviz simulate --world replica --days 1 --pattern medium`` (or ``pattern``: ``complete``
-    also looks up, at the ceiling) at a small size; returns ``out`` (with ``out.truth.json``
-    beside it)."""
+    also looks up, at the ceiling) at a small size — ``options`` as :func:`small_replica_args` —;
+    returns ``out`` (with ``out.truth.json`` beside it)."""
     from hcviz.cli import main
 
-    args = [
-        "simulate",
-        "--world",
-        "replica",
-        "--days",
-        "1",
-        "--out",
-        str(out),
-        "--pattern",
-        pattern,
-        "--width",
-        str(width),
-        "--height",
-        str(height),
-        "--max-sweeps",
-        str(sweeps),
-    ]
-    if workers is not None:
-        args += ["--workers", str(workers)]
-    assert main(args) == 0, f"hcviz simulate failed for {out}"
+    assert main(small_replica_args(out, **options)) == 0, f"hcviz simulate failed for {out}"
     return out
