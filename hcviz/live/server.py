@@ -6,8 +6,8 @@ recording's own pace times ``rate`` (``max_gap_s`` shortens the idle gaps betwee
 Foxglove Studio (or the app, or ``hcviz process --follow ws://…``) sees what the robot sent.
 
 * **Latched topics** (``/tf_static``, ``/map``, any channel offered transient-local): the latest
-  message is re-sent to each client that subscribes later, to that client only (``sink_id``), as a
-  ROS 2 transient-local publisher does.
+  message is re-sent when a client subscribes later, as a ROS 2 transient-local publisher does (to
+  every subscriber of that channel: the SDK has no per-client send; repeats are harmless).
 * **Start**: playback waits for the first subscriber (``wait_for_subscriber``), so that a client
   started with the server misses nothing; then it plays whether or not anyone listens.
 * **End**: a status message with id :data:`END_STATUS_ID` tells clients that the recording is over
@@ -35,8 +35,6 @@ from hcviz.live.source import RecordedMessages
 
 END_STATUS_ID = "hcviz.end-of-recording"
 """The id of the status message the server sends when the recording has been played to its end."""
-RESEND_S = 0.25
-"""A latched message is re-sent to a new subscriber at once and again after this many seconds."""
 SETTLE_S = 0.3
 """After the first subscription, playback starts once no new subscription came for this long (a
 client subscribes to its channels in one burst)."""
@@ -112,7 +110,7 @@ class RecordingServer:
     # -- the SDK's listener -------------------------------------------------------------------
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        """A client subscribed: re-send a latched channel's latest message to it alone, and the
+        """A client subscribed: re-send a latched channel's latest message, and the
         end-of-recording status when the recording is over."""
         self.counters.subscriptions += 1
         self._last_sub = time.monotonic()
@@ -120,18 +118,11 @@ class RecordingServer:
         key = self._by_id.get(int(channel.id))
         if key is not None and key in self._latest:
             data, log_time = self._latest[key]
-            self._channels[key].log(data, log_time=log_time, sink_id=client.id)
-            # once more a moment later: a message logged inside the subscribe callback can be
-            # dropped when the SDK has not yet routed the channel to the client (seen under load);
-            # the client skips the repeat (same topic, log time and bytes)
-            resend = threading.Timer(
-                RESEND_S,
-                self._channels[key].log,
-                args=(data,),
-                kwargs={"log_time": log_time, "sink_id": client.id},
-            )
-            resend.daemon = True
-            resend.start()
+            # to every subscriber of the channel (repeats are harmless: hcviz's client skips
+            # them, a viewer redraws the same latched state). Not ``sink_id=client.id``: a client id
+            # is not a sink id — once another sink (an MCAP writer) existed in the process, that
+            # message went nowhere.
+            self._channels[key].log(data, log_time=log_time)
         if self.finished.is_set():  # told once its subscriptions have settled (see _play)
             self._end_due = time.monotonic() + SETTLE_S
 
