@@ -69,7 +69,7 @@ def perceive_sweep(
 ) -> tuple[int, list[str], bool]:
     """One task: perception of one sweep into the memory; (sweep id, warnings, whether it ran —
     False when it was stored already, e.g. by the try before a worker died)."""
-    from hcviz.memory import SweepRecord
+    from hcviz.pipeline import ProcessReport, perceive_and_store
 
     reader, store, perception, lock = _worker_state(recording, params, url, key, robot, floor)
     phash = perception_hash(params.perception)
@@ -77,18 +77,9 @@ def perceive_sweep(
         stored = store.sweep(sweep_id)
         if stored is not None and stored.params_hash == phash and stored.status == "done":
             return sweep_id, [], False
-        sweep = reader.read_sweep(sweep_id)
-        result = perception.process(sweep)
-        record = SweepRecord(
-            sweep_id=sweep.sweep_id,
-            waypoint=sweep.waypoint,
-            start_t=sweep.start_ns * 1e-9,
-            end_t=sweep.end_ns * 1e-9,
-            params_hash=phash,
-            status="done",
-        )
-        store.write_sweep(record, result.observations, result.coverage_cells)
-    return sweep_id, [f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings]], True
+        report = ProcessReport(total=1, processed=0, skipped=0, sweep_ids=[sweep_id])
+        perceive_and_store(perception, reader.read_sweep(sweep_id), store, phash, report)
+    return sweep_id, report.warnings, True
 
 
 def process_on_cluster(
