@@ -107,15 +107,21 @@ def expected_count(sweep_id: int, per_sweep: int) -> int:
     return per_sweep + sweep_id % 7
 
 
+def write_synthetic_sweeps(store: Any, sweep_ids: range, per_sweep: int) -> None:
+    """Write the synthetic sweeps ``sweep_ids`` into ``store``, one transaction each (the
+    concurrency tests' writers, SQLite and PostGIS)."""
+    for sid in sweep_ids:
+        rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per_sweep), with_meta=sid % 2 == 0)
+        store.write_sweep(rec, obs, cells)
+
+
 def write_worker(path: str, first: int, n_sweeps: int, per_sweep: int, errors: Any) -> None:
     """Process target: write sweeps one per transaction (the concurrency test's writer)."""
     from hcviz.memory import SQLiteStore
 
     try:
         with SQLiteStore(path) as store:
-            for sid in range(first, first + n_sweeps):
-                rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per_sweep), with_meta=sid % 2 == 0)
-                store.write_sweep(rec, obs, cells)
+            write_synthetic_sweeps(store, range(first, first + n_sweeps), per_sweep)
     except BaseException as exc:  # reported to the parent test
         errors.put(f"writer: {type(exc).__name__}: {exc}")
 

@@ -151,13 +151,11 @@ def postgis_url(postgres_server: PostgresServer) -> str:
 def pg_write_worker(url: str, recording: str, robot: str, n_sweeps: int, per_sweep: int, errors: Any) -> None:
     """Process target: one recording's synthetic sweeps into the PostGIS memory, one per transaction."""
     from hcviz.memory.postgis import PostGISStore
-    from tests.support.memory_data import expected_count, synthetic_sweep
+    from tests.support.memory_data import write_synthetic_sweeps
 
     try:
         with PostGISStore(url, recording=recording, robot=robot, floor="f1") as store:
-            for sid in range(n_sweeps):
-                rec, obs, cells = synthetic_sweep(sid, expected_count(sid, per_sweep), with_meta=sid % 2 == 0)
-                store.write_sweep(rec, obs, cells)
+            write_synthetic_sweeps(store, range(n_sweeps), per_sweep)
     except BaseException as exc:  # reported to the parent test
         errors.put(f"writer {recording}: {type(exc).__name__}: {exc}")
 
