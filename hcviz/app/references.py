@@ -476,8 +476,10 @@ class ReferenceBook:
             self.refresh(check_content=True)
             r = self.get(rid)
             coords = list(r.coords)
-            coords[index] = (float(xy[0]), float(xy[1]))
             where = f"reference region {rid}"
+            if not 0 <= index < len(coords):  # e.g. a vertex merged into its neighbour by a move
+                raise GeoJSONError(f"{where}: has no vertex {index} (it has {len(coords)}); not moved")
+            coords[index] = (float(xy[0]), float(xy[1]))
             notes: list[str] = []
             shell, holes, _ = region_polygon(coords, [list(h) for h in r.holes], where, notes)
             if notes:

@@ -216,3 +216,15 @@ def test_vertex_moves_never_leave_an_invalid_polygon(tmp_path: Path, moves) -> N
         poly = book.get(r.id).polygon()
         assert poly.is_valid and poly.area > 0
     assert key(ReferenceBook(path).regions) == key(book.regions)
+
+
+def test_a_vertex_merged_away_by_a_move_cannot_be_moved(tmp_path: Path) -> None:
+    """Found by the property above: moving vertex 4 onto vertex 0 merges them, and a second move of
+    vertex 4 then named a vertex that no longer exists (an IndexError, not a refusal)."""
+    book = ReferenceBook(tmp_path / "m.reference.geojson")
+    r = book.add([(0, 0), (4, 0), (4, 3), (2, 5), (0, 3)], "pentagon")
+    book.move_vertex(r.id, 4, (0.0, 0.0))
+    n = len(book.get(r.id).coords)
+    with pytest.raises(GeoJSONError, match=f"has no vertex {n}"):
+        book.move_vertex(r.id, n, (1.0, 1.0))
+    assert book.get(r.id).polygon().is_valid
