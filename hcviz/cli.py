@@ -728,7 +728,7 @@ def experiment(
 
 
 def view(
-    recording: Positional[Path],
+    recording: Positional[Path | None] = None,
     host: str = "127.0.0.1",
     port: int = 8080,
     params: Path | None = None,
@@ -748,7 +748,8 @@ def view(
     Args:
         recording: The recording (.mcap; one still being written is followed live), or
             `ws://HOST:PORT`: a Foxglove WebSocket stream, recorded into recordings/stream-TIME.mcap
-            as it arrives and followed.
+            as it arrives and followed. With `--store postgresql://…` it may be left out: the
+            app then shows `--floor` of the memory.
         host: Interface to bind (loopback unless told otherwise; 0.0.0.0 for a demo room, the token
             is still needed).
         port: Port; a busy port is an error, 0 takes any free port.
@@ -761,28 +762,32 @@ def view(
         follow: Follow the recording as it is written until its writer closes it (a file without
             MCAP footer written to in the last two minutes is followed without it).
 
-        store: The memory: `sqlite` (beside the recording) or `postgresql://…` (the recording's part of a PostGIS memory).
+        store: The memory: `sqlite` (beside the recording) or `postgresql://…`: the recording's floor
+            of a PostGIS memory, with every robot's and recording's sweeps of it and a
+            robot/recording filter in the page.
         robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
-        floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
+        floor: The floor the recording's rows are keyed by in a PostGIS memory (default: the
+            recording's map frame); without a recording, the floor shown (may be left out when
+            the memory has one).
     """
     from hcviz.app.server import serve
 
     p = _params(params, detector, topics)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
-    url = _ws_url(recording)
+    url = None if recording is None else _ws_url(recording)
     if url is not None:
         _view_stream(url, p, host=host, port=port, params_dir=params_dir)
         return
     source = None
     if follow and store != "sqlite":
         raise HcvizError("--follow processes into the SQLite store beside the recording (no --store)")
-    if follow:
+    if follow and recording is not None:
         from hcviz.app.live_source import LiveRecordingSource
 
         source = LiveRecordingSource(Path(recording))  # until its writer closes it
     serve(
-        Path(recording),
+        None if recording is None else Path(recording),
         host=host,
         port=port,
         params=p,

@@ -32,6 +32,7 @@ MODES = ("navigate", "draw", "select")
 MAX_GEOJSON_BYTES = 5_000_000
 """An imported reference GeoJSON larger than this is refused (thousands of regions fit in 1 MB)."""
 NO_REGION = "(none)"
+ALL = "(all)"
 SCORE_TRUTH = "Score against truth references"
 SCORE_MINE = "Score against my reference regions"
 
@@ -110,6 +111,25 @@ class Panels:
             self.progress = gui.add_progress_bar(0.0, animated=True)
             self.md_progress = gui.add_markdown("")
             self.md_live = gui.add_markdown("")
+            self.floor_robot: Any = None
+            self.floor_recording: Any = None
+            """The robot/recording filter of a floor of a shared memory (None otherwise)."""
+            src: Any = state.source
+            if getattr(src, "floor", None) is not None:
+                self.md_floor = gui.add_markdown(
+                    f"floor **{src.floor}**: {len(src.recording_names())} recording(s) of "
+                    f"{len(src.robots())} robot(s)"
+                )
+                self.floor_robot = gui.add_dropdown(
+                    "Robot", (ALL, *src.robots()), initial_value=ALL, hint="Only this robot's sweeps"
+                )
+                self._recording_labels = recording_labels(src.recording_names())
+                self.floor_recording = gui.add_dropdown(
+                    "Recording",
+                    (ALL, *self._recording_labels),
+                    initial_value=ALL,
+                    hint="Only this recording's sweeps",
+                )
 
         # -- time ---------------------------------------------------------------------------------
         days = max(state.days(), 0.01)
@@ -250,6 +270,7 @@ class Panels:
         self.show_clip()
         state.on("index", lambda _i: self.show_index())
         state.on("live", self.show_live)
+        state.on("filter", lambda _f: self.show_filter())
         self.show_window()
         self.show_sweep()
         if getattr(state.source, "live", False):
@@ -303,6 +324,23 @@ class Panels:
                 with self._page_value("Sweep", self.show_sweep):
                     i = int(np.clip(page_number("Sweep", self.sweep.value), 0, len(st.index) - 1))
                     st.set_current_sweep(int(st.index[i].sweep_id))
+
+        if self.floor_robot is not None:
+
+            def set_filter(_e: Any) -> None:
+                if self._user():
+                    with self._page_value("Robot/Recording", self.show_filter):
+                        robot = str(self.floor_robot.value)
+                        label = str(self.floor_recording.value)
+                        if label != ALL and label not in self._recording_labels:
+                            raise HcvizError(f"Recording: {label[:80]!r} is not on this floor")
+                        st.set_sweep_filter(
+                            None if robot == ALL else robot,
+                            None if label == ALL else self._recording_labels[label],
+                        )
+
+            self.floor_robot.on_update(set_filter)
+            self.floor_recording.on_update(set_filter)
 
         @self.play.on_click
         def _(_e: Any) -> None:
@@ -632,6 +670,16 @@ class Panels:
         else:
             self.md_live.content = f"recording complete: {status.seen} sweeps"
 
+    def show_filter(self) -> None:
+        """The robot/recording dropdowns show the state's filter (another browser changed it)."""
+        if self.floor_robot is None:
+            return
+        robot, recording = self.state.sweep_filter
+        label = next((k for k, v in self._recording_labels.items() if v == recording), ALL)
+        with self._syncing():
+            self.floor_robot.value = robot or ALL
+            self.floor_recording.value = label
+
     def show_window(self) -> None:
         st = self.state
         t0, t1 = st.window
@@ -656,8 +704,11 @@ class Panels:
         info = st.index[pos]
         with self._syncing():
             self.sweep.value = pos
+        who = ""
+        if getattr(info, "robot", None) is not None:  # a floor of a shared memory
+            who = f" of robot `{info.robot}` ({Path(info.recording).name})"
         self.md_sweep.content = (
-            f"sweep {info.sweep_id} at `{info.waypoint}`, {_fmt_time(info.start_ns * 1e-9)}"
+            f"sweep {info.sweep_id}{who} at `{info.waypoint}`, {_fmt_time(info.start_ns * 1e-9)}"
         )
 
     def show_params(self) -> None:
@@ -711,6 +762,19 @@ class Panels:
 
     def show_draft(self, pts: list[tuple[float, float]]) -> None:
         self.md_draft.content = f"drawing: {len(pts)} point(s)" if pts else ""
+
+
+def recording_labels(names: list[str]) -> dict[str, str]:
+    """Short labels of recordings (their file names; the folder added where two share a name)
+    → their names in the memory."""
+    out: dict[str, str] = {}
+    for name in names:
+        p = Path(name)
+        label = p.name if sum(Path(n).name == p.name for n in names) == 1 else f"{p.parent.name}/{p.name}"
+        while label in out:
+            label = f"{label} ({len(out)})"
+        out[label] = name
+    return out
 
 
 def floor_point(origin: Any, direction: Any, z: float = 0.0) -> tuple[float, float] | None:

@@ -20,7 +20,7 @@ from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
 from hcviz.app.panels import Panels
 from hcviz.app.security import GatedServer, start_viser
-from hcviz.app.sources import DataSource, RecordingSource
+from hcviz.app.sources import DataSource
 from hcviz.app.state import AppState, Progress
 from hcviz.errors import HcvizError
 from hcviz.io_util import remove_stale_temp_files
@@ -184,7 +184,7 @@ def _wire_notifications(app: AppHandle) -> None:
 
 
 def serve(
-    recording: Path,
+    recording: Path | None,
     host: str = "127.0.0.1",
     port: int = 8080,
     params: Params | None = None,
@@ -200,8 +200,10 @@ def serve(
 ) -> AppHandle:
     """Open the app on a recording: perception runs in the background, the browser shows it live.
 
-    ``store``: ``None`` / ``"sqlite"`` (the store beside the recording) or a ``postgresql://`` URL
-    (the recording's part of a PostGIS memory, keyed by ``robot`` and ``floor``).
+    ``store``: ``None`` / ``"sqlite"`` (the store beside the recording) or a ``postgresql://`` URL:
+    a floor of that PostGIS memory (:class:`hcviz.app.floor_source.FloorSource`) — the recording's
+    floor (its rows keyed by ``robot`` and ``floor``) with every robot's sweeps of it and a
+    robot/recording filter; ``recording`` may then be None and ``floor`` names the floor.
 
     Binds to ``host`` (loopback by default) and ``port`` (a busy port is an error; 0 takes any free
     one). Parameter files are saved and loaded by name in ``params_dir`` (default: the recording's
@@ -212,22 +214,37 @@ def serve(
     (:func:`hcviz.app.live_source.open_source`); ``source`` replaces the one made from ``recording``.
     ``on_served(app)`` is called once the page is served (the demo starts its simulator there).
     """
-    recording = Path(recording)
+    shared = store is not None and store != "sqlite"
+    if recording is None and source is None and not shared:
+        raise HcvizError("view: give a recording (or --store postgresql://… for a floor of a shared memory)")
+    recording = None if recording is None else Path(recording)
     if source is None:
-        if not recording.exists() and not recording.with_name(f".{recording.name}.part").exists():
+        if (
+            recording is not None
+            and not recording.exists()
+            and not recording.with_name(f".{recording.name}.part").exists()
+        ):
             raise HcvizError(f"{recording}: no such recording")
-        if store is not None and store != "sqlite":  # a PostGIS memory (a finished recording)
-            source = RecordingSource(recording, topics=topics, store=store, robot=robot, floor=floor)
+        if shared:  # the recording's floor of a PostGIS memory, every robot's sweeps of it
+            from hcviz.app.floor_source import FloorSource
+            from hcviz.memory.open import check_store_spec
+
+            url = check_store_spec(store)
+            assert url is not None
+            source = FloorSource(url, recording=recording, floor=floor, robot=robot, topics=topics)
         else:
+            assert recording is not None
             source = open_source(recording, topics)  # live when the file is still being written
-    remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
+    if recording is not None:
+        remove_stale_temp_files(recording.parent)  # left by writers killed mid-write (annotations, params)
     gated = start_viser(host=host, port=port, token=token)
     try:
         app = build_app(source, gated, params, params_dir=params_dir)
     except BaseException:
         gated.server.stop()
         raise
-    print(f"hcviz: {recording.name} at {app.url} (Ctrl-C stops)", flush=True)
+    shown = recording.name if recording is not None else f"floor {getattr(source, 'floor', '?')}"
+    print(f"hcviz: {shown} at {app.url} (Ctrl-C stops)", flush=True)
     if on_served is not None:
         try:
             on_served(app)

@@ -1,5 +1,6 @@
 """Where the app's data comes from: the :class:`DataSource` protocol and :class:`RecordingSource`
-(a recording on disk, perception through ``hcviz.pipeline``, the store beside it)."""
+(a recording on disk, perception through ``hcviz.pipeline``, the store beside it); a floor of a
+shared PostGIS memory is :class:`hcviz.app.floor_source.FloorSource`."""
 
 from __future__ import annotations
 
@@ -50,22 +51,11 @@ class DataSource(Protocol):
 class RecordingSource:
     """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
 
-    def __init__(
-        self,
-        recording: Path,
-        topics: str | None = None,
-        store: str | None = None,
-        robot: str | None = None,
-        floor: str | None = None,
-    ) -> None:
-        from hcviz.memory.open import check_store_spec
+    def __init__(self, recording: Path, topics: str | None = None) -> None:
         from hcviz.recording.open import open_recording
 
         self.recording = Path(recording)
         self.topics = topics
-        self.store_url = check_store_spec(store)
-        """None: the SQLite store beside the recording; else the PostGIS memory's URL."""
-        self.robot, self.floor = robot, floor
         self._reader_cls = open_recording
         self._index = open_recording(self.recording, topics=topics).sweep_index()
         self._local = threading.local()
@@ -88,10 +78,6 @@ class RecordingSource:
     def open_store(self) -> Store:
         from hcviz.pipeline import store_for
 
-        if self.store_url is not None:
-            from hcviz.memory.open import open_memory
-
-            return open_memory(self.store_url, self.recording, robot=self.robot, floor=self.floor)
         return store_for(self.recording)
 
     def process(
@@ -99,17 +85,11 @@ class RecordingSource:
     ) -> Any:
         from hcviz.pipeline import process_recording
 
-        store = None if self.store_url is None else self.open_store()
-        try:
-            return process_recording(
-                self.recording,
-                params,
-                progress=True,
-                on_sweep=on_sweep,
-                stop_event=stop_event,
-                topics=self.topics,
-                store=store,
-            )
-        finally:
-            if store is not None:
-                store.close()
+        return process_recording(
+            self.recording,
+            params,
+            progress=True,
+            on_sweep=on_sweep,
+            stop_event=stop_event,
+            topics=self.topics,
+        )

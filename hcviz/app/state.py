@@ -143,6 +143,7 @@ class AppState:
         "scoring",
         "index",
         "live",
+        "filter",
     )
     SCORE_SETS = ("mine", "truth")
     """What the regions are scored against: the user's reference regions (the reference book) or
@@ -175,6 +176,9 @@ class AppState:
         self._paper_ids: list[int] | None = None
         self.window: tuple[float, float] = (self.t_start, self.t_end)
         self.preset = "everything"
+        self.sweep_filter: tuple[str | None, str | None] = (None, None)
+        """(robot, recording) the selection is restricted to (None: all) — a floor of a shared
+        memory (:class:`hcviz.app.floor_source.FloorSource`) has several."""
         newest = -1 if getattr(source, "live", False) else 0  # a live recording opens on its newest sweep
         self.current_sweep: int | None = int(self.index[newest].sweep_id) if self.index else None
         self.truth_references: list[TruthReference] = []
@@ -416,16 +420,50 @@ class AppState:
         if self._paper_ids is None:
             from hcviz.pipeline import paper_subset
 
-            self._paper_ids = list(paper_subset(self.index, self.paper_n))
+            self._paper_ids = list(paper_subset(self.filtered_index(), self.paper_n))
         return self._paper_ids
 
+    def filtered_index(self) -> list[Any]:
+        """The index entries the robot/recording filter lets through (all without a filter)."""
+        robot, recording = self.sweep_filter
+        if robot is None and recording is None:
+            return self.index
+        return [
+            s
+            for s in self.index
+            if (robot is None or getattr(s, "robot", None) == robot)
+            and (recording is None or getattr(s, "recording", None) == recording)
+        ]
+
+    def set_sweep_filter(self, robot: str | None = None, recording: str | None = None) -> None:
+        """Restrict the selection to one robot's and/or one recording's sweeps (None: all); a
+        name the source does not have is refused (HcvizError)."""
+        choices: tuple[tuple[str, str | None, list[str]], ...] = (
+            ("robot", robot, list(getattr(self.source, "robots", list)())),
+            ("recording", recording, list(getattr(self.source, "recording_names", list)())),
+        )
+        for what, value, have in choices:
+            if value is not None and value not in have:
+                raise HcvizError(
+                    f"{what} {value!r} is not on this floor (it has: {', '.join(have) or 'none'})"
+                )
+        with self._lock:
+            self.sweep_filter = (robot, recording)
+            self._paper_ids = None
+        self._emit("filter", self.sweep_filter)
+        self._emit("window", self.window, self.preset)
+        self.request_recompute()
+
     def window_sweep_ids(self) -> list[int]:
-        """Every sweep of the recording the current selection takes (processed or not)."""
+        """Every sweep the current selection takes (processed or not): the window's (or the
+        paper subset's) sweeps that pass the robot/recording filter."""
         with self._lock:
             if self.preset == "paper":
                 return sorted(self.paper_ids())
             t0, t1 = self.window
-            return [int(s.sweep_id) for s in self.index if t0 - 1e-6 <= s.start_ns * 1e-9 <= t1 + 1e-6]
+            return [
+                int(s.sweep_id) for s in self.filtered_index() if t0 - 1e-6 <= s.start_ns * 1e-9 <= t1 + 1e-6
+            ]
 
     def selected_sweep_ids(self) -> list[int]:
         """The processed sweeps the reasoning uses."""
@@ -943,6 +981,10 @@ class AppState:
             "sweep_ids": list(a.sweep_ids),
         }
         out["recording"] = None if self.source.recording is None else str(self.source.recording)
+        floor = getattr(self.source, "floor", None)
+        if floor is not None:  # a floor of a shared memory
+            robot, recording = self.sweep_filter
+            out["floor"] = {"floor": floor, "robot": robot, "recording": recording}
         return out
 
     def export_files(self) -> dict[str, Path]:

@@ -311,6 +311,12 @@ class PostGISStore:
         return self._coverage_res
 
     @property
+    def recording_id(self) -> int | None:
+        """The recording's id in the memory (None for a memory-wide view): its sweeps' keys are
+        ``recording_id << SWEEP_SHIFT | sweep_id``."""
+        return self._rid
+
+    @property
     def schema_version(self) -> int | None:
         with self._lock:
             return self._version()
@@ -639,6 +645,26 @@ class PostGISStore:
         sql = "SELECT name, robot, floor FROM recordings" + (" WHERE " + " AND ".join(conds) if conds else "")
         with self._lock:
             return [(str(a), str(b), str(c)) for a, b, c in self._c().execute(sql + " ORDER BY name", args)]
+
+    def floors(self) -> list[str]:
+        """Every floor the memory has recordings of, sorted."""
+        with self._lock:
+            return [
+                str(f) for (f,) in self._c().execute("SELECT DISTINCT floor FROM recordings ORDER BY floor")
+            ]
+
+    def recordings_by_id(self) -> dict[int, tuple[str, str, str]]:
+        """``recording_id → (name, robot, floor)`` of every recording of the scope's floor/robot."""
+        conds, args = [], []
+        for col, v in (("floor", self.floor), ("robot", self.robot)):
+            if v is not None:
+                conds.append(f"{col} = %s")
+                args.append(v)
+        sql = "SELECT recording_id, name, robot, floor FROM recordings"
+        sql += " WHERE " + " AND ".join(conds) if conds else ""
+        with self._lock:
+            rows = self._c().execute(sql, args).fetchall()
+        return {int(i): (str(n), str(r), str(f)) for i, n, r, f in rows}
 
     # ------------------------------------------------------------------ queries
 

@@ -245,22 +245,27 @@ def test_killed_writer_loses_no_finished_sweep(postgis_url: str) -> None:
 
 
 def test_app_source_with_a_postgis_store(tmp_path: Path, postgis_url: str) -> None:
-    """`hcviz view --store URL`: the app's source runs perception into PostGIS, nothing beside."""
+    """`hcviz view REC --store URL`: the app's source runs perception into PostGIS, nothing beside."""
     import threading
 
-    from hcviz.app.sources import RecordingSource
-    from hcviz.params import Params
+    from hcviz.app.floor_source import FloorSource
+    from hcviz.params import Params, perception_hash
     from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 
     rec = tmp_path / "r.mcap"
     write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2))
-    source = RecordingSource(rec, store=postgis_url, robot="r7", floor="lab")
+    source = FloorSource(postgis_url, recording=rec, robot="r7", floor="lab")
     seen: list[int] = []
     report = source.process(Params(), lambda r, i, n: seen.append(i), threading.Event())
     assert report.processed == 2 and seen == [1, 2]
-    with source.open_store() as s:
-        assert isinstance(s, PostGISStore) and s.robot == "r7" and s.floor == "lab"
+    with PostGISStore(postgis_url, recording=str(rec.resolve()), readonly=True) as s:
+        assert s.robot == "r7" and s.floor == "lab"
         assert len(s.sweeps()) == 2
+    with source.open_store() as s:  # the floor's view: keyed by sweep key
+        assert isinstance(s, PostGISStore) and s.floor == "lab"
+        assert {int(k) for k in s.done_sweep_ids(perception_hash(Params().perception))} == {
+            int(i.sweep_id) for i in source.sweep_index()
+        }
     assert not rec.with_suffix(".hcdb").exists()
-    with pytest.raises(StoreError, match="--store"):
-        RecordingSource(rec, store="mysql://x")
+    with pytest.raises(StoreError, match="stored as robot 'r7', not 'r8'"):
+        FloorSource(postgis_url, recording=rec, robot="r8")
