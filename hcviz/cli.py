@@ -358,9 +358,8 @@ def _process_many(
     floor: str | None,
     allow_partial: bool,
 ) -> None:
-    """`process` of several recordings into one PostGIS memory: regions per floor."""
-    from hcviz.analysis import reasoning_to_geojson, write_geojson
-    from hcviz.io_util import atomic_write_text, dumps_json
+    """`process` of several recordings into one PostGIS memory: regions, profiles and
+    viewpoints per floor."""
     from hcviz.pipeline import process_fleet
 
     if url is None:
@@ -370,15 +369,11 @@ def _process_many(
     reports, floors = process_fleet(recordings, p, url, robot=robot, floor=floor)
     for res in floors:
         d = out / (re.sub(r"[^A-Za-z0-9._-]+", "_", res.floor) or "_")
-        d.mkdir(parents=True, exist_ok=True)
-        write_geojson(d / "regions.geojson", reasoning_to_geojson(res.analysis.reasoning))
-        summary = {
+        head = {
             "floor": res.floor,
             "recordings": [{"recording": r, "robot": b, "floor": f} for r, b, f in res.recordings],
-            **res.analysis.summary,
-            "params": p.to_dict(),
         }
-        atomic_write_text(d / "summary.json", dumps_json(summary, indent=2))
+        write_region_files(d, head, p, res.analysis, res.viewpoints, res.profiles)
         print(
             f"floor {res.floor}: {len(res.recordings)} recordings, {len(res.analysis.sweep_ids)} sweeps: "
             f"{res.analysis.summary['regions']['generated']} regions → {d / 'regions.geojson'}"
@@ -511,26 +506,38 @@ class _StreamRecording:
 
 
 def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
-    """DIR/regions.geojson and DIR/summary.json of a run (each written atomically)."""
-    from hcviz.analysis import reasoning_to_geojson, write_geojson
-    from hcviz.io_util import atomic_write_text, dumps_json
-
-    report, analysis = run.report, run.analysis
-    viewpoints = getattr(run, "viewpoints", None)
-    out.mkdir(parents=True, exist_ok=True)
-    # each region's best viewpoints (an empty list per region when the recording has no map)
-    vps = (viewpoints.by_region() if viewpoints is not None else {}) if params.viewpoints.enabled else None
-    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
-    profiles = getattr(run, "profiles", None)
-    if profiles is not None:
-        atomic_write_text(out / "profiles.csv", profiles.to_csv())
-    summary = {
+    """DIR/regions.geojson, DIR/profiles.csv and DIR/summary.json of a run (:func:`write_region_files`)."""
+    report = run.report
+    head = {
         "recording": str(recording),
         "selected_sweeps": run.sweep_ids,
         "processed": report.processed,
         "cached": report.skipped,
         "error": report.error,
         "unreadable_sweeps": report.unreadable,
+    }
+    write_region_files(
+        out, head, params, run.analysis, getattr(run, "viewpoints", None), getattr(run, "profiles", None)
+    )
+
+
+def write_region_files(
+    out: Path, head: dict[str, Any], params: Any, analysis: Any, viewpoints: Any, profiles: Any
+) -> None:
+    """DIR/regions.geojson (each region with its best viewpoints), DIR/profiles.csv (when
+    ``profiles``) and DIR/summary.json (``head``, the analysis' summary, the profiles' and
+    viewpoints' summaries, the parameters), each written atomically."""
+    from hcviz.analysis import reasoning_to_geojson, write_geojson
+    from hcviz.io_util import atomic_write_text, dumps_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    # each region's best viewpoints (an empty list per region when the recording has no map)
+    vps = (viewpoints.by_region() if viewpoints is not None else {}) if params.viewpoints.enabled else None
+    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
+    if profiles is not None:
+        atomic_write_text(out / "profiles.csv", profiles.to_csv())
+    summary = {
+        **head,
         **analysis.summary,
         **({"profiles": profiles.summary()} if profiles is not None else {}),
         "params": params.to_dict(),

@@ -11,29 +11,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hcviz.errors import HcvizError, StoreError
+from hcviz.errors import StoreError
 from hcviz.memory.store import Store
 from hcviz.params import Params
-from hcviz.recording.types import SweepInfo
-
-
-@dataclasses.dataclass(frozen=True)
-class FloorSweepInfo(SweepInfo):
-    """One sweep of the floor: a recording's SweepInfo with the memory-wide key as ``sweep_id``,
-    and who made it (the robot, the recording's name in the memory)."""
-
-    robot: str = ""
-    recording: str = ""
 
 
 class FloorSource:
-    """A floor of the PostGIS memory at ``url`` as the app's :class:`~hcviz.app.sources.DataSource`.
+    """A floor of the PostGIS memory at ``url`` as the app's :class:`~hcviz.app.sources.DataSource`
+    (the sweeps as :class:`hcviz.pipeline.FloorReader` reads them, keyed by sweep key).
 
     ``recording`` (optional) is added to the memory first (keyed by ``robot`` and ``floor``; its
-    floor is the one shown). Without it ``floor`` names the floor (it may be left out when the
-    memory has one). The index holds every sweep of the floor: a recording that is on this machine
-    (its stored name is its resolved path) gives its own index, one that is not gives the sweeps
-    stored of it (its observations are analysed; its clouds cannot be drawn)."""
+    floor is the one shown, its map is drawn). Without it ``floor`` names the floor (it may be
+    left out when the memory has one)."""
 
     def __init__(
         self,
@@ -46,6 +35,7 @@ class FloorSource:
     ) -> None:
         from hcviz.memory.open import open_memory
         from hcviz.memory.postgis import PostGISStore
+        from hcviz.pipeline import FloorReader
 
         self.store_url = url
         self.topics = topics
@@ -66,108 +56,39 @@ class FloorSource:
         elif floor not in floors:
             raise StoreError(f"floor {floor!r} is not in the memory (it has: {', '.join(floors) or 'none'})")
         self.floor: str = floor
-        self._local = threading.local()
-        self.refresh()
+        self.reader = FloorReader(url, floor, topics=topics, first=self.recording)
 
     def _map_frame(self) -> str | None:
         from hcviz.recording.open import open_recording
 
         assert self.recording is not None
-        reader = open_recording(self.recording, topics=self.topics)
-        frame = getattr(reader, "map_frame", None)
+        frame = getattr(open_recording(self.recording, topics=self.topics), "map_frame", None)
         return str(frame) if frame else None
-
-    def _memory(self) -> Any:
-        from hcviz.memory.postgis import PostGISStore
-
-        return PostGISStore(self.store_url, floor=self.floor, readonly=True)
-
-    def refresh(self) -> None:
-        """Read the floor's recordings and their sweeps again (a recording added meanwhile)."""
-        from hcviz.memory.postgis import SWEEP_SHIFT
-        from hcviz.recording.open import open_recording
-
-        with self._memory() as memory:
-            self.recordings: dict[int, tuple[str, str, str]] = memory.recordings_by_id()
-            stored = memory.sweeps()
-        index: dict[int, FloorSweepInfo] = {}
-        self.reachable: dict[int, Path] = {}
-        for rid, (name, robot, _floor) in sorted(self.recordings.items()):
-            path = Path(name)
-            if not path.is_file():
-                continue
-            try:
-                own = open_recording(path, topics=self.topics).sweep_index()
-            except HcvizError:
-                continue  # unreadable here: its stored sweeps stand in
-            self.reachable[rid] = path
-            for s in own:
-                key = rid << SWEEP_SHIFT | int(s.sweep_id)
-                index[key] = FloorSweepInfo(
-                    key, str(s.waypoint), int(s.start_ns), int(s.end_ns), str(s.pattern), robot, name
-                )
-        for rec in stored:
-            rid = int(rec.sweep_id) >> SWEEP_SHIFT
-            if rec.sweep_id in index or rid not in self.recordings:
-                continue
-            name, robot, _floor = self.recordings[rid]
-            start, end = round(rec.start_t * 1e9), round(rec.end_t * 1e9)
-            index[rec.sweep_id] = FloorSweepInfo(
-                rec.sweep_id, rec.waypoint, start, end, robot=robot, recording=name
-            )
-        self._index = sorted(index.values(), key=lambda s: (s.start_ns, s.sweep_id))
 
     # -- the DataSource protocol ------------------------------------------------------------------
 
     def sweep_index(self) -> list[Any]:
-        return list(self._index)
+        return self.reader.sweep_index()
 
     def robots(self) -> list[str]:
         """The robots with recordings of this floor, sorted."""
-        return sorted({robot for _, robot, _ in self.recordings.values()})
+        return self.reader.robots()
 
     def recording_names(self) -> list[str]:
         """The recordings of this floor (their names in the memory), sorted."""
-        return sorted(name for name, _, _ in self.recordings.values())
-
-    def _reader(self, rid: int) -> Any:
-        readers = getattr(self._local, "readers", None)
-        if readers is None:
-            readers = self._local.readers = {}
-        if rid not in readers:
-            from hcviz.recording.open import open_recording
-
-            path = self.reachable.get(rid)
-            if path is None:
-                name, robot, _ = self.recordings.get(rid, ("?", "?", "?"))
-                raise HcvizError(
-                    f"{name}: robot {robot}'s recording is not on this machine (only its observations are in the memory)"
-                )
-            readers[rid] = open_recording(path, topics=self.topics)
-        return readers[rid]
+        return self.reader.recording_names()
 
     def read_sweep(self, sweep_id: int) -> Any:
-        """The sweep of memory-wide key ``sweep_id``, with its frames (from its recording file)."""
-        from hcviz.memory.postgis import SWEEP_SHIFT
-
-        key = int(sweep_id)
-        return self._reader(key >> SWEEP_SHIFT).read_sweep(key & ((1 << SWEEP_SHIFT) - 1))
+        return self.reader.read_sweep(sweep_id)
 
     def read_map(self) -> Any:
-        """The map of the shown recording, else of the first recording of the floor on this machine."""
-        order = sorted(self.reachable, key=lambda rid: (self.reachable[rid] != self._shown(), rid))
-        for rid in order:
-            occ = self._reader(rid).read_map()
-            if occ is not None:
-                return occ
-        return None
-
-    def _shown(self) -> Path | None:
-        return None if self.recording is None else self.recording.resolve()
+        return self.reader.read_map()
 
     def open_store(self) -> Store:
         """A read-only view of the floor: every robot's observations, keyed by sweep key."""
-        return self._memory()
+        from hcviz.memory.postgis import PostGISStore
+
+        return PostGISStore(self.store_url, floor=self.floor, readonly=True)
 
     def process(
         self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
@@ -179,26 +100,26 @@ class FloorSource:
         from hcviz.pipeline import process_recording
 
         report = None
-        order = sorted(self.reachable, key=lambda rid: (self.reachable[rid] != self._shown(), rid))
-        for rid in order:
+        for rid in self.reader.in_order():
             if stop_event.is_set():
                 break
-            name, robot, floor = self.recordings[rid]
+            _name, robot, floor = self.reader.recordings[rid]
             base = rid << SWEEP_SHIFT
 
             def keyed(record: Any, n_done: int, n_total: int, base: int = base) -> None:
                 on_sweep(dataclasses.replace(record, sweep_id=base + int(record.sweep_id)), n_done, n_total)
 
-            part = open_memory(self.store_url, self.reachable[rid], robot=robot, floor=floor)
+            path = self.reader.reachable[rid]
+            part = open_memory(self.store_url, path, robot=robot, floor=floor)
             try:
                 report = process_recording(
-                    self.reachable[rid],
+                    path,
                     params,
                     progress=True,
                     on_sweep=keyed,
                     stop_event=stop_event,
                     topics=self.topics,
-                    reader=self._reader(rid),
+                    reader=self.reader.reader(rid),
                     store=part,
                 )
             finally:

@@ -5,6 +5,7 @@ machine still counts through its stored observations."""
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from hcviz.app.floor_source import FloorSource
 from hcviz.app.state import AppState
 from hcviz.cli import main
 from hcviz.errors import HcvizError, StoreError
+from hcviz.io_util import dumps_json
 from hcviz.memory.postgis import SWEEP_SHIFT, PostGISStore
 from tests.support.replica import small_replica_args
 
@@ -80,7 +82,15 @@ def test_floor_view_shows_every_robot_with_a_filter(floor: Floor) -> None:
         # the same floor through `hcviz process A B --store URL` (regions per floor)
         out = tmp_path / "fleet"
         assert main(["process", str(a), str(b), "--store", url, "--out", str(out)]) == 0
-        assert whole == _polygons(json.loads((out / "map" / "regions.geojson").read_text()))
+        fleet = json.loads((out / "map" / "regions.geojson").read_text())
+        assert whole == _polygons(fleet)
+        # the same file as the app's, viewpoints included; profiles per floor as for one recording
+        assert fleet == json.loads(dumps_json(state.regions_geojson()))
+        assert all(f["properties"]["viewpoints"] for f in fleet["features"])
+        rows = list(csv.DictReader((out / "map" / "profiles.csv").open()))
+        assert {r["region_id"] for r in rows} == {str(f["properties"]["id"]) for f in fleet["features"]}
+        observed = sum(int(r["observed_sweeps"]) for r in rows if r["region_id"] == rows[0]["region_id"])
+        assert 0 < observed <= 6
 
         b_keys = {int(s.sweep_id) for s in state.index if s.robot == "rb"}
         state.set_sweep_filter(robot="rb")
