@@ -559,6 +559,9 @@ def export(
     allow_partial: bool = False,
     detector: str | None = None,
     topics: str | None = None,
+    store: str = "sqlite",
+    robot: str | None = None,
+    floor: str | None = None,
 ) -> None:
     """Run what `process` runs (cached), then write the result for other tools: `foxglove` (a sidecar
     MCAP of SceneUpdates and OccupancyGrids to open beside the recording), `rerun` (.rrd),
@@ -578,21 +581,39 @@ def export(
         allow_partial: Exit 0 on a partial result; the warning is still printed.
         detector: The detector: `builtin` or `onnx:PATH`.
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
+        store: The memory: `sqlite` (beside the recording) or `postgresql://…` (the recording's part of a PostGIS memory).
+        robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
+        floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
-    from hcviz.pipeline import run_selection, store_for
+    from hcviz.memory.open import check_store_spec, open_memory
+    from hcviz.pipeline import run_selection
 
     fmt = check_format(format_)
+    url = check_store_spec(store)
     target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
     p = _params(params, detector, topics)
     with_vp = fmt == "geojson" and p.viewpoints.enabled  # regions.geojson as `process` writes it
-    run = run_selection(recording, p, window=window, sweeps=sweeps, read_map=fmt == "png", viewpoints=with_vp)
+    memory = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
+    try:
+        run = run_selection(
+            recording,
+            p,
+            window=window,
+            sweeps=sweeps,
+            read_map=fmt == "png",
+            viewpoints=with_vp,
+            store=memory,
+        )
+    finally:
+        if memory is not None:
+            memory.close()
     ids, report = run.sweep_ids, run.report
-    store = store_for(recording, readonly=True)  # the analyses over time
+    over = open_memory(url, recording, robot=robot, floor=floor, readonly=True)  # the analyses over time
     try:
         scene = build_scene(
             recording,
-            store,
+            over,
             p,
             ids,
             run.index,
@@ -601,7 +622,7 @@ def export(
             occupancy=run.occupancy,
         )
     finally:
-        store.close()
+        over.close()
     if with_vp:
         import dataclasses
 

@@ -185,3 +185,29 @@ def test_floor_page_filters_by_robot(floor: Floor) -> None:
             page.context.close()
     finally:
         app.stop()
+
+
+def test_export_reads_the_recordings_part_of_the_memory(floor: Floor) -> None:
+    """`hcviz export B --store URL`: from robot b's rows in PostGIS, nothing written beside B."""
+    out = floor.tmp / "export_b.geojson"
+    assert main(["export", str(floor.b), "--format", "geojson", "--store", floor.url, "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == json.loads((floor.tmp / "pg_b" / "regions.geojson").read_text())
+    assert not floor.b.with_suffix(".hcdb").exists()
+    rrd = floor.tmp / "b.rrd"
+    assert (
+        main(
+            [
+                "export",
+                str(floor.b),
+                "--format",
+                "rerun",
+                "--store",
+                floor.url,
+                "--out",
+                str(rrd),
+                "--over-time",
+            ]
+        )
+        == 0
+    )
+    assert rrd.stat().st_size > 0 and not floor.b.with_suffix(".hcdb").exists()
