@@ -177,9 +177,9 @@ def process(
     if follow or _ws_url(first):
         if window is not None or sweeps is not None or topics is not None:
             raise HcvizError("--follow takes every sweep as it arrives: no --window, --sweeps or --topics")
-        if len(recording) != 1 or url is not None or cluster is not None:
-            raise HcvizError("--follow takes one recording and its SQLite store (no --store, --cluster)")
-        run = _follow(first, p, out, idle_timeout_s=idle_timeout)
+        if len(recording) != 1 or cluster is not None:
+            raise HcvizError("--follow takes one recording (no --cluster)")
+        run = _follow(first, p, out, idle_timeout_s=idle_timeout, store_url=url, robot=robot, floor=floor)
         shown: Any = _ws_url(first) or first
     else:
         recordings = expand_recordings(recording)
@@ -412,13 +412,26 @@ def _appears(path: Path, timeout_s: float) -> bool:
         time.sleep(0.1)
 
 
-def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: float | None = None) -> Any:
+def _follow(
+    recording: Path,
+    params: Any,
+    out: Path | None,
+    *,
+    idle_timeout_s: float | None = None,
+    store_url: str | None = None,
+    robot: str | None = None,
+    floor: str | None = None,
+) -> Any:
     """`process --follow`: perception of each sweep as it completes in a growing MCAP, ``out``/
-    refreshed after each (atomically; nothing written when ``out`` is None)."""
+    refreshed after each (atomically; nothing written when ``out`` is None). ``store_url``: a PostGIS
+    memory, the recording's part of it (keyed by its final name, ``robot`` and ``floor``) is
+    written instead of the SQLite store beside it."""
     import threading
     from types import SimpleNamespace
 
+    from hcviz.memory.open import open_memory
     from hcviz.pipeline import ProcessReport, follow_recording
+    from hcviz.recording.follow import final_name
 
     url = _ws_url(recording)
     shown = url or recording  # what summary.json names as the recording
@@ -445,6 +458,8 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
         )
 
     print(f"hcviz: following {recording} (until its writer closes it)", file=sys.stderr, flush=True)
+    key = final_name(Path(recording)) or Path(recording)
+    memory = None if store_url is None else open_memory(store_url, key, robot=robot, floor=floor)
     try:
         run = follow_recording(
             Path(recording),
@@ -455,8 +470,11 @@ def _follow(recording: Path, params: Any, out: Path | None, *, idle_timeout_s: f
             on_status=on_status,
             idle_timeout_s=idle_timeout_s,
             with_outputs=out is not None,
+            store=memory,
         )
     finally:
+        if memory is not None:
+            memory.close()
         stop.set()
         if stream is not None:
             stream.stop()
@@ -683,14 +701,12 @@ def evaluate(
     p = _params(params, detector, topics)
     _check_selection(window, sweeps)
     url = check_store_spec(store)
-    if follow and url is not None:
-        raise HcvizError("--follow processes into the SQLite store beside the recording (no --store)")
     if follow:
         from hcviz.recording.follow import final_name
 
         if topics is not None:
             raise HcvizError("--follow reads hcviz's own topics: no --topics")
-        _follow(recording, p, None, idle_timeout_s=idle_timeout)
+        _follow(recording, p, None, idle_timeout_s=idle_timeout, store_url=url, robot=robot, floor=floor)
         recording = final_name(recording) or recording  # a .NAME.part is NAME once complete
     memory = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
     try:
@@ -809,7 +825,9 @@ def view(
         return
     source = None
     if follow and store != "sqlite":
-        raise HcvizError("--follow processes into the SQLite store beside the recording (no --store)")
+        raise HcvizError(
+            "view --follow writes the SQLite store beside the recording; for a PostGIS memory run `process REC --follow --store URL` and `view --store URL`"
+        )
     if follow and recording is not None:
         from hcviz.app.live_source import LiveRecordingSource
 

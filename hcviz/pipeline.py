@@ -530,6 +530,7 @@ def follow_recording(
     idle_timeout_s: float | None = None,
     follower: Any = None,
     with_outputs: bool = False,
+    store: Store | None = None,
 ) -> RunResult:
     """Perception of each sweep of a growing MCAP as it completes, into the memory store
     (resuming: sweeps stored with the same perception parameters are skipped), until the writer
@@ -544,7 +545,9 @@ def follow_recording(
     ``follower``: a :class:`~hcviz.recording.follow.RecordingFollower` the caller made (the app's
     source, which reads sweeps through it too); then the options of the follower are its own.
     ``with_outputs``: also the regions' best viewpoints and occupancy profiles at the end
-    (``RunResult.viewpoints`` and ``.profiles``, as :func:`run_selection` computes them)."""
+    (``RunResult.viewpoints`` and ``.profiles``, as :func:`run_selection` computes them).
+    ``store``: the memory to write (e.g. the recording's part of a PostGIS memory; left open),
+    default the SQLite store beside ``store_recording``."""
     from hcviz.perception.sweep import SweepPerception
     from hcviz.recording.follow import RecordingFollower, final_name
 
@@ -561,7 +564,9 @@ def follow_recording(
     report = ProcessReport(total=0, processed=0, skipped=0, sweep_ids=[])
     analyser = Analyser()
     ids: list[int] = []
-    store = store_for(Path(store_recording or final_name(Path(recording)) or recording))
+    own_store = store is None
+    if store is None:
+        store = store_for(Path(store_recording or final_name(Path(recording)) or recording))
 
     def status() -> None:
         if on_status is None:
@@ -631,7 +636,8 @@ def follow_recording(
             if params.viewpoints.enabled:
                 vp = run_viewpoints(follower, list(follower.index), follower.read_map(), analysis, params)
     finally:
-        store.close()
+        if own_store:
+            store.close()
         if own_follower:
             follower.close()
     return RunResult(

@@ -211,3 +211,40 @@ def test_export_reads_the_recordings_part_of_the_memory(floor: Floor) -> None:
         == 0
     )
     assert rrd.stat().st_size > 0 and not floor.b.with_suffix(".hcdb").exists()
+
+
+def test_follow_a_growing_recording_into_the_memory(tmp_path: Path, postgis_url: str, capsys) -> None:
+    """`process REC --follow --store URL`: each sweep into the recording's part of the memory as it
+    completes; the regions of the finished file, nothing written beside it."""
+    from tests.support.growing import GrowingCopy, finished_replica
+
+    src, regions = finished_replica(tmp_path / "src")
+    grow = tmp_path / "live" / "live.mcap"
+    grow.parent.mkdir()
+    writer = GrowingCopy(src, grow, piece=16 << 10, pause_s=0.03)
+    writer.start()
+    rc = main(
+        [
+            "process",
+            str(grow),
+            "--out",
+            str(tmp_path / "out"),
+            "--follow",
+            "--store",
+            postgis_url,
+            "--robot",
+            "rf",
+        ]
+    )
+    err = capsys.readouterr().err
+    writer.join()
+    assert rc == 0, err
+    assert json.loads((tmp_path / "out" / "regions.geojson").read_text()) == regions
+    assert not grow.with_suffix(".hcdb").exists()
+    with PostGISStore(postgis_url, recording=str(grow.resolve()), readonly=True) as part:
+        assert part.robot == "rf" and len(part.sweeps()) == 3
+    assert main(["evaluate", str(grow), "--follow", "--store", postgis_url, "--json"]) == 2  # no truth beside
+    shutil.copy(src.with_suffix(".truth.json"), grow.with_suffix(".truth.json"))
+    capsys.readouterr()
+    assert main(["evaluate", str(grow), "--follow", "--store", postgis_url, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["sweeps"]["cached"] == 3
