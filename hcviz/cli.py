@@ -772,7 +772,7 @@ def experiment(
 
 
 def view(
-    recording: Positional[Path | None] = None,
+    recording: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="[RECORDING]")] = None,
     host: str = "127.0.0.1",
     port: int = 8080,
     params: Path | None = None,
