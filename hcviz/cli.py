@@ -971,6 +971,7 @@ def train_detector(
     workers: int = 2,
     steps: int | None = None,
     batch_size: int | None = None,
+    data_version: Literal[4, 5] = 4,
 ) -> None:
     """Train the built-in chair/person detector on simulated frames of random offices.
 
@@ -982,12 +983,23 @@ def train_detector(
         steps: Stop after this many optimiser steps (smoke tests).
         batch_size: Training crops per optimiser step (the learning rate scales with its square root);
             None: the default of the shipped weights (train.BATCH_SIZE).
+        data_version: The training-data generator: 4 (the offices as the simulator renders them;
+            the shipped weights' data) or 5 (with distractors, extra chair kinds, procedural
+            textures and camera effects; docs/detector.md measures it).
     """
     from hcviz.io_util import dumps_json
     from hcviz.training.train import train_detector as run
 
     extra: dict[str, Any] = {} if batch_size is None else {"batch_size": batch_size}
-    metrics = run(out_dir=out, minutes=minutes, seed=seed, workers=workers, steps=steps, **extra)
+    metrics = run(
+        out_dir=out,
+        minutes=minutes,
+        seed=seed,
+        workers=workers,
+        steps=steps,
+        data_version=data_version,
+        **extra,
+    )
     print(dumps_json(metrics, indent=2, default=str))
 
 

@@ -49,8 +49,12 @@ MIN_IGNORE = 40
 MAX_OCCLUDED = 0.6
 """Objects more occluded than this are ignored."""
 OUT_W, OUT_H = 320, 240
-DATASET_VERSION = 5
-"""5: distractors, extra chair kinds, procedural textures and camera effects (``hcviz.sim.distractors``)."""
+DATASET_VERSIONS = (4, 5)
+"""The training-data generators: 4, the offices as the simulator renders them (the shipped
+weights' data); 5, with distractors, extra chair kinds, procedural textures and camera effects
+(``hcviz.sim.distractors``; measured in docs/detector.md, not better on simulated offices)."""
+DATASET_VERSION = 4
+"""The generator ``hcviz train-detector`` uses by default: the one the shipped weights came from."""
 RETEXTURE_P = 0.7
 """Share of training frames whose instances get procedural textures (:func:`hcviz.sim.distractors.retexture`)."""
 CALIBRATION_OFFSET = 50000
@@ -167,15 +171,19 @@ def _training_pose(
 
 
 def render_training_chunk(
-    world_seed: int, chunk: int, n_frames: int, frames_per_scene: int = 12
+    world_seed: int, chunk: int, n_frames: int, frames_per_scene: int = 12, version: int = DATASET_VERSION
 ) -> tuple[np.ndarray, list[FrameLabels]]:
-    """``n_frames`` training frames of world ``random:world_seed`` (deterministic in its arguments).
+    """``n_frames`` training frames of world ``random:world_seed`` (deterministic in its arguments),
+    made by generator ``version`` (:data:`DATASET_VERSIONS`).
 
     Returns (N, 240, 320, 3) uint8 images (rendered at 640 × 480, resized with area filtering) and
     their labels. Frames without any chair or person are kept with probability 0.25.
     """
     if world_seed < TRAIN_SEED_BASE:
         raise ValueError(f"training worlds must have seeds >= {TRAIN_SEED_BASE}, got {world_seed}")
+    if version not in DATASET_VERSIONS:
+        raise ValueError(f"training data version must be one of {DATASET_VERSIONS}, got {version}")
+    widened = version >= 5
     from hcviz.sim.distractors import camera_effects, retexture
     from hcviz.sim.dynamics import scene_at
     from hcviz.sim.render import OfficeRenderer
@@ -183,15 +191,15 @@ def render_training_chunk(
 
     world = load_world(f"random:{world_seed}")
     intr = CameraIntrinsics.xtion()
-    rng = np.random.default_rng([world_seed, chunk, DATASET_VERSION])
+    rng = np.random.default_rng([world_seed, chunk, version])
     images: list[np.ndarray] = []
     labels: list[FrameLabels] = []
     attempts = 0
     while len(images) < n_frames and attempts < n_frames * 8:
         mat_seed = int(rng.integers(0, 2**31))
-        renderer = OfficeRenderer(
-            world, intr, seed=mat_seed, clutter=bool(rng.random() < 0.8), variety=bool(rng.random() < 0.85)
-        )
+        clutter = bool(rng.random() < 0.8)
+        variety = widened and bool(rng.random() < 0.85)
+        renderer = OfficeRenderer(world, intr, seed=mat_seed, clutter=clutter, variety=variety)
         # people are the rarer class: most scenes take the busiest of three random times
         states = [scene_at(world, _scene_time(rng), world_seed) for _ in range(3)]
         state = max(states, key=lambda st: len(st.people)) if rng.random() < 0.7 else states[0]
@@ -214,19 +222,20 @@ def render_training_chunk(
             if len(lab.boxes) == 0 and rng.random() > 0.25:
                 continue
             color = res.color
-            if rng.random() < RETEXTURE_P:
-                color = retexture(color, res.instance, res.labels, rng)
-            color = camera_effects(color, rng)
+            if widened:
+                if rng.random() < RETEXTURE_P:
+                    color = retexture(color, res.instance, res.labels, rng)
+                color = camera_effects(color, rng)
             images.append(cv2.resize(color, (OUT_W, OUT_H), interpolation=cv2.INTER_AREA))
             labels.append(lab)
     return np.stack(images) if images else np.zeros((0, OUT_H, OUT_W, 3), np.uint8), labels
 
 
-def _chunk_task(args: tuple[int, int, int, str]) -> str:
-    world_seed, chunk, n, path = args
+def _chunk_task(args: tuple[int, int, int, str, int]) -> str:
+    world_seed, chunk, n, path, version = args
     if not Path(path).exists():
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        imgs, labs = render_training_chunk(world_seed, chunk, n)
+        imgs, labs = render_training_chunk(world_seed, chunk, n, version=version)
         save_chunk(Path(path), imgs, labs)
     return path
 
@@ -275,8 +284,10 @@ def build_training_set(
     chunk_frames: int = 48,
     progress=None,
     world_offset: int = 0,
+    version: int = DATASET_VERSION,
 ) -> tuple[np.ndarray, list[FrameLabels]]:
-    """Render (or load from ``cache_dir``) ``n_frames`` training frames, ``chunk_frames`` per world.
+    """Render (or load from ``cache_dir``) ``n_frames`` training frames of generator ``version``,
+    ``chunk_frames`` per world.
 
     Chunk ``i`` comes from world ``random:(1000 + seed * 100000 + world_offset + i)`` (the score
     calibration uses ``world_offset`` = CALIBRATION_OFFSET); chunks are cached by name,
@@ -289,8 +300,8 @@ def build_training_set(
     for i in range(n_chunks):
         ws = TRAIN_SEED_BASE + seed * 100000 + world_offset + i
         n = min(chunk_frames, n_frames - i * chunk_frames)
-        tag = hashlib.sha1(f"{DATASET_VERSION}-{ws}-{n}".encode()).hexdigest()[:8]
-        tasks.append((ws, 0, n, str(cache_dir / f"chunk_{ws}_{n}_{tag}.npz")))
+        tag = hashlib.sha1(f"{version}-{ws}-{n}".encode()).hexdigest()[:8]
+        tasks.append((ws, 0, n, str(cache_dir / f"chunk_{ws}_{n}_{tag}.npz"), version))
     paths: list[str] = []
     if workers <= 1:
         for k, task in enumerate(tasks):

@@ -37,6 +37,7 @@ from hcviz.perception.detector.model import (
 from hcviz.training.data import (
     CALIBRATION_OFFSET,
     CLASSES,
+    DATASET_VERSION,
     MIN_VISIBLE,
     FrameLabels,
     build_training_set,
@@ -437,7 +438,13 @@ def score_powers(thresholds: dict[str, float], target: float) -> dict[str, float
 
 
 def calibrate_scores(
-    model: CenterNetSmall, cache: Path, seed: int = 0, workers: int = 2, smoke: bool = False, log=print
+    model: CenterNetSmall,
+    cache: Path,
+    seed: int = 0,
+    workers: int = 2,
+    smoke: bool = False,
+    log=print,
+    data_version: int = DATASET_VERSION,
 ) -> tuple[dict, dict[str, float]]:
     """Score calibration of a trained model: (record for the metrics, power per class).
 
@@ -455,6 +462,7 @@ def calibrate_scores(
         workers=workers,
         chunk_frames=8 if smoke else 48,
         world_offset=CALIBRATION_OFFSET,
+        version=data_version,
     )
     thresholds = best_f1_thresholds(model, cal_images, cal_labels)
     target = PerceptionParams().detector_score_threshold
@@ -517,6 +525,7 @@ def train_detector(
     ema_decay: float | None = None,
     bottom_cut: float = BOTTOM_CUT,
     batch_size: int = BATCH_SIZE,
+    data_version: int = DATASET_VERSION,
     log=print,
 ) -> dict:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
@@ -531,7 +540,9 @@ def train_detector(
     (bf16 autocast where the CPU supports it; the trained weights are float32 either way).
     ``bottom_cut``: the share of bottom-cut crops (:func:`augment`; 0 gives the uniform crops of
     the weights before 2026-12-16). ``batch_size``: crops per step; ``lr`` defaults to
-    3e-3 scaled by the square root of ``batch_size / 12``. Returns the metrics dict.
+    3e-3 scaled by the square root of ``batch_size / 12``. ``data_version``: the training-data
+    generator (``hcviz.training.data.DATASET_VERSIONS``; default the shipped weights'). Returns
+    the metrics dict.
     """
     from hcviz.perception.detector.infer import save_weights
     from hcviz.training.evaluate import evaluate_detector
@@ -554,6 +565,7 @@ def train_detector(
         workers=workers,
         chunk_frames=8 if smoke else 48,
         progress=lambda k, n: log(f"  chunk {k}/{n}") if k % 10 == 0 or k == n else None,
+        version=data_version,
     )
     t_data = time.perf_counter() - t_start
     npos = np.array(
@@ -591,8 +603,14 @@ def train_detector(
     )
     del images
 
-    calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log)
-    meta = {"seed": seed, "n_frames": len(labels), **info, "score_calibration": calibration}
+    calibration, powers = calibrate_scores(model, cache, seed, workers, smoke, log, data_version)
+    meta = {
+        "seed": seed,
+        "n_frames": len(labels),
+        "data_version": data_version,
+        **info,
+        "score_calibration": calibration,
+    }
     if previous is not None:
         meta["previous_phase"] = previous
     save_weights(model, out_dir / "weights.pt", meta=meta, score_power=powers)

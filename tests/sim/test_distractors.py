@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from hcviz.geometry import CameraIntrinsics
 from hcviz.sim.distractors import (
@@ -79,3 +80,18 @@ def test_retexture_changes_only_chosen_instances_and_keeps_their_silhouette() ->
     assert np.array_equal(same, res.color)
     eff = camera_effects(res.color, np.random.default_rng(1))
     assert eff.shape == res.color.shape and eff.dtype == np.uint8
+
+
+def test_training_data_versions() -> None:
+    """Generator 4 (the shipped weights' data) stays as it was, without any of the widening;
+    generator 5 adds it; each is deterministic; an unknown version is refused."""
+    from hcviz.training.data import DATASET_VERSION, render_training_chunk
+
+    assert DATASET_VERSION == 4  # `hcviz train-detector` reproduces the shipped weights' data
+    v4, _ = render_training_chunk(1003, 0, 2, version=4)
+    again, _ = render_training_chunk(1003, 0, 2, version=4)
+    v5, _ = render_training_chunk(1003, 0, 2, version=5)
+    assert np.array_equal(v4, again)
+    assert v4.shape == v5.shape and not np.array_equal(v4, v5)
+    with pytest.raises(ValueError, match="training data version"):
+        render_training_chunk(1003, 0, 1, version=3)
