@@ -166,7 +166,7 @@ def process(
         floor: The floor the recordings' rows are keyed by in a PostGIS memory (default: the recording's map frame).
         cluster: Run perception on Dask workers that write into the PostGIS memory: `local:N` (N worker processes here) or a scheduler `tcp://HOST:PORT`.
     """
-    from hcviz.memory.open import check_store_spec, open_memory
+    from hcviz.memory.open import check_store_spec, shared_part
     from hcviz.pipeline import expand_recordings, run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
@@ -191,8 +191,7 @@ def process(
             _process_many(recordings, p, url, out, window, sweeps, robot, floor, allow_partial)
             return
         (shown,) = recordings
-        memory = None if url is None else open_memory(url, shown, robot=robot, floor=floor)
-        try:
+        with shared_part(url, shown, robot=robot, floor=floor) as memory:
             run = run_selection(
                 shown,
                 p,
@@ -202,9 +201,6 @@ def process(
                 profiles=True,
                 store=memory,
             )
-        finally:
-            if memory is not None:
-                memory.close()
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     write_outputs(out, shown, p, run)
     print(
@@ -429,7 +425,7 @@ def _follow(
     import threading
     from types import SimpleNamespace
 
-    from hcviz.memory.open import open_memory
+    from hcviz.memory.open import shared_part
     from hcviz.pipeline import ProcessReport, follow_recording
     from hcviz.recording.follow import final_name
 
@@ -459,22 +455,20 @@ def _follow(
 
     print(f"hcviz: following {recording} (until its writer closes it)", file=sys.stderr, flush=True)
     key = final_name(Path(recording)) or Path(recording)
-    memory = None if store_url is None else open_memory(store_url, key, robot=robot, floor=floor)
     try:
-        run = follow_recording(
-            Path(recording),
-            params,
-            writer_alive=writer_alive,
-            stop_event=stop,
-            on_analysis=on_analysis if out is not None else None,
-            on_status=on_status,
-            idle_timeout_s=idle_timeout_s,
-            with_outputs=out is not None,
-            store=memory,
-        )
+        with shared_part(store_url, key, robot=robot, floor=floor) as memory:
+            run = follow_recording(
+                Path(recording),
+                params,
+                writer_alive=writer_alive,
+                stop_event=stop,
+                on_analysis=on_analysis if out is not None else None,
+                on_status=on_status,
+                idle_timeout_s=idle_timeout_s,
+                with_outputs=out is not None,
+                store=memory,
+            )
     finally:
-        if memory is not None:
-            memory.close()
         stop.set()
         if stream is not None:
             stream.stop()
@@ -604,7 +598,7 @@ def export(
         floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
-    from hcviz.memory.open import check_store_spec, open_memory
+    from hcviz.memory.open import check_store_spec, open_memory, shared_part
     from hcviz.pipeline import run_selection
 
     fmt = check_format(format_)
@@ -612,8 +606,7 @@ def export(
     target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
     p = _params(params, detector, topics)
     with_vp = fmt == "geojson" and p.viewpoints.enabled  # regions.geojson as `process` writes it
-    memory = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
-    try:
+    with shared_part(url, recording, robot=robot, floor=floor) as memory:
         run = run_selection(
             recording,
             p,
@@ -623,9 +616,6 @@ def export(
             viewpoints=with_vp,
             store=memory,
         )
-    finally:
-        if memory is not None:
-            memory.close()
     ids, report = run.sweep_ids, run.report
     over = open_memory(url, recording, robot=robot, floor=floor, readonly=True)  # the analyses over time
     try:
@@ -696,7 +686,7 @@ def evaluate(
     """
     from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
-    from hcviz.memory.open import check_store_spec, open_memory
+    from hcviz.memory.open import check_store_spec, shared_part
 
     p = _params(params, detector, topics)
     _check_selection(window, sweeps)
@@ -708,8 +698,7 @@ def evaluate(
             raise HcvizError("--follow reads hcviz's own topics: no --topics")
         _follow(recording, p, None, idle_timeout_s=idle_timeout, store_url=url, robot=robot, floor=floor)
         recording = final_name(recording) or recording  # a .NAME.part is NAME once complete
-    memory = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
-    try:
+    with shared_part(url, recording, robot=robot, floor=floor) as memory:
         result = evaluate_recording(
             recording,
             p,
@@ -720,9 +709,6 @@ def evaluate(
             progress=not json_,
             store=memory,
         ).numbers
-    finally:
-        if memory is not None:
-            memory.close()
     if json_:
         print(dumps_json(result, indent=2))
     else:

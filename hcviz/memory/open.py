@@ -3,6 +3,8 @@ a shared PostGIS database named by a ``postgresql://`` URL)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -57,3 +59,17 @@ def open_memory(
     from hcviz.memory.postgis import PostGISStore
 
     return PostGISStore(url, recording=recording_key(recording), robot=robot, floor=floor, readonly=readonly)
+
+
+@contextmanager
+def shared_part(
+    url: str | None, recording: Any, *, robot: str | None = None, floor: str | None = None
+) -> Iterator[Store | None]:
+    """The recording's part of the PostGIS memory at ``url``, closed on leaving; None for no URL
+    (the caller's default: the SQLite store beside the recording)."""
+    store = None if url is None else open_memory(url, recording, robot=robot, floor=floor)
+    try:
+        yield store
+    finally:
+        if store is not None:
+            store.close()
