@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -155,7 +156,7 @@ def process(
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
-        detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        detector: The detector: `auto` (default: the built-in model for hcviz's simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled model's NAME (hcviz models list) or `onnx:PATH`; default: the params file's perception.detector, else auto.
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
         follow: The recording is still being written (an MCAP growing on disk, or `ws://HOST:PORT`):
             process each sweep as it completes, refresh DIR/ after each, stop when the writer closes the file.
@@ -238,7 +239,7 @@ def viewpoints(
         sweeps: N sweeps chosen the paper's way.
         json_: Print one JSON object (regions with their viewpoints, the cover, the parameters).
         out: Also write that JSON object to this file.
-        detector: `builtin` or `onnx:PATH`.
+        detector: `auto` (default), `builtin`, a pulled model's NAME or `onnx:PATH`.
         topics: Override the discovered topics (as for `process`).
     """
     from hcviz.analysis.viewpoints import viewpoint_lines
@@ -284,7 +285,7 @@ def query(
         window: T0,T1 — the sweeps the profile is made from (default: all).
         sweeps: N sweeps chosen the paper's way.
         json_: Print one JSON object.
-        detector: The detector: `builtin` or `onnx:PATH`.
+        detector: The detector: `auto` (default), `builtin`, a pulled model's NAME or `onnx:PATH`.
         topics: Override the discovered topics (as `process`).
     """
     from hcviz.analysis.profiles import parse_at
@@ -520,6 +521,7 @@ class _StreamRecording:
 def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
     """DIR/regions.geojson, DIR/profiles.csv and DIR/summary.json of a run (:func:`write_region_files`)."""
     report = run.report
+    params = getattr(run, "params", None) or params  # the detector made concrete for the recording
     head = {
         "recording": str(recording),
         "selected_sweeps": run.sweep_ids,
@@ -527,10 +529,21 @@ def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
         "cached": report.skipped,
         "error": report.error,
         "unreadable_sweeps": report.unreadable,
+        "detector": _detector_summary(getattr(report, "detector", None), params),
     }
     write_region_files(
         out, head, params, run.analysis, getattr(run, "viewpoints", None), getattr(run, "profiles", None)
     )
+
+
+def _detector_summary(choice: Any, params: Any) -> dict[str, Any]:
+    """``summary.json``'s ``detector``: the spec that ran, as asked, why, and its identity."""
+    from hcviz.perception.detector.plugins import detector_identity_for
+
+    spec = params.perception.detector
+    out = choice.to_dict() if choice is not None else {"spec": spec, "requested": spec, "reason": "as asked"}
+    out["identity"] = detector_identity_for(spec, params.perception.detector_classes)
+    return out
 
 
 def write_region_files(
@@ -591,7 +604,7 @@ def export(
         sweeps: N sweeps chosen the paper's way.
         over_time: Also write the regions and density as they formed, one state per day (foxglove, rerun).
         allow_partial: Exit 0 on a partial result; the warning is still printed.
-        detector: The detector: `builtin` or `onnx:PATH`.
+        detector: The detector: `auto` (default), `builtin`, a pulled model's NAME or `onnx:PATH`.
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
         store: The memory: `sqlite` (beside the recording) or `postgresql://…` (the recording's part of a PostGIS memory).
         robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
@@ -675,7 +688,7 @@ def evaluate(
         truth: Ground truth (default: PATH.truth.json beside the recording).
         json_: Print one JSON object.
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
-        detector: The detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        detector: The detector: `auto` (default: the built-in model for hcviz's simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled model's NAME (hcviz models list) or `onnx:PATH`; default: the params file's perception.detector, else auto.
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
         follow: The recording is still being written: process each sweep as it completes, score
             once the writer has closed it (the truth file is read then).
@@ -786,8 +799,10 @@ def view(
         params: A parameter file to start from.
         params_dir: The one folder the app saves and loads parameter files in, by name (default:
             the recording's folder).
-        detector: The detector perception runs with: `builtin` or `onnx:PATH` (default: the params
-            file's perception.detector, else builtin).
+        detector: The detector perception runs with: `auto` (the built-in model for hcviz's
+            simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled
+            model's NAME or `onnx:PATH` (default: the params file's perception.detector, else auto);
+            the page's Detector dropdown switches it.
         topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
         follow: Follow the recording as it is written until its writer closes it (a file without
             MCAP footer written to in the last two minutes is followed without it).
@@ -913,6 +928,7 @@ def demo(
     _stop_on_sigterm()
     try:
         source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive)
+        source.simulated = True  # the demo runs hcviz's simulator: auto takes the built-in model
         serve(recording, host=host, port=port, block=True, source=source, on_served=start_simulator)
     finally:
         for sim in running:
@@ -1011,7 +1027,7 @@ def evaluate_detector(
             named person and chair).
         rgbd: A frames file (JSON: frames with color, depth, depth_format, intrinsics, people, chairs;
             see hcviz.perception.rgbd_eval) of RGB-D frames to verify the detections on in 3D.
-        detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        detector: `auto` (default: the built-in model for hcviz's simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled model's NAME or `onnx:PATH`.
         params: A parameter file (its perception.detector, detector_classes and detector_score_threshold).
         threshold: Operating threshold for precision and recall (default: perception.detector_score_threshold, 0.4).
         json_: Print one JSON object {"person": {"ap50", "precision", "recall", ...}, "chair": {...}, ...}.
@@ -1021,8 +1037,11 @@ def evaluate_detector(
     from hcviz.io_util import dumps_json
     from hcviz.params import check_value
     from hcviz.perception.detector.coco_eval import evaluate_detector_on_images
+    from hcviz.pipeline import choose_detector_for
 
-    p = _params(params, detector).perception
+    # photos and real RGB-D frames are real data: auto takes the best pulled COCO model
+    pv, choice = choose_detector_for(_params(params, detector), images or rgbd, simulated=False)
+    p = pv.perception
     if threshold is not None:
         threshold, problem = check_value(float, {"ge": 0.0, "le": 1.0}, threshold)
         if problem:
@@ -1038,7 +1057,6 @@ def evaluate_detector(
 
         from hcviz.perception.rgbd_eval import evaluate_rgbd_frames
 
-        pv = _params(params, detector)
         rgbd_result = evaluate_rgbd_frames(
             rgbd,
             p.detector,
@@ -1046,11 +1064,14 @@ def evaluate_detector(
             verification=pv.verification,
         )
     if images is None or labels is None:
+        _say_detector(choice)
         _print_rgbd(rgbd_result, json_)
         return
     result = evaluate_detector_on_images(
         p.detector, images, labels, threshold=thr, class_map=p.detector_classes, threads=threads
     )
+    result["detector_choice"] = choice.to_dict()
+    _say_detector(choice)  # after the work: a bad input stays the one line on stderr
     if rgbd_result is not None:
         result["rgbd"] = rgbd_result
     if json_:
@@ -1068,6 +1089,13 @@ def evaluate_detector(
             f"({r['tp']} TP, {r['fp']} FP, {r['n_gt']} labelled)"
         )
     _print_rgbd(rgbd_result)
+
+
+def _say_detector(choice: Any) -> None:
+    """The detector a command ran (and the notice of the built-in model on real data), on stderr."""
+    print(f"hcviz: {choice.line()}", file=sys.stderr)
+    if choice.notice:
+        print(f"hcviz: note: {choice.notice}", file=sys.stderr)
 
 
 def _print_rgbd(result: dict[str, Any] | None, json_: bool = False) -> None:
@@ -1209,7 +1237,7 @@ def tune(
         extra_weight: Objective penalty per extra region, per reference region.
         report_every: Print the best score every N trials (default: trials / 10).
         json_: Print one JSON object (the scores and the fitted values).
-        detector: `builtin` or `onnx:PATH` (default: the params file's perception.detector, else builtin).
+        detector: `auto` (default: the built-in model for hcviz's simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled model's NAME or `onnx:PATH`.
     """
     from hcviz.io_util import dumps_json
     from hcviz.tuning import format_result, open_cases, progress_printer, tune_cases
@@ -1240,6 +1268,99 @@ def tune(
         print(f"parameters written to {out}")
 
 
+# --------------------------------------------------------------------------------------------
+# hcviz models: pretrained COCO detectors by name
+
+
+@dataclass
+class ModelsList:
+    """List the registry's models and those pulled or added, with where they are and which one
+    `--detector auto` takes for real data."""
+
+    json_: Annotated[bool, tyro.conf.arg(name="json")] = False
+    """Print one JSON object (`cache`, `auto`, `models`: name, pulled, path, sha256, licence, …)."""
+
+
+@dataclass
+class ModelsPull:
+    """Download a registry model once into the cache (resumable), verified against its pinned
+    sha256 (or, without a pin, loaded and its layout recognised; the sha256 is recorded and checked
+    on every later load). `HCVIZ_MODEL_MIRROR=URL/` replaces the origin, keeping the file name."""
+
+    name: Positional[str]
+    """yolox-nano, yolox-tiny, yolox-s or yolox-m."""
+
+
+@dataclass
+class ModelsAdd:
+    """Import a model file you have (fetched by other means): a registry model's pinned checksum is
+    verified; any other ONNX detector of a recognised layout becomes a custom entry."""
+
+    name: Positional[str]
+    """The name `--detector NAME` will take (a registry name, or your own)."""
+    file: Positional[Path]
+    """The ONNX file (copied into the cache; the original is left as it is)."""
+
+
+@dataclass
+class ModelsRemove:
+    """Delete a model (its file, manifest and any partial download) from the cache."""
+
+    name: Positional[str]
+
+
+ModelsCommand = (
+    Annotated[ModelsList, tyro.conf.subcommand("list")]
+    | Annotated[ModelsPull, tyro.conf.subcommand("pull")]
+    | Annotated[ModelsAdd, tyro.conf.subcommand("add")]
+    | Annotated[ModelsRemove, tyro.conf.subcommand("remove")]
+)
+
+
+def models(command: tyro.conf.OmitArgPrefixes[ModelsCommand]) -> None:  # type: ignore[valid-type]
+    """Pretrained COCO detectors by name (YOLOX, Apache-2.0), stored in $HCVIZ_CACHE_DIR/models/
+    (default ~/.cache/hcviz/models/): `list [--json]`, `pull NAME`, `add NAME FILE`, `remove NAME`.
+    `--detector auto` (the default) runs the best pulled one on real data; `--detector NAME` a
+    given one."""
+    from hcviz.io_util import dumps_json
+    from hcviz.perception.detector import download
+    from hcviz.perception.detector import models as registry
+
+    if isinstance(command, ModelsPull):
+        result = download.pull(command.name)
+        man = result.manifest
+        state = "already pulled" if result.already else "pulled"
+        print(
+            f"{command.name}: {state} {result.path} ({man.size_bytes} bytes, sha256 {man.sha256}, {man.verified})"
+        )
+    elif isinstance(command, ModelsAdd):
+        result = download.add(command.name, command.file)
+        man = result.manifest
+        kind = "custom model" if man.custom else "registry model"
+        print(
+            f"{command.name}: added {kind} {result.path} ({man.layout} {man.input_size[1]}×{man.input_size[0]}, "
+            f"{len(man.classes)} classes, sha256 {man.sha256}, {man.verified})"
+        )
+    elif isinstance(command, ModelsRemove):
+        removed = registry.remove_model(command.name)
+        print(f"{command.name}: removed {', '.join(str(p) for p in removed)}")
+    else:
+        report = registry.list_report()
+        if command.json_:
+            print(dumps_json(report, indent=2))
+            return
+        print(f"model cache: {report['cache']}")
+        for row in report["models"]:
+            size = row["size_bytes"]
+            size_txt = "?" if size is None else f"{'' if row['size_exact'] else '≈'}{size / 1e6:.1f} MB"
+            where = row.get("path") or f"not pulled ({row['url']})"
+            print(
+                f"  {row['name']:<12} {'pulled' if row['pulled'] else '      '} {row['layout'] or '?':<6} "
+                f"{row['input_size']}  mAP {row['coco_map'] or '?'}  {size_txt:<9} {row['licence'] or '?'}  {where}"
+            )
+        print(f"--detector auto on real data: {report['auto']}")
+
+
 COMMANDS: dict[str, Callable[..., Any]] = {
     "simulate": simulate,
     "process": process,
@@ -1255,6 +1376,7 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "serve-recording": serve_recording,
     "record-stream": record_stream,
     "tune": tune,
+    "models": models,
 }
 
 

@@ -257,11 +257,13 @@ class PerceptionParams(_Validated):
     """A detection box needs at least this many usable depth pixels to be lifted to 3D."""
     detector_batch: int = _bounded(17, ge=1, le=1024)
     """Frames per detector forward pass."""
-    detector: str = _text("builtin", _detector_problem)
-    """``builtin`` (the shipped model) or ``onnx:PATH`` (a YOLOX / Ultralytics YOLO / RT-DETR export
-    run with ONNX Runtime, ``hcviz[onnx]``; a relative PATH is relative to the working folder);
-    ``--detector`` overrides it. Its identity (the weights' or the ONNX file's digest) is in the
-    perception cache key."""
+    detector: str = _text("auto", _detector_problem)
+    """``auto`` (the built-in model for recordings of hcviz's simulator, the best pulled COCO model
+    for anything else, :func:`hcviz.perception.detector.choice.choose_detector`), ``builtin`` (the
+    shipped model), a pulled model's ``NAME`` (``hcviz models``) or ``onnx:PATH`` (a YOLOX /
+    Ultralytics YOLO / RT-DETR export run with ONNX Runtime; a relative PATH is relative to the
+    working folder); ``--detector`` overrides it. The chosen detector's identity (the weights' or
+    the ONNX file's digest) is in the perception cache key."""
     topics: str = _text("", _topics_problem)
     """Which topic plays which role, ``colour=TOPIC,depth=TOPIC,info=TOPIC`` (also ``depth_info``,
     ``tf``, ``tf_static``, ``map``, ``sweep``, ``joints``, ``waypoint``; see
@@ -617,7 +619,7 @@ def perception_hash(p: PerceptionParams) -> str:
     topics = canonical_topics(fields.pop("topics"))
     if topics:  # absent when discovered: caches made before the field existed stay valid
         fields["topics"] = topics
-    if spec == "builtin":
+    if spec in ("builtin", "auto"):  # auto unresolved (no recording to decide from): the built-in
         ident, decoding = detector_identity(), DETECTOR_DECODING
     else:
         from hcviz.perception.detector.spec import onnx_spec_identity

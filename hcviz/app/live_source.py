@@ -23,6 +23,9 @@ class LiveRecordingSource:
     of unknown fate; None: until the writer closes the file or is gone)."""
 
     live = True
+    simulated: bool | None = None
+    """Whether the data is hcviz's simulator's (the demo says so before the file exists); None:
+    the recording's own ``hcviz`` metadata decides (``--detector auto``)."""
 
     def __init__(
         self,

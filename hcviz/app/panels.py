@@ -60,6 +60,20 @@ def _fmt_time(t: float) -> str:
     return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M")
 
 
+def _switch_detector(state: AppState, spec: str) -> None:
+    try:
+        state.set_detector(spec)
+    except HcvizError:
+        pass  # notified in the page by the state
+
+
+def _detector_line(state: AppState) -> str:
+    """``detector: **yolox-nano** (auto: real data: …)`` under the dropdown."""
+    choice = state.detector_choice
+    how = f"{choice.requested}: {choice.reason}" if choice.requested != choice.spec else choice.reason
+    return f"detector: **{choice.spec}** ({how})"
+
+
 def _chosen_topics(recording: Path | None) -> str:
     """What the reader chose (topics, frames, sweeps), as it printed it at open; read-only here:
     other topics need the recording re-opened (``--topics`` or ``perception.topics``)."""
@@ -108,6 +122,15 @@ class Panels:
         with gui.add_folder("Recording", order=1):
             self.md_status = gui.add_markdown(f"**{name}**")
             self.md_topics = gui.add_markdown(_chosen_topics(state.source.recording))
+            self.detector = gui.add_dropdown(
+                "Detector",
+                tuple(state.detector_options()),
+                initial_value=state.detector_requested,
+                hint="auto: the built-in model for the simulator's recordings, the best pulled COCO "
+                "model (hcviz models pull) for real data; switching re-runs perception (switching "
+                "back is instant)",
+            )
+            self.md_detector = gui.add_markdown(_detector_line(state))
             self.progress = gui.add_progress_bar(0.0, animated=True)
             self.md_progress = gui.add_markdown("")
             self.md_live = gui.add_markdown("")
@@ -341,6 +364,17 @@ class Panels:
 
             self.floor_robot.on_update(set_filter)
             self.floor_recording.on_update(set_filter)
+
+        @self.detector.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                with self._page_value("Detector", self.show_params):
+                    spec = page_text(self.detector.value)
+                    if spec not in st.detector_options():
+                        raise HcvizError(f"Detector: {spec[:80]!r} is not one of the offered detectors")
+                    threading.Thread(
+                        target=_switch_detector, args=(st, spec), name="hcviz-detector", daemon=True
+                    ).start()  # the running perception stops first: not on the page's callback
 
         @self.play.on_click
         def _(_e: Any) -> None:
@@ -712,7 +746,12 @@ class Panels:
         )
 
     def show_params(self) -> None:
+        self.md_detector.content = _detector_line(self.state)
         with self._syncing():
+            options = tuple(self.state.detector_options())
+            if tuple(self.detector.options) != options:
+                self.detector.options = options
+            self.detector.value = self.state.detector_requested
             for key, handle in self.param_handles.items():
                 v = get_param(self.state.params, key)
                 handle.value = v if isinstance(v, str) else (int(v) if isinstance(v, int) else float(v))

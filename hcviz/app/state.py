@@ -165,6 +165,9 @@ class AppState:
         self.param_folder = ParamFolder(params_dir)
         """The only folder the app reads and writes parameter files in (by name)."""
         self.params = params or Params()
+        self.detector_requested = self.params.perception.detector
+        """The detector as asked (``auto`` by default); :attr:`detector_choice` is what runs."""
+        self.params, self.detector_choice = self._choose_detector(self.detector_requested)
         self.index = sorted(source.sweep_index(), key=lambda s: (s.start_ns, s.sweep_id))
         self._by_id = {int(s.sweep_id): s for s in self.index}
         if self.index:
@@ -228,6 +231,8 @@ class AppState:
         self._version = 0
         self._store_version = 0
         self._stop = threading.Event()
+        self._run_stop = threading.Event()
+        """Stops one perception run (a detector switch); :attr:`_stop` stops the whole app."""
         self._worker: threading.Thread | None = None
         self._perception: threading.Thread | None = None
         self._player: threading.Thread | None = None
@@ -285,14 +290,69 @@ class AppState:
     def _detector_notice(self) -> None:
         """Say once (a notification) when the built-in detector runs on a recording that is not
         from hcviz's simulator: it is trained on simulated offices; how to plug in a real one."""
-        from hcviz.perception.verify import builtin_model_notice
-
-        notice = builtin_model_notice(self.source.recording, self.params.perception)
+        notice = self.detector_choice.notice
         if notice and not any(text == notice for _, text in self.messages):
             self.notify("warning", notice)
 
+    def _choose_detector(self, spec: str) -> tuple[Params, Any]:
+        """The parameters with ``spec`` made concrete for this source (``auto``: the built-in
+        model for the simulator's recordings, else the best pulled COCO model) and the choice."""
+        from hcviz.pipeline import choose_detector_for
+
+        src: Any = self.source
+        decide_from = getattr(src, "path", None) or src.recording
+        base = dataclasses.replace(
+            self.params, perception=dataclasses.replace(self.params.perception, detector=spec)
+        )
+        return choose_detector_for(base, decide_from, simulated=getattr(src, "simulated", None))
+
+    def detector_options(self) -> list[str]:
+        """What the detector dropdown offers: ``auto``, ``builtin`` and every pulled model."""
+        from hcviz.perception.detector.models import pulled_models
+
+        names = ["auto", "builtin", *(m.name for m in pulled_models())]
+        for extra in (self.detector_requested, self.params.perception.detector):
+            if extra not in names:
+                names.append(extra)  # an onnx:PATH given on the command line
+        return names
+
+    def set_detector(self, spec: str) -> None:
+        """Run perception with another detector: the current run stops, the sweeps already stored
+        with that detector (or on the shelf from an earlier switch) come back at once, the rest are
+        perceived again in the background. A detector that cannot load (not pulled, a changed
+        file) is one notification and changes nothing."""
+        try:
+            params, choice = self._choose_detector(spec)
+            perception_hash(params.perception)  # an unpulled model or a changed file: one line
+        except HcvizError as exc:
+            self.notify("error", str(exc))
+            raise
+        with self._lock:
+            if spec == self.detector_requested and params == self.params:
+                return
+        self._stop_perception()
+        with self._lock:
+            self.detector_requested = spec
+            self.params, self.detector_choice = params, choice
+        self.notify("info", choice.line())
+        self._detector_notice()
+        self._emit("params", self.params)
+        self._load_processed()
+        self.request_recompute()
+        self.start_processing()
+
+    def _stop_perception(self) -> None:
+        """Stop the background perception run (if any) and wait for it to end."""
+        t = self._perception
+        if t is None or not t.is_alive():
+            return
+        self._run_stop.set()
+        t.join(timeout=60)
+        self._run_stop = threading.Event()
+
     def stop(self) -> None:
         self._stop.set()
+        self._run_stop.set()
         self.playing = False
         with self._cond:
             self._cond.notify_all()
@@ -344,17 +404,21 @@ class AppState:
             follow = getattr(self.source, "follow", None)
             if follow is not None:  # a live source: the index grows as sweeps arrive
                 report = follow(
-                    self.params, on_sweep, self._stop, on_index=self.add_sweep, on_status=self.set_live_status
+                    self.params,
+                    on_sweep,
+                    self._run_stop,
+                    on_index=self.add_sweep,
+                    on_status=self.set_live_status,
                 )
             else:
-                report = self.source.process(self.params, on_sweep, self._stop)
+                report = self.source.process(self.params, on_sweep, self._run_stop)
             error = getattr(report, "error", None)
         except Exception as exc:  # reported to the user; the app keeps running
             error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
             log.error("perception failed: %s\n%s", error, traceback.format_exc())
         with self._lock:
             self.progress.running = False
-            self.progress.finished = not self._stop.is_set()
+            self.progress.finished = not self._run_stop.is_set()
             self.progress.error = error
             self._store_version += 1
         if error:

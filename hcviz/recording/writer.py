@@ -42,6 +42,8 @@ TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
 MAP_TOPIC = "/map"
 SWEEP_TOPIC = "/hcviz/sweep"
+SIMULATOR_SOURCE = "simulator"
+"""The ``source`` entry of the ``hcviz`` metadata record in recordings of hcviz's office simulator."""
 
 JPEG_FORMAT = "rgb8; jpeg compressed bgr8"
 """image_transport's ``compressed`` format string for an rgb8 image sent as a JPEG."""
@@ -279,7 +281,8 @@ class RecordingWriter:
     ``"raw16"`` (Image 16UC1 mm) or ``"raw32"`` (Image 32FC1 m). ``latched_topics``: the topics
     offered transient-local (default ``/tf_static`` and ``/map``). ``custom``: the ``hcviz`` metadata
     record's entries in place of the encodings (for a recording of messages another source
-    serialised, :meth:`write_serialized`).
+    serialised, :meth:`write_serialized`). ``source``: what made the data, in that record
+    (``simulator`` for hcviz's office simulator: ``--detector auto`` reads it).
     """
 
     def __init__(
@@ -293,6 +296,7 @@ class RecordingWriter:
         latched_topics: Iterable[str] = LATCHED_TOPICS,
         file_name: str | None = None,
         custom: Mapping[str, str] | None = None,
+        source: str | None = None,
     ) -> None:
         if color_encoding not in ("jpeg", "raw"):
             raise ValueError(f"color_encoding must be 'jpeg' or 'raw', not {color_encoding!r}")
@@ -336,6 +340,8 @@ class RecordingWriter:
                 "version": "1",
                 **{str(k): str(v) for k, v in custom.items()},
             }
+        if source is not None:  # what made the data: ``simulator`` for hcviz's office simulator
+            self._custom["source"] = str(source)
         self._w.add_metadata("hcviz", dict(self._custom))
 
     # -- plumbing -----------------------------------------------------------------------------

@@ -226,7 +226,7 @@ def simulate(
     ``out.with_suffix('.truth.json')``. Returns a summary (sweeps, frames, bytes, seconds...)."""
     from tqdm import tqdm
 
-    from hcviz.recording.writer import RecordingWriter
+    from hcviz.recording.writer import SIMULATOR_SOURCE, RecordingWriter
     from hcviz.sim.patrol import occupancy_map, patrol_schedule
     from hcviz.sim.truth import build_truth, preliminary_truth, write_truth
     from hcviz.sim.worldfile import load_world
@@ -262,6 +262,7 @@ def simulate(
             depth_encoding=depth_encoding,
             jpeg_quality=jpeg_quality,
             file_name=out.name,
+            source=SIMULATOR_SOURCE,
         ) as writer:
             t0_ns = int(round((sweeps[0].start_t if sweeps else 0.0) * 1e9)) - 1_000_000_000
             writer.write_static_transforms(

@@ -256,10 +256,14 @@ def test_wrong_models_give_one_line(tmp_path):
 
 def test_detector_specs():
     assert parse_detector_spec("builtin") == ("builtin", None)
+    assert parse_detector_spec("auto") == ("auto", None)
     assert parse_detector_spec("onnx:/a/b.onnx") == ("onnx", Path("/a/b.onnx"))
-    for bad in ("yolo", "onnx:", "ONNX:x", ""):
+    assert parse_detector_spec("yolox-nano") == ("model", "yolox-nano")
+    for bad in ("onnx:", "ONNX:x", "", "Yolo X", "../x"):
         with pytest.raises(DetectorError, match="--detector"):
             parse_detector_spec(bad)
+    with pytest.raises(DetectorError, match=r"--detector yolo: no such model .*yolox-nano"):
+        load_detector("yolo")  # a name, but nothing of that name is pulled
     with pytest.raises(DetectorError, match="nowhere.onnx: ONNX model not found"):
         load_detector("onnx:/nowhere.onnx")
 
@@ -384,7 +388,9 @@ def test_params_detector_fields_and_the_cache_key(tmp_path):
 
     model = export(tmp_path / "m.onnx", np.zeros((1, 84, G), np.float32))
     base = PerceptionParams()
-    assert base.detector == "builtin" and base.detector_classes == "person=person,chair=chair"
+    assert base.detector == "auto" and base.detector_classes == "person=person,chair=chair"
+    # auto with no recording to decide from keys (and runs) the built-in model
+    assert perception_hash(base) == perception_hash(dataclasses.replace(base, detector="builtin"))
     onnx = dataclasses.replace(base, detector=f"onnx:{model}")
     seats = dataclasses.replace(onnx, detector_classes="person=person,chair=chair,couch=chair")
     hashes = {perception_hash(base), perception_hash(onnx), perception_hash(seats)}
@@ -400,7 +406,7 @@ def test_params_detector_fields_and_the_cache_key(tmp_path):
     )
     assert Params.from_json(f).perception.detector == f"onnx:{model}"
     for bad, what in [
-        ({"detector": "yolo"}, "perception.detector: must be builtin"),
+        ({"detector": "Yolo X"}, "perception.detector: must be auto"),
         ({"detector": 1}, "perception.detector: must be a string"),
         ({"detector_classes": "person"}, "perception.detector_classes: expected CLASS=KIND"),
     ]:

@@ -16,7 +16,6 @@ from hcviz.perception.lifting import lift_box_explain
 from hcviz.perception.verify import (
     STAT_NAMES,
     apply_verification,
-    builtin_model_notice,
     decide,
     floor_pose_from_depth,
     measure_detection,
@@ -318,14 +317,21 @@ def test_params_section_validates():
 
 
 def test_notice_only_for_the_builtin_model_off_the_simulator(tmp_path):
+    from hcviz.perception.detector.choice import choose_detector
+    from hcviz.sim.simulate import simulate
+
     real = tmp_path / "robot.mcap"
     real.write_bytes(b"not an mcap")
-    assert builtin_model_notice(real, PP) and "onnx:PATH" in builtin_model_notice(real, PP)
-    assert builtin_model_notice(real, type("P", (), {"detector": "onnx:x.onnx"})()) is None
+    real.with_suffix(".truth.json").write_text("{}")  # a file's name is not what the recording says
+    got = choose_detector("builtin", real)
+    assert got.spec == "builtin" and got.notice and "hcviz models pull yolox-nano" in got.notice
+    assert choose_detector("onnx:x.onnx", real).notice is None
+    auto = choose_detector("auto", real)  # nothing pulled: the built-in model, with the notice
+    assert auto.spec == "builtin" and auto.notice
     sim = tmp_path / "office.mcap"
-    sim.write_bytes(b"")
-    sim.with_suffix(".truth.json").write_text("{}")
-    assert builtin_model_notice(sim, PP) is None
+    simulate("replica", 1, sim, pattern="medium", width=64, height=48, max_sweeps=1, progress=False)
+    assert choose_detector("builtin", sim).notice is None
+    assert choose_detector("auto", sim) == choose_detector("auto", sim) and choose_detector("auto", sim).notice is None
 
 
 def test_measure_without_depth_is_nan():

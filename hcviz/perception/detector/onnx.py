@@ -158,6 +158,8 @@ DEFAULT_CLASS_MAP = "person=person,chair=chair"
 """Model class → hcviz kind. ``couch=chair,bench=chair`` add seats; ``dining table=table`` gives
 ``table`` detections, which perception ignores (tables come from the depth)."""
 
+PROBE_CLASS_MAP = "0=object"
+"""A class map every model has (its first class): for inspecting a file whatever its classes."""
 NMS_IOU = 0.5
 MIN_CANDIDATE_SCORE = 1e-4
 """Rows below this score are never candidates (a detector threshold of 0 would keep them all)."""

@@ -1,5 +1,8 @@
-"""Choosing a detector: ``builtin`` (the shipped model) or ``onnx:PATH`` (a COCO model through ONNX
-Runtime, :mod:`hcviz.perception.detector.onnx`), as ``--detector`` and ``perception.detector`` give it.
+"""Loading a detector a spec names: ``builtin`` (the shipped model), a pulled model's ``NAME`` or
+``onnx:PATH`` (a COCO model through ONNX Runtime, :mod:`hcviz.perception.detector.onnx`), as
+``--detector`` and ``perception.detector`` give it. ``auto`` is resolved per recording by
+:func:`hcviz.perception.detector.choice.choose_detector`; with no recording to decide from
+(a library call) it is the built-in model.
 
 :func:`detector_identity_for` is the detector's part of the perception cache key, computed
 without loading the model, so that switching detectors re-runs perception.
@@ -7,20 +10,22 @@ without loading the model, so that switching detectors re-runs perception.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from hcviz.params import detector_identity
 from hcviz.perception.detector.spec import (
+    AUTO,
     BUILTIN,
     ONNX_PREFIX,
     SPEC_HELP,
     onnx_spec_identity,
+    onnx_spec_path,
     parse_detector_spec,
     spec_problem,
 )
 
 __all__ = [
+    "AUTO",
     "BUILTIN",
     "ONNX_PREFIX",
     "SPEC_HELP",
@@ -34,9 +39,10 @@ __all__ = [
 
 def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None) -> str:
     """The detector's identity in the perception cache key: the built-in weights' digest, or
-    ``onnx-<file sha256[:16]>-<settings>`` (a missing ONNX file: DetectorError naming it)."""
+    ``onnx-<file sha256[:16]>-<settings>`` (a missing ONNX file or an unpulled model:
+    DetectorError naming it)."""
     kind, _path = parse_detector_spec(spec)
-    if kind == BUILTIN:
+    if kind in (BUILTIN, AUTO):
         return detector_identity()
     return onnx_spec_identity(spec, class_map)
 
@@ -55,16 +61,15 @@ def load_detector(
     :func:`hcviz.perception.detector.onnx.parse_class_map`; ``score_threshold``: the detector's
     own floor (default 0.05; the pipeline keeps ``perception.detector_score_threshold`` and above).
     """
-    kind, path = parse_detector_spec(spec)
+    kind, _value = parse_detector_spec(spec)
     kw: dict[str, Any] = {} if score_threshold is None else {"score_threshold": float(score_threshold)}
-    if kind == BUILTIN:
+    if kind in (BUILTIN, AUTO):
         from hcviz.perception.detector.infer import load_default_detector
 
         return load_default_detector(batch_size=batch_size, threads=threads, **kw)
     from hcviz.perception.detector.onnx import DEFAULT_CLASS_MAP, OnnxDetector
 
-    onnx_path = cast(Path, path)  # parse_detector_spec gives a path with every spec but the builtin
-    return OnnxDetector(onnx_path, class_map=class_map or DEFAULT_CLASS_MAP, threads=threads, **kw)
+    return OnnxDetector(onnx_spec_path(spec), class_map=class_map or DEFAULT_CLASS_MAP, threads=threads, **kw)
 
 
 def load_detector_for(params: Any, **kwargs: Any):
