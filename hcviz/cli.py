@@ -538,11 +538,12 @@ def write_outputs(out: Path, recording: Any, params: Any, run: Any) -> None:
 
 def _detector_summary(choice: Any, params: Any) -> dict[str, Any]:
     """``summary.json``'s ``detector``: the spec that ran, as asked, why, and its identity."""
-    from hcviz.perception.detector.plugins import detector_identity_for
+    from hcviz.perception.detector.plugins import detector_identity_for, extra_classes_for
 
-    spec = params.perception.detector
+    pp = params.perception
+    spec = pp.detector
     out = choice.to_dict() if choice is not None else {"spec": spec, "requested": spec, "reason": "as asked"}
-    out["identity"] = detector_identity_for(spec, params.perception.detector_classes)
+    out["identity"] = detector_identity_for(spec, pp.detector_classes, extra_classes_for(pp))
     return out
 
 
@@ -558,7 +559,10 @@ def write_region_files(
     out.mkdir(parents=True, exist_ok=True)
     # each region's best viewpoints (an empty list per region when the recording has no map)
     vps = (viewpoints.by_region() if viewpoints is not None else {}) if params.viewpoints.enabled else None
-    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps))
+    from hcviz.analysis.objects import objects_by_region, office_objects
+
+    objects = objects_by_region(office_objects(analysis.observations), analysis.reasoning.regions)
+    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps, objects))
     if profiles is not None:
         atomic_write_text(out / "profiles.csv", profiles.to_csv())
     summary = {
@@ -664,6 +668,10 @@ def evaluate(
     sweeps: int | None = None,
     reference: Path | None = None,
     truth: Path | None = None,
+        "objects": {
+            "in_regions": sum(len(v) for k, v in objects.items() if k),
+            "outside_regions": [o.to_dict() for o in objects[""]],
+        },
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
     allow_partial: bool = False,
     detector: str | None = None,
@@ -1017,7 +1025,7 @@ def evaluate_detector(
 ) -> None:
     """Score a detector on labelled photos (standard COCO labels): AP50, and precision and recall at
     the operating threshold, per class (person, chair), with the standard COCO tools (pycocotools;
-    crowd boxes ignored). Needs hcviz[onnx] (pycocotools; onnxruntime for ONNX detectors).
+    crowd boxes ignored). Needs hcviz[onnx] (pycocotools).
     With --rgbd: on real RGB-D frames, the phantom people per frame without people before and
     after the 3D verification, and the chairs kept (hcviz.perception.rgbd_eval).
 

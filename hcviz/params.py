@@ -268,6 +268,12 @@ class PerceptionParams(_Validated):
     """Which topic plays which role, ``colour=TOPIC,depth=TOPIC,info=TOPIC`` (also ``depth_info``,
     ``tf``, ``tf_static``, ``map``, ``sweep``, ``joints``, ``waypoint``; see
     ``hcviz.recording.open.parse_topics``); empty: discovered. ``--topics`` overrides it. Other
+    office_objects: bool = True
+    """COCO models only: also keep the office objects a COCO model sees (``tv``, ``laptop``,
+    ``keyboard``, ``mouse``, ``cup``, ``bottle``, ``book``, ``couch``, ``dining_table``,
+    ``refrigerator``, ``microwave``, ``sink``, ``potted_plant``), lifted to 3D and stored as
+    observations of their own kind. Part of an ONNX detector's identity (the built-in model has
+    none of these classes)."""
     images give other rows, so the topics (canonical, when given) are in the perception cache key."""
     detector_classes: str = _text("person=person,chair=chair", _class_map_problem)
     """ONNX detectors only: model class → hcviz kind, comma-separated (``couch=chair,bench=chair``
@@ -608,12 +614,14 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 
 
 def perception_hash(p: PerceptionParams) -> str:
+    office = fields.pop("office_objects")  # an ONNX setting: in the identity, not the builtin's key
     """Stable short hash of the perception parameters and the chosen detector's identity (stored
     with each sweep's rows): new weights, another detector or a changed parameter invalidate the
     cached rows (and so do other ``topics``). ``detector`` and ``detector_classes`` enter only through the identity (the built-in
     weights' digest, or the ONNX file's digest with its class map and decoding), so a cache made
     before these fields existed stays valid for the built-in model, and moving an ONNX file keeps
     its cache. A missing ONNX file raises DetectorError (one line naming it)."""
+        from hcviz.perception.detector.onnx import OFFICE_CLASS_MAP
     fields = dataclasses.asdict(p)
     spec, classes = fields.pop("detector"), fields.pop("detector_classes")
     topics = canonical_topics(fields.pop("topics"))
@@ -624,7 +632,7 @@ def perception_hash(p: PerceptionParams) -> str:
     else:
         from hcviz.perception.detector.spec import onnx_spec_identity
 
-        ident, decoding = onnx_spec_identity(spec, classes), "onnx"
+        ident, decoding = onnx_spec_identity(spec, classes, OFFICE_CLASS_MAP if office else ""), "onnx"
     blob = json.dumps(
         {**fields, "detector": ident, "decoding": decoding, "lifting": LIFTING_VERSION}, sort_keys=True
     ).encode()

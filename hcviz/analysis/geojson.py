@@ -324,7 +324,14 @@ def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
 
 
 def reasoning_to_geojson(
-    result: ReasoningResult, viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None
+    result: ReasoningResult,
+    viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None,
+    With ``objects`` (region id → :class:`~hcviz.analysis.objects.OfficeObject` list, from
+    :func:`hcviz.analysis.objects.objects_by_region`) every region gets ``objects`` and
+    ``object_counts``: the office objects a COCO model saw inside it.
+    objects: Mapping[str, Sequence[Any]] | None = None,
+    from hcviz.analysis.objects import region_object_properties
+
 ) -> dict[str, Any]:
     """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
 
@@ -345,6 +352,7 @@ def reasoning_to_geojson(
                 "properties": {
                     "id": r.id,
                     "source_table": r.source_table,
+                    **(region_object_properties(objects.get(str(r.id), [])) if objects is not None else {}),
                     "chair_clusters": list(r.chair_clusters),
                     "area": round(r.area, 6),
                     "expanded": r.expanded,

@@ -27,6 +27,26 @@ from hcviz.perception.verify import measure_detection, rounded
 from hcviz.recording.types import Frame, Sweep
 
 DETECTED_KINDS = ("chair", "person")
+OBJECT_MAX_TOP = 2.5
+"""An office object whose lifted points reach above this (m) is not one on a table or the floor."""
+WALL_ABOVE_FILL = 0.5
+"""An office object whose box is a vertical plane that goes on above the box is a wall (or a
+picture on one), not an object."""
+
+
+def office_object_problem(stats: dict[str, float], min_points: int) -> str:
+    """Why a lifted office-object detection is not one ('' when it is): too few points, not on
+    or above the floor, or a flat wall (:func:`~hcviz.perception.verify.measure_detection` numbers)."""
+    n = stats.get("n", 0.0)
+    if not n >= min_points:
+        return "too few points"
+    bottom, top = stats.get("bottom", float("nan")), stats.get("top", float("nan"))
+    if not (bottom >= -0.1 and top <= OBJECT_MAX_TOP):
+        return "not on or above the floor"
+    planar = stats.get("plane_rms", float("nan")) <= 0.02 and stats.get("plane_tilt_deg", 90.0) <= 15.0
+    if planar and stats.get("above_fill", 0.0) > WALL_ABOVE_FILL:
+        return "a flat wall"
+    return ""
 
 
 @dataclass
@@ -115,9 +135,12 @@ class SweepPerception:
 
         dropped: dict[str, list[int]] = defaultdict(list)
         n_det = 0
+        from hcviz.perception.detector.onnx import OFFICE_KINDS
+
         for f, fd in zip(frames, dets):
             for d in fd:
-                if d.kind not in DETECTED_KINDS or d.score < p.detector_score_threshold:
+                is_object = d.kind in OFFICE_KINDS
+                if (d.kind not in DETECTED_KINDS and not is_object) or d.score < p.detector_score_threshold:
                     continue
                 n_det += 1
                 lifted, why = lift_box_explain(d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind, p)
@@ -128,9 +151,14 @@ class SweepPerception:
                 stats = measure_detection(
                     d.box, f.depth, f.intrinsics, f.T_map_camera, d.kind, range_m=lifted.range_m
                 )
+                if is_object:  # verified here (the paper's method does not use them)
+                    problem = office_object_problem(stats, p.lift_min_points)
+                    if problem:
+                        dropped[f"{d.kind} not kept: {problem}"].append(f.index)
+                        continue
                 obs.append(
                     Observation(
-                        kind=cast(Kind, d.kind),  # one of DETECTED_KINDS, checked above
+                        kind=cast(Kind, d.kind),  # DETECTED_KINDS or OFFICE_KINDS, checked above
                         sweep_id=sweep.sweep_id,
                         waypoint=sweep.waypoint,
                         t=f.stamp_ns * 1e-9,

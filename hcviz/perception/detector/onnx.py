@@ -1,4 +1,4 @@
-"""COCO detectors exported to ONNX, run with ONNX Runtime (the optional extra ``hcviz[onnx]``).
+"""COCO detectors exported to ONNX, run with ONNX Runtime (a core dependency of hcviz).
 
 :class:`OnnxDetector` has the interface of the built-in detector (``classes``, ``detect``,
 ``detect_batch``, boxes in the input image's pixels), so perception uses it unchanged. The output
@@ -158,6 +158,27 @@ DEFAULT_CLASS_MAP = "person=person,chair=chair"
 """Model class → hcviz kind. ``couch=chair,bench=chair`` add seats; ``dining table=table`` gives
 ``table`` detections, which perception ignores (tables come from the depth)."""
 
+OFFICE_CLASSES: tuple[str, ...] = (
+    "tv",
+    "laptop",
+    "keyboard",
+    "mouse",
+    "cup",
+    "bottle",
+    "book",
+    "couch",
+    "dining table",
+    "refrigerator",
+    "microwave",
+    "sink",
+    "potted plant",
+)
+"""COCO classes of office objects kept (beside person and chair) when a COCO model runs: lifted to
+3D and stored as observations of their own kind (:func:`office_kind`). Not used by the paper's
+method; they tell regions apart by what is on and around their tables."""
+OFFICE_CLASS_MAP = ",".join(f"{c}={c.replace(' ', '_')}" for c in OFFICE_CLASSES)
+"""Class map of :data:`OFFICE_CLASSES` (``dining table`` → ``dining_table``): a model that lacks a
+class of it simply gives no such object (unlike the main class map, whose classes must exist)."""
 PROBE_CLASS_MAP = "0=object"
 """A class map every model has (its first class): for inspecting a file whatever its classes."""
 NMS_IOU = 0.5
@@ -221,20 +242,30 @@ def file_digest(path: str | Path) -> str:
     return _digest(str(p.resolve()), st.st_mtime_ns, st.st_size)
 
 
-def onnx_identity(path: str | Path, class_map: str = DEFAULT_CLASS_MAP, nms_iou: float = NMS_IOU) -> str:
+def office_kind(coco_name: str) -> str:
+    """The observation kind of an office object's COCO class (``dining table`` → ``dining_table``)."""
+    return coco_name.replace(" ", "_")
+
+
+OFFICE_KINDS: frozenset[str] = frozenset(office_kind(c) for c in OFFICE_CLASSES)
+
+
+def onnx_identity(
+    path: str | Path, class_map: str = DEFAULT_CLASS_MAP, nms_iou: float = NMS_IOU, extra_classes: str = ""
+) -> str:
     """Identity of an ONNX detector for the perception cache key, computed without loading the
     model: the file's digest (which fixes the layout the decoder recognises in it), the decoder
     version, the class map and the NMS IoU. The detector's own score threshold is not part of it:
     it only needs to be at most the pipeline's ``perception.detector_score_threshold`` (in the key),
     which decides what is kept (NMS in score order keeps the same boxes above it)."""
-    settings = json.dumps(
-        {
-            "classes": format_class_map(parse_class_map(class_map)),
-            "nms_iou": float(nms_iou),
-            "decoder": DECODER_VERSION,
-        },
-        sort_keys=True,
-    )
+    settings_d: dict[str, Any] = {
+        "classes": format_class_map(parse_class_map(class_map)),
+        "nms_iou": float(nms_iou),
+        "decoder": DECODER_VERSION,
+    }
+    if extra_classes:  # absent without office objects: identities made before them stay valid
+        settings_d["extra"] = format_class_map(parse_class_map(extra_classes))
+    settings = json.dumps(settings_d, sort_keys=True)
     return f"onnx-{file_digest(path)}-{hashlib.sha256(settings.encode()).hexdigest()[:8]}"
 
 
@@ -441,7 +472,7 @@ def _session(path: Path, threads: int | None):
     try:
         import onnxruntime as ort
     except ImportError:
-        raise DetectorError(f"{path}: ONNX detectors need onnxruntime: pip install 'hcviz[onnx]'") from None
+        raise DetectorError(f"{path}: ONNX detectors need onnxruntime: pip install onnxruntime") from None
     so = ort.SessionOptions()
     if threads:
         so.intra_op_num_threads = int(threads)
@@ -494,9 +525,13 @@ class OnnxDetector:
         nms_iou: float = NMS_IOU,
         threads: int | None = None,
         input_size: int = DEFAULT_INPUT,
+        extra_classes: str = "",
     ) -> None:
         self.path = Path(path)
         self.class_map = class_map
+        self.extra_classes = extra_classes
+        """A class map whose classes the model may lack (the office objects, :data:`OFFICE_CLASS_MAP`);
+        classes of ``class_map`` it maps too are left to ``class_map``."""
         self.score_threshold = float(score_threshold)
         self.nms_iou = float(nms_iou)
         self.threads = threads
@@ -505,7 +540,11 @@ class OnnxDetector:
             mapping = parse_class_map(class_map)
         except ValueError as exc:
             raise DetectorError(f"{self.path}: class map {class_map!r}: {exc}") from None
-        self.identity = onnx_identity(self.path, class_map, nms_iou)  # missing file → one line
+        try:
+            extra = parse_class_map(extra_classes) if extra_classes else {}
+        except ValueError as exc:
+            raise DetectorError(f"{self.path}: class map {extra_classes!r}: {exc}") from None
+        self.identity = onnx_identity(self.path, class_map, nms_iou, extra_classes)  # missing file → one line
         self.session_ = _session(self.path, threads)
         inputs, outputs = self.session_.get_inputs(), self.session_.get_outputs()
         if len(inputs) != 1:
@@ -561,6 +600,13 @@ class OnnxDetector:
                     f"{self.path}: class map names {src!r}, which this model "
                     f"({layout.name}, {layout.n_classes} classes) does not have"
                 )
+            if dst not in kinds:
+                kinds.append(dst)
+            kind_of[idx] = kinds.index(dst)
+        for src, dst in extra.items():  # optional classes: only those the model has, not mapped yet
+            idx = [i for i, n in enumerate(model_names) if n == src and kind_of[i] < 0]
+            if not idx:
+                continue
             if dst not in kinds:
                 kinds.append(dst)
             kind_of[idx] = kinds.index(dst)

@@ -37,14 +37,24 @@ __all__ = [
 ]
 
 
-def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None) -> str:
+def extra_classes_for(params: Any) -> str:
+    """The optional class map of a COCO model run with ``params``: the office objects
+    (:data:`~hcviz.perception.detector.onnx.OFFICE_CLASS_MAP`) when ``office_objects`` is on."""
+    if not getattr(params, "office_objects", False):
+        return ""
+    from hcviz.perception.detector.onnx import OFFICE_CLASS_MAP
+
+    return OFFICE_CLASS_MAP
+
+
+def detector_identity_for(spec: str = BUILTIN, class_map: str | None = None, extra_classes: str = "") -> str:
     """The detector's identity in the perception cache key: the built-in weights' digest, or
     ``onnx-<file sha256[:16]>-<settings>`` (a missing ONNX file or an unpulled model:
     DetectorError naming it)."""
     kind, _path = parse_detector_spec(spec)
     if kind in (BUILTIN, AUTO):
         return detector_identity()
-    return onnx_spec_identity(spec, class_map)
+    return onnx_spec_identity(spec, class_map, extra_classes)
 
 
 def load_detector(
@@ -54,6 +64,7 @@ def load_detector(
     score_threshold: float | None = None,
     batch_size: int = 17,
     threads: int | None = None,
+    extra_classes: str = "",
 ):
     """The detector a spec names, ready for :class:`~hcviz.perception.sweep.SweepPerception`.
 
@@ -69,7 +80,13 @@ def load_detector(
         return load_default_detector(batch_size=batch_size, threads=threads, **kw)
     from hcviz.perception.detector.onnx import DEFAULT_CLASS_MAP, OnnxDetector
 
-    return OnnxDetector(onnx_spec_path(spec), class_map=class_map or DEFAULT_CLASS_MAP, threads=threads, **kw)
+    return OnnxDetector(
+        onnx_spec_path(spec),
+        class_map=class_map or DEFAULT_CLASS_MAP,
+        threads=threads,
+        extra_classes=extra_classes,
+        **kw,
+    )
 
 
 def load_detector_for(params: Any, **kwargs: Any):
@@ -79,5 +96,6 @@ def load_detector_for(params: Any, **kwargs: Any):
         getattr(params, "detector", BUILTIN),
         class_map=getattr(params, "detector_classes", None),
         batch_size=getattr(params, "detector_batch", 17),
+        extra_classes=extra_classes_for(params),
         **kwargs,
     )

@@ -69,7 +69,7 @@ def onnx_spec_path(spec: str) -> Path:
     raise DetectorError(f"--detector: {spec!r} is not an ONNX model")
 
 
-def onnx_spec_identity(spec: str, class_map: str | None = None) -> str:
+def onnx_spec_identity(spec: str, class_map: str | None = None, extra_classes: str = "") -> str:
     """``onnx-<file sha256[:16]>-<settings>`` of the ONNX file an ``onnx:PATH`` or ``NAME`` spec
     names (a missing file or a bad class map: DetectorError, one line). A pulled model and the
     same file given as ``onnx:PATH`` have one identity (and so share cached perception)."""
@@ -77,6 +77,6 @@ def onnx_spec_identity(spec: str, class_map: str | None = None) -> str:
 
     path = onnx_spec_path(spec)
     try:
-        return onnx_identity(path, class_map or DEFAULT_CLASS_MAP)
+        return onnx_identity(path, class_map or DEFAULT_CLASS_MAP, extra_classes=extra_classes)
     except ValueError as exc:
         raise DetectorError(f"perception.detector_classes: {exc}") from None
