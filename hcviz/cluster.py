@@ -102,7 +102,7 @@ def process_on_cluster(
     import time
 
     from hcviz.memory.open import open_memory, recording_key
-    from hcviz.pipeline import ProcessReport
+    from hcviz.pipeline import ProcessReport, check_recording
     from hcviz.recording.open import open_recording
 
     try:
@@ -116,6 +116,7 @@ def process_on_cluster(
     phash = perception_hash(params.perception)
     store = open_memory(url, recording, robot=robot, floor=floor)
     try:
+        check_recording(store, recording)  # a replaced recording's rows go to the shelf first
         done = store.done_sweep_ids(phash) & wanted
         shelved = (store.shelved(phash) & wanted) - done
         if shelved:

@@ -34,6 +34,7 @@ __all__ = [
     "RunResult",
     "analyse",
     "analysis_summary",
+    "check_recording",
     "density_grid",
     "fused_cloud",
     "paper_subset",
@@ -89,11 +90,36 @@ class ProcessReport:
         return "; ".join(parts)
 
 
-def store_for(recording: Path, **kwargs: Any) -> SQLiteStore:
-    """The memory store beside a recording (PATH.mcap → PATH.hcdb)."""
+def store_for(
+    recording: Path, *, check: bool = True, source: Path | None = None, **kwargs: Any
+) -> SQLiteStore:
+    """The memory store beside a recording (PATH.mcap → PATH.hcdb), checked against the recording
+    (:func:`check_recording`; ``source``: the file to check instead, e.g. the ``.NAME.part`` being
+    written; nothing is checked when read-only or with ``check=False``)."""
     from hcviz.memory import SQLiteStore
 
-    return SQLiteStore.beside(Path(recording), **kwargs)
+    store = SQLiteStore.beside(Path(recording), **kwargs)
+    if check:
+        try:
+            check_recording(store, Path(source or recording))
+        except BaseException:
+            store.close()
+            raise
+    return store
+
+
+def check_recording(store: Store, recording: Path) -> None:
+    """Make sure ``store`` holds the rows of this very recording (its fingerprint,
+    :func:`hcviz.recording.fingerprint.reconcile`): the rows of a recording replaced under the
+    same name go to the shelf (one line on stderr), so perception runs again; a grown recording
+    keeps them. Every path that opens a recording's memory for perception comes through here."""
+    import sys
+
+    from hcviz.recording.fingerprint import reconcile
+
+    line = reconcile(store, Path(recording))
+    if line is not None:
+        print(f"hcviz: {line}", file=sys.stderr)
 
 
 def process_recording(
@@ -140,8 +166,9 @@ def process_recording(
     phash = perception_hash(params.perception)
     own_store = store is None
     if store is None:
-        store = store_for(recording)
+        store = store_for(recording, check=False)
     try:
+        check_recording(store, recording)
         done = store.done_sweep_ids(phash) & wanted
         shelved = (store.shelved(phash) & wanted) - done
         if shelved:  # made with these parameters before (e.g. switching back to a detector)
@@ -566,7 +593,7 @@ def follow_recording(
     ids: list[int] = []
     own_store = store is None
     if store is None:
-        store = store_for(Path(store_recording or final_name(Path(recording)) or recording))
+        store = store_for(Path(store_recording or final_name(Path(recording)) or recording), check=False)
 
     def status() -> None:
         if on_status is None:
@@ -579,7 +606,16 @@ def follow_recording(
             )
         )
 
+    def checked() -> bool:
+        """Whether the followed file (once it exists) was checked against the store."""
+        path = follower.current_path()
+        if not path.exists():
+            return False
+        check_recording(store, path)
+        return True
+
     try:
+        fingerprinted = checked()
         done = store.done_sweep_ids(phash)
         # the detector loads while the first sweep is being written (not after it arrived)
         store.check_writable()
@@ -589,6 +625,8 @@ def follow_recording(
             detector = load_detector_for(params.perception)
         perception = SweepPerception(params.perception, detector)
         for info in follower.follow(stop_event):
+            if not fingerprinted and checked():  # the file appeared after the start
+                fingerprinted, done = True, store.done_sweep_ids(phash)
             sid = int(info.sweep_id)
             report.total += 1
             report.sweep_ids.append(sid)

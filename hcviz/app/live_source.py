@@ -61,7 +61,8 @@ class LiveRecordingSource:
     def open_store(self) -> Store:
         from hcviz.pipeline import store_for
 
-        return store_for(self.recording)
+        # checked against the file followed (a ``.NAME.part`` while written), not its final name
+        return store_for(self.recording, source=self.follower.current_path())
 
     def process(
         self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event

@@ -4,7 +4,8 @@ processes share (``--store postgresql://…``).
 Layout (schema ``hcviz``; version :data:`SCHEMA_VERSION` in ``meta``, migrated by
 :data:`MIGRATIONS` like the SQLite store, a newer one refused):
 
-* ``recordings``: one row per recording (its name — the resolved path —, ``robot``, ``floor``).
+* ``recordings``: one row per recording (its name — the resolved path —, ``robot``, ``floor``,
+  ``fingerprint``: its file's as its rows were made, :mod:`hcviz.recording.fingerprint`).
 * ``sweeps``: key ``sweep_key`` = ``recording_id`` · 2³² + the recording's sweep id; robot, floor,
   recording as columns; waypoint, start/end (float seconds and ``timestamptz``), parameter hash,
   status.
@@ -62,7 +63,7 @@ from hcviz.observations import Observation, ObservationBatch
 __all__ = ["DEFAULT_FLOOR", "DEFAULT_ROBOT", "FORMAT", "SCHEMA_VERSION", "PostGISStore", "is_postgres_url"]
 
 FORMAT = "hcviz-memory-postgis"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SCHEMA = "hcviz"
 DEFAULT_ROBOT = "robot"
 DEFAULT_FLOOR = "map"
@@ -129,6 +130,8 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             JOIN recordings r USING (recording_id) JOIN sweeps s USING (sweep_key)""",
         f"INSERT INTO meta VALUES ('format', '{FORMAT}')",
     ),
+    # the fingerprint of each recording's file as its rows were made (hcviz.recording.fingerprint)
+    2: ("ALTER TABLE recordings ADD COLUMN fingerprint text",),
 }
 assert max(MIGRATIONS) == SCHEMA_VERSION
 
@@ -488,9 +491,9 @@ class PostGISStore:
                     )
                 )  # fmt: skip
 
-    def _shelve(self, c: Any, key: int) -> None:
-        """Copy a stored sweep's rows onto the shelf (inside a write transaction), keeping the
-        ``SHELF_DEPTH`` most recently shelved parameter sets."""
+    def _shelve(self, c: Any, key: int, tag: str = "") -> None:
+        """Copy a stored sweep's rows onto the shelf (inside a write transaction) under their
+        parameters' hash (+ ``tag``), keeping the ``SHELF_DEPTH`` most recently shelved sets."""
         row = c.execute(
             "SELECT w.name, s.start_t, s.end_t, s.params_hash, s.status FROM sweeps s "
             "JOIN waypoints w USING (waypoint_id) WHERE s.sweep_key=%s",
@@ -514,7 +517,7 @@ class PostGISStore:
             "end_t=excluded.end_t, status=excluded.status, n_obs=excluded.n_obs, rec=excluded.rec, "
             "poly=excluded.poly, meta=excluded.meta, cells=excluded.cells",
             (
-                key, phash, time.time(), wp, start_t, end_t, status, int(n), rec or b"", poly or b"",
+                key, phash + tag, time.time(), wp, start_t, end_t, status, int(n), rec or b"", poly or b"",
                 json.dumps(metas) if any(metas) else None, None if cells is None else cells[0],
             ),
         )  # fmt: skip
@@ -583,6 +586,69 @@ class PostGISStore:
         with self._write() as c:
             c.execute("DELETE FROM shelf WHERE sweep_key=%s", (key,))
             return self._delete_sweeps(c, [key]) > 0
+
+    def recording_fingerprint(self) -> str | None:
+        """The recording's fingerprint as recorded in ``recordings`` (None: none yet)."""
+        rid = self._need_recording()
+        with self._lock:
+            row = (
+                self._c()
+                .execute("SELECT fingerprint FROM recordings WHERE recording_id=%s", (rid,))
+                .fetchone()
+            )
+        return None if row is None or row[0] is None else str(row[0])
+
+    def record_fingerprint(
+        self, text: str, *, expect: str | None, shelve_as: str | None = None, unshelve: str | None = None
+    ) -> int | None:
+        """Record the recording's fingerprint (see :meth:`hcviz.memory.store.Store.record_fingerprint`);
+        only this recording's sweeps and shelf entries are touched."""
+        rid = self._need_recording()
+        lo, hi = self._base, self._base + (1 << SWEEP_SHIFT) - 1
+        with self._write() as c:
+            row = c.execute(
+                "SELECT fingerprint FROM recordings WHERE recording_id=%s FOR UPDATE", (rid,)
+            ).fetchone()
+            if row is None or row[0] != expect:
+                return None
+            n = 0
+            mine = "sweep_key BETWEEN %s AND %s"
+            if shelve_as is not None:
+                tag = f"@{shelve_as}"
+                c.execute(
+                    f"DELETE FROM shelf WHERE {mine} AND right(params_hash, %s) = %s", (lo, hi, len(tag), tag)
+                )
+                c.execute(
+                    f"UPDATE shelf SET params_hash = params_hash || %s WHERE {mine} AND strpos(params_hash, '@') = 0",
+                    (tag, lo, hi),
+                )
+                keys = [
+                    int(r[0]) for r in c.execute("SELECT sweep_key FROM sweeps WHERE recording_id=%s", (rid,))
+                ]
+                done = {
+                    int(r[0])
+                    for r in c.execute(
+                        "SELECT sweep_key FROM sweeps WHERE recording_id=%s AND status=%s", (rid, STATUS_DONE)
+                    )
+                }
+                for key in sorted(done):
+                    c.execute("SELECT pg_advisory_xact_lock(%s)", (key,))
+                    self._shelve(c, key, tag)
+                n = len(done)
+                self._delete_sweeps(c, keys)
+            if unshelve is not None:
+                tag = f"@{unshelve}"
+                c.execute(
+                    f"DELETE FROM shelf h WHERE {mine} AND EXISTS (SELECT 1 FROM shelf t WHERE t.sweep_key = "
+                    "h.sweep_key AND t.params_hash = h.params_hash || %s)",
+                    (lo, hi, tag),
+                )
+                c.execute(
+                    f"UPDATE shelf SET params_hash = left(params_hash, -%s) WHERE {mine} AND right(params_hash, %s) = %s",
+                    (len(tag), lo, hi, len(tag), tag),
+                )
+            c.execute("UPDATE recordings SET fingerprint=%s WHERE recording_id=%s", (text, rid))
+        return n
 
     def check_writable(self) -> None:
         """Raise StoreError (one line) unless sweeps can be written here; writes nothing."""

@@ -24,6 +24,8 @@ versions are migrated in one transaction by :data:`MIGRATIONS`):
   dicts, one JSON list per sweep), ``coverage`` (the observed floor cells of each sweep as a bitmap
   over their bbox on the store's lattice of ``meta.coverage_res`` metres).
 * ``reference_regions``: every saved version of the manual reference regions (latest = current).
+* ``meta.recording_fingerprint``: the fingerprint of the recording the rows were made from
+  (:mod:`hcviz.recording.fingerprint`; absent in stores made before it, which are given one).
 * ``shelf`` (version 3): the rows a sweep had under earlier perception parameters, up to
   :data:`SHELF_DEPTH` parameter sets per sweep, so that switching back (to a detector used
   before) restores them instead of re-running perception; they are outside every query.

@@ -301,9 +301,10 @@ class SQLiteStore:
             self._reload_names()
 
     @staticmethod
-    def _shelve(c: sqlite3.Connection, sweep_id: int) -> None:
-        """Copy a stored sweep's rows onto the shelf (inside a write transaction), keeping at most
-        ``SHELF_DEPTH`` parameter sets per sweep (the most recently shelved)."""
+    def _shelve(c: sqlite3.Connection, sweep_id: int, tag: str = "") -> None:
+        """Copy a stored sweep's rows onto the shelf (inside a write transaction) under their
+        parameters' hash (+ ``tag``), keeping at most ``SHELF_DEPTH`` parameter sets per sweep
+        (the most recently shelved)."""
         row = c.execute(
             "SELECT w.name, s.start_t, s.end_t, s.params_hash, s.status, s.n_obs, s.first_id, s.last_id "
             "FROM sweeps s JOIN waypoints w ON w.waypoint_id = s.waypoint_id WHERE s.sweep_id=?",
@@ -321,7 +322,7 @@ class SQLiteStore:
             "INSERT OR REPLACE INTO shelf VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
             (
                 sweep_id,
-                phash,
+                phash + tag,
                 time.time(),
                 wp,
                 start_t,
@@ -403,6 +404,45 @@ class SQLiteStore:
         with self._write() as c:
             c.execute("DELETE FROM shelf WHERE sweep_id=?", (int(sweep_id),))
             return self._delete_sweeps(c, [int(sweep_id)]) > 0
+
+    def recording_fingerprint(self) -> str | None:
+        """The recording's fingerprint as recorded in ``meta`` (None: none yet)."""
+        with self._lock:
+            return self._meta("recording_fingerprint")
+
+    def record_fingerprint(
+        self, text: str, *, expect: str | None, shelve_as: str | None = None, unshelve: str | None = None
+    ) -> int | None:
+        """Record the recording's fingerprint (see :meth:`hcviz.memory.store.Store.record_fingerprint`)."""
+        with self._write() as c:
+            row = c.execute("SELECT value FROM meta WHERE key='recording_fingerprint'").fetchone()
+            if (None if row is None else row[0]) != expect:
+                return None
+            n = 0
+            if shelve_as is not None:
+                tag = f"@{shelve_as}"
+                c.execute("DELETE FROM shelf WHERE substr(params_hash, -?) = ?", (len(tag), tag))
+                c.execute(
+                    "UPDATE shelf SET params_hash = params_hash || ? WHERE instr(params_hash, '@') = 0",
+                    (tag,),
+                )
+                ids = [r[0] for r in c.execute("SELECT sweep_id FROM sweeps WHERE status=?", (STATUS_DONE,))]
+                for sid in ids:
+                    self._shelve(c, sid, tag)
+                n = len(ids)
+                self._delete_sweeps(c, [r[0] for r in c.execute("SELECT sweep_id FROM sweeps")])
+                c.execute("DELETE FROM meta WHERE key='t_ref'")  # no sweep left: the next sets it
+            if unshelve is not None:
+                tag = f"@{unshelve}"
+                c.execute(
+                    "UPDATE OR REPLACE shelf SET params_hash = substr(params_hash, 1, length(params_hash) - ?) "
+                    "WHERE substr(params_hash, -?) = ?",
+                    (len(tag), len(tag), tag),
+                )
+            c.execute("INSERT OR REPLACE INTO meta VALUES ('recording_fingerprint', ?)", (text,))
+        if shelve_as is not None:
+            self._t_ref = None
+        return n
 
     def check_writable(self) -> None:
         """Raise StoreError (one line naming the file) unless a write transaction can be started

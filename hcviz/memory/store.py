@@ -127,6 +127,22 @@ class Store(Protocol):
         """Every saved version: (version, saved time, note), oldest first."""
         ...
 
+    def recording_fingerprint(self) -> str | None:
+        """The fingerprint of the recording the rows were made from, as recorded (None: none yet;
+        the text is :class:`hcviz.recording.fingerprint.Fingerprint`'s, opaque to the store)."""
+        ...
+
+    def record_fingerprint(
+        self, text: str, *, expect: str | None, shelve_as: str | None = None, unshelve: str | None = None
+    ) -> int | None:
+        """Record ``text`` as the recording's fingerprint, in one transaction, if the one recorded
+        is still ``expect`` (else nothing is done: None). ``shelve_as``: the recording was
+        replaced — first every sweep's rows go to the shelf under ``PARAMS@shelve_as`` (and the
+        shelf's untagged entries get that tag too), out of every query and of :meth:`shelved`;
+        ``unshelve``: the shelf's entries tagged so (the recording now there was stored before)
+        become plain ones again (:meth:`restore` brings them back). Returns the sweeps shelved."""
+        ...
+
     def check_writable(self) -> None:
         """Raise StoreError (one line) unless the store can be written; writes nothing."""
         ...
