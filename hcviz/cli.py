@@ -70,6 +70,57 @@ def _check_selection(window: str | None, sweeps: int | None) -> None:
     select_sweeps([], window=window, sweeps=sweeps)
 
 
+RANGES: dict[str, tuple[type, dict[str, float]]] = {
+    "port": (int, {"ge": 0, "le": 65535}),
+    "width": (int, {"ge": 16, "le": 4096}),
+    "height": (int, {"ge": 16, "le": 4096}),
+    "days": (int, {"ge": 1, "le": 3660}),
+    "sweeps_per_day": (int, {"ge": 1, "le": 1440}),
+    "max_sweeps": (int, {"ge": 1, "le": 1_000_000}),
+    "workers": (int, {"ge": 1, "le": 256}),
+    "threads": (int, {"ge": 1, "le": 1024}),
+    "seed": (int, {"ge": 0, "le": 2**32 - 1}),
+    "trials": (int, {"ge": 1, "le": 1_000_000}),
+    "folds": (int, {"ge": 2, "le": 10_000}),
+    "report_every": (int, {"ge": 1, "le": 1_000_000}),
+    "steps": (int, {"ge": 1, "le": 100_000_000}),
+    "batch_size": (int, {"ge": 1, "le": 4096}),
+    "extra_weight": (float, {"ge": 0.0, "le": 1e6}),
+    "rate": (float, {"gt": 0.0, "le": 1e6}),
+    "max_gap": (float, {"gt": 0.0, "le": 1e9}),
+    "idle_timeout": (float, {"gt": 0.0, "le": 1e9}),
+    "minutes": (float, {"gt": 0.0, "le": 1e6}),
+    "threshold": (float, {"ge": 0.0, "le": 1.0}),
+}
+"""The sane range of each numeric option (by parameter name), checked up front by :func:`_check_ranges`:
+a port, image sizes a camera gives (16..4096 pixels), counts that fit a machine."""
+
+
+def _check_ranges(**values: Any) -> None:
+    """One line ``--name: what is wrong`` for the first option outside its :data:`RANGES` (None: not given)."""
+    from hcviz.errors import ParamsError
+    from hcviz.params import check_value
+
+    for name, value in values.items():
+        if value is None:
+            continue
+        kind, bounds = RANGES[name]
+        _, problem = check_value(kind, bounds, value)
+        if problem:
+            raise ParamsError(f"--{name.replace('_', '-')}: {problem}")
+
+
+def _inputs(**given: Any) -> list[tuple[Any, str]]:
+    """A command's input files as :func:`hcviz.outputs.check_file` takes them: ``(path, what)``,
+    lists flattened (``recording=[a, b]``, ``params=p``)."""
+    out: list[tuple[Any, str]] = []
+    for what, value in given.items():
+        for path in value if isinstance(value, (list, tuple)) else [value]:
+            if path is not None and not _ws_url(path):
+                out.append((path, f"the {what.replace('_', ' ')}"))
+    return out
+
+
 def simulate(
     world: str = "replica",
     days: int = 30,
@@ -104,6 +155,19 @@ def simulate(
     from hcviz.io_util import dumps_json
     from hcviz.sim.simulate import simulate as run
 
+    _check_ranges(days=days, seed=seed, width=width, height=height, workers=workers)
+    _check_ranges(sweeps_per_day=sweeps_per_day, max_sweeps=max_sweeps)
+    _check_simulation_outputs(
+        Path(out),
+        world,
+        days,
+        pattern,
+        width,
+        height,
+        sweeps_per_day,
+        max_sweeps,
+        (color_encoding, depth_encoding),
+    )
     summary = run(
         world,
         days,
@@ -120,6 +184,34 @@ def simulate(
         color_encoding=color_encoding,
     )
     print(dumps_json(summary, indent=2, default=str))
+
+
+SIM_BYTES_PER_PIXEL = {"jpeg": 0.1, "raw": 3.0, "raw16": 0.4, "png": 0.6, "raw32": 2.0}
+"""A simulated frame's bytes per pixel in the recording, by encoding (a low estimate)."""
+
+
+def _check_simulation_outputs(
+    out: Path,
+    world: str,
+    days: int,
+    pattern: str,
+    width: int,
+    height: int,
+    sweeps_per_day: int | None,
+    max_sweeps: int | None,
+    encodings: tuple[str, str] = ("jpeg", "raw16"),
+) -> None:
+    """The recording and its truth file may be written (new files; a preliminary truth is
+    replaced) with room for about the recording's size, before any rendering."""
+    from hcviz.outputs import RECORDING, TRUTH, check_file
+
+    sweeps = days * (sweeps_per_day or 24)
+    sweeps = min(sweeps, max_sweeps) if max_sweeps is not None else sweeps
+    per_pixel = sum(SIM_BYTES_PER_PIXEL[e] for e in encodings)
+    need = int(sweeps * (51 if pattern == "complete" else 17) * width * height * per_pixel)
+    inputs = _inputs(world_file=world if Path(world).is_file() else None)
+    check_file(out, RECORDING, inputs=inputs, need_bytes=max(need, 1 << 20))
+    check_file(out.with_suffix(".truth.json"), TRUTH, inputs=inputs)
 
 
 def process(
@@ -168,10 +260,13 @@ def process(
         cluster: Run perception on Dask workers that write into the PostGIS memory: `local:N` (N worker processes here) or a scheduler `tcp://HOST:PORT`.
     """
     from hcviz.memory.open import check_store_spec, shared_part
+    from hcviz.outputs import PROCESS_FILES, check_folder
     from hcviz.pipeline import expand_recordings, run_selection
 
     p = _params(params, detector, topics)  # validate every value before anything is read or computed
     url = check_store_spec(store)
+    _check_ranges(idle_timeout=idle_timeout)
+    check_folder(out, PROCESS_FILES, inputs=_inputs(recording=list(recording), parameter_file=params))
     if not recording:
         raise HcvizError("process: give a recording (or several, with --store postgresql://…)")
     first = recording[0]
@@ -244,11 +339,14 @@ def viewpoints(
     """
     from hcviz.analysis.viewpoints import viewpoint_lines
     from hcviz.io_util import atomic_write_text, dumps_json
+    from hcviz.outputs import VIEWPOINTS, check_file
     from hcviz.pipeline import run_selection
 
     p = _params(params, detector, topics)
     if not p.viewpoints.enabled:
         raise HcvizError(f"{params}: viewpoints.enabled is false")
+    if out is not None:
+        check_file(out, VIEWPOINTS, inputs=_inputs(recording=recording, parameter_file=params))
     run = run_selection(recording, p, window=window, sweeps=sweeps, viewpoints=True)
     if run.viewpoints is None:
         raise HcvizError(f"{recording}: no occupancy map (/map): viewpoints need one")
@@ -357,6 +455,7 @@ def _process_many(
 ) -> None:
     """`process` of several recordings into one PostGIS memory: regions, profiles and
     viewpoints per floor."""
+    from hcviz.outputs import PROCESS_FILES, check_folder
     from hcviz.pipeline import process_fleet
 
     if url is None:
@@ -370,6 +469,7 @@ def _process_many(
             "floor": res.floor,
             "recordings": [{"recording": r, "robot": b, "floor": f} for r, b, f in res.recordings],
         }
+        check_folder(d, PROCESS_FILES, inputs=_inputs(recording=recordings))
         write_region_files(d, head, p, res.analysis, res.viewpoints, res.profiles)
         print(
             f"floor {res.floor}: {len(res.recordings)} recordings, {len(res.analysis.sweep_ids)} sweeps: "
@@ -568,6 +668,10 @@ def write_region_files(
     summary = {
         **head,
         **analysis.summary,
+        "objects": {
+            "in_regions": sum(len(v) for k, v in objects.items() if k),
+            "outside_regions": [o.to_dict() for o in objects[""]],
+        },
         **({"profiles": profiles.summary()} if profiles is not None else {}),
         "params": params.to_dict(),
     }
@@ -620,7 +724,8 @@ def export(
 
     fmt = check_format(format_)
     url = check_store_spec(store)
-    target = output_path(recording, fmt, out)  # refuse an unwritable target before minutes of perception
+    # refuse an unwritable target, or one hcviz must not write over, before minutes of perception
+    target = output_path(recording, fmt, out, _inputs(parameter_file=params))
     p = _params(params, detector, topics)
     with_vp = fmt == "geojson" and p.viewpoints.enabled  # regions.geojson as `process` writes it
     with shared_part(url, recording, robot=robot, floor=floor) as memory:
@@ -668,10 +773,6 @@ def evaluate(
     sweeps: int | None = None,
     reference: Path | None = None,
     truth: Path | None = None,
-        "objects": {
-            "in_regions": sum(len(v) for k, v in objects.items() if k),
-            "outside_regions": [o.to_dict() for o in objects[""]],
-        },
     json_: Annotated[bool, tyro.conf.arg(name="json")] = False,
     allow_partial: bool = False,
     detector: str | None = None,
@@ -711,6 +812,7 @@ def evaluate(
 
     p = _params(params, detector, topics)
     _check_selection(window, sweeps)
+    _check_ranges(idle_timeout=idle_timeout)
     url = check_store_spec(store)
     if follow:
         from hcviz.recording.follow import final_name
@@ -762,8 +864,11 @@ def experiment(
     """
     from hcviz.experiment import paper_experiment, random_offices_experiment
     from hcviz.io_util import dumps_json
+    from hcviz.outputs import REPORT_FILES, check_folder
 
     out = out or Path(f"out/{name}")
+    _check_ranges(days=days)
+    check_folder(out, REPORT_FILES, inputs=_inputs(recording=recording))
     if name == "random":
         result = random_offices_experiment(
             out, seeds=[int(s) for s in seeds.split(",")], days=days or 1, progress=not json_, pattern=pattern
@@ -826,6 +931,7 @@ def view(
     from hcviz.app.server import serve
 
     p = _params(params, detector, topics)
+    _check_ranges(port=port)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
     url = None if recording is None else _ws_url(recording)
@@ -900,6 +1006,7 @@ def demo(
     from hcviz.app.security import check_port_free
     from hcviz.recording.follow import is_closed_mcap
 
+    _check_ranges(port=port, days=days, width=width, height=height, max_sweeps=max_sweeps, workers=workers)
     check_port_free(host, port)  # before anything starts
     recording = Path(recording)
     part = recording.with_name(f".{recording.name}.part")
@@ -909,6 +1016,7 @@ def demo(
     from hcviz.app.live_source import LiveRecordingSource
     from hcviz.app.server import serve
 
+    _check_simulation_outputs(recording, "replica", days, pattern, width, height, None, max_sweeps)
     part.unlink(missing_ok=True)  # left by a simulator that was killed
     from hcviz.sim.truth import preliminary_truth, write_truth
     from hcviz.sim.worldfile import load_world
@@ -998,8 +1106,11 @@ def train_detector(
             textures and camera effects; docs/detector.md measures it).
     """
     from hcviz.io_util import dumps_json
+    from hcviz.outputs import DETECTOR_FILES, check_folder
     from hcviz.training.train import train_detector as run
 
+    _check_ranges(minutes=minutes, seed=seed, workers=workers, steps=steps, batch_size=batch_size)
+    check_folder(out, DETECTOR_FILES)
     extra: dict[str, Any] = {} if batch_size is None else {"batch_size": batch_size}
     metrics = run(
         out_dir=out,
@@ -1041,19 +1152,14 @@ def evaluate_detector(
         json_: Print one JSON object {"person": {"ap50", "precision", "recall", ...}, "chair": {...}, ...}.
         threads: CPU threads of the detector (default: the runtime's).
     """
-    from hcviz.errors import ParamsError
     from hcviz.io_util import dumps_json
-    from hcviz.params import check_value
     from hcviz.perception.detector.coco_eval import evaluate_detector_on_images
     from hcviz.pipeline import choose_detector_for
 
     # photos and real RGB-D frames are real data: auto takes the best pulled COCO model
     pv, choice = choose_detector_for(_params(params, detector), images or rgbd, simulated=False)
     p = pv.perception
-    if threshold is not None:
-        threshold, problem = check_value(float, {"ge": 0.0, "le": 1.0}, threshold)
-        if problem:
-            raise ParamsError(f"--threshold: {problem}")
+    _check_ranges(threshold=threshold, threads=threads)
     thr = p.detector_score_threshold if threshold is None else threshold
     if (images is None) != (labels is None) or (images is None and rgbd is None):
         raise HcvizError(
@@ -1160,6 +1266,7 @@ def serve_recording(
     """
     from hcviz.live.server import serve_recording as serve
 
+    _check_ranges(port=port, rate=rate, max_gap=max_gap)
     serve(
         recording,
         host=host,
@@ -1186,7 +1293,9 @@ def record_stream(url: Positional[str], out: Path, topics: str | None = None) ->
 
     from hcviz.live.client import StreamStatus
     from hcviz.live.client import record_stream as record
+    from hcviz.outputs import RECORDING, check_file
 
+    check_file(out, RECORDING)
     last: list[str] = []
 
     def show(st: StreamStatus) -> None:
@@ -1248,12 +1357,16 @@ def tune(
         detector: `auto` (default: the built-in model for hcviz's simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled model's NAME or `onnx:PATH`.
     """
     from hcviz.io_util import dumps_json
+    from hcviz.outputs import PARAMS, check_file
     from hcviz.tuning import format_result, open_cases, progress_printer, tune_cases
 
     base = _params(params, detector)
     _check_selection(window, sweeps)
-    if trials < 1:
-        raise HcvizError(f"--trials: must be >= 1 (got {trials})")
+    _check_ranges(trials=trials, seed=seed, folds=folds, extra_weight=extra_weight, report_every=report_every)
+    given = _inputs(
+        recording=recordings, reference=reference, holdout_recording=holdout, parameter_file=params
+    )
+    check_file(out, PARAMS, inputs=given)
     every = report_every or max(1, trials // 10)
     with open_cases(recordings, base, references=reference, window=window, sweeps=sweeps) as (cases, sources):
         with open_cases(holdout or [], base, window=window, sweeps=sweeps) as (held, held_sources):
@@ -1389,7 +1502,34 @@ COMMANDS: dict[str, Callable[..., Any]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `hcviz` console script."""
+    """Entry point of the `hcviz` console script. Run as the script (no ``argv``), Ctrl-C ends the
+    process as soon as the command has cleaned up, without the seconds torch and Open3D take to
+    unload at exit (the exit functions still run)."""
+    import signal
+    import threading
+
+    script = argv is None and threading.current_thread() is threading.main_thread()
+    interrupted: list[int] = []
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        interrupted.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    if script:
+        signal.signal(signal.SIGINT, on_sigint)
+    rc = _run(argv)
+    if interrupted:
+        import atexit
+        import os
+
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="hcviz")
     except PartialResult:
@@ -1397,8 +1537,12 @@ def main(argv: list[str] | None = None) -> int:
     except HcvizError as exc:
         print(f"hcviz: error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as exc:
+    except ValueError as exc:
         print(f"hcviz: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file system that refuses (read-only, full, a path below a file...)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"hcviz: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

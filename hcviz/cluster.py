@@ -102,7 +102,7 @@ def process_on_cluster(
     import time
 
     from hcviz.memory.open import open_memory, recording_key
-    from hcviz.pipeline import ProcessReport, check_recording
+    from hcviz.pipeline import ProcessReport, check_recording, choose_detector_for
     from hcviz.recording.open import open_recording
 
     try:
@@ -111,6 +111,7 @@ def process_on_cluster(
         raise HcvizError("--cluster: install the 'cluster' extra (dask, distributed)") from None
     kind, arg = parse_cluster(cluster)
     started = time.perf_counter()
+    params, choice = choose_detector_for(params, recording)  # the workers get the concrete spec
     index = open_recording(Path(recording), topics=params.perception.topics or None).sweep_index()
     wanted = {s.sweep_id for s in index} if sweep_ids is None else {int(s) for s in sweep_ids}
     phash = perception_hash(params.perception)
@@ -127,7 +128,9 @@ def process_on_cluster(
     finally:
         store.close()
     todo = sorted(s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done)
-    report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
+    report = ProcessReport(
+        total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted), detector=choice
+    )
     report.restored = len(shelved & done)
     if not todo:
         report.seconds = time.perf_counter() - started

@@ -31,7 +31,6 @@ import hashlib
 import json
 import math
 import numbers
-import stat
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -268,13 +267,13 @@ class PerceptionParams(_Validated):
     """Which topic plays which role, ``colour=TOPIC,depth=TOPIC,info=TOPIC`` (also ``depth_info``,
     ``tf``, ``tf_static``, ``map``, ``sweep``, ``joints``, ``waypoint``; see
     ``hcviz.recording.open.parse_topics``); empty: discovered. ``--topics`` overrides it. Other
+    images give other rows, so the topics (canonical, when given) are in the perception cache key."""
     office_objects: bool = True
     """COCO models only: also keep the office objects a COCO model sees (``tv``, ``laptop``,
     ``keyboard``, ``mouse``, ``cup``, ``bottle``, ``book``, ``couch``, ``dining_table``,
     ``refrigerator``, ``microwave``, ``sink``, ``potted_plant``), lifted to 3D and stored as
     observations of their own kind. Part of an ONNX detector's identity (the built-in model has
     none of these classes)."""
-    images give other rows, so the topics (canonical, when given) are in the perception cache key."""
     detector_classes: str = _text("person=person,chair=chair", _class_map_problem)
     """ONNX detectors only: model class → hcviz kind, comma-separated (``couch=chair,bench=chair``
     add seats as chairs; a class index such as ``56=chair`` works for a model without names)."""
@@ -531,8 +530,9 @@ class Params:
         problem (unreadable, over 1 MiB, not JSON/TOML, NaN/Infinity, a bad field) raises
         :class:`ParamsError` with one line that starts with the file's path."""
         path = Path(path)
+        data = _read_params_file(path)  # its errors name the file
         try:
-            return cls.from_dict(_read_params_file(path))
+            return cls.from_dict(data)
         except ParamsError as exc:
             raise ParamsError(f"{path}: {exc}") from None
 
@@ -542,43 +542,35 @@ class Params:
 def read_provenance(path: str | Path) -> dict[str, Any] | None:
     """The provenance block of a parameter file (None when it has none); ParamsError as
     :meth:`Params.from_json` for a file that is not one."""
-    path = Path(path)
-    try:
-        data = _read_params_file(path)
-    except ParamsError as exc:
-        raise ParamsError(f"{path}: {exc}") from None
+    data = _read_params_file(Path(path))
     value = data.get(PROVENANCE_KEY) if isinstance(data, dict) else None
     return value if isinstance(value, dict) else None
 
 
 def _read_params_file(path: Path) -> Any:
-    """The parsed content of a parameter file (JSON or, by suffix, TOML); ParamsError otherwise."""
-    toml = path.suffix.lower() == ".toml"
-    what = "TOML" if toml else "JSON"
+    """The parsed content of a parameter file (JSON or, by suffix, TOML), read as every untrusted
+    file is (:mod:`hcviz.inputs`: a regular file, at most 1 MiB, bounded nesting); ParamsError
+    naming the file otherwise. NaN/Infinity (not JSON) are read as floats only so that the message names the
+    field that holds one: every number field refuses non-finite values."""
+    from hcviz.inputs import MAX_DEPTH, loads_json, read_bytes, too_deep
+
+    what = "a parameter file"
+    raw = read_bytes(path, what=what, max_bytes=MAX_PARAMS_FILE_BYTES, error=ParamsError)
+    if path.suffix.lower() != ".toml":
+        return loads_json(raw, str(path), what=what, max_bytes=MAX_PARAMS_FILE_BYTES, error=ParamsError)
     try:
-        info = path.stat()  # before opening: a FIFO or device would block or never end
-        if not stat.S_ISREG(info.st_mode):
-            raise ParamsError("not a parameter file (not a regular file)")
-        if info.st_size > MAX_PARAMS_FILE_BYTES:
-            raise ParamsError(f"not a parameter file ({info.st_size} bytes; at most {MAX_PARAMS_FILE_BYTES})")
-        with path.open("rb") as fh:
-            raw = fh.read(MAX_PARAMS_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ParamsError(f"cannot read the parameter file ({exc.strerror or exc})") from None
-    if len(raw) > MAX_PARAMS_FILE_BYTES:
-        raise ParamsError(f"not a parameter file (over {MAX_PARAMS_FILE_BYTES} bytes)")
-    # NaN/Infinity (not JSON) are read as floats only so that the message names the field that
-    # holds one: every number field refuses non-finite values, nothing else takes a number.
-    try:
-        text = raw.decode("utf-8")
-        return tomllib.loads(text) if toml else json.loads(text, parse_constant=float)
+        data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
-        raise ParamsError(f"not a parameter file (not UTF-8 {what})") from None
+        raise ParamsError(f"{path}: not a parameter file (not UTF-8 TOML)") from None
     except RecursionError:
-        raise ParamsError(f"not a parameter file ({what} nested too deeply)") from None
-    except ValueError as exc:  # JSONDecodeError, TOMLDecodeError, ints of over 4300 digits
-        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ParamsError(f"not a parameter file (not {what}: {detail[:120]})") from None
+        raise ParamsError(f"{path}: not a parameter file (TOML nested too deeply)") from None
+    except ValueError as exc:  # TOMLDecodeError
+        raise ParamsError(
+            f"{path}: not a parameter file (not TOML: {str(exc).splitlines()[0][:120]})"
+        ) from None
+    if too_deep(data):
+        raise ParamsError(f"{path}: not a parameter file (TOML nested more than {MAX_DEPTH} deep)")
+    return data
 
 
 DEFAULT_DETECTOR_WEIGHTS = DETECTOR_DIR / "weights.pt"
@@ -614,22 +606,22 @@ def detector_identity(path: Path = DEFAULT_DETECTOR_WEIGHTS) -> str:
 
 
 def perception_hash(p: PerceptionParams) -> str:
-    office = fields.pop("office_objects")  # an ONNX setting: in the identity, not the builtin's key
     """Stable short hash of the perception parameters and the chosen detector's identity (stored
     with each sweep's rows): new weights, another detector or a changed parameter invalidate the
     cached rows (and so do other ``topics``). ``detector`` and ``detector_classes`` enter only through the identity (the built-in
     weights' digest, or the ONNX file's digest with its class map and decoding), so a cache made
     before these fields existed stays valid for the built-in model, and moving an ONNX file keeps
     its cache. A missing ONNX file raises DetectorError (one line naming it)."""
-        from hcviz.perception.detector.onnx import OFFICE_CLASS_MAP
     fields = dataclasses.asdict(p)
     spec, classes = fields.pop("detector"), fields.pop("detector_classes")
+    office = fields.pop("office_objects")  # an ONNX setting: in the identity, not the builtin's key
     topics = canonical_topics(fields.pop("topics"))
     if topics:  # absent when discovered: caches made before the field existed stay valid
         fields["topics"] = topics
     if spec in ("builtin", "auto"):  # auto unresolved (no recording to decide from): the built-in
         ident, decoding = detector_identity(), DETECTOR_DECODING
     else:
+        from hcviz.perception.detector.onnx import OFFICE_CLASS_MAP
         from hcviz.perception.detector.spec import onnx_spec_identity
 
         ident, decoding = onnx_spec_identity(spec, classes, OFFICE_CLASS_MAP if office else ""), "onnx"

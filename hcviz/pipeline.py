@@ -34,6 +34,7 @@ __all__ = [
     "RunResult",
     "analyse",
     "analysis_summary",
+    "choose_detector_for",
     "check_recording",
     "density_grid",
     "fused_cloud",
@@ -61,13 +62,18 @@ class ProcessReport:
     error: str | None = None
     seconds: float = 0.0
     unreadable: list[int] = field(default_factory=list)
-    """Sweeps asked for that overlap a corrupt chunk of the recording (not processed)."""
+    """Sweeps asked for that could not be read (an MCAP's corrupt chunk, a KTH room none of whose
+    clouds reads; not processed)."""
+    unreadable_why: list[str] = field(default_factory=list)
+    """Why, one line each (naming the file), in the order of :attr:`unreadable` when known."""
     lost: list[str] = field(default_factory=list)
-    """Corrupt chunks that overlap no sweep of the index (a lost sweep marker: a sweep not even
-    known), one line each."""
+    """Damage that belongs to no sweep of the index (an MCAP's corrupt chunk that held a sweep
+    marker, a KTH ``room.xml`` that does not parse), one line each."""
     notices: list[str] = field(default_factory=list)
     """Things to tell the user once per run (the built-in detector on a recording that is not the
-    simulator's: :func:`hcviz.perception.verify.builtin_model_notice`)."""
+    simulator's: :class:`hcviz.perception.detector.choice.DetectorChoice`)."""
+    detector: Any = None
+    """The :class:`~hcviz.perception.detector.choice.DetectorChoice` perception ran with."""
     restored: int = 0
     """Sweeps (counted in ``skipped``) whose rows of these parameters came back from the store's
     shelf (made before, replaced by another detector or other thresholds since) instead of perception."""
@@ -82,12 +88,30 @@ class ProcessReport:
         parts = []
         if self.unreadable:
             ids = ", ".join(map(str, self.unreadable[:20])) + (", …" if len(self.unreadable) > 20 else "")
-            parts.append(
-                f"{len(self.unreadable)} of {self.total} sweeps unreadable (corrupt chunks; sweeps {ids})"
-            )
+            first = f"; {self.unreadable_why[0]}" if self.unreadable_why else ""
+            parts.append(f"{len(self.unreadable)} of {self.total} sweeps unreadable (sweeps {ids}{first})")
         if self.lost:
-            parts.append(f"{len(self.lost)} corrupt chunks without a known sweep ({self.lost[0]})")
+            parts.append(f"{len(self.lost)} unreadable parts without a known sweep ({self.lost[0]})")
         return "; ".join(parts)
+
+
+def choose_detector_for(
+    params: Params, recording: Any, *, simulated: bool | None = None
+) -> tuple[Params, Any]:
+    """``params`` with ``perception.detector`` made concrete for ``recording`` (``auto`` →
+    ``builtin`` or the best pulled COCO model, :func:`hcviz.perception.detector.choice.choose_detector`)
+    and the :class:`~hcviz.perception.detector.choice.DetectorChoice`. Idempotent: a concrete spec
+    stays as it is."""
+    import dataclasses
+
+    from hcviz.perception.detector.choice import choose_detector
+
+    choice = choose_detector(params.perception.detector, recording, simulated=simulated)
+    if choice.spec != params.perception.detector:
+        params = dataclasses.replace(
+            params, perception=dataclasses.replace(params.perception, detector=choice.spec)
+        )
+    return params, choice
 
 
 def store_for(
@@ -158,6 +182,7 @@ def process_recording(
     recording = Path(recording)
     params = with_topics(params, topics)  # the topics are in the perception cache key
     topics = params.perception.topics or None
+    params, choice = choose_detector_for(params, recording)  # auto → the detector for this recording
     remove_stale_temp_files(recording.parent)
     if reader is None:
         reader = open_recording(recording, topics=topics)
@@ -177,11 +202,9 @@ def process_recording(
         todo = {s.sweep_id for s in index if s.sweep_id in wanted and s.sweep_id not in done}
         report = ProcessReport(total=len(wanted), processed=0, skipped=len(done), sweep_ids=sorted(wanted))
         report.restored = len(shelved & done)
-        from hcviz.perception.verify import builtin_model_notice
-
-        notice = builtin_model_notice(recording, params.perception)
-        if notice:
-            report.notices.append(notice)
+        report.detector = choice
+        if choice.notice:
+            report.notices.append(choice.notice)
         if not todo:
             report.lost = [d.describe() for d in reader.unaccounted_damage()]
             report.seconds = time.perf_counter() - started
@@ -213,7 +236,8 @@ def process_recording(
                 bar.close()
         report.unreadable = sorted(s for s in reader.unreadable if s in todo)
         report.lost = [d.describe() for d in reader.unaccounted_damage()]
-        report.warnings.extend(reader.unreadable[s] for s in report.unreadable)
+        report.unreadable_why = [reader.unreadable[s] for s in report.unreadable]
+        report.warnings.extend(report.unreadable_why)
         report.seconds = time.perf_counter() - started
         return report
     finally:
@@ -414,6 +438,9 @@ def run_selection(
     recording = Path(recording)
     params = with_topics(params, topics)  # ``topics`` or the params file's perception.topics
     topics = params.perception.topics or None
+    params, choice = choose_detector_for(params, recording)  # auto → the detector for this recording
+    if progress:
+        print(f"hcviz: {choice.line()}", file=sys.stderr)
     reader = open_recording(recording, topics=topics)
     index = reader.sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)
@@ -433,6 +460,7 @@ def run_selection(
             reader=reader,
             store=store,
         )
+        report.detector = choice  # as asked (``auto``), not as process_recording saw it made concrete
         for notice in report.notices:
             print(f"hcviz: note: {notice}", file=sys.stderr)
         if report.error:
@@ -540,6 +568,19 @@ class FollowStatus:
         return self.seen - self.done
 
 
+def _followed_file(follower: Any, stop_event: threading.Event | None, wait_s: float = 10.0) -> Path:
+    """The file a follower reads, once it exists (waiting up to ``wait_s`` for a writer starting
+    beside it): what ``--detector auto`` decides from."""
+    deadline = time.monotonic() + wait_s
+    path = Path(follower.current_path())
+    while not path.exists() and time.monotonic() < deadline:
+        if stop_event is not None and stop_event.is_set():
+            break
+        time.sleep(0.05)
+        path = Path(follower.current_path())
+    return path
+
+
 def follow_recording(
     recording: Path,
     params: Params,
@@ -587,8 +628,11 @@ def follow_recording(
             poll_s=poll_s,
             idle_timeout_s=idle_timeout_s,
         )
+    params, choice = choose_detector_for(params, _followed_file(follower, stop_event))
     phash = perception_hash(params.perception)
-    report = ProcessReport(total=0, processed=0, skipped=0, sweep_ids=[])
+    report = ProcessReport(total=0, processed=0, skipped=0, sweep_ids=[], detector=choice)
+    if choice.notice:
+        report.notices.append(choice.notice)
     analyser = Analyser()
     ids: list[int] = []
     own_store = store is None
@@ -642,6 +686,7 @@ def follow_recording(
                     sweep = follower.read_sweep(sid)
                 except RecordingError as exc:
                     report.unreadable.append(sid)
+                    report.unreadable_why.append(str(exc))
                     report.warnings.append(str(exc))
                     ids.append(sid)
                     status()
@@ -851,6 +896,8 @@ def process_fleet(
     from hcviz.recording.open import open_recording
 
     params = with_topics(params, topics)
+    if recordings:  # one detector for the fleet (a floor's regions read one perception's rows)
+        params, _choice = choose_detector_for(params, recordings[0])
     reports: list[ProcessReport] = []
     floors: list[str] = []
     for rec in recordings:

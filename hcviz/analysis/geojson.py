@@ -31,7 +31,6 @@ many features) always raise.
 
 from __future__ import annotations
 
-import json
 import math
 import unicodedata
 from collections.abc import Iterable, Mapping, Sequence
@@ -45,6 +44,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 from hcviz.errors import GeoJSONError
+from hcviz.inputs import loads_json, read_json
 from hcviz.io_util import atomic_write_text, dumps_json
 
 if TYPE_CHECKING:
@@ -60,6 +60,9 @@ MAX_VERTICES = 10_000
 """Most positions in one polygon (all its rings together)."""
 MAX_TEXT = 200
 """Longest id or label (characters); longer ones are truncated with a note."""
+MAX_GEOJSON_BYTES = 64 << 20
+"""A GeoJSON file larger than this (64 MiB) is refused unread (the app's uploads: 5 MB)."""
+_WHAT = "a GeoJSON file"
 
 Ring = list[tuple[float, float]]
 
@@ -285,36 +288,24 @@ def parse_regions(
 
 
 def loads_geojson(text: str | bytes, source: str) -> Any:
-    """``json.loads`` with a one-line :class:`GeoJSONError` naming ``source`` for anything that fails."""
-    source = one_line(source, 200)
-    try:
-        if isinstance(text, bytes):
-            text = text.decode("utf-8")
-        return json.loads(text)
-    except UnicodeDecodeError as exc:
-        raise GeoJSONError(f"{source}: not UTF-8 text") from exc
-    except json.JSONDecodeError as exc:
-        raise GeoJSONError(
-            f"{source}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
-        ) from exc
-    except (ValueError, RecursionError) as exc:
-        raise GeoJSONError(f"{source}: invalid JSON ({one_line(str(exc), 120)})") from exc
+    """The parsed JSON of a GeoJSON document (:func:`hcviz.inputs.loads_json`: at most
+    :data:`MAX_GEOJSON_BYTES`, bounded nesting), or a one-line :class:`GeoJSONError` naming ``source``."""
+    return loads_json(
+        text, one_line(source, 200), what=_WHAT, max_bytes=MAX_GEOJSON_BYTES, error=GeoJSONError
+    )
 
 
 def read_regions_geojson(path: str | Path, *, notes: list[str] | None = None) -> list[tuple[str, Polygon]]:
     """Read a FeatureCollection of Polygons → [(id or label, polygon)].
 
     The id is the feature's ``id``, else its ``properties.id``/``label``/``name``, else its index.
-    Anything else (other geometry types, invalid JSON, degenerate polygons…) raises
-    :class:`~hcviz.errors.GeoJSONError` with a one-line message naming the file; invalid polygons
-    are repaired with a line in ``notes`` (see the module docstring).
+    Anything else (not a regular file, invalid JSON, other geometry types, degenerate polygons…)
+    raises :class:`~hcviz.errors.GeoJSONError` with a one-line message naming the file; invalid
+    polygons are repaired with a line in ``notes`` (see the module docstring).
     """
     p = Path(path)
-    try:
-        text = p.read_bytes()
-    except OSError as exc:
-        raise GeoJSONError(f"{p}: cannot read ({exc.strerror or exc})") from exc
-    return parse_regions(loads_geojson(text, str(p)), str(p), notes=notes)
+    data = read_json(p, what=_WHAT, max_bytes=MAX_GEOJSON_BYTES, error=GeoJSONError)
+    return parse_regions(data, str(p), notes=notes)
 
 
 def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
@@ -326,12 +317,7 @@ def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
 def reasoning_to_geojson(
     result: ReasoningResult,
     viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None,
-    With ``objects`` (region id → :class:`~hcviz.analysis.objects.OfficeObject` list, from
-    :func:`hcviz.analysis.objects.objects_by_region`) every region gets ``objects`` and
-    ``object_counts``: the office objects a COCO model saw inside it.
     objects: Mapping[str, Sequence[Any]] | None = None,
-    from hcviz.analysis.objects import region_object_properties
-
 ) -> dict[str, Any]:
     """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
 
@@ -340,7 +326,12 @@ def reasoning_to_geojson(
     (region id → ``[[x, y, yaw, visible_fraction], …]``, from
     :meth:`hcviz.analysis.viewpoints.ViewpointResult.by_region`) every region also gets
     ``viewpoints``, its best robot poses (an empty list for a region no reachable pose sees).
+    With ``objects`` (region id → :class:`~hcviz.analysis.objects.OfficeObject` list, from
+    :func:`hcviz.analysis.objects.objects_by_region`) every region gets ``objects`` and
+    ``object_counts``: the office objects a COCO model saw inside it.
     """
+    from hcviz.analysis.objects import region_object_properties
+
     heights = {t.id: t.height for t in result.tables}
     features = []
     for r in result.regions:
@@ -352,7 +343,6 @@ def reasoning_to_geojson(
                 "properties": {
                     "id": r.id,
                     "source_table": r.source_table,
-                    **(region_object_properties(objects.get(str(r.id), [])) if objects is not None else {}),
                     "chair_clusters": list(r.chair_clusters),
                     "area": round(r.area, 6),
                     "expanded": r.expanded,
@@ -362,6 +352,7 @@ def reasoning_to_geojson(
                         if viewpoints is not None
                         else {}
                     ),
+                    **(region_object_properties(objects.get(str(r.id), [])) if objects is not None else {}),
                 },
             }
         )

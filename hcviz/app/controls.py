@@ -184,6 +184,7 @@ LAYERS: tuple[tuple[str, str, bool], ...] = (
     ("truth", "Truth references", False),  # only where the recording has a truth file
     ("people", "People", False),
     ("rejected", "Rejected detections", False),
+    ("objects", "Office objects (COCO)", False),
     ("heatmap", "Density heatmap", False),
     ("peaks", "Density peaks", False),
     ("viewpoints", "Viewpoints", False),

@@ -57,6 +57,8 @@ C_TOP = (120, 90, 50)
 C_VIEWPOINT = (90, 200, 90)
 C_COVER = (255, 60, 160)
 C_REJECTED = {"person_rejected": (150, 150, 150), "chair_rejected": (120, 60, 160)}
+C_OBJECTS = (40, 170, 90)
+"""Office objects a COCO model saw (green diamonds)."""
 MAX_REJECTED_LABELS = 60
 """At most this many rejected detections get a label with their reason (the nearest to the view's
 centre are not chosen: the first ones of the window)."""
@@ -272,6 +274,7 @@ class Layers:
             "chairs",
             "people",
             "rejected",
+            "objects",
             "heatmap",
             "peaks",
             "viewpoints",
@@ -495,6 +498,8 @@ class Layers:
             self.draw_people(a.batch)
         elif layer == "rejected":
             self.draw_rejected(a.batch, a.reject_codes)
+        elif layer == "objects":
+            self.draw_objects(a.batch)
         elif layer == "heatmap":
             self.draw_heatmap(a.analysis.density)
         elif layer == "peaks":
@@ -517,7 +522,7 @@ class Layers:
             return (r.tables,)
         if layer in ("clusters", "chairs"):
             return (r.clusters, r.chairs)
-        if layer in ("people", "rejected"):
+        if layer in ("people", "rejected", "objects"):
             return (a.batch,)
         if layer == "heatmap":
             return (a.analysis.density,)
@@ -608,6 +613,20 @@ class Layers:
             text = f"{kinds[i].removesuffix('_rejected')}: {REASONS[code] if 0 < code < len(REASONS) else 'rejected'}"
             x, y, z = (float(v) for v in batch.xyz[i])
             self.scene.add_label(f"{labels_root}/r{int(batch.id[i])}", text, position=(x, y, z + 0.3))
+
+    def draw_objects(self, batch: Any) -> None:
+        """The office objects a COCO model saw (monitors, laptops, cups, …), one labelled point each."""
+        from hcviz.analysis.objects import office_objects
+
+        objects = office_objects(batch)
+        xyz = np.array([[o.x, o.y, o.z] for o in objects], float).reshape(-1, 3)
+        self._points("objects", "points", xyz, C_OBJECTS, 0.09, "diamond")
+        labels_root = self._node("objects", "labels")
+        self.scene.remove_by_name(labels_root)
+        for i, o in enumerate(objects[:MAX_REJECTED_LABELS]):
+            self.scene.add_label(
+                f"{labels_root}/o{i}", f"{o.kind} ×{o.observations}", position=(o.x, o.y, o.z + 0.2)
+            )
 
     def draw_heatmap(self, dmap: Any) -> None:
         """People density on the floor, grey where unobserved."""

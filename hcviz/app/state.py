@@ -338,8 +338,8 @@ class AppState:
         self._detector_notice()
         self._emit("params", self.params)
         self._load_processed()
+        self.start_processing()  # running before the recompute: a waiter sees the switch in progress
         self.request_recompute()
-        self.start_processing()
 
     def _stop_perception(self) -> None:
         """Stop the background perception run (if any) and wait for it to end."""
