@@ -24,14 +24,18 @@ and checks afterwards that the gate is the one installed (:attr:`GatedServer.gat
 from __future__ import annotations
 
 import contextlib
+import errno
 import hmac
 import http
 import http.cookies
 import io
 import ipaddress
+import logging
 import secrets
 import socket
+import sys
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -77,17 +81,27 @@ class AccessPolicy:
         return bool(candidate) and hmac.compare_digest(str(candidate).encode(), self.token.encode())
 
     def check(self, path: str, headers: Any) -> tuple[int, str, dict[str, str]]:
-        """Decide one request: ``(status, text, extra headers)``; status 0 means "let it through"."""
-        host = headers.get("Host", "") or ""
+        """Decide one request: ``(status, text, extra headers)``; status 0 means "let it through".
+
+        A header the gate reads that comes twice (two ``Origin`` or ``Host`` headers), or a path
+        that does not parse, is ``400``."""
+        try:
+            host = _header(headers, "Host") or ""
+            origin = _header(headers, "Origin")
+            upgrade = _header(headers, "Upgrade") or ""
+            cookies = _header(headers, "Cookie") or ""
+            parts = urlsplit(path)
+            query = parse_qsl(parts.query, keep_blank_values=True)
+        except _Malformed as e:
+            return 400, f"hcviz: malformed request ({e})", {}
+        except ValueError:
+            return 400, "hcviz: malformed request (its path does not parse)", {}
         if self.loopback_only and not is_loopback(_hostname(host)):
             return 403, "hcviz: this app only answers to its loopback address", {}
-        parts = urlsplit(path)
-        query = parse_qsl(parts.query, keep_blank_values=True)
         from_query = next((v for k, v in query if k == TOKEN_PARAM), None)
-        from_cookie = _cookie(headers.get("Cookie", ""), self.cookie_name)
+        from_cookie = _cookie(cookies, self.cookie_name)
         authorised = self.token_ok(from_query) or self.token_ok(from_cookie)
-        if (headers.get("Upgrade") or "").lower() == "websocket":
-            origin = headers.get("Origin")
+        if upgrade.lower() == "websocket":
             if origin is not None and not _same_origin(origin, host):
                 return 403, f"hcviz: websocket from another origin ({origin[:80]}) refused", {}
             if not authorised:
@@ -104,8 +118,10 @@ class AccessPolicy:
             )
         if from_query is not None:
             # Keep the token out of the address bar and the history: cookie, then the bare URL.
+            # Always the app's own root: a path such as "/\evil.example/" is read by browsers as
+            # another site ("//evil.example/"), so the request's path is never echoed back.
             rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
-            location = (parts.path or "/") + (f"?{rest}" if rest else "")
+            location = "/" + (f"?{rest}" if rest else "")
             cookie = f"{self.cookie_name}={self.token}; HttpOnly; SameSite=Strict; Path=/"
             return (
                 303,
@@ -113,6 +129,23 @@ class AccessPolicy:
                 {"Location": location, "Set-Cookie": cookie, "Cache-Control": "no-store"},
             )
         return 0, "", {}
+
+
+class _Malformed(ValueError):
+    """A request the gate cannot read unambiguously."""
+
+
+def _header(headers: Any, name: str) -> str | None:
+    """The one value of header ``name`` (None when absent); :class:`_Malformed` when it comes twice
+    (``websockets`` headers keep every copy; a plain mapping, in tests, has one)."""
+    get_all = getattr(headers, "get_all", None)
+    if get_all is None:
+        value = headers.get(name)
+        return None if value is None else str(value)
+    values = get_all(name)
+    if len(values) > 1:
+        raise _Malformed(f"{len(values)} {name} headers")
+    return values[0] if values else None
 
 
 def _hostname(host_header: str) -> str:
@@ -143,38 +176,190 @@ def _cookie(header: str, name: str) -> str | None:
 
 
 def make_gate(policy: AccessPolicy | _LazyPolicy, inner: Callable[..., Any] | None) -> Callable[..., Any]:
-    """A ``process_request`` hook that applies ``policy`` and then hands over to ``inner``."""
-    from websockets.datastructures import Headers
-    from websockets.http11 import Response
+    """A ``process_request`` hook that applies ``policy`` and then hands over to ``inner``; a
+    ``400``/``403`` is one short line in the terminal (:data:`REFUSALS`)."""
 
     def gate(connection: Any, request: Any) -> Any:
-        status, text, extra = policy.check(request.path, request.headers)
+        try:
+            status, text, extra = policy.check(request.path, request.headers)
+        except Exception as e:  # noqa: BLE001 - never a traceback for what a page sent
+            status, text, extra = 400, f"hcviz: malformed request ({type(e).__name__})", {}
         if status:
-            body = (text + "\n").encode()
-            headers = Headers(
-                {"Content-Type": "text/plain; charset=utf-8", "Content-Length": str(len(body)), **extra}
-            )
-            return Response(status, http.HTTPStatus(status).phrase, headers, body)
+            if status in (400, 403):
+                REFUSALS.say(
+                    f"refused GET {_shown(request.path)} from {_peer(connection)}: "
+                    f"{status} {text.removeprefix('hcviz: ')}"
+                )
+            return plain_response(status, text, extra)
         return None if inner is None else inner(connection, request)
 
     gate.hcviz_policy = policy  # type: ignore[attr-defined]
     return gate
 
 
+def plain_response(status: int, text: str, extra: dict[str, str] | None = None) -> Any:
+    """A ``text/plain`` HTTP response of ``websockets`` (``Connection: close``)."""
+    from websockets.datastructures import Headers
+    from websockets.http11 import Response
+
+    body = (text + "\n").encode()
+    headers = Headers(
+        {
+            "Content-Type": "text/plain; charset=utf-8",
+            "Content-Length": str(len(body)),
+            "Connection": "close",
+            **(extra or {}),
+        }
+    )
+    return Response(status, http.HTTPStatus(status).phrase, headers, body)
+
+
+# ------------------------------------------------------------------------------------------------
+# What the terminal says about refused requests
+
+
+class RefusalLog:
+    """Says refused requests on stderr, one short line each, at most one every ``interval_s``
+    seconds (the others are counted into the next line): a page cannot fill the terminal."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self.interval_s = interval_s
+        self._lock = threading.Lock()
+        self._last = -float("inf")
+        self._held = 0
+
+    def say(self, line: str) -> None:
+        with self._lock:
+            now = time.monotonic()
+            if now - self._last < self.interval_s:
+                self._held += 1
+                return
+            held, self._held, self._last = self._held, 0, now
+        more = f" ({held} more refused since the last line)" if held else ""
+        print(f"hcviz: {line}{more}", file=sys.stderr, flush=True)
+
+
+REFUSALS = RefusalLog()
+
+
+def _shown(text: object, limit: int = 60) -> str:
+    """``text`` printable and at most ``limit`` characters (what a request sent, in a log line)."""
+    s = "".join(ch if ch.isprintable() else "?" for ch in str(text))
+    return s if len(s) <= limit else s[: limit - 1] + "…"
+
+
+def _peer(connection: Any) -> str:
+    try:
+        host, port = connection.remote_address[:2]
+    except (AttributeError, TypeError, ValueError):
+        return "?"
+    return f"{host}:{port}"
+
+
+_MAX_REQUEST_LINE = 8192
+
+
+def _request_line_answer(line: bytes) -> tuple[int, str, dict[str, str]] | None:
+    """The answer to an HTTP request line the app does not serve (``405`` for any method but
+    GET, ``400`` for one that does not parse), else None."""
+    parts = line.rstrip(b"\r\n").split(b" ")
+    if len(parts) != 3 or not parts[0].isalpha() or not parts[2].startswith(b"HTTP/"):
+        return 400, "hcviz: malformed request (not an HTTP request line)", {}
+    if parts[0] != b"GET":
+        return 405, f"hcviz: method {_shown(parts[0].decode('latin-1'), 12)} not allowed", {"Allow": "GET"}
+    return None
+
+
+def _gated_connection_class() -> type:
+    """A ``websockets`` server connection that answers a request line websockets does not take
+    (POST, PUT, CONNECT…, garbage) with 405/400 and one short line, instead of a silent close
+    and a traceback; it reads nothing but that line before handing over to websockets."""
+    from websockets.asyncio.server import ServerConnection
+
+    class GatedConnection(ServerConnection):
+        _head: bytes | None = b""
+
+        def data_received(self, data: bytes) -> None:
+            if self._head is None:  # the request line was fine: websockets reads the rest
+                super().data_received(data)
+                return
+            self._head += data
+            end = self._head.find(b"\n")
+            if end < 0 and len(self._head) < _MAX_REQUEST_LINE:
+                return  # the rest of the request line is on its way
+            head, self._head = self._head, None
+            line = head[: end + 1] if end >= 0 else head
+            answer = _request_line_answer(line) if end >= 0 else (400, "hcviz: request line too long", {})
+            if answer is None:
+                super().data_received(head)
+                return
+            status, text, extra = answer
+            peer = self.transport.get_extra_info("peername") or ("?", "?")
+            REFUSALS.say(
+                f"refused {_shown(line.strip().decode('latin-1'))} from {peer[0]}:{peer[1]}: {status}"
+            )
+            self.transport.write(plain_response(status, text, extra).serialize())
+            self.transport.close()
+
+    return GatedConnection
+
+
+class _QuietHandshakes(logging.Filter):
+    """``websockets`` logs each failed opening handshake with its traceback; here it is one short
+    line (:data:`REFUSALS`), or nothing for a connection closed before it sent a request (a
+    browser's unused pre-connection, a client that gave up)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.msg != "opening handshake failed":
+            return True
+        exc = record.exc_info[1] if record.exc_info else None
+        chain: list[BaseException] = []
+        while exc is not None and len(chain) < 8:
+            chain.append(exc)
+            exc = exc.__cause__ or exc.__context__
+        if any(isinstance(e, EOFError) for e in chain) or not chain:
+            return False
+        root = chain[-1]
+        REFUSALS.say(
+            f"refused a malformed request from {_peer(getattr(record, 'websocket', None))}: "
+            f"{_shown(f'{type(root).__name__}: {root}', 100)}"
+        )
+        return False
+
+
+GATE_LOG = logging.getLogger("hcviz.app.websockets")
+"""The logger of the gated ``websockets`` server (failed handshakes made one line)."""
+GATE_LOG.addFilter(_QuietHandshakes())
+
+
 def check_port_free(host: str, port: int) -> None:
-    """Raise a one-line error when ``host:port`` is taken (viser would silently move to the next port)."""
-    if port == 0:
-        return
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    """Raise a one-line error when ``host:port`` cannot be bound: taken (viser would silently move
+    to the next port), or ``host`` is not an address of this machine (viser would wait forever).
+    ``port`` 0 checks the host only."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise HcvizError(
+            f"--host {host!r} (port {port}): not a host name or address this machine can bind ({why})"
+        ) from None
+    family, _type, _proto, _name, address = infos[0]
     with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
-            s.bind((host, port))
+            s.bind(address)
         except OSError as exc:
-            raise HcvizError(
-                f"port {port} on {host} is busy ({exc.strerror}); choose another with --port, "
-                "or --port 0 for any free port"
-            ) from exc
+            if exc.errno == errno.EADDRINUSE:
+                raise HcvizError(
+                    f"port {port} on {host} is busy ({exc.strerror}); choose another with --port, "
+                    "or --port 0 for any free port"
+                ) from None
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise HcvizError(
+                    f"--host {host} (port {port}): not an address of this machine ({exc.strerror}); "
+                    "use 127.0.0.1, or 0.0.0.0 for every interface"
+                ) from None
+            raise HcvizError(f"cannot bind {host} port {port} ({exc.strerror or exc})") from None
 
 
 @dataclass
@@ -198,7 +383,9 @@ def start_viser(
 ) -> GatedServer:
     """Start a :class:`viser.ViserServer` on ``host:port`` behind the token/origin gate.
 
-    ``port=0`` takes any free port; any other busy port is an error (never the next one).
+    ``port=0`` takes any free port; any other busy port is an error (never the next one), and so
+    is a ``host`` this machine cannot bind (checked with a plain socket first: viser would wait
+    for ever).
     """
     import viser
     import websockets.asyncio.server as ws_server
@@ -212,6 +399,8 @@ def start_viser(
     def gated_serve(handler: Any, *args: Any, **kw: Any) -> Any:
         # The port is known only once bound (port 0); the policy reads it lazily below.
         kw["process_request"] = make_gate(_LazyPolicy(holder), kw.get("process_request"))
+        kw.setdefault("logger", GATE_LOG)  # failed handshakes: one line, no traceback
+        kw.setdefault("create_connection", _gated_connection_class())  # POST, CONNECT…: 405
         installed["n"] += 1
         return real_serve(handler, *args, **kw)
 
@@ -272,11 +461,13 @@ def safe_upload_name(name: object) -> str:
 
 def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]) -> None:
     """Drop an upload larger than ``max_bytes`` as soon as the browser announces it (before any of
-    its bytes are buffered), and tell ``on_refused(message)``.
+    its bytes are buffered), or as soon as the bytes received pass what it announced or
+    ``max_bytes`` (a client whose parts lie about their size), and tell ``on_refused(message)``.
 
-    viser has no upload limit of its own; this listens to its transfer-start message beside viser's
-    own handler and forgets the transfer, so the parts that follow are ignored. The upload
-    callbacks check the size again (:func:`check_upload`), which holds even if viser changes.
+    viser has no upload limit of its own; this listens to its transfer-start and transfer-part
+    messages beside viser's own handlers (which run first), counts the bytes of each transfer
+    itself, and forgets a refused transfer, so its parts are dropped and the rest are ignored. The
+    upload callbacks check the size again (:func:`check_upload`), which holds even if viser changes.
     """
     from viser import _messages
 
@@ -284,27 +475,64 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
     states = getattr(getattr(server, "gui", None), "_current_file_upload_states", None)
     if interface is None or states is None:
         return
+    lock = threading.Lock()
+    received: dict[str, list[Any]] = {}
+    """transfer uuid → [bytes allowed, bytes received, shown name, bytes announced]"""
+
+    def drop(message: Any, size: int, text: str) -> None:
+        states.pop(message.transfer_uuid, None)
+        # Close the page's "Uploading…" note: acknowledge the whole transfer (its parts are ignored).
+        interface.queue_message(
+            _messages.FileTransferPartAck(
+                source_component_uuid=message.source_component_uuid,
+                transfer_uuid=message.transfer_uuid,
+                transferred_bytes=size,
+                total_bytes=size,
+            )
+        )
+        on_refused(text)
 
     def on_start(_client_id: Any, message: Any) -> None:
-        size = int(getattr(message, "size_bytes", 0))
+        size = max(0, int(getattr(message, "size_bytes", 0)))
+        name = safe_upload_name(message.filename)
         if size > max_bytes:
-            states.pop(message.transfer_uuid, None)
-            # Close the page's "Uploading…" note: acknowledge the whole transfer (its parts are ignored).
-            interface.queue_message(
-                _messages.FileTransferPartAck(
-                    source_component_uuid=message.source_component_uuid,
-                    transfer_uuid=message.transfer_uuid,
-                    transferred_bytes=size,
-                    total_bytes=size,
-                )
-            )
-            on_refused(refusal_text(safe_upload_name(message.filename), int(message.size_bytes), max_bytes))
+            drop(message, size, refusal_text(name, size, max_bytes))
+            return
+        with lock:
+            if len(received) > 64:  # forget finished transfers (viser popped them)
+                for uuid in [u for u in received if u not in states]:
+                    del received[uuid]
+            received[message.transfer_uuid] = [size, 0, name, size]
+
+    def on_part(_client_id: Any, message: Any) -> None:
+        with lock:
+            entry = received.get(message.transfer_uuid)
+            if entry is None:
+                return
+            entry[1] += len(message.content)
+            if entry[1] <= entry[0]:
+                if message.transfer_uuid not in states:  # complete
+                    del received[message.transfer_uuid]
+                return
+            del received[message.transfer_uuid]
+        _allowed, got, name, announced = entry
+        drop(
+            message,
+            announced,
+            f"{name}: upload refused: {_size(got)} received, more than the {_size(announced)} it "
+            f"announced (the limit is {_size(max_bytes)})",
+        )
 
     interface.register_handler(_messages.FileTransferStartUpload, on_start)
+    interface.register_handler(_messages.FileTransferPart, on_part)
 
 
 class UploadRefused(HcvizError):
     """An upload over its size limit."""
+
+
+def _size(n: int) -> str:
+    return f"{n} bytes" if n < 100_000 else f"{n / 1e6:.1f} MB"
 
 
 def refusal_text(name: str, size: int, max_bytes: int) -> str:

@@ -31,6 +31,8 @@ log = logging.getLogger("hcviz.app")
 _COLORS = {"info": "blue", "warning": "yellow", "error": "red"}
 REPLAYED_MESSAGES = 3
 """A browser that connects is shown this many of the latest warnings and errors."""
+SERVER_STOP_WAIT_S = 0.5
+"""How long :meth:`AppHandle.stop` waits for viser's server to wind down."""
 
 
 @dataclass
@@ -48,14 +50,18 @@ class AppHandle:
     _notes: dict[int, Any] = field(default_factory=dict)
     _stopped: bool = False
 
-    def stop(self) -> None:
-        """Stop perception, the workers and the server."""
+    def stop(self, server_wait_s: float = SERVER_STOP_WAIT_S) -> None:
+        """Stop perception, the workers and the server. The server's own wind-down (viser waits for
+        connections still in their opening handshake: a half-open socket holds it for seconds) is
+        waited for at most ``server_wait_s`` seconds; it goes on in the background (Ctrl-C exits)."""
         if self._stopped:
             return
         self._stopped = True
         self.state.stop()
         self.layers.stop()
-        self.server.stop()
+        stopper = threading.Thread(target=self.server.stop, name="hcviz-viser-stop", daemon=True)
+        stopper.start()
+        stopper.join(server_wait_s)
 
     def wait_until_processed(self, timeout: float | None = None) -> bool:
         """Block until perception has finished and the regions shown cover it (False on timeout)."""

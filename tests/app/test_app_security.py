@@ -10,7 +10,9 @@ from __future__ import annotations
 import http.server
 import json
 import os
+import socket
 import threading
+import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -419,3 +421,140 @@ def test_view_on_a_busy_port_is_one_line_and_exit_2(
     assert main(["view", str(tree / "rec" / "office.mcap"), "--port", str(_port(app))]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "busy" in err[0] and "--port 0" in err[0]
+
+
+# ------------------------------------------------------------------------------------------------
+# Requests a page (or anything on the network) can send: a plain answer, one short line
+
+
+def _raw(port: int, request: bytes) -> bytes:
+    """Send ``request`` on a fresh connection and return all the server answers before it closes."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(request)
+        out = b""
+        while chunk := s.recv(65536):
+            out += chunk
+    return out
+
+
+def test_unauthenticated_and_malformed_requests_get_a_plain_answer_and_no_traceback(
+    app: AppHandle, capfd: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every method a page can send cross-site (a form POST, fetch PUT…), CONNECT, garbage and
+    doubled headers: a status line and a short text, never a silent close; the terminal gets a
+    line now and then, never a websockets traceback, even for a flood."""
+    from hcviz.app import security
+
+    if hasattr(security, "RefusalLog"):  # no line held back from the tests before
+        monkeypatch.setattr(security, "REFUSALS", security.RefusalLog())
+    port = _port(app)
+    host = f"Host: 127.0.0.1:{port}\r\n"
+    cases = {
+        b"POST / HTTP/1.1\r\n" + host.encode() + b"Content-Length: 3\r\n\r\nabc": 405,
+        b"PUT /index.html HTTP/1.1\r\n" + host.encode() + b"\r\n": 405,
+        b"DELETE / HTTP/1.1\r\n" + host.encode() + b"\r\n": 405,
+        b"CONNECT evil.example:443 HTTP/1.1\r\nHost: evil.example:443\r\n\r\n": 405,
+        b"GET / HTTP/1.1\r\n"
+        + host.encode()
+        + b"Upgrade: websocket\r\nOrigin: http://a\r\nOrigin: http://b\r\n\r\n": 400,
+        b"GET / HTTP/1.1\r\n" + host.encode() + b"Host: evil.example\r\n\r\n": 400,
+        b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03 hello\r\n\r\n": 400,  # TLS to a plain port
+        b"GET / HTTP/1.1\r\n" + host.encode() + b"\r\n": 403,
+    }
+    for request, status in cases.items():
+        answer = _raw(port, request)
+        assert answer.startswith(f"HTTP/1.1 {status} ".encode()), (request[:30], answer[:80])
+        assert b"hcviz:" in answer and b"<html" not in answer.lower()
+    for _ in range(60):  # a page looping over fetch()
+        assert _raw(port, b"POST / HTTP/1.1\r\n" + host.encode() + b"\r\n").startswith(b"HTTP/1.1 405 ")
+    time.sleep(1.1)
+    assert _raw(port, b"PATCH / HTTP/1.1\r\n" + host.encode() + b"\r\n").startswith(b"HTTP/1.1 405 ")
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "opening handshake failed" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines and all(line.startswith("hcviz: refused") and len(line) < 200 for line in lines), lines
+    assert len(lines) <= 20, f"{len(lines)} lines for {len(cases) + 61} requests"
+    assert "more refused since the last line" in lines[-1] and "PATCH" in lines[-1]
+    # the app still serves its own page
+    status, _, body = _get(app.url.replace("?token=", "?x=1&token="))
+    assert status == 303
+
+
+def test_the_token_redirect_stays_on_the_apps_own_root(app: AppHandle) -> None:
+    """``/\\evil.example/`` and ``//evil.example/`` are read by browsers as another site: the
+    redirect that drops the token goes to ``/`` whatever the path was."""
+    token, port = _token(app), _port(app)
+    for path in ("/\\evil.example/", "//evil.example/", "/%5Cevil.example/", "/index.html", "/a/b"):
+        status, headers, _ = _get(f"http://127.0.0.1:{port}{path}?token={token}")
+        assert status == 303 and headers["Location"] == "/", (path, headers.get("Location"))
+    status, headers, _ = _get(f"http://127.0.0.1:{port}/?view=top&token={token}")
+    assert status == 303 and headers["Location"] == "/?view=top"
+
+
+def test_an_upload_whose_parts_lie_about_its_size_is_dropped_at_the_limit(app: AppHandle) -> None:
+    """A client announces a 1 kB GeoJSON in many parts and sends 1 MB parts: the transfer is
+    dropped as soon as its bytes pass what it announced (not buffered until it disconnects), with
+    a message; one that sends past 5 MB while announcing 5 MB is dropped too."""
+    import msgspec
+    from viser import _messages
+
+    button = app.panels.import_ref._impl.uuid
+    states = app.server.gui._current_file_upload_states
+    n_messages = len(app.state.messages)
+
+    def send(ws, message) -> None:  # noqa: ANN001 - a websockets connection, a viser message
+        ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+    with connect(
+        f"ws://127.0.0.1:{_port(app)}/?token={_token(app)}",
+        subprotocols=[SUBPROTOCOL],
+        open_timeout=10,
+        max_size=None,
+    ) as ws:
+        ws.recv(timeout=10)
+        for uuid, announced, parts in (("lie-1", 1_000, 8), ("lie-2", 5_000_000, 7)):
+            send(
+                ws,
+                _messages.FileTransferStartUpload(
+                    source_component_uuid=button,
+                    transfer_uuid=uuid,
+                    filename=f"{uuid}.geojson",
+                    mime_type="application/geo+json",
+                    part_count=1000,
+                    size_bytes=announced,
+                ),
+            )
+            for i in range(parts):
+                send(ws, _messages.FileTransferPart(button, uuid, i, b"x" * 1_000_000))
+        for _ in range(100):
+            refusals = [t for _, t in app.state.messages[n_messages:] if "refused" in t]
+            if len(refusals) >= 2:
+                break
+            time.sleep(0.1)
+    assert len(refusals) == 2, app.state.messages[n_messages:]
+    assert "lie-1.geojson" in refusals[0] and "1000 bytes it announced" in refusals[0]
+    assert "lie-2.geojson" in refusals[1] and "5.0 MB" in refusals[1]
+    assert "lie-1" not in states and "lie-2" not in states  # nothing of them is buffered
+
+
+@pytest.mark.parametrize("host", ["not a host", "192.0.2.1"])
+def test_a_host_that_cannot_be_bound_is_one_line_at_once(host: str) -> None:
+    """A name that does not resolve, an address that is not this machine's: viser would wait for
+    ever; the plain socket tried first says so in one line naming the host and the port."""
+    outcome: list[BaseException | object] = []
+
+    def start() -> None:
+        try:
+            outcome.append(start_viser(host, 0))
+        except BaseException as e:  # noqa: BLE001 - looked at below
+            outcome.append(e)
+
+    worker = threading.Thread(target=start, daemon=True)
+    worker.start()
+    worker.join(10)
+    assert outcome, f"start_viser({host!r}) still waiting after 10 s"
+    assert isinstance(outcome[0], HcvizError), outcome
+    msg = str(outcome[0])
+    assert host in msg and "port 0" in msg and "\n" not in msg and "busy" not in msg
+    with pytest.raises(HcvizError, match=f"{host}.*port 8080.*(bind|address of this machine)"):
+        check_port_free(host, 8080)
