@@ -299,9 +299,11 @@ def process(
             )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     write_outputs(out, shown, p, run)
+    choice = getattr(report, "detector", None)
     print(
         f"{len(ids)} sweeps ({report.processed} processed, {report.skipped} cached): "
         f"{analysis.summary['regions']['generated']} regions → {out / 'regions.geojson'}"
+        + (f"; {choice.line()}" if choice is not None else "")
     )
     _partial(report.damage_line(), allow_partial)
 

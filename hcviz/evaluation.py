@@ -38,9 +38,9 @@ def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
     return {int(s["sweep_id"]): v for s, v in zip(sweeps, value)}
 
 
-def truth_reference_polygons(truth: dict[str, Any]) -> list[Polygon]:
-    """The polygons of the truth's reference regions (those the app offers too)."""
-    return [r.polygon for r in truth_references(truth)]
+def truth_reference_polygons(truth: dict[str, Any], source: str = "truth") -> list[Polygon]:
+    """The polygons of the truth's reference regions (those the app offers too); errors name ``source``."""
+    return [r.polygon for r in truth_references(truth, source)]
 
 
 def match_points(a: np.ndarray, b: np.ndarray, max_distance: float) -> list[tuple[int, int, float]]:
@@ -226,14 +226,14 @@ def evaluate_recording(
         for text in notes:
             print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_file = Path(truth) if truth is not None else truth_path(recording)
-    truth_data = load_truth(truth_file)
+    truth_data = load_truth(truth_file, complete=True)
     if truth_data.get("complete") is False:
         raise HcvizError(
             f"{truth_file}: the truth of a simulation still running (only its reference regions so far); "
             "evaluate when it has finished"
         )
     if ref_polys is None:
-        ref_polys = truth_reference_polygons(truth_data)
+        ref_polys = truth_reference_polygons(truth_data, str(truth_file))
     run = run_selection(
         recording,
         params,
@@ -261,6 +261,7 @@ def evaluate_recording(
         },
         "error": report.error,
         "damage": report.damage_line() or None,
+        "detector": report.detector.to_dict() if getattr(report, "detector", None) is not None else None,
         "perception": perception,
         "reasoning": s["counts"],
         "regions": {

@@ -14,6 +14,7 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from hcviz.io_util import atomic_write_text, dumps_json
+from hcviz.outputs import PNG_METADATA
 from hcviz.params import Params
 
 PAPER = {
@@ -103,7 +104,7 @@ def _figures(out: Path, name: str, analysis: Any, truth: dict[str, Any]) -> list
             ax.set_title(f"{room['name']}: {title}", fontsize=9)
     fig.tight_layout()
     path = out / f"{name}_rooms.png"
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=80, metadata=PNG_METADATA)
     plt.close(fig)
     files.append(path.name)
 
@@ -129,7 +130,7 @@ def _figures(out: Path, name: str, analysis: Any, truth: dict[str, Any]) -> list
     fig.colorbar(im, ax=ax, label="people density")
     ax.set_title(f"{name}: density (σ² = 1 m²), peaks within (green) / near (yellow) / outside (red)")
     path = out / f"{name}_density.png"
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=80, metadata=PNG_METADATA)
     plt.close(fig)
     files.append(path.name)
     return files
@@ -156,7 +157,7 @@ def paper_experiment(
         simulate("replica", days, rec, seed=0, pattern=pattern, progress=progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    truth = load_truth(rec.with_suffix(".truth.json"))
+    truth = load_truth(rec.with_suffix(".truth.json"), complete=True)
     runs: dict[str, Any] = {}
     figures: dict[str, list[str]] = {}
     for name in ("subset", "month"):

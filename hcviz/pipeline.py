@@ -101,13 +101,17 @@ def choose_detector_for(
     """``params`` with ``perception.detector`` made concrete for ``recording`` (``auto`` →
     ``builtin`` or the best pulled COCO model, :func:`hcviz.perception.detector.choice.choose_detector`)
     and the :class:`~hcviz.perception.detector.choice.DetectorChoice`. Idempotent: a concrete spec
-    stays as it is."""
+    stays as it is, and so does ``auto`` where it means the built-in model (without a recording
+    ``auto`` keys and loads the built-in model: :func:`hcviz.params.perception_hash`)."""
     import dataclasses
 
     from hcviz.perception.detector.choice import choose_detector
 
     choice = choose_detector(params.perception.detector, recording, simulated=simulated)
-    if choice.spec != params.perception.detector:
+    # ``auto`` that means the built-in model stays ``auto``: it keys and loads the built-in model
+    if choice.spec != params.perception.detector and not (
+        choice.spec == "builtin" and choice.requested == "auto"
+    ):
         params = dataclasses.replace(
             params, perception=dataclasses.replace(params.perception, detector=choice.spec)
         )
@@ -439,8 +443,6 @@ def run_selection(
     params = with_topics(params, topics)  # ``topics`` or the params file's perception.topics
     topics = params.perception.topics or None
     params, choice = choose_detector_for(params, recording)  # auto → the detector for this recording
-    if progress:
-        print(f"hcviz: {choice.line()}", file=sys.stderr)
     reader = open_recording(recording, topics=topics)
     index = reader.sweep_index()
     ids = select_sweeps(index, window=window, sweeps=sweeps)

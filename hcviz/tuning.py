@@ -60,7 +60,7 @@ def _references(recording: Path, reference: Path | None) -> tuple[list[Any], str
     truth = recording.with_suffix(".truth.json")
     if not truth.exists():
         raise HcvizError(f"{recording}: no reference regions (give --reference, or a {truth.name} beside it)")
-    return truth_reference_polygons(load_truth(truth)), f"truth:{truth}"
+    return truth_reference_polygons(load_truth(truth), str(truth)), f"truth:{truth}"
 
 
 @contextlib.contextmanager

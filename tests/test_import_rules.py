@@ -208,7 +208,16 @@ def private_imports(
 # Layers (DESIGN §3: recording → perception → memory → reasoning → analysis → CLI / app, with the
 # simulator beside recording and used only by training, the paper experiment and the CLI). Every
 # module belongs to the first layer whose prefix it has; the base modules are importable by all.
-BASE = ("hcviz", "hcviz.errors", "hcviz.geometry", "hcviz.io_util", "hcviz.observations", "hcviz.params")
+BASE = (
+    "hcviz",
+    "hcviz.errors",
+    "hcviz.geometry",
+    "hcviz.inputs",
+    "hcviz.io_util",
+    "hcviz.observations",
+    "hcviz.outputs",
+    "hcviz.params",
+)
 BASE_PACKAGES = ("hcviz.assets",)
 STAGES = (
     "recording",

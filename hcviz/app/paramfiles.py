@@ -14,9 +14,9 @@ import os
 import re
 import stat
 from pathlib import Path
-from typing import Any
 
 from hcviz.errors import HcvizError
+from hcviz.inputs import loads_json, read_bytes
 from hcviz.params import Params
 
 SUFFIX = ".params.json"
@@ -25,18 +25,10 @@ MAX_PARAMS_BYTES = 1_000_000
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
 
-def _reject_constant(token: str) -> Any:
-    raise ValueError(f"{token} is not a number JSON allows")
-
-
 def params_from_bytes(content: bytes, source: str) -> Params:
-    """Parse and validate the bytes of a parameter file; errors name ``source``."""
-    if len(content) > MAX_PARAMS_BYTES:
-        raise HcvizError(f"{source}: {len(content)} bytes is too large for a parameter file")
-    try:
-        data = json.loads(content.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise HcvizError(f"{source}: not a parameter file ({exc})") from exc
+    """Parse (:func:`hcviz.inputs.loads_json`: bounded size and nesting) and validate the bytes of
+    a parameter file; every problem is one line naming ``source``."""
+    data = loads_json(content, source, what="a parameter file", max_bytes=MAX_PARAMS_BYTES)
     if not isinstance(data, dict):
         raise HcvizError(f"{source}: not a parameter file (a JSON object of sections is expected)")
     try:
@@ -102,15 +94,11 @@ class ParamFolder:
     def load(self, name: str) -> tuple[Params, Path]:
         """The parameters of the named file."""
         path = self.path_for(name)
-        st = self._regular(path)
-        if st is None:
+        if self._regular(path) is None:
             raise HcvizError(f"{path.name}: no such parameter file in {self.folder}")
-        if st.st_size > MAX_PARAMS_BYTES:
-            raise HcvizError(f"{path.name}: {st.st_size} bytes is too large for a parameter file")
-        flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0)
-        fd = os.open(path, flags)
-        with os.fdopen(fd, "rb") as fh:
-            content = fh.read(MAX_PARAMS_BYTES + 1)
+        content = read_bytes(
+            path, what="a parameter file", max_bytes=MAX_PARAMS_BYTES, nofollow=True, source=path.name
+        )
         return params_from_bytes(content, path.name), path
 
     def save(self, name: str, params: Params) -> Path:

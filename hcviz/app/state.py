@@ -416,6 +416,10 @@ class AppState:
         except Exception as exc:  # reported to the user; the app keeps running
             error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
             log.error("perception failed: %s\n%s", error, traceback.format_exc())
+        try:  # sweeps restored from the shelf (a detector switched back) never passed on_sweep
+            self._load_processed()
+        except Exception as exc:  # noqa: BLE001 - the app keeps running
+            log.error("reading the processed sweeps failed: %s", exc)
         with self._lock:
             self.progress.running = False
             self.progress.finished = not self._run_stop.is_set()
@@ -1003,7 +1007,10 @@ class AppState:
         region's viewpoints as ``hcviz process`` writes them."""
         a = self.analysis or self.recompute_now()
         vp = self.viewpoints(a)
-        return reasoning_to_geojson(a.reasoning, None if vp is None else vp.by_region())
+        from hcviz.analysis.objects import objects_by_region, office_objects
+
+        objects = objects_by_region(office_objects(a.analysis.observations), a.reasoning.regions)
+        return reasoning_to_geojson(a.reasoning, None if vp is None else vp.by_region(), objects)
 
     def viewpoints(self, a: AppAnalysis | None = None) -> Any:
         """Where to watch each final region of ``a`` (default: the last analysis) from — the

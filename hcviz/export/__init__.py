@@ -15,10 +15,10 @@ look at everything else in (no viser here).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
+from hcviz import outputs
 from hcviz.errors import HcvizError
 from hcviz.export.scene import Scene, Snapshot, build_scene
 
@@ -56,10 +56,40 @@ def _stem(recording: Path) -> Path:
     return recording.with_suffix("") if recording.suffix in (".mcap", ".bag", ".db3") else recording
 
 
-def output_path(recording: Path, fmt: str, out: Path | None) -> Path:
+def _sidecar_ours(path: Path) -> bool:
+    """A Foxglove sidecar MCAP that hcviz wrote (its ``hcviz`` metadata record)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            return any(
+                m.name == "hcviz" and m.metadata.get("kind") == "hcviz-sidecar"
+                for m in make_reader(fh).iter_metadata()
+            )
+    except Exception:  # noqa: BLE001 - not an MCAP, or a damaged one: not ours
+        return False
+
+
+def _rrd_ours(path: Path) -> bool:
+    """A rerun .rrd that hcviz wrote (its recording id ``hcviz-export-…`` in the store info)."""
+    head = outputs.head_bytes(path)
+    return head.startswith(b"RRF") and b"hcviz-export-" in head
+
+
+KINDS = {
+    "foxglove": outputs.Output("a Foxglove sidecar MCAP", _sidecar_ours, suffixes=(".mcap",)),
+    "rerun": outputs.Output("a rerun recording", _rrd_ours),
+    "geojson": outputs.REGIONS,
+    "png": outputs.PNG,
+}
+"""What each format writes, and how an export of it that hcviz wrote is told from any other file."""
+
+
+def output_path(recording: Path, fmt: str, out: Path | None, inputs: outputs.Inputs = ()) -> Path:
     """Where an export goes: ``out`` (a file path, or a folder to put the default name in), else
-    beside the recording. Refuses, in one line, a path whose folder is missing or not writable, or
-    an existing non-file, before anything runs."""
+    beside the recording; checked before anything runs (:func:`hcviz.outputs.check_file`: never
+    over the recording, a store, a truth file or a file that is not an export of this format
+    hcviz wrote; the folder must exist and be writable). ``inputs``: the command's other input files."""
     fmt = check_format(fmt)
     default_name = _stem(Path(recording)).name + SUFFIXES[fmt]
     if out is None:
@@ -67,18 +97,8 @@ def output_path(recording: Path, fmt: str, out: Path | None) -> Path:
     else:
         out = Path(out)
         path = out / default_name if out.is_dir() else out
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise HcvizError(f"{path}: cannot write the export (folder {parent} does not exist)")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise HcvizError(f"{path}: cannot write the export (folder {parent} is not writable)")
-    if path.exists() and not path.is_file():
-        raise HcvizError(f"{path}: cannot write the export (exists and is not a file)")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise HcvizError(f"{path}: cannot write the export (the file is not writable)")
-    if Path(recording).exists() and path.resolve() == Path(recording).resolve():
-        raise HcvizError(f"{path}: the export would overwrite the recording")
-    return path
+    given = [(recording, "the recording"), *inputs]
+    return outputs.check_file(path, KINDS[fmt], inputs=given, create_folder=False)
 
 
 def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
@@ -99,8 +119,7 @@ def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
 
             return write_png(scene, out)
         from hcviz.analysis import reasoning_to_geojson, write_geojson
-
-        write_geojson(out, reasoning_to_geojson(scene.final.reasoning, scene.viewpoints))
+        write_geojson(out, reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects))
         return {"path": str(out), "regions": len(scene.final.reasoning.regions)}
     except OSError as exc:
         raise HcvizError(f"{out}: cannot write the export ({exc.strerror or exc})") from None

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from hcviz.export.scene import Scene, ring
+from hcviz.outputs import PNG_METADATA
 
 
 def _extent(
@@ -91,7 +92,7 @@ def write_png(scene: Scene, out: Path, dpi: int = 110) -> dict[str, Any]:
     out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=dpi)
+        fig.savefig(tmp, dpi=dpi, metadata=PNG_METADATA)
         os.replace(tmp, out)
     finally:
         plt.close(fig)

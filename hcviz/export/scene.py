@@ -57,6 +57,9 @@ class Scene:
     viewpoints: Any = None
     """Region id → its best viewpoints ``[[x, y, yaw, visible_fraction], …]`` for the GeoJSON, as
     ``hcviz process`` writes them (``ViewpointResult.by_region``); None: no ``viewpoints`` property."""
+    objects: Any = None
+    """Region id → its office objects (:func:`hcviz.analysis.objects.objects_by_region`) for the
+    GeoJSON, as ``hcviz process`` writes them."""
 
 
 def region_height(reasoning: Any, region: Any) -> float:
@@ -159,6 +162,7 @@ def build_scene(
     computes; computed here when None) and, with ``over_time``, the same analysis of the sweeps up
     to each day's end. The store holds the perception of ``sweep_ids`` already."""
     from hcviz.analysis.analyser import Analyser
+    from hcviz.analysis.objects import objects_by_region, office_objects
 
     ids = [int(s) for s in sweep_ids]
     analyser = Analyser(store)
@@ -177,6 +181,7 @@ def build_scene(
         steps=tuple(steps),
         density_max=max(float(final.density.max), 0.0),
         occupancy=occupancy,
+        objects=objects_by_region(office_objects(final.observations), final.reasoning.regions),
     )
 
 

@@ -22,7 +22,6 @@ above the operating threshold is lifted as perception lifts it and checked by th
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ import numpy as np
 
 from hcviz.errors import HcvizError
 from hcviz.geometry import CameraIntrinsics
+from hcviz.inputs import Either, Num, Obj, Seq, Text, read_json
 from hcviz.params import PerceptionParams, VerificationParams
 
 DEPTH_FORMATS = ("scale:S", "sunrgbd", "kinect-disparity", "npy")
@@ -101,36 +101,30 @@ def load_depth(path: Path, depth_format: str) -> np.ndarray:
     return np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
 
 
+_FRAME = Obj(
+    {
+        "color": Text(),
+        "depth": Text(),
+        "depth_format": Text(100),
+        "intrinsics": Seq(Num(gt=0), min_len=4, max_len=4),
+        "people": Num(ge=0, integer=True),
+        "chairs": Num(ge=0, integer=True),
+        "name": Either((Text(200), Num())),
+    },
+    required=("color", "depth", "depth_format", "intrinsics"),
+)
+FRAMES_SPEC = Obj({"frames": Seq(_FRAME, min_len=1, max_len=100_000), "root": Text()}, required=("frames",))
+"""A frames file (the module docstring): ``intrinsics`` ``[fx, fy, cx, cy]`` all > 0, counts >= 0."""
+MAX_FRAMES_FILE_BYTES = 16 << 20
+
+
 def read_frames_file(path: Path) -> list[dict[str, Any]]:
-    """The frames of a frames file, checked (one line naming the file and the problem)."""
+    """The frames of a frames file, read and checked as :data:`FRAMES_SPEC` (one line naming the
+    file and the field)."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise HcvizError(f"{path}: cannot read the RGB-D frames file ({exc})") from None
-    frames = doc.get("frames") if isinstance(doc, dict) else None
-    if not isinstance(frames, list) or not frames:
-        raise HcvizError(f'{path}: expected {{"frames": [...]}} with at least one frame')
-    root = doc.get("root", ".")
-    if not isinstance(root, str):
-        raise HcvizError(f"{path}: root must be a folder name")
-    base = (path.parent / root).resolve()
-    out = []
-    for i, f in enumerate(frames):
-        where = f"{path}: frames[{i}]"
-        if not isinstance(f, dict):
-            raise HcvizError(f"{where}: must be an object")
-        for key in ("color", "depth", "depth_format", "intrinsics"):
-            if key not in f:
-                raise HcvizError(f"{where}: missing {key!r}")
-        k = f["intrinsics"]
-        if not (isinstance(k, list) and len(k) == 4 and all(isinstance(v, int | float) and v > 0 for v in k)):
-            raise HcvizError(f"{where}: intrinsics must be [fx, fy, cx, cy], all > 0")
-        for key in ("people", "chairs"):
-            if key in f and not (isinstance(f[key], int) and f[key] >= 0):
-                raise HcvizError(f"{where}: {key} must be a count >= 0")
-        out.append({**f, "name": str(f.get("name", Path(f["color"]).stem)), "base": base})
-    return out
+    doc = read_json(path, what="an RGB-D frames file", max_bytes=MAX_FRAMES_FILE_BYTES, spec=FRAMES_SPEC)
+    base = (path.parent / doc.get("root", ".")).resolve()
+    return [{**f, "name": str(f.get("name", Path(f["color"]).stem)), "base": base} for f in doc["frames"]]
 
 
 def evaluate_rgbd_frames(

@@ -5,7 +5,6 @@ Never read by perception: evaluation compares what the method found with this.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from hcviz.errors import HcvizError
+from hcviz.inputs import read_json
 from hcviz.io_util import atomic_write_text, dumps_json
 from hcviz.params import TableRules
 from hcviz.sim.dynamics import SceneState
@@ -23,6 +23,8 @@ from hcviz.sim.worldformat import world_to_dict
 
 TRUTH_FORMAT = "hcviz-truth"
 TRUTH_VERSION = 1
+MAX_TRUTH_BYTES = 256 << 20
+"""The largest truth file read back (as ``hcviz.analysis.truth_references`` reads them)."""
 REFERENCE_BUFFER = 0.1
 """Metres added around each reference region (the annotator's margin)."""
 
@@ -206,13 +208,7 @@ def write_truth(path: str | Path, truth: dict[str, Any]) -> None:
 
 def read_truth(path: str | Path) -> dict[str, Any]:
     """Read a truth file written by :func:`write_truth` (HcvizError with the file named otherwise)."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise HcvizError(f"{path}: no such truth file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise HcvizError(f"{path}: not a truth file ({exc})") from None
+    data = read_json(path, what="a truth file", max_bytes=MAX_TRUTH_BYTES)
     if not isinstance(data, dict) or data.get("format") != TRUTH_FORMAT:
         raise HcvizError(f'{path}: not a truth file (no "format": "{TRUTH_FORMAT}")')
     return data

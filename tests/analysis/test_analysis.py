@@ -254,7 +254,7 @@ def test_geojson_ids_from_properties_or_index(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        ("{not json", "invalid JSON"),
+        ("{not json", "not a GeoJSON file (not JSON"),
         (json.dumps([1, 2]), "not a GeoJSON FeatureCollection"),
         (json.dumps({"type": "Feature"}), "not a GeoJSON FeatureCollection"),
         (json.dumps({"type": "FeatureCollection"}), "no 'features' list"),

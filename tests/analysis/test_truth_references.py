@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -26,7 +27,7 @@ def test_read_beside_the_recording_or_none(tmp_path: Path) -> None:
     [
         ("{not json", "office.truth.json: not a JSON truth file"),
         ("[1, 2]", "office.truth.json: not a JSON truth file (not an object)"),
-        ('{"reference_regions": [{"id": "r1"}]}', "office.truth.json: reference region r1: not a polygon"),
+        ('{"reference_regions": [{"id": "r1"}]}', "office.truth.json: reference_regions[0].polygon: is missing"),
         (
             '{"reference_regions": [{"id": "r2", "polygon": [[0, 0], [1, 1], [2, 2]]}]}',
             "office.truth.json: reference region r2: polygon has no area",
@@ -36,6 +37,6 @@ def test_read_beside_the_recording_or_none(tmp_path: Path) -> None:
 def test_a_bad_truth_file_is_one_line_naming_it(tmp_path: Path, content: str, message: str) -> None:
     rec = tmp_path / "office.mcap"
     truth_path(rec).write_text(content)
-    with pytest.raises(HcvizError, match=message.replace("(", r"\(").replace(")", r"\)")) as err:
+    with pytest.raises(HcvizError, match=re.escape(message)) as err:
         read_truth_references(rec)
     assert "\n" not in str(err.value)

@@ -193,7 +193,7 @@ def test_bad_input_is_one_line(
     _one_line_error(
         capsys, ["export", str(rec), "--out", str(tmp_path / "missing" / "x.mcap")], "does not exist"
     )
-    _one_line_error(capsys, ["export", str(rec), "--out", str(rec / "x.mcap")], "cannot write the export")
+    _one_line_error(capsys, ["export", str(rec), "--out", str(rec / "x.mcap")], "is a file, not a folder")
     _one_line_error(
         capsys, ["export", str(rec), "--format", "geojson", "--out", str(rec)], "overwrite the recording"
     )

@@ -250,10 +250,11 @@ def small_sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _process_detector(rec: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> dict:
     assert main(["process", str(rec), "--out", str(out)]) == 0
-    err = capsys.readouterr().err
+    said = capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
-    assert f"detector: {summary['detector']['spec']}" in err
-    assert summary["params"]["perception"]["detector"] == summary["detector"]["spec"]
+    assert f"detector: {summary['detector']['spec']}" in said
+    ran = summary["detector"]["spec"]
+    assert summary["params"]["perception"]["detector"] == ("auto" if ran == "builtin" else ran)
     return summary["detector"]
 
 

@@ -35,14 +35,14 @@ def test_depth_formats_decode_to_metres(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("frames", "message"),
     [
-        ({"frames": []}, "at least one frame"),
+        ({"frames": []}, r"frames: must have at least 1 item \(got 0\)"),
         (
             {"frames": [{"color": "a.png", "depth": "b.png", "depth_format": "scale:1000"}]},
-            "missing 'intrinsics'",
+            r"frames\[0\].intrinsics: is missing",
         ),
         (
             {"frames": [{"color": "a.png", "depth": "b.png", "depth_format": "x", "intrinsics": [1, 2, 3]}]},
-            "intrinsics must be",
+            r"frames\[0\].intrinsics: must have at least 4 items",
         ),
         (
             {
@@ -56,7 +56,7 @@ def test_depth_formats_decode_to_metres(tmp_path: Path) -> None:
                     }
                 ]
             },
-            "people must be a count",
+            r"frames\[0\].people: must be >= 0 \(got -1\)",
         ),
     ],
 )
