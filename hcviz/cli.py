@@ -1440,7 +1440,7 @@ ModelsCommand = (
 )
 
 
-def models(command: tyro.conf.OmitArgPrefixes[ModelsCommand]) -> None:  # type: ignore[valid-type]
+def models(command: tyro.conf.OmitArgPrefixes[ModelsCommand]) -> None:
     """Pretrained COCO detectors by name (YOLOX, Apache-2.0), stored in $HCVIZ_CACHE_DIR/models/
     (default ~/.cache/hcviz/models/): `list [--json]`, `pull NAME`, `add NAME FILE`, `remove NAME`.
     `--detector auto` (the default) runs the best pulled one on real data; `--detector NAME` a

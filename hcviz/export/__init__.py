@@ -119,6 +119,7 @@ def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
 
             return write_png(scene, out)
         from hcviz.analysis import reasoning_to_geojson, write_geojson
+
         write_geojson(out, reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects))
         return {"path": str(out), "regions": len(scene.final.reasoning.regions)}
     except OSError as exc:

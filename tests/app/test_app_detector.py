@@ -16,7 +16,9 @@ from hcviz.cli import main
 from hcviz.params import perception_hash
 from tests.support.replica import simulate_small_replica
 
-NANO = Path(__file__).resolve().parents[3] / "shared" / "realdata" / "models" / "yolox_nano" / "yolox_nano.onnx"
+NANO = (
+    Path(__file__).resolve().parents[3] / "shared" / "realdata" / "models" / "yolox_nano" / "yolox_nano.onnx"
+)
 
 
 def _wait(cond, timeout: float = 120.0) -> None:

@@ -210,7 +210,9 @@ def test_add_imports_a_file_verifies_a_pin_and_makes_custom_entries(cache, capsy
     assert main(["models", "add", "yolox-nano", str(NANO)]) == 0
     assert main(["models", "add", "office-cam", str(NANO)]) == 0
     custom = registry.read_manifest("office-cam")
-    assert custom is not None and custom.custom and custom.classes[0] == "person" and len(custom.classes) == 80
+    assert (
+        custom is not None and custom.custom and custom.classes[0] == "person" and len(custom.classes) == 80
+    )
     # a pulled model and the same file given as onnx:PATH share one identity (and cached perception)
     assert detector_identity_for("office-cam") == detector_identity_for(f"onnx:{NANO}")
     assert load_detector("office-cam").classes == ("person", "chair")

@@ -331,7 +331,10 @@ def test_notice_only_for_the_builtin_model_off_the_simulator(tmp_path):
     sim = tmp_path / "office.mcap"
     simulate("replica", 1, sim, pattern="medium", width=64, height=48, max_sweeps=1, progress=False)
     assert choose_detector("builtin", sim).notice is None
-    assert choose_detector("auto", sim) == choose_detector("auto", sim) and choose_detector("auto", sim).notice is None
+    assert (
+        choose_detector("auto", sim) == choose_detector("auto", sim)
+        and choose_detector("auto", sim).notice is None
+    )
 
 
 def test_measure_without_depth_is_nan():
