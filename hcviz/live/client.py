@@ -41,6 +41,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlsplit
 
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.live import protocol
@@ -49,6 +50,8 @@ from hcviz.recording.rosbags_reader import TopicChoice, choose_topics
 from hcviz.recording.writer import RecordingWriter
 
 StreamState = Literal["connecting", "connected", "reconnecting", "ended", "closed"]
+_OTHER_BINARY_OPS = (b"\x02", b"\x03", b"\x04")
+"""Binary server frames other than message data: time, service call response, fetched asset."""
 DEDUP_CAP = 2_000_000
 """How many message keys are remembered to skip repeats (the oldest are forgotten first)."""
 END_STATUS_ID = "hcviz.end-of-recording"
@@ -100,6 +103,8 @@ class StreamRecorder:
         max_backoff_s: float = 5.0,
         discover_timeout_s: float = 10.0,
         give_up_s: float | None = None,
+        handshake_timeout_s: float = 5.0,
+        message_timeout_s: float = 10.0,
     ) -> None:
         self.url = protocol.check_url(url)
         self.path = Path(out_path)
@@ -112,6 +117,8 @@ class StreamRecorder:
         self.max_backoff_s = float(max_backoff_s)
         self.discover_timeout_s = float(discover_timeout_s)
         self.give_up_s = give_up_s
+        self.handshake_timeout_s = float(handshake_timeout_s)
+        self.message_timeout_s = float(message_timeout_s)
         self.status = StreamStatus("connecting", self.url, self.path)
         self.choice: TopicChoice | None = None
         self._role_of: dict[str, str] = {}
@@ -119,6 +126,10 @@ class StreamRecorder:
         self._seen: dict[tuple[str, int, int, int], None] = {}
         self._last_t: dict[str, int] = {}
         self._last_report = 0.0
+        self._last_good: float | None = None
+        """When the last decodable message came (or the first connection opened)."""
+        self._bad_since_good = 0
+        """Undecodable frames, and connections that ended without a decodable one, since then."""
 
     # -- status -------------------------------------------------------------------------------
 
@@ -228,31 +239,43 @@ class StreamRecorder:
         t0 = time.monotonic()
         problem = ""
         while not self.stop_event.is_set():
+            self._check_messages()
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.2)
             except TimeoutError:
                 frame = None
             if isinstance(frame, bytes):
                 got = protocol.message_data(frame)
+                if got is None and frame[:1] not in _OTHER_BINARY_OPS:
+                    self._bad_since_good += 1
+                    continue
+                self._decodable()
                 if got is not None and got[0] in subs:
                     self._write(subs[got[0]], got[1], got[2])
                 continue
             if isinstance(frame, str):
                 msg = protocol.parse_json(frame)
                 op = msg.get("op")
-                if op == "advertise":
-                    for c in protocol.advertised(msg):
-                        channels[c.id] = c
-                elif op == "unadvertise":
-                    for cid in msg.get("channelIds") or []:
-                        channels.pop(int(cid), None)
-                        subscribed.discard(int(cid))
-                elif op == "status":
-                    if msg.get("id") == END_STATUS_ID:
-                        await self._drain(ws, subs)
-                        raise _Ended()
-                    if int(msg.get("level", 0) or 0) >= 1:
-                        self._warn(f"server says: {msg.get('message', '')}")
+                try:
+                    if op == "advertise":
+                        for c in protocol.advertised(msg):
+                            channels[c.id] = c
+                    elif op == "unadvertise":
+                        for cid in [int(c) for c in msg.get("channelIds") or []]:
+                            channels.pop(cid, None)
+                            subscribed.discard(cid)
+                    elif op == "status":
+                        if msg.get("id") == END_STATUS_ID:
+                            await self._drain(ws, subs)
+                            raise _Ended()
+                        if int(msg.get("level", 0) or 0) >= 1:
+                            self._warn(f"server says: {str(msg.get('message', ''))[:200]}")
+                except (TypeError, ValueError, AttributeError):
+                    op = None  # a frame with the right op and the wrong fields
+                if not op:
+                    self._bad_since_good += 1
+                    continue
+                self._decodable()
                 if op in ("advertise", "unadvertise"):
                     try:
                         self._choose(channels)
@@ -273,6 +296,37 @@ class StreamRecorder:
                         self._open_writer()
             if self.choice is None and time.monotonic() - t0 > self.discover_timeout_s:
                 raise HcvizError(problem or f"{self.url}: the server advertised no channels")
+
+    def _decodable(self) -> None:
+        self._last_good = time.monotonic()
+        self._bad_since_good = 0
+
+    def _check_messages(self) -> None:
+        """One line when only undecodable frames, or connections that ended without a decodable
+        message, came for ``message_timeout_s`` (a quiet stream is left alone)."""
+        if (
+            self._bad_since_good
+            and self._last_good is not None
+            and time.monotonic() - self._last_good > self.message_timeout_s
+        ):
+            raise HcvizError(
+                f"{self.url}: no decodable message in {self.message_timeout_s:g} s "
+                f"({self._bad_since_good} frames that are not Foxglove WebSocket messages, or connections "
+                f"closed without one); is a Foxglove WebSocket server (foxglove_bridge, hcviz "
+                f"serve-recording) listening there?"
+            )
+
+    async def _accepts_connections(self) -> bool:
+        """Whether the URL's host accepts a TCP connection (within a second)."""
+        parts = urlsplit(self.url)
+        try:
+            _reader, writer = await asyncio.wait_for(
+                asyncio.open_connection(parts.hostname, parts.port or protocol.DEFAULT_PORT), 1.0
+            )
+        except (OSError, TimeoutError):
+            return False
+        writer.close()
+        return True
 
     # -- the whole recording ------------------------------------------------------------------
 
@@ -299,7 +353,7 @@ class StreamRecorder:
                     subprotocols=[Subprotocol(p) for p in protocol.SUBPROTOCOLS],
                     max_size=None,
                     compression=None,
-                    open_timeout=5,
+                    open_timeout=self.handshake_timeout_s,
                     ping_interval=20,
                 ) as ws:
                     failures = 0
@@ -309,17 +363,32 @@ class StreamRecorder:
                     else:
                         self._report(state="connected")
                     connected_once = True
-                    await self._session(ws)
+                    opened = time.monotonic()
+                    self._last_good = self._last_good or opened
+                    try:
+                        await self._session(ws)
+                    finally:
+                        if self._last_good < opened:  # this connection brought nothing decodable
+                            self._bad_since_good += 1
                     return self.path  # stopped
             except _Ended:
                 self._report(state="ended")
                 return self.path
             except InvalidURI as e:
                 raise HcvizError(f"{self.url}: not a WebSocket URL ({e})") from None
-            except (OSError, TimeoutError, InvalidHandshake, ConnectionClosed) as e:
+            except TimeoutError as e:
+                why = f"{type(e).__name__}: {e}".strip().rstrip(":")
+                if not connected_once and await self._accepts_connections():
+                    raise HcvizError(
+                        f"{self.url}: no WebSocket handshake within {self.handshake_timeout_s:g} s: "
+                        "something accepts connections there but does not answer as a WebSocket "
+                        "server (is it the Foxglove WebSocket port?)"
+                    ) from None
+            except (OSError, InvalidHandshake, ConnectionClosed) as e:
                 why = f"{type(e).__name__}: {e}".strip().rstrip(":")
             if self.stop_event.is_set():
                 break
+            self._check_messages()
             failures += 1
             if not connected_once and failures >= self.connect_tries:
                 raise HcvizError(

@@ -39,6 +39,8 @@ SETTLE_S = 0.3
 """After the first subscription, playback starts once no new subscription came for this long (a
 client subscribes to its channels in one burst)."""
 SETTLE_MAX_S = 2.0
+STOP_WAIT_S = 0.5
+"""How long :meth:`RecordingServer.stop` waits for the SDK's server to wind down."""
 
 
 def _foxglove() -> Any:
@@ -187,13 +189,19 @@ class RecordingServer:
         return f"ws://{self.host}:{self.port}"
 
     def stop(self) -> None:
-        """Stop playback and the server (clients see the connection close)."""
+        """Stop playback and the server (clients see the connection close).
+
+        foxglove-sdk's ``stop`` waits for every connection to end, one still in its opening
+        handshake included (a half-open socket: for ever); it is waited for at most
+        :data:`STOP_WAIT_S` seconds and goes on in the background, so that Ctrl-C exits at once."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+        server, self._server = self._server, None
+        if server is not None:
+            stopper = threading.Thread(target=server.stop, name="hcviz-serve-recording-stop", daemon=True)
+            stopper.start()
+            stopper.join(STOP_WAIT_S)
         for ch in self._channels.values():
             ch.close()
         self._channels.clear()

@@ -339,3 +339,99 @@ def test_a_client_after_the_end_gets_the_latched_topics_and_the_end(tmp_path: Pa
     assert rs.states()[-2:] == ["ended", "closed"]
     topics = {ch.topic for _s, ch, _m in ChunkScanner(tmp_path / "late.mcap").stream_messages()}
     assert topics == {"/tf_static", "/map"}
+
+
+class _BadServer:
+    """A real server on a loopback port that is no Foxglove WebSocket server: ``garbage-close``
+    answers the handshake, sends frames that are not protocol messages and closes (the client
+    reconnects); ``garbage-stay`` sends such frames for ever; ``bad-fields`` sends frames with the
+    right op and the wrong fields; ``no-handshake`` accepts TCP and never answers."""
+
+    def __init__(self, mode: str) -> None:
+        import asyncio
+
+        from websockets.asyncio.server import serve
+
+        self.mode = mode
+        self.port = _free_port()
+        started = threading.Event()
+        self._loop = asyncio.new_event_loop()
+
+        async def handler(ws) -> None:  # noqa: ANN001 - a websockets connection
+            if mode == "garbage-close":
+                await ws.send("not json")
+                await ws.send(b"\x09\x00\x01")
+                return
+            bad = ('{"op": "unadvertise", "channelIds": ["x"]}', '{"op": "status", "level": "high"}')
+            while True:
+                await ws.send(bad[0] if mode == "bad-fields" else "{{{")
+                await ws.send(bad[1] if mode == "bad-fields" else b"\x07junk")
+                await asyncio.sleep(0.05)
+
+        async def silent(reader, writer) -> None:  # noqa: ANN001 - asyncio streams
+            await asyncio.sleep(3600)
+
+        async def main() -> None:
+            if mode == "no-handshake":
+                server = await asyncio.start_server(silent, "127.0.0.1", self.port)
+            else:
+                server = await serve(handler, "127.0.0.1", self.port, subprotocols=["foxglove.sdk.v1"])
+            started.set()
+            async with server:
+                await asyncio.sleep(3600)
+
+        self._thread = threading.Thread(target=lambda: self._loop.run_until_complete(main()), daemon=True)
+        self._thread.start()
+        assert started.wait(10)
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
+
+
+@pytest.mark.parametrize("mode", ["garbage-close", "garbage-stay", "bad-fields"])
+def test_a_server_that_sends_no_decodable_message_is_one_line(tmp_path: Path, mode: str) -> None:
+    """Handshake answered, then only frames that are not Foxglove WebSocket messages (and, for
+    ``garbage-close``, connection after connection): one line once nothing decodable came for
+    ``message_timeout_s``, not reconnecting for ever."""
+    import time
+
+    server = _BadServer(mode)
+    t0 = time.monotonic()
+    rs = Recording(server.url, tmp_path / "x.mcap", message_timeout_s=1.5, discover_timeout_s=30)
+    with pytest.raises(HcvizError) as e:
+        rs.join(timeout=20)
+    line = str(e.value)
+    assert "\n" not in line and server.url in line and "no decodable message in 1.5 s" in line
+    assert time.monotonic() - t0 < 10
+
+
+def test_a_server_that_never_answers_the_handshake_is_one_line(tmp_path: Path) -> None:
+    import time
+
+    server = _BadServer("no-handshake")
+    t0 = time.monotonic()
+    with pytest.raises(HcvizError) as e:
+        record_stream(server.url, tmp_path / "x.mcap", threading.Event(), handshake_timeout_s=1)
+    line = str(e.value)
+    assert "\n" not in line and server.url in line and "no WebSocket handshake within 1 s" in line
+    assert time.monotonic() - t0 < 5  # not the 6 tries of 5 s each
+
+
+@pytest.mark.parametrize(
+    ("mode", "words"), [("garbage-close", "no decodable message"), ("no-handshake", "no WebSocket handshake")]
+)
+def test_record_stream_cli_against_a_bad_server_exits_2(
+    tmp_path: Path, capsys, mode: str, words: str
+) -> None:
+    server = _BadServer(mode)
+    rc: list[int] = []
+    cli = threading.Thread(
+        target=lambda: rc.append(main(["record-stream", server.url, "--out", str(tmp_path / "x.mcap")])),
+        daemon=True,
+    )
+    cli.start()
+    cli.join(40)
+    assert rc == [2], "record-stream still running after 40 s" if not rc else rc
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(err) == 1 and words in err[0] and server.url in err[0]
