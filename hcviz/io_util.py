@@ -37,6 +37,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
         raise FileExistsError(errno.EEXIST, "exists and is not a regular file; not replaced", str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(path.parent, name=path.name)  # a killed writer's, of this very file
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.p{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         umask = os.umask(0)
@@ -65,10 +66,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temp_files(folder: Path, max_age_s: float = STALE_TEMP_AGE_S) -> list[Path]:
+def remove_stale_temp_files(
+    folder: Path, max_age_s: float = STALE_TEMP_AGE_S, *, name: str | None = None
+) -> list[Path]:
     """Remove the temp files :func:`atomic_write_bytes` left in ``folder`` when its writer died
     (SIGKILL, power cut): those whose writer pid no longer runs, or older than ``max_age_s``
-    (names without a pid: only by age).
+    (names without a pid: only by age); with ``name``, only the temp files of that file (what
+    :func:`atomic_write_bytes` does before each write, so a rerun's outputs clean up after a
+    killed run).
     Files of a writer still running (and younger) and every other file are left alone; errors
     (a read-only folder, a file removed meanwhile) are ignored. Returns what was removed."""
     removed: list[Path] = []
@@ -77,7 +82,10 @@ def remove_stale_temp_files(folder: Path, max_age_s: float = STALE_TEMP_AGE_S) -
     except OSError:
         return removed
     now = time.time()
+    prefix = None if name is None else f".{name}."
     for e in entries:
+        if prefix is not None and not e.name.startswith(prefix):
+            continue
         m = _TEMP_NAME.match(e.name)
         if m is None:
             continue

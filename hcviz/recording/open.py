@@ -131,10 +131,12 @@ def _hcviz_mcap(path: Path, topics: dict[str, str]) -> Any:
     from mcap.stream_reader import StreamReader
     from mcap_ros2.decoder import DecoderFactory
 
-    from hcviz.recording.reader import RecordingReader
+    from hcviz.recording.reader import RecordingReader, RecordingTruncated
 
     try:
         reader = RecordingReader(path, topics=_recording_topics(topics))
+    except RecordingTruncated:
+        raise  # broke off before its channels: rosbags cannot read it either (it needs the end)
     except RecordingError:
         return None
     wanted = set(reader.role_topics.values())

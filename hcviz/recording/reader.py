@@ -43,7 +43,15 @@ from hcviz.recording.writer import (
     TF_TOPIC,
 )
 
-__all__ = ["MCAP_MAGIC", "Damage", "RecordingReader", "RecordingTopics", "gap_sweeps", "parse_occupancy_grid"]
+__all__ = [
+    "MCAP_MAGIC",
+    "Damage",
+    "RecordingReader",
+    "RecordingTopics",
+    "RecordingTruncated",
+    "gap_sweeps",
+    "parse_occupancy_grid",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -66,6 +74,11 @@ class RecordingTopics:
     tf_static: str = TF_STATIC_TOPIC
     sweep: str = SWEEP_TOPIC
     map: str = MAP_TOPIC
+
+
+class RecordingTruncated(RecordingError):
+    """An MCAP that breaks off before the first complete sweep (before even the channels it needs):
+    no other reader can do better with it (rosbags needs the file's end)."""
 
 
 class _Unreadable(Exception):
@@ -242,14 +255,32 @@ class RecordingReader:
 
     def _check_required(self) -> None:
         missing = self._missing(self._role_topic)
-        if missing:
-            found = ", ".join(f"{t} [{s}]" for t, s in sorted(self.topics.items())) or "none"
-            why = ""
-            if self.truncation:
-                why = f" (the file is {self.truncation.split(': ', 1)[1]})"
-            raise RecordingError(
-                f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}{why}"
+        if not missing:
+            return
+        found = ", ".join(f"{t} [{s}]" for t, s in sorted(self.topics.items())) or "none"
+        if self.truncation and self._summary is None:  # it broke off before its channels
+            where = self.truncation.split(": ", 1)[1]
+            if not self.topics:
+                raise RecordingTruncated(
+                    f"{self.path}: truncated before the first complete sweep ({where}, before any "
+                    "channel was declared)"
+                )
+            raise RecordingTruncated(
+                f"{self.path}: truncated before the first complete sweep ({where}); missing topics: "
+                f"{'; '.join(missing)}; topics found: {found}"
             )
+        raise RecordingError(f"{self.path}: missing topics: {'; '.join(missing)}; topics found: {found}")
+
+    def _broke(self, offset: int, done: int, reason: str) -> str:
+        """The one line of a scan that broke off at byte ``offset`` after ``done`` complete sweeps."""
+        try:
+            at_end = offset >= self.path.stat().st_size
+        except OSError:
+            at_end = False
+        why = "the file ends inside a record" if at_end else reason
+        if done == 0:
+            return f"{self.path}: truncated before the first complete sweep (at byte {offset}: {why})"
+        return f"{self.path}: truncated at byte {offset} after {done} complete sweeps ({why})"
 
     def _scan_channels(self) -> dict[int, tuple[str, str]]:
         """Without a summary: read channel records from the start until the required topics
@@ -270,7 +301,18 @@ class RecordingReader:
                     elif isinstance(rec, DataEnd):
                         break
             except Exception as e:  # noqa: BLE001 - a broken file: keep what was seen
-                self.truncation = f"{self.path}: truncated at byte {fh.tell()} ({type(e).__name__}: {e})"
+                where = fh.tell()
+                if where <= len(MCAP_MAGIC):
+                    self.truncation = (
+                        f"{self.path}: the file ends at byte {where}, right after its MCAP magic"
+                    )
+                elif where >= self.path.stat().st_size:
+                    self.truncation = f"{self.path}: the file ends at byte {where}, inside a record"
+                else:
+                    self.truncation = (
+                        f"{self.path}: truncated at byte {where} (an unreadable record: "
+                        f"{type(e).__name__}: {e})"
+                    )
         return chans
 
     # -- low-level message access ---------------------------------------------------------
@@ -343,9 +385,7 @@ class RecordingReader:
                     if info is not None:
                         out.append(info)
         except BrokenRecord as b:
-            self.truncation = (
-                f"{self.path}: truncated at byte {b.offset} after {len(out)} complete sweeps ({b.reason})"
-            )
+            self.truncation = self._broke(b.offset, len(out), b.reason)
         if recovered is not None and recovered.usable:
             self._chunks.seek_index = recovered
         seen: set[int] = set()
@@ -370,7 +410,9 @@ class RecordingReader:
                 if ch.topic == color:
                     stamps.append(cdr_header(msg.data)[0])
         except BrokenRecord as b:
-            self.truncation = f"{self.path}: truncated at byte {b.offset} ({b.reason})"
+            self.truncation = self._broke(
+                b.offset, max(0, len(gap_sweeps(stamps, self.sweep_gap_ns)) - 1), b.reason
+            )
         if recovered is not None and recovered.usable:
             self._chunks.seek_index = recovered
         return gap_sweeps(stamps, self.sweep_gap_ns)
@@ -437,9 +479,7 @@ class RecordingReader:
                 elif role is not None:
                     asm.feed(role, schema, ch.topic, msg)
         except BrokenRecord as b:
-            self.truncation = (
-                f"{self.path}: truncated at byte {b.offset} after {done} complete sweeps ({b.reason})"
-            )
+            self.truncation = self._broke(b.offset, done, b.reason)
             raise RecordingError(self.truncation) from None
         for info in pending:
             sweep = self._complete(asm, info, wanted)

@@ -311,7 +311,10 @@ def test_truncated_in_first_sweep(tmp_path: Path, default_rec) -> None:
     cut = tmp_path / "cut0.mcap"
     cut.write_bytes(_cut_in_sweep(src, 0, truth))
     # the cut falls before the first image: the reader says what is missing and why
-    with pytest.raises(RecordingError, match=r"missing topics: colour.*truncated at byte \d+"):
+    with pytest.raises(
+        RecordingError,
+        match=r"truncated before the first complete sweep \(the file ends at byte \d+.*missing topics: colour",
+    ):
         RecordingReader(cut)
 
 

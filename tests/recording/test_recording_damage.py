@@ -103,3 +103,31 @@ def test_a_corrupt_marker_chunk_is_reported(tmp_path: Path, rec) -> None:
     assert [s.sweep_id for s in r.sweeps({0, 1, 3})] == [0, 1, 3]
     (lost,) = r.unaccounted_damage()
     assert lost.offset == marker.chunk_start_offset
+
+
+def test_a_cut_before_the_first_complete_sweep_says_so(tmp_path: Path, rec) -> None:
+    """A recording cut inside its first sweep (a copy stopped early, a robot that died at once):
+    whatever the cut, one line that names the file and says it broke off before the first
+    complete sweep — not a reader's internals (``AnyReaderError: File end magic is invalid``,
+    ``TypeError: ord() expected a character``) from the fallback reader."""
+    from hcviz.recording.open import open_recording
+
+    src, truth = rec
+    data = src.read_bytes()
+    first = sweep_chunk(src, truth, 0)
+    cuts = {
+        "magic": 8,  # the bare magic header
+        "header": 20,
+        "first chunk": first.chunk_start_offset + first.chunk_length // 2,
+        "before the marker": first.chunk_start_offset + first.chunk_length,
+    }
+    for what, n in cuts.items():
+        cut = tmp_path / f"cut-{n}.mcap"
+        cut.write_bytes(data[:n])
+        with pytest.raises(RecordingError) as e:
+            reader = open_recording(cut)
+            reader.sweep_index()
+            list(reader.sweeps())
+        line = str(e.value)
+        assert line.startswith(f"{cut}: truncated before the first complete sweep"), (what, line)
+        assert "\n" not in line and "Error" not in line and "ord()" not in line, (what, line)
