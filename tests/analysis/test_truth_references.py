@@ -27,7 +27,10 @@ def test_read_beside_the_recording_or_none(tmp_path: Path) -> None:
     [
         ("{not json", "office.truth.json: not a JSON truth file"),
         ("[1, 2]", "office.truth.json: not a JSON truth file (not an object)"),
-        ('{"reference_regions": [{"id": "r1"}]}', "office.truth.json: reference_regions[0].polygon: is missing"),
+        (
+            '{"reference_regions": [{"id": "r1"}]}',
+            "office.truth.json: reference_regions[0].polygon: is missing",
+        ),
         (
             '{"reference_regions": [{"id": "r2", "polygon": [[0, 0], [1, 1], [2, 2]]}]}',
             "office.truth.json: reference region r2: polygon has no area",
