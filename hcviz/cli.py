@@ -1175,7 +1175,7 @@ def evaluate_detector(
 
         rgbd_result = evaluate_rgbd_frames(
             rgbd,
-            p.detector,
+            choice.spec,
             perception=replace(p, detector_score_threshold=thr),
             verification=pv.verification,
         )
@@ -1184,7 +1184,7 @@ def evaluate_detector(
         _print_rgbd(rgbd_result, json_)
         return
     result = evaluate_detector_on_images(
-        p.detector, images, labels, threshold=thr, class_map=p.detector_classes, threads=threads
+        choice.spec, images, labels, threshold=thr, class_map=p.detector_classes, threads=threads
     )
     result["detector_choice"] = choice.to_dict()
     _say_detector(choice)  # after the work: a bad input stays the one line on stderr

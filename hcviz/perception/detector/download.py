@@ -27,7 +27,6 @@ from hcviz.perception.detector.models import (
     Manifest,
     RegistryModel,
     cache_dir,
-    inspect_onnx,
     manifest_path,
     model_path,
     name_problem,
@@ -53,6 +52,16 @@ class PullResult:
     """The model was in the cache and verified already: nothing was transferred."""
     resumed_from: int = 0
     """Bytes of an earlier partial download the transfer continued from."""
+
+
+def inspect_onnx(path: Path) -> tuple[str, tuple[int, int], tuple[str, ...]]:
+    """(layout, input (h, w), class names) of an ONNX detector file: it loads in ONNX Runtime and
+    its layout is recognised (:class:`~hcviz.perception.detector.onnx.OnnxDetector`), else
+    DetectorError naming the file."""
+    from hcviz.perception.detector.onnx import PROBE_CLASS_MAP, OnnxDetector
+
+    det = OnnxDetector(path, class_map=PROBE_CLASS_MAP, threads=1)
+    return det.layout.name, det.layout.input_hw, det.model_classes
 
 
 def _os_line(path: Path, exc: OSError, doing: str) -> str:

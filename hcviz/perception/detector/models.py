@@ -290,16 +290,6 @@ def model_file(name: str) -> Path:
     return path
 
 
-def inspect_onnx(path: Path) -> tuple[str, tuple[int, int], tuple[str, ...]]:
-    """(layout, input (h, w), class names) of an ONNX detector file: it loads in ONNX Runtime and
-    its layout is recognised (:class:`~hcviz.perception.detector.onnx.OnnxDetector`), else
-    DetectorError naming the file."""
-    from hcviz.perception.detector.onnx import PROBE_CLASS_MAP, OnnxDetector
-
-    det = OnnxDetector(path, class_map=PROBE_CLASS_MAP, threads=1)
-    return det.layout.name, det.layout.input_hw, det.model_classes
-
-
 def write_manifest(man: Manifest) -> None:
     from hcviz.io_util import atomic_write_text
 

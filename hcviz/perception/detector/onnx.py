@@ -221,25 +221,18 @@ def format_class_map(mapping: dict[str, str]) -> str:
     return ",".join(f"{k}={v}" for k, v in sorted(mapping.items()))
 
 
-@functools.lru_cache(maxsize=16)
-def _digest(path: str, mtime_ns: int, size: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
 def file_digest(path: str | Path) -> str:
     """The first 16 hex digits of the file's sha256 (cached by path, mtime and size)."""
     p = Path(path)
     try:
-        st = p.stat()
+        p.stat()
     except OSError as exc:
         raise DetectorError(f"{p}: ONNX model not found ({exc.strerror or exc})") from None
     if not p.is_file():
         raise DetectorError(f"{p}: not an ONNX model file (not a regular file)")
-    return _digest(str(p.resolve()), st.st_mtime_ns, st.st_size)
+    from hcviz.perception.detector.models import sha256_of
+
+    return sha256_of(p)[:16]
 
 
 def office_kind(coco_name: str) -> str:
