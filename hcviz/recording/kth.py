@@ -80,8 +80,9 @@ needs. ``VIEWPOINT`` is ignored (STRANDS clouds keep it at identity).
 Bad input: a ``room.xml`` that does not parse or has neither times nor stamps is one line in
 :meth:`KTHRoomsReader.unaccounted_damage` (it has no place in the sweep index); a listed PCD
 that is missing, truncated, not a PCD, without x y z, or of another size than its camera
-parameters makes its sweep unreadable (one line naming the file in
-:attr:`KTHRoomsReader.unreadable`); the other rooms are read. There is no occupancy map in
+parameters costs only its frame, as in STRANDS' ``SimpleXMLParser`` (a warning naming the file,
+on stderr and in ``Sweep.warnings``); a room none of whose clouds can be read is unreadable (one
+line naming its ``room.xml`` in :attr:`KTHRoomsReader.unreadable`); the other rooms are read. There is no occupancy map in
 metric rooms: :meth:`KTHRoomsReader.read_map` returns None.
 """
 
@@ -91,6 +92,7 @@ import calendar
 import math
 import os
 import re
+import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -742,7 +744,18 @@ class KTHRoomsReader:
                 warnings.append(f"cloud {idx} was not saved (empty filename in room.xml): skipped")
                 continue
             pcd_path = self._cloud_path(room, c.filename)
-            cloud = read_pcd(pcd_path)
+            try:  # as STRANDS' SimpleXMLParser does: a cloud that cannot be read costs only its frame
+                cloud = read_pcd(pcd_path)
+                if c.size is not None and cloud.organised and (cloud.width, cloud.height) != c.size:
+                    raise RecordingError(
+                        f"{pcd_path}: a {cloud.width}x{cloud.height} cloud, but room.xml's camera is "
+                        f"{c.size[0]}x{c.size[1]}"
+                    )
+            except RecordingError as e:
+                line = f"{e}: frame {idx} of {room.xml} skipped"
+                warnings.append(line)
+                print(f"hcviz: warning: {line}", file=sys.stderr, flush=True)
+                continue
             T = (T0 @ c.T_registered) if use_reg else c.T_map_camera  # type: ignore[operator]
             if T is None:
                 warnings.append(f"{pcd_path.name}: no usable RoomIntermediateCloudTransform: skipped")
@@ -752,11 +765,6 @@ class KTHRoomsReader:
                     f"{pcd_path.name}: transform parent is '{c.parent}', not /map (used as the map frame)"
                 )
                 parent_note = True
-            if c.size is not None and cloud.organised and (cloud.width, cloud.height) != c.size:
-                raise RecordingError(
-                    f"{pcd_path}: a {cloud.width}x{cloud.height} cloud, but room.xml's camera is "
-                    f"{c.size[0]}x{c.size[1]}"
-                )
             color, depth, intr, note = self._images(cloud, c, pcd_path)
             if note and not intr_note:
                 warnings.append(note)
@@ -782,7 +790,7 @@ class KTHRoomsReader:
             )
         if not frames:
             raise RecordingError(
-                f"{room.xml}: no readable intermediate cloud ({'; '.join(warnings[-3:]) or 'none listed'})"
+                f"{room.xml}: no readable intermediate cloud of {n} ({'; '.join(warnings[-2:]) or 'none listed'})"
             )
         return Sweep(sweep_id, room.waypoint, room.start_ns, room.end_ns, frames, _pattern_of(n), warnings)
 

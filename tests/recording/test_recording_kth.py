@@ -217,19 +217,15 @@ def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
     _rec, orig = sim
     good = orig[:2]
     root = _rooms(tmp_path, good, digits=17)
-    # one room.xml that does not parse, one room with a missing PCD, one with a truncated PCD,
-    # one with a PCD of another size than its camera
+    # one room.xml that does not parse, one room none of whose clouds is there
     src = root / "20260302/patrol_run_1/room_0"
-    for k in range(2, 6):
+    for k in (2, 3):
         shutil.copytree(src, root / f"20260302/patrol_run_1/room_{k}")
     broken = root / "20260302/patrol_run_1/room_2/room.xml"
     broken.write_text(broken.read_text()[:500])
-    (root / "20260302/patrol_run_1/room_3/intermediate_cloud0004.pcd").unlink()
-    trunc = root / "20260302/patrol_run_1/room_4/intermediate_cloud0002.pcd"
-    trunc.write_bytes(trunc.read_bytes()[:20000])
-    small = root / "20260302/patrol_run_1/room_5/intermediate_cloud0001.pcd"
-    f = good[0].frames[1]
-    write_pcd(small, cloud_from_frame(f.color[:120, :160], f.depth[:120, :160], f.intrinsics), 160, 120)
+    empty = root / "20260302/patrol_run_1/room_3"
+    for pcd in empty.glob("*.pcd"):
+        pcd.unlink()
 
     reader = KTHRoomsReader(root)
     damage = reader.unaccounted_damage()
@@ -237,22 +233,62 @@ def test_bad_rooms_cost_only_themselves(sim, tmp_path: Path) -> None:
         len(damage) == 1 and str(broken) in damage[0].describe() and "does not parse" in damage[0].describe()
     )
     assert "\n" not in damage[0].describe()
-    index = reader.sweep_index()
-    assert len(index) == 5  # the two good rooms + three copies of room_0 with bad clouds
+    assert len(reader.sweep_index()) == 3  # the two good rooms + the copy without clouds
     sweeps = list(reader.sweeps())
     assert sorted(s.waypoint for s in sweeps) == sorted(s.waypoint for s in good)
-    assert len(reader.unreadable) == 3
-    lines = list(reader.unreadable.values())
-    assert all("\n" not in line for line in lines)
-    assert any(
-        str(root / "20260302/patrol_run_1/room_3/intermediate_cloud0004.pcd") in line and "missing" in line
-        for line in lines
-    )
-    assert any(str(trunc) in line and "truncated" in line for line in lines)
-    assert any(str(small) in line and "160x120" in line for line in lines)
-    bad_id = next(iter(reader.unreadable))
-    with pytest.raises(RecordingError):
+    assert len(reader.unreadable) == 1
+    ((bad_id, line),) = reader.unreadable.items()
+    assert line.startswith(str(empty / "room.xml")) and "no readable intermediate cloud" in line
+    assert "\n" not in line and "corrupt" not in line and "chunk" not in line
+    with pytest.raises(RecordingError, match="no readable intermediate cloud"):
         reader.read_sweep(bad_id)
+
+
+def test_a_missing_or_unreadable_cloud_costs_only_its_frame(sim, tmp_path: Path, capfd) -> None:
+    """As STRANDS' SimpleXMLParser does: a cloud that is missing, truncated or of another size than
+    its camera is skipped with a warning naming the file; the sweep keeps its other frames."""
+    _rec, orig = sim
+    sweep = orig[0]
+    root = _rooms(tmp_path, [sweep], digits=17)
+    src = root / "20260302/patrol_run_1/room_0"
+    for k in (1, 2):
+        shutil.copytree(src, root / f"20260302/patrol_run_1/room_{k}")
+    missing = src / "intermediate_cloud0004.pcd"
+    missing.unlink()
+    trunc = root / "20260302/patrol_run_1/room_1/intermediate_cloud0002.pcd"
+    trunc.write_bytes(trunc.read_bytes()[:20000])
+    small = root / "20260302/patrol_run_1/room_2/intermediate_cloud0001.pcd"
+    f = sweep.frames[1]
+    write_pcd(small, cloud_from_frame(f.color[:120, :160], f.depth[:120, :160], f.intrinsics), 160, 120)
+
+    reader = KTHRoomsReader(root)
+    got = {s.sweep_id: s for s in reader.sweeps()}
+    assert reader.unreadable == {} and len(got) == 3
+    err = capfd.readouterr().err
+    n = len(sweep.frames)
+    for bad, lost, words in ((missing, 4, "missing"), (trunc, 2, "truncated"), (small, 1, "160x120")):
+        s = next(s for s in got.values() if any(str(bad) in w for w in s.warnings))
+        assert len(s.frames) == n - 1 and lost not in [fr.index for fr in s.frames]
+        line = next(w for w in s.warnings if str(bad) in w)
+        assert words in line and "skipped" in line and "\n" not in line
+        assert f"hcviz: warning: {line}" in err
+        kept = {fr.index: fr for fr in s.frames}
+        np.testing.assert_array_equal(kept[0].color, sweep.frames[0].color)
+
+
+def test_process_names_the_unreadable_room_not_corrupt_chunks(sim, tmp_path: Path, capfd) -> None:
+    from hcviz.cli import main
+
+    _rec, orig = sim
+    root = _rooms(tmp_path, orig[:1], digits=17)
+    src = root / "20260302/patrol_run_1/room_0"
+    shutil.copytree(src, root / "20260302/patrol_run_1/room_1")
+    for pcd in (root / "20260302/patrol_run_1/room_1").glob("*.pcd"):
+        pcd.unlink()
+    assert main(["process", str(root), "--out", str(tmp_path / "out")]) == 3  # partial
+    line = next(x for x in capfd.readouterr().err.splitlines() if "unreadable" in x)
+    assert str(root / "20260302/patrol_run_1/room_1/room.xml") in line and "1 of 2 sweeps" in line
+    assert "corrupt" not in line and "chunk" not in line
 
 
 @pytest.mark.parametrize(
