@@ -13,7 +13,12 @@ in front of both, as Jupyter does:
 * a websocket handshake needs the token too, and its ``Origin`` header, when present, must be the
   page's own origin (``http://<Host header>``): a page on another origin — another local port
   included, where the browser would send the cookie — is refused with ``403``;
-* bound to loopback, the ``Host`` header must name loopback too (no DNS rebinding).
+* bound to loopback, the ``Host`` header must name loopback too (no DNS rebinding);
+* what the app does not serve gets a plain answer and at most one short terminal line a second
+  (:class:`RefusalLog`), never a ``websockets`` traceback: any method but GET ``405``, a request
+  line that does not parse or a doubled ``Host``/``Origin`` ``400``
+  (:func:`_gated_connection_class`, :class:`_QuietHandshakes`); the token's redirect goes to the
+  app's root only.
 
 The gate is a ``process_request`` hook of the ``websockets`` server that viser runs; viser builds
 that server inside :class:`viser.ViserServer` with no hook of its own, so :func:`start_viser`

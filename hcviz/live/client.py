@@ -21,6 +21,13 @@ is GPL-3.0, which hcviz's MIT licence cannot take in.)
   Messages it already has (same topic, log time and bytes: a latched topic re-sent, a replay
   started again) are skipped. Never connected at all: after ``connect_tries`` tries, one
   HcvizError line; a malformed URL fails at once.
+* **Not a Foxglove server**: something that accepts the connection but does not complete the
+  WebSocket handshake within ``handshake_timeout_s`` (5 s) is one HcvizError line at once (on the
+  first connection; after a drop it counts as a failed reconnection). A server that completes it
+  but sends only frames that are not protocol messages (or closes connection after connection
+  without one) is one line once nothing decodable came for ``message_timeout_s`` (10 s); a quiet
+  but healthy stream (no frames at all) is left alone. A frame with the right op and wrong fields
+  counts as undecodable, never as a crash.
 * **A sweep cut in half**: its messages are in the file as they came; the sweep counts once its
   end marker arrives (after a resume, the rest of it comes). One still open when recording ends is
   not a sweep of the recording (the readers index sweeps by their markers): a warning says so.
@@ -421,9 +428,10 @@ def record_stream(
     ``on_status`` gets a :class:`StreamStatus` (connected / reconnecting / messages / sweeps).
     ``options``: ``topics`` (role overrides, as ``--topics``), ``connect_tries`` (6),
     ``max_backoff_s`` (5), ``discover_timeout_s`` (10), ``give_up_s`` (None: reconnect until
-    stopped) — see :class:`StreamRecorder` and the module docstring. Raises HcvizError (one line) for
-    a malformed URL, a server that never answers, or one without the topics hcviz needs; the
-    recording written so far is closed and kept."""
+    stopped), ``handshake_timeout_s`` (5), ``message_timeout_s`` (10) — see :class:`StreamRecorder`
+    and the module docstring. Raises HcvizError (one line) for a malformed URL, a server that never
+    answers, one that never completes the handshake or sends nothing decodable, or one without the
+    topics hcviz needs; the recording written so far is closed and kept."""
     rec = StreamRecorder(url, out_path, stop_event, on_status, **options)
     try:
         return asyncio.run(rec.run())
