@@ -251,6 +251,7 @@ def serve(
         raise
     shown = recording.name if recording is not None else f"floor {getattr(source, 'floor', '?')}"
     print(f"hcviz: {shown} at {app.url} (Ctrl-C stops)", flush=True)
+    print(f"hcviz: {app.state.detector_choice.line()}", flush=True)
     if on_served is not None:
         try:
             on_served(app)
