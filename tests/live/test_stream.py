@@ -222,7 +222,7 @@ def test_serve_recording_cli_bad_input_is_one_line(tmp_path: Path, capsys) -> No
     write_synthetic_recording(rec, SyntheticSpec(n_sweeps=1, frames_per_sweep=1))
     assert main(["serve-recording", str(rec), "--rate", "0"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "--rate 0" in err
+    assert err.count("\n") == 0 and "--rate" in err and "must be" in err  # the CLI's range check
 
 
 @pytest.mark.parametrize("fmt", ["rosbag2-sqlite3", "ros1-noetic"])
