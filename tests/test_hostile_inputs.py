@@ -241,8 +241,14 @@ WRITERS = {
 }
 
 
-@pytest.mark.parametrize("command", WRITERS)
-@pytest.mark.parametrize("bad_target", TARGETS, indirect=True)
+ALREADY_REFUSED = {("export", t) for t in ("dev-null", "fifo", "below-a-file", "read-only")}
+"""What export's own check refused before issue 30 (now the shared one does; tested in tests/export)."""
+BAD_OUTS = [(c, t) for t in TARGETS for c in WRITERS if (c, t) not in ALREADY_REFUSED]
+
+
+@pytest.mark.parametrize(
+    ("command", "bad_target"), BAD_OUTS, indirect=["bad_target"], ids=[f"{t}-{c}" for c, t in BAD_OUTS]
+)
 def test_a_bad_out_is_one_line_before_any_work(
     rec: Path, bad_target: Path, command: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -328,7 +334,7 @@ def not_a_file(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("not_a_file", ["fifo", "dev-zero"], indirect=True)
-@pytest.mark.parametrize("option", ["--truth", "--reference", "--rgbd", "--params"])
+@pytest.mark.parametrize("option", ["--truth", "--reference", "--rgbd"])  # --params: refused before
 def test_a_fifo_or_device_is_refused_unread(rec: Path, not_a_file: Path, option: str) -> None:
     argv = (
         ["evaluate-detector", "--rgbd", str(not_a_file)]
