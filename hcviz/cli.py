@@ -37,18 +37,24 @@ def _partial(line: str | None, allow: bool) -> None:
         raise PartialResult(line)
 
 
-def _params(path: Path | None, detector: str | None = None, topics: str | None = None):
+def _params(
+    path: Path | None, detector: str | None = None, topics: str | None = None, preset: str | None = None
+):
     """The parameters of a run: the file's (JSON, or TOML by suffix), validated field by field, or
     the paper's. A bad file raises one line, ``PATH: section.name: what is wrong``. ``detector``
     (``--detector``) replaces ``perception.detector``; the detector's identity is computed here, so
     a missing ONNX file is one line before anything is read. ``topics`` (``--topics``) replaces
-    ``perception.topics``."""
+    ``perception.topics``. ``preset`` (``--preset``) replaces the file's ``preset``: the file's
+    sections apply over its values."""
     import dataclasses
 
     from hcviz.errors import ParamsError
-    from hcviz.params import Params, perception_hash, with_topics
+    from hcviz.params import Params, perception_hash, preset_params, with_topics
 
-    p = Params() if path is None else Params.from_json(path)
+    if path is None:
+        p = Params() if preset is None else preset_params(preset)
+    else:
+        p = Params.from_json(path, preset)
     if detector is not None:
         try:
             p = dataclasses.replace(p, perception=dataclasses.replace(p.perception, detector=detector))
@@ -245,6 +251,7 @@ def process(
             (DIR/FLOOR/regions.geojson).
         out: Output folder.
         params: A parameter file, JSON or TOML (.toml), checked before anything runs; default: the paper's.
+        preset: `paper` (the paper's method, bit for bit; the default) or `hcviz` (tighter, usage-pruned regions, docs/results.md); replaces the params file's `preset`, whose sections apply over its values.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way (spread over waypoints and times of day).
         allow_partial: Exit 0 on a partial result (batch use); the warning is still printed.
@@ -263,7 +270,7 @@ def process(
     from hcviz.outputs import PROCESS_FILES, check_folder
     from hcviz.pipeline import expand_recordings, run_selection
 
-    p = _params(params, detector, topics)  # validate every value before anything is read or computed
+    p = _params(params, detector, topics, preset)  # validate every value before anything is read or computed
     url = check_store_spec(store)
     _check_ranges(idle_timeout=idle_timeout)
     check_folder(out, PROCESS_FILES, inputs=_inputs(recording=list(recording), parameter_file=params))
@@ -771,6 +778,7 @@ def export(
 def evaluate(
     recording: Positional[Path],
     params: Path | None = None,
+    preset: Literal["paper", "hcviz"] | None = None,
     window: str | None = None,
     sweeps: int | None = None,
     reference: Path | None = None,
@@ -793,6 +801,7 @@ def evaluate(
     Args:
         recording: The recording (.mcap).
         params: A parameter file (JSON).
+        preset: `paper` (the paper's method, bit for bit; the default) or `hcviz` (tighter, usage-pruned regions, docs/results.md); replaces the params file's `preset`, whose sections apply over its values.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way.
         reference: Reference regions (GeoJSON); default: those of the truth file.
@@ -812,7 +821,7 @@ def evaluate(
     from hcviz.io_util import dumps_json
     from hcviz.memory.open import check_store_spec, shared_part
 
-    p = _params(params, detector, topics)
+    p = _params(params, detector, topics, preset)
     _check_selection(window, sweeps)
     _check_ranges(idle_timeout=idle_timeout)
     url = check_store_spec(store)
@@ -890,6 +899,7 @@ def view(
     host: str = "127.0.0.1",
     port: int = 8080,
     params: Path | None = None,
+    preset: Literal["paper", "hcviz"] | None = None,
     params_dir: Path | None = None,
     detector: str | None = None,
     topics: str | None = None,
@@ -912,6 +922,7 @@ def view(
             is still needed).
         port: Port; a busy port is an error, 0 takes any free port.
         params: A parameter file to start from.
+        preset: `paper` (the paper's method, bit for bit; the default) or `hcviz` (tighter, usage-pruned regions, docs/results.md); replaces the params file's `preset`, whose sections apply over its values.
         params_dir: The one folder the app saves and loads parameter files in, by name (default:
             the recording's folder).
         detector: The detector perception runs with: `auto` (the built-in model for hcviz's
@@ -932,7 +943,7 @@ def view(
     """
     from hcviz.app.server import serve
 
-    p = _params(params, detector, topics)
+    p = _params(params, detector, topics, preset)
     _check_ranges(port=port)
     if params_dir is not None and not Path(params_dir).is_dir():
         raise HcvizError(f"{params_dir}: --params-dir is not a folder")
@@ -1323,6 +1334,7 @@ def tune(
     seed: int = 0,
     reference: list[Path] | None = None,
     params: Path | None = None,
+    preset: Literal["paper", "hcviz"] | None = None,
     window: str | None = None,
     sweeps: int | None = None,
     folds: int | None = None,
@@ -1348,6 +1360,7 @@ def tune(
         reference: Reference regions (GeoJSON), one per recording in order; default: each
             recording's truth file.
         params: Start from this parameter file (its perception and unsearched values are kept).
+        preset: `paper` (the paper's method, bit for bit; the default) or `hcviz` (tighter, usage-pruned regions, docs/results.md); replaces the params file's `preset`, whose sections apply over its values.
         window: T0,T1 — ISO 8601 times or seconds from the recording's start.
         sweeps: N sweeps chosen the paper's way, per recording.
         folds: Cross-validation folds (default: one per recording, leave-one-out).
@@ -1362,7 +1375,7 @@ def tune(
     from hcviz.outputs import PARAMS, check_file
     from hcviz.tuning import format_result, open_cases, progress_printer, tune_cases
 
-    base = _params(params, detector)
+    base = _params(params, detector, preset=preset)
     _check_selection(window, sweeps)
     _check_ranges(trials=trials, seed=seed, folds=folds, extra_weight=extra_weight, report_every=report_every)
     given = _inputs(

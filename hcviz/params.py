@@ -297,6 +297,27 @@ class ReasoningParams(_Validated):
     association: Literal["all", "nearest"] = "all"
     """'all': a chair region expands every table region within tau_p (the paper's reading);
     'nearest': only the nearest one."""
+    shape: Literal["hull", "reach"] = "hull"
+    """Beyond the paper (``--preset hcviz``). 'hull' (the paper): a region is the convex hull of its
+    table's and chair clusters' initial (tau_e-expanded) regions; 'reach': the convex hull of the
+    table's footprint and its chair clusters' footprints, buffered by ``reach`` (the annotator's
+    rule: the table, the chairs used at it and a margin for the people using them)."""
+    reach: float = _bounded(0.5, ge=0.0, le=5.0)
+    """With shape 'reach': the margin around the table and its chairs (m; a seated person's reach)."""
+    chair_size: float = _bounded(0.5, ge=0.0, le=5.0)
+    """With shape 'reach': each associated chair cluster counts as a square of this side (m) about
+    its centroid (a chair where it usually stands); 0: its aggregate footprint (the hull of every
+    detection, which grows as chairs move about over the days)."""
+    clip_walls: bool = False
+    """Beyond the paper: cut each region at the walls of the recording's occupancy map (/map); the
+    part behind a wall from its table is dropped (no map: nothing is cut)."""
+    clip_overlaps: bool = False
+    """Beyond the paper: where two regions overlap, each keeps the part nearer its own table."""
+    unused_min_sweeps: int = _bounded(0, ge=0, le=1_000_000)
+    """Usage evidence, beyond the paper: a region whose area was observed in at least this many
+    sweeps, with no person ever seen in it and no chair cluster, is ``unused`` and left out of the
+    final regions (``profiles.presence_margin`` and ``profiles.min_observed_fraction`` say what is
+    "in it" and "observed"); 0: off."""
 
 
 @dataclass(frozen=True)
@@ -450,6 +471,35 @@ SECTIONS: dict[str, type[_Validated]] = {
     "profiles": ProfileParams,
 }
 """Each section of a parameter file and its dataclass."""
+Preset = Literal["paper", "hcviz"]
+PRESET_KEY = "preset"
+"""A parameter file's top-level key naming the preset its sections are applied over."""
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {},
+    "hcviz": {
+        "reasoning": {
+            "shape": "reach",
+            "reach": 0.5,
+            "clip_walls": True,
+            "clip_overlaps": True,
+            "unused_min_sweeps": 24,
+        },
+    },
+}
+"""Each preset's values where they differ from the dataclasses' defaults (the paper's). ``paper``
+is the paper's method bit for bit; ``hcviz`` the tighter, usage-pruned regions, its values fitted
+by ``hcviz tune`` with leave-one-office-out cross-validation (docs/results.md)."""
+
+
+def preset_params(name: str) -> Params:
+    """The parameters of preset ``name`` (``paper``: the dataclasses' defaults). ParamsError for an
+    unknown name."""
+    if name not in PRESETS:
+        raise ParamsError(f"{PRESET_KEY}: must be one of {', '.join(map(repr, PRESETS))} (got {_show(name)})")
+    sections = {key: SECTIONS[key](**values) for key, values in PRESETS[name].items()}
+    return Params(**sections, preset=name)  # type: ignore[arg-type]
+
+
 PROVENANCE_KEY = "provenance"
 """A parameter file may hold, beside its sections, an object under this key saying where its
 values came from (``hcviz tune`` writes the recordings, references, trials, seed and scores);
@@ -467,11 +517,17 @@ class Params:
     verification: VerificationParams = field(default_factory=VerificationParams)
     viewpoints: ViewpointParams = field(default_factory=ViewpointParams)
     profiles: ProfileParams = field(default_factory=ProfileParams)
+    preset: Preset = "paper"
+    """The preset the values started from (:data:`PRESETS`); the sections hold the values used."""
 
     def __post_init__(self) -> None:
         for name, cls in SECTIONS.items():
             if not isinstance(getattr(self, name), cls):
                 raise ParamsError(f"{name}: must be a {cls.__name__} (got {_show(getattr(self, name))})")
+        if self.preset not in PRESETS:
+            raise ParamsError(
+                f"{PRESET_KEY}: must be one of {', '.join(map(repr, PRESETS))} (got {_show(self.preset)})"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -487,17 +543,27 @@ class Params:
         atomic_write_text(Path(path), dumps_json(data, indent=2))
 
     @classmethod
-    def from_dict(cls, data: Any) -> Params:
-        """Params from a parameter file's object: ``{section: {name: value}}``, sections and names
-        optional (defaults). Raises :class:`ParamsError` naming every bad section and field."""
+    def from_dict(cls, data: Any, preset: str | None = None) -> Params:
+        """Params from a parameter file's object: ``{"preset": NAME, section: {name: value}}``,
+        every key optional: the sections' values apply over the preset's (default ``paper``, the
+        paper's; ``preset`` given here replaces the file's). Raises :class:`ParamsError` naming
+        every bad section and field."""
         if not isinstance(data, dict):
             raise ParamsError(f"must be an object of sections ({', '.join(SECTIONS)}), got {_show(data)}")
         problems: list[str] = []
         kwargs: dict[str, Any] = {}
+        name = data.get(PRESET_KEY, "paper") if preset is None else preset
+        try:
+            base = preset_params(name)
+        except ParamsError as exc:
+            problems.append(str(exc))
+            base = cls()
         for key, value in data.items():
             if key == PROVENANCE_KEY:  # not a section: where the values came from (kept in the file)
                 if not isinstance(value, dict):
                     problems.append(f"{PROVENANCE_KEY}: must be an object (got {_show(value)})")
+                continue
+            if key == PRESET_KEY:
                 continue
             sub = SECTIONS.get(key) if isinstance(key, str) else None
             if sub is None:
@@ -517,22 +583,23 @@ class Params:
             if unknown:
                 continue
             try:
-                kwargs[key] = sub(**value)
+                kwargs[key] = dataclasses.replace(getattr(base, key), **value)
             except ParamsError as exc:
                 problems.append(str(exc))
         if problems:
             raise ParamsError("; ".join(problems))
-        return cls(**kwargs)
+        return dataclasses.replace(base, **kwargs)
 
     @classmethod
-    def from_json(cls, path: str | Path) -> Params:
+    def from_json(cls, path: str | Path, preset: str | None = None) -> Params:
         """Params from a parameter file: JSON, or TOML when the name ends in ``.toml``. Every
         problem (unreadable, over 1 MiB, not JSON/TOML, NaN/Infinity, a bad field) raises
-        :class:`ParamsError` with one line that starts with the file's path."""
+        :class:`ParamsError` with one line that starts with the file's path. ``preset``: as
+        :meth:`from_dict`."""
         path = Path(path)
         data = _read_params_file(path)  # its errors name the file
         try:
-            return cls.from_dict(data)
+            return cls.from_dict(data, preset)
         except ParamsError as exc:
             raise ParamsError(f"{path}: {exc}") from None
 

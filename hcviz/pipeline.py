@@ -468,7 +468,8 @@ def run_selection(
         if report.error:
             print(f"warning: {report.error}", file=sys.stderr)
         analyser = analyser if analyser is not None else Analyser()
-        analysis = analyser.analyse(params, ids, reference, store=store)
+        walls_map = reader.read_map() if params.reasoning.clip_walls else None
+        analysis = analyser.analyse(params, ids, reference, store=store, occupancy=walls_map)
         found = None
         if profiles:
             from hcviz.analysis.profiles import region_profiles
@@ -477,7 +478,9 @@ def run_selection(
     finally:
         if own_store:
             store.close()
-    occupancy = reader.read_map() if (read_map or viewpoints) else None
+    occupancy = (
+        walls_map if walls_map is not None else reader.read_map() if (read_map or viewpoints) else None
+    )
     vp = None
     if viewpoints:
         vp = run_viewpoints(reader, index, occupancy, analysis, params)

@@ -22,7 +22,6 @@ from hcviz.analysis.analyser import Analyser
 from hcviz.analysis.tuning import (
     DEFAULT_EXTRA_WEIGHT,
     DEFAULT_TRIALS,
-    SPACE,
     Case,
     CrossValidation,
     Fit,
@@ -31,6 +30,7 @@ from hcviz.analysis.tuning import (
     cross_validate,
     fit,
     score_params,
+    space_for,
 )
 from hcviz.errors import HcvizError
 from hcviz.params import Params
@@ -132,7 +132,11 @@ class TuneResult:
                 f"mean IoU (one-to-one) - {self.extra_weight} x extra regions per reference region; "
                 "constraint: every reference region covered"
             ),
-            "space": {d.key: list(d.choices) if d.kind == "choice" else [d.low, d.high] for d in SPACE},
+            "space": {
+                d.key: list(d.choices) if d.kind == "choice" else [d.low, d.high]
+                for d in space_for(self.fit.params)
+            },
+            "preset": self.fit.params.preset,
             "fitted": self.fit.values,
             "scores": self.scores(),
         }

@@ -18,6 +18,11 @@ stage                     reads                                                 
 ``score``                 regions, the reference polygons                              regions, reference polygons
 ========================  ===========================================================  ==========
 
+Beyond the paper, two more caches (not in :data:`STAGES`: they run only when asked for):
+``walls`` (the occupancy map's walls, by the tables and the map, for ``reasoning.clip_walls``) and
+``usage`` (each region's observed sweeps and people seen, by the regions, the verified people and
+``reasoning.unused_min_sweeps``; the unused regions leave the final ones before ``classes``).
+
 The store version is the caller's count of writes to the store (the app bumps it for every
 committed sweep); a one-shot caller leaves it at 0. :attr:`Analyser.runs` counts how often each
 stage ran (tests check that a slider re-runs only what it should).
@@ -159,7 +164,11 @@ class Analyser:
         self.runs: Counter[str] = Counter()
         """How often each stage of :data:`STAGES` ran."""
         self._lock = threading.RLock()
-        self._c: dict[str, _Cache] = {name: _Cache() for name in (*STAGES, "split", "stats", "persons")}
+        self.occupancy: Any = None
+        """The recording's occupancy map (its walls cut regions under ``reasoning.clip_walls``)."""
+        self._c: dict[str, _Cache] = {
+            name: _Cache() for name in (*STAGES, "split", "stats", "persons", "walls", "sweep_cells", "usage")
+        }
 
     def _stage(self, name: str, key: Any, compute: Any) -> Any:
         c = self._c[name]
@@ -178,16 +187,20 @@ class Analyser:
         *,
         store: Store | None = None,
         store_version: int | None = None,
+        occupancy: Any = None,
     ) -> Analysis:
         """The analysis of the stored observations of ``sweep_ids`` (all when None) made with
         ``params.perception``: sweeps stored with other perception parameters (not yet
         reprocessed) are left out, so that two parameter sets are never mixed. ``reference``:
-        polygons to score against (no score when None)."""
+        polygons to score against (no score when None). ``occupancy``: the recording's map, whose
+        walls cut the regions when ``params.reasoning.clip_walls`` (kept for later calls)."""
         with self._lock:
             if store is not None:
                 self.store = store
             if store_version is not None:
                 self.store_version = int(store_version)
+            if occupancy is not None:
+                self.occupancy = occupancy
             return self._analyse(params, sweep_ids, reference)
 
     def _analyse(
@@ -195,6 +208,7 @@ class Analyser:
     ) -> Analysis:
         from hcviz.analysis.density import classify_peaks, density_map, find_peaks, observed_mask_from_cells
         from hcviz.analysis.scoring import score_regions
+        from hcviz.analysis.usage import prune_unused, usage_evidence, walls_from_occupancy
         from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
         from hcviz.reasoning.algorithm1 import assemble_result
         from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
@@ -270,7 +284,13 @@ class Analyser:
             return kept, cluster_chairs(kept, rp, warnings=warn), warn
 
         kept, clusters, c_warn = self._stage("chairs", ckey, chairs)
-        rkey = (tkey, ckey, rp)
+        occ = self.occupancy if rp.clip_walls else None
+        walls = self._stage(
+            "walls",
+            (tkey, id(occ)),
+            lambda: walls_from_occupancy(occ, [tb.polygon for tb in tracked]) if occ is not None else None,
+        )
+        rkey: Any = (tkey, ckey, dataclasses.replace(rp, unused_min_sweeps=0), id(walls))
         reasoning = self._stage(
             "regions",
             rkey,
@@ -283,6 +303,7 @@ class Analyser:
                 n_raw_chairs=len(raw_chairs),
                 n_candidates=len(candidates),
                 warnings=[*c_warn, *t_warn],
+                walls=walls,
             ),
         )
         seconds["reasoning_s"] = time.perf_counter() - t
@@ -302,6 +323,33 @@ class Analyser:
 
         dmap, peaks = self._stage("density", dkey, density)
         seconds["density_s"] = time.perf_counter() - t
+        usage = None
+        if rp.unused_min_sweeps > 0:
+            pp = params.profiles
+            ukey = (rkey, vkey, rp.unused_min_sweeps, pp.presence_margin, pp.min_observed_fraction)
+            sweep_cells: dict[int, np.ndarray] = self._stage("sweep_cells", qkey, dict)
+
+            def cells_of(sid: int) -> np.ndarray:
+                if sid not in sweep_cells:
+                    sweep_cells[sid] = store.coverage(sweep_ids=[sid])[0]
+                return sweep_cells[sid]
+
+            usage = self._stage(
+                "usage",
+                ukey,
+                lambda: usage_evidence(
+                    reasoning.regions,
+                    ids,
+                    cells_of,
+                    store.coverage_res,
+                    persons.xyz[:, :2] if len(persons) else np.zeros((0, 2)),
+                    rp.unused_min_sweeps,
+                    pp.presence_margin,
+                    pp.min_observed_fraction,
+                ),
+            )
+            reasoning = prune_unused(reasoning, usage)
+            rkey = (rkey, ukey)
         polys = [r.polygon for r in reasoning.regions]
         classes = self._stage(
             "classes",
@@ -314,6 +362,8 @@ class Analyser:
         used = list(ids)
         summary = analysis_summary(reasoning, len(persons), peaks, classes, score, used)
         summary["verification"] = dict(v_counts)
+        if usage is not None:
+            summary["usage"] = usage.summary()
         return Analysis(
             reasoning,
             dmap,

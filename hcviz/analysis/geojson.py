@@ -328,13 +328,24 @@ def reasoning_to_geojson(
     ``viewpoints``, its best robot poses (an empty list for a region no reachable pose sees).
     With ``objects`` (region id → :class:`~hcviz.analysis.objects.OfficeObject` list, from
     :func:`hcviz.analysis.objects.objects_by_region`) every region gets ``objects`` and
-    ``object_counts``: the office objects a COCO model saw inside it.
+    ``object_counts``: the office objects a COCO model saw inside it. When usage evidence was
+    weighed (``reasoning.unused_min_sweeps``) every region gets ``unused`` (false),
+    ``observed_sweeps`` and ``people_seen``, and the unused regions follow with ``unused`` true
+    (they are not among the final regions).
     """
     from hcviz.analysis.objects import region_object_properties
 
     heights = {t.id: t.height for t in result.tables}
+    usage = getattr(result, "usage", None) or {}
+    unused = getattr(result, "unused_regions", None) or []
+    unused_ids = {u.id for u in unused}
     features = []
-    for r in result.regions:
+    for r in [*result.regions, *unused]:
+        evidence = (
+            {"unused": r.id in unused_ids, "observed_sweeps": usage[r.id][0], "people_seen": usage[r.id][1]}
+            if r.id in usage
+            else {}
+        )
         features.append(
             {
                 "type": "Feature",
@@ -353,6 +364,7 @@ def reasoning_to_geojson(
                         else {}
                     ),
                     **(region_object_properties(objects.get(str(r.id), [])) if objects is not None else {}),
+                    **evidence,
                 },
             }
         )

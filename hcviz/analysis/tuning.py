@@ -7,7 +7,8 @@ search runs only the reasoning stages of a cached :class:`~hcviz.analysis.analys
 trial costs milliseconds.
 
 The search (:func:`fit`) is an optuna study with a seeded TPE sampler over :data:`SPACE` (τe and
-its reading, τp, DBSCAN ε and min samples, τd, the table rules), the defaults enqueued as trial 0.
+its reading, τp, DBSCAN ε and min samples, τd, the table rules; under the hcviz preset
+:data:`HCVIZ_SPACE`), the defaults enqueued as trial 0.
 Its objective (:func:`score_params`) is, over the cases:
 
 * **mean IoU** of the one-to-one matching of :func:`hcviz.analysis.scoring.score_regions`
@@ -79,6 +80,18 @@ SPACE: tuple[Dim, ...] = (
     Dim("table_rules.min_area", 0.05, 1.0),
 )
 """What the search varies, and over which ranges (the paper's defaults lie inside each)."""
+HCVIZ_SPACE: tuple[Dim, ...] = (
+    Dim("reasoning.reach", 0.0, 1.0),
+    *(d for d in SPACE if d.key != "reasoning.tau_e_mode"),
+    Dim("reasoning.unused_min_sweeps", 0, 48, kind="int"),
+)
+"""The search under ``--preset hcviz``: the tight shape's margin and the usage evidence instead of
+τe's reading (τe still sets the initial regions the association measures τp between)."""
+
+
+def space_for(base: Params) -> tuple[Dim, ...]:
+    """The space searched from ``base``: :data:`HCVIZ_SPACE` for the hcviz preset, else :data:`SPACE`."""
+    return HCVIZ_SPACE if base.preset == "hcviz" else SPACE
 
 
 def params_with(base: Params, values: dict[str, Any]) -> Params:
@@ -317,7 +330,7 @@ def fit(
     trials: int = DEFAULT_TRIALS,
     seed: int = 0,
     extra_weight: float = DEFAULT_EXTRA_WEIGHT,
-    space: Sequence[Dim] = SPACE,
+    space: Sequence[Dim] | None = None,
     progress: Progress | None = None,
     stop: Callable[[], bool] | None = None,
 ) -> Fit:
@@ -342,6 +355,7 @@ def fit(
         if not c.reference:
             raise HcvizError(f"{c.name}: no reference regions to fit to")
     base = base or Params()
+    space = space_for(base) if space is None else space
     defaults = score_params(cases, base, extra_weight)
     scores: dict[int, Score] = {}
     trial_seconds: list[float] = []
@@ -449,7 +463,7 @@ def cross_validate(
     trials: int = DEFAULT_TRIALS,
     seed: int = 0,
     extra_weight: float = DEFAULT_EXTRA_WEIGHT,
-    space: Sequence[Dim] = SPACE,
+    space: Sequence[Dim] | None = None,
     progress: Callable[[int, int, TrialReport], None] | None = None,
     stop: Callable[[], bool] | None = None,
 ) -> CrossValidation:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -12,7 +13,7 @@ from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams
 from hcviz.reasoning._geom import kind_mask, take
 from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
-from hcviz.reasoning.regions import Association, Region, regions_and_initial
+from hcviz.reasoning.regions import Association, Region, shaped_regions
 from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
 
 
@@ -39,6 +40,11 @@ class ReasoningResult:
     """The de-duplicated chair detections (``ChairCluster.members`` index these rows)."""
     tabletops: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
     """The tabletop observations that passed the rules (``TrackedTable.members`` index these rows)."""
+    unused_regions: list[Region] = field(default_factory=list)
+    """Regions left out for lack of use (``unused_min_sweeps``; filled by the analysis, which has
+    the coverage and the people): observed often, no person seen, no chair cluster."""
+    usage: dict[int, tuple[int, int]] = field(default_factory=dict)
+    """Region id → (observed sweeps, people seen) when usage evidence was weighed; else empty."""
 
 
 def run_reasoning(
@@ -99,10 +105,12 @@ def assemble_result(
     n_candidates: int,
     warnings: list[str],
     association: Association | None = None,
+    walls: Any = None,
 ) -> ReasoningResult:
-    """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts."""
+    """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts.
+    ``walls``: the occupancy map's walls (a shapely geometry) for ``params.clip_walls``."""
     association = params.association if association is None else association
-    t_init, c_init, regions = regions_and_initial(tables, clusters, params, association)
+    t_init, c_init, regions = shaped_regions(tables, clusters, params, association, walls)
     warnings = list(warnings)
     if not tables and clusters:
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")

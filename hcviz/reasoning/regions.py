@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 import shapely
@@ -116,6 +117,107 @@ def regions_and_initial(
                 area=float(poly.area),
             )
         )
+    return t_init, c_init, regions
+
+
+def _largest_piece(geom: Any, table: Polygon) -> Polygon:
+    """The polygon piece of ``geom`` that overlaps ``table`` most (the largest when none does),
+    its holes filled; an empty Polygon when ``geom`` has no area."""
+    parts = [g for g in getattr(geom, "geoms", [geom]) if isinstance(g, Polygon) and g.area > 0]
+    if not parts:
+        return Polygon()
+    best = max(parts, key=lambda g: (g.intersection(table).area, g.area))
+    return Polygon(best.exterior)
+
+
+def _keep_table(cut: Any, whole: Polygon, table: Polygon) -> Polygon:
+    """The piece of ``cut`` on the table's side with the table's own footprint (within ``whole``)
+    put back; ``whole`` when nothing is left."""
+    piece = _largest_piece(cut, table)
+    piece = _largest_piece(piece.union(table.intersection(whole)), table)
+    return whole if piece.is_empty else piece
+
+
+def tight_regions(
+    tables: list[TrackedTable],
+    clusters: list[ChairCluster],
+    near: np.ndarray,
+    params: ReasoningParams,
+    walls: Any = None,
+    base: np.ndarray | None = None,
+) -> list[Polygon]:
+    """Region polygons beyond the paper's hull (``params.shape``, ``clip_walls``, ``clip_overlaps``).
+
+    ``near``: the (tables × chairs) association. With shape ``reach`` a region is the convex hull
+    of the table's footprint and its associated clusters (``params.chair_size`` squares about their
+    centroids, or their footprints) buffered by ``params.reach``;
+    with ``hull`` it is ``base[i]`` (the paper's polygon). ``walls`` (a shapely geometry in map
+    coordinates, e.g. the occupancy map's walls) is cut out when ``clip_walls``, keeping the piece
+    on the table's side. With ``clip_overlaps`` the overlap of two regions goes to the region whose
+    table centroid is nearer (the bisector of the two centroids). Each region keeps at least its
+    table's footprint.
+    """
+    polys: list[Polygon] = []
+    for i, table in enumerate(tables):
+        if params.shape == "reach":
+            half = params.chair_size / 2
+            parts = [table.polygon] + [
+                shapely.box(cx - half, cy - half, cx + half, cy + half) if half > 0 else c.footprint
+                for c in (clusters[j] for j in np.flatnonzero(near[i]))
+                for cx, cy in [c.centroid]
+            ]
+            hull = shapely.convex_hull(shapely.union_all(parts))
+            poly = cast(Polygon, hull.buffer(params.reach, join_style="mitre") if params.reach > 0 else hull)
+        else:
+            assert base is not None, "shape 'hull' needs the paper's polygons"
+            poly = cast(Polygon, base[i])
+        polys.append(as_region_polygon(poly))
+    if params.clip_walls and walls is not None and not walls.is_empty:
+        polys = [_keep_table(p.difference(walls), p, t.polygon) for p, t in zip(polys, tables)]
+    if params.clip_overlaps and len(polys) > 1:
+        arr = np.array(polys, dtype=object)
+        tree = shapely.STRtree(arr)
+        a, b = tree.query(arr, predicate="intersects")
+        cents = [np.asarray(t.polygon.centroid.coords[0]) for t in tables]
+        clipped = list(polys)
+        for i in range(len(polys)):
+            others = b[(a == i) & (b != i)]
+            cut = polys[i]
+            for j in others.tolist():
+                ci, cj = cents[i], cents[j]
+                d = cj - ci
+                if not np.any(d):
+                    continue
+                # the half-plane nearer j than i, as a large box beyond the bisector
+                mid, u = (ci + cj) / 2, d / np.linalg.norm(d)
+                v = np.array([-u[1], u[0]])
+                big = 1e3
+                halfplane = Polygon(
+                    [mid + v * big, mid + v * big + u * big, mid - v * big + u * big, mid - v * big]
+                )
+                cut = cut.difference(polys[j].intersection(halfplane))
+            clipped[i] = _keep_table(cut, polys[i], tables[i].polygon)
+        polys = clipped
+    return polys
+
+
+def shaped_regions(
+    tables: list[TrackedTable],
+    clusters: list[ChairCluster],
+    params: ReasoningParams,
+    association: Association,
+    walls: Any = None,
+) -> tuple[np.ndarray, np.ndarray, list[Region]]:
+    """:func:`regions_and_initial`, then (when ``params`` asks for more than the paper:
+    shape 'reach', ``clip_walls``, ``clip_overlaps``) each region's polygon from
+    :func:`tight_regions`. With the paper's values it is :func:`regions_and_initial` itself."""
+    t_init, c_init, regions = regions_and_initial(tables, clusters, params, association)
+    if params.shape == "hull" and not params.clip_walls and not params.clip_overlaps:
+        return t_init, c_init, regions
+    near = associate(t_init, c_init, params.tau_p, association)
+    base = np.array([r.polygon for r in regions], dtype=object)
+    polys = tight_regions(tables, clusters, near, params, walls=walls, base=base)
+    regions = [dataclasses.replace(r, polygon=p, area=float(p.area)) for r, p in zip(regions, polys)]
     return t_init, c_init, regions
 
 

@@ -1,0 +1,150 @@
+"""Beyond the paper: the walls of the occupancy map that cut regions, and the usage evidence that
+prunes regions nobody uses (observed in many sweeps, no person ever seen, no chair cluster)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+WALL_MIN_AREA = 2.0
+"""An occupied blob of the map (tables taken out) of at least this area (m²) is a wall: the walls
+of a floor are connected and large; a cabinet, a safebox or what is left of a table are not."""
+
+
+def walls_from_occupancy(
+    occupancy: Any, tables: Sequence[Polygon] = (), min_area: float = WALL_MIN_AREA
+) -> Any:
+    """The walls of an occupancy map (``data``, ``resolution``, ``origin_xy``; row 0 at the origin's
+    y) as one shapely geometry: the occupied cells (≥ 50) less those within a cell of ``tables``,
+    in 8-connected blobs of at least ``min_area``. None for no map."""
+    from scipy import ndimage
+
+    if occupancy is None:
+        return None
+    data = np.asarray(occupancy.data)
+    res = float(occupancy.resolution)
+    ox, oy = (float(v) for v in occupancy.origin_xy)
+    occupied = data >= 50
+    if tables:
+        rows, cols = np.nonzero(occupied)
+        xs, ys = ox + (cols + 0.5) * res, oy + (rows + 0.5) * res
+        grown = shapely.union_all([t.buffer(1.5 * res) for t in tables if t is not None and not t.is_empty])
+        under = shapely.contains_xy(grown, xs, ys)
+        occupied[rows[under], cols[under]] = False
+    blobs, n = ndimage.label(occupied, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return Polygon()
+    size = np.bincount(blobs.ravel(), minlength=n + 1) * res * res
+    keep = size >= min_area
+    keep[0] = False
+    wall = keep[blobs]
+    boxes = []
+    for r in np.flatnonzero(wall.any(axis=1)):  # one box per run of wall cells in a row
+        row = np.concatenate([[False], wall[r], [False]])
+        edges = np.flatnonzero(row[1:] != row[:-1])
+        for c0, c1 in zip(edges[::2], edges[1::2]):
+            boxes.append((ox + c0 * res, oy + r * res, ox + c1 * res, oy + (r + 1) * res))
+    if not boxes:
+        return Polygon()
+    b = np.array(boxes)
+    return shapely.union_all(shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Usage:
+    """Usage evidence of the regions of one analysis."""
+
+    observed_sweeps: dict[int, int]
+    """Region id → sweeps that observed its area."""
+    people_seen: dict[int, int]
+    """Region id → person detections in it."""
+    min_sweeps: int
+    sweeps: int
+    """Sweeps weighed."""
+    unused: tuple[int, ...]
+    note: str
+    """Why nothing (or what) was pruned, for the app and the summary."""
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "min_sweeps": self.min_sweeps,
+            "sweeps": self.sweeps,
+            "unused": len(self.unused),
+            "note": self.note,
+        }
+
+
+def usage_evidence(
+    regions: Sequence[Any],
+    sweep_ids: Sequence[int],
+    cells_of_sweep: Any,
+    coverage_res: float,
+    person_xy: np.ndarray,
+    min_sweeps: int,
+    presence_margin: float,
+    min_observed_fraction: float,
+) -> Usage:
+    """Which of ``regions`` (``id``, ``polygon``, ``chair_clusters``) are unused: observed (at
+    least ``min_observed_fraction`` of the cells of the region grown by ``presence_margin`` in the
+    sweep's observed floor, ``cells_of_sweep(sid)``) in at least ``min_sweeps`` sweeps, with no
+    person detection (``person_xy``) in the grown region and no chair cluster."""
+    from hcviz.analysis.profiles import cell_keys, region_cells
+
+    grown = [r.polygon.buffer(presence_margin) if presence_margin > 0 else r.polygon for r in regions]
+    keys = [region_cells(g, coverage_res) for g in grown]
+    observed = np.zeros(len(regions), np.int64)
+    for sid in sweep_ids:
+        cells = cells_of_sweep(int(sid))
+        if len(cells) == 0:
+            continue
+        seen = cell_keys(cells)
+        for j, k in enumerate(keys):
+            if len(k) and np.isin(k, seen, assume_unique=True).mean() >= min_observed_fraction:
+                observed[j] += 1
+    people = np.zeros(len(regions), np.int64)
+    if len(person_xy):
+        for j, g in enumerate(grown):
+            people[j] = int(shapely.contains_xy(g, person_xy[:, 0], person_xy[:, 1]).sum())
+    unused = tuple(
+        int(r.id)
+        for j, r in enumerate(regions)
+        if observed[j] >= min_sweeps and people[j] == 0 and not r.chair_clusters
+    )
+    best = int(observed.max()) if len(observed) else 0
+    if unused:
+        note = (
+            f"{len(unused)} region(s) observed in ≥ {min_sweeps} sweeps with no person and no chair: left out"
+        )
+    elif len(sweep_ids) < min_sweeps:
+        note = f"too little evidence: {len(sweep_ids)} sweeps selected, {min_sweeps} needed: nothing pruned"
+    elif best < min_sweeps:
+        note = (
+            f"too little evidence: no region observed in {min_sweeps} sweeps (at most {best}): nothing pruned"
+        )
+    else:
+        note = "every region observed often enough has a person or a chair cluster: nothing pruned"
+    return Usage(
+        observed_sweeps={int(r.id): int(observed[j]) for j, r in enumerate(regions)},
+        people_seen={int(r.id): int(people[j]) for j, r in enumerate(regions)},
+        min_sweeps=int(min_sweeps),
+        sweeps=len(sweep_ids),
+        unused=unused,
+        note=note,
+    )
+
+
+def prune_unused(reasoning: Any, usage: Usage) -> Any:
+    """``reasoning`` with the unused regions moved from ``regions`` to ``unused_regions`` and the
+    evidence in ``usage``; ``counts["regions"]`` the final ones, ``counts["unused_regions"]`` the rest."""
+    gone = set(usage.unused)
+    kept = [r for r in reasoning.regions if r.id not in gone]
+    dropped = [r for r in reasoning.regions if r.id in gone]
+    ev = {rid: (usage.observed_sweeps[rid], usage.people_seen[rid]) for rid in usage.observed_sweeps}
+    counts = {**reasoning.counts, "regions": len(kept), "unused_regions": len(dropped)}
+    counts["expanded_regions"] = sum(r.expanded for r in kept)
+    return dataclasses.replace(reasoning, regions=kept, unused_regions=dropped, usage=ev, counts=counts)
