@@ -115,14 +115,32 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
 
 
 def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
+    """[2] twice in one run: perception in a thread of the app (the old path, the baseline) and in
+    a process of its own (the default); the ratio of their p99 and longest stall."""
+    found: dict[bool, tuple[list[float], float]] = {}
+    for in_process in (False, True):
+        found[in_process] = _while_processing(browser, small, tmp / f"p{int(in_process)}", in_process)
+    (base, base_lag), (new, new_lag) = found[False], found[True]
+    if base and new:
+        b99, n99 = float(np.percentile(base, 99)), float(np.percentile(new, 99))
+        print(
+            f"[2] perception in its own process against a thread: slider p99 {n99:.0f} ms vs {b99:.0f} ms "
+            f"({b99 / max(n99, 1e-9):.1f}× faster); longest stall {new_lag:.0f} ms vs {base_lag:.0f} ms"
+        )
+
+
+def _while_processing(
+    browser: Any, small: Path | None, tmp: Path, in_process: bool
+) -> tuple[list[float], float]:
+    tmp.mkdir(parents=True, exist_ok=True)
     src: Any
-    what = ""
+    what = "in its own process" if in_process else "in a thread (baseline)"
     if small is not None and small.exists():
         copy = tmp / small.name
         shutil.copy(small, copy)
         try:
             src = RecordingSource(copy)
-            what = f"real perception on a copy of {small}"
+            what += f", real perception on a copy of {small}"
         except Exception as exc:  # pragma: no cover - depends on the recording
             print(f"note: {small}: {exc}")
             src = None
@@ -134,9 +152,9 @@ def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
             tmp / "processing.mcap", 720, seed=0, processed=range(700), large=todo
         )
         src = RecordingSource(rec)
-        what = "real perception on a synthetic month, 20 sweeps of 17 frames 320×240 to go"
+        what += ", real perception on a synthetic month, 20 sweeps of 17 frames 320×240 to go"
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    app = build_app(src, server)
+    app = build_app(src, server, perception_in_process=in_process)
     try:
         page = open_page(browser, app.url)
         time.sleep(SETTLE_S)
@@ -168,6 +186,7 @@ def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
         page.context.close()
     finally:
         app.stop()
+    return lat, lag
 
 
 def bench_clients(browser: Any, n: int, tmp: Path) -> None:

@@ -76,16 +76,20 @@ def build_app(
     process: bool = True,
     url: str | None = None,
     params_dir: Path | None = None,
+    perception_in_process: bool = True,
 ) -> AppHandle:
     """Wire state, layers and panels onto a viser server (tests pass their own source).
 
     ``server`` is a :class:`viser.ViserServer` or the :class:`~hcviz.app.security.GatedServer`
     that :func:`~hcviz.app.security.start_viser` returns (then ``url`` carries its token).
+    ``perception_in_process``: perception of a recording in a process of its own (the default), or
+    in a thread of this one (the old path; the app benchmark's baseline).
     """
     if isinstance(server, GatedServer):
         url = url or server.url
         server = server.server
     state = AppState(source, params, params_dir=params_dir)
+    state.perception_in_process = perception_in_process
     layers = Layers(server, state)
     panels = Panels(server, state, layers)
     occupancy = OccupancyView(server, state, layers)

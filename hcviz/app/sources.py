@@ -93,3 +93,9 @@ class RecordingSource:
             stop_event=stop_event,
             topics=self.topics,
         )
+
+    def process_job(self, params: Params) -> tuple[str, dict[str, Any]]:
+        """:meth:`process` as a job for a process of its own
+        (:func:`hcviz.app.perception_process.run_in_process`): the same call, picklable."""
+        kwargs = {"recording": self.recording, "params": params, "progress": True, "topics": self.topics}
+        return "hcviz.pipeline:process_recording", kwargs

@@ -233,6 +233,12 @@ class AppState:
         self._stop = threading.Event()
         self._run_stop = threading.Event()
         """Stops one perception run (a detector switch); :attr:`_stop` stops the whole app."""
+        self.perception_in_process = True
+        """Perception of a recording runs in a process of its own (never holding the page's GIL,
+        :mod:`hcviz.app.perception_process`); False: in a thread here (the old path, kept as the
+        baseline the app benchmark compares against)."""
+        self.perception_pids: list[int] = []
+        """The pids of the perception processes started (the last one is the current)."""
         self._worker: threading.Thread | None = None
         self._perception: threading.Thread | None = None
         self._player: threading.Thread | None = None
@@ -341,6 +347,10 @@ class AppState:
         self.start_processing()  # running before the recompute: a waiter sees the switch in progress
         self.request_recompute()
 
+    def _perception_started(self, pid: int) -> None:
+        with self._lock:
+            self.perception_pids.append(int(pid))
+
     def _stop_perception(self) -> None:
         """Stop the background perception run (if any) and wait for it to end."""
         t = self._perception
@@ -410,7 +420,14 @@ class AppState:
                     on_index=self.add_sweep,
                     on_status=self.set_live_status,
                 )
-            else:
+            elif self.perception_in_process and hasattr(self.source, "process_job"):
+                from hcviz.app.perception_process import run_in_process
+
+                target, kwargs = self.source.process_job(self.params)
+                report = run_in_process(
+                    target, kwargs, on_sweep, self._run_stop, on_start=self._perception_started
+                )
+            else:  # in a thread of this process (a stand-in source; the baseline of bench_app)
                 report = self.source.process(self.params, on_sweep, self._run_stop)
             error = getattr(report, "error", None)
         except Exception as exc:  # reported to the user; the app keeps running

@@ -1,0 +1,105 @@
+"""The app's perception in a process of its own, so that it never holds the page's GIL.
+
+Open3D's voxel grid and normals and the detector's Python glue hold the interpreter lock for
+hundreds of milliseconds at a time; run in a thread of the app's process they stall the viser
+server (slider answers, page updates) for as long. Here the same pipeline call runs in a child
+process (``spawn``: no fork of the app's threads), writing into the same memory store (SQLite in
+WAL mode, PostGIS: both take several processes), and sends each stored sweep back through a queue;
+the app's thread that waits on it calls the state's callbacks as before.
+
+A job is ``(target, kwargs)``: ``target`` a ``module:function`` of the pipeline that takes
+``on_sweep`` and ``stop_event`` (:func:`hcviz.pipeline.process_recording`), ``kwargs`` picklable.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import queue as queue_mod
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from hcviz.errors import HcvizError
+
+POLL_S = 0.1
+STOP_GRACE_S = 30.0
+"""After a stop, the child finishes its sweep and ends; past this it is terminated."""
+
+
+def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any) -> None:
+    """Runs in the child: the job, each stored sweep and the end put on ``out``."""
+    try:
+        module, _, name = target.partition(":")
+        fn = getattr(importlib.import_module(module), name)
+
+        def on_sweep(record: Any, n_done: int, n_total: int) -> None:
+            out.put(("sweep", record, n_done, n_total))
+
+        report = fn(on_sweep=on_sweep, stop_event=stop, **kwargs)
+        out.put(("done", report))
+    except HcvizError as exc:
+        out.put(("error", str(exc)))
+    except BaseException as exc:  # noqa: BLE001 - reported to the app, which keeps running
+        out.put(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def run_in_process(
+    target: str,
+    kwargs: dict[str, Any],
+    on_sweep: Callable[[Any, int, int], None],
+    stop_event: threading.Event,
+    on_start: Callable[[int], None] | None = None,
+) -> Any:
+    """Run the job in a child process; ``on_sweep`` is called here for each sweep it stores. Returns
+    the job's result (a :class:`~hcviz.pipeline.ProcessReport`); an error in the child is an
+    :class:`~hcviz.errors.HcvizError` (one line). ``stop_event`` stops the child after its sweep.
+    ``on_start(pid)``: the child's pid, once it runs."""
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    stop = ctx.Event()
+    proc = ctx.Process(target=_child, args=(target, kwargs, out, stop), name="hcviz-perception", daemon=True)
+    proc.start()
+    if on_start is not None and proc.pid is not None:
+        on_start(proc.pid)
+    result: Any = None
+    error: str | None = None
+    finished = False
+    stop_sent_at: float | None = None
+    import time
+
+    try:
+        while not finished:
+            if stop_event.is_set() and stop_sent_at is None:
+                stop.set()
+                stop_sent_at = time.monotonic()
+            if stop_sent_at is not None and time.monotonic() - stop_sent_at > STOP_GRACE_S:
+                proc.terminate()
+                break
+            try:
+                msg = out.get(timeout=POLL_S)
+            except queue_mod.Empty:
+                if not proc.is_alive():
+                    try:  # the last message may land after the child ended
+                        msg = out.get(timeout=POLL_S)
+                    except queue_mod.Empty:
+                        error = f"the perception process ended without a result (exit code {proc.exitcode})"
+                        break
+                else:
+                    continue
+            kind = msg[0]
+            if kind == "sweep":
+                on_sweep(msg[1], msg[2], msg[3])
+            elif kind == "done":
+                result, finished = msg[1], True
+            else:
+                error, finished = str(msg[1]), True
+    finally:
+        proc.join(timeout=STOP_GRACE_S)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout=5)
+        out.close()
+    if error is not None:
+        raise HcvizError(error)
+    return result
