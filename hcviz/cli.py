@@ -207,17 +207,19 @@ def _check_simulation_outputs(
     max_sweeps: int | None,
     encodings: tuple[str, str] = ("jpeg", "raw16"),
 ) -> None:
-    """The recording and its truth file may be written (new files; a preliminary truth is
-    replaced) with room for about the recording's size, before any rendering."""
-    from hcviz.outputs import RECORDING, TRUTH, check_file
+    """The recording and its truth file may be written (new files, or the simulator's own
+    recording and its truth) with room for about the recording's size, before any rendering."""
+    from hcviz.outputs import Output, check_file, truth_of
+    from hcviz.recording.provenance import written_by_simulator
 
     sweeps = days * (sweeps_per_day or 24)
     sweeps = min(sweeps, max_sweeps) if max_sweeps is not None else sweeps
     per_pixel = sum(SIM_BYTES_PER_PIXEL[e] for e in encodings)
     need = int(sweeps * (51 if pattern == "complete" else 17) * width * height * per_pixel)
     inputs = _inputs(world_file=world if Path(world).is_file() else None)
-    check_file(out, RECORDING, inputs=inputs, need_bytes=max(need, 1 << 20))
-    check_file(out.with_suffix(".truth.json"), TRUTH, inputs=inputs)
+    simulation = Output("a recording of hcviz's simulator", written_by_simulator, suffixes=(".mcap",))
+    check_file(out, simulation, inputs=inputs, need_bytes=max(need, 1 << 20))
+    check_file(out.with_suffix(".truth.json"), truth_of(out), inputs=inputs)
 
 
 def process(

@@ -268,9 +268,16 @@ def _regions(path: Path) -> bool:
     return obj is not None and isinstance(obj.get("hcviz"), dict) and obj["hcviz"].get("kind") == "regions"
 
 
-def _preliminary_truth(path: Path) -> bool:
-    obj = json_object(path)
-    return obj is not None and obj.get("complete") is False
+def truth_of(recording: Path) -> Output:
+    """The simulator's truth of ``recording``: it replaces a truth file that says it is that very
+    recording's (``"recording": NAME``: a preliminary one, or one of an earlier simulation into the
+    same file), never another truth or file."""
+
+    def ours(path: Path) -> bool:
+        obj = json_object(path)
+        return obj is not None and obj.get("recording") == Path(recording).name
+
+    return Output(f"the ground-truth file of {Path(recording).name}", ours, suffixes=(".truth.json",))
 
 
 def _beside(name: str, kind: Output) -> Callable[[Path], bool]:
@@ -285,9 +292,7 @@ SUMMARY = Output("a summary.json", has_keys("params", "regions"))
 PROFILES = Output("a profiles.csv", lambda p: head_bytes(p, 64).startswith(b"region_id,weekday,hour,"))
 PNG = Output("a PNG figure", png_ours)
 RECORDING = Output("a recording", lambda p: False, suffixes=(".mcap", ".bag", ".db3"))
-"""A recording is never written over (the simulator's and record-stream's outputs are new files)."""
-TRUTH = Output("a ground-truth file", _preliminary_truth, suffixes=(".truth.json",))
-"""The simulator's truth: it replaces only the preliminary one of an unfinished simulation."""
+"""A recording that is never written over (``record-stream``'s output is a new file)."""
 PROCESS_FILES = {"regions.geojson": REGIONS, "summary.json": SUMMARY, "profiles.csv": PROFILES}
 """What ``hcviz process`` writes into its folder."""
 REPORT_MD = Output("an experiment report", lambda p: head_bytes(p, 8).startswith(b"# hcviz"))

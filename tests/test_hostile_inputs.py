@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mcap.writer import Writer as McapWriter
 
 from hcviz.cli import main
 from hcviz.errors import HcvizError
@@ -51,6 +52,10 @@ def rec(tmp_path: Path, source: Path) -> Path:
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "summary.json").write_text('{"my": "own summary"}\n')
     shutil.copy(source.with_suffix(".truth.json"), tmp_path / "other.truth.json")
+    with open(tmp_path / "robot.mcap", "wb") as fh:  # a recording of another writer
+        writer = McapWriter(fh)
+        writer.start(profile="ros2", library="a robot's recorder")
+        writer.finish()
     ref = {
         "type": "FeatureCollection",
         "features": [{"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [SQUARE]}}],
@@ -149,7 +154,7 @@ DATA_LOSS = [
         "rec.reference.geojson",
     ),
     ("process-over-a-users-summary", ["process", "{rec}", "--out", "{dir}/mine"], "mine/summary.json"),
-    ("simulate-over-a-recording", ["simulate", *TINY_SIM, "--out", "{rec}"], "rec.mcap"),
+    ("simulate-over-a-robots-recording", ["simulate", *TINY_SIM, "--out", "{dir}/robot.mcap"], "robot.mcap"),
     ("simulate-over-a-truth", ["simulate", *TINY_SIM, "--out", "{dir}/other.mcap"], "other.truth.json"),
 ]
 
@@ -173,6 +178,7 @@ def test_hcviz_replaces_its_own_outputs_and_nothing_else(
         ["export", str(rec), "--format", "png"],
         ["viewpoints", str(rec), "--out", str(d / "vp.json")],
         ["process", str(rec), "--out", str(d / "run")],
+        ["simulate", *TINY_SIM, "--out", str(d / "sim.mcap")],  # the simulator's recording and truth
     ):
         assert main(argv) == 0 and main(argv) == 0, capsys.readouterr().err  # a second run replaces its own
     before = snapshot(d)
