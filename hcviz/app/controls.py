@@ -56,6 +56,28 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"
     ),
+    ParamSpec(
+        "reasoning",
+        "shape",
+        "Region shape",
+        0,
+        0,
+        0,
+        "hull: the paper's hull of the initial regions; reach: table and chairs grown by a person's reach",
+        choices=("hull", "reach"),
+    ),
+    ParamSpec(
+        "reasoning", "reach", "Reach (m)", 0.0, 1.5, 0.05, "Shape 'reach': margin around table and chairs"
+    ),
+    ParamSpec(
+        "reasoning",
+        "unused_min_sweeps",
+        "Unused after N sweeps",
+        0,
+        200,
+        1,
+        "A region observed in N sweeps with no person and no chair is unused and left out (0: off)",
+    ),
     ParamSpec("reasoning", "dbscan_eps", "DBSCAN ε (m)", 0.05, 2.0, 0.05, "Chair clustering radius"),
     ParamSpec("reasoning", "dbscan_min_samples", "DBSCAN min", 1, 10, 1, "Chair clustering min samples"),
     ParamSpec("reasoning", "tau_d", "τd (m)", 0.0, 2.0, 0.05, "Chairs of one sweep closer than this are one"),

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
+from shapely.geometry import LineString, Polygon
 
 from hcviz.app.controls import LAYERS
 from hcviz.app.references import RefRegion
@@ -46,6 +46,8 @@ ROOT = "/hcviz"
 C_TABLE = (40, 170, 60)
 C_CHAIR = (220, 40, 40)
 C_REGION = (0, 200, 220)
+C_UNUSED = (150, 150, 150)
+"""Unused regions (no person, no chair in many sweeps): grey hatching."""
 C_REFERENCE = (255, 150, 0)
 C_TRUTH = (150, 60, 255)
 C_SELECTED = (255, 0, 200)
@@ -117,6 +119,22 @@ def polygon_triangles(polys: Sequence[Polygon], z: float | Sequence[float]) -> t
     if not verts:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
     return np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32)
+
+
+def hatch_segments(polys: Sequence[Polygon], z: float, spacing: float = 0.25) -> np.ndarray:
+    """Diagonal hatching (S, 2, 3) of polygons at height ``z``: 45° lines ``spacing`` apart,
+    clipped to each polygon (the app draws the unused regions so)."""
+    segs: list[np.ndarray] = []
+    for poly in polys:
+        x0, y0, x1, y1 = poly.bounds
+        span = (x1 - x0) + (y1 - y0)
+        for c in np.arange(x0 - (y1 - y0), x1, spacing):
+            line = LineString([(c, y0), (c + span, y0 + span)]).intersection(poly)
+            for part in getattr(line, "geoms", [line]):
+                if isinstance(part, LineString) and not part.is_empty:
+                    xy = np.asarray(part.coords)
+                    segs += [np.column_stack([xy[i : i + 2], [z, z]]) for i in range(len(xy) - 1)]
+    return np.array(segs, float).reshape(-1, 2, 3)
 
 
 def polygon_segments(polys: Sequence[Any], z: float | Sequence[float], closed: bool = True) -> np.ndarray:
@@ -512,7 +530,8 @@ class Layers:
     def _layer_key(layer: str, a: AppAnalysis) -> tuple[Any, ...]:
         r = a.reasoning
         if layer == "regions":
-            return (_digest([g.polygon for g in r.regions]),)
+            unused = [g.polygon for g in getattr(r, "unused_regions", ())]
+            return (_digest([g.polygon for g in r.regions]), _digest(unused), len(unused))
         if layer == "initial":
             return (
                 _digest(list(r.table_regions_initial) + list(r.chair_regions_initial)),
@@ -552,6 +571,12 @@ class Layers:
         for handler in self.region_click_handlers if fill is not None else ():
             fill.on_click(handler)
         self._lines("regions", "outline", polygon_segments(polys, Z["regions"] + 0.005), C_REGION, 0.05)
+        unused = [reg.polygon for reg in getattr(r, "unused_regions", ())]
+        z = Z["regions"] + 0.005
+        segs = [polygon_segments(unused, z), hatch_segments(unused, z)] if unused else []
+        self._lines(
+            "regions", "unused", np.concatenate(segs) if segs else np.zeros((0, 2, 3)), C_UNUSED, 0.02
+        )
 
     def draw_initial(self, r: Any) -> None:
         """Initial regions: tables green, chairs red (outlines)."""

@@ -25,6 +25,7 @@ from hcviz.app.state import DAY, AppAnalysis, AppState, Progress
 from hcviz.app.view import CLIP_MAX, CLIP_MIN, CLIP_STEP
 from hcviz.errors import HcvizError, ParamsError
 from hcviz.io_util import dumps_json
+from hcviz.params import PRESETS
 
 log = logging.getLogger("hcviz.app")
 
@@ -208,6 +209,12 @@ class Panels:
         # -- parameters ---------------------------------------------------------------------------
         self.param_handles: dict[str, Any] = {}
         with gui.add_folder("Parameters", order=4):
+            self.preset = gui.add_dropdown(
+                "Preset",
+                tuple(PRESETS),
+                initial_value=state.params.preset,
+                hint="paper: the paper's method bit for bit; hcviz: tighter, usage-pruned regions (the sliders show its values)",
+            )
             for spec in PARAM_SPECS:
                 value = get_param(state.params, spec.key)
                 if spec.choices:
@@ -438,6 +445,15 @@ class Panels:
 
         self.reset_params.on_click(lambda _e: st.reset_params())
 
+        @self.preset.on_update
+        def _(_e: Any) -> None:
+            if self._user():
+                try:
+                    st.set_preset(str(self.preset.value))
+                except ParamsError as exc:  # a name the page made up: say so, show the preset in use
+                    st.notify("error", str(exc))
+                    self.show_params()
+
         @self.save_params.on_click
         def _(_e: Any) -> None:
             try:
@@ -655,6 +671,10 @@ class Panels:
                 )
             else:
                 self.md_score.content = "reference covered: – (draw or import reference regions)"
+            if "usage" in s:
+                self.md_score.content += (
+                    f"  \nunused regions (hatched): {s['usage']['unused']} — {s['usage']['note']}"
+                )
             d = s["density"]
             self.md_peaks.content = f"density peaks: {d['peaks']} — within {d['within']}, near {d['near']}, outside {d['outside']}"
 
@@ -752,6 +772,7 @@ class Panels:
             if tuple(self.detector.options) != options:
                 self.detector.options = options
             self.detector.value = self.state.detector_requested
+            self.preset.value = self.state.params.preset
             for key, handle in self.param_handles.items():
                 v = get_param(self.state.params, key)
                 handle.value = v if isinstance(v, str) else (int(v) if isinstance(v, int) else float(v))

@@ -667,6 +667,13 @@ class AppState:
     def reset_params(self) -> None:
         self.set_params(self.defaults)
 
+    def set_preset(self, name: str) -> None:
+        """Start over from preset ``name`` (``paper`` or ``hcviz``): every tunable parameter takes
+        the preset's value (ParamsError for an unknown name; perception parameters stay)."""
+        from hcviz.params import preset_params
+
+        self.set_params(preset_params(name))
+
     def save_params(self, name: str) -> Path:
         """Save the parameters as the named file in :attr:`param_folder` (a name, never a path)."""
         try:
@@ -994,6 +1001,8 @@ class AppState:
             ids = self.selected_sweep_ids()
             store_version = self._store_version
             reference = self.reference_polygons()
+        if params.reasoning.clip_walls and self.analyser.occupancy is None:
+            self.analyser.occupancy = self._walls_map()
         analysis = self.analyser.analyse(
             params, ids, reference or None, store=self._worker_store(), store_version=store_version
         )
@@ -1018,6 +1027,13 @@ class AppState:
     def export_dir(self) -> Path:
         rec = self.source.recording
         return Path("exports") if rec is None else rec.with_name(rec.stem + ".exports")
+
+    def _walls_map(self) -> Any:
+        """The source's occupancy map for ``reasoning.clip_walls`` (None without one)."""
+        try:
+            return self.source.read_map()
+        except (HcvizError, OSError, ValueError):
+            return None
 
     def regions_geojson(self) -> dict[str, Any]:
         """The final regions of the last analysis as GeoJSON (a planner's input), with each
