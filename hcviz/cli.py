@@ -1425,7 +1425,7 @@ class ModelsPull:
     sha256 (or, without a pin, loaded and its layout recognised; the sha256 is recorded and checked
     on every later load). `HCVIZ_MODEL_MIRROR=URL/` replaces the origin, keeping the file name."""
 
-    name: Positional[str]
+    name: Positional[Annotated[str, tyro.conf.arg(metavar="NAME")]]
     """yolox-nano, yolox-tiny, yolox-s or yolox-m."""
 
 
@@ -1434,9 +1434,9 @@ class ModelsAdd:
     """Import a model file you have (fetched by other means): a registry model's pinned checksum is
     verified; any other ONNX detector of a recognised layout becomes a custom entry."""
 
-    name: Positional[str]
+    name: Positional[Annotated[str, tyro.conf.arg(metavar="NAME")]]
     """The name `--detector NAME` will take (a registry name, or your own)."""
-    file: Positional[Path]
+    file: Positional[Annotated[Path, tyro.conf.arg(metavar="FILE")]]
     """The ONNX file (copied into the cache; the original is left as it is)."""
 
 
@@ -1444,7 +1444,7 @@ class ModelsAdd:
 class ModelsRemove:
     """Delete a model (its file, manifest and any partial download) from the cache."""
 
-    name: Positional[str]
+    name: Positional[Annotated[str, tyro.conf.arg(metavar="NAME")]]
 
 
 ModelsCommand = (
