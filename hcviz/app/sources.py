@@ -59,6 +59,11 @@ class RecordingSource:
         self._reader_cls = open_recording
         self._index = open_recording(self.recording, topics=topics).sweep_index()
         self._local = threading.local()
+        self.in_process = True
+        """Perception in a process of its own (never holding the app's GIL); False: in the calling
+        thread (the old path, the app benchmark's baseline). The app's state sets it."""
+        self.perception_pids: list[int] = []
+        """The pids of the perception processes :meth:`process` started."""
 
     def _reader(self) -> Any:
         reader = getattr(self._local, "reader", None)
@@ -83,19 +88,25 @@ class RecordingSource:
     def process(
         self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
     ) -> Any:
+        """:func:`hcviz.pipeline.process_recording` of the recording: in a process of its own when
+        :attr:`in_process` (:func:`hcviz.app.perception_process.run_in_process`; ``on_sweep`` is
+        called here all the same), else in the calling thread."""
+        kwargs: dict[str, Any] = {
+            "recording": self.recording,
+            "params": params,
+            "progress": True,
+            "topics": self.topics,
+        }
+        if self.in_process:
+            from hcviz.app.perception_process import run_in_process
+
+            return run_in_process(
+                "hcviz.pipeline:process_recording",
+                kwargs,
+                on_sweep,
+                stop_event,
+                on_start=self.perception_pids.append,
+            )
         from hcviz.pipeline import process_recording
 
-        return process_recording(
-            self.recording,
-            params,
-            progress=True,
-            on_sweep=on_sweep,
-            stop_event=stop_event,
-            topics=self.topics,
-        )
-
-    def process_job(self, params: Params) -> tuple[str, dict[str, Any]]:
-        """:meth:`process` as a job for a process of its own
-        (:func:`hcviz.app.perception_process.run_in_process`): the same call, picklable."""
-        kwargs = {"recording": self.recording, "params": params, "progress": True, "topics": self.topics}
-        return "hcviz.pipeline:process_recording", kwargs
+        return process_recording(on_sweep=on_sweep, stop_event=stop_event, **kwargs)

@@ -235,10 +235,8 @@ class AppState:
         """Stops one perception run (a detector switch); :attr:`_stop` stops the whole app."""
         self.perception_in_process = True
         """Perception of a recording runs in a process of its own (never holding the page's GIL,
-        :mod:`hcviz.app.perception_process`); False: in a thread here (the old path, kept as the
-        baseline the app benchmark compares against)."""
-        self.perception_pids: list[int] = []
-        """The pids of the perception processes started (the last one is the current)."""
+        :mod:`hcviz.app.perception_process`, through the source's ``in_process``); False: in a
+        thread here (the old path, kept as the baseline the app benchmark compares against)."""
         self._worker: threading.Thread | None = None
         self._perception: threading.Thread | None = None
         self._player: threading.Thread | None = None
@@ -420,14 +418,9 @@ class AppState:
                     on_index=self.add_sweep,
                     on_status=self.set_live_status,
                 )
-            elif self.perception_in_process and hasattr(self.source, "process_job"):
-                from hcviz.app.perception_process import run_in_process
-
-                target, kwargs = self.source.process_job(self.params)
-                report = run_in_process(
-                    target, kwargs, on_sweep, self._run_stop, on_start=self._perception_started
-                )
-            else:  # in a thread of this process (a stand-in source; the baseline of bench_app)
+            else:
+                if hasattr(self.source, "in_process"):  # a recording: perception in a process of its own
+                    self.source.in_process = self.perception_in_process
                 report = self.source.process(self.params, on_sweep, self._run_stop)
             error = getattr(report, "error", None)
         except Exception as exc:  # reported to the user; the app keeps running

@@ -38,8 +38,8 @@ def test_perception_in_its_own_process_gives_the_threads_result(rec, tmp_path):
     child = _run(_copy(rec, tmp_path / "a"), True)
     thread = _run(_copy(rec, tmp_path / "b"), False)
     try:
-        assert child.perception_pids and os.getpid() not in child.perception_pids
-        assert thread.perception_pids == []
+        assert child.source.perception_pids and os.getpid() not in child.source.perception_pids
+        assert thread.source.perception_pids == []
         assert child.progress.error is None and child.progress.done == child.progress.total == 3
         assert child.analysis is not None and thread.analysis is not None
         assert child.analysis.summary["counts"] == thread.analysis.summary["counts"]
@@ -61,9 +61,9 @@ def test_a_stop_ends_the_perception_process(rec, tmp_path):
     st = AppState(RecordingSource(_copy(rec, tmp_path / "c")))
     st.start()
     deadline = time.monotonic() + 120
-    while not st.perception_pids and time.monotonic() < deadline:
+    while not st.source.perception_pids and time.monotonic() < deadline:
         time.sleep(0.05)
-    (pid,) = st.perception_pids
+    (pid,) = st.source.perception_pids
     t0 = time.monotonic()
     st.stop()
     while not _gone(pid) and time.monotonic() - t0 < 40:
