@@ -156,10 +156,11 @@ def test_a_kth_folder_missing_a_cloud_is_perceived_again(sims, tmp_path: Path, c
     again = process_recording(root, Params(), progress=False)
     lines = _changed_lines(capsys.readouterr().err, root)
     assert len(lines) == 1 and "(files/size" in lines[0], lines
-    assert again.processed == 2 and len(again.unreadable) == 1
-    assert any("intermediate_cloud0003.pcd" in w and "missing" in w for w in again.warnings)
+    # every sweep perceived again, none from the cache; the missing cloud costs only its frame
+    assert again.processed == 3 and again.skipped == 0 and not again.unreadable
+    assert any("intermediate_cloud0003.pcd" in w for w in again.warnings), again.warnings
     with store_for(root, readonly=True) as store:
-        assert store.done_sweep_ids(PHASH) == set(first.sweep_ids) - set(again.unreadable)
+        assert store.done_sweep_ids(PHASH) == set(first.sweep_ids)
 
 
 def test_fingerprints_of_files_and_folders(tmp_path: Path) -> None:
