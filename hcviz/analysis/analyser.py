@@ -167,7 +167,8 @@ class Analyser:
         self.occupancy: Any = None
         """The recording's occupancy map (its walls cut regions under ``reasoning.clip_walls``)."""
         self._c: dict[str, _Cache] = {
-            name: _Cache() for name in (*STAGES, "split", "stats", "persons", "walls", "sweep_cells", "usage")
+            name: _Cache()
+            for name in (*STAGES, "split", "stats", "persons", "walls_base", "walls", "sweep_cells", "usage")
         }
 
     def _stage(self, name: str, key: Any, compute: Any) -> Any:
@@ -208,7 +209,13 @@ class Analyser:
     ) -> Analysis:
         from hcviz.analysis.density import classify_peaks, density_map, find_peaks, observed_mask_from_cells
         from hcviz.analysis.scoring import score_regions
-        from hcviz.analysis.usage import prune_unused, usage_evidence, walls_from_occupancy
+        from hcviz.analysis.usage import (
+            prune_unused,
+            seen_matrix,
+            usage_evidence,
+            walls_from_occupancy,
+            walls_without_tables,
+        )
         from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
         from hcviz.reasoning.algorithm1 import assemble_result
         from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
@@ -285,10 +292,15 @@ class Analyser:
 
         kept, clusters, c_warn = self._stage("chairs", ckey, chairs)
         occ = self.occupancy if rp.clip_walls else None
+        base_walls = self._stage("walls_base", id(occ), lambda: walls_from_occupancy(occ))
         walls = self._stage(
             "walls",
             (tkey, id(occ)),
-            lambda: walls_from_occupancy(occ, [tb.polygon for tb in tracked]) if occ is not None else None,
+            lambda: (
+                walls_without_tables(base_walls, [tb.polygon for tb in tracked], float(occ.resolution))
+                if occ is not None
+                else None
+            ),
         )
         rkey: Any = (tkey, ckey, dataclasses.replace(rp, unused_min_sweeps=0), id(walls))
         reasoning = self._stage(
@@ -327,12 +339,9 @@ class Analyser:
         if rp.unused_min_sweeps > 0:
             pp = params.profiles
             ukey = (rkey, vkey, rp.unused_min_sweeps, pp.presence_margin, pp.min_observed_fraction)
-            sweep_cells: dict[int, np.ndarray] = self._stage("sweep_cells", qkey, dict)
-
-            def cells_of(sid: int) -> np.ndarray:
-                if sid not in sweep_cells:
-                    sweep_cells[sid] = store.coverage(sweep_ids=[sid])[0]
-                return sweep_cells[sid]
+            seen = self._stage(
+                "sweep_cells", qkey, lambda: seen_matrix(ids, lambda s: store.coverage(sweep_ids=[s])[0])
+            )
 
             usage = self._stage(
                 "usage",
@@ -340,7 +349,7 @@ class Analyser:
                 lambda: usage_evidence(
                     reasoning.regions,
                     ids,
-                    cells_of,
+                    seen,
                     store.coverage_res,
                     persons.xyz[:, :2] if len(persons) else np.zeros((0, 2)),
                     rp.unused_min_sweeps,

@@ -30,12 +30,18 @@ def walls_from_occupancy(
     res = float(occupancy.resolution)
     ox, oy = (float(v) for v in occupancy.origin_xy)
     occupied = data >= 50
-    if tables:
-        rows, cols = np.nonzero(occupied)
-        xs, ys = ox + (cols + 0.5) * res, oy + (rows + 0.5) * res
-        grown = shapely.union_all([t.buffer(1.5 * res) for t in tables if t is not None and not t.is_empty])
-        under = shapely.contains_xy(grown, xs, ys)
-        occupied[rows[under], cols[under]] = False
+    for t in tables:  # each table's cells, from its bounding box only
+        if t is None or t.is_empty:
+            continue
+        grown = t.buffer(1.5 * res)
+        x0, y0, x1, y1 = grown.bounds
+        c0, c1 = max(0, int((x0 - ox) / res)), min(data.shape[1], int((x1 - ox) / res) + 1)
+        r0, r1 = max(0, int((y0 - oy) / res)), min(data.shape[0], int((y1 - oy) / res) + 1)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        under = shapely.contains_xy(grown, ox + (cc + 0.5) * res, oy + (rr + 0.5) * res)
+        occupied[rr[under], cc[under]] = False
     blobs, n = ndimage.label(occupied, structure=np.ones((3, 3), bool))
     if n == 0:
         return Polygon()
@@ -52,7 +58,24 @@ def walls_from_occupancy(
     if not boxes:
         return Polygon()
     b = np.array(boxes)
-    return shapely.union_all(shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3]))
+    return shapely.coverage_union_all(shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3]))  # boxes tile: fast
+
+
+def walls_without_tables(
+    walls: Any, tables: Sequence[Polygon], resolution: float, min_area: float = WALL_MIN_AREA
+) -> Any:
+    """``walls`` (:func:`walls_from_occupancy` of the map alone, computed once) less the tracked
+    ``tables`` grown by 1.5 cells (a desk against a wall is one blob with it), and less the pieces
+    left under ``min_area``: what :func:`walls_from_occupancy` with the tables gives, without
+    labelling the map again for every change of the table rules."""
+    if walls is None or walls.is_empty or not tables:
+        return walls
+    grown = shapely.union_all(
+        [t.buffer(1.5 * resolution) for t in tables if t is not None and not t.is_empty]
+    )
+    rest = walls.difference(grown)
+    parts = [g for g in getattr(rest, "geoms", [rest]) if g.area >= min_area]
+    return shapely.union_all(parts) if parts else Polygon()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,10 +102,22 @@ class Usage:
         }
 
 
+def seen_matrix(sweep_ids: Sequence[int], cells_of_sweep: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted cell keys K, (K, S) bool: cell k observed by sweep s) of the sweeps' observed floor."""
+    from hcviz.analysis.profiles import cell_keys
+
+    per = [cell_keys(cells_of_sweep(int(s))) for s in sweep_ids]
+    cells = np.unique(np.concatenate(per)) if per else np.zeros(0, np.int64)
+    seen = np.zeros((len(cells), len(per)), bool)
+    for i, k in enumerate(per):
+        seen[np.searchsorted(cells, k), i] = True
+    return cells, seen
+
+
 def usage_evidence(
     regions: Sequence[Any],
     sweep_ids: Sequence[int],
-    cells_of_sweep: Any,
+    seen: tuple[np.ndarray, np.ndarray],
     coverage_res: float,
     person_xy: np.ndarray,
     min_sweeps: int,
@@ -91,21 +126,20 @@ def usage_evidence(
 ) -> Usage:
     """Which of ``regions`` (``id``, ``polygon``, ``chair_clusters``) are unused: observed (at
     least ``min_observed_fraction`` of the cells of the region grown by ``presence_margin`` in the
-    sweep's observed floor, ``cells_of_sweep(sid)``) in at least ``min_sweeps`` sweeps, with no
+    sweep's observed floor; ``seen`` is :func:`seen_matrix` of ``sweep_ids``) in at least ``min_sweeps`` sweeps, with no
     person detection (``person_xy``) in the grown region and no chair cluster."""
-    from hcviz.analysis.profiles import cell_keys, region_cells
+    from hcviz.analysis.profiles import region_cells
 
     grown = [r.polygon.buffer(presence_margin) if presence_margin > 0 else r.polygon for r in regions]
     keys = [region_cells(g, coverage_res) for g in grown]
+    cells, matrix = seen
     observed = np.zeros(len(regions), np.int64)
-    for sid in sweep_ids:
-        cells = cells_of_sweep(int(sid))
-        if len(cells) == 0:
+    for j, k in enumerate(keys):
+        if len(k) == 0 or len(cells) == 0:
             continue
-        seen = cell_keys(cells)
-        for j, k in enumerate(keys):
-            if len(k) and np.isin(k, seen, assume_unique=True).mean() >= min_observed_fraction:
-                observed[j] += 1
+        at = np.minimum(np.searchsorted(cells, k), len(cells) - 1)
+        hit = matrix[at] & (cells[at] == k)[:, None]  # (cells of the region, sweeps)
+        observed[j] = int((hit.mean(axis=0) >= min_observed_fraction).sum())
     people = np.zeros(len(regions), np.int64)
     if len(person_xy):
         for j, g in enumerate(grown):

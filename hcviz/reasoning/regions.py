@@ -173,7 +173,10 @@ def tight_regions(
             poly = cast(Polygon, base[i])
         polys.append(as_region_polygon(poly))
     if params.clip_walls and walls is not None and not walls.is_empty:
-        polys = [_keep_table(p.difference(walls), p, t.polygon) for p, t in zip(polys, tables)]
+        polys = [
+            _keep_table(p.difference(shapely.clip_by_rect(walls, *p.bounds)), p, t.polygon)
+            for p, t in zip(polys, tables)
+        ]
     if params.clip_overlaps and len(polys) > 1:
         arr = np.array(polys, dtype=object)
         tree = shapely.STRtree(arr)

@@ -8,7 +8,13 @@ import numpy as np
 from shapely.geometry import box
 
 from hcviz.analysis.geojson import reasoning_to_geojson
-from hcviz.analysis.usage import prune_unused, usage_evidence, walls_from_occupancy
+from hcviz.analysis.usage import (
+    prune_unused,
+    seen_matrix,
+    usage_evidence,
+    walls_from_occupancy,
+    walls_without_tables,
+)
 from hcviz.reasoning.algorithm1 import ReasoningResult
 from hcviz.reasoning.regions import Region
 
@@ -35,11 +41,13 @@ def test_observed_often_no_person_no_chair_is_unused() -> None:
     sweeps = list(range(5))
     cells = {s: np.concatenate([everything, late]) if s < 2 else everything for s in sweeps}
     people = np.array([[6.7, 0.5]])  # a person in region 2
-    u = usage_evidence(regions, sweeps, cells.__getitem__, RES, people, 3, 0.3, 0.1)
+    u = usage_evidence(regions, sweeps, seen_matrix(sweeps, cells.__getitem__), RES, people, 3, 0.3, 0.1)
     assert u.unused == (1,)
     assert u.observed_sweeps == {0: 5, 1: 5, 2: 5, 3: 2} and u.people_seen[2] == 1
     # too little evidence: nothing is pruned, and the note says why
-    few = usage_evidence(regions, sweeps[:2], cells.__getitem__, RES, people, 3, 0.3, 0.1)
+    few = usage_evidence(
+        regions, sweeps[:2], seen_matrix(sweeps[:2], cells.__getitem__), RES, people, 3, 0.3, 0.1
+    )
     assert few.unused == () and "too little evidence" in few.note
     r = ReasoningResult([], [], [], [], regions, 0, {"regions": 4, "expanded_regions": 1})
     pruned = prune_unused(r, u)
@@ -67,3 +75,7 @@ def test_walls_leave_out_tables_and_small_blobs() -> None:
     assert walls.intersects(box(5, 3.0, 5.1, 3.1))
     assert not walls.intersects(box(1.2, 1.2, 2.4, 1.6)) and not walls.intersects(box(6.0, 4.5, 6.3, 4.8))
     assert walls_from_occupancy(None) is None
+    # the same walls from the map's alone, less the tables (computed once per map)
+    alone = walls_from_occupancy(_Map(data, 0.1, (0.0, 0.0)), min_area=0.5)
+    same = walls_without_tables(alone, [box(1.0, 1.0, 2.6, 1.8)], 0.1, min_area=0.5)
+    assert same.symmetric_difference(walls).area < 0.05
