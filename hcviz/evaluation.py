@@ -277,6 +277,7 @@ def evaluate_recording(
         },
         "density": s["density"],
         "profiles": profile_scores(run.profiles, analysis.score, ref_polys, truth_data),
+        **({"usage": s["usage"]} if "usage" in s else {}),
     }
     return Evaluation(numbers, run)
 
