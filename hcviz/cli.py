@@ -715,7 +715,8 @@ def export(
 
     Args:
         recording: The recording (.mcap, ROS bag, rosbag2 folder, KTH rooms).
-        format_: `foxglove`, `rerun`, `geojson` or `png`.
+        format_: `foxglove`, `rerun`, `geojson`, `png` or `nav2` (a folder: a Nav2 costmap-filter
+            mask of the regions by kind on the recording's /map, mask.pgm + mask.yaml, and regions.yaml).
         out: The file to write, or a folder for the default name (default: beside the recording,
             REC.hcviz.mcap, REC.hcviz.rrd, REC.regions.geojson, REC.regions.png).
         params: A parameter file, JSON or TOML, checked before anything runs; default: the paper's.
@@ -738,14 +739,14 @@ def export(
     # refuse an unwritable target, or one hcviz must not write over, before minutes of perception
     target = output_path(recording, fmt, out, _inputs(parameter_file=params))
     p = _params(params, detector, topics)
-    with_vp = fmt == "geojson" and p.viewpoints.enabled  # regions.geojson as `process` writes it
+    with_vp = fmt in ("geojson", "nav2") and p.viewpoints.enabled  # regions as `process` writes them
     with shared_part(url, recording, robot=robot, floor=floor) as memory:
         run = run_selection(
             recording,
             p,
             window=window,
             sweeps=sweeps,
-            read_map=fmt == "png",
+            read_map=fmt in ("png", "nav2"),
             viewpoints=with_vp,
             store=memory,
         )

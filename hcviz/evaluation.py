@@ -38,6 +38,26 @@ def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
     return {int(s["sweep_id"]): v for s, v in zip(sweeps, value)}
 
 
+def region_label_scores(analysis: Any, kinds: list[str | None]) -> dict[str, Any]:
+    """``labels`` of ``hcviz evaluate --json``: each generated region that covers a reference region
+    (the one-to-one matching of the region scores) against that reference's true ``kind``."""
+    from hcviz.analysis.labels import label_regions, label_scores
+    from hcviz.analysis.objects import objects_by_region, office_objects
+
+    regions = analysis.reasoning.regions
+    score = analysis.score
+    if score is None or not kinds:
+        return label_scores([])
+    labels = label_regions(
+        analysis.reasoning, objects_by_region(office_objects(analysis.observations), regions)
+    )
+    pairs = [
+        (labels[str(regions[g].id)].label, kinds[r] if r < len(kinds) else None)
+        for g, r, _iou in score.matches
+    ]
+    return label_scores(pairs)
+
+
 def truth_reference_polygons(truth: dict[str, Any], source: str = "truth") -> list[Polygon]:
     """The polygons of the truth's reference regions (those the app offers too); errors name ``source``."""
     return [r.polygon for r in truth_references(truth, source)]
@@ -247,6 +267,8 @@ def evaluate_recording(
     )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)
+    kinds = [r.kind for r in truth_references(truth_data, str(truth_file))] if reference is None else []
+    labels = region_label_scores(analysis, kinds)
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
     numbers = {
@@ -263,6 +285,7 @@ def evaluate_recording(
         "damage": report.damage_line() or None,
         "detector": report.detector.to_dict() if getattr(report, "detector", None) is not None else None,
         "perception": perception,
+        "labels": labels,
         "reasoning": s["counts"],
         "regions": {
             "generated": s["regions"]["generated"],

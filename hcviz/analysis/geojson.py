@@ -331,8 +331,11 @@ def reasoning_to_geojson(
     ``object_counts``: the office objects a COCO model saw inside it. When usage evidence was
     weighed (``reasoning.unused_min_sweeps``) every region gets ``unused`` (false),
     ``observed_sweeps`` and ``people_seen``, and the unused regions follow with ``unused`` true
-    (they are not among the final regions).
+    (they are not among the final regions). Every region gets ``label`` (``workstation``,
+    ``meeting``, ``kitchen``, ``lounge``, ``other``), ``label_confidence`` and ``label_evidence``
+    (:func:`hcviz.analysis.labels.label_regions`).
     """
+    from hcviz.analysis.labels import label_regions
     from hcviz.analysis.objects import region_object_properties
 
     heights = {t.id: t.height for t in result.tables}
@@ -340,7 +343,9 @@ def reasoning_to_geojson(
     unused = getattr(result, "unused_regions", None) or []
     unused_ids = {u.id for u in unused}
     features = []
+    labels = label_regions(result, objects, [*result.regions, *unused])
     for r in [*result.regions, *unused]:
+        lab = labels[str(r.id)]
         evidence = (
             {"unused": r.id in unused_ids, "observed_sweeps": usage[r.id][0], "people_seen": usage[r.id][1]}
             if r.id in usage
@@ -364,6 +369,9 @@ def reasoning_to_geojson(
                         else {}
                     ),
                     **(region_object_properties(objects.get(str(r.id), [])) if objects is not None else {}),
+                    "label": lab.label,
+                    "label_confidence": lab.confidence,
+                    "label_evidence": lab.evidence,
                     **evidence,
                 },
             }

@@ -83,6 +83,9 @@ class TruthReference:
     id: str
     label: str
     polygon: Polygon
+    kind: str | None = None
+    """The kind of place (``workstation``, ``meeting``, ``kitchen``, ``lounge``, ``other``); None in
+    truth files written before kinds existed."""
 
 
 def truth_path(recording: Path) -> Path:
@@ -116,7 +119,8 @@ def truth_references(truth: dict[str, Any], source: str = "truth") -> list[Truth
             raise HcvizError(f"{source}: reference region {rid}: not a polygon ({exc})") from None
         if poly.is_empty or poly.area <= 0:
             raise HcvizError(f"{source}: reference region {rid}: polygon has no area")
-        out.append(TruthReference(rid, str(r.get("label") or rid), poly))
+        kind = r.get("kind")
+        out.append(TruthReference(rid, str(r.get("label") or rid), poly, str(kind) if kind else None))
     return out
 
 

@@ -345,10 +345,6 @@ class AppState:
         self.start_processing()  # running before the recompute: a waiter sees the switch in progress
         self.request_recompute()
 
-    def _perception_started(self, pid: int) -> None:
-        with self._lock:
-            self.perception_pids.append(int(pid))
-
     def _stop_perception(self) -> None:
         """Stop the background perception run (if any) and wait for it to end."""
         t = self._perception

@@ -7,7 +7,9 @@ look at everything else in (no viser here).
 * ``rerun``: a ``.rrd`` with the same entities on a timeline (:mod:`hcviz.export.rerun`; needs
   ``hcviz[rerun]``);
 * ``geojson``: regions.geojson, as ``hcviz process`` writes it;
-* ``png``: a top-down figure of the map, the density and the regions (:mod:`hcviz.export.png`).
+* ``png``: a top-down figure of the map, the density and the regions (:mod:`hcviz.export.png`);
+* ``nav2``: a folder with a Nav2 costmap-filter mask of the regions by kind on the recording's
+  ``/map`` grid (``mask.pgm``, ``mask.yaml``) and ``regions.yaml`` (:mod:`hcviz.export.nav2`).
 
 ``hcviz export REC --format F --out PATH`` runs what ``process`` runs (cached), then
 :func:`write_scene`; the app's Export panel calls :func:`export_app_state`.
@@ -22,12 +24,13 @@ from hcviz import outputs
 from hcviz.errors import HcvizError
 from hcviz.export.scene import Scene, Snapshot, build_scene
 
-FORMATS = ("foxglove", "rerun", "geojson", "png")
+FORMATS = ("foxglove", "rerun", "geojson", "png", "nav2")
 SUFFIXES = {
     "foxglove": ".hcviz.mcap",
     "rerun": ".hcviz.rrd",
     "geojson": ".regions.geojson",
     "png": ".regions.png",
+    "nav2": ".nav2",
 }
 """Default output beside the recording: ``REC`` + suffix (``REC.mcap`` → ``REC.hcviz.mcap``)."""
 
@@ -83,6 +86,17 @@ KINDS = {
     "png": outputs.PNG,
 }
 """What each format writes, and how an export of it that hcviz wrote is told from any other file."""
+_NAV2_YAML = outputs.Output(
+    "a nav2 mask YAML", lambda p: outputs.head_bytes(p, 24).startswith(b"# hcviz region mask")
+)
+NAV2_FILES = {
+    "mask.yaml": _NAV2_YAML,
+    "mask.pgm": outputs.Output("a nav2 mask image", lambda p: _NAV2_YAML.ours(p.with_name("mask.yaml"))),
+    "regions.yaml": outputs.Output(
+        "a nav2 regions YAML", lambda p: outputs.head_bytes(p, 16).startswith(b"# hcviz regions")
+    ),
+}
+"""What ``--format nav2`` writes into its folder."""
 
 
 def output_path(recording: Path, fmt: str, out: Path | None, inputs: outputs.Inputs = ()) -> Path:
@@ -98,6 +112,9 @@ def output_path(recording: Path, fmt: str, out: Path | None, inputs: outputs.Inp
         out = Path(out)
         path = out / default_name if out.is_dir() else out
     given = [(recording, "the recording"), *inputs]
+    if fmt == "nav2":  # a folder of three files
+        path = Path(out) if out is not None else _stem(Path(recording)).with_name(default_name)
+        return outputs.check_folder(path, NAV2_FILES, inputs=given)
     return outputs.check_file(path, KINDS[fmt], inputs=given, create_folder=False)
 
 
@@ -119,6 +136,12 @@ def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
 
             return write_png(scene, out)
         from hcviz.analysis import reasoning_to_geojson, write_geojson
+
+        if fmt == "nav2":
+            from hcviz.export.nav2 import write_nav2
+
+            fc = reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects)
+            return write_nav2(fc, scene.occupancy, out)
 
         write_geojson(out, reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects))
         return {"path": str(out), "regions": len(scene.final.reasoning.regions)}

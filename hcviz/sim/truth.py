@@ -38,10 +38,21 @@ def _poly(p: Polygon | list) -> list[list[float]]:
     return [[_r(x), _r(y)] for x, y in coords]
 
 
+REGION_KIND_OF_TABLE = {
+    "desk": "workstation",
+    "meeting": "meeting",
+    "counter": "kitchen",
+    "kitchen_table": "kitchen",
+}
+"""The kind of place a reference region around a used table of each kind is (``kind`` in the truth;
+``other`` for any table kind not listed)."""
+
+
 def reference_regions(world: World, buffer: float = REFERENCE_BUFFER) -> list[dict[str, Any]]:
     """What the paper's annotator drew: for every USED table, the convex hull of the table and the
-    0.5 m footprints of its chairs at their nominal (home) poses, buffered by ``buffer`` metres.
-    Unused (storage) tables and non-table surfaces get none."""
+    0.5 m footprints of its chairs at their nominal (home) poses, buffered by ``buffer`` metres,
+    with the kind of place it is (``kind``: :data:`REGION_KIND_OF_TABLE`). Unused (storage) tables
+    and non-table surfaces get none."""
     out: list[dict[str, Any]] = []
     for t in world.used_tables():
         parts = [Polygon(t.polygon)] + [
@@ -54,6 +65,7 @@ def reference_regions(world: World, buffer: float = REFERENCE_BUFFER) -> list[di
                 "id": f"ref_{t.id}",
                 "label": f"{t.room} {t.kind.replace('_', ' ')} ({t.id})",
                 "table": t.id,
+                "kind": REGION_KIND_OF_TABLE.get(str(t.kind), "other"),
                 "room": t.room,
                 "chairs": [c.id for c in world.chairs_of(t.id)],
                 "polygon": _poly(
