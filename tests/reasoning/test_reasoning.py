@@ -391,7 +391,10 @@ def test_run_reasoning_end_to_end_on_constructed_office() -> None:
     ring = f0["geometry"]["coordinates"][0]
     assert f0["geometry"]["type"] == "Polygon" and ring[0] == ring[-1]
     assert Polygon(ring).exterior.is_ccw
-    assert set(f0["properties"]) == {"id", "source_table", "chair_clusters", "area", "expanded", "height"}
+    assert set(f0["properties"]) == {
+        "id", "source_table", "chair_clusters", "area", "expanded", "height",
+        "label", "label_confidence", "label_evidence",
+    }  # fmt: skip
     assert f0["properties"]["height"] == pytest.approx(0.73)
     json.dumps(fc)  # plain JSON types only
     from hcviz.analysis import parse_regions
