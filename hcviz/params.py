@@ -476,13 +476,24 @@ PRESET_KEY = "preset"
 """A parameter file's top-level key naming the preset its sections are applied over."""
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
-    "hcviz": {
+    "hcviz": {  # hcviz tune --preset hcviz on random offices 1–10 (docs/results.md), rounded to 3 digits
         "reasoning": {
             "shape": "reach",
-            "reach": 0.5,
+            "reach": 0.041,
             "clip_walls": True,
             "clip_overlaps": True,
-            "unused_min_sweeps": 24,
+            "unused_min_sweeps": 15,
+            "tau_e": 0.081,
+            "tau_p": 0.529,
+            "dbscan_eps": 0.56,
+            "dbscan_min_samples": 3,
+            "tau_d": 0.305,
+        },
+        "table_rules": {
+            "max_normal_angle_deg": 20.2,
+            "min_height": 0.54,
+            "max_height": 1.05,
+            "min_area": 0.503,
         },
     },
 }
