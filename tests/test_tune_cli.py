@@ -128,3 +128,38 @@ def test_holdout_is_scored_not_fitted(recordings: list[tuple[Path, Path]], tmp_p
     assert "cross_validation" not in printed["scores"], "one recording: nothing to cross-validate"
     # the held-out office needs the same τp as the fitted one: the fitted values carry over
     assert held["fitted"]["mean_iou"] > held["defaults"]["mean_iou"] + 0.2
+
+
+def test_tune_under_the_hcviz_preset_searches_its_space(
+    recordings: list[tuple[Path, Path]], tmp_path: Path
+) -> None:
+    (r1, f1), _ = recordings
+    out = tmp_path / "hcviz.json"
+    assert (
+        main(
+            [
+                "tune",
+                str(r1),
+                "--reference",
+                str(f1),
+                "--preset",
+                "hcviz",
+                "--out",
+                str(out),
+                "--trials",
+                "12",
+            ]
+        )
+        == 0
+    )
+    params = Params.from_json(out)
+    prov = read_provenance(out)
+    assert params.preset == "hcviz" and prov is not None and prov["preset"] == "hcviz"
+    assert "reasoning.reach" in prov["space"] and "reasoning.unused_min_sweeps" in prov["space"]
+    assert "reasoning.tau_e_mode" not in prov["space"]
+    assert params.reasoning.shape == "reach" and params.reasoning.reach == pytest.approx(
+        prov["fitted"]["reasoning.reach"]
+    )
+    assert (
+        prov["scores"]["in_sample"]["fitted"]["covered"] == prov["scores"]["in_sample"]["fitted"]["reference"]
+    )
