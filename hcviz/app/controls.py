@@ -41,30 +41,28 @@ class ParamSpec:
         return not self.choices and float(self.step).is_integer() and float(self.min).is_integer()
 
 
+def _choice(key: str, label: str, hint: str, choices: tuple[str, ...]) -> ParamSpec:
+    """A choice (dropdown) parameter ``section.name``."""
+    section, name = key.split(".")
+    return ParamSpec(section, name, label, 0, 0, 0, hint, choices=choices)
+
+
 PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("reasoning", "tau_e", "τe (expand)", 0.0, 1.0, 0.01, "Footprint expansion of initial regions"),
-    ParamSpec(
-        "reasoning",
-        "tau_e_mode",
+    _choice(
+        "reasoning.tau_e_mode",
         "τe reading",
-        0,
-        0,
-        0,
         "scale: footprint scaled by 1+τe about its centroid; buffer: grown by τe metres",
-        choices=("scale", "buffer"),
+        ("scale", "buffer"),
     ),
     ParamSpec(
         "reasoning", "tau_p", "τp (m)", 0.0, 3.0, 0.05, "A chair region this close expands a table region"
     ),
-    ParamSpec(
-        "reasoning",
-        "shape",
+    _choice(
+        "reasoning.shape",
         "Region shape",
-        0,
-        0,
-        0,
         "hull: the paper's hull of the initial regions; reach: table and chairs grown by a person's reach",
-        choices=("hull", "reach"),
+        ("hull", "reach"),
     ),
     ParamSpec(
         "reasoning", "reach", "Reach (m)", 0.0, 1.5, 0.05, "Shape 'reach': margin around table and chairs"
