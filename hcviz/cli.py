@@ -226,6 +226,7 @@ def process(
     recording: Positional[tuple[Path, ...]],
     out: Path,
     params: Path | None = None,
+    preset: Literal["paper", "hcviz"] | None = None,
     window: str | None = None,
     sweeps: int | None = None,
     allow_partial: bool = False,
