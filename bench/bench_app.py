@@ -116,7 +116,8 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
 
 def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
     """[2] twice in one run: perception in a thread of the app (the old path, the baseline) and in
-    a process of its own (the default); the ratio of their p99 and longest stall."""
+    a process of its own (opt-in for now, AppState.perception_in_process); the ratio of their p99 and
+    longest stall."""
     found: dict[bool, tuple[list[float], float]] = {}
     for in_process in (False, True):
         found[in_process] = _while_processing(browser, small, tmp / f"p{int(in_process)}", in_process)

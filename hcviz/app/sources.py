@@ -59,9 +59,9 @@ class RecordingSource:
         self._reader_cls = open_recording
         self._index = open_recording(self.recording, topics=topics).sweep_index()
         self._local = threading.local()
-        self.in_process = True
+        self.in_process = False
         """Perception in a process of its own (never holding the app's GIL); False: in the calling
-        thread (the old path, the app benchmark's baseline). The app's state sets it."""
+        thread (the old path and, for now, the default). The app's state sets it."""
         self.perception_pids: list[int] = []
         """The pids of the perception processes :meth:`process` started."""
 

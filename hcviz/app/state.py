@@ -233,10 +233,13 @@ class AppState:
         self._stop = threading.Event()
         self._run_stop = threading.Event()
         """Stops one perception run (a detector switch); :attr:`_stop` stops the whole app."""
-        self.perception_in_process = True
-        """Perception of a recording runs in a process of its own (never holding the page's GIL,
-        :mod:`hcviz.app.perception_process`, through the source's ``in_process``); False: in a
-        thread here (the old path, kept as the baseline the app benchmark compares against)."""
+        self.perception_in_process = False
+        """True: perception of a recording runs in a process of its own (never holding the page's
+        GIL, :mod:`hcviz.app.perception_process`, through the source's ``in_process``). False (the
+        default): in a thread here, as before. Not the default yet: under heavy load one run of the
+        app's detector-switch test saw SQLite report "database disk image is malformed" when the
+        app opened the store right after the child had written it (not reproduced, not explained);
+        until that is understood the process path is opt-in and measured beside the thread."""
         self._worker: threading.Thread | None = None
         self._perception: threading.Thread | None = None
         self._player: threading.Thread | None = None

@@ -59,6 +59,7 @@ def _gone(pid: int) -> bool:
 
 def test_a_stop_ends_the_perception_process(rec, tmp_path):
     st = AppState(RecordingSource(_copy(rec, tmp_path / "c")))
+    st.perception_in_process = True
     st.start()
     deadline = time.monotonic() + 120
     while not st.source.perception_pids and time.monotonic() < deadline:
