@@ -94,6 +94,8 @@ def fingerprint(path: str | os.PathLike[str]) -> Fingerprint:
         if p.is_dir():
             return _folder(p)
         st = p.stat()
+        if not p.is_file():  # a FIFO or a device would block or never end
+            raise RecordingError(f"{p}: not a recording (not a regular file)")
         with open(p, "rb") as fh:
             digest = _sampled_digest(fh, st.st_size)
     except OSError as exc:

@@ -238,6 +238,8 @@ def read_pcd(path: str | os.PathLike[str]) -> PCDCloud:
     """Read a PCD file (ascii, binary or binary_compressed) keeping its organised layout and
     NaNs. Raises RecordingError (one line naming the file) when it is not a PCD hcviz can use."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # a FIFO or a device would block or never end
+        raise RecordingError(f"{path}: not a point cloud file (not a regular file)")
     try:
         raw = path.read_bytes()
     except FileNotFoundError:

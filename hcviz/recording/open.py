@@ -203,6 +203,23 @@ def _rosbags(path: Path, topics: dict[str, str], kind: str) -> RecordingLike:
     return RosbagsReader(path, topics=topics, kind=kind)
 
 
+def _file_kind(path: Path) -> str:
+    """What a path that is neither a regular file nor a folder is, for messages."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return "unreadable"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a special file"
+
+
 def open_recording(
     path: str | os.PathLike[str], *, topics: str | Mapping[str, str] | None = None
 ) -> RecordingLike:
@@ -217,6 +234,8 @@ def open_recording(
             f"{path}: no such recording (expected an MCAP file, a ROS 1 .bag, a rosbag2 "
             f"directory or a folder of KTH metric rooms)"
         )
+    if not path.is_dir() and not path.is_file():  # a FIFO or a device would block or never end
+        raise RecordingError(f"{path}: not a recording ({_file_kind(path)}, not a file or a folder)")
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return _rosbags(path, roles, "rosbag2 directory")
