@@ -52,7 +52,10 @@ def test_the_detector_dropdown_switches_perception_and_back(tmp_path, monkeypatc
         finally:
             store.close()
         p.detector.value = "auto"  # back: the shelf gives the built-in model's rows again
-        _wait(lambda: st.analysis.params.perception.detector == "builtin")
+        # auto that means the built-in model stays "auto" in the parameters (the same cache key)
+        _wait(
+            lambda: st.detector_choice.spec == "builtin" and st.analysis.params.perception.detector == "auto"
+        )
         assert app.wait_until_processed(60)
         assert st.analysis.summary["counts"] == before["counts"]
         p.detector.value = "onnx:/nowhere.onnx"  # not offered: refused, nothing changes
