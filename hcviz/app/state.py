@@ -556,7 +556,9 @@ class AppState:
         self.set_window(self.t_start + min(d0, d1) * DAY, self.t_start + max(d0, d1) * DAY, preset="custom")
 
     def set_window(self, t0: float, t1: float, *, preset: str = "custom") -> None:
-        t0, t1 = max(self.t_start, min(t0, t1)), min(self.t_end, max(t0, t1))
+        lo, hi = min(t0, t1), max(t0, t1)  # both ends inside the recording (a page may send 1e303)
+        t0 = min(max(lo, self.t_start), self.t_end)
+        t1 = min(max(hi, self.t_start), self.t_end)
         with self._lock:
             if (t0, t1) == self.window and preset == self.preset:
                 return

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import viser
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hcviz.app.server import AppHandle, build_app
@@ -116,6 +116,7 @@ def test_any_page_values_are_reported_not_raised(app: AppHandle) -> None:
 
     @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
     @given(steps=actions())
+    @example(steps=[("window", (2.0806633505350878e303, 2.0806633505350878e303))])  # found in CI: 1e303 days
     def check(steps: list[tuple[str, object]]) -> None:
         for name, value in steps:
             if name in controls:
