@@ -462,12 +462,25 @@ class Layers:
         )
 
     def reset_camera(self, client: Any) -> None:
-        """Frame the floor in one page's camera (its own field of view and size)."""
+        """Frame the floor in one page's camera (its own field of view and size). A page that has
+        not reported its camera yet is framed with the defaults now and framed again, once, with
+        its own field of view and size when its first camera report arrives."""
         cam = client.camera
         try:
             fov, aspect, width = float(cam.fov), float(cam.aspect), int(cam.image_width)
         except (AssertionError, ZeroDivisionError, TypeError, ValueError):  # no camera state yet
             fov, aspect, width = 0.0, 0.0, 0
+            pending = {"framed": False}
+
+            def first_report(_cam: Any) -> None:
+                if not pending["framed"]:
+                    pending["framed"] = True
+                    self.reset_camera(client)
+
+            try:
+                cam.on_update(first_report)
+            except Exception:  # noqa: BLE001 - a camera without updates: the defaults stay
+                pass
         pos, look = self.camera_pose(fov or None, aspect or None, visible_width(width))
         with client.atomic():
             cam.up_direction = (0.0, 0.0, 1.0)
