@@ -205,19 +205,12 @@ def _rosbags(path: Path, topics: dict[str, str], kind: str) -> RecordingLike:
 
 def _file_kind(path: Path) -> str:
     """What a path that is neither a regular file nor a folder is, for messages."""
-    import stat
+    from hcviz.inputs import file_kind
 
     try:
-        mode = path.stat().st_mode
+        return file_kind(path.stat().st_mode)
     except OSError:
         return "unreadable"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "a special file"
 
 
 def open_recording(
