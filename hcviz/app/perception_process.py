@@ -17,6 +17,7 @@ import importlib
 import multiprocessing as mp
 import queue as queue_mod
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -66,8 +67,6 @@ def run_in_process(
     error: str | None = None
     finished = False
     stop_sent_at: float | None = None
-    import time
-
     try:
         while not finished:
             if stop_event.is_set() and stop_sent_at is None:

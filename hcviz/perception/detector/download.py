@@ -23,6 +23,7 @@ from pathlib import Path
 
 from hcviz.errors import DetectorError
 from hcviz.perception.detector.models import (
+    CACHE_ENV,
     REGISTRY_BY_NAME,
     Manifest,
     RegistryModel,
@@ -68,14 +69,10 @@ def _os_line(path: Path, exc: OSError, doing: str) -> str:
     if exc.errno == errno.ENOSPC:
         return f"{path}: disk full while {doing}"
     if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-        return f"{path}: the model cache is not writable ({exc.strerror}); set {_env()} to a writable folder"
+        return (
+            f"{path}: the model cache is not writable ({exc.strerror}); set {CACHE_ENV} to a writable folder"
+        )
     return f"{path}: {exc.strerror or exc} while {doing}"
-
-
-def _env() -> str:
-    from hcviz.perception.detector.models import CACHE_ENV
-
-    return CACHE_ENV
 
 
 def _ensure_cache() -> Path:
