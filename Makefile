@@ -1,4 +1,5 @@
 # hcviz — two commands: `make demo` and `make test`. Everything else is set up by `make setup`.
+SHELL := /bin/bash
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -30,8 +31,12 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -q
 
+# Every benchmark, then the rows of the performance issue's table (lines "TARGET | ...") as one table.
 bench: setup
-	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@rm -f .bench-output.txt; for b in bench/bench_*.py; do echo "== $$b" | tee -a .bench-output.txt; \
+	  $(BIN)/python $$b 2>&1 | tee -a .bench-output.txt; [ $${PIPESTATUS[0]} = 0 ] || exit 1; done; \
+	echo; echo "== targets (figure | measured | target | baseline | ratio | verdict | load)"; \
+	grep '^TARGET |' .bench-output.txt || echo "(no target rows printed)"
 
 # The linter, the formatter's check and the type checker ([tool.mypy] in pyproject.toml); each fails it.
 lint: setup
