@@ -62,9 +62,9 @@ def _time(fn, reps) -> tuple[float, float, list[int]]:
 def _cluster_rates(url: str, n_sweeps: int, workers: list[int], tmp: Path) -> dict[str, float]:
     """Sweeps per second of ``process_on_cluster`` on a small replica recording (a fresh
     recording name per run, so every sweep is perceived), and of the single process."""
-    from hcviz.cluster import process_on_cluster
     from hcviz.params import Params
-    from hcviz.pipeline import process_recording
+    from hcviz.workflows.cluster import process_on_cluster
+    from hcviz.workflows.process import process_recording
     from tests.support.replica import simulate_small_replica
 
     rec = simulate_small_replica(tmp / "bench.mcap", sweeps=n_sweeps, workers=1)

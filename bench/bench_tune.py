@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository r
 from hcviz.analysis.tuning import SPACE, Case, fit, params_with, score_params  # noqa: E402
 from hcviz.memory import SQLiteStore  # noqa: E402
 from hcviz.params import Params  # noqa: E402
-from hcviz.pipeline import analyse  # noqa: E402
+from hcviz.workflows.process import analyse  # noqa: E402
 from tests.support.app_fixtures import month_index, prefill_store  # noqa: E402
 from tests.support.reasoning_month import synthetic_month  # noqa: E402
 

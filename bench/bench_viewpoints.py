@@ -30,8 +30,8 @@ import numpy as np
 
 from hcviz.analysis.viewpoints import ViewpointResult, compute_viewpoints, viewpoints_for_reasoning
 from hcviz.params import Params
-from hcviz.pipeline import run_selection, waypoint_positions
 from hcviz.recording.open import open_recording
+from hcviz.workflows.process import run_selection, waypoint_positions
 
 DEFAULT_REC = Path("recordings/replica-1d.mcap")
 
@@ -168,7 +168,7 @@ def main() -> None:
     if truth_path.exists():
         from shapely.geometry import Polygon
 
-        from hcviz.evaluation import load_truth
+        from hcviz.workflows.evaluate import load_truth
 
         truth = load_truth(truth_path)
         refs = [(str(r["id"]), Polygon(r["polygon"])) for r in truth["reference_regions"]]

@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hcviz.analysis.profiles import occupancy_grid, presence_of, profile_error  # noqa: E402
-from hcviz.evaluation import evaluate_recording, load_truth, true_occupancy  # noqa: E402
 from hcviz.params import Params  # noqa: E402
+from hcviz.workflows.evaluate import evaluate_recording, load_truth, true_occupancy  # noqa: E402
 
 PREFERRED = ("ref_o1_desk", "ref_meeting", "ref_kitchen")
 """The figure's regions: the first matched reference whose id starts with each prefix."""
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in [int(c) for c in args.components.split(",") if c.strip()]:
             numbers[f"mae_model_schedules_k{k}"] = components_error(run, matches, st, sp, k)
     from hcviz.analysis.profiles import region_profiles
-    from hcviz.pipeline import store_for
+    from hcviz.workflows.process import store_for
 
     store = store_for(args.recording, readonly=True)
     try:

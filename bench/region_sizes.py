@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from hcviz.analysis.analyser import Analyser
-from hcviz.evaluation import load_truth, truth_reference_polygons
 from hcviz.params import Params
-from hcviz.pipeline import run_selection
+from hcviz.workflows.evaluate import load_truth, truth_reference_polygons
+from hcviz.workflows.process import run_selection
 
 
 def _with(p: Params, **kw: object) -> Params:

@@ -125,7 +125,7 @@ def test_bad_inputs_give_one_clear_line(recording, tmp_path, capsys):
 
 
 def test_paper_experiment_report(recording, tmp_path):
-    from hcviz.experiment import PAPER, paper_experiment
+    from hcviz.workflows.experiment import PAPER, paper_experiment
 
     out = tmp_path / "paper"
     result = paper_experiment(out, recording=recording, subset_size=3, progress=False)

@@ -207,7 +207,8 @@ def private_imports(
 
 # Layers (DESIGN §3: recording → perception → memory → reasoning → analysis → CLI / app, with the
 # simulator beside recording and used only by training, the paper experiment and the CLI). Every
-# module belongs to the first layer whose prefix it has; the base modules are importable by all.
+# module belongs to the layer its prefix names (the workflows one each: ``hcviz.workflows.tune`` is
+# ``workflows.tune``); the base modules are importable by all.
 BASE = (
     "hcviz",
     "hcviz.errors",
@@ -217,6 +218,7 @@ BASE = (
     "hcviz.observations",
     "hcviz.outputs",
     "hcviz.params",
+    "hcviz.workflows",  # the package of the workflows (its modules are layers of their own)
 )
 BASE_PACKAGES = ("hcviz.assets",)
 STAGES = (
@@ -228,16 +230,21 @@ STAGES = (
     "analysis",
     "export",
     "live",
-    "pipeline",
-    "cluster",
-    "evaluation",
-    "experiment",
-    "tuning",
+    "workflows.sweeps",
+    "workflows.process",
+    "workflows.floor",
+    "workflows.follow",
+    "workflows.fleet",
+    "workflows.cluster",
+    "workflows.evaluate",
+    "workflows.experiment",
+    "workflows.tune",
     "training",
     "app",
     "cli",
 )
 _RUNTIME = ("recording", "perception", "memory", "reasoning", "analysis")
+_RUN = ("workflows.sweeps", "workflows.process")  # a selection of sweeps end to end
 MAY_IMPORT: dict[str, frozenset[str]] = {
     "base": frozenset(),
     "recording": frozenset(),
@@ -248,13 +255,20 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "analysis": frozenset({"memory", "perception", "reasoning"}),
     "export": frozenset({"recording", "memory", "reasoning", "analysis"}),
     "live": frozenset({"recording"}),  # streams in and out of recordings; no perception, no viser
-    "pipeline": frozenset(_RUNTIME),
-    "cluster": frozenset({*_RUNTIME, "pipeline"}),  # perception over Dask workers, beside pipeline
-    "evaluation": frozenset({*_RUNTIME, "pipeline"}),
-    "experiment": frozenset({*_RUNTIME, "pipeline", "evaluation", "sim"}),
-    "tuning": frozenset({*_RUNTIME, "pipeline", "evaluation"}),  # `hcviz tune` over recordings
+    "workflows.sweeps": frozenset(),  # which sweeps a run takes; a sweep's cloud for display
+    "workflows.process": frozenset({*_RUNTIME, "workflows.sweeps"}),
+    "workflows.floor": frozenset({"recording", "memory"}),  # a floor of the memory read as one recording
+    "workflows.follow": frozenset({*_RUNTIME, "workflows.process"}),  # a growing recording
+    "workflows.fleet": frozenset({*_RUNTIME, "workflows.process", "workflows.floor"}),
+    # perception over Dask workers, beside process
+    "workflows.cluster": frozenset({*_RUNTIME, "workflows.process", "workflows.sweeps"}),
+    "workflows.evaluate": frozenset({*_RUNTIME, *_RUN}),
+    "workflows.experiment": frozenset({*_RUNTIME, *_RUN, "workflows.evaluate", "sim"}),
+    # `hcviz tune` over recordings
+    "workflows.tune": frozenset({*_RUNTIME, *_RUN, "workflows.evaluate"}),
     "training": frozenset({"sim", "perception"}),  # the training-data factory, above both
-    "app": frozenset({*_RUNTIME, "export", "pipeline"}),  # never sim, training or the CLI
+    # never sim, training or the CLI
+    "app": frozenset({*_RUNTIME, *_RUN, "export", "workflows.follow", "workflows.floor"}),
     "cli": frozenset(STAGES) - {"cli"},
 }
 LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {
@@ -281,8 +295,10 @@ def layer_of(module: str) -> str:
     if module in BASE or any(module == p or module.startswith(p + ".") for p in BASE_PACKAGES):
         return "base"
     parts = module.split(".")
-    if len(parts) > 1 and parts[1] in STAGES:
-        return parts[1]
+    for depth in (3, 2):  # a package's own layers (``workflows.tune``), else the package's
+        name = ".".join(parts[1:depth])
+        if len(parts) >= depth and name in STAGES:
+            return name
     raise KeyError(f"{module} belongs to no layer: add it to BASE or STAGES in {__name__}")
 
 

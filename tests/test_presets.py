@@ -96,7 +96,7 @@ def _process(rec: Path, out: Path, *extra: str) -> bytes:
 
 def test_preset_paper_is_todays_regions_byte_for_byte(replica: Path, tmp_path: Path) -> None:
     from hcviz.analysis.geojson import polygon_coordinates
-    from hcviz.pipeline import run_selection
+    from hcviz.workflows.process import run_selection
 
     plain = _process(replica, tmp_path / "plain")
     paper = _process(replica, tmp_path / "paper", "--preset", "paper")

@@ -21,8 +21,8 @@ from hcviz.cli import EXIT_PARTIAL, main
 from hcviz.errors import StoreError
 from hcviz.io_util import atomic_write_text, remove_stale_temp_files
 from hcviz.params import Params, perception_hash
-from hcviz.pipeline import analyse, process_recording, store_for
 from hcviz.recording.reader import RecordingReader
+from hcviz.workflows.process import analyse, process_recording, store_for
 from tests.support.damage import flip_middle
 from tests.support.recordings import SyntheticSpec, write_synthetic_recording
 from tests.support.replica import simulate_small_replica

@@ -1,6 +1,6 @@
 """The app on a recording that is still being written: :class:`LiveRecordingSource` follows the
 growing MCAP (:class:`hcviz.recording.follow.RecordingFollower`); each sweep that completes in it
-goes through perception into the memory (:func:`hcviz.pipeline.follow_recording`) and is announced
+goes through perception into the memory (:func:`hcviz.workflows.process.follow_recording`) and is announced
 to the app's state, whose time range grows with it."""
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ class LiveRecordingSource:
         return self.follower.read_map()
 
     def open_store(self) -> Store:
-        from hcviz.pipeline import store_for
+        from hcviz.workflows.process import store_for
 
         # checked against the file followed (a ``.NAME.part`` while written), not its final name
         return store_for(self.recording, source=self.follower.current_path())
@@ -79,8 +79,8 @@ class LiveRecordingSource:
         on_status: Callable[[Any], None] | None = None,
     ) -> Any:
         """Perception of every sweep as it completes in the file, until the writer closes it
-        (returns the :class:`~hcviz.pipeline.ProcessReport`)."""
-        from hcviz.pipeline import follow_recording
+        (returns the :class:`~hcviz.workflows.process.ProcessReport`)."""
+        from hcviz.workflows.process import follow_recording
 
         run = follow_recording(
             self.path,

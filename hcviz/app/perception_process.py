@@ -8,7 +8,7 @@ WAL mode, PostGIS: both take several processes), and sends each stored sweep bac
 the app's thread that waits on it calls the state's callbacks as before.
 
 A job is ``(target, kwargs)``: ``target`` a ``module:function`` of the pipeline that takes
-``on_sweep`` and ``stop_event`` (:func:`hcviz.pipeline.process_recording`), ``kwargs`` picklable.
+``on_sweep`` and ``stop_event`` (:func:`hcviz.workflows.process.process_recording`), ``kwargs`` picklable.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def run_in_process(
     on_start: Callable[[int], None] | None = None,
 ) -> Any:
     """Run the job in a child process; ``on_sweep`` is called here for each sweep it stores. Returns
-    the job's result (a :class:`~hcviz.pipeline.ProcessReport`); an error in the child is an
+    the job's result (a :class:`~hcviz.workflows.process.ProcessReport`); an error in the child is an
     :class:`~hcviz.errors.HcvizError` (one line). ``stop_event`` stops the child after its sweep.
     ``on_start(pid)``: the child's pid, once it runs."""
     ctx = mp.get_context("spawn")

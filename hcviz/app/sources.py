@@ -1,5 +1,5 @@
 """Where the app's data comes from: the :class:`DataSource` protocol and :class:`RecordingSource`
-(a recording on disk, perception through ``hcviz.pipeline``, the store beside it); a floor of a
+(a recording on disk, perception through ``hcviz.workflows.process``, the store beside it); a floor of a
 shared PostGIS memory is :class:`hcviz.app.floor_source.FloorSource`."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class DataSource(Protocol):
 
 
 class RecordingSource:
-    """A recording on disk, perception through ``hcviz.pipeline``, the store beside it."""
+    """A recording on disk, perception through ``hcviz.workflows.process``, the store beside it."""
 
     def __init__(self, recording: Path, topics: str | None = None) -> None:
         from hcviz.recording.open import open_recording
@@ -81,14 +81,14 @@ class RecordingSource:
         return self._reader().read_map()
 
     def open_store(self) -> Store:
-        from hcviz.pipeline import store_for
+        from hcviz.workflows.process import store_for
 
         return store_for(self.recording)
 
     def process(
         self, params: Params, on_sweep: Callable[[Any, int, int], None], stop_event: threading.Event
     ) -> Any:
-        """:func:`hcviz.pipeline.process_recording` of the recording: in a process of its own when
+        """:func:`hcviz.workflows.process.process_recording` of the recording: in a process of its own when
         :attr:`in_process` (:func:`hcviz.app.perception_process.run_in_process`; ``on_sweep`` is
         called here all the same), else in the calling thread."""
         kwargs: dict[str, Any] = {
@@ -101,12 +101,12 @@ class RecordingSource:
             from hcviz.app.perception_process import run_in_process
 
             return run_in_process(
-                "hcviz.pipeline:process_recording",
+                "hcviz.workflows.process:process_recording",
                 kwargs,
                 on_sweep,
                 stop_event,
                 on_start=self.perception_pids.append,
             )
-        from hcviz.pipeline import process_recording
+        from hcviz.workflows.process import process_recording
 
         return process_recording(on_sweep=on_sweep, stop_event=stop_event, **kwargs)

@@ -5,7 +5,7 @@ the time window, the current sweep, the reference regions the user draws and the
 the GUI callbacks only call its methods (cheap: they change state and return). The heavy work
 runs in background threads:
 
-* the *perception* thread runs ``hcviz.pipeline.process_recording`` over the recording and
+* the *perception* thread runs ``hcviz.workflows.process.process_recording`` over the recording and
   reports each committed sweep;
 * the *recompute* worker asks the one :class:`~hcviz.analysis.analyser.Analyser` for the
   analysis of the latest state (reasoning + density + scoring, each stage cached by its inputs).
@@ -250,7 +250,7 @@ class AppState:
         worker's store and the current parameters; its stage caches make a slider move cheap."""
         self.recompute_errors: list[str] = []
         self.live_status: Any = None
-        """A live source's last :class:`~hcviz.pipeline.FollowStatus` (None: not live)."""
+        """A live source's last :class:`~hcviz.workflows.process.FollowStatus` (None: not live)."""
 
     # -- events ---------------------------------------------------------------------------------
 
@@ -304,7 +304,7 @@ class AppState:
     def _choose_detector(self, spec: str) -> tuple[Params, Any]:
         """The parameters with ``spec`` made concrete for this source (``auto``: the built-in
         model for the simulator's recordings, else the best pulled COCO model) and the choice."""
-        from hcviz.pipeline import choose_detector_for
+        from hcviz.workflows.process import choose_detector_for
 
         src: Any = self.source
         decide_from = getattr(src, "path", None) or src.recording
@@ -486,7 +486,7 @@ class AppState:
         self.request_recompute()
 
     def set_live_status(self, status: Any) -> None:
-        """A live source's :class:`~hcviz.pipeline.FollowStatus` (shown as "live" in the page)."""
+        """A live source's :class:`~hcviz.workflows.process.FollowStatus` (shown as "live" in the page)."""
         with self._lock:
             self.live_status = status
         self._emit("live", status)
@@ -495,7 +495,7 @@ class AppState:
 
     def paper_ids(self) -> list[int]:
         if self._paper_ids is None:
-            from hcviz.pipeline import paper_subset
+            from hcviz.workflows.process import paper_subset
 
             self._paper_ids = list(paper_subset(self.filtered_index(), self.paper_n))
         return self._paper_ids
@@ -1041,7 +1041,7 @@ class AppState:
 
     def viewpoints(self, a: AppAnalysis | None = None) -> Any:
         """Where to watch each final region of ``a`` (default: the last analysis) from — the
-        ``ViewpointResult`` of :func:`hcviz.pipeline.run_viewpoints`, cached per analysis and
+        ``ViewpointResult`` of :func:`hcviz.workflows.process.run_viewpoints`, cached per analysis and
         viewpoint parameters; None without a map or with ``viewpoints.enabled`` off. Seconds on a
         month's regions: call it off the GUI callbacks."""
         a = a or self.analysis or self.recompute_now()
@@ -1056,7 +1056,7 @@ class AppState:
                 result = None
             else:
                 from hcviz.analysis.viewpoints import viewpoints_for_reasoning
-                from hcviz.pipeline import waypoint_positions
+                from hcviz.workflows.process import waypoint_positions
 
                 if self._robot_xy is None:
                     pos = waypoint_positions(self.source, self.index)

@@ -71,7 +71,7 @@ def _params(
 
 def _check_selection(window: str | None, sweeps: int | None) -> None:
     """Validate `--window` / `--sweeps` before anything is read from the recording."""
-    from hcviz.pipeline import select_sweeps
+    from hcviz.workflows.process import select_sweeps
 
     select_sweeps([], window=window, sweeps=sweeps)
 
@@ -271,7 +271,7 @@ def process(
     """
     from hcviz.memory.open import check_store_spec, shared_part
     from hcviz.outputs import PROCESS_FILES, check_folder
-    from hcviz.pipeline import expand_recordings, run_selection
+    from hcviz.workflows.process import expand_recordings, run_selection
 
     p = _params(params, detector, topics, preset)  # validate every value before anything is read or computed
     url = check_store_spec(store)
@@ -352,7 +352,7 @@ def viewpoints(
     from hcviz.analysis.viewpoints import viewpoint_lines
     from hcviz.io_util import atomic_write_text, dumps_json
     from hcviz.outputs import VIEWPOINTS, check_file
-    from hcviz.pipeline import run_selection
+    from hcviz.workflows.process import run_selection
 
     p = _params(params, detector, topics)
     if not p.viewpoints.enabled:
@@ -400,7 +400,7 @@ def query(
     """
     from hcviz.analysis.profiles import parse_at
     from hcviz.io_util import dumps_json
-    from hcviz.pipeline import run_selection
+    from hcviz.workflows.process import run_selection
 
     p = _params(params, detector, topics)
     t = parse_at(at)  # a bad time is one line before anything is read
@@ -437,9 +437,9 @@ def _perceive_on_cluster(
 ) -> None:
     """`process --cluster`: perception of the recordings' (selected) sweeps on Dask workers; the
     analysis that follows finds them stored."""
-    from hcviz.cluster import parse_cluster, process_on_cluster
-    from hcviz.pipeline import select_sweeps
     from hcviz.recording.open import open_recording
+    from hcviz.workflows.cluster import parse_cluster, process_on_cluster
+    from hcviz.workflows.process import select_sweeps
 
     parse_cluster(cluster)
     if url is None:
@@ -468,7 +468,7 @@ def _process_many(
     """`process` of several recordings into one PostGIS memory: regions, profiles and
     viewpoints per floor."""
     from hcviz.outputs import PROCESS_FILES, check_folder
-    from hcviz.pipeline import process_fleet
+    from hcviz.workflows.process import process_fleet
 
     if url is None:
         raise HcvizError("several recordings share one memory only with --store postgresql://…")
@@ -539,8 +539,8 @@ def _follow(
     from types import SimpleNamespace
 
     from hcviz.memory.open import shared_part
-    from hcviz.pipeline import ProcessReport, follow_recording
     from hcviz.recording.follow import final_name
+    from hcviz.workflows.process import ProcessReport, follow_recording
 
     url = _ws_url(recording)
     shown = url or recording  # what summary.json names as the recording
@@ -733,7 +733,7 @@ def export(
     """
     from hcviz.export import build_scene, check_format, output_path, write_scene
     from hcviz.memory.open import check_store_spec, open_memory, shared_part
-    from hcviz.pipeline import run_selection
+    from hcviz.workflows.process import run_selection
 
     fmt = check_format(format_)
     url = check_store_spec(store)
@@ -821,9 +821,9 @@ def evaluate(
         robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
         floor: The floor the recording's rows are keyed by in a PostGIS memory (default `map`).
     """
-    from hcviz.evaluation import evaluate_recording
     from hcviz.io_util import dumps_json
     from hcviz.memory.open import check_store_spec, shared_part
+    from hcviz.workflows.evaluate import evaluate_recording
 
     p = _params(params, detector, topics, preset)
     _check_selection(window, sweeps)
@@ -850,7 +850,7 @@ def evaluate(
     if json_:
         print(dumps_json(result, indent=2))
     else:
-        from hcviz.evaluation import format_evaluation
+        from hcviz.workflows.evaluate import format_evaluation
 
         print(format_evaluation(result))
     _partial(result.get("damage"), allow_partial)
@@ -877,9 +877,9 @@ def experiment(
         seeds: `random` only: comma-separated world seeds.
         pattern: Pan-tilt pattern of recordings simulated here.
     """
-    from hcviz.experiment import paper_experiment, random_offices_experiment
     from hcviz.io_util import dumps_json
     from hcviz.outputs import REPORT_FILES, check_folder
+    from hcviz.workflows.experiment import paper_experiment, random_offices_experiment
 
     out = out or Path(f"out/{name}")
     _check_ranges(days=days)
@@ -1171,7 +1171,7 @@ def evaluate_detector(
     """
     from hcviz.io_util import dumps_json
     from hcviz.perception.detector.coco_eval import evaluate_detector_on_images
-    from hcviz.pipeline import choose_detector_for
+    from hcviz.workflows.process import choose_detector_for
 
     # photos and real RGB-D frames are real data: auto takes the best pulled COCO model
     pv, choice = choose_detector_for(_params(params, detector), images or rgbd, simulated=False)
@@ -1377,7 +1377,7 @@ def tune(
     """
     from hcviz.io_util import dumps_json
     from hcviz.outputs import PARAMS, check_file
-    from hcviz.tuning import format_result, open_cases, progress_printer, tune_cases
+    from hcviz.workflows.tune import format_result, open_cases, progress_printer, tune_cases
 
     base = _params(params, detector, preset=preset)
     _check_selection(window, sweeps)

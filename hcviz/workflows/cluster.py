@@ -69,7 +69,7 @@ def perceive_sweep(
 ) -> tuple[int, list[str], bool]:
     """One task: perception of one sweep into the memory; (sweep id, warnings, whether it ran —
     False when it was stored already, e.g. by the try before a worker died)."""
-    from hcviz.pipeline import ProcessReport, perceive_and_store
+    from hcviz.workflows.process import ProcessReport, perceive_and_store
 
     reader, store, perception, lock = _worker_state(recording, params, url, key, robot, floor)
     phash = perception_hash(params.perception)
@@ -96,14 +96,14 @@ def process_on_cluster(
     on_sweep: Callable[[int, Any], None] | None = None,
 ) -> Any:
     """Perception of ``recording``'s sweeps (all, or ``sweep_ids``) on a Dask cluster into the
-    PostGIS memory at ``url``; returns a :class:`hcviz.pipeline.ProcessReport`. Sweeps stored
-    already are skipped (shelved ones restored), as in :func:`hcviz.pipeline.process_recording`.
+    PostGIS memory at ``url``; returns a :class:`hcviz.workflows.process.ProcessReport`. Sweeps stored
+    already are skipped (shelved ones restored), as in :func:`hcviz.workflows.process.process_recording`.
     ``on_sweep(sweep_id, client)``: called as each sweep finishes (tests kill a worker there)."""
     import time
 
     from hcviz.memory.open import open_memory, recording_key
-    from hcviz.pipeline import ProcessReport, check_recording, choose_detector_for
     from hcviz.recording.open import open_recording
+    from hcviz.workflows.process import ProcessReport, check_recording, choose_detector_for
 
     try:
         from dask.distributed import Client, LocalCluster, as_completed

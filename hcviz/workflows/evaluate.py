@@ -21,7 +21,7 @@ from hcviz.errors import HcvizError
 from hcviz.params import Params
 
 if TYPE_CHECKING:
-    from hcviz.pipeline import RunResult
+    from hcviz.workflows.process import RunResult
 
 MATCH_DISTANCE = 0.5
 """A detection matches a true chair or person within this distance (m), as the issue asks."""
@@ -230,12 +230,12 @@ def evaluate_recording(
     topics: str | None = None,
     store: Any = None,
 ) -> Evaluation:
-    """:func:`hcviz.pipeline.run_selection` scored against the truth (and ``reference``, else the
+    """:func:`hcviz.workflows.process.run_selection` scored against the truth (and ``reference``, else the
     truth's reference regions): ``numbers`` is everything `hcviz evaluate --json` prints (DESIGN §4
     keys and more), ``run`` the run they score (its analysis, for figures). ``store``: the memory
     to use (left open), default the SQLite store beside the recording."""
     from hcviz.analysis import read_regions_geojson
-    from hcviz.pipeline import run_selection, select_sweeps
+    from hcviz.workflows.process import run_selection, select_sweeps
 
     recording = Path(recording)
     select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read

@@ -147,7 +147,7 @@ def paper_experiment(
     pattern: str = "complete",
 ) -> dict[str, Any]:
     """Run the paper's experiment and write ``out/report.md`` with figures; returns the numbers."""
-    from hcviz.evaluation import evaluate_recording, load_truth
+    from hcviz.workflows.evaluate import evaluate_recording, load_truth
 
     params = params or Params()
     rec = Path(recording) if recording is not None else DEFAULT_RECORDING
@@ -252,7 +252,7 @@ def random_offices_experiment(
     Simulates ``recordings/random-SEED.mcap`` (if missing) for each seed, evaluates the
     ``subset_size`` sweeps chosen the paper's way and writes ``out/report.md`` and ``report.json``.
     """
-    from hcviz.evaluation import evaluate_recording
+    from hcviz.workflows.evaluate import evaluate_recording
 
     params = params or Params()
     out = Path(out)

@@ -49,7 +49,7 @@ class Source:
 
 def _references(recording: Path, reference: Path | None) -> tuple[list[Any], str]:
     from hcviz.analysis import read_regions_geojson
-    from hcviz.evaluation import load_truth, truth_reference_polygons
+    from hcviz.workflows.evaluate import load_truth, truth_reference_polygons
 
     if reference is not None:
         notes: list[str] = []
@@ -75,7 +75,7 @@ def open_cases(
 ) -> Iterator[tuple[list[Case], list[Source]]]:
     """The cases of ``recordings`` (perception run into each store first, cached), their stores
     open while the block runs. ``references``: one GeoJSON per recording (None: the truth file's)."""
-    from hcviz.pipeline import run_selection, store_for
+    from hcviz.workflows.process import run_selection, store_for
 
     refs = list(references) if references is not None else [None] * len(recordings)
     if len(refs) != len(recordings):

@@ -313,7 +313,7 @@ def test_writer_rejects_non_polygons() -> None:
 
 
 def test_sweep_precision_recall_counts_repeated_person_detections_as_correct():
-    from hcviz.evaluation import sweep_precision_recall
+    from hcviz.workflows.evaluate import sweep_precision_recall
 
     truth = np.array([[0.0, 0.0], [3.0, 0.0]])
     # the first person seen in three frames, plus one detection far from anybody

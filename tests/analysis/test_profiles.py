@@ -158,7 +158,7 @@ def test_profile_error_against_the_known_truth(profile) -> None:
 def test_true_occupancy_reads_people_per_sweep() -> None:
     from shapely.geometry import box
 
-    from hcviz.evaluation import true_occupancy
+    from hcviz.workflows.evaluate import true_occupancy
 
     truth = {
         "sweeps": [{"sweep_id": 1, "start_t": 20.0}, {"sweep_id": 0, "start_t": 10.0, "scene_t": 10.5}],

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from hcviz.cli import main
 from hcviz.export.foxglove import DENSITY_BY_DAY_TOPIC, DENSITY_TOPIC, REGIONS_BY_DAY_TOPIC, REGIONS_TOPIC
 from hcviz.params import Params
-from hcviz.pipeline import analyse, store_for
+from hcviz.workflows.process import analyse, store_for
 from tests.support.app_fixtures import synthetic_recording_with_store
 
 pytest.importorskip("foxglove")

@@ -16,8 +16,8 @@ import pytest
 from hcviz.cli import main
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
-from hcviz.pipeline import process_recording, store_for
 from hcviz.recording.fingerprint import Fingerprint, compare, fingerprint
+from hcviz.workflows.process import process_recording, store_for
 from tests.support.growing import into_chunk_after_marker
 from tests.support.replica import small_replica_args
 

@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 
 from hcviz.cli import main
-from hcviz.cluster import process_on_cluster
 from hcviz.memory import SQLiteStore
 from hcviz.memory.open import recording_key
 from hcviz.memory.postgis import PostGISStore
 from hcviz.params import Params, perception_hash
+from hcviz.workflows.cluster import process_on_cluster
 from tests.support.replica import simulate_small_replica
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from hcviz.cli import main
 from hcviz.memory import SQLiteStore, SweepRecord
 from hcviz.params import Params, perception_hash
-from hcviz.pipeline import analyse
+from hcviz.workflows.process import analyse
 from tests.support.app_fixtures import observations_from_batch
 from tests.support.replica import simulate_small_replica
 

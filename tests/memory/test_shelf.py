@@ -13,7 +13,7 @@ import pytest
 from hcviz.memory import SQLiteStore
 from hcviz.memory.schema import SHELF_DEPTH
 from hcviz.params import Params, perception_hash
-from hcviz.pipeline import process_recording, run_selection
+from hcviz.workflows.process import process_recording, run_selection
 from tests.support.memory_data import synthetic_sweep
 from tests.support.replica import simulate_small_replica
 

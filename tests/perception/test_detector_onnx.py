@@ -422,7 +422,7 @@ def test_params_detector_fields_and_the_cache_key(tmp_path):
 def test_process_with_the_onnx_detector_through_the_cli(tmp_path, capsys):
     from hcviz.cli import main
     from hcviz.params import PerceptionParams, perception_hash
-    from hcviz.pipeline import store_for
+    from hcviz.workflows.process import store_for
 
     rec = tmp_path / "tiny.mcap"
     simulate_small_replica(rec, sweeps=2)

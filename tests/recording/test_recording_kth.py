@@ -174,8 +174,8 @@ def _iou(a, b) -> float:
 
 
 def _regions(recording: Path, monkeypatch: pytest.MonkeyPatch) -> list:
-    from hcviz import pipeline
     from hcviz.params import Params
+    from hcviz.workflows import process as pipeline
 
     if "open_recording" not in inspect.getsource(pipeline.process_recording):
         # process_recording does not dispatch through open_recording yet: give it the KTH reader

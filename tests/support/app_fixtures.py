@@ -9,7 +9,7 @@ memory store beside it, pre-filled with a synthetic month of observations.
   ``PATH.hcdb`` (:class:`hcviz.memory.SQLiteStore`) with the default perception parameters'
   hash, so that opening the recording finds them processed (a real cache hit, as on a second
   open). Sweeps left out of ``processed`` are not in the store: real perception
-  (``hcviz.pipeline.process_recording``) runs on them when the app starts.
+  (``hcviz.workflows.process.process_recording``) runs on them when the app starts.
 * :class:`ObservedSource` is :class:`hcviz.app.state.RecordingSource` counting its calls, for
   tests that observe reading and processing; it wraps the real reading and the real
   perception, it does not replace them.

@@ -123,7 +123,7 @@ def write_office_recording(path: Path, *, sweeps: int = 8, n_desks: int = 3, see
 def good_reference(store_path: Path, sweep_ids: list[int], params: Params = GOOD) -> list[Polygon]:
     """The reference regions: hcviz's regions of the office with ``params`` (default :data:`GOOD`)."""
     from hcviz.memory import SQLiteStore
-    from hcviz.pipeline import analyse
+    from hcviz.workflows.process import analyse
 
     store = SQLiteStore(store_path)
     try:

@@ -1,0 +1,7 @@
+"""``python -m hcviz.cli``: the ``hcviz`` command."""
+
+import sys
+
+from hcviz.cli import main
+
+sys.exit(main())
