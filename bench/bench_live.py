@@ -2,7 +2,7 @@
 
 A writer thread writes a finished recording into a new file sweep by sweep at a given rate (each
 sweep's bytes spread over its period, its marker chunk at the end of it, as the robot and the
-simulator write it); :func:`hcviz.workflows.process.follow_recording` follows the file with a fresh memory
+simulator write it); :func:`hcviz.workflows.follow.follow_recording` follows the file with a fresh memory
 store. The lag of a sweep is the wall time from its marker reaching the disk to its perception
 being committed to the store; "behind" is the queue that builds when perception is slower than
 the robot.
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hcviz.params import Params  # noqa: E402
 from hcviz.recording.follow import RecordingFollower  # noqa: E402
-from hcviz.workflows.process import follow_recording  # noqa: E402
+from hcviz.workflows.follow import follow_recording  # noqa: E402
 
 
 def sweep_ends(rec: Path) -> list[int]:

@@ -25,7 +25,7 @@ import viser  # noqa: E402
 from hcviz.app.server import build_app  # noqa: E402
 from hcviz.app.state import RecordingSource  # noqa: E402
 from hcviz.app.view import ceiling_height  # noqa: E402
-from hcviz.workflows.process import fused_cloud  # noqa: E402
+from hcviz.workflows.sweeps import fused_cloud  # noqa: E402
 from tests.support.replica import simulate_small_replica  # noqa: E402
 
 

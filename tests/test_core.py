@@ -22,7 +22,7 @@ from hcviz.geometry import (
     xyzw_to_wxyz,
 )
 from hcviz.params import Params, perception_hash
-from hcviz.workflows.process import paper_subset, parse_window, select_sweeps
+from hcviz.workflows.sweeps import paper_subset, parse_window, select_sweeps
 
 
 def test_quaternion_round_trip_random_rotations():

@@ -29,7 +29,7 @@ from hcviz.params import (
     check_value,
     perception_hash,
 )
-from hcviz.workflows.process import select_sweeps
+from hcviz.workflows.sweeps import select_sweeps
 from tests.support.app_fixtures import synthetic_recording_with_store
 
 

@@ -18,7 +18,7 @@ from hcviz.params import Params
 
 class FloorSource:
     """A floor of the PostGIS memory at ``url`` as the app's :class:`~hcviz.app.sources.DataSource`
-    (the sweeps as :class:`hcviz.workflows.process.FloorReader` reads them, keyed by sweep key).
+    (the sweeps as :class:`hcviz.workflows.floor.FloorReader` reads them, keyed by sweep key).
 
     ``recording`` (optional) is added to the memory first (keyed by ``robot`` and ``floor``; its
     floor is the one shown, its map is drawn). Without it ``floor`` names the floor (it may be
@@ -35,7 +35,7 @@ class FloorSource:
     ) -> None:
         from hcviz.memory.open import open_memory
         from hcviz.memory.postgis import PostGISStore
-        from hcviz.workflows.process import FloorReader
+        from hcviz.workflows.floor import FloorReader
 
         self.store_url = url
         self.topics = topics

@@ -932,7 +932,7 @@ class Layers:
         return max(2, int(math.ceil(math.sqrt(total / self.cloud_points))))
 
     def _upload_sweep(self, sid: int) -> None:
-        from hcviz.workflows.process import fused_cloud
+        from hcviz.workflows.sweeps import fused_cloud
 
         sweep = self.state.source.read_sweep(sid)
         pts, cols = fused_cloud(sweep, self._stride(sweep))
@@ -996,7 +996,7 @@ class Layers:
                 continue
             seen.add(info.waypoint)
             try:
-                from hcviz.workflows.process import fused_cloud
+                from hcviz.workflows.sweeps import fused_cloud
 
                 sweep = self.state.source.read_sweep(int(info.sweep_id))
                 pts, cols = fused_cloud(sweep, max(self._stride(sweep), 6))

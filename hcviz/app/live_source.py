@@ -1,6 +1,6 @@
 """The app on a recording that is still being written: :class:`LiveRecordingSource` follows the
 growing MCAP (:class:`hcviz.recording.follow.RecordingFollower`); each sweep that completes in it
-goes through perception into the memory (:func:`hcviz.workflows.process.follow_recording`) and is announced
+goes through perception into the memory (:func:`hcviz.workflows.follow.follow_recording`) and is announced
 to the app's state, whose time range grows with it."""
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ class LiveRecordingSource:
     ) -> Any:
         """Perception of every sweep as it completes in the file, until the writer closes it
         (returns the :class:`~hcviz.workflows.process.ProcessReport`)."""
-        from hcviz.workflows.process import follow_recording
+        from hcviz.workflows.follow import follow_recording
 
         run = follow_recording(
             self.path,

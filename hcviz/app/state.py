@@ -250,7 +250,7 @@ class AppState:
         worker's store and the current parameters; its stage caches make a slider move cheap."""
         self.recompute_errors: list[str] = []
         self.live_status: Any = None
-        """A live source's last :class:`~hcviz.workflows.process.FollowStatus` (None: not live)."""
+        """A live source's last :class:`~hcviz.workflows.follow.FollowStatus` (None: not live)."""
 
     # -- events ---------------------------------------------------------------------------------
 
@@ -486,7 +486,7 @@ class AppState:
         self.request_recompute()
 
     def set_live_status(self, status: Any) -> None:
-        """A live source's :class:`~hcviz.workflows.process.FollowStatus` (shown as "live" in the page)."""
+        """A live source's :class:`~hcviz.workflows.follow.FollowStatus` (shown as "live" in the page)."""
         with self._lock:
             self.live_status = status
         self._emit("live", status)
@@ -495,7 +495,7 @@ class AppState:
 
     def paper_ids(self) -> list[int]:
         if self._paper_ids is None:
-            from hcviz.workflows.process import paper_subset
+            from hcviz.workflows.sweeps import paper_subset
 
             self._paper_ids = list(paper_subset(self.filtered_index(), self.paper_n))
         return self._paper_ids

@@ -71,7 +71,7 @@ def _params(
 
 def _check_selection(window: str | None, sweeps: int | None) -> None:
     """Validate `--window` / `--sweeps` before anything is read from the recording."""
-    from hcviz.workflows.process import select_sweeps
+    from hcviz.workflows.sweeps import select_sweeps
 
     select_sweeps([], window=window, sweeps=sweeps)
 
@@ -271,7 +271,8 @@ def process(
     """
     from hcviz.memory.open import check_store_spec, shared_part
     from hcviz.outputs import PROCESS_FILES, check_folder
-    from hcviz.workflows.process import expand_recordings, run_selection
+    from hcviz.workflows.fleet import expand_recordings
+    from hcviz.workflows.process import run_selection
 
     p = _params(params, detector, topics, preset)  # validate every value before anything is read or computed
     url = check_store_spec(store)
@@ -439,7 +440,7 @@ def _perceive_on_cluster(
     analysis that follows finds them stored."""
     from hcviz.recording.open import open_recording
     from hcviz.workflows.cluster import parse_cluster, process_on_cluster
-    from hcviz.workflows.process import select_sweeps
+    from hcviz.workflows.sweeps import select_sweeps
 
     parse_cluster(cluster)
     if url is None:
@@ -468,7 +469,7 @@ def _process_many(
     """`process` of several recordings into one PostGIS memory: regions, profiles and
     viewpoints per floor."""
     from hcviz.outputs import PROCESS_FILES, check_folder
-    from hcviz.workflows.process import process_fleet
+    from hcviz.workflows.fleet import process_fleet
 
     if url is None:
         raise HcvizError("several recordings share one memory only with --store postgresql://…")
@@ -540,7 +541,8 @@ def _follow(
 
     from hcviz.memory.open import shared_part
     from hcviz.recording.follow import final_name
-    from hcviz.workflows.process import ProcessReport, follow_recording
+    from hcviz.workflows.follow import follow_recording
+    from hcviz.workflows.process import ProcessReport
 
     url = _ws_url(recording)
     shown = url or recording  # what summary.json names as the recording

@@ -235,7 +235,8 @@ def evaluate_recording(
     keys and more), ``run`` the run they score (its analysis, for figures). ``store``: the memory
     to use (left open), default the SQLite store beside the recording."""
     from hcviz.analysis import read_regions_geojson
-    from hcviz.workflows.process import run_selection, select_sweeps
+    from hcviz.workflows.process import run_selection
+    from hcviz.workflows.sweeps import select_sweeps
 
     recording = Path(recording)
     select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read

@@ -16,7 +16,8 @@ from hcviz.app.state import AppState, RecordingSource
 from hcviz.cli import main
 from hcviz.io_util import dumps_json
 from hcviz.params import Params
-from hcviz.workflows.process import paper_subset, store_for
+from hcviz.workflows.process import store_for
+from hcviz.workflows.sweeps import paper_subset
 from tests.support.app_fixtures import synthetic_recording_with_store
 
 SWEEPS = 48

@@ -29,7 +29,7 @@ from hcviz.app.view import (
 )
 from hcviz.cli import main
 from hcviz.errors import HcvizError
-from hcviz.workflows.process import fused_cloud
+from hcviz.workflows.sweeps import fused_cloud
 from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
 from tests.support.replica import simulate_small_replica
 
