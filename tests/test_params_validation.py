@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hcviz.app.state import PARAM_SPECS, AppState, RecordingSource, with_param
+from hcviz.app.controls import PARAM_SPECS, with_param
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.cli import main
 from hcviz.errors import HcvizError, ParamsError
 from hcviz.io_util import dumps_json
@@ -351,7 +353,7 @@ def test_outputs_are_strict_json(rec: Path, tmp_path: Path, capsys: pytest.Captu
 def test_perception_topics_validated_and_in_the_cache_key(tmp_path) -> None:
     import dataclasses
 
-    from hcviz.cli import _params
+    from hcviz.cli.common import load_params as _params
     from hcviz.errors import ParamsError
     from hcviz.params import Params, PerceptionParams, perception_hash
 

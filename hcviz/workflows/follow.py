@@ -94,7 +94,7 @@ def follow_recording(
     ``follower``: a :class:`~hcviz.recording.follow.RecordingFollower` the caller made (the app's
     source, which reads sweeps through it too); then the options of the follower are its own.
     ``with_outputs``: also the regions' best viewpoints and occupancy profiles at the end
-    (``RunResult.viewpoints`` and ``.profiles``, as :func:`run_selection` computes them).
+    (``RunResult.viewpoints`` and ``.profiles``, as :func:`~hcviz.workflows.process.run_selection` computes them).
     ``store``: the memory to write (e.g. the recording's part of a PostGIS memory; left open),
     default the SQLite store beside ``store_recording``."""
     from hcviz.perception.sweep import SweepPerception

@@ -316,7 +316,7 @@ def run_selection(
     profiles: bool = False,
     store: Store | None = None,
 ) -> RunResult:
-    """Select sweeps (``window`` / ``sweeps``, see :func:`select_sweeps`), run perception over
+    """Select sweeps (``window`` / ``sweeps``, see :func:`~hcviz.workflows.sweeps.select_sweeps`), run perception over
     them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
     ``export`` and ``experiment`` run. The recording and the store are opened once each. Notices
     and a recording error go to stderr. An empty selection raises :class:`HcvizError`.

@@ -1,0 +1,227 @@
+"""`hcviz view` (the app on a recording, a stream or a floor of the memory) and `hcviz demo`."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tyro
+
+from hcviz.cli.common import (
+    check_ranges,
+    load_params,
+    ws_url,
+)
+from hcviz.cli.simulate import check_simulation_outputs
+from hcviz.cli.stream import StreamRecording, stream_name
+from hcviz.errors import HcvizError
+
+DEMO_RECORDING = Path("recordings/demo.mcap")
+
+
+DEMO_DAYS = 2
+
+
+DEMO_PATTERN: Literal["complete", "medium"] = "complete"
+
+
+def view(
+    recording: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="[RECORDING]")] = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    params: Path | None = None,
+    preset: Literal["paper", "hcviz"] | None = None,
+    params_dir: Path | None = None,
+    detector: str | None = None,
+    topics: str | None = None,
+    follow: bool = False,
+    store: str = "sqlite",
+    robot: str | None = None,
+    floor: str | None = None,
+) -> None:
+    """Open the app on a recording (perception runs live in the background).
+
+    The page needs the per-run access token that the printed URL carries (a page without it, or a
+    websocket from another origin, is refused; docs/security.md).
+
+    Args:
+        recording: The recording (.mcap; one still being written is followed live), or
+            `ws://HOST:PORT`: a Foxglove WebSocket stream, recorded into recordings/stream-TIME.mcap
+            as it arrives and followed. With `--store postgresql://…` it may be left out: the
+            app then shows `--floor` of the memory.
+        host: Interface to bind (loopback unless told otherwise; 0.0.0.0 for a demo room, the token
+            is still needed).
+        port: Port; a busy port is an error, 0 takes any free port.
+        params: A parameter file to start from.
+        preset: `paper` (the paper's method, bit for bit; the default) or `hcviz` (tighter, usage-pruned regions, docs/results.md); replaces the params file's `preset`, whose sections apply over its values.
+        params_dir: The one folder the app saves and loads parameter files in, by name (default:
+            the recording's folder).
+        detector: The detector perception runs with: `auto` (the built-in model for hcviz's
+            simulator recordings, the best pulled COCO model for real data), `builtin`, a pulled
+            model's NAME or `onnx:PATH` (default: the params file's perception.detector, else auto);
+            the page's Detector dropdown switches it.
+        topics: Override the discovered topics: `colour=TOPIC,depth=TOPIC,info=TOPIC` (also depth_info, map, joints, waypoint); for ROS bags, rosbag2 and foreign MCAP; replaces the params file's perception.topics.
+        follow: Follow the recording as it is written until its writer closes it (a file without
+            MCAP footer written to in the last two minutes is followed without it).
+
+        store: The memory: `sqlite` (beside the recording) or `postgresql://…`: the recording's floor
+            of a PostGIS memory, with every robot's and recording's sweeps of it and a
+            robot/recording filter in the page.
+        robot: The robot the recording's rows are keyed by in a PostGIS memory (default `robot`).
+        floor: The floor the recording's rows are keyed by in a PostGIS memory (default: the
+            recording's map frame); without a recording, the floor shown (may be left out when
+            the memory has one).
+    """
+    from hcviz.app.server import serve
+
+    p = load_params(params, detector, topics, preset)
+    check_ranges(port=port)
+    if params_dir is not None and not Path(params_dir).is_dir():
+        raise HcvizError(f"{params_dir}: --params-dir is not a folder")
+    url = None if recording is None else ws_url(recording)
+    if url is not None:
+        _view_stream(url, p, host=host, port=port, params_dir=params_dir)
+        return
+    source = None
+    if follow and store != "sqlite":
+        raise HcvizError(
+            "view --follow writes the SQLite store beside the recording; for a PostGIS memory run `process REC --follow --store URL` and `view --store URL`"
+        )
+    if follow and recording is not None:
+        from hcviz.app.live_source import LiveRecordingSource
+
+        source = LiveRecordingSource(Path(recording))  # until its writer closes it
+    serve(
+        None if recording is None else Path(recording),
+        host=host,
+        port=port,
+        params=p,
+        block=True,
+        params_dir=params_dir,
+        topics=p.perception.topics or None,
+        source=source,
+        store=store,
+        robot=robot,
+        floor=floor,
+    )
+
+
+def _view_stream(url: str, params: Any, **serve_options: Any) -> None:
+    """`view ws://HOST:PORT`: the stream recorded into recordings/stream-TIME.mcap as it arrives,
+    the app following that file."""
+    from hcviz.app.live_source import LiveRecordingSource
+    from hcviz.app.server import serve
+
+    stream = StreamRecording(url, Path("recordings") / stream_name(), say_errors=True)
+    try:
+        source = LiveRecordingSource(stream.path, writer_alive=stream.alive)
+        serve(stream.path, params=params, block=True, source=source, **serve_options)
+    finally:
+        stream.stop()
+
+
+def demo(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    recording: Path = DEMO_RECORDING,
+    days: int = DEMO_DAYS,
+    pattern: Literal["complete", "medium"] = DEMO_PATTERN,
+    width: int = 640,
+    height: int = 480,
+    max_sweeps: int | None = None,
+    workers: int = 1,
+) -> None:
+    """View the replica demo recording; when it is missing, the simulator writes it live and the
+    page is served at once, perception taking each sweep as it is written.
+
+    Args:
+        host: Interface to bind.
+        port: Port; a busy port is an error, 0 takes any free port.
+        recording: The demo recording (simulated here when missing).
+        days: Days of patrol simulated when the recording is missing.
+        pattern: Pan-tilt pattern simulated: `complete` (51 frames) or `medium` (17).
+        width: Image width simulated.
+        height: Image height simulated.
+        max_sweeps: Stop the simulation after this many sweeps.
+        workers: Rendering processes of the simulator (perception shares the CPU with them).
+    """
+    import subprocess
+
+    from hcviz.app.security import check_port_free
+    from hcviz.recording.follow import is_closed_mcap
+
+    check_ranges(port=port, days=days, width=width, height=height, max_sweeps=max_sweeps, workers=workers)
+    check_port_free(host, port)  # before anything starts
+    recording = Path(recording)
+    part = recording.with_name(f".{recording.name}.part")
+    if recording.exists() or _being_written(part):
+        view(recording, host=host, port=port)  # finished, or another demo is writing it: follow
+        return
+    from hcviz.app.live_source import LiveRecordingSource
+    from hcviz.app.server import serve
+
+    check_simulation_outputs(recording, "replica", days, pattern, width, height, None, max_sweeps)
+    part.unlink(missing_ok=True)  # left by a simulator that was killed
+    from hcviz.sim.truth import preliminary_truth, write_truth
+    from hcviz.sim.worldfile import load_world
+
+    # the truth's references before the page opens: the demo scores against them from the start
+    write_truth(
+        recording.with_suffix(".truth.json"), preliminary_truth(load_world("replica"), recording.name)
+    )
+    cmd = [sys.executable, "-m", "hcviz.cli", "simulate", "--world", "replica", "--out", str(recording)]
+    cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
+    cmd += ["--height", str(height), "--workers", str(workers)]
+    cmd += [] if max_sweeps is None else ["--max-sweeps", str(max_sweeps)]
+    running: list[subprocess.Popen] = []  # the simulator, started once the page is served
+
+    def start_simulator(_app: Any) -> None:
+        print(
+            f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
+            flush=True,
+        )
+        running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+
+    def writer_alive() -> bool:
+        return not running or running[0].poll() is None
+
+    _stop_on_sigterm()
+    try:
+        source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive)
+        source.simulated = True  # the demo runs hcviz's simulator: auto takes the built-in model
+        serve(recording, host=host, port=port, block=True, source=source, on_served=start_simulator)
+    finally:
+        for sim in running:
+            if sim.poll() is None:
+                sim.terminate()
+            sim.wait(timeout=30)
+            if sim.returncode != 0:  # stopped part-way: its sweeps are in the store, a rerun redoes the file
+                part.unlink(missing_ok=True)
+                if not is_closed_mcap(recording):
+                    print(
+                        f"hcviz: warning: the simulator stopped (exit status {sim.returncode})",
+                        file=sys.stderr,
+                    )
+
+
+def _stop_on_sigterm() -> None:
+    """SIGTERM stops like Ctrl-C (the app stops, the demo's simulator is ended with it)."""
+    import signal
+    import threading
+
+    def interrupt(_sig: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)
+
+
+def _being_written(part: Path, within_s: float = 60.0) -> bool:
+    """Whether a ``.NAME.part`` recording is being written now (changed in the last ``within_s``)."""
+    import time
+
+    try:
+        return time.time() - part.stat().st_mtime < within_s
+    except OSError:
+        return False
