@@ -22,18 +22,18 @@ in front of both, as Jupyter does:
 
 The gate is a ``process_request`` hook of the ``websockets`` server that viser runs; viser builds
 that server inside :class:`viser.ViserServer` with no hook of its own, so :func:`start_viser`
-wraps ``websockets.asyncio.server.serve`` for exactly the moment the server starts (under a lock)
-and checks afterwards that the gate is the one installed (:attr:`GatedServer.gated`).
+has :func:`hcviz.app.viser_adapter.start_hooked` add it while the server starts, which refuses to
+start (:class:`~hcviz.app.viser_adapter.ViserInterfaceError`) when the installed viser is not the
+one it is written for or the hook did not run. Every use of viser's private parts is in that
+adapter.
 """
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import hmac
 import http
 import http.cookies
-import io
 import ipaddress
 import logging
 import secrets
@@ -46,11 +46,11 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
+from hcviz.app.viser_adapter import UploadTransfers, start_hooked
 from hcviz.errors import HcvizError
 
 TOKEN_PARAM = "token"
 LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
-_PATCH_LOCK = threading.Lock()
 
 
 def new_token() -> str:
@@ -390,41 +390,23 @@ def start_viser(
 
     ``port=0`` takes any free port; any other busy port is an error (never the next one), and so
     is a ``host`` this machine cannot bind (checked with a plain socket first: viser would wait
-    for ever).
+    for ever). A viser whose internals differ from what the gate is written for is an error too
+    (:class:`~hcviz.app.viser_adapter.ViserInterfaceError`): the app never serves without its gate.
     """
-    import viser
-    import websockets.asyncio.server as ws_server
-
     check_port_free(host, port)
     token = token or new_token()
     holder: dict[str, AccessPolicy] = {}
-    installed = {"n": 0}
-    real_serve = ws_server.serve
 
-    def gated_serve(handler: Any, *args: Any, **kw: Any) -> Any:
+    def gate(kw: dict[str, Any]) -> None:
         # The port is known only once bound (port 0); the policy reads it lazily below.
         kw["process_request"] = make_gate(_LazyPolicy(holder), kw.get("process_request"))
         kw.setdefault("logger", GATE_LOG)  # failed handshakes: one line, no traceback
         kw.setdefault("create_connection", _gated_connection_class())  # POST, CONNECT…: 405
-        installed["n"] += 1
-        return real_serve(handler, *args, **kw)
 
-    with _PATCH_LOCK, contextlib.redirect_stdout(io.StringIO()):
-        # (viser's banner prints the URL without the token, which would only get a 403.)
-        # websockets.asyncio.server.serve is a class; the gate stands in for it during this start
-        ws_server.serve = gated_serve  # type: ignore[misc, assignment]
-        try:
-            server = viser.ViserServer(host=host, port=port, label=label, verbose=False, **kwargs)
-        finally:
-            ws_server.serve = real_serve  # type: ignore[misc]
+    # (viser's banner, silenced there, prints the URL without the token, which would only get a 403.)
+    server = start_hooked(gate, host=host, port=port, label=label, verbose=False, **kwargs)
     bound = int(server.get_port())
     holder["policy"] = AccessPolicy(token=token, port=bound, loopback_only=is_loopback(host))
-    if installed["n"] == 0:
-        server.stop()
-        raise HcvizError(
-            "viser started its server without hcviz's access gate; refusing to serve "
-            "(this viser version is not supported)"
-        )
     if port != 0 and bound != port:
         server.stop()
         raise HcvizError(
@@ -471,30 +453,18 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
 
     viser has no upload limit of its own; this listens to its transfer-start and transfer-part
     messages beside viser's own handlers (which run first), counts the bytes of each transfer
-    itself, and forgets a refused transfer, so its parts are dropped and the rest are ignored. The
-    upload callbacks check the size again (:func:`check_upload`), which holds even if viser changes.
+    itself, and forgets a refused transfer, so its parts are dropped and the rest are ignored
+    (viser's parts: :class:`~hcviz.app.viser_adapter.UploadTransfers`, an error when they moved).
+    The upload callbacks check the size again (:func:`check_upload`).
     """
-    from viser import _messages
-
-    interface = getattr(server, "_websock_server", None)
-    states = getattr(getattr(server, "gui", None), "_current_file_upload_states", None)
-    if interface is None or states is None:
-        return
+    transfers = UploadTransfers(server)  # ViserInterfaceError when viser's upload parts moved
     lock = threading.Lock()
     received: dict[str, list[Any]] = {}
     """transfer uuid → [bytes allowed, bytes received, shown name, bytes announced]"""
 
     def drop(message: Any, size: int, text: str) -> None:
-        states.pop(message.transfer_uuid, None)
         # Close the page's "Uploading…" note: acknowledge the whole transfer (its parts are ignored).
-        interface.queue_message(
-            _messages.FileTransferPartAck(
-                source_component_uuid=message.source_component_uuid,
-                transfer_uuid=message.transfer_uuid,
-                transferred_bytes=size,
-                total_bytes=size,
-            )
-        )
+        transfers.drop(message, size)
         on_refused(text)
 
     def on_start(_client_id: Any, message: Any) -> None:
@@ -505,7 +475,7 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
             return
         with lock:
             if len(received) > 64:  # forget finished transfers (viser popped them)
-                for uuid in [u for u in received if u not in states]:
+                for uuid in [u for u in received if not transfers.in_flight(u)]:
                     del received[uuid]
             received[message.transfer_uuid] = [size, 0, name, size]
 
@@ -516,7 +486,7 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
                 return
             entry[1] += len(message.content)
             if entry[1] <= entry[0]:
-                if message.transfer_uuid not in states:  # complete
+                if not transfers.in_flight(message.transfer_uuid):  # complete
                     del received[message.transfer_uuid]
                 return
             del received[message.transfer_uuid]
@@ -528,8 +498,8 @@ def limit_uploads(server: Any, max_bytes: int, on_refused: Callable[[str], None]
             f"announced (the limit is {_size(max_bytes)})",
         )
 
-    interface.register_handler(_messages.FileTransferStartUpload, on_start)
-    interface.register_handler(_messages.FileTransferPart, on_part)
+    transfers.on_start(on_start)
+    transfers.on_part(on_part)
 
 
 class UploadRefused(HcvizError):
