@@ -18,6 +18,12 @@ stage                     reads                                                 
 ``score``                 regions, the reference polygons                              regions, reference polygons
 ========================  ===========================================================  ==========
 
+With ``incremental`` (the default) a stage that re-runs also keeps what its own change left alone
+(:mod:`hcviz.reasoning.incremental`, results equal to the full computation): ``tables`` re-tracks
+only the tables a rule move touched, ``chairs`` keeps the de-duplication (by τd) and cuts a cached
+spanning forest at the new ε, ``regions`` keeps the initial regions and table–chair distances and
+re-draws only the regions whose chairs changed.
+
 Beyond the paper, two more caches (not in :data:`STAGES`: they run only when asked for):
 ``walls`` (the occupancy map's walls, by the tables and the map, for ``reasoning.clip_walls``) and
 ``usage`` (each region's observed sweeps and people seen, by the regions, the verified people and
@@ -158,8 +164,14 @@ class Analyser:
     is the same database. Thread-safe: calls are serialised.
     """
 
-    def __init__(self, store: Store | None = None) -> None:
+    def __init__(self, store: Store | None = None, *, incremental: bool = True) -> None:
         self.store = store
+        self.incremental = incremental
+        """Slider moves re-run only what changed inside a stage too (:mod:`hcviz.reasoning.incremental`:
+        the same results); False: each stage that runs computes from scratch (the baseline)."""
+        from hcviz.reasoning.incremental import RegionBuilder
+
+        self._regions_builder = RegionBuilder()
         self.store_version = 0
         self.runs: Counter[str] = Counter()
         """How often each stage of :data:`STAGES` ran."""
@@ -168,7 +180,18 @@ class Analyser:
         """The recording's occupancy map (its walls cut regions under ``reasoning.clip_walls``)."""
         self._c: dict[str, _Cache] = {
             name: _Cache()
-            for name in (*STAGES, "split", "stats", "persons", "walls_base", "walls", "sweep_cells", "usage")
+            for name in (
+                *STAGES,
+                "split",
+                "stats",
+                "persons",
+                "walls_base",
+                "walls",
+                "sweep_cells",
+                "usage",
+                "table_tracking",
+                "dedupe",
+            )
         }
 
     def _stage(self, name: str, key: Any, compute: Any) -> Any:
@@ -219,6 +242,7 @@ class Analyser:
         from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
         from hcviz.reasoning.algorithm1 import assemble_result
         from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
+        from hcviz.reasoning.incremental import ChairClustering, TableTracking
         from hcviz.reasoning.tables import filter_tabletops, track_tables
 
         store, version = self.store, self.store_version
@@ -278,15 +302,26 @@ class Analyser:
         tkey = (qkey, params.table_rules)
 
         def tables() -> tuple[ObservationBatch, list, list[str]]:
+            if self.incremental:  # re-tracks only what the rule move touched
+                tracking = self._stage("table_tracking", qkey, lambda: TableTracking(candidates))
+                return tracking.update(params.table_rules)
             warn: list[str] = []
             tops = filter_tabletops(candidates, params.table_rules)
             return tops, track_tables(tops, warnings=warn), warn
 
         tops, tracked, t_warn = self._stage("tables", tkey, tables)
+        dkey_chairs = (vkey, rp.tau_d)
         ckey = (vkey, rp.tau_d, rp.dbscan_eps, rp.dbscan_min_samples)
+
+        def dedupe() -> tuple[ObservationBatch, ChairClustering]:
+            kept = dedupe_chairs(raw_chairs, rp.tau_d)
+            return kept, ChairClustering(kept)
 
         def chairs() -> tuple[ObservationBatch, list, list[str]]:
             warn: list[str] = []
+            if self.incremental:  # de-duplication kept across ε moves, clusters from the spanning forest
+                kept, clustering = self._stage("dedupe", dkey_chairs, dedupe)
+                return kept, clustering.clusters(rp, warn), warn
             kept = dedupe_chairs(raw_chairs, rp.tau_d)
             return kept, cluster_chairs(kept, rp, warnings=warn), warn
 
@@ -316,6 +351,7 @@ class Analyser:
                 n_candidates=len(candidates),
                 warnings=[*c_warn, *t_warn],
                 walls=walls,
+                builder=self._regions_builder if self.incremental else None,
             ),
         )
         seconds["reasoning_s"] = time.perf_counter() - t

@@ -106,11 +106,13 @@ def assemble_result(
     warnings: list[str],
     association: Association | None = None,
     walls: Any = None,
+    builder: Any = None,
 ) -> ReasoningResult:
     """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts.
-    ``walls``: the occupancy map's walls (a shapely geometry) for ``params.clip_walls``."""
+    ``walls``: the occupancy map's walls (a shapely geometry) for ``params.clip_walls``;
+    ``builder``: a :class:`~hcviz.reasoning.incremental.RegionBuilder` whose caches to use."""
     association = params.association if association is None else association
-    t_init, c_init, regions = shaped_regions(tables, clusters, params, association, walls)
+    t_init, c_init, regions = shaped_regions(tables, clusters, params, association, walls, builder)
     warnings = list(warnings)
     if not tables and clusters:
         warnings.append(f"{len(clusters)} chair cluster(s) but no table: no region")

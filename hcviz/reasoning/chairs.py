@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,50 +73,78 @@ class ChairCluster:
     n: int
 
 
-def cluster_chairs(
-    chairs: ObservationBatch, params: ReasoningParams, *, warnings: list[str] | None = None
-) -> list[ChairCluster]:
-    """DBSCAN (``dbscan_eps``, ``dbscan_min_samples``) over the chairs' xy; noise is dropped.
-
-    Cluster ids follow scikit-learn's labels (0..C-1). A member without a footprint polygon
-    contributes its centroid to the aggregate footprint; a cluster whose hull is degenerate (a
-    point or a line) is buffered by a few centimetres, with a message in ``warnings``.
-    """
-    finite = np.isfinite(chairs.xyz[:, :2]).all(axis=1)
-    if not finite.all():
-        if warnings is not None:
-            warnings.append(f"{int((~finite).sum())} chair detection(s) without a finite position ignored")
-        chairs = take(chairs, finite)
-        # members index the finite rows only; callers pass de-duplicated (finite) chairs
-    n = len(chairs)
-    if n == 0:
-        return []
-    xy = chairs.xyz[:, :2]
-    labels = (
+def dbscan_labels(xy: np.ndarray, params: ReasoningParams) -> np.ndarray:
+    """scikit-learn's DBSCAN labels (``dbscan_eps``, ``dbscan_min_samples``) of (N, 2) positions."""
+    return np.asarray(
         DBSCAN(eps=params.dbscan_eps, min_samples=params.dbscan_min_samples, algorithm="ball_tree")
         .fit(xy)
         .labels_
     )
-    n_clusters = int(labels.max()) + 1 if len(labels) else 0
-    if n_clusters == 0:
-        return []
-    vrow = row_of_vertex(chairs.poly_offsets)
-    coords = np.concatenate([chairs.poly_coords, xy])
-    group = labels[np.concatenate([vrow, np.arange(n)])]
-    inl = group >= 0
-    hulls = hulls_of_groups(coords[inl], group[inl], n_clusters)
+
+
+def finite_chairs(chairs: ObservationBatch, warnings: list[str] | None = None) -> ObservationBatch:
+    """The rows with a finite xy (a message in ``warnings`` for the others)."""
+    finite = np.isfinite(chairs.xyz[:, :2]).all(axis=1)
+    if finite.all():
+        return chairs
+    if warnings is not None:
+        warnings.append(f"{int((~finite).sum())} chair detection(s) without a finite position ignored")
+    return take(chairs, finite)
+
+
+def clusters_from_labels(
+    chairs: ObservationBatch,
+    labels: np.ndarray,
+    *,
+    reuse: dict[int, tuple[ChairCluster, bool]] | None = None,
+) -> tuple[list[ChairCluster], np.ndarray]:
+    """The clusters of DBSCAN ``labels`` (0..C-1, -1 noise) over ``chairs``, and per cluster
+    whether its footprint was degenerate (buffered).
+
+    ``reuse``: label -> (a cluster with exactly these members, its degenerate flag), computed
+    before (its centroid and footprint are taken as they are; only its id changes), so that only
+    the clusters whose members changed are built again — with the same arithmetic in the same
+    order, so the result is the same as building every cluster.
+    """
+    n = len(chairs)
+    n_clusters = int(labels.max()) + 1 if n else 0
+    if n_clusters <= 0:
+        return [], np.zeros(0, bool)
+    reuse = reuse or {}
+    xy = chairs.xyz[:, :2]
+    build = np.ones(n_clusters, bool)
+    if reuse:
+        build[np.fromiter(reuse.keys(), np.int64, len(reuse))] = False
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(n_clusters + 1))
+    inl = labels >= 0
     sums = np.zeros((n_clusters, 2))
-    np.add.at(sums, labels[labels >= 0], xy[labels >= 0])
-    counts = np.bincount(labels[labels >= 0], minlength=n_clusters)
-    cent = sums / counts[:, None]
+    np.add.at(sums, labels[inl], xy[inl])
+    counts = np.bincount(labels[inl], minlength=n_clusters)
+    cent = sums / np.maximum(counts, 1)[:, None]
+    hulls = np.empty(n_clusters, dtype=object)
+    todo = np.flatnonzero(build)
+    if len(todo):
+        vrow = row_of_vertex(chairs.poly_offsets)
+        coords = np.concatenate([chairs.poly_coords, xy])
+        group = labels[np.concatenate([vrow, np.arange(n)])]
+        sel = group >= 0
+        sel[sel] = build[group[sel]]
+        # groups renumbered 0..len(todo)-1 keep their order, so each hull sees the same points
+        local = np.full(n_clusters, -1, np.int64)
+        local[todo] = np.arange(len(todo))
+        hulls[todo] = hulls_of_groups(coords[sel], local[group[sel]], len(todo))
     out: list[ChairCluster] = []
-    degenerate = 0
+    degenerate = np.zeros(n_clusters, bool)
     for c in range(n_clusters):
+        if not build[c]:
+            old, deg = reuse[c]
+            out.append(old if old.id == c else dataclasses.replace(old, id=c))
+            degenerate[c] = deg
+            continue
         h = hulls[c]
         fp = as_region_polygon(h)
-        degenerate += fp is not h
+        degenerate[c] = fp is not h
         out.append(
             ChairCluster(
                 id=c,
@@ -125,8 +154,26 @@ def cluster_chairs(
                 n=int(counts[c]),
             )
         )
-    if degenerate and warnings is not None:
-        warnings.append(f"{degenerate} chair cluster(s) with a degenerate footprint buffered")
+    return out, degenerate
+
+
+def cluster_chairs(
+    chairs: ObservationBatch, params: ReasoningParams, *, warnings: list[str] | None = None
+) -> list[ChairCluster]:
+    """DBSCAN (``dbscan_eps``, ``dbscan_min_samples``) over the chairs' xy; noise is dropped.
+
+    Cluster ids follow scikit-learn's labels (0..C-1). A member without a footprint polygon
+    contributes its centroid to the aggregate footprint; a cluster whose hull is degenerate (a
+    point or a line) is buffered by a few centimetres, with a message in ``warnings``.
+    """
+    chairs = finite_chairs(chairs, warnings)
+    # members index the finite rows only; callers pass de-duplicated (finite) chairs
+    if len(chairs) == 0:
+        return []
+    labels = dbscan_labels(chairs.xyz[:, :2], params)
+    out, degenerate = clusters_from_labels(chairs, labels)
+    if degenerate.any() and warnings is not None:
+        warnings.append(f"{int(degenerate.sum())} chair cluster(s) with a degenerate footprint buffered")
     return out
 
 
@@ -135,4 +182,12 @@ def cluster_polygons(clusters: list[ChairCluster]) -> np.ndarray:
     return np.array([c.footprint for c in clusters], dtype=object) if clusters else np.zeros(0, object)
 
 
-__all__ = ["ChairCluster", "cluster_chairs", "cluster_polygons", "dedupe_chairs"]
+__all__ = [
+    "ChairCluster",
+    "cluster_chairs",
+    "cluster_polygons",
+    "clusters_from_labels",
+    "dbscan_labels",
+    "dedupe_chairs",
+    "finite_chairs",
+]

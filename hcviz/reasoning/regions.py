@@ -210,11 +210,14 @@ def shaped_regions(
     params: ReasoningParams,
     association: Association,
     walls: Any = None,
+    builder: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, list[Region]]:
-    """:func:`regions_and_initial`, then (when ``params`` asks for more than the paper:
+    """:func:`regions_and_initial` (or ``builder.regions``, its cached equal:
+    :class:`~hcviz.reasoning.incremental.RegionBuilder`), then (when ``params`` asks for more than the paper:
     shape 'reach', ``clip_walls``, ``clip_overlaps``) each region's polygon from
     :func:`tight_regions`. With the paper's values it is :func:`regions_and_initial` itself."""
-    t_init, c_init, regions = regions_and_initial(tables, clusters, params, association)
+    make = regions_and_initial if builder is None else builder.regions
+    t_init, c_init, regions = make(tables, clusters, params, association)
     if params.shape == "hull" and not params.clip_walls and not params.clip_overlaps:
         return t_init, c_init, regions
     near = associate(t_init, c_init, params.tau_p, association)

@@ -1,0 +1,532 @@
+"""Incremental Algorithm 1 for slider moves: each piece keeps what its inputs left unchanged.
+
+Every class here gives exactly what the full computation (:func:`~hcviz.reasoning.run_reasoning`
+and its parts) gives for the same inputs — the same clusters, tables, regions and counts, built
+with the same arithmetic — only doing less of it when one parameter moves:
+
+* :class:`ChairClustering` — DBSCAN of one chair batch for any ε. With ``min_samples`` ≤ 2 (the
+  paper's 2) a point is core exactly when it has another point within ε, so DBSCAN's clusters are
+  the connected components of the ε-graph, which are the components of the Euclidean minimum
+  spanning forest cut at ε. The forest (Delaunay edges, then an MST: O(n log n), once per chair
+  batch) answers every ε in O(n); only clusters whose members changed are built again.
+  ``min_samples`` ≥ 3 falls back to scikit-learn. Distances compare as scikit-learn's ball tree
+  compares them (``dx² + dy² <= ε²``).
+* :class:`TableTracking` — the tracked tables for any table rules. The tracking of
+  :func:`~hcviz.reasoning.tables.track_tables` is local: an observation or a track meets another
+  only where their bounding boxes overlap, and a table's box is the union of its members' boxes.
+  Tables are grouped into *components* whose boxes are pairwise disjoint; a rule move re-tracks
+  only the components that an added or removed candidate touches (until the re-tracked tables
+  touch no kept component), the others keep their tables.
+* :class:`RegionBuilder` — steps 3–4 vectorised, with the initial regions cached per τe and the
+  table–chair distances cached up to the largest τp asked, so a τp move only re-draws the
+  regions whose chair set changed.
+"""
+
+from __future__ import annotations
+
+from typing import Any, cast
+
+import numpy as np
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.spatial import Delaunay, QhullError
+
+from hcviz.observations import ObservationBatch
+from hcviz.params import ReasoningParams, TableRules
+from hcviz.reasoning._geom import (
+    MIN_AREA,
+    kind_mask,
+    ragged_area_centroid,
+    ragged_bounds,
+)
+from hcviz.reasoning.chairs import (
+    ChairCluster,
+    clusters_from_labels,
+    dbscan_labels,
+    finite_chairs,
+)
+from hcviz.reasoning.regions import Association, Region, associate, initial_regions
+from hcviz.reasoning.tables import TrackedTable, track_tables
+
+# ---------------------------------------------------------------------------------------- chairs
+
+
+def spanning_forest(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A Euclidean minimum spanning forest of (N, 2) points: edges ``(i, j)`` and their squared
+    lengths ``dx² + dy²`` (N - 1 edges; coincident points are joined by length-0 edges).
+
+    The MST is a subgraph of the Delaunay triangulation; collinear points (no triangulation) are
+    chained in sorted order."""
+    n = len(xy)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    uniq, first, inv = np.unique(xy, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    rep = first  # each unique position's first row
+    dup = np.flatnonzero(rep[inv] != np.arange(n))
+    ei, ej = [rep[inv[dup]]], [dup]
+    m = len(uniq)
+    if m >= 2:
+        a = b = None
+        if m >= 3:
+            try:
+                tri = Delaunay(uniq)
+                s = tri.simplices
+                a = np.concatenate([s[:, 0], s[:, 1], s[:, 2]])
+                b = np.concatenate([s[:, 1], s[:, 2], s[:, 0]])
+            except QhullError:
+                a = None
+        if a is None:  # two points or all collinear: consecutive points along the line
+            a, b = np.arange(m - 1), np.arange(1, m)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = np.unique(lo.astype(np.int64) * m + hi)
+        lo, hi = key // m, key % m
+        d = uniq[lo] - uniq[hi]
+        w = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        # csgraph drops zero weights: distinct points whose squared distance underflows keep an edge
+        g = coo_matrix((np.maximum(w, np.finfo(float).tiny), (lo, hi)), shape=(m, m)).tocsr()
+        t = minimum_spanning_tree(g).tocoo()
+        ei.append(rep[t.row])
+        ej.append(rep[t.col])
+    i = np.concatenate(ei).astype(np.int64)
+    j = np.concatenate(ej).astype(np.int64)
+    d = xy[i] - xy[j]
+    return i, j, d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+
+
+def forest_labels(
+    n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray, eps: float, min_samples: int
+) -> np.ndarray:
+    """DBSCAN labels (scikit-learn's numbering) from a spanning forest, for ``min_samples`` ≤ 2.
+
+    Components of the forest's edges with ``w <= eps²``; with ``min_samples`` 2 a lone point is
+    noise. Labels follow each cluster's lowest row, as scikit-learn's scan assigns them.
+    """
+    if min_samples > 2:
+        raise ValueError("forest_labels answers min_samples <= 2 only")
+    if n == 0:
+        return np.zeros(0, np.int64)
+    keep = w <= eps * eps
+    g = coo_matrix((np.ones(int(keep.sum()), np.int8), (i[keep], j[keep])), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    size = np.bincount(comp)
+    first = np.full(len(size), n, np.int64)
+    np.minimum.at(first, comp, np.arange(n))
+    is_cluster = size >= min_samples
+    order = np.argsort(np.where(is_cluster, first, n + 1), kind="stable")
+    label_of = np.full(len(size), -1, np.int64)
+    nc = int(is_cluster.sum())
+    label_of[order[:nc]] = np.arange(nc)
+    return label_of[comp]
+
+
+class ChairClustering:
+    """DBSCAN chair clusters of one (de-duplicated) chair batch, for any ε and min samples.
+
+    :meth:`clusters` equals :func:`~hcviz.reasoning.chairs.cluster_chairs` (with its warnings);
+    clusters whose members did not change since the last call are reused."""
+
+    def __init__(self, chairs: ObservationBatch) -> None:
+        self._warn: list[str] = []
+        self.chairs = finite_chairs(chairs, self._warn)
+        self.xy = np.ascontiguousarray(self.chairs.xyz[:, :2], dtype=np.float64)
+        self._forest: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last: tuple[np.ndarray, list[ChairCluster], np.ndarray] | None = None
+
+    def labels(self, params: ReasoningParams) -> np.ndarray:
+        """DBSCAN labels of the batch's chairs."""
+        n = len(self.chairs)
+        if params.dbscan_min_samples > 2:
+            return dbscan_labels(self.xy, params) if n else np.zeros(0, np.int64)
+        if self._forest is None:
+            self._forest = spanning_forest(self.xy)
+        return forest_labels(n, *self._forest, params.dbscan_eps, params.dbscan_min_samples)
+
+    def clusters(self, params: ReasoningParams, warnings: list[str] | None = None) -> list[ChairCluster]:
+        """The clusters for ``params`` (``dbscan_eps``, ``dbscan_min_samples``)."""
+        if warnings is not None:
+            warnings.extend(self._warn)
+        if len(self.chairs) == 0:
+            return []
+        labels = self.labels(params)
+        reuse: dict[int, tuple[ChairCluster, bool]] = {}
+        if self._last is not None:
+            reuse = _unchanged_clusters(labels, *self._last)
+        out, degenerate = clusters_from_labels(self.chairs, labels, reuse=reuse)
+        self._last = (labels, out, degenerate)
+        if degenerate.any() and warnings is not None:
+            warnings.append(f"{int(degenerate.sum())} chair cluster(s) with a degenerate footprint buffered")
+        return out
+
+
+def _unchanged_clusters(
+    labels: np.ndarray, old_labels: np.ndarray, old: list[ChairCluster], old_deg: np.ndarray
+) -> dict[int, tuple[ChairCluster, bool]]:
+    """New label -> (old cluster, its flag) for the new clusters whose member set is an old one's."""
+    inl = labels >= 0
+    if not inl.any() or not len(old):
+        return {}
+    new_n = np.bincount(labels[inl])
+    old_n = np.bincount(old_labels[old_labels >= 0], minlength=len(old))
+    lab, prev = labels[inl], old_labels[inl]
+    nc = len(new_n)
+    lo = np.full(nc, np.iinfo(np.int64).max)
+    hi = np.full(nc, -2, np.int64)
+    np.minimum.at(lo, lab, prev)
+    np.maximum.at(hi, lab, prev)
+    same = (lo == hi) & (lo >= 0)
+    same[same] = old_n[lo[same]] == new_n[same]
+    return {int(c): (old[int(lo[c])], bool(old_deg[int(lo[c])])) for c in np.flatnonzero(same)}
+
+
+# ---------------------------------------------------------------------------------------- tables
+
+
+class LazySelection(ObservationBatch):
+    """``source.select(rows)``, gathered on first use of a column (its length is known at once)."""
+
+    def __init__(self, source: ObservationBatch, rows: np.ndarray) -> None:  # noqa: D107
+        self.__dict__["_lazy"] = (source, rows)
+
+    def __len__(self) -> int:
+        return len(self.__dict__["_lazy"][1])
+
+    def __getattr__(self, name: str) -> Any:
+        lazy = self.__dict__.get("_lazy")
+        if lazy is None or name.startswith("__"):
+            raise AttributeError(name)
+        self.__dict__.update(lazy[0].select(lazy[1]).__dict__)
+        del self.__dict__["_lazy"]
+        return self.__dict__[name]
+
+
+def _overlap_components(boxes: np.ndarray) -> np.ndarray:
+    """Connected components of boxes (N, 4) that overlap or touch."""
+    n = len(boxes)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    geoms = shapely.box(*boxes.T)
+    a, b = shapely.STRtree(geoms).query(geoms, predicate="intersects")
+    _, comp = connected_components(coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n)))
+    return comp.astype(np.int64)
+
+
+def _boxes_hit(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Which of ``targets`` (M, 4) overlap (or touch) any of ``boxes`` (N, 4)."""
+    hit = np.zeros(len(targets), bool)
+    if len(boxes) == 0 or len(targets) == 0:
+        return hit
+    tree = shapely.STRtree(shapely.box(*targets.T))
+    _, t = tree.query(shapely.box(*boxes.T), predicate="intersects")
+    hit[t] = True
+    return hit
+
+
+class TableTracking:
+    """The table rules and the tracked tables over one batch of tabletop candidates.
+
+    :meth:`update` equals ``filter_tabletops`` then ``track_tables`` (its tables, the accepted
+    rows and the warnings), re-tracking only the components a rule move touched.
+
+    Why that is exact: during tracking a track only meets an observation or a track whose
+    bounding box overlaps its own, a track's box is the union of its members' boxes and so lies
+    in its final table's box, and the order of the work on one group of observations does not
+    depend on the others. So tables whose boxes overlap no other group's tables come out the same
+    whether the rest is tracked with them or not (``track_tables`` on a subset keeps the time
+    order, the seeds and the merge roots of the whole). Components are the connected groups of
+    overlapping table boxes; a move re-tracks the components holding a removed candidate or
+    overlapping an added one, and repeats with any kept component that a re-tracked table reaches.
+    """
+
+    def __init__(self, candidates: ObservationBatch) -> None:
+        self.candidates = candidates
+        n = len(candidates)
+        self._z = candidates.xyz[:, 2] if n else np.zeros(0)
+        self._is_top = kind_mask(candidates, "tabletop")
+        lengths = np.diff(candidates.poly_offsets)
+        area, _ = ragged_area_centroid(candidates.poly_coords, candidates.poly_offsets)
+        self._ok = (lengths >= 3) & (np.abs(area) > MIN_AREA)
+        self._box = ragged_bounds(candidates.poly_coords, candidates.poly_offsets)
+        self._mask: np.ndarray | None = None
+        self._tables: list[TrackedTable] = []  # members as candidate rows
+        self._members: list[np.ndarray] = []  # the same, as arrays
+        self._tbox = np.zeros((0, 4))  # per table: its polygon's box
+        self._comp = np.zeros(0, np.int64)  # per table: its component
+        self._comp_of_row = np.full(n, -1, np.int64)
+        self.retracked = 0
+        """Candidates given to ``track_tables`` by the last :meth:`update` (a measure of its work)."""
+
+    def accepted(self, rules: TableRules) -> np.ndarray:
+        """The rows that satisfy ``rules`` (as :func:`~hcviz.reasoning.tables.filter_tabletops`)."""
+        c = self.candidates
+        if len(c) == 0:
+            return np.zeros(0, bool)
+        return (
+            self._is_top
+            & (c.angle_deg <= rules.max_normal_angle_deg)
+            & (self._z >= rules.min_height)
+            & (self._z <= rules.max_height)
+            & (c.area >= rules.min_area)
+        )
+
+    def update(self, rules: TableRules) -> tuple[ObservationBatch, list[TrackedTable], list[str]]:
+        """The accepted candidates (a lazily gathered batch), their tracked tables and the warnings."""
+        mask = self.accepted(rules)
+        rows = np.flatnonzero(mask)
+        tops: ObservationBatch = (
+            LazySelection(self.candidates, rows) if len(rows) < len(mask) else self.candidates
+        )
+        bad = int((mask & ~self._ok).sum())
+        warn = [f"{bad} tabletop observation(s) with a degenerate polygon skipped"] if bad else []
+        self.retracked = 0
+        if self._mask is None:
+            tables = self._track(np.flatnonzero(mask & self._ok))
+            self._install([], np.zeros(0, np.int64), tables)
+        elif not np.array_equal(mask, self._mask):
+            self._retrack(mask)
+        self._mask = mask
+        return tops, self._renumbered(mask), warn
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _track(self, rows: np.ndarray) -> list[tuple[TrackedTable, np.ndarray]]:
+        """``track_tables`` on some candidate rows; each table with its members as candidate rows."""
+        self.retracked += len(rows)
+        if len(rows) == 0:
+            return []
+        return [
+            (t, rows[np.asarray(t.members, np.int64)]) for t in track_tables(self.candidates.select(rows))
+        ]
+
+    def _install(
+        self, keep: list[int], keep_comp: np.ndarray, new: list[tuple[TrackedTable, np.ndarray]]
+    ) -> None:
+        """The kept tables (with their components) and the new ones (components among themselves)."""
+        tables = [self._tables[i] for i in keep] + [t for t, _ in new]
+        members = [self._members[i] for i in keep] + [m for _, m in new]
+        nb = np.array([t.polygon.bounds for t, _ in new], float).reshape(-1, 4)
+        tbox = np.concatenate([self._tbox[keep], nb]) if keep else nb
+        k = int(keep_comp.max()) + 1 if len(keep_comp) else 0
+        comp = np.concatenate([keep_comp, k + _overlap_components(nb)])
+        self._tables, self._members, self._tbox, self._comp = tables, members, tbox, comp
+        self._comp_of_row = np.full(len(self.candidates), -1, np.int64)
+        if members:
+            lens = np.array([len(m) for m in members])
+            self._comp_of_row[np.concatenate(members)] = np.repeat(comp, lens)
+
+    def _retrack(self, mask: np.ndarray) -> None:
+        old = cast(np.ndarray, self._mask)
+        change = (mask != old) & self._ok
+        added = np.flatnonzero(change & mask)
+        removed = np.flatnonzero(change & old)
+        n_c = int(self._comp.max()) + 1 if len(self._comp) else 0
+        dirty = np.zeros(n_c + 1, bool)  # the last entry: rows in no component
+        dirty[self._comp_of_row[removed]] = True
+        dirty[self._comp[_boxes_hit(self._box[added], self._tbox)]] = True
+        dirty[-1] = False
+        while True:
+            moved = dirty[self._comp_of_row] & mask & self._ok
+            moved[added] = True
+            new = self._track(np.flatnonzero(moved))
+            nb = np.array([t.polygon.bounds for t, _ in new], float).reshape(-1, 4)
+            clean = np.flatnonzero(~dirty[self._comp])
+            hit = _boxes_hit(nb, self._tbox[clean])
+            if not hit.any():
+                break
+            dirty[self._comp[clean[hit]]] = True  # a re-tracked table reached a kept component
+        keep = np.flatnonzero(~dirty[self._comp])
+        kc = self._comp[keep]
+        _, kc = np.unique(kc, return_inverse=True)
+        self._install(keep.tolist(), kc.reshape(-1).astype(np.int64), new)
+
+    def _renumbered(self, mask: np.ndarray) -> list[TrackedTable]:
+        """The tables in ``track_tables``' order (by first sighting) with its ids and members as
+        rows of the accepted batch."""
+        tabs = self._tables
+        if not tabs:
+            return []
+        first = np.array([m[0] for m in self._members], np.int64)
+        order = np.lexsort((first, self.candidates.t[first]))
+        rank = np.cumsum(mask) - 1
+        lens = np.array([len(m) for m in self._members])
+        flat = rank[np.concatenate(self._members)].tolist()
+        ends = np.cumsum(lens).tolist()
+        starts = [e - n for e, n in zip(ends, lens.tolist())]
+        out = []
+        for new_id, i in enumerate(order.tolist()):
+            t = tabs[i]
+            out.append(
+                TrackedTable(
+                    id=new_id,
+                    polygon=t.polygon,
+                    height=t.height,
+                    n_obs=t.n_obs,
+                    first_seen=t.first_seen,
+                    last_seen=t.last_seen,
+                    members=tuple(flat[starts[i] : ends[i]]),
+                )
+            )
+        return out
+
+
+# --------------------------------------------------------------------------------------- regions
+
+
+class _Key:
+    """A cache key that holds its object (compared by identity, so a freed object's id reused
+    by a new one never matches) and some values (compared by equality)."""
+
+    __slots__ = ("obj", "values")
+
+    def __init__(self, obj: Any, *values: Any) -> None:
+        self.obj, self.values = obj, values
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Key) and other.obj is self.obj and other.values == self.values
+
+    def __hash__(self) -> int:
+        return hash((id(self.obj), self.values))
+
+
+class RegionBuilder:
+    """Algorithm 1 steps 3–4 (:func:`~hcviz.reasoning.regions.regions_and_initial`), vectorised
+    and cached: the initial regions per (tables or clusters, τe, reading), the table–chair
+    distances up to the largest τp asked, and each region while its table's chairs stay the same."""
+
+    def __init__(self) -> None:
+        self._t: tuple[Any, np.ndarray] | None = None
+        self._c: tuple[Any, np.ndarray] | None = None
+        self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last: tuple[Any, np.ndarray, list[Region]] | None = None
+
+    def regions(
+        self,
+        tables: list[TrackedTable],
+        clusters: list[ChairCluster],
+        params: ReasoningParams,
+        association: Association,
+    ) -> tuple[np.ndarray, np.ndarray, list[Region]]:
+        """The initial table and chair regions and the regions, as ``regions_and_initial``."""
+        tkey = _Key(tables, params.tau_e, params.tau_e_mode)
+        ckey = _Key(clusters, params.tau_e, params.tau_e_mode)
+        if self._t is None or self._t[0] != tkey:
+            fp = np.array([t.polygon for t in tables], dtype=object)
+            self._t = (tkey, initial_regions(fp, params.tau_e, params.tau_e_mode))
+        if self._c is None or self._c[0] != ckey:
+            fp = np.array([c.footprint for c in clusters], dtype=object)
+            self._c = (ckey, initial_regions(fp, params.tau_e, params.tau_e_mode))
+        t_init, c_init = self._t[1], self._c[1]
+        nt, nc = len(t_init), len(c_init)
+        pkey = (tkey, ckey)
+        ti, cj = self._near(t_init, c_init, pkey, params.tau_p, association)
+        code = ti * max(nc, 1) + cj
+        cut = np.searchsorted(ti, np.arange(nt + 1))
+        out: list[Any] = [None] * nt
+        todo = np.arange(nt)
+        if self._last is not None and self._last[0] == pkey:
+            moved = np.setxor1d(code, self._last[1]) // max(nc, 1)
+            keep = np.ones(nt, bool)
+            keep[moved] = False
+            old = self._last[2]
+            for i in np.flatnonzero(keep).tolist():
+                out[i] = old[i]
+            todo = np.flatnonzero(~keep)
+        if len(todo):
+            self._build(todo, tables, clusters, t_init, c_init, ti, cj, cut, out)
+        self._last = (pkey, code, out)
+        return t_init, c_init, list(out)
+
+    @staticmethod
+    def _build(
+        todo: np.ndarray,
+        tables: list[TrackedTable],
+        clusters: list[ChairCluster],
+        t_init: np.ndarray,
+        c_init: np.ndarray,
+        ti: np.ndarray,
+        cj: np.ndarray,
+        cut: np.ndarray,
+        out: list[Any],
+    ) -> None:
+        """The regions of tables ``todo`` into ``out``."""
+        polys = np.empty(len(todo), dtype=object)
+        count = cut[todo + 1] - cut[todo]
+        grow = count > 0
+        polys[~grow] = t_init[todo[~grow]]
+        gi = todo[grow]
+        if len(gi):
+            # the pairs of the growing tables, each table's chairs in order
+            sel = np.concatenate([np.arange(cut[i], cut[i + 1]) for i in gi.tolist()])
+            rows = np.repeat(np.arange(len(gi)), count[grow])
+            cols = cj[sel]
+            tcoords = shapely.get_coordinates(t_init[gi])
+            tcount = shapely.get_num_coordinates(t_init[gi])
+            ccount = shapely.get_num_coordinates(c_init)
+            cstart = np.concatenate([[0], np.cumsum(ccount)])
+            per_c = ccount[cols]
+            gather = np.repeat(cstart[cols] - np.concatenate([[0], np.cumsum(per_c)[:-1]]), per_c)
+            gather += np.arange(int(per_c.sum()))
+            ccoords = shapely.get_coordinates(c_init)[gather]
+            coords = np.concatenate([tcoords, ccoords])
+            group = np.concatenate([np.repeat(np.arange(len(gi)), tcount), np.repeat(rows, per_c)])
+            o = np.argsort(group, kind="stable")  # per table: its own coordinates, then its chairs'
+            # GEOS hulls the distinct coordinates of any geometry: a linestring of the points
+            # gives the multipoint's hull without making a point per coordinate
+            polys[grow] = shapely.convex_hull(shapely.linestrings(coords[o], indices=group[o]))
+        areas = shapely.area(polys).tolist()
+        ids = [c.id for c in clusters]
+        cjl = cj.tolist()
+        cutl = cut.tolist()
+        for k, i in enumerate(todo.tolist()):
+            out[i] = Region(
+                id=i,
+                polygon=polys[k],
+                source_table=tables[i].id,
+                chair_clusters=tuple(ids[j] for j in cjl[cutl[i] : cutl[i + 1]]),
+                expanded=cutl[i + 1] > cutl[i],
+                area=areas[k],
+            )
+
+    def _near(
+        self, t_init: np.ndarray, c_init: np.ndarray, key: Any, tau_p: float, association: Association
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``associate``'s pairs (table, chair), sorted, from the pairs within the largest τp asked
+        so far for these initial regions."""
+        nt, nc = len(t_init), len(c_init)
+        empty = np.zeros(0, np.int64)
+        if association not in ("all", "nearest"):
+            associate(t_init[:1], c_init[:1], tau_p, association)  # its error
+        if nt == 0 or nc == 0:
+            return empty, empty
+        if self._pairs is None or self._pairs[0] != key or self._pairs[1] < tau_p:
+            # a new geometry: the pairs within tau_p; a larger tau_p: room for it to grow on
+            old = self._pairs[1] if self._pairs is not None and self._pairs[0] == key else 0.0
+            reach = max(tau_p, 1.5 * old)
+            tree = shapely.STRtree(np.asarray(c_init, object))
+            ti, cj = tree.query(np.asarray(t_init, object), predicate="dwithin", distance=reach)
+            d = shapely.distance(np.asarray(t_init, object)[ti], np.asarray(c_init, object)[cj])
+            ok = d <= reach
+            o = np.lexsort((cj[ok], ti[ok]))
+            self._pairs = (key, reach, ti[ok][o], cj[ok][o], d[ok][o])
+        _, _, ti, cj, d = self._pairs
+        ok = d <= tau_p
+        ti, cj, d = ti[ok], cj[ok], d[ok]
+        if association == "nearest" and len(ti):
+            o = np.lexsort((ti, d, cj))
+            first = np.ones(len(o), bool)
+            first[1:] = cj[o][1:] != cj[o][:-1]
+            ti, cj = ti[o][first], cj[o][first]
+            o = np.lexsort((cj, ti))
+            ti, cj = ti[o], cj[o]
+        return ti.astype(np.int64), cj.astype(np.int64)
+
+
+__all__ = [
+    "ChairClustering",
+    "LazySelection",
+    "RegionBuilder",
+    "TableTracking",
+    "forest_labels",
+    "spanning_forest",
+]
