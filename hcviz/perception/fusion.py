@@ -58,6 +58,80 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel).points)
 
 
+DENSE_GRID_CELLS = 64_000_000
+""":func:`voxel_downsample_fast` indexes voxels in a dense grid up to this many cells (np.unique beyond)."""
+
+
+def voxel_downsample_fast(points: np.ndarray, voxel: float) -> np.ndarray:
+    """:func:`voxel_downsample`'s result, bit for bit, at a fraction of its cost.
+
+    The centroids are numpy sums (``np.bincount`` adds a voxel's points in input order, in float64,
+    as Open3D does) over Open3D's voxel index (``floor((p - (min - voxel / 2)) / voxel)``), on
+    contiguous columns. Open3D emits the voxels in its hash map's order, which depends only on the
+    sequence of distinct voxels in order of first appearance; so Open3D is run on one point per
+    voxel (its centre, in that order; a cloud 10-20x smaller) and the output order is taken from
+    there. Equality with :func:`voxel_downsample` is tested (tests/perception/test_perception_fast.py).
+    """
+    pts = np.asarray(points)
+    n = len(pts)
+    if n == 0 or voxel <= 0:
+        return np.asarray(pts, dtype=np.float64)
+    cols = [np.ascontiguousarray(pts[:, j], dtype=np.float64) for j in range(3)]
+    origin = np.array([c.min() for c in cols]) - voxel * 0.5
+    # the largest index from the largest coordinate (floor of a monotonic function)
+    dims = np.floor((np.array([c.max() for c in cols]) - origin) / voxel).astype(np.int64) + 1
+    n_cells = int(dims[0]) * int(dims[1]) * int(dims[2])
+    keys = []
+    for j in range(3):
+        k = cols[j] - origin[j]
+        k /= voxel
+        np.floor(k, out=k)
+        keys.append(k.astype(np.int64))
+    if n_cells <= DENSE_GRID_CELLS:
+        lin = keys[0] * dims[1]
+        lin += keys[1]
+        lin *= dims[2]
+        lin += keys[2]
+        counts_dense = np.bincount(lin, minlength=n_cells)
+        occupied = np.flatnonzero(counts_dense)
+        counts = counts_dense[occupied]
+        del counts_dense
+        remap = np.empty(n_cells, np.int64)
+        remap[occupied] = np.arange(len(occupied))
+        vid = remap[lin]
+        del remap, lin
+    else:  # a huge extent for the voxel size: sort instead of a dense grid
+        _, vid, counts = np.unique(np.stack(keys, 1), axis=0, return_inverse=True, return_counts=True)
+        vid = vid.ravel()
+    m = len(counts)
+    centroids = np.empty((m, 3))
+    for j in range(3):
+        centroids[:, j] = np.bincount(vid, weights=cols[j], minlength=m)
+    centroids /= counts[:, None].astype(np.float64)
+    first = np.full(m, n, np.int64)
+    np.minimum.at(first, vid, np.arange(n))
+    by_first = np.argsort(first, kind="stable")
+    seen = np.stack([k[first[by_first]] for k in keys], 1)
+    # Open3D on one point per voxel (the voxel's centre), in order of first appearance: its output
+    # order is the full cloud's
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(origin + (seen + 0.5) * voxel))
+    out = np.asarray(pcd.voxel_down_sample(voxel).points)
+    if len(out) != m:  # not seen on any cloud; the plain path is the reference
+        return voxel_downsample(points, voxel)
+    order = _rows_in(np.floor((out - origin) / voxel).astype(np.int64), seen)
+    return centroids[by_first[order]]
+
+
+def _rows_in(query: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """For each row of ``query`` (M, 3) int, its index in ``table`` (M, 3) int (the same set of rows)."""
+    lo = table.min(axis=0)
+    span = table.max(axis=0) - lo + 1
+    t = ((table[:, 0] - lo[0]) * span[1] + (table[:, 1] - lo[1])) * span[2] + (table[:, 2] - lo[2])
+    q = ((query[:, 0] - lo[0]) * span[1] + (query[:, 1] - lo[1])) * span[2] + (query[:, 2] - lo[2])
+    order = np.argsort(t)
+    return order[np.searchsorted(t[order], q)]
+
+
 def observed_floor_cells(
     points: np.ndarray, cell: float = FLOOR_CELL, floor_z: float = FLOOR_Z
 ) -> np.ndarray:

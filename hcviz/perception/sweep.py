@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -79,9 +80,20 @@ class SweepPerception:
     """Runs perception on sweeps. ``detector=None`` loads the detector of ``params.detector`` (the
     shipped one by default) at first use."""
 
-    def __init__(self, params: PerceptionParams | None = None, detector: Detector | None = None) -> None:
+    def __init__(
+        self,
+        params: PerceptionParams | None = None,
+        detector: Detector | None = None,
+        *,
+        reference: bool = False,
+    ) -> None:
         self.params = params if params is not None else PerceptionParams()
         self.detector = detector
+        self.reference = reference
+        """The code path before issue 26 (the benchmark's baseline): stages one after the other and
+        Open3D's voxel grid on the whole cloud. The default runs the detector in a thread beside
+        the tabletop stage (torch, numpy and most of Open3D release the GIL) and gives the same
+        observations."""
 
     def _detector(self) -> Detector:
         if self.detector is None:
@@ -118,19 +130,35 @@ class SweepPerception:
         if not frames:
             warnings.append("no usable frames")
         tm: dict[str, float] = {}
-        t0 = time.perf_counter()
         sub = Sweep(sweep.sweep_id, sweep.waypoint, sweep.start_ns, sweep.end_ns, frames, sweep.pattern)
-        obs, cells = extract_tabletop_candidates(sub, p, tm)
-        t1 = time.perf_counter()
-
         detector = self._detector() if frames else None
-        dets: list[list[Detection]] = []
-        if detector is not None and frames:
-            try:
-                dets = detect_batch(detector, [f.color for f in frames], [f.depth for f in frames])
-            except Exception as exc:  # noqa: BLE001 - a plug-in detector must not stop the pipeline
-                warnings.append(f"detector failed ({type(exc).__name__}: {exc})")
-                dets = [[] for _ in frames]
+        detector_warnings: list[str] = []
+        stage: dict[str, float] = {}
+
+        def detect() -> list[list[Detection]]:
+            t = time.perf_counter()
+            out: list[list[Detection]] = []
+            if detector is not None and frames:
+                try:
+                    out = detect_batch(detector, [f.color for f in frames], [f.depth for f in frames])
+                except Exception as exc:  # noqa: BLE001 - a plug-in detector must not stop the pipeline
+                    detector_warnings.append(f"detector failed ({type(exc).__name__}: {exc})")
+                    out = [[] for _ in frames]
+            stage["detector"] = time.perf_counter() - t
+            return out
+
+        t0 = time.perf_counter()
+        if self.reference:
+            obs, cells = extract_tabletop_candidates(sub, p, tm, reference=True)
+            stage["tabletops"] = time.perf_counter() - t0
+            dets = detect()
+        else:
+            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="hcviz-detector") as pool:
+                pending = pool.submit(detect)
+                obs, cells = extract_tabletop_candidates(sub, p, tm)
+                stage["tabletops"] = time.perf_counter() - t0
+                dets = pending.result()
+        warnings.extend(detector_warnings)
         t2 = time.perf_counter()
 
         dropped: dict[str, list[int]] = defaultdict(list)
@@ -181,8 +209,9 @@ class SweepPerception:
             warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
         t3 = time.perf_counter()
         timings = {
-            "tabletops": t1 - t0,
-            "detector": t2 - t1,
+            "tabletops": stage["tabletops"],
+            "detector": stage["detector"],
+            "tabletops_and_detector": t2 - t0,
             "lifting": t3 - t2,
             "total": time.perf_counter() - t_all,
             "frames": float(len(frames)),
