@@ -30,7 +30,7 @@ import numpy as np
 import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-from scipy.spatial import Delaunay, QhullError
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from hcviz.observations import ObservationBatch
 from hcviz.params import ReasoningParams, TableRules
@@ -57,7 +57,8 @@ def spanning_forest(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     lengths ``dx² + dy²`` (N - 1 edges; coincident points are joined by length-0 edges).
 
     The MST is a subgraph of the Delaunay triangulation; collinear points (no triangulation) are
-    chained in sorted order."""
+    chained along their line, and points the triangulation leaves out (closer than Qhull's
+    precision to another) are joined to their nearest ones."""
     n = len(xy)
     if n < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
@@ -68,17 +69,32 @@ def spanning_forest(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     ei, ej = [rep[inv[dup]]], [dup]
     m = len(uniq)
     if m >= 2:
-        a = b = None
-        if m >= 3:
+        parts_a: list[np.ndarray] = []
+        parts_b: list[np.ndarray] = []
+        loose = np.zeros(0, np.int64)  # points that no triangle uses (near-coincident ones)
+        flat = m < 3
+        if not flat:
             try:
-                tri = Delaunay(uniq)
-                s = tri.simplices
-                a = np.concatenate([s[:, 0], s[:, 1], s[:, 2]])
-                b = np.concatenate([s[:, 1], s[:, 2], s[:, 0]])
+                s = Delaunay(uniq).simplices
+                parts_a += [s[:, 0], s[:, 1], s[:, 2]]
+                parts_b += [s[:, 1], s[:, 2], s[:, 0]]
+                loose = np.setdiff1d(np.arange(m), s.ravel())
             except QhullError:
-                a = None
-        if a is None:  # two points or all collinear: consecutive points along the line
-            a, b = np.arange(m - 1), np.arange(1, m)
+                flat = True
+        if flat:  # collinear: consecutive points along the line
+            c = uniq - uniq.mean(axis=0)
+            axis = np.linalg.svd(c, full_matrices=False)[2][0]
+            o = np.argsort(c @ axis, kind="stable")
+            parts_a.append(o[:-1])
+            parts_b.append(o[1:])
+            loose = np.arange(m)
+        if len(loose):  # and each such point to its nearest few
+            k = min(m - 1, 8)
+            _, nn = cKDTree(uniq).query(uniq[loose], k=k + 1)
+            nn = np.asarray(nn).reshape(len(loose), -1)[:, 1:]
+            parts_a.append(np.repeat(loose, nn.shape[1]))
+            parts_b.append(nn.ravel())
+        a, b = np.concatenate(parts_a), np.concatenate(parts_b)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         key = np.unique(lo.astype(np.int64) * m + hi)
         lo, hi = key // m, key % m
@@ -188,9 +204,10 @@ class LazySelection(ObservationBatch):
 
     def __init__(self, source: ObservationBatch, rows: np.ndarray) -> None:  # noqa: D107
         self.__dict__["_lazy"] = (source, rows)
+        self.__dict__["_n"] = len(rows)
 
     def __len__(self) -> int:
-        return len(self.__dict__["_lazy"][1])
+        return int(self.__dict__["_n"])
 
     def __getattr__(self, name: str) -> Any:
         lazy = self.__dict__.get("_lazy")

@@ -1,0 +1,182 @@
+"""Incremental reasoning (hcviz.reasoning.incremental) equals the full computation, move by move."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sklearn.cluster import DBSCAN
+
+from hcviz.analysis.analyser import Analyser
+from hcviz.observations import ObservationBatch
+from hcviz.params import Params, ReasoningParams, TableRules
+from hcviz.reasoning import run_reasoning
+from hcviz.reasoning.incremental import ChairClustering, TableTracking, forest_labels, spanning_forest
+from hcviz.reasoning.tables import filter_tabletops, track_tables
+from hcviz_testkit.reasoning_month import synthetic_month
+
+
+class BatchStore:
+    """A batch as the analyser's store, in memory (every sweep done, no coverage)."""
+
+    def __init__(self, batch: ObservationBatch) -> None:
+        self.batch = batch
+
+    def done_sweep_ids(self, params_hash: str) -> set[int]:
+        return set(np.unique(self.batch.sweep_id).tolist())
+
+    def query(self, kind=None, *, sweep_ids):
+        return self.batch.select(np.isin(self.batch.sweep_id, np.asarray(list(sweep_ids))))
+
+    def coverage(self, sweep_ids=None):
+        return np.zeros((0, 2), np.int32), 0.1
+
+    def meta(self, ids):
+        return [{} for _ in range(len(ids))]
+
+
+@pytest.fixture(scope="module")
+def month() -> ObservationBatch:
+    return synthetic_month(sweeps=120, seed=3)
+
+
+def assert_same_result(a, b) -> None:
+    """Two reasoning results are the same: counts, warnings, tables, clusters, regions (exact)."""
+    assert a.counts == b.counts
+    assert list(a.warnings) == list(b.warnings)
+    assert len(a.tabletops) == len(b.tabletops) and np.array_equal(a.tabletops.id, b.tabletops.id)
+    assert np.array_equal(a.chairs.id, b.chairs.id)
+    assert [(t.id, t.members, t.height, t.n_obs, t.first_seen, t.last_seen) for t in a.tables] == [
+        (t.id, t.members, t.height, t.n_obs, t.first_seen, t.last_seen) for t in b.tables
+    ]
+    assert [t.polygon.wkb for t in a.tables] == [t.polygon.wkb for t in b.tables]
+    assert [(c.id, c.centroid, c.n, c.members.tolist(), c.footprint.wkb) for c in a.clusters] == [
+        (c.id, c.centroid, c.n, c.members.tolist(), c.footprint.wkb) for c in b.clusters
+    ]
+    assert [
+        (r.id, r.source_table, r.chair_clusters, r.expanded, r.area, r.polygon.wkb) for r in a.regions
+    ] == [(r.id, r.source_table, r.chair_clusters, r.expanded, r.area, r.polygon.wkb) for r in b.regions]
+    assert [p.wkb for p in a.table_regions_initial] == [p.wkb for p in b.table_regions_initial]
+    assert [p.wkb for p in a.chair_regions_initial] == [p.wkb for p in b.chair_regions_initial]
+
+
+# -------------------------------------------------------------------- DBSCAN from the forest
+
+coord = st.one_of(
+    st.floats(-5, 5, allow_nan=False, width=64),
+    st.integers(-20, 20).map(lambda k: k * 0.1),  # a lattice: distances exactly at ε
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    pts=st.lists(st.tuples(coord, coord), min_size=0, max_size=60),
+    eps=st.one_of(st.floats(0.01, 3.0), st.sampled_from([0.1, 0.2, 0.3, 0.5, 0.6])),
+    min_samples=st.sampled_from([1, 2]),
+    line=st.booleans(),
+)
+def test_forest_labels_equal_sklearn_dbscan(pts, eps: float, min_samples: int, line: bool) -> None:
+    xy = np.array(pts, float).reshape(-1, 2)
+    if line:  # collinear input: no triangulation
+        xy[:, 1] = 0.5 * xy[:, 0]
+    i, j, w = spanning_forest(xy)
+    got = forest_labels(len(xy), i, j, w, eps, min_samples)
+    want = (
+        DBSCAN(eps=eps, min_samples=min_samples, algorithm="ball_tree").fit(xy).labels_
+        if len(xy)
+        else np.zeros(0, int)
+    )
+    assert got.tolist() == want.tolist()
+
+
+def test_forest_with_duplicates_and_three_samples_falls_back(month: ObservationBatch) -> None:
+    from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
+
+    chairs = dedupe_chairs(month.select(month.kind == "chair"), 0.5)
+    doubled = chairs.select(np.concatenate([np.arange(len(chairs)), np.arange(0, len(chairs), 7)]))
+    cc = ChairClustering(doubled)
+    for eps, m in [(0.6, 2), (0.3, 1), (0.6, 3), (0.9, 2), (0.6, 2)]:
+        rp = ReasoningParams(dbscan_eps=eps, dbscan_min_samples=m)
+        a, b = cc.clusters(rp), cluster_chairs(doubled, rp)
+        assert [(c.id, c.members.tolist(), c.centroid, c.footprint.wkb) for c in a] == [
+            (c.id, c.members.tolist(), c.centroid, c.footprint.wkb) for c in b
+        ]
+
+
+# -------------------------------------------------------------------- tables
+
+
+rules = st.builds(
+    TableRules,
+    max_normal_angle_deg=st.sampled_from([10.0, 15.0, 17.0, 19.0, 22.0, 30.0]),
+    min_height=st.sampled_from([0.4, 0.6, 0.7]),
+    max_height=st.sampled_from([0.8, 0.92, 1.1, 2.0]),
+    min_area=st.sampled_from([0.1, 0.2, 0.25, 0.3, 0.31, 0.35, 0.6]),
+)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(moves=st.lists(rules, min_size=1, max_size=6))
+def test_table_tracking_equals_full_tracking(month: ObservationBatch, moves: list[TableRules]) -> None:
+    cand = month.select(month.kind == "tabletop")
+    tracking = TableTracking(cand)
+    for r in [TableRules(), *moves]:
+        tops, tables, warn = tracking.update(r)
+        want_tops = filter_tabletops(cand, r)
+        want_warn: list[str] = []
+        want = track_tables(want_tops, warnings=want_warn)
+        assert np.array_equal(tops.id, want_tops.id) and np.array_equal(
+            tops.poly_coords, want_tops.poly_coords
+        )
+        assert warn == want_warn
+        assert [(t.id, t.members, t.height, t.polygon.wkb) for t in tables] == [
+            (t.id, t.members, t.height, t.polygon.wkb) for t in want
+        ]
+
+
+def test_a_small_rule_move_retracks_only_part(month: ObservationBatch) -> None:
+    tracking = TableTracking(month.select(month.kind == "tabletop"))
+    _, tables, _ = tracking.update(TableRules())
+    everything = tracking.retracked
+    tracking.update(TableRules(min_area=0.34))
+    assert 0 < tracking.retracked < everything
+
+
+# -------------------------------------------------------------------- the analyser, slider by slider
+
+
+def _move(p: Params, which: str, value: float) -> Params:
+    section, name = which.split(".")
+    return dataclasses.replace(p, **{section: dataclasses.replace(getattr(p, section), **{name: value})})
+
+
+slider = st.one_of(
+    st.tuples(st.just("reasoning.tau_e"), st.sampled_from([0.0, 0.05, 0.1, 0.2, 0.5])),
+    st.tuples(st.just("reasoning.tau_p"), st.sampled_from([0.0, 0.3, 0.5, 1.0, 1.2, 2.5])),
+    st.tuples(st.just("reasoning.dbscan_eps"), st.sampled_from([0.1, 0.3, 0.55, 0.6, 0.8, 1.5])),
+    st.tuples(st.just("reasoning.dbscan_min_samples"), st.sampled_from([1, 2, 3])),
+    st.tuples(st.just("reasoning.tau_d"), st.sampled_from([0.0, 0.3, 0.5])),
+    st.tuples(st.just("reasoning.tau_e_mode"), st.sampled_from(["scale", "buffer"])),
+    st.tuples(st.just("reasoning.association"), st.sampled_from(["all", "nearest"])),
+    st.tuples(st.just("table_rules.min_area"), st.sampled_from([0.2, 0.3, 0.33, 0.5])),
+    st.tuples(st.just("table_rules.max_normal_angle_deg"), st.sampled_from([12.0, 17.0, 20.0])),
+    st.tuples(st.just("table_rules.max_height"), st.sampled_from([0.85, 1.1])),
+)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(moves=st.lists(slider, min_size=1, max_size=8))
+def test_incremental_analyser_equals_full_recompute(month: ObservationBatch, moves) -> None:
+    inc = Analyser(BatchStore(month))
+    full = Analyser(BatchStore(month), incremental=False)
+    p = Params()
+    ids = np.unique(month.sweep_id).tolist()
+    for which, value in [("reasoning.tau_p", 1.0), *moves]:
+        p = _move(p, which, value)
+        a, b = inc.analyse(p, ids), full.analyse(p, ids)
+        assert_same_result(a.reasoning, b.reasoning)
+        assert a.summary == b.summary
+    assert_same_result(inc.analyse(p, ids).reasoning, run_reasoning(month, p))
