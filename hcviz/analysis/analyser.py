@@ -239,7 +239,7 @@ class Analyser:
             walls_from_occupancy,
             walls_without_tables,
         )
-        from hcviz.perception.verify import apply_verification, stats_for_batch, verification_counts
+        from hcviz.perception.relabel import apply_verification, stats_for_batch, verification_counts
         from hcviz.reasoning.algorithm1 import assemble_result
         from hcviz.reasoning.chairs import cluster_chairs, dedupe_chairs
         from hcviz.reasoning.incremental import ChairClustering, TableTracking

@@ -64,6 +64,24 @@ def _hull_ccw(xy: np.ndarray) -> np.ndarray:
     return xy[h.vertices]
 
 
+def pixels_to_map(
+    u: np.ndarray,
+    v: np.ndarray,
+    d: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    T_map_camera: np.ndarray,  # noqa: N803 - the project's pose naming
+) -> np.ndarray:
+    """(N, 3) float64 map-frame points of the pixels (``u``, ``v``: integer columns and rows) at
+    depths ``d`` (m, > 0) of the camera ``intrinsics`` at optical-frame pose ``T_map_camera``: the
+    pinhole ray ``((u - cx) / fx, (v - cy) / fy, 1)`` times the depth, then the pose."""
+    rays = np.stack(
+        [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(d)], axis=1
+    )
+    t = np.asarray(T_map_camera, dtype=np.float64)
+    pts: np.ndarray = (rays * d[:, None]) @ t[:3, :3].T + t[:3, 3]
+    return pts
+
+
 def object_depth_mode(
     d: np.ndarray, z: np.ndarray, extent: float, min_points: int
 ) -> tuple[float, np.ndarray]:
@@ -135,17 +153,8 @@ def lift_box_explain(
         )
     vv, uu = np.nonzero(ok)
     d = patch[vv, uu]
-    rays = np.stack(
-        [
-            (uu + a0 - intrinsics.cx) / intrinsics.fx,
-            (vv + b0 - intrinsics.cy) / intrinsics.fy,
-            np.ones_like(d),
-        ],
-        axis=1,
-    )
-    cam = rays * d[:, None]
     t = np.asarray(T_map_camera, dtype=np.float64)
-    pts = cam @ t[:3, :3].T + t[:3, 3]
+    pts = pixels_to_map(uu + a0, vv + b0, d, intrinsics, t)
     above = pts[:, 2] >= FLOOR_Z
     pts, d = pts[above], d[above]
     if len(d) < params.lift_min_points:

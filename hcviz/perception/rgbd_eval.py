@@ -144,7 +144,8 @@ def evaluate_rgbd_frames(
 
     from hcviz.perception.detector.plugins import load_detector_for
     from hcviz.perception.lifting import lift_box_explain
-    from hcviz.perception.verify import decide, floor_pose_from_depth, measure_detection
+    from hcviz.perception.relabel import decide
+    from hcviz.perception.verify import floor_pose_from_depth, measure_detection
 
     pp = perception or PerceptionParams(detector=detector_spec)
     if perception is not None and detector_spec != pp.detector:

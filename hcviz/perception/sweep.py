@@ -4,7 +4,7 @@ All chair detections of a sweep are stored (no τd de-duplication here: reasonin
 query time with ``hcviz.reasoning.dedupe_chairs``, so a τd slider works without re-running
 perception). Each lifted detection stores its 3D verification numbers in ``meta["verify"]``
 (:func:`hcviz.perception.verify.measure_detection`); the verification thresholds are applied at
-reasoning time (:func:`hcviz.perception.verify.apply_verification`), so they re-filter without
+reasoning time (:func:`hcviz.perception.relabel.apply_verification`), so they re-filter without
 re-running perception either. Bad frames (no depth, non-finite pose, wrong image size) and boxes that cannot be
 lifted (image border, depth hole) give warnings; the rest of the sweep is processed.
 """

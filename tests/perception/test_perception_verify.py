@@ -13,15 +13,8 @@ from hcviz.geometry import R_LINK_OPTICAL, CameraIntrinsics, make_pose, pan_tilt
 from hcviz.observations import Observation, ObservationBatch
 from hcviz.params import Params, ParamsError, PerceptionParams, VerificationParams
 from hcviz.perception.lifting import lift_box_explain
-from hcviz.perception.verify import (
-    STAT_NAMES,
-    apply_verification,
-    decide,
-    floor_pose_from_depth,
-    measure_detection,
-    stats_row,
-    verify_detection,
-)
+from hcviz.perception.relabel import STAT_NAMES, apply_verification, decide, stats_row
+from hcviz.perception.verify import floor_pose_from_depth, measure_detection, verify_detection
 from tests.support.box_scenes import render_depth
 
 VP = VerificationParams()
