@@ -13,15 +13,12 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tests.support.browser import chromium, open_page, regions_line  # noqa: E402
-from tests.support.demo import DemoProcess  # noqa: E402
+from hcviz_testkit.browser import chromium, open_page, regions_line
+from hcviz_testkit.demo import DemoProcess
 
 
 def main() -> None:

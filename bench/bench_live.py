@@ -20,17 +20,14 @@ import argparse
 import os
 import shutil
 import statistics
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hcviz.params import Params  # noqa: E402
-from hcviz.recording.follow import RecordingFollower  # noqa: E402
-from hcviz.workflows.follow import follow_recording  # noqa: E402
+from hcviz.params import Params
+from hcviz.recording.follow import RecordingFollower
+from hcviz.workflows.follow import follow_recording
 
 
 def sweep_ends(rec: Path) -> list[int]:

@@ -17,17 +17,14 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hcviz.memory import SQLiteStore  # noqa: E402
-from tests.support.memory_data import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
+from hcviz.memory import SQLiteStore
+from hcviz_testkit.memory_data import DAY, FLOOR, T0, synthetic_sweep
 
 
 def _insert(

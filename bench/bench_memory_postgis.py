@@ -25,11 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hcviz.memory import SQLiteStore, Store  # noqa: E402
-from hcviz.memory.postgis import PostGISStore  # noqa: E402
-from tests.support.memory_data import DAY, FLOOR, T0, synthetic_sweep  # noqa: E402
+from hcviz.memory import SQLiteStore, Store
+from hcviz.memory.postgis import PostGISStore
+from hcviz_testkit.memory_data import DAY, FLOOR, T0, synthetic_sweep
 
 
 def _fill(stores: list[Store], n: int, per_sweep: int, chunk: int = 200) -> list[float]:
@@ -65,7 +63,7 @@ def _cluster_rates(url: str, n_sweeps: int, workers: list[int], tmp: Path) -> di
     from hcviz.params import Params
     from hcviz.workflows.cluster import process_on_cluster
     from hcviz.workflows.process import process_recording
-    from tests.support.replica import simulate_small_replica
+    from hcviz_testkit.replica import simulate_small_replica
 
     rec = simulate_small_replica(tmp / "bench.mcap", sweeps=n_sweeps, workers=1)
     out: dict[str, float] = {}
@@ -94,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     server = None
     url = args.url
     if url is None:
-        from tests.support.postgres import PostgresServer, pg_bin_dir, skip_reason
+        from hcviz_testkit.postgres import PostgresServer, pg_bin_dir, skip_reason
 
         reason = skip_reason()
         if reason:

@@ -1,7 +1,7 @@
 """Benchmark: Algorithm 1 (run_reasoning) on a replica-month-sized batch, and 10x / 100x that.
 
 Run: .venv/bin/python bench/bench_reasoning.py [--repeats N]
-The 1x batch is tests.support.reasoning_month.synthetic_month(): 720 sweeps of a paper-like office
+The 1x batch is hcviz_testkit.reasoning_month.synthetic_month(): 720 sweeps of a paper-like office
 (15 tables + a safebox, 17 chairs, 10 waypoints). 10x and 100x are that office tiled side by
 side (a bigger building over the same month, same density). Target: <= 30 ms at 1x.
 "τp slider ms": what the app's recompute costs for a τp move, ``hcviz.analysis.analyser.Analyser``
@@ -13,18 +13,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
-
-from hcviz.analysis.analyser import Analyser  # noqa: E402
-from hcviz.params import Params  # noqa: E402
-from hcviz.reasoning import run_reasoning  # noqa: E402
-from tests.support.reasoning_month import synthetic_month, tile_batch  # noqa: E402
+from hcviz.analysis.analyser import Analyser
+from hcviz.params import Params
+from hcviz.reasoning import run_reasoning
+from hcviz_testkit.reasoning_month import synthetic_month, tile_batch
 
 
 def median_ms(fn, repeats: int) -> tuple[float, float]:

@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
-
-from hcviz.geometry import CameraIntrinsics  # noqa: E402
-from hcviz.recording.reader import RecordingReader  # noqa: E402
-from hcviz.recording.types import CAMERA_OPTICAL_FRAME, MAP_FRAME  # noqa: E402
-from hcviz.recording.writer import RecordingWriter  # noqa: E402
-from tests.support.recordings import compose, dynamic_chain, static_chain, synthetic_images  # noqa: E402
+from hcviz.geometry import CameraIntrinsics
+from hcviz.recording.reader import RecordingReader
+from hcviz.recording.types import CAMERA_OPTICAL_FRAME, MAP_FRAME
+from hcviz.recording.writer import RecordingWriter
+from hcviz_testkit.recordings import compose, dynamic_chain, static_chain, synthetic_images
 
 W, H = 640, 480
 MONTH_SWEEPS = 720

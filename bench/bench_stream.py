@@ -13,18 +13,15 @@ The recording: synthetic 640x480 sweeps written as the simulator writes them (JP
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
-
-from hcviz.live.client import StreamStatus, record_stream  # noqa: E402
-from hcviz.live.server import RecordingServer  # noqa: E402
-from hcviz.recording.reader import RecordingReader  # noqa: E402
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording  # noqa: E402
+from hcviz.live.client import StreamStatus, record_stream
+from hcviz.live.server import RecordingServer
+from hcviz.recording.reader import RecordingReader
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 
 def run(rec: Path, out: Path, rate: float, max_gap: float) -> dict[str, float]:

@@ -1,8 +1,8 @@
 """Benchmark: the tuner's cost (`hcviz tune`), trials per second on a month of replica-like observations.
 
 Run: .venv/bin/python bench/bench_tune.py [--trials N] [--sweeps 720]
-The month is tests.support.reasoning_month.synthetic_month() (720 sweeps of a paper-like office:
-15 tables + a safebox, 17 chairs) written into a real SQLite store (tests.support.app_fixtures
+The month is hcviz_testkit.reasoning_month.synthetic_month() (720 sweeps of a paper-like office:
+15 tables + a safebox, 17 chairs) written into a real SQLite store (hcviz_testkit.app_fixtures
 .prefill_store); the reference regions are its regions with τp = 0.6 and ε = 0.5 (so the
 defaults are not already the answer). Prints the first analysis (query, verification, density:
 once per recording), the median and 90th-percentile scoring time of a trial (the cached reasoning
@@ -14,21 +14,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
-
-from hcviz.analysis.tuning import SPACE, Case, fit, params_with, score_params  # noqa: E402
-from hcviz.memory import SQLiteStore  # noqa: E402
-from hcviz.params import Params  # noqa: E402
-from hcviz.workflows.process import analyse  # noqa: E402
-from tests.support.app_fixtures import month_index, prefill_store  # noqa: E402
-from tests.support.reasoning_month import synthetic_month  # noqa: E402
+from hcviz.analysis.tuning import SPACE, Case, fit, params_with, score_params
+from hcviz.memory import SQLiteStore
+from hcviz.params import Params
+from hcviz.workflows.process import analyse
+from hcviz_testkit.app_fixtures import month_index, prefill_store
+from hcviz_testkit.reasoning_month import synthetic_month
 
 
 def main() -> None:

@@ -21,19 +21,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from shapely.geometry import Polygon
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hcviz.analysis.profiles import occupancy_grid, presence_of, profile_error  # noqa: E402
-from hcviz.params import Params  # noqa: E402
-from hcviz.workflows.evaluate import evaluate_recording, load_truth, true_occupancy  # noqa: E402
+from hcviz.analysis.profiles import occupancy_grid, presence_of, profile_error
+from hcviz.params import Params
+from hcviz.workflows.evaluate import evaluate_recording, load_truth, true_occupancy
 
 PREFERRED = ("ref_o1_desk", "ref_meeting", "ref_kitchen")
 """The figure's regions: the first matched reference whose id starts with each prefix."""

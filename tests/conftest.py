@@ -1,17 +1,9 @@
-"""Puts the repository root on ``sys.path`` so that ``from tests.support.<module> import …`` works
-however pytest is started (``python -m pytest``, ``.venv/bin/pytest``, from any folder)."""
+"""Fixtures of every test. The helpers shared with the benchmarks are the package ``hcviz_testkit``
+(tests/support, installed editable by ``make setup``): ``from hcviz_testkit.<module> import …``."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-ROOT = str(Path(__file__).resolve().parents[1])
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -18,7 +18,8 @@ import viser
 import websockets.asyncio.server as ws_server
 from viser import _gui_api, _messages
 
-from hcviz.app.security import limit_uploads, start_viser
+from hcviz.app.security import start_viser
+from hcviz.app.uploads import limit_uploads
 from hcviz.app.viser_adapter import (
     VISER_RANGE,
     ViserInterfaceError,

@@ -14,7 +14,7 @@ from hcviz.cli import main
 from hcviz.params import Params
 from hcviz.perception.tabletops import extract_tabletop_candidates
 from hcviz.recording.reader import RecordingReader
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import pytest
 from shapely.geometry import Polygon, shape
 
 from hcviz.cli import main
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 KEYS = {
     "perception": {

@@ -19,7 +19,7 @@ from hcviz.cli import main
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
 from hcviz.recording.reader import RecordingReader
-from tests.support.growing import GrowingCopy, finished_replica, into_chunk_after_marker
+from hcviz_testkit.growing import GrowingCopy, finished_replica, into_chunk_after_marker
 
 ROOT = Path(__file__).resolve().parents[1]
 

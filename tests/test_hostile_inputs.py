@@ -25,7 +25,7 @@ from mcap.writer import Writer as McapWriter
 from hcviz.cli import main
 from hcviz.errors import HcvizError
 from hcviz.io_util import atomic_write_text
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 HCVIZ = Path(sys.executable).with_name("hcviz")
 TINY_SIM = ["--days", "1", "--max-sweeps", "1", "--width", "64", "--height", "48", "--workers", "1"]
@@ -398,7 +398,7 @@ def test_other_bad_json_inputs_are_one_line(
 
 def test_the_app_refuses_a_deeply_nested_parameter_file_in_one_line(tmp_path: Path, source: Path) -> None:
     from hcviz.app.state import AppState
-    from tests.support.app_fixtures import ObservedSource
+    from hcviz_testkit.app_fixtures import ObservedSource
 
     state = AppState(ObservedSource(source), params_dir=tmp_path)
     deep = b'{"provenance": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from hcviz.cli import main
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 # Writes DIR/regions.geojson the way process does, but stops for ever once the temp file is on
 # disk (before its rename): the moment a SIGKILL leaves the temp file behind.

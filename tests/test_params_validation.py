@@ -32,7 +32,7 @@ from hcviz.params import (
     perception_hash,
 )
 from hcviz.workflows.sweeps import select_sweeps
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 
 def strict_loads(text: str):
@@ -316,7 +316,7 @@ def test_gui_reports_a_bad_value_and_shows_the_valid_one(tmp_path: Path) -> None
     import viser
 
     from hcviz.app.server import build_app
-    from tests.support.app_fixtures import ObservedSource
+    from hcviz_testkit.app_fixtures import ObservedSource
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(ObservedSource(synthetic_recording_with_store(tmp_path / "rec.mcap", 5, seed=0)), server)

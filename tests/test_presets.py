@@ -17,7 +17,7 @@ from hcviz.params import Params, preset_params
 from hcviz.reasoning.chairs import ChairCluster
 from hcviz.reasoning.regions import compute_regions, shaped_regions, tight_regions
 from hcviz.reasoning.tables import TrackedTable
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 
 def test_presets_in_the_params_file(tmp_path: Path) -> None:

@@ -23,9 +23,9 @@ from hcviz.io_util import atomic_write_text, remove_stale_temp_files
 from hcviz.params import Params, perception_hash
 from hcviz.recording.reader import RecordingReader
 from hcviz.workflows.process import analyse, process_recording, store_for
-from tests.support.damage import flip_middle
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.damage import flip_middle
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.replica import simulate_small_replica
 
 SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 OTHER = dataclasses.replace(Params(), perception=dataclasses.replace(Params().perception, voxel_size=0.05))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 EXIT_WITHIN_S = 2.0
 

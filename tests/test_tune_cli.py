@@ -13,7 +13,7 @@ from hcviz.app.paramfiles import params_from_bytes
 from hcviz.cli import main
 from hcviz.errors import ParamsError
 from hcviz.params import Params, read_provenance
-from tests.support.tune_office import good_reference, tau_p_window, write_office_recording
+from hcviz_testkit.tune_office import good_reference, tau_p_window, write_office_recording
 
 
 @pytest.fixture(scope="module")

@@ -50,7 +50,7 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> subpro
 
 
 def test_wheel_installed_elsewhere_processes_a_recording(tmp_path: Path) -> None:
-    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+    from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
     src = tmp_path / "src"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*GENERATED))

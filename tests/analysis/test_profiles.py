@@ -15,7 +15,7 @@ from hcviz.analysis.profiles import CSV_COLUMNS, fit_periodic, region_profiles
 from hcviz.cli import main
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params
-from tests.support.profile_data import ARRIVE, LEAVE, T0, UNOBSERVED_HOURS, desk_recording, truly_present
+from hcviz_testkit.profile_data import ARRIVE, LEAVE, T0, UNOBSERVED_HOURS, desk_recording, truly_present
 
 DAY, HOUR = 86400.0, 3600.0
 WORK_HOURS = range(int(np.ceil(ARRIVE)), int(LEAVE))  # whole hours inside 8:30–17:00
@@ -143,7 +143,7 @@ def test_query_errors_are_one_line(recording: Path, capsys, args: list[str], mes
 
 def test_profile_error_against_the_known_truth(profile) -> None:
     from hcviz.analysis.profiles import profile_error
-    from tests.support.profile_data import desk_sweeps
+    from hcviz_testkit.profile_data import desk_sweeps
 
     times = np.array([r.start_t + 10.0 for r, _, _ in desk_sweeps(14)])
     truth = np.array([truly_present(t) for t in times])

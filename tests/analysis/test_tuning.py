@@ -11,7 +11,7 @@ from hcviz.analysis.tuning import Case, cross_validate, fit, fold_indices, score
 from hcviz.errors import HcvizError
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params
-from tests.support.tune_office import GOOD, good_reference, tau_p_window, write_office
+from hcviz_testkit.tune_office import GOOD, good_reference, tau_p_window, write_office
 
 
 @pytest.fixture

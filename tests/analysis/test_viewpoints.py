@@ -244,7 +244,7 @@ def test_process_writes_viewpoints_into_regions_geojson(tmp_path, capsys) -> Non
     --json`` reports the same poses and a cover of every region."""
     from hcviz.cli import main
     from hcviz.recording.open import open_recording
-    from tests.support.app_fixtures import synthetic_recording_with_store
+    from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
     rec = synthetic_recording_with_store(tmp_path / "rec.mcap", 10, seed=0)
     assert main(["process", str(rec), "--out", str(tmp_path / "out")]) == 0

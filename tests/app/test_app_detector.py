@@ -14,7 +14,7 @@ from hcviz.app.server import build_app
 from hcviz.app.sources import RecordingSource
 from hcviz.cli import main
 from hcviz.params import perception_hash
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 NANO = (
     Path(__file__).resolve().parents[3] / "shared" / "realdata" / "models" / "yolox_nano" / "yolox_nano.onnx"

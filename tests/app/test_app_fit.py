@@ -15,7 +15,7 @@ from hcviz.app.references import reference_path
 from hcviz.app.server import AppHandle, build_app
 from hcviz.app.sources import RecordingSource
 from hcviz.params import Params
-from tests.support.tune_office import good_reference, tau_p_window, write_office_recording
+from hcviz_testkit.tune_office import good_reference, tau_p_window, write_office_recording
 
 
 @pytest.fixture

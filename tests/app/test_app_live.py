@@ -21,7 +21,7 @@ from hcviz.io_util import dumps_json
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
 from hcviz.recording.reader import RecordingReader
-from tests.support.growing import GrowingCopy, finished_replica, into_chunk_after_marker
+from hcviz_testkit.growing import GrowingCopy, finished_replica, into_chunk_after_marker
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -160,7 +160,7 @@ def test_view_of_a_foxglove_websocket_stream_records_and_processes_it(finished, 
 def test_which_recordings_the_app_follows(tmp_path: Path) -> None:
     from hcviz.app.live_source import WRITING_WITHIN_S, open_source
     from hcviz.app.sources import RecordingSource
-    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+    from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
     done = tmp_path / "done.mcap"
     write_synthetic_recording(done, SyntheticSpec(n_sweeps=2, frames_per_sweep=3))

@@ -13,7 +13,7 @@ import viser
 from hcviz.app.occupancy import NO_REGION, occupancy_rgb
 from hcviz.app.server import AppHandle, build_app
 from hcviz.app.sources import RecordingSource
-from tests.support.profile_data import DESK, T0, UNOBSERVED_HOURS, desk_recording
+from hcviz_testkit.profile_data import DESK, T0, UNOBSERVED_HOURS, desk_recording
 
 DAY, HOUR = 86400.0, 3600.0
 

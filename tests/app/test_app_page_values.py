@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from hcviz.app.server import AppHandle, build_app
 from hcviz.params import Params
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 
 from hcviz.app.sources import RecordingSource
 from hcviz.app.state import AppState
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 
 @pytest.fixture(scope="module")

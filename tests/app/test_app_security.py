@@ -22,12 +22,13 @@ import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from hcviz.app.security import AccessPolicy, check_port_free, safe_upload_name, start_viser
+from hcviz.app.security import AccessPolicy, check_port_free, start_viser
 from hcviz.app.server import AppHandle, build_app
+from hcviz.app.uploads import safe_upload_name
 from hcviz.errors import HcvizError
 from hcviz.params import Params
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
-from tests.support.browser import chromium, open_page
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.browser import chromium, open_page
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from hcviz.app.security import start_viser
 from hcviz.app.server import build_app
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 def test_one_sweep_recording_opens(tmp_path: Path) -> None:

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.browser import chromium, open_page, regions_line
-from tests.support.demo import DemoProcess
+from hcviz_testkit.browser import chromium, open_page, regions_line
+from hcviz_testkit.demo import DemoProcess
 
 pytestmark = pytest.mark.browser
 

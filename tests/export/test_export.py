@@ -1,7 +1,7 @@
 """`hcviz export`: the Foxglove sidecar (opened with the mcap library, its SceneUpdates decoded from
 their protobuf schema, the density OccupancyGrid from its ros2msg schema) against regions.geojson,
 the rerun .rrd, the PNG, and one-line refusals. The recording comes with a pre-filled store
-(tests.support.app_fixtures), so no perception runs."""
+(hcviz_testkit.app_fixtures), so no perception runs."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from hcviz.cli import main
 from hcviz.export.foxglove import DENSITY_BY_DAY_TOPIC, DENSITY_TOPIC, REGIONS_BY_DAY_TOPIC, REGIONS_TOPIC
 from hcviz.params import Params
 from hcviz.workflows.process import analyse, store_for
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 pytest.importorskip("foxglove")
 
@@ -215,7 +215,7 @@ def test_app_export_panel_writes_and_downloads(tmp_path: Path) -> None:
     import viser
 
     from hcviz.app.server import build_app
-    from tests.support.app_fixtures import ObservedSource
+    from hcviz_testkit.app_fixtures import ObservedSource
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     handle = build_app(

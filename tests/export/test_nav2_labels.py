@@ -15,7 +15,7 @@ from shapely.geometry import Polygon
 from hcviz.analysis.labels import LABELS, label_region, label_scores
 from hcviz.cli import main
 from hcviz.recording.open import open_recording
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 
 @pytest.fixture(scope="module")

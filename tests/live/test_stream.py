@@ -21,8 +21,8 @@ from hcviz.recording.chunks import ChunkScanner  # noqa: E402
 from hcviz.recording.reader import RecordingReader  # noqa: E402
 from hcviz.recording.types import StampedTransform  # noqa: E402
 from hcviz.recording.writer import RecordingWriter  # noqa: E402
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording  # noqa: E402
-from tests.support.replica import simulate_small_replica  # noqa: E402
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording  # noqa: E402
+from hcviz_testkit.replica import simulate_small_replica  # noqa: E402
 
 
 def _free_port() -> int:

@@ -18,8 +18,8 @@ from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
 from hcviz.recording.fingerprint import Fingerprint, compare, fingerprint
 from hcviz.workflows.process import process_recording, store_for
-from tests.support.growing import into_chunk_after_marker
-from tests.support.replica import small_replica_args
+from hcviz_testkit.growing import into_chunk_after_marker
+from hcviz_testkit.replica import small_replica_args
 
 PHASH = perception_hash(Params().perception)
 
@@ -144,7 +144,7 @@ def test_a_store_made_before_fingerprints_is_kept_and_given_one(sims, tmp_path: 
 
 def test_a_kth_folder_missing_a_cloud_is_perceived_again(sims, tmp_path: Path, capsys) -> None:
     from hcviz.recording.reader import RecordingReader
-    from tests.support.kth_fixture import write_kth_rooms
+    from hcviz_testkit.kth_fixture import write_kth_rooms
 
     b, _ = sims["b"]
     root = tmp_path / "rooms"

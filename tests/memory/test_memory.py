@@ -22,7 +22,7 @@ from hcviz.memory import (
 )
 from hcviz.memory import sqlite as sq
 from hcviz.observations import Observation
-from tests.support.memory_data import T0, synthetic_sweep
+from hcviz_testkit.memory_data import T0, synthetic_sweep
 
 # ---------------------------------------------------------------------- helpers
 

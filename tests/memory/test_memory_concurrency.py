@@ -6,7 +6,7 @@ import multiprocessing as mp
 from pathlib import Path
 
 from hcviz.memory import SQLiteStore
-from tests.support.memory_data import expected_count, read_worker, write_worker
+from hcviz_testkit.memory_data import expected_count, read_worker, write_worker
 
 PER_SWEEP = 80
 

@@ -10,11 +10,11 @@ import time
 from pathlib import Path
 
 from hcviz.memory import SQLiteStore
-from tests.support.memory_data import expected_count
+from hcviz_testkit.memory_data import expected_count
 
 PER_SWEEP = 100
 ROOT = Path(__file__).resolve().parents[2]
-"""The repository root: the writer runs as ``python -m tests.support.memory_data`` from there."""
+"""The repository root: the writer runs as ``python -m hcviz_testkit.memory_data`` from there."""
 # The writer sleeps 10 ms before each of the (three) bulk inserts of a sweep's transaction, so that
 # the kill almost surely lands inside a transaction, after some of its rows went to the WAL.
 
@@ -26,7 +26,7 @@ def _write_until_killed(path: Path, first: int, after: int, phase: float) -> lis
         [
             sys.executable,
             "-m",
-            "tests.support.memory_data",
+            "hcviz_testkit.memory_data",
             "write",
             str(path),
             "--first",
@@ -90,7 +90,7 @@ def test_sigkill_mid_write_then_resume(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "tests.support.memory_data",
+            "hcviz_testkit.memory_data",
             "write",
             str(p),
             "--first",

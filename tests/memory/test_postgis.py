@@ -18,8 +18,8 @@ from hcviz.errors import StoreError
 from hcviz.memory import SQLiteStore, Store, SweepRecord
 from hcviz.memory.open import open_store
 from hcviz.memory.postgis import PostGISStore
-from tests.support.memory_data import DAY, T0, expected_count, synthetic_sweep
-from tests.support.postgres import pg_read_worker, pg_write_worker
+from hcviz_testkit.memory_data import DAY, T0, expected_count, synthetic_sweep
+from hcviz_testkit.postgres import pg_read_worker, pg_write_worker
 
 QUERIES = [
     {},
@@ -214,7 +214,7 @@ def test_killed_writer_loses_no_finished_sweep(postgis_url: str) -> None:
     for round_, after in enumerate((2, 5)):
         name = f"killed-{round_}"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "tests.support.postgres", "write", postgis_url, name, "100000", str(per)],
+            [sys.executable, "-m", "hcviz_testkit.postgres", "write", postgis_url, name, "100000", str(per)],
             stdout=subprocess.PIPE,
             text=True,
             cwd=root,
@@ -250,7 +250,7 @@ def test_app_source_with_a_postgis_store(tmp_path: Path, postgis_url: str) -> No
 
     from hcviz.app.floor_source import FloorSource
     from hcviz.params import Params, perception_hash
-    from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+    from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
     rec = tmp_path / "r.mcap"
     write_synthetic_recording(rec, SyntheticSpec(n_sweeps=2))

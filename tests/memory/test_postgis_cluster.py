@@ -17,7 +17,7 @@ from hcviz.memory.open import recording_key
 from hcviz.memory.postgis import PostGISStore
 from hcviz.params import Params, perception_hash
 from hcviz.workflows.cluster import process_on_cluster
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.replica import simulate_small_replica
 
 
 def _regions(path: Path) -> list:

@@ -22,7 +22,7 @@ from hcviz.cli import main
 from hcviz.errors import HcvizError, StoreError
 from hcviz.io_util import dumps_json
 from hcviz.memory.postgis import SWEEP_SHIFT, PostGISStore
-from tests.support.replica import small_replica_args
+from hcviz_testkit.replica import small_replica_args
 
 
 def _polygons(geojson: dict) -> list[list]:
@@ -149,7 +149,7 @@ def test_floor_page_filters_by_robot(floor: Floor) -> None:
     that robot's sweeps, as the memory gives them."""
     from hcviz.app.server import serve
     from hcviz.params import Params
-    from tests.support.browser import chromium, open_page, regions_line
+    from hcviz_testkit.browser import chromium, open_page, regions_line
 
     assert (
         main(
@@ -216,7 +216,7 @@ def test_export_reads_the_recordings_part_of_the_memory(floor: Floor) -> None:
 def test_follow_a_growing_recording_into_the_memory(tmp_path: Path, postgis_url: str, capsys) -> None:
     """`process REC --follow --store URL`: each sweep into the recording's part of the memory as it
     completes; the regions of the finished file, nothing written beside it."""
-    from tests.support.growing import GrowingCopy, finished_replica
+    from hcviz_testkit.growing import GrowingCopy, finished_replica
 
     src, regions = finished_replica(tmp_path / "src")
     grow = tmp_path / "live" / "live.mcap"

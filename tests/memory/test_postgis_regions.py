@@ -12,8 +12,8 @@ from hcviz.cli import main
 from hcviz.memory import SQLiteStore, SweepRecord
 from hcviz.params import Params, perception_hash
 from hcviz.workflows.process import analyse
-from tests.support.app_fixtures import observations_from_batch
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.app_fixtures import observations_from_batch
+from hcviz_testkit.replica import simulate_small_replica
 
 
 def _regions(path: Path) -> list[list]:

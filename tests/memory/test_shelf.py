@@ -14,8 +14,8 @@ from hcviz.memory import SQLiteStore
 from hcviz.memory.schema import SHELF_DEPTH
 from hcviz.params import Params, perception_hash
 from hcviz.workflows.process import process_recording, run_selection
-from tests.support.memory_data import synthetic_sweep
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.memory_data import synthetic_sweep
+from hcviz_testkit.replica import simulate_small_replica
 
 
 def _rows(store: SQLiteStore, sweep_id: int) -> list[tuple]:

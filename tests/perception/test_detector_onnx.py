@@ -5,7 +5,6 @@ on real COCO photos, one-line errors for wrong models, the cache key, `evaluate-
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,8 @@ from hcviz.perception.detector.onnx import (  # noqa: E402
     recognise_layout,
 )
 from hcviz.perception.detector.plugins import detector_identity_for, load_detector, parse_detector_spec  # noqa: E402
-from tests.support.replica import simulate_small_replica  # noqa: E402
+from hcviz_testkit.onnx_models import export_constant_model, letterbox_centre, noise_image  # noqa: E402
+from hcviz_testkit.replica import simulate_small_replica  # noqa: E402
 
 REALDATA = Path(__file__).resolve().parents[3] / "shared" / "realdata"
 YOLOX = REALDATA / "models" / "yolox_nano" / "yolox_nano.onnx"
@@ -45,55 +45,6 @@ G = grid_cells(S, S)  # 2100
 IMG_W, IMG_H = 200, 100  # letterbox: r = 1.6, 320 × 160 placed at y = 80 (centred) or 0 (top-left)
 # (class, score, box in the image's pixels)
 TRUE = [(PERSON, 0.9, (10.0, 20.0, 60.0, 90.0)), (CHAIR, 0.7, (100.0, 30.0, 180.0, 95.0))]
-
-
-class _Constant(torch.nn.Module):
-    def __init__(self, out: np.ndarray) -> None:
-        super().__init__()
-        self.register_buffer("out", torch.as_tensor(out, dtype=torch.float32))
-
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.out + images.mean() * 0.0
-
-
-def export(
-    path: Path,
-    out: np.ndarray,
-    input_shape=(1, 3, S, S),
-    names: dict | None = None,
-    input_name: str = "images",
-    output_name: str = "output0",
-) -> Path:
-    """An ONNX model that ignores its input and outputs ``out``; ``names``: Ultralytics metadata."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            _Constant(out),
-            (torch.zeros(input_shape),),
-            str(path),
-            input_names=[input_name],
-            output_names=[output_name],
-            dynamo=False,
-            opset_version=17,
-        )
-    if names is not None:
-        import onnx
-
-        m = onnx.load(str(path))
-        entry = m.metadata_props.add()
-        entry.key, entry.value = "names", repr(names)
-        onnx.save(m, str(path))
-    return path
-
-
-def _centre(box, top=80.0, r=1.6):
-    """Image box → (cx, cy, w, h) in the network input of the centred letterbox."""
-    x0, y0, x1, y1 = box
-    return ((x0 + x1) / 2 * r, (y0 + y1) / 2 * r + top, (x1 - x0) * r, (y1 - y0) * r)
-
-
-def _image() -> np.ndarray:
-    return np.random.default_rng(0).integers(0, 255, (IMG_H, IMG_W, 3), dtype=np.uint8)
 
 
 def _check(dets, expected=TRUE, tol=1e-3):
@@ -117,24 +68,24 @@ def test_yolov8_layout(tmp_path):
         (CHAIR, 0.03, (0.0, 0.0, 50.0, 50.0)),
     ]  # under the detector's threshold
     for j, (c, s, b) in enumerate(rows):
-        out[0, :4, 100 + j] = _centre(b)
+        out[0, :4, 100 + j] = letterbox_centre(b)
         out[0, 4 + c, 100 + j] = s
-    det = OnnxDetector(export(tmp_path / "v8.onnx", out))
+    det = OnnxDetector(export_constant_model(tmp_path / "v8.onnx", out))
     assert det.layout.name == "yolov8" and det.layout.n_classes == 80 and det.layout.input_hw == (S, S)
     assert det.classes == ("person", "chair")
-    _check(det.detect(_image()))
-    assert len(det.detect_batch([_image(), _image()])) == 2
+    _check(det.detect(noise_image()))
+    assert len(det.detect_batch([noise_image(), noise_image()])) == 2
 
 
 def test_yolov5_layout(tmp_path):
     out = np.zeros((1, 3 * G, 85), np.float32)
     for j, (c, s, b) in enumerate(TRUE):
-        out[0, 5000 + j, :4] = _centre(b)
+        out[0, 5000 + j, :4] = letterbox_centre(b)
         out[0, 5000 + j, 4] = 0.5
         out[0, 5000 + j, 5 + c] = s / 0.5  # score = obj · cls
-    det = OnnxDetector(export(tmp_path / "v5.onnx", out))
+    det = OnnxDetector(export_constant_model(tmp_path / "v5.onnx", out))
     assert det.layout.name == "yolov5"
-    _check(det.detect(_image()))
+    _check(det.detect(noise_image()))
 
 
 def test_yolox_layout_grid_decoding(tmp_path):
@@ -152,9 +103,9 @@ def test_yolox_layout_grid_decoding(tmp_path):
         ]
         out[0, row, 4] = 1.0
         out[0, row, 5 + c] = s
-    det = OnnxDetector(export(tmp_path / "yolox.onnx", out, output_name="output"))
+    det = OnnxDetector(export_constant_model(tmp_path / "yolox.onnx", out, output_name="output"))
     assert det.layout.name == "yolox" and det.layout.bgr and det.layout.scale == 1.0
-    _check(det.detect(_image()))
+    _check(det.detect(noise_image()))
 
 
 def test_rtdetr_layout_normalised_boxes_no_letterbox(tmp_path):
@@ -170,9 +121,9 @@ def test_rtdetr_layout_normalised_boxes_no_letterbox(tmp_path):
     # RT-DETR is NMS-free: a second, overlapping person query stays
     out[0, 50, :4] = out[0, 7, :4]
     out[0, 50, 4 + PERSON] = 0.6
-    det = OnnxDetector(export(tmp_path / "rtdetr.onnx", out))
+    det = OnnxDetector(export_constant_model(tmp_path / "rtdetr.onnx", out))
     assert det.layout.name == "rtdetr" and det.layout.letterbox == "stretch" and not det.layout.nms
-    _check(det.detect(_image()), [*TRUE, (PERSON, 0.6, TRUE[0][2])])
+    _check(det.detect(noise_image()), [*TRUE, (PERSON, 0.6, TRUE[0][2])])
 
 
 def test_rtdetr_logits_get_a_sigmoid():
@@ -188,21 +139,23 @@ def test_rtdetr_logits_get_a_sigmoid():
 def test_ultralytics_end_to_end_layout_by_metadata(tmp_path):
     out = np.zeros((1, 300, 6), np.float32)
     for j, (c, s, b) in enumerate(TRUE):
-        cx, cy, w, h = _centre(b)
+        cx, cy, w, h = letterbox_centre(b)
         out[0, j] = [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2, s, c]
-    det = OnnxDetector(export(tmp_path / "yolo26.onnx", out, names=dict(enumerate(COCO_CLASSES))))
+    det = OnnxDetector(
+        export_constant_model(tmp_path / "yolo26.onnx", out, names=dict(enumerate(COCO_CLASSES)))
+    )
     assert det.layout.name == "yolo-e2e"
-    _check(det.detect(_image()))
+    _check(det.detect(noise_image()))
 
 
 def test_class_map_and_metadata_names(tmp_path):
     out = np.zeros((1, 4 + 3, grid_cells(S, S)), np.float32)
-    out[0, :4, 0] = _centre(TRUE[0][2])
+    out[0, :4, 0] = letterbox_centre(TRUE[0][2])
     out[0, 4 + 2, 0] = 0.8  # class 2 of the model's own names: "sofa" (an alias of couch)
-    path = export(tmp_path / "three.onnx", out, names={0: "person", 1: "chair", 2: "sofa"})
-    assert OnnxDetector(path).detect(_image()) == []
+    path = export_constant_model(tmp_path / "three.onnx", out, names={0: "person", 1: "chair", 2: "sofa"})
+    assert OnnxDetector(path).detect(noise_image()) == []
     det = OnnxDetector(path, class_map="person=person,chair=chair,couch=chair")
-    (d,) = det.detect(_image())
+    (d,) = det.detect(noise_image())
     assert d.kind == "chair" and d.score == pytest.approx(0.8)
     assert parse_class_map(" Dining  Table = table ,diningtable=table") == {"dining table": "table"}
     with pytest.raises(DetectorError, match=r"three\.onnx: class map names 'bed'"):
@@ -212,7 +165,7 @@ def test_class_map_and_metadata_names(tmp_path):
 
 
 def test_letterbox_matches_the_reference_preprocessing():
-    im = _image()
+    im = noise_image()
     lay = recognise_layout((1, 3, S, S), (1, 84, G))
     x, place = letterbox(im, lay)
     assert x.shape == (1, 3, S, S) and x.dtype == np.float32
@@ -231,15 +184,17 @@ def test_letterbox_matches_the_reference_preprocessing():
 def test_wrong_models_give_one_line(tmp_path):
     cases = {
         "flat.onnx": (
-            export(tmp_path / "flat.onnx", np.zeros((1, 7), np.float32)),
+            export_constant_model(tmp_path / "flat.onnx", np.zeros((1, 7), np.float32)),
             r"output \[1, 7\]: expected",
         ),
         "rank2.onnx": (
-            export(tmp_path / "rank2.onnx", np.zeros((1, 84, G), np.float32), input_shape=(1, 12)),
+            export_constant_model(
+                tmp_path / "rank2.onnx", np.zeros((1, 84, G), np.float32), input_shape=(1, 12)
+            ),
             r"input 'images' \[1, 12\]: expected one image input \[1, 3, H, W\]",
         ),
         "odd.onnx": (
-            export(tmp_path / "odd.onnx", np.zeros((1, 2101, 85), np.float32)),
+            export_constant_model(tmp_path / "odd.onnx", np.zeros((1, 2101, 85), np.float32)),
             "expected one output",
         ),
     }
@@ -270,11 +225,11 @@ def test_detector_specs():
 
 def test_identity_is_the_file_and_settings_not_the_path(tmp_path):
     out = np.zeros((1, 84, G), np.float32)
-    a = export(tmp_path / "a.onnx", out)
+    a = export_constant_model(tmp_path / "a.onnx", out)
     b = tmp_path / "copy" / "b.onnx"
     b.parent.mkdir()
     b.write_bytes(a.read_bytes())
-    c = export(tmp_path / "c.onnx", out + 1e-3)
+    c = export_constant_model(tmp_path / "c.onnx", out + 1e-3)
     assert onnx_identity(a) == onnx_identity(b) == OnnxDetector(b).identity
     assert onnx_identity(c) != onnx_identity(a)
     assert onnx_identity(a, "person=person") != onnx_identity(a)
@@ -386,7 +341,7 @@ def test_params_detector_fields_and_the_cache_key(tmp_path):
     from hcviz.errors import ParamsError
     from hcviz.params import Params, PerceptionParams, perception_hash
 
-    model = export(tmp_path / "m.onnx", np.zeros((1, 84, G), np.float32))
+    model = export_constant_model(tmp_path / "m.onnx", np.zeros((1, 84, G), np.float32))
     base = PerceptionParams()
     assert base.detector == "auto" and base.detector_classes == "person=person,chair=chair"
     # auto with no recording to decide from keys (and runs) the built-in model

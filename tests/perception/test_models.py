@@ -268,7 +268,7 @@ def test_auto_takes_the_builtin_model_for_the_simulator_and_the_pulled_one_for_r
     from rosbags.typesys import Stores, get_typestore
 
     from hcviz.recording.reader import RecordingReader
-    from tests.support.kth_fixture import write_kth_rooms
+    from hcviz_testkit.kth_fixture import write_kth_rooms
 
     # the same sweeps in the formats real robots record, none of them beside a truth file's name
     bag1 = tmp_path / "office.bag"

@@ -10,7 +10,7 @@ from hcviz.geometry import CameraIntrinsics
 from hcviz.params import PerceptionParams
 from hcviz.perception.detector.base import Detection
 from hcviz.perception.sweep import SweepPerception
-from tests.support.box_scenes import synthetic_sweep
+from hcviz_testkit.box_scenes import synthetic_sweep
 
 MONITOR = (1.70, -0.25, 0.72, 1.78, 0.25, 1.10)
 SCENE = [
@@ -88,17 +88,17 @@ def test_objects_are_written_to_the_region_they_fall_in(sweep):
 
 def test_the_onnx_class_map_keeps_office_classes_the_model_has(tmp_path):
     from hcviz.perception.detector.onnx import COCO_CLASSES, OFFICE_CLASS_MAP, OnnxDetector, grid_cells
-    from tests.perception.test_detector_onnx import _centre, _image, export
+    from hcviz_testkit.onnx_models import export_constant_model, letterbox_centre, noise_image
 
     s = 320
     g = grid_cells(s, s)
     out = np.zeros((1, 84, g), np.float32)
     for i, (cls, box) in enumerate([("person", (10, 20, 60, 90)), ("tv", (100, 30, 180, 95))]):
-        out[0, :4, i] = _centre(box)
+        out[0, :4, i] = letterbox_centre(box)
         out[0, 4 + COCO_CLASSES.index(cls), i] = 0.9
-    model = export(tmp_path / "m.onnx", out)
+    model = export_constant_model(tmp_path / "m.onnx", out)
     plain = OnnxDetector(model)
     office = OnnxDetector(model, extra_classes=OFFICE_CLASS_MAP)
-    assert [d.kind for d in plain.detect(_image())] == ["person"]
-    assert sorted(d.kind for d in office.detect(_image())) == ["person", "tv"]
+    assert [d.kind for d in plain.detect(noise_image())] == ["person"]
+    assert sorted(d.kind for d in office.detect(noise_image())) == ["person", "tv"]
     assert plain.identity != office.identity  # the office objects are part of the cache key

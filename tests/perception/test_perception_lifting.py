@@ -8,7 +8,7 @@ import pytest
 from hcviz.geometry import CameraIntrinsics, pan_tilt_camera_pose
 from hcviz.params import PerceptionParams
 from hcviz.perception.lifting import lift_box, lift_box_explain
-from tests.support.box_scenes import render_depth
+from hcviz_testkit.box_scenes import render_depth
 
 PARAMS = PerceptionParams()
 INTR = CameraIntrinsics.xtion()

@@ -10,7 +10,7 @@ import pytest
 from hcviz.geometry import CameraIntrinsics
 from hcviz.params import PerceptionParams
 from hcviz.perception import Detection, Detector, NullDetector, SweepPerception
-from tests.support.box_scenes import office_boxes, render_depth, synthetic_sweep
+from hcviz_testkit.box_scenes import office_boxes, render_depth, synthetic_sweep
 
 INTR = CameraIntrinsics.xtion(320, 240)
 CHAIR_BOX = 9  # index of the chair-sized block in office_boxes()

@@ -15,7 +15,7 @@ from hcviz.perception.tabletops import (
     pieces_to_observations,
     plain_multiplane_ransac,
 )
-from tests.support.box_scenes import office_boxes, synthetic_sweep
+from hcviz_testkit.box_scenes import office_boxes, synthetic_sweep
 
 PARAMS = PerceptionParams()
 

@@ -24,7 +24,7 @@ from hcviz.reasoning import (
     track_tables,
 )
 from hcviz.reasoning._geom import take
-from tests.support.reasoning_month import synthetic_month
+from hcviz_testkit.reasoning_month import synthetic_month
 
 
 def sq(cx: float, cy: float, w: float, d: float | None = None) -> np.ndarray:

@@ -13,8 +13,8 @@ import pytest
 from hcviz.recording.follow import RecordingFollower, final_name, is_closed_mcap, is_growing_recording
 from hcviz.recording.reader import RecordingReader
 from hcviz.recording.writer import RecordingWriter
-from tests.support.growing import GrowingCopy
-from tests.support.recordings import (
+from hcviz_testkit.growing import GrowingCopy
+from hcviz_testkit.recordings import (
     SyntheticSpec,
     dynamic_chain,
     static_chain,

@@ -22,7 +22,7 @@ from hcviz.recording.writer import (
     camera_info_msg,
     header_msg,
 )
-from tests.support.recordings import SyntheticSpec, synthetic_images, write_synthetic_recording
+from hcviz_testkit.recordings import SyntheticSpec, synthetic_images, write_synthetic_recording
 
 SPEC = SyntheticSpec(n_sweeps=3, frames_per_sweep=3, width=64, height=48)
 

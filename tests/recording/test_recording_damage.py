@@ -13,8 +13,8 @@ import pytest
 
 from hcviz.errors import RecordingError
 from hcviz.recording.reader import RecordingReader
-from tests.support.damage import chunk_indexes, flip_middle, sweep_chunk
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.damage import chunk_indexes, flip_middle, sweep_chunk
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 SPEC = SyntheticSpec(n_sweeps=4, frames_per_sweep=3, width=64, height=48)
 

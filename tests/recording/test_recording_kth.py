@@ -22,7 +22,7 @@ from hcviz.recording.kth import (
 )
 from hcviz.recording.reader import RecordingReader
 from hcviz.recording.types import Sweep
-from tests.support.kth_fixture import cloud_from_frame, write_kth_rooms, write_pcd
+from hcviz_testkit.kth_fixture import cloud_from_frame, write_kth_rooms, write_pcd
 
 
 @pytest.fixture(scope="module")

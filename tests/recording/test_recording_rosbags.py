@@ -12,7 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from hcviz.geometry import quat_xyzw_to_matrix
 from hcviz.recording.types import CAMERA_OPTICAL_FRAME, MAP_FRAME
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 STANDARD = {
     "/head_xtion/rgb/image_color/compressed": "sensor_msgs/msg/CompressedImage",

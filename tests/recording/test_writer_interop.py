@@ -27,7 +27,7 @@ from hcviz.recording.writer import (
     encode_message,
     occupancy_grid_msg,
 )
-from tests.support.recordings import SyntheticSpec, write_synthetic_recording
+from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 
 yaml = YAML(typ="safe")
 

@@ -14,7 +14,7 @@ import pytest
 from hcviz.cli import main
 from hcviz.sim.truth import preliminary_truth, write_truth
 from hcviz.sim.worldfile import load_world
-from tests.support.replica import simulate_small_replica, small_replica_args
+from hcviz_testkit.replica import simulate_small_replica, small_replica_args
 
 
 def test_the_references_are_there_before_the_first_sweep_and_stay_the_same(tmp_path: Path) -> None:

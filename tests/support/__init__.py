@@ -1,15 +1,20 @@
-"""Helpers for the tests and the benchmarks (not shipped in the wheel).
+"""``hcviz_testkit``: the builders the tests and the benchmarks share (this folder; not in the
+hcviz wheel).
 
-* :mod:`tests.support.app_fixtures`: a real MCAP recording with its memory store pre-filled with a
-  synthetic month; :class:`~tests.support.app_fixtures.ObservedSource`;
-* :mod:`tests.support.browser`: driving the app in headless Chromium (Playwright);
-* :mod:`tests.support.box_scenes`: tiny RGB-D scenes of boxes (perception);
-* :mod:`tests.support.kth_fixture`: KTH-format rooms (PCD, XML);
-* :mod:`tests.support.memory_data`: synthetic sweeps for the store; ``python -m
-  tests.support.memory_data write …`` (from the repository root) for the crash test;
-* :mod:`tests.support.reasoning_month`: a replica-month-sized observation batch (reasoning);
-* :mod:`tests.support.recordings`: small synthetic MCAP recordings (no simulator).
+* :mod:`hcviz_testkit.app_fixtures`: a real MCAP recording with its memory store pre-filled with a
+  synthetic month; :class:`~hcviz_testkit.app_fixtures.ObservedSource`;
+* :mod:`hcviz_testkit.browser`: driving the app in headless Chromium (Playwright);
+* :mod:`hcviz_testkit.box_scenes`: tiny RGB-D scenes of boxes (perception);
+* :mod:`hcviz_testkit.kth_fixture`: KTH-format rooms (PCD, XML);
+* :mod:`hcviz_testkit.memory_data`: synthetic sweeps for the store; ``python -m
+  hcviz_testkit.memory_data write …`` for the crash test;
+* :mod:`hcviz_testkit.onnx_models`: tiny ONNX detectors that output a fixed tensor;
+* :mod:`hcviz_testkit.postgres`: a PostgreSQL + PostGIS server of the tests' own;
+* :mod:`hcviz_testkit.reasoning_month`: a replica-month-sized observation batch (reasoning);
+* :mod:`hcviz_testkit.recordings`: small synthetic MCAP recordings (no simulator).
 
-Import them as ``from tests.support.<module> import …``: ``tests/conftest.py`` puts the repository
-root on ``sys.path`` under pytest; a benchmark does the same in its first lines.
+It is a distribution of its own (``pyproject.toml`` here: ``hcviz-testkit``, the package
+``hcviz_testkit`` mapped onto this folder), installed editable beside hcviz by ``make setup``
+(``pip install --no-deps -e tests/support``). Tests and benchmarks import
+``from hcviz_testkit.<module> import …`` from anywhere, with no ``sys.path`` lines.
 """

@@ -77,7 +77,7 @@ def finished_replica(folder: Path) -> tuple[Path, dict]:
     import json
 
     from hcviz.cli import main
-    from tests.support.replica import simulate_small_replica
+    from hcviz_testkit.replica import simulate_small_replica
 
     rec = Path(folder) / "replica.mcap"
     simulate_small_replica(rec, sweeps=3, width=160, height=120, workers=1)

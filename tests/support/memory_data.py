@@ -1,6 +1,6 @@
 """Synthetic observations for the memory tests and benchmark (deterministic from a seed).
 
-``python -m tests.support.memory_data write STORE --sweeps N --per-sweep M`` writes sweeps one by one
+``python -m hcviz_testkit.memory_data write STORE --sweeps N --per-sweep M`` writes sweeps one by one
 and prints ``committed <sweep_id>`` after each commit (the crash test kills it with SIGKILL); run it from the repository root.
 """
 
@@ -172,7 +172,7 @@ class _SlowConnection:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tests.support.memory_data")
+    ap = argparse.ArgumentParser(prog="python -m hcviz_testkit.memory_data")
     sub = ap.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("write", help="write synthetic sweeps, printing each commit")
     w.add_argument("store")

@@ -151,7 +151,7 @@ def postgis_url(postgres_server: PostgresServer) -> str:
 def pg_write_worker(url: str, recording: str, robot: str, n_sweeps: int, per_sweep: int, errors: Any) -> None:
     """Process target: one recording's synthetic sweeps into the PostGIS memory, one per transaction."""
     from hcviz.memory.postgis import PostGISStore
-    from tests.support.memory_data import write_synthetic_sweeps
+    from hcviz_testkit.memory_data import write_synthetic_sweeps
 
     try:
         with PostGISStore(url, recording=recording, robot=robot, floor="f1") as store:
@@ -165,7 +165,7 @@ def pg_read_worker(url: str, per_sweep: int, stop: Any, errors: Any, stats: Any)
     import numpy as np
 
     from hcviz.memory.postgis import SWEEP_SHIFT, PostGISStore
-    from tests.support.memory_data import DAY, T0, expected_count
+    from hcviz_testkit.memory_data import DAY, T0, expected_count
 
     n_queries, last = 0, -1
     try:
@@ -192,12 +192,12 @@ def pg_read_worker(url: str, per_sweep: int, stop: Any, errors: Any, stats: Any)
 
 
 def _main(argv: list[str] | None = None) -> int:
-    """``python -m tests.support.postgres write URL RECORDING N PER``: write sweeps 0..N-1, printing
+    """``python -m hcviz_testkit.postgres write URL RECORDING N PER``: write sweeps 0..N-1, printing
     ``committed SID`` after each commit (the kill test's writer)."""
     import sys
 
     from hcviz.memory.postgis import PostGISStore
-    from tests.support.memory_data import expected_count, synthetic_sweep
+    from hcviz_testkit.memory_data import expected_count, synthetic_sweep
 
     _, url, recording, n, per = argv if argv is not None else sys.argv[1:]
     with PostGISStore(url, recording=recording, floor="f1") as store:

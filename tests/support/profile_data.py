@@ -6,7 +6,7 @@ hour at ``hh:20`` for ``days`` days from Monday :data:`T0`; in the hours of :dat
 it patrols the far end of the floor (its observed floor misses the desk, and nothing of the desk is
 detected), so those hours are never observed. A person detection far from the desk every sweep
 must count for no region. The recording (:func:`desk_recording`) is a real MCAP
-(:func:`tests.support.app_fixtures.write_month_recording`) with the store beside it filled with
+(:func:`hcviz_testkit.app_fixtures.write_month_recording`) with the store beside it filled with
 these observations as done sweeps of the default perception parameters.
 """
 
@@ -87,7 +87,7 @@ def desk_sweeps(days: int) -> list[tuple[SweepRecord, list[Observation], bool]]:
 def desk_recording(path: Path, days: int = 14) -> Path:
     """The real MCAP at ``path`` and its store beside it (see the module docstring); returns ``path``."""
     from hcviz.memory import SQLiteStore
-    from tests.support.app_fixtures import write_month_recording
+    from hcviz_testkit.app_fixtures import write_month_recording
 
     path = Path(path)
     sweeps = desk_sweeps(days)

@@ -7,7 +7,7 @@ desk's grows 4 cm across its depth, a chair's 2.5 cm): a τp between the near an
 associates exactly the own chairs; the paper's τp = 1 m also pulls in the visitors.
 
 The observations are written into the real SQLite store beside a real MCAP recording
-(:func:`tests.support.app_fixtures.write_month_recording`), as if perception had run; the
+(:func:`hcviz_testkit.app_fixtures.write_month_recording`), as if perception had run; the
 reference regions are the regions hcviz computes with :data:`GOOD` (the known-good parameters).
 """
 
@@ -103,7 +103,7 @@ def write_office(store_path: Path, *, sweeps: int = 8, n_desks: int = 3, seed: i
 
 def write_office_recording(path: Path, *, sweeps: int = 8, n_desks: int = 3, seed: int = 0) -> Path:
     """A real MCAP recording at ``path`` with the office's sweeps and its store pre-filled."""
-    from tests.support.app_fixtures import write_month_recording
+    from hcviz_testkit.app_fixtures import write_month_recording
 
     index = [
         SweepInfo(
