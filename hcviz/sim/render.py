@@ -316,9 +316,13 @@ class OfficeRenderer:
     # ------------------------------------------------------------------------------ render
 
     def _rays(self, T_map_camera: np.ndarray, rays_opt: np.ndarray) -> np.ndarray:
+        """(N, 6) float32 rays [origin, direction] in the map frame for optical-frame directions."""
         R = np.asarray(T_map_camera[:3, :3], np.float32)
         o = np.asarray(T_map_camera[:3, 3], np.float32)
-        return np.concatenate([np.broadcast_to(o, (len(rays_opt), 3)), rays_opt @ R.T], axis=1)
+        rays = np.empty((len(rays_opt), 6), np.float32)
+        rays[:, :3] = o
+        rays[:, 3:] = rays_opt @ R.T  # the same product as before issue 26: the same bits
+        return rays
 
     def _features(
         self, t_hit: np.ndarray, gid: np.ndarray, pid: np.ndarray, nrm: np.ndarray, rays: np.ndarray
@@ -361,7 +365,8 @@ class OfficeRenderer:
         }
 
     def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        hit = self._scene.cast_rays(o3d_tensor(rays), nthreads=self.nthreads)
+        # shares the (C-contiguous float32) rays with Open3D instead of copying them
+        hit = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         return (
             hit["t_hit"].numpy(),
             hit["geometry_ids"].numpy(),
@@ -502,7 +507,9 @@ class OfficeRenderer:
         # gain field in the sqrt ("gamma") domain: sqrt(lin * g) = sqrt(lin) * sqrt(g)
         g = np.sqrt((1.0 + 0.08 * self._lowfreq(rng, (H, W), 6)) * self._vignette)
         out = cv2.sqrt(lin)  # lin >= 0 (positive colours and light)
-        out *= g[:, :, None]
+        # the same products as ``out *= g[:, :, None]`` (exact either way), without numpy's slow
+        # broadcast over a last axis of 3
+        out = cv2.multiply(out, cv2.merge((g, g, g)), dst=out)
         sigma = float(rng.uniform(1.5, 4.0) * np.sqrt(12.0) / 255.0)
         out = cv2.scaleAdd(rng.random((H, W, 3), dtype=np.float32), sigma, out)
         out = cv2.GaussianBlur(out, (0, 0), float(rng.uniform(0.5, 0.9)))

@@ -116,13 +116,40 @@ def robot_poses(
 
 _W: dict[str, Any] = {}
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+"""glibc's ``mallopt`` parameter numbers (malloc.h)."""
 
-def _init_worker(world_spec: str, world: World | None, width: int, height: int, seed: int) -> None:
+
+def keep_freed_memory() -> bool:
+    """Make this process's C allocator keep freed image-sized buffers for the next frame.
+
+    glibc serves a block of more than its (adaptive) mmap threshold with a fresh ``mmap`` and hands
+    freed memory at the top of the heap back to the kernel, so the renderer's per-frame arrays
+    (1-4 MB each) were page-faulted in anew every frame: about 6,000 minor faults and 21 ms of
+    system time per 640×480 frame (issue 26's profile). Fixed thresholds (32 MB, glibc's own
+    ceiling for the adaptive one; trim at 256 MB) keep them for reuse. Pixels do not depend on it.
+    Returns whether the C library took the settings (False off glibc).
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc (macOS, Windows)
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, 32 << 20)) & bool(mallopt(_M_TRIM_THRESHOLD, 256 << 20))
+
+
+def _init_worker(
+    world_spec: str, world: World | None, width: int, height: int, seed: int, baseline: bool = False
+) -> None:
     import cv2
 
     from hcviz.sim.render import OfficeRenderer
+    from hcviz.sim.render_baseline import BaselineRenderer
     from hcviz.sim.worldfile import load_world
 
+    if not baseline:
+        keep_freed_memory()
     cv2.setNumThreads(1)
     try:  # one core per worker: no BLAS / OpenMP helper threads spinning beside the raycaster
         from threadpoolctl import threadpool_limits
@@ -133,7 +160,8 @@ def _init_worker(world_spec: str, world: World | None, width: int, height: int, 
     w = world if world is not None else load_world(world_spec)
     _W["world"] = w
     _W["seed"] = seed
-    _W["renderer"] = OfficeRenderer(w, CameraIntrinsics.xtion(width, height), seed=seed)
+    cls = BaselineRenderer if baseline else OfficeRenderer
+    _W["renderer"] = cls(w, CameraIntrinsics.xtion(width, height), seed=seed)
     _W["robot"] = RobotModel()
 
 
@@ -142,7 +170,7 @@ def _render_sweep(sweep) -> dict[str, Any]:
     from hcviz.sim.dynamics import day_index, scene_at
 
     world, seed, renderer, robot = _W["world"], _W["seed"], _W["renderer"], _W["robot"]
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     state = scene_at(world, sweep.start_t, seed)
     renderer.set_state(state)
     wp = sweep.waypoint
@@ -189,6 +217,7 @@ def _render_sweep(sweep) -> dict[str, Any]:
     vis_out["chairs_occluded"] = dict(sorted(occl.items()))
     vis_out["chairs_best_frame"] = {oid: b[0] for oid, b in sorted(best.items())}
     timings["total"] = time.perf_counter() - t0
+    timings["cpu"] = time.process_time() - cpu0
     return {
         "sweep_id": sweep.sweep_id,
         "state": state,
@@ -221,9 +250,15 @@ def simulate(
     color_encoding: ColorEncoding = "jpeg",
     depth_encoding: DepthEncoding = "raw16",
     jpeg_quality: int = 90,
+    baseline: bool = False,
 ) -> dict[str, Any]:
     """Simulate ``days`` days of patrol in a world and write ``out`` (MCAP) and
-    ``out.with_suffix('.truth.json')``. Returns a summary (sweeps, frames, bytes, seconds...)."""
+    ``out.with_suffix('.truth.json')``. Returns a summary (sweeps, frames, bytes, seconds...;
+    ``cpu_s``: CPU seconds of the rendering processes and of this one).
+
+    ``baseline``: the code path of before issue 26 (``hcviz.sim.render_baseline``, the C
+    allocator's defaults), kept as the benchmark's baseline; the same bytes either way.
+    """
     from tqdm import tqdm
 
     from hcviz.recording.writer import SIMULATOR_SOURCE, RecordingWriter
@@ -231,7 +266,9 @@ def simulate(
     from hcviz.sim.truth import build_truth, preliminary_truth, write_truth
     from hcviz.sim.worldfile import load_world
 
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
+    if not baseline:
+        keep_freed_memory()
     out = Path(out)
     if width < 16 or height < 12:
         raise ValueError(f"image size {width}x{height} is too small (at least 16x12)")
@@ -253,6 +290,7 @@ def simulate(
     states, true_poses, pub_poses, visibility = [], [], [], []
     n_frames = 0
     timings = {"raycast": 0.0, "shading": 0.0, "noise": 0.0, "write": 0.0, "render_total": 0.0}
+    cpu_render = 0.0
     bar = tqdm(total=len(sweeps), desc=f"simulate {world.name}", unit="sweep", disable=not progress)
     pool = None
     try:
@@ -273,7 +311,7 @@ def simulate(
             )
             writer.write_map(occupancy_map(world), max(t0_ns, 0))
             if workers == 1:
-                _init_worker(world_spec, world, width, height, seed)
+                _init_worker(world_spec, world, width, height, seed, baseline)
                 results = map(_render_sweep, sweeps)
             else:
                 import multiprocessing as mp
@@ -281,7 +319,9 @@ def simulate(
                 # Never fork: a caller that already runs threads (torch, the app) would deadlock the workers.
                 ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
                 pool = ctx.Pool(
-                    workers, initializer=_init_worker, initargs=(world_spec, world, width, height, seed)
+                    workers,
+                    initializer=_init_worker,
+                    initargs=(world_spec, world, width, height, seed, baseline),
                 )
                 results = _bounded_imap(pool, _render_sweep, sweeps, 2 * workers)
             for sw, res in zip(sweeps, results):
@@ -301,6 +341,7 @@ def simulate(
                 for k in ("raycast", "shading", "noise"):
                     timings[k] += res["timings"][k]
                 timings["render_total"] += res["timings"]["total"]
+                cpu_render += res["timings"]["cpu"]
                 states.append(res["state"])
                 true_poses.append(res["true_pose"])
                 pub_poses.append(res["published_pose"])
@@ -345,6 +386,9 @@ def simulate(
     )
     write_truth(truth_path, truth)
     seconds = time.perf_counter() - t_start
+    cpu_main = time.process_time() - cpu_start
+    if workers == 1:  # the rendering ran in this process: its CPU is in cpu_main
+        cpu_main = max(0.0, cpu_main - cpu_render)
     return {
         "recording": str(out),
         "truth": str(truth_path),
@@ -359,6 +403,7 @@ def simulate(
         "seed": seed,
         "workers": workers,
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
+        "cpu_s": {"render": round(cpu_render, 2), "main": round(cpu_main, 2)},
     }
 
 
