@@ -22,6 +22,7 @@ and a test that asserts it returns nothing. The collection knows nothing of whic
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache
@@ -437,3 +438,42 @@ def test_the_layer_rules_catch_what_they_should() -> None:
     assert sole_importer_violations(
         [("hcviz.analysis.density", "viser", 3), ("hcviz.app.server", "viser", 4)]
     ) == ["hcviz.analysis.density:3: imports viser (only hcviz.app may)"]
+
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
+
+
+def doc_table_layers(cell: str, layer: str, stages: set[str], runtime: set[str]) -> set[str]:
+    """A "may import" cell of docs/architecture.md's table as layer names (notes after " — " and
+    in parentheses left out; "the stages" and "every layer" expanded)."""
+    text = re.sub(r"\([^)]*\)", "", cell).split(" — ")[0].replace("`", "").strip()
+    if text in ("—", ""):
+        return set()
+    if text == "every layer":
+        return stages - {layer}
+    out: set[str] = set()
+    for token in re.split(r",\s*|\s+and\s+", text):
+        out |= runtime if token.strip() == "the stages" else {token.strip()}
+    return out
+
+
+def doc_table(text: str) -> dict[str, set[str]]:
+    """docs/architecture.md's import-rules table: layer → the layers it may import."""
+    rules = text.split("## Import rules", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `([\w.]+)` \| (.*) \|$", rules, re.M)
+    return {layer: doc_table_layers(cell, layer, set(STAGES), set(_RUNTIME)) for layer, cell in rows}
+
+
+def test_the_documented_table_is_the_enforced_one() -> None:
+    doc = doc_table(DOC.read_text(encoding="utf-8"))
+    enforced = {k: set(v) for k, v in MAY_IMPORT.items() if k != "base"}
+    differ = [
+        f"{k}: doc {sorted(doc.get(k, set()))} vs MAY_IMPORT {sorted(enforced.get(k, set()))}"
+        for k in sorted(set(doc) | set(enforced))
+        if doc.get(k) != enforced.get(k)
+    ]
+    assert not differ, "docs/architecture.md's import-rules table differs from MAY_IMPORT:\n" + "\n".join(
+        differ
+    )
+    text = "## Import rules\n| `a` | the stages, `b` and c (why) — never d |\n| `e` | — (none) |\n| `cli` | every layer |\n"
+    assert doc_table(text) == {"a": {*_RUNTIME, "b", "c"}, "e": set(), "cli": set(STAGES) - {"cli"}}
