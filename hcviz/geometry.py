@@ -83,12 +83,14 @@ R_LINK_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 def pan_tilt_camera_pose(x: float, y: float, height: float, pan_rad: float, tilt_rad: float) -> np.ndarray:
     """T_map_camera (optical frame) of a pan-tilt head at (x, y, height); positive tilt looks down."""
     t_map_link = make_pose(rot_z(pan_rad) @ rot_y(tilt_rad), np.array([x, y, height]))
-    return t_map_link @ make_pose(R_LINK_OPTICAL, np.zeros(3))
+    pose: np.ndarray = t_map_link @ make_pose(R_LINK_OPTICAL, np.zeros(3))
+    return pose
 
 
 def transform_points(t: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 pose to (N, 3) points."""
-    return points @ t[:3, :3].T + t[:3, 3]
+    out: np.ndarray = points @ t[:3, :3].T + t[:3, 3]
+    return out
 
 
 @dataclass(frozen=True)
@@ -135,4 +137,5 @@ class CameraIntrinsics:
         d = depth[::stride, ::stride].astype(np.float64)
         rays = self.ray_directions(stride)
         valid = np.isfinite(d) & (d > 0)
-        return rays[valid] * d[valid][:, None]
+        points: np.ndarray = rays[valid] * d[valid][:, None]
+        return points

@@ -40,6 +40,9 @@ from typing import Any, ClassVar, Literal
 from hcviz.assets import DETECTOR_DIR
 from hcviz.errors import ParamsError
 
+ParamValue = bool | int | float | str
+"""The value of one parameter field (a number, a flag, a string or one of a ``Literal``'s)."""
+
 MAX_PARAMS_FILE_BYTES = 1 << 20
 """A parameter file larger than this (1 MiB) is refused before it is read."""
 

@@ -48,6 +48,7 @@ from hcviz.inputs import loads_json, read_json
 from hcviz.io_util import atomic_write_text, dumps_json
 
 if TYPE_CHECKING:
+    from hcviz.analysis.objects import OfficeObject
     from hcviz.reasoning.algorithm1 import ReasoningResult
 
 MIN_AREA = 1e-6
@@ -159,7 +160,7 @@ def region_polygon(
     return shell, holes, poly
 
 
-def clean_text(value: Any, where: str, what: str, notes: list[str]) -> str | None:
+def clean_text(value: object, where: str, what: str, notes: list[str]) -> str | None:
     """An id or label: a string or finite number → at most :data:`MAX_TEXT` printable characters."""
     if value is None:
         return None
@@ -239,7 +240,7 @@ def _feature(source: str, i: int, feat: Any, notes: list[str]) -> RegionFeature:
 
 
 def parse_region_features(
-    data: Any, source: str = "<geojson>", *, notes: list[str] | None = None, drop_invalid: bool = False
+    data: object, source: str = "<geojson>", *, notes: list[str] | None = None, drop_invalid: bool = False
 ) -> list[RegionFeature]:
     """The regions of a parsed GeoJSON FeatureCollection, by the rules in this module's docstring.
 
@@ -269,7 +270,7 @@ def parse_region_features(
 
 
 def parse_regions(
-    data: Any, path: str = "<geojson>", *, notes: list[str] | None = None
+    data: object, path: str = "<geojson>", *, notes: list[str] | None = None
 ) -> list[tuple[str, Polygon]]:
     """The (id, polygon) pairs of a parsed GeoJSON FeatureCollection of Polygons.
 
@@ -287,12 +288,13 @@ def parse_regions(
     return out
 
 
-def loads_geojson(text: str | bytes, source: str) -> Any:
+def loads_geojson(text: str | bytes, source: str) -> object:
     """The parsed JSON of a GeoJSON document (:func:`hcviz.inputs.loads_json`: at most
     :data:`MAX_GEOJSON_BYTES`, bounded nesting), or a one-line :class:`GeoJSONError` naming ``source``."""
-    return loads_json(
+    data: object = loads_json(
         text, one_line(source, 200), what=_WHAT, max_bytes=MAX_GEOJSON_BYTES, error=GeoJSONError
     )
+    return data
 
 
 def read_regions_geojson(path: str | Path, *, notes: list[str] | None = None) -> list[tuple[str, Polygon]]:
@@ -317,8 +319,8 @@ def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
 def reasoning_to_geojson(
     result: ReasoningResult,
     viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None,
-    objects: Mapping[str, Sequence[Any]] | None = None,
-) -> dict[str, Any]:
+    objects: Mapping[str, Sequence[OfficeObject]] | None = None,
+) -> dict[str, object]:
     """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
 
     One Polygon per region; properties ``id``, ``source_table``, ``chair_clusters``, ``area``
@@ -404,7 +406,7 @@ class ReferenceRegionLike(Protocol):
     def area(self) -> float: ...
 
 
-def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, Any]:
+def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, object]:
     """The FeatureCollection (map frame, metres) of reference regions, holes included: the rings
     closed, in the order they were drawn; properties ``id``, ``label``, ``area`` (m²) and
     ``kind: "reference"`` (what the app saves and :func:`parse_region_features` reads back)."""
@@ -426,7 +428,9 @@ def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, A
     return {"type": "FeatureCollection", "features": feats}
 
 
-def regions_geojson_from_polygons(items: list[tuple[str, Polygon, dict]]) -> dict[str, Any]:
+def regions_geojson_from_polygons(
+    items: list[tuple[str, Polygon, dict[str, object]]],
+) -> dict[str, object]:
     """A FeatureCollection from (id, polygon, properties); ``id`` and ``area`` are added to the properties."""
     features = []
     for ident, poly, props in items:
@@ -446,6 +450,6 @@ def regions_geojson_from_polygons(items: list[tuple[str, Polygon, dict]]) -> dic
     return {"type": "FeatureCollection", "features": features}
 
 
-def write_geojson(path: str | Path, fc: dict[str, Any]) -> None:
+def write_geojson(path: str | Path, fc: Mapping[str, object]) -> None:
     """Write a FeatureCollection atomically (temp file + rename)."""
     atomic_write_text(Path(path), dumps_json(fc, indent=1) + "\n")

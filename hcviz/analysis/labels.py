@@ -31,9 +31,14 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+from shapely.geometry import Polygon
+
+if TYPE_CHECKING:
+    from hcviz.analysis.objects import OfficeObject
+    from hcviz.reasoning import ReasoningResult, Region
 
 LABELS: tuple[str, ...] = ("workstation", "meeting", "kitchen", "lounge", "other")
 COUNTER_HEIGHT = 0.85
@@ -56,12 +61,12 @@ class RegionLabel:
 
     label: str
     confidence: float
-    evidence: dict[str, Any] = field(default_factory=dict)
+    evidence: dict[str, object] = field(default_factory=dict)
 
 
-def _shape(polygon: Any) -> tuple[float, float]:
+def _shape(polygon: Polygon) -> tuple[float, float]:
     """(area m², long side : short side of the minimum rotated rectangle)."""
-    rect = polygon.minimum_rotated_rectangle
+    rect = cast(Polygon, polygon.minimum_rotated_rectangle)  # of a region or table top: a polygon
     xy = np.asarray(rect.exterior.coords)[:4]
     sides = np.linalg.norm(np.diff(np.vstack([xy, xy[:1]]), axis=0), axis=1)[:2]
     short = float(max(min(sides), 1e-6))
@@ -77,7 +82,7 @@ def label_region(
     near_counter: bool,
 ) -> RegionLabel:
     """The label of one region from its evidence (the table above, first match wins)."""
-    ev: dict[str, Any] = {
+    ev: dict[str, object] = {
         "table_area": round(area, 3),
         "table_height": round(height, 3),
         "table_aspect": round(aspect, 2),
@@ -117,7 +122,9 @@ def label_region(
 
 
 def label_regions(
-    result: Any, objects: Mapping[str, Sequence[Any]] | None = None, regions: Sequence[Any] | None = None
+    result: ReasoningResult,
+    objects: Mapping[str, Sequence[OfficeObject]] | None = None,
+    regions: Sequence[Region] | None = None,
 ) -> dict[str, RegionLabel]:
     """Region id → :class:`RegionLabel` of the final regions of a reasoning result (or of
     ``regions``); ``objects``: region id → its office objects
@@ -136,7 +143,7 @@ def label_regions(
     return out
 
 
-def label_scores(pairs: Sequence[tuple[str, str | None]]) -> dict[str, Any]:
+def label_scores(pairs: Sequence[tuple[str, str | None]]) -> dict[str, object]:
     """``labels`` of ``hcviz evaluate --json``: accuracy over the (label, true kind) pairs of the
     generated regions that cover a reference region with a known kind, and the confusion matrix
     (true kind → label → count)."""

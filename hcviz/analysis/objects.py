@@ -12,11 +12,14 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hcviz.observations import ObservationBatch
+
+if TYPE_CHECKING:
+    from hcviz.reasoning import Region
 
 INSTANCE_EPS = 0.5
 """Observations of one kind closer than this (m, map xy) are one object."""
@@ -34,7 +37,7 @@ class OfficeObject:
     score: float
     """The best detection score."""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "kind": self.kind,
             "x": round(self.x, 3),
@@ -68,7 +71,7 @@ def office_objects(batch: ObservationBatch, eps: float = INSTANCE_EPS) -> list[O
 
 
 def objects_by_region(
-    objects: Sequence[OfficeObject], regions: Sequence[Any]
+    objects: Sequence[OfficeObject], regions: Sequence[Region]
 ) -> dict[str, list[OfficeObject]]:
     """Region id → the objects inside its polygon (``""``: those in no region). An object in two
     overlapping regions is listed in both."""
@@ -83,7 +86,7 @@ def objects_by_region(
     return out
 
 
-def region_object_properties(objects: Sequence[OfficeObject]) -> dict[str, Any]:
+def region_object_properties(objects: Sequence[OfficeObject]) -> dict[str, object]:
     """A region's GeoJSON properties of its objects: ``objects`` and ``object_counts``."""
     return {
         "objects": [o.to_dict() for o in objects],

@@ -35,11 +35,12 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypedDict
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 
 from hcviz.errors import HcvizError
 from hcviz.params import ProfileParams
@@ -114,7 +115,7 @@ class PeriodicModel:
             p = p + a * np.cos(w * t) + b * np.sin(w * t)
         return np.clip(p, 0.0, 1.0)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "mean": None if not np.isfinite(self.mean) else round(float(self.mean), 6),
             "components": [
@@ -204,6 +205,21 @@ def fit_periodic(
     )
 
 
+class PresenceAt(TypedDict):
+    """:meth:`RegionProfile.at`: what is known of a region at one time."""
+
+    region_id: int
+    time: str
+    """ISO 8601, UTC."""
+    weekday: int
+    weekday_name: str
+    hour: int
+    predicted: float | None
+    observed_sweeps: int
+    present_sweeps: int
+    presence: float | None
+
+
 @dataclass
 class RegionProfile:
     """One region's occupancy: its observed sweeps and their presence, binned, and its model."""
@@ -252,7 +268,7 @@ class RegionProfile:
         p = self.model.predict(t)
         return np.array([p[hr == h].mean() if (hr == h).any() else np.nan for h in range(24)])
 
-    def at(self, t: float) -> dict[str, Any]:
+    def at(self, t: float) -> PresenceAt:
         """What is known at epoch time ``t``: the model's probability, and the observed presence of
         its (weekday, hour) bin with the counts (``presence`` None where unobserved)."""
         wd, hr = week_bins(np.array([t]), self.model.utc_offset_h)
@@ -271,7 +287,7 @@ class RegionProfile:
             "presence": round(pres / obs, 4) if obs else None,
         }
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         o, _p, hourly = self.by_hour
         known = np.isfinite(hourly)
         peak = int(np.nanargmax(hourly)) if known.any() else None
@@ -327,7 +343,7 @@ class Profiles:
         writer.writerows(self.csv_rows())
         return buf.getvalue()
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The ``profiles`` section of ``summary.json``."""
         p = self.params
         return {
@@ -349,7 +365,7 @@ OBSERVATION_RULE = (
 )
 
 
-def grown_polygons(polygons: Sequence[Polygon], margin: float) -> list[Any]:
+def grown_polygons(polygons: Sequence[Polygon], margin: float) -> list[Polygon]:
     """The polygons grown by ``margin`` metres (prepared for point tests)."""
     out = [p.buffer(margin) if margin > 0 else p for p in polygons]
     for g in out:
@@ -357,7 +373,7 @@ def grown_polygons(polygons: Sequence[Polygon], margin: float) -> list[Any]:
     return out
 
 
-def region_cells(polygon: Any, res: float) -> np.ndarray:
+def region_cells(polygon: BaseGeometry, res: float) -> np.ndarray:
     """int64 keys of the lattice cells (``floor(xy / res)``) whose centres lie in ``polygon`` (the
     centroid's cell when none does)."""
     x0, y0, x1, y1 = polygon.bounds
@@ -379,7 +395,7 @@ def cell_keys(cells: np.ndarray) -> np.ndarray:
     return (cells[:, 0] << 32) | (cells[:, 1] + 2**31)
 
 
-def observed_fractions(store: Store, sweep_ids: Sequence[int], grown: Sequence[Any]) -> np.ndarray:
+def observed_fractions(store: Store, sweep_ids: Sequence[int], grown: Sequence[BaseGeometry]) -> np.ndarray:
     """(S, R): the fraction of each region's floor cells each sweep's observed floor holds."""
     res = store.coverage_res
     keys = [region_cells(g, res) for g in grown]
@@ -395,7 +411,7 @@ def observed_fractions(store: Store, sweep_ids: Sequence[int], grown: Sequence[A
 
 
 def presence_matrix(
-    grown: Sequence[Any], sweep_ids: Sequence[int], person_sweeps: np.ndarray, person_xy: np.ndarray
+    grown: Sequence[BaseGeometry], sweep_ids: Sequence[int], person_sweeps: np.ndarray, person_xy: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(present (S, R) bool, detections per region (R,)) of person centroids in the grown regions."""
     col = {int(s): i for i, s in enumerate(sweep_ids)}

@@ -44,7 +44,7 @@ class RegionScore:
     iou: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
     """The full (generated × reference) IoU matrix."""
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, object]:
         return {
             "generated": self.generated,
             "reference": self.reference,

@@ -30,17 +30,17 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
 
-from hcviz.analysis.analyser import Analyser
+from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.errors import HcvizError
 from hcviz.memory.store import Store
-from hcviz.params import Params
+from hcviz.params import Params, ParamValue
 
 DEFAULT_TRIALS = 200
 DEFAULT_EXTRA_WEIGHT = 0.1
@@ -94,9 +94,9 @@ def space_for(base: Params) -> tuple[Dim, ...]:
     return HCVIZ_SPACE if base.preset == "hcviz" else SPACE
 
 
-def params_with(base: Params, values: dict[str, Any]) -> Params:
+def params_with(base: Params, values: Mapping[str, ParamValue]) -> Params:
     """``base`` with ``{"section.name": value}`` replaced (validated by the dataclasses)."""
-    sections: dict[str, dict[str, Any]] = {}
+    sections: dict[str, dict[str, ParamValue]] = {}
     for key, value in values.items():
         section, name = key.split(".")
         sections.setdefault(section, {})[name] = value
@@ -105,7 +105,7 @@ def params_with(base: Params, values: dict[str, Any]) -> Params:
     )
 
 
-def space_values(params: Params, space: Sequence[Dim] = SPACE) -> dict[str, Any]:
+def space_values(params: Params, space: Sequence[Dim] = SPACE) -> dict[str, ParamValue]:
     """The searched parameters' values in ``params``."""
     return {d.key: getattr(getattr(params, d.section), d.name) for d in space}
 
@@ -124,7 +124,7 @@ class Case:
     reference: list[Polygon]
     analyser: Analyser = field(default_factory=Analyser, repr=False)
 
-    def analyse(self, params: Params) -> Any:
+    def analyse(self, params: Params) -> Analysis:
         """The analysis of this case under ``params`` (reasoning re-runs, the rest is cached)."""
         return self.analyser.analyse(params, self.sweep_ids, self.reference, store=self.store)
 
@@ -144,7 +144,7 @@ class CaseScore:
     def coverage(self) -> float:
         return self.covered / self.reference if self.reference else 1.0
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {**dataclasses.asdict(self), "coverage": self.coverage}
 
 
@@ -192,7 +192,7 @@ class Score:
         """Higher is better: every reference covered first, then the objective."""
         return (-self.uncovered, self.objective)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "mean_iou": self.mean_iou,
             "coverage": self.coverage,
@@ -231,7 +231,7 @@ class TrialReport:
     """Trials done (1-based)."""
     trials: int
     best: Score
-    best_values: dict[str, Any]
+    best_values: dict[str, ParamValue]
     trial_seconds: float
     """Seconds the last trial's scoring took (the cached reasoning of every case)."""
 
@@ -245,7 +245,7 @@ class Fit:
 
     params: Params
     """The best trial's parameters (``base`` with the searched ones replaced)."""
-    values: dict[str, Any]
+    values: dict[str, ParamValue]
     """The searched parameters' fitted values."""
     score: Score
     """The fitted parameters on the cases they were fitted on (in-sample)."""
@@ -261,7 +261,7 @@ class Fit:
     history: list[float] = field(repr=False, default_factory=list)
     """Per trial: its objective, in order."""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         ts = np.asarray(self.trial_seconds)
         return {
             "values": self.values,
@@ -302,14 +302,16 @@ def _start_values(base: Params, space: Sequence[Dim]) -> dict[str, Any]:
     return out
 
 
-def one_factor_design(start: dict[str, Any], space: Sequence[Dim], points: int = 5) -> list[dict[str, Any]]:
+def one_factor_design(
+    start: Mapping[str, ParamValue], space: Sequence[Dim], points: int = 5
+) -> list[dict[str, ParamValue]]:
     """Trials that each move one parameter of ``start`` to one of ``points`` values spread over its
     range (every choice, every integer up to ``points`` + 2 of them): enqueued after ``start``, they
     give the sampler each parameter's effect near the start before it models the good region."""
-    out: list[dict[str, Any]] = []
+    out: list[dict[str, ParamValue]] = []
     for d in space:
         if d.kind == "choice":
-            values: list[Any] = list(d.choices)
+            values: list[ParamValue] = list(d.choices)
         elif d.kind == "int":
             values = [
                 int(v)
@@ -426,7 +428,7 @@ class Fold:
     defaults: Score
     """The base parameters on the scored cases."""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "fit_on": self.fit_names,
             "scored_on": self.scored_names,
@@ -447,7 +449,7 @@ class CrossValidation:
     defaults: Score
     """The base parameters on the same cases."""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "folds": [f.to_dict() for f in self.folds],
             "out_of_sample": self.out_of_sample.to_dict(),

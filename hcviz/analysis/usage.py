@@ -4,12 +4,17 @@ prunes regions nobody uses (observed in many sweeps, no person ever seen, no cha
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
+
+if TYPE_CHECKING:
+    from hcviz.reasoning import ReasoningResult, Region
+    from hcviz.recording.types import OccupancyMap
 
 WALL_MIN_AREA = 2.0
 """An occupied blob of the map (tables taken out) of at least this area (m²) is a wall: the walls
@@ -17,8 +22,8 @@ of a floor are connected and large; a cabinet, a safebox or what is left of a ta
 
 
 def walls_from_occupancy(
-    occupancy: Any, tables: Sequence[Polygon] = (), min_area: float = WALL_MIN_AREA
-) -> Any:
+    occupancy: OccupancyMap | None, tables: Sequence[Polygon] = (), min_area: float = WALL_MIN_AREA
+) -> BaseGeometry | None:
     """The walls of an occupancy map (``data``, ``resolution``, ``origin_xy``; row 0 at the origin's
     y) as one shapely geometry: the occupied cells (≥ 50) less those within a cell of ``tables``,
     in 8-connected blobs of at least ``min_area``. None for no map."""
@@ -62,8 +67,8 @@ def walls_from_occupancy(
 
 
 def walls_without_tables(
-    walls: Any, tables: Sequence[Polygon], resolution: float, min_area: float = WALL_MIN_AREA
-) -> Any:
+    walls: BaseGeometry | None, tables: Sequence[Polygon], resolution: float, min_area: float = WALL_MIN_AREA
+) -> BaseGeometry | None:
     """``walls`` (:func:`walls_from_occupancy` of the map alone, computed once) less the tracked
     ``tables`` grown by 1.5 cells (a desk against a wall is one blob with it), and less the pieces
     left under ``min_area``: what :func:`walls_from_occupancy` with the tables gives, without
@@ -93,7 +98,7 @@ class Usage:
     note: str
     """Why nothing (or what) was pruned, for the app and the summary."""
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, int | str]:
         return {
             "min_sweeps": self.min_sweeps,
             "sweeps": self.sweeps,
@@ -102,7 +107,9 @@ class Usage:
         }
 
 
-def seen_matrix(sweep_ids: Sequence[int], cells_of_sweep: Any) -> tuple[np.ndarray, np.ndarray]:
+def seen_matrix(
+    sweep_ids: Sequence[int], cells_of_sweep: Callable[[int], np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """(sorted cell keys K, (K, S) bool: cell k observed by sweep s) of the sweeps' observed floor."""
     from hcviz.analysis.profiles import cell_keys
 
@@ -115,7 +122,7 @@ def seen_matrix(sweep_ids: Sequence[int], cells_of_sweep: Any) -> tuple[np.ndarr
 
 
 def usage_evidence(
-    regions: Sequence[Any],
+    regions: Sequence[Region],
     sweep_ids: Sequence[int],
     seen: tuple[np.ndarray, np.ndarray],
     coverage_res: float,
@@ -172,7 +179,7 @@ def usage_evidence(
     )
 
 
-def prune_unused(reasoning: Any, usage: Usage) -> Any:
+def prune_unused(reasoning: ReasoningResult, usage: Usage) -> ReasoningResult:
     """``reasoning`` with the unused regions moved from ``regions`` to ``unused_regions`` and the
     evidence in ``usage``; ``counts["regions"]`` the final ones, ``counts["unused_regions"]`` the rest."""
     gone = set(usage.unused)

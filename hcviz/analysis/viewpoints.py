@@ -58,7 +58,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import shapely
@@ -67,6 +67,10 @@ from shapely.geometry.base import BaseGeometry
 
 from hcviz.errors import HcvizError
 from hcviz.params import ViewpointParams
+
+if TYPE_CHECKING:
+    from hcviz.reasoning import ReasoningResult
+    from hcviz.recording.types import OccupancyMap
 
 SNAP_DISTANCE = 1.0
 """A waypoint whose cell is not reachable (too close to an obstacle) joins the component of the
@@ -151,7 +155,7 @@ class ViewpointResult:
         """Region id → ``[[x, y, yaw, visible_fraction], …]`` (the GeoJSON ``viewpoints``)."""
         return {r.region_id: [v.as_list() for v in r.best] for r in self.regions}
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """A JSON-able report (``hcviz viewpoints --json``)."""
         return {
             "params": dataclasses.asdict(self.params),
@@ -215,7 +219,7 @@ class _Grid:
         return mask
 
 
-def _grid(occupancy: Any) -> _Grid:
+def _grid(occupancy: OccupancyMap) -> _Grid:
     data = np.asarray(getattr(occupancy, "data", None))
     res = float(getattr(occupancy, "resolution", 0.0) or 0.0)
     if data.ndim != 2 or data.size == 0 or not (math.isfinite(res) and res > 0):
@@ -226,7 +230,7 @@ def _grid(occupancy: Any) -> _Grid:
     return _Grid(data, res, ox, oy)
 
 
-def blocking_cells(occupancy: Any, see_through: Sequence[BaseGeometry] = ()) -> np.ndarray:
+def blocking_cells(occupancy: OccupancyMap, see_through: Sequence[BaseGeometry] = ()) -> np.ndarray:
     """(rows, cols) bool: the cells that stop a ray — occupied (≥ 50) or unknown (< 0) — less the
     pieces of furniture under ``see_through`` (the tracked tabletops, which the camera looks over).
 
@@ -252,7 +256,7 @@ def blocking_cells(occupancy: Any, see_through: Sequence[BaseGeometry] = ()) -> 
 
 
 def reachable_cells(
-    occupancy: Any, robot_radius: float, robot_xy: np.ndarray | None = None
+    occupancy: OccupancyMap, robot_radius: float, robot_xy: np.ndarray | None = None
 ) -> tuple[np.ndarray, list[str]]:
     """(rows, cols) bool of the cells the robot's centre can reach, and notes.
 
@@ -295,7 +299,7 @@ def reachable_cells(
     return np.isin(labels, sorted(keep)), notes
 
 
-def candidate_positions(occupancy: Any, reachable: np.ndarray, grid_step: float) -> np.ndarray:
+def candidate_positions(occupancy: OccupancyMap, reachable: np.ndarray, grid_step: float) -> np.ndarray:
     """(K, 2) the reachable cells' centres on a lattice of ``grid_step`` (every k-th row/column)."""
     g = _grid(occupancy)
     k = max(1, int(round(grid_step / g.res)))
@@ -455,7 +459,8 @@ def _in_view(bearing: np.ndarray, yaw: float, hfov: float) -> np.ndarray:
     if hfov >= 2 * math.pi - 1e-9:
         return np.ones(bearing.shape, bool)
     diff = (bearing - yaw + math.pi) % (2 * math.pi) - math.pi
-    return np.abs(diff) <= hfov / 2 + 1e-9
+    inside: np.ndarray = np.abs(diff) <= hfov / 2 + 1e-9
+    return inside
 
 
 # ----------------------------------------------------------------------------------------------
@@ -475,7 +480,7 @@ class _RegionRays:
 
 
 def compute_viewpoints(
-    occupancy: Any,
+    occupancy: OccupancyMap,
     regions: Sequence[tuple[str, Polygon]],
     params: ViewpointParams | None = None,
     *,
@@ -657,8 +662,8 @@ def _wrap(yaw: float) -> float:
 
 
 def viewpoints_for_reasoning(
-    occupancy: Any,
-    reasoning: Any,
+    occupancy: OccupancyMap,
+    reasoning: ReasoningResult,
     params: ViewpointParams | None = None,
     *,
     robot_xy: np.ndarray | Sequence[Sequence[float]] | None = None,

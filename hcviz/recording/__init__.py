@@ -6,7 +6,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hcviz.recording.reader import RecordingReader, RecordingTopics
+    from hcviz.recording.tf import TFBuffer
+    from hcviz.recording.writer import RecordingWriter
 
 _LAZY = {
     "RecordingReader": "hcviz.recording.reader",
@@ -15,10 +20,10 @@ _LAZY = {
     "TFBuffer": "hcviz.recording.tf",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = ["RecordingReader", "RecordingTopics", "RecordingWriter", "TFBuffer"]  # the names of _LAZY
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'hcviz.recording' has no attribute {name!r}")

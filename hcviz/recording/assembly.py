@@ -7,13 +7,21 @@ import bisect
 import struct
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from hcviz.errors import RecordingError
 from hcviz.geometry import CameraIntrinsics, quat_xyzw_to_matrix
 from hcviz.recording import images
+from hcviz.recording.msgdefs import (
+    CameraInfoMsg,
+    CompressedImageMsg,
+    ImageMsg,
+    TFMessageMsg,
+    TimeMsg,
+    TransformMsg,
+)
 from hcviz.recording.tf import TFBuffer
 from hcviz.recording.types import Frame, Sweep, SweepInfo
 
@@ -36,11 +44,11 @@ def cdr_header(data: bytes) -> tuple[int, str]:
     return sec * 1_000_000_000 + nsec, frame_id
 
 
-def stamp_ns(stamp: Any) -> int:
+def stamp_ns(stamp: TimeMsg) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def intrinsics_of(info: Any) -> CameraIntrinsics:
+def intrinsics_of(info: CameraInfoMsg) -> CameraIntrinsics:
     k = list(info.k)
     return CameraIntrinsics(
         int(info.width), int(info.height), float(k[0]), float(k[4]), float(k[2]), float(k[5])
@@ -55,7 +63,7 @@ class Assembler:
     def __init__(
         self,
         path: Path,
-        decode: Callable[[Schema | None, bytes, str], Any],
+        decode: Callable[[Schema | None, bytes, str], object],
         *,
         map_frame: str,
         tf_tolerance_ns: int,
@@ -102,7 +110,7 @@ class Assembler:
                 oldest = min(self.colors) if self.colors else msg.log_time
                 self._prune_tf(oldest - self.margin_ns)
         elif role == "tf_static":
-            m = self.decode(schema, data, topic)
+            m = cast(TFMessageMsg, self.decode(schema, data, topic))
             for t in m.transforms:
                 self.static.append((t.header.frame_id, t.child_frame_id, transform_matrix(t.transform)))
 
@@ -131,8 +139,8 @@ class Assembler:
         for log_time, schema, topic, data in self.tf_raw:
             if not lo <= log_time <= hi:
                 continue
-            m = self.decode(schema, data, topic)
-            for t in m.transforms:
+            tfm = cast(TFMessageMsg, self.decode(schema, data, topic))
+            for t in tfm.transforms:
                 tr, q = t.transform.translation, t.transform.rotation
                 buf.add(
                     t.header.frame_id,
@@ -180,7 +188,7 @@ class Assembler:
         if pose is None:
             warnings.append(f"{t_s}: {tf.why_missing(self.map_frame, frame_id, stamp)}, skipped")
             return None
-        k = intrinsics_of(self.decode(inf[0], inf[2], inf[1]))
+        k = intrinsics_of(cast(CameraInfoMsg, self.decode(inf[0], inf[2], inf[1])))
         try:
             color = self._color(cschema, ctopic, cdata)
             depth = self._depth(*dep)
@@ -199,8 +207,10 @@ class Assembler:
         m = self.decode(schema, data, topic)
         try:
             if schema is not None and schema_type(schema.name) == COMPRESSED_IMAGE:
-                return images.color_from_compressed(m.format, m.data)
-            return images.color_from_image(m.encoding, m.height, m.width, m.step, m.data)
+                c = cast(CompressedImageMsg, m)
+                return images.color_from_compressed(c.format, c.data)
+            i = cast(ImageMsg, m)
+            return images.color_from_image(i.encoding, i.height, i.width, i.step, i.data)
         except images.UnknownEncodingError as e:
             raise RecordingError(f"{self.path}: {e} on topic {topic}") from None
 
@@ -208,13 +218,15 @@ class Assembler:
         m = self.decode(schema, data, topic)
         try:
             if schema is not None and schema_type(schema.name) == COMPRESSED_IMAGE:
-                return images.depth_from_compressed(m.format, m.data)
-            return images.depth_from_image(m.encoding, m.height, m.width, m.step, m.is_bigendian, m.data)
+                c = cast(CompressedImageMsg, m)
+                return images.depth_from_compressed(c.format, c.data)
+            i = cast(ImageMsg, m)
+            return images.depth_from_image(i.encoding, i.height, i.width, i.step, i.is_bigendian, i.data)
         except images.UnknownEncodingError as e:
             raise RecordingError(f"{self.path}: {e} on topic {topic}") from None
 
 
-def transform_matrix(transform: Any) -> np.ndarray:
+def transform_matrix(transform: TransformMsg) -> np.ndarray:
     """The 4 × 4 matrix of a decoded geometry_msgs/Transform."""
     tr, q = transform.translation, transform.rotation
     m = np.eye(4)

@@ -18,6 +18,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, DataEnd, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
 
 
 @dataclass
@@ -60,7 +61,7 @@ CHUNK_COMPRESSIONS = (b"", b"zstd", b"lz4")
 MAX_OPCODE = 0x0F
 
 
-def chunk_at(buf: Any, p: int) -> Chunk | None:
+def chunk_at(buf: bytes | mmap.mmap, p: int) -> Chunk | None:
     """The chunk record starting at byte ``p`` of ``buf`` if one that parses, decompresses and
     passes its CRC starts there, else None (cheap header checks first)."""
     size = len(buf)
@@ -83,7 +84,7 @@ def chunk_at(buf: Any, p: int) -> Chunk | None:
     if 32 + clen + 8 + dlen != length:
         return None
     try:
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[body : body + length]))))
+        chunk: Chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[body : body + length]))))
         breakup_chunk(chunk, validate_crc=True)
     except Exception:  # noqa: BLE001 - not a chunk after all
         return None
@@ -114,7 +115,7 @@ class BrokenRecord(Exception):
         self.reason = reason
 
 
-def read_summary(path: Path) -> Any:
+def read_summary(path: Path) -> Summary | None:
     """The MCAP summary of the file when it has one with a chunk index, else None."""
     try:
         with open(path, "rb") as fh:
@@ -135,9 +136,9 @@ class ChunkScanner:
         self.path = path
         self.damage: list[Damage] = []
         """Corrupt chunks met so far (skipped; the reading went on after them)."""
-        self.summary: Any = read_summary(path)
+        self.summary: Summary | None = read_summary(path)
         """The MCAP summary (with a chunk index), or None."""
-        self.seek_index: Any = self.summary
+        self.seek_index: Summary | RecoveredIndex | None = self.summary
         """The MCAP summary, or a chunk index recovered by a full scan of a file without one."""
 
     def note_damage(self, offset: int, start_ns: int, end_ns: int, reason: str) -> Damage:
@@ -232,6 +233,7 @@ class ChunkScanner:
         """Messages of ``topics`` with log time in [start_ns, end_ns), in file order, reading only
         the chunks the summary's chunk index says may hold them (the summary is parsed once)."""
         summary = self.seek_index
+        assert summary is not None, "seek_messages needs a chunk index (the summary or a recovered one)"
         chan_ids = {cid for cid, c in summary.channels.items() if c.topic in topics}
         chunks = [
             ci

@@ -31,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -43,7 +43,10 @@ from hcviz.errors import RecordingError
 from hcviz.recording.assembly import cdr_header, schema_type
 from hcviz.recording.chunks import MAX_OPCODE, ChunkRef, Damage, RecoveredIndex, next_chunk
 from hcviz.recording.sweep_index import marker_info, pattern_of
-from hcviz.recording.types import Sweep, SweepInfo
+from hcviz.recording.types import OccupancyMap, Sweep, SweepInfo
+
+if TYPE_CHECKING:
+    from hcviz.recording.reader import RecordingReader
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PATTERN_FRAMES = {"complete": 51, "medium": 17}
@@ -400,13 +403,13 @@ class RecordingFollower:
         with self._lock:
             return RecoveredIndex(dict(self.schemas), dict(self.channels), list(self.chunks))
 
-    def reader(self) -> Any:
+    def reader(self) -> RecordingReader:
         """A :class:`~hcviz.recording.reader.RecordingReader` of this thread on the file, seeking
         through the chunk index read so far."""
         from hcviz.recording.reader import RecordingReader
 
         path = self.current_path()
-        cached = getattr(self._local, "reader", None)
+        cached: RecordingReader | None = getattr(self._local, "reader", None)
         if cached is None or cached.path != path:
             cached = self._local.reader = RecordingReader(path)
         with self._lock:
@@ -417,7 +420,7 @@ class RecordingFollower:
         """One complete sweep (frames decoded, poses resolved) by seeking through the chunk index."""
         return self.reader().read_sweep(int(sweep_id))
 
-    def read_map(self) -> Any:
+    def read_map(self) -> OccupancyMap | None:
         """The newest occupancy grid read so far, or None."""
         if not any(c.topic for c in self.channels.values()):
             return None

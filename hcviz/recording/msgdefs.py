@@ -7,6 +7,9 @@ Only standard ROS 2 (Humble) types are used, so rosbags, Foxglove and ``ros2 bag
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+from typing import Protocol
+
 _SEP = "=" * 80
 
 _DEFS: dict[str, str] = {
@@ -136,3 +139,86 @@ MSGDEFS: dict[str, str] = {
     SWEEP_MARKER: SWEEP_MARKER_MSGDEF,
 }
 """Schema name (``pkg/msg/Name``) → full ros2msg text."""
+
+
+# What the readers use of a decoded message (mcap-ros2's and rosbags' message objects alike).
+class TimeMsg(Protocol):
+    """builtin_interfaces/Time."""
+
+    sec: int
+    nanosec: int
+
+
+class HeaderMsg(Protocol):
+    """std_msgs/Header."""
+
+    stamp: TimeMsg
+    frame_id: str
+
+
+class CameraInfoMsg(Protocol):
+    """sensor_msgs/CameraInfo (the fields read)."""
+
+    header: HeaderMsg
+    width: int
+    height: int
+    k: Iterable[float]
+    """The 3 × 3 camera matrix, row-major."""
+
+
+class ImageMsg(Protocol):
+    """sensor_msgs/Image."""
+
+    header: HeaderMsg
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: bytes
+
+
+class CompressedImageMsg(Protocol):
+    """sensor_msgs/CompressedImage."""
+
+    header: HeaderMsg
+    format: str
+    data: bytes
+
+
+class Vector3Msg(Protocol):
+    """geometry_msgs/Vector3."""
+
+    x: float
+    y: float
+    z: float
+
+
+class QuaternionMsg(Protocol):
+    """geometry_msgs/Quaternion."""
+
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+class TransformMsg(Protocol):
+    """geometry_msgs/Transform."""
+
+    translation: Vector3Msg
+    rotation: QuaternionMsg
+
+
+class TransformStampedMsg(Protocol):
+    """geometry_msgs/TransformStamped."""
+
+    header: HeaderMsg
+    child_frame_id: str
+    transform: TransformMsg
+
+
+class TFMessageMsg(Protocol):
+    """tf2_msgs/TFMessage."""
+
+    transforms: Sequence[TransformStampedMsg]

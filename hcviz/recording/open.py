@@ -18,14 +18,17 @@ expected. Every reader satisfies :class:`RecordingLike`.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.recording.types import OccupancyMap, Sweep, SweepInfo
+
+if TYPE_CHECKING:
+    from hcviz.recording.reader import RecordingReader, RecordingTopics
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
@@ -52,6 +55,14 @@ TOPIC_ROLES = {
 """Keys accepted by ``--topics`` (aliases → role)."""
 
 
+class DamageLike(Protocol):
+    """A damaged part of a recording."""
+
+    def describe(self) -> str:
+        """One line: where and why."""
+        ...
+
+
 @runtime_checkable
 class RecordingLike(Protocol):
     """What the pipeline and the app use of a recording reader."""
@@ -69,7 +80,7 @@ class RecordingLike(Protocol):
 
     def static_transforms(self) -> list[tuple[str, str, np.ndarray]]: ...
 
-    def unaccounted_damage(self) -> list[Any]: ...
+    def unaccounted_damage(self) -> Sequence[DamageLike]: ...
 
 
 def parse_topics(spec: str | Mapping[str, str] | None, *, source: str = "--topics") -> dict[str, str]:
@@ -123,7 +134,7 @@ def _has_rooms(path: Path) -> bool:
     return False
 
 
-def _hcviz_mcap(path: Path, topics: dict[str, str]) -> Any:
+def _hcviz_mcap(path: Path, topics: dict[str, str]) -> RecordingReader | None:
     """Today's RecordingReader on this MCAP when it handles it, else None: whether: its required topics are there (by
     hcviz's names or the ``--topics`` given) and their ros2msg schemas decode with mcap-ros2."""
     from mcap.reader import SeekingReader
@@ -177,7 +188,7 @@ def _hcviz_mcap(path: Path, topics: dict[str, str]) -> Any:
     return reader
 
 
-def _recording_topics(topics: dict[str, str]) -> Any:
+def _recording_topics(topics: dict[str, str]) -> RecordingTopics:
     from hcviz.recording.reader import RecordingTopics
 
     kw = {}

@@ -8,14 +8,15 @@ being written has no summary yet). Nothing here trusts a file's name.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
-from typing import Any
+from typing import BinaryIO
 
 SCAN_RECORDS = 4096
 """Records read from the start of a file without a summary before giving up on the metadata."""
 
 
-def hcviz_metadata(path: Any) -> dict[str, str] | None:
+def hcviz_metadata(path: str | os.PathLike[str]) -> dict[str, str] | None:
     """The ``hcviz`` metadata record of an MCAP file (None for anything else: a folder, a bag, a
     URL, another writer's MCAP, an unreadable file). Never raises."""
     try:
@@ -45,7 +46,7 @@ def hcviz_metadata(path: Any) -> dict[str, str] | None:
         return None
 
 
-def _scan_start(fh: Any) -> dict[str, str] | None:
+def _scan_start(fh: BinaryIO) -> dict[str, str] | None:
     from mcap.records import Metadata
     from mcap.stream_reader import StreamReader
 
@@ -60,7 +61,7 @@ def _scan_start(fh: Any) -> dict[str, str] | None:
     return None
 
 
-def written_by_simulator(path: Any) -> bool:
+def written_by_simulator(path: str | os.PathLike[str]) -> bool:
     """Whether a recording is one of hcviz's office simulator: its ``hcviz`` record says
     ``source: simulator`` (or, written before that entry existed, it is hcviz's own recording format
     with the simulator's encodings and no source). A ROS bag, a rosbag2 folder, another writer's

@@ -22,7 +22,10 @@ import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rosbags.interfaces import Connection
 
 _MAGIC = b"#ROSBAG V2.0\n"
 _MSG, _BAG, _CHUNK, _INDEX, _CHUNK_INFO, _CONN = 0x02, 0x03, 0x05, 0x04, 0x06, 0x07
@@ -88,7 +91,10 @@ def _decompress(kind: str, data: bytes, whole: bool) -> bytes:
     if kind == "lz4":
         import lz4.frame  # type: ignore[import-untyped]
 
-        return lz4.frame.decompress(data) if whole else lz4.frame.LZ4FrameDecompressor().decompress(data)
+        out: bytes = (
+            lz4.frame.decompress(data) if whole else lz4.frame.LZ4FrameDecompressor().decompress(data)
+        )
+        return out
     raise ValueError(f"unknown chunk compression {kind!r}")
 
 
@@ -114,7 +120,7 @@ class _Chunk:
 
 def _time(raw: bytes) -> int:
     sec, nsec = struct.unpack("<II", raw[:8])
-    return sec * 1_000_000_000 + nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 class ScannedBag1:
@@ -180,7 +186,7 @@ class ScannedBag1:
         if not conns:
             raise ScanError(self.truncation or "no connection record")
         typs: dict[str, Any] = {}
-        self.connections: list[Any] = []
+        self.connections: list[Connection] = []
         for cid, (topic, f) in sorted(conns.items()):
             msgtype = normalize_msgtype(f["type"].decode())
             msgdef = f.get("message_definition", b"").decode()
@@ -206,8 +212,8 @@ class ScannedBag1:
         self._data: bytes | None = data
 
     def messages(
-        self, connections: Collection[Any] = (), start: int | None = None, stop: int | None = None
-    ) -> Iterator[tuple[Any, int, bytes]]:
+        self, connections: Collection[Connection] = (), start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[Connection, int, bytes]]:
         """(connection, time ns, raw ROS 1 bytes) in time order within each chunk, chunks in file
         order; only ``connections`` (all when empty), time in [start, stop)."""
         if self._data is None:
@@ -237,8 +243,10 @@ class ScannedBag1:
             for t, cid, s, dl in found:
                 yield by_id[cid], t, inner[s : s + dl]
 
-    def deserialize(self, raw: bytes, msgtype: str) -> Any:
-        return self.typestore.deserialize_ros1(raw, msgtype)
+    def deserialize(self, raw: bytes, msgtype: str) -> object:
+        """One ROS 1 message decoded (rosbags' message class of ``msgtype``)."""
+        msg: object = self.typestore.deserialize_ros1(raw, msgtype)
+        return msg
 
     def close(self) -> None:
         self._data = None

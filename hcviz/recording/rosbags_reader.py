@@ -30,7 +30,7 @@ import sys
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from hcviz.recording import images
 from hcviz.recording.assembly import transform_matrix
 from hcviz.recording.tf import TFBuffer
 from hcviz.recording.types import MAP_FRAME, Frame, OccupancyMap, Sweep, SweepInfo
+
+if TYPE_CHECKING:
+    from hcviz.recording.open import DamageLike
 
 _IMAGE = "sensor_msgs/msg/Image"
 _COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -664,7 +667,7 @@ class RosbagsReader:
             self._static = out
         return list(self._static)
 
-    def unaccounted_damage(self) -> list[Any]:
+    def unaccounted_damage(self) -> list[DamageLike]:
         """Corrupt parts that belong to no known sweep (rosbags reports none separately)."""
         return []
 

@@ -4,13 +4,12 @@ between frames when a recording has no marker topic."""
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
 
 from hcviz.recording.types import SweepInfo
 from hcviz.recording.writer import SWEEP_STATUS_NAME
 
 
-def marker_info(msg: Any) -> SweepInfo | None:
+def marker_info(msg: object) -> SweepInfo | None:
     """The sweep a decoded sweep-marker message (diagnostic_msgs/DiagnosticArray) announces, or None."""
     for st in getattr(msg, "status", []) or []:
         vals = {kv.key: kv.value for kv in (st.values or [])}

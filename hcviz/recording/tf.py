@@ -23,10 +23,12 @@ def slerp_xyzw(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
         q1, d = -q1, -d
     if d > 0.9995:
         q = q0 + a * (q1 - q0)
-        return q / np.linalg.norm(q)
+        near: np.ndarray = q / np.linalg.norm(q)
+        return near
     th = np.arccos(min(d, 1.0))
     s = np.sin(th)
-    return (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / s
+    far: np.ndarray = (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / s
+    return far
 
 
 @dataclass
@@ -147,7 +149,8 @@ class TFBuffer:
         b = self._to_root(target, int(stamp_ns))
         if a is None or b is None or a[0] != b[0]:
             return None
-        return np.linalg.inv(b[1]) @ a[1]
+        t: np.ndarray = np.linalg.inv(b[1]) @ a[1]
+        return t
 
     def why_missing(self, target: str, source: str, stamp_ns: int) -> str:
         """A short explanation of why :meth:`lookup` fails."""

@@ -176,7 +176,7 @@ def _typename(schema_name: str) -> str:
     return f"{pkg}/msg/{name}"
 
 
-def encode_message(schema_name: str, msg: Mapping[str, Any]) -> bytes:
+def encode_message(schema_name: str, msg: Mapping[str, object]) -> bytes:
     """CDR bytes (little-endian, as ROS 2 publishes) of a message given as a dict in the ROS 2 field
     layout (``data`` fields may be bytes or numpy arrays). Raises ValueError on a missing field."""
     ts = _typestore()
@@ -200,7 +200,7 @@ def stamp_msg(stamp_ns: int) -> dict[str, int]:
     return {"sec": sec, "nanosec": nsec}
 
 
-def header_msg(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+def header_msg(stamp_ns: int, frame_id: str) -> dict[str, object]:
     """std_msgs/Header."""
     return {"stamp": stamp_msg(stamp_ns), "frame_id": frame_id}
 
@@ -213,7 +213,7 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     return np.where(ok, mm, 0).astype(np.uint16)
 
 
-def transform_msg(t: StampedTransform) -> dict[str, Any]:
+def transform_msg(t: StampedTransform) -> dict[str, object]:
     """geometry_msgs/TransformStamped of a StampedTransform."""
     m = np.asarray(t.matrix, dtype=np.float64)
     q = matrix_to_quat_xyzw(m[:3, :3])
@@ -227,7 +227,7 @@ def transform_msg(t: StampedTransform) -> dict[str, Any]:
     }
 
 
-def camera_info_msg(stamp_ns: int, frame_id: str, k: CameraIntrinsics) -> dict[str, Any]:
+def camera_info_msg(stamp_ns: int, frame_id: str, k: CameraIntrinsics) -> dict[str, object]:
     """sensor_msgs/CameraInfo of pinhole intrinsics (no distortion)."""
     return {
         "header": header_msg(stamp_ns, frame_id),
@@ -250,7 +250,7 @@ def occupancy_grid_msg(
     origin_xy: tuple[float, float],
     stamp_ns: int,
     frame_id: str = MAP_FRAME,
-) -> dict[str, Any]:
+) -> dict[str, object]:
     """nav_msgs/OccupancyGrid of a 2D int8 grid (row 0 at ``origin_xy``, rows along y, columns
     along x; values 0–100, −1 unknown)."""
     grid = np.asarray(data)
@@ -366,7 +366,7 @@ class RecordingWriter:
         self._counts[topic] = 0
         return cid
 
-    def _add(self, topic: str, schema: str, msg: Mapping[str, Any], log_time: int) -> None:
+    def _add(self, topic: str, schema: str, msg: Mapping[str, object], log_time: int) -> None:
         self._add_data(topic, schema, encode_message(schema, msg), log_time)
 
     def _add_data(
@@ -379,7 +379,7 @@ class RecordingWriter:
         self._t_min = log_time if self._t_min is None else min(self._t_min, log_time)
         self._t_max = log_time if self._t_max is None else max(self._t_max, log_time)
 
-    def _write(self, topic: str, schema: str, msg: Mapping[str, Any], log_time: int) -> None:
+    def _write(self, topic: str, schema: str, msg: Mapping[str, object], log_time: int) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: writer is closed")
         if self._pending_static:
@@ -462,7 +462,7 @@ class RecordingWriter:
             )
             if not ok:
                 raise ValueError("JPEG encoding failed")
-            cmsg: dict[str, Any] = {"header": header, "format": JPEG_FORMAT, "data": buf.tobytes()}
+            cmsg: dict[str, object] = {"header": header, "format": JPEG_FORMAT, "data": buf.tobytes()}
             self._write(COLOR_COMPRESSED_TOPIC, msgdefs.COMPRESSED_IMAGE, cmsg, stamp_ns)
         else:
             cmsg = {
@@ -481,7 +481,7 @@ class RecordingWriter:
             )
             if not ok:
                 raise ValueError("PNG encoding failed")
-            dmsg: dict[str, Any] = {"header": header, "format": DEPTH_PNG_FORMAT, "data": buf.tobytes()}
+            dmsg: dict[str, object] = {"header": header, "format": DEPTH_PNG_FORMAT, "data": buf.tobytes()}
             self._write(DEPTH_COMPRESSED_TOPIC, msgdefs.COMPRESSED_IMAGE, dmsg, stamp_ns)
         else:
             if self.depth_encoding == "raw16":
@@ -538,7 +538,9 @@ class RecordingWriter:
         self._end_chunk()
         self.sweeps_written += 1
 
-    def write_message(self, topic: str, schema_name: str, msg: dict[str, Any], log_time_ns: int) -> None:
+    def write_message(
+        self, topic: str, schema_name: str, msg: Mapping[str, object], log_time_ns: int
+    ) -> None:
         """Publish any message of a type in :data:`hcviz.recording.msgdefs.MSGDEFS` (a dict in
         the ROS 2 field layout) — for adapters and tests that need other encodings or topics."""
         if schema_name not in msgdefs.MSGDEFS:
@@ -563,7 +565,7 @@ class RecordingWriter:
         the growing file sees every message written so far."""
         self._end_chunk()
 
-    def rosbag2_metadata(self) -> dict[str, Any]:
+    def rosbag2_metadata(self) -> dict[str, object]:
         """The bag's metadata as rosbag2 writes it to metadata.yaml (``rosbag2_bagfile_information``),
         of what has been written so far; the ``rosbag2`` metadata record holds it serialised."""
         start = self._t_min or 0
