@@ -21,7 +21,7 @@ from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.errors import HcvizError, RecordingError
 from hcviz.memory.store import Store
 from hcviz.params import Params, perception_hash, with_topics
-from hcviz.workflows.sweeps import select_sweeps
+from hcviz.workflows.sweeps import SweepPrefetch, camera_xy, select_sweeps
 
 if TYPE_CHECKING:
     from hcviz.memory.sqlite import SQLiteStore
@@ -68,6 +68,13 @@ class ProcessReport:
     restored: int = 0
     """Sweeps (counted in ``skipped``) whose rows of these parameters came back from the store's
     shelf (made before, replaced by another detector or other thresholds since) instead of perception."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds spent per stage of this run: ``detector`` (loading it), ``decode`` (reading and
+    decoding the sweeps, in the background thread when overlapped), ``decode_wait`` (perception
+    waiting for a decoded sweep), ``perception``, ``store`` (the sweeps' transactions)."""
+    camera_xy: dict[int, tuple[float, float]] = field(default_factory=dict)
+    """The mean camera position (map xy) of each sweep perceived in this run (overlapped runs
+    only): :func:`waypoint_positions` takes them instead of decoding those sweeps again."""
 
     @property
     def partial(self) -> bool:
@@ -153,6 +160,8 @@ def process_recording(
     topics: str | None = None,
     reader: Any = None,
     store: Store | None = None,
+    overlap: bool = True,
+    prefetch: int = 1,
 ) -> ProcessReport:
     """Run perception over the sweeps of a recording into its memory store, resuming.
 
@@ -168,6 +177,12 @@ def process_recording(
     (default: ``params.perception.topics``; given, it replaces that field, cache key included).
     ``reader`` / ``store``: the recording and its store when the caller has them open already
     (:func:`run_selection`); a given store is left open.
+
+    ``overlap`` (default): the next sweeps are read and decoded in a background thread while the
+    current one is perceived (at most ``prefetch`` decoded sweeps wait, so memory stays bounded),
+    and that thread starts before the detector loads; perception and the store's transactions
+    stay in this thread, in the recording's order, so the rows and their ids are those of the
+    sequential path (``overlap=False``, the benchmark's baseline).
     """
     from hcviz.io_util import remove_stale_temp_files
     from hcviz.perception.sweep import SweepPerception
@@ -205,33 +220,80 @@ def process_recording(
             report.seconds = time.perf_counter() - started
             return report
         store.check_writable()
-        if detector is None:
-            from hcviz.perception.detector.plugins import load_detector_for
+        timings = report.timings
+        timings.update(detector=0.0, decode=0.0, decode_wait=0.0, perception=0.0, store=0.0)
+        ahead = SweepPrefetch(reader, todo, prefetch) if overlap else None  # decodes while the detector loads
+        try:
+            t0 = time.perf_counter()
+            if detector is None:
+                from hcviz.perception.detector.plugins import load_detector_for
 
-            detector = load_detector_for(params.perception)  # builtin or onnx:PATH
-        perception = SweepPerception(params.perception, detector)
+                detector = load_detector_for(params.perception)  # builtin or onnx:PATH
+            perception = SweepPerception(params.perception, detector)
+            timings["detector"] = time.perf_counter() - t0
+        except BaseException:
+            if ahead is not None:
+                ahead.close(wait=False)
+            raise
         bar = None
         if progress:
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), desc=f"perception {recording.name}", unit="sweep")
+
+        def one(sweep: Any) -> None:
+            record = perceive_and_store(perception, sweep, store, phash, report)
+            if bar is not None:
+                bar.update(1)
+            if on_sweep is not None:
+                on_sweep(record, report.processed + report.skipped, report.total)
+
+        unreadable: dict[int, str] | None = None  # overlapped: what the reader had found by then
         try:
-            for sweep in reader.sweeps(sweep_ids=todo):
-                if stop_event is not None and stop_event.is_set():
-                    break
-                record = perceive_and_store(perception, sweep, store, phash, report)
-                if bar is not None:
-                    bar.update(1)
-                if on_sweep is not None:
-                    on_sweep(record, report.processed + report.skipped, report.total)
+            if ahead is None:
+                sweeps = iter(reader.sweeps(sweep_ids=todo))
+                while True:
+                    t0 = time.perf_counter()
+                    try:
+                        sweep = next(sweeps)
+                    except StopIteration:
+                        break
+                    finally:
+                        timings["decode"] += time.perf_counter() - t0
+                    if stop_event is not None and stop_event.is_set():
+                        break
+                    one(sweep)
+            else:
+                t0 = time.perf_counter()
+                for item in ahead:
+                    timings["decode_wait"] += time.perf_counter() - t0
+                    timings["decode"] += item.seconds
+                    unreadable = item.unreadable
+                    if item.error is not None:
+                        raise item.error
+                    if item.sweep is None or (stop_event is not None and stop_event.is_set()):
+                        break
+                    xy = camera_xy(item.sweep)
+                    if xy is not None:
+                        report.camera_xy[int(item.sweep.sweep_id)] = xy
+                    one(item.sweep)
+                    t0 = time.perf_counter()
         except RecordingError as exc:
             report.error = str(exc)
+        except BaseException:
+            if ahead is not None:
+                ahead.close(wait=False)  # a daemon: an interrupted run does not wait for its decode
+            raise
         finally:
             if bar is not None:
                 bar.close()
-        report.unreadable = sorted(s for s in reader.unreadable if s in todo)
+        if ahead is not None:
+            ahead.close()  # the reader is this thread's again
+        if unreadable is None:
+            unreadable = reader.unreadable
+        report.unreadable = sorted(s for s in unreadable if s in todo)
         report.lost = [d.describe() for d in reader.unaccounted_damage()]
-        report.unreadable_why = [reader.unreadable[s] for s in report.unreadable]
+        report.unreadable_why = [unreadable[s] for s in report.unreadable]
         report.warnings.extend(report.unreadable_why)
         report.seconds = time.perf_counter() - started
         return report
@@ -242,10 +304,13 @@ def process_recording(
 
 def perceive_and_store(perception: Any, sweep: Any, store: Store, phash: str, report: ProcessReport) -> Any:
     """Perception of one sweep, its observations written to the store in one transaction; counts
-    it and its warnings in ``report``; returns the stored :class:`~hcviz.memory.SweepRecord`."""
+    it and its warnings in ``report`` (and the seconds of each in ``report.timings``, when it has
+    ``perception`` and ``store``); returns the stored :class:`~hcviz.memory.SweepRecord`."""
     from hcviz.memory import SweepRecord
 
+    t0 = time.perf_counter()
     result = perception.process(sweep)
+    t1 = time.perf_counter()
     record = SweepRecord(
         sweep_id=sweep.sweep_id,
         waypoint=sweep.waypoint,
@@ -255,6 +320,9 @@ def perceive_and_store(perception: Any, sweep: Any, store: Store, phash: str, re
         status="done",
     )
     store.write_sweep(record, result.observations, result.coverage_cells)
+    if "store" in report.timings:
+        report.timings["perception"] += t1 - t0
+        report.timings["store"] += time.perf_counter() - t1
     report.processed += 1
     report.warnings.extend(f"sweep {sweep.sweep_id}: {w}" for w in [*sweep.warnings, *result.warnings])
     return record
@@ -315,6 +383,7 @@ def run_selection(
     viewpoints: bool = False,
     profiles: bool = False,
     store: Store | None = None,
+    overlap: bool = True,
 ) -> RunResult:
     """Select sweeps (``window`` / ``sweeps``, see :func:`~hcviz.workflows.sweeps.select_sweeps`), run perception over
     them into the store (cached, resuming) and analyse them: what ``hcviz process``, ``evaluate``,
@@ -325,7 +394,9 @@ def run_selection(
     from (:func:`run_viewpoints`; ``RunResult.viewpoints``, None without a map).
     ``profiles``: also compute the regions' occupancy profiles (``params.profiles``).
     ``store``: the memory to use (e.g. a PostGIS one, :func:`hcviz.memory.open.open_memory`; left
-    open); default: the SQLite store beside the recording."""
+    open); default: the SQLite store beside the recording. ``overlap``: see
+    :func:`process_recording` (False: the sequential path, and the viewpoints decode the
+    waypoints' sweeps again instead of taking the camera positions perception saw)."""
     import sys
 
     from hcviz.recording.open import open_recording
@@ -353,6 +424,7 @@ def run_selection(
             topics=topics,
             reader=reader,
             store=store,
+            overlap=overlap,
         )
         report.detector = choice  # as asked (``auto``), not as process_recording saw it made concrete
         for notice in report.notices:
@@ -375,7 +447,7 @@ def run_selection(
     )
     vp = None
     if viewpoints:
-        vp = run_viewpoints(reader, index, occupancy, analysis, params)
+        vp = run_viewpoints(reader, index, occupancy, analysis, params, known=report.camera_xy)
         if vp is None and params.viewpoints.enabled:
             print(f"hcviz: note: {recording}: no occupancy map (/map): no viewpoints", file=sys.stderr)
     return RunResult(
@@ -390,33 +462,45 @@ def run_selection(
     )
 
 
-def waypoint_positions(reader: Any, index: Sequence[Any]) -> dict[str, tuple[float, float]]:
+def waypoint_positions(
+    reader: Any, index: Sequence[Any], known: dict[int, tuple[float, float]] | None = None
+) -> dict[str, tuple[float, float]]:
     """Where the robot stood at each waypoint (map xy): the mean camera position of the first
-    readable sweep of each waypoint in ``index``. One sweep is read per waypoint."""
+    readable sweep of each waypoint in ``index``. One sweep is read per waypoint, unless its
+    position is in ``known`` (sweep id → :func:`~hcviz.workflows.sweeps.camera_xy`, e.g.
+    :attr:`ProcessReport.camera_xy`)."""
     out: dict[str, tuple[float, float]] = {}
+    known = known or {}
     for info in index:
         wp = str(info.waypoint)
         if wp in out:
             continue
-        try:
-            sweep = reader.read_sweep(int(info.sweep_id))
-        except (HcvizError, ValueError, OSError):
-            continue  # unreadable: the waypoint's next sweep is tried
-        if sweep.frames:
-            xy = np.mean([f.T_map_camera[:2, 3] for f in sweep.frames], axis=0)
-            out[wp] = (float(xy[0]), float(xy[1]))
+        xy = known.get(int(info.sweep_id))
+        if xy is None:
+            try:
+                xy = camera_xy(reader.read_sweep(int(info.sweep_id)))
+            except (HcvizError, ValueError, OSError):
+                continue  # unreadable: the waypoint's next sweep is tried
+        if xy is not None:
+            out[wp] = xy
     return out
 
 
 def run_viewpoints(
-    reader: Any, index: Sequence[Any], occupancy: Any, analysis: Analysis, params: Params
+    reader: Any,
+    index: Sequence[Any],
+    occupancy: Any,
+    analysis: Analysis,
+    params: Params,
+    known: dict[int, tuple[float, float]] | None = None,
 ) -> Any:
     """Where to watch each final region of ``analysis`` from
     (:func:`hcviz.analysis.viewpoints.viewpoints_for_reasoning`) on ``occupancy``, reachable from
-    the recording's waypoints; None without a map or with ``viewpoints.enabled`` off."""
+    the recording's waypoints; None without a map or with ``viewpoints.enabled`` off.
+    ``known``: camera positions of sweeps already decoded (:func:`waypoint_positions`)."""
     if occupancy is None or not params.viewpoints.enabled:
         return None
     from hcviz.analysis.viewpoints import viewpoints_for_reasoning
 
-    robot = np.array(list(waypoint_positions(reader, index).values()), float).reshape(-1, 2)
+    robot = np.array(list(waypoint_positions(reader, index, known).values()), float).reshape(-1, 2)
     return viewpoints_for_reasoning(occupancy, analysis.reasoning, params.viewpoints, robot_xy=robot)

@@ -1,10 +1,15 @@
-"""Which sweeps a run takes (``--window`` / ``--sweeps``, the paper's subset), and one sweep's
-fused point cloud for display."""
+"""Which sweeps a run takes (``--window`` / ``--sweeps``, the paper's subset), one sweep's fused
+point cloud for display, and the sweeps of a recording decoded ahead in a background thread
+(:class:`SweepPrefetch`, what ``process`` overlaps with perception)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import queue
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
@@ -12,7 +17,16 @@ import numpy as np
 
 from hcviz.errors import HcvizError
 
-__all__ = ["fused_cloud", "paper_subset", "parse_time", "parse_window", "select_sweeps"]
+__all__ = [
+    "Decoded",
+    "SweepPrefetch",
+    "camera_xy",
+    "fused_cloud",
+    "paper_subset",
+    "parse_time",
+    "parse_window",
+    "select_sweeps",
+]
 
 
 def paper_subset(index: Sequence[Any], n: int = 16) -> list[int]:
@@ -125,3 +139,85 @@ def fused_cloud(sweep: Any, stride: int = 8, max_range: float = 6.0) -> tuple[np
     if not pts:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
     return np.concatenate(pts).astype(np.float32), np.concatenate(cols).astype(np.uint8)
+
+
+def camera_xy(sweep: Any) -> tuple[float, float] | None:
+    """The mean camera position (map xy) of a sweep's frames; None without frames."""
+    if not sweep.frames:
+        return None
+    xy = np.mean([f.T_map_camera[:2, 3] for f in sweep.frames], axis=0)
+    return float(xy[0]), float(xy[1])
+
+
+@dataclass
+class Decoded:
+    """One item of :class:`SweepPrefetch`: a sweep (None at the end), the error that ended the
+    reading (None when it ended normally), what the reader had found unreadable by then and the
+    seconds the sweep took to read and decode."""
+
+    sweep: Any
+    error: BaseException | None
+    unreadable: dict[int, str]
+    seconds: float
+
+
+class SweepPrefetch:
+    """``reader.sweeps(sweep_ids)`` read and decoded in a background thread, at most ``depth``
+    sweeps ahead of the consumer (a bounded queue, so memory stays that of ``depth + 2`` sweeps).
+
+    Iterating gives :class:`Decoded` items in the reader's order, the last with ``sweep=None``
+    (its ``error``: the exception the reader raised, e.g. a truncated recording's RecordingError).
+    :meth:`close` stops the thread after the sweep it is decoding; with ``wait`` it also waits for
+    it (so the reader is not in use any more). The thread is a daemon: an interrupted program
+    does not wait for it."""
+
+    def __init__(self, reader: Any, sweep_ids: set[int], depth: int = 1) -> None:
+        self._reader = reader
+        self._ids = sweep_ids
+        self._queue: queue.Queue[Decoded] = queue.Queue(maxsize=max(1, int(depth)))
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hcviz-decode", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Decoded) -> bool:
+        while not self._cancel.is_set():
+            try:
+                self._queue.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        it = iter(self._reader.sweeps(sweep_ids=self._ids))
+        try:
+            while not self._cancel.is_set():
+                t0 = time.perf_counter()
+                try:
+                    sweep = next(it)
+                except StopIteration:
+                    self._put(Decoded(None, None, dict(self._reader.unreadable), 0.0))
+                    return
+                except BaseException as exc:  # handed to the consumer, raised there
+                    self._put(Decoded(None, exc, dict(self._reader.unreadable), time.perf_counter() - t0))
+                    return
+                item = Decoded(sweep, None, dict(self._reader.unreadable), time.perf_counter() - t0)
+                if not self._put(item):
+                    return
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self) -> Iterator[Decoded]:
+        while True:
+            item = self._queue.get()
+            yield item
+            if item.sweep is None:
+                return
+
+    def close(self, wait: bool = True) -> None:
+        """Stop reading ahead (after the sweep being decoded); ``wait``: until the thread ended."""
+        self._cancel.set()
+        if wait:
+            self._thread.join()
