@@ -1,26 +1,41 @@
-"""Benchmark: Algorithm 1 (run_reasoning) on a replica-month-sized batch, and 10x / 100x that.
+"""Benchmark: Algorithm 1 on a replica-month-sized batch and 10x / 100x that; slider moves.
 
-Run: .venv/bin/python bench/bench_reasoning.py [--repeats N]
+Run: .venv/bin/python bench/bench_reasoning.py [--repeats N] [--moves N] [--scales 1 10 100]
 The 1x batch is hcviz_testkit.reasoning_month.synthetic_month(): 720 sweeps of a paper-like office
 (15 tables + a safebox, 17 chairs, 10 waypoints). 10x and 100x are that office tiled side by
-side (a bigger building over the same month, same density). Target: <= 30 ms at 1x.
-"τp slider ms": what the app's recompute costs for a τp move, ``hcviz.analysis.analyser.Analyser``
-over the batch in memory (the stages τp does not read are cached; no store, no density grid).
+side (a bigger building over the same month, same density).
+
+Baseline: a full recompute (``run_reasoning`` on the whole batch; DESIGN §6: <= 30 ms at 1x).
+Measured: what the app's recompute costs for one slider move — ``Analyser.analyse`` over the
+batch in memory (no store, no density grid) after moving τe, τp, DBSCAN ε or the table rules'
+min area by the app's slider step, walking up and back so that no move repeats the one before;
+the stages the slider does not feed are cached, the ones it feeds recompute incrementally
+(``hcviz.reasoning.incremental``). ``--check`` also compares each move's result with a full
+recompute (slow at 100x). Issue 26 targets: <= 5 / 15 / 50 ms at 1x / 10x / 100x.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import time
 
 import numpy as np
+from targetrow import load_average, target_row  # noqa: E402
 
-from hcviz.analysis.analyser import Analyser
-from hcviz.params import Params
-from hcviz.reasoning import run_reasoning
-from hcviz_testkit.reasoning_month import synthetic_month, tile_batch
+from hcviz.analysis.analyser import Analyser  # noqa: E402
+from hcviz.params import Params  # noqa: E402
+from hcviz.reasoning import run_reasoning  # noqa: E402
+from hcviz_testkit.reasoning_month import synthetic_month, tile_batch  # noqa: E402
+
+TARGETS_MS = {1: 5.0, 10: 15.0, 100: 50.0}
+SLIDERS = (  # (label, section, name, default, app slider step)
+    ("τe", "reasoning", "tau_e", 0.1, 0.01),
+    ("τp", "reasoning", "tau_p", 1.0, 0.05),
+    ("ε", "reasoning", "dbscan_eps", 0.6, 0.05),
+    ("table rule (min area)", "table_rules", "min_area", 0.3, 0.05),
+)
+WALK = (1, 2, 3, 2, 1, 0, -1, -2, -1, 0)
 
 
 def median_ms(fn, repeats: int) -> tuple[float, float]:
@@ -54,46 +69,91 @@ class BatchStore:
         return [{} for _ in range(len(ids))]
 
 
-def slider_ms(batch, params: Params, repeats: int) -> tuple[float, float]:
-    """The app's τp slider: ``Analyser.analyse`` with τp toggled, every other stage cached."""
+def moved(params: Params, section: str, name: str, value: float) -> Params:
+    return dataclasses.replace(
+        params, **{section: dataclasses.replace(getattr(params, section), **{name: round(value, 6)})}
+    )
+
+
+def slider_moves(
+    batch, params: Params, section: str, name: str, default: float, step: float, n: int, check: bool
+) -> tuple[list[float], list[float], int]:
+    """Wall and CPU ms of ``n`` moves of one slider (the analyser warmed up on ``params``), and
+    how many moves' results differed from a full recompute (``check``)."""
     analyser = Analyser(BatchStore(batch))
     ids = np.unique(batch.sweep_id).tolist()
-    a = dataclasses.replace(params, reasoning=dataclasses.replace(params.reasoning, tau_p=0.5))
-    state = {"i": 0}
-
-    def step() -> None:
-        state["i"] += 1
-        analyser.analyse(a if state["i"] % 2 else params, ids)
-
-    return median_ms(step, repeats)
+    analyser.analyse(params, ids)
+    seq = [moved(params, section, name, default + step * WALK[k % len(WALK)]) for k in range(n)]
+    wall, cpu, bad = [], [], 0
+    for p in seq:
+        t, c = time.perf_counter(), time.process_time()
+        a = analyser.analyse(p, ids)
+        wall.append((time.perf_counter() - t) * 1e3)
+        cpu.append((time.process_time() - c) * 1e3)
+        if check:
+            full = Analyser(BatchStore(batch), incremental=False).analyse(p, ids)
+            same = a.summary == full.summary and [r.polygon.wkb for r in a.reasoning.regions] == [
+                r.polygon.wkb for r in full.reasoning.regions
+            ]
+            bad += not same
+    return wall, cpu, bad
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=21)
+    ap.add_argument("--repeats", type=int, default=11, help="full recomputes timed at 1x (fewer at 10x/100x)")
+    ap.add_argument("--moves", type=int, default=20, help="moves timed per slider and scale")
+    ap.add_argument("--scales", type=int, nargs="+", default=[1, 10, 100])
+    ap.add_argument("--check", action="store_true", help="compare each move with a full recompute")
     args = ap.parse_args()
     params = Params()
     base = synthetic_month()
     print(
         f"{'size':>5} {'observations':>12} {'candidates':>10} {'accepted':>9} {'chairs':>7} "
-        f"{'tables':>6} {'clusters':>8} {'regions':>7} {'wall ms':>8} {'cpu ms':>7} {'τp slider ms':>12}"
+        f"{'tables':>6} {'clusters':>8} {'regions':>7} {'full wall ms':>12} {'full cpu ms':>11}"
     )
-    for scale in (1, 10, 100):
+    full: dict[int, tuple[float, float]] = {}
+    batches = {}
+    for scale in args.scales:
         b = base if scale == 1 else tile_batch(base, scale)
+        batches[scale] = b
         r = run_reasoning(b, params)
         c = r.counts
-        reps = args.repeats if scale < 100 else max(3, args.repeats // 5)
-        wall, cpu = median_ms(lambda b=b: run_reasoning(b, params), reps)
-        slider, _ = slider_ms(b, params, reps)
+        reps = args.repeats if scale == 1 else max(3, args.repeats // (3 if scale <= 10 else 4))
+        full[scale] = median_ms(lambda b=b: run_reasoning(b, params), reps)
         print(
             f"{scale:>4}x {len(b):>12} {c['tabletop_candidates']:>10} {c['tabletop_observations']:>9} "
             f"{c['chair_detections_raw']:>7} {c['tabletops']:>6} {c['chair_clusters']:>8} {c['regions']:>7} "
-            f"{wall:>8.1f} {cpu:>7.1f} {slider:>12.1f}"
+            f"{full[scale][0]:>12.1f} {full[scale][1]:>11.1f}",
+            flush=True,
         )
     print(
-        f"target: <= 30 ms at 1x (DESIGN.md section 6); load average {os.getloadavg()[0]:.1f} "
-        f"on {os.cpu_count()} cores"
+        f"\nslider moves ({args.moves} per slider, walking ±1..3 app steps): "
+        "median / p90 / max wall ms, median CPU ms"
     )
+    rows = []
+    for scale in args.scales:
+        b = batches[scale]
+        for label, section, name, default, step in SLIDERS:
+            wall, cpu, bad = slider_moves(b, params, section, name, default, step, args.moves, args.check)
+            med = float(np.median(wall))
+            print(
+                f"{scale:>4}x {label:<22} {med:8.1f} {np.percentile(wall, 90):8.1f} {max(wall):8.1f} "
+                f"{np.median(cpu):8.1f}" + (f"   {bad} differed from a full recompute" if args.check else ""),
+                flush=True,
+            )
+            rows.append((scale, label, med))
+    print()
+    for scale, label, med in rows:
+        target_row(
+            f"reasoning recompute, {label} move, {scale}x a month",
+            med,
+            TARGETS_MS.get(scale, 50.0),
+            "ms",
+            baseline=full[scale][0],
+            baseline_name="full recompute",
+        )
+    print(f"load average {load_average()}")
 
 
 if __name__ == "__main__":
