@@ -1,11 +1,14 @@
-"""Perception benchmark: detector ms/frame, one 51-frame 640x480 sweep through the whole perception,
-and the plain Open3D multi-plane RANSAC on the full-resolution fused cloud (same run, same sweep),
-with the tables each finds compared.
+"""Perception benchmark (issue 26's perception rows): one 51-frame 640x480 sweep through the whole
+perception, the fast path against today's path (``reference=True``) in the same run; the tabletop
+stage against plain Open3D multi-plane RANSAC on the same fused, down-sampled cloud; the detector's
+ms per frame (DESIGN §6).
 
-    .venv/bin/python bench/bench_perception.py [--world replica] [--baseline-stride 1] [--repeats 3]
+    .venv/bin/python bench/bench_perception.py [--world replica] [--repeats 3] [--profile]
+        [--full-resolution-baseline STRIDE]
 
 The sweep is rendered by the office simulator from a waypoint of the world at a working hour
-(complete pattern, 51 frames, robot head as in ``hcviz.sim.simulate``). Prints its figures.
+(complete pattern, 51 frames, robot head as in ``hcviz.sim.simulate``). Prints its figures, one
+``TARGET |`` row per row of the issue's table (bench/targetrow.py) and the load average.
 """
 
 from __future__ import annotations
@@ -63,6 +66,27 @@ def match(a, b):
     return pairs
 
 
+def same_observations(a, b) -> bool:
+    """Every field of every observation equal, in order (bit for bit)."""
+
+    def key(o):
+        return (
+            o.kind,
+            o.t,
+            o.x,
+            o.y,
+            o.z,
+            o.score,
+            o.polygon.tobytes(),
+            o.area,
+            o.angle_deg,
+            o.n_points,
+            repr(o.meta),
+        )
+
+    return [key(o) for o in a] == [key(o) for o in b]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default="replica")
@@ -70,22 +94,31 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument(
-        "--baseline-stride",
+        "--full-resolution-baseline",
         type=int,
-        default=1,
-        help="pixel stride of the baseline's cloud (1 = full resolution)",
+        default=0,
+        metavar="STRIDE",
+        help="also run plain Open3D multi-plane RANSAC on the fused cloud at this pixel stride, not "
+        "down-sampled (1 = full resolution: ~2 min idle); 0: not run",
     )
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--profile", action="store_true", help="print cProfile's top lines of one fast sweep")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    from targetrow import load_average, target_row
 
     from hcviz.params import PerceptionParams, TableRules
     from hcviz.perception.detector.infer import CenterNetDetector, DetectorError, load_default_detector
     from hcviz.perception.detector.model import CenterNetSmall, n_parameters
-    from hcviz.perception.fusion import fuse_frames
+    from hcviz.perception.fusion import fuse_frames, voxel_downsample
     from hcviz.perception.sweep import SweepPerception
-    from hcviz.perception.tabletops import pieces_to_observations, plain_multiplane_ransac
+    from hcviz.perception.tabletops import (
+        extract_tabletop_candidates,
+        pieces_to_observations,
+        plain_multiplane_ransac,
+    )
 
+    print(f"load average at the start: {load_average()}")
     params = PerceptionParams()
     t = time.perf_counter()
     world, wp, sweep = build_sweep(args.world, args.waypoint, args.seed)
@@ -109,62 +142,130 @@ def main() -> None:
         t = time.perf_counter()
         det.detect_batch(imgs)
         ms.append((time.perf_counter() - t) / len(imgs) * 1e3)
-    print(
-        f"detector: {statistics.median(ms):.1f} ms/frame (median of {args.repeats}, {args.threads} threads; target <= 30)"
-    )
+    det_ms = statistics.median(ms)
+    print(f"detector: {det_ms:.1f} ms/frame (median of {args.repeats}, {args.threads} threads; target <= 30)")
 
-    perc = SweepPerception(params, det)
-    perc.process(sweep)  # warm-up (caches)
-    runs = []
-    for _ in range(args.repeats):
-        res = perc.process(sweep)
-        runs.append(res.timings)
-    tot = statistics.median(r["total"] for r in runs)
+    fast, ref = SweepPerception(params, det), SweepPerception(params, det, reference=True)
+    fast.process(sweep)  # warm-up (caches)
+    runs: dict[bool, list] = {True: [], False: []}
+    results = {}
+    for _ in range(args.repeats):  # interleaved, so that a change of load hits both
+        for is_ref, perc in ((True, ref), (False, fast)):
+            res = perc.process(sweep)
+            runs[is_ref].append(res.timings)
+            results[is_ref] = res
     keys = ("tabletops_fuse", "tabletops_voxel", "tabletops_planes", "tabletops", "detector", "lifting")
+    tot = {}
+    for is_ref in (True, False):
+        rs = runs[is_ref]
+        tot[is_ref] = statistics.median(r["total"] for r in rs)
+        print(
+            f"whole perception, 51-frame sweep, {'reference (today) ' if is_ref else 'fast'}: {tot[is_ref]:.2f} s "
+            f"(median of {args.repeats}) — "
+            + ", ".join(f"{k} {statistics.median(r[k] for r in rs):.3f}" for k in keys)
+        )
+    same = same_observations(results[True].observations, results[False].observations)
     print(
-        f"whole perception, 51-frame sweep: {tot:.2f} s (median of {args.repeats}; target <= 2.5) — "
-        + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.3f}" for k in keys)
+        f"  same observations from both paths: {same}; the fast path overlaps the detector with the tabletops"
     )
+    res = results[False]
     kinds = {k: sum(1 for o in res.observations if o.kind == k) for k in ("tabletop", "chair", "person")}
     print(f"  observations: {kinds}; warnings: {len(res.warnings)}")
+
+    # the tabletop stage on its own (no detector beside it), fast and today's
+    t_tab = {True: [], False: []}
+    for _ in range(args.repeats):
+        for is_ref in (True, False):
+            t = time.perf_counter()
+            extract_tabletop_candidates(sweep, params, reference=is_ref)
+            t_tab[is_ref].append(time.perf_counter() - t)
+    t_ours, t_today = statistics.median(t_tab[False]), statistics.median(t_tab[True])
+    # baseline: plain Open3D multi-plane RANSAC (segment_plane repeatedly, inliers removed) on the
+    # same fused, down-sampled cloud
+    t_base_runs = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        cloud = voxel_downsample(
+            fuse_frames(sweep.frames, params.depth_stride, params.max_range), params.voxel_size
+        )
+        base_pieces = plain_multiplane_ransac(cloud, params)
+        t_base_runs.append(time.perf_counter() - t)
+    t_base = statistics.median(t_base_runs)
+    print(
+        f"tabletop stage alone: fast {t_ours:.3f} s, today's {t_today:.3f} s; baseline plain Open3D multi-plane "
+        f"RANSAC (max_planes={params.max_planes}, {params.ransac_iterations} iterations) on the fused, "
+        f"down-sampled cloud ({len(cloud) / 1e3:.0f} k points, fusing and down-sampling included): {t_base:.3f} s"
+    )
     rules = TableRules()
     ours = tables_of([o for o in res.observations if o.kind == "tabletop"], rules)
-    t_ours = statistics.median(r["tabletops"] for r in runs)
-
-    t = time.perf_counter()
-    raw = fuse_frames(sweep.frames, args.baseline_stride, params.max_range)
-    t_fuse = time.perf_counter() - t
-    t = time.perf_counter()
-    base_pieces = plain_multiplane_ransac(raw, params)
-    t_base = time.perf_counter() - t
     base = tables_of(pieces_to_observations(base_pieces, 1, wp.id, sweep.t), rules)
-    print(
-        f"baseline: plain Open3D multi-plane RANSAC (max_planes={params.max_planes}, {params.ransac_iterations} "
-        f"iterations) on the full-resolution fused cloud ({len(raw) / 1e6:.2f} M points, stride "
-        f"{args.baseline_stride}): {t_base:.2f} s (+ {t_fuse:.2f} s fusing) vs ours {t_ours:.2f} s "
-        f"(x{(t_base + t_fuse) / max(t_ours, 1e-9):.0f})"
+    compare_tables(world, ours, base, "baseline")
+    if args.full_resolution_baseline:
+        t = time.perf_counter()
+        raw = fuse_frames(sweep.frames, args.full_resolution_baseline, params.max_range)
+        t_fuse = time.perf_counter() - t
+        t = time.perf_counter()
+        full = tables_of(
+            pieces_to_observations(plain_multiplane_ransac(raw, params), 1, wp.id, sweep.t), rules
+        )
+        print(
+            f"plain Open3D multi-plane RANSAC on the fused cloud, not down-sampled ({len(raw) / 1e6:.2f} M points, "
+            f"stride {args.full_resolution_baseline}): {time.perf_counter() - t:.2f} s (+ {t_fuse:.2f} s fusing)"
+        )
+        compare_tables(world, ours, full, "full-resolution baseline")
+
+    target_row(
+        "perception, 51-frame 640×480 sweep, verification on",
+        tot[False],
+        1.0,
+        "s",
+        baseline=tot[True],
+        baseline_name="today's code path, reference=True",
     )
+    target_row(
+        "tabletop stage per sweep",
+        t_ours,
+        0.4,
+        "s",
+        baseline=t_base,
+        baseline_name="plain Open3D multi-plane RANSAC, fused down-sampled cloud",
+    )
+    target_row("detector, built-in model, per 640×480 frame (DESIGN §6)", det_ms, 30.0, "ms")
+    if args.profile:
+        import cProfile
+        import pstats
+
+        prof = cProfile.Profile()
+        prof.enable()
+        fast.process(sweep)
+        prof.disable()
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
+    print(f"load average at the end: {load_average()}")
+
+
+def compare_tables(world, ours, base, name: str) -> None:
+    """How the tables (rules applied) of ours and of a baseline match, and the true tables each hits."""
+    from shapely.geometry import Point, Polygon
+
     pairs = match(ours, base)
     mo = {i for i, _, _ in pairs}
     mb = {j for _, j, _ in pairs}
     iou = f", mean IoU {np.mean([p[2] for p in pairs]):.2f}" if pairs else ""
-    print(
-        f"tables (rules applied): ours {len(ours)}, baseline {len(base)}, matched {len(mo)} / {len(mb)}{iou}"
-    )
+    print(f"tables (rules applied): ours {len(ours)}, {name} {len(base)}, matched {len(mo)} / {len(mb)}{iou}")
     for i, o in enumerate(ours):
         print(f"  ours  {'=' if i in mo else '+'} ({o.x:6.2f}, {o.y:6.2f}) z={o.z:.2f} area={o.area:.2f}")
     for j, o in enumerate(base):
         if j not in mb:
             print(f"  base  + ({o.x:6.2f}, {o.y:6.2f}) z={o.z:.2f} area={o.area:.2f}")
-    truth = [tb for tb in world.tables]
-    from shapely.geometry import Point, Polygon
 
     def seen(obs):
-        return sum(1 for tb in truth if any(Polygon(tb.polygon).contains(Point(o.x, o.y)) for o in obs))
+        return sum(
+            1 for tb in world.tables if any(Polygon(tb.polygon).contains(Point(o.x, o.y)) for o in obs)
+        )
 
     print(
-        f"true tables hit (a candidate's centroid inside): ours {seen(ours)}, baseline {seen(base)} "
-        f"(of {len(truth)} in the world; not all are in view of this waypoint)"
+        f"true tables hit (a candidate's centroid inside): ours {seen(ours)}, {name} {seen(base)} "
+        f"(of {len(world.tables)} in the world; not all are in view of this waypoint)"
     )
 
 

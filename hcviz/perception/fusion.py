@@ -50,6 +50,18 @@ def fuse_frames(frames: list[Frame], stride: int, max_range: float) -> np.ndarra
     return np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
 
 
+def fuse_frames_columns(frames: list[Frame], stride: int, max_range: float) -> np.ndarray:
+    """(3, N) float64: the columns x, y, z of :func:`fuse_frames`'s cloud (the same values), written
+    frame by frame into one array (no concatenated copy, no strided column reads later)."""
+    parts = [frame_points(f, stride, max_range) for f in frames]
+    out = np.empty((3, sum(len(p) for p in parts)))
+    at = 0
+    for p in parts:
+        out[:, at : at + len(p)] = p.T
+        at += len(p)
+    return out
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """(M, 3) float64 voxel-grid centroids (Open3D)."""
     if len(points) == 0 or voxel <= 0:
@@ -63,20 +75,29 @@ DENSE_GRID_CELLS = 64_000_000
 
 
 def voxel_downsample_fast(points: np.ndarray, voxel: float) -> np.ndarray:
-    """:func:`voxel_downsample`'s result, bit for bit, at a fraction of its cost.
+    """:func:`voxel_downsample`'s result, bit for bit, at a fraction of its cost (see
+    :func:`voxel_downsample_columns`)."""
+    pts = np.asarray(points)
+    if len(pts) == 0 or voxel <= 0:
+        return np.asarray(pts, dtype=np.float64)
+    return voxel_downsample_columns(np.ascontiguousarray(pts.T, dtype=np.float64), voxel)
+
+
+def voxel_downsample_columns(columns: np.ndarray, voxel: float) -> np.ndarray:
+    """:func:`voxel_downsample` of the cloud whose x, y, z are the rows of ``columns`` (3, N) float64:
+    the same (M, 3) centroids in the same order, bit for bit.
 
     The centroids are numpy sums (``np.bincount`` adds a voxel's points in input order, in float64,
-    as Open3D does) over Open3D's voxel index (``floor((p - (min - voxel / 2)) / voxel)``), on
-    contiguous columns. Open3D emits the voxels in its hash map's order, which depends only on the
-    sequence of distinct voxels in order of first appearance; so Open3D is run on one point per
-    voxel (its centre, in that order; a cloud 10-20x smaller) and the output order is taken from
-    there. Equality with :func:`voxel_downsample` is tested (tests/perception/test_perception_fast.py).
+    as Open3D does) over Open3D's voxel index (``floor((p - (min - voxel / 2)) / voxel)``). Open3D
+    emits the voxels in its hash map's order, which depends only on the sequence of distinct voxels
+    in order of first appearance; so Open3D is run on one point per voxel (its centre, in that
+    order; a cloud 10-20x smaller) and the output order is taken from there. Equality with
+    :func:`voxel_downsample` is tested (tests/perception/test_perception_fast.py).
     """
-    pts = np.asarray(points)
-    n = len(pts)
+    cols = [np.ascontiguousarray(columns[j], dtype=np.float64) for j in range(3)]
+    n = len(cols[0])
     if n == 0 or voxel <= 0:
-        return np.asarray(pts, dtype=np.float64)
-    cols = [np.ascontiguousarray(pts[:, j], dtype=np.float64) for j in range(3)]
+        return np.stack(cols, 1)
     origin = np.array([c.min() for c in cols]) - voxel * 0.5
     # the largest index from the largest coordinate (floor of a monotonic function)
     dims = np.floor((np.array([c.max() for c in cols]) - origin) / voxel).astype(np.int64) + 1
@@ -87,6 +108,7 @@ def voxel_downsample_fast(points: np.ndarray, voxel: float) -> np.ndarray:
         k /= voxel
         np.floor(k, out=k)
         keys.append(k.astype(np.int64))
+    remap: np.ndarray | None = None
     if n_cells <= DENSE_GRID_CELLS:
         lin = keys[0] * dims[1]
         lin += keys[1]
@@ -99,7 +121,7 @@ def voxel_downsample_fast(points: np.ndarray, voxel: float) -> np.ndarray:
         remap = np.empty(n_cells, np.int64)
         remap[occupied] = np.arange(len(occupied))
         vid = remap[lin]
-        del remap, lin
+        del lin
     else:  # a huge extent for the voxel size: sort instead of a dense grid
         _, vid, counts = np.unique(np.stack(keys, 1), axis=0, return_inverse=True, return_counts=True)
         vid = vid.ravel()
@@ -110,16 +132,18 @@ def voxel_downsample_fast(points: np.ndarray, voxel: float) -> np.ndarray:
     centroids /= counts[:, None].astype(np.float64)
     first = np.full(m, n, np.int64)
     np.minimum.at(first, vid, np.arange(n))
-    by_first = np.argsort(first, kind="stable")
-    seen = np.stack([k[first[by_first]] for k in keys], 1)
+    seen = np.stack([k[np.sort(first)] for k in keys], 1)  # one key per voxel, by first appearance
     # Open3D on one point per voxel (the voxel's centre), in order of first appearance: its output
     # order is the full cloud's
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(origin + (seen + 0.5) * voxel))
     out = np.asarray(pcd.voxel_down_sample(voxel).points)
     if len(out) != m:  # not seen on any cloud; the plain path is the reference
-        return voxel_downsample(points, voxel)
-    order = _rows_in(np.floor((out - origin) / voxel).astype(np.int64), seen)
-    return centroids[by_first[order]]
+        return voxel_downsample(np.stack(cols, 1), voxel)
+    out_keys = np.floor((out - origin) / voxel).astype(np.int64)
+    if remap is not None:
+        return centroids[remap[(out_keys[:, 0] * dims[1] + out_keys[:, 1]) * dims[2] + out_keys[:, 2]]]
+    by_first = np.argsort(first, kind="stable")
+    return centroids[by_first[_rows_in(out_keys, seen)]]
 
 
 def _rows_in(query: np.ndarray, table: np.ndarray) -> np.ndarray:

@@ -31,7 +31,13 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from hcviz.observations import Observation
 from hcviz.params import PerceptionParams, TableRules
-from hcviz.perception.fusion import fuse_frames, observed_floor_cells, voxel_downsample, voxel_downsample_fast
+from hcviz.perception.fusion import (
+    fuse_frames,
+    fuse_frames_columns,
+    observed_floor_cells,
+    voxel_downsample,
+    voxel_downsample_columns,
+)
 from hcviz.recording.types import Sweep
 
 
@@ -327,13 +333,18 @@ def extract_tabletop_candidates(
     the unique ``floor(x / 0.2), floor(y / 0.2)`` cells of the points with |z| < 0.05.
     ``timings`` (optional) receives the seconds per stage. ``reference``: the code path before
     issue 26 (Open3D's voxel grid on the whole cloud), kept as the benchmark's baseline; the default
-    path (:func:`~hcviz.perception.fusion.voxel_downsample_fast`) gives the same cloud, bit for bit.
+    path (:func:`~hcviz.perception.fusion.voxel_downsample_columns`) gives the same cloud, bit for bit.
     """
     tm = timings if timings is not None else {}
     t0 = time.perf_counter()
-    raw = fuse_frames(sweep.frames, params.depth_stride, params.max_range)
-    t1 = time.perf_counter()
-    pts = (voxel_downsample if reference else voxel_downsample_fast)(raw, params.voxel_size)
+    if reference:
+        raw = fuse_frames(sweep.frames, params.depth_stride, params.max_range)
+        t1 = time.perf_counter()
+        pts = voxel_downsample(raw, params.voxel_size)
+    else:
+        raw = fuse_frames_columns(sweep.frames, params.depth_stride, params.max_range)
+        t1 = time.perf_counter()
+        pts = voxel_downsample_columns(raw, params.voxel_size)
     del raw
     t2 = time.perf_counter()
     cells = observed_floor_cells(pts)

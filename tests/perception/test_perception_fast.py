@@ -112,3 +112,12 @@ def test_a_detector_failing_in_its_thread_is_a_warning(sweep):
     res = SweepPerception(PerceptionParams(), FailingDetector()).process(sweep)
     assert any("detector failed (RuntimeError: boom)" in w for w in res.warnings)
     assert any(o.kind == "tabletop" for o in res.observations)
+
+
+def test_fused_columns_are_the_fused_cloud(sweep):
+    from hcviz.perception.fusion import fuse_frames_columns, voxel_downsample_columns
+
+    raw = fuse_frames(sweep.frames, 2, 5.0)
+    cols = fuse_frames_columns(sweep.frames, 2, 5.0)
+    assert cols.shape == (3, len(raw)) and np.array_equal(cols, raw.T.astype(np.float64))
+    assert np.array_equal(voxel_downsample_columns(cols, 0.03), voxel_downsample(raw, 0.03))
