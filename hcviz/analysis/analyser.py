@@ -252,16 +252,17 @@ class Analyser:
         t = time.perf_counter()
         # selection: the asked sweeps that are stored with the current perception parameters
         phash = perception_hash(params.perception)
-        asked = None if sweep_ids is None else tuple(sorted({int(s) for s in sweep_ids}))
+        # the ids as one sorted array, keyed by its bytes (a fleet's year asks for ~10^5 sweeps)
+        asked_arr = None if sweep_ids is None else np.unique(np.asarray(sweep_ids, dtype=np.int64))
+        asked = None if asked_arr is None else asked_arr.tobytes()
 
-        def select() -> tuple[int, ...]:
-            done = store.done_sweep_ids(phash)
-            return (
-                tuple(sorted(int(s) for s in done)) if asked is None else tuple(s for s in asked if s in done)
-            )
+        def select() -> tuple[tuple[int, ...], bytes]:
+            done = np.fromiter((int(s) for s in store.done_sweep_ids(phash)), np.int64)
+            sel = np.unique(done) if asked_arr is None else asked_arr[np.isin(asked_arr, done)]
+            return tuple(sel.tolist()), sel.tobytes()
 
-        ids: tuple[int, ...] = self._stage("selection", (asked, version, phash), select)
-        qkey = (ids, version)
+        ids, ids_key = self._stage("selection", (asked, version, phash), select)
+        qkey = (ids_key, version)
         batch: ObservationBatch = self._stage(
             "observations",
             qkey,

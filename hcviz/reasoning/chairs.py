@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,9 +117,12 @@ def clusters_from_labels(
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(n_clusters + 1))
     inl = labels >= 0
-    sums = np.zeros((n_clusters, 2))
-    np.add.at(sums, labels[inl], xy[inl])
-    counts = np.bincount(labels[inl], minlength=n_clusters)
+    # bincount adds the weights in row order, as np.add.at does: the same sums
+    li = labels[inl]
+    sums = np.column_stack(
+        [np.bincount(li, xy[inl, 0], minlength=n_clusters), np.bincount(li, xy[inl, 1], minlength=n_clusters)]
+    )
+    counts = np.bincount(li, minlength=n_clusters)
     cent = sums / np.maximum(counts, 1)[:, None]
     hulls = np.empty(n_clusters, dtype=object)
     todo = np.flatnonzero(build)
@@ -139,7 +141,9 @@ def clusters_from_labels(
     for c in range(n_clusters):
         if not build[c]:
             old, deg = reuse[c]
-            out.append(old if old.id == c else dataclasses.replace(old, id=c))
+            out.append(
+                old if old.id == c else ChairCluster(c, old.centroid, old.footprint, old.members, old.n)
+            )
             degenerate[c] = deg
             continue
         h = hulls[c]
