@@ -92,6 +92,11 @@ def main() -> None:
             f"{name:48s} {r['ms_per_frame']:7.1f} ms/frame (best {r['best_ms']:.1f}, CPU {r['cpu_ms_per_frame']:.1f})"
         )
     print(json.dumps({"frames": what, "threads": args.threads, "results": results}))
+    from targetrow import load_average, target_row
+
+    for name, r in results.items():  # DESIGN §6: the detector ≤ 30 ms per frame
+        target_row(f"detector {name}, per 640×480 frame (DESIGN §6)", r["ms_per_frame"], 30.0, "ms")
+    print(f"load average at the end: {load_average()}")
 
 
 if __name__ == "__main__":
