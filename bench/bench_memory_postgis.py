@@ -5,46 +5,80 @@ perception sweeps per second on a local Dask cluster of 1 and 2 workers.
     .venv/bin/python bench/bench_memory_postgis.py --n 200000       # quicker
     .venv/bin/python bench/bench_memory_postgis.py --cluster-sweeps 8   # + sweeps/s, 1 and 2 workers
 
-The PostgreSQL server is the tests' own (tests/support/postgres.py: a temporary data folder,
+The PostgreSQL server is the tests' own (hcviz_testkit.postgres: a temporary data folder,
 fsync off — insert rates are an upper bound for a durable server; queries are unaffected), or
-``--url`` for an existing one. Queries (the same calls on both stores, results compared): "chairs
-in a room-sized box (6 m x 6 m) over 3 days of a 30-day month" (as bench_memory.py), "one sweep's
-rows" (``sweep_ids``, what the analysis reads) and "every tabletop" (a kind over the month).
+``--url`` for an existing one. Inserts (issue 26): ``write_sweep`` (one binary COPY per sweep, four
+round trips, schema 3's one GiST) fills the store; the baseline, today's path before it
+(``write_sweep_text_copy``: text COPY row by row, a round trip per statement, schema 2's four
+GiSTs restored by ``LEGACY_INDEXES``) writes the first ``--baseline-n`` of the same observations
+into a database of its own (a smaller store: the ratio favours the baseline). Queries (the same
+calls on both stores, results compared): "chairs in a room-sized box (6 m x 6 m) over 3 days of a
+30-day month" (as bench_memory.py; its ``EXPLAIN ANALYZE`` printed), "one sweep's rows"
+(``sweep_ids``, what the analysis reads) and "every tabletop" (a kind over the month).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from targetrow import load_average, target_row
 
-from hcviz.memory import SQLiteStore, Store
-from hcviz.memory.postgis import PostGISStore
+from hcviz.memory import SQLiteStore
+from hcviz.memory.postgis import LEGACY_INDEXES, PostGISStore
 from hcviz_testkit.memory_data import DAY, FLOOR, T0, synthetic_sweep
 
 
-def _fill(stores: list[Store], n: int, per_sweep: int, chunk: int = 200) -> list[float]:
-    """The same sweeps into every store; the write time (s) of each."""
+def _server_cpu(pid: int | None) -> float:
+    """CPU seconds used so far by a local server process (0 when it cannot be read)."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def _fill(
+    writers: list[tuple[Callable[..., None], int, int | None]],
+    n: int,
+    per_sweep: int,
+    head: int,
+    chunk: int = 200,
+) -> tuple[list[float], list[float], list[float]]:
+    """The same sweeps through every writer (``write_sweep`` of a store, up to its own number of
+    observations, its server process id or None); the write time (s) of each, in all and over the
+    first ``head`` observations, and the CPU time (s) of this process and its server process."""
     n_sweeps = max(1, n // per_sweep)
-    spent = [0.0] * len(stores)
+    spent = [0.0] * len(writers)
+    spent_head = [0.0] * len(writers)
+    cpu = [0.0] * len(writers)
     for c0 in range(0, n_sweeps, chunk):
         batch = [
             synthetic_sweep(i, per_sweep, n_sweeps=n_sweeps, days=30.0, seed=1)
             for i in range(c0, min(n_sweeps, c0 + chunk))
         ]
-        for j, s in enumerate(stores):
-            t = time.perf_counter()
-            for rec, obs, cells in batch:
-                s.write_sweep(rec, obs, cells)
-            spent[j] += time.perf_counter() - t
-    return spent
+        for j, (write, upto, pid) in enumerate(writers):
+            c = time.process_time() + _server_cpu(pid)
+            for k, (rec, obs, cells) in enumerate(batch[: max(0, upto // per_sweep - c0)]):
+                t = time.perf_counter()
+                write(rec, obs, cells)
+                dt = time.perf_counter() - t
+                spent[j] += dt
+                if c0 + k < head // per_sweep:
+                    spent_head[j] += dt
+            cpu[j] += time.process_time() + _server_cpu(pid) - c
+    return spent, spent_head, cpu
 
 
 def _time(fn, reps) -> tuple[float, float, list[int]]:
@@ -87,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, default=100)
     ap.add_argument("--url", default=None, help="an existing PostGIS database (default: start one)")
     ap.add_argument("--cluster-sweeps", type=int, default=0, help="sweeps of the cluster run (0: skip)")
+    ap.add_argument(
+        "--baseline-n", type=int, default=40_000, help="observations written by the baseline insert path"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     server = None
@@ -102,13 +139,37 @@ def main(argv: list[str] | None = None) -> int:
         server.start()
         url = server.new_database()
     res: dict[str, float | int] = {"n": args.n}
+    explain: list[str] = []
     try:
         with tempfile.TemporaryDirectory() as d:
             sq = SQLiteStore(Path(d) / "m.hcdb")
             pg = PostGISStore(url, recording="bench", robot="r1", floor="f1")
-            t_sq, t_pg = _fill([sq, pg], args.n, args.per_sweep)
-            res["insert_sqlite_obs_per_s"] = args.n / t_sq
-            res["insert_postgis_obs_per_s"] = args.n / t_pg
+            base_n = min(args.baseline_n, args.n)
+            base = None
+            writers = [(sq.write_sweep, args.n, None), (pg.write_sweep, args.n, pg._c().info.backend_pid)]
+            if base_n:
+                base = PostGISStore(
+                    server.new_database() if server else url,
+                    recording="bench-baseline",
+                    robot="r1",
+                    floor="f1",
+                )
+                for stmt in LEGACY_INDEXES:  # schema 2's indexes, as the memory had them
+                    base._c().execute(stmt)
+                writers.append((base.write_sweep_text_copy, base_n, base._c().info.backend_pid))
+            spent, head, cpu = _fill(writers, args.n, args.per_sweep, base_n)
+            res["insert_sqlite_obs_per_s"] = args.n / spent[0]
+            res["insert_postgis_obs_per_s"] = args.n / spent[1]
+            # per CPU second of client and server together: what a machine not shared would
+            # approach (the wall rate above also waits for the four round trips per sweep)
+            res["insert_sqlite_obs_per_cpu_s"] = args.n / cpu[0]
+            res["insert_postgis_obs_per_cpu_s"] = args.n / cpu[1]
+            if base is not None:
+                # the same first sweeps into both PostGIS stores: the like-for-like ratio
+                res["insert_postgis_first_obs_per_s"] = base_n / head[1]
+                res["insert_postgis_baseline_obs_per_s"] = base_n / spent[2]
+                res["insert_postgis_baseline_obs_per_cpu_s"] = base_n / cpu[2]
+                base.close()
             rng = np.random.default_rng(7)
             boxes = []
             for _ in range(args.queries):
@@ -117,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                 boxes.append(((x0, y0, x0 + 6.0, y0 + 6.0), t0, t0 + 3 * DAY))
             n_sweeps = args.n // args.per_sweep
             sweeps = [([int(s)],) for s in rng.integers(0, n_sweeps, args.queries)]
+            pg._c().execute("VACUUM ANALYZE observations")  # what autovacuum does on a server
             for name, store in (("sqlite", sq), ("postgis", pg)):
                 store.query("chair", bbox=boxes[0][0], t0=boxes[0][1], t1=boxes[0][2])  # warm
                 med, p95, sizes = _time(
@@ -129,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
                 res[f"{name}_one_sweep_median_ms"], res[f"{name}_one_sweep_p95_ms"] = med, p95
                 med, _, sizes = _time(lambda s=store: len(s.query("tabletop")), [()] * 3)
                 res[f"{name}_all_tabletops_median_ms"], res["tabletops"] = med, sizes[0]
+            explain = pg.explain_query("chair", bbox=boxes[0][0], t0=boxes[0][1], t1=boxes[0][2])
             assert res["_sqlite_box_sizes"] == res["_postgis_box_sizes"], "the backends disagree"
             sq.close()
             pg.close()
@@ -144,9 +207,31 @@ def main(argv: list[str] | None = None) -> int:
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     if args.json:
         print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k}: {v:,.2f}" if isinstance(v, float) else f"{k}: {v}")
+        return 0
+    for k, v in res.items():
+        print(f"{k}: {v:,.2f}" if isinstance(v, float) else f"{k}: {v}")
+    print("EXPLAIN ANALYZE of the box query (chairs, 6 x 6 m, 3 days):")
+    for line in explain:
+        print("    " + line)
+    print(f"load average: {load_average()}")
+    if "insert_postgis_baseline_obs_per_s" in res:
+        target_row(
+            f"PostGIS insert, per-sweep transactions ({args.per_sweep} obs, {args.n:,} obs)",
+            res["insert_postgis_obs_per_s"],
+            50_000,
+            "obs/s",
+            baseline=res["insert_postgis_baseline_obs_per_s"],
+            baseline_name=f"today's path: text COPY row by row, schema 2 indexes, first {base_n:,} obs",
+            higher_is_better=True,
+        )
+    target_row(
+        f"PostGIS query, {args.n:,} observations (chairs, 6 x 6 m, 3 days), median",
+        res["postgis_box_3days_median_ms"],
+        5.0,
+        "ms",
+        baseline=res["sqlite_box_3days_median_ms"],
+        baseline_name="SQLite in the same run",
+    )
     return 0
 
 

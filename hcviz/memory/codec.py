@@ -155,6 +155,10 @@ class SweepRows:
         self.rec = np.zeros((0, REC_WIDTH))
         self.t = np.zeros(0)
         self.blobs: list[bytes] = []
+        self.poly = b""
+        """Every row's polygon bytes concatenated (``blobs`` joined); row i is
+        ``poly[poly_offsets[i]:poly_offsets[i + 1]]``."""
+        self.poly_offsets = np.zeros(1, np.int64)
         self.meta_json: str | None = None
         self.bbox: tuple[np.ndarray, ...] = ()
         self.groups: IndexGroups
@@ -228,6 +232,7 @@ def prepare_rows(
     buf = coords.astype("<f8", copy=False).tobytes()
     b16 = (off * 16).tolist()
     rows.blobs = [buf[a:b] for a, b in zip(b16[:-1], b16[1:])]
+    rows.poly, rows.poly_offsets = buf, off * 16
     if any(o.meta for o in obs):
         ol = order.tolist()
         rows.meta_json = json.dumps([obs[i].meta or None for i in ol], default=json_default)

@@ -10,20 +10,23 @@ Layout (schema ``hcviz``; version :data:`SCHEMA_VERSION` in ``meta``, migrated b
   recording as columns; waypoint, start/end (float seconds and ``timestamptz``), parameter hash,
   status.
 * ``observations``: robot, floor, recording, sweep key, kind, waypoint as key columns; ``ts``
-  (``timestamptz``, B-tree) beside the exact float ``t``; ``position geometry(PointZ, 0)`` and
-  ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3 points), both GiST-indexed, and
-  GiSTs over (kind, time, footprint) and (kind, time, point) of the rows without a footprint
-  (``btree_gist``: the R*Tree of the SQLite store); the plain
-  numbers (score, area, …); ``meta`` (jsonb); and the same float64 ``rec`` / ``poly`` blobs as the
-  SQLite store (:mod:`hcviz.memory.codec`), which a query concatenates in the server
-  (``string_agg``) and numpy splits.
+  (``timestamptz``, BRIN: rows arrive in time order) beside the exact float ``t``;
+  ``position geometry(PointZ, 0)`` and ``footprint geometry(Polygon, 0)`` (NULL for fewer than 3
+  points) for QGIS and other clients; ``bbox`` (a native ``box`` over the footprint and the
+  point, the SQLite store's minx..maxy) and one GiST over (kind, t, bbox) (``btree_gist``: the
+  R*Tree of the SQLite store; schema 2 had four GiSTs per row, a quarter of the insert rate); the
+  plain numbers (score, area, …); ``meta`` (jsonb); and the same float64 ``rec`` / ``poly`` blobs
+  as the SQLite store (:mod:`hcviz.memory.codec`), which a query concatenates in the server
+  (``string_agg``) and numpy splits. Rows are written with one binary ``COPY`` per sweep
+  (:mod:`hcviz.memory.pgcopy`).
 * ``coverage`` (a bitmap per sweep, as in SQLite), ``reference_regions`` (versions per floor),
   ``shelf`` (rows of earlier perception parameters), ``sweep_kinds`` (counts).
 * The view ``observation_features`` (names joined in) is what QGIS or any PostGIS client reads.
 
-Query semantics are :class:`~hcviz.memory.sqlite.SQLiteStore`'s: PostGIS pre-selects (``&&`` on
-the GiST indexes, ``ts`` on its index, keys), then the exact tests run on the float64 values with
-the same code (:class:`hcviz.memory.codec.Columns`), so both backends return the same rows.
+Query semantics are :class:`~hcviz.memory.sqlite.SQLiteStore`'s: PostGIS pre-selects (kind,
+``t`` and ``bbox &&`` on the GiST, keys), then the exact tests run on the float64 values with the
+same code (:class:`hcviz.memory.codec.Columns`), so both backends return the same rows. Queries
+are prepared statements, planned per call (``plan_cache_mode``).
 
 Scope: a store opened with ``recording=`` reads and writes that recording (sweep ids are the
 recording's own); opened without one it reads every recording of ``floor`` (and ``robot``, when
@@ -46,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from hcviz.errors import GeoJSONError, StoreError
+from hcviz.memory import pgcopy
 from hcviz.memory.codec import (
     REC_WIDTH,
     Columns,
@@ -54,6 +58,7 @@ from hcviz.memory.codec import (
     json_default,
     name_lookup,
     prepare_rows,
+    ragged_take,
     union_cells,
 )
 from hcviz.memory.schema import DEFAULT_COVERAGE_RES, DEFAULT_INDEX_TILE, SHELF_DEPTH
@@ -63,7 +68,7 @@ from hcviz.observations import Observation, ObservationBatch
 __all__ = ["DEFAULT_FLOOR", "DEFAULT_ROBOT", "FORMAT", "SCHEMA_VERSION", "PostGISStore", "is_postgres_url"]
 
 FORMAT = "hcviz-memory-postgis"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SCHEMA = "hcviz"
 DEFAULT_ROBOT = "robot"
 DEFAULT_FLOOR = "map"
@@ -132,13 +137,50 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     ),
     # the fingerprint of each recording's file as its rows were made (hcviz.recording.fingerprint)
     2: ("ALTER TABLE recordings ADD COLUMN fingerprint text",),
+    # one GiST per row instead of four (issue 26: insert rate): (kind, t, bbox) with the bbox a
+    # native box over the footprint and the point (the SQLite store's minx..maxy), which serves
+    # both spatial modes; a BRIN on ts (rows arrive in time order) for clients filtering on time.
+    # Boxes of rows stored before are widened by 1 mm (PostGIS bounds may be float32-rounded):
+    # the box only pre-selects, the exact tests follow.
+    3: (
+        "ALTER TABLE observations ADD COLUMN bbox box",
+        """UPDATE observations SET bbox = box(
+            point(LEAST(ST_XMin(footprint), x) - 1e-3, LEAST(ST_YMin(footprint), y) - 1e-3),
+            point(GREATEST(ST_XMax(footprint), x) + 1e-3, GREATEST(ST_YMax(footprint), y) + 1e-3))""",
+        "ALTER TABLE observations ALTER COLUMN bbox SET NOT NULL",
+        "DROP INDEX observations_ts, observations_floor, observations_position, observations_footprint, "
+        "observations_kind_ts_footprint, observations_kind_ts_pointlike",
+        "CREATE INDEX observations_kind_t_bbox ON observations USING gist(kind_id, t, bbox)",
+        "CREATE INDEX observations_ts_brin ON observations USING brin(ts)",
+    ),
 }
+LEGACY_INDEXES = (
+    "DROP INDEX observations_kind_t_bbox, observations_ts_brin",
+    "CREATE INDEX observations_ts ON observations(ts)",
+    "CREATE INDEX observations_floor ON observations(floor, kind_id)",
+    "CREATE INDEX observations_position ON observations USING gist(position)",
+    "CREATE INDEX observations_footprint ON observations USING gist(footprint)",
+    "CREATE INDEX observations_kind_ts_footprint ON observations USING gist(kind_id, ts, footprint)",
+    "CREATE INDEX observations_kind_ts_pointlike ON observations USING gist(kind_id, ts, position) "
+    "WHERE footprint IS NULL",
+)
+"""Schema 2's indexes in place of schema 3's (the insert benchmark's baseline layout; such a
+memory is read and written as before, only slower)."""
 assert max(MIGRATIONS) == SCHEMA_VERSION
 
 _OBS_COLUMNS = (
     "id, sweep_key, recording_id, robot, floor, kind_id, waypoint_id, t, x, y, z, score, area, "
-    "angle_deg, n_points, position, footprint, rec, poly, meta"
+    "angle_deg, n_points, position, footprint, rec, poly, meta, bbox"
 )
+_OBS_COLUMNS_BINARY = (
+    "id, sweep_key, recording_id, robot, floor, kind_id, waypoint_id, t, x, y, z, score, area, "
+    "angle_deg, n_points, position, rec, bbox, footprint, poly, meta"
+)
+"""The binary COPY's order: fixed-width columns first (one block per row), then the varying."""
+_WKB_POINT_Z = np.dtype([("order", "u1"), ("type", "<u4"), ("xyz", "<f8", 3)])
+"""EWKB of a 3D point (29 bytes: byte order, type with the Z flag, x y z)."""
+_JSON = json.JSONEncoder(default=json_default)
+"""``json.dumps(m, default=json_default)`` without making an encoder per call."""
 _FETCH = (
     "SELECT count(*), COALESCE(sum(length(o.poly)), 0), string_agg(o.rec, ''::bytea ORDER BY o.id), "
     "string_agg(o.poly, ''::bytea ORDER BY o.id) FROM observations o"
@@ -198,6 +240,9 @@ class PostGISStore:
             raise StoreError(f"{self.label}: cannot connect to the PostGIS memory ({msg})") from None
         try:
             self._conn.execute(f"SET search_path TO {SCHEMA}, public")
+            # prepared queries are planned for their values: a generic plan of the box query
+            # (planned without knowing the box or the window) measured 10x slower
+            self._conn.execute("SET plan_cache_mode TO force_custom_plan")
             self._open_schema(create and not readonly, coverage_res)
             self._coverage_res = float(self._meta("coverage_res") or DEFAULT_COVERAGE_RES)
             self._rid: int | None = None
@@ -362,7 +407,7 @@ class PostGISStore:
     def _scope(self, alias: str) -> tuple[list[str], list[Any]]:
         """SQL conditions restricting table ``alias`` (has recording_id, robot, floor) to the scope."""
         if self._rid is not None:
-            return [f"{alias}.recording_id = %s"], [self._rid]
+            return [f"{alias}.recording_id = %s::int"], [self._rid]
         conds, args = [], []
         if self.floor is not None:
             conds.append(f"{alias}.floor = %s")
@@ -413,7 +458,164 @@ class PostGISStore:
         coverage_cells: np.ndarray | None = None,
     ) -> None:
         """Store one sweep in one transaction, replacing its previous rows and coverage (the
-        previous rows of other parameters go on the shelf, as in the SQLite store)."""
+        previous rows of other parameters go on the shelf, as in the SQLite store).
+
+        Four round trips to the server when the sweep is new: ``BEGIN``, the sweep's advisory lock
+        and its previous row and ids (one pipeline); the rows as one binary ``COPY``
+        (:mod:`hcviz.memory.pgcopy`, built with numpy); the sweep's other rows and ``COMMIT`` (one
+        pipeline). Any failure rolls the whole sweep back."""
+        rid = self._need_recording()
+        if self._readonly_asked:
+            raise StoreError(f"{self.label}: the memory store was opened read-only")
+        rows = prepare_rows(Path(self.label), sweep, observations, DEFAULT_INDEX_TILE)
+        cov = coverage_blob(self.label, sweep.sweep_id, coverage_cells)
+        sid = int(sweep.sweep_id)
+        key = self._base + sid
+        with self._lock:
+            c = self._c()
+            try:
+                self._write_sweep_tx(c, rid, key, sid, sweep, rows, cov)
+            except BaseException as exc:
+                self._rollback(c)
+                self._reload_names()
+                if isinstance(exc, self._psycopg.Error):
+                    raise self._error("cannot write the memory store", exc) from None
+                raise
+            if any(k not in self._kind_ids for k in rows.kinds) or sweep.waypoint not in self._wp_ids:
+                self._reload_names()
+
+    def _rollback(self, c: Any) -> None:
+        """End a failed manual transaction (nothing of it stays); a broken connection is left as is."""
+        from psycopg.pq import TransactionStatus
+
+        try:
+            if c.info.transaction_status in (TransactionStatus.INTRANS, TransactionStatus.INERROR):
+                c.execute("ROLLBACK")
+        except self._psycopg.Error:
+            pass
+
+    def _write_sweep_tx(
+        self, c: Any, rid: int, key: int, sid: int, sweep: SweepRecord, rows: Any, cov: Any
+    ) -> None:
+        """The transaction of :meth:`write_sweep` (BEGIN … COMMIT; the caller rolls back on failure)."""
+        with c.pipeline():
+            c.execute("BEGIN")
+            c.execute("SELECT pg_advisory_xact_lock(%s)", (key,))  # one writer per sweep at a time
+            # a statement of its own after the lock: its snapshot sees a sweep committed meanwhile
+            cur = c.execute(
+                "SELECT (SELECT ARRAY[params_hash, status] FROM sweeps WHERE sweep_key=%s), "
+                "ARRAY(SELECT nextval('observation_ids') FROM generate_series(1, %s))",
+                (key, rows.n),
+            )
+        old, ids = cur.fetchone()
+        # kinds and waypoints are never deleted: ids known once committed are cached
+        wp = self._wp_ids.get(sweep.waypoint) or self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
+        kid_of = np.array(
+            [self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds], np.int64
+        )
+        if old is not None:
+            if old[0] != sweep.params_hash and old[1] == STATUS_DONE:
+                self._shelve(c, key)
+            self._delete_sweeps(c, [key])
+        if rows.n:
+            payload = self._copy_payload(rows, np.asarray(ids, np.int64), key, rid, wp, kid_of)
+            with c.cursor().copy(
+                f"COPY observations ({_OBS_COLUMNS_BINARY}) FROM STDIN (FORMAT BINARY)"
+            ) as cp:
+                cp.write(payload)
+        with c.pipeline():
+            c.execute("DELETE FROM shelf WHERE sweep_key=%s AND params_hash=%s", (key, sweep.params_hash))
+            c.execute(
+                "INSERT INTO sweeps(sweep_key, recording_id, sweep_id, robot, floor, waypoint_id, start_t, "
+                "end_t, params_hash, status, n_obs) VALUES (%s,%s,%s,%s,%s,%s,%s,%s,%s,%s,%s)",
+                (
+                    key, rid, sid, self.robot, self.floor, wp, float(sweep.start_t), float(sweep.end_t),
+                    sweep.params_hash, sweep.status, rows.n,
+                ),
+            )  # fmt: skip
+            if rows.n:
+                kinds_n = np.bincount(rows.kind_idx, minlength=len(rows.kinds))
+                c.execute(
+                    "INSERT INTO sweep_kinds SELECT %s, * FROM unnest(%s::int[], %s::int[])",
+                    (key, kid_of.tolist(), kinds_n.tolist()),
+                )
+            if cov is not None:
+                c.execute("INSERT INTO coverage VALUES (%s,%s,%s)", (key, cov[0], cov[1]))
+            c.execute("COMMIT")
+
+    def _copy_payload(
+        self, rows: Any, ids: np.ndarray, key: int, rid: int, wp: int, kid_of: np.ndarray
+    ) -> bytes:
+        """The binary COPY stream of one sweep's rows (the columns of ``_OBS_COLUMNS``)."""
+        import shapely
+
+        n = rows.n
+        kid = kid_of[rows.kind_idx]
+        rec = rows.rec
+        rec[:, 0] = ids
+        rec[:, 1] = kid
+        rec[:, 2] = key
+        rec[:, 3] = wp
+        rec_le = np.ascontiguousarray(rec, "<f8")
+        npts = rows.rec[:, 12].astype(np.int64)
+        point = np.empty(n, _WKB_POINT_Z)  # EWKB PointZ, little-endian
+        point["order"], point["type"], point["xyz"] = 1, 0x80000001, rec_le[:, 5:8]
+        foot_null = npts < 3
+        has = np.flatnonzero(~foot_null)
+        foot_bytes, foot_off = b"", np.zeros(n + 1, np.int64)
+        if len(has):
+            # the polygons as the text path made them (shapely closes each ring)
+            coords = np.frombuffer(rows.poly, "<f8").reshape(-1, 2)
+            gather, goff = ragged_take(rows.poly_offsets // 16, has)
+            ring_of = np.repeat(np.arange(len(has)), np.diff(goff))
+            wkb = shapely.to_wkb(shapely.polygons(shapely.linearrings(coords[gather], indices=ring_of)))
+            lens = np.zeros(n, np.int64)
+            lens[has] = np.fromiter(map(len, wkb), np.int64, len(wkb))
+            np.cumsum(lens, out=foot_off[1:])
+            foot_bytes = b"".join(wkb.tolist())
+        meta_null = np.ones(n, bool)
+        meta_texts: list[bytes] = []
+        if rows.meta_json is not None:
+            enc = _JSON.encode
+            for i, m in enumerate(json.loads(rows.meta_json)):
+                if m:
+                    meta_null[i] = False
+                    meta_texts.append(b"\x01" + enc(m).encode())  # jsonb's binary form: version 1
+                else:
+                    meta_texts.append(b"")
+        else:
+            meta_texts = [b""] * n
+        meta_off = np.zeros(n + 1, np.int64)
+        np.cumsum(np.fromiter(map(len, meta_texts), np.int64, n), out=meta_off[1:])
+        minx, miny, maxx, maxy = rows.bbox
+        box = np.column_stack([maxx, maxy, minx, miny]).astype(">f8")  # box_recv: high, low corner
+        columns: list[pgcopy.Fixed | pgcopy.Varying] = [
+            pgcopy.Fixed(ids, ">i8"),
+            pgcopy.Fixed(np.full(n, key), ">i8"),
+            pgcopy.Fixed(np.full(n, rid), ">i4"),
+            pgcopy.Fixed.same(str(self.robot).encode(), n),
+            pgcopy.Fixed.same(str(self.floor).encode(), n),
+            pgcopy.Fixed(kid, ">i4"),
+            pgcopy.Fixed(np.full(n, wp), ">i4"),
+            *(pgcopy.Fixed(rec_le[:, j], ">f8") for j in range(4, 11)),  # t .. angle_deg
+            pgcopy.Fixed(rec_le[:, 11], ">i4"),
+            pgcopy.Fixed(point.view(np.uint8).reshape(n, _WKB_POINT_Z.itemsize)),
+            pgcopy.Fixed(rec_le.view(np.uint8).reshape(n, 8 * REC_WIDTH)),
+            pgcopy.Fixed(box.view(np.uint8).reshape(n, 32)),
+            pgcopy.Varying(foot_bytes, foot_off, foot_null),
+            pgcopy.Varying(rows.poly, rows.poly_offsets),
+            pgcopy.Varying(b"".join(meta_texts), meta_off, meta_null),
+        ]
+        return pgcopy.encode_rows(columns)
+
+    def write_sweep_text_copy(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None = None,
+    ) -> None:
+        """The write path before the binary COPY (the benchmark's baseline, same rows stored):
+        one round trip per statement, the rows as text COPY of one ``write_row`` each."""
         rid = self._need_recording()
         rows = prepare_rows(Path(self.label), sweep, observations, DEFAULT_INDEX_TILE)
         cov = coverage_blob(self.label, sweep.sweep_id, coverage_cells)
@@ -478,6 +680,7 @@ class PostGISStore:
             footprint[has] = shapely.to_wkb(cols.geometries(has), hex=True)
         metas: list[Any] = json.loads(rows.meta_json) if rows.meta_json is not None else [None] * n
         num = rec[:, 4:12].tolist()
+        boxes = [f"({a!r},{b!r}),({c!r},{d!r})" for a, b, c, d in zip(*(v.tolist() for v in rows.bbox))]
         robot, floor = self.robot, self.floor
         with c.cursor().copy(f"COPY observations ({_OBS_COLUMNS}) FROM STDIN") as cp:
             for i in range(n):
@@ -487,7 +690,7 @@ class PostGISStore:
                     (
                         ids[i], key, rid, robot, floor, int(kid[i]), wp, t, x, y, z, score, area, angle,
                         int(npts), position[i], footprint[i], rb[i * w : (i + 1) * w], rows.blobs[i],
-                        None if not m else json.dumps(m, default=json_default),
+                        None if not m else json.dumps(m, default=json_default), boxes[i],
                     )
                 )  # fmt: skip
 
@@ -773,39 +976,14 @@ class PostGISStore:
         spatial = SpatialFilter(bbox, polygon, where)
         if spatial.empty or (t0 is not None and t1 is not None and t0 > t1):
             return ObservationBatch.empty()
-        conds, args = self._scope("o")
         with self._lock:
             c = self._c()
-            if kind is not None:
-                names = [kind] if isinstance(kind, str) else list(kind)
-                kind_ids = sorted({k for k in (self._kind_id(n) for n in names) if k is not None})
-                if not kind_ids:
-                    return ObservationBatch.empty()
-                conds.append("o.kind_id = ANY(%s)")
-                args.append(kind_ids)
-            if spatial.region is not None:
-                env = "ST_MakeEnvelope(%s, %s, %s, %s, 0)"
-                if where == "centroid":
-                    conds.append(f"o.position && {env}")
-                    args += list(spatial.region)
-                else:  # the footprint, or the point for rows without one
-                    conds.append(f"(o.footprint && {env} OR (o.footprint IS NULL AND o.position && {env}))")
-                    args += list(spatial.region) * 2
-            if t0 is not None:  # the index on ts (microseconds) pre-selects, the float t decides
-                conds += ["o.ts >= to_timestamp(%s) - interval '1 ms'", "o.t >= %s"]
-                args += [float(t0), float(t0)]
-            if t1 is not None:
-                conds += ["o.ts <= to_timestamp(%s) + interval '1 ms'", "o.t <= %s"]
-                args += [float(t1), float(t1)]
-            if sweep_ids is not None:
-                conds.append("o.sweep_key = ANY(%s)")
-                args.append(self._keys(sweep_ids))
-            if waypoint is not None:
-                conds.append("o.waypoint_id = (SELECT waypoint_id FROM waypoints WHERE name = %s)")
-                args.append(waypoint)
-            sql = _FETCH + (" WHERE " + " AND ".join(conds) if conds else "")
-            try:
-                n, _poly_len, rec, poly = c.execute(sql, args).fetchone()
+            select = self._select(kind, t0, t1, spatial, waypoint, sweep_ids)
+            if select is None:
+                return ObservationBatch.empty()
+            sql, args = select
+            try:  # prepared once per shape of query and connection, planned per call (__init__)
+                n, _poly_len, rec, poly = c.execute(sql, args, prepare=True).fetchone()
             except self._psycopg.Error as exc:
                 raise self._error("query failed", exc) from None
             if not n:
@@ -819,6 +997,68 @@ class PostGISStore:
         cols.sweep_id -= self._base
         keep = cols.spatial_mask(spatial.box, spatial.geom, where)
         return cols.batch(keep, kind_names, wp_names)
+
+    def _select(
+        self,
+        kind: str | Sequence[str] | None,
+        t0: float | None,
+        t1: float | None,
+        spatial: SpatialFilter,
+        waypoint: str | None,
+        sweep_ids: Sequence[int] | None,
+    ) -> tuple[str, list[Any]] | None:
+        """The SQL of :meth:`query` and its arguments (None: nothing can match)."""
+        conds, args = self._scope("o")
+        # every condition is one of the GiST over (kind, t, bbox); the types are the
+        # columns' (psycopg would send small ints as smallint, which the index cannot use)
+        if kind is not None:
+            names = [kind] if isinstance(kind, str) else list(kind)
+            kind_ids = sorted({k for k in (self._kind_id(n) for n in names) if k is not None})
+            if not kind_ids:
+                return None
+            if len(kind_ids) == 1:
+                conds.append("o.kind_id = %s::int")
+                args.append(kind_ids[0])
+            else:
+                conds.append("o.kind_id = ANY(%s::int[])")
+                args.append(kind_ids)
+        if spatial.region is not None:
+            # the box of the footprint and the point pre-selects for both modes
+            conds.append("o.bbox && box(point(%s::float8, %s::float8), point(%s::float8, %s::float8))")
+            args += [float(v) for v in spatial.region]
+        if t0 is not None:
+            conds.append("o.t >= %s::float8")
+            args.append(float(t0))
+        if t1 is not None:
+            conds.append("o.t <= %s::float8")
+            args.append(float(t1))
+        if sweep_ids is not None:
+            conds.append("o.sweep_key = ANY(%s::bigint[])")
+            args.append(self._keys(sweep_ids))
+        if waypoint is not None:
+            conds.append("o.waypoint_id = (SELECT waypoint_id FROM waypoints WHERE name = %s)")
+            args.append(waypoint)
+        return _FETCH + (" WHERE " + " AND ".join(conds) if conds else ""), args
+
+    def explain_query(self, kind: str | Sequence[str] | None = None, **kw: Any) -> list[str]:
+        """``EXPLAIN (ANALYZE, BUFFERS)`` of the SQL that :meth:`query` runs for these arguments
+        (the benchmark prints it); [] when the query needs no SQL."""
+        spatial = SpatialFilter(kw.pop("bbox", None), kw.pop("polygon", None), kw.pop("where", "intersects"))
+        with self._lock:
+            select = self._select(
+                kind,
+                kw.pop("t0", None),
+                kw.pop("t1", None),
+                spatial,
+                kw.pop("waypoint", None),
+                kw.pop("sweep_ids", None),
+            )
+            if kw:
+                raise TypeError(f"unknown query arguments: {sorted(kw)}")
+            if select is None:
+                return []
+            sql, args = select
+            return [str(r[0]) for r in self._c().execute("EXPLAIN (ANALYZE, BUFFERS) " + sql, args)]
 
     def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
         """The ``meta`` dicts of observations (same order as ``ids``; {} when none or unknown)."""
