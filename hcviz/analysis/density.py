@@ -7,6 +7,7 @@ from typing import cast
 
 import numpy as np
 import shapely
+from scipy import fft as sp_fft
 from scipy import ndimage
 from shapely.geometry import Polygon
 
@@ -94,8 +95,28 @@ def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, i
     """Bilinear splat of unit masses onto cell centres (mass is kept, position to second order).
 
     Points whose four neighbouring centres are not all inside ``shape`` are dropped (the caller
-    pads the grid, so those lie beyond the kernel's reach).
+    pads the grid, so those lie beyond the kernel's reach). One weighted bincount per corner.
     """
+    rows, cols = shape
+    fx = (xy[:, 0] - x0) / res - 0.5
+    fy = (xy[:, 1] - y0) / res - 0.5
+    ix, iy = np.floor(fx), np.floor(fy)
+    ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
+    if not ok.all():
+        fx, fy, ix, iy = fx[ok], fy[ok], ix[ok], iy[ok]
+    ax, ay = fx - ix, fy - iy
+    i = iy.astype(np.int64) * cols + ix.astype(np.int64)
+    bx, by = 1.0 - ax, 1.0 - ay
+    n = rows * cols
+    h = np.bincount(i, by * bx, minlength=n)
+    h[1:] += np.bincount(i, by * ax, minlength=n)[:-1]
+    h[cols:] += np.bincount(i, ay * bx, minlength=n)[:-cols]
+    h[cols + 1 :] += np.bincount(i, ay * ax, minlength=n)[: -cols - 1]
+    return h.reshape(shape)
+
+
+def _splat_concat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
+    """The previous splat (one bincount over the four corners concatenated), kept as a baseline."""
     rows, cols = shape
     fx = (xy[:, 0] - x0) / res - 0.5
     fy = (xy[:, 1] - y0) / res - 0.5
@@ -109,15 +130,59 @@ def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, i
     return np.bincount(idx, weights=w, minlength=rows * cols).reshape(shape)
 
 
+def gaussian_kernel(sigma_cells: float, truncate: float = TRUNCATE) -> np.ndarray:
+    """The sampled, normalised 1-D Gaussian that ``scipy.ndimage.gaussian_filter`` uses."""
+    radius = int(truncate * float(sigma_cells) + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 / (float(sigma_cells) ** 2) * x**2)
+    return k / k.sum()
+
+
+def blur_fft(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE, margin: int = 0) -> np.ndarray:
+    """``ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=truncate)`` as one
+    FFT convolution with the same separable kernel: equal up to floating-point round-off, several
+    times faster for the density's σ of 10 cells. The transform is zero-padded so that nothing
+    wraps around — into the cells more than ``margin`` from the edges (the caller drops the rest).
+    """
+    k = gaussian_kernel(sigma_cells, truncate)
+    r = len(k) // 2
+    rows, cols = hist.shape
+    extra = max(r - max(int(margin), 0), 0)
+    fr = sp_fft.next_fast_len(max(rows + extra, 2 * r + 1), real=True)
+    fc = sp_fft.next_fast_len(max(cols + extra, 2 * r + 1), real=True)
+
+    def centred(n: int) -> np.ndarray:  # the kernel about index 0, its left half wrapped to the end
+        kk = np.zeros(n)
+        kk[: r + 1] = k[r:]
+        if r:
+            kk[n - r :] = k[:r]
+        return kk
+
+    spec = sp_fft.rfft2(hist, s=(fr, fc), workers=-1)
+    spec *= sp_fft.fft(centred(fr))[:, None] * sp_fft.rfft(centred(fc))[None, :]
+    return sp_fft.irfft2(spec, s=(fr, fc), workers=-1)[:rows, :cols]
+
+
+def blur_filter(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE) -> np.ndarray:
+    """The separable ``scipy.ndimage.gaussian_filter`` (the baseline :func:`blur_fft` is checked against)."""
+    return ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=truncate)
+
+
 def density_map(
-    person_xy: np.ndarray, grid: Grid, observed: np.ndarray | None = None, params: DensityParams | None = None
+    person_xy: np.ndarray,
+    grid: Grid,
+    observed: np.ndarray | None = None,
+    params: DensityParams | None = None,
+    *,
+    blur: str = "fft",
 ) -> DensityMap:
     """Sum over detections of the normalised 2D Gaussian pdf with variance ``params.sigma2`` (m²).
 
     A single detection integrates to one; at distance r its density is
     ``exp(-r²/2σ²) / (2πσ²)``. Computed fast: the detections are splatted bilinearly onto a grid
     padded by 5σ (so detections just outside still contribute), filtered by a separable Gaussian
-    (``scipy.ndimage.gaussian_filter``, σ in cells, cut at 5σ) and divided by the cell area.
+    (σ in cells, cut at 5σ; ``blur="fft"``: one FFT convolution, :func:`blur_fft`; ``"filter"``:
+    ``scipy.ndimage.gaussian_filter``, the same kernel) and divided by the cell area.
     Against the exact per-detection sum (:func:`density_map_naive`) the error is the bilinear
     splat's, O((res/σ)²) relative. Cells not in ``observed`` are NaN.
     """
@@ -126,7 +191,9 @@ def density_map(
         raise ValueError(f"sigma2 must be > 0, got {params.sigma2}")
     obs = _observed_or_all(grid, observed)
     xy = np.asarray(person_xy, dtype=np.float64).reshape(-1, 2)
-    xy = xy[np.isfinite(xy).all(axis=1)]
+    finite = np.isfinite(xy).all(axis=1)
+    if not finite.all():
+        xy = xy[finite]
     res = grid.resolution
     sigma_cells = np.sqrt(params.sigma2) / res
     pad = int(np.ceil(TRUNCATE * sigma_cells)) + 1
@@ -134,13 +201,18 @@ def density_map(
     shape = (rows + 2 * pad, cols + 2 * pad)
     x0, y0 = grid.origin[0] - pad * res, grid.origin[1] - pad * res
     if len(xy):
-        hist = _splat(xy, x0, y0, res, shape)
-        dens = ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=TRUNCATE)
-        dens = dens[pad : pad + rows, pad : pad + cols] / (res * res)
+        if blur == "fft":
+            dens = blur_fft(_splat(xy, x0, y0, res, shape), sigma_cells, TRUNCATE, margin=pad)
+        elif blur == "filter":  # the previous path, kept as the baseline
+            dens = blur_filter(_splat_concat(xy, x0, y0, res, shape), sigma_cells, TRUNCATE)
+        else:
+            raise ValueError(f"unknown blur {blur!r} (use 'fft' or 'filter')")
+        dens = np.divide(dens[pad : pad + rows, pad : pad + cols], res * res)
     else:
         dens = np.zeros(grid.shape)
-    dens = np.maximum(dens, 0.0)  # filter round-off
-    dens[~obs] = np.nan
+    np.maximum(dens, 0.0, out=dens)  # filter round-off
+    if not obs.all():
+        dens[~obs] = np.nan
     return DensityMap(grid=grid, values=dens, observed=obs)
 
 
