@@ -168,3 +168,23 @@ def observed_floor_cells(
         return np.zeros((0, 2), np.int32)
     cells = np.floor(p[:, :2] / cell).astype(np.int32)
     return np.unique(cells, axis=0).astype(np.int32)
+
+
+def observed_floor_cells_fast(
+    points: np.ndarray, cell: float = FLOOR_CELL, floor_z: float = FLOOR_Z
+) -> np.ndarray:
+    """:func:`observed_floor_cells`, the same array: the unique rows found as unique int64 keys
+    (row-major over the cells' bounding box, so sorted the same way) instead of ``np.unique(axis=0)``."""
+    if len(points) == 0:
+        return np.zeros((0, 2), np.int32)
+    p = points[np.abs(points[:, 2]) < floor_z]
+    if len(p) == 0:
+        return np.zeros((0, 2), np.int32)
+    cells = np.floor(p[:, :2] / cell).astype(np.int32).astype(np.int64)
+    lo = cells.min(axis=0)
+    span = int(cells[:, 1].max() - lo[1]) + 1
+    keys = np.unique((cells[:, 0] - lo[0]) * span + (cells[:, 1] - lo[1]))
+    out = np.empty((len(keys), 2), np.int32)
+    out[:, 0] = keys // span + lo[0]
+    out[:, 1] = keys % span + lo[1]
+    return out

@@ -35,6 +35,7 @@ from hcviz.perception.fusion import (
     fuse_frames,
     fuse_frames_columns,
     observed_floor_cells,
+    observed_floor_cells_fast,
     voxel_downsample,
     voxel_downsample_columns,
 )
@@ -347,7 +348,7 @@ def extract_tabletop_candidates(
         pts = voxel_downsample_columns(raw, params.voxel_size)
     del raw
     t2 = time.perf_counter()
-    cells = observed_floor_cells(pts)
+    cells = (observed_floor_cells if reference else observed_floor_cells_fast)(pts)
     pieces = find_horizontal_pieces(pts, params, seed=int(sweep.sweep_id) & 0xFFFF)
     obs = pieces_to_observations(pieces, sweep.sweep_id, sweep.waypoint, sweep.t)
     t3 = time.perf_counter()

@@ -121,3 +121,13 @@ def test_fused_columns_are_the_fused_cloud(sweep):
     cols = fuse_frames_columns(sweep.frames, 2, 5.0)
     assert cols.shape == (3, len(raw)) and np.array_equal(cols, raw.T.astype(np.float64))
     assert np.array_equal(voxel_downsample_columns(cols, 0.03), voxel_downsample(raw, 0.03))
+
+
+@pytest.mark.parametrize("n", [0, 1, 500, 50_000])
+def test_fast_floor_cells_are_the_same_array(n):
+    from hcviz.perception.fusion import observed_floor_cells, observed_floor_cells_fast
+
+    rng = np.random.default_rng(n)
+    pts = np.column_stack([rng.uniform(-30, 40, n), rng.uniform(-5, 60, n), rng.uniform(-0.1, 0.1, n)])
+    ref, fast = observed_floor_cells(pts), observed_floor_cells_fast(pts)
+    assert fast.dtype == ref.dtype == np.int32 and np.array_equal(fast, ref)
