@@ -1,6 +1,10 @@
 """Benchmark of `hcviz demo` on a fresh recordings folder (prints its figures; not a test): the
 time from the command's start to the page being served, to the page open in headless Chromium, and
-to the first `regions: N` (N > 0) in it while the simulator writes the recording live.
+to the first `regions: N` (N > 0) in it while the simulator writes the recording live; between
+them, when the simulator's file appeared (its start: imports, world, renderer) and when its first
+sweep was complete on disk (a follower of the growing file, as the app's) — so that the first
+regions split into app start, simulation of the first sweep, and perception + reasoning + page.
+Prints issue 26's row (`hcviz demo` → first regions, ≤ 10 s).
 
     .venv/bin/python bench/bench_demo.py [--timeout 600] [-- DEMO OPTIONS…]
 
@@ -14,11 +18,31 @@ import argparse
 import os
 import shutil
 import tempfile
+import threading
 import time
 from pathlib import Path
 
+from targetrow import load_average, target_row
+
+from hcviz.recording.follow import RecordingFollower
 from hcviz_testkit.browser import chromium, open_page, regions_line
 from hcviz_testkit.demo import DemoProcess
+
+
+def watch_simulator(rec: Path, started: float, stop: threading.Event, seen: dict[str, float]) -> None:
+    """Record when the simulator's ``.NAME.part`` file appears and when its first sweep is complete
+    on disk (seconds after ``started``)."""
+    part = rec.with_name(f".{rec.name}.part")
+    follower = RecordingFollower(part, alt_path=rec, poll_s=0.1)
+    try:
+        while not stop.is_set() and "first_sweep" not in seen:
+            if "file" not in seen and (part.exists() or rec.exists()):
+                seen["file"] = time.monotonic() - started
+            if follower.poll():
+                seen["first_sweep"] = time.monotonic() - started
+            stop.wait(0.1)
+    finally:
+        follower.close()
 
 
 def main() -> None:
@@ -29,6 +53,10 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-demo-"))
     rec = tmp / "recordings" / "demo.mcap"
     demo = DemoProcess(rec, *args.demo_args)
+    seen: dict[str, float] = {}
+    stop = threading.Event()
+    watcher = threading.Thread(target=watch_simulator, args=(rec, demo.started, stop, seen), daemon=True)
+    watcher.start()
     try:
         url = demo.wait_url(args.timeout)
         served = time.monotonic() - demo.started
@@ -46,18 +74,42 @@ def main() -> None:
                 time.sleep(0.25)
             still = not rec.exists()
             page.context.close()
-        load = os.getloadavg()[0]
         print(
-            f"machine: {os.cpu_count()} CPUs, load average {load:.1f}; demo options: {args.demo_args or 'defaults'}"
+            f"machine: {os.cpu_count()} CPUs, load average {load_average()}; "
+            f"demo options: {args.demo_args or 'defaults'}"
         )
         print(f"page served {served:.1f} s, page open in Chromium {opened:.1f} s after `hcviz demo` started")
+        sim = [
+            f"{name} {seen[key]:.1f} s"
+            for key, name in (
+                ("file", "simulator's file (CLI, world; Open3D not yet imported)"),
+                ("first_sweep", "first sweep on disk"),
+            )
+            if key in seen
+        ]
+        print("simulator: " + (", ".join(sim) if sim else "nothing seen"))
         if first is None:
             print(f"no region within {args.timeout:g} s")
         else:
             print(
                 f"first regions {first:.1f} s after the start ({'while simulating' if still else 'after the simulation'})"
             )
+            if "first_sweep" in seen:
+                print(
+                    f"  split: to the page served {served:.1f} s; simulator start to its file "
+                    f"{seen.get('file', served) - served:.1f} s; first sweep rendered and written "
+                    f"{seen['first_sweep'] - seen.get('file', served):.1f} s; perception, reasoning and "
+                    f"the page {first - seen['first_sweep']:.1f} s"
+                )
+        target_row(
+            "`hcviz demo` → first regions in the page"
+            + ("" if not args.demo_args else f" ({' '.join(args.demo_args)})"),
+            first if first is not None else args.timeout,
+            10.0,
+            "s",
+        )
     finally:
+        stop.set()
         demo.stop()
         shutil.rmtree(tmp, ignore_errors=True)
 

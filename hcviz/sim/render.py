@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import open3d as o3d
-from scipy import ndimage
 
 from hcviz.geometry import CameraIntrinsics
 from hcviz.sim.meshes import (
@@ -567,6 +566,8 @@ class OfficeRenderer:
         pixels), visible_pixels; with ``occlusion=True`` also ``alone_pixels`` (the object rendered
         alone, inside the frame) and ``occluded`` = 1 − visible / alone (costs a raycast per object).
         """
+        from scipy import ndimage  # here, not at the top: the simulator never needs it (~1 s of its start)
+
         lab = result.instance + 1
         counts = np.bincount(lab.ravel(), minlength=1)
         slices = ndimage.find_objects(lab)
