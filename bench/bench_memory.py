@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from targetrow import load_average, target_row
 
 from hcviz.memory import SQLiteStore
 from hcviz_testkit.memory_data import DAY, FLOOR, T0, synthetic_sweep
@@ -216,6 +217,22 @@ def main(argv: list[str] | None = None) -> int:
             f"({len(cells)} cells)"
         )
         print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+        target_row(
+            f"SQLite memory insert, per-sweep transactions ({args.per_sweep} obs), wall",
+            res["insert_sweep_wall_obs_per_s"],
+            100_000,
+            "obs/s",
+            higher_is_better=True,
+        )
+        target_row(
+            f"SQLite memory query, {args.n:,} observations (chairs, 6 x 6 m, 3 days), median",
+            med,
+            2.0,
+            "ms",
+            baseline=med_s,
+            baseline_name="the same SQL with the R*Tree bypassed (NOT INDEXED)",
+        )
+        print(f"load average: {load_average()}")
     return 0
 
 

@@ -378,6 +378,8 @@ class Columns:
             npts = np.diff(self.offsets)
             has = npts >= 3
             minx, maxx, miny, maxy = x.copy(), x.copy(), y.copy(), y.copy()
+            # a polygon with a vertex in the (closed) box meets it: only the others need shapely
+            vertex_in = np.zeros(n, bool)
             if has.any():
                 # rows with < 3 points are tested as their point; drop their coords from the reduce
                 gather, _ = ragged_take(self.offsets, np.flatnonzero(has))
@@ -388,10 +390,12 @@ class Columns:
                 maxx[has] = np.maximum.reduceat(cx, st)
                 miny[has] = np.minimum.reduceat(cy, st)
                 maxy[has] = np.maximum.reduceat(cy, st)
+                pin = (cx >= box[0]) & (cx <= box[2]) & (cy >= box[1]) & (cy <= box[3])
+                vertex_in[has] = np.logical_or.reduceat(pin, st)
             inside = (minx >= box[0]) & (maxx <= box[2]) & (miny >= box[1]) & (maxy <= box[3])
             overlap = (maxx >= box[0]) & (minx <= box[2]) & (maxy >= box[1]) & (miny <= box[3])
-            partial = np.flatnonzero(overlap & ~inside)
-            keep &= inside
+            keep &= inside | (overlap & vertex_in)
+            partial = np.flatnonzero(overlap & ~keep)
             if len(partial):
                 boxg = shapely.box(*box)
                 shapely.prepare(boxg)
