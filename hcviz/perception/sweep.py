@@ -91,9 +91,9 @@ class SweepPerception:
         self.detector = detector
         self.reference = reference
         """The code path before issue 26 (the benchmark's baseline): stages one after the other and
-        Open3D's voxel grid on the whole cloud. The default runs the detector in a thread beside
-        the tabletop stage (torch, numpy and most of Open3D release the GIL) and gives the same
-        observations."""
+        Open3D's voxel grid on the whole cloud. The default runs the detector and the lifting in a
+        thread beside the tabletop stage (torch, numpy and most of Open3D release the GIL) and
+        gives the same observations."""
 
     def _detector(self) -> Detector:
         if self.detector is None:
@@ -147,20 +147,48 @@ class SweepPerception:
             stage["detector"] = time.perf_counter() - t
             return out
 
+        def detect_and_lift() -> tuple[list[Observation], dict[str, list[int]], int]:
+            dets = detect()
+            t = time.perf_counter()
+            lifted = self._lift(sweep, frames, dets)
+            stage["lifting"] = time.perf_counter() - t
+            return lifted
+
         t0 = time.perf_counter()
         if self.reference:
             obs, cells = extract_tabletop_candidates(sub, p, tm, reference=True)
             stage["tabletops"] = time.perf_counter() - t0
-            dets = detect()
-        else:
+            det_obs, dropped, n_det = detect_and_lift()
+        else:  # detection and lifting in a thread beside the tabletop stage
             with ThreadPoolExecutor(max_workers=1, thread_name_prefix="hcviz-detector") as pool:
-                pending = pool.submit(detect)
+                pending = pool.submit(detect_and_lift)
                 obs, cells = extract_tabletop_candidates(sub, p, tm)
                 stage["tabletops"] = time.perf_counter() - t0
-                dets = pending.result()
+                det_obs, dropped, n_det = pending.result()
         warnings.extend(detector_warnings)
+        obs.extend(det_obs)
+        for why, idx in dropped.items():
+            warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
         t2 = time.perf_counter()
+        timings = {
+            "tabletops": stage["tabletops"],
+            "detector": stage["detector"],
+            "lifting": stage["lifting"],
+            "tabletops_and_detector": t2 - t0,
+            "total": time.perf_counter() - t_all,
+            "frames": float(len(frames)),
+            "detections": float(n_det),
+            **{f"tabletops_{k}": v for k, v in tm.items()},
+        }
+        return SweepResult(observations=obs, coverage_cells=cells, warnings=warnings, timings=timings)
 
+    def _lift(
+        self, sweep: Sweep, frames: list[Frame], dets: list[list[Detection]]
+    ) -> tuple[list[Observation], dict[str, list[int]], int]:
+        """The detections lifted to the map frame and measured: their observations, the dropped
+        ones by reason (frame indices) and the number of detections considered."""
+        p = self.params
+        obs: list[Observation] = []
         dropped: dict[str, list[int]] = defaultdict(list)
         n_det = 0
         from hcviz.perception.detector.onnx import OFFICE_KINDS
@@ -205,17 +233,4 @@ class SweepPerception:
                         },
                     )
                 )
-        for why, idx in dropped.items():
-            warnings.append(f"{len(idx)} {why} (frames {sorted(set(idx))})")
-        t3 = time.perf_counter()
-        timings = {
-            "tabletops": stage["tabletops"],
-            "detector": stage["detector"],
-            "tabletops_and_detector": t2 - t0,
-            "lifting": t3 - t2,
-            "total": time.perf_counter() - t_all,
-            "frames": float(len(frames)),
-            "detections": float(n_det),
-            **{f"tabletops_{k}": v for k, v in tm.items()},
-        }
-        return SweepResult(observations=obs, coverage_cells=cells, warnings=warnings, timings=timings)
+        return obs, dropped, n_det
