@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import viser  # noqa: E402
 
 from hcviz.app.server import build_app  # noqa: E402
-from hcviz.app.state import RecordingSource  # noqa: E402
+from hcviz.app.sources import RecordingSource  # noqa: E402
 from hcviz.params import Params, perception_hash  # noqa: E402
 from tests.support.app_fixtures import synthetic_recording_with_store  # noqa: E402
 from tests.support.browser import (  # noqa: E402
@@ -98,7 +98,7 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
         close_notifications(page)
         area = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
         tau = slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
-        server_ms = [1000 * s for _v, s in app.layers.redraws[-changes:]]
+        server_ms = [1000 * s for _v, s in app.layers.analysis.redraws[-changes:]]
         print(f"[1] data: {what}")
         print(
             f"    regions: {app.state.analysis.n_regions}, sweeps used: {len(app.state.analysis.sweep_ids)}"

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import viser  # noqa: E402
 
 from hcviz.app.server import build_app  # noqa: E402
-from hcviz.app.state import RecordingSource  # noqa: E402
+from hcviz.app.sources import RecordingSource  # noqa: E402
 from hcviz.app.view import ceiling_height  # noqa: E402
 from hcviz.workflows.sweeps import fused_cloud  # noqa: E402
 from tests.support.replica import simulate_small_replica  # noqa: E402
@@ -43,12 +43,12 @@ def main() -> None:
         app = build_app(RecordingSource(rec), server, process=False)
         try:
             deadline = time.monotonic() + 120
-            while app.state.current_sweep not in app.layers._sweep_nodes:
+            while app.state.current_sweep not in app.layers.sweeps.nodes:
                 assert time.monotonic() < deadline, "the sweep's cloud never arrived"
                 time.sleep(0.05)
             sid = app.state.current_sweep
             sweep = app.state.source.read_sweep(sid)
-            pts, _ = fused_cloud(sweep, app.layers._stride(sweep))
+            pts, _ = fused_cloud(sweep, app.layers.sweeps.stride(sweep))
             t = []
             for _ in range(args.repeats):
                 t0 = time.perf_counter()

@@ -29,7 +29,6 @@ BIG_MODULES: dict[str, str] = {
     # module (relative to hcviz/) → why it is over the limit today (issue 27 shrinks each)
     "memory/postgis.py": "the whole PostGIS Store (schema, migrations, writes, queries) in one class",
     "recording/rosbags_reader.py": "ROS 1 and rosbag2 reading: topic choice, tf, sweeps, the map",
-    "app/panels.py": "the GUI panels, one class (to be split by concern like the app's state)",
     "recording/kth.py": "the KTH rooms format: PCD and XML parsing, sweeps and poses",
     "memory/sqlite.py": "the whole SQLite Store (schema, writes, R*Tree queries, shelf) in one class",
     "params.py": "every parameter dataclass with its validation and the perception hash",

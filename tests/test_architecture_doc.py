@@ -61,7 +61,7 @@ def test_the_walkthrough_names_functions_that_exist() -> None:
     assert 1 <= len(stops) <= MAX_STOPS, f"{len(stops)} stops (at most {MAX_STOPS})"
     codes = [resolve(path, name) for path, name in stops]
     assert len(set(codes)) == len(codes)
-    assert stops[0][0] == "hcviz/app/panels.py" and stops[-1][0].startswith("hcviz/reasoning/")
+    assert stops[0][0].startswith("hcviz/app/panel") and stops[-1][0].startswith("hcviz/reasoning/")
 
 
 def test_the_walkthrough_parser_fails_on_a_renamed_stop() -> None:
@@ -127,7 +127,7 @@ def test_a_tau_e_move_takes_the_walkthrough_to_the_polygon(traced_app: tuple[App
     order.on = True
     sys.setprofile(order)
     try:
-        app.panels.param_handles["reasoning.tau_e"].value = new  # what the page's slider does
+        app.panels.parameters.param_handles["reasoning.tau_e"].value = new  # what the page's slider does
         assert state.params.reasoning.tau_e == new  # stops 1–3 ran in this thread
         assert state.wait_idle(30)
     finally:

@@ -14,7 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hcviz.app.state import PARAM_SPECS, AppState, RecordingSource, get_param
+from hcviz.app.controls import PARAM_SPECS, get_param
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.errors import ParamsError
 from hcviz.io_util import dumps_json
 from hcviz.params import SECTIONS, Params

@@ -322,15 +322,15 @@ def test_gui_reports_a_bad_value_and_shows_the_valid_one(tmp_path: Path) -> None
     app = build_app(ObservedSource(synthetic_recording_with_store(tmp_path / "rec.mcap", 5, seed=0)), server)
     try:
         assert app.wait_until_processed(60)
-        handle = app.panels.param_handles["reasoning.tau_e"]
+        handle = app.panels.parameters.param_handles["reasoning.tau_e"]
         handle.value = float("nan")  # what a hostile page could send over the websocket
         assert app.state.params.reasoning.tau_e == 0.1
         assert handle.value == pytest.approx(0.1)
         level, text = app.state.messages[-1]
         assert level == "error" and "reasoning.tau_e: must be finite" in text
-        app.panels.param_handles["reasoning.dbscan_min_samples"].value = 0
+        app.panels.parameters.param_handles["reasoning.dbscan_min_samples"].value = 0
         assert app.state.params.reasoning.dbscan_min_samples == 2
-        assert app.panels.param_handles["reasoning.dbscan_min_samples"].value == 2
+        assert app.panels.parameters.param_handles["reasoning.dbscan_min_samples"].value == 2
         assert app.state.wait_idle(20) and app.state.analysis is not None
     finally:
         app.stop()

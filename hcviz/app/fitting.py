@@ -16,14 +16,18 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from shapely.geometry import Polygon
 
 from hcviz.analysis.tuning import Case, Fit, Score, TrialReport, fit, score_params
+from hcviz.app.panel_base import show_value
 from hcviz.app.state import AppState
 from hcviz.errors import HcvizError
 from hcviz.params import Params
+
+if TYPE_CHECKING:
+    import viser
 
 log = logging.getLogger("hcviz.app")
 
@@ -212,7 +216,7 @@ FITTED_NODE = "/hcviz/fitted"
 class FitPanel:
     """The "Fit to my references" folder and the fitted-regions layer."""
 
-    def __init__(self, server: Any, state: AppState, *, order: int = 8) -> None:
+    def __init__(self, server: viser.ViserServer, state: AppState, *, order: int = 8) -> None:
         self.server = server
         self.state = state
         self.job = FitJob(state)
@@ -228,7 +232,11 @@ class FitPanel:
             self.apply = gui.add_button("Apply", disabled=True, color="green")
             self.discard = gui.add_button("Discard", disabled=True)
         self.start.on_click(lambda _e: self._start())
-        self.apply.on_click(lambda _e: self.job.apply())
+
+        @self.apply.on_click
+        def _(_e: object) -> None:
+            self.job.apply()
+
         self.discard.on_click(lambda _e: self.job.discard())
         self.show_fitted.on_update(lambda _e: self._draw(self.job.status))
         self.job.on_change(self.show)
@@ -250,7 +258,7 @@ class FitPanel:
         with self.server.atomic():
             self.md.content = status_markdown(s)
             self.progress.visible = s.phase == "running"
-            self.progress.value = 100.0 * s.trial / s.trials if s.trials else 0.0
+            show_value(self.progress, 100.0 * s.trial / s.trials if s.trials else 0.0)
             done = s.phase == "done" and s.result is not None
             self.apply.disabled = self.discard.disabled = not done
             self.show_fitted.disabled = not done
@@ -258,7 +266,7 @@ class FitPanel:
             self._draw(s)
 
     def _draw(self, s: FitStatus) -> None:
-        from hcviz.app.layers import polygon_segments
+        from hcviz.app.scene_geometry import polygon_segments
 
         result = s.result
         if result is None or not self.show_fitted.value or not result.after_regions:

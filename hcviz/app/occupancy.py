@@ -15,14 +15,16 @@ import threading
 from typing import Any
 
 import numpy as np
+import viser
 from shapely.geometry import Point
 
 from hcviz.analysis.profiles import Profiles, RegionProfile, region_profiles
-from hcviz.app.layers import ROOT
-from hcviz.app.panels import floor_point
-from hcviz.app.state import AppAnalysis, AppState
+from hcviz.app.layers import Layers
+from hcviz.app.panel_base import NO_REGION, floor_point, show_value
+from hcviz.app.recompute import AppAnalysis
+from hcviz.app.scene import ROOT
+from hcviz.app.state import AppState
 
-NO_REGION = "(none)"
 LAYER = "occupancy"
 Z_OCCUPANCY = 0.03
 """Height of the occupancy fills (just above the regions layer)."""
@@ -77,7 +79,7 @@ def profile_figure(profile: RegionProfile) -> Any:
 class OccupancyView:
     """The "Occupancy" panel folder and the ``occupancy`` layer of one app."""
 
-    def __init__(self, server: Any, state: AppState, layers: Any) -> None:
+    def __init__(self, server: viser.ViserServer, state: AppState, layers: Layers) -> None:
         import plotly.graph_objects as go
 
         self.server = server
@@ -99,7 +101,7 @@ class OccupancyView:
         def _(_e: Any) -> None:
             self.show_region(None if self.region.value == NO_REGION else self.region.value)
 
-        layers.region_click_handlers.append(self.click_event)
+        layers.analysis.region_click_handlers.append(self.click_event)
         state.on("analysis", lambda a: self.on_analysis(a))
         state.on("sweep", lambda _s: self.draw_layer())
         state.on("layers", lambda name, visible: self.draw_layer() if name == LAYER and visible else None)
@@ -138,7 +140,7 @@ class OccupancyView:
             self._profiles = None
         keep = self.region.value if self.region.value in ids else NO_REGION
         self.region.options = (NO_REGION, *ids)
-        self.region.value = keep
+        show_value(self.region, keep)
         if keep != NO_REGION:
             self.show_region(keep)
         self.draw_layer()
@@ -160,7 +162,7 @@ class OccupancyView:
         if not hits:
             return None
         rid = min(hits)[1]
-        self.region.value = rid  # fires show_region
+        show_value(self.region, rid)  # fires show_region
         return rid
 
     def show_region(self, rid: str | None) -> None:
@@ -200,7 +202,7 @@ class OccupancyView:
         """Colour the final regions by predicted occupancy at the scrubbed time (when shown)."""
         if not self.state.layers.get(LAYER, False) or self.state.analysis is None:
             return
-        from hcviz.app.layers import polygon_triangles
+        from hcviz.app.scene_geometry import polygon_triangles
 
         now = self.predicted_now()
         regions = {str(r.id): r for r in self.state.analysis.reasoning.regions}
@@ -218,6 +220,10 @@ class OccupancyView:
                 handle = scene.add_mesh_simple(
                     path, v, f, color=occupancy_rgb(p), opacity=0.6, side="double", flat_shading=True
                 )
-                handle.on_click(lambda _e, rid=rid: setattr(self.region, "value", rid))
+
+                def pick(_e: object, rid: str = rid) -> None:
+                    show_value(self.region, rid)
+
+                handle.on_click(pick)
                 self._drawn.append(path)
                 self.colours[rid] = occupancy_rgb(p)

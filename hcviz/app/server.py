@@ -19,9 +19,10 @@ from hcviz.app.layers import Layers
 from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
 from hcviz.app.panels import Panels
+from hcviz.app.processing import Progress
 from hcviz.app.security import GatedServer, start_viser
 from hcviz.app.sources import DataSource
-from hcviz.app.state import AppState, Progress
+from hcviz.app.state import AppState
 from hcviz.errors import HcvizError
 from hcviz.io_util import remove_stale_temp_files
 from hcviz.params import Params
@@ -107,8 +108,8 @@ def build_app(
     def on_analysis(a: Any) -> None:
         # The regions and the metrics that describe them reach the browsers together.
         with server.atomic():
-            layers.draw_analysis(a)
-            panels.show_analysis(a)
+            layers.analysis.draw(a)
+            panels.metrics.show_analysis(a)
         server.flush()
 
     state.on("analysis", on_analysis)
@@ -139,8 +140,8 @@ def _wire_notifications(app: AppHandle) -> None:
     @server.on_client_connect
     def _(client: Any) -> None:
         layers = app.layers
-        if layers.bounds is not None:
-            layers.reset_camera(client)
+        if layers.floor.bounds is not None:
+            layers.floor.reset_camera(client)
         loading_note(client)
         # The latest few problems only: a page opened after many errors is not buried under them.
         recent = [(level, text) for level, text in list(state.messages) if level in ("warning", "error")]

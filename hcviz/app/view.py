@@ -9,14 +9,20 @@ parameter files). Their defaults come from the data:
   it, or at :data:`DEFAULT_CLIP_HEIGHT` when no ceiling is seen (a sweep that never looks up);
 * the camera looks down at the observed floor (the occupancy map's known cells, else the
   floor points seen) so that all of it is in view beside the GUI panel.
+
+:class:`ViewSettings` holds them in the app's state, with the layers switched on.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 
 import numpy as np
+
+from hcviz.app.events import Events
+from hcviz.errors import HcvizError
 
 Bounds = tuple[float, float, float, float]
 """(x0, y0, x1, y1) in the map frame, metres."""
@@ -176,3 +182,64 @@ def floor_camera(
         (float(pos[0]), float(pos[1]), float(pos[2])),
         (float(look[0]), float(look[1]), float(look[2])),
     )
+
+
+class ViewSettings:
+    """What the scene shows (a part of :class:`hcviz.app.state.AppState`): the layers switched on
+    and the clouds' clip height, which follows the measured ceiling until the user sets it. Changes
+    emit ``layers`` / ``clip``; nothing is recomputed."""
+
+    def __init__(self, layers: dict[str, bool], events: Events, lock: threading.RLock) -> None:
+        self.layers = layers
+        """Layer name → visible (:data:`hcviz.app.controls.LAYERS`, those this recording has)."""
+        self.clip_height = DEFAULT_CLIP_HEIGHT
+        """Clouds are drawn without their points above this (m)."""
+        self.clip_auto = True
+        """The clip follows the measured ceiling until the user sets it."""
+        self.ceiling: float | None = None
+        """The ceiling height measured in the current sweep's cloud (the last one seen), or None."""
+        self._events = events
+        self._lock = lock
+
+    def set_layer(self, name: str, visible: bool) -> None:
+        if name not in self.layers:
+            raise KeyError(f"unknown layer {name!r}")
+        with self._lock:
+            if self.layers[name] == bool(visible):
+                return
+            self.layers[name] = bool(visible)
+        self._events.emit("layers", name, bool(visible))
+
+    def set_clip_height(self, height: float) -> None:
+        """Draw clouds without their points above ``height`` (m); the clip no longer follows the
+        ceiling. Out of the slider's range or not finite: HcvizError, nothing changes."""
+        h = float(height)
+        if not (CLIP_MIN <= h <= CLIP_MAX):
+            raise HcvizError(f"Clip clouds above (m): must be in [{CLIP_MIN:g}, {CLIP_MAX:g}] (got {height})")
+        self._put_clip(h, auto=False)
+
+    def clip_under_ceiling(self) -> None:
+        """Let the clip follow the measured ceiling again (just under it, or the default height)."""
+        self._put_clip(None, auto=True)
+
+    def note_ceiling(self, ceiling: float | None) -> None:
+        """The scene measured the current sweep's ceiling (None: none in view; the last one stays)."""
+        with self._lock:
+            if ceiling is not None:
+                self.ceiling = float(ceiling)
+        self._put_clip(None, auto=None)
+
+    def _put_clip(self, height: float | None, *, auto: bool | None) -> None:
+        """Set the clip (``None``: the ceiling's default, when it follows the ceiling) and whether
+        it follows the ceiling (``None``: as it was); emits ``clip`` when either changed."""
+        with self._lock:
+            before = (self.clip_height, self.clip_auto)
+            if auto is not None:
+                self.clip_auto = auto
+            if height is None and self.clip_auto:
+                height = clip_for_ceiling(self.ceiling)
+            if height is not None:
+                self.clip_height = height
+            if (self.clip_height, self.clip_auto) == before:
+                return
+        self._events.emit("clip", self.clip_height)

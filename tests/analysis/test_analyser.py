@@ -12,7 +12,8 @@ import pytest
 from shapely.geometry import box
 
 from hcviz.analysis.analyser import STAGES, Analyser
-from hcviz.app.state import AppState, RecordingSource
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.cli import main
 from hcviz.io_util import dumps_json
 from hcviz.params import Params

@@ -136,7 +136,7 @@ def test_draw_a_reference_polygon_by_clicking(app: AppHandle, page) -> None:
     assert ref == app.state.source.recording.with_name("office.reference.geojson")
     page.get_by_role("combobox", name="Mode").click()
     page.get_by_role("option", name="draw").click()
-    _wait(lambda: app.panels.mode.value == "draw")
+    _wait(lambda: app.panels.annotation.mode.value == "draw")
     box = page.locator("canvas").first.bounding_box()
     cx, cy = box["x"] + box["width"] * 0.42, box["y"] + box["height"] * 0.55
     for dx, dy in [(-90, 60), (60, 60), (60, -50), (-90, -50)]:
@@ -147,7 +147,7 @@ def test_draw_a_reference_polygon_by_clicking(app: AppHandle, page) -> None:
     label = input_by_label(page, "Label")
     label.fill("meeting corner")
     label.press("Enter")
-    _wait(lambda: app.panels.label.value == "meeting corner")
+    _wait(lambda: app.panels.annotation.label.value == "meeting corner")
     page.get_by_role("button", name="Finish polygon").click()
     _wait(lambda: ref.exists() and json.loads(ref.read_text())["features"])
     feats = json.loads(ref.read_text())["features"]
@@ -158,7 +158,7 @@ def test_draw_a_reference_polygon_by_clicking(app: AppHandle, page) -> None:
     assert feats[0]["properties"]["label"] == "meeting corner"
     page.get_by_role("combobox", name="Mode").click()
     page.get_by_role("option", name="navigate").click()
-    _wait(lambda: app.panels.mode.value == "navigate")
+    _wait(lambda: app.panels.annotation.mode.value == "navigate")
 
 
 def test_toggle_the_heatmap(app: AppHandle, page) -> None:
@@ -205,7 +205,7 @@ def test_a_new_page_frames_the_floor_and_scores_against_truth(app: AppHandle, pa
         (cid,) = set(app.server.get_clients()) - before
         time.sleep(1.0)  # the browser applies the camera and reports it back
         cam = app.server.get_clients()[cid].camera
-        x0, y0, x1, y1 = app.layers.bounds
+        x0, y0, x1, y1 = app.layers.floor.bounds
         corners = np.array([[x, y, 0.0] for x in (x0, x1) for y in (y0, y1)])
         rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
         local = (corners - np.asarray(cam.position)) @ rot  # x right, y down, z forward
@@ -256,7 +256,7 @@ def test_screenshot_for_the_readme(app: AppHandle, page) -> None:
     assert cyan.mean() > 0.001, "the final regions (cyan) are visible in the screenshot"
     assert page.hc_errors == [] or all("WebGL" in e for e in page.hc_errors), page.hc_errors
     # Export: a PNG of the view rendered by the browser, saved beside the recording.
-    png = app.panels.export_view_png(None)
+    png = app.panels.export.export_view_png(None)
     view = np.asarray(Image.open(png).convert("RGB")).astype(float)
     assert png.parent == app.state.export_dir() and view.shape[0] > 100 and view.std() > 5
 

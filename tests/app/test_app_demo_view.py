@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 import viser
 
-from hcviz.app.layers import ROOT
+from hcviz.app.scene import ROOT
 from hcviz.app.server import AppHandle, build_app
-from hcviz.app.state import AppState, RecordingSource
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.app.view import (
     DEFAULT_CLIP_HEIGHT,
     ceiling_height,
@@ -46,7 +47,7 @@ def app(recording: Path):
     handle = build_app(ObservedSource(recording), server)
     assert handle.wait_until_processed(300)
     assert handle.state.progress.error is None, handle.state.progress.error
-    _wait(lambda: handle.state.current_sweep in handle.layers._sweep_nodes)
+    _wait(lambda: handle.state.current_sweep in handle.layers.sweeps.nodes)
     yield handle
     handle.stop()
 
@@ -59,9 +60,9 @@ def _uploaded(app: AppHandle) -> tuple[np.ndarray, np.ndarray]:
     """The current sweep's cloud as uploaded to the browsers, and the whole fused cloud of the
     sweep computed here independently (read again from the recording)."""
     sid = app.state.current_sweep
-    cloud, _frusta = app.layers._sweep_nodes[sid]
+    cloud, _frusta = app.layers.sweeps.nodes[sid]
     sweep = RecordingSource(app.state.source.recording).read_sweep(sid)
-    whole, _cols = fused_cloud(sweep, app.layers._stride(sweep))
+    whole, _cols = fused_cloud(sweep, app.layers.sweeps.stride(sweep))
     return np.asarray(cloud.points, np.float64), whole
 
 
@@ -72,7 +73,7 @@ def test_default_clip_is_under_the_ceiling_and_above_the_tables(app: AppHandle, 
     st = app.state
     assert st.ceiling == pytest.approx(ceiling, abs=0.1), "measured in the cloud, not read from the world"
     assert st.clip_auto and tables < st.clip_height < ceiling
-    assert app.panels.clip.value == pytest.approx(st.clip_height)
+    assert app.panels.view.clip.value == pytest.approx(st.clip_height)
     shown, whole = _uploaded(app)
     assert whole[:, 2].max() > ceiling - 0.1, "the sweep did see its ceiling"
     assert shown[:, 2].max() <= st.clip_height + 2e-3  # float16 upload
@@ -83,7 +84,7 @@ def test_the_slider_clips_clouds_without_recomputing(app: AppHandle) -> None:
     st, p, src = app.state, app.panels, app.state.source
     assert st.wait_idle(30)
     version, reads, runs = st.analysis.version, src.read_calls, dict(st.analyser.runs)
-    p.clip.value = 1.0
+    p.view.clip.value = 1.0
     assert st.clip_height == 1.0 and not st.clip_auto  # the callback ran synchronously
     shown, whole = _uploaded(app)
     below = np.sort(whole[whole[:, 2] <= 1.0, 2])
@@ -92,16 +93,16 @@ def test_the_slider_clips_clouds_without_recomputing(app: AppHandle) -> None:
     assert np.allclose(np.sort(shown[:, 2]), below, atol=2e-3)
     everything = app.server.scene.get_handle_by_name(f"{ROOT}/cloud_all/points")
     assert np.asarray(everything.points, np.float64)[:, 2].max() <= 1.0 + 2e-3, "the all-sweeps cloud too"
-    assert "set by hand" in p.md_clip.content
+    assert "set by hand" in p.view.md_clip.content
     time.sleep(0.3)
     assert st.analysis.version == version and dict(st.analyser.runs) == runs, "no recompute"
     assert src.read_calls == reads and src.process_calls == 1, "no re-read, no perception"
     # Raising it brings the points back; "Clip under the ceiling" goes back to the measured default.
-    p.clip.value = 5.0
+    p.view.clip.value = 5.0
     assert len(_uploaded(app)[0]) == len(whole)
-    p.clip_ceiling.value = True
+    p.view.clip_ceiling.value = True
     assert st.clip_auto and st.clip_height == clip_for_ceiling(st.ceiling)
-    assert p.clip.value == pytest.approx(st.clip_height)
+    assert p.view.clip.value == pytest.approx(st.clip_height)
     # A value outside the slider's range is refused with one line naming the control.
     with pytest.raises(HcvizError, match="Clip clouds above"):
         st.set_clip_height(float("nan"))
@@ -144,8 +145,8 @@ def test_the_map_sets_the_initial_camera(app: AppHandle) -> None:
         occ.origin_xy[0] + known[:, 1].min() * occ.resolution,
         occ.origin_xy[1] + known[:, 0].min() * occ.resolution,
     )
-    assert app.layers.bounds[:2] == pytest.approx((x0, y0))
-    pos, look = app.layers.camera_pose()
+    assert app.layers.floor.bounds[:2] == pytest.approx((x0, y0))
+    pos, look = app.layers.floor.camera_pose()
     assert np.allclose(app.server.initial_camera.position, pos)
     assert np.allclose(app.server.initial_camera.look_at, look)
 
@@ -156,7 +157,7 @@ def test_truth_references_layer_and_score_match_evaluate(
     st, p = app.state, app.panels
     truth = _truth(recording)
     assert [r.id for r in st.truth_references] == [r["id"] for r in truth["reference_regions"]]
-    assert "truth" in p.layer_boxes and not st.layers["truth"], "offered, off by default"
+    assert "truth" in p.view.layer_boxes and not st.layers["truth"], "offered, off by default"
     assert app.server.scene.get_handle_by_name(f"{ROOT}/truth/outline") is not None
     # The user's own reference region stays as it is.
     for xy in [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0)]:
@@ -164,10 +165,10 @@ def test_truth_references_layer_and_score_match_evaluate(
     mine = st.finish_draft("mine")
     saved = st.book.path.read_text()
     assert st.wait_idle(30)
-    assert "/ 1" in p.md_score.content and "your reference regions" in p.md_score.content
-    p.score_truth.value = True  # one click
-    assert st.score_set == "truth" and st.layers["truth"] and app.layers.roots["truth"].visible
-    assert p.score_truth.label == "Score against my reference regions"
+    assert "/ 1" in p.metrics.md_score.content and "your reference regions" in p.metrics.md_score.content
+    p.metrics.score_truth.value = True  # one click
+    assert st.score_set == "truth" and st.layers["truth"] and app.layers.scene.roots["truth"].visible
+    assert p.metrics.score_truth.label == "Score against my reference regions"
     assert st.wait_idle(60)
     capsys.readouterr()
     assert main(["evaluate", str(recording), "--json"]) == 0
@@ -177,16 +178,16 @@ def test_truth_references_layer_and_score_match_evaluate(
         assert got[key] == want[key], key
     assert got["mean_iou"] == pytest.approx(want["mean_iou"], abs=1e-9)
     assert want["reference"] == len(truth["reference_regions"]) and want["reference_covered"] > 0
-    md = p.md_score.content
+    md = p.metrics.md_score.content
     assert "scored against: truth references" in md
     assert f"reference covered: {want['reference_covered']} / {want['reference']}" in md
     assert f"extra regions: {want['extra']}" in md and f"mean IoU: {want['mean_iou']:.2f}" in md
     assert st.book.path.read_text() == saved and [r.id for r in st.book.snapshot()] == [mine.id]
     # And back to the user's regions.
-    p.score_truth.value = True
-    assert st.score_set == "mine" and p.score_truth.label == "Score against truth references"
+    p.metrics.score_truth.value = True
+    assert st.score_set == "mine" and p.metrics.score_truth.label == "Score against truth references"
     assert st.wait_idle(60)
-    assert "/ 1" in p.md_score.content
+    assert "/ 1" in p.metrics.md_score.content
 
 
 def test_no_truth_layer_without_a_truth_file(tmp_path: Path) -> None:
@@ -195,9 +196,9 @@ def test_no_truth_layer_without_a_truth_file(tmp_path: Path) -> None:
     handle = build_app(RecordingSource(rec), server, process=False)
     try:
         assert handle.state.truth_references == [] and "truth" not in handle.state.layers
-        assert "truth" not in handle.panels.layer_boxes and handle.panels.score_truth is None
-        assert "truth" not in handle.layers.roots
-        _wait(lambda: not handle.layers._wp_thread.is_alive())  # its uploads done before the stop
+        assert "truth" not in handle.panels.view.layer_boxes and handle.panels.metrics.score_truth is None
+        assert "truth" not in handle.layers.scene.roots
+        _wait(lambda: not handle.layers.sweeps.waypoint_thread.is_alive())  # its uploads done before the stop
         with pytest.raises(HcvizError, match="no truth file"):
             handle.state.set_score_set("truth")
     finally:

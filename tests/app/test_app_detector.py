@@ -39,26 +39,29 @@ def test_the_detector_dropdown_switches_perception_and_back(tmp_path, monkeypatc
         st, p = app.state, app.panels
         assert app.wait_until_processed(120)
         assert st.detector_choice.spec == "builtin" and st.detector_requested == "auto"
-        assert "**builtin**" in p.md_detector.content and "simulator" in p.md_detector.content
-        assert tuple(p.detector.options) == ("auto", "builtin", "yolox-nano")
+        assert (
+            "**builtin**" in p.recording.md_detector.content
+            and "simulator" in p.recording.md_detector.content
+        )
+        assert tuple(p.recording.detector.options) == ("auto", "builtin", "yolox-nano")
         before = st.analysis.summary
-        p.detector.value = "yolox-nano"
+        p.recording.detector.value = "yolox-nano"
         _wait(lambda: st.analysis.params.perception.detector == "yolox-nano", 180)
         assert app.wait_until_processed(180)
-        assert "**yolox-nano**" in p.md_detector.content
+        assert "**yolox-nano**" in p.recording.md_detector.content
         store = st.source.open_store()
         try:
             assert len(store.done_sweep_ids(perception_hash(st.params.perception))) == 2
         finally:
             store.close()
-        p.detector.value = "auto"  # back: the shelf gives the built-in model's rows again
+        p.recording.detector.value = "auto"  # back: the shelf gives the built-in model's rows again
         # auto that means the built-in model stays "auto" in the parameters (the same cache key)
         _wait(
             lambda: st.detector_choice.spec == "builtin" and st.analysis.params.perception.detector == "auto"
         )
         assert app.wait_until_processed(60)
         assert st.analysis.summary["counts"] == before["counts"]
-        p.detector.value = "onnx:/nowhere.onnx"  # not offered: refused, nothing changes
+        p.recording.detector.value = "onnx:/nowhere.onnx"  # not offered: refused, nothing changes
         time.sleep(0.3)
         assert st.detector_choice.spec == "builtin"
     finally:

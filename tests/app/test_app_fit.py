@@ -68,7 +68,7 @@ def test_fit_runs_in_the_background_and_applies_only_on_confirmation(app: AppHan
     lo, hi = tau_p_window(v["reasoning.tau_e"], v["reasoning.tau_e_mode"])
     assert lo <= state.params.reasoning.tau_p < hi
     assert state.params.reasoning == r.after.reasoning and state.params.table_rules == r.after.table_rules
-    assert app.panels.param_handles["reasoning.tau_p"].value == pytest.approx(
+    assert app.panels.parameters.param_handles["reasoning.tau_p"].value == pytest.approx(
         state.params.reasoning.tau_p, abs=0.01
     )
     assert state.wait_idle(20)

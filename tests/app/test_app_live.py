@@ -61,17 +61,19 @@ def test_the_app_follows_a_growing_recording(finished, tmp_path: Path) -> None:
         assert [int(s.sweep_id) for s in st.index] == [i.sweep_id for i in index[:2]]
         assert st.t_end == pytest.approx(index[1].end_ns * 1e-9)
         assert st.live_status.live and st.live_status.queued == 0
-        assert "**live**" in app.panels.md_live.content
-        assert app.panels.sweep.max >= 1 and st.current_sweep == index[1].sweep_id  # follows the newest
+        assert "**live**" in app.panels.recording.md_live.content
+        assert app.panels.time.sweep.max >= 1 and st.current_sweep == index[1].sweep_id  # follows the newest
         writer.release.set()
         writer.join()
         assert app.wait_until_processed(240)
         assert [int(s.sweep_id) for s in st.index] == [i.sweep_id for i in index]
         assert st.window == (pytest.approx(st.t_start), pytest.approx(index[-1].end_ns * 1e-9))
-        assert not st.live_status.live and "recording complete: 3 sweeps" in app.panels.md_live.content
-        assert app.panels.window.max >= round(st.days(), 2)
+        assert (
+            not st.live_status.live and "recording complete: 3 sweeps" in app.panels.recording.md_live.content
+        )
+        assert app.panels.time.window.max >= round(st.days(), 2)
         assert _regions(json.loads(dumps_json(st.regions_geojson(), indent=1))) == _regions(regions)
-        assert app.panels.md_regions.content == f"regions: {len(regions['features'])}"
+        assert app.panels.metrics.md_regions.content == f"regions: {len(regions['features'])}"
     finally:
         app.stop()
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import viser
 
-from hcviz.app.occupancy import NO_REGION, occupancy_rgb
+from hcviz.app.occupancy import occupancy_rgb
+from hcviz.app.panel_base import NO_REGION
 from hcviz.app.server import AppHandle, build_app
 from hcviz.app.sources import RecordingSource
 from hcviz_testkit.profile_data import DESK, T0, UNOBSERVED_HOURS, desk_recording
@@ -52,13 +53,13 @@ def test_clicking_the_desk_shows_its_profile(app: AppHandle) -> None:
 
 def test_layer_colours_regions_by_predicted_occupancy_at_the_scrubbed_time(app: AppHandle) -> None:
     p = app.panels
-    p.layer_boxes["occupancy"].value = True
+    p.view.layer_boxes["occupancy"].value = True
     assert app.state.layers["occupancy"]
-    p.sweep.value = _sweep_at(app, T0 + 2 * DAY + 11 * HOUR)  # Wednesday 11:20
+    p.time.sweep.value = _sweep_at(app, T0 + 2 * DAY + 11 * HOUR)  # Wednesday 11:20
     busy = dict(app.occupancy.colours)
     now = app.occupancy.predicted_now()
     assert len(busy) == 1 and list(now.values())[0] > 0.5
-    p.sweep.value = _sweep_at(app, T0 + 2 * DAY + 3 * HOUR)  # Wednesday 03:20
+    p.time.sweep.value = _sweep_at(app, T0 + 2 * DAY + 3 * HOUR)  # Wednesday 03:20
     quiet = dict(app.occupancy.colours)
     assert list(app.occupancy.predicted_now().values())[0] < 0.2
     rid = next(iter(busy))

@@ -60,17 +60,17 @@ texts = st.one_of(
 def _controls(app: AppHandle) -> dict[str, tuple[object, st.SearchStrategy]]:
     p = app.panels
     controls: dict[str, tuple[object, st.SearchStrategy]] = {
-        "window": (p.window, st.tuples(numbers, numbers)),
-        "sweep": (p.sweep, st.integers(-(10**9), 10**9)),
-        "first_days": (p.first_days, numbers),
-        "label": (p.label, texts),
-        "rename_to": (p.rename_to, texts),
-        "params_file": (p.params_file, texts),
-        "mode": (p.mode, st.one_of(st.sampled_from(["navigate", "draw", "select"]), texts)),
-        "selected": (p.selected, texts),
-        "vertex": (p.vertex, st.integers(-(10**9), 10**9)),
+        "window": (p.time.window, st.tuples(numbers, numbers)),
+        "sweep": (p.time.sweep, st.integers(-(10**9), 10**9)),
+        "first_days": (p.time.first_days, numbers),
+        "label": (p.annotation.label, texts),
+        "rename_to": (p.annotation.rename_to, texts),
+        "params_file": (p.parameters.params_file, texts),
+        "mode": (p.annotation.mode, st.one_of(st.sampled_from(["navigate", "draw", "select"]), texts)),
+        "selected": (p.annotation.selected, texts),
+        "vertex": (p.annotation.vertex, st.integers(-(10**9), 10**9)),
     }
-    for key, handle in p.param_handles.items():
+    for key, handle in p.parameters.param_handles.items():
         value = handle.value
         strat = (
             texts
@@ -78,23 +78,24 @@ def _controls(app: AppHandle) -> dict[str, tuple[object, st.SearchStrategy]]:
             else (st.integers(-(10**9), 10**9) if isinstance(value, int) else numbers)
         )
         controls[key] = (handle, strat)
-    for name, box in p.layer_boxes.items():
+    for name, box in p.view.layer_boxes.items():
         controls[f"layer:{name}"] = (box, st.booleans())
     return controls
 
 
 BUTTONS = (
-    "preset_first",
-    "preset_all",
-    "preset_paper",
-    "save_params",
-    "load_params",
-    "rename",
-    "finish",
-    "undo",
-    "cancel",
-    "reset_params",
+    "time.preset_first",
+    "time.preset_all",
+    "time.preset_paper",
+    "parameters.save_params",
+    "parameters.load_params",
+    "annotation.rename",
+    "annotation.finish",
+    "annotation.undo",
+    "annotation.cancel",
+    "parameters.reset_params",
 )
+"""The buttons pressed, ``panel folder.button`` (attributes of :class:`hcviz.app.panels.Panels`)."""
 
 
 def test_any_page_values_are_reported_not_raised(app: AppHandle) -> None:
@@ -127,7 +128,8 @@ def test_any_page_values_are_reported_not_raised(app: AppHandle) -> None:
                     # viser's own cast refused it (it would not reach hcviz from the page either).
                     assert "hcviz" not in repr(exc)
             else:
-                getattr(app.panels, name).value = True
+                folder, button = name.split(".")
+                getattr(getattr(app.panels, folder), button).value = True
             state = app.state
             Params.from_dict(state.params.to_dict())  # still valid
             assert all(math.isfinite(t) for t in state.window)

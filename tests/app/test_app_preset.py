@@ -9,7 +9,7 @@ import shapely
 import viser
 from shapely.geometry import box
 
-from hcviz.app.layers import hatch_segments
+from hcviz.app.scene_geometry import hatch_segments
 from hcviz.app.server import AppHandle, build_app
 from hcviz.params import preset_params
 from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
@@ -27,27 +27,28 @@ def app(tmp_path_factory: pytest.TempPathFactory):
 
 def test_preset_dropdown_sets_the_sliders(app: AppHandle) -> None:
     p, st = app.panels, app.state
-    assert p.preset.value == "paper"
-    p.preset.value = "hcviz"
+    assert p.parameters.preset.value == "paper"
+    p.parameters.preset.value = "hcviz"
     hc = preset_params("hcviz")
     assert st.params.preset == "hcviz" and st.params.reasoning == hc.reasoning
     assert st.params.table_rules == hc.table_rules
-    assert p.param_handles["reasoning.reach"].value == pytest.approx(hc.reasoning.reach)
-    assert p.param_handles["reasoning.shape"].value == "reach"
-    assert p.param_handles["reasoning.unused_min_sweeps"].value == hc.reasoning.unused_min_sweeps
+    assert p.parameters.param_handles["reasoning.reach"].value == pytest.approx(hc.reasoning.reach)
+    assert p.parameters.param_handles["reasoning.shape"].value == "reach"
+    assert p.parameters.param_handles["reasoning.unused_min_sweeps"].value == hc.reasoning.unused_min_sweeps
     assert st.wait_idle(30)
     usage = st.analysis.summary["usage"]
     assert usage["sweeps"] == len(st.analysis.sweep_ids)
     assert (
-        "unused regions (hatched)" in p.md_score.content or "reference" not in st.analysis.summary["regions"]
+        "unused regions (hatched)" in p.metrics.md_score.content
+        or "reference" not in st.analysis.summary["regions"]
     )
-    p.param_handles["reasoning.unused_min_sweeps"].value = 200  # more than the recording has
+    p.parameters.param_handles["reasoning.unused_min_sweeps"].value = 200  # more than the recording has
     assert st.wait_idle(30)
     assert st.analysis.summary["usage"]["unused"] == 0
     assert "too little evidence" in st.analysis.summary["usage"]["note"]
-    p.preset.value = "paper"
+    p.parameters.preset.value = "paper"
     assert st.params.reasoning == preset_params("paper").reasoning
-    assert p.param_handles["reasoning.shape"].value == "hull"
+    assert p.parameters.param_handles["reasoning.shape"].value == "hull"
     assert st.wait_idle(30)
     assert "usage" not in st.analysis.summary
 

@@ -245,9 +245,9 @@ def test_save_and_load_take_names_not_paths(app: AppHandle, tree: Path) -> None:
     # The GUI's box and buttons go the same way (the callbacks report instead of raising).
     p = app.panels
     for name in HOSTILE_NAMES[:6]:
-        p.params_file.value = name
-        p.save_params.value = True
-        p.load_params.value = True
+        p.parameters.params_file.value = name
+        p.parameters.save_params.value = True
+        p.parameters.load_params.value = True
     assert _snapshot(tree) == before
     assert any("use letters, digits" in text for _, text in state.messages)
 
@@ -499,7 +499,7 @@ def test_an_upload_whose_parts_lie_about_its_size_is_dropped_at_the_limit(app: A
     import msgspec
     from viser import _messages
 
-    button = app.panels.import_ref._impl.uuid
+    button = app.panels.annotation.import_ref._impl.uuid
     states = app.server.gui._current_file_upload_states
     n_messages = len(app.state.messages)
 

@@ -16,10 +16,10 @@ def test_one_sweep_recording_opens(tmp_path: Path) -> None:
         assert app.wait_until_processed(60)
         state, panels = app.state, app.panels
         assert len(state.index) == 1 and state.days() < 0.1
-        assert panels.first_days.min <= panels.first_days.value <= panels.first_days.max
-        panels.preset_first.value = True  # "First N days" on a recording shorter than its minimum
-        panels.preset_all.value = True
-        panels.sweep.value = 1  # the scrubber's far end with one sweep
+        assert panels.time.first_days.min <= panels.time.first_days.value <= panels.time.first_days.max
+        panels.time.preset_first.value = True  # "First N days" on a recording shorter than its minimum
+        panels.time.preset_all.value = True
+        panels.time.sweep.value = 1  # the scrubber's far end with one sweep
         assert state.wait_idle(20) and state.analysis is not None
         assert state.current_sweep == int(state.index[0].sweep_id)
         assert not state.recompute_errors

@@ -13,14 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from hcviz.app.state import (
-    DAY,
-    AppState,
-    RecordingSource,
-    ReferenceBook,
-    reference_path,
-    regions_from_geojson,
-)
+from hcviz.app.references import ReferenceBook, reference_path, regions_from_geojson
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
+from hcviz.app.timeline import DAY
 from hcviz.errors import GeoJSONError
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
@@ -249,7 +245,8 @@ def test_killed_while_drawing_keeps_every_finished_edit(tmp_path: Path) -> None:
     rec = synthetic_recording_with_store(tmp_path / "rec.mcap", 5, seed=0)
     script = textwrap.dedent(f"""
         import sys, time
-        from hcviz.app.state import AppState, RecordingSource
+        from hcviz.app.sources import RecordingSource
+        from hcviz.app.state import AppState
         st = AppState(RecordingSource({str(rec)!r}))
         for k in range(3):
             for x, y in [(k, 0), (k + 1, 0), (k + 1, 1)]:

@@ -27,7 +27,8 @@ from hcviz.app.references import (
     reference_path,
     regions_from_geojson,
 )
-from hcviz.app.state import AppState, RecordingSource
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.cli import main
 from hcviz.errors import GeoJSONError
 from tests.support.app_fixtures import synthetic_recording_with_store

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from hcviz.analysis.geojson import MAX_COORD, parse_region_features, parse_regions
 from hcviz.app.references import ReferenceBook, reference_path, regions_from_geojson
-from hcviz.app.state import AppState, RecordingSource
+from hcviz.app.sources import RecordingSource
+from hcviz.app.state import AppState
 from hcviz.errors import GeoJSONError
 from tests.support.app_fixtures import synthetic_recording_with_store
 

@@ -237,12 +237,12 @@ def test_app_export_panel_writes_and_downloads(tmp_path: Path) -> None:
         class Event:
             client = Client()
 
-        path = handle.panels.export_for_tool(Event(), "foxglove")
+        path = handle.panels.export.export_for_tool(Event(), "foxglove")
         assert path == handle.state.export_dir() / "app.hcviz.mcap" and path.is_file()
         assert sent == [("app.hcviz.mcap", path.stat().st_size)]
         ((_t, update),) = _scene_updates(path, REGIONS_TOPIC)
         assert sum(e.id.startswith("region/") for e in update.entities) == handle.state.analysis.n_regions
-        handle.panels.export_foxglove.value = True  # the button runs the same (no client: no download)
-        assert "wrote" in handle.panels.md_export.content
+        handle.panels.export.export_foxglove.value = True  # the button runs the same (no client: no download)
+        assert "wrote" in handle.panels.export.md_export.content
     finally:
         handle.stop()

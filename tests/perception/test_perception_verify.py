@@ -233,7 +233,8 @@ def test_threshold_change_refilters_stored_detections_without_perception():
 
 
 def test_app_slider_refilters_without_perception(tmp_path):
-    from hcviz.app.state import AppState, with_param
+    from hcviz.app.controls import with_param
+    from hcviz.app.state import AppState
     from hcviz.memory import SweepRecord
     from hcviz.memory.sqlite import SQLiteStore
 

@@ -362,12 +362,12 @@ def test_topics_override(sim, tmp_path: Path, capsys) -> None:
     colour = "/camera/color/image_raw/compressed"
     r = open_recording(path, topics={"colour": colour, "depth": TOPICS["/head_xtion/depth/image_raw"]})
     assert r.choice.colour == colour
-    from hcviz.app.panels import _chosen_topics  # the app's Recording panel shows the choice
+    from hcviz.app.panel_recording import chosen_topics  # the app's Recording panel shows the choice
     from hcviz.recording.rosbags_reader import chosen_description
 
     assert f"colour {colour} [CompressedImage]" in (chosen_description(path) or "")
-    assert f"colour {colour} [CompressedImage]" in _chosen_topics(path)
-    assert _chosen_topics(rec) == "topics: hcviz's own"
+    assert f"colour {colour} [CompressedImage]" in chosen_topics(path)
+    assert chosen_topics(rec) == "topics: hcviz's own"
     with pytest.raises(RecordingError, match="--topics colour=/nope"):
         open_recording(path, topics="colour=/nope")
     with pytest.raises(Exception, match="unknown role 'rgbd'"):

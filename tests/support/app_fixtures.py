@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hcviz.app.state import RecordingSource
+from hcviz.app.sources import RecordingSource
 from hcviz.geometry import CameraIntrinsics
 from hcviz.memory.store import SweepRecord, lattice_cells
 from hcviz.observations import Observation, ObservationBatch

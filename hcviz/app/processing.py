@@ -1,0 +1,268 @@
+"""Perception of the app's recording in the background, and the detector it runs (no viser; a
+part of :class:`hcviz.app.state.AppState`).
+
+The *perception* thread runs the source's ``process`` (``hcviz.workflows.process.process_recording``)
+or, for a recording still being written, its ``follow``, and reports each committed sweep: the
+processed set grows, the store version is bumped and a recompute is asked for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from hcviz.app.events import Events
+from hcviz.app.parameters import ParameterState
+from hcviz.app.sources import DataSource
+from hcviz.app.timeline import Timeline
+from hcviz.errors import HcvizError
+from hcviz.params import Params, perception_hash
+from hcviz.perception.detector.choice import DetectorChoice
+
+log = logging.getLogger("hcviz.app")
+
+
+@dataclass
+class Progress:
+    """Perception progress over the recording."""
+
+    done: int = 0
+    total: int = 0
+    running: bool = False
+    finished: bool = False
+    error: str | None = None
+    started: float = 0.0
+    seq: int = 0
+    """Increases with every change (listeners drop snapshots older than one they showed)."""
+
+    @property
+    def fraction(self) -> float:
+        return self.done / self.total if self.total else 1.0
+
+
+class Processing:
+    """The detector choice, the processed sweeps, perception's progress and its thread.
+
+    ``changed`` asks for a recompute, ``wait_idle`` waits for the recompute worker and
+    ``add_sweep`` is told of each sweep a live source finds complete."""
+
+    def __init__(
+        self,
+        source: DataSource,
+        parameters: ParameterState,
+        timeline: Timeline,
+        events: Events,
+        lock: threading.RLock,
+        changed: Callable[[], None],
+        wait_idle: Callable[[float | None], bool],
+        add_sweep: Callable[[Any], None],
+    ) -> None:
+        self.source = source
+        self._parameters = parameters
+        self._timeline = timeline
+        self._events = events
+        self._lock = lock
+        self._changed = changed
+        self._wait_idle = wait_idle
+        self._add_sweep = add_sweep
+        self.detector_requested = parameters.params.perception.detector
+        """The detector as asked (``auto`` by default); :attr:`detector_choice` is what runs."""
+        parameters.params, self.detector_choice = self.choose_detector(self.detector_requested)
+        self.processed: set[int] = set()
+        self.progress = Progress(total=len(timeline.index))
+        self.store_version = 0
+        """The count of writes to the store the analyses read (bumped per committed sweep)."""
+        self.perception_in_process = False
+        """True: perception of a recording runs in a process of its own (never holding the page's
+        GIL, :mod:`hcviz.app.perception_process`, through the source's ``in_process``). False (the
+        default): in a thread here, as before. Not the default yet: under heavy load one run of the
+        app's detector-switch test saw SQLite report "database disk image is malformed" when the
+        app opened the store right after the child had written it (not reproduced, not explained);
+        until that is understood the process path is opt-in and measured beside the thread."""
+        self.live_status: Any = None
+        """A live source's last :class:`~hcviz.workflows.follow.FollowStatus` (None: not live)."""
+        self._perception: threading.Thread | None = None
+        self._run_stop = threading.Event()
+        """Stops one perception run (a detector switch, or the app stopping)."""
+
+    def emit_progress(self) -> None:
+        with self._lock:
+            self.progress.seq += 1
+            snap = dataclasses.replace(self.progress)
+        self._events.emit("progress", snap)
+
+    # -- the detector -----------------------------------------------------------------------------
+
+    def detector_notice(self) -> None:
+        """Say once (a notification) when the built-in detector runs on a recording that is not
+        from hcviz's simulator: it is trained on simulated offices; how to plug in a real one."""
+        notice = self.detector_choice.notice
+        if notice and not any(text == notice for _, text in self._events.messages):
+            self._events.notify("warning", notice)
+
+    def choose_detector(self, spec: str) -> tuple[Params, DetectorChoice]:
+        """The parameters with ``spec`` made concrete for this source (``auto``: the built-in
+        model for the simulator's recordings, else the best pulled COCO model) and the choice."""
+        from hcviz.workflows.process import choose_detector_for
+
+        src: Any = self.source
+        decide_from = getattr(src, "path", None) or src.recording
+        current = self._parameters.params
+        base = dataclasses.replace(current, perception=dataclasses.replace(current.perception, detector=spec))
+        return choose_detector_for(base, decide_from, simulated=getattr(src, "simulated", None))
+
+    def detector_options(self) -> list[str]:
+        """What the detector dropdown offers: ``auto``, ``builtin`` and every pulled model."""
+        from hcviz.perception.detector.models import pulled_models
+
+        names = ["auto", "builtin", *(m.name for m in pulled_models())]
+        for extra in (self.detector_requested, self._parameters.params.perception.detector):
+            if extra not in names:
+                names.append(extra)  # an onnx:PATH given on the command line
+        return names
+
+    def set_detector(self, spec: str) -> None:
+        """Run perception with another detector: the current run stops, the sweeps already stored
+        with that detector (or on the shelf from an earlier switch) come back at once, the rest are
+        perceived again in the background. A detector that cannot load (not pulled, a changed
+        file) is one notification and changes nothing."""
+        try:
+            params, choice = self.choose_detector(spec)
+            perception_hash(params.perception)  # an unpulled model or a changed file: one line
+        except HcvizError as exc:
+            self._events.notify("error", str(exc))
+            raise
+        with self._lock:
+            if spec == self.detector_requested and params == self._parameters.params:
+                return
+        self._stop_run()
+        with self._lock:
+            self.detector_requested = spec
+            self._parameters.params, self.detector_choice = params, choice
+        self._events.notify("info", choice.line())
+        self.detector_notice()
+        self._events.emit("params", self._parameters.params)
+        self.load_processed()
+        self.start_processing()  # running before the recompute: a waiter sees the switch in progress
+        self._changed()
+
+    # -- the perception thread --------------------------------------------------------------------
+
+    def _stop_run(self) -> None:
+        """Stop the background perception run (if any) and wait for it to end."""
+        t = self._perception
+        if t is None or not t.is_alive():
+            return
+        self._run_stop.set()
+        t.join(timeout=60)
+        self._run_stop = threading.Event()
+
+    def stop(self) -> None:
+        """Stop perception for good (the app stops) and wait for its thread."""
+        self._run_stop.set()
+        t = self._perception
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=10)
+
+    def load_processed(self) -> None:
+        """The sweeps already in the store with the current perception parameters."""
+        store = self.source.open_store()
+        try:
+            done = store.done_sweep_ids(perception_hash(self._parameters.params.perception))
+        finally:
+            store.close()
+        with self._lock:
+            self.processed = {int(s) for s in done if self._timeline.known(int(s))}
+            self.progress.done = len(self.processed)
+            self.progress.finished = self.progress.done >= self.progress.total
+            self.store_version += 1
+        self.emit_progress()
+
+    def grow_total(self, n_sweeps: int) -> None:
+        """A live source's index grew to ``n_sweeps``: so does the progress' total."""
+        with self._lock:
+            self.progress.total = max(self.progress.total, n_sweeps)
+        self.emit_progress()
+
+    def start_processing(self) -> None:
+        """Run perception over the recording in a background thread (resumes; instant when done)."""
+        with self._lock:
+            if self._perception is not None and self._perception.is_alive():
+                return
+            if self.progress.done >= self.progress.total and not getattr(self.source, "live", False):
+                self.progress.finished = True
+                self.emit_progress()
+                return
+            self.progress.running = True
+            self.progress.started = time.time()
+        self._perception = threading.Thread(target=self._process, name="hcviz-perception", daemon=True)
+        self._perception.start()
+        self.emit_progress()
+
+    def _process(self) -> None:
+        def on_sweep(record: Any, n_done: int, n_total: int) -> None:
+            with self._lock:
+                self.processed.add(int(record.sweep_id))
+                self.progress.done = len(self.processed)
+                self.progress.total = max(n_total, len(self._timeline.index))
+                self.store_version += 1
+            self.emit_progress()
+            self._changed()
+
+        error = None
+        params = self._parameters.params
+        try:
+            src: Any = self.source
+            follow = getattr(src, "follow", None)
+            if follow is not None:  # a live source: the index grows as sweeps arrive
+                report = follow(
+                    params, on_sweep, self._run_stop, on_index=self._add_sweep, on_status=self.set_live_status
+                )
+            else:
+                if hasattr(src, "in_process"):  # a recording: perception in a process of its own
+                    src.in_process = self.perception_in_process
+                report = src.process(params, on_sweep, self._run_stop)
+            error = getattr(report, "error", None)
+        except Exception as exc:  # reported to the user; the app keeps running
+            error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
+            log.error("perception failed: %s\n%s", error, traceback.format_exc())
+        try:  # sweeps restored from the shelf (a detector switched back) never passed on_sweep
+            self.load_processed()
+        except Exception as exc:  # noqa: BLE001 - the app keeps running
+            log.error("reading the processed sweeps failed: %s", exc)
+        with self._lock:
+            self.progress.running = False
+            self.progress.finished = not self._run_stop.is_set()
+            self.progress.error = error
+            self.store_version += 1
+        if error:
+            self._events.notify("error", f"perception stopped: {error}")
+        self.emit_progress()
+        self._changed()
+
+    def wait_until_processed(self, timeout: float | None = None) -> bool:
+        """Block until perception finished and the analysis covers it; False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            with self._lock:
+                done = not self.progress.running and (
+                    self._perception is None or not self._perception.is_alive()
+                )
+            if done:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                return self._wait_idle(left)
+            if deadline is not None and time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+
+    def set_live_status(self, status: Any) -> None:
+        """A live source's :class:`~hcviz.workflows.follow.FollowStatus` (shown as "live" in the page)."""
+        with self._lock:
+            self.live_status = status
+        self._events.emit("live", status)

@@ -1,0 +1,217 @@
+"""The recompute worker: the analysis of the app's current selection, off the GUI callbacks (no
+viser; a part of :class:`hcviz.app.state.AppState`).
+
+The worker thread asks the one :class:`~hcviz.analysis.analyser.Analyser` for the analysis of the
+latest state (reasoning + density + scoring, each stage cached by its inputs). Requests coalesce:
+a burst of slider changes costs one recompute with the newest values, never a queue.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from hcviz.analysis.analyser import Analyser, Analysis
+from hcviz.app.events import Events
+from hcviz.memory.store import Store
+from hcviz.observations import ObservationBatch
+from hcviz.params import Params
+from hcviz.reasoning.algorithm1 import ReasoningResult
+
+log = logging.getLogger("hcviz.app")
+
+
+@dataclass
+class AppAnalysis:
+    """What the scene and the metrics show, from one recompute."""
+
+    version: int
+    params: Params
+    sweep_ids: list[int]
+    analysis: Analysis
+    """The analyser's :class:`~hcviz.analysis.analyser.Analysis` (reasoning, density, peaks,
+    peak_classes, score, summary)."""
+    batch: ObservationBatch
+    """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
+    seconds: float
+    stats: dict[str, float] = field(default_factory=dict)
+    reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Per row of ``batch``: the verification's reason code (``hcviz.perception.verify.REASONS``; 0 kept)."""
+
+    @property
+    def reasoning(self) -> ReasoningResult:
+        result: ReasoningResult = self.analysis.reasoning
+        return result
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        return self.analysis.summary
+
+    @property
+    def n_regions(self) -> int:
+        return len(self.reasoning.regions)
+
+    @property
+    def n_expanded(self) -> int:
+        return int(sum(1 for r in self.reasoning.regions if getattr(r, "expanded", False)))
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What one recompute analyses, read under the state's lock."""
+
+    params: Params
+    sweep_ids: list[int]
+    store_version: int
+    reference: list[Polygon]
+
+
+class RecomputeWorker:
+    """The analyser, the last analysis and the thread that keeps it current.
+
+    ``select`` reads the current :class:`Selection`, ``open_store`` opens the worker's store
+    connection, ``walls_map`` reads the occupancy map for ``reasoning.clip_walls`` and ``idle`` runs
+    while nothing is asked (the reference file's refresh)."""
+
+    def __init__(
+        self,
+        events: Events,
+        lock: threading.RLock,
+        stop: threading.Event,
+        select: Callable[[], Selection],
+        open_store: Callable[[], Store],
+        walls_map: Callable[[], Any],
+        idle: Callable[[], object],
+    ) -> None:
+        self._events = events
+        self._lock = lock
+        self._stop = stop
+        self._select = select
+        self._open_store = open_store
+        self._walls_map = walls_map
+        self._idle = idle
+        self.analyser = Analyser()
+        """The one analysis of the current selection (:mod:`hcviz.analysis.analyser`), fed the
+        worker's store and the current parameters; its stage caches make a slider move cheap."""
+        self.analysis: AppAnalysis | None = None
+        self.recompute_errors: list[str] = []
+        self._cond = threading.Condition()
+        self._dirty = False
+        self._busy = False
+        self._version = 0
+        self._thread: threading.Thread | None = None
+        self._store: Store | None = None
+        self._store_thread: int | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work_loop, name="hcviz-recompute", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Wake the worker so that it sees the app's stop event, and wait for it."""
+        with self._cond:
+            self._cond.notify_all()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=10)
+
+    def request_recompute(self) -> None:
+        """Ask the worker for a new analysis of the current state (coalesces with pending ones)."""
+        with self._cond:
+            self._dirty = True
+            self._cond.notify_all()
+
+    def _alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until no recompute is pending or running; False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while self._dirty or self._busy:
+                if not self._alive():
+                    break
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(timeout=0.1 if left is None else min(left, 0.1))
+        if not self._alive() and self._dirty:
+            self.recompute_now()
+        return True
+
+    def _work_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                if not self._dirty and not self._stop.is_set():
+                    self._cond.wait(timeout=0.5)
+                if self._stop.is_set():
+                    return
+                idle = not self._dirty
+                if not idle:
+                    self._dirty = False
+                    self._busy = True
+            if idle:  # pick up a hand edit of the reference file (one stat when there is none)
+                try:
+                    self._idle()
+                except Exception:  # never let it stop the worker
+                    log.exception("reference refresh failed")
+                continue
+            try:
+                self.recompute_now()
+            except Exception as exc:
+                msg = f"recompute failed: {type(exc).__name__}: {exc}"
+                log.error("%s\n%s", msg, traceback.format_exc())
+                self.recompute_errors.append(msg)
+                self._events.notify("error", msg)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+        if self._store is not None:
+            self._store.close()
+
+    def _worker_store(self) -> Store:
+        ident = threading.get_ident()
+        if self._store is None or self._store_thread != ident:
+            self._store = self._open_store()
+            self._store_thread = ident
+        return self._store
+
+    def recompute_now(self) -> AppAnalysis:
+        """The analysis of the current selection (runs in the caller's thread): the analyser
+        re-runs only the stages whose inputs changed."""
+        started = time.perf_counter()
+        sel = self._select()
+        if sel.params.reasoning.clip_walls and self.analyser.occupancy is None:
+            self.analyser.occupancy = self._walls_map()
+        analysis = self.analyser.analyse(
+            sel.params,
+            sel.sweep_ids,
+            sel.reference or None,
+            store=self._worker_store(),
+            store_version=sel.store_version,
+        )
+        with self._lock:
+            self._version += 1
+            result = AppAnalysis(
+                self._version,
+                sel.params,
+                list(sel.sweep_ids),
+                analysis,
+                analysis.observations,
+                time.perf_counter() - started,
+                dict(analysis.stage_seconds),
+                analysis.reject_codes,
+            )
+            self.analysis = result
+        self._events.emit("analysis", result)
+        return result
