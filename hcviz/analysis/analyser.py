@@ -139,6 +139,15 @@ def analysis_summary(
     return summary
 
 
+def _sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D int array, at once when it is already sorted and unique."""
+    a = a.reshape(-1)
+    if len(a) < 2 or bool((a[1:] > a[:-1]).all()):
+        return a
+    a = np.sort(a)
+    return a[np.concatenate([[True], a[1:] != a[:-1]])]
+
+
 def _fraction(num: float, den: float) -> float:
     return float(num) / float(den) if den else 0.0
 
@@ -253,7 +262,7 @@ class Analyser:
         # selection: the asked sweeps that are stored with the current perception parameters
         phash = perception_hash(params.perception)
         # the ids as one sorted array, keyed by its bytes (a fleet's year asks for ~10^5 sweeps)
-        asked_arr = None if sweep_ids is None else np.unique(np.asarray(sweep_ids, dtype=np.int64))
+        asked_arr = None if sweep_ids is None else _sorted_unique(np.asarray(sweep_ids, dtype=np.int64))
         asked = None if asked_arr is None else asked_arr.tobytes()
 
         def select() -> tuple[tuple[int, ...], bytes]:

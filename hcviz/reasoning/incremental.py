@@ -414,8 +414,47 @@ class RegionBuilder:
     def __init__(self) -> None:
         self._t: tuple[Any, np.ndarray] | None = None
         self._c: tuple[Any, np.ndarray] | None = None
+        self._tcache: tuple[Any, dict[int, tuple[Any, Any, Any]]] = (None, {})
+        self._ccache: tuple[Any, dict[int, tuple[Any, Any, Any]]] = (None, {})
         self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[Any, np.ndarray, list[Region]] | None = None
+        self._sig: dict[tuple[int, ...], tuple[tuple[Any, ...], Region]] = {}
+
+    @staticmethod
+    def _inits(
+        footprints: list[Any], cache: tuple[Any, dict[int, tuple[Any, Any, Any]]], mode: tuple[float, str]
+    ) -> tuple[np.ndarray, tuple[Any, dict[int, tuple[Any, Any, Any]]]]:
+        """The initial regions of footprints, reusing those of the same footprint objects (and,
+        for a new τe, each footprint's centroid: the scaling about it is the same arithmetic)."""
+        tau_e, reading = mode
+        old = cache[1]
+        same_mode = cache[0] == mode
+        out = np.empty(len(footprints), dtype=object)
+        cen = np.full((len(footprints), 2), np.nan)
+        todo = []
+        for k, fp in enumerate(footprints):
+            hit = old.get(id(fp))
+            if hit is not None and hit[0] is fp:
+                cen[k] = hit[1]
+                if same_mode:
+                    out[k] = hit[2]
+                    continue
+            todo.append(k)
+        if todo:
+            fps = np.array([footprints[k] for k in todo], dtype=object)
+            if reading == "scale" and tau_e >= 0:
+                miss = [i for i, k in enumerate(todo) if np.isnan(cen[k, 0])]
+                if miss:
+                    cen[np.asarray(todo)[miss]] = shapely.get_coordinates(shapely.centroid(fps[miss]))
+                c = np.repeat(cen[todo], shapely.get_num_coordinates(fps), axis=0)
+                coords = shapely.get_coordinates(fps)
+                # as scale_about_centroids: a copy, its coordinates scaled about the centroid
+                out[todo] = shapely.set_coordinates(
+                    shapely.transform(fps, lambda x: x), c + (coords - c) * (1.0 + tau_e)
+                )
+            else:
+                out[todo] = initial_regions(fps, tau_e, reading)
+        return out, (mode, {id(fp): (fp, cen[k], out[k]) for k, fp in enumerate(footprints)})
 
     def regions(
         self,
@@ -425,14 +464,15 @@ class RegionBuilder:
         association: Association,
     ) -> tuple[np.ndarray, np.ndarray, list[Region]]:
         """The initial table and chair regions and the regions, as ``regions_and_initial``."""
-        tkey = _Key(tables, params.tau_e, params.tau_e_mode)
-        ckey = _Key(clusters, params.tau_e, params.tau_e_mode)
+        mode = (params.tau_e, params.tau_e_mode)
+        tkey = _Key(tables, *mode)
+        ckey = _Key(clusters, *mode)
         if self._t is None or self._t[0] != tkey:
-            fp = np.array([t.polygon for t in tables], dtype=object)
-            self._t = (tkey, initial_regions(fp, params.tau_e, params.tau_e_mode))
+            arr, self._tcache = self._inits([t.polygon for t in tables], self._tcache, mode)
+            self._t = (tkey, arr)
         if self._c is None or self._c[0] != ckey:
-            fp = np.array([c.footprint for c in clusters], dtype=object)
-            self._c = (ckey, initial_regions(fp, params.tau_e, params.tau_e_mode))
+            arr, self._ccache = self._inits([c.footprint for c in clusters], self._ccache, mode)
+            self._c = (ckey, arr)
         t_init, c_init = self._t[1], self._c[1]
         nt, nc = len(t_init), len(c_init)
         pkey = (tkey, ckey)
@@ -441,16 +481,40 @@ class RegionBuilder:
         cut = np.searchsorted(ti, np.arange(nt + 1))
         out: list[Any] = [None] * nt
         todo = np.arange(nt)
-        if self._last is not None and self._last[0] == pkey:
-            moved = np.setxor1d(code, self._last[1]) // max(nc, 1)
+        same_inputs = self._last is not None and self._last[0] == pkey
+        if same_inputs:  # a τp move: only the tables whose chairs changed
+            moved = np.setxor1d(code, self._last[1], assume_unique=True) // max(nc, 1)  # type: ignore[index]
             keep = np.ones(nt, bool)
             keep[moved] = False
-            old = self._last[2]
+            old = self._last[2]  # type: ignore[index]
             for i in np.flatnonzero(keep).tolist():
                 out[i] = old[i]
             todo = np.flatnonzero(~keep)
+        else:  # new tables or clusters: reuse each region whose initial regions are the same objects
+            cjl, cutl = cj.tolist(), cut.tolist()
+            ids = [c.id for c in clusters]
+            need = []
+            for i in todo.tolist():
+                js = cjl[cutl[i] : cutl[i + 1]]
+                objs = (t_init[i], *(c_init[j] for j in js))
+                hit = self._sig.get(tuple(map(id, objs)))
+                if hit is None or any(a is not b for a, b in zip(hit[0], objs)) or len(hit[0]) != len(objs):
+                    need.append(i)
+                    continue
+                r, chairs = hit[1], tuple(ids[j] for j in js)
+                if r.id != i or r.source_table != tables[i].id or r.chair_clusters != chairs:
+                    r = Region(i, r.polygon, tables[i].id, chairs, r.expanded, r.area)
+                out[i] = r
+            todo = np.asarray(need, np.int64)
         if len(todo):
             self._build(todo, tables, clusters, t_init, c_init, ti, cj, cut, out)
+        if not same_inputs:
+            cjl, cutl = cj.tolist(), cut.tolist()
+            sig = {}
+            for i in range(nt):
+                objs = (t_init[i], *(c_init[j] for j in cjl[cutl[i] : cutl[i + 1]]))
+                sig[tuple(map(id, objs))] = (objs, out[i])
+            self._sig = sig
         self._last = (pkey, code, out)
         return t_init, c_init, list(out)
 
@@ -474,8 +538,9 @@ class RegionBuilder:
         gi = todo[grow]
         if len(gi):
             # the pairs of the growing tables, each table's chairs in order
-            sel = np.concatenate([np.arange(cut[i], cut[i + 1]) for i in gi.tolist()])
-            rows = np.repeat(np.arange(len(gi)), count[grow])
+            cg = count[grow]
+            rows = np.repeat(np.arange(len(gi)), cg)
+            sel = np.repeat(cut[gi], cg) + np.arange(int(cg.sum())) - np.repeat(np.cumsum(cg) - cg, cg)
             cols = cj[sel]
             tcoords = shapely.get_coordinates(t_init[gi])
             tcount = shapely.get_num_coordinates(t_init[gi])
@@ -520,8 +585,12 @@ class RegionBuilder:
             # a new geometry: the pairs within tau_p; a larger tau_p: room for it to grow on
             old = self._pairs[1] if self._pairs is not None and self._pairs[0] == key else 0.0
             reach = max(tau_p, 1.5 * old)
+            # candidates by envelope (grown by reach), then one exact distance per candidate pair
             tree = shapely.STRtree(np.asarray(c_init, object))
-            ti, cj = tree.query(np.asarray(t_init, object), predicate="dwithin", distance=reach)
+            b = shapely.bounds(np.asarray(t_init, object))
+            ti, cj = tree.query(
+                shapely.box(b[:, 0] - reach, b[:, 1] - reach, b[:, 2] + reach, b[:, 3] + reach)
+            )
             d = shapely.distance(np.asarray(t_init, object)[ti], np.asarray(c_init, object)[cj])
             ok = d <= reach
             o = np.lexsort((cj[ok], ti[ok]))
