@@ -418,7 +418,6 @@ class RegionBuilder:
         self._ccache: tuple[Any, dict[int, tuple[Any, Any, Any]]] = (None, {})
         self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[Any, np.ndarray, list[Region]] | None = None
-        self._sig: dict[tuple[int, ...], tuple[tuple[Any, ...], Region]] = {}
 
     @staticmethod
     def _inits(
@@ -490,14 +489,17 @@ class RegionBuilder:
             for i in np.flatnonzero(keep).tolist():
                 out[i] = old[i]
             todo = np.flatnonzero(~keep)
-        else:  # new tables or clusters: reuse each region whose initial regions are the same objects
+        elif self._last is not None and self._last[0][0].values == tkey.values:
+            # new tables or clusters, the same τe: reuse each region whose initial regions are the
+            # same objects (a new τe makes every initial region new: nothing to look up)
             cjl, cutl = cj.tolist(), cut.tolist()
             ids = [c.id for c in clusters]
             need = []
+            sig = self._sig
             for i in todo.tolist():
                 js = cjl[cutl[i] : cutl[i + 1]]
                 objs = (t_init[i], *(c_init[j] for j in js))
-                hit = self._sig.get(tuple(map(id, objs)))
+                hit = sig.get(tuple(map(id, objs)))
                 if hit is None or any(a is not b for a, b in zip(hit[0], objs)) or len(hit[0]) != len(objs):
                     need.append(i)
                     continue
@@ -509,14 +511,23 @@ class RegionBuilder:
         if len(todo):
             self._build(todo, tables, clusters, t_init, c_init, ti, cj, cut, out)
         if not same_inputs:
-            cjl, cutl = cj.tolist(), cut.tolist()
-            sig = {}
-            for i in range(nt):
-                objs = (t_init[i], *(c_init[j] for j in cjl[cutl[i] : cutl[i + 1]]))
-                sig[tuple(map(id, objs))] = (objs, out[i])
-            self._sig = sig
+            self._sig_of = (t_init, c_init, cj, cut, out)
         self._last = (pkey, code, out)
         return t_init, c_init, list(out)
+
+    @property
+    def _sig(self) -> dict[tuple[int, ...], tuple[tuple[Any, ...], Region]]:
+        """Region by the identities of its initial regions (table, then chairs), built when asked."""
+        src = self.__dict__.pop("_sig_of", None)
+        if src is not None:
+            t_init, c_init, cj, cut, out = src
+            cjl, cutl = cj.tolist(), cut.tolist()
+            sig = {}
+            for i in range(len(t_init)):
+                objs = (t_init[i], *(c_init[j] for j in cjl[cutl[i] : cutl[i + 1]]))
+                sig[tuple(map(id, objs))] = (objs, out[i])
+            self.__dict__["_sig_built"] = sig
+        return self.__dict__.get("_sig_built", {})
 
     @staticmethod
     def _build(
