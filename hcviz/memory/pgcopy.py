@@ -8,16 +8,19 @@ a ``bytea`` or UTF-8 ``text``, WKB for a PostGIS ``geometry``, version byte 1 + 
 ``jsonb`` — and the int16 trailer -1.
 
 A column is a :class:`Fixed` (every row the same width: numbers, fixed-size blobs) or a
-:class:`Varying` (bytes of rows concatenated with their offsets, and which rows are NULL).
+:class:`Varying` (bytes of rows concatenated with their offsets, and which rows are NULL); a
+:class:`Record` is several fixed-width columns as one numpy structured array, length words
+included, filled by field assignment (the cheapest layout for many columns).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-__all__ = ["SIGNATURE", "TRAILER", "Fixed", "Varying", "encode_rows", "jsonb", "text"]
+__all__ = ["SIGNATURE", "TRAILER", "Fixed", "Record", "Varying", "encode_rows", "jsonb", "text"]
 
 SIGNATURE = b"PGCOPY\n\xff\r\n\x00" + b"\x00\x00\x00\x00" + b"\x00\x00\x00\x00"
 """The signature, the flags field (no OIDs) and an empty header extension."""
@@ -45,6 +48,33 @@ class Fixed:
     def same(cls, value: bytes, n: int) -> Fixed:
         """The same bytes (a ``text`` or ``bytea`` value) in every one of ``n`` rows."""
         return cls(np.broadcast_to(np.frombuffer(value, np.uint8), (n, len(value))))
+
+
+class Record:
+    """Consecutive fixed-width columns of ``n`` rows as one structured array: ``fields`` are
+    (name, numpy dtype of the value in its binary form, e.g. ``">i8"``, ``np.dtype(("<f8", (13,)))``
+    for 104 raw bytes, a structured dtype); set each with ``record[name] = values``."""
+
+    def __init__(self, n: int, fields: Sequence[tuple[str, str | np.dtype[Any]]]) -> None:
+        layout: list[tuple[str, Any]] = []
+        for name, dtype in fields:
+            layout += [(f"{name}__length", ">i4"), (name, np.dtype(dtype))]
+        self.values = np.zeros(n, np.dtype(layout))  # packed: no padding between fields
+        for name, dtype in fields:
+            self.values[f"{name}__length"] = np.dtype(dtype).itemsize
+        self.n = n
+        self.n_fields = len(fields)
+
+    def __setitem__(self, name: str, values: Any) -> None:
+        self.values[name] = values
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[name]
+
+    @property
+    def raw(self) -> np.ndarray:
+        """The rows' bytes, length words included: (N, W) uint8."""
+        return self.values.view(np.uint8).reshape(self.n, self.values.dtype.itemsize)
 
 
 class Varying:
@@ -89,33 +119,36 @@ def _scatter(out: np.ndarray, pos: np.ndarray, raw: np.ndarray) -> None:
         out[pos[:, None] + np.arange(raw.shape[1])] = raw
 
 
-def _blocks(columns: Sequence[Fixed | Varying], n: int) -> list[np.ndarray | Varying]:
+def _blocks(columns: Sequence[Fixed | Record | Varying], n: int) -> list[np.ndarray | Varying]:
     """Runs of fixed-width columns joined, with their length words, into one (N, W) byte block
     each (one scatter per run instead of two per column); varying columns as they are."""
     out: list[np.ndarray | Varying] = []
     run: list[np.ndarray] = []
     for col in columns:
-        if isinstance(col, Fixed):
+        if isinstance(col, Record):
+            run.append(col.raw)
+        elif isinstance(col, Fixed):
             word = np.frombuffer(np.array(col.raw.shape[1], ">i4").tobytes(), np.uint8)
             run += [np.broadcast_to(word, (n, 4)), col.raw]
         else:
             if run:
-                out.append(np.hstack(run))
+                out.append(run[0] if len(run) == 1 else np.hstack(run))
                 run = []
             out.append(col)
     if run:
-        out.append(np.hstack(run))
+        out.append(run[0] if len(run) == 1 else np.hstack(run))
     return out
 
 
-def encode_rows(columns: Sequence[Fixed | Varying]) -> bytes:
+def encode_rows(columns: Sequence[Fixed | Record | Varying]) -> bytes:
     """One binary ``COPY`` stream (signature, every row, trailer) of the columns' rows."""
     if not columns:
         raise ValueError("at least one column")
     n = columns[0].n
     if any(c.n != n for c in columns):
         raise ValueError(f"columns of different lengths: {[c.n for c in columns]}")
-    if len(columns) > 32767:
+    n_fields = sum(c.n_fields if isinstance(c, Record) else 1 for c in columns)
+    if n_fields > 32767:
         raise ValueError("too many columns for one COPY row")
     blocks = _blocks(columns, n)
     widths = np.empty((n, len(blocks)), np.int64)  # bytes of each block in each row, words included
@@ -135,7 +168,7 @@ def encode_rows(columns: Sequence[Fixed | Varying]) -> bytes:
     out = np.empty(len(SIGNATURE) + int(row_size.sum()) + len(TRAILER), np.uint8)
     out[: len(SIGNATURE)] = np.frombuffer(SIGNATURE, np.uint8)
     out[-len(TRAILER) :] = np.frombuffer(TRAILER, np.uint8)
-    count = np.full(n, len(columns), ">i2")
+    count = np.full(n, n_fields, ">i2")
     _scatter(out, starts, count.view(np.uint8).reshape(n, 2))
     pos = starts + 2
     for j, b in enumerate(blocks):

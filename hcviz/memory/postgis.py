@@ -58,7 +58,6 @@ from hcviz.memory.codec import (
     json_default,
     name_lookup,
     prepare_rows,
-    ragged_take,
     union_cells,
 )
 from hcviz.memory.schema import DEFAULT_COVERAGE_RES, DEFAULT_INDEX_TILE, SHELF_DEPTH
@@ -179,6 +178,47 @@ _OBS_COLUMNS_BINARY = (
 """The binary COPY's order: fixed-width columns first (one block per row), then the varying."""
 _WKB_POINT_Z = np.dtype([("order", "u1"), ("type", "<u4"), ("xyz", "<f8", 3)])
 """EWKB of a 3D point (29 bytes: byte order, type with the Z flag, x y z)."""
+_OBS_FIXED: list[tuple[str, Any]] = [
+    ("id", ">i8"), ("sweep_key", ">i8"), ("recording_id", ">i4"),  # robot, floor go here
+    ("kind_id", ">i4"), ("waypoint_id", ">i4"),
+    *((name, ">f8") for name in ("t", "x", "y", "z", "score", "area", "angle_deg")),
+    ("n_points", ">i4"), ("position", _WKB_POINT_Z),
+    ("rec", np.dtype(("<f8", (REC_WIDTH,)))), ("bbox", np.dtype((">f8", (4,)))),
+]  # fmt: skip
+"""The fixed-width columns of ``_OBS_COLUMNS_BINARY``, in order, as binary COPY values."""
+
+
+def _polygon_wkb(poly: bytes, offsets: np.ndarray, has: np.ndarray) -> tuple[bytes, np.ndarray]:
+    """WKB polygons (one ring, closed as shapely closes it: the first point again unless the ring
+    ends on it) of the rows ``has``, concatenated, and their offsets; other rows get no bytes."""
+    n = len(has)
+    coords = np.frombuffer(poly, "<f8").reshape(-1, 2)
+    rows = np.flatnonzero(has)
+    k = offsets[rows + 1] - offsets[rows]
+    first, last = coords[offsets[rows]], coords[offsets[rows + 1] - 1]
+    close = ~(first == last).all(axis=1)
+    m = k + close  # points of each ring as written
+    lens = np.zeros(n, np.int64)
+    lens[rows] = 13 + 16 * m
+    off = np.zeros(n + 1, np.int64)
+    np.cumsum(lens, out=off[1:])
+    out = np.empty(int(off[-1]), np.uint8)
+    head = np.zeros(
+        len(rows), np.dtype([("order", "u1"), ("type", "<u4"), ("rings", "<u4"), ("points", "<u4")])
+    )
+    head["order"], head["type"], head["rings"], head["points"] = 1, 3, 1, m
+    start = off[rows]
+    out[(start[:, None] + np.arange(13)).ravel()] = head.view(np.uint8)
+    # the ring's points: each row's own, then (where needed) its first point again
+    src = np.repeat(offsets[rows] - np.cumsum(m) + m, m) + np.arange(int(m.sum()))
+    src = np.where(np.repeat(close, m) & (np.arange(int(m.sum())) == np.repeat(np.cumsum(m) - 1, m)),
+                   np.repeat(offsets[rows], m), src)  # fmt: skip
+    pts = coords[src].astype("<f8", copy=False).view(np.uint8).reshape(-1, 16)
+    dst = np.repeat(start + 13 - 16 * (np.cumsum(m) - m), m) + 16 * np.arange(int(m.sum()))
+    out[(dst[:, None] + np.arange(16)).ravel()] = pts.ravel()
+    return out.tobytes(), off
+
+
 _JSON = json.JSONEncoder(default=json_default)
 """``json.dumps(m, default=json_default)`` without making an encoder per call."""
 _FETCH = (
@@ -547,7 +587,6 @@ class PostGISStore:
         self, rows: Any, ids: np.ndarray, key: int, rid: int, wp: int, kid_of: np.ndarray
     ) -> bytes:
         """The binary COPY stream of one sweep's rows (the columns of ``_OBS_COLUMNS``)."""
-        import shapely
 
         n = rows.n
         kid = kid_of[rows.kind_idx]
@@ -558,21 +597,8 @@ class PostGISStore:
         rec[:, 3] = wp
         rec_le = np.ascontiguousarray(rec, "<f8")
         npts = rows.rec[:, 12].astype(np.int64)
-        point = np.empty(n, _WKB_POINT_Z)  # EWKB PointZ, little-endian
-        point["order"], point["type"], point["xyz"] = 1, 0x80000001, rec_le[:, 5:8]
         foot_null = npts < 3
-        has = np.flatnonzero(~foot_null)
-        foot_bytes, foot_off = b"", np.zeros(n + 1, np.int64)
-        if len(has):
-            # the polygons as the text path made them (shapely closes each ring)
-            coords = np.frombuffer(rows.poly, "<f8").reshape(-1, 2)
-            gather, goff = ragged_take(rows.poly_offsets // 16, has)
-            ring_of = np.repeat(np.arange(len(has)), np.diff(goff))
-            wkb = shapely.to_wkb(shapely.polygons(shapely.linearrings(coords[gather], indices=ring_of)))
-            lens = np.zeros(n, np.int64)
-            lens[has] = np.fromiter(map(len, wkb), np.int64, len(wkb))
-            np.cumsum(lens, out=foot_off[1:])
-            foot_bytes = b"".join(wkb.tolist())
+        foot_bytes, foot_off = _polygon_wkb(rows.poly, rows.poly_offsets // 16, ~foot_null)
         meta_null = np.ones(n, bool)
         meta_texts: list[bytes] = []
         if rows.meta_json is not None:
@@ -587,21 +613,24 @@ class PostGISStore:
             meta_texts = [b""] * n
         meta_off = np.zeros(n + 1, np.int64)
         np.cumsum(np.fromiter(map(len, meta_texts), np.int64, n), out=meta_off[1:])
+        robot, floor = str(self.robot).encode(), str(self.floor).encode()
+        fixed = pgcopy.Record(
+            n, [*_OBS_FIXED[:3], ("robot", f"V{len(robot)}"), ("floor", f"V{len(floor)}"), *_OBS_FIXED[3:]]
+        )
+        fixed["id"], fixed["sweep_key"], fixed["recording_id"] = ids, key, rid
+        fixed["robot"] = np.frombuffer(robot, f"V{len(robot)}") if robot else np.zeros(n, "V0")
+        fixed["floor"] = np.frombuffer(floor, f"V{len(floor)}") if floor else np.zeros(n, "V0")
+        fixed["kind_id"], fixed["waypoint_id"] = kid, wp
+        for j, name in enumerate(("t", "x", "y", "z", "score", "area", "angle_deg")):
+            fixed[name] = rec_le[:, 4 + j]
+        fixed["n_points"] = rec_le[:, 11]
+        point = fixed["position"]  # EWKB PointZ, little-endian
+        point["order"], point["type"], point["xyz"] = 1, 0x80000001, rec_le[:, 5:8]
+        fixed["rec"] = rec_le
         minx, miny, maxx, maxy = rows.bbox
-        box = np.column_stack([maxx, maxy, minx, miny]).astype(">f8")  # box_recv: high, low corner
-        columns: list[pgcopy.Fixed | pgcopy.Varying] = [
-            pgcopy.Fixed(ids, ">i8"),
-            pgcopy.Fixed(np.full(n, key), ">i8"),
-            pgcopy.Fixed(np.full(n, rid), ">i4"),
-            pgcopy.Fixed.same(str(self.robot).encode(), n),
-            pgcopy.Fixed.same(str(self.floor).encode(), n),
-            pgcopy.Fixed(kid, ">i4"),
-            pgcopy.Fixed(np.full(n, wp), ">i4"),
-            *(pgcopy.Fixed(rec_le[:, j], ">f8") for j in range(4, 11)),  # t .. angle_deg
-            pgcopy.Fixed(rec_le[:, 11], ">i4"),
-            pgcopy.Fixed(point.view(np.uint8).reshape(n, _WKB_POINT_Z.itemsize)),
-            pgcopy.Fixed(rec_le.view(np.uint8).reshape(n, 8 * REC_WIDTH)),
-            pgcopy.Fixed(box.view(np.uint8).reshape(n, 32)),
+        fixed["bbox"] = np.column_stack([maxx, maxy, minx, miny])  # box_recv: high, low corner
+        columns: list[pgcopy.Fixed | pgcopy.Record | pgcopy.Varying] = [
+            fixed,
             pgcopy.Varying(foot_bytes, foot_off, foot_null),
             pgcopy.Varying(rows.poly, rows.poly_offsets),
             pgcopy.Varying(b"".join(meta_texts), meta_off, meta_null),
