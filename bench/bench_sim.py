@@ -150,6 +150,7 @@ def _simulate(args: argparse.Namespace, baseline: bool, tmp: Path) -> tuple[dict
         f"{summ['seconds']:.1f} s ({sps:.3f} sweeps/s, {summ['seconds'] / summ['frames'] * 1000:.0f} ms per frame), "
         f"{bps / 1e6:.2f} MB per sweep; CPU per sweep {cpu_sweep:.2f} s (rendering "
         f"{summ['cpu_s']['render'] / summ['sweeps']:.2f} s, writer {summ['cpu_s']['main'] / summ['sweeps']:.2f} s); "
+        f"{summ['render_minor_faults'] / summ['frames']:.0f} minor page faults per frame in the renderers; "
         f"timings {summ['timings_s']}"
     )
     print(

@@ -165,12 +165,21 @@ def _init_worker(
     _W["robot"] = RobotModel()
 
 
+def _minor_faults() -> int:
+    """This process's minor page faults so far (0 where ``resource`` is missing)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - Windows
+        return 0
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
+
+
 def _render_sweep(sweep) -> dict[str, Any]:
     """Render one PlannedSweep in this worker: frames, transforms, truth parts."""
     from hcviz.sim.dynamics import day_index, scene_at
 
     world, seed, renderer, robot = _W["world"], _W["seed"], _W["renderer"], _W["robot"]
-    t0, cpu0 = time.perf_counter(), time.process_time()
+    t0, cpu0, faults0 = time.perf_counter(), time.process_time(), _minor_faults()
     state = scene_at(world, sweep.start_t, seed)
     renderer.set_state(state)
     wp = sweep.waypoint
@@ -218,6 +227,7 @@ def _render_sweep(sweep) -> dict[str, Any]:
     vis_out["chairs_best_frame"] = {oid: b[0] for oid, b in sorted(best.items())}
     timings["total"] = time.perf_counter() - t0
     timings["cpu"] = time.process_time() - cpu0
+    timings["minor_faults"] = float(_minor_faults() - faults0)
     return {
         "sweep_id": sweep.sweep_id,
         "state": state,
@@ -291,6 +301,7 @@ def simulate(
     n_frames = 0
     timings = {"raycast": 0.0, "shading": 0.0, "noise": 0.0, "write": 0.0, "render_total": 0.0}
     cpu_render = 0.0
+    faults = 0.0
     bar = tqdm(total=len(sweeps), desc=f"simulate {world.name}", unit="sweep", disable=not progress)
     pool = None
     try:
@@ -342,6 +353,7 @@ def simulate(
                     timings[k] += res["timings"][k]
                 timings["render_total"] += res["timings"]["total"]
                 cpu_render += res["timings"]["cpu"]
+                faults += res["timings"]["minor_faults"]
                 states.append(res["state"])
                 true_poses.append(res["true_pose"])
                 pub_poses.append(res["published_pose"])
@@ -404,6 +416,7 @@ def simulate(
         "workers": workers,
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
         "cpu_s": {"render": round(cpu_render, 2), "main": round(cpu_main, 2)},
+        "render_minor_faults": int(faults),
     }
 
 
