@@ -164,10 +164,10 @@ def test_draw_a_reference_polygon_by_clicking(app: AppHandle, page) -> None:
 def test_toggle_the_heatmap(app: AppHandle, page) -> None:
     assert not app.state.layers["heatmap"]
     page.get_by_text("Density heatmap", exact=True).click()
-    _wait(lambda: app.state.layers["heatmap"] and app.layers.roots["heatmap"].visible)
+    _wait(lambda: app.state.layers["heatmap"] and app.layers.scene.roots["heatmap"].visible)
     assert app.server.scene.get_handle_by_name("/hcviz/heatmap/image") is not None
     page.get_by_text("Density heatmap", exact=True).click()
-    _wait(lambda: not app.state.layers["heatmap"] and not app.layers.roots["heatmap"].visible)
+    _wait(lambda: not app.state.layers["heatmap"] and not app.layers.scene.roots["heatmap"].visible)
 
 
 def test_a_second_browser_shares_the_state_with_its_own_camera(app: AppHandle, page, browser) -> None:
