@@ -201,3 +201,61 @@ def test_the_counter_sees_every_kind_of_signature(tmp_path: Path) -> None:
         "N",
         "T",
     ]
+
+
+# The type checker's configuration (pyproject.toml's [tool.mypy]; `make lint` runs it).
+GLOBAL_FLAGS = ("check_untyped_defs", "disallow_any_generics", "warn_return_any")
+STRICT_FLAGS = (
+    "disallow_subclassing_any",
+    "disallow_untyped_calls",
+    "disallow_untyped_defs",
+    "disallow_incomplete_defs",
+    "disallow_untyped_decorators",
+    "no_implicit_reexport",
+    "strict_equality",
+    "extra_checks",
+)
+"""``strict = true`` spelled out per module (mypy reads ``strict`` in the global section only)."""
+STRICT_PACKAGES = ("hcviz.recording", "hcviz.analysis")
+STRICT_TO_DO = {"hcviz.analysis.analyser", "hcviz.analysis.density"}
+"""Modules of the strict packages still let off (issue 27, wave 2)."""
+
+
+def _mypy_config() -> dict[str, object]:
+    import tomllib
+
+    with open(ROOT.parent / "pyproject.toml", "rb") as fh:
+        config: dict[str, object] = tomllib.load(fh)["tool"]["mypy"]
+    return config
+
+
+def _overrides() -> list[tuple[list[str], dict[str, object]]]:
+    raw = _mypy_config().get("overrides", [])
+    assert isinstance(raw, list)
+    out = []
+    for o in raw:
+        mods = o["module"] if isinstance(o["module"], list) else [o["module"]]
+        out.append((mods, {k: v for k, v in o.items() if k != "module"}))
+    return out
+
+
+def test_mypy_checks_the_whole_package_with_the_stricter_flags() -> None:
+    config = _mypy_config()
+    assert config.get("files") == ["hcviz"]
+    assert all(config.get(flag) is True for flag in GLOBAL_FLAGS), {f: config.get(f) for f in GLOBAL_FLAGS}
+
+
+def test_recording_and_analysis_are_strict() -> None:
+    for pkg in STRICT_PACKAGES:
+        strict = [flags for mods, flags in _overrides() if f"{pkg}.*" in mods]
+        assert strict, f"no override for {pkg}.* in [tool.mypy]"
+        missing = [f for f in STRICT_FLAGS if not any(flags.get(f) is True for flags in strict)]
+        assert not missing, f"{pkg}.* is not strict: {missing}"
+    let_off = {
+        m
+        for mods, flags in _overrides()
+        if any(v is False for v in flags.values())
+        for m in mods
+        if any(m == p or m.startswith(p + ".") for p in STRICT_PACKAGES)
+    }
+    assert let_off == STRICT_TO_DO, f"modules of the strict packages let off: {sorted(let_off)}"
