@@ -67,6 +67,12 @@ def _single_blas():
 DYNAMIC_KINDS = ("chair", "person")
 
 
+def _mul_rows(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a * v[:, None]`` for an (N, k) ``a``: the same products, on flat arrays (numpy's broadcast
+    over a last axis of 3 costs ~4x more)."""
+    return (a.reshape(-1) * np.repeat(v, a.shape[1])).reshape(a.shape)
+
+
 @dataclass(frozen=True)
 class DepthModel:
     """Structured-light depth sensor parameters (Kinect v1 / Xtion-like)."""
@@ -334,12 +340,12 @@ class OfficeRenderer:
         d = rays[:, 3:]
         dn = np.einsum("ij,ij->i", nrm, d)
         adn = np.abs(dn)
-        nrm = nrm * np.where(dn > 0, -1.0, 1.0).astype(np.float32)[:, None]
+        nrm = _mul_rows(nrm, np.where(dn > 0, -1.0, 1.0).astype(np.float32))
         light = self.lighting
         lam = np.maximum(nrm @ light.directions.T, 0.0) @ light.colors + light.ambient
         inst = np.where(valid, np.take(self._tri_inst, tri), -1).astype(np.int32)
         tt = np.where(valid, t_hit, 0.0).astype(np.float32)
-        pts = rays[:, :3] + d * tt[:, None]
+        pts = rays[:, :3] + _mul_rows(d, tt)
         proj = pts @ self._tex_w.T
         ph = np.take(self._phase, inst & 4095)
         texa = np.take(self._tri_tex, tri, axis=0)
@@ -348,7 +354,7 @@ class OfficeRenderer:
             + texa[:, 0] * (np.sin(proj[:, 0] + ph) * np.sin(proj[:, 1]))
             + texa[:, 1] * np.sin(proj[:, 2] + ph)
         )
-        lin = np.take(self._tri_color, tri, axis=0) * lam * tex[:, None]
+        lin = _mul_rows(np.take(self._tri_color, tri, axis=0) * lam, tex)
         lin[~valid] = 0.02
         with np.errstate(divide="ignore"):
             invz = np.where(valid & (tt > 0), 1.0 / tt, 0.0).astype(np.float32)
