@@ -323,9 +323,17 @@ def classify_peaks(peaks_xy: np.ndarray, regions: list[Polygon], near_tolerance:
         return PeakClasses(0, 0, len(pts), ["outside"] * len(pts))
     geoms = np.array(regions, dtype=object)
     points = cast(np.ndarray, shapely.points(pts))  # (N, 2) in, N points out
-    d = shapely.distance(points[:, None], geoms[None, :]).min(axis=1)
-    inside = shapely.intersects(points[:, None], geoms[None, :]).any(axis=1)
-    labels = np.where(inside, "within", np.where(d <= near_tolerance, "near", "outside")).tolist()
+    # only the regions whose envelope comes within the tolerance can hold or be near a peak: the
+    # same predicates and distances as the full peaks x regions matrix, on those pairs only
+    tol = max(float(near_tolerance), 0.0)
+    boxes = shapely.box(pts[:, 0] - tol, pts[:, 1] - tol, pts[:, 0] + tol, pts[:, 1] + tol)
+    pi, ri = shapely.STRtree(geoms).query(boxes)
+    inside = np.zeros(len(pts), bool)
+    near = np.zeros(len(pts), bool)
+    if len(pi):
+        inside[pi[shapely.intersects(points[pi], geoms[ri])]] = True
+        near[pi[shapely.distance(points[pi], geoms[ri]) <= near_tolerance]] = True
+    labels = np.where(inside, "within", np.where(near, "near", "outside")).tolist()
     return PeakClasses(
         within=labels.count("within"),
         near=labels.count("near"),
