@@ -24,7 +24,7 @@ def test_blur_fft_equals_gaussian_filter(rows: int, cols: int, sigma: float, mar
     want = blur_filter(hist, sigma)
     got = blur_fft(hist, sigma, margin=margin)
     m = margin
-    inner = (slice(m, rows - m), slice(cols and m, cols - m))
+    inner = (slice(m, rows - m), slice(m, cols - m))
     assert np.abs(got[inner] - want[inner]).max(initial=0.0) <= 1e-12 * max(1.0, float(want.max()))
 
 
@@ -60,12 +60,6 @@ def _classes_matrix(peaks: np.ndarray, regions: list, tol: float) -> list[str]:
 def test_classify_peaks_equals_the_matrix(n_peaks: int, n_regions: int, tol: float, seed: int) -> None:
     rng = np.random.default_rng(seed)
     peaks = np.round(rng.uniform(0, 10, (n_peaks, 2)), 1)  # on a lattice: peaks on region edges too
-    regions = [
-        shapely.box(
-            *np.sort(np.round(rng.uniform(0, 10, 2), 1)), *np.sort(np.round(rng.uniform(0, 10, 2), 1))
-        )
-        for _ in range(n_regions)
-    ]
     regions = [
         shapely.box(x0, y0, x0 + w, y0 + h) for x0, y0, w, h in np.round(rng.uniform(0, 6, (n_regions, 4)), 1)
     ]
