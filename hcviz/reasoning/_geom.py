@@ -163,11 +163,15 @@ def as_region_polygon(geom: shapely.Geometry, pad: float = DEGENERATE_PAD) -> Po
     return cast(Polygon, shapely.convex_hull(shapely.buffer(geom, pad)))  # a buffer by pad > 0 is 2-D
 
 
-def scale_about_centroids(geoms: np.ndarray, factor: float) -> np.ndarray:
-    """Scale each geometry by ``factor`` about its own centroid (vectorised shapely.affinity.scale)."""
+def scale_about_centroids(
+    geoms: np.ndarray, factor: float, centroids: np.ndarray | None = None
+) -> np.ndarray:
+    """Scale each geometry by ``factor`` about its own centroid (vectorised shapely.affinity.scale).
+    ``centroids``: the geometries' centroids when the caller already has them ((N, 2))."""
     if len(geoms) == 0:
         return geoms
-    centroids = shapely.get_coordinates(shapely.centroid(geoms))
+    if centroids is None:
+        centroids = shapely.get_coordinates(shapely.centroid(geoms))
     counts = shapely.get_num_coordinates(geoms)
     c = np.repeat(centroids, counts, axis=0)
     coords = shapely.get_coordinates(geoms)

@@ -445,12 +445,7 @@ class RegionBuilder:
                 miss = [i for i, k in enumerate(todo) if np.isnan(cen[k, 0])]
                 if miss:
                     cen[np.asarray(todo)[miss]] = shapely.get_coordinates(shapely.centroid(fps[miss]))
-                c = np.repeat(cen[todo], shapely.get_num_coordinates(fps), axis=0)
-                coords = shapely.get_coordinates(fps)
-                # as scale_about_centroids: a copy, its coordinates scaled about the centroid
-                out[todo] = shapely.set_coordinates(
-                    shapely.transform(fps, lambda x: x), c + (coords - c) * (1.0 + tau_e)
-                )
+                out[todo] = initial_regions(fps, tau_e, reading, centroids=cen[todo])
             else:
                 out[todo] = initial_regions(fps, tau_e, reading)
         return out, (mode, {id(fp): (fp, cen[k], out[k]) for k, fp in enumerate(footprints)})

@@ -33,15 +33,18 @@ class Region:
     area: float
 
 
-def initial_regions(footprints: np.ndarray, tau_e: float, mode: TauEMode) -> np.ndarray:
-    """Vectorised :func:`initial_region` over a shapely array."""
+def initial_regions(
+    footprints: np.ndarray, tau_e: float, mode: TauEMode, centroids: np.ndarray | None = None
+) -> np.ndarray:
+    """Vectorised :func:`initial_region` over a shapely array (``centroids``: the footprints'
+    centroids, (N, 2), when the caller keeps them; used by the 'scale' reading)."""
     if tau_e < 0:
         raise ValueError(f"tau_e must be >= 0, got {tau_e}")
     footprints = np.asarray(footprints, dtype=object)
     if len(footprints) == 0:
         return footprints
     if mode == "scale":
-        return scale_about_centroids(footprints, 1.0 + tau_e)
+        return scale_about_centroids(footprints, 1.0 + tau_e, centroids)
     if mode == "buffer":
         return shapely.convex_hull(shapely.buffer(footprints, tau_e)) if tau_e > 0 else footprints.copy()
     raise ValueError(f"unknown tau_e mode {mode!r} (use 'scale' or 'buffer')")
