@@ -46,7 +46,7 @@ from hcviz.reasoning.chairs import (
     dbscan_labels,
     finite_chairs,
 )
-from hcviz.reasoning.regions import Association, Region, associate, initial_regions
+from hcviz.reasoning.regions import Association, Region, TauEMode, associate, initial_regions
 from hcviz.reasoning.tables import TrackedTable, track_tables
 
 # ---------------------------------------------------------------------------------------- chairs
@@ -421,7 +421,9 @@ class RegionBuilder:
 
     @staticmethod
     def _inits(
-        footprints: list[Any], cache: tuple[Any, dict[int, tuple[Any, Any, Any]]], mode: tuple[float, str]
+        footprints: list[Any],
+        cache: tuple[Any, dict[int, tuple[Any, Any, Any]]],
+        mode: tuple[float, TauEMode],
     ) -> tuple[np.ndarray, tuple[Any, dict[int, tuple[Any, Any, Any]]]]:
         """The initial regions of footprints, reusing those of the same footprint objects (and,
         for a new τe, each footprint's centroid: the scaling about it is the same arithmetic)."""
