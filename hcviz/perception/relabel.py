@@ -29,8 +29,9 @@ against it. Rejected detections are kept, relabelled ``person_rejected`` / ``cha
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -100,7 +101,7 @@ REASONS: tuple[str, ...] = (
 _R = {r: i for i, r in enumerate(REASONS)}
 
 
-def stats_row(stats: dict[str, Any] | None) -> np.ndarray:
+def stats_row(stats: Mapping[str, object] | None) -> np.ndarray:
     """A stats dict (``meta["verify"]``) as a :data:`STAT_NAMES` row; NaN where missing."""
     row = np.full(N_STATS, np.nan)
     if stats:
@@ -191,7 +192,7 @@ def decide_many(
     return code == 0, code
 
 
-def decide(kind: str, stats: dict[str, Any] | None, params: VerificationParams) -> tuple[bool, str]:
+def decide(kind: str, stats: Mapping[str, object] | None, params: VerificationParams) -> tuple[bool, str]:
     """``(accepted, reason)`` for one detection's measured numbers (reason "" when accepted)."""
     ok, code = decide_many(np.array([kind]), stats_row(stats)[None], params)
     return bool(ok[0]), REASONS[int(code[0])]

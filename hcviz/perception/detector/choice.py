@@ -12,8 +12,8 @@ concrete, so the perception cache stays keyed by the detector that really ran.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
-from typing import Any
 
 from hcviz.perception.detector.spec import AUTO, BUILTIN
 
@@ -42,11 +42,13 @@ class DetectorChoice:
         how = f"{self.requested}: {self.reason}" if self.requested != self.spec else self.reason
         return f"detector: {self.spec} ({how})"
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, str]:
         return {"spec": self.spec, "requested": self.requested, "reason": self.reason}
 
 
-def choose_detector(spec: str, recording: Any = None, *, simulated: bool | None = None) -> DetectorChoice:
+def choose_detector(
+    spec: str, recording: str | os.PathLike[str] | None = None, *, simulated: bool | None = None
+) -> DetectorChoice:
     """The detector ``spec`` means for ``recording`` (a path, a URL or None). ``simulated``
     overrides what the recording says (photos: False)."""
     if spec != AUTO:
@@ -67,7 +69,7 @@ def choose_detector(spec: str, recording: Any = None, *, simulated: bool | None 
     )  # fmt: skip
 
 
-def _simulated(recording: Any, simulated: bool | None) -> bool:
+def _simulated(recording: str | os.PathLike[str] | None, simulated: bool | None) -> bool:
     if simulated is not None:
         return simulated
     if recording is None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from hcviz.params import detector_identity
+from hcviz.perception.detector.base import Detector
 from hcviz.perception.detector.spec import (
     AUTO,
     BUILTIN,
@@ -37,7 +38,7 @@ __all__ = [
 ]
 
 
-def extra_classes_for(params: Any) -> str:
+def extra_classes_for(params: object) -> str:
     """The optional class map of a COCO model run with ``params``: the office objects
     (:data:`~hcviz.perception.detector.onnx.OFFICE_CLASS_MAP`) when ``office_objects`` is on."""
     if not getattr(params, "office_objects", False):
@@ -65,7 +66,7 @@ def load_detector(
     batch_size: int = 17,
     threads: int | None = None,
     extra_classes: str = "",
-):
+) -> Detector:
     """The detector a spec names, ready for :class:`~hcviz.perception.sweep.SweepPerception`.
 
     ``class_map`` (ONNX only): model class → hcviz kind, see
@@ -89,7 +90,9 @@ def load_detector(
     )
 
 
-def load_detector_for(params: Any, **kwargs: Any):
+def load_detector_for(
+    params: object, *, score_threshold: float | None = None, threads: int | None = None
+) -> Detector:
     """The detector of a :class:`~hcviz.params.PerceptionParams` (its ``detector`` and
     ``detector_classes``, when it has them; the built-in model otherwise)."""
     return load_detector(
@@ -97,5 +100,6 @@ def load_detector_for(params: Any, **kwargs: Any):
         class_map=getattr(params, "detector_classes", None),
         batch_size=getattr(params, "detector_batch", 17),
         extra_classes=extra_classes_for(params),
-        **kwargs,
+        score_threshold=score_threshold,
+        threads=threads,
     )

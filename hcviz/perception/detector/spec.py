@@ -7,7 +7,7 @@ it and keys the perception cache with it without importing a model)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from hcviz.errors import DetectorError
 
@@ -22,7 +22,7 @@ SPEC_HELP = (
 SpecKind = Literal["auto", "builtin", "model", "onnx"]
 
 
-def spec_problem(spec: Any) -> str | None:
+def spec_problem(spec: object) -> str | None:
     """Why ``spec`` is not a detector spec (None when it is one)."""
     from hcviz.perception.detector.models import NAME_PATTERN
 
