@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 import tyro
 
@@ -131,7 +131,7 @@ def evaluate_detector(
         f"{result['ms_per_image']} ms per image; precision and recall at score >= {thr}:"
     )
     for cls in ("person", "chair"):
-        r = result[cls]
+        r = cast("dict[str, Any]", result[cls])
         show = {k: ("-" if r[k] is None else f"{r[k]:.3f}") for k in ("ap50", "precision", "recall")}
         print(
             f"  {cls:7s} AP50 {show['ap50']}  precision {show['precision']}  recall {show['recall']}  "

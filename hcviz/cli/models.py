@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, cast
 
 import tyro
 from tyro.conf import Positional
@@ -88,7 +88,7 @@ def models(command: tyro.conf.OmitArgPrefixes[ModelsCommand]) -> None:
             print(dumps_json(report, indent=2))
             return
         print(f"model cache: {report['cache']}")
-        for row in report["models"]:
+        for row in cast("list[dict[str, Any]]", report["models"]):
             size = row["size_bytes"]
             size_txt = "?" if size is None else f"{'' if row['size_exact'] else '≈'}{size / 1e6:.1f} MB"
             where = row.get("path") or f"not pulled ({row['url']})"

@@ -32,6 +32,7 @@ from hcviz.errors import HcvizError
 from hcviz.geometry import CameraIntrinsics
 from hcviz.inputs import Either, Num, Obj, Seq, Text, read_json
 from hcviz.params import PerceptionParams, VerificationParams
+from hcviz.perception.detector.base import Detector
 
 DEPTH_FORMATS = ("scale:S", "sunrgbd", "kinect-disparity", "npy")
 
@@ -133,8 +134,8 @@ def evaluate_rgbd_frames(
     *,
     perception: PerceptionParams | None = None,
     verification: VerificationParams | None = None,
-    detector: Any = None,
-) -> dict[str, Any]:
+    detector: Detector | None = None,
+) -> dict[str, object]:
     """``detector``: an object to use instead of loading ``detector_spec`` (e.g. weights not shipped).
 
     Per frame and in all: the person and chair boxes at the threshold, how many lift to 3D, how

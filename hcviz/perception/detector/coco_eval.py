@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from hcviz.errors import HcvizError
+from hcviz.perception.detector.base import Detector
 
 CLASSES = ("person", "chair")
 EVAL_SCORE_FLOOR = 0.01
@@ -110,14 +111,14 @@ def read_rgb(path: Path) -> np.ndarray:
 
 
 def evaluate_on_coco(
-    detector: Any,
+    detector: Detector,
     images: Path,
     labels: Path,
     *,
     threshold: float = 0.4,
     classes: tuple[str, ...] = CLASSES,
     log=None,
-) -> dict[str, Any]:
+) -> dict[str, object]:
     """AP50 and precision / recall at ``threshold`` per class of ``detector`` on the labelled images."""
     images, labels = Path(images), Path(labels)
     if not images.is_dir():
@@ -235,7 +236,7 @@ def evaluate_detector_on_images(
     class_map: str | None = None,
     threads: int | None = None,
     log=None,
-) -> dict[str, Any]:
+) -> dict[str, object]:
     """:func:`evaluate_on_coco` of the detector ``spec`` (``builtin`` or ``onnx:PATH``)."""
     from hcviz.perception.detector.plugins import load_detector
 

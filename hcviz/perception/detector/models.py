@@ -313,7 +313,7 @@ def remove_model(name: str) -> list[Path]:
     return paths
 
 
-def describe(entry: RegistryModel | None, man: Manifest | None) -> dict[str, Any]:
+def describe(entry: RegistryModel | None, man: Manifest | None) -> dict[str, object]:
     """One row of ``models list --json``."""
     name = entry.name if entry is not None else man.name if man is not None else "?"
     row: dict[str, Any] = {
@@ -340,7 +340,7 @@ def describe(entry: RegistryModel | None, man: Manifest | None) -> dict[str, Any
     return row
 
 
-def list_report() -> dict[str, Any]:
+def list_report() -> dict[str, object]:
     """``hcviz models list --json``: the cache folder, what ``auto`` takes on real data, and a row
     per registry model and per custom model in the cache."""
     pulled = {m.name: m for m in pulled_models()}
