@@ -46,7 +46,8 @@ from hcviz.sim.meshes import (
 )
 from hcviz.sim.world import World
 
-_INVALID = np.uint32(0xFFFFFFFF)
+INVALID_GEOMETRY = np.uint32(0xFFFFFFFF)
+"""The geometry id Open3D returns for a ray that hits nothing."""
 _CONTROLLER = None
 
 
@@ -335,7 +336,7 @@ class OfficeRenderer:
         """Per-hit quantities: linear colour (N, 3) with texture, inverse depth (0 = miss), cosine of
         incidence, instance (-1 = miss), dark-material flag, camera-facing normal (map frame) and
         plane distance n·(p - o)."""
-        valid = gid != _INVALID
+        valid = gid != INVALID_GEOMETRY
         tri = np.where(valid, pid.astype(np.int64) + np.where(gid == 1, len(self._static), 0), 0)
         d = rays[:, 3:]
         dn = np.einsum("ij,ij->i", nrm, d)

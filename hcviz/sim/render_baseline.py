@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from hcviz.sim.meshes import o3d_tensor
-from hcviz.sim.render import _INVALID, OfficeRenderer, RenderResult
+from hcviz.sim.render import INVALID_GEOMETRY, OfficeRenderer, RenderResult
 
 
 class BaselineRenderer(OfficeRenderer):
@@ -32,7 +32,7 @@ class BaselineRenderer(OfficeRenderer):
         """Per-hit quantities: linear colour (N, 3) with texture, inverse depth (0 = miss), cosine of
         incidence, instance (-1 = miss), dark-material flag, camera-facing normal (map frame) and
         plane distance n·(p - o)."""
-        valid = gid != _INVALID
+        valid = gid != INVALID_GEOMETRY
         tri = np.where(valid, pid.astype(np.int64) + np.where(gid == 1, len(self._static), 0), 0)
         d = rays[:, 3:]
         dn = np.einsum("ij,ij->i", nrm, d)
