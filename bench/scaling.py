@@ -21,16 +21,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
-
-from targetrow import load_average  # noqa: E402
+from targetrow import load_average
 
 
 def timed(fn, repeats: int) -> float:
@@ -95,7 +91,7 @@ def reasoning_series(months: list[int], repeats: int) -> dict[str, list[tuple[in
     from hcviz.analysis.analyser import Analyser
     from hcviz.params import Params
     from hcviz.reasoning import run_reasoning
-    from tests.support.reasoning_month import synthetic_month, tile_batch
+    from hcviz_testkit.reasoning_month import synthetic_month, tile_batch
 
     params = Params()
     base = synthetic_month()
