@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams
@@ -15,6 +16,9 @@ from hcviz.reasoning._geom import kind_mask, take
 from hcviz.reasoning.chairs import ChairCluster, cluster_chairs, dedupe_chairs
 from hcviz.reasoning.regions import Association, Region, shaped_regions
 from hcviz.reasoning.tables import TrackedTable, filter_tabletops, track_tables
+
+if TYPE_CHECKING:
+    from hcviz.reasoning.incremental import RegionBuilder
 
 
 @dataclass(frozen=True)
@@ -105,8 +109,8 @@ def assemble_result(
     n_candidates: int,
     warnings: list[str],
     association: Association | None = None,
-    walls: Any = None,
-    builder: Any = None,
+    walls: BaseGeometry | None = None,
+    builder: RegionBuilder | None = None,
 ) -> ReasoningResult:
     """Algorithm 1 steps 3–4 on tracked tables and chair clusters, with the paper's counts.
     ``walls``: the occupancy map's walls (a shapely geometry) for ``params.clip_walls``;

@@ -209,7 +209,7 @@ class LazySelection(ObservationBatch):
     def __len__(self) -> int:
         return int(self.__dict__["_n"])
 
-    def __getattr__(self, name: str) -> Any:
+    def __getattr__(self, name: str) -> object:
         lazy = self.__dict__.get("_lazy")
         if lazy is None or name.startswith("__"):
             raise AttributeError(name)

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal, cast
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 
 from hcviz.params import ReasoningParams
 from hcviz.reasoning._geom import as_region_polygon, scale_about_centroids
 from hcviz.reasoning.chairs import ChairCluster
 from hcviz.reasoning.tables import TrackedTable
+
+if TYPE_CHECKING:
+    from hcviz.reasoning.incremental import RegionBuilder
 
 TauEMode = Literal["scale", "buffer"]
 Association = Literal["all", "nearest"]
@@ -146,7 +150,7 @@ def tight_regions(
     clusters: list[ChairCluster],
     near: np.ndarray,
     params: ReasoningParams,
-    walls: Any = None,
+    walls: BaseGeometry | None = None,
     base: np.ndarray | None = None,
 ) -> list[Polygon]:
     """Region polygons beyond the paper's hull (``params.shape``, ``clip_walls``, ``clip_overlaps``).
@@ -212,8 +216,8 @@ def shaped_regions(
     clusters: list[ChairCluster],
     params: ReasoningParams,
     association: Association,
-    walls: Any = None,
-    builder: Any = None,
+    walls: BaseGeometry | None = None,
+    builder: RegionBuilder | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[Region]]:
     """:func:`regions_and_initial` (or ``builder.regions``, its cached equal:
     :class:`~hcviz.reasoning.incremental.RegionBuilder`), then (when ``params`` asks for more than the paper:
