@@ -27,6 +27,7 @@ CORE = ("recording", "perception", "memory", "reasoning", "analysis")
 ALLOWED_ANY: dict[str, int] = {
     "hcviz.recording": 0,
     "hcviz.analysis": 0,
+    "hcviz.reasoning": 0,
     # to do (issue 27, wave 2): the rest, edited elsewhere in wave 1 (speed, PostGIS, incremental
     # reasoning, the workflows package)
     "hcviz.analysis.analyser": 10,  # Analysis' fields: the hub's result types
@@ -34,9 +35,8 @@ ALLOWED_ANY: dict[str, int] = {
     # experiment, tune) index them by computed keys; a TypedDict each once those are typed
     "hcviz.analysis.truth_references": 2,
     "hcviz.analysis.profiles": 1,
-    "hcviz.perception": 17,
-    "hcviz.memory": 26,
-    "hcviz.reasoning": 6,
+    "hcviz.perception": 2,  # coco_eval.load_labels, rgbd_eval.read_frames_file: a TypedDict each
+    "hcviz.memory": 13,
 }
 
 

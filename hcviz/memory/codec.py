@@ -16,17 +16,18 @@ R*Tree index groups, and coverage bitmaps (the SQL layout is :mod:`hcviz.memory.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
 from hcviz.errors import StoreError
-from hcviz.memory.store import SpatialMode, SweepRecord
+from hcviz.memory.store import PolygonLike, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
 GROUP_MAX = 64
@@ -61,7 +62,7 @@ COLUMNS = (
 COLUMNS_ROWS = "o.rec, o.poly"
 
 
-def json_default(value: Any) -> Any:
+def json_default(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):
@@ -76,7 +77,7 @@ def json_default(value: Any) -> Any:
 MAX_BITMAP = 1 << 28
 
 
-def encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, bytes]:
+def encode_cells(path: str | os.PathLike[str], sweep_id: int, cells: np.ndarray) -> tuple[int, bytes]:
     cells = np.asarray(cells).reshape(-1, 2)
     if len(cells) == 0:
         return 0, np.zeros(4, "<i4").tobytes()
@@ -93,7 +94,9 @@ def encode_cells(path: Path, sweep_id: int, cells: np.ndarray) -> tuple[int, byt
     return int(np.count_nonzero(bm)), head + np.packbits(bm).tobytes()
 
 
-def coverage_blob(path: Any, sweep_id: int, coverage_cells: np.ndarray | None) -> tuple[int, bytes] | None:
+def coverage_blob(
+    path: str | os.PathLike[str], sweep_id: int, coverage_cells: np.ndarray | None
+) -> tuple[int, bytes] | None:
     """A sweep's coverage cells validated ((K, 2) integers) and encoded: (count, bitmap), or None."""
     if coverage_cells is None:
         return None
@@ -263,7 +266,7 @@ def prepare_rows(
 # ---------------------------------------------------------------------- query results
 
 
-def as_geometry(polygon: Any) -> BaseGeometry:
+def as_geometry(polygon: PolygonLike) -> BaseGeometry:
     if isinstance(polygon, shapely.Geometry):
         geom = polygon
     else:
@@ -274,7 +277,7 @@ def as_geometry(polygon: Any) -> BaseGeometry:
             )
         geom = shapely.Polygon(arr)
     shapely.prepare(geom)
-    return cast(BaseGeometry, geom)  # shapely's geometry classes all derive from BaseGeometry
+    return geom
 
 
 class SpatialFilter:
@@ -282,11 +285,13 @@ class SpatialFilter:
     when both are given and meet, by Helly a footprint box meeting both meets it; else the bbox),
     ``box`` and ``geom`` are the exact tests; ``empty``: an empty polygon, nothing matches."""
 
-    def __init__(self, bbox: tuple[float, float, float, float] | None, polygon: Any, where: str) -> None:
+    def __init__(
+        self, bbox: tuple[float, float, float, float] | None, polygon: PolygonLike | None, where: str
+    ) -> None:
         if where not in ("intersects", "centroid"):
             raise ValueError(f"where must be 'intersects' or 'centroid', got {where!r}")
         self.box: tuple[float, float, float, float] | None = None
-        self.geom: Any = None
+        self.geom: BaseGeometry | None = None
         self.empty = False
         if bbox is not None:
             xmin, ymin, xmax, ymax = (float(v) for v in bbox)
@@ -360,7 +365,7 @@ class Columns:
         return out
 
     def spatial_mask(
-        self, box: tuple[float, float, float, float] | None, qgeom: Any, where: SpatialMode
+        self, box: tuple[float, float, float, float] | None, qgeom: BaseGeometry | None, where: SpatialMode
     ) -> np.ndarray:
         n = len(self.id)
         keep = np.ones(n, bool)

@@ -3,6 +3,7 @@ a shared PostGIS database named by a ``postgresql://`` URL)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,7 +14,7 @@ from hcviz.memory.sqlite import SQLiteStore
 from hcviz.memory.store import Store
 
 
-def open_store(path: Any, **kw: Any) -> Store:
+def open_store(path: str | os.PathLike[str], **kw: Any) -> Store:
     """Open (or create) the store at ``path``; ``*.mcap`` paths open the store beside it; a
     ``postgresql://`` URL opens the PostGIS memory (``kw``: :class:`PostGISStore`'s)."""
     from hcviz.memory.postgis import PostGISStore, is_postgres_url
@@ -26,7 +27,7 @@ def open_store(path: Any, **kw: Any) -> Store:
     return SQLiteStore(p, **kw)
 
 
-def recording_key(recording: Any) -> str:
+def recording_key(recording: str | os.PathLike[str]) -> str:
     """The name a recording has in a shared memory: its resolved path."""
     return str(Path(recording).resolve())
 
@@ -45,7 +46,7 @@ def check_store_spec(spec: str | None) -> str | None:
 
 def open_memory(
     spec: str | None,
-    recording: Any,
+    recording: str | os.PathLike[str],
     *,
     robot: str | None = None,
     floor: str | None = None,
@@ -63,7 +64,7 @@ def open_memory(
 
 @contextmanager
 def shared_part(
-    url: str | None, recording: Any, *, robot: str | None = None, floor: str | None = None
+    url: str | None, recording: str | os.PathLike[str], *, robot: str | None = None, floor: str | None = None
 ) -> Iterator[Store | None]:
     """The recording's part of the PostGIS memory at ``url``, closed on leaving; None for no URL
     (the caller's default: the SQLite store beside the recording)."""

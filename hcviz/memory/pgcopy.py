@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["SIGNATURE", "TRAILER", "Fixed", "Record", "Varying", "encode_rows", "jsonb", "text"]
 
@@ -55,7 +56,7 @@ class Record:
     (name, numpy dtype of the value in its binary form, e.g. ``">i8"``, ``np.dtype(("<f8", (13,)))``
     for 104 raw bytes, a structured dtype); set each with ``record[name] = values``."""
 
-    def __init__(self, n: int, fields: Sequence[tuple[str, str | np.dtype[Any]]]) -> None:
+    def __init__(self, n: int, fields: Sequence[tuple[str, npt.DTypeLike]]) -> None:
         layout: list[tuple[str, Any]] = []
         for name, dtype in fields:
             layout += [(f"{name}__length", ">i4"), (name, np.dtype(dtype))]
@@ -65,7 +66,7 @@ class Record:
         self.n = n
         self.n_fields = len(fields)
 
-    def __setitem__(self, name: str, values: Any) -> None:
+    def __setitem__(self, name: str, values: npt.ArrayLike) -> None:
         self.values[name] = values
 
     def __getitem__(self, name: str) -> np.ndarray:

@@ -61,7 +61,7 @@ from hcviz.memory.codec import (
     union_cells,
 )
 from hcviz.memory.schema import DEFAULT_COVERAGE_RES, DEFAULT_INDEX_TILE, SHELF_DEPTH
-from hcviz.memory.store import STATUS_DONE, SpatialMode, SweepRecord
+from hcviz.memory.store import STATUS_DONE, PolygonLike, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
 __all__ = ["DEFAULT_FLOOR", "DEFAULT_ROBOT", "FORMAT", "SCHEMA_VERSION", "PostGISStore", "is_postgres_url"]
@@ -227,7 +227,7 @@ _FETCH = (
 )
 
 
-def is_postgres_url(spec: Any) -> bool:
+def is_postgres_url(spec: object) -> bool:
     """Whether a ``--store`` value names a PostgreSQL database (``postgresql://`` / ``postgres://``)."""
     return isinstance(spec, str) and spec.startswith(("postgresql://", "postgres://"))
 
@@ -994,7 +994,7 @@ class PostGISStore:
         t0: float | None = None,
         t1: float | None = None,
         bbox: tuple[float, float, float, float] | None = None,
-        polygon: Any = None,
+        polygon: PolygonLike | None = None,
         waypoint: str | None = None,
         sweep_ids: Sequence[int] | None = None,
         where: SpatialMode = "intersects",

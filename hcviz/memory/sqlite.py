@@ -48,7 +48,7 @@ from hcviz.memory.schema import (
     FORMAT,
     SCHEMA_VERSION,
 )
-from hcviz.memory.store import STATUS_DONE, SpatialMode, SweepRecord
+from hcviz.memory.store import STATUS_DONE, PolygonLike, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
 __all__ = [
@@ -553,7 +553,7 @@ class SQLiteStore:
         t0: float | None = None,
         t1: float | None = None,
         bbox: tuple[float, float, float, float] | None = None,
-        polygon: Any = None,
+        polygon: PolygonLike | None = None,
         waypoint: str | None = None,
         sweep_ids: Sequence[int] | None = None,
         where: SpatialMode = "intersects",

@@ -24,10 +24,13 @@ from dataclasses import dataclass
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
+from shapely.geometry.base import BaseGeometry
 
 from hcviz.observations import Observation, ObservationBatch
 
 SpatialMode = Literal["intersects", "centroid"]
+PolygonLike = BaseGeometry | np.ndarray | Sequence[Sequence[float]]
+"""A query polygon: a shapely geometry or an (N >= 3, 2) ring."""
 
 STATUS_DONE = "done"
 """Status of a sweep whose perception finished; ``done_sweep_ids`` only reports these."""
@@ -92,7 +95,7 @@ class Store(Protocol):
         t0: float | None = None,
         t1: float | None = None,
         bbox: tuple[float, float, float, float] | None = None,
-        polygon: Any = None,
+        polygon: PolygonLike | None = None,
         waypoint: str | None = None,
         sweep_ids: Sequence[int] | None = None,
         where: SpatialMode = "intersects",
