@@ -20,7 +20,6 @@ import os
 from collections.abc import Sequence
 from operator import attrgetter
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import shapely
@@ -411,7 +410,11 @@ class Columns:
         return keep
 
     def observations(
-        self, kind_names: np.ndarray, sweep_id: int, waypoint: str, metas: list[Any] | None
+        self,
+        kind_names: np.ndarray,
+        sweep_id: int,
+        waypoint: str,
+        metas: Sequence[dict[str, object] | None] | None,
     ) -> list[Observation]:
         """All rows as :class:`Observation` objects of one sweep (a shelf's rows going back)."""
         metas = metas if metas is not None else [None] * len(self.id)

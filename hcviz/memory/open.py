@@ -7,24 +7,43 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, TypedDict, Unpack, cast
 
 from hcviz.errors import StoreError
 from hcviz.memory.sqlite import SQLiteStore
 from hcviz.memory.store import Store
 
+if TYPE_CHECKING:
+    from hcviz.memory.postgis import PostGISOptions
+    from hcviz.memory.sqlite import SQLiteOptions
 
-def open_store(path: str | os.PathLike[str], **kw: Any) -> Store:
+
+class StoreOptions(TypedDict, total=False):
+    """:func:`open_store`'s keyword arguments: :class:`SQLiteStore`'s or :class:`PostGISStore`'s."""
+
+    readonly: bool
+    create: bool
+    coverage_res: float
+    index_tile: float
+    check: bool
+    busy_timeout_s: float
+    recording: str | None
+    robot: str | None
+    floor: str | None
+    connect_timeout_s: float
+
+
+def open_store(path: str | os.PathLike[str], **kw: Unpack[StoreOptions]) -> Store:
     """Open (or create) the store at ``path``; ``*.mcap`` paths open the store beside it; a
     ``postgresql://`` URL opens the PostGIS memory (``kw``: :class:`PostGISStore`'s)."""
     from hcviz.memory.postgis import PostGISStore, is_postgres_url
 
     if is_postgres_url(path):
-        return PostGISStore(str(path), **kw)
+        return PostGISStore(str(path), **cast("PostGISOptions", kw))
     p = Path(path)
     if p.suffix == ".mcap":
-        return SQLiteStore.beside(p, **kw)
-    return SQLiteStore(p, **kw)
+        return SQLiteStore.beside(p, **cast("SQLiteOptions", kw))
+    return SQLiteStore(p, **cast("SQLiteOptions", kw))
 
 
 def recording_key(recording: str | os.PathLike[str]) -> str:

@@ -41,10 +41,10 @@ import json
 import re
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 
@@ -61,7 +61,7 @@ from hcviz.memory.codec import (
     union_cells,
 )
 from hcviz.memory.schema import DEFAULT_COVERAGE_RES, DEFAULT_INDEX_TILE, SHELF_DEPTH
-from hcviz.memory.store import STATUS_DONE, PolygonLike, SpatialMode, SweepRecord
+from hcviz.memory.store import STATUS_DONE, PolygonLike, QueryArgs, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
 
 __all__ = ["DEFAULT_FLOOR", "DEFAULT_ROBOT", "FORMAT", "SCHEMA_VERSION", "PostGISStore", "is_postgres_url"]
@@ -235,6 +235,18 @@ def is_postgres_url(spec: object) -> bool:
 def redact(url: str) -> str:
     """The URL without its password (for messages)."""
     return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
+
+
+class PostGISOptions(TypedDict, total=False):
+    """The keyword arguments of :class:`PostGISStore` after ``url``."""
+
+    recording: str | None
+    robot: str | None
+    floor: str | None
+    readonly: bool
+    create: bool
+    coverage_res: float
+    connect_timeout_s: float
 
 
 class PostGISStore:
@@ -1069,7 +1081,7 @@ class PostGISStore:
             args.append(waypoint)
         return _FETCH + (" WHERE " + " AND ".join(conds) if conds else ""), args
 
-    def explain_query(self, kind: str | Sequence[str] | None = None, **kw: Any) -> list[str]:
+    def explain_query(self, kind: str | Sequence[str] | None = None, **kw: Unpack[QueryArgs]) -> list[str]:
         """``EXPLAIN (ANALYZE, BUFFERS)`` of the SQL that :meth:`query` runs for these arguments
         (the benchmark prints it); [] when the query needs no SQL."""
         spatial = SpatialFilter(kw.pop("bbox", None), kw.pop("polygon", None), kw.pop("where", "intersects"))
@@ -1089,7 +1101,7 @@ class PostGISStore:
             sql, args = select
             return [str(r[0]) for r in self._c().execute("EXPLAIN (ANALYZE, BUFFERS) " + sql, args)]
 
-    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
+    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, object]]:
         """The ``meta`` dicts of observations (same order as ``ids``; {} when none or unknown)."""
         ids_arr = np.asarray(ids, dtype=np.int64).ravel()
         if len(ids_arr) == 0:
@@ -1127,7 +1139,7 @@ class PostGISStore:
 
     # ------------------------------------------------------------------ reference regions (per floor)
 
-    def save_reference_regions(self, geojson: dict[str, Any], note: str = "") -> int:
+    def save_reference_regions(self, geojson: Mapping[str, object], note: str = "") -> int:
         """Save a new version of the floor's reference regions; returns its version number."""
         if not isinstance(geojson, dict) or geojson.get("type") != "FeatureCollection":
             raise GeoJSONError(f"{self.label}: reference regions must be a GeoJSON FeatureCollection")
@@ -1139,7 +1151,7 @@ class PostGISStore:
             ).fetchone()
             return int(row[0])
 
-    def reference_regions(self, version: int | None = None) -> dict[str, Any] | None:
+    def reference_regions(self, version: int | None = None) -> dict[str, object] | None:
         """The latest (or the given version of the) floor's reference regions, or None."""
         with self._lock:
             if version is None:

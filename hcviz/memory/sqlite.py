@@ -17,11 +17,11 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from itertools import repeat
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, TypedDict, Unpack, cast
 
 import numpy as np
 
@@ -59,6 +59,17 @@ __all__ = [
     "SCHEMA_VERSION",
     "SQLiteStore",
 ]
+
+
+class SQLiteOptions(TypedDict, total=False):
+    """The keyword arguments of :class:`SQLiteStore` after ``path``."""
+
+    readonly: bool
+    create: bool
+    coverage_res: float
+    index_tile: float
+    check: bool
+    busy_timeout_s: float
 
 
 class SQLiteStore:
@@ -112,7 +123,7 @@ class SQLiteStore:
     # ------------------------------------------------------------------ opening
 
     @classmethod
-    def beside(cls, recording_path: str | os.PathLike[str], **kw: Any) -> SQLiteStore:
+    def beside(cls, recording_path: str | os.PathLike[str], **kw: Unpack[SQLiteOptions]) -> SQLiteStore:
         """The store beside a recording: ``PATH.mcap`` (or ``.bag``, ``.db3``) → ``PATH.hcdb``; a
         recording that is a directory (rosbag2, KTH metric rooms) ``DIR/`` → ``DIR.hcdb`` beside it."""
         p = Path(recording_path)
@@ -666,7 +677,7 @@ class SQLiteStore:
             rec, poly = b"".join([r[0] for r in rows]), b"".join([r[1] for r in rows])
         return Columns(rec, poly)
 
-    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
+    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, object]]:
         """The ``meta`` dicts of observations (same order as ``ids``; {} when none or unknown)."""
         ids_arr = np.asarray(ids, dtype=np.int64).ravel()
         if len(ids_arr) == 0:
@@ -718,7 +729,7 @@ class SQLiteStore:
 
     # ------------------------------------------------------------------ reference regions
 
-    def save_reference_regions(self, geojson: dict[str, Any], note: str = "") -> int:
+    def save_reference_regions(self, geojson: Mapping[str, object], note: str = "") -> int:
         """Save a new version of the reference regions; returns its version number."""
         if not isinstance(geojson, dict) or geojson.get("type") != "FeatureCollection":
             raise GeoJSONError(f"{self.path}: reference regions must be a GeoJSON FeatureCollection")
@@ -730,7 +741,7 @@ class SQLiteStore:
             )
             return int(cast(int, cur.lastrowid))  # an INSERT sets lastrowid
 
-    def reference_regions(self, version: int | None = None) -> dict[str, Any] | None:
+    def reference_regions(self, version: int | None = None) -> dict[str, object] | None:
         """The latest (or the given version of the) reference regions, or None."""
         with self._lock:
             if version is None:

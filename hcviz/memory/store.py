@@ -19,9 +19,9 @@ Query semantics every backend follows (all bounds are *closed*: touching a bound
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Literal, Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 from shapely.geometry.base import BaseGeometry
@@ -31,6 +31,19 @@ from hcviz.observations import Observation, ObservationBatch
 SpatialMode = Literal["intersects", "centroid"]
 PolygonLike = BaseGeometry | np.ndarray | Sequence[Sequence[float]]
 """A query polygon: a shapely geometry or an (N >= 3, 2) ring."""
+
+
+class QueryArgs(TypedDict, total=False):
+    """The keyword arguments of :meth:`Store.query` after ``kind``."""
+
+    t0: float | None
+    t1: float | None
+    bbox: tuple[float, float, float, float] | None
+    polygon: PolygonLike | None
+    waypoint: str | None
+    sweep_ids: Sequence[int] | None
+    where: SpatialMode
+
 
 STATUS_DONE = "done"
 """Status of a sweep whose perception finished; ``done_sweep_ids`` only reports these."""
@@ -107,7 +120,7 @@ class Store(Protocol):
         """Number of stored observations (of one kind)."""
         ...
 
-    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, Any]]:
+    def meta(self, ids: Sequence[int] | np.ndarray) -> list[dict[str, object]]:
         """The ``meta`` dicts of the observations with these ids (same order; {} when unknown)."""
         ...
 
@@ -118,11 +131,11 @@ class Store(Protocol):
         lattice resolution; sweeps are chosen by id and/or by overlapping ``[t0, t1]``."""
         ...
 
-    def save_reference_regions(self, geojson: dict[str, Any], note: str = "") -> int:
+    def save_reference_regions(self, geojson: Mapping[str, object], note: str = "") -> int:
         """Save a new version of the reference regions (a GeoJSON FeatureCollection)."""
         ...
 
-    def reference_regions(self) -> dict[str, Any] | None:
+    def reference_regions(self) -> dict[str, object] | None:
         """The latest saved reference regions, or None."""
         ...
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -214,7 +214,7 @@ def stats_for_batch(store: Store, batch: ObservationBatch) -> np.ndarray:
         for j, m in zip(idx.tolist(), store.meta(batch.id[idx])):
             v = m.get("verify") if isinstance(m, dict) else None
             if v:
-                out[j] = stats_row(v)
+                out[j] = stats_row(cast("Mapping[str, object]", v))  # meta["verify"]: the stats dict
     return out
 
 
