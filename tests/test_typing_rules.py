@@ -28,15 +28,14 @@ ALLOWED_ANY: dict[str, int] = {
     "hcviz.recording": 0,
     "hcviz.analysis": 0,
     "hcviz.reasoning": 0,
+    "hcviz.memory": 0,
     # to do (issue 27, wave 2): the rest, edited elsewhere in wave 1 (speed, PostGIS, incremental
     # reasoning, the workflows package)
-    "hcviz.analysis.analyser": 10,  # Analysis' fields: the hub's result types
     # the truth file's dict and profile_error's: their readers in hcviz.workflows (evaluate,
     # experiment, tune) index them by computed keys; a TypedDict each once those are typed
     "hcviz.analysis.truth_references": 2,
     "hcviz.analysis.profiles": 1,
     "hcviz.perception": 2,  # coco_eval.load_labels, rgbd_eval.read_frames_file: a TypedDict each
-    "hcviz.memory": 13,
 }
 
 
@@ -217,7 +216,7 @@ STRICT_FLAGS = (
 )
 """``strict = true`` spelled out per module (mypy reads ``strict`` in the global section only)."""
 STRICT_PACKAGES = ("hcviz.recording", "hcviz.analysis")
-STRICT_TO_DO = {"hcviz.analysis.analyser", "hcviz.analysis.density"}
+STRICT_TO_DO = {"hcviz.analysis.density"}
 """Modules of the strict packages still let off (issue 27, wave 2)."""
 
 

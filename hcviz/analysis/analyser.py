@@ -42,7 +42,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, NotRequired, TypedDict
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -50,6 +50,14 @@ from shapely.geometry import Polygon
 from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
 from hcviz.params import Params, perception_hash
+
+if TYPE_CHECKING:
+    from hcviz.analysis.density import DensityMap, Grid, PeakClasses
+    from hcviz.analysis.scoring import RegionScore
+    from hcviz.reasoning.algorithm1 import ReasoningResult
+    from hcviz.reasoning.chairs import ChairCluster
+    from hcviz.reasoning.tables import TrackedTable
+    from hcviz.recording.types import OccupancyMap
 
 STAGES = (
     "selection",
@@ -64,18 +72,53 @@ STAGES = (
 )
 
 
+class RegionsSummary(TypedDict):
+    """``summary["regions"]``: the regions made, and (with a reference) their score."""
+
+    generated: int
+    expanded: int
+    reference: NotRequired[int]
+    reference_covered: NotRequired[int]
+    extra: NotRequired[int]
+    mean_iou: NotRequired[float]
+    area_precision: NotRequired[float]
+    area_recall: NotRequired[float]
+
+
+class DensitySummary(TypedDict):
+    """``summary["density"]``: the people seen and the density peaks by class."""
+
+    person_detections: int
+    peaks: int
+    within: int
+    near: int
+    outside: int
+    coverage: float
+
+
+class AnalysisSummary(TypedDict):
+    """:attr:`Analysis.summary`: the ``process`` summary.json keys (the app shows the same)."""
+
+    sweeps: int
+    counts: dict[str, int]
+    regions: RegionsSummary
+    density: DensitySummary
+    verification: NotRequired[dict[str, int]]
+    usage: NotRequired[dict[str, int | str]]
+
+
 @dataclass
 class Analysis:
     """Reasoning and analysis of one window of stored observations."""
 
-    reasoning: Any
-    density: Any
+    reasoning: ReasoningResult
+    density: DensityMap
     peaks: np.ndarray
-    peak_classes: Any
-    score: Any
+    peak_classes: PeakClasses
+    score: RegionScore | None
     person_detections: int
     sweep_ids: list[int]
-    summary: dict[str, Any]
+    summary: AnalysisSummary
     observations: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
     """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
     reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
@@ -85,7 +128,12 @@ class Analysis:
     ``reasoning_s``, ``density_s``; a cached stage costs ~0)."""
 
 
-def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: tuple | None = None):
+def density_grid(
+    cells: np.ndarray,
+    cell_res: float,
+    resolution: float,
+    bounds: tuple[float, float, float, float] | None = None,
+) -> Grid:
     """A density grid covering the observed floor cells (or ``bounds``) with a 1 m margin."""
     from hcviz.analysis.density import Grid
 
@@ -103,16 +151,16 @@ def density_grid(cells: np.ndarray, cell_res: float, resolution: float, bounds: 
 
 
 def analysis_summary(
-    reasoning: Any,
+    reasoning: ReasoningResult,
     person_detections: int,
     peaks: np.ndarray,
-    classes: Any,
-    score: Any,
+    classes: PeakClasses,
+    score: RegionScore | None,
     sweep_ids: Sequence[int],
-) -> dict[str, Any]:
+) -> AnalysisSummary:
     """The summary of one analysis (the `process` summary.json keys; the app shows the same)."""
     regions = reasoning.regions
-    summary: dict[str, Any] = {
+    summary: AnalysisSummary = {
         "sweeps": len(sweep_ids),
         "counts": {
             k: (int(v) if isinstance(v, (int, np.integer)) else v) for k, v in dict(reasoning.counts).items()
@@ -129,12 +177,14 @@ def analysis_summary(
     }
     if score is not None:
         summary["regions"].update(
-            reference=int(score.reference),
-            reference_covered=int(score.reference_covered),
-            extra=int(score.extra),
-            mean_iou=float(score.mean_iou),
-            area_precision=float(score.area_precision),
-            area_recall=float(score.area_recall),
+            {
+                "reference": int(score.reference),
+                "reference_covered": int(score.reference_covered),
+                "extra": int(score.extra),
+                "mean_iou": float(score.mean_iou),
+                "area_precision": float(score.area_precision),
+                "area_recall": float(score.area_recall),
+            }
         )
     return summary
 
@@ -145,7 +195,8 @@ def _sorted_unique(a: np.ndarray) -> np.ndarray:
     if len(a) < 2 or bool((a[1:] > a[:-1]).all()):
         return a
     a = np.sort(a)
-    return a[np.concatenate([[True], a[1:] != a[:-1]])]
+    out: np.ndarray = a[np.concatenate([[True], a[1:] != a[:-1]])]
+    return out
 
 
 def _fraction(num: float, den: float) -> float:
@@ -185,7 +236,7 @@ class Analyser:
         self.runs: Counter[str] = Counter()
         """How often each stage of :data:`STAGES` ran."""
         self._lock = threading.RLock()
-        self.occupancy: Any = None
+        self.occupancy: OccupancyMap | None = None
         """The recording's occupancy map (its walls cut regions under ``reasoning.clip_walls``)."""
         self._c: dict[str, _Cache] = {
             name: _Cache()
@@ -220,7 +271,7 @@ class Analyser:
         *,
         store: Store | None = None,
         store_version: int | None = None,
-        occupancy: Any = None,
+        occupancy: OccupancyMap | None = None,
     ) -> Analysis:
         """The analysis of the stored observations of ``sweep_ids`` (all when None) made with
         ``params.perception``: sweeps stored with other perception parameters (not yet
@@ -311,9 +362,11 @@ class Analyser:
         rp = params.reasoning
         tkey = (qkey, params.table_rules)
 
-        def tables() -> tuple[ObservationBatch, list, list[str]]:
+        def tables() -> tuple[ObservationBatch, list[TrackedTable], list[str]]:
             if self.incremental:  # re-tracks only what the rule move touched
-                tracking = self._stage("table_tracking", qkey, lambda: TableTracking(candidates))
+                tracking: TableTracking = self._stage(
+                    "table_tracking", qkey, lambda: TableTracking(candidates)
+                )
                 return tracking.update(params.table_rules)
             warn: list[str] = []
             tops = filter_tabletops(candidates, params.table_rules)
@@ -327,7 +380,7 @@ class Analyser:
             kept = dedupe_chairs(raw_chairs, rp.tau_d)
             return kept, ChairClustering(kept)
 
-        def chairs() -> tuple[ObservationBatch, list, list[str]]:
+        def chairs() -> tuple[ObservationBatch, list[ChairCluster], list[str]]:
             warn: list[str] = []
             if self.incremental:  # de-duplication kept across ε moves, clusters from the spanning forest
                 kept, clustering = self._stage("dedupe", dkey_chairs, dedupe)

@@ -32,12 +32,13 @@ import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from shapely.geometry import Polygon
 
 from hcviz.analysis.analyser import Analyser, Analysis
+from hcviz.analysis.scoring import RegionScore
 from hcviz.errors import HcvizError
 from hcviz.memory.store import Store
 from hcviz.params import Params, ParamValue
@@ -207,7 +208,7 @@ class Score:
 def score_case(case: Case, params: Params) -> CaseScore:
     """``case`` under ``params``: its regions matched one-to-one to its references."""
     a = case.analyse(params)
-    s = a.score
+    s = cast("RegionScore", a.score)  # a case has references: always scored
     return CaseScore(
         name=case.name,
         mean_iou=float(s.mean_iou),

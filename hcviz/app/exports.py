@@ -7,7 +7,7 @@ import copy
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -84,7 +84,7 @@ class Exports:
         """The summary JSON (the DESIGN §4 evaluate keys, plus the parameters and the window)."""
         a = self._analysis()
         tl = self._timeline
-        out = copy.deepcopy(a.summary)
+        out = cast("dict[str, Any]", copy.deepcopy(a.summary))  # the analysis keys and more
         out["parameters"] = self._params().to_dict()
         out["window"] = {
             "preset": tl.preset,

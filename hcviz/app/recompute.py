@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from hcviz.analysis.analyser import Analyser, Analysis
+from hcviz.analysis.analyser import Analyser, Analysis, AnalysisSummary
 from hcviz.app.events import Events
 from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
@@ -52,7 +52,7 @@ class AppAnalysis:
         return result
 
     @property
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> AnalysisSummary:
         return self.analysis.summary
 
     @property
