@@ -122,7 +122,7 @@ class Analysis:
     observations: ObservationBatch = field(default_factory=ObservationBatch.empty, repr=False)
     """The window's observations, rejected detections relabelled ``<kind>_rejected``."""
     reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
-    """Per row of ``observations``: the verification's reason code (``hcviz.perception.verify.REASONS``; 0 kept)."""
+    """Per row of ``observations``: the verification's reason code (``hcviz.perception.relabel.REASONS``; 0 kept)."""
     stage_seconds: dict[str, float] = field(default_factory=dict, repr=False)
     """Seconds spent per stage group in the call that made this analysis (``query_s``, ``verify_s``,
     ``reasoning_s``, ``density_s``; a cached stage costs ~0)."""

@@ -44,7 +44,7 @@ class AppAnalysis:
     seconds: float
     stats: dict[str, float] = field(default_factory=dict)
     reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    """Per row of ``batch``: the verification's reason code (``hcviz.perception.verify.REASONS``; 0 kept)."""
+    """Per row of ``batch``: the verification's reason code (``hcviz.perception.relabel.REASONS``; 0 kept)."""
 
     @property
     def reasoning(self) -> ReasoningResult:

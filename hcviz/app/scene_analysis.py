@@ -246,7 +246,7 @@ class AnalysisLayers:
 
     def draw_rejected(self, batch: ObservationBatch, codes: np.ndarray) -> None:
         """Detections the 3D verification rejected (grey people, purple chairs), with their reason."""
-        from hcviz.perception.verify import REASONS
+        from hcviz.perception.relabel import REASONS
 
         kinds = batch.kind.astype(str) if len(batch) else np.zeros(0, str)
         for kind, colour in C_REJECTED.items():

@@ -25,10 +25,9 @@ import numpy as np
 from hcviz.geometry import CameraIntrinsics
 from hcviz.params import VerificationParams
 from hcviz.perception.lifting import EXTENT, FLOOR_Z, object_depth_mode, pixels_to_map
-from hcviz.perception.relabel import REASONS, STAT_NAMES, decide
+from hcviz.perception.relabel import STAT_NAMES, decide
 
 __all__ = [
-    "REASONS",  # the decision's reason codes (hcviz.perception.relabel), for the app's legend
     "STAT_NAMES",
     "Verification",
     "floor_pose_from_depth",
