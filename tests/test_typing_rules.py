@@ -216,7 +216,7 @@ STRICT_FLAGS = (
 )
 """``strict = true`` spelled out per module (mypy reads ``strict`` in the global section only)."""
 STRICT_PACKAGES = ("hcviz.recording", "hcviz.analysis")
-STRICT_TO_DO = {"hcviz.analysis.density"}
+STRICT_TO_DO: set[str] = set()
 """Modules of the strict packages still let off (issue 27, wave 2)."""
 
 

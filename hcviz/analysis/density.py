@@ -134,8 +134,9 @@ def gaussian_kernel(sigma_cells: float, truncate: float = TRUNCATE) -> np.ndarra
     """The sampled, normalised 1-D Gaussian that ``scipy.ndimage.gaussian_filter`` uses."""
     radius = int(truncate * float(sigma_cells) + 0.5)
     x = np.arange(-radius, radius + 1, dtype=np.float64)
-    k = np.exp(-0.5 / (float(sigma_cells) ** 2) * x**2)
-    return k / k.sum()
+    k: np.ndarray = np.exp(-0.5 / (float(sigma_cells) ** 2) * x**2)
+    out: np.ndarray = k / k.sum()
+    return out
 
 
 def blur_fft(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE, margin: int = 0) -> np.ndarray:
@@ -160,12 +161,14 @@ def blur_fft(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE, m
 
     spec = sp_fft.rfft2(hist, s=(fr, fc), workers=-1)
     spec *= sp_fft.fft(centred(fr))[:, None] * sp_fft.rfft(centred(fc))[None, :]
-    return sp_fft.irfft2(spec, s=(fr, fc), workers=-1)[:rows, :cols]
+    blurred: np.ndarray = sp_fft.irfft2(spec, s=(fr, fc), workers=-1)[:rows, :cols]
+    return blurred
 
 
 def blur_filter(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE) -> np.ndarray:
     """The separable ``scipy.ndimage.gaussian_filter`` (the baseline :func:`blur_fft` is checked against)."""
-    return ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=truncate)
+    blurred: np.ndarray = ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=truncate)
+    return blurred
 
 
 def density_map(
