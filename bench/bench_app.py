@@ -10,8 +10,8 @@
     .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
 
 A month: the processed replica recording when its memory store holds every sweep, otherwise a
-real recording of the synthetic replica-like month (720 sweeps, ``tests.support.reasoning_month``)
-with its real memory store pre-filled (``tests.support.app_fixtures``), in a temporary folder. While
+real recording of the synthetic replica-like month (720 sweeps, ``hcviz_testkit.reasoning_month``)
+with its real memory store pre-filled (``hcviz_testkit.app_fixtures``), in a temporary folder. While
 processing: real perception (the shipped detector) on a copy of ``--small``, otherwise on the last
 20 sweeps of such a month (17 frames of 320×240 each; the other 700 pre-filled).
 """
@@ -21,23 +21,20 @@ from __future__ import annotations
 import argparse
 import shutil
 import statistics
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+import viser
 
-import numpy as np  # noqa: E402
-import viser  # noqa: E402
-
-from hcviz.app.server import build_app  # noqa: E402
-from hcviz.app.sources import RecordingSource  # noqa: E402
-from hcviz.params import Params, perception_hash  # noqa: E402
-from tests.support.app_fixtures import synthetic_recording_with_store  # noqa: E402
-from tests.support.browser import (  # noqa: E402
+from hcviz.app.server import build_app
+from hcviz.app.sources import RecordingSource
+from hcviz.params import Params, perception_hash
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.browser import (
     chromium,
     close_notifications,
     install_lag_probe,
@@ -75,7 +72,7 @@ def month_source(recording: Path | None, tmp: Path) -> tuple[Any, str]:
     rec = synthetic_recording_with_store(tmp / "month.mcap", 720, seed=0)
     return RecordingSource(
         rec
-    ), "synthetic replica-like month (720 sweeps, tests.support.reasoning_month, real MCAP + store)"
+    ), "synthetic replica-like month (720 sweeps, hcviz_testkit.reasoning_month, real MCAP + store)"
 
 
 def slider_series(page: Any, label: str, values: list[float], which: str = "regions") -> list[float]:

@@ -13,20 +13,17 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import viser
 
-import viser  # noqa: E402
-
-from hcviz.app.server import build_app  # noqa: E402
-from hcviz.app.sources import RecordingSource  # noqa: E402
-from hcviz.app.view import ceiling_height  # noqa: E402
-from hcviz.workflows.sweeps import fused_cloud  # noqa: E402
-from tests.support.replica import simulate_small_replica  # noqa: E402
+from hcviz.app.server import build_app
+from hcviz.app.sources import RecordingSource
+from hcviz.app.view import ceiling_height
+from hcviz.workflows.sweeps import fused_cloud
+from hcviz_testkit.replica import simulate_small_replica
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ from hcviz.app.state import AppState
 from hcviz.errors import ParamsError
 from hcviz.io_util import dumps_json
 from hcviz.params import SECTIONS, Params
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 SETTINGS = settings(
     max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]

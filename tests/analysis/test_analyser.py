@@ -19,7 +19,7 @@ from hcviz.io_util import dumps_json
 from hcviz.params import Params
 from hcviz.workflows.process import store_for
 from hcviz.workflows.sweeps import paper_subset
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 SWEEPS = 48
 

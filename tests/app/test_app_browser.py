@@ -13,7 +13,7 @@ import pytest
 
 from hcviz.app.server import AppHandle, serve
 from hcviz.params import Params
-from tests.support.browser import (
+from hcviz_testkit.browser import (
     chromium,
     close_notifications,
     input_by_label,
@@ -273,7 +273,7 @@ def dataclass_replace(params: Params, section: str, **kw: float) -> Params:
 def set_slider_and_time_or_same(page, label: str, value: float, which: str, want: int) -> tuple[float, str]:
     """Set a slider; when the expected line already shows (no change to wait for), just set it."""
     if regions_line(page, which) == f"{which}: {want}":
-        from tests.support.browser import mark_slider_input
+        from hcviz_testkit.browser import mark_slider_input
 
         box = mark_slider_input(page, label)
         box.fill(str(value))

@@ -31,8 +31,8 @@ from hcviz.app.view import (
 from hcviz.cli import main
 from hcviz.errors import HcvizError
 from hcviz.workflows.sweeps import fused_cloud
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
-from tests.support.replica import simulate_small_replica
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.replica import simulate_small_replica
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from hcviz.app.scene import ROOT
 from hcviz.app.scene_geometry import polygon_segments, polygon_triangles
 from hcviz.app.server import AppHandle, build_app
 from hcviz.params import Params
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

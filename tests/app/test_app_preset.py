@@ -12,7 +12,7 @@ from shapely.geometry import box
 from hcviz.app.scene_geometry import hatch_segments
 from hcviz.app.server import AppHandle, build_app
 from hcviz.params import preset_params
-from tests.support.app_fixtures import ObservedSource, synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from hcviz.app.timeline import DAY
 from hcviz.errors import GeoJSONError
 from hcviz.memory import SQLiteStore
 from hcviz.params import Params, perception_hash
-from tests.support.app_fixtures import ObservedSource, copy_recording, synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import ObservedSource, copy_recording, synthetic_recording_with_store
 
 
 @pytest.fixture(scope="module")

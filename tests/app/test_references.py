@@ -31,7 +31,7 @@ from hcviz.app.sources import RecordingSource
 from hcviz.app.state import AppState
 from hcviz.cli import main
 from hcviz.errors import GeoJSONError
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 SQUARE = [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]
 BOW_TIE = [[0, 0], [2, 2], [2, 0], [0, 2], [0, 0]]
@@ -71,7 +71,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def rec(tmp_path: Path, recording: Path) -> Path:
-    from tests.support.app_fixtures import copy_recording
+    from hcviz_testkit.app_fixtures import copy_recording
 
     return copy_recording(recording, tmp_path)
 

@@ -17,7 +17,7 @@ from hcviz.app.references import ReferenceBook, reference_path, regions_from_geo
 from hcviz.app.sources import RecordingSource
 from hcviz.app.state import AppState
 from hcviz.errors import GeoJSONError
-from tests.support.app_fixtures import synthetic_recording_with_store
+from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 
 SETTINGS = settings(
     max_examples=100,

@@ -15,7 +15,7 @@ from hcviz.params import Params, ParamsError, PerceptionParams, VerificationPara
 from hcviz.perception.lifting import lift_box_explain
 from hcviz.perception.relabel import STAT_NAMES, apply_verification, decide, stats_row
 from hcviz.perception.verify import floor_pose_from_depth, measure_detection, verify_detection
-from tests.support.box_scenes import render_depth
+from hcviz_testkit.box_scenes import render_depth
 
 VP = VerificationParams()
 PP = PerceptionParams()

@@ -5,7 +5,7 @@ memory store beside it, pre-filled with a synthetic month of observations.
   :class:`hcviz.recording.writer.RecordingWriter` — frames (synthetic textured colour + a
   quantised depth ramp), the robot's TF tree, an occupancy map of the office and a sweep marker
   per sweep — with the sweep ids, waypoints and times of
-  :func:`tests.support.reasoning_month.synthetic_month`, and writes that month's observations into
+  :func:`hcviz_testkit.reasoning_month.synthetic_month`, and writes that month's observations into
   ``PATH.hcdb`` (:class:`hcviz.memory.SQLiteStore`) with the default perception parameters'
   hash, so that opening the recording finds them processed (a real cache hit, as on a second
   open). Sweeps left out of ``processed`` are not in the store: real perception
@@ -42,13 +42,13 @@ VIEW_RANGE = 5.0
 
 def waypoint_name(sweep_id: int) -> str:
     """The waypoint of a sweep of the synthetic month (``WayPoint1`` … ``WayPoint10``)."""
-    from tests.support.reasoning_month import WAYPOINTS
+    from hcviz_testkit.reasoning_month import WAYPOINTS
 
     return f"WayPoint{int(sweep_id) % len(WAYPOINTS) + 1}"
 
 
 def waypoint_xy(sweep_id: int) -> tuple[float, float]:
-    from tests.support.reasoning_month import WAYPOINTS
+    from hcviz_testkit.reasoning_month import WAYPOINTS
 
     return WAYPOINTS[int(sweep_id) % len(WAYPOINTS)]
 
@@ -123,7 +123,7 @@ def observations_from_batch(
 
 def office_map(resolution: float = 0.1) -> OccupancyMap:
     """The synthetic office's floor: free inside, walls around."""
-    from tests.support.reasoning_month import SIZE
+    from hcviz_testkit.reasoning_month import SIZE
 
     rows, cols = int(round(SIZE[1] / resolution)), int(round(SIZE[0] / resolution))
     grid = np.zeros((rows, cols), np.int8)
@@ -133,7 +133,7 @@ def office_map(resolution: float = 0.1) -> OccupancyMap:
 
 def observed_cells(xy: tuple[float, float], res: float, view_range: float = VIEW_RANGE) -> np.ndarray:
     """Floor cells (on the store's lattice) of the office within ``view_range`` of ``xy``."""
-    from tests.support.reasoning_month import SIZE
+    from hcviz_testkit.reasoning_month import SIZE
 
     gx, gy = np.meshgrid(np.arange(0.0, SIZE[0], res) + res / 2, np.arange(0.0, SIZE[1], res) + res / 2)
     pts = np.column_stack([gx.ravel(), gy.ravel()])
@@ -160,7 +160,7 @@ def write_month_recording(
     costs about as much as on a robot's sweep: benchmarks).
     """
     from hcviz.recording.writer import RecordingWriter
-    from tests.support.recordings import dynamic_chain, static_chain, synthetic_images
+    from hcviz_testkit.recordings import dynamic_chain, static_chain, synthetic_images
 
     rng = np.random.default_rng(seed)
     large = set(int(s) for s in large)
@@ -238,7 +238,7 @@ def synthetic_recording_with_store(
     and its real memory store beside it holding the month's observations of the ``processed``
     sweeps (default: all), as if perception had already run on them. Returns ``path``.
     """
-    from tests.support.reasoning_month import synthetic_month
+    from hcviz_testkit.reasoning_month import synthetic_month
 
     path = Path(path)
     batch = synthetic_month(sweeps=sweeps, seed=seed)
