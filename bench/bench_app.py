@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import viser
+from targetrow import load_average, target_row
 
 from hcviz.app.server import build_app
 from hcviz.app.sources import RecordingSource
@@ -106,6 +107,13 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
         print(f"    server side: last recompute {rec[0]:.0f} ms; scene push {_stats(server_ms)}")
         if page.hc_errors:
             print(f"    page errors: {page.hc_errors[:3]}")
+        both = area + tau
+        target_row(
+            f"slider → the page's numbers changed, p99 over {changes} moves of each of 2 sliders, a month",
+            float(np.percentile(np.asarray(both), 99)),
+            100.0,
+            "ms",
+        )
         page.context.close()
     finally:
         app.stop()
@@ -119,6 +127,13 @@ def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
     for in_process in (False, True):
         found[in_process] = _while_processing(browser, small, tmp / f"p{int(in_process)}", in_process)
     (base, base_lag), (new, new_lag) = found[False], found[True]
+    for in_process, (lat, lag) in found.items():
+        where = "perception in its own process" if in_process else "perception in a thread (the default)"
+        if lat:
+            target_row(
+                f"slider p99 while perception runs ({where})", float(np.percentile(lat, 99)), 150.0, "ms"
+            )
+        target_row(f"the page's longest stall while perception runs ({where})", lag, 100.0, "ms")
     if base and new:
         b99, n99 = float(np.percentile(base, 99)), float(np.percentile(new, 99))
         print(
@@ -250,10 +265,11 @@ def main() -> None:
         "--small", type=Path, default=None, help="a small recording for the while-processing part"
     )
     ap.add_argument("--clients", type=int, default=10)
-    ap.add_argument("--changes", type=int, default=10)
+    ap.add_argument("--changes", type=int, default=50, help="moves of each slider on the month")
     args = ap.parse_args()
     threading.current_thread().name = "bench"
     tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-"))
+    print(f"load average {load_average()}")
     try:
         with chromium() as browser:
             bench_month(browser, args.recording, args.changes, tmp)
