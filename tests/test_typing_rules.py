@@ -215,7 +215,7 @@ STRICT_FLAGS = (
     "extra_checks",
 )
 """``strict = true`` spelled out per module (mypy reads ``strict`` in the global section only)."""
-STRICT_PACKAGES = ("hcviz.recording", "hcviz.analysis")
+STRICT_PACKAGES = ("hcviz.recording", "hcviz.analysis", "hcviz.reasoning", "hcviz.memory")
 STRICT_TO_DO: set[str] = set()
 """Modules of the strict packages still let off (issue 27, wave 2)."""
 
@@ -244,7 +244,7 @@ def test_mypy_checks_the_whole_package_with_the_stricter_flags() -> None:
     assert all(config.get(flag) is True for flag in GLOBAL_FLAGS), {f: config.get(f) for f in GLOBAL_FLAGS}
 
 
-def test_recording_and_analysis_are_strict() -> None:
+def test_the_core_layers_are_strict() -> None:
     for pkg in STRICT_PACKAGES:
         strict = [flags for mods, flags in _overrides() if f"{pkg}.*" in mods]
         assert strict, f"no override for {pkg}.* in [tool.mypy]"

@@ -131,7 +131,8 @@ def points_in_rings(px: float, py: float, coords: np.ndarray, lengths: np.ndarra
         xcross = x1 + (py - y1) * (x2 - x1) / (y2 - y1)
     crossing = straddle & (px < xcross)
     counts = np.bincount(row_of_vertex(offsets), crossing, minlength=n)
-    return (counts.astype(np.int64) % 2) == 1
+    typed: np.ndarray = (counts.astype(np.int64) % 2) == 1
+    return typed
 
 
 def batch_polygons(batch: ObservationBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

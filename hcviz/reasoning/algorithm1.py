@@ -99,8 +99,8 @@ def run_reasoning(
 
 
 def assemble_result(
-    tables: list,
-    clusters: list,
+    tables: list[TrackedTable],
+    clusters: list[ChairCluster],
     chairs: ObservationBatch,
     tops: ObservationBatch,
     params: ReasoningParams,

@@ -134,7 +134,8 @@ def forest_labels(
     label_of = np.full(len(size), -1, np.int64)
     nc = int(is_cluster.sum())
     label_of[order[:nc]] = np.arange(nc)
-    return label_of[comp]
+    typed: np.ndarray = label_of[comp]
+    return typed
 
 
 class ChairClustering:
@@ -226,7 +227,8 @@ def _overlap_components(boxes: np.ndarray) -> np.ndarray:
     geoms = shapely.box(*boxes.T)
     a, b = shapely.STRtree(geoms).query(geoms, predicate="intersects")
     _, comp = connected_components(coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n)))
-    return comp.astype(np.int64)
+    typed: np.ndarray = comp.astype(np.int64)
+    return typed
 
 
 def _boxes_hit(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -279,13 +281,14 @@ class TableTracking:
         c = self.candidates
         if len(c) == 0:
             return np.zeros(0, bool)
-        return (
+        ok: np.ndarray = (
             self._is_top
             & (c.angle_deg <= rules.max_normal_angle_deg)
             & (self._z >= rules.min_height)
             & (self._z <= rules.max_height)
             & (c.area >= rules.min_area)
         )
+        return ok
 
     def update(self, rules: TableRules) -> tuple[ObservationBatch, list[TrackedTable], list[str]]:
         """The accepted candidates (a lazily gathered batch), their tracked tables and the warnings."""
@@ -524,7 +527,8 @@ class RegionBuilder:
                 objs = (t_init[i], *(c_init[j] for j in cjl[cutl[i] : cutl[i + 1]]))
                 sig[tuple(map(id, objs))] = (objs, out[i])
             self.__dict__["_sig_built"] = sig
-        return self.__dict__.get("_sig_built", {})
+        typed: dict[tuple[int, ...], tuple[tuple[Any, ...], Region]] = self.__dict__.get("_sig_built", {})
+        return typed
 
     @staticmethod
     def _build(

@@ -62,7 +62,8 @@ def initial_region(footprint: Polygon, tau_e: float, mode: TauEMode = "scale") -
     A degenerate footprint (point, line, zero area) is first buffered by a few centimetres.
     """
     fp = as_region_polygon(footprint)
-    return initial_regions(np.array([fp], dtype=object), tau_e, mode)[0]
+    typed: Polygon = initial_regions(np.array([fp], dtype=object), tau_e, mode)[0]
+    return typed
 
 
 def associate(

@@ -125,12 +125,13 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
         lens = vlen[pos]
         csum = np.cumsum(lens)
         idx = np.repeat(vstart[pos] - (csum - lens), lens) + np.arange(int(csum[-1]))
-        return tabletops.poly_coords[idx]
+        typed: np.ndarray = tabletops.poly_coords[idx]
+        return typed
 
     def joining(k: int) -> np.ndarray:
         """Unassigned observations that satisfy the rule with track k."""
         x0, y0, x1, y1 = tbox[k]
-        cand = np.asarray(
+        cand: np.ndarray = np.asarray(
             kd.query_ball_point(
                 ((x0 + x1) / 2, (y0 + y1) / 2), np.hypot(x1 - x0, y1 - y0) / 2 + box_r + 1e-9
             ),
@@ -141,11 +142,13 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
         b = box[cand]
         cand = cand[(owner[cand] < 0) & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)]
         if len(cand) == 0:
-            return cand
+            none_left: np.ndarray = cand
+            return none_left
         tx, ty = tcen[k]
         hit = shapely.intersects_xy(hulls[k], cen[cand, 0], cen[cand, 1])
         hit |= points_in_rings(tx, ty, vertices(cand), vlen[cand])
-        return cand[hit]
+        typed: np.ndarray = cand[hit]
+        return typed
 
     owner = np.full(m, -1, np.int64)  # track per observation (resolve through 'parent')
     parent = np.arange(m, dtype=np.int64)
