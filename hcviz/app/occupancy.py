@@ -129,7 +129,8 @@ class OccupancyView:
         st = self.state
         for info in st.index:
             if int(info.sweep_id) == st.current_sweep:
-                return info.start_ns * 1e-9
+                t: float = info.start_ns * 1e-9
+                return t
         return None
 
     # -- events ----------------------------------------------------------------------------------

@@ -174,7 +174,7 @@ def demo(
     cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
     cmd += ["--height", str(height), "--workers", str(workers)]
     cmd += [] if max_sweeps is None else ["--max-sweeps", str(max_sweeps)]
-    running: list[subprocess.Popen] = []  # the simulator, started once the page is served
+    running: list[subprocess.Popen[bytes]] = []  # the simulator, started once the page is served
 
     def start_simulator(_app: Any) -> None:
         print(

@@ -51,7 +51,7 @@ def density_image(density: Any, vmax: float) -> np.ndarray:
     vals = np.asarray(density.values, dtype=np.float64)
     obs = np.asarray(density.observed, bool) & np.isfinite(vals)
     norm = np.where(obs, vals, 0.0) / vmax if vmax > 0 else np.zeros(vals.shape)
-    rgba = (colormaps["inferno"](np.clip(norm, 0, 1)) * 255).astype(np.uint8)
+    rgba: np.ndarray = (colormaps["inferno"](np.clip(norm, 0, 1)) * 255).astype(np.uint8)
     rgba[~obs] = (128, 128, 128, 0)
     return rgba
 

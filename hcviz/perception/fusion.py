@@ -40,7 +40,8 @@ def frame_points(frame: Frame, stride: int, max_range: float) -> np.ndarray:
         return np.zeros((0, 3), np.float32)
     pts = rays[valid] * d[valid].astype(np.float32)[:, None]
     t = np.asarray(frame.T_map_camera, dtype=np.float32)
-    return pts @ t[:3, :3].T + t[:3, 3]
+    typed: np.ndarray = pts @ t[:3, :3].T + t[:3, 3]
+    return typed
 
 
 def fuse_frames(frames: list[Frame], stride: int, max_range: float) -> np.ndarray:
@@ -141,9 +142,13 @@ def voxel_downsample_columns(columns: np.ndarray, voxel: float) -> np.ndarray:
         return voxel_downsample(np.stack(cols, 1), voxel)
     out_keys = np.floor((out - origin) / voxel).astype(np.int64)
     if remap is not None:
-        return centroids[remap[(out_keys[:, 0] * dims[1] + out_keys[:, 1]) * dims[2] + out_keys[:, 2]]]
+        typed: np.ndarray = centroids[
+            remap[(out_keys[:, 0] * dims[1] + out_keys[:, 1]) * dims[2] + out_keys[:, 2]]
+        ]
+        return typed
     by_first = np.argsort(first, kind="stable")
-    return centroids[by_first[_rows_in(out_keys, seen)]]
+    typed_first: np.ndarray = centroids[by_first[_rows_in(out_keys, seen)]]
+    return typed_first
 
 
 def _rows_in(query: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -153,7 +158,8 @@ def _rows_in(query: np.ndarray, table: np.ndarray) -> np.ndarray:
     t = ((table[:, 0] - lo[0]) * span[1] + (table[:, 1] - lo[1])) * span[2] + (table[:, 2] - lo[2])
     q = ((query[:, 0] - lo[0]) * span[1] + (query[:, 1] - lo[1])) * span[2] + (query[:, 2] - lo[2])
     order = np.argsort(t)
-    return order[np.searchsorted(t[order], q)]
+    typed: np.ndarray = order[np.searchsorted(t[order], q)]
+    return typed
 
 
 def observed_floor_cells(

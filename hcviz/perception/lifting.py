@@ -61,7 +61,8 @@ def _hull_ccw(xy: np.ndarray) -> np.ndarray:
         h = ConvexHull(xy)
     except (QhullError, ValueError):
         return xy[:0]
-    return xy[h.vertices]
+    typed: np.ndarray = xy[h.vertices]
+    return typed
 
 
 def pixels_to_map(

@@ -143,7 +143,8 @@ def _fit_normal(points: np.ndarray) -> np.ndarray:
     c = points - points.mean(axis=0)
     _, _, vt = np.linalg.svd(c[:: max(1, len(c) // 4000)], full_matrices=False)
     n = vt[-1]
-    return -n if n[2] < 0 else n
+    typed: np.ndarray = -n if n[2] < 0 else n
+    return typed
 
 
 def connected_pieces(points: np.ndarray, distance: float, min_points: int) -> list[np.ndarray]:
@@ -174,7 +175,8 @@ def horizontal_mask(points: np.ndarray, params: PerceptionParams) -> np.ndarray:
         fast_normal_computation=True,
     )
     nz = np.abs(np.asarray(pcd.normals)[:, 2])
-    return nz >= np.cos(np.radians(params.candidate_max_angle_deg))
+    typed: np.ndarray = nz >= np.cos(np.radians(params.candidate_max_angle_deg))
+    return typed
 
 
 def _height_peaks(z: np.ndarray, params: PerceptionParams) -> np.ndarray:
@@ -189,7 +191,8 @@ def _height_peaks(z: np.ndarray, params: PerceptionParams) -> np.ndarray:
     peaks, props = find_peaks(smooth, height=params.min_piece_points, distance=2)
     order = np.argsort(-props["peak_heights"], kind="stable")
     centres = 0.5 * (edges[:-1] + edges[1:])
-    return centres[peaks[order]]
+    typed: np.ndarray = centres[peaks[order]]
+    return typed
 
 
 # ---------------------------------------------------------------------------------------------

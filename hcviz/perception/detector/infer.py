@@ -128,7 +128,10 @@ class CenterNetDetector:
 
 
 def save_weights(
-    model: CenterNetSmall, path: Path, meta: dict | None = None, score_power: dict[str, float] | None = None
+    model: CenterNetSmall,
+    path: Path,
+    meta: dict[str, object] | None = None,
+    score_power: dict[str, float] | None = None,
 ) -> None:
     """Write the model (float16 tensors, a few MB) with its configuration, atomically."""
     import io
