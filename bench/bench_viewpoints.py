@@ -31,7 +31,8 @@ import numpy as np
 from hcviz.analysis.viewpoints import ViewpointResult, compute_viewpoints, viewpoints_for_reasoning
 from hcviz.params import Params
 from hcviz.recording.open import open_recording
-from hcviz.workflows.process import run_selection, waypoint_positions
+from hcviz.workflows.process import run_selection
+from hcviz.workflows.viewpoints import waypoint_positions
 
 DEFAULT_REC = Path("recordings/replica-1d.mcap")
 

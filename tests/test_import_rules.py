@@ -232,6 +232,7 @@ STAGES = (
     "export",
     "live",
     "workflows.sweeps",
+    "workflows.viewpoints",
     "workflows.process",
     "workflows.floor",
     "workflows.follow",
@@ -257,10 +258,13 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "export": frozenset({"recording", "memory", "reasoning", "analysis"}),
     "live": frozenset({"recording"}),  # streams in and out of recordings; no perception, no viser
     "workflows.sweeps": frozenset(),  # which sweeps a run takes; a sweep's cloud for display
-    "workflows.process": frozenset({*_RUNTIME, "workflows.sweeps"}),
+    "workflows.viewpoints": frozenset({*_RUNTIME, "workflows.sweeps"}),  # where to watch each region from
+    "workflows.process": frozenset({*_RUNTIME, "workflows.sweeps", "workflows.viewpoints"}),
     "workflows.floor": frozenset({"recording", "memory"}),  # a floor of the memory read as one recording
-    "workflows.follow": frozenset({*_RUNTIME, "workflows.process"}),  # a growing recording
-    "workflows.fleet": frozenset({*_RUNTIME, "workflows.process", "workflows.floor"}),
+    "workflows.follow": frozenset(
+        {*_RUNTIME, "workflows.process", "workflows.viewpoints"}
+    ),  # a growing recording
+    "workflows.fleet": frozenset({*_RUNTIME, "workflows.process", "workflows.floor", "workflows.viewpoints"}),
     # perception over Dask workers, beside process
     "workflows.cluster": frozenset({*_RUNTIME, "workflows.process", "workflows.sweeps"}),
     "workflows.evaluate": frozenset({*_RUNTIME, *_RUN}),
@@ -269,7 +273,9 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "workflows.tune": frozenset({*_RUNTIME, *_RUN, "workflows.evaluate"}),
     "training": frozenset({"sim", "perception"}),  # the training-data factory, above both
     # never sim, training or the CLI
-    "app": frozenset({*_RUNTIME, *_RUN, "export", "workflows.follow", "workflows.floor"}),
+    "app": frozenset(
+        {*_RUNTIME, *_RUN, "export", "workflows.follow", "workflows.floor", "workflows.viewpoints"}
+    ),
     "cli": frozenset(STAGES) - {"cli"},
 }
 LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {

@@ -16,8 +16,9 @@ import pytest
 
 from hcviz.params import Params
 from hcviz.recording.open import open_recording
-from hcviz.workflows.process import process_recording, waypoint_positions
+from hcviz.workflows.process import process_recording
 from hcviz.workflows.sweeps import SweepPrefetch
+from hcviz.workflows.viewpoints import waypoint_positions
 from hcviz_testkit.damage import flip_middle
 from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 from hcviz_testkit.replica import simulate_small_replica

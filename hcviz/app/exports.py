@@ -69,7 +69,7 @@ class Exports:
             result: ViewpointResult | None = None
             if occupancy is not None:
                 from hcviz.analysis.viewpoints import viewpoints_for_reasoning
-                from hcviz.workflows.process import waypoint_positions
+                from hcviz.workflows.viewpoints import waypoint_positions
 
                 if self._robot_xy is None:
                     pos = waypoint_positions(self.source, self._timeline.index)

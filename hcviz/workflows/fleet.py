@@ -12,7 +12,8 @@ from typing import Any
 from hcviz.analysis.analyser import Analyser, Analysis
 from hcviz.params import Params, with_topics
 from hcviz.workflows.floor import FloorReader
-from hcviz.workflows.process import ProcessReport, choose_detector_for, process_recording, run_viewpoints
+from hcviz.workflows.process import ProcessReport, choose_detector_for, process_recording
+from hcviz.workflows.viewpoints import run_viewpoints
 
 __all__ = ["FloorResult", "expand_recordings", "process_fleet"]
 

@@ -20,9 +20,9 @@ from hcviz.workflows.process import (
     check_recording,
     choose_detector_for,
     perceive_and_store,
-    run_viewpoints,
     store_for,
 )
+from hcviz.workflows.viewpoints import run_viewpoints
 
 __all__ = ["FollowStatus", "follow_recording"]
 

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from shapely.geometry import Polygon
 
 from hcviz.analysis.analyser import Analyser, Analysis
@@ -22,6 +21,7 @@ from hcviz.errors import HcvizError, RecordingError
 from hcviz.memory.store import Store
 from hcviz.params import Params, perception_hash, with_topics
 from hcviz.workflows.sweeps import SweepPrefetch, camera_xy, select_sweeps
+from hcviz.workflows.viewpoints import run_viewpoints
 
 if TYPE_CHECKING:
     from hcviz.memory.sqlite import SQLiteStore
@@ -35,9 +35,7 @@ __all__ = [
     "perceive_and_store",
     "process_recording",
     "run_selection",
-    "run_viewpoints",
     "store_for",
-    "waypoint_positions",
 ]
 
 
@@ -74,7 +72,7 @@ class ProcessReport:
     waiting for a decoded sweep), ``perception``, ``store`` (the sweeps' transactions)."""
     camera_xy: dict[int, tuple[float, float]] = field(default_factory=dict)
     """The mean camera position (map xy) of each sweep perceived in this run (overlapped runs
-    only): :func:`waypoint_positions` takes them instead of decoding those sweeps again."""
+    only): :func:`~hcviz.workflows.viewpoints.waypoint_positions` takes them instead of decoding those sweeps again."""
 
     @property
     def partial(self) -> bool:
@@ -460,47 +458,3 @@ def run_selection(
         viewpoints=vp,
         profiles=found,
     )
-
-
-def waypoint_positions(
-    reader: Any, index: Sequence[Any], known: dict[int, tuple[float, float]] | None = None
-) -> dict[str, tuple[float, float]]:
-    """Where the robot stood at each waypoint (map xy): the mean camera position of the first
-    readable sweep of each waypoint in ``index``. One sweep is read per waypoint, unless its
-    position is in ``known`` (sweep id → :func:`~hcviz.workflows.sweeps.camera_xy`, e.g.
-    :attr:`ProcessReport.camera_xy`)."""
-    out: dict[str, tuple[float, float]] = {}
-    known = known or {}
-    for info in index:
-        wp = str(info.waypoint)
-        if wp in out:
-            continue
-        xy = known.get(int(info.sweep_id))
-        if xy is None:
-            try:
-                xy = camera_xy(reader.read_sweep(int(info.sweep_id)))
-            except (HcvizError, ValueError, OSError):
-                continue  # unreadable: the waypoint's next sweep is tried
-        if xy is not None:
-            out[wp] = xy
-    return out
-
-
-def run_viewpoints(
-    reader: Any,
-    index: Sequence[Any],
-    occupancy: Any,
-    analysis: Analysis,
-    params: Params,
-    known: dict[int, tuple[float, float]] | None = None,
-) -> Any:
-    """Where to watch each final region of ``analysis`` from
-    (:func:`hcviz.analysis.viewpoints.viewpoints_for_reasoning`) on ``occupancy``, reachable from
-    the recording's waypoints; None without a map or with ``viewpoints.enabled`` off.
-    ``known``: camera positions of sweeps already decoded (:func:`waypoint_positions`)."""
-    if occupancy is None or not params.viewpoints.enabled:
-        return None
-    from hcviz.analysis.viewpoints import viewpoints_for_reasoning
-
-    robot = np.array(list(waypoint_positions(reader, index, known).values()), float).reshape(-1, 2)
-    return viewpoints_for_reasoning(occupancy, analysis.reasoning, params.viewpoints, robot_xy=robot)
