@@ -89,6 +89,10 @@ class RegionFeature:
     """The feature's ``id``, else ``properties.id``; None when neither is given."""
     label: str | None
     """``properties.label``, else ``properties.name``; None when neither is given."""
+    kind: str | None = None
+    """``properties.kind`` when it is a region kind (:data:`hcviz.analysis.labels.LABELS`: the true
+    kind a reference region's label is scored against); None when absent or ``"reference"`` (what
+    the app writes for a reference region without a kind)."""
 
 
 def _largest_polygon(geom: BaseGeometry) -> tuple[Polygon | None, float]:
@@ -236,7 +240,20 @@ def _feature(source: str, i: int, feat: Any, notes: list[str]) -> RegionFeature:
     label = props.get("label")
     label = clean_text(label if label is not None else props.get("name"), where, "label", local)
     notes.extend(local)
-    return RegionFeature(i, poly, shell, holes, ident or None, label)
+    return RegionFeature(i, poly, shell, holes, ident or None, label, region_kind(props.get("kind"), where))
+
+
+def region_kind(value: object, where: str) -> str | None:
+    """A feature's ``properties.kind``: a region kind (:data:`hcviz.analysis.labels.LABELS`), or None
+    for none / ``"reference"``; anything else is a one-line :class:`GeoJSONError` naming ``where``."""
+    from hcviz.analysis.labels import LABELS
+
+    if value is None or value == "reference":
+        return None
+    if isinstance(value, str) and value in LABELS:
+        return value
+    shown = one_line(repr(value), 60)
+    raise GeoJSONError(f"{where}: kind must be one of {', '.join(LABELS)} or reference (got {shown})")
 
 
 def parse_region_features(
@@ -308,6 +325,14 @@ def read_regions_geojson(path: str | Path, *, notes: list[str] | None = None) ->
     p = Path(path)
     data = read_json(p, what=_WHAT, max_bytes=MAX_GEOJSON_BYTES, error=GeoJSONError)
     return parse_regions(data, str(p), notes=notes)
+
+
+def read_region_features(path: str | Path, *, notes: list[str] | None = None) -> list[RegionFeature]:
+    """The features of a GeoJSON file (:func:`parse_region_features`, strict), kinds included; the
+    same checks and one-line errors as :func:`read_regions_geojson`."""
+    p = Path(path)
+    data = read_json(p, what=_WHAT, max_bytes=MAX_GEOJSON_BYTES, error=GeoJSONError)
+    return parse_region_features(data, str(p), notes=notes)
 
 
 def polygon_coordinates(poly: Polygon) -> list[list[list[float]]]:
@@ -408,8 +433,9 @@ class ReferenceRegionLike(Protocol):
 
 def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, object]:
     """The FeatureCollection (map frame, metres) of reference regions, holes included: the rings
-    closed, in the order they were drawn; properties ``id``, ``label``, ``area`` (m²) and
-    ``kind: "reference"`` (what the app saves and :func:`parse_region_features` reads back)."""
+    closed, in the order they were drawn; properties ``id``, ``label``, ``area`` (m²) and ``kind``:
+    the region's kind when it has one (a label correction), else ``"reference"`` (what the app
+    saves and :func:`parse_region_features` reads back)."""
     feats = []
     for r in regions:
         rings = []
@@ -421,7 +447,12 @@ def references_to_geojson(regions: Iterable[ReferenceRegionLike]) -> dict[str, o
         feats.append(
             {
                 "type": "Feature",
-                "properties": {"id": r.id, "label": r.label, "area": round(r.area, 4), "kind": "reference"},
+                "properties": {
+                    "id": r.id,
+                    "label": r.label,
+                    "area": round(r.area, 4),
+                    "kind": getattr(r, "kind", None) or "reference",
+                },
                 "geometry": {"type": "Polygon", "coordinates": rings},
             }
         )

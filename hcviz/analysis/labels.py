@@ -158,3 +158,16 @@ def label_scores(pairs: Sequence[tuple[str, str | None]]) -> dict[str, object]:
         "regions_scored": len(scored),
         "confusion": {k: dict(sorted(v.items())) for k, v in sorted(confusion.items())},
     }
+
+
+def matched_label_scores(
+    labels: Mapping[str, RegionLabel],
+    regions: Sequence[Region],
+    matches: Sequence[tuple[int, int, float]],
+    kinds: Sequence[str | None],
+) -> dict[str, object]:
+    """:func:`label_scores` of the one-to-one matches (generated index, reference index, IoU) of the
+    region scores: each matched region's label against its reference region's kind (None: not scored)."""
+    return label_scores(
+        [(labels[str(regions[g].id)].label, kinds[r] if r < len(kinds) else None) for g, r, _iou in matches]
+    )

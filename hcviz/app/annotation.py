@@ -208,6 +208,40 @@ class Annotation:
             return [r.polygon for r in self.truth_references]
         return list(self.book.polygons())
 
+    def reference_kinds(self) -> list[str | None]:
+        """The kind of each polygon of :meth:`reference_polygons` (None: its label is not scored)."""
+        if self.score_set == "truth":
+            return [r.kind for r in self.truth_references]
+        return self.book.kinds()
+
+    def correct_label(
+        self,
+        coords: list[tuple[float, float]],
+        kind: str,
+        covers: str | None = None,
+        region: str = "",
+        holes: list[list[tuple[float, float]]] | None = None,
+    ) -> RefRegion | None:
+        """Save the true ``kind`` of a generated region with the reference regions (at once): on the
+        reference region it covers (``covers``, a region of the book) when there is one, else as a
+        new reference region with the generated region's outline ``coords``. The labels are then
+        scored against it. None, with a warning, when refused."""
+        try:
+            if covers is not None:
+                self.book.set_kind(covers, kind)
+                saved = self.book.get(covers)
+            else:
+                label = f"{kind} (region {region})" if region else kind
+                saved = self.book.add(coords, label, holes or (), kind=kind)
+        except (GeoJSONError, KeyError) as exc:
+            self._book_notes()
+            self._events.notify("warning", f"label correction not saved: {exc}")
+            return None
+        self._book_notes()
+        self._reference_changed()
+        self._events.notify("info", f"saved: reference region {saved.id} is a {kind}")
+        return saved
+
     def set_score_set(self, which: str) -> None:
         """Score against the user's reference regions (``mine``) or the truth's (``truth``); the
         user's regions are kept as they are either way (nothing is copied into the book)."""

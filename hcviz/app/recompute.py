@@ -20,6 +20,8 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from hcviz.analysis.analyser import Analyser, Analysis, AnalysisSummary
+from hcviz.analysis.labels import RegionLabel, label_regions, label_scores, matched_label_scores
+from hcviz.analysis.objects import OfficeObject, objects_by_region, office_objects
 from hcviz.app.events import Events
 from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
@@ -45,6 +47,10 @@ class AppAnalysis:
     stats: dict[str, float] = field(default_factory=dict)
     reject_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     """Per row of ``batch``: the verification's reason code (``hcviz.perception.relabel.REASONS``; 0 kept)."""
+    labels: dict[str, RegionLabel] = field(default_factory=dict)
+    """Final region id → its label (:func:`hcviz.analysis.labels.label_regions`, as regions.geojson's)."""
+    label_scores: dict[str, object] = field(default_factory=dict)
+    """The labels against the reference regions' kinds (:func:`hcviz.analysis.labels.matched_label_scores`)."""
 
     @property
     def reasoning(self) -> ReasoningResult:
@@ -64,6 +70,22 @@ class AppAnalysis:
         return int(sum(1 for r in self.reasoning.regions if getattr(r, "expanded", False)))
 
 
+def region_labels(
+    analysis: Analysis, kinds: list[str | None], objects: list[OfficeObject] | None = None
+) -> tuple[dict[str, RegionLabel], dict[str, object]]:
+    """The final regions' labels (from the objects seen in them, as ``hcviz export`` and ``hcviz
+    evaluate`` compute them) and their scores against the reference regions' ``kinds``;
+    ``objects``: the office objects of the analysis' observations when already known."""
+    regions = analysis.reasoning.regions
+    if objects is None:
+        objects = office_objects(analysis.observations)
+    labels = label_regions(analysis.reasoning, objects_by_region(objects, regions))
+    score = analysis.score
+    if score is None or not any(kinds):
+        return labels, label_scores([])
+    return labels, matched_label_scores(labels, regions, score.matches, kinds)
+
+
 @dataclass(frozen=True)
 class Selection:
     """What one recompute analyses, read under the state's lock."""
@@ -72,6 +94,8 @@ class Selection:
     sweep_ids: list[int]
     store_version: int
     reference: list[Polygon]
+    kinds: list[str | None] = field(default_factory=list)
+    """The true kind of each reference region (None: its label is not scored)."""
 
 
 class RecomputeWorker:
@@ -110,6 +134,8 @@ class RecomputeWorker:
         self._thread: threading.Thread | None = None
         self._store: Store | None = None
         self._store_thread: int | None = None
+        self._objects: tuple[ObservationBatch, list[OfficeObject]] | None = None
+        """The office objects of the last observations (a slider move keeps them: labels are cheap)."""
 
     def start(self) -> None:
         if self._thread is None:
@@ -200,6 +226,10 @@ class RecomputeWorker:
             store=self._worker_store(),
             store_version=sel.store_version,
         )
+        batch = analysis.observations
+        if self._objects is None or self._objects[0] is not batch:
+            self._objects = (batch, office_objects(batch))
+        labels, scores = region_labels(analysis, sel.kinds, self._objects[1])
         with self._lock:
             self._version += 1
             result = AppAnalysis(
@@ -211,6 +241,8 @@ class RecomputeWorker:
                 time.perf_counter() - started,
                 dict(analysis.stage_seconds),
                 analysis.reject_codes,
+                labels,
+                scores,
             )
             self.analysis = result
         self._events.emit("analysis", result)

@@ -30,6 +30,7 @@ from hcviz.analysis.geojson import (
     one_line,
     parse_region_features,
     references_to_geojson,
+    region_kind,
     region_polygon,
 )
 from hcviz.errors import GeoJSONError
@@ -48,6 +49,9 @@ class RefRegion:
     label: str
     coords: Ring
     holes: list[Ring] = field(default_factory=list)
+    kind: str | None = None
+    """The true kind of the place (:data:`hcviz.analysis.labels.LABELS`; a label correction) that the
+    labels are scored against; None: not scored."""
 
     def polygon(self) -> Polygon:
         return Polygon(self.coords, self.holes)
@@ -81,7 +85,7 @@ def regions_from_geojson(
             rid = f"{base}-{n}"
             n += 1
         seen.add(rid)
-        out.append(RefRegion(rid, f.label or rid, list(f.shell), [list(h) for h in f.holes]))
+        out.append(RefRegion(rid, f.label or rid, list(f.shell), [list(h) for h in f.holes], f.kind))
     return out
 
 
@@ -95,7 +99,7 @@ class _Unsettled(Exception):
 
 
 def _key(r: RefRegion) -> tuple[Any, ...]:
-    return (r.id, r.label, [tuple(p) for p in r.coords], [[tuple(p) for p in h] for h in r.holes])
+    return (r.id, r.label, [tuple(p) for p in r.coords], [[tuple(p) for p in h] for h in r.holes], r.kind)
 
 
 def _keys(regions: Iterable[RefRegion]) -> list[tuple[Any, ...]]:
@@ -421,15 +425,17 @@ class ReferenceBook:
             raise GeoJSONError(f"{where}: id is empty")
         label = clean_text(region.label, where, "label", notes) or rid
         shell, holes, _ = region_polygon(list(region.coords), [list(h) for h in region.holes], where, notes)
+        kind = region_kind(region.kind, where)
         for text in notes:
             self._note("warning", text)
-        return RefRegion(rid, label, shell, holes)
+        return RefRegion(rid, label, shell, holes, kind)
 
     def add(
         self,
         coords: Sequence[tuple[float, float]],
         label: str = "",
         holes: Sequence[Sequence[tuple[float, float]]] = (),
+        kind: str | None = None,
     ) -> RefRegion:
         """A new region (repaired with a note when its outline crosses itself); GeoJSONError if refused."""
         if len(coords) < 3:
@@ -443,6 +449,7 @@ class ReferenceBook:
                     label.strip() or rid,
                     [(float(x), float(y)) for x, y in coords],
                     [[(float(x), float(y)) for x, y in h] for h in holes],
+                    kind,
                 ),
                 f"new reference region {rid}",
             )
@@ -461,6 +468,20 @@ class ReferenceBook:
                 self._note("warning", text)
             self._edited.add(rid)
             self.save()
+
+    def set_kind(self, rid: str, kind: str | None) -> None:
+        """Set the true kind of a region (a label correction; GeoJSONError for an unknown kind)."""
+        with self._lock:
+            self.refresh(check_content=True)
+            r = self.get(rid)
+            r.kind = region_kind(kind, f"reference region {rid}")
+            self._edited.add(rid)
+            self.save()
+
+    def kinds(self) -> list[str | None]:
+        """The kind of each region of :meth:`polygons` (same order)."""
+        with self._lock:
+            return [r.kind for r in self.regions if len(r.coords) >= 3]
 
     def delete(self, rid: str) -> None:
         with self._lock:

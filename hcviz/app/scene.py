@@ -61,6 +61,14 @@ Z = {
 
 
 RGB = tuple[int, int, int]
+C_KINDS: dict[str, RGB] = {
+    "workstation": (0, 200, 220),
+    "meeting": (70, 110, 255),
+    "kitchen": (240, 170, 0),
+    "lounge": (200, 90, 220),
+    "other": (150, 150, 150),
+}
+"""The fill of a final region by its label (:data:`hcviz.analysis.labels.LABELS`); the legend's."""
 PointShape = Literal["square", "diamond", "circle", "rounded", "sparkle"]
 
 

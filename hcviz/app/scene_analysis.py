@@ -20,6 +20,7 @@ from hcviz.app.scene import (
     C_CHAIR,
     C_COVER,
     C_DRAFT,
+    C_KINDS,
     C_OBJECTS,
     C_PEAK,
     C_PEOPLE,
@@ -129,7 +130,7 @@ class AnalysisLayers:
             return
         r = a.reasoning
         if layer == "regions":
-            self.draw_regions(r)
+            self.draw_regions(r, {k: v.label for k, v in a.labels.items()})
         elif layer == "initial":
             self.draw_initial(r)
         elif layer == "tabletops":
@@ -157,7 +158,12 @@ class AnalysisLayers:
         r = a.reasoning
         if layer == "regions":
             unused = [g.polygon for g in r.unused_regions]
-            return (geometry_digest([g.polygon for g in r.regions]), geometry_digest(unused), len(unused))
+            return (
+                geometry_digest([g.polygon for g in r.regions]),
+                geometry_digest(unused),
+                len(unused),
+                tuple(sorted((k, v.label) for k, v in a.labels.items())),
+            )
         if layer == "initial":
             return (
                 geometry_digest(list(r.table_regions_initial) + list(r.chair_regions_initial)),
@@ -185,14 +191,24 @@ class AnalysisLayers:
         xy = [a.batch.xyz[:, :2]] if len(a.batch) else []
         self._floor.bounds_from_points(xy + [np.asarray(p) for p in self._waypoints()])
 
-    def draw_regions(self, r: ReasoningResult) -> None:
-        """Final regions: cyan, translucent, with outlines."""
+    def draw_regions(self, r: ReasoningResult, labels: dict[str, str] | None = None) -> None:
+        """Final regions: translucent, coloured by their label (:data:`C_KINDS`; cyan without
+        labels), with outlines and the label written on each."""
+        labels = labels or {}
         polys = [reg.polygon for reg in r.regions]
-        fill = self._scene.mesh("regions", "fill", polys, Z["regions"], C_REGION, 0.35)
-        if fill is not None:
-            for handler in self.region_click_handlers:
-                fill.on_click(handler)
+        for kind, colour in C_KINDS.items():
+            mine = [reg.polygon for reg in r.regions if labels.get(str(reg.id), "workstation") == kind]
+            fill = self._scene.mesh("regions", f"fill-{kind}", mine, Z["regions"], colour, 0.35)
+            if fill is not None:
+                for handler in self.region_click_handlers:
+                    fill.on_click(handler)
         self._scene.lines("regions", "outline", polygon_segments(polys, Z["regions"] + 0.005), C_REGION, 0.05)
+        labels_root = self._scene.node("regions", "labels")
+        self.scene.remove_by_name(labels_root)
+        for reg in r.regions if labels else []:
+            c = reg.polygon.representative_point()
+            text = f"{reg.id}: {labels.get(str(reg.id), '?')}"
+            self.scene.add_label(f"{labels_root}/r{reg.id}", text, position=(float(c.x), float(c.y), 0.3))
         unused = [reg.polygon for reg in r.unused_regions]
         z = Z["regions"] + 0.005
         segs = [polygon_segments(unused, z), hatch_segments(unused, z)] if unused else []

@@ -18,6 +18,7 @@ from hcviz.app.fitting import FitPanel
 from hcviz.app.layers import Layers
 from hcviz.app.live_source import open_source
 from hcviz.app.occupancy import OccupancyView
+from hcviz.app.panel_labels import LabelsView
 from hcviz.app.panels import Panels
 from hcviz.app.processing import Progress
 from hcviz.app.security import GatedServer, start_viser
@@ -48,6 +49,8 @@ class AppHandle:
     url: str
     fit: Any = None
     """The "Fit to my references" panel (:class:`hcviz.app.fitting.FitPanel`)."""
+    labels: LabelsView | None = None
+    """The "Region labels" panel (:class:`hcviz.app.panel_labels.LabelsView`)."""
     _notes: dict[int, Any] = field(default_factory=dict)
     _stopped: bool = False
 
@@ -104,6 +107,7 @@ def build_app(
     )
     _wire_notifications(handle)
     handle.fit = FitPanel(server, state)
+    handle.labels = LabelsView(server, state, layers)
 
     def on_analysis(a: Any) -> None:
         # The regions and the metrics that describe them reach the browsers together.

@@ -181,6 +181,7 @@ class AppState:
                 self.selected_sweep_ids(),
                 self._processing.store_version,
                 self._annotation.reference_polygons(),
+                self._annotation.reference_kinds(),
             )
 
     def _walls_map(self) -> Any:
@@ -330,6 +331,28 @@ class AppState:
 
     def set_score_set(self, which: str) -> None:
         self._annotation.set_score_set(which)
+
+    def correct_label(self, rid: str, kind: str) -> RefRegion | None:
+        """Save the true ``kind`` of final region ``rid`` of the current analysis with the reference
+        regions (:meth:`hcviz.app.annotation.Annotation.correct_label`): on the user's reference
+        region it covers (its match in the region scores, when scoring against them), else as a new
+        reference region with the region's outline. None when refused (a warning says why)."""
+        a = self.analysis
+        regions = [] if a is None else list(a.reasoning.regions)
+        idx = next((i for i, r in enumerate(regions) if str(r.id) == rid), None)
+        if a is None or idx is None:
+            self._events.notify("warning", f"label correction not saved: no final region {rid}")
+            return None
+        covers = None
+        score = a.analysis.score
+        if self._annotation.score_set == "mine" and score is not None:
+            mine = [r for r in self.book.snapshot() if len(r.coords) >= 3]
+            hit = [ref for g, ref, _iou in score.matches if g == idx and ref < len(mine)]
+            covers = mine[hit[0]].id if hit else None
+        poly = regions[idx].polygon
+        coords = [(float(x), float(y)) for x, y in poly.exterior.coords][:-1]
+        holes = [[(float(x), float(y)) for x, y in h.coords][:-1] for h in poly.interiors]
+        return self._annotation.correct_label(coords, kind, covers, rid, holes)
 
     # -- view settings (hcviz.app.view) -----------------------------------------------------------
 

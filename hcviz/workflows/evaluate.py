@@ -40,8 +40,9 @@ def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
 
 def region_label_scores(analysis: Any, kinds: list[str | None]) -> dict[str, Any]:
     """``labels`` of ``hcviz evaluate --json``: each generated region that covers a reference region
-    (the one-to-one matching of the region scores) against that reference's true ``kind``."""
-    from hcviz.analysis.labels import label_regions, label_scores
+    (the one-to-one matching of the region scores) against that reference's true ``kind`` (the
+    truth's, or the ``kind`` of each feature of ``--reference``)."""
+    from hcviz.analysis.labels import label_regions, label_scores, matched_label_scores
     from hcviz.analysis.objects import objects_by_region, office_objects
 
     regions = analysis.reasoning.regions
@@ -51,11 +52,7 @@ def region_label_scores(analysis: Any, kinds: list[str | None]) -> dict[str, Any
     labels = label_regions(
         analysis.reasoning, objects_by_region(office_objects(analysis.observations), regions)
     )
-    pairs = [
-        (labels[str(regions[g].id)].label, kinds[r] if r < len(kinds) else None)
-        for g, r, _iou in score.matches
-    ]
-    return label_scores(pairs)
+    return matched_label_scores(labels, regions, score.matches, kinds)
 
 
 def truth_reference_polygons(truth: dict[str, Any], source: str = "truth") -> list[Polygon]:
@@ -234,16 +231,18 @@ def evaluate_recording(
     truth's reference regions): ``numbers`` is everything `hcviz evaluate --json` prints (DESIGN §4
     keys and more), ``run`` the run they score (its analysis, for figures). ``store``: the memory
     to use (left open), default the SQLite store beside the recording."""
-    from hcviz.analysis import read_regions_geojson
+    from hcviz.analysis.geojson import read_region_features
     from hcviz.workflows.process import run_selection
     from hcviz.workflows.sweeps import select_sweeps
 
     recording = Path(recording)
     select_sweeps([], window=window, sweeps=sweeps)  # the options, before anything is read
     ref_polys: list[Polygon] | None = None
+    ref_kinds: list[str | None] = []
     if reference is not None:  # checked before any work; repairs are noted on stderr
         notes: list[str] = []
-        ref_polys = [p for _, p in read_regions_geojson(reference, notes=notes)]
+        feats = read_region_features(reference, notes=notes)
+        ref_polys, ref_kinds = [f.polygon for f in feats], [f.kind for f in feats]
         for text in notes:
             print(f"hcviz: warning: {text}", file=sys.stderr)
     truth_file = Path(truth) if truth is not None else truth_path(recording)
@@ -268,7 +267,9 @@ def evaluate_recording(
     )
     ids, report, analysis = run.sweep_ids, run.report, run.analysis
     perception = perception_scores(analysis, truth_data, analysis.sweep_ids, params)
-    kinds = [r.kind for r in truth_references(truth_data, str(truth_file))] if reference is None else []
+    kinds = (
+        [r.kind for r in truth_references(truth_data, str(truth_file))] if reference is None else ref_kinds
+    )
     labels = region_label_scores(analysis, kinds)
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
