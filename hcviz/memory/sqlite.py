@@ -468,7 +468,7 @@ class SQLiteStore:
     def invalidate(self, keep_params_hash: str) -> int:
         """Delete every sweep produced by other perception parameters; returns how many.
 
-        ``hcviz.pipeline.process_recording`` does not call this: it replaces a sweep's rows only
+        ``hcviz.workflows.process.process_recording`` does not call this: it replaces a sweep's rows only
         when the new run writes that sweep (:meth:`write_sweep`)."""
         with self._write() as c:
             ids = [
