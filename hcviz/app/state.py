@@ -352,7 +352,13 @@ class AppState:
         poly = regions[idx].polygon
         coords = [(float(x), float(y)) for x, y in poly.exterior.coords][:-1]
         holes = [[(float(x), float(y)) for x, y in h.coords][:-1] for h in poly.interiors]
-        return self._annotation.correct_label(coords, kind, covers, rid, holes)
+        saved = self._annotation.correct_label(coords, kind, covers, rid, holes)
+        if saved is not None and self._annotation.score_set == "truth":
+            self._events.notify(
+                "info",
+                "scoring against the truth's reference regions: score against yours to score corrections",
+            )
+        return saved
 
     # -- view settings (hcviz.app.view) -----------------------------------------------------------
 
