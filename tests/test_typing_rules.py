@@ -258,3 +258,15 @@ def test_the_core_layers_are_strict() -> None:
         if any(m == p or m.startswith(p + ".") for p in STRICT_PACKAGES)
     }
     assert let_off == STRICT_TO_DO, f"modules of the strict packages let off: {sorted(let_off)}"
+
+
+def test_no_module_is_let_off_the_package_wide_flags() -> None:
+    """The wave-2 to-do list (hcviz.sim, hcviz.training) is done: no override turns a global flag off."""
+    let_off = {
+        (m, flag)
+        for mods, flags in _overrides()
+        for flag in GLOBAL_FLAGS
+        if flags.get(flag) is False
+        for m in mods
+    }
+    assert not let_off, f"modules let off the package-wide mypy flags: {sorted(let_off)}"

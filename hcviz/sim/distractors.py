@@ -20,6 +20,7 @@ Recordings never use any of this: the simulator's worlds look as before.
 from __future__ import annotations
 
 import colorsys
+from typing import cast
 
 import cv2
 import numpy as np
@@ -102,7 +103,8 @@ def _picture_cells(kind: str, rng: np.random.Generator, rows: int, cols: int) ->
             w = np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * s * s))[:, :, None]
             out += w * random_color(rng)
             weight += w
-        return (out / np.maximum(weight, 1e-6)).astype(np.float32)
+        painting: np.ndarray = (out / np.maximum(weight, 1e-6)).astype(np.float32)
+        return painting
     if style == 1:  # stripes or bands: a poster
         n = int(rng.integers(2, 6))
         cols_ = [random_color(rng) for _ in range(n)]
@@ -146,7 +148,8 @@ def _floor_object(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
     o = np.array([x, y, 0.0])
 
     def P(fx: float, fy: float, fz: float) -> np.ndarray:
-        return o + R @ np.array([fx, fy, fz])
+        p: np.ndarray = o + R @ np.array([fx, fy, fz])
+        return p
 
     if kind == "bookshelf":
         w, d, h = rng.uniform(0.6, 1.6), rng.uniform(0.25, 0.4), rng.uniform(0.9, 2.1)
@@ -314,17 +317,21 @@ def _pattern(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
     v = -xx * np.sin(ang) + yy * np.cos(ang)
     period = rng.uniform(4, 40)
     if kind == 0:  # stripes
-        return (np.sin(2 * np.pi * u / period) > rng.uniform(-0.5, 0.5)).astype(np.float32)
+        stripes: np.ndarray = (np.sin(2 * np.pi * u / period) > rng.uniform(-0.5, 0.5)).astype(np.float32)
+        return stripes
     if kind == 1:  # checks / plaid
         a = np.sin(2 * np.pi * u / period) > 0
         c = np.sin(2 * np.pi * v / (period * rng.uniform(0.5, 2))) > 0
-        return (0.5 * a + 0.5 * c).astype(np.float32)
+        plaid: np.ndarray = (0.5 * a + 0.5 * c).astype(np.float32)
+        return plaid
     if kind == 2:  # tiles with grout lines
         g = max(1.0, period / 10)
-        return ((np.mod(u, period) > g) & (np.mod(v, period) > g)).astype(np.float32)
+        tiles: np.ndarray = ((np.mod(u, period) > g) & (np.mod(v, period) > g)).astype(np.float32)
+        return tiles
     if kind == 3:  # wood grain
         n = cv2.resize(rng.standard_normal((8, 8)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
-        return (0.5 + 0.5 * np.sin(2 * np.pi * (u / period + 1.5 * n))).astype(np.float32)
+        grain: np.ndarray = (0.5 + 0.5 * np.sin(2 * np.pi * (u / period + 1.5 * n))).astype(np.float32)
+        return grain
     cells = int(rng.integers(4, 40))
     n = cv2.resize(rng.random((cells, cells)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
     return np.clip(n, 0, 1)
@@ -382,10 +389,10 @@ def camera_effects(color: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         rot = cv2.getRotationMatrix2D((n / 2 - 0.5, n / 2 - 0.5), float(rng.uniform(0, 180)), 1.0)
         kernel = np.asarray(cv2.warpAffine(line, rot, (n, n)), np.float32)
         img = np.asarray(cv2.filter2D(img, -1, kernel / max(float(kernel.sum()), 1e-6)), np.float32)
-    out = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    out: np.ndarray = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
     if rng.random() < 0.5:
         q = int(rng.integers(25, 85))
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
         if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+            out = cast(np.ndarray, cv2.imdecode(buf, cv2.IMREAD_UNCHANGED))  # decodes what it encoded
     return out

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import shapely
@@ -411,7 +411,7 @@ def _activity(world: World, person: Person, t: float, seed: int) -> _Segment | N
 class _Placer:
     """Keeps the people and chairs placed so far and finds free standing spots."""
 
-    def __init__(self, ctx: WorldGeometry, chairs: dict[str, list]) -> None:
+    def __init__(self, ctx: WorldGeometry, chairs: dict[str, list[Any]]) -> None:
         self.ctx = ctx
         self.chairs = chairs
         self.people: list[tuple[float, float]] = []
@@ -454,7 +454,9 @@ def scene_at(world: World, t: float, seed: int) -> SceneState:
     ctx = world_geometry(world)
     day = day_index(t)
     layout = chair_layout(world, day, seed)
-    chairs: dict[str, list] = {cid: [x, y, yaw, table, None] for cid, (x, y, yaw, table) in layout.items()}
+    chairs: dict[str, list[Any]] = {
+        cid: [x, y, yaw, table, None] for cid, (x, y, yaw, table) in layout.items()
+    }
     acts: list[tuple[Person, _Segment]] = []
     for p in sorted(world.people, key=lambda p: p.id):
         seg = _activity(world, p, t, seed)

@@ -36,7 +36,8 @@ def o3d_tensor(a: np.ndarray) -> o3d.core.Tensor:
     """``o3d.core.Tensor(a)``: a copy of a numpy array, its dtype kept, on the CPU."""
     # open3d's generated stub lists dtype and device as required; at runtime they default to the
     # array's dtype and CPU:0
-    return o3d.core.Tensor(a)  # type: ignore[call-overload]
+    t: o3d.core.Tensor = o3d.core.Tensor(a)  # type: ignore[call-overload]
+    return t
 
 
 KINDS = ("wall", "floor", "ceiling", "table", "surface", "chair", "person", "clutter")
@@ -62,7 +63,7 @@ class Mesh:
     """(M, 2) float32 texture amplitudes (low-, high-frequency) per triangle."""
     kind: str
     obj_id: str
-    meta: dict = field(default_factory=dict)
+    meta: dict[str, object] = field(default_factory=dict)
 
     def to_legacy(self) -> o3d.geometry.TriangleMesh:
         """An Open3D legacy mesh (vertex colours averaged from the triangle colours)."""
@@ -181,7 +182,8 @@ def _rot_from_z(d: np.ndarray) -> np.ndarray:
     s = np.linalg.norm(ax)
     k = ax / s
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * K + (1 - c) * K @ K
+    R: np.ndarray = np.eye(3) + s * K + (1 - c) * K @ K
+    return R
 
 
 def prism_mesh(polygon, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -228,7 +230,8 @@ def stable_rng(*keys) -> np.random.Generator:
 
 def _srgb_to_linear(c) -> np.ndarray:
     c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    out: np.ndarray = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return out
 
 
 def random_color(rng: np.random.Generator, family: str = "any") -> np.ndarray:

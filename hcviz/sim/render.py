@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -71,7 +72,8 @@ DYNAMIC_KINDS = ("chair", "person")
 def _mul_rows(a: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``a * v[:, None]`` for an (N, k) ``a``: the same products, on flat arrays (numpy's broadcast
     over a last axis of 3 costs ~4x more)."""
-    return (a.reshape(-1) * np.repeat(v, a.shape[1])).reshape(a.shape)
+    out: np.ndarray = (a.reshape(-1) * np.repeat(v, a.shape[1])).reshape(a.shape)
+    return out
 
 
 @dataclass(frozen=True)
@@ -544,7 +546,7 @@ class OfficeRenderer:
         zn = zf + np.float32(m.sigma_coeff) * zf * zf * n
         fb = np.float32(m.baseline * m.focal_px * m.subpixel)
         disp = np.maximum(np.rint(fb / np.maximum(zn, np.float32(1e-3))), np.float32(1.0))
-        zq = fb / disp
+        zq: np.ndarray = fb / disp
         k3 = np.ones((3, 3), np.uint8)
         edge = (cv2.dilate(zf, k3) - cv2.erode(zf, k3)) > (m.edge_jump + 0.02 * zf)
         g = np.float32(m.grazing_cos)
@@ -566,7 +568,7 @@ class OfficeRenderer:
         *,
         occlusion: bool = False,
         kinds: tuple[str, ...] = DYNAMIC_KINDS,
-    ) -> list[dict]:
+    ) -> list[dict[str, Any]]:
         """Image boxes of the chair and person instances visible in ``result``.
 
         Each entry: kind, id, instance, box [u0, v0, u1, v1] (inclusive pixel bounds of the visible

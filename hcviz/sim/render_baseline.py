@@ -221,7 +221,7 @@ class BaselineRenderer(OfficeRenderer):
         zn = zf + np.float32(m.sigma_coeff) * zf * zf * n
         fb = np.float32(m.baseline * m.focal_px * m.subpixel)
         disp = np.maximum(np.rint(fb / np.maximum(zn, np.float32(1e-3))), np.float32(1.0))
-        zq = fb / disp
+        zq: np.ndarray = fb / disp
         k3 = np.ones((3, 3), np.uint8)
         edge = (cv2.dilate(zf, k3) - cv2.erode(zf, k3)) > (m.edge_jump + 0.02 * zf)
         g = np.float32(m.grazing_cos)

@@ -43,6 +43,8 @@ from hcviz.recording.types import (
 from hcviz.sim.world import World
 
 if TYPE_CHECKING:
+    from multiprocessing.pool import AsyncResult
+
     from hcviz.recording.writer import ColorEncoding, DepthEncoding
 
 PAN_FRAME = "ptu_pan_link"
@@ -73,7 +75,7 @@ class RobotModel:
 
     def T_base_camera(self, pan_deg: float, tilt_deg: float) -> np.ndarray:
         """base_link → camera optical frame at a pan/tilt (degrees, tilt positive up)."""
-        T = self.T_base_pan(pan_deg) @ self.T_pan_tilt(tilt_deg)
+        T: np.ndarray = self.T_base_pan(pan_deg) @ self.T_pan_tilt(tilt_deg)
         for st in self.static_transforms():
             T = T @ st.matrix
         return T
@@ -422,7 +424,7 @@ def simulate(
 
 def _bounded_imap(pool, fn, items, window: int):
     """Ordered imap with at most ``window`` tasks in flight (bounded memory)."""
-    pending: deque = deque()
+    pending: deque[AsyncResult[Any]] = deque()
     it = iter(items)
     for item in it:
         pending.append(pool.apply_async(fn, (item,)))

@@ -33,7 +33,7 @@ def _r(v: float) -> float:
     return round(float(v), 4)
 
 
-def _poly(p: Polygon | list) -> list[list[float]]:
+def _poly(p: Polygon | list[tuple[float, float]]) -> list[list[float]]:
     coords = list(p.exterior.coords)[:-1] if isinstance(p, Polygon) else p
     return [[_r(x), _r(y)] for x, y in coords]
 
@@ -90,7 +90,7 @@ def build_truth(
     sweeps: list[PlannedSweep],
     states: list[SceneState],
     robot_true_poses: list[list[float]],
-    visibility: list[dict] | None = None,
+    visibility: list[dict[str, Any]] | None = None,
     **extra: Any,
 ) -> dict[str, Any]:
     """The ground truth of a simulated recording as a JSON-able dict.

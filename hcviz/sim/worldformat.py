@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, NoReturn, TypeVar, overload
+from typing import Any, Literal, NoReturn, TypeVar, cast, overload
 
 import shapely
 from shapely.geometry import Point, Polygon
@@ -213,7 +213,7 @@ class _Reader:
         v = self.get(d, key, path)
         if v not in options:
             self.fail(f"{path}.{key}", f"must be one of {', '.join(options)}, got {_fmt(v)}")
-        return v
+        return cast(_K, v)  # one of ``options`` (``fail`` raises otherwise)
 
     def array(self, d: dict[str, Any], key: str, path: str, required: bool = False) -> list[Any]:
         v = self.get(d, key, path, required, [])

@@ -137,7 +137,12 @@ ROBOT_TILT_P = (0.45, 0.4, 0.15)
 
 
 def _training_pose(
-    rng: np.random.Generator, x: float, y: float, people: list, chairs: list, robot_like: bool
+    rng: np.random.Generator,
+    x: float,
+    y: float,
+    people: list[tuple[float, float]],
+    chairs: list[tuple[float, float]],
+    robot_like: bool,
 ) -> np.ndarray:
     """A camera pose (map → optical) for a training frame at (x, y).
 
@@ -159,7 +164,8 @@ def _training_pose(
             pan = float(np.degrees(np.arctan2(ty - y, tx - x)) + rng.normal(0, 25.0))
         else:
             pan = float(rng.uniform(-180.0, 180.0))
-        return planar_pose(x, y, 0.0) @ robot.T_base_camera(pan, tilt)
+        T: np.ndarray = planar_pose(x, y, 0.0) @ robot.T_base_camera(pan, tilt)
+        return T
     if pool:
         tx, ty = pool[int(rng.integers(0, len(pool)))]
         pan = float(np.arctan2(ty - y, tx - x) + rng.normal(0, np.radians(15)))

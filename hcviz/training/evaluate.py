@@ -23,6 +23,7 @@ import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from hcviz.perception.detector.base import iou_matrix
 from hcviz.training.data import CLASSES, EVAL_SEEDS, MAX_OCCLUDED, MIN_VISIBLE, patrol_eval_frames
 
 UNOCCLUDED_MAX = 0.15
-SUBSETS = {
+SUBSETS: dict[str, tuple[float, ...]] = {
     "unoccluded": (-1.0, UNOCCLUDED_MAX),
     "partly_occluded": (UNOCCLUDED_MAX, MAX_OCCLUDED),
     "all": (-1.0, MAX_OCCLUDED),
@@ -44,7 +45,9 @@ RECALL_DISTANCE = 0.5
 _DET_CACHE: dict[str, object] = {}
 
 
-def average_precision(frames: list[dict], cls: int, subset: tuple, iou_thr: float = 0.5) -> tuple[float, int]:
+def average_precision(
+    frames: list[dict[str, Any]], cls: int, subset: tuple[float, ...], iou_thr: float = 0.5
+) -> tuple[float, int]:
     """VOC all-point AP of class ``cls`` over frames {dets: [(cls, score, box)], gt: {...}}; (AP, n_gt).
 
     ``subset``: (occluded above, occluded at most[, inside the frame only]); the last needs
@@ -109,7 +112,7 @@ def _get_detector(weights: str):
 
 def evaluate_sweep(
     detector, world_seed: int, rank: int, n_sweeps: int, frame_step: int, params: PerceptionParams
-) -> dict:
+) -> dict[str, Any]:
     """Detections, ground truth and chair recall of one evaluation sweep."""
     from hcviz.perception.lifting import lift_box
 
@@ -171,7 +174,7 @@ def _intr():
     return CameraIntrinsics.xtion()
 
 
-def _task(args) -> dict:
+def _task(args) -> dict[str, Any]:
     weights, seed, rank, n_sweeps, frame_step, params = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
@@ -188,7 +191,7 @@ def evaluate_detector(
     workers: int = 2,
     params: PerceptionParams | None = None,
     log=None,
-) -> dict:
+) -> dict[str, Any]:
     """AP50 per class and subset, and per-sweep chair recall, on held-out patrol frames.
 
     ``detector_or_weights``: a weights path (evaluated in ``workers`` processes) or a Detector
@@ -196,7 +199,7 @@ def evaluate_detector(
     """
     params = params or PerceptionParams()
     tasks = [(s, r) for s in seeds for r in range(n_sweeps)]
-    results: list[dict] = []
+    results: list[dict[str, Any]] = []
     if isinstance(detector_or_weights, (str, Path)):
         args = [(str(detector_or_weights), s, r, n_sweeps, frame_step, params) for s, r in tasks]
         if workers > 1:
@@ -209,7 +212,7 @@ def evaluate_detector(
     else:
         results = [evaluate_sweep(detector_or_weights, s, r, n_sweeps, frame_step, params) for s, r in tasks]
     frames = [f for r in results for f in r["frames"]]
-    out: dict = {
+    out: dict[str, Any] = {
         "world_seeds": list(seeds),
         "sweeps": sum(1 for r in results if r["frames"]),
         "frames": len(frames),

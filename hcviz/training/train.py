@@ -116,7 +116,9 @@ def giou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return iou - (hull - union) / hull.clamp(min=1e-6)
 
 
-def detection_loss(hm_logits: torch.Tensor, reg_out: torch.Tensor, targets) -> tuple[torch.Tensor, dict]:
+def detection_loss(
+    hm_logits: torch.Tensor, reg_out: torch.Tensor, targets
+) -> tuple[torch.Tensor, dict[str, float]]:
     """CenterNet focal loss (with ignore weights) + BOX_LOSS_WEIGHT × GIoU loss over the box areas."""
     hm_t, wt, box_t, box_w = targets
     p = torch.sigmoid(hm_logits).clamp(1e-4, 1 - 1e-4)
@@ -290,7 +292,7 @@ def train_model(
     precision: str = "auto",
     ema_decay: float | None = None,
     bottom_cut: float = 0.0,
-) -> tuple[CenterNetSmall, dict]:
+) -> tuple[CenterNetSmall, dict[str, Any]]:
     """Train a fresh model (or continue ``init``); ``steps=None`` fits the step count to ``minutes``.
 
     ``precision``: ``"bf16"`` runs the forward pass under bfloat16 autocast (weights, optimiser and
@@ -323,13 +325,15 @@ def train_model(
     )
     total = steps if steps is not None else 10**9
     warm = 20 if steps is None else min(100, max(1, steps // 10))
-    order = [rng.permutation(n), 0]
+    perm: np.ndarray = rng.permutation(n)  # the epoch's order of the frames
+    pos = 0  # the next frame's place in it
 
     def make_batch():
-        if order[1] + batch_size > n:
-            order[0], order[1] = rng.permutation(n), 0
-        idx = order[0][order[1] : order[1] + batch_size]
-        order[1] += batch_size
+        nonlocal perm, pos
+        if pos + batch_size > n:
+            perm, pos = rng.permutation(n), 0
+        idx = perm[pos : pos + batch_size]
+        pos += batch_size
         batch = [augment(images[i], labels[i], rng, crop, noise, bottom_cut) for i in idx]
         x = to_tensor([b[0] for b in batch]).contiguous(memory_format=torch.channels_last)
         return x, encode_targets([b[1] for b in batch], size=crop)
@@ -445,7 +449,7 @@ def calibrate_scores(
     smoke: bool = False,
     log=print,
     data_version: int = DATASET_VERSION,
-) -> tuple[dict, dict[str, float]]:
+) -> tuple[dict[str, Any], dict[str, float]]:
     """Score calibration of a trained model: (record for the metrics, power per class).
 
     The best-F1 threshold per class on 384 frames of other training-range worlds (never trained
@@ -484,7 +488,7 @@ def recalibrate_detector(
     cache_dir: Path | None = None,
     smoke: bool = False,
     log=print,
-) -> dict:
+) -> dict[str, Any]:
     """Re-run the score calibration and the evaluation of trained weights in ``out_dir`` (after a
     change to the decoding: the network is untouched), rewriting ``weights.pt`` and ``metrics.json``
     exactly as ``train_detector`` writes them after training (``smoke``: as after a smoke run).
@@ -494,7 +498,7 @@ def recalibrate_detector(
 
     torch.set_num_threads(2)
     out_dir = Path(out_dir)
-    metrics = json.loads((out_dir / "metrics.json").read_text())
+    metrics: dict[str, Any] = json.loads((out_dir / "metrics.json").read_text())
     meta = torch.load(out_dir / "weights.pt", map_location="cpu", weights_only=True).get("meta") or {}
     model = load_model(out_dir / "weights.pt").eval()
     cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "hcviz-detector-cache"
@@ -527,7 +531,7 @@ def train_detector(
     batch_size: int = BATCH_SIZE,
     data_version: int = DATASET_VERSION,
     log=print,
-) -> dict:
+) -> dict[str, Any]:
     """Render training frames, train, evaluate, and write ``weights.pt`` + ``metrics.json`` into ``out_dir``.
 
     ``minutes`` is the whole budget: rendering (``workers`` processes, about 140 frames per budget
