@@ -29,13 +29,9 @@ ALLOWED_ANY: dict[str, int] = {
     "hcviz.analysis": 0,
     "hcviz.reasoning": 0,
     "hcviz.memory": 0,
-    # to do (issue 27, wave 2): the rest, edited elsewhere in wave 1 (speed, PostGIS, incremental
-    # reasoning, the workflows package)
-    # the truth file's dict and profile_error's: their readers in hcviz.workflows (evaluate,
-    # experiment, tune) index them by computed keys; a TypedDict each once those are typed
-    "hcviz.analysis.truth_references": 2,
-    "hcviz.analysis.profiles": 1,
-    "hcviz.perception": 2,  # coco_eval.load_labels, rgbd_eval.read_frames_file: a TypedDict each
+    # to do (issue 27): coco_eval.load_labels and rgbd_eval.read_frames_file return parsed JSON
+    # their callers index field by field; a TypedDict each (with typed callers) takes them to 0
+    "hcviz.perception": 2,
 }
 
 

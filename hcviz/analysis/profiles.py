@@ -35,7 +35,7 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any, Literal, TypedDict
+from typing import TYPE_CHECKING, Literal, TypedDict
 
 import numpy as np
 import shapely
@@ -508,9 +508,18 @@ def true_presence(polygons: Sequence[Polygon], people_xy: Sequence[np.ndarray]) 
     return out
 
 
-def profile_error(
-    profile: RegionProfile, truth_times: np.ndarray, truth_present: np.ndarray
-) -> dict[str, Any]:
+class ProfileError(TypedDict):
+    """:func:`profile_error`'s figures for one region (``truth``: the true presence grid)."""
+
+    observed_bins: int
+    truth_bins: int
+    mae_observed: float | None
+    mae_model_observed: float | None
+    mae_model_all: float | None
+    truth: np.ndarray
+
+
+def profile_error(profile: RegionProfile, truth_times: np.ndarray, truth_present: np.ndarray) -> ProfileError:
     """A region's profile against its true occupancy (sweep times and whether someone truly was
     there, at every sweep, seen or not): mean absolute error of the observed presence and of the
     model over the (weekday, hour) bins the robot observed, the model also over every bin the

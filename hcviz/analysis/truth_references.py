@@ -7,9 +7,9 @@ Perception never reads this.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from shapely.geometry import Polygon
 
@@ -93,7 +93,7 @@ def truth_path(recording: Path) -> Path:
     return Path(recording).with_suffix(".truth.json")
 
 
-def load_truth(path: Path, *, complete: bool = False) -> dict[str, Any]:
+def load_truth(path: Path, *, complete: bool = False) -> dict[str, object]:
     """Read a *.truth.json file (:func:`hcviz.inputs.read_json`, shaped as :data:`TRUTH_SPEC`;
     ``complete``: a finished simulation's, :data:`COMPLETE_TRUTH_SPEC`, unless it says
     ``"complete": false``); every problem is one line naming the file and the field."""
@@ -107,11 +107,12 @@ def load_truth(path: Path, *, complete: bool = False) -> dict[str, Any]:
     return data
 
 
-def truth_references(truth: dict[str, Any], source: str = "truth") -> list[TruthReference]:
+def truth_references(truth: Mapping[str, object], source: str = "truth") -> list[TruthReference]:
     """The ``reference_regions`` of a parsed truth file, in its order; a region that is not a
     polygon of at least 3 points is an :class:`HcvizError` naming ``source`` and the region."""
     out: list[TruthReference] = []
-    for i, r in enumerate(truth.get("reference_regions") or []):
+    regions = truth.get("reference_regions") or []
+    for i, r in enumerate(regions if isinstance(regions, list) else []):
         rid = str(r.get("id") or f"truth-{i + 1}") if isinstance(r, dict) else f"#{i + 1}"
         try:
             poly = Polygon(r["polygon"])

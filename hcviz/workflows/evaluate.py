@@ -348,21 +348,25 @@ def profile_scores(
     for g, r, iou in score.matches:
         prof = profiles.regions[g]
         err = profile_error(prof, times, present[:, r])
-        err.pop("truth")
+        maes: dict[str, float | None] = {
+            "mae_observed": err["mae_observed"],
+            "mae_model_observed": err["mae_model_observed"],
+            "mae_model_all": err["mae_model_all"],
+        }
+        counts = {"observed_bins": err["observed_bins"], "truth_bins": err["truth_bins"]}
         per.append(
             {
                 "region_id": prof.region_id,
                 "reference": ref_ids[r] if r < len(ref_ids) and len(ref_ids) == len(references) else r,
                 "iou": round(float(iou), 4),
-                **{
-                    k: (None if v is None else round(v, 4)) if k.startswith("mae") else v
-                    for k, v in err.items()
-                },
+                **counts,
+                **{k: None if v is None else round(v, 4) for k, v in maes.items()},
             }
         )
         for key in pooled:
-            if err[key] is not None:
-                pooled[key] += [err[key]] * err[bins[key]]
+            value = maes[key]
+            if value is not None:
+                pooled[key] += [value] * counts[bins[key]]
     out["regions_compared"] = len(per)
     for key, values in pooled.items():
         out[key] = round(float(np.mean(values)), 4) if values else None
