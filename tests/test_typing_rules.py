@@ -29,9 +29,7 @@ ALLOWED_ANY: dict[str, int] = {
     "hcviz.analysis": 0,
     "hcviz.reasoning": 0,
     "hcviz.memory": 0,
-    # to do (issue 27): coco_eval.load_labels and rgbd_eval.read_frames_file return parsed JSON
-    # their callers index field by field; a TypedDict each (with typed callers) takes them to 0
-    "hcviz.perception": 2,
+    "hcviz.perception": 0,
 }
 
 

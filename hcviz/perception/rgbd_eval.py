@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NotRequired, TypedDict, cast
 
 import numpy as np
 
@@ -119,13 +119,28 @@ FRAMES_SPEC = Obj({"frames": Seq(_FRAME, min_len=1, max_len=100_000), "root": Te
 MAX_FRAMES_FILE_BYTES = 16 << 20
 
 
-def read_frames_file(path: Path) -> list[dict[str, Any]]:
+class RGBDFrame(TypedDict):
+    """One frame of a frames file as :func:`read_frames_file` gives it (``base``: the folder its
+    paths are relative to; ``name``: its own or the colour file's stem)."""
+
+    color: str
+    depth: str
+    depth_format: str
+    intrinsics: list[float]
+    people: NotRequired[int]
+    chairs: NotRequired[int]
+    name: str
+    base: Path
+
+
+def read_frames_file(path: Path) -> list[RGBDFrame]:
     """The frames of a frames file, read and checked as :data:`FRAMES_SPEC` (one line naming the
     file and the field)."""
     path = Path(path)
     doc = read_json(path, what="an RGB-D frames file", max_bytes=MAX_FRAMES_FILE_BYTES, spec=FRAMES_SPEC)
     base = (path.parent / doc.get("root", ".")).resolve()
-    return [{**f, "name": str(f.get("name", Path(f["color"]).stem)), "base": base} for f in doc["frames"]]
+    frames = [{**f, "name": str(f.get("name", Path(f["color"]).stem)), "base": base} for f in doc["frames"]]
+    return cast(list[RGBDFrame], frames)  # shaped as FRAMES_SPEC, checked by read_json
 
 
 def evaluate_rgbd_frames(

@@ -21,7 +21,7 @@ import io
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NotRequired, TypedDict, cast
 
 import numpy as np
 
@@ -49,7 +49,40 @@ def _coco():
     return COCO, COCOeval
 
 
-def load_labels(path: Path) -> dict[str, Any]:
+class CocoImage(TypedDict):
+    """One image of a COCO labels file (what hcviz reads of it)."""
+
+    id: int
+    file_name: str
+
+
+class CocoAnnotation(TypedDict):
+    """One box of a COCO labels file: ``bbox`` is ``[x, y, w, h]`` in pixels."""
+
+    image_id: int
+    category_id: int
+    bbox: list[float]
+    id: NotRequired[int]
+    area: NotRequired[float]
+    iscrowd: NotRequired[int]
+
+
+class CocoCategory(TypedDict):
+    """One category of a COCO labels file."""
+
+    id: int
+    name: str
+
+
+class CocoLabels(TypedDict):
+    """A COCO labels file as :func:`load_labels` checked it."""
+
+    images: list[CocoImage]
+    annotations: list[CocoAnnotation]
+    categories: list[CocoCategory]
+
+
+def load_labels(path: Path) -> CocoLabels:
     """The COCO labels file (``images``, ``annotations``, ``categories``); one-line errors."""
     path = Path(path)
     try:
@@ -98,7 +131,7 @@ def load_labels(path: Path) -> dict[str, Any]:
             raise EvaluationError(
                 f"{path}: categories[{i}]: expected an object with an integer id and a name"
             )
-    return data
+    return cast(CocoLabels, data)  # every field read below was checked above
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -154,18 +187,16 @@ def evaluate_on_coco(
         if log and (k + 1) % 10 == 0:
             log(f"{k + 1}/{len(data['images'])} images")
     seconds = time.perf_counter() - t0
-    gt_data = {
-        **data,
-        "annotations": [
-            {
-                **a,
-                "id": a.get("id", i + 1),
-                "area": a.get("area", float(a["bbox"][2] * a["bbox"][3])),
-                "iscrowd": int(a.get("iscrowd", 0)),
-            }
-            for i, a in enumerate(data["annotations"])
-        ],
-    }
+    gt_annotations: list[CocoAnnotation] = [
+        {
+            **a,
+            "id": a.get("id", i + 1),
+            "area": a.get("area", float(a["bbox"][2] * a["bbox"][3])),
+            "iscrowd": int(a.get("iscrowd", 0)),
+        }
+        for i, a in enumerate(data["annotations"])
+    ]
+    gt_data: CocoLabels = {**data, "annotations": gt_annotations}
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO()
         gt.dataset = gt_data
@@ -174,7 +205,7 @@ def evaluate_on_coco(
     for name in classes:
         cid = cat_of.get(name)
         dets = [r for r in results if r["category_id"] == cid] if cid is not None else []
-        n_gt = sum(1 for a in gt_data["annotations"] if a["category_id"] == cid and not a["iscrowd"])
+        n_gt = sum(1 for a in gt_annotations if a["category_id"] == cid and not a.get("iscrowd", 0))
         row: dict[str, Any] = {
             "ap50": None,
             "precision": None,
