@@ -88,15 +88,21 @@ def spanning_forest(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
             parts_a.append(o[:-1])
             parts_b.append(o[1:])
             loose = np.arange(m)
+        tree = cKDTree(uniq)
         if len(loose):  # and each such point to its nearest few
             k = min(m - 1, 8)
-            _, nn = cKDTree(uniq).query(uniq[loose], k=k + 1)
+            _, nn = tree.query(uniq[loose], k=k + 1)
             nn = np.asarray(nn).reshape(len(loose), -1)[:, 1:]
             parts_a.append(np.repeat(loose, nn.shape[1]))
             parts_b.append(nn.ravel())
+        # every point to its nearest other point too: that edge is in every Euclidean MST, and Qhull
+        # may leave it out of a triangulation of points closer than its precision (1e-245 apart)
+        _, nearest = tree.query(uniq, k=2)
+        parts_a.append(np.arange(m))
+        parts_b.append(np.asarray(nearest)[:, 1])
         a, b = np.concatenate(parts_a), np.concatenate(parts_b)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        key = np.unique(lo.astype(np.int64) * m + hi)
+        key = np.unique((lo.astype(np.int64) * m + hi)[lo != hi])
         lo, hi = key // m, key % m
         d = uniq[lo] - uniq[hi]
         w = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]

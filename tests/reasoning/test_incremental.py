@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN
 
@@ -77,6 +77,12 @@ coord = st.one_of(
     eps=st.one_of(st.floats(0.01, 3.0), st.sampled_from([0.1, 0.2, 0.3, 0.5, 0.6])),
     min_samples=st.sampled_from([1, 2]),
     line=st.booleans(),
+)
+@example(  # found in CI: two points 1e-245 apart, which Qhull's triangulation left unjoined
+    pts=[(0.0, 0.0), (0.0, 1.0), (0.0, 1.0723732657314035e-245), (-1.0, 0.0)],
+    eps=0.5,
+    min_samples=1,
+    line=False,
 )
 def test_forest_labels_equal_sklearn_dbscan(pts, eps: float, min_samples: int, line: bool) -> None:
     xy = np.array(pts, float).reshape(-1, 2)
