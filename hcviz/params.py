@@ -591,7 +591,7 @@ class Params:
             for k in unknown:
                 close = difflib.get_close_matches(k, names, n=1) if isinstance(k, str) else []
                 problems.append(
-                    f"{key}.{_show(k) if not isinstance(k, str) else k[:40]}: unknown parameter"
+                    f"{key}.{k[:40] if isinstance(k, str) and k.isprintable() else _show(k)}: unknown parameter"
                     + (f" (did you mean {close[0]}?)" if close else "")
                 )
             if unknown:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hcviz.app.controls import PARAM_SPECS, get_param
@@ -68,6 +68,7 @@ def params_dicts(draw):
 
 @SETTINGS
 @given(data=params_dicts())
+@example(data={"perception": {"\n": None}})  # found in CI: a parameter name with a newline
 def test_from_dict_gives_params_or_params_error(data) -> None:
     try:
         p = Params.from_dict(data)
