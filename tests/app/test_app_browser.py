@@ -203,16 +203,27 @@ def test_a_new_page_frames_the_floor_and_scores_against_truth(app: AppHandle, pa
     try:
         _wait(lambda: set(app.server.get_clients()) - before)
         (cid,) = set(app.server.get_clients()) - before
-        time.sleep(1.0)  # the browser applies the camera and reports it back
-        cam = app.server.get_clients()[cid].camera
         x0, y0, x1, y1 = app.layers.floor.bounds
         corners = np.array([[x, y, 0.0] for x in (x0, x1) for y in (y0, y1)])
-        rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
-        local = (corners - np.asarray(cam.position)) @ rot  # x right, y down, z forward
-        assert (local[:, 2] > 0).all(), "the floor is in front of the camera"
-        ty = np.tan(cam.fov / 2)
-        u, v = local[:, 0] / local[:, 2] / (ty * cam.aspect), local[:, 1] / local[:, 2] / ty
-        assert np.abs(v).max() < 1 and u.min() > -1 and u.max() < 1, "all of the floor in view"
+
+        def floor_in_view() -> tuple[bool, np.ndarray]:
+            """Whether every floor corner is in front of the camera and inside its image."""
+            cam = app.server.get_clients()[cid].camera
+            rot = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
+            local = (corners - np.asarray(cam.position)) @ rot  # x right, y down, z forward
+            ty = np.tan(cam.fov / 2)
+            u, v = local[:, 0] / local[:, 2] / (ty * cam.aspect), local[:, 1] / local[:, 2] / ty
+            ok = (local[:, 2] > 0).all() and np.abs(v).max() < 1 and u.min() > -1 and u.max() < 1
+            return bool(ok), np.stack([u, v, local[:, 2]])
+
+        # The page is framed again once its first camera report arrives (its own field of view and
+        # size): wait for that round trip rather than a fixed time, which a busy machine outlasts.
+        deadline = time.monotonic() + 30.0
+        ok, seen = floor_in_view()
+        while not ok and time.monotonic() < deadline:
+            time.sleep(0.25)
+            ok, seen = floor_in_view()
+        assert ok, f"all of the floor in view, in front of the camera (u, v, depth of the corners: {seen})"
     finally:
         other.context.close()
     # One click scores against the truth's reference regions; the metrics show it.
@@ -252,8 +263,18 @@ def test_screenshot_for_the_readme(app: AppHandle, page) -> None:
     img = np.asarray(Image.open(out).convert("RGB")).astype(float)
     assert img.shape[:2] == (900, 1400)
     scene = img[:, : int(1400 * 0.68)]
-    cyan = (scene[..., 0] < 120) & (scene[..., 1] > 150) & (scene[..., 2] > 150)
-    assert cyan.mean() > 0.001, "the final regions (cyan) are visible in the screenshot"
+    # The final regions are visible: hiding their layer changes the picture where they are (each
+    # region is filled by its label's colour, so no one colour marks them all).
+    app.state.set_layer("regions", False)
+    _wait(lambda: not app.layers.scene.roots["regions"].visible)
+    time.sleep(4.0)
+    hidden_png = out.with_name("screenshot-without-regions.png")
+    page.screenshot(path=str(hidden_png))
+    app.state.set_layer("regions", True)
+    hidden = np.asarray(Image.open(hidden_png).convert("RGB")).astype(float)[:, : int(1400 * 0.68)]
+    hidden_png.unlink()
+    changed = np.abs(scene - hidden).sum(axis=2) > 30
+    assert changed.mean() > 0.001, "the final regions are visible in the screenshot"
     assert page.hc_errors == [] or all("WebGL" in e for e in page.hc_errors), page.hc_errors
     # Export: a PNG of the view rendered by the browser, saved beside the recording.
     png = app.panels.export.export_view_png(None)
