@@ -20,6 +20,8 @@ import time
 import numpy as np
 import torch
 
+from hcviz_testkit.comparisons import same_observations
+
 
 def build_sweep(world_spec: str, waypoint_index: int, seed: int):
     from hcviz.geometry import CameraIntrinsics
@@ -64,27 +66,6 @@ def match(a, b):
             if pa.contains(Point(q.x, q.y)) or pb.contains(Point(o.x, o.y)):
                 pairs.append((i, j, pa.intersection(pb).area / max(pa.union(pb).area, 1e-9)))
     return pairs
-
-
-def same_observations(a, b) -> bool:
-    """Every field of every observation equal, in order (bit for bit)."""
-
-    def key(o):
-        return (
-            o.kind,
-            o.t,
-            o.x,
-            o.y,
-            o.z,
-            o.score,
-            o.polygon.tobytes(),
-            o.area,
-            o.angle_deg,
-            o.n_points,
-            repr(o.meta),
-        )
-
-    return [key(o) for o in a] == [key(o) for o in b]
 
 
 def main() -> None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from targetrow import load_average, target_row
+
+from hcviz_testkit.comparisons import stored_rows
 
 ROOT = Path(__file__).resolve().parent.parent
 FIGURE = "`hcviz process` end to end per sweep (decode, perception, store)"
@@ -86,21 +87,6 @@ def simulate(folder: Path, sweeps: int) -> Path:
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
     print(f"simulated {sweeps} sweeps in {time.perf_counter() - t0:.1f} s → {out}", flush=True)
     return out
-
-
-def stored_rows(store: Path) -> list[tuple[Any, ...]]:
-    """Every stored sweep (its write time left out), observation (ids included) and coverage row."""
-    c = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
-    try:
-        rows = c.execute(
-            "SELECT sweep_id, waypoint_id, start_t, end_t, params_hash, status, n_obs, first_id, "
-            "last_id FROM sweeps ORDER BY sweep_id"
-        ).fetchall()
-        rows += c.execute("SELECT * FROM observations ORDER BY id").fetchall()
-        rows += c.execute("SELECT * FROM coverage ORDER BY 1").fetchall()
-        return rows
-    finally:
-        c.close()
 
 
 def run_once(mode: str, source: Path, folder: Path, profile: bool) -> dict[str, Any]:

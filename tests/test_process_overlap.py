@@ -6,7 +6,6 @@ from the decoded sweeps equal the ones decoded again."""
 from __future__ import annotations
 
 import shutil
-import sqlite3
 import threading
 import time
 from pathlib import Path
@@ -19,6 +18,7 @@ from hcviz.recording.open import open_recording
 from hcviz.workflows.process import process_recording
 from hcviz.workflows.sweeps import SweepPrefetch
 from hcviz.workflows.viewpoints import waypoint_positions
+from hcviz_testkit.comparisons import stored_rows
 from hcviz_testkit.damage import flip_middle
 from hcviz_testkit.recordings import SyntheticSpec, write_synthetic_recording
 from hcviz_testkit.replica import simulate_small_replica
@@ -41,17 +41,7 @@ def _copy(src: Path, folder: Path) -> Path:
 
 def _rows(recording: Path) -> list[tuple[Any, ...]]:
     """The store's sweeps (without their write time), observations (with ids) and coverage."""
-    c = sqlite3.connect(f"file:{recording.with_suffix('.hcdb')}?mode=ro", uri=True)
-    try:
-        rows = c.execute(
-            "SELECT sweep_id, waypoint_id, start_t, end_t, params_hash, status, n_obs, first_id, last_id "
-            "FROM sweeps ORDER BY sweep_id"
-        ).fetchall()
-        rows += c.execute("SELECT * FROM observations ORDER BY id").fetchall()
-        rows += c.execute("SELECT * FROM coverage ORDER BY 1").fetchall()
-        return rows
-    finally:
-        c.close()
+    return stored_rows(recording.with_suffix(".hcdb"))
 
 
 @pytest.fixture(scope="module")

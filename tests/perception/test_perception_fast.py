@@ -11,6 +11,7 @@ from hcviz.perception import Detection, SweepPerception
 from hcviz.perception.fusion import fuse_frames, voxel_downsample, voxel_downsample_fast
 from hcviz.perception.tabletops import extract_tabletop_candidates
 from hcviz_testkit.box_scenes import synthetic_sweep
+from hcviz_testkit.comparisons import same_observations
 
 INTR = CameraIntrinsics.xtion(320, 240)
 
@@ -18,22 +19,6 @@ INTR = CameraIntrinsics.xtion(320, 240)
 @pytest.fixture(scope="module")
 def sweep():
     return synthetic_sweep(intr=INTR, tilts_deg=(30.0, 0.0))
-
-
-def _key(o):
-    return (
-        o.kind,
-        o.t,
-        o.x,
-        o.y,
-        o.z,
-        o.score,
-        o.polygon.tobytes(),
-        o.area,
-        o.angle_deg,
-        o.n_points,
-        repr(o.meta),
-    )
 
 
 @pytest.mark.parametrize(
@@ -75,7 +60,7 @@ def test_tabletop_candidates_fast_equal_reference(sweep):
     ref, ref_cells = extract_tabletop_candidates(sweep, params, reference=True)
     fast, cells = extract_tabletop_candidates(sweep, params)
     assert len(ref) >= 3
-    assert [_key(o) for o in fast] == [_key(o) for o in ref]
+    assert same_observations(fast, ref)
     assert np.array_equal(cells, ref_cells)
 
 
@@ -94,7 +79,7 @@ def test_sweep_perception_fast_equals_reference(sweep):
     ref = SweepPerception(params, BoxDetector(), reference=True).process(sweep)
     fast = SweepPerception(params, BoxDetector()).process(sweep)
     assert any(o.kind == "chair" for o in ref.observations)
-    assert [_key(o) for o in fast.observations] == [_key(o) for o in ref.observations]
+    assert same_observations(fast.observations, ref.observations)
     assert np.array_equal(fast.coverage_cells, ref.coverage_cells)
     assert fast.warnings == ref.warnings
     for k in ("tabletops", "detector", "lifting", "total"):

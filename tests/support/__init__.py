@@ -5,6 +5,7 @@ hcviz wheel).
   synthetic month; :class:`~hcviz_testkit.app_fixtures.ObservedSource`;
 * :mod:`hcviz_testkit.browser`: driving the app in headless Chromium (Playwright);
 * :mod:`hcviz_testkit.box_scenes`: tiny RGB-D scenes of boxes (perception);
+* :mod:`hcviz_testkit.comparisons`: bit-for-bit comparisons of observations and stored rows;
 * :mod:`hcviz_testkit.kth_fixture`: KTH-format rooms (PCD, XML);
 * :mod:`hcviz_testkit.memory_data`: synthetic sweeps for the store; ``python -m
   hcviz_testkit.memory_data write …`` for the crash test;
