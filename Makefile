@@ -34,7 +34,8 @@ test: setup
 
 # Every benchmark, then the rows of the performance issue's table (lines "TARGET | ...") as one table.
 bench: setup
-	@rm -f .bench-output.txt; for b in bench/bench_*.py; do echo "== $$b" | tee -a .bench-output.txt; \
+	@rm -f .bench-output.txt; echo "== machine: $$(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | xargs), $$(nproc) cores, load $$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null)" | tee -a .bench-output.txt; \
+	  for b in bench/bench_*.py; do echo "== $$b" | tee -a .bench-output.txt; \
 	  $(BIN)/python $$b 2>&1 | tee -a .bench-output.txt; [ $${PIPESTATUS[0]} = 0 ] || exit 1; done; \
 	echo; echo "== targets (figure | measured | target | baseline | ratio | verdict | load)"; \
 	grep '^TARGET |' .bench-output.txt || echo "(no target rows printed)"
