@@ -2,8 +2,9 @@
 layer group draws with (:class:`Scene`).
 
 Every layer lives under ``/hcviz/<layer>``; toggling a layer sets the root's ``visible`` (children
-follow). Redraws replace nodes by name inside ``server.atomic()`` so a browser never shows half a
-redraw.
+follow). A redraw updates the nodes that stay in place (viser sends only the properties that
+changed; nothing is removed and added again), adds and removes the others, all inside
+``server.atomic()`` so a browser never shows half a redraw.
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ class Scene:
         self.lock = threading.RLock()
         """Held while a group draws (the groups share it: one redraw at a time)."""
         self.roots: dict[str, viser.FrameHandle] = {}
+        self._labels: dict[str, dict[str, viser.LabelHandle]] = {}
+        """Per label group (its root node): key → the label drawn there (:meth:`labels`)."""
         self.scene.set_up_direction("+z")
         for name, _label, _default in LAYERS:
             if name in visible:  # e.g. no truth layer without a truth file
@@ -93,12 +96,28 @@ class Scene:
     def node(layer: str, name: str) -> str:
         return f"{ROOT}/{layer}/{name}"
 
+    def _existing(self, path: str, cls: type[viser.SceneNodeHandle]) -> Any:
+        """The node at ``path`` when it is a ``cls`` (a node of another kind is removed)."""
+        found = self.scene.get_handle_by_name(path)
+        if found is None or isinstance(found, cls):
+            return found
+        found.remove()
+        return None
+
     def lines(self, layer: str, name: str, segs: np.ndarray, color: RGB, thickness: float = 0.03) -> None:
+        """Line segments (S, 2, 3) in one colour; an existing node is updated in place (only the
+        properties that changed are sent), an empty input removes it."""
         path = self.node(layer, name)
         if len(segs) == 0:
             self.scene.remove_by_name(path)
             return
-        self.scene.add_line_segments(path, segs, color, thickness=thickness)
+        old: viser.LineSegmentsHandle | None = self._existing(path, viser.LineSegmentsHandle)
+        if old is None:
+            self.scene.add_line_segments(path, segs, color, thickness=thickness)
+            return
+        old.points = np.asarray(segs, np.float32)
+        old.colors = np.asarray(color, np.uint8)
+        old.thickness = thickness
 
     def mesh(
         self,
@@ -109,30 +128,81 @@ class Scene:
         color: RGB,
         opacity: float,
     ) -> viser.MeshHandle | None:
+        """A triangle mesh filling the polygons; an existing node is updated in place, an empty
+        input removes it. Returns the node's handle (None when removed)."""
         path = self.node(layer, name)
         v, f = polygon_triangles(polys, z)
         if len(f) == 0:
             self.scene.remove_by_name(path)
             return None
-        return self.scene.add_mesh_simple(
-            path,
-            v,
-            f,
-            color=color,
-            opacity=opacity,
-            side="double",
-            cast_shadow=False,
-            receive_shadow=False,
-            flat_shading=True,
-        )
+        old: viser.MeshHandle | None = self._existing(path, viser.MeshHandle)
+        if old is None:
+            return self.scene.add_mesh_simple(
+                path,
+                v,
+                f,
+                color=color,
+                opacity=opacity,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+                flat_shading=True,
+            )
+        update_mesh(old, v, f, color, opacity)
+        return old
 
     def points(
         self, layer: str, name: str, xyz: np.ndarray, color: Any, size: float, shape: PointShape = "circle"
     ) -> None:
+        """A point cloud (one colour or one per point); an existing node is updated in place, an
+        empty input removes it."""
         path = self.node(layer, name)
         if len(xyz) == 0:
             self.scene.remove_by_name(path)
             return
-        self.scene.add_point_cloud(
-            path, np.asarray(xyz, np.float32), color, point_size=size, point_shape=shape, precision="float32"
-        )
+        pts = np.asarray(xyz, np.float32)
+        old: viser.PointCloudHandle | None = self._existing(path, viser.PointCloudHandle)
+        if old is None:
+            self.scene.add_point_cloud(
+                path, pts, color, point_size=size, point_shape=shape, precision="float32"
+            )
+            return
+        cols = np.asarray(color)
+        if cols.dtype != np.uint8:  # as viser casts them: floats in [0, 1], integers in [0, 255]
+            cols = np.clip(cols * 255.0 if np.issubdtype(cols.dtype, np.floating) else cols, 0, 255)
+        old.points = pts
+        old.colors = cols.astype(np.uint8)  # (3,) or (N, 3), as add_point_cloud keeps them
+        old.point_size = size
+        old.point_shape = shape
+
+    def labels(
+        self, layer: str, group: str, items: dict[str, tuple[str, tuple[float, float, float]]]
+    ) -> None:
+        """The labels of one group (``key → (text, position)``) at ``<layer>/<group>/<key>``: a
+        label that stays is updated in place (only a changed text or position is sent), the others
+        are added or removed."""
+        root = self.node(layer, group)
+        with self.lock:
+            mine = self._labels.setdefault(root, {})
+            for key in list(mine):
+                handle = mine[key]
+                if self.scene.get_handle_by_name(handle.name) is not handle:  # removed with a parent
+                    del mine[key]
+                elif key not in items:
+                    handle.remove()
+                    del mine[key]
+            for key, (text, position) in items.items():
+                old = mine.get(key)
+                if old is None:
+                    mine[key] = self.scene.add_label(f"{root}/{key}", text, position=position)
+                else:
+                    old.text = text
+                    old.position = position
+
+
+def update_mesh(handle: viser.MeshHandle, v: np.ndarray, f: np.ndarray, color: RGB, opacity: float) -> None:
+    """Set a mesh node's geometry, colour and opacity in place (viser sends only what changed)."""
+    handle.vertices = v
+    handle.faces = f
+    handle.color = color
+    handle.opacity = opacity

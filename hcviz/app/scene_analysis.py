@@ -1,7 +1,8 @@
 """The analysis in the app's scene: final, initial and unused regions, tables, chair clusters and
 detections, people, rejected detections, office objects, the density heatmap and its peaks, and
 the viewpoints (computed in a worker thread). A layer is redrawn only when it is visible and its
-input changed, all in one ``server.atomic()`` update."""
+input changed, all in one ``server.atomic()`` update; a redraw updates its nodes in place and
+sends only what changed (a final region that stays as it was sends nothing)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import viser
 
 from hcviz.analysis.density import DensityMap, PeakClasses
 from hcviz.analysis.viewpoints import ViewpointResult
@@ -31,8 +34,11 @@ from hcviz.app.scene import (
     C_UNUSED,
     C_VIEWPOINT,
     MAX_REJECTED_LABELS,
+    RGB,
+    ROOT,
     Scene,
     Z,
+    update_mesh,
 )
 from hcviz.app.scene_floor import FloorLayer
 from hcviz.app.scene_geometry import (
@@ -40,6 +46,7 @@ from hcviz.app.scene_geometry import (
     geometry_digest,
     hatch_segments,
     polygon_segments,
+    polygon_triangles,
     same_key,
     viewpoint_segments,
 )
@@ -63,6 +70,52 @@ ANALYSIS_LAYERS = (
     "viewpoints",
 )
 """The layers drawn from an :class:`~hcviz.app.recompute.AppAnalysis`."""
+
+
+@dataclass
+class _RegionNodes:
+    """The nodes of one final region id under its own frame ``/hcviz/regions/r<id>`` (``fill``,
+    ``outline``, ``label``) and what was last sent to them."""
+
+    frame: viser.FrameHandle
+    fill: viser.MeshHandle
+    outline: viser.LineSegmentsHandle
+    label: viser.LabelHandle | None = None
+    sent: tuple[bytes, str] = (b"", "")
+    """(the geometry's digest, the kind) the fill and outline show."""
+    handlers: int = 0
+    """How many of the layer's click handlers the fill has."""
+
+    @classmethod
+    def add(
+        cls, scene: viser.SceneApi, rid: str, v: np.ndarray, f: np.ndarray, segs: np.ndarray, colour: RGB
+    ) -> _RegionNodes:
+        root = f"{ROOT}/regions/r{rid}"
+        frame = scene.add_frame(root, show_axes=False)
+        fill = scene.add_mesh_simple(
+            f"{root}/fill",
+            v,
+            f,
+            color=colour,
+            opacity=0.35,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
+            flat_shading=True,
+        )
+        outline = scene.add_line_segments(
+            f"{root}/outline", segs, np.asarray(C_REGION, np.uint8), thickness=0.05
+        )
+        return cls(frame, fill, outline)
+
+    def set_label(self, scene: viser.SceneApi, text: str, position: tuple[float, float, float]) -> None:
+        """Its label's text and position (updated in place; added the first time)."""
+        if self.label is None:
+            self.label = scene.add_label(f"{self.frame.name}/label", text, position=position)
+            return
+        self.label.text = text
+        self.label.position = position
+        self.label.visible = True
 
 
 class AnalysisLayers:
@@ -90,6 +143,8 @@ class AnalysisLayers:
         self.last: AppAnalysis | None = None
         """The analysis drawn last (a layer switched on draws from it)."""
         self._drawn: dict[str, tuple[Any, ...]] = {}
+        self._regions: dict[str, _RegionNodes] = {}
+        """Per final region id ever drawn: its nodes and what was last sent to them."""
         self._vp_pending: AppAnalysis | None = None
         self._vp_thread: threading.Thread | None = None
         self.viewpoints: ViewpointResult | None = None
@@ -193,27 +248,45 @@ class AnalysisLayers:
 
     def draw_regions(self, r: ReasoningResult, labels: dict[str, str] | None = None) -> None:
         """Final regions: translucent, coloured by their label (:data:`C_KINDS`; cyan without
-        labels), with outlines and the label written on each."""
+        labels), with outlines and the label written on each.
+
+        One fill, one outline and one label per region id, compared with what was last sent for
+        that id (its geometry's digest and its kind): an unchanged region sends nothing, a changed
+        one is updated in place; a region that is gone is hidden (its nodes wait for the id to
+        come back, e.g. when a slider moves back), only an id never seen before adds nodes."""
         labels = labels or {}
-        polys = [reg.polygon for reg in r.regions]
-        for kind, colour in C_KINDS.items():
-            mine = [reg.polygon for reg in r.regions if labels.get(str(reg.id), "workstation") == kind]
-            fill = self._scene.mesh("regions", f"fill-{kind}", mine, Z["regions"], colour, 0.35)
-            if fill is not None:
-                for handler in self.region_click_handlers:
-                    fill.on_click(handler)
-        self._scene.lines("regions", "outline", polygon_segments(polys, Z["regions"] + 0.005), C_REGION, 0.05)
-        labels_root = self._scene.node("regions", "labels")
-        self.scene.remove_by_name(labels_root)
-        for reg in r.regions if labels else []:
-            c = reg.polygon.representative_point()
-            text = f"{reg.id}: {labels.get(str(reg.id), '?')}"
-            self.scene.add_label(f"{labels_root}/r{reg.id}", text, position=(float(c.x), float(c.y), 0.3))
+        z = Z["regions"]
+        want = {str(reg.id): reg for reg in r.regions}
+        for rid, nodes in self._regions.items():
+            if rid not in want:
+                nodes.frame.visible = False  # one message hides its fill, outline and label
+        handlers = self.region_click_handlers
+        for rid, reg in want.items():
+            kind = labels.get(rid, "workstation")
+            sent = (geometry_digest([reg.polygon]), kind)
+            nodes = self._regions.get(rid)
+            if nodes is None or sent != nodes.sent:
+                v, f = polygon_triangles([reg.polygon], z)
+                segs = polygon_segments([reg.polygon], z + 0.005)
+                if nodes is None:
+                    nodes = self._regions[rid] = _RegionNodes.add(self.scene, rid, v, f, segs, C_KINDS[kind])
+                else:
+                    update_mesh(nodes.fill, v, f, C_KINDS[kind], 0.35)
+                    nodes.outline.points = segs
+                nodes.sent = sent
+            for handler in handlers[nodes.handlers :]:
+                nodes.fill.on_click(handler)
+            nodes.handlers = len(handlers)
+            nodes.frame.visible = True
+            if labels:
+                c = reg.polygon.representative_point()
+                nodes.set_label(self.scene, f"{rid}: {labels.get(rid, '?')}", (float(c.x), float(c.y), 0.3))
+            elif nodes.label is not None:
+                nodes.label.visible = False
         unused = [reg.polygon for reg in r.unused_regions]
-        z = Z["regions"] + 0.005
-        segs = [polygon_segments(unused, z), hatch_segments(unused, z)] if unused else []
+        segs_u = [polygon_segments(unused, z + 0.005), hatch_segments(unused, z + 0.005)] if unused else []
         self._scene.lines(
-            "regions", "unused", np.concatenate(segs) if segs else np.zeros((0, 2, 3)), C_UNUSED, 0.02
+            "regions", "unused", np.concatenate(segs_u) if segs_u else np.zeros((0, 2, 3)), C_UNUSED, 0.02
         )
 
     def draw_initial(self, r: ReasoningResult) -> None:
@@ -270,16 +343,16 @@ class AnalysisLayers:
             self._scene.points(
                 "rejected", kind, batch.xyz[mask] if mask.any() else np.zeros((0, 3)), colour, 0.1, "square"
             )
-        labels_root = self._scene.node("rejected", "labels")
-        self.scene.remove_by_name(labels_root)
         rows: np.ndarray | list[int] = (
             np.flatnonzero(np.char.endswith(kinds, "_rejected"))[:MAX_REJECTED_LABELS] if len(kinds) else []
         )
+        items: dict[str, tuple[str, tuple[float, float, float]]] = {}
         for i in rows:
             code = int(codes[i]) if i < len(codes) else 0
             text = f"{kinds[i].removesuffix('_rejected')}: {REASONS[code] if 0 < code < len(REASONS) else 'rejected'}"
             x, y, z = (float(v) for v in batch.xyz[i])
-            self.scene.add_label(f"{labels_root}/r{int(batch.id[i])}", text, position=(x, y, z + 0.3))
+            items[f"r{int(batch.id[i])}"] = (text, (x, y, z + 0.3))
+        self._scene.labels("rejected", "labels", items)
 
     def draw_objects(self, batch: ObservationBatch) -> None:
         """The office objects a COCO model saw (monitors, laptops, cups, …), one labelled point each."""
@@ -288,12 +361,14 @@ class AnalysisLayers:
         objects = office_objects(batch)
         xyz = np.array([[o.x, o.y, o.z] for o in objects], float).reshape(-1, 3)
         self._scene.points("objects", "points", xyz, C_OBJECTS, 0.09, "diamond")
-        labels_root = self._scene.node("objects", "labels")
-        self.scene.remove_by_name(labels_root)
-        for i, o in enumerate(objects[:MAX_REJECTED_LABELS]):
-            self.scene.add_label(
-                f"{labels_root}/o{i}", f"{o.kind} ×{o.observations}", position=(o.x, o.y, o.z + 0.2)
-            )
+        self._scene.labels(
+            "objects",
+            "labels",
+            {
+                f"o{i}": (f"{o.kind} ×{o.observations}", (o.x, o.y, o.z + 0.2))
+                for i, o in enumerate(objects[:MAX_REJECTED_LABELS])
+            },
+        )
 
     def draw_heatmap(self, dmap: DensityMap) -> None:
         """People density on the floor, grey where unobserved."""
@@ -308,6 +383,13 @@ class AnalysisLayers:
         w, h = cols * res, rows * res
         cx, cy = grid.origin[0] + w / 2, grid.origin[1] + h / 2
         img = density_rgba(values, dmap.observed)  # row 0 at the grid's y0 (-y edge)
+        old = self.scene.get_handle_by_name(path)
+        if isinstance(old, viser.ImageHandle):  # updated in place: only what changed is sent
+            old.image = np.ascontiguousarray(img)
+            old.render_width = w
+            old.render_height = h
+            old.position = (cx, cy, Z["heatmap"])
+            return
         self.scene.add_image(
             path,
             np.ascontiguousarray(img),
@@ -379,10 +461,11 @@ class AnalysisLayers:
         )
         xyz = np.array([[c[0], c[1], z] for c in cover]).reshape(-1, 3)
         self._scene.points("viewpoints", "cover_points", xyz, C_COVER, 0.15)
-        labels_root = self._scene.node("viewpoints", "labels")
-        self.scene.remove_by_name(labels_root)
-        for i, c in enumerate(result.cover, 1):
-            self.scene.add_label(f"{labels_root}/c{i}", f"view {i}", position=(c.x, c.y, 0.35))
+        self._scene.labels(
+            "viewpoints",
+            "labels",
+            {f"c{i}": (f"view {i}", (c.x, c.y, 0.35)) for i, c in enumerate(result.cover, 1)},
+        )
         self.viewpoints = result  # last: what it names is in the scene
 
     # -- reference regions and drawing -----------------------------------------------------------

@@ -49,12 +49,12 @@ class ReferenceLayers:
             else:
                 self._scene.lines("reference", "selected", np.zeros((0, 2, 3)), C_SELECTED)
                 self._scene.points("reference", "vertices", np.zeros((0, 3)), C_SELECTED, 0.15)
-            labels_root = self._scene.node("reference", "labels")
-            self.scene.remove_by_name(labels_root)
+            items: dict[str, tuple[str, tuple[float, float, float]]] = {}
             for r in regions:
                 if len(r.coords) >= 3:
                     c = r.polygon().representative_point()
-                    self.scene.add_label(f"{labels_root}/{r.id}", r.label, position=(c.x, c.y, 0.3))
+                    items[str(r.id)] = (r.label, (float(c.x), float(c.y), 0.3))
+            self._scene.labels("reference", "labels", items)
 
     def draw_truth(self) -> None:
         """The truth file's reference regions (purple outlines, over the cyan final regions they

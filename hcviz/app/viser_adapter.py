@@ -260,3 +260,71 @@ class UploadTransfers:
                 total_bytes=size,
             )
         )
+
+
+@dataclasses.dataclass
+class SentMessage:
+    """One message the server queued for every client (:class:`MessageCounter`)."""
+
+    kind: str
+    """Its viser message class, e.g. ``MeshMessage``, ``SceneNodeUpdateMessage``."""
+    nbytes: int
+    """Its size on the wire: msgpack of its fields plus its binary buffers (before viser's zstd of
+    the msgpack part, which the counter does not repeat)."""
+    node: str
+    """The scene node (or GUI component) it names; empty when it names none."""
+
+
+class MessageCounter:
+    """Counts what a viser server broadcasts (to every client: the scene and the GUI of
+    ``server.scene`` / ``server.gui``), by message type, with its bytes; a context manager.
+
+    It wraps ``queue_message`` of the server's websocket interface (``ViserServer._websock_server``,
+    the one method every broadcast goes through) for the instance only, and puts it back on
+    :meth:`close`. Every client receives each broadcast message once (viser's buffer may drop one
+    that a newer message of the same key replaced before it was sent, so these are upper bounds)."""
+
+    def __init__(self, server: Any) -> None:
+        check_server(server)
+        self._handler = server._websock_server
+        self._real = self._handler.queue_message
+        self._lock = threading.Lock()
+        self.sent: list[SentMessage] = []
+        self._handler.queue_message = self._queue
+
+    def _queue(self, message: Any) -> None:
+        import msgspec
+
+        buffers: list[memoryview] = []
+        body = msgspec.msgpack.encode(message.as_serializable_dict(buffers))
+        name = getattr(message, "name", None) or getattr(message, "uuid", None) or ""
+        found = SentMessage(type(message).__name__, len(body) + sum(b.nbytes for b in buffers), str(name))
+        with self._lock:
+            self.sent.append(found)
+        self._real(message)
+
+    def take(self) -> list[SentMessage]:
+        """The messages counted since the last call (or the start), and start again."""
+        with self._lock:
+            out, self.sent = self.sent, []
+        return out
+
+    def close(self) -> None:
+        """Stop counting (the server's own ``queue_message`` is back)."""
+        if self._handler.__dict__.get("queue_message") == self._queue:
+            del self._handler.queue_message
+
+    def __enter__(self) -> MessageCounter:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def message_summary(sent: list[SentMessage]) -> dict[str, tuple[int, int]]:
+    """Message type → (count, bytes) of ``sent``, the most frequent first."""
+    out: dict[str, tuple[int, int]] = {}
+    for m in sent:
+        n, b = out.get(m.kind, (0, 0))
+        out[m.kind] = (n + 1, b + m.nbytes)
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1][0], kv[0])))
