@@ -176,4 +176,15 @@ def scale_about_centroids(
     counts = shapely.get_num_coordinates(geoms)
     c = np.repeat(centroids, counts, axis=0)
     coords = shapely.get_coordinates(geoms)
-    return shapely.set_coordinates(shapely.transform(geoms, lambda x: x), c + (coords - c) * factor)
+    scaled = c + (coords - c) * factor
+    if (
+        (counts >= 4).all()
+        and (shapely.get_type_id(geoms) == shapely.GeometryType.POLYGON).all()
+        and (shapely.get_num_interior_rings(geoms) == 0).all()
+    ):
+        # plain polygons (every region footprint): built from the scaled rings at once, the same
+        # coordinates as a copy with them set, at a fraction of set_coordinates' cost
+        ring = np.repeat(np.arange(len(geoms)), counts)
+        typed: np.ndarray = shapely.polygons(shapely.linearrings(scaled, indices=ring))
+        return typed
+    return shapely.set_coordinates(shapely.transform(geoms, lambda x: x), scaled)

@@ -415,6 +415,19 @@ class _Key:
         return hash((id(self.obj), self.values))
 
 
+class _InitCache:
+    """Footprints (held, so that their ids stay theirs), their centroids and initial regions."""
+
+    __slots__ = ("cen", "fps", "ids", "ids_sorted", "mode", "order", "out")
+
+    def __init__(
+        self, mode: tuple[float, TauEMode], fps: np.ndarray, ids: np.ndarray, cen: np.ndarray, out: np.ndarray
+    ) -> None:
+        self.mode, self.fps, self.ids, self.cen, self.out = mode, fps, ids, cen, out
+        self.order = np.argsort(ids, kind="stable")
+        self.ids_sorted = ids[self.order]
+
+
 class RegionBuilder:
     """Algorithm 1 steps 3–4 (:func:`~hcviz.reasoning.regions.regions_and_initial`), vectorised
     and cached: the initial regions per (tables or clusters, τe, reading), the table–chair
@@ -423,43 +436,47 @@ class RegionBuilder:
     def __init__(self) -> None:
         self._t: tuple[Any, np.ndarray] | None = None
         self._c: tuple[Any, np.ndarray] | None = None
-        self._tcache: tuple[Any, dict[int, tuple[Any, Any, Any]]] = (None, {})
-        self._ccache: tuple[Any, dict[int, tuple[Any, Any, Any]]] = (None, {})
+        self._tcache: _InitCache | None = None
+        self._ccache: _InitCache | None = None
         self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[Any, np.ndarray, list[Region]] | None = None
 
     @staticmethod
     def _inits(
         footprints: list[Any],
-        cache: tuple[Any, dict[int, tuple[Any, Any, Any]]],
+        cache: _InitCache,
         mode: tuple[float, TauEMode],
-    ) -> tuple[np.ndarray, tuple[Any, dict[int, tuple[Any, Any, Any]]]]:
+    ) -> tuple[np.ndarray, _InitCache]:
         """The initial regions of footprints, reusing those of the same footprint objects (and,
-        for a new τe, each footprint's centroid: the scaling about it is the same arithmetic)."""
+        for a new τe, each footprint's centroid: the scaling about it is the same arithmetic).
+
+        The cache holds its footprints, so an id found in it is that very object (a live
+        object's id is never another's): the look-up is one sorted search over the ids."""
         tau_e, reading = mode
-        old = cache[1]
-        same_mode = cache[0] == mode
-        out = np.empty(len(footprints), dtype=object)
-        cen = np.full((len(footprints), 2), np.nan)
-        todo = []
-        for k, fp in enumerate(footprints):
-            hit = old.get(id(fp))
-            if hit is not None and hit[0] is fp:
-                cen[k] = hit[1]
-                if same_mode:
-                    out[k] = hit[2]
-                    continue
-            todo.append(k)
-        if todo:
-            fps = np.array([footprints[k] for k in todo], dtype=object)
+        n = len(footprints)
+        fps = np.fromiter(footprints, dtype=object, count=n)
+        ids = np.fromiter(map(id, footprints), dtype=np.int64, count=n)
+        cen = np.full((n, 2), np.nan)
+        out = np.empty(n, dtype=object)
+        have = np.zeros(n, bool)
+        if cache is not None and len(cache.ids) and n:
+            pos = np.minimum(np.searchsorted(cache.ids_sorted, ids), len(cache.ids) - 1)
+            found = cache.ids_sorted[pos] == ids
+            src = cache.order[pos[found]]
+            cen[found] = cache.cen[src]
+            if cache.mode == mode:
+                out[found] = cache.out[src]
+                have = found
+        todo = np.flatnonzero(~have)
+        if len(todo):
             if reading == "scale" and tau_e >= 0:
-                miss = [i for i, k in enumerate(todo) if np.isnan(cen[k, 0])]
-                if miss:
-                    cen[np.asarray(todo)[miss]] = shapely.get_coordinates(shapely.centroid(fps[miss]))
-                out[todo] = initial_regions(fps, tau_e, reading, centroids=cen[todo])
+                miss = todo[np.isnan(cen[todo, 0])]
+                if len(miss):
+                    cen[miss] = shapely.get_coordinates(shapely.centroid(fps[miss]))
+                out[todo] = initial_regions(fps[todo], tau_e, reading, centroids=cen[todo])
             else:
-                out[todo] = initial_regions(fps, tau_e, reading)
-        return out, (mode, {id(fp): (fp, cen[k], out[k]) for k, fp in enumerate(footprints)})
+                out[todo] = initial_regions(fps[todo], tau_e, reading)
+        return out, _InitCache(mode, fps, ids, cen, out)
 
     def regions(
         self,
