@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import cast
 
 import numpy as np
@@ -91,12 +92,46 @@ def _observed_or_all(grid: Grid, observed: np.ndarray | None) -> np.ndarray:
     return observed
 
 
-def _splat(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
+SPLAT_CHUNK = 8192
+"""Detections splatted per block: the block's temporaries (64 kB each) are reused from the heap
+instead of being mapped afresh (whole-array temporaries page-faulted ~14 MB per 100 k)."""
+
+
+def _splat(
+    xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int], chunk: int = SPLAT_CHUNK
+) -> np.ndarray:
     """Bilinear splat of unit masses onto cell centres (mass is kept, position to second order).
 
     Points whose four neighbouring centres are not all inside ``shape`` are dropped (the caller
-    pads the grid, so those lie beyond the kernel's reach). One weighted bincount per corner.
+    pads the grid, so those lie beyond the kernel's reach), and so are non-finite points (they
+    fail the same comparisons). Blocks of ``chunk`` points, each corner added with ``np.add.at``.
     """
+    rows, cols = shape
+    h = np.zeros(rows * cols)
+    step = max(int(chunk), 1)
+    for s in range(0, len(xy), step):
+        p = xy[s : s + step]
+        fx = (p[:, 0] - x0) / res - 0.5
+        fy = (p[:, 1] - y0) / res - 0.5
+        ix, iy = np.floor(fx), np.floor(fy)
+        ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
+        if not ok.all():
+            fx, fy, ix, iy = fx[ok], fy[ok], ix[ok], iy[ok]
+        ax, ay = fx - ix, fy - iy
+        i = iy.astype(np.int64) * cols + ix.astype(np.int64)
+        bx, by = 1.0 - ax, 1.0 - ay
+        np.add.at(h, i, by * bx)
+        i += 1
+        np.add.at(h, i, by * ax)
+        i += cols - 1
+        np.add.at(h, i, ay * bx)
+        i += 1
+        np.add.at(h, i, ay * ax)
+    return h.reshape(shape)
+
+
+def _splat_bincount(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
+    """The previous fast splat (one weighted bincount per corner over all points at once)."""
     rows, cols = shape
     fx = (xy[:, 0] - x0) / res - 0.5
     fy = (xy[:, 1] - y0) / res - 0.5
@@ -139,29 +174,52 @@ def gaussian_kernel(sigma_cells: float, truncate: float = TRUNCATE) -> np.ndarra
     return out
 
 
-def blur_fft(hist: np.ndarray, sigma_cells: float, truncate: float = TRUNCATE, margin: int = 0) -> np.ndarray:
+FFT_WORKERS = 1
+"""Threads of the density's transforms. One: on this project's 2 shared cores, under load (the app's
+perception running beside a slider) two threads wait on each other — rfft2 + irfft2 of 405×512
+took a median 23 ms wall with two against 18 ms with one (load 8.7). ``bench/bench_density.py``
+prints both."""
+
+
+@lru_cache(maxsize=32)
+def _kernel_spectrum(n: int, sigma_cells: float, truncate: float, real: bool) -> np.ndarray:
+    """The transform (``rfft`` if ``real``, else ``fft``) of :func:`gaussian_kernel` centred on
+    index 0 of a length-``n`` period (its left half wrapped to the end). Cached per (n, σ, cut):
+    a slider or a month of sweeps asks for the same few. Read-only."""
+    k = gaussian_kernel(sigma_cells, truncate)
+    r = len(k) // 2
+    kk = np.zeros(n)
+    kk[: r + 1] = k[r:]
+    if r:
+        kk[n - r :] = k[:r]
+    spec: np.ndarray = sp_fft.rfft(kk) if real else sp_fft.fft(kk)
+    spec.setflags(write=False)
+    return spec
+
+
+def blur_fft(
+    hist: np.ndarray,
+    sigma_cells: float,
+    truncate: float = TRUNCATE,
+    margin: int = 0,
+    workers: int = FFT_WORKERS,
+) -> np.ndarray:
     """``ndimage.gaussian_filter(hist, sigma_cells, mode="constant", truncate=truncate)`` as one
     FFT convolution with the same separable kernel: equal up to floating-point round-off, several
     times faster for the density's σ of 10 cells. The transform is zero-padded so that nothing
     wraps around — into the cells more than ``margin`` from the edges (the caller drops the rest).
+    The kernel's transforms are cached per (transform length, σ, cut); ``workers`` is scipy.fft's.
     """
-    k = gaussian_kernel(sigma_cells, truncate)
-    r = len(k) // 2
+    sigma_cells, truncate = float(sigma_cells), float(truncate)
+    r = int(truncate * sigma_cells + 0.5)
     rows, cols = hist.shape
     extra = max(r - max(int(margin), 0), 0)
     fr = sp_fft.next_fast_len(max(rows + extra, 2 * r + 1), real=True)
     fc = sp_fft.next_fast_len(max(cols + extra, 2 * r + 1), real=True)
-
-    def centred(n: int) -> np.ndarray:  # the kernel about index 0, its left half wrapped to the end
-        kk = np.zeros(n)
-        kk[: r + 1] = k[r:]
-        if r:
-            kk[n - r :] = k[:r]
-        return kk
-
-    spec = sp_fft.rfft2(hist, s=(fr, fc), workers=-1)
-    spec *= sp_fft.fft(centred(fr))[:, None] * sp_fft.rfft(centred(fc))[None, :]
-    blurred: np.ndarray = sp_fft.irfft2(spec, s=(fr, fc), workers=-1)[:rows, :cols]
+    spec = sp_fft.rfft2(hist, s=(fr, fc), workers=workers)
+    spec *= _kernel_spectrum(fr, sigma_cells, truncate, False)[:, None]
+    spec *= _kernel_spectrum(fc, sigma_cells, truncate, True)[None, :]
+    blurred: np.ndarray = sp_fft.irfft2(spec, s=(fr, fc), workers=workers)[:rows, :cols]
     return blurred
 
 
@@ -183,7 +241,7 @@ def density_map(
 
     A single detection integrates to one; at distance r its density is
     ``exp(-r²/2σ²) / (2πσ²)``. Computed fast: the detections are splatted bilinearly onto a grid
-    padded by 5σ (so detections just outside still contribute), filtered by a separable Gaussian
+    padded by 5σ (so detections just outside still contribute; non-finite ones are dropped), filtered by a separable Gaussian
     (σ in cells, cut at 5σ; ``blur="fft"``: one FFT convolution, :func:`blur_fft`; ``"filter"``:
     ``scipy.ndimage.gaussian_filter``, the same kernel) and divided by the cell area.
     Against the exact per-detection sum (:func:`density_map_naive`) the error is the bilinear
@@ -194,9 +252,8 @@ def density_map(
         raise ValueError(f"sigma2 must be > 0, got {params.sigma2}")
     obs = _observed_or_all(grid, observed)
     xy = np.asarray(person_xy, dtype=np.float64).reshape(-1, 2)
-    finite = np.isfinite(xy).all(axis=1)
-    if not finite.all():
-        xy = xy[finite]
+    if blur == "filter":  # the splat drops non-finite points itself (NaN fails its bounds check)
+        xy = xy[np.isfinite(xy).all(axis=1)]
     res = grid.resolution
     sigma_cells = np.sqrt(params.sigma2) / res
     pad = int(np.ceil(TRUNCATE * sigma_cells)) + 1
@@ -205,7 +262,11 @@ def density_map(
     x0, y0 = grid.origin[0] - pad * res, grid.origin[1] - pad * res
     if len(xy):
         if blur == "fft":
-            dens = blur_fft(_splat(xy, x0, y0, res, shape), sigma_cells, TRUNCATE, margin=pad)
+            # splatted straight onto the transform's (fast) shape, so rfft2 pads nothing; the cells
+            # added past the far edge lie beyond the kernel's reach of the grid, directly and
+            # around the period (pad > its radius on either side)
+            fast = (sp_fft.next_fast_len(shape[0], real=True), sp_fft.next_fast_len(shape[1], real=True))
+            dens = blur_fft(_splat(xy, x0, y0, res, fast), float(sigma_cells), TRUNCATE, margin=pad)
         elif blur == "filter":  # the previous path, kept as the baseline
             dens = blur_filter(_splat_concat(xy, x0, y0, res, shape), sigma_cells, TRUNCATE)
         else:
