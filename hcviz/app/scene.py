@@ -85,6 +85,9 @@ class Scene:
         self.roots: dict[str, viser.FrameHandle] = {}
         self._labels: dict[str, dict[str, viser.LabelHandle]] = {}
         """Per label group (its root node): key → the label drawn there (:meth:`labels`)."""
+        self.in_place = True
+        """Update a node that stays in place (False: the old path, kept as ``bench/bench_app.py``'s
+        baseline: every redraw replaces its nodes, a label group is removed and added again)."""
         self.scene.set_up_direction("+z")
         for name, _label, _default in LAYERS:
             if name in visible:  # e.g. no truth layer without a truth file
@@ -99,6 +102,8 @@ class Scene:
     def _existing(self, path: str, cls: type[viser.SceneNodeHandle]) -> Any:
         """The node at ``path`` when it is a ``cls`` (a node of another kind is removed)."""
         found = self.scene.get_handle_by_name(path)
+        if not self.in_place:
+            return None
         if found is None or isinstance(found, cls):
             return found
         found.remove()
@@ -183,6 +188,12 @@ class Scene:
         are added or removed."""
         root = self.node(layer, group)
         with self.lock:
+            if not self.in_place:  # the old path
+                self.scene.remove_by_name(root)
+                self._labels.pop(root, None)
+                for key, (text, position) in items.items():
+                    self.scene.add_label(f"{root}/{key}", text, position=position)
+                return
             mine = self._labels.setdefault(root, {})
             for key in list(mine):
                 handle = mine[key]

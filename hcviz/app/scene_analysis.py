@@ -255,6 +255,9 @@ class AnalysisLayers:
         one is updated in place; a region that is gone is hidden (its nodes wait for the id to
         come back, e.g. when a slider moves back), only an id never seen before adds nodes."""
         labels = labels or {}
+        if not self._scene.in_place:
+            self._draw_regions_rebuild(r, labels)
+            return
         z = Z["regions"]
         want = {str(reg.id): reg for reg in r.regions}
         for rid, nodes in self._regions.items():
@@ -288,6 +291,38 @@ class AnalysisLayers:
         self._scene.lines(
             "regions", "unused", np.concatenate(segs_u) if segs_u else np.zeros((0, 2, 3)), C_UNUSED, 0.02
         )
+
+    def _draw_regions_rebuild(self, r: ReasoningResult, labels: dict[str, str]) -> None:
+        """The old path (``bench/bench_app.py``'s baseline): one fill per kind, every node of the
+        layer replaced, the labels removed and added again, on every redraw."""
+        polys = [reg.polygon for reg in r.regions]
+        for kind, colour in C_KINDS.items():
+            mine = [reg.polygon for reg in r.regions if labels.get(str(reg.id), "workstation") == kind]
+            fill = self._scene.mesh("regions", f"fill-{kind}", mine, Z["regions"], colour, 0.35)
+            if fill is not None:
+                for handler in self.region_click_handlers:
+                    fill.on_click(handler)
+        self._scene.lines("regions", "outline", polygon_segments(polys, Z["regions"] + 0.005), C_REGION, 0.05)
+        labels_root = self._scene.node("regions", "labels")
+        self.scene.remove_by_name(labels_root)
+        for reg in r.regions if labels else []:
+            c = reg.polygon.representative_point()
+            text = f"{reg.id}: {labels.get(str(reg.id), '?')}"
+            self.scene.add_label(f"{labels_root}/r{reg.id}", text, position=(float(c.x), float(c.y), 0.3))
+
+    def set_in_place(self, in_place: bool) -> None:
+        """Draw with the new path (updates in place, per region id) or the old one (every node
+        replaced; ``bench/bench_app.py``'s baseline). The regions layer is cleared and every layer
+        is drawn afresh at the next analysis."""
+        with self._lock, self.server.atomic():
+            self._scene.in_place = in_place
+            for nodes in self._regions.values():
+                nodes.frame.remove()
+            self._regions.clear()
+            for name in [f"fill-{kind}" for kind in C_KINDS] + ["outline", "labels", "unused"]:
+                self.scene.remove_by_name(self._scene.node("regions", name))
+            self._drawn.clear()
+        self.server.flush()
 
     def draw_initial(self, r: ReasoningResult) -> None:
         """Initial regions: tables green, chairs red (outlines)."""

@@ -273,6 +273,8 @@ class SentMessage:
     the msgpack part, which the counter does not repeat)."""
     node: str
     """The scene node (or GUI component) it names; empty when it names none."""
+    props: str = ""
+    """For an update of a node's or component's properties: their names (comma-separated)."""
 
 
 class MessageCounter:
@@ -298,7 +300,13 @@ class MessageCounter:
         buffers: list[memoryview] = []
         body = msgspec.msgpack.encode(message.as_serializable_dict(buffers))
         name = getattr(message, "name", None) or getattr(message, "uuid", None) or ""
-        found = SentMessage(type(message).__name__, len(body) + sum(b.nbytes for b in buffers), str(name))
+        updates = getattr(message, "updates", None)
+        found = SentMessage(
+            type(message).__name__,
+            len(body) + sum(b.nbytes for b in buffers),
+            str(name),
+            ",".join(sorted(updates)) if isinstance(updates, dict) else "",
+        )
         with self._lock:
             self.sent.append(found)
         self._real(message)

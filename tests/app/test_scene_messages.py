@@ -1,0 +1,156 @@
+"""What a slider move sends to the browsers (no browser): the viser messages the server broadcasts,
+counted by :class:`hcviz.app.viser_adapter.MessageCounter` on the real app of a real recording.
+
+A move sends only what it changed: a final region that stays as it was sends nothing, a changed one
+is updated in place (no node removed and added again), and the scene after any move shows exactly
+the analysis' regions."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import viser
+
+from hcviz.app.scene import ROOT
+from hcviz.app.scene_geometry import polygon_triangles
+from hcviz.app.server import AppHandle, build_app
+from hcviz.app.viser_adapter import MessageCounter, SentMessage
+from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
+
+SCENE_PER_REGION = 4
+"""The bound: scene messages per final region a move changes (its fill's vertices and faces, its
+outline, its label's position or text)."""
+GUI_MAX = 6
+"""The bound on the GUI messages of a move (the slider's value, the metrics, the region lists)."""
+TAU_P = "reasoning.tau_p"
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[AppHandle]:
+    tmp = tmp_path_factory.mktemp("messages")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    handle = build_app(ObservedSource(synthetic_recording_with_store(tmp / "rec.mcap", 240, seed=0)), server)
+    assert handle.wait_until_processed(60)
+    assert handle.state.wait_idle(30)
+    yield handle
+    handle.stop()
+
+
+@pytest.fixture
+def counter(app: AppHandle) -> Iterator[MessageCounter]:
+    with MessageCounter(app.server) as c:
+        yield c
+
+
+def regions(app: AppHandle) -> dict[str, tuple[bytes, str]]:
+    """Final region id → (its polygon's WKB, its label) of the current analysis."""
+    a = app.state.analysis
+    assert a is not None
+    return {
+        str(r.id): (r.polygon.wkb, a.labels[str(r.id)].label if str(r.id) in a.labels else "")
+        for r in a.reasoning.regions
+    }
+
+
+def move(
+    app: AppHandle, counter: MessageCounter, key: str, value: float
+) -> tuple[list[SentMessage], set[str]]:
+    """Move a slider as the page does (its handle's value); the messages it sent and the ids of
+    the final regions it changed (added, removed, reshaped or relabelled)."""
+    before = regions(app)
+    counter.take()
+    app.panels.parameters.param_handles[key].value = value
+    assert app.state.wait_idle(30)
+    sent = counter.take()
+    after = regions(app)
+    changed = {k for k in before.keys() | after.keys() if before.get(k) != after.get(k)}
+    return sent, changed
+
+
+def scene_part(sent: list[SentMessage]) -> list[SentMessage]:
+    return [m for m in sent if m.node.startswith(ROOT)]
+
+
+def test_a_move_that_changes_one_region_sends_that_region_only(
+    app: AppHandle, counter: MessageCounter
+) -> None:
+    move(app, counter, TAU_P, 1.0)
+    found = None
+    for value in np.arange(1.1, 2.05, 0.1):
+        sent, changed = move(app, counter, TAU_P, round(float(value), 2))
+        if len(changed) == 1:
+            found = sent, changed
+            break
+    assert found is not None, "no τp move between 1.1 and 2.0 changed exactly one final region"
+    sent, changed = found
+    (rid,) = changed
+    scene = scene_part(sent)
+    assert 1 <= len(scene) <= SCENE_PER_REGION, [(m.kind, m.node, m.props) for m in scene]
+    assert {m.node for m in scene} <= {
+        f"{ROOT}/regions/r{rid}/{part}" for part in ("fill", "outline", "label")
+    }
+    assert {m.kind for m in scene} <= {"SceneNodeUpdateMessage", "SetPositionMessage"}  # in place
+    assert len(sent) - len(scene) <= GUI_MAX, [(m.kind, m.props) for m in sent]
+
+
+def test_a_move_that_changes_nothing_sends_almost_nothing(app: AppHandle, counter: MessageCounter) -> None:
+    move(app, counter, TAU_P, 0.5)
+    sent, changed = move(app, counter, TAU_P, 0.6)
+    assert not changed  # τp below the chairs' distances: the regions stay
+    assert app.state.params.reasoning.tau_p == pytest.approx(0.6)
+    assert scene_part(sent) == [], [(m.kind, m.node, m.props) for m in scene_part(sent)]
+    assert len(sent) <= GUI_MAX
+
+
+def test_every_move_stays_within_the_bound_and_removes_nothing(
+    app: AppHandle, counter: MessageCounter
+) -> None:
+    seen_changes = 0
+    for key, value in [
+        (TAU_P, 3.0),
+        (TAU_P, 0.0),
+        ("table_rules.min_area", 1.5),
+        ("table_rules.min_area", 0.3),
+    ]:
+        move(app, counter, key, value)  # the first visit of a value may add nodes for new ids
+    for key, value in [
+        (TAU_P, 3.0),
+        (TAU_P, 0.0),
+        ("table_rules.min_area", 1.5),
+        ("table_rules.min_area", 0.3),
+    ]:
+        sent, changed = move(app, counter, key, value)
+        seen_changes += len(changed)
+        regions_sent = [m for m in sent if m.node.startswith(f"{ROOT}/regions/")]
+        # a region id that comes back is shown again: one message hides or shows all of its nodes
+        assert len(regions_sent) <= SCENE_PER_REGION * len(changed) + 2, (key, value, len(changed))
+        assert not [m for m in sent if m.kind in ("RemoveSceneNodeMessage", "MeshMessage", "LabelMessage")]
+    assert seen_changes > 10  # the moves did change regions
+
+
+def test_the_scene_shows_the_analysis_after_the_moves(app: AppHandle, counter: MessageCounter) -> None:
+    for key, value in [
+        (TAU_P, 2.0),
+        ("table_rules.min_area", 1.5),
+        (TAU_P, 0.4),
+        ("table_rules.min_area", 0.3),
+    ]:
+        move(app, counter, key, value)
+        a = app.state.analysis
+        assert a is not None
+        scene = app.server.scene
+        shown = {str(r.id): r for r in a.reasoning.regions}
+        for rid, r in shown.items():
+            frame = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}")
+            fill = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}/fill")
+            label = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}/label")
+            assert frame is not None and frame.visible and isinstance(fill, viser.MeshHandle)
+            v, f = polygon_triangles([r.polygon], 0.02)
+            assert np.allclose(fill.vertices, v) and np.array_equal(fill.faces, f)
+            assert isinstance(label, viser.LabelHandle) and label.text == f"{rid}: {a.labels[rid].label}"
+        for name in list(app.layers.analysis._regions):
+            if name not in shown:
+                frame = scene.get_handle_by_name(f"{ROOT}/regions/r{name}")
+                assert frame is not None and not frame.visible
