@@ -7,7 +7,14 @@
    event-loop stall while sweeps are being processed;
 3. 10 browser clients at once: all see the change, own cameras, no page or server errors.
 
+Before [1]'s browser moves, the same moves are made from the server (the sliders' handles) and the
+viser messages each one broadcasts (what every client receives) are counted with their bytes, by
+type (:class:`hcviz.app.viser_adapter.MessageCounter`), for the scene's drawing and for the old
+drawing that replaced every node (``AnalysisLayers.set_in_place(False)``, the baseline, in the same
+run); ``--baseline-browser`` times the old drawing in the page too.
+
     .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
+        [--parts month,processing,clients] [--baseline-browser]
 
 A month: the processed replica recording when its memory store holds every sweep, otherwise a
 real recording of the synthetic replica-like month (720 sweeps, ``hcviz_testkit.reasoning_month``)
@@ -33,6 +40,7 @@ from targetrow import load_average, target_row
 
 from hcviz.app.server import build_app
 from hcviz.app.sources import RecordingSource
+from hcviz.app.viser_adapter import MessageCounter, message_summary
 from hcviz.params import Params, perception_hash
 from hcviz_testkit.app_fixtures import synthetic_recording_with_store
 from hcviz_testkit.browser import (
@@ -46,6 +54,10 @@ from hcviz_testkit.browser import (
 )
 
 SETTLE_S = 6.0
+SLIDER_KEYS = {"Table min area": "table_rules.min_area", "τp (m)": "reasoning.tau_p"}
+"""The sliders [1] moves (their labels in the page) and the parameters they set."""
+SCENE_PER_REGION = 4
+"""The bound set on the scene messages per final region a move changes (tests/app/test_scene_messages.py)."""
 
 
 def _stats(ms: list[float]) -> str:
@@ -85,15 +97,112 @@ def slider_series(page: Any, label: str, values: list[float], which: str = "regi
     return out
 
 
-def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -> None:
+def _regions(app: Any) -> dict[str, tuple[bytes, str]]:
+    a = app.state.analysis
+    return {
+        str(r.id): (r.polygon.wkb, a.labels[str(r.id)].label if str(r.id) in a.labels else "")
+        for r in a.reasoning.regions
+    }
+
+
+def message_series(app: Any, moves: list[tuple[str, float]]) -> list[tuple[int, int, int, int, list[Any]]]:
+    """Per slider move made from the server (its handle's value, as the page's input sets it): the
+    messages every client receives, their bytes, the scene's messages among them, the final
+    regions the move changed (added, removed, reshaped or relabelled) and the messages."""
+    out = []
+    with MessageCounter(app.server) as counter:
+        for key, value in moves:
+            before = _regions(app)
+            counter.take()
+            app.panels.parameters.param_handles[key].value = value
+            assert app.state.wait_idle(60)
+            sent = counter.take()
+            after = _regions(app)
+            changed = sum(1 for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+            scene = sum(1 for m in sent if m.node.startswith("/hcviz"))
+            out.append((len(sent), sum(m.nbytes for m in sent), scene, changed, sent))
+    return out
+
+
+def _per_region(series: list[tuple[int, int, int, int, list[Any]]]) -> float:
+    """The most scene messages per final region changed, over the moves (a move that changes
+    none counts its scene messages)."""
+    return max(scene / max(changed, 1) for _n, _b, scene, changed, _s in series)
+
+
+def _print_messages(name: str, series: list[tuple[int, int, int, int, list[Any]]]) -> None:
+    n = [x[0] for x in series]
+    b = [x[1] for x in series]
+    by_type = message_summary([m for x in series for m in x[4]])
+    top = ", ".join(
+        f"{k} {c / len(series):.1f} ({v / len(series) / 1024:.1f} KiB)" for k, (c, v) in by_type.items()
+    )
+    print(
+        f"    {name}: messages per move median {statistics.median(n):.0f}, max {max(n)}; "
+        f"bytes per move median {statistics.median(b) / 1024:.1f} KiB, max {max(b) / 1024:.1f} KiB; "
+        f"scene messages per changed region, max {_per_region(series):.1f}; "
+        f"regions changed per move median {statistics.median([x[3] for x in series]):.0f}"
+    )
+    print(f"      per move, by type: {top}")
+
+
+def bench_messages(app: Any, changes: int) -> None:
+    """[1] the viser messages of the same slider moves, the old drawing (every node replaced) and
+    the new one, on the same app in the same run."""
+    moves = [(SLIDER_KEYS["Table min area"], v) for v in [1.5, 0.3] * (changes // 2)]
+    moves += [(SLIDER_KEYS["τp (m)"], v) for v in [3.0, 0.0] * (changes // 2)]
+    warm = moves[:2] + moves[-2:]
+    found = {}
+    for in_place in (False, True):
+        app.layers.analysis.set_in_place(in_place)
+        message_series(app, warm)  # the first draw after the switch sends every node
+        found[in_place] = message_series(app, moves)
+    defaults = Params()
+    for key in SLIDER_KEYS.values():
+        section, name = key.split(".")
+        app.panels.parameters.param_handles[key].value = getattr(getattr(defaults, section), name)
+    assert app.state.wait_idle(60)
+    old, new = found[False], found[True]
+    print(f"[1] viser messages per slider move (each client receives them all), {len(moves)} moves:")
+    _print_messages("new drawing (in place, per region)", new)
+    _print_messages("old drawing (every node replaced)  ", old)
+    target_row(
+        f"scene messages per final region a slider move changes, max over {changes} moves of each of 2 sliders, a month",
+        _per_region(new),
+        float(SCENE_PER_REGION),
+        "msgs",
+        baseline=_per_region(old),
+        baseline_name="old drawing, every node replaced",
+    )
+    n_new = float(statistics.median([x[0] for x in new]))
+    n_old = float(statistics.median([x[0] for x in old]))
+    b_new = float(statistics.median([x[1] for x in new])) / 1024
+    b_old = float(statistics.median([x[1] for x in old])) / 1024
+    print(
+        f"    median per move: {n_new:.0f} messages vs {n_old:.0f} ({n_old / max(n_new, 1):.1f}x fewer), "
+        f"{b_new:.1f} KiB vs {b_old:.1f} KiB ({b_old / max(b_new, 1e-9):.1f}x less)"
+    )
+
+
+def bench_month(
+    browser: Any, recording: Path | None, changes: int, tmp: Path, baseline_browser: bool = False
+) -> None:
     src, what = month_source(recording, tmp)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(src, server, process=False)
     try:
         assert app.state.wait_idle(60)
+        bench_messages(app, changes)
         page = open_page(browser, app.url)
         time.sleep(SETTLE_S)
         close_notifications(page)
+        if baseline_browser:  # the old drawing in the page, the baseline of the p99 row
+            app.layers.analysis.set_in_place(False)
+            old = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
+            old += slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
+            app.layers.analysis.set_in_place(True)
+            slider_series(page, "Table min area", [1.5, 0.3])  # every node drawn afresh, not timed
+            print(f"    old drawing in the page: slider → the page's numbers changed: {_stats(old)}")
         area = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
         tau = slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
         server_ms = [1000 * s for _v, s in app.layers.analysis.redraws[-changes:]]
@@ -113,6 +222,11 @@ def bench_month(browser: Any, recording: Path | None, changes: int, tmp: Path) -
             float(np.percentile(np.asarray(both), 99)),
             100.0,
             "ms",
+            **(
+                {"baseline": float(np.percentile(np.asarray(old), 99)), "baseline_name": "old drawing"}
+                if baseline_browser
+                else {}
+            ),
         )
         page.context.close()
     finally:
@@ -266,15 +380,23 @@ def main() -> None:
     )
     ap.add_argument("--clients", type=int, default=10)
     ap.add_argument("--changes", type=int, default=50, help="moves of each slider on the month")
+    ap.add_argument("--parts", default="month,processing,clients", help="which of [1], [2], [3] to run")
+    ap.add_argument(
+        "--baseline-browser", action="store_true", help="[1]: time the old drawing in the page too"
+    )
     args = ap.parse_args()
+    parts = set(args.parts.split(","))
     threading.current_thread().name = "bench"
     tmp = Path(tempfile.mkdtemp(prefix="hcviz-bench-"))
     print(f"load average {load_average()}")
     try:
         with chromium() as browser:
-            bench_month(browser, args.recording, args.changes, tmp)
-            bench_while_processing(browser, args.small, tmp)
-            bench_clients(browser, args.clients, tmp)
+            if "month" in parts:
+                bench_month(browser, args.recording, args.changes, tmp, args.baseline_browser)
+            if "processing" in parts:
+                bench_while_processing(browser, args.small, tmp)
+            if "clients" in parts:
+                bench_clients(browser, args.clients, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
