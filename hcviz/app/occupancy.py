@@ -16,11 +16,10 @@ from typing import Any
 
 import numpy as np
 import viser
-from shapely.geometry import Point
 
 from hcviz.analysis.profiles import Profiles, RegionProfile, region_profiles
 from hcviz.app.layers import Layers
-from hcviz.app.panel_base import NO_REGION, floor_point, show_value
+from hcviz.app.panel_base import NO_REGION, floor_point, region_at, show_value
 from hcviz.app.recompute import AppAnalysis
 from hcviz.app.scene import ROOT
 from hcviz.app.state import AppState
@@ -154,16 +153,9 @@ class OccupancyView:
 
     def click(self, x: float, y: float) -> str | None:
         """A click on the floor at (x, y): select the (smallest) final region there."""
-        a = self.state.analysis
-        if a is None:
-            return None
-        hits = [
-            (r.area, str(r.id)) for r in a.reasoning.regions if r.polygon.buffer(0.05).contains(Point(x, y))
-        ]
-        if not hits:
-            return None
-        rid = min(hits)[1]
-        show_value(self.region, rid)  # fires show_region
+        rid = region_at(self.state, x, y)
+        if rid is not None:
+            show_value(self.region, rid)  # fires show_region
         return rid
 
     def show_region(self, rid: str | None) -> None:

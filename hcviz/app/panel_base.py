@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
+from shapely.geometry import Point
 
 from hcviz.app.state import AppState
 from hcviz.errors import HcvizError
@@ -118,3 +119,12 @@ def floor_point(origin: Any, direction: Any, z: float = 0.0) -> tuple[float, flo
         return None
     p = o + t * d
     return float(p[0]), float(p[1])
+
+
+def region_at(state: AppState, x: float, y: float) -> str | None:
+    """The id of the smallest final region at (x, y) (within 5 cm of its outline), or None."""
+    a = state.analysis
+    if a is None:
+        return None
+    hits = [(r.area, str(r.id)) for r in a.reasoning.regions if r.polygon.buffer(0.05).contains(Point(x, y))]
+    return min(hits)[1] if hits else None

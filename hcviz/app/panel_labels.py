@@ -14,11 +14,10 @@ from __future__ import annotations
 from typing import Any
 
 import viser
-from shapely.geometry import Point
 
 from hcviz.analysis.labels import LABELS, RegionLabel
 from hcviz.app.layers import Layers
-from hcviz.app.panel_base import NO_REGION, floor_point, show_value
+from hcviz.app.panel_base import NO_REGION, floor_point, region_at, show_value
 from hcviz.app.recompute import AppAnalysis
 from hcviz.app.scene import C_KINDS, Z
 from hcviz.app.state import AppState
@@ -101,16 +100,9 @@ class LabelsView:
 
     def click(self, x: float, y: float) -> str | None:
         """A click on the floor at (x, y): select the (smallest) final region there."""
-        a = self.state.analysis
-        if a is None:
-            return None
-        hits = [
-            (r.area, str(r.id)) for r in a.reasoning.regions if r.polygon.buffer(0.05).contains(Point(x, y))
-        ]
-        if not hits:
-            return None
-        rid = min(hits)[1]
-        show_value(self.region, rid)  # fires show_region
+        rid = region_at(self.state, x, y)
+        if rid is not None:
+            show_value(self.region, rid)  # fires show_region
         return rid
 
     def show_region(self, rid: str | None) -> None:
