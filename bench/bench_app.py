@@ -233,31 +233,61 @@ def bench_month(
         app.stop()
 
 
+LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None]] = {
+    # name: (in its own process, the child's niceness increment, seconds between applied batches)
+    "perception in a thread (the old path)": (False, None, None),
+    "perception in its own process, as before (nice 0, applied per sweep)": (True, 0, 0.0),
+    "perception in its own process (the default: niced, applied in batches)": (True, None, None),
+}
+
+
 def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
-    """[2] twice in one run: perception in a thread of the app (the old path, the baseline) and in
-    a process of its own (opt-in for now, AppState.perception_in_process); the ratio of their p99 and
-    longest stall."""
-    found: dict[bool, tuple[list[float], float]] = {}
-    for in_process in (False, True):
-        found[in_process] = _while_processing(browser, small, tmp / f"p{int(in_process)}", in_process)
-    (base, base_lag), (new, new_lag) = found[False], found[True]
-    for in_process, (lat, lag) in found.items():
-        where = "perception in its own process" if in_process else "perception in a thread (the default)"
+    """[2] three times in one run: perception in a thread of the app (the old path, the baseline),
+    in a process of its own as it first was (the app's priority, each sweep applied at once) and as
+    it is now (AppState.perception_in_process, the default: niced, its sweeps applied in batches);
+    each row's ratio against the thread's."""
+    found: dict[str, tuple[list[float], float]] = {}
+    for k, (name, (in_process, nice, every)) in enumerate(LIVE_VARIANTS.items()):
+        print(f"    load average before '{name}': {load_average()}")
+        found[name] = _while_processing(browser, small, tmp / f"p{k}", in_process, nice, every)
+    base, base_lag = next(iter(found.values()))
+    base99 = float(np.percentile(base, 99)) if base else None
+    for k, (where, (lat, lag)) in enumerate(found.items()):
+        thread = "the thread, in the same run"
         if lat:
+            p99 = float(np.percentile(lat, 99))
+            if k == 0 or base99 is None:
+                target_row(f"slider p99 while perception runs ({where})", p99, 150.0, "ms")
+            else:
+                target_row(
+                    f"slider p99 while perception runs ({where})",
+                    p99,
+                    150.0,
+                    "ms",
+                    baseline=base99,
+                    baseline_name=thread,
+                )
+        if k == 0:
+            target_row(f"the page's longest stall while perception runs ({where})", lag, 100.0, "ms")
+        else:
             target_row(
-                f"slider p99 while perception runs ({where})", float(np.percentile(lat, 99)), 150.0, "ms"
+                f"the page's longest stall while perception runs ({where})",
+                lag,
+                100.0,
+                "ms",
+                baseline=base_lag,
+                baseline_name=thread,
             )
-        target_row(f"the page's longest stall while perception runs ({where})", lag, 100.0, "ms")
-    if base and new:
-        b99, n99 = float(np.percentile(base, 99)), float(np.percentile(new, 99))
-        print(
-            f"[2] perception in its own process against a thread: slider p99 {n99:.0f} ms vs {b99:.0f} ms "
-            f"({b99 / max(n99, 1e-9):.1f}× faster); longest stall {new_lag:.0f} ms vs {base_lag:.0f} ms"
-        )
+    print(f"    load average after [2]: {load_average()}")
 
 
 def _while_processing(
-    browser: Any, small: Path | None, tmp: Path, in_process: bool
+    browser: Any,
+    small: Path | None,
+    tmp: Path,
+    in_process: bool,
+    nice: int | None = None,
+    apply_every_s: float | None = None,
 ) -> tuple[list[float], float]:
     tmp.mkdir(parents=True, exist_ok=True)
     src: Any
@@ -280,8 +310,12 @@ def _while_processing(
         )
         src = RecordingSource(rec)
         what += ", real perception on a synthetic month, 20 sweeps of 17 frames 320×240 to go"
+    if nice is not None:
+        src.perception_nice = nice
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(src, server, perception_in_process=in_process)
+    if apply_every_s is not None:  # before the second sweep is stored (the first is applied at once)
+        app.state._processing.apply_every_s = apply_every_s
     try:
         page = open_page(browser, app.url)
         time.sleep(SETTLE_S)
@@ -302,7 +336,11 @@ def _while_processing(
             time.sleep(0.5)
         lag = read_lag_ms(page)
         p = app.state.progress
-        print(f"[2] while perception runs ({what}): {p.done}/{p.total} sweeps done so far")
+        batches = app.state._processing.applied_batches
+        print(
+            f"[2] while perception runs ({what}): {p.done}/{p.total} sweeps done so far, "
+            f"applied to the page in {batches} batches"
+        )
         if lat:
             print(f"    slider → 'regions: N': {_stats(lat)}")
         print(

@@ -8,13 +8,26 @@ WAL mode, PostGIS: both take several processes), and sends each stored sweep bac
 the app's thread that waits on it calls the state's callbacks as before.
 
 A job is ``(target, kwargs)``: ``target`` a ``module:function`` of the pipeline that takes
-``on_sweep`` and ``stop_event`` (:func:`hcviz.workflows.process.process_recording`), ``kwargs`` picklable.
+``on_sweep`` and ``stop_event`` (:func:`process_recording_in_child`), ``kwargs`` picklable. The child
+runs at a lower OS priority (``os.nice(NICE)``): on a machine with few cores the page's work goes first.
+
+The store and the child's end: the app's process keeps store connections open (the recompute
+worker's) while it opens others, and every open reads the file's header with a plain ``open()`` /
+``close()`` (:func:`hcviz.memory.schema.check_header`). A ``close()`` of any descriptor of a file
+drops every POSIX lock the process holds on it, so the app holds no SQLite lock on the store's file
+although its connections are open; a child whose connection then closes last (as SQLite sees it)
+takes the exclusive lock, checkpoints and deletes the ``-wal`` and ``-shm`` files under the app's
+connections, the next child creates new ones, and the app reads pages through a stale WAL index:
+"database disk image is malformed". So the child's connection is never closed: the child ends with
+``os._exit`` after its queue is flushed (SQLite's commits are durable without a close; the WAL stays
+for the app and the next child, and the app's own last close checkpoints it).
 """
 
 from __future__ import annotations
 
 import importlib
 import multiprocessing as mp
+import os
 import queue as queue_mod
 import threading
 import time
@@ -24,13 +37,36 @@ from typing import Any
 from hcviz.errors import HcvizError
 
 POLL_S = 0.1
+NICE = 10
+"""The child's niceness increment (its CPU time yields to the app's threads)."""
 STOP_GRACE_S = 30.0
 """After a stop, the child finishes its sweep and ends; past this it is terminated."""
 
 
-def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any) -> None:
-    """Runs in the child: the job, each stored sweep and the end put on ``out``."""
+_KEPT: list[Any] = []
+"""The child's stores, referenced until ``os._exit`` so that no close (or garbage collection) runs."""
+
+
+def process_recording_in_child(recording: Any, **kwargs: Any) -> Any:
+    """:func:`hcviz.workflows.process.process_recording` into the store beside ``recording`` opened
+    here and never closed (the module docstring says why); run in the child only."""
+    from hcviz.workflows.process import process_recording, store_for
+
+    store = store_for(recording, check=False)
+    _KEPT.append(store)
+    return process_recording(recording, store=store, **kwargs)
+
+
+def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any, nice: int = NICE) -> None:
+    """Runs in the child: the job, each stored sweep and the end put on ``out``; ends with
+    ``os._exit`` once ``out`` is flushed (no store connection of the child is closed)."""
+    code = 0
     try:
+        if nice:
+            try:
+                os.nice(nice)
+            except OSError:
+                pass
         module, _, name = target.partition(":")
         fn = getattr(importlib.import_module(module), name)
 
@@ -43,6 +79,13 @@ def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any) -> None:
         out.put(("error", str(exc)))
     except BaseException as exc:  # noqa: BLE001 - reported to the app, which keeps running
         out.put(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        try:
+            out.close()
+            out.join_thread()  # every message is in the pipe before the process ends
+        except BaseException:  # noqa: BLE001 - ending regardless
+            code = 1
+        os._exit(code)
 
 
 def run_in_process(
@@ -51,15 +94,18 @@ def run_in_process(
     on_sweep: Callable[[Any, int, int], None],
     stop_event: threading.Event,
     on_start: Callable[[int], None] | None = None,
+    nice: int = NICE,
 ) -> Any:
     """Run the job in a child process; ``on_sweep`` is called here for each sweep it stores. Returns
     the job's result (a :class:`~hcviz.workflows.process.ProcessReport`); an error in the child is an
     :class:`~hcviz.errors.HcvizError` (one line). ``stop_event`` stops the child after its sweep.
-    ``on_start(pid)``: the child's pid, once it runs."""
+    ``on_start(pid)``: the child's pid, once it runs; ``nice``: the child's niceness increment."""
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     stop = ctx.Event()
-    proc = ctx.Process(target=_child, args=(target, kwargs, out, stop), name="hcviz-perception", daemon=True)
+    proc = ctx.Process(
+        target=_child, args=(target, kwargs, out, stop, nice), name="hcviz-perception", daemon=True
+    )
     proc.start()
     if on_start is not None and proc.pid is not None:
         on_start(proc.pid)

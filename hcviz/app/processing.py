@@ -2,8 +2,11 @@
 part of :class:`hcviz.app.state.AppState`).
 
 The *perception* thread runs the source's ``process`` (``hcviz.workflows.process.process_recording``)
-or, for a recording still being written, its ``follow``, and reports each committed sweep: the
-processed set grows, the store version is bumped and a recompute is asked for.
+or, for a recording still being written, its ``follow``, and reports each committed sweep. Its
+sweeps reach the analysis in batches: the first of a run at once, then at most one batch per
+:data:`APPLY_EVERY_S` (the processed set grows, the store version is bumped and one recompute is
+asked for), so that a fast run costs the page one redraw per batch, not one per sweep, and a
+slider's recompute between batches finds the analyser's caches warm. The progress counts each sweep.
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from hcviz.params import Params, perception_hash
 from hcviz.perception.detector.choice import DetectorChoice
 
 log = logging.getLogger("hcviz.app")
+
+APPLY_EVERY_S = 2.0
+"""Perception's sweeps are applied to the analysis (and so to the scene) at most this often."""
 
 
 @dataclass
@@ -78,18 +84,24 @@ class Processing:
         self.progress = Progress(total=len(timeline.index))
         self.store_version = 0
         """The count of writes to the store the analyses read (bumped per committed sweep)."""
-        self.perception_in_process = False
-        """True: perception of a recording runs in a process of its own (never holding the page's
-        GIL, :mod:`hcviz.app.perception_process`, through the source's ``in_process``). False (the
-        default): in a thread here, as before. Not the default yet: under heavy load one run of the
-        app's detector-switch test saw SQLite report "database disk image is malformed" when the
-        app opened the store right after the child had written it (not reproduced, not explained);
-        until that is understood the process path is opt-in and measured beside the thread."""
+        self.perception_in_process = True
+        """True (the default): perception of a recording runs in a process of its own at a lower OS
+        priority (never holding the page's GIL, :mod:`hcviz.app.perception_process`, through the
+        source's ``in_process``). False: in a thread here (the old path, the benchmarks' baseline).
+        The "database disk image is malformed" once seen with the process is explained and avoided
+        there (a child's last close deleted the WAL under the app's connections)."""
         self.live_status: Any = None
         """A live source's last :class:`~hcviz.workflows.follow.FollowStatus` (None: not live)."""
         self._perception: threading.Thread | None = None
         self._run_stop = threading.Event()
         """Stops one perception run (a detector switch, or the app stopping)."""
+        self.apply_every_s = APPLY_EVERY_S
+        self._pending: set[int] = set()
+        """Sweeps stored by perception, not yet applied to the analysis."""
+        self._last_apply = float("-inf")
+        self._apply_timer: threading.Timer | None = None
+        self.applied_batches = 0
+        """How many batches of perception's sweeps were applied (each one recompute)."""
 
     def emit_progress(self) -> None:
         with self._lock:
@@ -205,16 +217,50 @@ class Processing:
         self._perception.start()
         self.emit_progress()
 
-    def _process(self) -> None:
-        def on_sweep(record: Any, n_done: int, n_total: int) -> None:
-            with self._lock:
-                self.processed.add(int(record.sweep_id))
-                self.progress.done = len(self.processed)
-                self.progress.total = max(n_total, len(self._timeline.index))
-                self.store_version += 1
-            self.emit_progress()
-            self._changed()
+    def _apply_pending(self) -> None:
+        """Apply the sweeps stored since the last batch: one store version, one recompute."""
+        with self._lock:
+            self._apply_timer = None
+            if not self._pending:
+                return
+            self.processed |= self._pending
+            self._pending = set()
+            self.store_version += 1
+            self._last_apply = time.monotonic()
+            self.applied_batches += 1
+        self._changed()
 
+    def _on_sweep(self, record: Any, n_done: int, n_total: int) -> None:
+        """A sweep perception stored: counted at once, applied with its batch."""
+        now = time.monotonic()
+        with self._lock:
+            self._pending.add(int(record.sweep_id))
+            self.progress.done = len(self.processed | self._pending)
+            self.progress.total = max(n_total, len(self._timeline.index))
+            due = self._last_apply + self.apply_every_s
+            apply_now = now >= due
+            if not apply_now and self._apply_timer is None:
+                timer = threading.Timer(due - now, self._apply_pending)
+                timer.daemon = True
+                timer.name = "hcviz-apply-sweeps"
+                self._apply_timer = timer
+                timer.start()
+        self.emit_progress()
+        if apply_now:
+            self._apply_pending()
+
+    def _end_batches(self) -> None:
+        """The run ended: no batch is left waiting (what it stored is applied at once)."""
+        with self._lock:
+            timer, self._apply_timer = self._apply_timer, None
+        if timer is not None:
+            timer.cancel()
+        self._apply_pending()
+        with self._lock:
+            self._last_apply = float("-inf")  # the next run's first sweep is applied at once
+
+    def _process(self) -> None:
+        on_sweep = self._on_sweep
         error = None
         params = self._parameters.params
         try:
@@ -232,6 +278,7 @@ class Processing:
         except Exception as exc:  # reported to the user; the app keeps running
             error = str(exc) if isinstance(exc, HcvizError) else f"{type(exc).__name__}: {exc}"
             log.error("perception failed: %s\n%s", error, traceback.format_exc())
+        self._end_batches()
         try:  # sweeps restored from the shelf (a detector switched back) never passed on_sweep
             self.load_processed()
         except Exception as exc:  # noqa: BLE001 - the app keeps running

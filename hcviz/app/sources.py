@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
+from hcviz.app.perception_process import NICE
 from hcviz.memory.store import Store
 from hcviz.params import Params
 
@@ -61,7 +62,9 @@ class RecordingSource:
         self._local = threading.local()
         self.in_process = False
         """Perception in a process of its own (never holding the app's GIL); False: in the calling
-        thread (the old path and, for now, the default). The app's state sets it."""
+        thread (the old path). The app's state sets it (its default: the process)."""
+        self.perception_nice = NICE
+        """The perception process' niceness increment (0: the app's priority, the old child)."""
         self.perception_pids: list[int] = []
         """The pids of the perception processes :meth:`process` started."""
 
@@ -101,11 +104,12 @@ class RecordingSource:
             from hcviz.app.perception_process import run_in_process
 
             return run_in_process(
-                "hcviz.workflows.process:process_recording",
+                "hcviz.app.perception_process:process_recording_in_child",
                 kwargs,
                 on_sweep,
                 stop_event,
                 on_start=self.perception_pids.append,
+                nice=self.perception_nice,
             )
         from hcviz.workflows.process import process_recording
 
