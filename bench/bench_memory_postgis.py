@@ -6,13 +6,16 @@ perception sweeps per second on a local Dask cluster of 1 and 2 workers.
     .venv/bin/python bench/bench_memory_postgis.py --cluster-sweeps 8   # + sweeps/s, 1 and 2 workers
 
 The PostgreSQL server is the tests' own (hcviz_testkit.postgres: a temporary data folder,
-fsync off — insert rates are an upper bound for a durable server; queries are unaffected), or
-``--url`` for an existing one. Inserts (issue 26): ``write_sweep`` (one binary COPY per sweep, four
-round trips, schema 3's one GiST) fills the store; the baseline, today's path before it
+fsync off, 64 MB shared buffers — insert rates are an upper bound for a durable server; queries
+are unaffected), or ``--url`` for an existing one. Inserts (issue 26): ``write_sweep`` (one
+round trip per sweep: the rows from ``unnest`` of binary arrays in one pipeline with ``BEGIN``,
+the lock, the sweep's rows and ``COMMIT``; ids reserved in blocks) fills the store; two earlier
+paths write the first ``--baseline-n`` of the same observations into databases of their own (a
+smaller store: the ratios favour them): ``write_sweep_copy`` (one binary COPY, four round trips
+per sweep, schema 3's one GiST) and the baseline of the TARGET row, the path before both
 (``write_sweep_text_copy``: text COPY row by row, a round trip per statement, schema 2's four
-GiSTs restored by ``LEGACY_INDEXES``) writes the first ``--baseline-n`` of the same observations
-into a database of its own (a smaller store: the ratio favours the baseline). Queries (the same
-calls on both stores, results compared): "chairs in a room-sized box (6 m x 6 m) over 3 days of a
+GiSTs restored by ``LEGACY_INDEXES``). ``empty_round_trip_median_ms``: a ``SELECT 1``.
+Queries (the same calls on both stores, results compared): "chairs in a room-sized box (6 m x 6 m) over 3 days of a
 30-day month" (as bench_memory.py; its ``EXPLAIN ANALYZE`` printed), "one sweep's rows"
 (``sweep_ids``, what the analysis reads) and "every tabletop" (a kind over the month).
 """
@@ -147,7 +150,13 @@ def main(argv: list[str] | None = None) -> int:
             base_n = min(args.baseline_n, args.n)
             base = None
             writers = [(sq.write_sweep, args.n, None), (pg.write_sweep, args.n, pg._c().info.backend_pid)]
+            copy = None
             if base_n:
+                # the binary COPY path before one round trip per sweep (schema 3, 4 round trips)
+                copy = PostGISStore(
+                    server.new_database() if server else url, recording="bench-copy", robot="r1", floor="f1"
+                )
+                writers.append((copy.write_sweep_copy, base_n, copy._c().info.backend_pid))
                 base = PostGISStore(
                     server.new_database() if server else url,
                     recording="bench-baseline",
@@ -157,6 +166,12 @@ def main(argv: list[str] | None = None) -> int:
                 for stmt in LEGACY_INDEXES:  # schema 2's indexes, as the memory had them
                     base._c().execute(stmt)
                 writers.append((base.write_sweep_text_copy, base_n, base._c().info.backend_pid))
+            rt = []
+            for _ in range(200):
+                t = time.perf_counter()
+                pg._c().execute("SELECT 1").fetchone()
+                rt.append(time.perf_counter() - t)
+            res["empty_round_trip_median_ms"] = statistics.median(rt) * 1e3
             spent, head, cpu = _fill(writers, args.n, args.per_sweep, base_n)
             res["insert_sqlite_obs_per_s"] = args.n / spent[0]
             res["insert_postgis_obs_per_s"] = args.n / spent[1]
@@ -167,9 +182,13 @@ def main(argv: list[str] | None = None) -> int:
             if base is not None:
                 # the same first sweeps into both PostGIS stores: the like-for-like ratio
                 res["insert_postgis_first_obs_per_s"] = base_n / head[1]
-                res["insert_postgis_baseline_obs_per_s"] = base_n / spent[2]
-                res["insert_postgis_baseline_obs_per_cpu_s"] = base_n / cpu[2]
+                res["insert_postgis_copy_obs_per_s"] = base_n / spent[2]
+                res["insert_postgis_copy_obs_per_cpu_s"] = base_n / cpu[2]
+                res["insert_postgis_baseline_obs_per_s"] = base_n / spent[3]
+                res["insert_postgis_baseline_obs_per_cpu_s"] = base_n / cpu[3]
                 base.close()
+                assert copy is not None
+                copy.close()
             rng = np.random.default_rng(7)
             boxes = []
             for _ in range(args.queries):

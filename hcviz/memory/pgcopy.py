@@ -21,7 +21,18 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["SIGNATURE", "TRAILER", "Fixed", "Record", "Varying", "encode_rows", "jsonb", "text"]
+__all__ = [
+    "ARRAY_OID",
+    "SIGNATURE",
+    "TRAILER",
+    "Fixed",
+    "Record",
+    "Varying",
+    "encode_array",
+    "encode_rows",
+    "jsonb",
+    "text",
+]
 
 SIGNATURE = b"PGCOPY\n\xff\r\n\x00" + b"\x00\x00\x00\x00" + b"\x00\x00\x00\x00"
 """The signature, the flags field (no OIDs) and an empty header extension."""
@@ -139,6 +150,49 @@ def _blocks(columns: Sequence[Fixed | Record | Varying], n: int) -> list[np.ndar
     if run:
         out.append(run[0] if len(run) == 1 else np.hstack(run))
     return out
+
+
+ARRAY_OID = {
+    "int8": (20, 1016),
+    "int4": (23, 1007),
+    "float8": (701, 1022),
+    "bytea": (17, 1001),
+    "text": (25, 1009),
+}
+"""(element, array) type OIDs of the arrays :func:`encode_array` makes."""
+
+
+def encode_array(column: Fixed | Varying, element: str) -> bytes:
+    """A one-dimensional array's binary (``array_recv``) form of the column's values, ``element``
+    a key of :data:`ARRAY_OID` (the values in that type's binary form): the header (dimensions,
+    NULL flag, element OID, length, lower bound 1), then per value its int32 length (-1: NULL)
+    and bytes (a few numpy operations per array, none per value)."""
+    n = column.n
+    if not n:
+        return np.array([0, 0, ARRAY_OID[element][0]], ">i4").tobytes()
+    if isinstance(column, Fixed):
+        w = column.raw.shape[1]
+        body = np.empty((n, 4 + w), np.uint8)
+        body[:, :4] = np.frombuffer(np.array(w, ">i4").tobytes(), np.uint8)
+        body[:, 4:] = column.raw
+        null = False
+    else:
+        w = np.diff(column.offsets)
+        keep = np.ones(n, bool) if column.null is None else ~column.null
+        null = not keep.all()
+        kept = np.where(keep, w, 0)
+        body = np.empty(4 * n + int(kept.sum()), np.uint8)
+        starts = 4 * np.arange(n) + np.cumsum(kept) - kept
+        words = np.where(keep, w, -1).astype(">i4").view(np.uint8).reshape(n, 4)
+        at = (starts[:, None] + np.arange(4)).ravel()
+        body[at] = words.ravel()
+        data = column.data if not null else column.data[np.repeat(keep, w)]
+        if len(data):
+            is_data = np.ones(len(body), bool)
+            is_data[at] = False
+            body[is_data] = data
+    head = np.array([1, int(null), ARRAY_OID[element][0], n, 1], ">i4").tobytes()
+    return head + body.tobytes()
 
 
 def encode_rows(columns: Sequence[Fixed | Record | Varying]) -> bytes:

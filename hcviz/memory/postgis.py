@@ -227,6 +227,39 @@ _FETCH = (
 )
 
 
+ID_BLOCK = 4096
+"""Observation ids a connection reserves at a time (one round trip per block)."""
+_WRITE_NEW_SWEEP = """
+WITH s AS (
+    INSERT INTO sweeps(sweep_key, recording_id, sweep_id, robot, floor, waypoint_id, start_t, end_t,
+                       params_hash, status, n_obs)
+    VALUES (%b::int8, %b::int4, %b::int8, %b::text, %b::text, %b::int4, %b::float8, %b::float8,
+            %b::text, %b::text, %b::int4)
+    ON CONFLICT (sweep_key) DO NOTHING RETURNING sweep_key),
+o AS (
+    INSERT INTO observations(id, sweep_key, recording_id, robot, floor, kind_id, waypoint_id, t, x, y, z,
+                             score, area, angle_deg, n_points, position, rec, poly, footprint, meta, bbox)
+    SELECT u.id, s.sweep_key, %b::int4, %b::text, %b::text, u.kind_id, %b::int4, u.t, u.x, u.y, u.z,
+           u.score, u.area, u.angle_deg, u.n_points, ST_MakePoint(u.x, u.y, u.z), u.rec, u.poly,
+           ST_GeomFromWKB(u.footprint), u.meta::jsonb, box(point(u.x1, u.y1), point(u.x0, u.y0))
+    FROM s, unnest(%b::int8[], %b::int4[], %b::float8[], %b::float8[], %b::float8[], %b::float8[],
+                   %b::float8[], %b::float8[], %b::float8[], %b::float8[], %b::bytea[], %b::bytea[],
+                   %b::bytea[], %b::text[], %b::float8[], %b::float8[], %b::float8[], %b::float8[])
+        AS u(id, kind_id, t, x, y, z, score, area, angle_deg, n_points, rec, poly, footprint, meta,
+             x1, y1, x0, y0)),
+k AS (
+    INSERT INTO sweep_kinds SELECT s.sweep_key, u.kind_id, u.n
+    FROM s, unnest(%b::int4[], %b::int4[]) AS u(kind_id, n)),
+c AS (
+    INSERT INTO coverage SELECT s.sweep_key, v.n, v.cells FROM s, (VALUES (%b::int4, %b::bytea)) AS v(n, cells)
+    WHERE v.n IS NOT NULL),
+d AS (DELETE FROM shelf h USING s WHERE h.sweep_key = s.sweep_key AND h.params_hash = %b::text)
+SELECT count(*) FROM s
+"""
+"""The one statement of :meth:`PostGISStore.write_sweep` for a new sweep: the sweep's row, and only
+when it was not there its observations (from binary arrays), kind counts and coverage."""
+
+
 def is_postgres_url(spec: object) -> bool:
     """Whether a ``--store`` value names a PostgreSQL database (``postgresql://`` / ``postgres://``)."""
     return isinstance(spec, str) and spec.startswith(("postgresql://", "postgres://"))
@@ -285,6 +318,8 @@ class PostGISStore:
         self._kind_names: np.ndarray = np.zeros(0, dtype=object)
         self._wp_names: np.ndarray = np.zeros(0, dtype=object)
         self._psycopg = psycopg
+        self._ids = np.zeros(0, np.int64)
+        self._array_types: dict[str, type[bytes]] = {}
         try:
             self._conn: Any = psycopg.connect(url, autocommit=True, connect_timeout=int(connect_timeout_s))
         except psycopg.Error as exc:
@@ -292,6 +327,7 @@ class PostGISStore:
             raise StoreError(f"{self.label}: cannot connect to the PostGIS memory ({msg})") from None
         try:
             self._conn.execute(f"SET search_path TO {SCHEMA}, public")
+            self._register_array_dumpers()
             # prepared queries are planned for their values: a generic plan of the box query
             # (planned without knowing the box or the window) measured 10x slower
             self._conn.execute("SET plan_cache_mode TO force_custom_plan")
@@ -307,6 +343,26 @@ class PostGISStore:
             raise
 
     # ------------------------------------------------------------------ opening
+
+    def _register_array_dumpers(self) -> None:
+        """Parameters that are arrays already in their binary form (:func:`pgcopy.encode_array`,
+        built by numpy): psycopg sends their bytes as they are, with the array type's OID."""
+        from psycopg.adapt import Dumper
+        from psycopg.pq import Format
+
+        for name, (_elem, array_oid) in pgcopy.ARRAY_OID.items():
+            cls = type(f"_{name}_array", (bytes,), {})
+            dumper = type(
+                f"_{name}_array_dumper",
+                (Dumper,),
+                {"format": Format.BINARY, "oid": array_oid, "dump": lambda self, obj: obj},
+            )
+            self._conn.adapters.register_dumper(cls, dumper)
+            self._array_types[name] = cls
+
+    def _array(self, column: pgcopy.Fixed | pgcopy.Varying, element: str) -> bytes:
+        """A query parameter: the column as a binary ``element[]`` (a key of ``pgcopy.ARRAY_OID``)."""
+        return self._array_types[element](pgcopy.encode_array(column, element))
 
     def _error(self, what: str, exc: Exception) -> StoreError:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -512,10 +568,35 @@ class PostGISStore:
         """Store one sweep in one transaction, replacing its previous rows and coverage (the
         previous rows of other parameters go on the shelf, as in the SQLite store).
 
-        Four round trips to the server when the sweep is new: ``BEGIN``, the sweep's advisory lock
-        and its previous row and ids (one pipeline); the rows as one binary ``COPY``
-        (:mod:`hcviz.memory.pgcopy`, built with numpy); the sweep's other rows and ``COMMIT`` (one
-        pipeline). Any failure rolls the whole sweep back."""
+        One round trip when the sweep is new: one statement, its own transaction, that inserts the
+        sweep's row (``ON CONFLICT DO NOTHING``) and, only when it did, the observations from
+        ``unnest`` of binary arrays (built by numpy, :func:`pgcopy.encode_array`) and the sweep's
+        other rows; ids come from a block reserved ahead (one more round trip per
+        :data:`ID_BLOCK` observations). A sweep stored before makes that transaction write nothing
+        and is then written by :meth:`write_sweep_copy`'s transaction (shelf, delete, binary
+        COPY). Any failure rolls the whole sweep back."""
+        self._write_sweep_with(sweep, observations, coverage_cells, one_round_trip=True)
+
+    def write_sweep_copy(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None = None,
+    ) -> None:
+        """The write path before the one-round-trip one (the benchmark's baseline, same rows
+        stored): four round trips per sweep — ``BEGIN``, the advisory lock and the sweep's previous
+        row and ids (one pipeline); the rows as one binary ``COPY`` (:mod:`hcviz.memory.pgcopy`,
+        built with numpy); the sweep's other rows and ``COMMIT`` (one pipeline)."""
+        self._write_sweep_with(sweep, observations, coverage_cells, one_round_trip=False)
+
+    def _write_sweep_with(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None,
+        *,
+        one_round_trip: bool,
+    ) -> None:
         rid = self._need_recording()
         if self._readonly_asked:
             raise StoreError(f"{self.label}: the memory store was opened read-only")
@@ -526,7 +607,8 @@ class PostGISStore:
         with self._lock:
             c = self._c()
             try:
-                self._write_sweep_tx(c, rid, key, sid, sweep, rows, cov)
+                if not (one_round_trip and self._write_new_sweep(c, rid, key, sid, sweep, rows, cov)):
+                    self._write_sweep_tx(c, rid, key, sid, sweep, rows, cov)
             except BaseException as exc:
                 self._rollback(c)
                 self._reload_names()
@@ -535,6 +617,95 @@ class PostGISStore:
                 raise
             if any(k not in self._kind_ids for k in rows.kinds) or sweep.waypoint not in self._wp_ids:
                 self._reload_names()
+
+    def _reserve_ids(self, c: Any, n: int) -> np.ndarray:
+        """``n`` new observation ids from the block this connection reserved (a new block of
+        ``max(n, ID_BLOCK)`` from the sequence when it runs short; ids left unused are a gap)."""
+        if len(self._ids) < n:
+            got = c.execute(
+                "SELECT array_agg(nextval('observation_ids')) FROM generate_series(1, %s)",
+                (max(n, ID_BLOCK),),
+            ).fetchone()[0]
+            self._ids = np.concatenate([self._ids, np.asarray(got, np.int64)])
+        out, self._ids = self._ids[:n], self._ids[n:]
+        return out
+
+    def _write_new_sweep(
+        self, c: Any, rid: int, key: int, sid: int, sweep: SweepRecord, rows: Any, cov: Any
+    ) -> bool:
+        """The one-round-trip transaction of :meth:`write_sweep`: one statement in its own
+        (autocommit) transaction; False, and nothing written, when the sweep is already stored (or
+        being written by another connection: the sweep's row waits for that one to end)."""
+        args = self._new_sweep_args(c, rid, key, sid, sweep, rows, cov)
+        return bool(c.execute(_WRITE_NEW_SWEEP, args, prepare=True).fetchone()[0])
+
+    def _new_sweep_args(
+        self, c: Any, rid: int, key: int, sid: int, sweep: SweepRecord, rows: Any, cov: Any
+    ) -> tuple[Any, ...]:
+        """The parameters of ``_WRITE_NEW_SWEEP``: the rows' columns as binary arrays."""
+        # kinds and waypoints are never deleted: ids known once committed are cached
+        wp = self._wp_ids.get(sweep.waypoint) or self._name_id(c, "waypoints", "waypoint_id", sweep.waypoint)
+        kid_of = np.array(
+            [self._kind_ids.get(k) or self._name_id(c, "kinds", "kind_id", k) for k in rows.kinds], np.int64
+        )
+        n = rows.n
+        ids = self._reserve_ids(c, n) if n else np.zeros(0, np.int64)
+        rec = rows.rec
+        if n:
+            kid = kid_of[rows.kind_idx]
+            rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3] = ids, kid, key, wp
+        else:
+            kid = np.zeros(0, np.int64)
+        rec_le = np.ascontiguousarray(rec, "<f8")
+        foot_null = rec[:, 12] < 3
+        foot_bytes, foot_off = _polygon_wkb(rows.poly, rows.poly_offsets // 16, ~foot_null)
+        if rows.meta_json is not None:
+            enc = _JSON.encode
+            meta = pgcopy.text([enc(m) if m else None for m in json.loads(rows.meta_json)])
+        else:
+            meta = pgcopy.Varying(b"", np.zeros(n + 1, np.int64), np.ones(n, bool))
+        kinds_n = np.bincount(rows.kind_idx, minlength=len(rows.kinds)) if n else np.zeros(0, np.int64)
+        arr = self._array
+        box = (rows.bbox[2], rows.bbox[3], rows.bbox[0], rows.bbox[1]) if n else (np.zeros(0),) * 4
+        args = (
+            key, rid, sid, self.robot, self.floor, wp, float(sweep.start_t), float(sweep.end_t),
+            sweep.params_hash, sweep.status, n,
+            rid, self.robot, self.floor, wp,
+            arr(pgcopy.Fixed(ids, ">i8"), "int8"), arr(pgcopy.Fixed(kid, ">i4"), "int4"),
+            *(arr(pgcopy.Fixed(rec_le[:, j], ">f8"), "float8") for j in range(4, 12)),
+            arr(pgcopy.Fixed(rec_le.view(np.uint8).reshape(n, 8 * REC_WIDTH)), "bytea"),
+            arr(pgcopy.Varying(rows.poly, rows.poly_offsets), "bytea"),
+            arr(pgcopy.Varying(foot_bytes, foot_off, foot_null), "bytea"), arr(meta, "text"),
+            *(arr(pgcopy.Fixed(v, ">f8"), "float8") for v in box),
+            arr(pgcopy.Fixed(kid_of, ">i4"), "int4"), arr(pgcopy.Fixed(kinds_n, ">i4"), "int4"),
+            None if cov is None else int(cov[0]), None if cov is None else cov[1],
+            sweep.params_hash,
+        )  # fmt: skip
+        return args
+
+    def explain_write_sweep(
+        self,
+        sweep: SweepRecord,
+        observations: Sequence[Observation],
+        coverage_cells: np.ndarray | None = None,
+    ) -> list[str]:
+        """``EXPLAIN (ANALYZE, BUFFERS, WAL)`` of :meth:`write_sweep`'s statement for a new sweep,
+        rolled back (nothing stays but the ids it took; the benchmark prints it)."""
+        rid = self._need_recording()
+        rows = prepare_rows(Path(self.label), sweep, observations, DEFAULT_INDEX_TILE)
+        cov = coverage_blob(self.label, sweep.sweep_id, coverage_cells)
+        key = self._base + int(sweep.sweep_id)
+        with self._lock:
+            c = self._c()
+            args = self._new_sweep_args(c, rid, key, int(sweep.sweep_id), sweep, rows, cov)
+            try:
+                c.execute("BEGIN")
+                out = [
+                    str(r[0]) for r in c.execute("EXPLAIN (ANALYZE, BUFFERS, WAL) " + _WRITE_NEW_SWEEP, args)
+                ]
+            finally:
+                self._rollback(c)
+            return out
 
     def _rollback(self, c: Any) -> None:
         """End a failed manual transaction (nothing of it stays); a broken connection is left as is."""
@@ -549,7 +720,8 @@ class PostGISStore:
     def _write_sweep_tx(
         self, c: Any, rid: int, key: int, sid: int, sweep: SweepRecord, rows: Any, cov: Any
     ) -> None:
-        """The transaction of :meth:`write_sweep` (BEGIN … COMMIT; the caller rolls back on failure)."""
+        """The transaction of :meth:`write_sweep_copy` (BEGIN … COMMIT; the caller rolls back on
+        failure), also :meth:`write_sweep`'s for a sweep stored before."""
         with c.pipeline():
             c.execute("BEGIN")
             c.execute("SELECT pg_advisory_xact_lock(%s)", (key,))  # one writer per sweep at a time

@@ -255,3 +255,83 @@ def test_schema_2_memory_migrates_to_the_same_answers(tmp_path, postgis_url: str
     assert n_nonempty == len(QUERIES)
     pg.close()
     sq.close()
+
+
+def test_binary_arrays_read_back_as_written(postgis_url: str) -> None:
+    """``pgcopy.encode_array`` (the one-round-trip write's parameters) against the server's
+    ``array_recv``: odd numbers, texts and bytes with NULLs, and empty arrays, read back equal."""
+    s = PostGISStore(postgis_url, recording="r")
+    c = s._c()
+    floats = np.array(ODD_FLOATS)
+    ints = np.array([0, -1, 2**62, -(2**63), 7], np.int64)
+    got = c.execute(
+        "SELECT %b::float8[], %b::int8[], %b::int4[], %b::text[], %b::bytea[], %b::bytea[], %b::float8[]",
+        (
+            s._array(pgcopy.Fixed(floats, ">f8"), "float8"),
+            s._array(pgcopy.Fixed(ints, ">i8"), "int8"),
+            s._array(pgcopy.Fixed(np.array([2**31 - 1, -(2**31), 0]), ">i4"), "int4"),
+            s._array(pgcopy.text(ODD_TEXT), "text"),
+            s._array(pgcopy.Varying.of(ODD_BYTES), "bytea"),
+            s._array(pgcopy.Fixed(np.arange(12, dtype=np.uint8).reshape(3, 4)), "bytea"),
+            s._array(pgcopy.Fixed(np.zeros(0), ">f8"), "float8"),
+        ),
+    ).fetchone()
+    assert [math.copysign(1, v) for v in got[0]] == [math.copysign(1, v) for v in ODD_FLOATS]
+    assert got[0] == ODD_FLOATS and got[1] == ints.tolist() and got[2] == [2**31 - 1, -(2**31), 0]
+    assert got[3] == ODD_TEXT and [None if b is None else bytes(b) for b in got[4]] == ODD_BYTES
+    assert [bytes(b) for b in got[5]] == [bytes(range(4 * i, 4 * i + 4)) for i in range(3)] and got[6] == []
+    s.close()
+
+
+def test_one_round_trip_and_copy_paths_store_the_same_rows(postgis_server_urls) -> None:
+    """``write_sweep`` (one statement per new sweep, ids reserved in blocks) and ``write_sweep_copy``
+    (binary COPY, four round trips) store the same rows, kind counts, coverage and shelf, a
+    rewrite of a stored sweep (other parameters) included."""
+    url_a, url_b = postgis_server_urls
+    a = PostGISStore(url_a, recording="r", robot="r1", floor="f1")
+    b = PostGISStore(url_b, recording="r", robot="r1", floor="f1")
+    writes = [synthetic_sweep(s, 30, with_meta=s % 2 == 0) for s in range(5)]
+    writes += [(SweepRecord(5, "wp1", T0, T0 + 1, "p0"), [], None), _odd_sweep(6) + (None,)]
+    writes += [synthetic_sweep(2, 25, seed=3, params_hash="p1"), synthetic_sweep(3, 20, seed=4)]
+    for rec, obs, cells in writes:
+        a.write_sweep(rec, obs, cells)
+        b.write_sweep_copy(rec, obs, cells)
+    assert _stored(a) == _stored(b) and len(_stored(a)) == 30 * 3 + 25 + 20 + len(_odd_sweep(6)[1])
+    assert a.sweeps() == b.sweeps() and a.shelved("p0") == b.shelved("p0") == {2}
+    for sql in (
+        "SELECT sweep_key, kind_id, n FROM sweep_kinds ORDER BY 1, 2",
+        "SELECT sweep_key, n, cells FROM coverage ORDER BY 1",
+        "SELECT sweep_key, params_hash, n_obs, rec = '' FROM shelf ORDER BY 1, 2",
+    ):
+        assert a._c().execute(sql).fetchall() == b._c().execute(sql).fetchall(), sql
+    # the id column is the id in the rec blob, and ids grow in write order
+    ids = (
+        a._c()
+        .execute("SELECT id, get_byte(rec, 0) IS NOT NULL, sweep_key FROM observations ORDER BY id")
+        .fetchall()
+    )
+    q = a.query()
+    assert sorted(q.id.tolist()) == [i for i, _, _ in ids]
+    assert a.meta(q.id) == b.meta(b.query().id)
+    a.close()
+    b.close()
+
+
+def test_two_writers_reserve_ids_apart(postgis_url: str) -> None:
+    """Two connections writing sweeps of two recordings in turn take ids from blocks of their own:
+    no id twice, each recording's ids increasing in its write order, every row found."""
+    a = PostGISStore(postgis_url, recording="ra", robot="r1", floor="f1")
+    b = PostGISStore(postgis_url, recording="rb", robot="r2", floor="f1")
+    for sid in range(6):
+        a.write_sweep(*synthetic_sweep(sid, 50))
+        b.write_sweep(*synthetic_sweep(sid, 50, seed=2))
+    rows = a._c().execute("SELECT id, recording_id, sweep_key FROM observations").fetchall()
+    assert len(rows) == 600 and len({r[0] for r in rows}) == 600
+    for rid in {r[1] for r in rows}:
+        mine = sorted((r[2], r[0]) for r in rows if r[1] == rid)
+        assert [i for _, i in mine] == sorted(i for _, i in mine)
+    assert len(a.query()) == len(b.query()) == 300
+    view = PostGISStore(postgis_url, floor="f1")
+    assert len(view.query()) == 600 and len(set(view.query().id.tolist())) == 600
+    for s in (a, b, view):
+        s.close()
