@@ -11,7 +11,7 @@ from sklearn.cluster import DBSCAN
 
 from hcviz.observations import ObservationBatch
 from hcviz.params import ReasoningParams
-from hcviz.reasoning._geom import as_region_polygon, hulls_of_groups, kind_mask, row_of_vertex, take
+from hcviz.reasoning._geom import as_region_polygon, hulls_of_groups, kind_mask, take
 
 
 def dedupe_chairs(chairs: ObservationBatch, tau_d: float) -> ObservationBatch:
@@ -114,49 +114,57 @@ def clusters_from_labels(
     build = np.ones(n_clusters, bool)
     if reuse:
         build[np.fromiter(reuse.keys(), np.int64, len(reuse))] = False
-    order = np.argsort(labels, kind="stable")
-    bounds = np.searchsorted(labels[order], np.arange(n_clusters + 1))
+    # only the rows of the clusters to build (their sums add the same values in the same order)
     inl = labels >= 0
+    mine = inl.copy()
+    mine[inl] = build[labels[inl]]
+    rows = np.flatnonzero(mine)
+    li = labels[rows]
+    o = np.argsort(li, kind="stable")
+    order = rows[o]
+    bounds = np.searchsorted(li[o], np.arange(n_clusters + 1))
     # bincount adds the weights in row order, as np.add.at does: the same sums
-    li = labels[inl]
     sums = np.column_stack(
-        [np.bincount(li, xy[inl, 0], minlength=n_clusters), np.bincount(li, xy[inl, 1], minlength=n_clusters)]
+        [
+            np.bincount(li, xy[rows, 0], minlength=n_clusters),
+            np.bincount(li, xy[rows, 1], minlength=n_clusters),
+        ]
     )
     counts = np.bincount(li, minlength=n_clusters)
     cent = sums / np.maximum(counts, 1)[:, None]
     hulls = np.empty(n_clusters, dtype=object)
     todo = np.flatnonzero(build)
     if len(todo):
-        vrow = row_of_vertex(chairs.poly_offsets)
-        coords = np.concatenate([chairs.poly_coords, xy])
-        group = labels[np.concatenate([vrow, np.arange(n)])]
-        sel = group >= 0
-        sel[sel] = build[group[sel]]
+        # the vertices of those rows (row order), then their centroids
+        offsets = chairs.poly_offsets
+        lens = offsets[rows + 1] - offsets[rows]
+        ends = np.cumsum(lens)
+        vidx = np.repeat(offsets[rows] - (ends - lens), lens) + np.arange(int(ends[-1]) if len(ends) else 0)
+        coords = np.concatenate([chairs.poly_coords[vidx], xy[rows]])
+        group = np.concatenate([np.repeat(li, lens), li])
         # groups renumbered 0..len(todo)-1 keep their order, so each hull sees the same points
         local = np.full(n_clusters, -1, np.int64)
         local[todo] = np.arange(len(todo))
-        hulls[todo] = hulls_of_groups(coords[sel], local[group[sel]], len(todo))
-    out: list[ChairCluster] = []
+        hulls[todo] = hulls_of_groups(coords, local[group], len(todo))
+    out: list[ChairCluster] = [None] * n_clusters  # type: ignore[list-item]
     degenerate = np.zeros(n_clusters, bool)
-    for c in range(n_clusters):
-        if not build[c]:
-            old, deg = reuse[c]
-            out.append(
-                old if old.id == c else ChairCluster(c, old.centroid, old.footprint, old.members, old.n)
-            )
-            degenerate[c] = deg
-            continue
+    for c, (old, deg) in reuse.items():
+        out[c] = old if old.id == c else ChairCluster(c, old.centroid, old.footprint, old.members, old.n)
+        degenerate[c] = deg
+    todo_l = todo.tolist()
+    cent_l = cent[todo].tolist()
+    bounds_l = bounds.tolist()
+    counts_l = counts[todo].tolist()
+    for k, c in enumerate(todo_l):
         h = hulls[c]
         fp = as_region_polygon(h)
         degenerate[c] = fp is not h
-        out.append(
-            ChairCluster(
-                id=c,
-                centroid=(float(cent[c, 0]), float(cent[c, 1])),
-                footprint=fp,
-                members=order[bounds[c] : bounds[c + 1]].copy(),
-                n=int(counts[c]),
-            )
+        out[c] = ChairCluster(
+            id=c,
+            centroid=(cent_l[k][0], cent_l[k][1]),
+            footprint=fp,
+            members=order[bounds_l[c] : bounds_l[c + 1]].copy(),
+            n=counts_l[k],
         )
     return out, degenerate
 

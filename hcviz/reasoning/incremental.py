@@ -415,6 +415,20 @@ class _Key:
         return hash((id(self.obj), self.values))
 
 
+def _same_objects(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """For each object of ``new``, the index in ``old`` of the same object (-1 when none). The
+    caller holds ``old``, so an id found there is that very object."""
+    if len(new) == 0 or len(old) == 0:
+        return np.full(len(new), -1, np.int64)
+    new_ids = np.fromiter(map(id, new), np.int64, len(new))
+    old_ids = np.fromiter(map(id, old), np.int64, len(old))
+    o = np.argsort(old_ids, kind="stable")
+    s = old_ids[o]
+    pos = np.minimum(np.searchsorted(s, new_ids), len(s) - 1)
+    typed: np.ndarray = np.where(s[pos] == new_ids, o[pos], -1)
+    return typed
+
+
 class _InitCache:
     """Footprints (held, so that their ids stay theirs), their centroids and initial regions."""
 
@@ -440,6 +454,8 @@ class RegionBuilder:
         self._ccache: _InitCache | None = None
         self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[Any, np.ndarray, list[Region]] | None = None
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Any]] | None = None
+        """The last call's initial regions, pairs and regions (held: their ids stay theirs)."""
 
     @staticmethod
     def _inits(
@@ -512,46 +528,53 @@ class RegionBuilder:
             for i in np.flatnonzero(keep).tolist():
                 out[i] = old[i]
             todo = np.flatnonzero(~keep)
-        elif self._last is not None and self._last[0][0].values == tkey.values:
+        elif self._prev is not None and self._last is not None and self._last[0][0].values == tkey.values:
             # new tables or clusters, the same τe: reuse each region whose initial regions are the
             # same objects (a new τe makes every initial region new: nothing to look up)
-            cjl, cutl = cj.tolist(), cut.tolist()
-            ids = [c.id for c in clusters]
-            need = []
-            sig = self._sig
-            for i in todo.tolist():
-                js = cjl[cutl[i] : cutl[i + 1]]
-                objs = (t_init[i], *(c_init[j] for j in js))
-                hit = sig.get(tuple(map(id, objs)))
-                if hit is None or any(a is not b for a, b in zip(hit[0], objs)) or len(hit[0]) != len(objs):
-                    need.append(i)
-                    continue
-                r, chairs = hit[1], tuple(ids[j] for j in js)
-                if r.id != i or r.source_table != tables[i].id or r.chair_clusters != chairs:
-                    r = Region(i, r.polygon, tables[i].id, chairs, r.expanded, r.area)
-                out[i] = r
-            todo = np.asarray(need, np.int64)
+            todo = self._reuse(tables, clusters, t_init, c_init, cj, cut, out)
         if len(todo):
             self._build(todo, tables, clusters, t_init, c_init, ti, cj, cut, out)
-        if not same_inputs:
-            self._sig_of = (t_init, c_init, cj, cut, out)
+        self._prev = (t_init, c_init, cj, cut, out)
         self._last = (pkey, code, out)
         return t_init, c_init, list(out)
 
-    @property
-    def _sig(self) -> dict[tuple[int, ...], tuple[tuple[Any, ...], Region]]:
-        """Region by the identities of its initial regions (table, then chairs), built when asked."""
-        src = self.__dict__.pop("_sig_of", None)
-        if src is not None:
-            t_init, c_init, cj, cut, out = src
-            cjl, cutl = cj.tolist(), cut.tolist()
-            sig = {}
-            for i in range(len(t_init)):
-                objs = (t_init[i], *(c_init[j] for j in cjl[cutl[i] : cutl[i + 1]]))
-                sig[tuple(map(id, objs))] = (objs, out[i])
-            self.__dict__["_sig_built"] = sig
-        typed: dict[tuple[int, ...], tuple[tuple[Any, ...], Region]] = self.__dict__.get("_sig_built", {})
-        return typed
+    def _reuse(
+        self,
+        tables: list[TrackedTable],
+        clusters: list[ChairCluster],
+        t_init: np.ndarray,
+        c_init: np.ndarray,
+        cj: np.ndarray,
+        cut: np.ndarray,
+        out: list[Any],
+    ) -> np.ndarray:
+        """Fill ``out`` with the last call's regions whose table and chairs (in order) have the same
+        initial region objects; the tables left to build. The last call's arrays hold those
+        objects, so a matching id is the same object."""
+        pt, pc, pcj, pcut, pout = cast(
+            tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Any]], self._prev
+        )
+        nt = len(t_init)
+        mt, mc = _same_objects(t_init, pt), _same_objects(c_init, pc)
+        cnt = np.diff(cut)
+        ok = mt >= 0
+        ok[ok] = np.diff(pcut)[mt[ok]] == cnt[ok]
+        if len(cj):
+            row = np.repeat(np.arange(nt), cnt)  # each pair's table
+            sel = np.flatnonzero(ok[row])
+            old_pos = pcut[mt[row[sel]]] + (sel - cut[row[sel]])
+            ok[row[sel[mc[cj[sel]] != pcj[old_pos]]]] = False
+        ids = np.fromiter((c.id for c in clusters), np.int64, len(clusters))
+        chair_ids = ids[cj].tolist()
+        cutl = cut.tolist()
+        mtl = mt.tolist()
+        for i in np.flatnonzero(ok).tolist():
+            r = pout[mtl[i]]
+            chairs = tuple(chair_ids[cutl[i] : cutl[i + 1]])
+            if r.id != i or r.source_table != tables[i].id or r.chair_clusters != chairs:
+                r = Region(i, r.polygon, tables[i].id, chairs, r.expanded, r.area)
+            out[i] = r
+        return np.flatnonzero(~ok)
 
     @staticmethod
     def _build(
