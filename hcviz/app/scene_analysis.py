@@ -38,7 +38,6 @@ from hcviz.app.scene import (
     ROOT,
     Scene,
     Z,
-    update_mesh,
 )
 from hcviz.app.scene_floor import FloorLayer
 from hcviz.app.scene_geometry import (
@@ -74,23 +73,25 @@ ANALYSIS_LAYERS = (
 
 @dataclass
 class _RegionNodes:
-    """The nodes of one final region id under its own frame ``/hcviz/regions/r<id>`` (``fill``,
-    ``outline``, ``label``) and what was last sent to them."""
+    """The nodes that draw one final region, under their own frame ``/hcviz/regions/n<slot>``
+    (``fill``, ``outline``, ``label``), and what was last sent to them."""
 
     frame: viser.FrameHandle
     fill: viser.MeshHandle
     outline: viser.LineSegmentsHandle
     label: viser.LabelHandle | None = None
-    sent: tuple[bytes, str] = (b"", "")
-    """(the geometry's digest, the kind) the fill and outline show."""
+    digest: bytes = b""
+    """The digest of the region geometry the fill and outline show."""
+    rid: str = ""
+    """The id of the region they showed last."""
     handlers: int = 0
     """How many of the layer's click handlers the fill has."""
 
     @classmethod
     def add(
-        cls, scene: viser.SceneApi, rid: str, v: np.ndarray, f: np.ndarray, segs: np.ndarray, colour: RGB
+        cls, scene: viser.SceneApi, slot: int, v: np.ndarray, f: np.ndarray, segs: np.ndarray, colour: RGB
     ) -> _RegionNodes:
-        root = f"{ROOT}/regions/r{rid}"
+        root = f"{ROOT}/regions/n{slot}"
         frame = scene.add_frame(root, show_axes=False)
         fill = scene.add_mesh_simple(
             f"{root}/fill",
@@ -143,8 +144,8 @@ class AnalysisLayers:
         self.last: AppAnalysis | None = None
         """The analysis drawn last (a layer switched on draws from it)."""
         self._drawn: dict[str, tuple[Any, ...]] = {}
-        self._regions: dict[str, _RegionNodes] = {}
-        """Per final region id ever drawn: its nodes and what was last sent to them."""
+        self._slots: list[_RegionNodes] = []
+        """The nodes the final regions are drawn with (as many as the most regions drawn at once)."""
         self._vp_pending: AppAnalysis | None = None
         self._vp_thread: threading.Thread | None = None
         self.viewpoints: ViewpointResult | None = None
@@ -250,33 +251,52 @@ class AnalysisLayers:
         """Final regions: translucent, coloured by their label (:data:`C_KINDS`; cyan without
         labels), with outlines and the label written on each.
 
-        One fill, one outline and one label per region id, compared with what was last sent for
-        that id (its geometry's digest and its kind): an unchanged region sends nothing, a changed
-        one is updated in place; a region that is gone is hidden (its nodes wait for the id to
-        come back, e.g. when a slider moves back), only an id never seen before adds nodes."""
+        One fill, one outline and one label per region, each region drawn by the nodes that last
+        drew its geometry (compared by digest: an unchanged region sends nothing, or its label's
+        new text when its id or kind changed), else by those that last drew its id (a reshaped
+        region: its geometry is updated in place), else by spare ones; nodes no region needs are
+        hidden, never removed, and nodes are added only when more regions are shown than ever."""
         labels = labels or {}
         if not self._scene.in_place:
             self._draw_regions_rebuild(r, labels)
             return
         z = Z["regions"]
-        want = {str(reg.id): reg for reg in r.regions}
-        for rid, nodes in self._regions.items():
-            if rid not in want:
-                nodes.frame.visible = False  # one message hides its fill, outline and label
+        want = [(str(reg.id), reg, geometry_digest([reg.polygon])) for reg in r.regions]
+        slots = self._slots
+        free = set(range(len(slots)))
+        chosen: dict[int, int] = {}  # region (index in want) -> slot
+        by_digest: dict[bytes, list[int]] = {}
+        for k in free:
+            by_digest.setdefault(slots[k].digest, []).append(k)
+        for i, (_rid, _reg, digest) in enumerate(want):  # the same geometry: the same nodes
+            if by_digest.get(digest):
+                chosen[i] = by_digest[digest].pop()
+                free.discard(chosen[i])
+        by_rid = {slots[k].rid: k for k in free}
+        for i, (rid, _reg, _digest) in enumerate(want):  # a reshaped region: the nodes of its id
+            if i not in chosen and by_rid.get(rid) in free:
+                chosen[i] = by_rid[rid]
+                free.discard(chosen[i])
+        spare = sorted(free)
         handlers = self.region_click_handlers
-        for rid, reg in want.items():
+        for i, (rid, reg, digest) in enumerate(want):
             kind = labels.get(rid, "workstation")
-            sent = (geometry_digest([reg.polygon]), kind)
-            nodes = self._regions.get(rid)
-            if nodes is None or sent != nodes.sent:
+            if i in chosen:
+                k = chosen[i]
+            else:
+                k = spare.pop(0) if spare else len(slots)
+            if k == len(slots) or slots[k].digest != digest:
                 v, f = polygon_triangles([reg.polygon], z)
                 segs = polygon_segments([reg.polygon], z + 0.005)
-                if nodes is None:
-                    nodes = self._regions[rid] = _RegionNodes.add(self.scene, rid, v, f, segs, C_KINDS[kind])
+                if k == len(slots):
+                    slots.append(_RegionNodes.add(self.scene, k, v, f, segs, C_KINDS.get(kind, C_REGION)))
                 else:
-                    update_mesh(nodes.fill, v, f, C_KINDS[kind], 0.35)
-                    nodes.outline.points = segs
-                nodes.sent = sent
+                    slots[k].fill.vertices = v
+                    slots[k].fill.faces = f
+                    slots[k].outline.points = segs
+            nodes = slots[k]
+            nodes.digest, nodes.rid = digest, rid
+            nodes.fill.color = C_KINDS.get(kind, C_REGION)
             for handler in handlers[nodes.handlers :]:
                 nodes.fill.on_click(handler)
             nodes.handlers = len(handlers)
@@ -286,6 +306,9 @@ class AnalysisLayers:
                 nodes.set_label(self.scene, f"{rid}: {labels.get(rid, '?')}", (float(c.x), float(c.y), 0.3))
             elif nodes.label is not None:
                 nodes.label.visible = False
+        for k in spare:  # nodes no region needs now wait, hidden, for the next move
+            slots[k].frame.visible = False
+            slots[k].rid = ""
         unused = [reg.polygon for reg in r.unused_regions]
         segs_u = [polygon_segments(unused, z + 0.005), hatch_segments(unused, z + 0.005)] if unused else []
         self._scene.lines(
@@ -316,9 +339,9 @@ class AnalysisLayers:
         is drawn afresh at the next analysis."""
         with self._lock, self.server.atomic():
             self._scene.in_place = in_place
-            for nodes in self._regions.values():
+            for nodes in self._slots:
                 nodes.frame.remove()
-            self._regions.clear()
+            self._slots.clear()
             for name in [f"fill-{kind}" for kind in C_KINDS] + ["outline", "labels", "unused"]:
                 self.scene.remove_by_name(self._scene.node("regions", name))
             self._drawn.clear()

@@ -85,12 +85,10 @@ def test_a_move_that_changes_one_region_sends_that_region_only(
             break
     assert found is not None, "no τp move between 1.1 and 2.0 changed exactly one final region"
     sent, changed = found
-    (rid,) = changed
     scene = scene_part(sent)
     assert 1 <= len(scene) <= SCENE_PER_REGION, [(m.kind, m.node, m.props) for m in scene]
-    assert {m.node for m in scene} <= {
-        f"{ROOT}/regions/r{rid}/{part}" for part in ("fill", "outline", "label")
-    }
+    slots = {m.node.rsplit("/", 1)[0] for m in scene}
+    assert len(slots) == 1 and slots.pop().startswith(f"{ROOT}/regions/n")  # one region's nodes
     assert {m.kind for m in scene} <= {"SceneNodeUpdateMessage", "SetPositionMessage"}  # in place
     assert len(sent) - len(scene) <= GUI_MAX, [(m.kind, m.props) for m in sent]
 
@@ -124,10 +122,23 @@ def test_every_move_stays_within_the_bound_and_removes_nothing(
         sent, changed = move(app, counter, key, value)
         seen_changes += len(changed)
         regions_sent = [m for m in sent if m.node.startswith(f"{ROOT}/regions/")]
-        # a region id that comes back is shown again: one message hides or shows all of its nodes
-        assert len(regions_sent) <= SCENE_PER_REGION * len(changed) + 2, (key, value, len(changed))
+        assert len(regions_sent) <= SCENE_PER_REGION * len(changed), (key, value, len(changed))
         assert not [m for m in sent if m.kind in ("RemoveSceneNodeMessage", "MeshMessage", "LabelMessage")]
     assert seen_changes > 10  # the moves did change regions
+
+
+def shown_regions(app: AppHandle) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """(fill vertices, fill faces, label text) of every final region the scene shows."""
+    scene, out, k = app.server.scene, [], 0
+    while (frame := scene.get_handle_by_name(f"{ROOT}/regions/n{k}")) is not None:
+        fill = scene.get_handle_by_name(f"{ROOT}/regions/n{k}/fill")
+        label = scene.get_handle_by_name(f"{ROOT}/regions/n{k}/label")
+        assert isinstance(fill, viser.MeshHandle) and isinstance(label, viser.LabelHandle)
+        if frame.visible:
+            assert label.visible
+            out.append((fill.vertices, fill.faces, label.text))
+        k += 1
+    return out
 
 
 def test_the_scene_shows_the_analysis_after_the_moves(app: AppHandle, counter: MessageCounter) -> None:
@@ -140,17 +151,9 @@ def test_the_scene_shows_the_analysis_after_the_moves(app: AppHandle, counter: M
         move(app, counter, key, value)
         a = app.state.analysis
         assert a is not None
-        scene = app.server.scene
-        shown = {str(r.id): r for r in a.reasoning.regions}
-        for rid, r in shown.items():
-            frame = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}")
-            fill = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}/fill")
-            label = scene.get_handle_by_name(f"{ROOT}/regions/r{rid}/label")
-            assert frame is not None and frame.visible and isinstance(fill, viser.MeshHandle)
+        shown = shown_regions(app)
+        assert len(shown) == len(a.reasoning.regions) > 0
+        for r in a.reasoning.regions:
             v, f = polygon_triangles([r.polygon], 0.02)
-            assert np.allclose(fill.vertices, v) and np.array_equal(fill.faces, f)
-            assert isinstance(label, viser.LabelHandle) and label.text == f"{rid}: {a.labels[rid].label}"
-        for name in list(app.layers.analysis._regions):
-            if name not in shown:
-                frame = scene.get_handle_by_name(f"{ROOT}/regions/r{name}")
-                assert frame is not None and not frame.visible
+            text = f"{r.id}: {a.labels[str(r.id)].label}"
+            assert [s for s in shown if s[2] == text and np.allclose(s[0], v) and np.array_equal(s[1], f)]
