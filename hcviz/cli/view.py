@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -149,7 +150,6 @@ def demo(
     import subprocess
 
     from hcviz.app.security import check_port_free
-    from hcviz.recording.follow import is_closed_mcap
 
     check_ranges(port=port, days=days, width=width, height=height, max_sweeps=max_sweeps, workers=workers)
     check_port_free(host, port)  # before anything starts
@@ -158,9 +158,6 @@ def demo(
     if recording.exists() or _being_written(part):
         view(recording, host=host, port=port)  # finished, or another demo is writing it: follow
         return
-    from hcviz.app.live_source import LiveRecordingSource
-    from hcviz.app.server import serve
-
     check_simulation_outputs(recording, "replica", days, pattern, width, height, None, max_sweeps)
     part.unlink(missing_ok=True)  # left by a simulator that was killed
     from hcviz.sim.truth import preliminary_truth, write_truth
@@ -170,39 +167,90 @@ def demo(
     write_truth(
         recording.with_suffix(".truth.json"), preliminary_truth(load_world("replica"), recording.name)
     )
-    cmd = [sys.executable, "-m", "hcviz.cli", "simulate", "--world", "replica", "--out", str(recording)]
-    cmd += ["--days", str(days), "--seed", "0", "--pattern", pattern, "--width", str(width)]
-    cmd += ["--height", str(height), "--workers", str(workers)]
-    cmd += [] if max_sweeps is None else ["--max-sweeps", str(max_sweeps)]
-    running: list[subprocess.Popen[bytes]] = []  # the simulator, started once the page is served
-
-    def start_simulator(_app: Any) -> None:
-        print(
-            f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
-            flush=True,
-        )
-        running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+    options = {"out": str(recording), "days": days, "pattern": pattern, "width": width, "height": height}
+    options |= {"workers": workers, "max_sweeps": max_sweeps}
+    cmd = [sys.executable, "-c", _SIMULATOR, json.dumps(options)]
+    running: list[subprocess.Popen[bytes]] = []
 
     def writer_alive() -> bool:
         return not running or running[0].poll() is None
 
+    def on_served(app: Any) -> None:
+        print(
+            f"hcviz: simulating {recording} live ({days} days, {pattern} pattern); the page follows it",
+            flush=True,
+        )
+        yielded: list[bool] = []
+
+        def yield_to_perception(progress: Any) -> None:
+            if progress.total > 0 and not yielded:  # the first sweep is there: the rest can wait
+                yielded.append(True)
+                _lower_priority(running[0])
+
+        app.state.on("progress", yield_to_perception)
+        yield_to_perception(app.state.progress)
+
     _stop_on_sigterm()
     try:
-        source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive)
+        # The simulator first: its start (Open3D, the renderer) and its first sweep overlap the
+        # app's imports and start, which used to come before it.
+        running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+        from hcviz.app.live_source import LiveRecordingSource
+        from hcviz.app.server import serve
+
+        source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive, poll_s=DEMO_POLL_S)
         source.simulated = True  # the demo runs hcviz's simulator: auto takes the built-in model
-        serve(recording, host=host, port=port, block=True, source=source, on_served=start_simulator)
+        serve(recording, host=host, port=port, block=True, source=source, on_served=on_served)
     finally:
         for sim in running:
             if sim.poll() is None:
                 sim.terminate()
             sim.wait(timeout=30)
             if sim.returncode != 0:  # stopped part-way: its sweeps are in the store, a rerun redoes the file
+                from hcviz.recording.follow import is_closed_mcap
+
                 part.unlink(missing_ok=True)
                 if not is_closed_mcap(recording):
                     print(
                         f"hcviz: warning: the simulator stopped (exit status {sim.returncode})",
                         file=sys.stderr,
                     )
+
+
+DEMO_POLL_S = 0.1
+"""How often the demo's app looks for a new complete sweep in the file the simulator writes."""
+
+SIMULATOR_NICE = 10
+"""The demo's simulator, once its first sweep is written, runs at this niceness: perception and the
+page go first (the simulator writes ahead of perception anyway)."""
+
+_SIMULATOR = """\
+import json, sys
+from pathlib import Path
+
+from hcviz.errors import HcvizError
+from hcviz.sim.simulate import simulate
+
+o = json.loads(sys.argv[1])
+try:
+    simulate("replica", o["days"], Path(o["out"]), seed=0, pattern=o["pattern"], width=o["width"],
+             height=o["height"], workers=o["workers"], max_sweeps=o["max_sweeps"], progress=True)
+except (HcvizError, ValueError, OSError) as exc:
+    print(f"hcviz: error: {exc}", file=sys.stderr)
+    sys.exit(2)
+"""
+"""The demo's simulator (``python -c``): `hcviz simulate --world replica --seed 0` without the
+CLI's imports and parsing (the demo has checked its options and outputs already)."""
+
+
+def _lower_priority(proc: Any) -> None:
+    """Raise the niceness of a child process to :data:`SIMULATOR_NICE` (where the OS allows)."""
+    import os
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, proc.pid, SIMULATOR_NICE)
+    except (AttributeError, OSError):  # not POSIX, or the process is gone
+        pass
 
 
 def _stop_on_sigterm() -> None:
