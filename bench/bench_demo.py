@@ -45,6 +45,24 @@ def watch_simulator(rec: Path, started: float, stop: threading.Event, seen: dict
         follower.close()
 
 
+def cpu_seconds(pid: int) -> dict[int, float]:
+    """User + system CPU seconds of ``pid`` and of its children, by pid (Linux ``/proc``; empty
+    elsewhere): the work done, which the machine's load does not stretch as it does wall time."""
+    out: dict[int, float] = {}
+    todo = [pid]
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    while todo:
+        p = todo.pop()
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            out[p] = (int(fields[11]) + int(fields[12])) / tick
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--timeout", type=float, default=600.0)
@@ -65,11 +83,12 @@ def main() -> None:
         with chromium() as browser:
             page = open_page(browser, url, timeout_s=args.timeout)
             opened = time.monotonic() - demo.started
-            first = None
+            first, cpu = None, {}
             while time.monotonic() - demo.started < args.timeout:
                 line = regions_line(page) or "regions: 0"
                 if int(line.split(":")[1]) > 0:
                     first = time.monotonic() - demo.started
+                    cpu = cpu_seconds(demo.proc.pid)
                     break
                 time.sleep(0.25)
             still = not rec.exists()
@@ -82,7 +101,7 @@ def main() -> None:
         sim = [
             f"{name} {seen[key]:.1f} s"
             for key, name in (
-                ("file", "simulator's file (CLI, world; Open3D not yet imported)"),
+                ("file", "simulator's file (world, writer; Open3D not yet imported)"),
                 ("first_sweep", "first sweep on disk"),
             )
             if key in seen
@@ -95,12 +114,19 @@ def main() -> None:
                 f"first regions {first:.1f} s after the start ({'while simulating' if still else 'after the simulation'})"
             )
             if "first_sweep" in seen:
+                file_s = seen.get("file", 0.0)
                 print(
-                    f"  split: to the page served {served:.1f} s; simulator start to its file "
-                    f"{seen.get('file', served) - served:.1f} s; first sweep rendered and written "
-                    f"{seen['first_sweep'] - seen.get('file', served):.1f} s; perception, reasoning and "
-                    f"the page {first - seen['first_sweep']:.1f} s"
+                    f"  split: the page served at {served:.1f} s; the simulator's file at {file_s:.1f} s "
+                    f"(the simulator starts before the app); its first sweep rendered and written "
+                    f"+{seen['first_sweep'] - file_s:.1f} s; perception, reasoning and the page "
+                    f"+{first - seen['first_sweep']:.1f} s"
                 )
+        if cpu:
+            app = cpu.pop(demo.proc.pid, 0.0)
+            print(
+                f"CPU seconds by the first regions: the app {app:.1f} s, the simulator "
+                f"{sum(cpu.values()):.1f} s (on {os.cpu_count()} CPUs)"
+            )
         target_row(
             "`hcviz demo` → first regions in the page"
             + ("" if not args.demo_args else f" ({' '.join(args.demo_args)})"),
