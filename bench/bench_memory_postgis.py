@@ -37,7 +37,7 @@ import numpy as np
 from targetrow import load_average, target_row
 
 from hcviz.memory import SQLiteStore
-from hcviz.memory.postgis import LEGACY_INDEXES, PostGISStore
+from hcviz.memory.postgis import FETCH_BY_ID, LEGACY_INDEXES, PostGISStore
 from hcviz_testkit.memory_data import DAY, FLOOR, T0, synthetic_sweep
 
 
@@ -143,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         url = server.new_database()
     res: dict[str, float | int] = {"n": args.n}
     explain: list[str] = []
+    explain_write: list[str] = []
     try:
         with tempfile.TemporaryDirectory() as d:
             sq = SQLiteStore(Path(d) / "m.hcdb")
@@ -197,8 +198,13 @@ def main(argv: list[str] | None = None) -> int:
                 boxes.append(((x0, y0, x0 + 6.0, y0 + 6.0), t0, t0 + 3 * DAY))
             n_sweeps = args.n // args.per_sweep
             sweeps = [([int(s)],) for s in rng.integers(0, n_sweeps, args.queries)]
+            explain_write = pg.explain_write_sweep(
+                *synthetic_sweep(n_sweeps + 1, args.per_sweep, n_sweeps=n_sweeps, days=30.0, seed=1)
+            )
             pg._c().execute("VACUUM ANALYZE observations")  # what autovacuum does on a server
-            for name, store in (("sqlite", sq), ("postgis", pg)):
+            by_id = PostGISStore(url, recording="bench")  # the fetch before: blobs sorted by id
+            by_id.fetch_sql = FETCH_BY_ID
+            for name, store in (("sqlite", sq), ("postgis", pg), ("postgis_by_id", by_id)):
                 store.query("chair", bbox=boxes[0][0], t0=boxes[0][1], t1=boxes[0][2])  # warm
                 med, p95, sizes = _time(
                     lambda b, t0, t1, s=store: len(s.query("chair", bbox=b, t0=t0, t1=t1)), boxes
@@ -212,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                 res[f"{name}_all_tabletops_median_ms"], res["tabletops"] = med, sizes[0]
             explain = pg.explain_query("chair", bbox=boxes[0][0], t0=boxes[0][1], t1=boxes[0][2])
             assert res["_sqlite_box_sizes"] == res["_postgis_box_sizes"], "the backends disagree"
+            assert res["_postgis_by_id_box_sizes"] == res["_postgis_box_sizes"]
+            by_id.close()
             sq.close()
             pg.close()
             if args.cluster_sweeps:
@@ -231,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k}: {v:,.2f}" if isinstance(v, float) else f"{k}: {v}")
     print("EXPLAIN ANALYZE of the box query (chairs, 6 x 6 m, 3 days):")
     for line in explain:
+        print("    " + line)
+    print(f"EXPLAIN ANALYZE of write_sweep's statement (one new sweep of {args.per_sweep}, rolled back):")
+    for line in explain_write:
         print("    " + line)
     print(f"load average: {load_average()}")
     if "insert_postgis_baseline_obs_per_s" in res:

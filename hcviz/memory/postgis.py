@@ -222,9 +222,17 @@ def _polygon_wkb(poly: bytes, offsets: np.ndarray, has: np.ndarray) -> tuple[byt
 _JSON = json.JSONEncoder(default=json_default)
 """``json.dumps(m, default=json_default)`` without making an encoder per call."""
 _FETCH = (
+    "SELECT count(*), COALESCE(sum(length(o.poly)), 0), string_agg(o.rec, ''::bytea), "
+    "string_agg(o.poly, ''::bytea) FROM observations o"
+)
+"""The query's rows as two blobs, in the scan's order (both aggregates take the rows in the same
+order; :meth:`Columns.batch` sorts by (t, id)): no sort in the server."""
+FETCH_BY_ID = (
     "SELECT count(*), COALESCE(sum(length(o.poly)), 0), string_agg(o.rec, ''::bytea ORDER BY o.id), "
     "string_agg(o.poly, ''::bytea ORDER BY o.id) FROM observations o"
 )
+"""The fetch before (each blob sorted by id in the server: two sorts of the rows; the
+benchmark's baseline, set as a store's ``fetch_sql``)."""
 
 
 ID_BLOCK = 4096
@@ -319,6 +327,8 @@ class PostGISStore:
         self._wp_names: np.ndarray = np.zeros(0, dtype=object)
         self._psycopg = psycopg
         self._ids = np.zeros(0, np.int64)
+        self.fetch_sql = _FETCH
+        """The SELECT … FROM of :meth:`query` (``FETCH_BY_ID``: the benchmark's baseline)."""
         self._array_types: dict[str, type[bytes]] = {}
         try:
             self._conn: Any = psycopg.connect(url, autocommit=True, connect_timeout=int(connect_timeout_s))
@@ -1251,7 +1261,7 @@ class PostGISStore:
         if waypoint is not None:
             conds.append("o.waypoint_id = (SELECT waypoint_id FROM waypoints WHERE name = %s)")
             args.append(waypoint)
-        return _FETCH + (" WHERE " + " AND ".join(conds) if conds else ""), args
+        return self.fetch_sql + (" WHERE " + " AND ".join(conds) if conds else ""), args
 
     def explain_query(self, kind: str | Sequence[str] | None = None, **kw: Unpack[QueryArgs]) -> list[str]:
         """``EXPLAIN (ANALYZE, BUFFERS)`` of the SQL that :meth:`query` runs for these arguments
