@@ -186,3 +186,93 @@ def test_incremental_analyser_equals_full_recompute(month: ObservationBatch, mov
         assert_same_result(a.reasoning, b.reasoning)
         assert a.summary == b.summary
     assert_same_result(inc.analyse(p, ids).reasoning, run_reasoning(month, p))
+
+
+# -------------------------------------------------------------------- pieces the moves reuse
+
+
+def _reference_scale(geoms: np.ndarray, factor: float) -> list[bytes]:
+    """Each geometry's coordinates set to ``c + (xy - c) * factor`` on a copy (c: its centroid)."""
+    import shapely
+
+    out = []
+    for g in geoms:
+        c = shapely.get_coordinates(shapely.centroid(g))
+        xy = shapely.get_coordinates(g)
+        out.append(shapely.set_coordinates(shapely.transform(g, lambda x: x), c + (xy - c) * factor).wkb)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rings=st.lists(st.lists(st.tuples(coord, coord), min_size=3, max_size=12), min_size=1, max_size=8),
+    factor=st.sampled_from([1.0, 1.05, 1.1, 1.5, 3.0]),
+    odd=st.sampled_from([None, "line", "hole", "empty"]),
+)
+def test_scale_about_centroids_equals_setting_the_scaled_coordinates(rings, factor: float, odd) -> None:
+    import shapely
+
+    from hcviz.reasoning._geom import scale_about_centroids
+
+    geoms = [shapely.convex_hull(shapely.multipoints(np.array(r, float))) for r in rings]
+    geoms = [g for g in geoms if isinstance(g, shapely.Polygon) and g.area > 0]
+    if odd == "line":  # anything but plain polygons takes the general path
+        geoms.append(shapely.LineString([(0, 0), (1, 2)]))
+    elif odd == "hole":
+        geoms.append(shapely.box(0, 0, 4, 4).difference(shapely.box(1, 1, 2, 2)))
+    elif odd == "empty":
+        geoms.append(shapely.Polygon())
+    arr = np.array(geoms, dtype=object)
+    if odd == "empty":  # an empty geometry has no centroid to scale about: the caller's NaN
+        cen = shapely.get_coordinates(shapely.centroid(arr[:-1]))
+        got = scale_about_centroids(arr[:-1], factor, cen)
+        assert [g.wkb for g in got] == _reference_scale(arr[:-1], factor)
+        return
+    got = scale_about_centroids(arr, factor)
+    assert [g.wkb for g in got] == _reference_scale(arr, factor)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(eps=st.lists(st.sampled_from([0.1, 0.3, 0.45, 0.55, 0.6, 0.65, 0.8, 1.5]), min_size=2, max_size=5))
+def test_clusters_rebuilt_in_part_equal_clusters_built_whole(month: ObservationBatch, eps) -> None:
+    from hcviz.reasoning.chairs import clusters_from_labels, dedupe_chairs
+
+    chairs = dedupe_chairs(month.select(month.kind == "chair"), 0.3)
+    cc = ChairClustering(chairs)
+    for e in eps:
+        rp = ReasoningParams(dbscan_eps=e)
+        got = cc.clusters(rp)  # reuses the clusters of the previous ε whose members stayed
+        want, _ = clusters_from_labels(cc.chairs, cc.labels(rp))
+        assert [(c.id, c.members.tolist(), c.centroid, c.n, c.footprint.wkb) for c in got] == [
+            (c.id, c.members.tolist(), c.centroid, c.n, c.footprint.wkb) for c in want
+        ]
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    moves=st.lists(
+        st.tuples(st.sampled_from([0.3, 0.55, 0.6, 0.9]), st.sampled_from([0.2, 0.3, 0.35, 0.5])),
+        min_size=1,
+        max_size=5,
+    ),
+    tau_e=st.sampled_from([0.0, 0.1, 0.2]),
+)
+def test_region_builder_reuse_across_cluster_and_table_moves(month: ObservationBatch, moves, tau_e) -> None:
+    from hcviz.reasoning.chairs import dedupe_chairs
+    from hcviz.reasoning.incremental import RegionBuilder
+    from hcviz.reasoning.regions import regions_and_initial
+
+    cc = ChairClustering(dedupe_chairs(month.select(month.kind == "chair"), 0.3))
+    tt = TableTracking(month.select(month.kind == "tabletop"))
+    builder = RegionBuilder()
+    for eps, area in [(0.6, 0.3), *moves]:  # one τe: regions reused when their initial regions stay
+        rp = ReasoningParams(dbscan_eps=eps, tau_e=tau_e)
+        clusters = cc.clusters(rp)
+        _, tables, _ = tt.update(TableRules(min_area=area))
+        got = builder.regions(tables, clusters, rp, "all")
+        want = regions_and_initial(tables, clusters, rp, "all")
+        for g, w in zip(got[:2], want[:2]):
+            assert [p.wkb for p in g] == [p.wkb for p in w]
+        assert [
+            (r.id, r.source_table, r.chair_clusters, r.expanded, r.area, r.polygon.wkb) for r in got[2]
+        ] == [(r.id, r.source_table, r.chair_clusters, r.expanded, r.area, r.polygon.wkb) for r in want[2]]
