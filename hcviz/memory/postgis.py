@@ -249,12 +249,28 @@ o AS (
                              score, area, angle_deg, n_points, position, rec, poly, footprint, meta, bbox)
     SELECT u.id, s.sweep_key, %b::int4, %b::text, %b::text, u.kind_id, %b::int4, u.t, u.x, u.y, u.z,
            u.score, u.area, u.angle_deg, u.n_points, ST_MakePoint(u.x, u.y, u.z), u.rec, u.poly,
-           ST_GeomFromWKB(u.footprint), u.meta::jsonb, box(point(u.x1, u.y1), point(u.x0, u.y0))
-    FROM s, unnest(%b::int8[], %b::int4[], %b::float8[], %b::float8[], %b::float8[], %b::float8[],
-                   %b::float8[], %b::float8[], %b::float8[], %b::float8[], %b::bytea[], %b::bytea[],
-                   %b::bytea[], %b::text[], %b::float8[], %b::float8[], %b::float8[], %b::float8[])
-        AS u(id, kind_id, t, x, y, z, score, area, angle_deg, n_points, rec, poly, footprint, meta,
-             x1, y1, x0, y0)),
+           ST_GeomFromWKB(u.footprint), NULLIF(u.meta, 'null'::jsonb), box(point(u.x1, u.y1), point(u.x0, u.y0))
+    FROM s, ROWS FROM (
+        unnest(%b::int8[]),
+        unnest(%b::int4[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::bytea[]),
+        unnest(%b::bytea[]),
+        unnest(%b::bytea[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        unnest(%b::float8[]),
+        jsonb_array_elements(%b::text::jsonb))
+        AS u(id, kind_id, t, x, y, z, score, area, angle_deg, n_points, rec, poly, footprint,
+             x1, y1, x0, y0, meta)),
 k AS (
     INSERT INTO sweep_kinds SELECT s.sweep_key, u.kind_id, u.n
     FROM s, unnest(%b::int4[], %b::int4[]) AS u(kind_id, n)),
@@ -669,11 +685,6 @@ class PostGISStore:
         rec_le = np.ascontiguousarray(rec, "<f8")
         foot_null = rec[:, 12] < 3
         foot_bytes, foot_off = _polygon_wkb(rows.poly, rows.poly_offsets // 16, ~foot_null)
-        if rows.meta_json is not None:
-            enc = _JSON.encode
-            meta = pgcopy.text([enc(m) if m else None for m in json.loads(rows.meta_json)])
-        else:
-            meta = pgcopy.Varying(b"", np.zeros(n + 1, np.int64), np.ones(n, bool))
         kinds_n = np.bincount(rows.kind_idx, minlength=len(rows.kinds)) if n else np.zeros(0, np.int64)
         arr = self._array
         box = (rows.bbox[2], rows.bbox[3], rows.bbox[0], rows.bbox[1]) if n else (np.zeros(0),) * 4
@@ -685,8 +696,9 @@ class PostGISStore:
             *(arr(pgcopy.Fixed(rec_le[:, j], ">f8"), "float8") for j in range(4, 12)),
             arr(pgcopy.Fixed(rec_le.view(np.uint8).reshape(n, 8 * REC_WIDTH)), "bytea"),
             arr(pgcopy.Varying(rows.poly, rows.poly_offsets), "bytea"),
-            arr(pgcopy.Varying(foot_bytes, foot_off, foot_null), "bytea"), arr(meta, "text"),
+            arr(pgcopy.Varying(foot_bytes, foot_off, foot_null), "bytea"),
             *(arr(pgcopy.Fixed(v, ">f8"), "float8") for v in box),
+            rows.meta_json,  # one JSON array (null: no meta), split in the server
             arr(pgcopy.Fixed(kid_of, ">i4"), "int4"), arr(pgcopy.Fixed(kinds_n, ">i4"), "int4"),
             None if cov is None else int(cov[0]), None if cov is None else cov[1],
             sweep.params_hash,
