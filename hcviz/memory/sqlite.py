@@ -40,7 +40,6 @@ from hcviz.memory.codec import (
     json_default,
     name_lookup,
     prepare_rows,
-    ragged_take,
     union_cells,
 )
 from hcviz.memory.schema import (
@@ -124,6 +123,9 @@ class SQLiteStore:
         except BaseException:
             self._conn.close()
             raise
+        # map up to 2 GiB of the file (SQLite's cap) rather than 256 MiB: a 1 M-row store is ~0.6 GB,
+        # and pages beyond the map are read by a system call and copied into the page cache
+        self._conn.execute("PRAGMA mmap_size=2147418112")
         self._coverage_res = float(self._meta("coverage_res") or DEFAULT_COVERAGE_RES)
         self._index_tile = float(self._meta("index_tile") or DEFAULT_INDEX_TILE)
         self._reload_names()
@@ -710,11 +712,13 @@ class SQLiteStore:
                 args.append(float(t1))
             if conds:
                 sql += " WHERE " + " AND ".join(conds)
+            pre: np.ndarray | None = None
             if blocks and indexed is not None:
-                cols = self._fetch_blocks(c, indexed, kind_ids, t0, t1, region, sweep_ids, waypoint)
+                got = self._fetch_blocks(c, indexed, kind_ids, t0, t1, region, sweep_ids, waypoint)
+                cols, pre = (None, None) if got is None else got
             else:
                 cols = self._fetch(c, sql, args)
-        return self._finish(cols, box, qgeom, where)
+        return self._finish(cols, box, qgeom, where, pre)
 
     def _finish(
         self,
@@ -722,8 +726,10 @@ class SQLiteStore:
         box: tuple[float, float, float, float] | None,
         qgeom: BaseGeometry | None,
         where: SpatialMode,
+        pre: np.ndarray | None = None,
     ) -> ObservationBatch:
-        """The exact footprint tests on fetched rows and the batch, ordered by (t, id)."""
+        """The exact footprint tests on fetched rows (and the mask ``pre`` of the other exact tests,
+        when they are left to numpy) and the batch, ordered by (t, id)."""
         if cols is None:
             return ObservationBatch.empty()
         with self._lock:
@@ -733,6 +739,8 @@ class SQLiteStore:
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
         keep = cols.spatial_mask(box, qgeom, where)
+        if pre is not None:
+            keep &= pre
         return cols.batch(keep, kind_names, wp_names)
 
     def _fetch_blocks(
@@ -745,7 +753,7 @@ class SQLiteStore:
         region: tuple[float, float, float, float] | None,
         sweep_ids: Sequence[int] | None,
         waypoint: str | None,
-    ) -> Columns | None:
+    ) -> tuple[Columns, np.ndarray | None] | None:
         """An indexed query's rows from the blocks (under the lock): the R*Tree selects entries, their
         blocks are concatenated by SQLite (one row per entry) and the conditions the per-row SQL
         tested (:meth:`query_rows`) are tested in numpy on the same float64 values."""
@@ -783,12 +791,6 @@ class SQLiteStore:
             rec, poly = b"".join([x[0] for x in rows]), b"".join([x[1] for x in rows])
             r = np.frombuffer(rec, dtype="<f8")
         r = r.reshape(-1, REC_WIDTH)
-        npts = r[:, REC_WIDTH - 1].astype(np.int64)
-        off = np.zeros(len(r) + 1, np.int64)
-        np.cumsum(npts, out=off[1:])
-        coords = np.frombuffer(poly, dtype="<f8").reshape(-1, 2)
-        if len(coords) != off[-1]:
-            raise StoreError(f"{self.path}: polygon data of {len(r)} rows is inconsistent")
         keep = np.ones(len(r), bool)
         if kind_ids is not None:
             keep &= np.isin(r[:, 1], np.asarray(kind_ids, np.float64))
@@ -800,21 +802,12 @@ class SQLiteStore:
             keep &= np.isin(r[:, 2], np.asarray(sweep_ids, np.int64).ravel().astype(np.float64))
         if wp_id is not None:
             keep &= r[:, 3] == float(wp_id)
-        if region is not None:
-            # the footprint bbox exactly as stored in observations.minx..maxy (codec.prepare_rows)
-            lo, hi = r[:, 5:7].copy(), r[:, 5:7].copy()
-            has = npts > 0
-            if has.any():
-                starts = off[:-1][has]
-                lo[has] = np.minimum(lo[has], np.minimum.reduceat(coords, starts, axis=0))
-                hi[has] = np.maximum(hi[has], np.maximum.reduceat(coords, starts, axis=0))
-            keep &= (hi[:, 0] >= region[0]) & (lo[:, 0] <= region[2])
-            keep &= (hi[:, 1] >= region[1]) & (lo[:, 1] <= region[3])
-        idx = np.flatnonzero(keep)
-        if not len(idx):
+        # The footprint bbox test of query_rows (observations.minx..maxy against ``region``) is
+        # implied by the exact footprint tests that follow (a footprint or centroid that meets the
+        # box / polygon has its bbox meet their overlap, by Helly for boxes), so it is not repeated.
+        if not keep.any():
             return None
-        gather, _ = ragged_take(off, idx)
-        return Columns(r[idx].tobytes(), coords[gather].tobytes())
+        return Columns(rec, poly), (None if keep.all() else keep)
 
     @staticmethod
     def _fetch(c: sqlite3.Connection, sql: str, args: list[Any]) -> Columns | None:
