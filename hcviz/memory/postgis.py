@@ -17,8 +17,9 @@ Layout (schema ``hcviz``; version :data:`SCHEMA_VERSION` in ``meta``, migrated b
   R*Tree of the SQLite store; schema 2 had four GiSTs per row, a quarter of the insert rate); the
   plain numbers (score, area, …); ``meta`` (jsonb); and the same float64 ``rec`` / ``poly`` blobs
   as the SQLite store (:mod:`hcviz.memory.codec`), which a query concatenates in the server
-  (``string_agg``) and numpy splits. Rows are written with one binary ``COPY`` per sweep
-  (:mod:`hcviz.memory.pgcopy`).
+  (``string_agg``) and numpy splits. A new sweep is written by one statement (one round trip):
+  its rows as binary arrays built by numpy (:mod:`hcviz.memory.pgcopy`) unnested in the server;
+  a sweep written again by one binary ``COPY`` in a transaction of four round trips.
 * ``coverage`` (a bitmap per sweep, as in SQLite), ``reference_regions`` (versions per floor),
   ``shelf`` (rows of earlier perception parameters), ``sweep_kinds`` (counts).
 * The view ``observation_features`` (names joined in) is what QGIS or any PostGIS client reads.

@@ -1,6 +1,7 @@
-"""The PostGIS memory's binary COPY (hcviz.memory.pgcopy) against a real server: odd values and
-NULLs read back as written, the binary and the text write paths store the same rows, a failed
-COPY loses nothing already stored, and a schema-2 memory is migrated to the same answers."""
+"""The PostGIS memory's binary COPY and arrays (hcviz.memory.pgcopy) against a real server: odd
+values and NULLs read back as written, the one-round-trip, binary COPY and text write paths store
+the same rows, a failed write loses nothing already stored, two writers' ids stay apart, and a
+schema-2 memory is migrated to the same answers."""
 
 from __future__ import annotations
 
