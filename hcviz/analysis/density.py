@@ -240,10 +240,11 @@ def density_map(
     """Sum over detections of the normalised 2D Gaussian pdf with variance ``params.sigma2`` (m²).
 
     A single detection integrates to one; at distance r its density is
-    ``exp(-r²/2σ²) / (2πσ²)``. Computed fast: the detections are splatted bilinearly onto a grid
-    padded by 5σ (so detections just outside still contribute; non-finite ones are dropped), filtered by a separable Gaussian
-    (σ in cells, cut at 5σ; ``blur="fft"``: one FFT convolution, :func:`blur_fft`; ``"filter"``:
-    ``scipy.ndimage.gaussian_filter``, the same kernel) and divided by the cell area.
+    ``exp(-r²/2σ²) / (2πσ²)``. Computed fast: the detections (non-finite ones dropped) are
+    splatted bilinearly onto a grid padded by 5σ (so detections just outside still contribute),
+    filtered by a separable Gaussian (σ in cells, cut at 5σ; ``blur="fft"``: one FFT convolution,
+    :func:`blur_fft`; ``"filter"``: ``scipy.ndimage.gaussian_filter``, the same kernel) and
+    divided by the cell area.
     Against the exact per-detection sum (:func:`density_map_naive`) the error is the bilinear
     splat's, O((res/σ)²) relative. Cells not in ``observed`` are NaN.
     """
