@@ -194,6 +194,8 @@ class Scene:
                 for key, (text, position) in items.items():
                     self.scene.add_label(f"{root}/{key}", text, position=position)
                 return
+            if root not in self._labels:  # labels drawn there before are not tracked: cleared once
+                self.scene.remove_by_name(root)
             mine = self._labels.setdefault(root, {})
             for key in list(mine):
                 handle = mine[key]
