@@ -185,7 +185,7 @@ def demo(
         def yield_to_perception(progress: Any) -> None:
             if progress.total > 0 and not yielded:  # the first sweep is there: the rest can wait
                 yielded.append(True)
-                _lower_priority(running[0])
+                _lower_priority(running[0], SIMULATOR_NICE)
 
         app.state.on("progress", yield_to_perception)
         yield_to_perception(app.state.progress)
@@ -195,6 +195,7 @@ def demo(
         # The simulator first: its start (Open3D, the renderer) and its first sweep overlap the
         # app's imports and start, which used to come before it.
         running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+        _lower_priority(running[0], SIMULATOR_NICE_AT_START)
         from hcviz.app.live_source import LiveRecordingSource
         from hcviz.app.server import serve
 
@@ -220,9 +221,13 @@ def demo(
 DEMO_POLL_S = 0.1
 """How often the demo's app looks for a new complete sweep in the file the simulator writes."""
 
+SIMULATOR_NICE_AT_START = 5
+"""The demo's simulator runs this much nicer than the demo from its start: on a busy machine the
+page is served first (on an idle one the two use a core each)."""
+
 SIMULATOR_NICE = 10
-"""The demo's simulator, once its first sweep is written, runs at this niceness: perception and the
-page go first (the simulator writes ahead of perception anyway)."""
+"""… and this much nicer once its first sweep is written: perception and the page go first (the
+simulator writes ahead of perception anyway)."""
 
 _SIMULATOR = """\
 import json, sys
@@ -243,12 +248,14 @@ except (HcvizError, ValueError, OSError) as exc:
 CLI's imports and parsing (the demo has checked its options and outputs already)."""
 
 
-def _lower_priority(proc: Any) -> None:
-    """Raise the niceness of a child process to :data:`SIMULATOR_NICE` (where the OS allows)."""
+def _lower_priority(proc: Any, nicer: int) -> None:
+    """Make a child process ``nicer`` than this one (never less nice than it is; where the OS allows)."""
     import os
 
     try:
-        os.setpriority(os.PRIO_PROCESS, proc.pid, SIMULATOR_NICE)
+        nice = os.getpriority(os.PRIO_PROCESS, 0) + nicer
+        if nice > os.getpriority(os.PRIO_PROCESS, proc.pid):
+            os.setpriority(os.PRIO_PROCESS, proc.pid, nice)
     except (AttributeError, OSError):  # not POSIX, or the process is gone
         pass
 
