@@ -5,10 +5,8 @@
 
 Prints: insert rate with one transaction per sweep of ~80 observations (4-8-point polygons) and
 with big sweeps (5000 observations per transaction); the median / p95 latency of a query
-"chairs in a room-sized box (6 m x 6 m) over 3 days of a 30-day month" on N observations (read from
-the R*Tree entries' blocks, schema 4), against baselines run on the same data in the same process:
-the schema-3 query (``query_rows``: the R*Tree joined to every row of its entries, interleaved with
-the new one), the same SQL with the R*Tree bypassed
+"chairs in a room-sized box (6 m x 6 m) over 3 days of a 30-day month" on N observations, against
+two baselines run on the same data in the same process: the same SQL with the R*Tree bypassed
 (``observations NOT INDEXED``, a full scan on the plain columns) and a numpy scan over the whole
 table already in memory (no I/O at all).
 """
@@ -134,30 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     def q_index(box, t0, t1):
         return len(store.query("chair", bbox=box, t0=t0, t1=t1))
 
-    def q_rows(box, t0, t1):
-        return len(store.query_rows("chair", bbox=box, t0=t0, t1=t1))
-
-    # the new path (blocks) and the schema-3 path (every row of the R*Tree's entries joined) on the
-    # same store, interleaved in rounds so that a change of load hits both alike
-    rounds = [_timeit(f, qs[i::4]) for i in range(4) for f in (q_index, q_rows)]
-    med = statistics.median([r[0] for r in rounds[0::2]])
-    p95 = statistics.median([r[1] for r in rounds[0::2]])
-    cpu = statistics.median([r[2] for r in rounds[0::2]])
-    sizes = [n for r in rounds[0::2] for n in r[3]]
-    med_r = statistics.median([r[0] for r in rounds[1::2]])
-    cpu_r = statistics.median([r[2] for r in rounds[1::2]])
-    assert sizes == [n for r in rounds[1::2] for n in r[3]], "the blocks and the per-row query disagree"
-    for box, t0, t1 in qs[:20]:
-        a, b = store.query("chair", bbox=box, t0=t0, t1=t1), store.query_rows("chair", bbox=box, t0=t0, t1=t1)
-        assert np.array_equal(a.id, b.id) and np.array_equal(a.poly_coords, b.poly_coords)
-    sizes = [q_index(*q) for q in qs]  # in the order of qs, for the scans' comparison below
+    med, p95, cpu, sizes = _timeit(q_index, qs)
     res.update(
-        query_median_ms=med,
-        query_p95_ms=p95,
-        query_median_cpu_ms=cpu,
-        query_mean_rows=float(np.mean(sizes)),
-        baseline_query_rows_median_ms=med_r,
-        baseline_query_rows_median_cpu_ms=cpu_r,
+        query_median_ms=med, query_p95_ms=p95, query_median_cpu_ms=cpu, query_mean_rows=float(np.mean(sizes))
     )
 
     conn = store._c()
@@ -228,10 +205,6 @@ def main(argv: list[str] | None = None) -> int:
             f"{res['query_mean_rows']:.0f} rows on average"
         )
         print(
-            f"baseline schema-3 query (R*Tree joined to every observations row, exact tests in SQL): median "
-            f"{med_r:.2f} ms (CPU {cpu_r:.2f}) -> blocks are {med_r / med:.2f}x faster"
-        )
-        print(
             f"baseline SQL scan (NOT INDEXED, same output): median {med_s:.1f} ms (CPU {cpu_s:.1f}) -> "
             f"index is {res['speedup_vs_sql_scan']:.0f}x faster"
         )
@@ -256,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
             med,
             2.0,
             "ms",
-            baseline=med_r,
-            baseline_name="the schema-3 per-row query (query_rows)",
+            baseline=med_s,
+            baseline_name="the same SQL with the R*Tree bypassed (NOT INDEXED)",
         )
         print(f"load average: {load_average()}")
     return 0

@@ -20,9 +20,6 @@ versions are migrated in one transaction by :data:`MIGRATIONS`):
   sweep, and a room-sized query reads ~3x the rows it returns (inside SQLite, before any fetch).
   The R*Tree rounds outwards and groups are coarse, so it only pre-selects: time, kind and bbox are
   then tested exactly in SQL on the float64 columns, footprints against polygons with shapely.
-* ``obs_blocks`` (version 4): per R*Tree entry, its observations' ``rec`` and ``poly`` blobs
-  concatenated (id order) and their number ``n``: what an indexed query reads (one row per entry);
-  ``observations`` stays the per-row record of every other read.
 * ``sweep_kinds`` (rows per sweep and kind: ``count``), ``sweep_meta`` (the observations' ``meta``
   dicts, one JSON list per sweep), ``coverage`` (the observed floor cells of each sweep as a bitmap
   over their bbox on the store's lattice of ``meta.coverage_res`` metres).
@@ -50,7 +47,7 @@ import numpy as np
 
 from hcviz.errors import StoreError
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 3
 APPLICATION_ID = 0x68637664  # "hcvd"
 FORMAT = "hcviz-store"
 DEFAULT_COVERAGE_RES = 0.2
@@ -103,20 +100,6 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             waypoint TEXT NOT NULL, start_t REAL NOT NULL, end_t REAL NOT NULL, status TEXT NOT NULL,
             n_obs INTEGER NOT NULL, rec BLOB NOT NULL, poly BLOB NOT NULL, meta TEXT,
             cells BLOB, PRIMARY KEY (sweep_id, params_hash)) WITHOUT ROWID""",
-    ),
-    # Blocks: one row per R*Tree entry (keyed by its id, the group's first observation id) with the
-    # group's ``rec`` and ``poly`` blobs concatenated in id order, so that an indexed query reads one
-    # row per entry instead of every row of the group. Built here from the rows already stored.
-    4: (
-        """CREATE TABLE obs_blocks(
-            id INTEGER PRIMARY KEY, n INTEGER NOT NULL, rec BLOB NOT NULL, poly BLOB NOT NULL)""",
-        """INSERT INTO obs_blocks SELECT r.id,
-            (SELECT count(*) FROM observations o WHERE o.id BETWEEN r.id AND r.last_id),
-            coalesce((SELECT CAST(group_concat(o.rec, '') AS BLOB) FROM observations o
-             WHERE o.id BETWEEN r.id AND r.last_id), x''),
-            coalesce((SELECT CAST(group_concat(o.poly, '') AS BLOB) FROM observations o
-             WHERE o.id BETWEEN r.id AND r.last_id), x'')
-            FROM obs_rtree r""",
     ),
 }
 assert max(MIGRATIONS) == SCHEMA_VERSION

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any, TypedDict, Unpack, cast
 
 import numpy as np
-from shapely.geometry.base import BaseGeometry
 
 from hcviz.errors import GeoJSONError, StoreError
 from hcviz.memory import schema
@@ -51,12 +50,6 @@ from hcviz.memory.schema import (
 )
 from hcviz.memory.store import STATUS_DONE, PolygonLike, SpatialMode, SweepRecord
 from hcviz.observations import Observation, ObservationBatch
-
-# An indexed query's one aggregate row over the blocks of the selected entries (see COLUMNS).
-BLOCK_COLUMNS = (
-    "SELECT sum(b.n), CAST(group_concat(b.rec, '') AS BLOB), CAST(group_concat(b.poly, '') AS BLOB)"
-)
-BLOCK_ROWS = "SELECT b.rec, b.poly"
 
 __all__ = [
     "APPLICATION_ID",
@@ -123,9 +116,6 @@ class SQLiteStore:
         except BaseException:
             self._conn.close()
             raise
-        # map up to 2 GiB of the file (SQLite's cap) rather than 256 MiB: a 1 M-row store is ~0.6 GB,
-        # and pages beyond the map are read by a system call and copied into the page cache
-        self._conn.execute("PRAGMA mmap_size=2147418112")
         self._coverage_res = float(self._meta("coverage_res") or DEFAULT_COVERAGE_RES)
         self._index_tile = float(self._meta("index_tile") or DEFAULT_INDEX_TILE)
         self._reload_names()
@@ -307,18 +297,6 @@ class SQLiteStore:
                         (g.end - 1 + next_id).tolist(),
                     ),
                 )
-                # the blocks: each index group's records and polygons, concatenated
-                rs, po = (g.start * w).tolist() + [len(rb)], rows.poly_offsets[g.start].tolist()
-                po.append(len(rows.poly))
-                c.executemany(
-                    "INSERT INTO obs_blocks VALUES (?,?,?,?)",
-                    zip(
-                        (g.start + next_id).tolist(),
-                        (g.end - g.start).tolist(),
-                        [rb[a:b] for a, b in zip(rs[:-1], rs[1:])],
-                        [rows.poly[a:b] for a, b in zip(po[:-1], po[1:])],
-                    ),
-                )
                 kinds_n = np.bincount(rows.kind_idx, minlength=len(rows.kinds))
                 c.executemany(
                     "INSERT INTO sweep_kinds VALUES (?,?,?)",
@@ -426,7 +404,6 @@ class SQLiteStore:
                 "DELETE FROM obs_rtree WHERE id IN (SELECT id FROM observations WHERE id BETWEEN ? AND ?)",
                 ranges,
             )
-            c.executemany("DELETE FROM obs_blocks WHERE id BETWEEN ? AND ?", ranges)
             c.executemany("DELETE FROM observations WHERE id BETWEEN ? AND ?", ranges)
         sub = "SELECT value FROM json_each(?)"
         for table in ("sweep_kinds", "sweep_meta", "coverage"):
@@ -594,43 +571,10 @@ class SQLiteStore:
     ) -> ObservationBatch:
         """Observations matching every given filter, as numpy columns ordered by (t, id).
 
-        The R*Tree (or the sweeps' id ranges) pre-selects, exact tests follow. An indexed query
-        reads the entries' blocks (``obs_blocks``: one row per entry) and tests time, kind, sweep,
-        waypoint and footprint bbox exactly in numpy on the float64 records; footprint/polygon
-        tests with shapely (vectorised). See :mod:`hcviz.memory.store` for the semantics; every
-        bound is closed.
+        The R*Tree (or the sweeps' id ranges) pre-selects, exact tests follow: time, kind and
+        bbox in SQL on the float64 columns, footprint/polygon tests with shapely (vectorised).
+        See :mod:`hcviz.memory.store` for the semantics; every bound is closed.
         """
-        return self._query(kind, t0, t1, bbox, polygon, waypoint, sweep_ids, where, blocks=True)
-
-    def query_rows(
-        self,
-        kind: str | Sequence[str] | None = None,
-        *,
-        t0: float | None = None,
-        t1: float | None = None,
-        bbox: tuple[float, float, float, float] | None = None,
-        polygon: PolygonLike | None = None,
-        waypoint: str | None = None,
-        sweep_ids: Sequence[int] | None = None,
-        where: SpatialMode = "intersects",
-    ) -> ObservationBatch:
-        """:meth:`query` as schema version 3 ran it (the benchmark's baseline, same result): the
-        R*Tree joined to every ``observations`` row of its entries, exact tests in SQL."""
-        return self._query(kind, t0, t1, bbox, polygon, waypoint, sweep_ids, where, blocks=False)
-
-    def _query(
-        self,
-        kind: str | Sequence[str] | None,
-        t0: float | None,
-        t1: float | None,
-        bbox: tuple[float, float, float, float] | None,
-        polygon: PolygonLike | None,
-        waypoint: str | None,
-        sweep_ids: Sequence[int] | None,
-        where: SpatialMode,
-        *,
-        blocks: bool,
-    ) -> ObservationBatch:
         spatial = SpatialFilter(bbox, polygon, where)
         if spatial.empty:
             return ObservationBatch.empty()
@@ -639,7 +583,6 @@ class SQLiteStore:
             return ObservationBatch.empty()
         conds: list[str] = []
         args: list[Any] = []
-        indexed: float | None = None  # t_ref when the R*Tree pre-selects
         with self._lock:
             c = self._c()
             kind_ids: list[int] | None = None
@@ -660,7 +603,6 @@ class SQLiteStore:
                 t_ref = self._ensure_t_ref()
                 if t_ref is None:  # nothing written yet
                     return ObservationBatch.empty()
-                indexed = t_ref
                 sql = (
                     f"SELECT {COLUMNS} FROM obs_rtree r CROSS JOIN observations o "
                     "ON o.id BETWEEN r.id AND r.last_id"
@@ -712,102 +654,16 @@ class SQLiteStore:
                 args.append(float(t1))
             if conds:
                 sql += " WHERE " + " AND ".join(conds)
-            pre: np.ndarray | None = None
-            if blocks and indexed is not None:
-                got = self._fetch_blocks(c, indexed, kind_ids, t0, t1, region, sweep_ids, waypoint)
-                cols, pre = (None, None) if got is None else got
-            else:
-                cols = self._fetch(c, sql, args)
-        return self._finish(cols, box, qgeom, where, pre)
-
-    def _finish(
-        self,
-        cols: Columns | None,
-        box: tuple[float, float, float, float] | None,
-        qgeom: BaseGeometry | None,
-        where: SpatialMode,
-        pre: np.ndarray | None = None,
-    ) -> ObservationBatch:
-        """The exact footprint tests on fetched rows (and the mask ``pre`` of the other exact tests,
-        when they are left to numpy) and the batch, ordered by (t, id)."""
-        if cols is None:
-            return ObservationBatch.empty()
-        with self._lock:
+            cols = self._fetch(c, sql, args)
+            if cols is None:
+                return ObservationBatch.empty()
             if int(cols.kind_id.max()) >= len(self._kind_names) or int(cols.wp_id.max()) >= len(
                 self._wp_names
             ):
                 self._reload_names()
             kind_names, wp_names = self._kind_names, self._wp_names
         keep = cols.spatial_mask(box, qgeom, where)
-        if pre is not None:
-            keep &= pre
         return cols.batch(keep, kind_names, wp_names)
-
-    def _fetch_blocks(
-        self,
-        c: sqlite3.Connection,
-        t_ref: float,
-        kind_ids: list[int] | None,
-        t0: float | None,
-        t1: float | None,
-        region: tuple[float, float, float, float] | None,
-        sweep_ids: Sequence[int] | None,
-        waypoint: str | None,
-    ) -> tuple[Columns, np.ndarray | None] | None:
-        """An indexed query's rows from the blocks (under the lock): the R*Tree selects entries, their
-        blocks are concatenated by SQLite (one row per entry) and the conditions the per-row SQL
-        tested (:meth:`query_rows`) are tested in numpy on the same float64 values."""
-        conds: list[str] = []
-        args: list[Any] = []
-        if region is not None:
-            conds += ["r.maxx >= ?", "r.minx <= ?", "r.maxy >= ?", "r.miny <= ?"]
-            args += [region[0], region[2], region[1], region[3]]
-        if t0 is not None:
-            conds.append("r.maxt >= ?")
-            args.append((float(t0) - t_ref) * T_SCALE - 1e-3)  # slack; exact test on t below
-        if t1 is not None:
-            conds.append("r.mint <= ?")
-            args.append((float(t1) - t_ref) * T_SCALE + 1e-3)
-        if kind_ids is not None:
-            conds += ["r.maxk >= ?", "r.mink <= ?"]
-            args += [kind_ids[0] * K_SCALE, kind_ids[-1] * K_SCALE]
-        wp_id: int | None = None
-        if waypoint is not None:
-            if waypoint not in self._wp_ids:
-                self._reload_names()
-            wp_id = self._wp_ids.get(waypoint)
-            if wp_id is None:
-                return None
-        sql = BLOCK_COLUMNS + " FROM obs_rtree r CROSS JOIN obs_blocks b ON b.id = r.id"
-        if conds:
-            sql += " WHERE " + " AND ".join(conds)
-        n, rec, poly = c.execute(sql, args).fetchone()
-        if not n:
-            return None
-        rec, poly = rec or b"", poly or b""
-        r = np.frombuffer(rec, dtype="<f8")
-        if len(rec) != n * 8 * REC_WIDTH or len(poly) != 16 * int(r[REC_WIDTH - 1 :: REC_WIDTH].sum()):
-            rows = c.execute(sql.replace(BLOCK_COLUMNS, BLOCK_ROWS, 1), args).fetchall()
-            rec, poly = b"".join([x[0] for x in rows]), b"".join([x[1] for x in rows])
-            r = np.frombuffer(rec, dtype="<f8")
-        r = r.reshape(-1, REC_WIDTH)
-        keep = np.ones(len(r), bool)
-        if kind_ids is not None:
-            keep &= np.isin(r[:, 1], np.asarray(kind_ids, np.float64))
-        if t0 is not None:
-            keep &= r[:, 4] >= float(t0)
-        if t1 is not None:
-            keep &= r[:, 4] <= float(t1)
-        if sweep_ids is not None:
-            keep &= np.isin(r[:, 2], np.asarray(sweep_ids, np.int64).ravel().astype(np.float64))
-        if wp_id is not None:
-            keep &= r[:, 3] == float(wp_id)
-        # The footprint bbox test of query_rows (observations.minx..maxy against ``region``) is
-        # implied by the exact footprint tests that follow (a footprint or centroid that meets the
-        # box / polygon has its bbox meet their overlap, by Helly for boxes), so it is not repeated.
-        if not keep.any():
-            return None
-        return Columns(rec, poly), (None if keep.all() else keep)
 
     @staticmethod
     def _fetch(c: sqlite3.Connection, sql: str, args: list[Any]) -> Columns | None:
