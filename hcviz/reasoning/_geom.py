@@ -185,6 +185,5 @@ def scale_about_centroids(
         # plain polygons (every region footprint): built from the scaled rings at once, the same
         # coordinates as a copy with them set, at a fraction of set_coordinates' cost
         ring = np.repeat(np.arange(len(geoms)), counts)
-        typed: np.ndarray = shapely.polygons(shapely.linearrings(scaled, indices=ring))
-        return typed
+        return cast(np.ndarray, shapely.polygons(shapely.linearrings(scaled, indices=ring)))
     return shapely.set_coordinates(shapely.transform(geoms, lambda x: x), scaled)

@@ -460,7 +460,7 @@ class RegionBuilder:
     @staticmethod
     def _inits(
         footprints: list[Any],
-        cache: _InitCache,
+        cache: _InitCache | None,
         mode: tuple[float, TauEMode],
     ) -> tuple[np.ndarray, _InitCache]:
         """The initial regions of footprints, reusing those of the same footprint objects (and,
