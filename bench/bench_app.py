@@ -346,6 +346,8 @@ def _while_processing(
         print(
             f"    longest event-loop stall in the page: {lag:.0f} ms; perception still running: {p.running}"
         )
+        if p.error:
+            print(f"    perception stopped: {p.error}")
         errs = [e for e in page.hc_errors if "WebGL" not in e]
         print(f"    page errors: {len(errs)}")
         page.context.close()
