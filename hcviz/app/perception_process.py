@@ -8,19 +8,14 @@ WAL mode, PostGIS: both take several processes), and sends each stored sweep bac
 the app's thread that waits on it calls the state's callbacks as before.
 
 A job is ``(target, kwargs)``: ``target`` a ``module:function`` of the pipeline that takes
-``on_sweep`` and ``stop_event`` (:func:`process_recording_in_child`), ``kwargs`` picklable. The child
+``on_sweep`` and ``stop_event`` (:func:`hcviz.workflows.process.process_recording`), ``kwargs`` picklable. The child
 runs at a lower OS priority (``os.nice(NICE)``): on a machine with few cores the page's work goes first.
 
-The store and the child's end: the app's process keeps store connections open (the recompute
-worker's) while it opens others, and every open reads the file's header with a plain ``open()`` /
-``close()`` (:func:`hcviz.memory.schema.check_header`). A ``close()`` of any descriptor of a file
-drops every POSIX lock the process holds on it, so the app holds no SQLite lock on the store's file
-although its connections are open; a child whose connection then closes last (as SQLite sees it)
-takes the exclusive lock, checkpoints and deletes the ``-wal`` and ``-shm`` files under the app's
-connections, the next child creates new ones, and the app reads pages through a stale WAL index:
-"database disk image is malformed". So the child's connection is never closed: the child ends with
-``os._exit`` after its queue is flushed (SQLite's commits are durable without a close; the WAL stays
-for the app and the next child, and the app's own last close checkpoints it).
+The store: the child opens its own connection to it (nothing opened in the app is inherited) and
+closes it at the end. That close once deleted the WAL under the app's open connections ("database
+disk image is malformed"): the store's header check read the file with a plain ``open()``/``close()``,
+which dropped the app process' POSIX locks on it; it reads the header through SQLite now
+(:func:`hcviz.memory.schema.check_header`, tests/memory/test_store_locks.py).
 """
 
 from __future__ import annotations
@@ -43,24 +38,8 @@ STOP_GRACE_S = 30.0
 """After a stop, the child finishes its sweep and ends; past this it is terminated."""
 
 
-_KEPT: list[Any] = []
-"""The child's stores, referenced until ``os._exit`` so that no close (or garbage collection) runs."""
-
-
-def process_recording_in_child(recording: Any, **kwargs: Any) -> Any:
-    """:func:`hcviz.workflows.process.process_recording` into the store beside ``recording`` opened
-    here and never closed (the module docstring says why); run in the child only."""
-    from hcviz.workflows.process import process_recording, store_for
-
-    store = store_for(recording, check=False)
-    _KEPT.append(store)
-    return process_recording(recording, store=store, **kwargs)
-
-
 def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any, nice: int = NICE) -> None:
-    """Runs in the child: the job, each stored sweep and the end put on ``out``; ends with
-    ``os._exit`` once ``out`` is flushed (no store connection of the child is closed)."""
-    code = 0
+    """Runs in the child: the job, each stored sweep and the end put on ``out``."""
     try:
         if nice:
             try:
@@ -79,13 +58,6 @@ def _child(target: str, kwargs: dict[str, Any], out: Any, stop: Any, nice: int =
         out.put(("error", str(exc)))
     except BaseException as exc:  # noqa: BLE001 - reported to the app, which keeps running
         out.put(("error", f"{type(exc).__name__}: {exc}"))
-    finally:
-        try:
-            out.close()
-            out.join_thread()  # every message is in the pipe before the process ends
-        except BaseException:  # noqa: BLE001 - ending regardless
-            code = 1
-        os._exit(code)
 
 
 def run_in_process(

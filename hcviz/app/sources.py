@@ -104,7 +104,7 @@ class RecordingSource:
             from hcviz.app.perception_process import run_in_process
 
             return run_in_process(
-                "hcviz.app.perception_process:process_recording_in_child",
+                "hcviz.workflows.process:process_recording",
                 kwargs,
                 on_sweep,
                 stop_event,

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import os
 import sqlite3
-import struct
 import time
 import uuid
 from pathlib import Path
@@ -151,15 +150,37 @@ def _create_at(path: Path, tmp: Path, coverage_res: float, index_tile: float) ->
 
 
 def check_header(path: Path) -> None:
-    """Refuse a file that is not an hcviz store from its raw header (nothing is opened)."""
+    """Refuse a file that is not an hcviz store, from its header (nothing is written).
+
+    The header is read through SQLite (``mode=ro&immutable=1``: no lock, no ``-wal``/``-shm``
+    touched or created), never with a plain ``open()``: closing any descriptor of a file drops every
+    POSIX lock this process holds on it, the shared locks of its open SQLite connections included,
+    so another process's last close would then delete the WAL under those connections ("database
+    disk image is malformed"). SQLite's own close keeps a descriptor open while locks are held.
+    """
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(100)
+        size = path.stat().st_size
+        readable = os.access(path, os.R_OK)
     except OSError as exc:
         raise StoreError(f"{path}: cannot read the memory store ({exc.strerror})") from exc
-    if len(head) < 100 or not head.startswith(SQLITE_MAGIC):
+    if not readable:
+        raise StoreError(f"{path}: cannot read the memory store (Permission denied)")
+    if size < 100:
         raise StoreError(f"{path}: not an hcviz memory store (not an SQLite database); left untouched")
-    (app_id,) = struct.unpack(">I", head[68:72])
+    try:
+        conn = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error as exc:
+        raise StoreError(f"{path}: cannot read the memory store ({exc})") from None
+    try:
+        (app_id,) = conn.execute("PRAGMA application_id").fetchone()
+    except sqlite3.DatabaseError as exc:
+        if getattr(exc, "sqlite_errorname", "") == "SQLITE_NOTADB":
+            raise StoreError(
+                f"{path}: not an hcviz memory store (not an SQLite database); left untouched"
+            ) from None
+        raise StoreError(f"{path}: cannot read the memory store ({exc})") from None
+    finally:
+        conn.close()
     if app_id != APPLICATION_ID:
         raise StoreError(
             f"{path}: not an hcviz memory store (an SQLite database of another "
