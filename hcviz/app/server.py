@@ -80,14 +80,14 @@ def build_app(
     process: bool = True,
     url: str | None = None,
     params_dir: Path | None = None,
-    perception_in_process: bool = False,
+    perception_in_process: bool = True,
 ) -> AppHandle:
     """Wire state, layers and panels onto a viser server (tests pass their own source).
 
     ``server`` is a :class:`viser.ViserServer` or the :class:`~hcviz.app.security.GatedServer`
     that :func:`~hcviz.app.security.start_viser` returns (then ``url`` carries its token).
-    ``perception_in_process``: perception of a recording in a process of its own, or (the default,
-    see :attr:`hcviz.app.state.AppState.perception_in_process`) in a thread of this one.
+    ``perception_in_process``: perception of a recording in a process of its own (the default, see
+    :attr:`hcviz.app.state.AppState.perception_in_process`), or in a thread of this one.
     """
     if isinstance(server, GatedServer):
         url = url or server.url

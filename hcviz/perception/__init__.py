@@ -1,6 +1,6 @@
 """Perception: tabletop candidates, chair / person detection and lifting to the map frame."""
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from hcviz.perception.detector.base import Detection, Detector
@@ -24,7 +24,8 @@ _LAZY = {
 spec, the choice) does not pull in Open3D and SciPy through the tabletop stage."""
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
+    """A name of :data:`_LAZY`, imported from its module on first use."""
     import importlib
 
     if name not in _LAZY:
