@@ -139,7 +139,8 @@ class OccupancyView:
         with self._lock:
             self._profiles = None
         keep = self.region.value if self.region.value in ids else NO_REGION
-        self.region.options = (NO_REGION, *ids)
+        if tuple(self.region.options) != (NO_REGION, *ids):  # unchanged options are not sent again
+            self.region.options = (NO_REGION, *ids)
         show_value(self.region, keep)
         if keep != NO_REGION:
             self.show_region(keep)

@@ -87,7 +87,8 @@ class LabelsView:
     def on_analysis(self, a: AppAnalysis) -> None:
         ids = tuple(str(r.id) for r in a.reasoning.regions)
         keep = self.region.value if self.region.value in ids else NO_REGION
-        self.region.options = (NO_REGION, *ids)
+        if tuple(self.region.options) != (NO_REGION, *ids):  # unchanged options are not sent again
+            self.region.options = (NO_REGION, *ids)
         show_value(self.region, keep)
         self.show_region(None if keep == NO_REGION else keep)
         self.score.content = score_markdown(a.label_scores)
