@@ -9,8 +9,9 @@ time and size of the 720-sweep month, and the time to make the demo recording.
 
 Issue 26's row (simulated replica month, 2 cores) is printed for today's code path and for the
 code before issue 26 (``simulate(baseline=True)``: ``hcviz.sim.render_baseline``, the C
-allocator's defaults) in the same run, with a check that both wrote the same bytes. The baseline
-runs first: the new path's allocator settings (``keep_freed_memory``) last for the process.
+allocator's defaults) in the same run, with a check that both wrote the same bytes. Each
+``simulate()`` runs in a fresh interpreter; the per-frame split runs the baseline first (the new
+path's allocator settings, ``keep_freed_memory``, last for the process).
 """
 
 from __future__ import annotations
@@ -161,6 +162,16 @@ def _simulate(args: argparse.Namespace, baseline: bool, tmp: Path) -> tuple[dict
     return summ, cpu_sweep, month_min, out
 
 
+def _in_fresh_process(args: argparse.Namespace, baseline: bool, tmp: Path) -> tuple[dict, float, float, Path]:
+    """:func:`_simulate` in a new (spawned) interpreter, so that neither path inherits the other's
+    heap or allocator settings."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:  # not daemonic: it has workers
+        return pool.submit(_simulate, args, baseline, tmp).result()
+
+
 def _same_output(a: Path, b: Path) -> bool:
     """Whether two recordings and their truth files are byte for byte the same."""
     return a.read_bytes() == b.read_bytes() and (
@@ -185,11 +196,13 @@ def main() -> None:
     s_old = render_split(args.width, args.height, args.split_sweeps, baseline=True)
     _print_split(s_old, "before issue 26", args.width, args.height)
     with tempfile.TemporaryDirectory() as tmp:
-        _, cpu_old, month_old, rec_old = _simulate(args, True, Path(tmp))
+        # each simulate() in a fresh interpreter of its own: run after the other in one process, the
+        # second one's main process (the writer) took twice the CPU, whichever path it was
+        _, cpu_old, month_old, rec_old = _in_fresh_process(args, True, Path(tmp))
         keep_freed_memory()
         s_new = render_split(args.width, args.height, args.split_sweeps)
         _print_split(s_new, "today's path", args.width, args.height)
-        _, cpu_new, month_new, rec_new = _simulate(args, False, Path(tmp))
+        _, cpu_new, month_new, rec_new = _in_fresh_process(args, False, Path(tmp))
         same = _same_output(rec_old, rec_new)
     print(
         f"== per frame, one core: {s_old['cpu_per_frame']:.1f} -> {s_new['cpu_per_frame']:.1f} ms CPU; "
