@@ -97,6 +97,21 @@ SPLAT_CHUNK = 8192
 instead of being mapped afresh (whole-array temporaries page-faulted ~14 MB per 100 k)."""
 
 
+def _corner_weights(
+    p: np.ndarray, x0: float, y0: float, res: float, rows: int, cols: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the points whose four neighbouring cell centres lie inside a (rows, cols) grid: the flat
+    index of the lower-left centre and the fractional offsets (ax, ay) towards the upper-right one."""
+    fx = (p[:, 0] - x0) / res - 0.5
+    fy = (p[:, 1] - y0) / res - 0.5
+    ix, iy = np.floor(fx), np.floor(fy)
+    ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
+    if not ok.all():
+        fx, fy, ix, iy = fx[ok], fy[ok], ix[ok], iy[ok]
+    i = iy.astype(np.int64) * cols + ix.astype(np.int64)
+    return i, fx - ix, fy - iy
+
+
 def _splat(
     xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int], chunk: int = SPLAT_CHUNK
 ) -> np.ndarray:
@@ -110,15 +125,7 @@ def _splat(
     h = np.zeros(rows * cols)
     step = max(int(chunk), 1)
     for s in range(0, len(xy), step):
-        p = xy[s : s + step]
-        fx = (p[:, 0] - x0) / res - 0.5
-        fy = (p[:, 1] - y0) / res - 0.5
-        ix, iy = np.floor(fx), np.floor(fy)
-        ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
-        if not ok.all():
-            fx, fy, ix, iy = fx[ok], fy[ok], ix[ok], iy[ok]
-        ax, ay = fx - ix, fy - iy
-        i = iy.astype(np.int64) * cols + ix.astype(np.int64)
+        i, ax, ay = _corner_weights(xy[s : s + step], x0, y0, res, rows, cols)
         bx, by = 1.0 - ax, 1.0 - ay
         np.add.at(h, i, by * bx)
         i += 1
@@ -133,14 +140,7 @@ def _splat(
 def _splat_bincount(xy: np.ndarray, x0: float, y0: float, res: float, shape: tuple[int, int]) -> np.ndarray:
     """The previous fast splat (one weighted bincount per corner over all points at once)."""
     rows, cols = shape
-    fx = (xy[:, 0] - x0) / res - 0.5
-    fy = (xy[:, 1] - y0) / res - 0.5
-    ix, iy = np.floor(fx), np.floor(fy)
-    ok = (ix >= 0) & (ix <= cols - 2) & (iy >= 0) & (iy <= rows - 2)
-    if not ok.all():
-        fx, fy, ix, iy = fx[ok], fy[ok], ix[ok], iy[ok]
-    ax, ay = fx - ix, fy - iy
-    i = iy.astype(np.int64) * cols + ix.astype(np.int64)
+    i, ax, ay = _corner_weights(xy, x0, y0, res, rows, cols)
     bx, by = 1.0 - ax, 1.0 - ay
     n = rows * cols
     h = np.bincount(i, by * bx, minlength=n)
