@@ -19,7 +19,7 @@ import viser
 
 from hcviz.analysis.profiles import Profiles, RegionProfile, region_profiles
 from hcviz.app.layers import Layers
-from hcviz.app.panel_base import NO_REGION, floor_point, region_at, show_value
+from hcviz.app.panel_base import NO_REGION, RegionClicks, show_value
 from hcviz.app.recompute import AppAnalysis
 from hcviz.app.scene import ROOT
 from hcviz.app.state import AppState
@@ -75,14 +75,17 @@ def profile_figure(profile: RegionProfile) -> Any:
     return fig
 
 
-class OccupancyView:
+class OccupancyView(RegionClicks):
     """The "Occupancy" panel folder and the ``occupancy`` layer of one app."""
+
+    region: viser.GuiDropdownHandle[str]
 
     def __init__(self, server: viser.ViserServer, state: AppState, layers: Layers) -> None:
         import plotly.graph_objects as go
 
         self.server = server
         self.state = state
+        self.click_z = Z_OCCUPANCY
         self.layers = layers
         self._lock = threading.RLock()
         self._profiles: tuple[int, Profiles] | None = None
@@ -145,19 +148,6 @@ class OccupancyView:
         if keep != NO_REGION:
             self.show_region(keep)
         self.draw_layer()
-
-    def click_event(self, event: Any) -> None:
-        """A click on a final region's fill (a scene pointer event)."""
-        xy = floor_point(event.ray_origin, event.ray_direction, Z_OCCUPANCY)
-        if xy is not None:
-            self.click(*xy)
-
-    def click(self, x: float, y: float) -> str | None:
-        """A click on the floor at (x, y): select the (smallest) final region there."""
-        rid = region_at(self.state, x, y)
-        if rid is not None:
-            show_value(self.region, rid)  # fires show_region
-        return rid
 
     def show_region(self, rid: str | None) -> None:
         profiles = self.profiles() if rid is not None else None

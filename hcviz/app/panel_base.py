@@ -128,3 +128,25 @@ def region_at(state: AppState, x: float, y: float) -> str | None:
         return None
     hits = [(r.area, str(r.id)) for r in a.reasoning.regions if r.polygon.buffer(0.05).contains(Point(x, y))]
     return min(hits)[1] if hits else None
+
+
+class RegionClicks:
+    """A folder whose region dropdown (``region``) a click on a final region's fill selects; the
+    click ray is met with the floor plane at ``click_z``."""
+
+    state: AppState
+    region: ShowsValue[str]
+    click_z: float
+
+    def click_event(self, event: Any) -> None:
+        """A click on a final region's fill (a scene pointer event)."""
+        xy = floor_point(event.ray_origin, event.ray_direction, self.click_z)
+        if xy is not None:
+            self.click(*xy)
+
+    def click(self, x: float, y: float) -> str | None:
+        """A click on the floor at (x, y): select the (smallest) final region there."""
+        rid = region_at(self.state, x, y)
+        if rid is not None:
+            show_value(self.region, rid)  # fires show_region
+        return rid

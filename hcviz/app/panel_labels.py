@@ -17,7 +17,7 @@ import viser
 
 from hcviz.analysis.labels import LABELS, RegionLabel
 from hcviz.app.layers import Layers
-from hcviz.app.panel_base import NO_REGION, floor_point, region_at, show_value
+from hcviz.app.panel_base import NO_REGION, RegionClicks, show_value
 from hcviz.app.recompute import AppAnalysis
 from hcviz.app.scene import C_KINDS, Z
 from hcviz.app.state import AppState
@@ -58,12 +58,15 @@ def score_markdown(scores: dict[str, object]) -> str:
     return f"label accuracy: {acc:.0%} over {n} region(s) with a known kind"
 
 
-class LabelsView:
+class LabelsView(RegionClicks):
     """The "Region labels" panel folder of one app."""
+
+    region: viser.GuiDropdownHandle[str]
 
     def __init__(self, server: viser.ViserServer, state: AppState, layers: Layers) -> None:
         self.server = server
         self.state = state
+        self.click_z = Z["regions"]
         gui = server.gui
         with gui.add_folder("Region labels", order=5.5):
             self.legend = gui.add_markdown(legend_markdown())
@@ -92,19 +95,6 @@ class LabelsView:
         show_value(self.region, keep)
         self.show_region(None if keep == NO_REGION else keep)
         self.score.content = score_markdown(a.label_scores)
-
-    def click_event(self, event: Any) -> None:
-        """A click on a final region's fill (a scene pointer event)."""
-        xy = floor_point(event.ray_origin, event.ray_direction, Z["regions"])
-        if xy is not None:
-            self.click(*xy)
-
-    def click(self, x: float, y: float) -> str | None:
-        """A click on the floor at (x, y): select the (smallest) final region there."""
-        rid = region_at(self.state, x, y)
-        if rid is not None:
-            show_value(self.region, rid)  # fires show_region
-        return rid
 
     def show_region(self, rid: str | None) -> None:
         a = self.state.analysis

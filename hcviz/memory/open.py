@@ -7,26 +7,19 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, TypedDict, Unpack, cast
+from typing import TYPE_CHECKING, Unpack, cast
 
 from hcviz.errors import StoreError
-from hcviz.memory.sqlite import SQLiteStore
+from hcviz.memory.sqlite import SQLiteOptions, SQLiteStore
 from hcviz.memory.store import Store
 
 if TYPE_CHECKING:
     from hcviz.memory.postgis import PostGISOptions
-    from hcviz.memory.sqlite import SQLiteOptions
 
 
-class StoreOptions(TypedDict, total=False):
+class StoreOptions(SQLiteOptions, total=False):
     """:func:`open_store`'s keyword arguments: :class:`SQLiteStore`'s or :class:`PostGISStore`'s."""
 
-    readonly: bool
-    create: bool
-    coverage_res: float
-    index_tile: float
-    check: bool
-    busy_timeout_s: float
     recording: str | None
     robot: str | None
     floor: str | None

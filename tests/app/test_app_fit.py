@@ -7,14 +7,13 @@ import threading
 from pathlib import Path
 
 import pytest
-import viser
 
 from hcviz.analysis import regions_geojson_from_polygons, write_geojson
 from hcviz.app.fitting import FITTED_NODE
 from hcviz.app.references import reference_path
-from hcviz.app.server import AppHandle, build_app
-from hcviz.app.sources import RecordingSource
+from hcviz.app.server import AppHandle
 from hcviz.params import Params
+from hcviz_testkit.app_fixtures import processed_app
 from hcviz_testkit.tune_office import good_reference, tau_p_window, write_office_recording
 
 
@@ -25,10 +24,7 @@ def app(tmp_path: Path):
     write_geojson(
         reference_path(rec), regions_geojson_from_polygons([(f"r{i}", p, {}) for i, p in enumerate(polys)])
     )
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    handle = build_app(RecordingSource(rec), server)
-    assert handle.wait_until_processed(60)
-    assert handle.state.wait_idle(20)
+    handle = processed_app(rec, processed_s=60, idle_s=20)
     yield handle
     handle.stop()
 

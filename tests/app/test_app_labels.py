@@ -9,25 +9,20 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-import viser
 
 from hcviz.analysis.geojson import read_region_features, reasoning_to_geojson
 from hcviz.analysis.labels import LABELS
 from hcviz.analysis.objects import objects_by_region, office_objects
 from hcviz.app.panel_base import NO_REGION
-from hcviz.app.server import AppHandle, build_app
-from hcviz.app.sources import RecordingSource
+from hcviz.app.server import AppHandle
 from hcviz.errors import GeoJSONError
+from hcviz_testkit.app_fixtures import processed_app
 from hcviz_testkit.profile_data import DESK, desk_recording
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory):
-    rec = desk_recording(tmp_path_factory.mktemp("labels") / "desk.mcap", days=3)
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    handle = build_app(RecordingSource(rec), server)
-    assert handle.wait_until_processed(120)
-    assert handle.state.wait_idle(60)
+    handle = processed_app(desk_recording(tmp_path_factory.mktemp("labels") / "desk.mcap", days=3))
     yield handle
     handle.stop()
 

@@ -8,12 +8,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import viser
 
 from hcviz.app.occupancy import occupancy_rgb
 from hcviz.app.panel_base import NO_REGION
-from hcviz.app.server import AppHandle, build_app
-from hcviz.app.sources import RecordingSource
+from hcviz.app.server import AppHandle
+from hcviz_testkit.app_fixtures import processed_app
 from hcviz_testkit.profile_data import DESK, T0, UNOBSERVED_HOURS, desk_recording
 
 DAY, HOUR = 86400.0, 3600.0
@@ -21,11 +20,7 @@ DAY, HOUR = 86400.0, 3600.0
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory):
-    rec = desk_recording(tmp_path_factory.mktemp("occupancy") / "desk.mcap", days=7)
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    handle = build_app(RecordingSource(rec), server)
-    assert handle.wait_until_processed(120)
-    assert handle.state.wait_idle(60)
+    handle = processed_app(desk_recording(tmp_path_factory.mktemp("occupancy") / "desk.mcap", days=7))
     yield handle
     handle.stop()
 

@@ -293,3 +293,18 @@ class ObservedSource(RecordingSource):
             on_sweep(record, n_done, n_total)
 
         return super().process(params, observed, stop_event)
+
+
+def processed_app(recording: Path, processed_s: float = 120.0, idle_s: float = 60.0) -> Any:
+    """The app (an ``AppHandle`` on a viser server of its own, port 0) over ``recording``, once its
+    perception has run and its first analysis is done; the caller stops it."""
+    import viser
+
+    from hcviz.app.server import build_app
+
+    handle = build_app(RecordingSource(recording), viser.ViserServer(host="127.0.0.1", port=0, verbose=False))
+    assert handle.wait_until_processed(processed_s), (
+        f"{recording}: perception did not finish in {processed_s} s"
+    )
+    assert handle.state.wait_idle(idle_s), f"{recording}: the analysis did not finish in {idle_s} s"
+    return handle
