@@ -171,6 +171,17 @@ def main() -> None:
     print(
         " viewpoints, outputs; the overlapped decode runs in a thread, only its wait is on the critical path)"
     )
+    for mode in runs:
+        s, n = best[mode], max(1, min(r["processed"] for r in runs[mode]))
+        fixed = (s["detector"] + s["rest"]) * n
+        per_sweep = s["decode"] + s["perception"] + s["store"]
+        print(
+            f"{mode}: once per run {fixed:.1f} s (detector load and 'rest'), then {per_sweep:.2f} s per sweep; "
+            f"a month of 720 sweeps projected: {(fixed + 720 * per_sweep) / 60:.1f} min"
+        )
+    print(
+        "('rest' also holds the analysis and viewpoints, which grow with the sweeps: the projection is a floor)"
+    )
     print(f"load average at the end: {load_average()}")
     target_row(
         FIGURE,
