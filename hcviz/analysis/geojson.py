@@ -49,6 +49,7 @@ from hcviz.io_util import atomic_write_text, dumps_json
 
 if TYPE_CHECKING:
     from hcviz.analysis.objects import OfficeObject
+    from hcviz.analysis.occupancy import OccupancyEvidence
     from hcviz.reasoning.algorithm1 import ReasoningResult
 
 MIN_AREA = 1e-6
@@ -345,6 +346,7 @@ def reasoning_to_geojson(
     result: ReasoningResult,
     viewpoints: Mapping[str, Sequence[Sequence[float]]] | None = None,
     objects: Mapping[str, Sequence[OfficeObject]] | None = None,
+    occupancy: Mapping[str, OccupancyEvidence] | None = None,
 ) -> dict[str, object]:
     """The final regions as a GeoJSON FeatureCollection in map coordinates (metres).
 
@@ -360,7 +362,8 @@ def reasoning_to_geojson(
     ``observed_sweeps`` and ``people_seen``, and the unused regions follow with ``unused`` true
     (they are not among the final regions). Every region gets ``label`` (``workstation``,
     ``meeting``, ``kitchen``, ``lounge``, ``other``), ``label_confidence`` and ``label_evidence``
-    (:func:`hcviz.analysis.labels.label_regions`).
+    (:func:`hcviz.analysis.labels.label_regions`; ``occupancy``: region id → its use over time,
+    :func:`hcviz.analysis.occupancy.occupancy_evidence` of the regions' profiles).
     """
     from hcviz.analysis.labels import label_regions
     from hcviz.analysis.objects import region_object_properties
@@ -370,7 +373,7 @@ def reasoning_to_geojson(
     unused = getattr(result, "unused_regions", None) or []
     unused_ids = {u.id for u in unused}
     features = []
-    labels = label_regions(result, objects, [*result.regions, *unused])
+    labels = label_regions(result, objects, [*result.regions, *unused], occupancy)
     for r in [*result.regions, *unused]:
         lab = labels[str(r.id)]
         evidence = (

@@ -2,8 +2,10 @@
 ``other``, with a confidence and the evidence that decided it.
 
 The evidence is what the robot saw of the region: its source table's shape and height, the chair
-clusters associated with it, and the office objects a COCO model saw in it
-(:mod:`hcviz.analysis.objects`). The rules, first match wins:
+clusters associated with it, the office objects a COCO model saw in it
+(:mod:`hcviz.analysis.objects`) and when people were there (its occupancy profile read as
+``steady``, ``bursty``, ``mixed``, ``unused`` or ``unknown``: :mod:`hcviz.analysis.occupancy`). The
+rules, first match wins:
 
 ==========  =======================================================================================
 label       rule
@@ -12,18 +14,26 @@ lounge      a couch in the region
 kitchen     a sink, microwave or refrigerator in it, or two cups/bottles and no screen; or, without
             objects, a top at counter height (≥ 0.85 m: kitchen counters stand at 0.86–0.95 m, desks
             and dining tables at 0.70–0.76 m), or a squarish table (sides within 1.5 : 1) within
-            2.5 m of a counter-height top
+            2.5 m of a counter-height top, unless it is in steady use (then a workstation: people
+            eat and take coffee in bursts, they work steadily)
 meeting     a screen and ≥ 4 chair clusters at a top of ≥ 1.5 m²; without a screen ≥ 3 chair clusters
-            at a top of ≥ 1.5 m², or a top of ≥ 2.0 m² (a desk is 1.2–1.6 × 0.6–0.8 m, at most ≈ 1.3 m²)
+            at a top of ≥ 1.5 m², or a top of ≥ 2.0 m² (a desk is 1.2–1.6 × 0.6–0.8 m, at most ≈ 1.3 m²);
+            or a smaller top that is not an elongated desk, in bursty use (see workstation)
 workstation a screen (tv, laptop, keyboard, mouse); without objects a desk (an elongated top — sides
             over 1.5 : 1, as EN 527 desks of 1.2–1.8 × 0.6–0.8 m — under 1.5 m², whatever chairs a
-            neighbouring desk lends it), or a top of ≤ 2.0 m² with at most two chair clusters; a
-            small squarish table with three or more is a meeting
+            neighbouring desk lends it), or a top of ≤ 2.0 m² that is not such a desk — where the
+            shape does not decide — in steady use; in bursty use it is a meeting table; with no
+            reading of its use (``mixed``, ``unused``, ``unknown``) the chairs decide: at most two
+            chair clusters a workstation, three or more a meeting
 other       anything else
 ==========  =======================================================================================
 
-The thresholds are furniture norms (EN 527 desks, kitchen counter heights), not fitted to any
-office; object evidence weighs more than shape (confidence 0.85 against 0.6).
+The thresholds are furniture norms (EN 527 desks, kitchen counter heights) and the occupancy
+reading's argument (:mod:`hcviz.analysis.occupancy`), not fitted to any office; object evidence
+weighs more than shape (confidence 0.85 against 0.6), the use of a table the shape leaves open more
+than its chair count (0.6 against 0.5). ``label_evidence`` always carries ``occupancy``
+(``observed_slots``, ``occupied_share``, ``active_slots``, ``burstiness``, ``use``; ``unknown``
+with no profile, as in the app, which labels without one).
 """
 
 from __future__ import annotations
@@ -35,6 +45,8 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from shapely.geometry import Polygon
+
+from hcviz.analysis.occupancy import UNKNOWN, OccupancyEvidence
 
 if TYPE_CHECKING:
     from hcviz.analysis.objects import OfficeObject
@@ -80,8 +92,11 @@ def label_region(
     chairs: int,
     objects: Mapping[str, int],
     near_counter: bool,
+    occupancy: OccupancyEvidence | None = None,
 ) -> RegionLabel:
-    """The label of one region from its evidence (the table above, first match wins)."""
+    """The label of one region from its evidence (the table above, first match wins);
+    ``occupancy``: its use over time (None: unknown)."""
+    occ = occupancy if occupancy is not None else UNKNOWN
     ev: dict[str, object] = {
         "table_area": round(area, 3),
         "table_height": round(height, 3),
@@ -89,6 +104,7 @@ def label_region(
         "chair_clusters": int(chairs),
         "objects": dict(sorted(objects.items())),
         "near_counter": bool(near_counter),
+        "occupancy": occ.to_dict(),
     }
     screens = sum(objects.get(k, 0) for k in SCREENS)
     drinks = sum(objects.get(k, 0) for k in DRINKS)
@@ -111,9 +127,15 @@ def label_region(
     if (chairs >= 3 and area >= MEETING_AREA) or area >= LARGE_AREA:
         return out("meeting", 0.65, "a large table" + (" with many chairs" if chairs >= 3 else ""))
     if near_counter and aspect <= SQUARISH:
+        if occ.use == "steady":
+            return out("workstation", 0.55, "a squarish table beside a counter, in steady use")
         return out("kitchen", 0.55, "a squarish table beside a counter")
     if area < MEETING_AREA and aspect > SQUARISH:
         return out("workstation", 0.6, "a desk: an elongated top under 1.5 m²")
+    if area <= LARGE_AREA and occ.use == "steady":
+        return out("workstation", 0.6, "a table of at most 2 m² in steady use")
+    if area <= LARGE_AREA and occ.use == "bursty":
+        return out("meeting", 0.6, "a table of at most 2 m² in bursty use")
     if area <= LARGE_AREA and chairs <= 2:
         return out("workstation", 0.5, "a small table with one or two chairs")
     if chairs >= 3:
@@ -125,10 +147,13 @@ def label_regions(
     result: ReasoningResult,
     objects: Mapping[str, Sequence[OfficeObject]] | None = None,
     regions: Sequence[Region] | None = None,
+    occupancy: Mapping[str, OccupancyEvidence] | None = None,
 ) -> dict[str, RegionLabel]:
     """Region id → :class:`RegionLabel` of the final regions of a reasoning result (or of
     ``regions``); ``objects``: region id → its office objects
-    (:func:`hcviz.analysis.objects.objects_by_region`)."""
+    (:func:`hcviz.analysis.objects.objects_by_region`); ``occupancy``: region id → its use over
+    time (:func:`hcviz.analysis.occupancy.occupancy_evidence` of the regions' profiles; a region
+    without one is ``unknown``)."""
     tables = {t.id: t for t in result.tables}
     counters = [t.polygon for t in result.tables if float(t.height) >= COUNTER_HEIGHT]
     out: dict[str, RegionLabel] = {}
@@ -139,7 +164,8 @@ def label_regions(
         area, aspect = _shape(poly)
         near = any(c is not poly and c.distance(poly) <= NEAR_COUNTER for c in counters)
         counts = Counter(o.kind for o in (objects or {}).get(str(r.id), []))
-        out[str(r.id)] = label_region(area, height, aspect, len(r.chair_clusters), counts, near)
+        occ = (occupancy or {}).get(str(r.id))
+        out[str(r.id)] = label_region(area, height, aspect, len(r.chair_clusters), counts, near, occ)
     return out
 
 

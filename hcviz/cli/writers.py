@@ -48,9 +48,11 @@ def write_region_files(
     # each region's best viewpoints (an empty list per region when the recording has no map)
     vps = (viewpoints.by_region() if viewpoints is not None else {}) if params.viewpoints.enabled else None
     from hcviz.analysis.objects import objects_by_region, office_objects
+    from hcviz.analysis.occupancy import occupancy_evidence
 
     objects = objects_by_region(office_objects(analysis.observations), analysis.reasoning.regions)
-    write_geojson(out / "regions.geojson", reasoning_to_geojson(analysis.reasoning, vps, objects))
+    fc = reasoning_to_geojson(analysis.reasoning, vps, objects, occupancy_evidence(profiles))
+    write_geojson(out / "regions.geojson", fc)
     if profiles is not None:
         atomic_write_text(out / "profiles.csv", profiles.to_csv())
     summary = {

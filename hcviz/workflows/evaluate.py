@@ -38,19 +38,23 @@ def _per_sweep(truth: dict[str, Any], key: str) -> dict[int, Any]:
     return {int(s["sweep_id"]): v for s, v in zip(sweeps, value)}
 
 
-def region_label_scores(analysis: Any, kinds: list[str | None]) -> dict[str, Any]:
+def region_label_scores(analysis: Any, kinds: list[str | None], profiles: Any = None) -> dict[str, Any]:
     """``labels`` of ``hcviz evaluate --json``: each generated region that covers a reference region
     (the one-to-one matching of the region scores) against that reference's true ``kind`` (the
-    truth's, or the ``kind`` of each feature of ``--reference``)."""
+    truth's, or the ``kind`` of each feature of ``--reference``); ``profiles``: the regions'
+    occupancy profiles, their use over time weighed as ``process`` weighs it."""
     from hcviz.analysis.labels import label_regions, label_scores, matched_label_scores
     from hcviz.analysis.objects import objects_by_region, office_objects
+    from hcviz.analysis.occupancy import occupancy_evidence
 
     regions = analysis.reasoning.regions
     score = analysis.score
     if score is None or not kinds:
         return label_scores([])
     labels = label_regions(
-        analysis.reasoning, objects_by_region(office_objects(analysis.observations), regions)
+        analysis.reasoning,
+        objects_by_region(office_objects(analysis.observations), regions),
+        occupancy=occupancy_evidence(profiles),
     )
     return matched_label_scores(labels, regions, score.matches, kinds)
 
@@ -270,7 +274,7 @@ def evaluate_recording(
     kinds = (
         [r.kind for r in truth_references(truth_data, str(truth_file))] if reference is None else ref_kinds
     )
-    labels = region_label_scores(analysis, kinds)
+    labels = region_label_scores(analysis, kinds, run.profiles)
     s = analysis.summary
     extras = _explain_extras(analysis, truth_data)
     numbers = {
