@@ -13,6 +13,12 @@ region's polygon and properties) must equal the ones committed in
 The figures come from the code of an older commit, not from the code under test; a change that
 moves a region, a count or a score fails here. Floats are compared to 1e-6 (relative and absolute),
 enough for a reordered sum, not for a moved polygon.
+
+Exempt (:data:`EXEMPT`), and only these paths: each region's ``label``, ``label_confidence`` and
+``label_evidence`` and ``evaluate``'s ``labels``. Issue 29 (named regions) makes the labels weigh
+the regions' occupancy profiles on purpose: ``label_evidence`` gains ``occupancy`` and a label the
+shape left open may change. That is a change of the labelling, not of the performance work this
+guard protects; geometry, every other property, the counts and the scores stay strictly compared.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import contextlib
 import io
 import json
 import math
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -37,6 +44,11 @@ CASES: dict[str, list[str]] = {
 PRESETS = ("paper", "hcviz")
 EVALUATE_KEYS = ("sweeps", "perception", "labels", "reasoning", "regions", "density", "profiles")
 TOLERANCE = 1e-6
+EXEMPT = re.compile(
+    r"\.regions\[\d+\]\.properties\.(label|label_confidence|label_evidence)(?=$|[.\[])"
+    r"|\.evaluate\.labels(?=$|[.\[])"
+)
+"""Paths not compared: the labels, changed on purpose by issue 29 (the module docstring)."""
 
 
 def _cli(args: list[str]) -> str:
@@ -77,10 +89,17 @@ def case_figures(name: str, folder: Path) -> dict[str, Any]:
 
 
 def differences(expected: Any, actual: Any, where: str = "") -> list[str]:
-    """Every place where ACTUAL differs from EXPECTED (floats to TOLERANCE), as readable lines."""
+    """Every place where ACTUAL differs from EXPECTED (floats to TOLERANCE), as readable lines;
+    the paths :data:`EXEMPT` matches are not compared."""
+    if EXEMPT.search(where):
+        return []
     if isinstance(expected, dict) and isinstance(actual, dict):
-        found = [f"{where}.{k}: missing" for k in expected if k not in actual]
-        found += [f"{where}.{k}: new" for k in actual if k not in expected]
+        found = [
+            f"{where}.{k}: missing" for k in expected if k not in actual and not EXEMPT.search(f"{where}.{k}")
+        ]
+        found += [
+            f"{where}.{k}: new" for k in actual if k not in expected and not EXEMPT.search(f"{where}.{k}")
+        ]
         for key in expected.keys() & actual.keys():
             found += differences(expected[key], actual[key], f"{where}.{key}")
         return found
@@ -123,6 +142,26 @@ def test_the_comparison_catches_a_moved_polygon(committed: dict[str, Any]) -> No
     fewer["paper"]["regions"].pop()
     assert differences(case, fewer)
     assert not differences(case, json.loads(json.dumps(case)))
+
+
+def test_only_the_labels_are_exempt(committed: dict[str, Any]) -> None:
+    """Issue 29's exemption covers the label properties and ``evaluate.labels``, nothing beside them."""
+    case = json.loads(json.dumps(committed["cases"]["replica"]))
+    relabelled = json.loads(json.dumps(case))
+    props = relabelled["paper"]["regions"][0]["properties"]
+    props["label"], props["label_confidence"] = "lounge", 0.123
+    props["label_evidence"]["occupancy"] = {"use": "steady"}
+    relabelled["paper"]["evaluate"]["labels"] = {"accuracy": 0.0}
+    assert not differences(case, relabelled)
+    for change in (
+        lambda c: c["paper"]["regions"][0]["properties"].__setitem__("area", 99.0),
+        lambda c: c["paper"]["regions"][0]["properties"].__setitem__("label_new", 1),
+        lambda c: c["paper"]["evaluate"]["regions"].__setitem__("mean_iou", 0.0),
+        lambda c: c["hcviz"]["evaluate"]["perception"].__setitem__("labels", 1),
+    ):
+        changed = json.loads(json.dumps(case))
+        change(changed)
+        assert differences(case, changed)
 
 
 if __name__ == "__main__":
