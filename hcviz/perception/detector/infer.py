@@ -107,6 +107,9 @@ class CenterNetDetector:
             chunk = images[k : k + self.batch_size]
             x = preprocess(chunk)
             hm, reg = flip_averaged(self.model, x) if self.flip else self.model(x)
+            # the network runs channels-last (the input is a permuted NHWC array); per-image slices
+            # of channels-last maps make decode's max-pool and exp ~100x slower than dense NCHW ones
+            hm, reg = hm.contiguous(), reg.contiguous()
             # boxes per image size (all images of a sweep share one)
             for j, im in enumerate(chunk):
                 h, w = np.asarray(im).shape[:2]

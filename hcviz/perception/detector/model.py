@@ -166,14 +166,14 @@ def decode(
 
     Boxes are in model-input pixels times ``scale_xy`` (to map back to the original image).
     """
-    hm = torch.sigmoid(hm_logits)
+    hm = torch.sigmoid(hm_logits.contiguous())  # dense NCHW: see CenterNetDetector.detect_batch
     peak = F.max_pool2d(hm, 3, 1, 1)
     hm = hm * (peak == hm)
     b, c, h, w = hm.shape
     scores, idx = hm.reshape(b, -1).topk(min(top_k, c * h * w))
     out: list[list[Det]] = []
     sx, sy = scale_xy
-    boxes = cell_boxes(reg).reshape(b, 4, h * w)
+    boxes = cell_boxes(reg.contiguous()).reshape(b, 4, h * w)
     for i in range(b):
         keep = scores[i] >= score_threshold
         dets: list[Det] = []
