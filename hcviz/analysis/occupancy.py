@@ -60,11 +60,11 @@ class OccupancyEvidence:
     def to_dict(self) -> dict[str, object]:
         """The ``occupancy`` entry of ``label_evidence`` (shares rounded to 3 digits)."""
         return {
+            "use": self.use,
             "observed_slots": self.observed_slots,
             "occupied_share": None if self.occupied_share is None else round(self.occupied_share, 3),
             "active_slots": self.active_slots,
             "burstiness": None if self.burstiness is None else round(self.burstiness, 3),
-            "use": self.use,
         }
 
 

@@ -1,7 +1,8 @@
 """What kind of place each final region is, in the app: the "Region labels" folder.
 
 The labels are the analysis' (:func:`hcviz.analysis.labels.label_regions`, computed with the
-recompute, the same as ``regions.geojson``'s ``label``); the regions layer colours each region by
+recompute, the same as ``regions.geojson``'s ``label`` except for the occupancy profile, which the
+recompute does not compute: its evidence reads ``occupancy use unknown`` here); the regions layer colours each region by
 its label (:data:`hcviz.app.scene.C_KINDS`, the legend here) and writes it on the region. Click a
 final region (or pick it): the folder shows its label, confidence and evidence. A wrong label is
 corrected by picking the true kind and "Save label correction": the kind is saved with the
@@ -32,6 +33,13 @@ def legend_markdown() -> str:
     )
 
 
+def _shown(value: object) -> str:
+    """An evidence value as the page shows it: a nested one (``occupancy``) as ``key value, …``."""
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {'–' if v is None else v}" for k, v in value.items())
+    return str(value)
+
+
 def evidence_markdown(rid: str, lab: RegionLabel) -> str:
     """A region's label, confidence and evidence (its ``label_evidence``)."""
     ev = dict(lab.evidence)
@@ -42,7 +50,7 @@ def evidence_markdown(rid: str, lab: RegionLabel) -> str:
         if isinstance(objects, dict) and objects
         else "none"
     )
-    rest = "; ".join(f"{k} {v}" for k, v in ev.items())
+    rest = "; ".join(f"{k} {_shown(v)}" for k, v in ev.items())
     return (
         f"region **{rid}**: **{lab.label}** (confidence {lab.confidence:.2f})  \n"
         f"rule: {rule}  \nobjects: {seen}  \n{rest}"

@@ -17,6 +17,7 @@ from hcviz.analysis.geojson import reasoning_to_geojson
 from hcviz.analysis.labels import label_region, label_regions
 from hcviz.analysis.occupancy import MIN_ACTIVE_SLOTS, burstiness, occupancy_evidence
 from hcviz.analysis.profiles import profiles_from_matrices
+from hcviz.app.panel_labels import evidence_markdown
 from hcviz.params import ProfileParams
 from hcviz.reasoning.algorithm1 import ReasoningResult
 from hcviz.reasoning.regions import Region
@@ -140,6 +141,15 @@ def test_bursty_and_steady_decide_an_otherwise_ambiguous_table(chairs: int) -> N
     props = {f["id"]: f["properties"] for f in reasoning_to_geojson(result, occupancy=occupancy)["features"]}
     assert props[1]["label"] == "workstation" and props[2]["label"] == "meeting"
     assert props[2]["label_evidence"]["occupancy"]["use"] == "bursty"
+    # the app's "Region labels" folder shows it on click as one readable line, not a dict
+    md = evidence_markdown("2", labels["2"])
+    b = occupancy["2"].burstiness
+    assert (
+        b is not None
+        and f"occupancy use bursty, observed_slots 16, occupied_share 0.188, active_slots 16, burstiness {b:.3f}"
+        in md
+    )
+    assert "occupancy use unknown, observed_slots 0, occupied_share –" in evidence_markdown("1", without["1"])
 
 
 def test_occupancy_does_not_overrule_stronger_evidence() -> None:
