@@ -19,6 +19,7 @@ from shapely.geometry import Polygon
 
 from hcviz.app.controls import LAYERS
 from hcviz.app.scene_geometry import polygon_triangles
+from hcviz.app.viser_adapter import set_props
 
 ROOT = "/hcviz"
 
@@ -88,6 +89,10 @@ class Scene:
         self.in_place = True
         """Update a node that stays in place (False: the old path, kept as ``bench/bench_app.py``'s
         baseline: every redraw replaces its nodes, a label group is removed and added again)."""
+        self.one_message = True
+        """An in-place update sends the changed properties of a node in one message
+        (:func:`~hcviz.app.viser_adapter.set_props`; False: one message per property, as viser's
+        setters do, the path before, kept as ``bench/bench_app.py``'s baseline)."""
         self.scene.set_up_direction("+z")
         for name, _label, _default in LAYERS:
             if name in visible:  # e.g. no truth layer without a truth file
@@ -120,9 +125,9 @@ class Scene:
         if old is None:
             self.scene.add_line_segments(path, segs, color, thickness=thickness)
             return
-        old.points = np.asarray(segs, np.float32)
-        old.colors = np.asarray(color, np.uint8)
-        old.thickness = thickness
+        self.update(
+            old, points=np.asarray(segs, np.float32), colors=np.asarray(color, np.uint8), thickness=thickness
+        )
 
     def mesh(
         self,
@@ -153,7 +158,7 @@ class Scene:
                 receive_shadow=False,
                 flat_shading=True,
             )
-        update_mesh(old, v, f, color, opacity)
+        self.update(old, vertices=v, faces=f, color=color, opacity=opacity)
         return old
 
     def points(
@@ -175,10 +180,17 @@ class Scene:
         cols = np.asarray(color)
         if cols.dtype != np.uint8:  # as viser casts them: floats in [0, 1], integers in [0, 255]
             cols = np.clip(cols * 255.0 if np.issubdtype(cols.dtype, np.floating) else cols, 0, 255)
-        old.points = pts
-        old.colors = cols.astype(np.uint8)  # (3,) or (N, 3), as add_point_cloud keeps them
-        old.point_size = size
-        old.point_shape = shape
+        # colours (3,) or (N, 3), as add_point_cloud keeps them
+        self.update(old, points=pts, colors=cols.astype(np.uint8), point_size=size, point_shape=shape)
+
+    def update(self, handle: viser.SceneNodeHandle, **props: Any) -> None:
+        """Set properties of a node in place: the changed ones in one message
+        (:attr:`one_message`), else one message each; an unchanged one sends nothing."""
+        if self.one_message:
+            set_props(handle, **props)
+            return
+        for name, value in props.items():
+            setattr(handle, name, value)
 
     def labels(
         self, layer: str, group: str, items: dict[str, tuple[str, tuple[float, float, float]]]
@@ -209,13 +221,5 @@ class Scene:
                 if old is None:
                     mine[key] = self.scene.add_label(f"{root}/{key}", text, position=position)
                 else:
-                    old.text = text
+                    self.update(old, text=text)
                     old.position = position
-
-
-def update_mesh(handle: viser.MeshHandle, v: np.ndarray, f: np.ndarray, color: RGB, opacity: float) -> None:
-    """Set a mesh node's geometry, colour and opacity in place (viser sends only what changed)."""
-    handle.vertices = v
-    handle.faces = f
-    handle.color = color
-    handle.opacity = opacity

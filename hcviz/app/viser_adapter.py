@@ -336,3 +336,33 @@ def message_summary(sent: list[SentMessage]) -> dict[str, tuple[int, int]]:
         n, b = out.get(m.kind, (0, 0))
         out[m.kind] = (n + 1, b + m.nbytes)
     return dict(sorted(out.items(), key=lambda kv: (-kv[1][0], kv[0])))
+
+
+def set_props(handle: Any, **values: Any) -> int:
+    """Assign several properties of one scene node and send the ones that changed in ONE
+    ``SceneNodeUpdateMessage`` (viser sends one message per assigned property); returns how many
+    changed (0: nothing sent).
+
+    Each value goes through viser's own setter (its casts, its skip of an unchanged value, its
+    server-side copy that late clients replay); only the queueing is gathered: the setter's
+    ``_queue_update`` is held on the instance for the assignments, then the updates leave as one
+    message, which the page merges into the node's properties as it does a single one (viser's
+    client applies ``updates`` as a dict; the buffer keys an update by its sorted property names,
+    so the latest value of each property is the one replayed)."""
+    from viser import _messages
+
+    gathered: dict[str, Any] = {}
+
+    def gather(name: str, value: Any) -> None:
+        gathered[name] = value
+
+    object.__setattr__(handle, "_queue_update", gather)
+    try:
+        for name, value in values.items():
+            setattr(handle, name, value)
+    finally:
+        del handle.__dict__["_queue_update"]
+    if gathered:
+        impl = handle._impl
+        impl.api._queue_scene_message(_messages.SceneNodeUpdateMessage(impl.name, gathered))
+    return len(gathered)

@@ -12,16 +12,19 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 import viser
+from shapely.geometry import Point
 
 from hcviz.app.scene import ROOT
 from hcviz.app.scene_geometry import polygon_triangles
+from hcviz.app.scene_regions import MAX_PER_REGION
 from hcviz.app.server import AppHandle, build_app
-from hcviz.app.viser_adapter import MessageCounter, SentMessage
+from hcviz.app.viser_adapter import MessageCounter, SentMessage, set_props
 from hcviz_testkit.app_fixtures import ObservedSource, synthetic_recording_with_store
 
 SCENE_PER_REGION = 4
-"""The bound: scene messages per final region a move changes (its fill's vertices and faces, its
-outline, its label's position or text)."""
+"""The bound: scene messages per final region a move changes (its fill's geometry and colour in one
+message, its outline, its label's text; its visibility or its label's position when it takes the
+nodes another region showed)."""
 GUI_MAX = 6
 """The bound on the GUI messages of a move (the slider's value, the metrics, the region lists)."""
 TAU_P = "reasoning.tau_p"
@@ -157,3 +160,97 @@ def test_the_scene_shows_the_analysis_after_the_moves(app: AppHandle, counter: M
             v, f = polygon_triangles([r.polygon], 0.02)
             text = f"{r.id}: {a.labels[str(r.id)].label}"
             assert [s for s in shown if s[2] == text and np.allclose(s[0], v) and np.array_equal(s[1], f)]
+
+
+MOVES = [
+    (TAU_P, 3.0),
+    (TAU_P, 0.0),
+    ("table_rules.min_area", 1.5),
+    ("table_rules.min_area", 0.3),
+    (TAU_P, 1.4),
+    ("reasoning.tau_e", 0.3),
+    ("table_rules.min_area", 0.8),
+    ("reasoning.tau_e", 0.1),
+    (TAU_P, 1.0),
+    ("table_rules.min_area", 0.3),
+]
+
+
+def test_every_changed_region_costs_at_most_the_bound(app: AppHandle, counter: MessageCounter) -> None:
+    """Each region's nodes (``regions/n<slot>`` and below) take at most SCENE_PER_REGION messages in
+    a move, and the whole scene (every layer) at most SCENE_PER_REGION per changed region: the
+    issue's row (the most scene messages per changed region over the moves)."""
+    assert MAX_PER_REGION == SCENE_PER_REGION
+    worst, changes = 0.0, 0
+    for key, value in MOVES + MOVES:  # the second round: every value seen before
+        sent, changed = move(app, counter, key, value)
+        changes += len(changed)
+        per_slot: dict[str, int] = {}
+        for m in scene_part(sent):
+            parts = m.node.split("/")
+            if len(parts) > 3 and parts[2] == "regions" and parts[3].startswith("n"):
+                per_slot[parts[3]] = per_slot.get(parts[3], 0) + 1
+        assert max(per_slot.values(), default=0) <= SCENE_PER_REGION, (key, value, per_slot)
+        assert len(per_slot) <= len(changed)  # nodes of unchanged regions send nothing
+        worst = max(worst, len(scene_part(sent)) / max(len(changed), 1))
+    assert changes > 20
+    assert worst <= SCENE_PER_REGION, worst
+
+
+def test_a_label_stays_on_its_region_while_a_slider_reshapes_it(
+    app: AppHandle, counter: MessageCounter
+) -> None:
+    """Each label is written inside its region, on its source table: τp reshapes a region, its
+    label does not move (one message fewer per reshaped region)."""
+
+    def labels() -> dict[str, tuple[float, float]]:
+        a = app.state.analysis
+        assert a is not None
+        scene, out, k = app.server.scene, {}, 0
+        by_text = {f"{r.id}: {a.labels[str(r.id)].label}": r for r in a.reasoning.regions}
+        while (frame := scene.get_handle_by_name(f"{ROOT}/regions/n{k}")) is not None:
+            label = scene.get_handle_by_name(f"{ROOT}/regions/n{k}/label")
+            k += 1
+            if not frame.visible:
+                continue
+            assert isinstance(label, viser.LabelHandle)
+            region = by_text[label.text]
+            x, y, _z = (float(v) for v in label.position)
+            assert region.polygon.covers(Point(x, y)), (label.text, x, y)
+            out[str(region.id)] = (x, y)
+        return out
+
+    move(app, counter, TAU_P, 0.0)
+    before = labels()
+    _sent, changed = move(app, counter, TAU_P, 3.0)
+    after = labels()
+    assert changed and len(after) == len(before)
+    same = [rid for rid in before.keys() & after.keys()]
+    assert same and all(np.allclose(before[rid], after[rid]) for rid in same)
+
+
+def test_set_props_sends_the_changed_properties_in_one_message(app: AppHandle) -> None:
+    """Several properties of one node in one message (viser's setters send one each), an unchanged
+    one left out, the server's copy (what a page that connects later receives) updated."""
+    scene = app.server.scene
+    mesh = scene.add_mesh_simple(
+        f"{ROOT}/test-set-props",
+        np.zeros((3, 3), np.float32),
+        np.array([[0, 1, 2]], np.uint32),
+        color=(1, 2, 3),
+    )
+    try:
+        v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+        with MessageCounter(app.server) as c:
+            assert set_props(mesh, vertices=v, faces=np.array([[0, 1, 2]]), color=(9, 9, 9)) == 2
+            sent = c.take()
+            assert [(m.kind, m.node, m.props) for m in sent] == [
+                ("SceneNodeUpdateMessage", f"{ROOT}/test-set-props", "color,vertices")
+            ]
+            assert set_props(mesh, vertices=v, color=(9, 9, 9)) == 0
+            assert c.take() == []
+            mesh.opacity = 0.5  # the handle's own setters still work
+            assert [m.props for m in c.take()] == ["opacity"]
+        assert np.array_equal(mesh.vertices, v) and tuple(mesh.color) == (9, 9, 9)
+    finally:
+        mesh.remove()
