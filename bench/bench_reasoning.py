@@ -1,6 +1,7 @@
 """Benchmark: Algorithm 1 on a replica-month-sized batch and 10x / 100x that; slider moves.
 
 Run: .venv/bin/python bench/bench_reasoning.py [--repeats N] [--moves N] [--scales 1 10 100]
+[--only tau_e tau_p eps table]
 The 1x batch is hcviz_testkit.reasoning_month.synthetic_month(): 720 sweeps of a paper-like office
 (15 tables + a safebox, 17 chairs, 10 waypoints). 10x and 100x are that office tiled side by
 side (a bigger building over the same month, same density).
@@ -36,6 +37,7 @@ SLIDERS = (  # (label, section, name, default, app slider step)
     ("table rule (min area)", "table_rules", "min_area", 0.3, 0.05),
 )
 WALK = (1, 2, 3, 2, 1, 0, -1, -2, -1, 0)
+ONLY = {"tau_e": "tau_e", "tau_p": "tau_p", "eps": "dbscan_eps", "table": "min_area"}  # --only name -> field
 
 
 def median_ms(fn, repeats: int) -> tuple[float, float]:
@@ -105,6 +107,13 @@ def main() -> None:
     ap.add_argument("--moves", type=int, default=20, help="moves timed per slider and scale")
     ap.add_argument("--scales", type=int, nargs="+", default=[1, 10, 100])
     ap.add_argument("--check", action="store_true", help="compare each move with a full recompute")
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=sorted(ONLY),
+        default=sorted(ONLY),
+        help="time only these sliders' moves (the full-recompute baseline is always measured)",
+    )
     args = ap.parse_args()
     params = Params()
     base = synthetic_month()
@@ -135,6 +144,8 @@ def main() -> None:
     for scale in args.scales:
         b = batches[scale]
         for label, section, name, default, step in SLIDERS:
+            if name not in {ONLY[o] for o in args.only}:
+                continue
             wall, cpu, bad = slider_moves(b, params, section, name, default, step, args.moves, args.check)
             med = float(np.median(wall))
             print(

@@ -109,10 +109,13 @@ def ragged_area_centroid(coords: np.ndarray, offsets: np.ndarray) -> tuple[np.nd
     return area2 / 2.0, cen
 
 
-def points_in_rings(px: float, py: float, coords: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+def points_in_rings(
+    px: float | np.ndarray, py: float | np.ndarray, coords: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
     """Whether the point (px, py) lies inside each ragged ring (even-odd rule), vectorised.
 
     ``coords`` are the rings' vertices concatenated, ``lengths`` their counts; open or closed rings.
+    ``px``, ``py``: one point for every ring, or one point per ring (arrays as long as ``lengths``).
     A point exactly on an edge may go either way.
     """
     n = len(lengths)
@@ -126,6 +129,8 @@ def points_in_rings(px: float, py: float, coords: np.ndarray, lengths: np.ndarra
     nxt[offsets[1:][nonempty] - 1] = offsets[:-1][nonempty]
     x1, y1 = coords[:, 0], coords[:, 1]
     x2, y2 = x1[nxt], y1[nxt]
+    if np.ndim(px):  # a point per ring: each vertex gets its ring's point (the same arithmetic)
+        px, py = np.repeat(px, lengths), np.repeat(py, lengths)
     straddle = (y1 > py) != (y2 > py)
     with np.errstate(invalid="ignore", divide="ignore"):
         xcross = x1 + (py - y1) * (x2 - x1) / (y2 - y1)

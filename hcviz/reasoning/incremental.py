@@ -35,10 +35,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from hcviz.observations import ObservationBatch
 from hcviz.params import ReasoningParams, TableRules
 from hcviz.reasoning._geom import (
-    MIN_AREA,
     kind_mask,
-    ragged_area_centroid,
-    ragged_bounds,
 )
 from hcviz.reasoning.chairs import (
     ChairCluster,
@@ -47,7 +44,7 @@ from hcviz.reasoning.chairs import (
     finite_chairs,
 )
 from hcviz.reasoning.regions import Association, Region, TauEMode, associate, initial_regions
-from hcviz.reasoning.tables import TrackedTable, track_tables
+from hcviz.reasoning.tables import TableRows, Track, TrackedTable, track_groups, track_rows
 
 # ---------------------------------------------------------------------------------------- chairs
 
@@ -237,6 +234,15 @@ def _overlap_components(boxes: np.ndarray) -> np.ndarray:
     return typed
 
 
+def _box_pairs(boxes: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i, j) where ``boxes[i]`` and ``targets[j]`` overlap (or touch)."""
+    if len(boxes) == 0 or len(targets) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = shapely.STRtree(shapely.box(*targets.T))
+    i, j = tree.query(shapely.box(*boxes.T), predicate="intersects")
+    return i.astype(np.int64), j.astype(np.int64)
+
+
 def _boxes_hit(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Which of ``targets`` (M, 4) overlap (or touch) any of ``boxes`` (N, 4)."""
     hit = np.zeros(len(targets), bool)
@@ -267,18 +273,19 @@ class TableTracking:
     def __init__(self, candidates: ObservationBatch) -> None:
         self.candidates = candidates
         n = len(candidates)
-        self._z = candidates.xyz[:, 2] if n else np.zeros(0)
+        self._rows = TableRows.of(candidates)  # per-candidate centroids, boxes, vertex runs
+        self._z = self._rows.z
         self._is_top = kind_mask(candidates, "tabletop")
-        lengths = np.diff(candidates.poly_offsets)
-        area, _ = ragged_area_centroid(candidates.poly_coords, candidates.poly_offsets)
-        self._ok = (lengths >= 3) & (np.abs(area) > MIN_AREA)
-        self._box = ragged_bounds(candidates.poly_coords, candidates.poly_offsets)
+        self._ok = self._rows.ok
+        self._box = self._rows.box
         self._mask: np.ndarray | None = None
-        self._tables: list[TrackedTable] = []  # members as candidate rows
-        self._members: list[np.ndarray] = []  # the same, as arrays
+        self._tracks: list[Track] = []  # members as candidate rows
         self._tbox = np.zeros((0, 4))  # per table: its polygon's box
         self._comp = np.zeros(0, np.int64)  # per table: its component
         self._comp_of_row = np.full(n, -1, np.int64)
+        self._first = np.zeros(0, np.int64)  # per table: its first member
+        self._flat = np.zeros(0, np.int64)  # every table's members, one after the other
+        self._cut = np.zeros(1, np.int64)  # table i's members are _flat[_cut[i]:_cut[i + 1]]
         self.retracked = 0
         """Candidates given to ``track_tables`` by the last :meth:`update` (a measure of its work)."""
 
@@ -316,30 +323,25 @@ class TableTracking:
 
     # -- internals ----------------------------------------------------------------------------
 
-    def _track(self, rows: np.ndarray) -> list[tuple[TrackedTable, np.ndarray]]:
-        """``track_tables`` on some candidate rows; each table with its members as candidate rows."""
+    def _track(self, rows: np.ndarray) -> list[Track]:
+        """``track_tables`` on some candidate rows (its tracks, members as candidate rows)."""
         self.retracked += len(rows)
-        if len(rows) == 0:
-            return []
-        return [
-            (t, rows[np.asarray(t.members, np.int64)]) for t in track_tables(self.candidates.select(rows))
-        ]
+        return track_rows(self._rows, rows)
 
-    def _install(
-        self, keep: list[int], keep_comp: np.ndarray, new: list[tuple[TrackedTable, np.ndarray]]
-    ) -> None:
+    def _install(self, keep: list[int], keep_comp: np.ndarray, new: list[Track]) -> None:
         """The kept tables (with their components) and the new ones (components among themselves)."""
-        tables = [self._tables[i] for i in keep] + [t for t, _ in new]
-        members = [self._members[i] for i in keep] + [m for _, m in new]
-        nb = np.array([t.polygon.bounds for t, _ in new], float).reshape(-1, 4)
+        tracks = [self._tracks[i] for i in keep] + new
+        nb = np.array([t.polygon.bounds for t in new], float).reshape(-1, 4)
         tbox = np.concatenate([self._tbox[keep], nb]) if keep else nb
         k = int(keep_comp.max()) + 1 if len(keep_comp) else 0
         comp = np.concatenate([keep_comp, k + _overlap_components(nb)])
-        self._tables, self._members, self._tbox, self._comp = tables, members, tbox, comp
+        self._tracks, self._tbox, self._comp = tracks, tbox, comp
+        lens = np.fromiter((len(t.members) for t in tracks), np.int64, len(tracks))
+        self._cut = np.concatenate([[0], np.cumsum(lens)])
+        self._flat = np.concatenate([t.members for t in tracks]) if tracks else np.zeros(0, np.int64)
+        self._first = self._flat[self._cut[:-1]]
         self._comp_of_row = np.full(len(self.candidates), -1, np.int64)
-        if members:
-            lens = np.array([len(m) for m in members])
-            self._comp_of_row[np.concatenate(members)] = np.repeat(comp, lens)
+        self._comp_of_row[self._flat] = np.repeat(comp, lens)
 
     def _retrack(self, mask: np.ndarray) -> None:
         old = cast(np.ndarray, self._mask)
@@ -349,13 +351,31 @@ class TableTracking:
         n_c = int(self._comp.max()) + 1 if len(self._comp) else 0
         dirty = np.zeros(n_c + 1, bool)  # the last entry: rows in no component
         dirty[self._comp_of_row[removed]] = True
-        dirty[self._comp[_boxes_hit(self._box[added], self._tbox)]] = True
+        ai, ti = _box_pairs(self._box[added], self._tbox)
+        dirty[self._comp[ti]] = True
         dirty[-1] = False
+        # groups to track side by side: a component's rows, with the added rows that touch it
+        # (joining the components they touch) or each other
+        a2, b2 = _box_pairs(self._box[added], self._box[added])
+        n_a = len(added)
+        graph = coo_matrix(
+            (
+                np.ones(len(ai) + len(a2), np.int8),
+                (np.concatenate([n_c + ai, n_c + a2]), np.concatenate([self._comp[ti], n_c + b2])),
+            ),
+            shape=(n_c + n_a, n_c + n_a),
+        )
+        _, label = connected_components(graph, directed=False)
         while True:
             moved = dirty[self._comp_of_row] & mask & self._ok
             moved[added] = True
-            new = self._track(np.flatnonzero(moved))
-            nb = np.array([t.polygon.bounds for t, _ in new], float).reshape(-1, 4)
+            rows = np.flatnonzero(moved)
+            node = self._comp_of_row[rows]
+            fresh = node < 0  # the added rows
+            node[fresh] = n_c + np.searchsorted(added, rows[fresh])
+            self.retracked += len(rows)
+            new = track_groups(self._rows, rows, label[node])
+            nb = np.array([t.polygon.bounds for t in new], float).reshape(-1, 4)
             clean = np.flatnonzero(~dirty[self._comp])
             hit = _boxes_hit(nb, self._tbox[clean])
             if not hit.any():
@@ -369,28 +389,27 @@ class TableTracking:
     def _renumbered(self, mask: np.ndarray) -> list[TrackedTable]:
         """The tables in ``track_tables``' order (by first sighting) with its ids and members as
         rows of the accepted batch."""
-        tabs = self._tables
-        if not tabs:
+        tracks = self._tracks
+        if not tracks:
             return []
-        first = np.array([m[0] for m in self._members], np.int64)
-        order = np.lexsort((first, self.candidates.t[first]))
+        first = self._first
+        order = np.lexsort((first, self.candidates.t[first])).tolist()
         rank = np.cumsum(mask) - 1
-        lens = np.array([len(m) for m in self._members])
-        flat = rank[np.concatenate(self._members)].tolist()
-        ends = np.cumsum(lens).tolist()
-        starts = [e - n for e, n in zip(ends, lens.tolist())]
+        flat = rank[self._flat].tolist()
+        cut = self._cut.tolist()
         out = []
-        for new_id, i in enumerate(order.tolist()):
-            t = tabs[i]
+        for new_id, i in enumerate(order):
+            t = tracks[i]
+            a, b = cut[i], cut[i + 1]
             out.append(
                 TrackedTable(
                     id=new_id,
                     polygon=t.polygon,
                     height=t.height,
-                    n_obs=t.n_obs,
+                    n_obs=b - a,
                     first_seen=t.first_seen,
                     last_seen=t.last_seen,
-                    members=tuple(flat[starts[i] : ends[i]]),
+                    members=tuple(flat[a:b]),
                 )
             )
         return out

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
+from typing import NamedTuple, cast
 
 import numpy as np
 import shapely
@@ -102,30 +102,97 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
     n = len(tabletops)
     if n == 0:
         return []
-    lengths = np.diff(tabletops.poly_offsets)
-    area, cen_all = ragged_area_centroid(tabletops.poly_coords, tabletops.poly_offsets)
-    ok = (lengths >= 3) & (np.abs(area) > MIN_AREA)
-    if not ok.all() and warnings is not None:
-        warnings.append(f"{int((~ok).sum())} tabletop observation(s) with a degenerate polygon skipped")
-    valid = np.flatnonzero(ok)
-    if len(valid) == 0:
+    rows = TableRows.of(tabletops)
+    if not rows.ok.all() and warnings is not None:
+        warnings.append(f"{int((~rows.ok).sum())} tabletop observation(s) with a degenerate polygon skipped")
+    return [
+        TrackedTable(
+            id=i,
+            polygon=tr.polygon,
+            height=tr.height,
+            n_obs=len(tr.members),
+            first_seen=tr.first_seen,
+            last_seen=tr.last_seen,
+            members=tuple(tr.members.tolist()),
+        )
+        for i, tr in enumerate(track_rows(rows, np.flatnonzero(rows.ok)))
+    ]
+
+
+class TableRows(NamedTuple):
+    """Per-row geometry of a tabletop batch, computed once (each row's values depend on that row
+    alone, so a subset's are the whole batch's rows)."""
+
+    coords: np.ndarray
+    """The batch's ``poly_coords``."""
+    start: np.ndarray
+    """Each row's first vertex in ``coords``."""
+    length: np.ndarray
+    """Each row's vertex count."""
+    t: np.ndarray
+    z: np.ndarray
+    cen: np.ndarray
+    """(N, 2) area centroids."""
+    box: np.ndarray
+    """(N, 4) bounds."""
+    ok: np.ndarray
+    """Rows with a usable polygon (three vertices or more, an area)."""
+
+    @classmethod
+    def of(cls, tabletops: ObservationBatch) -> TableRows:
+        """The rows of ``tabletops``."""
+        off = tabletops.poly_offsets
+        lengths = np.diff(off)
+        area, cen = ragged_area_centroid(tabletops.poly_coords, off)
+        z = tabletops.xyz[:, 2] if len(tabletops) else np.zeros(0)
+        return cls(
+            coords=tabletops.poly_coords,
+            start=off[:-1],
+            length=lengths,
+            t=tabletops.t,
+            z=z,
+            cen=cen,
+            box=ragged_bounds(tabletops.poly_coords, off),
+            ok=(lengths >= 3) & (np.abs(area) > MIN_AREA),
+        )
+
+
+class Track(NamedTuple):
+    """One tracked table of :func:`track_rows`."""
+
+    polygon: Polygon
+    members: np.ndarray
+    """Row indices, in time order."""
+    height: float
+    first_seen: float
+    last_seen: float
+
+
+_SCAN = 256
+"""Positions looked at per step when searching the next unassigned observation."""
+
+
+def track_rows(table_rows: TableRows, rows: np.ndarray) -> list[Track]:
+    """:func:`track_tables` on ``rows`` (usable rows of ``table_rows``), tables by first sighting."""
+    if len(rows) == 0:
         return []
-    order = valid[np.argsort(tabletops.t[valid], kind="stable")]
+    order = rows[np.argsort(table_rows.t[rows], kind="stable")]
     m = len(order)
-    cen = cen_all[order]
-    box = ragged_bounds(tabletops.poly_coords, tabletops.poly_offsets)[order]
+    cen = table_rows.cen[order]
+    box = table_rows.box[order]
     box_c = (box[:, :2] + box[:, 2:]) / 2
     box_r = float(np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).max()) / 2
     kd = cKDTree(box_c)
     # vertices of the observations, grouped by position in 'order'
-    vstart = tabletops.poly_offsets[order]
-    vlen = lengths[order]
+    coords = table_rows.coords
+    vstart = table_rows.start[order]
+    vlen = table_rows.length[order]
 
     def vertices(pos: np.ndarray) -> np.ndarray:
         lens = vlen[pos]
         csum = np.cumsum(lens)
         idx = np.repeat(vstart[pos] - (csum - lens), lens) + np.arange(int(csum[-1]))
-        typed: np.ndarray = tabletops.poly_coords[idx]
+        typed: np.ndarray = coords[idx]
         return typed
 
     def joining(k: int) -> np.ndarray:
@@ -139,6 +206,7 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
         )
         if len(cand) == 0:
             return cand
+        cand.sort()  # in time order, whatever order the tree found them in
         b = box[cand]
         cand = cand[(owner[cand] < 0) & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)]
         if len(cand) == 0:
@@ -185,8 +253,12 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
 
     nxt = 0
     while True:
-        while nxt < m and owner[nxt] >= 0:
-            nxt += 1
+        while nxt < m:  # the next unassigned position, a chunk at a time
+            free = np.flatnonzero(owner[nxt : nxt + _SCAN] < 0)
+            if len(free):
+                nxt += int(free[0])
+                break
+            nxt += _SCAN
         if nxt >= m:
             break
         seed = n_tracks
@@ -249,23 +321,200 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
             break
         roots_of = nxt_roots
     roots = roots_of[owner]
-    z, t = tabletops.xyz[order, 2], tabletops.t[order]
+    z, t = table_rows.z[order], table_rows.t[order]
     by_root = np.argsort(roots, kind="stable")
     bounds = np.searchsorted(roots[by_root], np.arange(n_tracks + 1))
-    live = np.flatnonzero(alive[:n_tracks])
-    first_pos = by_root[bounds[live]]  # the earliest member (positions are in time order)
-    tables: list[TrackedTable] = []
-    for new_id, r in enumerate(live[np.argsort(first_pos, kind="stable")].tolist()):
-        pos = by_root[bounds[r] : bounds[r + 1]]
-        tables.append(
-            TrackedTable(
-                id=new_id,
-                polygon=hulls[r],
-                height=float(z[pos].mean()),
-                n_obs=int(len(pos)),
-                first_seen=float(t[pos].min()),
-                last_seen=float(t[pos].max()),
-                members=tuple(order[pos].tolist()),
-            )
+    live = np.flatnonzero(alive[:n_tracks])  # every observation's root is one of these
+    t_by = t[by_root]
+    # each live root's members are one run of 'by_root', the runs in root order: min and max
+    # per run (exact in any grouping)
+    first_seen = np.minimum.reduceat(t_by, bounds[live])
+    last_seen = np.maximum.reduceat(t_by, bounds[live])
+    by_first = np.argsort(by_root[bounds[live]], kind="stable")  # by the earliest member
+    live = live[by_first]
+    first_seen, last_seen = first_seen[by_first].tolist(), last_seen[by_first].tolist()
+    lo, hi = bounds[live].tolist(), bounds[live + 1].tolist()
+    members = order[by_root]
+    return [
+        Track(
+            polygon=hulls[r],
+            members=members[a:b],
+            height=float(z[by_root[a:b]].mean()),
+            first_seen=f,
+            last_seen=la,
         )
-    return tables
+        for r, a, b, f, la in zip(live.tolist(), lo, hi, first_seen, last_seen)
+    ]
+
+
+def _boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether boxes ``a[i]`` and ``b[i]`` (N, 4) overlap or touch (the tracking's box test)."""
+    typed: np.ndarray = (
+        (a[:, 0] <= b[:, 2]) & (a[:, 2] >= b[:, 0]) & (a[:, 1] <= b[:, 3]) & (a[:, 3] >= b[:, 1])
+    )
+    return typed
+
+
+def _ranges(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The concatenated ranges ``starts[i]:stops[i]`` and, for each element, its range ``i``."""
+    lens = stops - starts
+    which = np.repeat(np.arange(len(starts)), lens)
+    csum = np.cumsum(lens)
+    typed: np.ndarray = np.repeat(starts - (csum - lens), lens) + np.arange(int(csum[-1]) if len(csum) else 0)
+    return typed, which
+
+
+def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> list[Track]:
+    """:func:`track_rows` on ``rows``, each group of rows (``group[i]`` is ``rows[i]``'s) tracked
+    side by side, one vectorised step for all groups at a time.
+
+    Exact for any grouping: within a group the steps are those of :func:`track_rows`, in its
+    order; a group whose tracks would merge is tracked by :func:`track_rows` instead; and when
+    two groups' tables end up with overlapping boxes (the groups might have met) all rows are
+    tracked by :func:`track_rows`. Otherwise no step of one group ever saw another's rows or
+    tracks in :func:`track_rows` either (a track's box lies in its table's box, an observation's
+    in its table's), so the result is the same. Fast when groups are many and small (a rule
+    move re-tracking many components of one or two tables each)."""
+    m = len(rows)
+    if m == 0:
+        return []
+    o = np.argsort(table_rows.t[rows], kind="stable")
+    order = rows[o]
+    _, g = np.unique(np.asarray(group)[o], return_inverse=True)
+    g = g.reshape(-1)
+    n_g = int(g.max()) + 1
+    cen = table_rows.cen[order]
+    box = table_rows.box[order]
+    coords = table_rows.coords
+    vstart = table_rows.start[order]
+    vlen = table_rows.length[order]
+
+    def vertices(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The vertices of the observations at ``pos``, and each vertex's index into ``pos``."""
+        idx, which = _ranges(vstart[pos], vstart[pos] + vlen[pos])
+        return coords[idx], which
+
+    def hulls_of(pts: np.ndarray, which: np.ndarray, k: np.ndarray) -> None:
+        """Tracks ``k`` get the hulls of their points (``which``: index into ``k``), as ``_hull``."""
+        h = shapely.convex_hull(shapely.linestrings(pts, indices=which))
+        shapely.prepare(h)
+        hulls[k] = h
+        tcen[k] = shapely.get_coordinates(shapely.centroid(h))
+        tbox[k] = shapely.bounds(h)
+
+    by_g = np.argsort(g, kind="stable")  # each group's positions, in time order
+    gcut = np.searchsorted(g[by_g], np.arange(n_g + 1))
+    owner = np.full(m, -1, np.int64)
+    hulls = np.empty(m, dtype=object)
+    tcen = np.zeros((m, 2))
+    tbox = np.zeros((m, 4))
+    tgroup = np.zeros(m, np.int64)
+    n_tracks = 0
+    active = np.full(n_g, -1, np.int64)  # the track each group is growing
+    finished = np.zeros(n_g, bool)  # every observation of the group is in a track
+    fallback = np.zeros(n_g, bool)  # tracks of the group would merge: track_rows tracks it
+    while True:
+        # a seed for each group that grows no track: its earliest unassigned observation
+        need = np.flatnonzero((active < 0) & ~finished & ~fallback)
+        if len(need):
+            key = np.where(owner[by_g] < 0, by_g, m)
+            first = np.minimum.reduceat(key, gcut[:-1])[need]
+            finished[need[first >= m]] = True
+            sg, sp = need[first < m], first[first < m]
+            ids = np.arange(n_tracks, n_tracks + len(sg))
+            n_tracks += len(sg)
+            owner[sp] = ids
+            tgroup[ids] = sg
+            active[sg] = ids
+            if len(ids):
+                pts, which = vertices(sp)
+                hulls_of(pts, which, ids)
+        act = np.flatnonzero(active >= 0)
+        if len(act) == 0:
+            break
+        k = active[act]
+        # 1. each growing track against the unassigned observations of its group
+        slot, which = _ranges(gcut[act], gcut[act + 1])
+        pk, pj = k[which], by_g[slot]
+        keep = owner[pj] < 0
+        pk, pj = pk[keep], pj[keep]
+        keep = _boxes_overlap(box[pj], tbox[pk])
+        pk, pj = pk[keep], pj[keep]
+        if len(pj):
+            hit = shapely.intersects_xy(hulls[pk], cen[pj, 0], cen[pj, 1])
+            vpts, _ = vertices(pj)
+            hit |= points_in_rings(tcen[pk, 0], tcen[pk, 1], vpts, vlen[pj])
+            pk, pj = pk[hit], pj[hit]
+        grew = np.zeros(n_tracks, bool)
+        grew[pk] = True
+        active[act[~grew[k]]] = -1  # found none: the track is complete
+        if len(pj) == 0:
+            continue
+        owner[pj] = pk  # pairs are grouped by track, each track's in time order
+        gk = np.unique(pk)
+        hc = shapely.get_coordinates(hulls[gk])
+        hw = np.repeat(np.arange(len(gk)), shapely.get_num_coordinates(hulls[gk]))
+        vpts, vw = vertices(pj)
+        vw = np.searchsorted(gk, pk)[vw]
+        w = np.concatenate([hw, vw])
+        s = np.argsort(w, kind="stable")  # per track: its hull's coordinates, then the new vertices
+        hulls_of(np.concatenate([hc, vpts])[s], w[s], gk)
+        # 2. a grown track against the other tracks of its group: a merge leaves it to track_rows
+        trk = np.arange(n_tracks)
+        tg = tgroup[:n_tracks]
+        t_by = trk[np.argsort(tg, kind="stable")]
+        tcut = np.searchsorted(tg[t_by], np.arange(n_g + 1))
+        gg = tgroup[gk]
+        slot, which = _ranges(tcut[gg], tcut[gg + 1])
+        a, b = gk[which], t_by[slot]
+        keep = (a != b) & _boxes_overlap(tbox[a], tbox[b])
+        a, b = a[keep], b[keep]
+        if len(a):
+            hit = shapely.intersects_xy(hulls[a], tcen[b, 0], tcen[b, 1]) | shapely.intersects_xy(
+                hulls[b], tcen[a, 0], tcen[a, 1]
+            )
+            bad = np.unique(tgroup[a[hit]])
+            fallback[bad] = True
+            active[bad] = -1
+
+    # the tables: the side-by-side tracks, and track_rows' on the groups left to it
+    fb = fallback[g]
+    side = np.flatnonzero(~fallback[tgroup[:n_tracks]])
+    pos = np.flatnonzero(~fb)
+    rt = owner[pos]
+    s = np.argsort(rt, kind="stable")
+    pos, rt = pos[s], rt[s]
+    cut = np.searchsorted(rt, side)
+    cut = np.append(cut, len(pos))
+    z, t = table_rows.z[order], table_rows.t[order]
+    tracks = [
+        Track(
+            polygon=hulls[k],
+            members=order[pos[a:b]],
+            height=float(z[pos[a:b]].mean()),
+            first_seen=float(t[pos[a:b]].min()),
+            last_seen=float(t[pos[a:b]].max()),
+        )
+        for k, a, b in zip(side.tolist(), cut[:-1].tolist(), cut[1:].tolist())
+    ]
+    first = pos[cut[:-1]].tolist()  # each side-by-side table's earliest member
+    boxes = [tbox[side]]
+    label = [tgroup[side]]
+    if fb.any():
+        rest = track_rows(table_rows, order[fb])
+        rank = np.empty(m, np.int64)
+        rank[o] = np.arange(m)  # rows[i] is at position rank[i]
+        srt = np.argsort(rows, kind="stable")
+        firsts = np.array([tr.members[0] for tr in rest], np.int64)
+        first += rank[srt[np.searchsorted(rows[srt], firsts)]].tolist()
+        tracks += rest
+        boxes.append(np.array([tr.polygon.bounds for tr in rest], float).reshape(-1, 4))
+        label.append(np.full(len(rest), n_g))  # one group: track_rows saw them together
+    bx, lab = np.concatenate(boxes), np.concatenate(label)
+    if len(bx) > 1:
+        geoms: np.ndarray = np.asarray(shapely.box(*bx.T), dtype=object)
+        i, j = shapely.STRtree(geoms).query(geoms)  # envelope candidates, then the exact box test
+        met = (lab[i] != lab[j]) & _boxes_overlap(bx[i], bx[j])
+        if met.any():
+            return track_rows(table_rows, rows)
+    return [tracks[i] for i in np.argsort(np.asarray(first, np.int64), kind="stable").tolist()]

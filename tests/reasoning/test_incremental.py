@@ -15,7 +15,7 @@ from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams, TableRules
 from hcviz.reasoning import run_reasoning
 from hcviz.reasoning.incremental import ChairClustering, TableTracking, forest_labels, spanning_forest
-from hcviz.reasoning.tables import filter_tabletops, track_tables
+from hcviz.reasoning.tables import TableRows, filter_tabletops, track_groups, track_rows, track_tables
 from hcviz_testkit.reasoning_month import synthetic_month
 
 
@@ -141,6 +141,38 @@ def test_table_tracking_equals_full_tracking(month: ObservationBatch, moves: lis
         assert [(t.id, t.members, t.height, t.polygon.wkb) for t in tables] == [
             (t.id, t.members, t.height, t.polygon.wkb) for t in want
         ]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    how=st.sampled_from(["by table", "tables in pairs", "random"]),
+    n_groups=st.integers(1, 5),
+    seed=st.integers(0, 2**16),
+    min_area=st.sampled_from([0.1, 0.3, 0.45]),
+)
+def test_tracking_groups_side_by_side_equals_tracking_them_together(
+    month: ObservationBatch, how: str, n_groups: int, seed: int, min_area: float
+) -> None:
+    cand = month.select(month.kind == "tabletop")
+    table_rows = TableRows.of(cand)
+    rows = np.flatnonzero(TableTracking(cand).accepted(TableRules(min_area=min_area)) & table_rows.ok)
+    want = track_rows(table_rows, rows)
+    rng = np.random.default_rng(seed)
+    table_of = np.zeros(len(cand), np.int64)
+    for i, t in enumerate(want):
+        table_of[t.members] = i
+    if how == "random":  # groups that meet: tracked together after all
+        group = rng.integers(0, n_groups, len(rows))
+    else:  # each table's rows (or two tables') one group, in a shuffled order of rows
+        group = table_of[rows] // (2 if how == "tables in pairs" else 1)
+    o = rng.permutation(len(rows))  # rows in any order (ties in time keep it, in both)
+    got = track_groups(table_rows, rows[o], group[o])
+    assert [(t.members.tolist(), t.height, t.first_seen, t.last_seen, t.polygon.wkb) for t in got] == [
+        (t.members.tolist(), t.height, t.first_seen, t.last_seen, t.polygon.wkb)
+        for t in track_rows(table_rows, rows[o])
+    ]
+    tables = track_tables(cand.select(rows))
+    assert [t.members for t in tables] == [tuple(np.searchsorted(rows, t.members).tolist()) for t in want]
 
 
 def test_a_small_rule_move_retracks_only_part(month: ObservationBatch) -> None:
