@@ -227,30 +227,35 @@ def _overlap_components(boxes: np.ndarray) -> np.ndarray:
     n = len(boxes)
     if n == 0:
         return np.zeros(0, np.int64)
-    geoms = shapely.box(*boxes.T)
-    a, b = shapely.STRtree(geoms).query(geoms, predicate="intersects")
+    a, b = _box_pairs(boxes, boxes)
     _, comp = connected_components(coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n)))
     typed: np.ndarray = comp.astype(np.int64)
     return typed
 
 
 def _box_pairs(boxes: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (i, j) where ``boxes[i]`` and ``targets[j]`` overlap (or touch)."""
+    """The pairs (i, j) where ``boxes[i]`` and ``targets[j]`` (N, 4 and M, 4) overlap or touch.
+
+    Candidates are the pairs whose centres lie within the two largest half-diagonals of each other
+    (boxes that overlap are that close), then the exact test on the coordinates."""
     if len(boxes) == 0 or len(targets) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    tree = shapely.STRtree(shapely.box(*targets.T))
-    i, j = tree.query(shapely.box(*boxes.T), predicate="intersects")
-    return i.astype(np.int64), j.astype(np.int64)
+
+    def centres(b: np.ndarray) -> tuple[np.ndarray, float]:
+        return (b[:, :2] + b[:, 2:]) / 2, float(np.hypot(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]).max()) / 2
+
+    (ca, ra), (cb, rb) = centres(boxes), centres(targets)
+    near = cKDTree(ca).sparse_distance_matrix(cKDTree(cb), ra + rb + 1e-9, output_type="ndarray")
+    i, j = near["i"].astype(np.int64), near["j"].astype(np.int64)  # distance 0 included
+    a, b = boxes[i], targets[j]
+    ok = (a[:, 0] <= b[:, 2]) & (a[:, 2] >= b[:, 0]) & (a[:, 1] <= b[:, 3]) & (a[:, 3] >= b[:, 1])
+    return i[ok], j[ok]
 
 
 def _boxes_hit(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Which of ``targets`` (M, 4) overlap (or touch) any of ``boxes`` (N, 4)."""
     hit = np.zeros(len(targets), bool)
-    if len(boxes) == 0 or len(targets) == 0:
-        return hit
-    tree = shapely.STRtree(shapely.box(*targets.T))
-    _, t = tree.query(shapely.box(*boxes.T), predicate="intersects")
-    hit[t] = True
+    hit[_box_pairs(boxes, targets)[1]] = True
     return hit
 
 
@@ -319,7 +324,7 @@ class TableTracking:
         elif not np.array_equal(mask, self._mask):
             self._retrack(mask)
         self._mask = mask
-        return tops, self._renumbered(mask), warn
+        return tops, self._renumbered(rows), warn
 
     # -- internals ----------------------------------------------------------------------------
 
@@ -356,7 +361,8 @@ class TableTracking:
         dirty[-1] = False
         # groups to track side by side: a component's rows, with the added rows that touch it
         # (joining the components they touch) or each other
-        a2, b2 = _box_pairs(self._box[added], self._box[added])
+        added_box = self._box[added]
+        a2, b2 = _box_pairs(added_box, added_box)
         n_a = len(added)
         graph = coo_matrix(
             (
@@ -386,16 +392,18 @@ class TableTracking:
         _, kc = np.unique(kc, return_inverse=True)
         self._install(keep.tolist(), kc.reshape(-1).astype(np.int64), new)
 
-    def _renumbered(self, mask: np.ndarray) -> list[TrackedTable]:
+    def _renumbered(self, rows: np.ndarray) -> list[TrackedTable]:
         """The tables in ``track_tables``' order (by first sighting) with its ids and members as
-        rows of the accepted batch."""
+        rows of the accepted batch (``rows``: the accepted candidate rows, sorted)."""
         tracks = self._tracks
         if not tracks:
             return []
         first = self._first
         order = np.lexsort((first, self.candidates.t[first])).tolist()
-        rank = np.cumsum(mask) - 1
-        flat = rank[self._flat].tolist()
+        rank = np.empty(len(self.candidates), np.int64)
+        rank[rows] = np.arange(len(rows))  # every member is an accepted row
+        flat = rank[self._flat]
+        flat.flags.writeable = False  # shared by the tables' views
         cut = self._cut.tolist()
         out = []
         for new_id, i in enumerate(order):
@@ -409,7 +417,7 @@ class TableTracking:
                     n_obs=b - a,
                     first_seen=t.first_seen,
                     last_seen=t.last_seen,
-                    members=tuple(flat[a:b]),
+                    members=flat[a:b],
                 )
             )
         return out

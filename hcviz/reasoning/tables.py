@@ -54,8 +54,9 @@ class TrackedTable:
     n_obs: int
     first_seen: float
     last_seen: float
-    members: tuple[int, ...]
-    """Row indices into the tabletop batch given to :func:`track_tables`, in time order."""
+    members: np.ndarray
+    """Row indices (int64, read-only) into the tabletop batch given to :func:`track_tables`, in
+    time order."""
 
     @property
     def centroid(self) -> tuple[float, float]:
@@ -113,7 +114,7 @@ def track_tables(tabletops: ObservationBatch, *, warnings: list[str] | None = No
             n_obs=len(tr.members),
             first_seen=tr.first_seen,
             last_seen=tr.last_seen,
-            members=tuple(tr.members.tolist()),
+            members=tr.members,
         )
         for i, tr in enumerate(track_rows(rows, np.flatnonzero(rows.ok)))
     ]
@@ -335,6 +336,7 @@ def track_rows(table_rows: TableRows, rows: np.ndarray) -> list[Track]:
     first_seen, last_seen = first_seen[by_first].tolist(), last_seen[by_first].tolist()
     lo, hi = bounds[live].tolist(), bounds[live + 1].tolist()
     members = order[by_root]
+    members.flags.writeable = False  # shared by the tracks' views
     return [
         Track(
             polygon=hulls[r],
@@ -487,10 +489,12 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
     cut = np.searchsorted(rt, side)
     cut = np.append(cut, len(pos))
     z, t = table_rows.z[order], table_rows.t[order]
+    members = order[pos]
+    members.flags.writeable = False  # shared by the tracks' views
     tracks = [
         Track(
             polygon=hulls[k],
-            members=order[pos[a:b]],
+            members=members[a:b],
             height=float(z[pos[a:b]].mean()),
             first_seen=float(t[pos[a:b]].min()),
             last_seen=float(t[pos[a:b]].max()),

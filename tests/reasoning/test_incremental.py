@@ -49,8 +49,8 @@ def assert_same_result(a, b) -> None:
     assert list(a.warnings) == list(b.warnings)
     assert len(a.tabletops) == len(b.tabletops) and np.array_equal(a.tabletops.id, b.tabletops.id)
     assert np.array_equal(a.chairs.id, b.chairs.id)
-    assert [(t.id, t.members, t.height, t.n_obs, t.first_seen, t.last_seen) for t in a.tables] == [
-        (t.id, t.members, t.height, t.n_obs, t.first_seen, t.last_seen) for t in b.tables
+    assert [(t.id, t.members.tolist(), t.height, t.n_obs, t.first_seen, t.last_seen) for t in a.tables] == [
+        (t.id, t.members.tolist(), t.height, t.n_obs, t.first_seen, t.last_seen) for t in b.tables
     ]
     assert [t.polygon.wkb for t in a.tables] == [t.polygon.wkb for t in b.tables]
     assert [(c.id, c.centroid, c.n, c.members.tolist(), c.footprint.wkb) for c in a.clusters] == [
@@ -138,8 +138,8 @@ def test_table_tracking_equals_full_tracking(month: ObservationBatch, moves: lis
             tops.poly_coords, want_tops.poly_coords
         )
         assert warn == want_warn
-        assert [(t.id, t.members, t.height, t.polygon.wkb) for t in tables] == [
-            (t.id, t.members, t.height, t.polygon.wkb) for t in want
+        assert [(t.id, t.members.tolist(), t.height, t.polygon.wkb) for t in tables] == [
+            (t.id, t.members.tolist(), t.height, t.polygon.wkb) for t in want
         ]
 
 
@@ -172,7 +172,7 @@ def test_tracking_groups_side_by_side_equals_tracking_them_together(
         for t in track_rows(table_rows, rows[o])
     ]
     tables = track_tables(cand.select(rows))
-    assert [t.members for t in tables] == [tuple(np.searchsorted(rows, t.members).tolist()) for t in want]
+    assert [t.members.tolist() for t in tables] == [np.searchsorted(rows, t.members).tolist() for t in want]
 
 
 def test_a_small_rule_move_retracks_only_part(month: ObservationBatch) -> None:

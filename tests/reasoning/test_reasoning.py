@@ -169,12 +169,12 @@ def test_overlapping_observations_merge_separate_do_not() -> None:
     tables = track_tables(batch(obs))
     assert len(tables) == 2
     t0 = tables[0]
-    assert t0.members == (0, 1) and t0.n_obs == 2
+    assert t0.members.tolist() == [0, 1] and t0.n_obs == 2
     assert t0.height == pytest.approx(0.73)
     union_hull = shapely.union_all([Polygon(sq(0, 0, 1)), Polygon(sq(0.2, 0.1, 1))]).convex_hull
     assert t0.polygon.symmetric_difference(union_hull).area < 1e-9
     assert (t0.first_seen, t0.last_seen) == (0, 1)
-    assert tables[1].members == (2,)
+    assert tables[1].members.tolist() == [2]
 
 
 def test_merge_when_table_centroid_inside_a_big_observation() -> None:
@@ -201,7 +201,7 @@ def test_merge_recheck_after_growth() -> None:
     b = top(box(0.4, 0.4, 1.4, 1.4).exterior.coords[:-1], t=2)
     assert len(track_tables(batch([a, c]))) == 2
     tables = track_tables(batch([a, c, b]))
-    assert len(tables) == 1 and tables[0].members == (0, 1, 2)
+    assert len(tables) == 1 and tables[0].members.tolist() == [0, 1, 2]
 
 
 def _sequential_reference(tops: ObservationBatch) -> list[set[int]]:
@@ -240,7 +240,7 @@ def _sequential_reference(tops: ObservationBatch) -> list[set[int]]:
 
 def test_tracking_agrees_with_the_literal_sequential_rule() -> None:
     tops = filter_tabletops(synthetic_month(sweeps=60, seed=3), TableRules())
-    ours = sorted(sorted(t.members) for t in track_tables(tops))
+    ours = sorted(sorted(t.members.tolist()) for t in track_tables(tops))
     ref = sorted(sorted(s) for s in _sequential_reference(tops))
     assert ours == ref
 
@@ -261,7 +261,7 @@ def test_degenerate_tabletop_polygons_are_skipped() -> None:
     good = top(sq(5, 5, 1))
     warnings: list[str] = []
     tables = track_tables(batch([collinear, two, good]), warnings=warnings)
-    assert len(tables) == 1 and tables[0].members == (2,)
+    assert len(tables) == 1 and tables[0].members.tolist() == [2]
     assert warnings == ["2 tabletop observation(s) with a degenerate polygon skipped"]
     assert track_tables(batch([collinear])) == []
     assert track_tables(ObservationBatch.empty()) == []
