@@ -284,6 +284,7 @@ class TableTracking:
         self._ok = self._rows.ok
         self._box = self._rows.box
         self._mask: np.ndarray | None = None
+        self._base: tuple[tuple[float, float, float], np.ndarray] | None = None  # the rules but min area
         self._tracks: list[Track] = []  # members as candidate rows
         self._tbox = np.zeros((0, 4))  # per table: its polygon's box
         self._comp = np.zeros(0, np.int64)  # per table: its component
@@ -299,13 +300,16 @@ class TableTracking:
         c = self.candidates
         if len(c) == 0:
             return np.zeros(0, bool)
-        ok: np.ndarray = (
-            self._is_top
-            & (c.angle_deg <= rules.max_normal_angle_deg)
-            & (self._z >= rules.min_height)
-            & (self._z <= rules.max_height)
-            & (c.area >= rules.min_area)
-        )
+        key = (rules.max_normal_angle_deg, rules.min_height, rules.max_height)
+        if self._base is None or self._base[0] != key:  # kept across min-area moves
+            base = (
+                self._is_top
+                & (c.angle_deg <= rules.max_normal_angle_deg)
+                & (self._z >= rules.min_height)
+                & (self._z <= rules.max_height)
+            )
+            self._base = (key, base)
+        ok: np.ndarray = self._base[1] & (c.area >= rules.min_area)
         return ok
 
     def update(self, rules: TableRules) -> tuple[ObservationBatch, list[TrackedTable], list[str]]:
@@ -469,6 +473,11 @@ class _InitCache:
         self.ids_sorted = ids[self.order]
 
 
+_Pairs = tuple[Any, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, shapely.STRtree]
+"""Key, reach, the pairs (table, chair) within reach and their distances, the initial table
+regions they were measured for (held: their ids stay theirs) and the chair regions' tree."""
+
+
 class RegionBuilder:
     """Algorithm 1 steps 3–4 (:func:`~hcviz.reasoning.regions.regions_and_initial`), vectorised
     and cached: the initial regions per (tables or clusters, τe, reading), the table–chair
@@ -479,7 +488,7 @@ class RegionBuilder:
         self._c: tuple[Any, np.ndarray] | None = None
         self._tcache: _InitCache | None = None
         self._ccache: _InitCache | None = None
-        self._pairs: tuple[Any, float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pairs: _Pairs | None = None
         self._last: tuple[Any, np.ndarray, list[Region]] | None = None
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Any]] | None = None
         """The last call's initial regions, pairs and regions (held: their ids stay theirs)."""
@@ -655,6 +664,37 @@ class RegionBuilder:
                 area=areas[k],
             )
 
+    @staticmethod
+    def _pairs_within(
+        tree: shapely.STRtree, t_init: np.ndarray, c_init: np.ndarray, rows: np.ndarray, reach: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs (table ``rows[k]``, chair) within ``reach`` and their distances, sorted:
+        candidates by envelope (grown by reach), then one exact distance per candidate pair."""
+        t = np.asarray(t_init, object)[rows]
+        b = shapely.bounds(t)
+        k, cj = tree.query(shapely.box(b[:, 0] - reach, b[:, 1] - reach, b[:, 2] + reach, b[:, 3] + reach))
+        d = shapely.distance(t[k], np.asarray(c_init, object)[cj])
+        ok = d <= reach
+        ti, cj, d = rows[k[ok]], cj[ok], d[ok]
+        o = np.lexsort((cj, ti))
+        return ti[o], cj[o], d[o]
+
+    def _repaired(self, t_init: np.ndarray, c_init: np.ndarray, key: Any, prev: _Pairs) -> _Pairs:
+        """The last pairs for new initial table regions over the same chair regions: a region
+        that is the same object keeps its pairs (the same distances), the others are measured."""
+        _, reach, pti, pcj, pd, pt, tree = prev
+        same = _same_objects(t_init, pt)  # new table -> its old index (-1: new)
+        new_of_old = np.full(len(pt), -1, np.int64)
+        new_of_old[same[same >= 0]] = np.flatnonzero(same >= 0)
+        moved = new_of_old[pti]
+        kept = moved >= 0
+        ti, cj, d = self._pairs_within(tree, t_init, c_init, np.flatnonzero(same < 0), reach)
+        ti = np.concatenate([moved[kept], ti])
+        cj = np.concatenate([pcj[kept], cj])
+        d = np.concatenate([pd[kept], d])
+        o = np.lexsort((cj, ti))
+        return (key, reach, ti[o], cj[o], d[o], t_init, tree)
+
     def _near(
         self, t_init: np.ndarray, c_init: np.ndarray, key: Any, tau_p: float, association: Association
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -667,20 +707,18 @@ class RegionBuilder:
         if nt == 0 or nc == 0:
             return empty, empty
         if self._pairs is None or self._pairs[0] != key or self._pairs[1] < tau_p:
-            # a new geometry: the pairs within tau_p; a larger tau_p: room for it to grow on
-            old = self._pairs[1] if self._pairs is not None and self._pairs[0] == key else 0.0
-            reach = max(tau_p, 1.5 * old)
-            # candidates by envelope (grown by reach), then one exact distance per candidate pair
-            tree = shapely.STRtree(np.asarray(c_init, object))
-            b = shapely.bounds(np.asarray(t_init, object))
-            ti, cj = tree.query(
-                shapely.box(b[:, 0] - reach, b[:, 1] - reach, b[:, 2] + reach, b[:, 3] + reach)
-            )
-            d = shapely.distance(np.asarray(t_init, object)[ti], np.asarray(c_init, object)[cj])
-            ok = d <= reach
-            o = np.lexsort((cj[ok], ti[ok]))
-            self._pairs = (key, reach, ti[ok][o], cj[ok][o], d[ok][o])
-        _, _, ti, cj, d = self._pairs
+            prev = self._pairs
+            if prev is not None and prev[0][1] == key[1] and prev[1] >= tau_p:
+                # new tables, the same chairs: the pairs of the tables that stayed are kept
+                self._pairs = self._repaired(t_init, c_init, key, prev)
+            else:
+                # a new geometry: the pairs within tau_p; a larger tau_p: room for it to grow on
+                old = prev[1] if prev is not None and prev[0] == key else 0.0
+                reach = max(tau_p, 1.5 * old)
+                tree = shapely.STRtree(np.asarray(c_init, object))
+                ti, cj, d = self._pairs_within(tree, t_init, c_init, np.arange(nt), reach)
+                self._pairs = (key, reach, ti, cj, d, t_init, tree)
+        _, _, ti, cj, d, _, _ = self._pairs
         ok = d <= tau_p
         ti, cj, d = ti[ok], cj[ok], d[ok]
         if association == "nearest" and len(ti):
