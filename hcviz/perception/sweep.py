@@ -19,6 +19,7 @@ from typing import cast
 
 import numpy as np
 
+from hcviz.blas import one_blas_thread
 from hcviz.observations import Kind, Observation
 from hcviz.params import PerceptionParams
 from hcviz.perception.detector.base import Detection, Detector, detect_batch
@@ -117,6 +118,12 @@ class SweepPerception:
 
     def process(self, sweep: Sweep) -> SweepResult:
         """Tabletop candidates, lifted chair and person detections and the observed floor of a sweep."""
+        if self.reference:  # the code path before issue 26: BLAS on every core
+            return self._process(sweep)
+        with one_blas_thread():  # small products: threads only cost (hcviz.blas)
+            return self._process(sweep)
+
+    def _process(self, sweep: Sweep) -> SweepResult:
         p = self.params
         t_all = time.perf_counter()
         warnings: list[str] = []

@@ -29,6 +29,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from hcviz.blas import one_blas_thread
 from hcviz.observations import Observation
 from hcviz.params import PerceptionParams, TableRules
 from hcviz.perception.fusion import (
@@ -336,9 +337,19 @@ def extract_tabletop_candidates(
     convex hull xy, z = mean height, angle_deg, area, n_points); ``floor_cells`` is (K, 2) int32,
     the unique ``floor(x / 0.2), floor(y / 0.2)`` cells of the points with |z| < 0.05.
     ``timings`` (optional) receives the seconds per stage. ``reference``: the code path before
-    issue 26 (Open3D's voxel grid on the whole cloud), kept as the benchmark's baseline; the default
-    path (:func:`~hcviz.perception.fusion.voxel_downsample_columns`) gives the same cloud, bit for bit.
+    issue 26 (Open3D's voxel grid on the whole cloud, BLAS on every core), kept as the benchmark's
+    baseline; the default path (:func:`~hcviz.perception.fusion.voxel_downsample_columns`, BLAS on one
+    thread: :mod:`hcviz.blas`) gives the same cloud, bit for bit.
     """
+    if reference:  # BLAS on every core, as before
+        return _extract_tabletop_candidates(sweep, params, timings, reference)
+    with one_blas_thread():  # small products: threads only cost (hcviz.blas)
+        return _extract_tabletop_candidates(sweep, params, timings, reference)
+
+
+def _extract_tabletop_candidates(
+    sweep: Sweep, params: PerceptionParams, timings: dict[str, float] | None, reference: bool
+) -> tuple[list[Observation], np.ndarray]:
     tm = timings if timings is not None else {}
     t0 = time.perf_counter()
     if reference:

@@ -23,7 +23,6 @@ which is cheaper than keeping two scenes and casting every frame twice (see benc
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +31,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from hcviz.blas import one_blas_thread
 from hcviz.geometry import CameraIntrinsics
 from hcviz.sim.meshes import (
     CHAIR_STYLES,
@@ -49,23 +49,6 @@ from hcviz.sim.world import World
 
 INVALID_GEOMETRY = np.uint32(0xFFFFFFFF)
 """The geometry id Open3D returns for a ray that hits nothing."""
-_CONTROLLER = None
-
-
-def _single_blas():
-    """A context limiting BLAS to one thread: the renderer's small (N, 3) @ (3, 3) products must
-    not wake OpenBLAS helper threads that spin on the other core (measured: 2-3x slower frames)."""
-    global _CONTROLLER
-    try:
-        if _CONTROLLER is None:
-            from threadpoolctl import ThreadpoolController
-
-            _CONTROLLER = ThreadpoolController()
-        return _CONTROLLER.limit(limits=1, user_api="blas")
-    except Exception:  # pragma: no cover - threadpoolctl missing or unusable
-        return contextlib.nullcontext()
-
-
 DYNAMIC_KINDS = ("chair", "person")
 
 
@@ -413,7 +396,7 @@ class OfficeRenderer:
         ``rng`` draws the sensor noise (default: seeded from the renderer's seed);
         ``noise=False`` returns the ideal depth and an un-noised image.
         """
-        with _single_blas():
+        with one_blas_thread():  # small products (hcviz.blas: 2-3x slower frames otherwise)
             return self._render(T_map_camera, rng, noise)
 
     def _render(self, T_map_camera: np.ndarray, rng: np.random.Generator | None, noise: bool) -> RenderResult:
