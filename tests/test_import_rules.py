@@ -212,6 +212,8 @@ def private_imports(
 # ``workflows.tune``); the base modules are importable by all.
 BASE = (
     "hcviz",
+    "hcviz._open3d_plotly",  # Open3D's Plotly viewer deferred (installed by hcviz/__init__)
+    "hcviz.blas",  # numpy's BLAS on one thread (perception, the renderer)
     "hcviz.errors",
     "hcviz.geometry",
     "hcviz.inputs",
