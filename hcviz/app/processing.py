@@ -265,14 +265,14 @@ class Processing:
         params = self._parameters.params
         try:
             src: Any = self.source
+            if hasattr(src, "in_process"):  # perception in a process of its own (recordings, live files)
+                src.in_process = self.perception_in_process
             follow = getattr(src, "follow", None)
             if follow is not None:  # a live source: the index grows as sweeps arrive
                 report = follow(
                     params, on_sweep, self._run_stop, on_index=self._add_sweep, on_status=self.set_live_status
                 )
             else:
-                if hasattr(src, "in_process"):  # a recording: perception in a process of its own
-                    src.in_process = self.perception_in_process
                 report = src.process(params, on_sweep, self._run_stop)
             error = getattr(report, "error", None)
         except Exception as exc:  # reported to the user; the app keeps running

@@ -1,6 +1,7 @@
 """The app on a recording that is still being written (a real replica recording copied into a new
 file by a writer thread that holds part-way): the index, the time range and the page's "live" line
-grow as sweeps arrive; the final regions are the finished file's; the app killed with SIGKILL
+grow as sweeps arrive; perception follows the file in a process of its own; the final regions are
+the finished file's; the app killed with SIGKILL
 mid-stream and reopened has every finished sweep in its memory."""
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ def test_the_app_follows_a_growing_recording(finished, tmp_path: Path) -> None:
         assert app.panels.time.window.max >= round(st.days(), 2)
         assert _regions(json.loads(dumps_json(st.regions_geojson(), indent=1))) == _regions(regions)
         assert app.panels.metrics.md_regions.content == f"regions: {len(regions['features'])}"
+        # perception followed the file in a process of its own, not in a thread of the app
+        assert st.source.perception_pids and os.getpid() not in st.source.perception_pids
     finally:
         app.stop()
 
