@@ -413,17 +413,8 @@ class TableTracking:
         for new_id, i in enumerate(order):
             t = tracks[i]
             a, b = cut[i], cut[i + 1]
-            out.append(
-                TrackedTable(
-                    id=new_id,
-                    polygon=t.polygon,
-                    height=t.height,
-                    n_obs=b - a,
-                    first_seen=t.first_seen,
-                    last_seen=t.last_seen,
-                    members=flat[a:b],
-                )
-            )
+            # (positional: id, polygon, height, n_obs, first_seen, last_seen, members)
+            out.append(TrackedTable(new_id, t.polygon, t.height, b - a, t.first_seen, t.last_seen, flat[a:b]))
         return out
 
 

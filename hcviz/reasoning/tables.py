@@ -380,10 +380,18 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
     m = len(rows)
     if m == 0:
         return []
-    o = np.argsort(table_rows.t[rows], kind="stable")
+    t_rows = table_rows.t[rows]
+    if (t_rows[1:] >= t_rows[:-1]).all():  # already in time order (a stable sort keeps it)
+        o = np.arange(m)
+    else:
+        o = np.argsort(t_rows, kind="stable")
     order = rows[o]
-    _, g = np.unique(np.asarray(group)[o], return_inverse=True)
-    g = g.reshape(-1)
+    grp = np.asarray(group, np.int64)[o]
+    if grp.min() >= 0 and grp.max() <= 4 * m:  # small labels: numbered 0.. by a count
+        present = np.bincount(grp) > 0
+        g = (np.cumsum(present) - 1)[grp]
+    else:
+        g = np.unique(grp, return_inverse=True)[1].reshape(-1)
     n_g = int(g.max()) + 1
     cen = table_rows.cen[order]
     box = table_rows.box[order]
@@ -404,7 +412,8 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         tcen[k] = shapely.get_coordinates(shapely.centroid(h))
         tbox[k] = shapely.bounds(h)
 
-    by_g = np.argsort(g, kind="stable")  # each group's positions, in time order
+    # each group's positions, in time order (a stable sort: radix for 16-bit labels)
+    by_g = np.argsort(g.astype(np.int16) if n_g < 2**15 else g, kind="stable")
     gcut = np.searchsorted(g[by_g], np.arange(n_g + 1))
     owner = np.full(m, -1, np.int64)
     hulls = np.empty(m, dtype=object)
@@ -452,15 +461,21 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         active[act[~grew[k]]] = -1  # found none: the track is complete
         if len(pj) == 0:
             continue
-        owner[pj] = pk  # pairs are grouped by track, each track's in time order
-        gk = np.unique(pk)
-        hc = shapely.get_coordinates(hulls[gk])
-        hw = np.repeat(np.arange(len(gk)), shapely.get_num_coordinates(hulls[gk]))
-        vpts, vw = vertices(pj)
-        vw = np.searchsorted(gk, pk)[vw]
-        w = np.concatenate([hw, vw])
-        s = np.argsort(w, kind="stable")  # per track: its hull's coordinates, then the new vertices
-        hulls_of(np.concatenate([hc, vpts])[s], w[s], gk)
+        owner[pj] = pk
+        # the pairs come in one run per track, each run in time order; per track, its hull's
+        # coordinates and then the joining observations' vertices, as track_rows hulls them
+        run = np.flatnonzero(np.r_[True, pk[1:] != pk[:-1]])
+        gk = pk[run]
+        nh = shapely.get_num_coordinates(hulls[gk])
+        nv = np.add.reduceat(vlen[pj], run)
+        block = np.cumsum(nh + nv) - (nh + nv)
+        pts = np.empty((int((nh + nv).sum()), 2))
+        hpos, _ = _ranges(block, block + nh)
+        pts[hpos] = shapely.get_coordinates(hulls[gk])
+        vpos, _ = _ranges(block + nh, block + nh + nv)
+        vidx, _ = _ranges(vstart[pj], vstart[pj] + vlen[pj])
+        pts[vpos] = coords[vidx]
+        hulls_of(pts, np.repeat(np.arange(len(gk)), nh + nv), gk)
         # 2. a grown track against the other tracks of its group: a merge leaves it to track_rows
         trk = np.arange(n_tracks)
         tg = tgroup[:n_tracks]
@@ -491,15 +506,19 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
     z, t = table_rows.z[order], table_rows.t[order]
     members = order[pos]
     members.flags.writeable = False  # shared by the tracks' views
+    zs = z[pos]
+    if len(side):  # min and max per track (every track has members): exact in any grouping
+        lo_t, hi_t = (
+            np.minimum.reduceat(t[pos], cut[:-1]).tolist(),
+            np.maximum.reduceat(t[pos], cut[:-1]).tolist(),
+        )
+    else:
+        lo_t = hi_t = []
     tracks = [
         Track(
-            polygon=hulls[k],
-            members=members[a:b],
-            height=float(z[pos[a:b]].mean()),
-            first_seen=float(t[pos[a:b]].min()),
-            last_seen=float(t[pos[a:b]].max()),
+            polygon=hulls[k], members=members[a:b], height=float(zs[a:b].mean()), first_seen=f, last_seen=la
         )
-        for k, a, b in zip(side.tolist(), cut[:-1].tolist(), cut[1:].tolist())
+        for k, a, b, f, la in zip(side.tolist(), cut[:-1].tolist(), cut[1:].tolist(), lo_t, hi_t)
     ]
     first = pos[cut[:-1]].tolist()  # each side-by-side table's earliest member
     boxes = [tbox[side]]
