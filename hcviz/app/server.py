@@ -81,6 +81,7 @@ def build_app(
     url: str | None = None,
     params_dir: Path | None = None,
     perception_in_process: bool = True,
+    analysis_in_one_batch: bool = True,
 ) -> AppHandle:
     """Wire state, layers and panels onto a viser server (tests pass their own source).
 
@@ -88,12 +89,20 @@ def build_app(
     that :func:`~hcviz.app.security.start_viser` returns (then ``url`` carries its token).
     ``perception_in_process``: perception of a recording in a process of its own (the default, see
     :attr:`hcviz.app.state.AppState.perception_in_process`), or in a thread of this one.
+    ``analysis_in_one_batch``: everything a new analysis changes — the scene, the metrics and every
+    other panel that listens to it (the region lists, the labels' and occupancy panels) — reaches
+    the browsers in one ``server.atomic()`` update (:class:`AnalysisBatch`); False: only the scene
+    and the metrics together, the panels' updates before them on their own (the path before, kept
+    as ``bench/bench_app.py``'s baseline).
     """
     if isinstance(server, GatedServer):
         url = url or server.url
         server = server.server
     state = AppState(source, params, params_dir=params_dir)
     state.perception_in_process = perception_in_process
+    batch = AnalysisBatch(server) if analysis_in_one_batch else None
+    if batch is not None:  # the first listener: opens the update the last one closes
+        state.on("analysis", batch.begin)
     layers = Layers(server, state)
     panels = Panels(server, state, layers)
     occupancy = OccupancyView(server, state, layers)
@@ -117,8 +126,36 @@ def build_app(
         server.flush()
 
     state.on("analysis", on_analysis)
+    if batch is not None:
+        state.on("analysis", batch.end)
     state.start(process=process)
     return handle
+
+
+class AnalysisBatch:
+    """One ``server.atomic()`` update around all the listeners of an analysis event: :meth:`begin`
+    is registered before every other listener, :meth:`end` after them (listeners are called in the
+    order they were registered, each one's error caught, so an update that begins always ends), so
+    a browser applies what the analysis changed — scene, metrics, region lists, panels — in one
+    batch (one React commit, one frame) instead of one per listener."""
+
+    def __init__(self, server: Any) -> None:
+        self._server = server
+        self._open = threading.local()
+
+    def begin(self, _analysis: Any) -> None:
+        block = self._server.atomic()
+        block.__enter__()
+        stack = getattr(self._open, "blocks", None)
+        if stack is None:
+            stack = self._open.blocks = []
+        stack.append(block)
+
+    def end(self, _analysis: Any) -> None:
+        stack = getattr(self._open, "blocks", None)
+        if stack:
+            stack.pop().__exit__(None, None, None)
+        self._server.flush()
 
 
 def _progress_text(p: Progress) -> str:

@@ -275,6 +275,9 @@ class SentMessage:
     """The scene node (or GUI component) it names; empty when it names none."""
     props: str = ""
     """For an update of a node's or component's properties: their names (comma-separated)."""
+    atomic: bool = False
+    """Whether it was queued inside a ``server.atomic()`` block (held back, then sent to each page
+    with the rest of the block in one batch)."""
 
 
 class MessageCounter:
@@ -290,6 +293,7 @@ class MessageCounter:
         check_server(server)
         self._handler = server._websock_server
         self._real = self._handler.queue_message
+        self._buffer = self._handler.get_message_buffer()
         self._lock = threading.Lock()
         self.sent: list[SentMessage] = []
         self._handler.queue_message = self._queue
@@ -306,6 +310,7 @@ class MessageCounter:
             len(body) + sum(b.nbytes for b in buffers),
             str(name),
             ",".join(sorted(updates)) if isinstance(updates, dict) else "",
+            getattr(self._buffer, "atomic_counter", 0) > 0,
         )
         with self._lock:
             self.sent.append(found)

@@ -254,3 +254,28 @@ def test_set_props_sends_the_changed_properties_in_one_message(app: AppHandle) -
         assert np.array_equal(mesh.vertices, v) and tuple(mesh.color) == (9, 9, 9)
     finally:
         mesh.remove()
+
+
+def test_what_an_analysis_changes_reaches_the_pages_in_one_batch(
+    app: AppHandle, counter: MessageCounter
+) -> None:
+    """Every message a move's analysis sends — the scene, the metrics, the region lists and the
+    panels that listen to it — is queued inside one ``server.atomic()`` block (a page applies it as
+    one batch); only the slider's own value goes before it."""
+    moved = 0
+    for key, value in [
+        (TAU_P, 0.0),
+        ("table_rules.min_area", 1.5),
+        (TAU_P, 3.0),
+        ("table_rules.min_area", 0.3),
+    ]:
+        slider = app.panels.parameters.param_handles[key]._impl.uuid
+        sent, changed = move(app, counter, key, value)
+        if not changed:
+            continue
+        moved += 1
+        rest = [m for m in sent if not (m.node == slider and m.props == "value")]
+        gui = [m for m in rest if not m.node.startswith(ROOT)]
+        assert gui and scene_part(rest)  # the metrics and the scene both changed
+        assert [(m.kind, m.node, m.props) for m in rest if not m.atomic] == []
+    assert moved >= 3
