@@ -34,6 +34,16 @@ def row_of_vertex(offsets: np.ndarray) -> np.ndarray:
     return np.repeat(np.arange(len(lengths), dtype=np.int64), lengths)
 
 
+def concat_ranges(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ranges ``starts[i]:stops[i]`` concatenated and, for each element, its range ``i``."""
+    lens = stops - starts
+    which = np.repeat(np.arange(len(starts)), lens)
+    csum = np.cumsum(lens)
+    total = int(csum[-1]) if len(csum) else 0
+    typed: np.ndarray = np.repeat(starts - (csum - lens), lens) + np.arange(total)
+    return typed, which
+
+
 def hulls_of_groups(coords: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
     """Convex hull of the points of each group (``group[i]`` is point i's group, 0..n_groups-1).
 

@@ -34,9 +34,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from hcviz.observations import ObservationBatch
 from hcviz.params import ReasoningParams, TableRules
-from hcviz.reasoning._geom import (
-    kind_mask,
-)
+from hcviz.reasoning._geom import concat_ranges, kind_mask
 from hcviz.reasoning.chairs import (
     ChairCluster,
     clusters_from_labels,
@@ -275,6 +273,9 @@ class TableTracking:
     overlapping an added one, and repeats with any kept component that a re-tracked table reaches.
     """
 
+    compact_slack = 1024
+    """Component ids are renumbered when there are more than twice the tables' count plus this."""
+
     def __init__(self, candidates: ObservationBatch) -> None:
         self.candidates = candidates
         n = len(candidates)
@@ -289,6 +290,8 @@ class TableTracking:
         self._tbox = np.zeros((0, 4))  # per table: its polygon's box
         self._comp = np.zeros(0, np.int64)  # per table: its component
         self._comp_of_row = np.full(n, -1, np.int64)
+        self._next_comp = 0  # the id the next new component gets
+        self._rank = np.zeros(n, np.int64)  # _renumbered's buffer (kept: no fresh pages per move)
         self._first = np.zeros(0, np.int64)  # per table: its first member
         self._flat = np.zeros(0, np.int64)  # every table's members, one after the other
         self._cut = np.zeros(1, np.int64)  # table i's members are _flat[_cut[i]:_cut[i + 1]]
@@ -324,7 +327,7 @@ class TableTracking:
         self.retracked = 0
         if self._mask is None:
             tables = self._track(np.flatnonzero(mask & self._ok))
-            self._install([], np.zeros(0, np.int64), tables)
+            self._install(np.zeros(0, np.int64), tables)
         elif not np.array_equal(mask, self._mask):
             self._retrack(mask)
         self._mask = mask
@@ -337,20 +340,35 @@ class TableTracking:
         self.retracked += len(rows)
         return track_rows(self._rows, rows)
 
-    def _install(self, keep: list[int], keep_comp: np.ndarray, new: list[Track]) -> None:
-        """The kept tables (with their components) and the new ones (components among themselves)."""
-        tracks = [self._tracks[i] for i in keep] + new
+    def _install(self, keep: np.ndarray, new: list[Track]) -> None:
+        """The kept tables (``keep``: indices, with their components) and the new ones (new
+        components among themselves). Component ids of kept tables stay (the rows' map changes
+        only where tables went or came) until there are many more ids than tables."""
+        old_n = len(self._tracks)
+        gone = np.ones(old_n, bool)
+        gone[keep] = False
+        if gone.any():  # the rows of the tables that went: in no component
+            idx, _ = concat_ranges(self._cut[:-1][gone], self._cut[1:][gone])
+            self._comp_of_row[self._flat[idx]] = -1
+        tracks = [self._tracks[i] for i in keep.tolist()] + new
         nb = np.array([t.polygon.bounds for t in new], float).reshape(-1, 4)
-        tbox = np.concatenate([self._tbox[keep], nb]) if keep else nb
-        k = int(keep_comp.max()) + 1 if len(keep_comp) else 0
-        comp = np.concatenate([keep_comp, k + _overlap_components(nb)])
+        tbox = np.concatenate([self._tbox[keep], nb])
+        new_comp = self._next_comp + _overlap_components(nb)
+        comp = np.concatenate([self._comp[keep], new_comp])
+        if len(new_comp):
+            self._next_comp = int(new_comp.max()) + 1
         self._tracks, self._tbox, self._comp = tracks, tbox, comp
         lens = np.fromiter((len(t.members) for t in tracks), np.int64, len(tracks))
         self._cut = np.concatenate([[0], np.cumsum(lens)])
         self._flat = np.concatenate([t.members for t in tracks]) if tracks else np.zeros(0, np.int64)
         self._first = self._flat[self._cut[:-1]]
-        self._comp_of_row = np.full(len(self.candidates), -1, np.int64)
-        self._comp_of_row[self._flat] = np.repeat(comp, lens)
+        n_kept = int(self._cut[len(keep)])
+        if self._next_comp > 2 * len(tracks) + self.compact_slack:  # renumber the components 0..
+            _, comp = np.unique(comp, return_inverse=True)
+            self._comp = comp.reshape(-1).astype(np.int64)
+            self._next_comp = int(self._comp.max()) + 1 if len(self._comp) else 0
+            n_kept = 0
+        self._comp_of_row[self._flat[n_kept:]] = np.repeat(self._comp, lens)[n_kept:]
 
     def _retrack(self, mask: np.ndarray) -> None:
         old = cast(np.ndarray, self._mask)
@@ -391,10 +409,7 @@ class TableTracking:
             if not hit.any():
                 break
             dirty[self._comp[clean[hit]]] = True  # a re-tracked table reached a kept component
-        keep = np.flatnonzero(~dirty[self._comp])
-        kc = self._comp[keep]
-        _, kc = np.unique(kc, return_inverse=True)
-        self._install(keep.tolist(), kc.reshape(-1).astype(np.int64), new)
+        self._install(np.flatnonzero(~dirty[self._comp]), new)
 
     def _renumbered(self, rows: np.ndarray) -> list[TrackedTable]:
         """The tables in ``track_tables``' order (by first sighting) with its ids and members as
@@ -404,7 +419,7 @@ class TableTracking:
             return []
         first = self._first
         order = np.lexsort((first, self.candidates.t[first])).tolist()
-        rank = np.empty(len(self.candidates), np.int64)
+        rank = self._rank
         rank[rows] = np.arange(len(rows))  # every member is an accepted row
         flat = rank[self._flat]
         flat.flags.writeable = False  # shared by the tables' views

@@ -14,6 +14,7 @@ from hcviz.observations import ObservationBatch
 from hcviz.params import TableRules
 from hcviz.reasoning._geom import (
     MIN_AREA,
+    concat_ranges,
     hull_of_points,
     kind_mask,
     points_in_rings,
@@ -357,15 +358,6 @@ def _boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return typed
 
 
-def _ranges(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The concatenated ranges ``starts[i]:stops[i]`` and, for each element, its range ``i``."""
-    lens = stops - starts
-    which = np.repeat(np.arange(len(starts)), lens)
-    csum = np.cumsum(lens)
-    typed: np.ndarray = np.repeat(starts - (csum - lens), lens) + np.arange(int(csum[-1]) if len(csum) else 0)
-    return typed, which
-
-
 def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> list[Track]:
     """:func:`track_rows` on ``rows``, each group of rows (``group[i]`` is ``rows[i]``'s) tracked
     side by side, one vectorised step for all groups at a time.
@@ -401,7 +393,7 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
 
     def vertices(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The vertices of the observations at ``pos``, and each vertex's index into ``pos``."""
-        idx, which = _ranges(vstart[pos], vstart[pos] + vlen[pos])
+        idx, which = concat_ranges(vstart[pos], vstart[pos] + vlen[pos])
         return coords[idx], which
 
     def hulls_of(pts: np.ndarray, which: np.ndarray, k: np.ndarray) -> None:
@@ -445,7 +437,7 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
             break
         k = active[act]
         # 1. each growing track against the unassigned observations of its group
-        slot, which = _ranges(gcut[act], gcut[act + 1])
+        slot, which = concat_ranges(gcut[act], gcut[act + 1])
         pk, pj = k[which], by_g[slot]
         keep = owner[pj] < 0
         pk, pj = pk[keep], pj[keep]
@@ -470,10 +462,10 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         nv = np.add.reduceat(vlen[pj], run)
         block = np.cumsum(nh + nv) - (nh + nv)
         pts = np.empty((int((nh + nv).sum()), 2))
-        hpos, _ = _ranges(block, block + nh)
+        hpos, _ = concat_ranges(block, block + nh)
         pts[hpos] = shapely.get_coordinates(hulls[gk])
-        vpos, _ = _ranges(block + nh, block + nh + nv)
-        vidx, _ = _ranges(vstart[pj], vstart[pj] + vlen[pj])
+        vpos, _ = concat_ranges(block + nh, block + nh + nv)
+        vidx, _ = concat_ranges(vstart[pj], vstart[pj] + vlen[pj])
         pts[vpos] = coords[vidx]
         hulls_of(pts, np.repeat(np.arange(len(gk)), nh + nv), gk)
         # 2. a grown track against the other tracks of its group: a merge leaves it to track_rows
@@ -482,7 +474,7 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         t_by = trk[np.argsort(tg, kind="stable")]
         tcut = np.searchsorted(tg[t_by], np.arange(n_g + 1))
         gg = tgroup[gk]
-        slot, which = _ranges(tcut[gg], tcut[gg + 1])
+        slot, which = concat_ranges(tcut[gg], tcut[gg + 1])
         a, b = gk[which], t_by[slot]
         keep = (a != b) & _boxes_overlap(tbox[a], tbox[b])
         a, b = a[keep], b[keep]

@@ -125,10 +125,14 @@ rules = st.builds(
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(moves=st.lists(rules, min_size=1, max_size=6))
-def test_table_tracking_equals_full_tracking(month: ObservationBatch, moves: list[TableRules]) -> None:
+@given(moves=st.lists(rules, min_size=1, max_size=6), compact=st.booleans())
+def test_table_tracking_equals_full_tracking(
+    month: ObservationBatch, moves: list[TableRules], compact: bool
+) -> None:
     cand = month.select(month.kind == "tabletop")
     tracking = TableTracking(cand)
+    if compact:  # component ids renumbered after every move (else kept, new ones appended)
+        tracking.compact_slack = -(10**6)
     for r in [TableRules(), *moves]:
         tops, tables, warn = tracking.update(r)
         want_tops = filter_tabletops(cand, r)
@@ -173,6 +177,24 @@ def test_tracking_groups_side_by_side_equals_tracking_them_together(
     ]
     tables = track_tables(cand.select(rows))
     assert [t.members.tolist() for t in tables] == [np.searchsorted(rows, t.members).tolist() for t in want]
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_a_long_walk_of_small_rule_moves_equals_full_tracking(month: ObservationBatch, compact: bool) -> None:
+    """The slider walked up and down in app steps: kept components, new ones, their ids."""
+    cand = month.select(month.kind == "tabletop")
+    tracking = TableTracking(cand)
+    if compact:
+        tracking.compact_slack = -(10**6)
+    walk = [0, 1, 2, 3, 2, 1, 0, -1, -2, -3, -4, -3, -1, 0, 2, 5, 1, -2, 0]
+    for k, step in enumerate(walk):
+        r = TableRules(min_area=round(0.3 + 0.05 * step, 6), max_normal_angle_deg=17.0 if k < 12 else 21.0)
+        tops, tables, _ = tracking.update(r)
+        want = track_tables(filter_tabletops(cand, r))
+        assert [
+            (t.id, t.members.tolist(), t.height, t.first_seen, t.last_seen, t.polygon.wkb) for t in tables
+        ] == [(t.id, t.members.tolist(), t.height, t.first_seen, t.last_seen, t.polygon.wkb) for t in want]
+        assert 0 <= tracking.retracked <= len(cand)
 
 
 def test_a_small_rule_move_retracks_only_part(month: ObservationBatch) -> None:
