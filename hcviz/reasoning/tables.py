@@ -445,8 +445,10 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         pk, pj = pk[keep], pj[keep]
         if len(pj):
             hit = shapely.intersects_xy(hulls[pk], cen[pj, 0], cen[pj, 1])
-            vpts, _ = vertices(pj)
-            hit |= points_in_rings(tcen[pk, 0], tcen[pk, 1], vpts, vlen[pj])
+            rest = np.flatnonzero(~hit)  # the other half of the rule, where it still decides
+            if len(rest):
+                vpts, _ = vertices(pj[rest])
+                hit[rest] = points_in_rings(tcen[pk[rest], 0], tcen[pk[rest], 1], vpts, vlen[pj[rest]])
             pk, pj = pk[hit], pj[hit]
         grew = np.zeros(n_tracks, bool)
         grew[pk] = True
