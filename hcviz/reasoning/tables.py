@@ -445,10 +445,11 @@ def track_groups(table_rows: TableRows, rows: np.ndarray, group: np.ndarray) -> 
         pk, pj = pk[keep], pj[keep]
         if len(pj):
             hit = shapely.intersects_xy(hulls[pk], cen[pj, 0], cen[pj, 1])
-            rest = np.flatnonzero(~hit)  # the other half of the rule, where it still decides
-            if len(rest):
-                vpts, _ = vertices(pj[rest])
-                hit[rest] = points_in_rings(tcen[pk[rest], 0], tcen[pk[rest], 1], vpts, vlen[pj[rest]])
+            open_ = np.flatnonzero(~hit)  # the other half of the rule, where it still decides
+            if len(open_):
+                q, r = pk[open_], pj[open_]
+                vpts, _ = vertices(r)
+                hit[open_] = points_in_rings(tcen[q, 0], tcen[q, 1], vpts, vlen[r])
             pk, pj = pk[hit], pj[hit]
         grew = np.zeros(n_tracks, bool)
         grew[pk] = True
