@@ -257,6 +257,13 @@ def _boxes_hit(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
     return hit
 
 
+def _bounds(tracks: list[Track]) -> np.ndarray:
+    """(N, 4) bounds of the tracks' polygons."""
+    polys = np.fromiter((t.polygon for t in tracks), dtype=object, count=len(tracks))
+    typed: np.ndarray = shapely.bounds(polys).reshape(-1, 4)
+    return typed
+
+
 class TableTracking:
     """The table rules and the tracked tables over one batch of tabletop candidates.
 
@@ -340,7 +347,7 @@ class TableTracking:
         self.retracked += len(rows)
         return track_rows(self._rows, rows)
 
-    def _install(self, keep: np.ndarray, new: list[Track]) -> None:
+    def _install(self, keep: np.ndarray, new: list[Track], nb: np.ndarray | None = None) -> None:
         """The kept tables (``keep``: indices, with their components) and the new ones (new
         components among themselves). Component ids of kept tables stay (the rows' map changes
         only where tables went or came) until there are many more ids than tables."""
@@ -351,7 +358,7 @@ class TableTracking:
             idx, _ = concat_ranges(self._cut[:-1][gone], self._cut[1:][gone])
             self._comp_of_row[self._flat[idx]] = -1
         tracks = [self._tracks[i] for i in keep.tolist()] + new
-        nb = np.array([t.polygon.bounds for t in new], float).reshape(-1, 4)
+        nb = _bounds(new) if nb is None else nb
         tbox = np.concatenate([self._tbox[keep], nb])
         new_comp = self._next_comp + _overlap_components(nb)
         comp = np.concatenate([self._comp[keep], new_comp])
@@ -382,34 +389,39 @@ class TableTracking:
         dirty[self._comp[ti]] = True
         dirty[-1] = False
         # groups to track side by side: a component's rows, with the added rows that touch it
-        # (joining the components they touch) or each other
+        # (joining the components they touch); an added row that touches no table joins the
+        # added rows it touches
         added_box = self._box[added]
-        a2, b2 = _box_pairs(added_box, added_box)
+        orphan = np.ones(len(added), bool)
+        orphan[ai] = False
+        orphan = np.flatnonzero(orphan)
+        a2, b2 = _box_pairs(added_box[orphan], added_box)
         n_a = len(added)
         graph = coo_matrix(
             (
                 np.ones(len(ai) + len(a2), np.int8),
-                (np.concatenate([n_c + ai, n_c + a2]), np.concatenate([self._comp[ti], n_c + b2])),
+                (np.concatenate([n_c + ai, n_c + orphan[a2]]), np.concatenate([self._comp[ti], n_c + b2])),
             ),
             shape=(n_c + n_a, n_c + n_a),
         )
         _, label = connected_components(graph, directed=False)
         while True:
-            moved = dirty[self._comp_of_row] & mask & self._ok
-            moved[added] = True
-            rows = np.flatnonzero(moved)
+            # the accepted members of the dirty components' tables, and the added rows
+            tabs = np.flatnonzero(dirty[self._comp])
+            members = self._flat[concat_ranges(self._cut[tabs], self._cut[tabs + 1])[0]]
+            rows = np.union1d(members[mask[members]], added)
             node = self._comp_of_row[rows]
             fresh = node < 0  # the added rows
             node[fresh] = n_c + np.searchsorted(added, rows[fresh])
             self.retracked += len(rows)
             new = track_groups(self._rows, rows, label[node])
-            nb = np.array([t.polygon.bounds for t in new], float).reshape(-1, 4)
+            nb = _bounds(new)
             clean = np.flatnonzero(~dirty[self._comp])
             hit = _boxes_hit(nb, self._tbox[clean])
             if not hit.any():
                 break
             dirty[self._comp[clean[hit]]] = True  # a re-tracked table reached a kept component
-        self._install(np.flatnonzero(~dirty[self._comp]), new)
+        self._install(np.flatnonzero(~dirty[self._comp]), new, nb)
 
     def _renumbered(self, rows: np.ndarray) -> list[TrackedTable]:
         """The tables in ``track_tables``' order (by first sighting) with its ids and members as
