@@ -11,7 +11,8 @@ Before [1]'s browser moves, the same moves are made from the server (the sliders
 viser messages each one broadcasts (what every client receives) are counted with their bytes, by
 type (:class:`hcviz.app.viser_adapter.MessageCounter`), for the scene's drawing and for the old
 drawing that replaced every node (``AnalysisLayers.set_in_place(False)``, the baseline, in the same
-run); ``--baseline-browser`` times the old drawing in the page too.
+run); ``--baseline-browser`` times the path before in the page too (its own app and page, blocks of
+moves taken in turn with the new one's, so that both see the same load).
 
     .venv/bin/python bench/bench_app.py [--recording recordings/replica.mcap] [--clients 10]
         [--parts month,processing,clients] [--baseline-browser]
@@ -146,26 +147,45 @@ def _print_messages(name: str, series: list[tuple[int, int, int, int, list[Any]]
     print(f"      per move, by type: {top}")
 
 
+DRAWINGS = {
+    "old": (False, False),
+    "per_property": (True, False),
+    "new": (True, True),
+}
+"""The scene's drawings [1] counts: (updated in place, a node's changed properties in one message)."""
+
+
+def set_drawing(app: Any, name: str) -> None:
+    """Draw with one of :data:`DRAWINGS` (the regions layer cleared, every layer drawn afresh at
+    the next analysis)."""
+    in_place, one_message = DRAWINGS[name]
+    app.layers.scene.one_message = one_message
+    app.layers.analysis.set_in_place(in_place)
+
+
 def bench_messages(app: Any, changes: int) -> None:
-    """[1] the viser messages of the same slider moves, the old drawing (every node replaced) and
-    the new one, on the same app in the same run."""
+    """[1] the viser messages of the same slider moves, the old drawing (every node replaced), the
+    in-place drawing of one message per property (the path before) and the new one (the changed
+    properties of a node in one message, the regions on the nodes that cost the fewest messages),
+    on the same app in the same run."""
     moves = [(SLIDER_KEYS["Table min area"], v) for v in [1.5, 0.3] * (changes // 2)]
     moves += [(SLIDER_KEYS["τp (m)"], v) for v in [3.0, 0.0] * (changes // 2)]
     warm = moves[:2] + moves[-2:]
     found = {}
-    for in_place in (False, True):
-        app.layers.analysis.set_in_place(in_place)
+    for name in DRAWINGS:
+        set_drawing(app, name)
         message_series(app, warm)  # the first draw after the switch sends every node
-        found[in_place] = message_series(app, moves)
+        found[name] = message_series(app, moves)
     defaults = Params()
     for key in SLIDER_KEYS.values():
         section, name = key.split(".")
         app.panels.parameters.param_handles[key].value = getattr(getattr(defaults, section), name)
     assert app.state.wait_idle(60)
-    old, new = found[False], found[True]
+    old, per_property, new = found["old"], found["per_property"], found["new"]
     print(f"[1] viser messages per slider move (each client receives them all), {len(moves)} moves:")
-    _print_messages("new drawing (in place, per region)", new)
-    _print_messages("old drawing (every node replaced)  ", old)
+    _print_messages("new drawing (in place, one message per node)   ", new)
+    _print_messages("in place, one message per property (before)    ", per_property)
+    _print_messages("old drawing (every node replaced)              ", old)
     target_row(
         f"scene messages per final region a slider move changes, max over {changes} moves of each of 2 sliders, a month",
         _per_region(new),
@@ -173,6 +193,9 @@ def bench_messages(app: Any, changes: int) -> None:
         "msgs",
         baseline=_per_region(old),
         baseline_name="old drawing, every node replaced",
+    )
+    print(
+        f"    the same, in place with one message per property (the path before): {_per_region(per_property):.2f}"
     )
     n_new = float(statistics.median([x[0] for x in new]))
     n_old = float(statistics.median([x[0] for x in old]))
@@ -184,53 +207,139 @@ def bench_messages(app: Any, changes: int) -> None:
     )
 
 
+def _chromium_cpu_s() -> float:
+    """CPU seconds so far of the Chromium processes this benchmark started (0 without psutil)."""
+    try:
+        import psutil
+    except ImportError:  # pragma: no cover - psutil is in the dev environment
+        return 0.0
+    total = 0.0
+    for proc in psutil.Process().children(recursive=True):
+        try:
+            if "chrom" in proc.name().lower():
+                t = proc.cpu_times()
+                total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def _moves(
+    page: Any, app: Any, label: str, values: list[float], which: str
+) -> tuple[list[float], list[float]]:
+    """Latencies of the moves in the page and the server's recompute of each (ms)."""
+    lat, rec = [], []
+    for v in values:
+        ms, _line = set_slider_and_time(page, label, v, which=which)
+        lat.append(ms)
+        rec.append(1000 * app.state.analysis.seconds)
+        time.sleep(0.3)
+    return lat, rec
+
+
 def bench_month(
-    browser: Any, recording: Path | None, changes: int, tmp: Path, baseline_browser: bool = False
+    browser: Any,
+    recording: Path | None,
+    changes: int,
+    tmp: Path,
+    baseline_browser: bool = False,
+    block: int = 5,
 ) -> None:
+    """[1] slider → the page's numbers changed on a month. With ``baseline_browser`` the path
+    before (one message per property, the analysis' panels outside the scene's atomic update,
+    viser's default shadows) runs beside it in its own app and page, in blocks of ``block`` moves
+    taken in turn, so both see the same load."""
     src, what = month_source(recording, tmp)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     app = build_app(src, server, process=False)
+    apps = {"new": app}
     try:
         assert app.state.wait_idle(60)
         bench_messages(app, changes)
-        page = open_page(browser, app.url)
+        if baseline_browser:
+            old_app = build_app(
+                RecordingSource(src.recording),
+                viser.ViserServer(host="127.0.0.1", port=0, verbose=False),
+                process=False,
+                analysis_in_one_batch=False,
+            )
+            apps["before"] = old_app
+            assert old_app.state.wait_idle(60)
+            set_drawing(old_app, "per_property")
+            old_app.layers.scene.set_shadows(True)
+        pages = {name: open_page(browser, a.url) for name, a in apps.items()}
         time.sleep(SETTLE_S)
-        close_notifications(page)
-        if baseline_browser:  # the old drawing in the page, the baseline of the p99 row
-            app.layers.analysis.set_in_place(False)
-            old = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
-            old += slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
-            app.layers.analysis.set_in_place(True)
-            slider_series(page, "Table min area", [1.5, 0.3])  # every node drawn afresh, not timed
-            print(f"    old drawing in the page: slider → the page's numbers changed: {_stats(old)}")
-        area = slider_series(page, "Table min area", [1.5, 0.3] * (changes // 2))
-        tau = slider_series(page, "τp (m)", [3.0, 0.0] * (changes // 2), which="expanded regions")
-        server_ms = [1000 * s for _v, s in app.layers.analysis.redraws[-changes:]]
+        for page in pages.values():
+            close_notifications(page)
+        # Only the page being timed runs: the other is frozen (no frames, no script), or its idle
+        # frames would load the software renderer the timed page shares.
+        lifecycle = (
+            {name: pg.context.new_cdp_session(pg) for name, pg in pages.items()} if len(pages) > 1 else {}
+        )
+        found = {name: {"area": [], "tau": [], "rec_area": [], "rec_tau": [], "cpu": 0.0} for name in apps}
+        sliders = [
+            ("Table min area", [1.5, 0.3], "regions", "area"),
+            ("τp (m)", [3.0, 0.0], "expanded regions", "tau"),
+        ]
+        for label, values, which, key in sliders:
+            done = 0
+            while done < changes:
+                n = min(block, changes - done)
+                for name, a in apps.items():
+                    if lifecycle:
+                        for other, cdp in lifecycle.items():
+                            state = "active" if other == name else "frozen"
+                            cdp.send("Page.setWebLifecycleState", {"state": state})
+                        time.sleep(1.0)
+                    vals = [values[(done + i) % 2] for i in range(n)]
+                    c0 = _chromium_cpu_s()
+                    lat, rec = _moves(pages[name], a, label, vals, which)
+                    found[name]["cpu"] += _chromium_cpu_s() - c0
+                    found[name][key] += lat
+                    found[name]["rec_" + key] += rec
+                done += n
         print(f"[1] data: {what}")
         print(
             f"    regions: {app.state.analysis.n_regions}, sweeps used: {len(app.state.analysis.sweep_ids)}"
         )
-        print(f"    table min-area slider → 'regions: N' in the page: {_stats(area)}")
-        print(f"    τp slider → 'expanded regions: N' in the page:    {_stats(tau)}   (target ≤ 250 ms)")
-        rec = [1000 * app.state.analysis.seconds]
-        print(f"    server side: last recompute {rec[0]:.0f} ms; scene push {_stats(server_ms)}")
-        if page.hc_errors:
-            print(f"    page errors: {page.hc_errors[:3]}")
-        both = area + tau
+        for name, f in found.items():
+            tag = "" if len(apps) == 1 else f" [{name}]"
+            print(f"    table min-area slider → 'regions: N' in the page{tag}: {_stats(f['area'])}")
+            print(f"    τp slider → 'expanded regions: N' in the page{tag}:    {_stats(f['tau'])}")
+            print(
+                f"    server recompute per move{tag}: min-area {_stats(f['rec_area'])}; τp {_stats(f['rec_tau'])}"
+            )
+            if f["cpu"]:
+                print(
+                    f"    Chromium CPU per move{tag} (its 0.3 s pause included): {1000 * f['cpu'] / (2 * changes):.0f} ms"
+                )
+        server_ms = [1000 * s for _v, s in app.layers.analysis.redraws[-changes:]]
+        print(f"    server side: scene push {_stats(server_ms)}")
+        for page in pages.values():
+            if page.hc_errors:
+                print(f"    page errors: {page.hc_errors[:3]}")
+        both = found["new"]["area"] + found["new"]["tau"]
+        extra = {}
+        if "before" in found:
+            old = found["before"]["area"] + found["before"]["tau"]
+            extra = {
+                "baseline": float(np.percentile(np.asarray(old), 99)),
+                "baseline_name": "the path before, its own page, blocks taken in turn",
+            }
         target_row(
             f"slider → the page's numbers changed, p99 over {changes} moves of each of 2 sliders, a month",
             float(np.percentile(np.asarray(both), 99)),
             100.0,
             "ms",
-            **(
-                {"baseline": float(np.percentile(np.asarray(old), 99)), "baseline_name": "old drawing"}
-                if baseline_browser
-                else {}
-            ),
+            **extra,
         )
-        page.context.close()
+        for cdp in lifecycle.values():
+            cdp.send("Page.setWebLifecycleState", {"state": "active"})
+        for page in pages.values():
+            page.context.close()
     finally:
-        app.stop()
+        for a in apps.values():
+            a.stop()
 
 
 LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None]] = {
@@ -422,7 +531,10 @@ def main() -> None:
     ap.add_argument("--changes", type=int, default=50, help="moves of each slider on the month")
     ap.add_argument("--parts", default="month,processing,clients", help="which of [1], [2], [3] to run")
     ap.add_argument(
-        "--baseline-browser", action="store_true", help="[1]: time the old drawing in the page too"
+        "--baseline-browser",
+        action="store_true",
+        help="[1]: time the path before (one message per property, the panels outside the scene's "
+        "update, viser's shadows) in its own app and page beside the new one, blocks of moves in turn",
     )
     args = ap.parse_args()
     parts = set(args.parts.split(","))

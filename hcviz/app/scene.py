@@ -94,11 +94,22 @@ class Scene:
         (:func:`~hcviz.app.viser_adapter.set_props`; False: one message per property, as viser's
         setters do, the path before, kept as ``bench/bench_app.py``'s baseline)."""
         self.scene.set_up_direction("+z")
+        self.shadows = False
+        """Whether viser's default lights cast shadows (its default; False here: the layers draw
+        with ``cast_shadow``/``receive_shadow`` off, so the lights' cascaded shadow maps, rendered
+        on every frame, show nothing on the default layers, and a software renderer spends ~7–20 %
+        less per frame, ``bench/bench_app.py``); :meth:`set_shadows` puts viser's default back."""
+        self.scene.configure_default_lights(enabled=True, cast_shadow=self.shadows)
         for name, _label, _default in LAYERS:
             if name in visible:  # e.g. no truth layer without a truth file
                 self.roots[name] = self.scene.add_frame(
                     f"{ROOT}/{name}", show_axes=False, visible=visible[name]
                 )
+
+    def set_shadows(self, on: bool) -> None:
+        """Let the default lights cast shadows (viser's default) or not (the app's)."""
+        self.shadows = on
+        self.scene.configure_default_lights(enabled=True, cast_shadow=on)
 
     @staticmethod
     def node(layer: str, name: str) -> str:
