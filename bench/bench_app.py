@@ -342,23 +342,36 @@ def bench_month(
             a.stop()
 
 
-LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None]] = {
-    # name: (in its own process, the child's niceness increment, seconds between applied batches)
-    "perception in a thread (the old path)": (False, None, None),
-    "perception in its own process, as before (nice 0, applied per sweep)": (True, 0, 0.0),
-    "perception in its own process (the default: niced, applied in batches)": (True, None, None),
+LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None, float | None]] = {
+    # name: (in its own process, the child's niceness increment, seconds between applied batches,
+    # seconds a due batch waits for the sliders to rest)
+    "perception in a thread (the old path)": (False, None, None, 0.0),
+    "perception in its own process, as before (nice 0, applied per sweep)": (True, 0, 0.0, 0.0),
+    "perception in its own process, niced, in batches, not held for sliders (before)": (
+        True,
+        None,
+        None,
+        0.0,
+    ),
+    "perception in its own process (the default: niced, in batches held while sliders move)": (
+        True,
+        None,
+        None,
+        None,
+    ),
 }
 
 
 def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
-    """[2] three times in one run: perception in a thread of the app (the old path, the baseline),
-    in a process of its own as it first was (the app's priority, each sweep applied at once) and as
-    it is now (AppState.perception_in_process, the default: niced, its sweeps applied in batches);
-    each row's ratio against the thread's."""
+    """[2] four times in one run: perception in a thread of the app (the old path, the baseline),
+    in a process of its own as it first was (the app's priority, each sweep applied at once), niced
+    with its sweeps applied in batches (the path before), and as it is now (the default: the same,
+    a batch that falls due while a slider moves held back until the sliders rest); each row's
+    ratio against the thread's."""
     found: dict[str, tuple[list[float], float]] = {}
-    for k, (name, (in_process, nice, every)) in enumerate(LIVE_VARIANTS.items()):
+    for k, (name, (in_process, nice, every, hold)) in enumerate(LIVE_VARIANTS.items()):
         print(f"    load average before '{name}': {load_average()}")
-        found[name] = _while_processing(browser, small, tmp / f"p{k}", in_process, nice, every)
+        found[name] = _while_processing(browser, small, tmp / f"p{k}", in_process, nice, every, hold)
     base, base_lag = next(iter(found.values()))
     base99 = float(np.percentile(base, 99)) if base else None
     for k, (where, (lat, lag)) in enumerate(found.items()):
@@ -397,6 +410,7 @@ def _while_processing(
     in_process: bool,
     nice: int | None = None,
     apply_every_s: float | None = None,
+    hold_s: float | None = None,
 ) -> tuple[list[float], float]:
     tmp.mkdir(parents=True, exist_ok=True)
     src: Any
@@ -425,6 +439,8 @@ def _while_processing(
     app = build_app(src, server, perception_in_process=in_process)
     if apply_every_s is not None:  # before the second sweep is stored (the first is applied at once)
         app.state._processing.apply_every_s = apply_every_s
+    if hold_s is not None:
+        app.state._processing.hold_after_params_s = hold_s
     try:
         page = open_page(browser, app.url)
         time.sleep(SETTLE_S)
@@ -446,9 +462,10 @@ def _while_processing(
         lag = read_lag_ms(page)
         p = app.state.progress
         batches = app.state._processing.applied_batches
+        held = app.state._processing.held_batches
         print(
             f"[2] while perception runs ({what}): {p.done}/{p.total} sweeps done so far, "
-            f"applied to the page in {batches} batches"
+            f"applied to the page in {batches} batches ({held} held back for a slider)"
         )
         if lat:
             print(f"    slider → 'regions: N': {_stats(lat)}")

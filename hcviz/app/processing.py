@@ -6,7 +6,10 @@ or, for a recording still being written, its ``follow``, and reports each commit
 sweeps reach the analysis in batches: the first of a run at once, then at most one batch per
 :data:`APPLY_EVERY_S` (the processed set grows, the store version is bumped and one recompute is
 asked for), so that a fast run costs the page one redraw per batch, not one per sweep, and a
-slider's recompute between batches finds the analyser's caches warm. The progress counts each sweep.
+slider's recompute between batches finds the analyser's caches warm. A batch that falls due while
+the user moves sliders is held back until they rest for :data:`HOLD_AFTER_PARAMS_S` (at most
+:data:`MAX_HOLD_S` in all): the slider's recomputes and redraws go first. The progress counts each
+sweep.
 """
 
 from __future__ import annotations
@@ -32,6 +35,11 @@ log = logging.getLogger("hcviz.app")
 
 APPLY_EVERY_S = 2.0
 """Perception's sweeps are applied to the analysis (and so to the scene) at most this often."""
+HOLD_AFTER_PARAMS_S = 1.0
+"""A batch due less than this after a parameter change waits until the parameters rest this long."""
+MAX_HOLD_S = 10.0
+"""A batch is never held back longer than this (a user who keeps moving sliders still sees
+perception's new sweeps)."""
 
 
 @dataclass
@@ -102,6 +110,13 @@ class Processing:
         self._apply_timer: threading.Timer | None = None
         self.applied_batches = 0
         """How many batches of perception's sweeps were applied (each one recompute)."""
+        self.hold_after_params_s = HOLD_AFTER_PARAMS_S
+        """0: batches are never held back for slider moves (the path before, a bench baseline)."""
+        self.held_batches = 0
+        """How many times a due batch was held back for a parameter change."""
+        self._last_params = float("-inf")
+        self._held_since: float | None = None
+        events.on("params", self._params_changed)
 
     def emit_progress(self) -> None:
         with self._lock:
@@ -217,12 +232,42 @@ class Processing:
         self._perception.start()
         self.emit_progress()
 
-    def _apply_pending(self) -> None:
-        """Apply the sweeps stored since the last batch: one store version, one recompute."""
+    def _params_changed(self, _params: Any) -> None:
+        with self._lock:
+            self._last_params = time.monotonic()
+
+    def _hold_left(self, now: float) -> float:
+        """Seconds a due batch still waits for the sliders to rest (0: apply it now). Under the lock."""
+        if self.hold_after_params_s <= 0:
+            return 0.0
+        left = self._last_params + self.hold_after_params_s - now
+        if left <= 0:
+            return 0.0
+        if self._held_since is None:
+            self._held_since = now
+            self.held_batches += 1
+        return max(0.0, min(left, self._held_since + MAX_HOLD_S - now))
+
+    def _arm_timer(self, delay: float) -> None:
+        """Apply the pending sweeps in ``delay`` seconds (under the lock; none armed yet)."""
+        timer = threading.Timer(delay, self._apply_pending)
+        timer.daemon = True
+        timer.name = "hcviz-apply-sweeps"
+        self._apply_timer = timer
+        timer.start()
+
+    def _apply_pending(self, force: bool = False) -> None:
+        """Apply the sweeps stored since the last batch: one store version, one recompute (held
+        back while the sliders move, unless ``force``: the run ended)."""
         with self._lock:
             self._apply_timer = None
             if not self._pending:
                 return
+            hold = 0.0 if force else self._hold_left(time.monotonic())
+            if hold > 0:
+                self._arm_timer(hold)
+                return
+            self._held_since = None
             self.processed |= self._pending
             self._pending = set()
             self.store_version += 1
@@ -238,13 +283,9 @@ class Processing:
             self.progress.done = len(self.processed | self._pending)
             self.progress.total = max(n_total, len(self._timeline.index))
             due = self._last_apply + self.apply_every_s
-            apply_now = now >= due
+            apply_now = now >= due and self._apply_timer is None
             if not apply_now and self._apply_timer is None:
-                timer = threading.Timer(due - now, self._apply_pending)
-                timer.daemon = True
-                timer.name = "hcviz-apply-sweeps"
-                self._apply_timer = timer
-                timer.start()
+                self._arm_timer(due - now)
         self.emit_progress()
         if apply_now:
             self._apply_pending()
@@ -255,7 +296,7 @@ class Processing:
             timer, self._apply_timer = self._apply_timer, None
         if timer is not None:
             timer.cancel()
-        self._apply_pending()
+        self._apply_pending(force=True)
         with self._lock:
             self._last_apply = float("-inf")  # the next run's first sweep is applied at once
 
