@@ -18,13 +18,16 @@ kitchen     a sink, microwave or refrigerator in it, or two cups/bottles and no 
             eat and take coffee in bursts, they work steadily)
 meeting     a screen and ≥ 4 chair clusters at a top of ≥ 1.5 m²; without a screen ≥ 3 chair clusters
             at a top of ≥ 1.5 m², or a top of ≥ 2.0 m² (a desk is 1.2–1.6 × 0.6–0.8 m, at most ≈ 1.3 m²);
-            or a smaller top that is not an elongated desk, in bursty use (see workstation)
+            (three or more chairs at a smaller top that is not an elongated desk: see workstation)
 workstation a screen (tv, laptop, keyboard, mouse); without objects a desk (an elongated top — sides
             over 1.5 : 1, as EN 527 desks of 1.2–1.8 × 0.6–0.8 m — under 1.5 m², whatever chairs a
             neighbouring desk lends it), or a top of ≤ 2.0 m² that is not such a desk — where the
-            shape does not decide — in steady use; in bursty use it is a meeting table; with no
-            reading of its use (``mixed``, ``unused``, ``unknown``) the chairs decide: at most two
-            chair clusters a workstation, three or more a meeting
+            shape does not decide — in steady use; else the chairs decide: at most two chair
+            clusters a workstation, three or more a meeting (confidence 0.6 in bursty use, 0.5
+            without a reading). Bursty use confirms a meeting table but does not overrule the
+            chairs: a missed detection can only remove presence, so it turns a steady desk into a
+            bursty-looking one, never a bursty table into a steady one — steady is the reliable
+            reading (measured: docs/results.md)
 other       anything else
 ==========  =======================================================================================
 
@@ -134,8 +137,8 @@ def label_region(
         return out("workstation", 0.6, "a desk: an elongated top under 1.5 m²")
     if area <= LARGE_AREA and occ.use == "steady":
         return out("workstation", 0.6, "a table of at most 2 m² in steady use")
-    if area <= LARGE_AREA and occ.use == "bursty":
-        return out("meeting", 0.6, "a table of at most 2 m² in bursty use")
+    if area <= LARGE_AREA and chairs >= 3 and occ.use == "bursty":
+        return out("meeting", 0.6, "a table of at most 2 m² with three or more chairs, in bursty use")
     if area <= LARGE_AREA and chairs <= 2:
         return out("workstation", 0.5, "a small table with one or two chairs")
     if chairs >= 3:

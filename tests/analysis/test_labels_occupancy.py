@@ -116,15 +116,14 @@ STEADY_BURSTY = [
 ]
 
 
-@pytest.mark.parametrize("chairs", [2, 3])
-def test_bursty_and_steady_decide_an_otherwise_ambiguous_table(chairs: int) -> None:
-    result = _two_tables(chairs)
+def test_bursty_and_steady_decide_an_otherwise_ambiguous_table() -> None:
+    result = _two_tables(3)
     occupancy = occupancy_evidence(_profiles(STEADY_BURSTY))
     assert occupancy["1"].use == "steady" and occupancy["2"].use == "bursty"
     without = label_regions(result)
-    # the shape alone: the chairs decide, the same label for both tables, weakly
-    assert without["1"].label == without["2"].label == ("workstation" if chairs <= 2 else "meeting")
-    assert without["1"].confidence == 0.5
+    # the shape alone: a small squarish table with three chair clusters, a meeting table, weakly
+    assert without["1"].label == without["2"].label == "meeting"
+    assert without["1"].confidence == without["2"].confidence == 0.5
     assert without["1"].evidence["occupancy"] == {
         "observed_slots": 0,
         "occupied_share": None,
@@ -134,7 +133,7 @@ def test_bursty_and_steady_decide_an_otherwise_ambiguous_table(chairs: int) -> N
     }
     labels = label_regions(result, occupancy=occupancy)
     assert labels["1"].label == "workstation" and labels["2"].label == "meeting"
-    assert labels["1"].confidence > without["1"].confidence
+    assert labels["1"].confidence > 0.5 and labels["2"].confidence > without["2"].confidence
     assert labels["2"].evidence["occupancy"] == occupancy["2"].to_dict()
     assert "bursty" in str(labels["2"].evidence["rule"]) and "steady" in str(labels["1"].evidence["rule"])
     # the regions' GeoJSON carries the same labels and evidence
@@ -144,12 +143,21 @@ def test_bursty_and_steady_decide_an_otherwise_ambiguous_table(chairs: int) -> N
     # the app's "Region labels" folder shows it on click as one readable line, not a dict
     md = evidence_markdown("2", labels["2"])
     b = occupancy["2"].burstiness
+    assert b is not None
     assert (
-        b is not None
-        and f"occupancy use bursty, observed_slots 16, occupied_share 0.188, active_slots 16, burstiness {b:.3f}"
+        f"occupancy use bursty, observed_slots 16, occupied_share 0.188, active_slots 16, burstiness {b:.3f}"
         in md
     )
     assert "occupancy use unknown, observed_slots 0, occupied_share –" in evidence_markdown("1", without["1"])
+
+
+def test_steady_use_makes_a_desk_of_a_table_two_chairs_leave_open_and_bursty_does_not_overrule() -> None:
+    result = _two_tables(2)
+    occupancy = occupancy_evidence(_profiles(STEADY_BURSTY))
+    labels = label_regions(result, occupancy=occupancy)
+    assert labels["1"].label == "workstation" and labels["1"].confidence == 0.6  # steady: 0.6, not 0.5
+    # bursty use alone is not a meeting table: missed detections make a steady desk look bursty
+    assert labels["2"].label == "workstation" and labels["2"].confidence == 0.5
 
 
 def test_occupancy_does_not_overrule_stronger_evidence() -> None:
