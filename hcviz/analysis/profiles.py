@@ -395,18 +395,37 @@ def cell_keys(cells: np.ndarray) -> np.ndarray:
     return (cells[:, 0] << 32) | (cells[:, 1] + 2**31)
 
 
-def observed_fractions(store: Store, sweep_ids: Sequence[int], grown: Sequence[BaseGeometry]) -> np.ndarray:
-    """(S, R): the fraction of each region's floor cells each sweep's observed floor holds."""
+def observed_fractions(
+    store: Store,
+    sweep_ids: Sequence[int],
+    grown: Sequence[BaseGeometry],
+    seen_cells: dict[int, np.ndarray] | None = None,
+) -> np.ndarray:
+    """(S, R): the fraction of each region's floor cells each sweep's observed floor holds.
+
+    One membership test per sweep over the union of the regions' cells, then one mean per region
+    (the same fractions as a test per sweep and region: counts of the same cells).
+    ``seen_cells``: a cache of each sweep's observed cell keys (filled as they are read; a caller
+    that analyses the same sweeps again, the app, keeps it)."""
     res = store.coverage_res
-    keys = [region_cells(g, res) for g in grown]
     out = np.zeros((len(sweep_ids), len(grown)))
+    if not len(grown) or not len(sweep_ids):
+        return out
+    keys = [region_cells(g, res) for g in grown]
+    union = np.unique(np.concatenate(keys))
+    where = [np.searchsorted(union, k) for k in keys]
+    hits = np.zeros((len(sweep_ids), len(union)), bool)
     for i, sid in enumerate(sweep_ids):
-        cells, _ = store.coverage(sweep_ids=[int(sid)])
-        if len(cells) == 0:
-            continue
-        seen = cell_keys(cells)  # sorted and unique: the store returns them so
-        for j, k in enumerate(keys):
-            out[i, j] = np.isin(k, seen, assume_unique=True).mean()
+        seen = None if seen_cells is None else seen_cells.get(int(sid))
+        if seen is None:
+            cells, _ = store.coverage(sweep_ids=[int(sid)])
+            seen = cell_keys(cells)  # sorted and unique: the store returns them so
+            if seen_cells is not None:
+                seen_cells[int(sid)] = seen
+        if len(seen):
+            hits[i] = np.isin(union, seen, assume_unique=True)
+    for j, w in enumerate(where):
+        out[:, j] = hits[:, w].mean(axis=1)
     return out
 
 
@@ -464,9 +483,15 @@ def profiles_from_matrices(
     return Profiles(out, params, len(sids), rule)
 
 
-def region_profiles(store: Store, analysis: Analysis, params: ProfileParams | None = None) -> Profiles:
+def region_profiles(
+    store: Store,
+    analysis: Analysis,
+    params: ProfileParams | None = None,
+    seen_cells: dict[int, np.ndarray] | None = None,
+) -> Profiles:
     """The occupancy profile of every final region of ``analysis`` over its sweeps, from the
-    store's sweep times and observed floor and the analysis' verified person detections."""
+    store's sweep times and observed floor and the analysis' verified person detections
+    (``seen_cells``: :func:`observed_fractions`' cache of the sweeps' observed floor)."""
     params = params or ProfileParams()
     regions = list(analysis.reasoning.regions)
     wanted = set(int(s) for s in analysis.sweep_ids)
@@ -478,7 +503,9 @@ def region_profiles(store: Store, analysis: Analysis, params: ProfileParams | No
     kinds = obs.kind.astype(str) if len(obs) else np.zeros(0, str)
     people = kinds == "person"
     present, counts = presence_matrix(grown, sweep_ids, obs.sweep_id[people], obs.xyz[people, :2])
-    fractions = observed_fractions(store, sweep_ids, grown) if regions else np.zeros((len(sweep_ids), 0))
+    fractions = (
+        observed_fractions(store, sweep_ids, grown, seen_cells) if regions else np.zeros((len(sweep_ids), 0))
+    )
     seen = fractions >= params.min_observed_fraction
     if params.min_observed_fraction <= 0:
         seen = fractions > 0

@@ -51,7 +51,7 @@ class Exports:
         from hcviz.analysis.objects import objects_by_region, office_objects
 
         objects = objects_by_region(office_objects(a.analysis.observations), a.reasoning.regions)
-        return reasoning_to_geojson(a.reasoning, None if vp is None else vp.by_region(), objects)
+        return reasoning_to_geojson(a.reasoning, None if vp is None else vp.by_region(), objects, a.occupancy)
 
     def viewpoints(self, a: AppAnalysis | None = None) -> ViewpointResult | None:
         """Where to watch each final region of ``a`` (default: the last analysis) from — the

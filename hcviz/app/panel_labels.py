@@ -1,8 +1,9 @@
 """What kind of place each final region is, in the app: the "Region labels" folder.
 
-The labels are the analysis' (:func:`hcviz.analysis.labels.label_regions`, computed with the
-recompute, the same as ``regions.geojson``'s ``label`` except for the occupancy profile, which the
-recompute does not compute: its evidence reads ``occupancy use unknown`` here); the regions layer colours each region by
+The labels are the analysis' (:func:`hcviz.analysis.labels.label_regions`, the same as
+``regions.geojson``'s ``label``): computed with each recompute, then weighed again with the regions'
+occupancy profiles once the recompute worker is idle (until then the evidence reads ``occupancy use
+unknown``; :meth:`hcviz.app.recompute.RecomputeWorker.weigh_occupancy`); the regions layer colours each region by
 its label (:data:`hcviz.app.scene.C_KINDS`, the legend here) and writes it on the region. Click a
 final region (or pick it): the folder shows its label, confidence and evidence. A wrong label is
 corrected by picking the true kind and "Save label correction": the kind is saved with the

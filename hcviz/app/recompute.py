@@ -13,7 +13,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -22,6 +22,8 @@ from shapely.geometry import Polygon
 from hcviz.analysis.analyser import Analyser, Analysis, AnalysisSummary
 from hcviz.analysis.labels import RegionLabel, label_regions, label_scores, matched_label_scores
 from hcviz.analysis.objects import OfficeObject, objects_by_region, office_objects
+from hcviz.analysis.occupancy import OccupancyEvidence, occupancy_evidence
+from hcviz.analysis.profiles import region_profiles
 from hcviz.app.events import Events
 from hcviz.memory.store import Store
 from hcviz.observations import ObservationBatch
@@ -51,6 +53,10 @@ class AppAnalysis:
     """Final region id → its label (:func:`hcviz.analysis.labels.label_regions`, as regions.geojson's)."""
     label_scores: dict[str, object] = field(default_factory=dict)
     """The labels against the reference regions' kinds (:func:`hcviz.analysis.labels.matched_label_scores`)."""
+    occupancy: dict[str, OccupancyEvidence] | None = None
+    """Region id → its use over time (:func:`hcviz.analysis.occupancy.occupancy_evidence`), as
+    ``hcviz process`` weighs it in the labels; None until the worker, idle, has weighed it (a
+    slider move shows labels without it first, then with it once the profiles are computed)."""
 
     @property
     def reasoning(self) -> ReasoningResult:
@@ -71,15 +77,19 @@ class AppAnalysis:
 
 
 def region_labels(
-    analysis: Analysis, kinds: list[str | None], objects: list[OfficeObject] | None = None
+    analysis: Analysis,
+    kinds: list[str | None],
+    objects: list[OfficeObject] | None = None,
+    occupancy: dict[str, OccupancyEvidence] | None = None,
 ) -> tuple[dict[str, RegionLabel], dict[str, object]]:
-    """The final regions' labels (from the objects seen in them, as ``hcviz export`` and ``hcviz
-    evaluate`` compute them) and their scores against the reference regions' ``kinds``;
-    ``objects``: the office objects of the analysis' observations when already known."""
+    """The final regions' labels (from the objects seen in them and, with ``occupancy``, their use
+    over time, as ``hcviz process`` and ``hcviz evaluate`` compute them) and their scores against
+    the reference regions' ``kinds``; ``objects``: the office objects of the analysis'
+    observations when already known."""
     regions = analysis.reasoning.regions
     if objects is None:
         objects = office_objects(analysis.observations)
-    labels = label_regions(analysis.reasoning, objects_by_region(objects, regions))
+    labels = label_regions(analysis.reasoning, objects_by_region(objects, regions), occupancy=occupancy)
     score = analysis.score
     if score is None or not any(kinds):
         return labels, label_scores([])
@@ -136,6 +146,12 @@ class RecomputeWorker:
         self._store_thread: int | None = None
         self._objects: tuple[ObservationBatch, list[OfficeObject]] | None = None
         """The office objects of the last observations (a slider move keeps them: labels are cheap)."""
+        self._kinds: list[str | None] = []
+        self._seen_cells: dict[int, np.ndarray] = {}
+        """Each sweep's observed floor cells (the occupancy profiles' input), for one store version."""
+        self._seen_version: int | None = None
+        self._unweighable: int | None = None
+        """The version of an analysis whose profiles failed (not tried again; its labels stay unweighed)."""
 
     def start(self) -> None:
         if self._thread is None:
@@ -163,7 +179,7 @@ class RecomputeWorker:
         """Block until no recompute is pending or running; False on timeout."""
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
-            while self._dirty or self._busy:
+            while self._dirty or self._busy or (self._alive() and self._unweighed()):
                 if not self._alive():
                     break
                 left = None if deadline is None else deadline - time.monotonic()
@@ -172,12 +188,18 @@ class RecomputeWorker:
                 self._cond.wait(timeout=0.1 if left is None else min(left, 0.1))
         if not self._alive() and self._dirty:
             self.recompute_now()
+        if not self._alive():
+            self.weigh_occupancy()
         return True
+
+    def _unweighed(self) -> bool:
+        a = self.analysis
+        return a is not None and a.occupancy is None and a.version != self._unweighable
 
     def _work_loop(self) -> None:
         while not self._stop.is_set():
             with self._cond:
-                if not self._dirty and not self._stop.is_set():
+                if not self._dirty and not self._stop.is_set() and not self._unweighed():
                     self._cond.wait(timeout=0.5)
                 if self._stop.is_set():
                     return
@@ -185,10 +207,14 @@ class RecomputeWorker:
                 if not idle:
                     self._dirty = False
                     self._busy = True
-            if idle:  # pick up a hand edit of the reference file (one stat when there is none)
-                try:
-                    self._idle()
+            if idle:
+                try:  # the labels weighed with the regions' use over time (once per analysis)
+                    self.weigh_occupancy()
                 except Exception:  # never let it stop the worker
+                    log.exception("occupancy profiles failed")
+                try:  # pick up a hand edit of the reference file (one stat when there is none)
+                    self._idle()
+                except Exception:
                     log.exception("reference refresh failed")
                 continue
             try:
@@ -229,6 +255,9 @@ class RecomputeWorker:
         batch = analysis.observations
         if self._objects is None or self._objects[0] is not batch:
             self._objects = (batch, office_objects(batch))
+        if sel.store_version != self._seen_version:
+            self._seen_cells, self._seen_version = {}, sel.store_version
+        self._kinds = list(sel.kinds)
         labels, scores = region_labels(analysis, sel.kinds, self._objects[1])
         with self._lock:
             self._version += 1
@@ -247,3 +276,41 @@ class RecomputeWorker:
             self.analysis = result
         self._events.emit("analysis", result)
         return result
+
+    def weigh_occupancy(self) -> AppAnalysis | None:
+        """The last analysis again with its labels weighed by the regions' occupancy profiles (as
+        ``hcviz process`` labels them; :func:`hcviz.analysis.profiles.region_profiles`, the sweeps'
+        observed floor cached per store version); None when there is nothing to weigh or a newer
+        request came first. Runs while the worker is idle, so a slider move never waits for it."""
+        current = self.analysis
+        if current is None or not self._unweighed():
+            return None
+        with self._cond:
+            if self._dirty:
+                return None
+            self._busy = True
+        try:
+            try:
+                profiles = region_profiles(
+                    self._worker_store(), current.analysis, current.params.profiles, self._seen_cells
+                )
+            except Exception:
+                self._unweighable = current.version
+                raise
+            occupancy = occupancy_evidence(profiles)
+            objects = None if self._objects is None else self._objects[1]
+            labels, scores = region_labels(current.analysis, self._kinds, objects, occupancy)
+            with self._lock:
+                if self.analysis is not current or self._dirty:
+                    return None  # superseded: the next analysis is weighed in its turn
+                self._version += 1
+                result = replace(
+                    current, version=self._version, labels=labels, label_scores=scores, occupancy=occupancy
+                )
+                self.analysis = result
+            self._events.emit("analysis", result)
+            return result
+        finally:
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()

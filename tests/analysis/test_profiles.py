@@ -167,3 +167,34 @@ def test_true_occupancy_reads_people_per_sweep() -> None:
     times, present = true_occupancy(truth, [box(0, 0, 1, 1), box(4, 4, 6, 6)])
     assert times.tolist() == [10.5, 20.0]
     assert present.tolist() == [[True, False], [False, True]]
+
+
+def test_observed_fractions_are_each_sweeps_share_of_each_regions_cells(recording: Path) -> None:
+    """The one membership test per sweep gives, for every sweep and region, the share of the
+    region's cells in that sweep's observed floor (the definition, computed pair by pair here);
+    the cache of the sweeps' cells gives the same again."""
+    from shapely.geometry import box
+
+    from hcviz.analysis.profiles import cell_keys, grown_polygons, observed_fractions, region_cells
+
+    with SQLiteStore.beside(recording, readonly=True) as store:
+        analysis = Analyser().analyse(Params(), store=store)
+        polygons = [r.polygon for r in analysis.reasoning.regions]
+        x0, y0, x1, y1 = polygons[0].bounds
+        polygons += [
+            box(x0 - 1.0, y0 - 1.0, x1, y1),
+            box(x1 + 50, y1 + 50, x1 + 51, y1 + 51),
+        ]  # overlapping, unseen
+        grown = grown_polygons(polygons, 0.3)
+        sweep_ids = [r.sweep_id for r in store.sweeps()]
+        want = np.zeros((len(sweep_ids), len(grown)))
+        for i, sid in enumerate(sweep_ids):
+            seen = cell_keys(store.coverage(sweep_ids=[sid])[0])
+            for j, g in enumerate(grown):
+                want[i, j] = np.isin(region_cells(g, store.coverage_res), seen).mean()
+        cache: dict[int, np.ndarray] = {}
+        got = observed_fractions(store, sweep_ids, grown, cache)
+        again = observed_fractions(store, sweep_ids, grown, cache)
+    assert want[:, 0].max() > 0.5 and want[:, -1].max() == 0.0  # the desk seen, the far box never
+    assert np.array_equal(got, want) and np.array_equal(again, want)
+    assert set(cache) == set(sweep_ids)
