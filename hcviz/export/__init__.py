@@ -140,10 +140,15 @@ def write_scene(scene: Scene, fmt: str, out: Path) -> dict[str, Any]:
         if fmt == "nav2":
             from hcviz.export.nav2 import write_nav2
 
-            fc = reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects)
+            fc = reasoning_to_geojson(
+                scene.final.reasoning, scene.viewpoints, scene.objects, scene.region_use
+            )
             return write_nav2(fc, scene.occupancy, out)
 
-        write_geojson(out, reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects))
+        write_geojson(
+            out,
+            reasoning_to_geojson(scene.final.reasoning, scene.viewpoints, scene.objects, scene.region_use),
+        )
         return {"path": str(out), "regions": len(scene.final.reasoning.regions)}
     except OSError as exc:
         raise HcvizError(f"{out}: cannot write the export ({exc.strerror or exc})") from None

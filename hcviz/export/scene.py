@@ -60,6 +60,9 @@ class Scene:
     objects: Any = None
     """Region id → its office objects (:func:`hcviz.analysis.objects.objects_by_region`) for the
     GeoJSON, as ``hcviz process`` writes them."""
+    region_use: Any = None
+    """Region id → its use over time (:func:`hcviz.analysis.occupancy.occupancy_evidence` of the
+    final regions' profiles) for the labels, as ``hcviz process`` weighs them."""
 
 
 def region_height(reasoning: Any, region: Any) -> float:
@@ -163,6 +166,8 @@ def build_scene(
     to each day's end. The store holds the perception of ``sweep_ids`` already."""
     from hcviz.analysis.analyser import Analyser
     from hcviz.analysis.objects import objects_by_region, office_objects
+    from hcviz.analysis.occupancy import occupancy_evidence
+    from hcviz.analysis.profiles import region_profiles
 
     ids = [int(s) for s in sweep_ids]
     analyser = Analyser(store)
@@ -182,6 +187,7 @@ def build_scene(
         density_max=max(float(final.density.max), 0.0),
         occupancy=occupancy,
         objects=objects_by_region(office_objects(final.observations), final.reasoning.regions),
+        region_use=occupancy_evidence(region_profiles(store, final, params.profiles)),
     )
 
 

@@ -246,3 +246,14 @@ def test_app_export_panel_writes_and_downloads(tmp_path: Path) -> None:
         assert "wrote" in handle.panels.export.md_export.content
     finally:
         handle.stop()
+
+
+def test_geojson_export_labels_equal_process(rec: Path, geojson: dict, tmp_path: Path) -> None:
+    """The export labels the regions as `hcviz process` does: the same label, confidence and
+    evidence, the regions' use over time included."""
+    assert main(["process", str(rec), "--out", str(tmp_path / "out")]) == 0
+    want = json.loads((tmp_path / "out" / "regions.geojson").read_text())["features"]
+    keys = ("id", "label", "label_confidence", "label_evidence")
+    got = [{k: f["properties"][k] for k in keys} for f in geojson["features"]]
+    assert got == [{k: f["properties"][k] for k in keys} for f in want]
+    assert all("occupancy" in f["properties"]["label_evidence"] for f in want)
