@@ -62,3 +62,28 @@ def test_the_products_perception_uses_are_bit_for_bit_the_same_on_one_thread() -
     with one_blas_thread():
         one = (pts @ rot.T + rot[0], pts.astype(np.float64) @ normal)
     assert all(np.array_equal(a, b) for a, b in zip(many, one))
+
+
+def test_an_in_process_simulation_gives_the_blas_setting_back(tmp_path) -> None:
+    """simulate(workers=1) renders in this process on one BLAS thread; afterwards the setting is
+    as before and a perception thread can limit it again (threadpoolctl lets one thread at a time
+    control OpenBLAS: the simulator's limit, never released, made every later one a no-op)."""
+    from hcviz.sim.simulate import simulate
+
+    with threadpool_limits(2, user_api="blas"):
+        pass
+    before = _blas_threads()
+    simulate(
+        "replica", 1, tmp_path / "r.mcap", max_sweeps=1, progress=False, workers=1, width=160, height=120
+    )
+    assert _blas_threads() == before
+    seen: list[list[int]] = []
+
+    def perceive() -> None:
+        with one_blas_thread():
+            seen.append(_blas_threads())
+
+    t = threading.Thread(target=perceive)
+    t.start()
+    t.join()
+    assert [set(s) for s in seen] == [{1}]

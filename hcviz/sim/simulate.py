@@ -367,6 +367,12 @@ def simulate(
         if pool is not None:
             pool.terminate()
             pool.join()
+        limits = _W.pop("limits", None) if workers == 1 else None
+        if limits is not None:  # rendered here: this process's BLAS threads as before, and any
+            from threadpoolctl import OpenBLASController  # thread may limit them again
+
+            limits.restore_original_limits()
+            OpenBLASController.clear_controlling_thread()
         if tmp.exists():
             tmp.unlink()
     truth = build_truth(
