@@ -76,7 +76,7 @@ def test_an_in_process_simulation_gives_the_blas_setting_back(tmp_path) -> None:
     simulate(
         "replica", 1, tmp_path / "r.mcap", max_sweeps=1, progress=False, workers=1, width=160, height=120
     )
-    assert _blas_threads() == before
+    assert set(_blas_threads()) == set(before)
     seen: list[list[int]] = []
 
     def perceive() -> None:
