@@ -15,6 +15,7 @@ detector) are not BLAS threads and keep their number.
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,20 +23,24 @@ from typing import Any
 
 _lock = threading.Lock()
 _controller: Any = None
+_modules = 0
+"""``len(sys.modules)`` when the controller was made: it lists the BLAS libraries loaded then, so a
+module imported since (SciPy's OpenBLAS comes with ``scipy.linalg``) makes a new one."""
 
 
 @contextmanager
 def one_blas_thread() -> Iterator[None]:
     """numpy's (and SciPy's) BLAS limited to one thread inside the block (see the module docstring)."""
-    global _controller
+    global _controller, _modules
     with _lock:
-        if _controller is None:
+        if _controller is None or len(sys.modules) != _modules:  # a BLAS loads with a module
             try:
                 from threadpoolctl import ThreadpoolController
 
                 _controller = ThreadpoolController()
             except Exception:  # noqa: BLE001 - unusable here: the products run as they would anyway
                 _controller = False
+            _modules = len(sys.modules)
         controller = _controller
     if controller is False:
         yield
