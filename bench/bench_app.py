@@ -364,10 +364,10 @@ LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None, float | None]] = 
 
 def bench_while_processing(browser: Any, small: Path | None, tmp: Path) -> None:
     """[2] four times in one run: perception in a thread of the app (the old path, the baseline),
-    in a process of its own as it first was (the app's priority, each sweep applied at once), niced
-    with its sweeps applied in batches (the path before), and as it is now (the default: the same,
-    a batch that falls due while a slider moves held back until the sliders rest); each row's
-    ratio against the thread's."""
+    in a process of its own as it first was (the app's priority, each sweep applied at once), as it
+    is now (the default: niced, its sweeps applied in batches) and with a batch that falls due while
+    a slider moves held back until the sliders rest 1 s (tried; off by default); each row's ratio
+    against the thread's."""
     found: dict[str, tuple[list[float], float]] = {}
     for k, (name, (in_process, nice, every, hold)) in enumerate(LIVE_VARIANTS.items()):
         print(f"    load average before '{name}': {load_average()}")

@@ -7,9 +7,10 @@ sweeps reach the analysis in batches: the first of a run at once, then at most o
 :data:`APPLY_EVERY_S` (the processed set grows, the store version is bumped and one recompute is
 asked for), so that a fast run costs the page one redraw per batch, not one per sweep, and a
 slider's recompute between batches finds the analyser's caches warm. A batch that falls due while
-the user moves sliders is held back until they rest for :data:`HOLD_AFTER_PARAMS_S` (at most
-:data:`MAX_HOLD_S` in all): the slider's recomputes and redraws go first. The progress counts each
-sweep.
+the user moves sliders can be held back until they rest (:attr:`Processing.hold_after_params_s`,
+at most :data:`MAX_HOLD_S` in all); off by default: measured with ``bench/bench_app.py [2]`` it did
+not lower the slider's p99 or the page's stalls (a held batch lands, larger, during a later move).
+The progress counts each sweep.
 """
 
 from __future__ import annotations
@@ -35,8 +36,9 @@ log = logging.getLogger("hcviz.app")
 
 APPLY_EVERY_S = 2.0
 """Perception's sweeps are applied to the analysis (and so to the scene) at most this often."""
-HOLD_AFTER_PARAMS_S = 1.0
-"""A batch due less than this after a parameter change waits until the parameters rest this long."""
+HOLD_AFTER_PARAMS_S = 0.0
+"""A batch due less than this after a parameter change waits until the parameters rest this long
+(0: never held; 1.0 was tried, see the module's docstring)."""
 MAX_HOLD_S = 10.0
 """A batch is never held back longer than this (a user who keeps moving sliders still sees
 perception's new sweeps)."""
@@ -111,7 +113,8 @@ class Processing:
         self.applied_batches = 0
         """How many batches of perception's sweeps were applied (each one recompute)."""
         self.hold_after_params_s = HOLD_AFTER_PARAMS_S
-        """0: batches are never held back for slider moves (the path before, a bench baseline)."""
+        """0 (the default): batches are never held back for slider moves; > 0: held (tried, the bench's
+        variant)."""
         self.held_batches = 0
         """How many times a due batch was held back for a parameter change."""
         self._last_params = float("-inf")
