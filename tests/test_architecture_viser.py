@@ -97,6 +97,7 @@ def test_a_changed_interface_is_named_part_by_part() -> None:
         "websockets 17.0 is outside >=13.1,<17",
         "viser._messages.FileTransferPart has no field content",
         "viser._messages has no FileTransferPartAck",
+        "viser._messages has no SceneNodeUpdateMessage",
         "websockets.asyncio.server.serve takes no logger, create_connection",
         "websockets.asyncio.server has no ServerConnection",
         "viser's GuiApi._handle_file_transfer_start no longer keys _current_file_upload_states by "

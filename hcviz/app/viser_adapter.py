@@ -44,6 +44,8 @@ UPLOAD_MESSAGES: dict[str, tuple[str, ...]] = {
     "FileTransferPartAck": ("source_component_uuid", "transfer_uuid", "transferred_bytes", "total_bytes"),
 }
 """viser's upload messages (``viser._messages``) and the fields of each that hcviz reads or sets."""
+SCENE_MESSAGES: dict[str, tuple[str, ...]] = {"SceneNodeUpdateMessage": ("name", "updates")}
+"""The scene message :func:`set_props` builds itself (one update of several properties)."""
 HANDLER_METHODS = ("register_handler", "queue_message")
 """What hcviz calls on ``ViserServer._websock_server``."""
 _START_LOCK = threading.Lock()
@@ -94,7 +96,7 @@ def interface_problems(
         out.append(
             f"websockets {websockets_version} is outside >={WEBSOCKETS_RANGE[0]},<{WEBSOCKETS_RANGE[1]}"
         )
-    for name, wanted in UPLOAD_MESSAGES.items():
+    for name, wanted in {**UPLOAD_MESSAGES, **SCENE_MESSAGES}.items():
         cls = getattr(messages, name, None)
         if cls is None:
             out.append(f"viser._messages has no {name}")
