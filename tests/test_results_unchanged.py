@@ -14,11 +14,11 @@ The figures come from the code of an older commit, not from the code under test;
 moves a region, a count or a score fails here. Floats are compared to 1e-6 (relative and absolute),
 enough for a reordered sum, not for a moved polygon.
 
-Exempt (:data:`EXEMPT`), and only these paths: each region's ``label``, ``label_confidence`` and
-``label_evidence`` and ``evaluate``'s ``labels``. Issue 29 (named regions) makes the labels weigh
-the regions' occupancy profiles on purpose: ``label_evidence`` gains ``occupancy`` and a label the
-shape left open may change. That is a change of the labelling, not of the performance work this
-guard protects; geometry, every other property, the counts and the scores stay strictly compared.
+Exempt (:data:`EXEMPT`), and only this path: each region's ``label_evidence.occupancy``, which
+issue 29 (named regions) added: the regions' use over time, weighed where shape and chairs decide
+weakly. On these one-day recordings it decides no label (too few active hours), so every label,
+confidence and the rest of the evidence stay strictly compared with the geometry, the counts and the
+scores; a longer recording's labels may change on purpose (docs/results.md).
 """
 
 from __future__ import annotations
@@ -44,11 +44,8 @@ CASES: dict[str, list[str]] = {
 PRESETS = ("paper", "hcviz")
 EVALUATE_KEYS = ("sweeps", "perception", "labels", "reasoning", "regions", "density", "profiles")
 TOLERANCE = 1e-6
-EXEMPT = re.compile(
-    r"\.regions\[\d+\]\.properties\.(label|label_confidence|label_evidence)(?=$|[.\[])"
-    r"|\.evaluate\.labels(?=$|[.\[])"
-)
-"""Paths not compared: the labels, changed on purpose by issue 29 (the module docstring)."""
+EXEMPT = re.compile(r"\.regions\[\d+\]\.properties\.label_evidence\.occupancy(?=$|[.\[])")
+"""The one path not compared: the occupancy evidence issue 29 added (the module docstring)."""
 
 
 def _cli(args: list[str]) -> str:
@@ -144,16 +141,17 @@ def test_the_comparison_catches_a_moved_polygon(committed: dict[str, Any]) -> No
     assert not differences(case, json.loads(json.dumps(case)))
 
 
-def test_only_the_labels_are_exempt(committed: dict[str, Any]) -> None:
-    """Issue 29's exemption covers the label properties and ``evaluate.labels``, nothing beside them."""
+def test_only_the_occupancy_evidence_is_exempt(committed: dict[str, Any]) -> None:
+    """Issue 29's exemption covers each region's ``label_evidence.occupancy``, nothing beside it."""
     case = json.loads(json.dumps(committed["cases"]["replica"]))
-    relabelled = json.loads(json.dumps(case))
-    props = relabelled["paper"]["regions"][0]["properties"]
-    props["label"], props["label_confidence"] = "lounge", 0.123
-    props["label_evidence"]["occupancy"] = {"use": "steady"}
-    relabelled["paper"]["evaluate"]["labels"] = {"accuracy": 0.0}
-    assert not differences(case, relabelled)
+    with_use = json.loads(json.dumps(case))
+    with_use["paper"]["regions"][0]["properties"]["label_evidence"]["occupancy"] = {"use": "steady"}
+    assert not differences(case, with_use)
     for change in (
+        lambda c: c["paper"]["regions"][0]["properties"].__setitem__("label", "lounge"),
+        lambda c: c["paper"]["regions"][0]["properties"].__setitem__("label_confidence", 0.123),
+        lambda c: c["paper"]["regions"][0]["properties"]["label_evidence"].__setitem__("rule", "x"),
+        lambda c: c["paper"]["evaluate"]["labels"].__setitem__("accuracy", 0.0),
         lambda c: c["paper"]["regions"][0]["properties"].__setitem__("area", 99.0),
         lambda c: c["paper"]["regions"][0]["properties"].__setitem__("label_new", 1),
         lambda c: c["paper"]["evaluate"]["regions"].__setitem__("mean_iou", 0.0),
