@@ -17,7 +17,7 @@ with the same arithmetic — only doing less of it when one parameter moves:
   Tables are grouped into *components* whose boxes are pairwise disjoint; a rule move re-tracks
   only the components that an added or removed candidate touches (until the re-tracked tables
   touch no kept component), the others keep their tables. The re-tracked components are tracked
-  side by side (:func:`~hcviz.reasoning.tables.track_groups`: one vectorised step for all of
+  side by side (:func:`~hcviz.reasoning.track_groups.track_groups`: one vectorised step for all of
   them), and the tables' members are renumbered as arrays.
 * :class:`RegionBuilder` — steps 3–4 vectorised, with the initial regions cached per τe and the
   table–chair distances cached up to the largest τp asked, so a τp move only re-draws the
@@ -44,7 +44,8 @@ from hcviz.reasoning.chairs import (
     finite_chairs,
 )
 from hcviz.reasoning.regions import Association, Region, TauEMode, associate, initial_regions
-from hcviz.reasoning.tables import TableRows, Track, TrackedTable, track_groups, track_rows
+from hcviz.reasoning.tables import TableRows, Track, TrackedTable, track_rows
+from hcviz.reasoning.track_groups import track_groups
 
 # ---------------------------------------------------------------------------------------- chairs
 
@@ -280,7 +281,7 @@ class TableTracking:
     order, the seeds and the merge roots of the whole). Components are the connected groups of
     overlapping table boxes; a move re-tracks the components holding a removed candidate or
     overlapping an added one, and repeats with any kept component that a re-tracked table reaches.
-    The components re-tracked are the groups of :func:`~hcviz.reasoning.tables.track_groups`
+    The components re-tracked are the groups of :func:`~hcviz.reasoning.track_groups.track_groups`
     (an added candidate joins the components it touches), which checks its own exactness.
     """
 

@@ -15,7 +15,8 @@ from hcviz.observations import ObservationBatch
 from hcviz.params import Params, ReasoningParams, TableRules
 from hcviz.reasoning import run_reasoning
 from hcviz.reasoning.incremental import ChairClustering, TableTracking, forest_labels, spanning_forest
-from hcviz.reasoning.tables import TableRows, filter_tabletops, track_groups, track_rows, track_tables
+from hcviz.reasoning.tables import TableRows, filter_tabletops, track_rows, track_tables
+from hcviz.reasoning.track_groups import track_groups
 from hcviz_testkit.reasoning_month import synthetic_month
 
 
