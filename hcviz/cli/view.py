@@ -185,7 +185,8 @@ def demo(
         def yield_to_perception(progress: Any) -> None:
             if progress.total > 0 and not yielded:  # the first sweep is there: the rest can wait
                 yielded.append(True)
-                _lower_priority(running[0], SIMULATOR_NICE)
+                for pid in [running[0].pid, *_descendants(running[0].pid)]:  # its render workers too
+                    _lower_priority(pid, SIMULATOR_NICE)
 
         app.state.on("progress", yield_to_perception)
         yield_to_perception(app.state.progress)
@@ -195,12 +196,13 @@ def demo(
         # The simulator first: its start (Open3D, the renderer) and its first sweep overlap the
         # app's imports and start, which used to come before it.
         running.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
-        _lower_priority(running[0], SIMULATOR_NICE_AT_START)
+        _lower_priority(running[0].pid, SIMULATOR_NICE_AT_START)
         from hcviz.app.live_source import LiveRecordingSource
         from hcviz.app.server import serve
 
         source = LiveRecordingSource(part, final=recording, writer_alive=writer_alive, poll_s=DEMO_POLL_S)
         source.simulated = True  # the demo runs hcviz's simulator: auto takes the built-in model
+        source.perception_nice = DEMO_PERCEPTION_NICE
         serve(recording, host=host, port=port, block=True, source=source, on_served=on_served)
     finally:
         for sim in running:
@@ -226,6 +228,11 @@ SIMULATOR_NICE_AT_START = 5
 page is served first (on an idle one the two use a core each)."""
 
 SIMULATOR_NICE = 10
+DEMO_PERCEPTION_NICE = 2
+"""The demo's perception process runs this much nicer than the page: ahead of the simulator (5,
+then 10), where the default (:data:`hcviz.app.perception_process.NICE`, 10) put it level with the
+simulator's render workers, and its first sweep waited for them (first regions 18.6 s against
+13.4 s in a thread of the app)."""
 """… and this much nicer once its first sweep is written: perception and the page go first (the
 simulator writes ahead of perception anyway)."""
 
@@ -248,16 +255,37 @@ except (HcvizError, ValueError, OSError) as exc:
 CLI's imports and parsing (the demo has checked its options and outputs already)."""
 
 
-def _lower_priority(proc: Any, nicer: int) -> None:
+def _lower_priority(pid: int, nicer: int) -> None:
     """Make a child process ``nicer`` than this one (never less nice than it is; where the OS allows)."""
     import os
 
     try:
         nice = os.getpriority(os.PRIO_PROCESS, 0) + nicer
-        if nice > os.getpriority(os.PRIO_PROCESS, proc.pid):
-            os.setpriority(os.PRIO_PROCESS, proc.pid, nice)
+        if nice > os.getpriority(os.PRIO_PROCESS, pid):
+            os.setpriority(os.PRIO_PROCESS, pid, nice)
     except (AttributeError, OSError):  # not POSIX, or the process is gone
         pass
+
+
+def _descendants(pid: int) -> list[int]:
+    """The pids below ``pid`` (its children, theirs, …) from Linux's /proc; [] elsewhere."""
+    from pathlib import Path
+
+    out: list[int] = []
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = [
+                int(k)
+                for t in Path(f"/proc/{p}/task").iterdir()
+                for k in (t / "children").read_text().split()
+            ]
+        except (OSError, ValueError):
+            continue
+        out += kids
+        todo += kids
+    return out
 
 
 def _stop_on_sigterm() -> None:
