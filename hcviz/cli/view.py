@@ -228,13 +228,15 @@ SIMULATOR_NICE_AT_START = 5
 page is served first (on an idle one the two use a core each)."""
 
 SIMULATOR_NICE = 10
-DEMO_PERCEPTION_NICE = 2
-"""The demo's perception process runs this much nicer than the page: ahead of the simulator (5,
-then 10), where the default (:data:`hcviz.app.perception_process.NICE`, 10) put it level with the
-simulator's render workers, and its first sweep waited for them (first regions 18.6 s against
-13.4 s in a thread of the app)."""
 """… and this much nicer once its first sweep is written: perception and the page go first (the
 simulator writes ahead of perception anyway)."""
+
+DEMO_PERCEPTION_NICE = 0
+"""The demo's perception process runs at the page's priority, ahead of the simulator (5, then 10).
+The default (:data:`hcviz.app.perception_process.NICE`, 10) put it level with the simulator's render
+workers, and its first sweep waited for them: first regions 18.6 s, against 13.4 s when perception
+ran in a thread of the app; 13.3 and 13.0 s at 0, 14.3 and 21.5 s at 2, 15.2 s at 5 (idle,
+bench_demo.py, one run each after the other)."""
 
 _SIMULATOR = """\
 import json, sys
