@@ -347,17 +347,12 @@ LIVE_VARIANTS: dict[str, tuple[bool, int | None, float | None, float | None]] = 
     # seconds a due batch waits for the sliders to rest)
     "perception in a thread (the old path)": (False, None, None, 0.0),
     "perception in its own process, as before (nice 0, applied per sweep)": (True, 0, 0.0, 0.0),
-    "perception in its own process, niced, in batches, not held for sliders (before)": (
+    "perception in its own process (the default: niced, in batches)": (True, None, None, None),
+    "perception in its own process, a due batch held while sliders move (tried; off by default)": (
         True,
         None,
         None,
-        0.0,
-    ),
-    "perception in its own process (the default: niced, in batches held while sliders move)": (
-        True,
-        None,
-        None,
-        None,
+        1.0,
     ),
 }
 
